@@ -1,0 +1,60 @@
+"""IMU measurement errors (SPEC §1.5): additive white Gaussian noise, then quantisation.
+
+Signals are ``(φ_m [rad], φ̇_m [rad/s], a_m [m/s²])`` along the last axis.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from .parameters import ImuParameters
+
+
+class ImuErrorModel:
+    """Adds seedable white noise and quantises, per signal.
+
+    Noise is drawn in blocks for speed; the stream is the same as drawing one sample at a time,
+    so a run is reproducible for a seed whatever its length.
+
+    Parameters
+    ----------
+    params : ImuParameters
+        Noise variances and quantisation intervals; ``params.ideal`` disables both.
+    seed : int or None
+        Seed of the noise generator (``numpy.random.default_rng``).
+    n_variants : int or None
+        Number of plant variants measured at once (leading axis); ``None`` for a single one.
+    """
+
+    _BLOCK = 4096
+
+    def __init__(self, params: ImuParameters, seed=None, n_variants=None):
+        self.params = params
+        self.ideal = params.ideal
+        self._sigma = np.sqrt(np.asarray(params.noise_variance, dtype=float))
+        q = np.asarray(params.quantisation, dtype=float)
+        self._quant = np.where(q > 0.0, q, 1.0)
+        self._quant_on = q > 0.0
+        self._rng = np.random.default_rng(seed)
+        self._shape = (3,) if n_variants is None else (n_variants, 3)
+        self._block = np.empty((0,) + self._shape)
+        self._pos = 0
+
+    def noise(self) -> np.ndarray:
+        """The next noise sample, shape ``(3,)`` or ``(n_variants, 3)``."""
+        if self._pos >= len(self._block):
+            self._block = self._rng.standard_normal((self._BLOCK,) + self._shape) * self._sigma
+            self._pos = 0
+        n = self._block[self._pos]
+        self._pos += 1
+        return n
+
+    def quantise(self, y: np.ndarray) -> np.ndarray:
+        """Round each signal to the nearest multiple of its interval (Δ = 0: unchanged)."""
+        return np.where(self._quant_on, np.round(y / self._quant) * self._quant, y)
+
+    def measure(self, y_ideal: np.ndarray) -> np.ndarray:
+        """Measured outputs from ideal ones: noise first, then quantisation (SPEC §1.5 order)."""
+        if self.ideal:
+            return np.array(y_ideal, dtype=float, copy=True)
+        return self.quantise(y_ideal + self.noise())

@@ -1,0 +1,284 @@
+"""Validated physical parameters of the flexible inverted pendulum (SPEC §1.6).
+
+Everything is SI: kg, m, s, rad, N·m.  Frequencies of the structure are given as
+*damped* frequencies in Hz (as the source does); :func:`natural_frequency` turns them
+into natural frequencies in rad/s, ``ω = 2π f_d / sqrt(1 − D²)``.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+from dataclasses import dataclass, field, fields
+from pathlib import Path
+from typing import Any, Mapping
+
+import numpy as np
+
+
+class ParameterError(ValueError):
+    """A parameter value is invalid.  The message names the field and the reason."""
+
+
+def natural_frequency(damped_frequency_hz, damping):
+    """Natural frequency (rad/s) of a second-order element from its damped frequency.
+
+    Parameters
+    ----------
+    damped_frequency_hz : float or array_like
+        Damped frequency ``f_d`` in Hz.
+    damping : float or array_like
+        Damping ratio ``D`` (0 ≤ D < 1).
+
+    Returns
+    -------
+    float or ndarray
+        ``ω = 2π f_d / sqrt(1 − D²)`` in rad/s.
+    """
+    f = np.asarray(damped_frequency_hz, dtype=float)
+    d = np.asarray(damping, dtype=float)
+    return 2.0 * np.pi * f / np.sqrt(1.0 - d**2)
+
+
+def _finite(name: str, value: float) -> float:
+    try:
+        v = float(value)
+    except (TypeError, ValueError):
+        raise ParameterError(f"{name}: expected a number, got {value!r}") from None
+    if not math.isfinite(v):
+        raise ParameterError(f"{name}: must be finite, got {value!r}")
+    return v
+
+
+def _positive(name: str, value: float) -> float:
+    v = _finite(name, value)
+    if v <= 0.0:
+        raise ParameterError(f"{name}: must be > 0, got {v!r}")
+    return v
+
+
+def _triple(name: str, value) -> tuple:
+    try:
+        seq = tuple(float(x) for x in value)
+    except TypeError:
+        raise ParameterError(f"{name}: expected a list of 3 numbers, got {value!r}") from None
+    except ValueError:
+        raise ParameterError(f"{name}: expected numbers, got {value!r}") from None
+    if len(seq) != 3:
+        raise ParameterError(f"{name}: expected 3 values (one per structural mode), got {len(seq)}")
+    for i, x in enumerate(seq):
+        if not math.isfinite(x):
+            raise ParameterError(f"{name}[{i}]: must be finite, got {x!r}")
+    return seq
+
+
+@dataclass(frozen=True)
+class ImuParameters:
+    """Measurement-error model of the IMU (SPEC §1.5), applied per signal in the order
+    noise (additive white Gaussian, variance in SI units²) then quantisation (interval Δ).
+
+    Signals are ordered ``(φ_m [rad], φ̇_m [rad/s], a_m [m/s²])``.
+    ``ideal=True`` switches both off.
+    """
+
+    noise_variance: tuple = (5.7245e-9, 1.3231e-6, 1.6849e-3)
+    quantisation: tuple = (1.7453e-4, 1.0e-12, 1.0e-5)
+    ideal: bool = False
+
+    def __post_init__(self):
+        var = _triple("imu.noise_variance", self.noise_variance)
+        quant = _triple("imu.quantisation", self.quantisation)
+        for i, v in enumerate(var):
+            if v < 0.0:
+                raise ParameterError(f"imu.noise_variance[{i}]: must be ≥ 0, got {v!r}")
+        for i, q in enumerate(quant):
+            if q < 0.0:
+                raise ParameterError(f"imu.quantisation[{i}]: must be ≥ 0 (0 = no quantisation), got {q!r}")
+        if not isinstance(self.ideal, (bool, np.bool_)):
+            raise ParameterError(f"imu.ideal: expected true/false, got {self.ideal!r}")
+        object.__setattr__(self, "noise_variance", var)
+        object.__setattr__(self, "quantisation", quant)
+        object.__setattr__(self, "ideal", bool(self.ideal))
+
+
+@dataclass(frozen=True)
+class PlantParameters:
+    """Physical parameters of the frontal flexible pendulum (nominal LOLA, SPEC §1.6).
+
+    Attributes
+    ----------
+    gravity : float
+        g in m/s².
+    mass : float
+        Upper-body mass m in kg.
+    length : float
+        Joint-to-CoG (and joint-to-IMU) length l in m.
+    inertia_cog : float
+        Inertia about the CoG, I_CoG, in kg·m².
+    resonance_freqs_hz, resonance_damping : tuple of 3 floats
+        Damped resonance frequencies f_d,p (Hz) and damping D_p of the structure.
+    antiresonance_freqs_hz, antiresonance_damping : tuple of 3 floats
+        Damped anti-resonance frequencies f_d,z (Hz) and damping D_z.
+    torque_max : float
+        Actuator saturation T_max in N·m.
+    actuator_time_constant : float
+        First-order actuator lag T_act in s.
+    sample_period : float
+        IMU and controller sample period in s.
+    imu : ImuParameters
+        Measurement-error model.
+    """
+
+    gravity: float = 9.81
+    mass: float = 60.885
+    length: float = 0.9
+    inertia_cog: float = 10.66
+    resonance_freqs_hz: tuple = (9.8, 13.8, 15.7)
+    resonance_damping: tuple = (0.015, 0.015, 0.015)
+    antiresonance_freqs_hz: tuple = (11.0, 14.6, 16.5)
+    antiresonance_damping: tuple = (0.015, 0.015, 0.015)
+    torque_max: float = 120.0
+    actuator_time_constant: float = 0.035
+    sample_period: float = 0.001
+    imu: ImuParameters = field(default_factory=ImuParameters)
+
+    def __post_init__(self):
+        set_ = lambda k, v: object.__setattr__(self, k, v)  # noqa: E731 (frozen dataclass)
+        for name in ("gravity", "mass", "length", "inertia_cog", "torque_max",
+                     "actuator_time_constant", "sample_period"):
+            set_(name, _positive(name, getattr(self, name)))
+        for name in ("resonance_freqs_hz", "antiresonance_freqs_hz"):
+            seq = _triple(name, getattr(self, name))
+            for i, f in enumerate(seq):
+                if f <= 0.0:
+                    raise ParameterError(f"{name}[{i}]: must be > 0 Hz, got {f!r}")
+            set_(name, seq)
+        for name in ("resonance_damping", "antiresonance_damping"):
+            seq = _triple(name, getattr(self, name))
+            for i, d in enumerate(seq):
+                if not 0.0 <= d < 1.0:
+                    raise ParameterError(f"{name}[{i}]: damping ratio must be in [0, 1), got {d!r}")
+            set_(name, seq)
+        nyquist = 0.5 / self.sample_period
+        for i, (fp, fz) in enumerate(zip(self.resonance_freqs_hz, self.antiresonance_freqs_hz)):
+            if fp >= fz:
+                raise ParameterError(
+                    f"resonance_freqs_hz[{i}]: resonance {fp} Hz must lie below its anti-resonance "
+                    f"antiresonance_freqs_hz[{i}] = {fz} Hz")
+            if fz >= nyquist:
+                raise ParameterError(
+                    f"antiresonance_freqs_hz[{i}]: {fz} Hz is not below the Nyquist frequency {nyquist} Hz")
+        if isinstance(self.imu, Mapping):
+            set_("imu", ImuParameters(**dict(self.imu)))
+        elif not isinstance(self.imu, ImuParameters):
+            raise ParameterError(f"imu: expected an ImuParameters or a mapping, got {type(self.imu).__name__}")
+
+    # ---- derived quantities -------------------------------------------------------------
+    @property
+    def inertia_joint(self) -> float:
+        """I_0 = I_CoG + m l² (Steiner), kg·m²."""
+        return self.inertia_cog + self.mass * self.length**2
+
+    @property
+    def gravity_torque_gain(self) -> float:
+        """m g l in N·m/rad: the gravity torque is ``m g l sin φ``."""
+        return self.mass * self.gravity * self.length
+
+    @property
+    def unstable_pole(self) -> float:
+        """sqrt(m g l / I_0), the rate (1/s) at which the uncontrolled pendulum falls."""
+        return math.sqrt(self.gravity_torque_gain / self.inertia_joint)
+
+    @property
+    def resonance_omegas(self) -> np.ndarray:
+        """Natural resonance frequencies ω_p (rad/s)."""
+        return natural_frequency(self.resonance_freqs_hz, self.resonance_damping)
+
+    @property
+    def antiresonance_omegas(self) -> np.ndarray:
+        """Natural anti-resonance frequencies ω_z (rad/s)."""
+        return natural_frequency(self.antiresonance_freqs_hz, self.antiresonance_damping)
+
+    def replace(self, **changes) -> "PlantParameters":
+        """A copy with some fields changed (validated again)."""
+        return dataclasses.replace(self, **changes)
+
+    def to_dict(self) -> dict:
+        """Plain-Python dict in the layout of ``config/plant.yaml``'s parameters."""
+        out = {f.name: getattr(self, f.name) for f in fields(self) if f.name != "imu"}
+        for k, v in out.items():
+            if isinstance(v, tuple):
+                out[k] = list(v)
+        out["imu"] = {
+            "noise_variance": list(self.imu.noise_variance),
+            "quantisation": list(self.imu.quantisation),
+            "ideal": self.imu.ideal,
+        }
+        return out
+
+    @classmethod
+    def from_dict(cls, data: Mapping[str, Any]) -> "PlantParameters":
+        """Build from a mapping; unknown keys are an error (catches typos in YAML files).
+
+        Nested ``imu`` may be a mapping, or its keys may be flattened as ``imu.noise_variance``.
+        """
+        data = dict(data)
+        imu = dict(data.pop("imu", {}) or {})
+        for key in list(data):
+            if key.startswith("imu."):
+                imu[key[4:]] = data.pop(key)
+        known = {f.name for f in fields(cls)} - {"imu"}
+        unknown = sorted(set(data) - known)
+        if unknown:
+            raise ParameterError(f"unknown plant parameter(s) {unknown}; valid: {sorted(known)}")
+        imu_known = {f.name for f in fields(ImuParameters)}
+        imu_unknown = sorted(set(imu) - imu_known)
+        if imu_unknown:
+            raise ParameterError(f"unknown imu parameter(s) {imu_unknown}; valid: {sorted(imu_known)}")
+        return cls(imu=ImuParameters(**imu), **data)
+
+    @classmethod
+    def from_yaml(cls, path, node: str = "plant") -> "PlantParameters":
+        """Load from a ROS 2 parameter file (``<node>: ros__parameters: {...}``)."""
+        return cls.from_dict(load_ros_parameters(path, node))
+
+
+def load_ros_parameters(path, node: str) -> dict:
+    """Read the ``ros__parameters`` mapping of ``node`` from a ROS 2 parameter YAML file.
+
+    Dotted ROS parameter names stay nested dicts as YAML writes them.
+    """
+    import yaml
+
+    text = Path(path).read_text()
+    doc = yaml.safe_load(text) or {}
+    for key in (node, f"/{node}", "/**"):
+        if key in doc and isinstance(doc[key], Mapping):
+            params = doc[key].get("ros__parameters")
+            if params is None:
+                raise ParameterError(f"{path}: section {key!r} has no 'ros__parameters'")
+            return dict(params)
+    raise ParameterError(f"{path}: no section for node {node!r} (found {sorted(doc)})")
+
+
+def default_config_dir() -> Path:
+    """The ``config/`` directory: the installed share directory when installed with
+    ament, else the source tree's (editable or plain pip install ship a copy in the package)."""
+    here = Path(__file__).resolve().parent.parent
+    for candidate in (here / "config", here.parent / "config"):
+        if (candidate / "plant.yaml").exists():
+            return candidate
+    try:
+        from ament_index_python.packages import get_package_share_directory
+
+        share = Path(get_package_share_directory("flexbalance")) / "config"
+        if share.exists():
+            return share
+    except Exception:  # ament index absent (plain pip) or package not installed with colcon
+        pass
+    raise FileNotFoundError("flexbalance config directory not found")
+
+
+def nominal_parameters() -> PlantParameters:
+    """Nominal LOLA frontal-plane parameters (the defaults, equal to config/plant.yaml)."""
+    return PlantParameters()

@@ -1,0 +1,351 @@
+"""The common interface and engine of every balance-control scheme.
+
+Every scheme of SPEC §2 is, per sample, a discrete linear core plus (optionally) PD+'s
+nonlinear gravity compensation.  With the input vector
+
+    v[k] = [φ_m, φ̇_m, a_m, φ_des, φ̇_des]      (rad, rad/s, m/s², rad, rad/s)
+
+the difference equations are
+
+    g[k]     = C_g x[k] + D_g v[k]                       angle used for gravity compensation
+    u[k]     = C x[k] + D v[k] − m g l sin(g[k])         (gravity term only if enabled)
+    u_out[k] = clip(u[k] + b[k], −T_max, T_max)          b: bumpless-transfer offset
+    x[k+1]   = A x[k] + B v[k] + E u_out[k]              E: observers see the command sent
+    b[k+1]   = b[k] · exp(−T_s / T_bumpless)
+
+A scheme class only *designs* ``(A, B, C, D, C_g, D_g, E)`` from its parameters, when the
+parameters are set; :meth:`Scheme.step` never designs.  The same code runs one plant
+(``x`` of shape (n,)) or a batch of plant variants (shape (V, n)), so a scheme object runs in
+the offline simulator, the robustness study and the ROS controller node unchanged.
+
+Bumpless switching: :meth:`Scheme.reset` puts ``x`` at the steady state the core would reach
+for the current measurement held constant, and sets ``b`` so the first command equals the last
+command sent by the previous scheme; ``b`` then decays with time constant ``T_bumpless``.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+from dataclasses import dataclass, field, fields
+from typing import Any, ClassVar, Dict, Mapping
+
+import numpy as np
+
+from ..model.parameters import PlantParameters
+
+N_INPUTS = 5
+INPUT_NAMES = ["phi_m", "dphi_m", "a_m", "phi_des", "dphi_des"]
+
+
+class SchemeParameterError(ValueError):
+    """A scheme parameter is invalid or its design failed; the message names the parameter."""
+
+
+def param(default, unit: str, description: str, minimum=None, maximum=None, exclusive_minimum=False):
+    """A scheme parameter field with units, description and range (shown by ``flexbalance
+    schemes`` and used for ROS parameter descriptors)."""
+    return field(default=default, metadata={
+        "unit": unit, "description": description, "min": minimum, "max": maximum,
+        "exclusive_min": exclusive_minimum,
+    })
+
+
+@dataclass(frozen=True)
+class SchemeParameters:
+    """Base of every scheme's parameter set.  Subclasses add fields made with :func:`param`.
+
+    Validation on construction: numbers finite and within their declared range, tuples of the
+    declared length; subclasses add checks in ``check()``.
+    """
+
+    bumpless_time_constant: float = param(
+        0.05, "s", "decay time of the bumpless-transfer offset after a scheme switch",
+        minimum=0.0, exclusive_minimum=True)
+
+    def __post_init__(self):
+        for f in fields(self):
+            value = getattr(self, f.name)
+            default = f.default
+            if isinstance(default, tuple):
+                value = _check_tuple(f, value, len(default))
+            elif isinstance(default, bool):
+                if not isinstance(value, (bool, np.bool_)):
+                    raise SchemeParameterError(f"{f.name}: expected true/false, got {value!r}")
+                value = bool(value)
+            elif isinstance(default, (int, float)):
+                value = _check_number(f, value)
+            object.__setattr__(self, f.name, value)
+        self.check()
+
+    def check(self):
+        """Cross-field validation; raise :class:`SchemeParameterError` naming the field."""
+
+    def replace(self, **changes) -> "SchemeParameters":
+        unknown = sorted(set(changes) - {f.name for f in fields(self)})
+        if unknown:
+            raise SchemeParameterError(
+                f"unknown parameter(s) {unknown} for {type(self).__name__}; valid: {self.names()}")
+        return dataclasses.replace(self, **changes)
+
+    @classmethod
+    def names(cls):
+        return [f.name for f in fields(cls)]
+
+    @classmethod
+    def describe(cls):
+        """``[(name, default, unit, description, min, max)]`` for docs, CLI and ROS descriptors."""
+        out = []
+        for f in fields(cls):
+            md = f.metadata
+            out.append((f.name, f.default, md.get("unit", ""), md.get("description", ""),
+                        md.get("min"), md.get("max")))
+        return out
+
+    def to_dict(self) -> Dict[str, Any]:
+        return {f.name: (list(v) if isinstance(v := getattr(self, f.name), tuple) else v)
+                for f in fields(self)}
+
+
+def _check_number(f, value):
+    if isinstance(value, (bool, np.bool_)) or not isinstance(value, (int, float, np.integer, np.floating)):
+        raise SchemeParameterError(f"{f.name}: expected a number, got {value!r}")
+    v = float(value)
+    if not math.isfinite(v):
+        raise SchemeParameterError(f"{f.name}: must be finite, got {value!r}")
+    _check_range(f.name, f.metadata, v)
+    return v
+
+
+def _check_tuple(f, value, n):
+    try:
+        seq = tuple(value)
+    except TypeError:
+        raise SchemeParameterError(f"{f.name}: expected a list of {n} numbers, got {value!r}") from None
+    if len(seq) != n:
+        raise SchemeParameterError(f"{f.name}: expected {n} values, got {len(seq)}")
+    out = []
+    for i, x in enumerate(seq):
+        if isinstance(x, (bool, np.bool_)) or not isinstance(x, (int, float, np.integer, np.floating)):
+            raise SchemeParameterError(f"{f.name}[{i}]: expected a number, got {x!r}")
+        x = float(x)
+        if not math.isfinite(x):
+            raise SchemeParameterError(f"{f.name}[{i}]: must be finite, got {x!r}")
+        _check_range(f"{f.name}[{i}]", f.metadata, x)
+        out.append(x)
+    return tuple(out)
+
+
+def _check_range(name, md, v):
+    lo, hi = md.get("min"), md.get("max")
+    if lo is not None:
+        if md.get("exclusive_min") and v <= lo:
+            raise SchemeParameterError(f"{name}: must be > {lo}, got {v}")
+        if v < lo:
+            raise SchemeParameterError(f"{name}: must be ≥ {lo}, got {v}")
+    if hi is not None and v > hi:
+        raise SchemeParameterError(f"{name}: must be ≤ {hi}, got {v}")
+
+
+@dataclass(frozen=True)
+class ControllerCore:
+    """The designed matrices of a scheme (see the module docstring for the equations).
+
+    Shapes, with ``n`` controller states: A (n, n), B (n, 5), C (n,), D (5,), C_g (n,),
+    D_g (5,), E (n,).  ``gravity_compensation`` enables the ``− m g l sin(g)`` term.
+    """
+
+    A: np.ndarray
+    B: np.ndarray
+    C: np.ndarray
+    D: np.ndarray
+    C_g: np.ndarray
+    D_g: np.ndarray
+    E: np.ndarray
+    gravity_compensation: bool = True
+
+    def __post_init__(self):
+        n = np.asarray(self.A).shape[0] if np.ndim(self.A) == 2 else 0
+        shapes = {"A": (n, n), "B": (n, N_INPUTS), "C": (n,), "D": (N_INPUTS,),
+                  "C_g": (n,), "D_g": (N_INPUTS,), "E": (n,)}
+        for name, shape in shapes.items():
+            arr = np.asarray(getattr(self, name), dtype=float).reshape(shape)
+            if not np.all(np.isfinite(arr)):
+                raise SchemeParameterError(f"design produced non-finite {name}")
+            object.__setattr__(self, name, arr)
+
+    @property
+    def n_states(self) -> int:
+        return self.A.shape[0]
+
+    def linearised(self, mgl: float):
+        """The linear discrete controller ``x⁺ = A_l x + B_l v, u = C_l x + D_l v`` with
+        ``sin g ≈ g`` and the ``E u`` feedback closed (no saturation, no offset)."""
+        C_l = self.C - (mgl * self.C_g if self.gravity_compensation else 0.0)
+        D_l = self.D - (mgl * self.D_g if self.gravity_compensation else 0.0)
+        A_l = self.A + np.outer(self.E, C_l)
+        B_l = self.B + np.outer(self.E, D_l)
+        return A_l, B_l, C_l, D_l
+
+
+class Scheme:
+    """Base class of every balance-control scheme.
+
+    Subclasses set ``name``, ``Parameters`` (a :class:`SchemeParameters` subclass),
+    optionally ``presets`` and ``default_preset``, and implement :meth:`design`.
+
+    Parameters
+    ----------
+    plant : PlantParameters
+        The nominal plant the scheme is designed for (sample period, m g l, T_max, model).
+    params : SchemeParameters, optional
+        Gains; defaults to the ``default_preset`` (or the dataclass defaults).
+
+    Notes
+    -----
+    Change parameters only with :meth:`set_parameters`, between two calls of :meth:`step`:
+    the new design is computed first and swapped in whole only if it succeeds.
+    """
+
+    name: ClassVar[str] = ""
+    description: ClassVar[str] = ""
+    Parameters: ClassVar[type] = SchemeParameters
+    presets: ClassVar[Mapping[str, Mapping[str, Any]]] = {}
+    default_preset: ClassVar[str | None] = None
+
+    def __init__(self, plant: PlantParameters, params: SchemeParameters | None = None):
+        self.plant = plant
+        self.dt = plant.sample_period
+        self._mgl = plant.gravity_torque_gain
+        self._tmax = plant.torque_max
+        if params is None:
+            params = self.preset_parameters(self.default_preset)
+        self._install(params)
+        self._x = np.zeros(self.core.n_states)
+        self._offset = 0.0
+        self.last_command = 0.0
+
+    # ---- parameters and design ----------------------------------------------------------
+    @classmethod
+    def preset_parameters(cls, preset: str | None) -> SchemeParameters:
+        if preset is None:
+            return cls.Parameters()
+        if preset not in cls.presets:
+            raise SchemeParameterError(
+                f"preset: {cls.name} has no preset {preset!r}; valid: {sorted(cls.presets)}")
+        return cls.Parameters(**cls.presets[preset])
+
+    def design(self, params) -> ControllerCore:
+        """Compute the controller matrices for ``params``; raise SchemeParameterError if the
+        design fails.  Called when parameters are set, never from :meth:`step`."""
+        raise NotImplementedError
+
+    def _install(self, params):
+        """Design for ``params`` and swap the design in; on failure nothing changes."""
+        if not isinstance(params, self.Parameters):
+            raise SchemeParameterError(
+                f"{self.name}: expected {self.Parameters.__name__}, got {type(params).__name__}")
+        core = self.design(params)
+        if not isinstance(core, ControllerCore):
+            raise TypeError("design() must return a ControllerCore")
+        self.params = params
+        self.core = core
+        self._M = np.vstack([
+            np.hstack([core.A, core.B]),
+            np.concatenate([core.C, core.D])[None, :],
+            np.concatenate([core.C_g, core.D_g])[None, :],
+        ]).T.copy()
+        self._E = core.E
+        self._n = core.n_states
+        self._gravity = core.gravity_compensation
+        self._decay = math.exp(-self.dt / params.bumpless_time_constant)
+
+    def set_parameters(self, **changes):
+        """Change parameters by name; the running design is kept if validation or design fails.
+
+        The controller state is re-initialised bumplessly from the last input.
+        """
+        self._install(self.params.replace(**changes))
+        if self._x.shape[-1] != self._n:  # state size changed with the design
+            self._x = np.zeros(self._x.shape[:-1] + (self._n,))
+        if getattr(self, "_last_v", None) is not None:
+            self._reinitialise(self._last_v, self.last_command)
+
+    # ---- running ---------------------------------------------------------------------------
+    def reset(self, measurement, last_command=0.0, reference=(0.0, 0.0)):
+        """Initialise from the current measurement ``(φ_m, φ̇_m, a_m)`` and the last command
+        sent (N·m), so that taking over from another scheme causes no torque jump.
+
+        ``measurement`` has shape (3,) or (V, 3) for V plant variants.
+        """
+        v = _inputs(measurement, reference)
+        self._reinitialise(v, last_command)
+        return self
+
+    def _reinitialise(self, v, last_command):
+        A_l, B_l, C_l, D_l = self.core.linearised(self._mgl)
+        n = self._n
+        if n:
+            # steady state of the linearised core for v held: (I − A_l) x = B_l v
+            lhs = np.eye(n) - A_l
+            rhs = (v @ B_l.T).T
+            try:
+                x = np.linalg.solve(lhs, rhs).T
+            except np.linalg.LinAlgError:
+                x = np.linalg.lstsq(lhs, rhs, rcond=None)[0].T
+            self._x = np.ascontiguousarray(x)
+        else:
+            self._x = np.zeros(v.shape[:-1] + (0,))
+        self._offset = 0.0
+        u0 = self._output(v)[0]
+        self._offset = np.asarray(last_command, dtype=float) - u0
+        if not np.ndim(self._offset):
+            self._offset = float(self._offset)
+        self.last_command = last_command
+        self._last_v = v
+
+    def _output(self, v):
+        z = np.concatenate([self._x, v], axis=-1)
+        w = z @ self._M
+        n = self._n
+        u = w[..., n]
+        if self._gravity:
+            u = u - self._mgl * np.sin(w[..., n + 1])
+        return u + self._offset, w[..., :n]
+
+    def step(self, measurement, reference=(0.0, 0.0)):
+        """One sample: the torque request ``u`` (N·m) for measurement ``(φ_m, φ̇_m, a_m)`` and
+        reference ``(φ_des, φ̇_des)``.  Returns a float, or shape (V,) for a batch."""
+        v = _inputs(measurement, reference)
+        u, x_next = self._output(v)
+        u = np.clip(u, -self._tmax, self._tmax)
+        if self._n:
+            self._x = x_next + (self._E * u[..., None] if np.ndim(u) else self._E * u)
+        self._offset = self._offset * self._decay
+        if not np.ndim(u):
+            u = float(u)
+        self.last_command = u
+        self._last_v = v
+        return u
+
+    @property
+    def state(self) -> np.ndarray:
+        """The controller's internal state (copy)."""
+        return np.array(self._x)
+
+    def linear_form(self):
+        """The linear discrete controller ``(A_l, B_l, C_l, D_l)`` for closed-loop analysis:
+        inputs ``v = [φ_m, φ̇_m, a_m, φ_des, φ̇_des]``, output ``u``; ``sin`` linearised."""
+        return self.core.linearised(self._mgl)
+
+
+def _inputs(measurement, reference):
+    y = np.asarray(measurement, dtype=float)
+    if y.shape[-1:] != (3,):
+        raise ValueError(f"measurement: expected shape (3,) or (V, 3), got {y.shape}")
+    r = np.asarray(reference, dtype=float)
+    if r.shape[-1:] != (2,):
+        raise ValueError(f"reference: expected shape (2,) or (V, 2), got {r.shape}")
+    if r.shape[:-1] != y.shape[:-1]:
+        r = np.broadcast_to(r, y.shape[:-1] + (2,))
+    return np.concatenate([y, r], axis=-1)

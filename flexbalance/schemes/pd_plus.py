@@ -1,0 +1,44 @@
+"""PD+ — PD control with gravity compensation, the controller LOLA used (SPEC §2.1).
+
+Difference equation (no internal state)::
+
+    u[k] = K_D (φ̇_des − φ̇_m) + K_P (φ_des − φ_m) − m g l sin(φ_m)
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from .base import ControllerCore, Scheme, SchemeParameters, param
+
+
+@dataclass(frozen=True)
+class PdPlusParameters(SchemeParameters):
+    k_p: float = param(1250.0, "N·m/rad", "proportional gain on the IMU angle error", minimum=0.0)
+    k_d: float = param(260.0, "N·m·s/rad", "derivative gain on the IMU rate error", minimum=0.0)
+
+
+def pd_core(k_p: float, k_d: float) -> ControllerCore:
+    """The stateless PD+ core on the raw measurement (also the base of DAF)."""
+    D = np.array([-k_p, -k_d, 0.0, k_p, k_d])
+    D_g = np.array([1.0, 0.0, 0.0, 0.0, 0.0])
+    empty = np.zeros(0)
+    return ControllerCore(np.zeros((0, 0)), np.zeros((0, 5)), empty, D, empty, D_g, empty)
+
+
+class PdPlus(Scheme):
+    """PD+ with gravity compensation on the measured IMU angle and rate."""
+
+    name = "pd_plus"
+    description = "PD with gravity compensation (LOLA's controller)"
+    Parameters = PdPlusParameters
+    presets = {
+        "nominal": {"k_p": 1250.0, "k_d": 260.0},     # LOLA's previous tuning
+        "aggressive": {"k_p": 2200.0, "k_d": 390.0},  # defines the requirements of SPEC §4
+    }
+    default_preset = "nominal"
+
+    def design(self, params: PdPlusParameters) -> ControllerCore:
+        return pd_core(params.k_p, params.k_d)

@@ -1,0 +1,82 @@
+"""Schemes by name: the one table the simulator, the command line and the controller node use."""
+
+from __future__ import annotations
+
+from typing import Dict, Mapping, Type
+
+from ..model.parameters import PlantParameters
+from .base import Scheme, SchemeParameterError
+
+_REGISTRY: Dict[str, Type[Scheme]] = {}
+
+
+def register(cls: Type[Scheme]) -> Type[Scheme]:
+    """Add a scheme class to the registry under ``cls.name``."""
+    if not cls.name:
+        raise ValueError(f"{cls.__name__} has no name")
+    _REGISTRY[cls.name] = cls
+    return cls
+
+
+def scheme_names():
+    """Registered scheme names, in registration order."""
+    _load_builtin()
+    return list(_REGISTRY)
+
+
+def scheme_class(name: str) -> Type[Scheme]:
+    """The class registered as ``name``; unknown names list the valid ones."""
+    _load_builtin()
+    try:
+        return _REGISTRY[name]
+    except KeyError:
+        raise SchemeParameterError(
+            f"scheme: unknown scheme {name!r}; valid: {', '.join(_REGISTRY)}") from None
+
+
+def make_scheme(name: str, plant: PlantParameters, preset: str | None = None,
+                overrides: Mapping[str, object] | None = None) -> Scheme:
+    """Build and design scheme ``name`` for ``plant``.
+
+    Parameters
+    ----------
+    name : str
+        Registered scheme name (see :func:`scheme_names`).
+    plant : PlantParameters
+        Nominal plant the design uses.
+    preset : str, optional
+        A named gain set of the scheme (default: the scheme's default preset).
+    overrides : mapping, optional
+        Parameter values replacing the preset's, one by one.
+    """
+    cls = scheme_class(name)
+    params = cls.preset_parameters(preset if preset is not None else cls.default_preset)
+    if overrides:
+        params = params.replace(**dict(overrides))
+    return cls(plant, params)
+
+
+def _load_builtin():
+    if _REGISTRY:
+        return
+    from . import pd_plus  # noqa: F401  (the built-in schemes register themselves below)
+    from . import builtin  # noqa: F401
+
+
+def scheme_parameters_from_config(name: str, path=None, node: str = "controller"):
+    """The parameter set of scheme ``name`` from a ROS parameter file (default
+    ``config/controller.yaml``): the ``<name>`` mapping under ``ros__parameters``.
+
+    Keys the scheme does not have are an error naming them (catches typos); keys left out
+    keep the scheme's default preset values.
+    """
+    from ..model.parameters import default_config_dir, load_ros_parameters
+
+    cls = scheme_class(name)
+    path = path or (default_config_dir() / "controller.yaml")
+    section = load_ros_parameters(path, node).get(name, {}) or {}
+    unknown = sorted(set(section) - set(cls.Parameters.names()))
+    if unknown:
+        raise SchemeParameterError(
+            f"{path}: {name}: unknown parameter(s) {unknown}; valid: {cls.Parameters.names()}")
+    return cls.preset_parameters(cls.default_preset).replace(**section)

@@ -1,0 +1,176 @@
+"""The offline closed loop: plant + any scheme at the sample rate, no ROS.
+
+Per sample ``k`` (controller output held over the sample, ZOH)::
+
+    y_ideal[k], y[k] = IMU(x[k], d[k])          ideal and measured (noisy, quantised) outputs
+    u[k]             = scheme.step(y[k], r[k])
+    x[k+1]           = plant(x[k], u[k], d[k])
+
+Deterministic for a seed.  Give a sequence of parameter sets to run plant variants at once,
+vectorised; the scheme keeps its nominal design and runs batched.
+"""
+
+from __future__ import annotations
+
+import sys
+import time as _time
+from dataclasses import dataclass, field
+from typing import Callable, Optional, Sequence
+
+import numpy as np
+
+from ..model.parameters import ImuParameters, PlantParameters
+from ..model.plant import FlexiblePendulum, ParamsLike
+from .scenarios import Scenario
+
+
+@dataclass
+class SimulationResult:
+    """Time series of one closed-loop run.
+
+    Arrays have a leading time axis of N samples and, for a batch, a variant axis next.
+
+    Attributes
+    ----------
+    t : (N,) s
+    x : (N, [V,] 9) plant state at the sample instants
+    y_ideal, y : (N, [V,] 3) ideal and measured ``(φ_m, φ̇_m, a_m)``
+    u : (N, [V]) torque request, N·m (the actuator saturates it)
+    reference : (N, 2) ``(φ_des, φ̇_des)``
+    disturbance : (N, [V]) N·m
+    scheme_names : list of (time, name) — which scheme ran from when
+    wall_time : float, s
+    """
+
+    t: np.ndarray
+    x: np.ndarray
+    y_ideal: np.ndarray
+    y: np.ndarray
+    u: np.ndarray
+    reference: np.ndarray
+    disturbance: np.ndarray
+    scheme_names: list = field(default_factory=list)
+    wall_time: float = 0.0
+    dt: float = 0.001
+
+    @property
+    def phi(self):
+        """Rigid angle φ (rad)."""
+        return self.x[..., 1]
+
+    @property
+    def tau(self):
+        """Delivered actuator torque τ (N·m)."""
+        return self.x[..., 0]
+
+    def as_dict(self) -> dict:
+        """Plain lists for JSON."""
+        return {
+            "t": self.t.tolist(), "state": self.x.tolist(), "y_ideal": self.y_ideal.tolist(),
+            "y_measured": self.y.tolist(), "u": self.u.tolist(),
+            "reference": self.reference.tolist(), "disturbance": self.disturbance.tolist(),
+            "schemes": [[t, n] for t, n in self.scheme_names],
+        }
+
+
+def with_ideal_sensor(params: PlantParameters) -> PlantParameters:
+    """The same plant with noise and quantisation switched off."""
+    imu = params.imu
+    return params.replace(imu=ImuParameters(imu.noise_variance, imu.quantisation, ideal=True))
+
+
+def simulate(params: ParamsLike, scheme, scenario: Scenario | None = None, *,
+             n_samples: Optional[int] = None, reference=None, disturbance=None, seed=0,
+             ideal_sensor=False, initial_tilt=0.0, switches: Sequence = (),
+             progress: Optional[Callable[[float], None]] = None) -> SimulationResult:
+    """Run the closed loop.
+
+    Parameters
+    ----------
+    params : PlantParameters or sequence of PlantParameters
+        The plant, or plant variants run at once (results get a variant axis).
+    scheme : Scheme
+        Any object with ``reset(measurement, last_command, reference)`` and
+        ``step(measurement, reference) -> torque``.
+    scenario : Scenario, optional
+        Reference and disturbance signals; alternatively give ``n_samples`` and optionally
+        ``reference`` (N, 2) and ``disturbance`` (N,) or (N, V) arrays.
+    seed : int
+        IMU noise seed.
+    ideal_sensor : bool
+        Switch noise and quantisation off.
+    initial_tilt : float
+        Initial angle φ(0) in rad (at rest, structure undeflected dynamically).
+    switches : sequence of (time_s, scheme)
+        Scheme changes mid-run; each new scheme is reset bumplessly from the current
+        measurement and the last command.
+    progress : callable, optional
+        Called with the completed fraction (0..1) about every 5 %.
+    """
+    if scenario is not None:
+        reference = scenario.reference if reference is None else reference
+        disturbance = scenario.disturbance if disturbance is None else disturbance
+        n_samples = scenario.n_samples if n_samples is None else n_samples
+    if n_samples is None:
+        raise ValueError("simulate: give a scenario or n_samples")
+    if ideal_sensor:
+        params = with_ideal_sensor(params) if isinstance(params, PlantParameters) \
+            else [with_ideal_sensor(p) for p in params]
+    plant = FlexiblePendulum(params, seed=seed)
+    N = int(n_samples)
+    V = plant.n_variants if plant.batched else None
+    vshape = () if V is None else (V,)
+    ref = np.zeros((N, 2)) if reference is None else np.asarray(reference, dtype=float)
+    dist = np.zeros((N,) + vshape) if disturbance is None else np.asarray(disturbance, dtype=float)
+    if ref.shape != (N, 2):
+        raise ValueError(f"reference: expected shape {(N, 2)}, got {ref.shape}")
+    if dist.shape[0] != N:
+        raise ValueError(f"disturbance: expected {N} samples, got {dist.shape[0]}")
+    dist = np.broadcast_to(dist.reshape((N,) + (1,) * (len(vshape) - dist.ndim + 1))
+                           if dist.ndim == 1 and V else dist, (N,) + vshape)
+
+    plant.reset(tilt=initial_tilt)
+    xs = np.empty((N,) + vshape + (9,))
+    yi = np.empty((N,) + vshape + (3,))
+    ym = np.empty((N,) + vshape + (3,))
+    us = np.empty((N,) + vshape)
+    pending = sorted(((int(round(t / plant.dt)), s) for t, s in switches), key=lambda p: p[0])
+    names = [(0.0, getattr(scheme, "name", type(scheme).__name__))]
+
+    start = _time.perf_counter()
+    y_ideal, y = plant.measure(dist[0])
+    scheme.reset(y, 0.0, ref[0])
+    report_every = max(1, N // 20)
+    for k in range(N):
+        d = dist[k]
+        if k:
+            y_ideal, y = plant.measure(d)
+        if pending and pending[0][0] == k:
+            _, new = pending.pop(0)
+            new.reset(y, scheme.last_command, ref[k])
+            scheme = new
+            names.append((k * plant.dt, getattr(new, "name", type(new).__name__)))
+        u = scheme.step(y, ref[k])
+        xs[k] = plant.x
+        yi[k] = y_ideal
+        ym[k] = y
+        us[k] = u
+        plant.step(u, d)
+        if progress is not None and (k + 1) % report_every == 0:
+            progress((k + 1) / N)
+    wall = _time.perf_counter() - start
+    return SimulationResult(np.arange(N) * plant.dt, xs, yi, ym, us, ref, np.array(dist),
+                            names, wall, plant.dt)
+
+
+def text_progress(label: str, stream=None):
+    """A simple progress callback printing ``label  45 %`` on one line."""
+    stream = stream or sys.stderr
+
+    def show(fraction):
+        stream.write(f"\r{label} {100 * fraction:5.1f} %")
+        if fraction >= 1.0:
+            stream.write("\n")
+        stream.flush()
+
+    return show
