@@ -1,0 +1,1 @@
+"""Reports: tables, figures and crash-safe result files."""
