@@ -35,6 +35,9 @@ class ImuErrorModel:
         q = np.asarray(params.quantisation, dtype=float)
         self._quant = np.where(q > 0.0, q, 1.0)
         self._quant_on = q > 0.0
+        self._all_quantised = bool(np.all(self._quant_on))
+        self._quant_list = self._quant.tolist()
+        self._inv_quant = 1.0 / self._quant
         self._rng = np.random.default_rng(seed)
         self._shape = (3,) if n_variants is None else (n_variants, 3)
         self._block = np.empty((0,) + self._shape)
@@ -57,4 +60,11 @@ class ImuErrorModel:
         """Measured outputs from ideal ones: noise first, then quantisation (SPEC §1.5 order)."""
         if self.ideal:
             return np.array(y_ideal, dtype=float, copy=True)
-        return self.quantise(y_ideal + self.noise())
+        noisy = y_ideal + self.noise()
+        if noisy.ndim == 1 and self._all_quantised:
+            # three scalars: plain Python rounding is several times faster than numpy here
+            q = self._quant_list
+            return np.array([round(v / qi) * qi for v, qi in zip(noisy.tolist(), q)])
+        if self._all_quantised:
+            return np.round(noisy * self._inv_quant) * self._quant
+        return self.quantise(noisy)

@@ -262,21 +262,50 @@ def load_ros_parameters(path, node: str) -> dict:
 
 
 def default_config_dir() -> Path:
-    """The ``config/`` directory: the installed share directory when installed with
-    ament, else the source tree's (editable or plain pip install ship a copy in the package)."""
-    here = Path(__file__).resolve().parent.parent
-    for candidate in (here / "config", here.parent / "config"):
-        if (candidate / "plant.yaml").exists():
-            return candidate
+    """The directory holding ``plant.yaml`` and ``controller.yaml``.
+
+    Searched in this order; the first directory that contains ``plant.yaml`` wins:
+
+    1. the source checkout (plain checkout on ``PYTHONPATH`` or ``pip install -e``):
+       ``<repo>/config``, recognised by ``<repo>/package.xml`` next to the package;
+    2. the prefix this module was installed into, found from its own location
+       (``<prefix>/lib/pythonX.Y/site-packages/flexbalance`` → ``<prefix>/share/flexbalance/config``):
+       colcon's ``<install>/flexbalance``, ``pip install`` into a venv, ``--user`` or ``--prefix``;
+    3. ``<sys.prefix>/share/flexbalance/config`` (pip's ``data_files`` of the running interpreter);
+    4. the ament index share directory of ``flexbalance`` (``AMENT_PREFIX_PATH``).
+
+    Returns
+    -------
+    pathlib.Path
+        The config directory.
+
+    Raises
+    ------
+    FileNotFoundError
+        If none of the candidates holds ``plant.yaml``; the message lists them.
+    """
+    import sys
+
+    package_dir = Path(__file__).resolve().parent.parent  # .../flexbalance
+    share_tail = Path("share") / "flexbalance" / "config"
+    candidates = []
+    if (package_dir.parent / "package.xml").is_file():
+        candidates.append(package_dir.parent / "config")
+    # site-packages → pythonX.Y → lib → prefix (Debian's lib/python3/dist-packages is as deep).
+    candidates.extend(ancestor / share_tail for ancestor in list(package_dir.parent.parents)[:3])
+    candidates.append(Path(sys.prefix) / share_tail)
     try:
         from ament_index_python.packages import get_package_share_directory
 
-        share = Path(get_package_share_directory("flexbalance")) / "config"
-        if share.exists():
-            return share
-    except Exception:  # ament index absent (plain pip) or package not installed with colcon
+        candidates.append(Path(get_package_share_directory("flexbalance")) / "config")
+    except Exception:  # ament index absent (plain pip) or flexbalance not in AMENT_PREFIX_PATH
         pass
-    raise FileNotFoundError("flexbalance config directory not found")
+    for candidate in candidates:
+        if (candidate / "plant.yaml").is_file():
+            return candidate
+    raise FileNotFoundError(
+        "flexbalance config directory (with plant.yaml) not found; searched: "
+        + ", ".join(str(c) for c in candidates))
 
 
 def nominal_parameters() -> PlantParameters:

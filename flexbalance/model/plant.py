@@ -3,16 +3,21 @@
 One object simulates one parameter set or many at once (vectorised along a leading axis), so
 robustness studies run all plant variants in one loop.
 
-Integration between samples: the plant is ``ẋ = A x + B_u sat(u) + B_d (d + n(φ))`` with the
+Integration between samples: the plant is ``ẋ = A x + b_u sat(u) + b_d (d + n(φ))`` with the
 linear model's ``A, B`` and the nonlinear gravity remainder ``n(φ) = m g l (sin φ − φ)``.  The
 request ``u`` and the disturbance ``d`` are held over the sample, so their contribution is
-integrated exactly (ZOH matrices).  ``n`` is a small remainder (≈ m g l φ³/6, below 10⁻⁴ of the
-gravity torque at 2°); it is evaluated at the predicted mid-sample angle, a second-order
-quadrature.  The tests check this against an adaptive ODE solver at tight tolerance.
+integrated exactly (ZOH matrices ``A_d, b_u, b_d``).  ``n`` is a small remainder
+(≈ m g l φ³/6, below 10⁻⁴ of the gravity torque at 2°); it is evaluated at the predicted
+mid-sample angle, a second-order quadrature.  The tests check this against an adaptive ODE
+solver at tight tolerance.
+
+Per sample, one matrix product advances the state *and* gives the next IMU outputs:
+``[x⁺, C x⁺] = [x, u_sat, w] · [[A_dᵀ, (C A_d)ᵀ], [b_uᵀ, (C b_u)ᵀ], [b_dᵀ, (C b_d)ᵀ]]``.
 """
 
 from __future__ import annotations
 
+import math
 from typing import Sequence, Union
 
 import numpy as np
@@ -38,7 +43,7 @@ class FlexiblePendulum:
     Attributes
     ----------
     x : ndarray, shape (9,) or (n_variants, 9)
-        State ``[τ, φ, φ̇, x_s1..x_s6]``.
+        State ``[τ, φ, φ̇, x_s1..x_s6]`` (read-only view; use :meth:`reset` to set it).
     """
 
     def __init__(self, params: ParamsLike, seed=None):
@@ -65,56 +70,78 @@ class FlexiblePendulum:
             A_d, B_d = zoh(lm.A, lm.B, self.dt)
             Ad[i], Bu[i], Bd[i] = A_d, B_d[:, 0], B_d[:, 1]
             C[i], Dd[i] = lm.C, lm.D[:, 1]
+        # augmented propagator (V, 11, 12), see the module docstring
+        prop = np.zeros((V, N_STATES + 2, N_STATES + 3))
+        prop[:, :N_STATES, :N_STATES] = np.swapaxes(Ad, 1, 2)
+        prop[:, :N_STATES, N_STATES:] = np.swapaxes(C @ Ad, 1, 2)
+        prop[:, N_STATES, :N_STATES] = Bu
+        prop[:, N_STATES, N_STATES:] = np.einsum("vij,vj->vi", C, Bu)
+        prop[:, N_STATES + 1, :N_STATES] = Bd
+        prop[:, N_STATES + 1, N_STATES:] = np.einsum("vij,vj->vi", C, Bd)
         self._mgl = np.array([p.gravity_torque_gain for p in plist])
         self._I0 = np.array([p.inertia_joint for p in plist])
         self._tmax = np.array([p.torque_max for p in plist])
+        self._dd_a = Dd[:, 2].copy()  # only a_m has a feedthrough from the disturbance
+        if np.any(Dd[:, :2]):
+            raise AssertionError("linear model: only a_m may have a feedthrough from d")
         if not self.batched:
-            Ad, Bu, Bd, C, Dd = Ad[0], Bu[0], Bd[0], C[0], Dd[0]
-            self._mgl, self._I0, self._tmax = float(self._mgl[0]), float(self._I0[0]), float(self._tmax[0])
+            Ad, Bu, Bd, C, Dd, prop = Ad[0], Bu[0], Bd[0], C[0], Dd[0], prop[0]
+            self._mgl, self._I0 = float(self._mgl[0]), float(self._I0[0])
+            self._tmax, self._dd_a = float(self._tmax[0]), float(self._dd_a[0])
         self.Ad, self.Bu, self.Bd, self.C, self.Dd = Ad, Bu, Bd, C, Dd
-        self._AdT = np.swapaxes(Ad, -1, -2).copy()
-        self._CT = np.swapaxes(C, -1, -2).copy()
+        self._prop = np.ascontiguousarray(prop)
+        # mid-sample angle φ_mid = φ + h/2 φ̇ + c (τ + d + m g l sin φ), c = h²/(8 I_0)
+        self._mid_c = 0.125 * self.dt**2 / self._I0
         self.imu = ImuErrorModel(self.params.imu, seed=seed, n_variants=V if self.batched else None)
-        self.x = np.zeros((V, N_STATES)) if self.batched else np.zeros(N_STATES)
+        shape = (V, N_STATES + 2) if self.batched else (N_STATES + 2,)
+        self._work = np.zeros(shape)         # [x, u_sat, w]
+        self._out = np.zeros(shape[:-1] + (N_STATES + 3,))  # [x, C x]
+        self.reset()
 
     # ---- state ----------------------------------------------------------------------------
+    @property
+    def x(self) -> np.ndarray:
+        return self._out[..., :N_STATES]
+
     def reset(self, tilt=0.0, rate=0.0, torque=0.0, state=None):
         """Start from rest at angle ``tilt`` (rad), with the structure at its static deflection
         (``x_s = −A_s⁻¹ b_s φ``, i.e. not vibrating), or from an explicit ``state``."""
+        shape = self._out.shape[:-1] + (N_STATES,)
         if state is not None:
             x = np.array(state, dtype=float)
-            if x.shape != self.x.shape:
-                raise ValueError(f"state: expected shape {self.x.shape}, got {x.shape}")
-            self.x = x
-            return self.x
-        x = np.zeros_like(self.x)
-        x[..., 0] = torque
-        x[..., 1] = tilt
-        x[..., 2] = rate
-        for i, p in enumerate(self.params_list):
-            lm = linear_model(p)
-            As, bs = lm.A[3:, 3:], lm.A[3:, 1]
-            xs = -np.linalg.solve(As, bs) * (tilt[i] if np.ndim(tilt) else tilt)
-            if self.batched:
-                x[i, 3:] = xs
-            else:
-                x[3:] = xs
-        self.x = x
+            if x.shape != shape:
+                raise ValueError(f"state: expected shape {shape}, got {x.shape}")
+        else:
+            x = np.zeros(shape)
+            x[..., 0] = torque
+            x[..., 1] = tilt
+            x[..., 2] = rate
+            tilts = np.broadcast_to(np.asarray(tilt, dtype=float), (self.n_variants,))
+            for i, p in enumerate(self.params_list):
+                lm = linear_model(p)
+                xs = -np.linalg.solve(lm.A[3:, 3:], lm.A[3:, 1]) * tilts[i]
+                if self.batched:
+                    x[i, 3:] = xs
+                else:
+                    x[3:] = xs
+        cx = np.einsum("...ij,...j->...i", self.C, x)
+        self._out = np.concatenate([x, cx], axis=-1)
         return self.x
 
     # ---- outputs --------------------------------------------------------------------------
-    def _nonlinear_torque(self, phi):
-        return self._mgl * (np.sin(phi) - phi)
-
     def ideal_outputs(self, d=0.0) -> np.ndarray:
         """Ideal IMU outputs ``(φ_m, φ̇_m, a_m)`` at the current state with disturbance ``d``.
 
         ``a_m`` is nonlinear: it uses ``φ̈ = (τ + d + m g l sin φ)/I_0``.
         """
-        x = self.x
-        y = x @ self._CT if not self.batched else np.einsum("vj,vjk->vk", x, self._CT)
-        return y + self.Dd * (d + self._nonlinear_torque(x[..., 1]))[..., None] if self.batched \
-            else y + self.Dd * (d + self._nonlinear_torque(x[1]))
+        y = self._out[..., N_STATES:].copy()
+        if self.batched:
+            phi = self._out[:, 1]
+            y[:, 2] += self._dd_a * (d + self._mgl * (np.sin(phi) - phi))
+        else:
+            phi = float(self._out[1])
+            y[2] += self._dd_a * (d + self._mgl * (math.sin(phi) - phi))
+        return y
 
     def measure(self, d=0.0):
         """Ideal and measured (noisy, quantised) IMU outputs: ``(y_ideal, y_measured)``."""
@@ -131,18 +158,24 @@ class FlexiblePendulum:
 
         Returns the new state.
         """
-        x = self.x
         h = self.dt
-        u_sat = np.clip(u, -self._tmax, self._tmax)
-        tau, phi, dphi = x[..., 0], x[..., 1], x[..., 2]
-        ddphi = (tau + d + self._mgl * np.sin(phi)) / self._I0
-        phi_mid = phi + 0.5 * h * dphi + 0.125 * h * h * ddphi
-        w = d + self._mgl * (np.sin(phi_mid) - phi_mid)
+        work = self._work
+        out = self._out
         if self.batched:
-            x_new = np.einsum("vj,vjk->vk", x, self._AdT)
-            x_new += self.Bu * u_sat[..., None] if np.ndim(u_sat) else self.Bu * u_sat
-            x_new += self.Bd * np.asarray(w)[..., None]
+            # (np.minimum/np.maximum: np.clip costs several times more on small arrays)
+            work[:, N_STATES] = np.minimum(np.maximum(u, -self._tmax), self._tmax)
+            tau, phi, dphi = out[:, 0], out[:, 1], out[:, 2]
+            phi_mid = phi + 0.5 * h * dphi + self._mid_c * (tau + d + self._mgl * np.sin(phi))
+            work[:, :N_STATES] = out[:, :N_STATES]
+            work[:, N_STATES + 1] = d + self._mgl * (np.sin(phi_mid) - phi_mid)
+            self._out = np.matmul(work[:, None, :], self._prop)[:, 0, :]
         else:
-            x_new = x @ self._AdT + self.Bu * u_sat + self.Bd * w
-        self.x = x_new
-        return x_new
+            tmax = self._tmax
+            u_sat = min(max(float(u), -tmax), tmax)
+            tau, phi, dphi = out[:3].tolist()
+            phi_mid = phi + 0.5 * h * dphi + self._mid_c * (tau + d + self._mgl * math.sin(phi))
+            work[:N_STATES] = out[:N_STATES]
+            work[N_STATES] = u_sat
+            work[N_STATES + 1] = d + self._mgl * (math.sin(phi_mid) - phi_mid)
+            self._out = work @ self._prop
+        return self.x

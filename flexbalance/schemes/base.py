@@ -42,6 +42,10 @@ class SchemeParameterError(ValueError):
     """A scheme parameter is invalid or its design failed; the message names the parameter."""
 
 
+class NonFiniteInputError(ValueError):
+    """A measurement or reference given to ``step`` is NaN or infinite."""
+
+
 def param(default, unit: str, description: str, minimum=None, maximum=None, exclusive_minimum=False):
     """A scheme parameter field with units, description and range (shown by ``flexbalance
     schemes`` and used for ROS parameter descriptors)."""
@@ -221,7 +225,7 @@ class Scheme:
         if params is None:
             params = self.preset_parameters(self.default_preset)
         self._install(params)
-        self._x = np.zeros(self.core.n_states)
+        self._z = np.zeros(self.core.n_states + N_INPUTS)
         self._offset = 0.0
         self.last_command = 0.0
 
@@ -265,11 +269,9 @@ class Scheme:
 
         The controller state is re-initialised bumplessly from the last input.
         """
+        last_v = np.array(self._last_v)  # read before the state size can change
         self._install(self.params.replace(**changes))
-        if self._x.shape[-1] != self._n:  # state size changed with the design
-            self._x = np.zeros(self._x.shape[:-1] + (self._n,))
-        if getattr(self, "_last_v", None) is not None:
-            self._reinitialise(self._last_v, self.last_command)
+        self._reinitialise(last_v, self.last_command)
 
     # ---- running ---------------------------------------------------------------------------
     def reset(self, measurement, last_command=0.0, reference=(0.0, 0.0)):
@@ -285,6 +287,7 @@ class Scheme:
     def _reinitialise(self, v, last_command):
         A_l, B_l, C_l, D_l = self.core.linearised(self._mgl)
         n = self._n
+        x = np.zeros(v.shape[:-1] + (n,))
         if n:
             # steady state of the linearised core for v held: (I − A_l) x = B_l v
             lhs = np.eye(n) - A_l
@@ -293,18 +296,15 @@ class Scheme:
                 x = np.linalg.solve(lhs, rhs).T
             except np.linalg.LinAlgError:
                 x = np.linalg.lstsq(lhs, rhs, rcond=None)[0].T
-            self._x = np.ascontiguousarray(x)
-        else:
-            self._x = np.zeros(v.shape[:-1] + (0,))
+        self._set_work(x, v)
         self._offset = 0.0
         u0 = self._output(v)[0]
-        self._offset = np.asarray(last_command, dtype=float) - u0
-        if not np.ndim(self._offset):
-            self._offset = float(self._offset)
+        offset = np.asarray(last_command, dtype=float) - u0
+        self._offset = float(offset) if not np.ndim(offset) else offset
         self.last_command = last_command
-        self._last_v = v
 
     def _output(self, v):
+        """Output (with offset, before clipping) and the partial next state for input ``v``."""
         z = np.concatenate([self._x, v], axis=-1)
         w = z @ self._M
         n = self._n
@@ -315,18 +315,75 @@ class Scheme:
 
     def step(self, measurement, reference=(0.0, 0.0)):
         """One sample: the torque request ``u`` (N·m) for measurement ``(φ_m, φ̇_m, a_m)`` and
-        reference ``(φ_des, φ̇_des)``.  Returns a float, or shape (V,) for a batch."""
-        v = _inputs(measurement, reference)
-        u, x_next = self._output(v)
-        u = np.clip(u, -self._tmax, self._tmax)
-        if self._n:
-            self._x = x_next + (self._E * u[..., None] if np.ndim(u) else self._E * u)
-        self._offset = self._offset * self._decay
-        if not np.ndim(u):
-            u = float(u)
+        reference ``(φ_des, φ̇_des)``.  Returns a float, or shape (V,) for a batch.
+
+        Raises
+        ------
+        NonFiniteInputError
+            If the inputs are not finite; the scheme's state is left unchanged.
+        """
+        y = np.asarray(measurement, dtype=float)
+        if y.ndim != 1:
+            return self._step_batch(y, reference)
+        z = self._z
+        if y.shape != (3,) or z.ndim != 1:
+            raise ValueError(f"measurement: expected shape {z.shape[:-1] + (3,)}, got {y.shape}")
+        n = self._n
+        z[n:n + 3] = y
+        z[n + 3:] = reference
+        w = z @ self._M
+        u = float(w[n])
+        if self._gravity:
+            u -= self._mgl * math.sin(w[n + 1])
+        u += self._offset
+        if not math.isfinite(u):
+            bad = z[n:].tolist()
+            np.nan_to_num(z[n:], copy=False, nan=0.0, posinf=0.0, neginf=0.0)
+            raise NonFiniteInputError(f"{self.name}: non-finite input {bad}; state kept")
+        tmax = self._tmax
+        u = min(max(u, -tmax), tmax)
+        if n:
+            z[:n] = w[:n] + self._E * u
+        self._offset *= self._decay
         self.last_command = u
-        self._last_v = v
         return u
+
+    def _step_batch(self, y, reference):
+        z = self._z
+        n = self._n
+        if z.shape[:-1] != y.shape[:-1]:
+            raise ValueError(f"measurement: batch shape {y.shape} does not match the state "
+                             f"{z.shape[:-1]}; call reset() with a batch measurement first")
+        z_in = z.copy()
+        z_in[..., n:n + 3] = y
+        z_in[..., n + 3:] = reference
+        w = z_in @ self._M
+        u = w[..., n].copy()
+        if self._gravity:
+            u -= self._mgl * np.sin(w[..., n + 1])
+        u += self._offset
+        if not np.all(np.isfinite(u)):
+            raise NonFiniteInputError(f"{self.name}: non-finite input in the batch; state kept")
+        u = np.minimum(np.maximum(u, -self._tmax), self._tmax)  # np.clip is slow on small arrays
+        if n:
+            z_in[..., :n] = w[..., :n] + self._E * u[..., None]
+        self._z = z_in
+        self._offset = self._offset * self._decay
+        self.last_command = u
+        return u
+
+    # The work array z holds the controller state in z[..., :n] and the last input vector v
+    # in z[..., n:]; shape (n + 5,) for one plant, (V, n + 5) for a batch.
+    @property
+    def _x(self):
+        return self._z[..., :self._n]
+
+    @property
+    def _last_v(self):
+        return self._z[..., self._n:]
+
+    def _set_work(self, x, v):
+        self._z = np.ascontiguousarray(np.concatenate([x, v], axis=-1))
 
     @property
     def state(self) -> np.ndarray:
