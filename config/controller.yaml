@@ -9,4 +9,55 @@ controller:
       k_d: 260.0        # N·m·s/rad
       bumpless_time_constant: 0.05  # s
     # --- filter-based schemes (SPEC §2.2–2.5) ---
+    # acceleration_sign: +1 = a_m as the model defines it; −1 = flipped (docs/schemes_filters.md)
+    pd_daf:             # SPEC §2.2, preset "tuned" (the SPEC "source" gains miss §4 here)
+      k_p: 2800.0       # N·m/rad
+      k_d: 620.0        # N·m·s/rad
+      k_a: 9.0          # N·m·s²/m
+      acceleration_sign: -1.0
+      bumpless_time_constant: 0.05  # s
+    pd_resonant:        # SPEC §2.3, preset "tuned"; g_i lost in the source, designed here
+      k_p: 2090.0       # N·m/rad
+      k_d: 404.0        # N·m·s/rad
+      resonant_omega: [61.58, 86.71, 98.65]   # rad/s
+      resonant_damping: [0.1, 0.2, 0.8]
+      resonant_gain: [0.01, 0.0, 1.51]         # N·m·s²/m
+      acceleration_sign: -1.0
+      bumpless_time_constant: 0.05  # s
+    pd_notch:           # SPEC §2.4, preset "tuned" (the SPEC "source" notches miss φ_i,max here)
+      k_p: 3000.0       # N·m/rad
+      k_d: 600.0        # N·m·s/rad
+      notch_omega: [61.58, 86.71, 98.65]      # rad/s
+      notch_damping: [0.1, 0.15, 0.15]
+      notch_depth: 0.0  # g_min, 0 = infinite depth
+      bumpless_time_constant: 0.05  # s
+    pd_notch_daf:       # SPEC §2.5, preset "tuned" (the SPEC "source" gains miss §4 here)
+      k_p: 4000.0       # N·m/rad
+      k_d: 750.0        # N·m·s/rad
+      k_a: 5.0          # N·m·s²/m
+      acceleration_sign: -1.0
+      notch_omega: [61.58, 86.71, 98.65]      # rad/s
+      notch_damping: [0.1, 0.15, 0.15]
+      notch_depth: 0.0
+      bumpless_time_constant: 0.05  # s
     # --- model-based schemes (SPEC §2.6–2.8) ---
+    roo_pd:             # SPEC §2.6, preset "tuned" (PD gains lost in the source; grid search)
+      k_p: 8000.0                   # N·m/rad, on the estimated rigid angle
+      k_d: 1400.0                   # N·m·s/rad, on the estimated rigid rate
+      observer_pole_factor: 5.0     # observer poles = factor × min Re(PD+ regulator poles)
+      observer_pole_split: 0.05     # ± relative split (must be > 0: no repeated poles)
+      bumpless_time_constant: 0.05  # s
+    kalman_pd:          # SPEC §2.7, preset "tuned" (Q_K differs from SPEC §2.8, see docs)
+      k_p: 5000.0                   # N·m/rad
+      k_d: 800.0                    # N·m·s/rad
+      # diag Q_K per sample, state order [tau, phi, dphi, xs1..xs6]
+      process_noise: [100.0, 1.0e-4, 1.0e-3, 1.0e-20, 1.0e-20, 1.0e-20, 1.0e-20, 1.0e-20, 1.0e-20]
+      # diag R_K for [phi_m, dphi_m, a_m] (> 0)
+      measurement_noise: [5.7245e-9, 1.3231e-6, 1.6849e-3]
+      bumpless_time_constant: 0.05  # s
+    kalman_lqr:         # SPEC §2.8, preset "tuned" (output weight 64 × the source's 1.8e7)
+      output_weight: [1.152e+9, 0.0, 0.0]   # diag Q̃ on [phi_m, dphi_m, a_m]; Q = Cᵀ Q̃ C
+      control_weight: 1.0                  # R on u
+      process_noise: [1.0e-12, 1.0e-4, 1.0e-3, 1.0e-12, 1.0e-12, 1.0e-12, 1.0e-12, 1.0e-12, 1.0e-12]
+      measurement_noise: [5.7245e-9, 1.3231e-6, 1.6849e-3]
+      bumpless_time_constant: 0.05  # s
