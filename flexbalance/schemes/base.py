@@ -225,7 +225,7 @@ class Scheme:
         if params is None:
             params = self.preset_parameters(self.default_preset)
         self._install(params)
-        self._z = np.zeros(self.core.n_states + N_INPUTS)
+        self._z = np.zeros(self.core.n_states + N_INPUTS + 1)
         self._offset = 0.0
         self.last_command = 0.0
 
@@ -252,15 +252,18 @@ class Scheme:
         core = self.design(params)
         if not isinstance(core, ControllerCore):
             raise TypeError("design() must return a ControllerCore")
+        n = core.n_states
+        # Work vector z = [p, v, u_prev] with the pre-state p = x − E u_prev: the last command
+        # is a sixth input, so one product z·M per sample yields [p⁺, u_lin, g]
+        # (p⁺ = A x + B v, u_lin = C x + D v, g = C_g x + D_g v, x = p + E u_prev).
+        rows_p = np.hstack([core.A.T, core.C[:, None], core.C_g[:, None]])
+        rows_v = np.hstack([core.B.T, core.D[:, None], core.D_g[:, None]])
+        row_u = np.concatenate([core.A @ core.E, [core.C @ core.E, core.C_g @ core.E]])[None, :]
         self.params = params
         self.core = core
-        self._M = np.vstack([
-            np.hstack([core.A, core.B]),
-            np.concatenate([core.C, core.D])[None, :],
-            np.concatenate([core.C_g, core.D_g])[None, :],
-        ]).T.copy()
+        self._M = np.ascontiguousarray(np.vstack([rows_p, rows_v, row_u]))
         self._E = core.E
-        self._n = core.n_states
+        self._n = n
         self._gravity = core.gravity_compensation
         self._decay = math.exp(-self.dt / params.bumpless_time_constant)
 
@@ -296,22 +299,23 @@ class Scheme:
                 x = np.linalg.solve(lhs, rhs).T
             except np.linalg.LinAlgError:
                 x = np.linalg.lstsq(lhs, rhs, rcond=None)[0].T
-        self._set_work(x, v)
+        u_prev = np.broadcast_to(np.asarray(last_command, dtype=float), v.shape[:-1])
+        self._z = np.ascontiguousarray(
+            np.concatenate([x - self._E * u_prev[..., None], v, u_prev[..., None]], axis=-1))
         self._offset = 0.0
-        u0 = self._output(v)[0]
-        offset = np.asarray(last_command, dtype=float) - u0
-        self._offset = float(offset) if not np.ndim(offset) else offset
-        self.last_command = last_command
+        u0 = self._output()
+        offset = u_prev - u0
+        self._offset = float(offset) if not np.ndim(offset) else np.array(offset)
+        self.last_command = float(u_prev) if not np.ndim(u_prev) else np.array(u_prev)
 
-    def _output(self, v):
-        """Output (with offset, before clipping) and the partial next state for input ``v``."""
-        z = np.concatenate([self._x, v], axis=-1)
-        w = z @ self._M
+    def _output(self):
+        """Command (with offset, before clipping) for the work vector as it stands."""
+        w = self._z @ self._M
         n = self._n
         u = w[..., n]
         if self._gravity:
             u = u - self._mgl * np.sin(w[..., n + 1])
-        return u + self._offset, w[..., :n]
+        return u + self._offset
 
     def step(self, measurement, reference=(0.0, 0.0)):
         """One sample: the torque request ``u`` (N·m) for measurement ``(φ_m, φ̇_m, a_m)`` and
@@ -330,20 +334,21 @@ class Scheme:
             raise ValueError(f"measurement: expected shape {z.shape[:-1] + (3,)}, got {y.shape}")
         n = self._n
         z[n:n + 3] = y
-        z[n + 3:] = reference
+        z[n + 3:n + 5] = reference
         w = z @ self._M
         u = float(w[n])
         if self._gravity:
             u -= self._mgl * math.sin(w[n + 1])
         u += self._offset
         if not math.isfinite(u):
-            bad = z[n:].tolist()
-            np.nan_to_num(z[n:], copy=False, nan=0.0, posinf=0.0, neginf=0.0)
+            bad = z[n:n + 5].tolist()
+            np.nan_to_num(z[n:n + 5], copy=False, nan=0.0, posinf=0.0, neginf=0.0)
             raise NonFiniteInputError(f"{self.name}: non-finite input {bad}; state kept")
         tmax = self._tmax
         u = min(max(u, -tmax), tmax)
         if n:
-            z[:n] = w[:n] + self._E * u
+            z[:n] = w[:n]
+        z[n + 5] = u
         self._offset *= self._decay
         self.last_command = u
         return u
@@ -356,7 +361,7 @@ class Scheme:
                              f"{z.shape[:-1]}; call reset() with a batch measurement first")
         z_in = z.copy()
         z_in[..., n:n + 3] = y
-        z_in[..., n + 3:] = reference
+        z_in[..., n + 3:n + 5] = reference
         w = z_in @ self._M
         u = w[..., n].copy()
         if self._gravity:
@@ -365,29 +370,26 @@ class Scheme:
         if not np.all(np.isfinite(u)):
             raise NonFiniteInputError(f"{self.name}: non-finite input in the batch; state kept")
         u = np.minimum(np.maximum(u, -self._tmax), self._tmax)  # np.clip is slow on small arrays
-        if n:
-            z_in[..., :n] = w[..., :n] + self._E * u[..., None]
+        z_in[..., :n] = w[..., :n]
+        z_in[..., n + 5] = u
         self._z = z_in
         self._offset = self._offset * self._decay
         self.last_command = u
         return u
 
-    # The work array z holds the controller state in z[..., :n] and the last input vector v
-    # in z[..., n:]; shape (n + 5,) for one plant, (V, n + 5) for a batch.
     @property
     def _x(self):
-        return self._z[..., :self._n]
+        """The controller state ``x = p + E u_prev``."""
+        n = self._n
+        return self._z[..., :n] + self._E * self._z[..., n + 5:n + 6]
 
     @property
     def _last_v(self):
-        return self._z[..., self._n:]
-
-    def _set_work(self, x, v):
-        self._z = np.ascontiguousarray(np.concatenate([x, v], axis=-1))
+        return self._z[..., self._n:self._n + 5]
 
     @property
     def state(self) -> np.ndarray:
-        """The controller's internal state (copy)."""
+        """The controller's internal state ``x`` (copy)."""
         return np.array(self._x)
 
     def linear_form(self):
