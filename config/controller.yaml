@@ -61,3 +61,15 @@ controller:
       process_noise: [1.0e-12, 1.0e-4, 1.0e-3, 1.0e-12, 1.0e-12, 1.0e-12, 1.0e-12, 1.0e-12, 1.0e-12]
       measurement_noise: [5.7245e-9, 1.3231e-6, 1.6849e-3]
       bumpless_time_constant: 0.05  # s
+    # --- controller node (flexbalance/nodes/controller_node.py, docs/NODES.md) ---
+    plane: frontal          # 'frontal' (roll about x) | 'sagittal' (pitch about y); read-only
+    imu:
+      axis: ""              # IMU axis of the plane's rotation: x | y | z; "" = x frontal, y sagittal
+      sign: 1               # +1 | -1 (e.g. IMU turned 180° about z)
+      up_axis: z            # IMU axis along the torso, away from the joint
+      remove_gravity: true  # a_m = f·t + g sin(phi_m) from the specific force
+    timeout: 0.1            # s without a valid IMU sample → timeout_action
+    timeout_action: zero    # zero | hold
+    frame_id: base_link     # header.frame_id of the command
+    diagnostics_period: 0.5 # s, /diagnostics
+    plant_config: ""        # plant file the schemes are designed for; "" = installed config/plant.yaml

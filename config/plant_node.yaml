@@ -1,0 +1,20 @@
+# Node-only parameters of the plant node (flexbalance/nodes/plant_node.py, docs/NODES.md).
+# Use together with plant.yaml (physical parameters):
+#   ros2 run flexbalance plant --ros-args --params-file config/plant.yaml --params-file config/plant_node.yaml
+# (kept out of plant.yaml: PlantParameters.from_yaml rejects keys it does not know)
+plant:
+  ros__parameters:
+    seed: 0                       # IMU noise seed
+    lockstep: false               # true: one sample per answered command, sim time on /clock
+    lockstep_resend_timeout: 0.2  # s (wall), lockstep: republish an unanswered sample
+    initial_tilt: 0.0             # rad, phi(0)
+    frame_id: imu_link            # header.frame_id of the Imu messages
+    publish_ideal: true           # also publish noise-free signals on imu_ideal
+    max_samples: 0                # stop after this many samples; 0 = run until shut down
+    stats_file: ""                # loop statistics JSON written on stop; "" = none
+    plane: frontal                # frontal | sagittal: axis of the command/disturbance torque
+    imu:
+      axis: ""                    # simulated mounting: "" = x frontal, y sagittal
+      sign: 1
+      up_axis: z
+      remove_gravity: true        # (unused by the plant; declared for symmetry)
