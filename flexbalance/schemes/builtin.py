@@ -22,3 +22,9 @@ from .kalman_lqr import KalmanLqr  # noqa: E402
 register(RooPd)
 register(KalmanPd)
 register(KalmanLqr)
+
+# --- self-tuning notch schemes (issue 7, docs/ADAPTIVE_NOTCH.md) ---
+from .pd_adaptive_notch import PdAdaptiveNotch, PdAdaptiveNotchDaf  # noqa: E402
+
+register(PdAdaptiveNotch)
+register(PdAdaptiveNotchDaf)
