@@ -169,6 +169,24 @@ def cmd_simulate(args):
     return 0
 
 
+# ---- report (analysis helper) ---------------------------------------------------------------
+def cmd_report(args):
+    """Run every scheme through every scenario and write report.md, results.json, figures."""
+    from .report.report import build_report
+
+    schemes = [s for s in args.schemes.split(",") if s.strip()] if args.schemes else None
+    results = build_report(args.out, schemes=schemes, fast=args.fast, seed=args.seed,
+                           progress=not args.quiet, workers=args.workers,
+                           plant=_plant(args) if args.plant_config else None)
+    rows = results["schemes"]
+    met = [k for k, r in rows.items() if r.get("requirements_met")]
+    print(f"wrote {Path(args.out) / 'report.md'}, results.json and "
+          f"{len(results['meta']['figures'])} figures ({len(rows)} scheme rows, "
+          f"{results['meta']['wall_time_s']:.1f} s)")
+    print("requirements met by: " + (", ".join(met) if met else "none"))
+    return 0
+
+
 # ---- parser -------------------------------------------------------------------------------
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(
@@ -201,6 +219,18 @@ def build_parser() -> argparse.ArgumentParser:
     p.set_defaults(func=cmd_simulate)
 
     # --- report (analysis helper) ---
+    p = sub.add_parser("report", help="compare all schemes: report.md, results.json and figures")
+    p.add_argument("--schemes", default=None, metavar="A,B,...",
+                   help="comma-separated scheme names or name/preset (default: all registered "
+                        "schemes and presets; pd_plus/aggressive is always added as the baseline)")
+    p.add_argument("--fast", action="store_true",
+                   help="analytic frequency responses only (no sweeps, no walking run)")
+    p.add_argument("--out", default="report", metavar="DIR", help="output directory (default: report)")
+    p.add_argument("--seed", type=int, default=0, help="IMU noise seed")
+    p.add_argument("--workers", type=int, default=2, help="worker processes (default 2)")
+    _add_plant_argument(p)
+    p.add_argument("--quiet", action="store_true", help="no progress bar")
+    p.set_defaults(func=cmd_report)
     # --- demo (lead) ---
     return parser
 

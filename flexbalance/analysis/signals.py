@@ -1,0 +1,265 @@
+"""Excitation signals for identification and the walking-like scenario (SPEC §3).
+
+All signals are sampled at ``dt`` and returned as :class:`flexbalance.simulation.Scenario`
+objects (reference ``(φ_des, φ̇_des)`` in rad, rad/s and disturbance torque ``d`` in N·m), so
+the offline simulator, a ROS test harness or a real robot's experiment can replay them.
+
+Logarithmic chirp with a shaped amplitude::
+
+    f(t) = f_0 · (f_1/f_0)^(t/T)                           instantaneous frequency, Hz
+    θ(t) = 2π f_0 T / ln(f_1/f_0) · ((f_1/f_0)^(t/T) − 1)  phase, rad
+    s(t) = A(f(t)) · w(t) · sin θ(t)
+    A(f) = A_0 · min(max((f/f_corner)^p, gain_min), gain_max)     amplitude profile
+
+``w`` is a short raised-cosine fade at the end so the signal returns to zero without a jump
+(the sine starts at zero by construction).  Defaults (reasons in docs/ANALYSIS.md):
+
+* disturbance: ``p = +2`` — flat 2 N·m below 2 Hz, rising with f² to 120 N·m: the response to
+  a torque falls with about 40 dB/decade, and without the rise the vibration at the upper
+  resonances would stay below the IMU's 0.01° quantisation;
+* reference: ``p = −2`` — flat 0.5° below 1 Hz, falling with 1/f² to 0.05°: large at low
+  frequency, where the model-based schemes let the angle wander by ~0.01° (noise-driven), but
+  small near and above the bandwidth, where following the reference takes
+  ``I_0 ω² φ_des`` of torque (0.5° at 3 Hz would need 185 N·m > T_max).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+from ..simulation.scenarios import Scenario
+
+
+@dataclass(frozen=True)
+class SweepSettings:
+    """Settings of one logarithmic chirp experiment.
+
+    Attributes
+    ----------
+    f_start_hz, f_stop_hz : float
+        Band of the chirp, Hz (SPEC §3: 0.1 → 30 Hz).
+    duration_s : float
+        Duration of the chirp itself, s.
+    amplitude : float
+        Amplitude ``A_0`` at ``corner_hz`` (rad for the reference, N·m for the disturbance).
+    corner_hz : float
+        Corner of the amplitude profile, Hz.
+    exponent : float
+        Slope of the profile, ``A ∝ f^exponent`` between the limits (+2 compensates the 1/ω²
+        of a torque-to-angle path; −2 keeps the inertial torque of a followed reference flat).
+    gain_min, gain_max : float
+        Limits of the profile, ``gain_min·A_0 ≤ A(f) ≤ gain_max·A_0``.
+    lead_s, tail_s : float
+        Quiet time before the chirp starts and after it ends, s (the tail records the
+        response ringing out, so the last frequencies are identified too).
+    fade_s : float
+        Raised-cosine fade at the end of the chirp, s.
+    """
+
+    f_start_hz: float = 0.1
+    f_stop_hz: float = 30.0
+    duration_s: float = 40.0
+    amplitude: float = 1.0
+    corner_hz: float = 2.0
+    exponent: float = 2.0
+    gain_min: float = 1.0
+    gain_max: float = 1.0
+    lead_s: float = 0.5
+    tail_s: float = 2.0
+    fade_s: float = 0.2
+
+    def __post_init__(self):
+        for name in ("f_start_hz", "f_stop_hz", "duration_s", "corner_hz", "gain_min", "gain_max"):
+            v = getattr(self, name)
+            if not (math.isfinite(v) and v > 0):
+                raise ValueError(f"{name}: must be a positive number, got {v!r}")
+        for name in ("lead_s", "tail_s", "fade_s"):
+            v = getattr(self, name)
+            if not (math.isfinite(v) and v >= 0):
+                raise ValueError(f"{name}: must be ≥ 0, got {v!r}")
+        if not math.isfinite(self.exponent):
+            raise ValueError(f"exponent: must be finite, got {self.exponent!r}")
+        if not math.isfinite(self.amplitude):
+            raise ValueError(f"amplitude: must be finite, got {self.amplitude!r}")
+        if self.f_stop_hz <= self.f_start_hz:
+            raise ValueError(f"f_stop_hz: must exceed f_start_hz = {self.f_start_hz}, got {self.f_stop_hz}")
+        if self.gain_max < self.gain_min:
+            raise ValueError(f"gain_max: must be ≥ gain_min = {self.gain_min}, got {self.gain_max}")
+        if self.fade_s > self.duration_s:
+            raise ValueError(f"fade_s: must not exceed duration_s = {self.duration_s}, got {self.fade_s}")
+
+    @property
+    def total_s(self) -> float:
+        return self.lead_s + self.duration_s + self.tail_s
+
+    def amplitude_at(self, f_hz):
+        """The amplitude profile ``A(f)`` (units of ``amplitude``) at frequencies ``f_hz``."""
+        f = np.asarray(f_hz, dtype=float)
+        with np.errstate(divide="ignore"):
+            shape = (f / self.corner_hz) ** self.exponent
+        return self.amplitude * np.clip(shape, self.gain_min, self.gain_max)
+
+    def replace(self, **changes) -> "SweepSettings":
+        import dataclasses
+
+        return dataclasses.replace(self, **changes)
+
+
+def log_chirp(dt: float, settings: SweepSettings):
+    """Sampled logarithmic chirp with the amplitude profile of ``settings``.
+
+    Parameters
+    ----------
+    dt : float
+        Sample period, s.
+    settings : SweepSettings
+
+    Returns
+    -------
+    t : ndarray, shape (N,)
+        Sample times, s (``N = round(total_s/dt)``).
+    signal : ndarray, shape (N,)
+        The chirp (0 during the lead and the tail).
+    frequency : ndarray, shape (N,)
+        Instantaneous frequency, Hz (NaN outside the chirp).
+    """
+    if not (dt > 0 and math.isfinite(dt)):
+        raise ValueError(f"dt: must be a positive number of seconds, got {dt!r}")
+    s = settings
+    n = int(round(s.total_s / dt))
+    t = np.arange(n) * dt
+    tc = t - s.lead_s
+    inside = (tc >= 0.0) & (tc < s.duration_s)
+    ratio = s.f_stop_hz / s.f_start_hz
+    log_ratio = math.log(ratio)
+    tau = np.where(inside, tc, 0.0)
+    freq = s.f_start_hz * np.exp(log_ratio * tau / s.duration_s)
+    phase = 2.0 * math.pi * s.f_start_hz * s.duration_s / log_ratio * (
+        np.exp(log_ratio * tau / s.duration_s) - 1.0)
+    fade = np.ones(n)
+    if s.fade_s > 0:
+        left = s.duration_s - tc  # time to the end of the chirp
+        in_fade = inside & (left < s.fade_s)
+        fade[in_fade] = 0.5 * (1.0 - np.cos(math.pi * left[in_fade] / s.fade_s))
+    signal = np.where(inside, s.amplitude_at(freq) * fade * np.sin(phase), 0.0)
+    return t, signal, np.where(inside, freq, np.nan)
+
+
+# Defaults chosen for LOLA's closed loops (reasons in docs/ANALYSIS.md):
+#   reference: 0.5° flat up to 1 Hz, falling with 1/f² to 0.05° (from 3.2 Hz on)
+#   disturbance: 2 N·m flat up to 2 Hz, rising with f² to 120 N·m (from 15.5 Hz on)
+#   both 40 s long (0.1 → 30 Hz), 0.5 s quiet lead, 2 s tail
+REFERENCE_SWEEP = SweepSettings(amplitude=math.radians(0.5), corner_hz=1.0, exponent=-2.0,
+                                gain_min=0.1, gain_max=1.0, duration_s=40.0)
+DISTURBANCE_SWEEP = SweepSettings(amplitude=2.0, corner_hz=2.0, exponent=2.0,
+                                  gain_min=1.0, gain_max=60.0, duration_s=40.0)
+
+
+def reference_sweep_scenario(dt=0.001, settings: SweepSettings = REFERENCE_SWEEP) -> Scenario:
+    """Chirp on ``φ_des`` (rad); ``φ̇_des = 0`` (setpoint only, SPEC §3/§4)."""
+    t, sig, _ = log_chirp(dt, settings)
+    ref = np.zeros((len(t), 2))
+    ref[:, 0] = sig
+    return Scenario("reference_sweep", dt, ref, np.zeros(len(t)), settings.lead_s, settings.amplitude)
+
+
+def disturbance_sweep_scenario(dt=0.001, settings: SweepSettings = DISTURBANCE_SWEEP) -> Scenario:
+    """Chirp on the disturbance torque ``d`` (N·m); the reference stays 0."""
+    t, sig, _ = log_chirp(dt, settings)
+    return Scenario("disturbance_sweep", dt, np.zeros((len(t), 2)), sig, settings.lead_s,
+                    settings.amplitude)
+
+
+@dataclass(frozen=True)
+class WalkingSettings:
+    """A walking-like frontal-plane load on the upper body (our definition, SPEC §3).
+
+    While walking, the upper body of a biped is rocked sideways once per stride (two steps)
+    as the weight shifts between the feet, and every heel strike sends a short torque pulse,
+    alternating in sign between the left and the right foot, through the legs.  On top, the
+    contact forces are irregular: band-limited white noise.
+
+        d(t) = A_sway sin(π f_step t)                          weight shift, one per stride
+             + (−1)^j A_strike  for t − t_j ∈ [0, w_strike)    heel strike j at t_j = j/f_step
+             + n(t)                                            white noise, low-passed at f_noise
+
+    The reference stays upright (``φ_des = 0``) unless ``reference_sway_deg`` is non-zero,
+    then ``φ_des = reference_sway_deg · sin(π f_step t)`` (a deliberate lean with the stride;
+    ``φ̇_des`` stays 0 as in every scenario: setpoint only).
+
+    Attributes
+    ----------
+    step_frequency_hz : float
+        Steps per second (LOLA: about 1.25 Hz, 0.8 s per step).
+    sway_torque_nm, strike_torque_nm, strike_width_s : float
+        Amplitudes (N·m) and heel-strike pulse width (s).
+    noise_rms_nm, noise_cutoff_hz : float
+        RMS (N·m) and bandwidth (Hz) of the broadband part.
+    reference_sway_deg : float
+    start_s, duration_s : float
+        Quiet time before walking starts and duration of the walking, s.
+    settle_s : float
+        Time after the start excluded from the RMSE (the initial transient), s.
+    """
+
+    step_frequency_hz: float = 1.25
+    sway_torque_nm: float = 20.0
+    strike_torque_nm: float = 40.0
+    strike_width_s: float = 0.04
+    noise_rms_nm: float = 5.0
+    noise_cutoff_hz: float = 30.0
+    reference_sway_deg: float = 0.0
+    start_s: float = 0.5
+    duration_s: float = 12.0
+    settle_s: float = 2.0
+
+    def __post_init__(self):
+        for name in ("step_frequency_hz", "strike_width_s", "noise_cutoff_hz", "duration_s"):
+            v = getattr(self, name)
+            if not (math.isfinite(v) and v > 0):
+                raise ValueError(f"{name}: must be a positive number, got {v!r}")
+        for name in ("sway_torque_nm", "strike_torque_nm", "noise_rms_nm", "start_s", "settle_s"):
+            v = getattr(self, name)
+            if not (math.isfinite(v) and v >= 0):
+                raise ValueError(f"{name}: must be ≥ 0, got {v!r}")
+        if self.settle_s >= self.duration_s:
+            raise ValueError(f"settle_s: must be shorter than duration_s = {self.duration_s}")
+
+
+def walking_scenario(dt=0.001, settings: WalkingSettings = WalkingSettings(), seed=0) -> Scenario:
+    """The walking-like scenario of :class:`WalkingSettings` (deterministic for a seed).
+
+    ``event_time`` of the result is the first sample included in the RMSE
+    (``start_s + settle_s``).
+    """
+    from scipy.signal import butter, sosfilt
+
+    s = settings
+    n = int(round((s.start_s + s.duration_s) / dt))
+    t = np.arange(n) * dt
+    tw = t - s.start_s
+    walking = tw >= 0
+    d = np.zeros(n)
+    d += np.where(walking, s.sway_torque_nm * np.sin(math.pi * s.step_frequency_hz * tw), 0.0)
+    step_index = np.floor(tw * s.step_frequency_hz + 1e-9)
+    since_strike = tw - step_index / s.step_frequency_hz
+    strike = walking & (since_strike < s.strike_width_s - 1e-12)
+    d += np.where(strike, s.strike_torque_nm * np.where(step_index % 2 == 0, 1.0, -1.0), 0.0)
+    if s.noise_rms_nm > 0:
+        rng = np.random.default_rng(seed)
+        white = rng.standard_normal(n)
+        nyquist = 0.5 / dt
+        if s.noise_cutoff_hz < nyquist:
+            sos = butter(4, s.noise_cutoff_hz / nyquist, output="sos")
+            white = sosfilt(sos, white)
+        white = white[walking]
+        if white.size > 1 and np.std(white) > 0:
+            d[walking] += s.noise_rms_nm * white / np.sqrt(np.mean(white**2))
+    ref = np.zeros((n, 2))
+    if s.reference_sway_deg:
+        w = math.pi * s.step_frequency_hz
+        ref[:, 0] = np.where(walking, math.radians(s.reference_sway_deg) * np.sin(w * tw), 0.0)
+    return Scenario("walking", dt, ref, d, s.start_s + s.settle_s, s.sway_torque_nm)
