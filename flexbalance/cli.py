@@ -187,6 +187,15 @@ def cmd_report(args):
     return 0
 
 
+# ---- demo ---------------------------------------------------------------------------------
+def cmd_demo(args):
+    """The main job: the full comparison report, then the default scheme over ROS 2 vs offline."""
+    from .demo import run_demo
+
+    return run_demo(args.out, fast=args.fast, seed=args.seed, scheme=args.scheme,
+                    preset=args.preset, skip_ros=args.skip_ros)
+
+
 # ---- parser -------------------------------------------------------------------------------
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(
@@ -231,7 +240,15 @@ def build_parser() -> argparse.ArgumentParser:
     _add_plant_argument(p)
     p.add_argument("--quiet", action="store_true", help="no progress bar")
     p.set_defaults(func=cmd_report)
-    # --- demo (lead) ---
+    p = sub.add_parser("demo", help="the main job: comparison report + closed loop over ROS 2 vs offline")
+    p.add_argument("--out", default="out", metavar="DIR", help="output directory (default: out)")
+    p.add_argument("--fast", action="store_true", help="analytic report only (no sweeps)")
+    p.add_argument("--seed", type=int, default=0, help="IMU noise seed")
+    p.add_argument("--scheme", default=None,
+                   help="scheme for the ROS closed loop (default: `scheme` in config/controller.yaml)")
+    p.add_argument("--preset", default=None, help="preset of --scheme")
+    p.add_argument("--skip-ros", action="store_true", help="offline report only (no rclpy needed)")
+    p.set_defaults(func=cmd_demo)
     return parser
 
 
