@@ -130,7 +130,6 @@ def simulate(params: ParamsLike, scheme, scenario: Scenario | None = None, *,
                            if dist.ndim == 1 and V else dist, (N,) + vshape)
 
     plant.reset(tilt=initial_tilt)
-    xs = np.empty((N,) + vshape + (9,))
     yi = np.empty((N,) + vshape + (3,))
     ym = np.empty((N,) + vshape + (3,))
     us = np.empty((N,) + vshape)
@@ -141,8 +140,11 @@ def simulate(params: ParamsLike, scheme, scenario: Scenario | None = None, *,
     y_ideal, y = plant.measure(dist[0])
     scheme.reset(y, 0.0, ref[0])
     report_every = max(1, N // 20)
+    # plain floats for one plant: numpy scalars make the per-sample arithmetic several times slower
+    dist_k = dist.tolist() if V is None else dist
+    out_rec = np.empty((N,) + plant._out.shape)
     for k in range(N):
-        d = dist[k]
+        d = dist_k[k]
         if k:
             y_ideal, y = plant.measure(d)
         if pending and pending[0][0] == k:
@@ -151,7 +153,7 @@ def simulate(params: ParamsLike, scheme, scenario: Scenario | None = None, *,
             scheme = new
             names.append((k * plant.dt, getattr(new, "name", type(new).__name__)))
         u = scheme.step(y, ref[k])
-        xs[k] = plant.x
+        out_rec[k] = plant._out  # [x, C x]: the state, recorded in one copy
         yi[k] = y_ideal
         ym[k] = y
         us[k] = u
@@ -159,6 +161,7 @@ def simulate(params: ParamsLike, scheme, scenario: Scenario | None = None, *,
         if progress is not None and (k + 1) % report_every == 0:
             progress((k + 1) / N)
     wall = _time.perf_counter() - start
+    xs = out_rec[..., :9]
     return SimulationResult(np.arange(N) * plant.dt, xs, yi, ym, us, ref, np.array(dist),
                             names, wall, plant.dt)
 
