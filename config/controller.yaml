@@ -78,8 +78,8 @@ controller:
       damping_notch_damping: 0.15
       max_retune_rate: 0.3          # 1/s, relative slew limit of the notch frequencies
       retune_tolerance: 0.005
-      estimator_fft_size: 256       # decimated samples (5.12 s at 50 Hz)
-      estimator_decimation: 20
+      estimator_fft_size: 256.0     # decimated samples (5.12 s at 50 Hz)
+      estimator_decimation: 20.0
       estimator_averaging: 0.1
       confidence_low_db: 6.0
       confidence_high_db: 12.0
@@ -96,3 +96,25 @@ controller:
     frame_id: base_link     # header.frame_id of the command
     diagnostics_period: 0.5 # s, /diagnostics
     plant_config: ""        # plant file the schemes are designed for; "" = installed config/plant.yaml
+    # --- reliability (flexbalance/safety.py, docs/RELIABILITY.md); all read-only ---
+    imu_frame_id: imu_link        # expected IMU header.frame_id; "" = accept any
+    limits:
+      max_angle: 1.5707963        # rad, |phi_m| above → sample rejected (torso below horizontal)
+      max_rate: 10.0              # rad/s (fall from upright with full torque: 4.9 rad/s, ×2)
+      max_acceleration: 50.0      # m/s² (rigid worst case 14 m/s², ×3.5 for the spine modes)
+      quaternion_tolerance: 0.01  # | |q| − 1 | above → rejected (zero quaternion included)
+      max_reference_angle: 0.1    # rad, |phi_des| above → reference rejected (54 N·m to hold)
+      max_reference_rate: 0.5     # rad/s
+    stamps:
+      max_future: 0.05            # s ahead of the stream's clock offset → rejected
+      max_latency: 0.02           # s later than the best seen → counted as late (still used)
+      baseline_leak: 0.001        # s/s, the latency baseline follows drift / lasting changes
+      resync_after: 200           # consecutive old/future stamps → follow the re-based stream
+    gap_fill_max: 50              # missed samples filled with the held measurement; more → restart
+    min_rate_fraction: 0.5        # IMU rate below this × nominal → WARN
+    low_rate_action: warn         # warn | fallback (run fallback_scheme while the rate is low)
+    state_margin: 2.0             # × the worst-case (ℓ1) state bound → state diverged → reset
+    fault_window: 100             # samples; a second fault this soon after a reset → fallback
+    fallback_scheme: pd_plus      # safe scheme after a scheme fault
+    fallback_preset: nominal
+    strict_parameters: true       # refuse to start on an unknown key (typo) in this file

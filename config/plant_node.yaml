@@ -18,3 +18,17 @@ plant:
       sign: 1
       up_axis: z
       remove_gravity: true        # (unused by the plant; declared for symmetry)
+    # --- fault injection (flexbalance/safety.py FaultModel, docs/RELIABILITY.md); off by default ---
+    faults:
+      seed: 0                     # seed of random drops and noise bursts
+      drop_probability: 0.0       # each IMU sample dropped with this probability
+      burst_probability: 0.0      # per sample: a drop burst starts
+      burst_length: 0             # samples per burst
+      latency: 0.0                # s, extra delay of every IMU message (whole samples)
+      bias_time: -1.0             # s, bias step time (< 0 = never)
+      bias: [0.0, 0.0, 0.0]       # rad, rad/s, m/s²
+      noise_time: -1.0            # s, noise burst start (< 0 = never)
+      noise_duration: 0.0         # s
+      noise_std: [0.0, 0.0, 0.0]  # rad, rad/s, m/s²
+      stuck_time: -1.0            # s, sensor frozen from here (< 0 = never)
+      stuck_duration: 0.0         # s

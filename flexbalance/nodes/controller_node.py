@@ -12,10 +12,15 @@ are validated — the candidate design is built — in the set-parameters callba
 is swapped in at the next IMU sample, reset bumplessly from that measurement and the last
 command.  A rejected change leaves the running scheme untouched and says why.
 
-Safety: samples with non-finite fields, a degenerate quaternion or a stamp older than the last
-one are rejected and counted; with no valid sample for ``timeout`` seconds the node commands
-zero torque (or holds the last command, ``timeout_action``) and resets the scheme from the
-first sample when data returns.  Diagnostics go to ``/diagnostics`` at ~2 Hz.
+Safety (:class:`flexbalance.safety.SafeController`, docs/RELIABILITY.md): samples on the wrong
+frame, with non-finite fields, a non-unit quaternion, values outside physical bounds or stamps
+that are old or from the future are rejected and counted; missed samples are filled (the
+scheme's filters advance with the measurement held); a non-finite or diverged scheme state is
+reset from the measurement, a scheme whose step raises is replaced by the fallback scheme
+(PD+ nominal); every command passes a final clamp to ±T_max.  With no valid sample for
+``timeout`` seconds the node commands zero torque (or holds the last command,
+``timeout_action``) and restarts the scheme from the first sample when data returns.
+Diagnostics go to ``/diagnostics`` at ~2 Hz.
 """
 
 from __future__ import annotations
@@ -35,6 +40,8 @@ from rclpy.task import Future
 from sensor_msgs.msg import Imu, JointState
 
 from ..imu_frames import ImuFrameError, decode
+from ..safety import (PhysicalBounds, SafeController, SafetyConfig, SafetyError, StampPolicy,
+                      check_quaternion, check_reference)
 from ..model.parameters import (ParameterError, PlantParameters, default_config_dir,
                                 load_ros_parameters, nominal_parameters)
 from ..schemes.base import SchemeParameterError
@@ -50,6 +57,22 @@ RELIABLE = QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE, history=
 SCHEDULE_QOS = QoSProfile(depth=1000, reliability=ReliabilityPolicy.RELIABLE,
                           history=HistoryPolicy.KEEP_LAST)
 TIMEOUT_ACTIONS = ("zero", "hold")
+NODE_COUNTERS = ("timeouts", "swaps", "saturated")
+
+
+def unknown_parameter_names(node) -> list:
+    """Overrides (params file, ``-p``) naming no declared parameter, each with the closest
+    declared name: a typo'd key would otherwise be silently ignored by rclpy."""
+    import difflib
+
+    declared = set(node._parameters)
+    out = []
+    for name in sorted(getattr(node, "_parameter_overrides", {})):
+        if name in declared or name.startswith("qos_overrides."):
+            continue
+        close = difflib.get_close_matches(name, sorted(declared), n=1, cutoff=0.6)
+        out.append(f"{name}" + (f" (did you mean {close[0]}?)" if close else ""))
+    return out
 
 
 def load_plant(path: str, plane: str):
@@ -109,7 +132,61 @@ class ControllerNode(Node):
             "header.frame_id of the command", read_only=True, type_=S))
         self.declare_parameter("diagnostics_period", 0.5, descriptor(
             "period of /diagnostics messages", "s", 0.05, 60.0, read_only=True, type_=D))
+        I = ParameterType.PARAMETER_INTEGER
+        ro = dict(read_only=True)
+        b, sp = PhysicalBounds(), StampPolicy()
+        self.declare_parameter("imu_frame_id", "", descriptor(
+            "expected header.frame_id of the IMU messages; others are rejected; empty = any",
+            type_=S, **ro))
+        for name, unit, text in (
+                ("max_angle", "rad", "|phi_m| above this is physically impossible: sample rejected"),
+                ("max_rate", "rad/s", "|dphi_m| above this: sample rejected"),
+                ("max_acceleration", "m/s²", "|a_m| above this: sample rejected"),
+                ("quaternion_tolerance", "", "| |q| - 1 | above this: sample rejected"),
+                ("max_reference_angle", "rad", "|phi_des| above this: reference rejected"),
+                ("max_reference_rate", "rad/s", "|dphi_des| above this: reference rejected")):
+            self.declare_parameter(f"limits.{name}", getattr(b, name), descriptor(
+                text, unit, 0.0, 1e6, type_=D, **ro))
+        self.declare_parameter("stamps.max_future", sp.max_future, descriptor(
+            "a stamp this far ahead of the stream's clock offset is rejected", "s", 0.0, 1e6, type_=D, **ro))
+        self.declare_parameter("stamps.max_latency", sp.max_latency, descriptor(
+            "arrival this much later than the best seen → counted as late", "s", 0.0, 1e6, type_=D, **ro))
+        self.declare_parameter("stamps.baseline_leak", sp.baseline_leak, descriptor(
+            "rise of the latency baseline (clock drift, lasting latency change)", "s/s", 0.0, 1.0,
+            type_=D, **ro))
+        self.declare_parameter("stamps.resync_after", sp.resync_after, descriptor(
+            "consecutive old/future stamps after which the stream is followed (restart)", "", 1,
+            10**9, type_=I, **ro))
+        sd = SafetyConfig()
+        self.declare_parameter("gap_fill_max", sd.gap_fill_max, descriptor(
+            "missed samples filled by stepping the scheme with the measurement held; larger "
+            "gaps restart the scheme", "samples", 0, 10**6, type_=I, **ro))
+        self.declare_parameter("min_rate_fraction", sd.min_rate_fraction, descriptor(
+            "IMU rate below this fraction of nominal → WARN (and low_rate_action)", "", 0.001, 1.0,
+            type_=D, **ro))
+        self.declare_parameter("low_rate_action", sd.low_rate_action, descriptor(
+            "on a low IMU rate: 'warn' only, or run the 'fallback' scheme until it recovers",
+            type_=S, **ro))
+        self.declare_parameter("state_margin", sd.state_margin, descriptor(
+            "factor on the worst-case state bound beyond which a scheme state is diverged", "",
+            1.0, 1e9, type_=D, **ro))
+        self.declare_parameter("fault_window", sd.fault_window, descriptor(
+            "a scheme faulting again within this many samples of a reset is replaced by the "
+            "fallback", "samples", 0, 10**9, type_=I, **ro))
+        self.declare_parameter("fallback_scheme", "pd_plus", descriptor(
+            "safe scheme run after a scheme fault", type_=S, **ro))
+        self.declare_parameter("fallback_preset", "nominal", descriptor(
+            "preset of the fallback scheme ('' = its default preset)", type_=S, **ro))
+        self.declare_parameter("strict_parameters", True, descriptor(
+            "refuse to start when an override (params file, -p) names no declared parameter",
+            type_=B, **ro))
         declare_scheme_parameters(self)
+        unknown = unknown_parameter_names(self)
+        if unknown:
+            text = f"controller: unknown parameter(s) {', '.join(unknown)}"
+            if self.get_parameter("strict_parameters").value:
+                raise ParameterError(text)
+            self.get_logger().warn(text + " (ignored)")
 
         self.mounting, self.plane = mounting_from_node(
             self, self.get_parameter("imu.length").value, self.get_parameter("gravity").value)
@@ -118,23 +195,36 @@ class ControllerNode(Node):
         self.frame_id = self.get_parameter("frame_id").value
 
         name = self.get_parameter("scheme").value
+        g = lambda key: self.get_parameter(key).value  # noqa: E731
         try:
-            self.scheme = self._build(name, {})
-        except (SchemeParameterError, ValueError) as exc:
+            scheme = self._build(name, {})
+            self.bounds = PhysicalBounds(**{k: g(f"limits.{k}") for k in (
+                "max_angle", "max_rate", "max_acceleration", "quaternion_tolerance",
+                "max_reference_angle", "max_reference_rate")})
+            safety = SafetyConfig(
+                bounds=self.bounds,
+                stamps=StampPolicy(g("stamps.max_future"), g("stamps.max_latency"),
+                                   g("stamps.baseline_leak"), int(g("stamps.resync_after"))),
+                gap_fill_max=int(g("gap_fill_max")), min_rate_fraction=g("min_rate_fraction"),
+                low_rate_action=g("low_rate_action"), state_margin=g("state_margin"),
+                fault_window=int(g("fault_window")))
+            self._fallback_name, self._fallback_preset = g("fallback_scheme"), g("fallback_preset") or None
+            self._make_fallback()  # check it can be built now, not at the first fault
+        except (SchemeParameterError, SafetyError, ValueError) as exc:
             raise SchemeParameterError(f"controller: cannot start: {exc}") from None
+        self.expected_frame = g("imu_frame_id")
+        self.safe = SafeController(scheme, self._make_fallback, self.plant.torque_max,
+                                   self.plant.sample_period, safety, log=self.get_logger().warn)
 
         self.reference = Schedule((0.0, 0.0))
         self._lock = threading.Lock()       # parameter service vs IMU callback (multi-threaded executors)
         self._candidate = None              # built and validated in the parameter callback
         self._pending = None                # swapped in at the next IMU sample
-        self._needs_reset = True            # first sample (and after a timeout): bumpless start
-        self.last_command = 0.0
-        self.last_measurement = None
-        self._last_stamp = None
         self._last_valid_time = None        # node clock, s
         self.timed_out = False
-        self.counts = {"samples": 0, "rejected_samples": 0, "duplicates": 0, "saturated": 0,
-                       "timeouts": 0, "swaps": 0, "rejected_references": 0}
+        self.counts = self.safe.counts      # one dict: safety-layer and node counters
+        self.counts.update({k: 0 for k in NODE_COUNTERS})
+        self._diag_counts = dict(self.counts)
         self._compute_ns = []               # since the last diagnostics message
         self._diag_samples = 0
         self._diag_time = time.monotonic()
@@ -153,12 +243,56 @@ class ControllerNode(Node):
             f"{self.mounting.sign:+d}), plant from {plant_source}")
 
     # ---- schemes ------------------------------------------------------------------------------
+    @property
+    def scheme(self):
+        """The scheme running now (the fallback after a scheme fault)."""
+        return self.safe.scheme
+
+    @property
+    def last_command(self) -> float:
+        return self.safe.last_command
+
+    @property
+    def last_measurement(self):
+        return self.safe.last_measurement
+
+    def _make_fallback(self):
+        cls = scheme_class(self._fallback_name)
+        return cls(self.plant, cls.preset_parameters(self._fallback_preset))
+
     def _build(self, name, proposed):
         """Scheme ``name`` designed from the current ROS values overlaid with ``proposed``."""
         values = scheme_values_from_node(self, name)
         values.update({k: v for k, v in proposed.items() if k.startswith(f"{name}.")})
         cls = scheme_class(name)
-        return cls(self.plant, scheme_parameters_from_values(name, values))
+        params = scheme_parameters_from_values(name, values)
+        try:
+            return cls(self.plant, params)
+        except SchemeParameterError as exc:  # a failed design: name the ROS parameter
+            text = str(exc)
+            raise SchemeParameterError(text if text.startswith(f"{name}.") else f"{name}.{text}") from None
+
+    def set_parameters_atomically(self, parameter_list):
+        # rclpy's reason for an undeclared name is "...undeclared parameter(s): []": name it
+        import difflib
+
+        unknown = [p.name for p in parameter_list if not self.has_parameter(p.name)]
+        if unknown:
+            hints = []
+            for name in unknown:
+                close = difflib.get_close_matches(name, sorted(self._parameters), n=1, cutoff=0.6)
+                hints.append(name + (f" (did you mean {close[0]}?)" if close else ""))
+            reason = f"unknown parameter(s) {', '.join(hints)}"
+            self.get_logger().warn(f"rejected parameter change: {reason}")
+            return SetParametersResult(successful=False, reason=reason)
+        return super().set_parameters_atomically(parameter_list)
+
+    def _apply_descriptor(self, parameter, descriptor=None, check_read_only=True):
+        # rclpy's type-mismatch reason does not name the parameter; ours must
+        result = super()._apply_descriptor(parameter, descriptor, check_read_only)
+        if not result.successful and parameter.name not in result.reason:
+            result.reason = f"{parameter.name}: {result.reason}"
+        return result
 
     @staticmethod
     def _check_timeout_action(action):
@@ -182,11 +316,14 @@ class ControllerNode(Node):
             candidate = None
             for other in sorted(touched - {name}):
                 self._build(other, proposed)  # validate (and trial-design) inactive schemes too
-            if name != current or name in touched:
+            if name != current or name in touched or self.safe.fallback_active:
+                # (after a fault, setting the scheme again restores it from the fallback)
                 candidate = self._build(name, proposed)
         except (SchemeParameterError, ParameterError, ValueError) as exc:
             self.get_logger().warn(f"rejected parameter change: {exc}")
             return SetParametersResult(successful=False, reason=str(exc))
+        if candidate is not None:
+            self.safe.prepare(candidate)  # its state bound, here rather than in the sample loop
         with self._lock:
             self._candidate = candidate
         return SetParametersResult(successful=True)
@@ -202,54 +339,49 @@ class ControllerNode(Node):
             self.timeout_action = self.get_parameter("timeout_action").value
 
     # ---- the loop -------------------------------------------------------------------------------
-    def _reject(self, why):
-        self.counts["rejected_samples"] += 1
-        if self.counts["rejected_samples"] <= 10 or self.counts["rejected_samples"] % 1000 == 0:
-            self.get_logger().warn(f"rejected IMU sample ({self.counts['rejected_samples']} so far): {why}")
-
     def _on_imu(self, msg):
         start = time.perf_counter_ns()
+        safe = self.safe
         stamp = stamp_to_ns(msg.header.stamp)
-        if self._last_stamp is not None:
-            if stamp == self._last_stamp:
-                # a repeated sample (lockstep resend): answer it again, do not step the scheme
-                self.counts["duplicates"] += 1
-                self._publish(self.last_command, msg.header.stamp)
-                return
-            if stamp < self._last_stamp:
-                self._reject(f"stamp {stamp} ns older than the last one {self._last_stamp} ns")
-                return
-        try:
-            y = decode(*imu_message_vectors(msg), self.mounting)
-        except ImuFrameError as exc:
-            self._reject(str(exc))
+        if stamp == safe.stamps.last_stamp:
+            # a repeated sample (lockstep resend): answer it again, do not step the scheme
+            self.counts["duplicates"] += 1
+            self._publish(self.last_command, msg.header.stamp)
             return
-        self._last_stamp = stamp
-        self._last_valid_time = self.get_clock().now().nanoseconds * 1e-9
-        reference = self.reference.at(stamp)
+        if self.expected_frame and msg.header.frame_id != self.expected_frame:
+            safe.reject("rejected_frame", f"frame_id {msg.header.frame_id!r}, expected "
+                        f"{self.expected_frame!r}")
+            return
+        q, w, f = imu_message_vectors(msg)
+        why = check_quaternion(q, self.bounds.quaternion_tolerance)
+        if why is not None:
+            safe.reject("rejected_nonfinite" if "non-finite" in why else "rejected_quaternion", why)
+            return
+        try:
+            y = decode(q, w, f, self.mounting)
+        except ImuFrameError as exc:
+            safe.reject("rejected_nonfinite", str(exc))
+            return
+        now = self.get_clock().now().nanoseconds
         with self._lock:
-            pending, self._pending = self._pending, None
+            pending = self._pending
+        old = safe.scheme.name
+        status, u = safe.process(stamp, now, y, self.reference.at, pending=pending)
+        if status == "rejected":
+            return
+        if status == "duplicate":
+            self._publish(u, msg.header.stamp)
+            return
         if pending is not None:
-            old = self.scheme.name
-            pending.reset(y, self.last_command, reference)
-            self.scheme = pending
+            with self._lock:
+                if self._pending is pending:
+                    self._pending = None
             self.counts["swaps"] += 1
-            self._needs_reset = False
             self.get_logger().info(f"switched scheme {old} → {pending.name} at t = {stamp * 1e-9:.3f} s")
+        self._last_valid_time = now * 1e-9
         if self.timed_out:
             self.timed_out = False
             self.get_logger().info("IMU data back: resuming (scheme reset from the new sample)")
-        if self._needs_reset:
-            self.scheme.reset(y, self.last_command, reference)
-            self._needs_reset = False
-        u = self.scheme.step(y, reference)
-        if not math.isfinite(u):  # never send a wild torque; restart the scheme next sample
-            self.get_logger().error(f"{self.scheme.name} produced a non-finite torque; holding")
-            u = self.last_command
-            self._needs_reset = True
-        self.last_command = u
-        self.last_measurement = y
-        self.counts["samples"] += 1
         self._diag_samples += 1
         if abs(u) >= self.plant.torque_max * (1 - 1e-9):
             self.counts["saturated"] += 1
@@ -271,9 +403,11 @@ class ControllerNode(Node):
             self.counts["rejected_references"] += 1
             self.get_logger().warn("reference: JointState without position[0]; ignored")
             return
-        if not (math.isfinite(phi) and math.isfinite(dphi)):
+        why = check_reference(phi, dphi, self.bounds)
+        if why is not None:
             self.counts["rejected_references"] += 1
-            self.get_logger().warn("reference: non-finite value ignored")
+            if self.counts["rejected_references"] <= 10 or self.counts["rejected_references"] % 1000 == 0:
+                self.get_logger().warn(f"{why}; ignored (the reference in force is kept)")
             return
         self.reference.add(stamp_to_ns(msg.header.stamp), (phi, dphi))
 
@@ -288,13 +422,13 @@ class ControllerNode(Node):
         if not self.timed_out:
             self.timed_out = True
             self.counts["timeouts"] += 1
-            self._needs_reset = True
+            self.safe.restart()
             self.get_logger().warn(
                 f"IMU timeout: no valid sample for {age:.3f} s; commanding "
                 f"{'zero torque' if self.timeout_action == 'zero' else 'the last command'}")
             self._publish_diagnostics()
         if self.timeout_action == "zero":
-            self.last_command = 0.0
+            self.safe.last_command = 0.0
         self._publish(self.last_command, now.to_msg())
 
     def diagnostics(self) -> DiagnosticStatus:
@@ -306,14 +440,32 @@ class ControllerNode(Node):
         age = (self.get_clock().now().nanoseconds * 1e-9 - self._last_valid_time
                if self._last_valid_time is not None else math.inf)
         status = DiagnosticStatus(name="flexbalance/controller", hardware_id=self.frame_id)
+        safe = self.safe
+        delta = {k: self.counts[k] - self._diag_counts.get(k, 0) for k in self.counts}
+        self._diag_counts = dict(self.counts)
+        problems = [f"{delta[k]} {k.replace('_', ' ')}" for k in (
+            "rejected_samples", "late_samples", "state_faults", "clamped", "gap_restarts",
+            "rejected_references") if delta[k] > 0]
         if self._last_valid_time is None:
             status.level, status.message = DiagnosticStatus.WARN, "waiting for IMU data"
         elif self.timed_out:
             status.level, status.message = DiagnosticStatus.ERROR, f"IMU timeout ({self.timeout_action})"
+        elif safe.fallback_active:
+            status.level = DiagnosticStatus.ERROR
+            status.message = f"running fallback {safe.scheme.name}: {safe.fallback_reason}"
+        elif safe.low_rate:
+            status.level = DiagnosticStatus.WARN
+            status.message = f"IMU rate {safe.imu_rate_hz:.1f} Hz too low; running {safe.scheme.name}"
+        elif problems:
+            status.level = DiagnosticStatus.WARN
+            status.message = f"running {safe.scheme.name}; since the last report: {', '.join(problems)}"
         else:
             status.level, status.message = DiagnosticStatus.OK, f"running {self.scheme.name}"
         values = {
-            "scheme": self.scheme.name, "imu_rate_hz": f"{rate:.1f}", "imu_age_s": f"{age:.4f}",
+            "scheme": self.scheme.name, "requested_scheme": self.get_parameter("scheme").value,
+            "fallback_active": str(safe.fallback_active), "low_rate": str(safe.low_rate),
+            "imu_stamp_rate_hz": f"{safe.imu_rate_hz:.1f}",
+            "imu_rate_hz": f"{rate:.1f}", "imu_age_s": f"{age:.4f}",
             "compute_time_median_us": f"{comp[len(comp) // 2] / 1e3:.1f}" if comp else "nan",
             "compute_time_max_us": f"{comp[-1] / 1e3:.1f}" if comp else "nan",
             "last_command_nm": f"{self.last_command:.4f}", "timed_out": str(self.timed_out),
@@ -332,6 +484,7 @@ class ControllerNode(Node):
 def main(args=None):
     rclpy.init(args=args)
     node = None
+    code = 0
     try:
         from .plant_node import make_executor
 
@@ -341,11 +494,22 @@ def main(args=None):
         executor.spin()
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
+    except (ParameterError, SchemeParameterError) as exc:  # bad configuration: say why, exit 2
+        import sys
+
+        print(f"[controller] {exc}", file=sys.stderr)
+        code = 2
+    except Exception:
+        # SIGINT/SIGTERM shut the context down while the executor was building its wait set:
+        # rclpy raises RCLError instead of ExternalShutdownException — still a clean stop
+        if rclpy.ok():
+            raise
     finally:
         if node is not None:
             node.destroy_node()
         rclpy.try_shutdown()
+    return code
 
 
 if __name__ == "__main__":
-    main()
+    raise SystemExit(main())

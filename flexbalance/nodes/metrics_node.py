@@ -191,6 +191,7 @@ class MetricsNode(Node):
         self.dt = self.plant.sample_period
 
         self.records = {k: [] for k in KINDS}
+        self.counts = {k: 0 for k in KINDS}
         self.t0 = None
         self._last_imu_stamp = 0
         self._driven = False
@@ -221,7 +222,9 @@ class MetricsNode(Node):
 
     # ---- recording -----------------------------------------------------------------------------
     def _record(self, kind, stamp_ns, *values):
-        self.records[kind].append((stamp_ns, *values))
+        self.counts[kind] += 1
+        if self.scenario != "none":  # 'none' records to the CSV only: constant memory
+            self.records[kind].append((stamp_ns, *values))
         if self._csv is not None:
             self._csv.writerow([kind, stamp_ns] + [repr(float(v)) for v in values]
                                + [""] * (3 - len(values)))
@@ -301,9 +304,9 @@ class MetricsNode(Node):
         recs = self.records
         if end_ns is not None:
             recs = {k: [r for r in v if r[0] <= end_ns] for k, v in self.records.items()}
-        series = aligned_series(recs)
+        series = aligned_series(recs) if self.scenario != "none" else None
         if self.scenario == "none":
-            result = {"scenario": "none", "samples": int(len(series["t"]))}
+            result = {"scenario": "none", "samples": int(self.counts["imu"])}
         else:
             result = measures(series, self.scenario, self.event_time, self.amplitude,
                               self.plant.torque_max, self.get_parameter("signal").value)
@@ -339,6 +342,11 @@ def main(args=None):
             rclpy.spin(node)
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
+    except Exception:
+        # SIGINT/SIGTERM shut the context down while the executor was building its wait set:
+        # rclpy raises RCLError instead of ExternalShutdownException — still a clean stop
+        if rclpy.ok():
+            raise
     finally:
         if node is not None:
             node.destroy_node()

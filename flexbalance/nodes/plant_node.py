@@ -12,6 +12,12 @@ Lockstep mode: sample ``k+1`` is computed only when the command stamped with sam
 stamp arrived; stamps are simulated time ``k·T_s`` (also published on ``/clock``), so a run is
 deterministic and as fast as the loop allows.
 
+Fault injection (``faults.*`` parameters, all off by default; :class:`flexbalance.safety.FaultModel`):
+dropped samples (random and bursts), extra latency (real time: the message of sample j goes
+out L samples later; lockstep: likewise, and the plant advances with the held command while
+nothing is due), a bias step, a noise burst and a stuck sensor — seeded, so the offline
+:func:`flexbalance.simulation.faults.simulate_with_faults` runs the same faults.
+
 Topics: publishes ``imu``, ``imu_ideal`` (sensor_msgs/Imu), ``/clock`` (lockstep);
 subscribes ``command``, ``disturbance`` (geometry_msgs/WrenchStamped).  See docs/NODES.md.
 """
@@ -37,6 +43,7 @@ from sensor_msgs.msg import Imu
 from ..imu_frames import encode
 from ..model.plant import FlexiblePendulum
 from ..report.files import write_json_atomic
+from ..safety import FaultConfig, FaultModel
 from .ros_params import (Schedule, declare_mounting_parameters, declare_plant_parameters, descriptor,
                          fill_imu_message, get_torque, mounting_from_node, ns_to_stamp,
                          plant_parameters_from_node, stamp_to_ns)
@@ -44,6 +51,32 @@ from .ros_params import (Schedule, declare_mounting_parameters, declare_plant_pa
 RELIABLE = QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE, history=HistoryPolicy.KEEP_LAST)
 SCHEDULE_QOS = QoSProfile(depth=1000, reliability=ReliabilityPolicy.RELIABLE,
                           history=HistoryPolicy.KEEP_LAST)
+
+
+STATS_WINDOW = 1 << 17  # samples kept for jitter/latency percentiles (≈ 2 min at 1 kHz)
+
+
+class _Ring:
+    """Fixed-size int64 ring buffer: constant memory however long the run."""
+
+    def __init__(self, size):
+        self._buf = np.zeros(size, dtype=np.int64)
+        self._n = 0
+
+    def append(self, value):
+        self._buf[self._n % len(self._buf)] = value
+        self._n += 1
+
+    def values(self) -> np.ndarray:
+        """The kept values in arrival order."""
+        n, size = self._n, len(self._buf)
+        if n <= size:
+            return self._buf[:n].copy()
+        i = n % size
+        return np.concatenate([self._buf[i:], self._buf[:i]])
+
+    def __len__(self):
+        return min(self._n, len(self._buf))
 
 
 class PlantNode(Node):
@@ -80,6 +113,27 @@ class PlantNode(Node):
             "write loop statistics (JSON) here when stopping; empty = no file", read_only=True,
             type_=S))
 
+        fd = FaultConfig()
+        self.declare_parameter("faults.seed", 0, descriptor(
+            "seed of the random drops and noise bursts", read_only=True, type_=I))
+        for name, unit, text in (
+                ("drop_probability", "", "probability of dropping each IMU sample"),
+                ("burst_probability", "", "probability per sample that a drop burst starts"),
+                ("latency", "s", "extra delay of every IMU message (whole samples)"),
+                ("bias_time", "s", "time of a sensor bias step (< 0 = never)"),
+                ("noise_time", "s", "start of a noise burst (< 0 = never)"),
+                ("noise_duration", "s", "length of the noise burst"),
+                ("stuck_time", "s", "time the sensor freezes at its value (< 0 = never)"),
+                ("stuck_duration", "s", "how long it stays stuck")):
+            self.declare_parameter(f"faults.{name}", float(getattr(fd, name)),
+                                   descriptor(text, unit, read_only=True, type_=P))
+        self.declare_parameter("faults.burst_length", 0, descriptor(
+            "samples per drop burst", "samples", 0, 10**9, read_only=True, type_=I))
+        for name, text in (("bias", "bias step added to (phi_m, dphi_m, a_m)"),
+                           ("noise_std", "std of the noise burst on (phi_m, dphi_m, a_m)")):
+            self.declare_parameter(f"faults.{name}", [0.0, 0.0, 0.0], descriptor(
+                text, "rad, rad/s, m/s²", read_only=True, type_=ParameterType.PARAMETER_DOUBLE_ARRAY))
+
         self.params = plant_parameters_from_node(self)
         self.mounting, self.plane = mounting_from_node(self, self.params.length, self.params.gravity)
         self.dt = self.params.sample_period
@@ -89,6 +143,15 @@ class PlantNode(Node):
         self.max_samples = int(self.get_parameter("max_samples").value)
         self._noise_var = self.params.imu.noise_variance if not self.params.imu.ideal else (0.0, 0.0, 0.0)
 
+        gp = lambda name: self.get_parameter(f"faults.{name}").value  # noqa: E731
+        self.fault_config = FaultConfig(
+            drop_probability=gp("drop_probability"), burst_probability=gp("burst_probability"),
+            burst_length=int(gp("burst_length")), latency=gp("latency"), bias_time=gp("bias_time"),
+            bias=tuple(gp("bias")), noise_time=gp("noise_time"), noise_duration=gp("noise_duration"),
+            noise_std=tuple(gp("noise_std")), stuck_time=gp("stuck_time"),
+            stuck_duration=gp("stuck_duration"))
+        self.faults = (FaultModel(self.fault_config, self.dt, seed=int(gp("seed")))
+                       if self.fault_config.active else None)
         self.plant = FlexiblePendulum(self.params, seed=int(self.get_parameter("seed").value))
         self.plant.reset(tilt=float(self.get_parameter("initial_tilt").value))
         self.disturbance = Schedule(0.0)
@@ -110,9 +173,12 @@ class PlantNode(Node):
         self._y = self._y_ideal = None
         # loop statistics (steady clock)
         self.stats = {"samples": 0, "deadline_misses": 0, "late_commands": 0,
-                      "unmatched_commands": 0, "resends": 0, "rejected_commands": 0}
-        self._publish_ns = []       # steady-clock publish instants (for jitter)
-        self._latency_ns = []       # publish → matching command (steady clock)
+                      "unmatched_commands": 0, "resends": 0, "rejected_commands": 0,
+                      "not_published": 0}  # samples the fault model dropped (or still delays)
+        self._last_msg = None       # the last IMU message published (lockstep resend)
+        # bounded (long runs): the last STATS_WINDOW publish instants and latencies
+        self._publish_ns = _Ring(STATS_WINDOW)   # steady-clock publish instants (for jitter)
+        self._latency_ns = _Ring(STATS_WINDOW)   # publish → matching command (steady clock)
         self._sent_at = {}          # stamp → [steady ns, answered], last few samples
         self._first_answered = None # index of the first answered sample
         self._answered_count = 0    # samples whose command came (on time or late)
@@ -139,27 +205,40 @@ class PlantNode(Node):
         return msg
 
     def _publish_sample(self, stamp_ns):
-        """Measure sample k = self.k + 1 at ``stamp_ns`` and publish it."""
+        """Measure sample k = self.k + 1 at ``stamp_ns`` and publish it (or, with faults, what
+        the fault model lets out now).  Returns whether an IMU message was published."""
         k = self.k + 1
         self._d = float(self.disturbance.at(stamp_ns))
         self._y_ideal, self._y = self.plant.measure(self._d)
         stamp = ns_to_stamp(stamp_ns)
         if self.clock_pub is not None:
             self.clock_pub.publish(ClockMsg(clock=stamp))
-        msg = self._imu_msg(self._y, stamp, self._noise_var)
-        self.k, self.stamp_ns = k, stamp_ns
-        self._answered = False
-        now = time.monotonic_ns()
-        self._sent_at[stamp_ns] = [now, False, k]
-        if len(self._sent_at) > 16:
-            self._sent_at.pop(next(iter(self._sent_at)))
-        self.imu_pub.publish(msg)
-        self._publish_ns.append(now)
+        self.k = k
+        if self.faults is None:
+            due = [(k, (stamp_ns, self._y))]
+        else:
+            sent = self.faults.apply(k, self._y)
+            due = self.faults.delayed(k, None if sent is None else (stamp_ns, sent))
+        for j, (out_ns, y_out) in due:
+            msg = self._imu_msg(y_out, ns_to_stamp(out_ns), self._noise_var)
+            self.stamp_ns = out_ns
+            self._answered = False
+            now = time.monotonic_ns()
+            self._sent_at[out_ns] = [now, False, j]
+            if len(self._sent_at) > 16:
+                self._sent_at.pop(next(iter(self._sent_at)))
+            self._last_msg = msg
+            self.imu_pub.publish(msg)
+            self._publish_ns.append(now)
+        if not due:
+            self.stats["not_published"] += 1
+            self._answered = True  # nothing to answer: no deadline to miss
         if self.ideal_pub is not None:
             self.ideal_pub.publish(self._imu_msg(self._y_ideal, stamp, (0.0, 0.0, 0.0)))
         if self.recorder is not None:
             self.recorder.sample(k, stamp_ns, self.plant.x, self._y_ideal, self._y, self._d)
         self.stats["samples"] = k + 1
+        return bool(due)
 
     def _advance(self, u):
         """Apply ``u`` over the current sample (k → k+1)."""
@@ -198,16 +277,14 @@ class PlantNode(Node):
             return
         if self.k < 0:
             if self._peers_ready() and self.hold_at != 0:
-                self._last_progress = time.monotonic()
-                self._publish_sample(0)
+                self._lockstep_next()
             return
         timeout = self.get_parameter("lockstep_resend_timeout").value
         if not self._answered and time.monotonic() - self._last_progress > timeout:
             # the sample or its answer was lost (e.g. before discovery completed): send again
             self.stats["resends"] += 1
             self._last_progress = time.monotonic()
-            stamp = ns_to_stamp(self.stamp_ns)
-            self.imu_pub.publish(self._imu_msg(self._y, stamp, self._noise_var))
+            self.imu_pub.publish(self._last_msg)
 
     def release(self):
         """In-process tests: continue a lockstep run held at ``hold_at``."""
@@ -215,12 +292,16 @@ class PlantNode(Node):
             self._lockstep_next()
 
     def _lockstep_next(self):
-        if self._done():
-            return
-        if self.hold_at is not None and self.k + 1 >= self.hold_at:
-            return
-        self._last_progress = time.monotonic()
-        self._publish_sample((self.k + 1) * self.dt_ns)
+        while True:
+            if self._done():
+                return
+            if self.hold_at is not None and self.k + 1 >= self.hold_at:
+                return
+            self._last_progress = time.monotonic()
+            if self._publish_sample((self.k + 1) * self.dt_ns):
+                return
+            # nothing due (dropped or still delayed): the plant goes on with the held command
+            self._advance(self.command)
 
     # ---- subscriptions ----------------------------------------------------------------------
     def _on_command(self, msg):
@@ -269,8 +350,8 @@ class PlantNode(Node):
     def stats_summary(self) -> dict:
         """Counts, publish-period jitter and IMU→command latency (µs, steady clock)."""
         out = dict(self.stats)
-        periods = np.diff(np.asarray(self._publish_ns, dtype=float)) / 1e3
-        lat = np.asarray(self._latency_ns, dtype=float) / 1e3
+        periods = np.diff(self._publish_ns.values().astype(float)) / 1e3
+        lat = self._latency_ns.values().astype(float) / 1e3
         if len(periods):
             jitter = np.abs(periods - self.dt * 1e6)
             out.update(period_median_us=float(np.median(periods)),
@@ -287,7 +368,8 @@ class PlantNode(Node):
         first = self._first_answered
         last = 1 if self._answered else 0  # the last sample may still be in flight: not counted
         out["samples_lost"] = (out["samples"] if first is None else
-                               max(0, (out["samples"] - 1 - first) - (self._answered_count - last)))
+                               max(0, (out["samples"] - 1 - first - self.stats["not_published"])
+                                   - (self._answered_count - last)))
         out["lockstep"] = self.lockstep
         return out
 
@@ -350,6 +432,11 @@ def main(args=None):
         executor.spin_until_future_complete(node.finished)
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
+    except Exception:
+        # SIGINT/SIGTERM shut the context down while the executor was building its wait set:
+        # rclpy raises RCLError instead of ExternalShutdownException — still a clean stop
+        if rclpy.ok():
+            raise
     finally:
         if node is not None:
             node.destroy_node()
