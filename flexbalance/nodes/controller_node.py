@@ -471,6 +471,14 @@ class ControllerNode(Node):
             "last_command_nm": f"{self.last_command:.4f}", "timed_out": str(self.timed_out),
         }
         values.update({k: str(v) for k, v in self.counts.items()})
+        # schemes with online estimation (pd_adaptive_notch*) report their estimates and confidence
+        scheme_diagnostics = getattr(self.scheme, "diagnostics", None)
+        if callable(scheme_diagnostics):
+            for k, v in scheme_diagnostics().items():
+                text = (", ".join(f"{x:.4g}" if isinstance(x, float) else str(x) for x in v)
+                        if isinstance(v, (list, tuple)) else
+                        (f"{v:.4g}" if isinstance(v, float) else str(v)))
+                values[f"{self.scheme.name}.{k}"] = text
         status.values = [KeyValue(key=k, value=v) for k, v in values.items()]
         return status
 
