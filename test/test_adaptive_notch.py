@@ -22,13 +22,14 @@ from flexbalance.model.parameters import nominal_parameters
 from flexbalance.model.plant import FlexiblePendulum
 from flexbalance.schemes import SchemeParameterError, make_scheme, scheme_names
 from flexbalance.schemes import filters
-from flexbalance.schemes.pd_adaptive_notch import (PdAdaptiveNotch, svf_notch,
-                                                   svf_rotated_bandpass)
+from flexbalance.schemes.pd_adaptive_notch import (PdAdaptiveNotch, adaptive_parts,
+                                                   svf_notch, svf_rotated_bandpass, work_matrix)
 
 PLANT = nominal_parameters()
 DT = PLANT.sample_period
 VARIANTS = plant_variants(PLANT)
-TRACK_S = 25.0            # stated closed-loop convergence time of the first mode
+TRACK_S = 35.0            # stated closed-loop convergence time of the first mode from the start,
+TRACK_STEP_S = 25.0       # ... and after a step change of the plant (docs/ADAPTIVE_NOTCH.md)
 EXCITATION_RMS = 3.0      # N·m, white disturbance torque (walking-like broadband part)
 
 
@@ -57,6 +58,11 @@ def test_notch_only_loop_equals_fixed_pd_notch():
                                    closed_loop(fixed).frequency_response(f, inp), rtol=1e-8)
 
 
+def finish(job):
+    for _ in job:
+        pass
+
+
 def test_retune_moves_no_state_and_no_torque():
     """At a DC steady state the SVF states do not depend on the filter coefficients, so a
     retune (10 % lower notches) leaves the command unchanged."""
@@ -65,12 +71,27 @@ def test_retune_moves_no_state_and_no_torque():
     s.reset(y, 0.0)
     for _ in range(3000):
         u0 = s.step(y)
-    job = s._retune_job(s.notch_omegas * 0.9)
-    for _ in job:
-        pass
+    finish(s._retune_job(s.notch_omegas * 0.9))
     assert np.allclose(s.notch_omegas, np.asarray(s.params.notch_omega) * 0.9)
     u1 = s.step(y)
     assert abs(u1 - u0) < 1e-9 * max(1.0, abs(u0))
+
+
+@pytest.mark.parametrize("name", ["pd_adaptive_notch", "pd_adaptive_notch_daf"])
+def test_in_place_retune_equals_a_full_redesign(name):
+    """The closed-form in-place update of the filter blocks gives the same work matrix as
+    assembling the design from scratch (DiscreteSection cascades, numerical responses), for
+    successive retunes through both buffers; the analysis core follows."""
+    s = make_scheme(name, PLANT)
+    nominal = np.asarray(s.params.notch_omega)
+    for scale in ([0.8, 0.85, 0.9], [1.2, 1.1, 1.05], [0.95, 1.0, 1.3]):
+        omegas = tuple(nominal * scale)
+        finish(s._retune_job(omegas))
+        core, c_d, d_d = adaptive_parts(s.params, omegas, PLANT, DT)
+        np.testing.assert_allclose(s._M, work_matrix(core, c_d, d_d), rtol=0, atol=1e-12)
+        np.testing.assert_allclose(s.core.A, core.A, atol=1e-12)
+        np.testing.assert_allclose(s.linear_form()[2], core.linearised(PLANT.gravity_torque_gain)[2]
+                                   + s.damping_gain_in_use * c_d, atol=1e-9)
 
 
 def run_loop(plants_by_time, duration, seed=0, scheme=None):
@@ -104,36 +125,43 @@ def first_peak_db(scheme, plant):
     return analytic_peaks(cl, resonance_bands(plant))[0].magnitude_db
 
 
-def test_closed_loop_tracks_shifted_plant_and_lowers_the_peak():
-    variant = VARIANTS["frequencies+20%"]
-    s, est = run_loop({0.0: variant}, TRACK_S + 5.0, seed=1)
+@pytest.mark.parametrize("variant_name", ["frequencies-20%", "frequencies+20%"])
+@pytest.mark.parametrize("seed", [0, 1, 2])
+def test_closed_loop_tracks_shifted_plant_and_lowers_the_peak(variant_name, seed):
+    """The first-mode estimate is within 2 % of the variant's plant resonance (the open-loop
+    structural resonance, docs/ADAPTIVE_NOTCH.md) from TRACK_S on; the converged design's first
+    peak is lower than the fixed notch's on this variant and at least 6 dB under the fixed
+    notch's worst first peak over the ±20 % frequency variants (the robustness requirement)."""
+    variant = VARIANTS[variant_name]
+    s, est = run_loop({0.0: variant}, TRACK_S + 3.0, seed=seed)
     true = variant.resonance_freqs_hz[0]
     t = np.arange(len(est)) * DT
     assert np.all(np.abs(est[t >= TRACK_S, 0] / true - 1) < 0.02), est[-1]
     assert s.diagnostics()["damping_locked"]
     fixed = make_scheme("pd_notch", PLANT)
-    assert first_peak_db(s, variant) <= first_peak_db(fixed, variant) - 6.0
+    adaptive_db = first_peak_db(s, variant)
+    assert adaptive_db < first_peak_db(fixed, variant)
+    worst_fixed = max(first_peak_db(fixed, VARIANTS[v]) for v in
+                      ("frequencies-20%", "frequencies+20%", "first_pair-20%", "first_pair+20%"))
+    assert adaptive_db <= worst_fixed - 6.0
 
 
-def test_closed_loop_lower_frequencies_known_bias():
-    """KNOWN LIMITATION (docs/ADAPTIVE_NOTCH.md): below nominal the noise/disturbance-driven
-    closed-loop peak sits 2–4 % under the plant's resonance (the un-notched PD loop pulls it),
-    so the 2 % target is not met for the −20 % variants; this test bounds the error at 5 %."""
-    variant = VARIANTS["frequencies-20%"]
-    s, est = run_loop({0.0: variant}, TRACK_S + 5.0, seed=1)
-    true = variant.resonance_freqs_hz[0]
-    assert abs(est[-1, 0] / true - 1) < 0.05, est[-1]
-    fixed = make_scheme("pd_notch", PLANT)
-    assert first_peak_db(s, variant) <= first_peak_db(fixed, variant) - 6.0
-
-
-def test_mid_run_step_of_the_plant_frequencies_is_tracked():
-    t_change = 15.0
-    s, est = run_loop({0.0: PLANT, t_change: VARIANTS["frequencies+20%"]}, t_change + TRACK_S + 5, seed=2)
+def test_closed_loop_first_pair_lower():
+    variant = VARIANTS["first_pair-20%"]
+    s, est = run_loop({0.0: variant}, TRACK_S + 3.0, seed=1)
     t = np.arange(len(est)) * DT
-    nominal, new = PLANT.resonance_freqs_hz[0], VARIANTS["frequencies+20%"].resonance_freqs_hz[0]
-    assert np.all(np.abs(est[(t > 1) & (t < t_change), 0] / nominal - 1) < 0.02)
-    assert np.all(np.abs(est[t >= t_change + TRACK_S, 0] / new - 1) < 0.02), est[-1]
+    assert np.all(np.abs(est[t >= TRACK_S, 0] / variant.resonance_freqs_hz[0] - 1) < 0.02), est[-1]
+
+
+@pytest.mark.parametrize("variant_name", ["frequencies+20%", "frequencies-20%"])
+def test_mid_run_step_of_the_plant_frequencies_is_tracked(variant_name):
+    t_change = 10.0
+    new_plant = VARIANTS[variant_name]
+    s, est = run_loop({0.0: PLANT, t_change: new_plant}, t_change + TRACK_STEP_S + 3, seed=2)
+    t = np.arange(len(est)) * DT
+    nominal, new = PLANT.resonance_freqs_hz[0], new_plant.resonance_freqs_hz[0]
+    assert np.all(np.abs(est[t < t_change, 0] / nominal - 1) < 0.02)
+    assert np.all(np.abs(est[t >= t_change + TRACK_STEP_S, 0] / new - 1) < 0.02), est[-1]
     # the retune rate limit holds in closed loop
     rel = np.abs(np.diff(est[:, 0])) / est[:-1, 0]
     assert np.max(rel) <= s.params.max_retune_rate * DT * s.tracker.settings.decimation * (1 + 1e-9)

@@ -61,8 +61,9 @@ def test_plant_loads_plant_and_node_yaml():
     assert list(values["resonance_freqs_hz"]) == pytest.approx([9.8, 13.8, 15.7])
 
 
-def test_metrics_loads_metrics_yaml():
+def test_metrics_loads_metrics_yaml(tmp_path, monkeypatch):
     from flexbalance.nodes.metrics_node import MetricsNode
 
+    monkeypatch.chdir(tmp_path)  # the file's csv_file is relative: keep it out of the checkout
     values = _build(MetricsNode, ["metrics.yaml"])
     assert values["scenario"] == load_ros_parameters(CONFIG / "metrics.yaml", "metrics")["scenario"]

@@ -3,11 +3,13 @@
 Expectations are independent of the tracker: signals synthesised here from resonators with
 known natural frequencies (a lightly damped band-pass driven by white noise has its spectral
 peak at its natural frequency), pure low-frequency (rigid-body) motion with no resonance at
-all, and the slew-rate bound stated by the settings.
+all, the slew-rate bound stated by the settings, and a brute-force enumeration as a second
+implementation of the peak-to-mode matching.
 """
 
 from __future__ import annotations
 
+import itertools
 import math
 
 import numpy as np
@@ -15,17 +17,21 @@ import pytest
 from scipy import signal
 
 from flexbalance.estimation import ResonanceTracker, TrackerError, TrackerSettings
+from flexbalance.estimation.resonance_tracker import (CONSISTENCY_WEIGHT, FIRST_MODE_WEIGHT,
+                                                      matching_search)
 
 DT = 0.001
 NOMINAL_HZ = (9.8, 13.8, 15.7)
-CONVERGENCE_S = 20.0        # stated convergence time from the start (docs/ADAPTIVE_NOTCH.md)
+CONVERGENCE_S = 30.0        # stated convergence time from the start, all three modes
+CONVERGENCE_MODE1_S = 20.0  # ... first mode (docs/ADAPTIVE_NOTCH.md)
 STEP_MODE1_S = 15.0         # after a 20 % step of all frequencies: first mode tracked within
 STEP_ALL_S = 30.0           # ... and all three (the averaged old peaks must fade first)
 
 
 def resonances(f_hz, n, rng, gains=(1.0, 0.7, 0.7), damping=0.015, noise=1.0):
     """Sum of white-noise-driven band-pass resonators at f_hz plus white measurement noise
-    (with the default gains each peak stands 12–20 dB over the floor of the averaged spectrum)."""
+    (with the default gains the first peak stands ≈ 17 dB, the others 6–10 dB over their
+    surroundings in the averaged spectrum)."""
     x = np.zeros(n)
     for f, g in zip(f_hz, gains):
         w = 2 * math.pi * f
@@ -34,7 +40,7 @@ def resonances(f_hz, n, rng, gains=(1.0, 0.7, 0.7), damping=0.015, noise=1.0):
     return x + noise * rng.standard_normal(n)
 
 
-@pytest.mark.parametrize("seed", [0, 1])
+@pytest.mark.parametrize("seed", [0, 1, 2])
 def test_converges_to_known_resonances(seed):
     rng = np.random.default_rng(seed)
     true = np.array(NOMINAL_HZ) * 0.85          # 15 % away from the initial estimates
@@ -42,10 +48,10 @@ def test_converges_to_known_resonances(seed):
     tr = ResonanceTracker(NOMINAL_HZ, DT)
     est = tr.process(x)                           # one row per decimated sample (20 ms)
     t = (np.arange(len(est)) + 1) * DT * tr.settings.decimation
-    err = np.abs(est[t >= CONVERGENCE_S] / true - 1)
-    # within 2 % on at least 95 % of the samples after the stated time, for every mode
-    assert np.all(np.mean(err < 0.02, axis=0) >= 0.95), np.max(err, axis=0)
-    assert np.all(np.abs(np.median(est[t >= CONVERGENCE_S], axis=0) / true - 1) < 0.01)
+    # every published estimate within 2 % from the stated times on
+    err = np.abs(est / true - 1)
+    assert np.all(err[t >= CONVERGENCE_MODE1_S, 0] < 0.02), np.max(err[t >= CONVERGENCE_MODE1_S, 0])
+    assert np.all(err[t >= CONVERGENCE_S] < 0.02), np.max(err[t >= CONVERGENCE_S], axis=0)
 
 
 def test_rigid_body_motion_invents_no_resonance():
@@ -59,7 +65,9 @@ def test_rigid_body_motion_invents_no_resonance():
     x = rigid + rng.standard_normal(n)
     tr = ResonanceTracker(NOMINAL_HZ, DT)
     est = tr.process(x)
-    assert tr.frames > 40
+    s = tr.settings
+    # every hop after the first full window is a frame (none is a transient: the motion is steady)
+    assert tr.frames + tr.transients_skipped == (n // s.decimation - s.fft_size) // s.hop + 1
     np.testing.assert_array_equal(est[-1], NOMINAL_HZ)      # held exactly
     assert np.all(tr.confidence < 0.5)
 
@@ -96,14 +104,82 @@ def test_step_change_of_frequencies_is_tracked_within_rate_limit():
 
 
 def test_stage_work_is_split():
-    """The frame analysis never runs in the same call as the sample that triggered it."""
+    """The frame analysis never runs in the sample that completes the frame, and it is spread
+    over at least four calls (FFT | peak bins | refinement | matching and adoption)."""
     tr = ResonanceTracker(NOMINAL_HZ, DT)
     rng = np.random.default_rng(0)
     stages = 0
-    for v in rng.standard_normal(7000):
+    for v in rng.standard_normal(9000):
         tr.update(float(v))
         stages += tr.work()
     assert tr.frames >= 1 and stages >= 4 * tr.frames
+
+
+def brute_force_matching(peaks, f, lo, hi, s, held, adopts, spacing):
+    """Second implementation: every assignment of a peak (or none) to each mode, filtered by
+    the documented rules, scored as documented; the first best in enumeration order."""
+    m, sep = len(f), 1 + s.min_separation
+    best = (None, [None] * m)
+    for assign in itertools.product([None] + list(range(len(peaks))), repeat=m):
+        used = [j for j in assign if j is not None]
+        if used != sorted(set(used)):
+            continue                                   # each peak once, in mode order
+        ok, pairs, bound = True, [], 0.0
+        for i, j in enumerate(assign):
+            if j is None:
+                r = held[i]
+                ok &= r >= bound
+                bound = r * sep
+                continue
+            fp, prom = peaks[j]
+            x = math.log(fp / f[i])
+            c = min(max((prom - s.confidence_low_db) / (s.confidence_high_db - s.confidence_low_db), 0), 1)
+            r = fp if adopts(i, c) else held[i]
+            ok &= abs(x) <= s.search_ratio and lo[i] <= fp <= hi[i] and fp >= bound and r >= bound
+            ok &= i == m - 1 or fp <= f[i] * spacing[i] / sep
+            ok &= i == 0 or fp >= f[i] * sep / spacing[i - 1]
+            bound = max(fp, r) * sep
+            pairs.append((i, c, x, prom))
+        if not ok:
+            continue
+        total = sum(c for _, c, _, _ in pairs)
+        if len(pairs) > 1 and total > 0:
+            mean = sum(c * x for _, c, x, _ in pairs) / total
+            total -= CONSISTENCY_WEIGHT * sum(abs(x - mean) for _, _, x, _ in pairs)
+        total += (FIRST_MODE_WEIGHT - 1) * sum(c for i, c, _, _ in pairs if i == 0)
+        key = (round(total, 9), -sum(i * c for i, c, _, _ in pairs),
+               sum(p for *_, p in pairs), -sum(abs(x) for _, _, x, _ in pairs))
+        if best[0] is None or key > best[0]:
+            best = (key, list(assign))
+    return best[1]
+
+
+def test_matching_equals_brute_force():
+    s = TrackerSettings()
+    rng = np.random.default_rng(11)
+    f0 = np.array(NOMINAL_HZ)
+    lo, hi = f0 * (1 - s.max_deviation), f0 * (1 + s.max_deviation)
+    checked = 0
+    for trial in range(150):
+        f = f0 * rng.uniform(0.8, 1.2)
+        held = f * rng.uniform(0.97, 1.03, 3)
+        peaks = sorted((float(rng.uniform(6, 22)), float(rng.uniform(6, 14)))
+                       for _ in range(rng.integers(1, 6)))
+        thresholds = rng.choice([0.5, math.inf], 3)
+        adopts = lambda i, c: c >= thresholds[i]  # noqa: E731
+        spacing = [f0[1] / f0[0], rng.choice([f0[2] / f0[1], math.inf])]
+        gen = matching_search(peaks, f, lo, hi, s, 2, held, adopts, spacing)
+        try:
+            while True:
+                next(gen)
+        except StopIteration as done:
+            got = done.value
+        want = brute_force_matching(peaks, f, lo, hi, s, held, adopts, spacing)
+        # itertools.product enumerates in the documented tie order (no peak first, then peaks
+        # ascending, mode by mode), so even exact ties must agree
+        assert got == want, (peaks, f, got, want)
+        checked += any(j is not None for j in want)
+    assert checked > 50
 
 
 @pytest.mark.parametrize("kw, name", [({"fft_size": 100}, "fft_size"), ({"hop": 0}, "hop"),

@@ -5,9 +5,12 @@ Signal path (per raw sample ``s[k]`` at ``T_s``, e.g. the raw IMU ``a_m`` before
     boxcar decimation    w[j] = (1/R) Σ_{i<R} s[jR + i]                 rate f_d = 1/(R T_s)
     high-pass            h = HP₄(w)   4th-order Butterworth at f_hp (Tustin, pre-warped), so
                                       pendulum motion (< 5 Hz) stays out of the lowest bins
+                                      (applied per block of H decimated samples)
     every H decimated samples (one frame):
         P_frame(f_b) = |FFT(hann · h[last N])|²                 N-point periodogram
-        P̄ ← (1 − α) P̄ + α P_frame                              exponential Welch average
+        P̄ ← (1 − a) P̄ + a P_frame,  a = max(1/k, a_min)        running mean over the first
+                                      k frames, then exponential (a_min = α unless the caller
+                                      lowers ``averaging_floor``)
         floor = median P̄ over [f_min, f_max]
     candidate peaks: bins that dominate ±3 bins of P̄ inside [f_min, f_max] (the 2 × modes
     strongest), refined between bins by Gaussian interpolation (exact for the Hann kernel's
@@ -17,11 +20,13 @@ Signal path (per raw sample ``s[k]`` at ``T_s``, e.g. the raw IMU ``a_m`` before
                      (sharpness: a broad hump — e.g. a mode the loop already damps — is not
                      a lightly damped mode)
         confidence = clip((prominence − c_lo)/(c_hi − c_lo), 0, 1)
-    matching: every order-keeping assignment of candidates to modes (each peak within
-    ``search_ratio`` of the mode's estimate and ±``max_deviation`` of its initial frequency,
-    consecutive results ≥ ``min_separation`` apart) is scored by the summed confidence minus
-    CONSISTENCY_WEIGHT × the spread of the log-shifts (the modes of one structure move
-    together); ties go to the lower mode, then to the more prominent peaks
+    matching (:func:`matching_search`): every order-keeping assignment of candidates to modes
+    (each peak within ``search_ratio`` of the mode's estimate, ±``max_deviation`` of its
+    initial frequency, and the first two modes kept apart by their nominal spacing; the
+    frequencies the modes hold afterwards ≥ ``min_separation`` apart) is scored by the summed
+    confidence (the first mode's double) minus CONSISTENCY_WEIGHT × the spread of the
+    log-shifts (the modes of one structure move together); ties go to the lower mode, then to
+    the more prominent peaks
         target_i ← f̂_i if confidence_i ≥ accept_confidence_i (½ by default), else held
     at every decimated sample the published estimate slews towards the target with
         |Δf_i| ≤ max_rate · f_i · R T_s                         (relative slew-rate limit)
@@ -36,18 +41,21 @@ has its maximum at the window edge and is rejected), and each mode is searched o
 own estimate, between its neighbours, on the raw (un-notched) signal, so it cannot jump to
 another peak.
 
-Per-sample cost is bounded: a sample costs one addition; every R-th sample the two high-pass
-biquads; the frame analysis is split into stages (:meth:`ResonanceTracker.work` runs at most
-one stage per call) so no sample carries the FFT and the peak search together.
+Per-sample cost is bounded: a raw sample costs one addition, a decimated sample one store (and
+a slew step while an estimate moves); each block of H decimated samples starts the frame
+analysis, split into stages (:meth:`ResonanceTracker.work` runs at most one per call: high-pass
+of the block | FFT and average | peak bins | refinement | matching (≤ 16 complete matchings per
+stage) and adoption), so no sample carries more than one of them.
 """
 
 from __future__ import annotations
 
-import itertools
 import math
 from dataclasses import dataclass
 
 import numpy as np
+from scipy.ndimage import maximum_filter1d
+from scipy.signal import sosfilt
 
 
 class TrackerError(ValueError):
@@ -93,9 +101,9 @@ class TrackerSettings:
 
     decimation: int = 20
     fft_size: int = 256
-    hop: int = 32
-    averaging: float = 0.1
-    min_frames: int = 8
+    hop: int = 64
+    averaging: float = 0.2
+    min_frames: int = 4
     highpass_hz: float = 5.0
     min_frequency_hz: float = 5.5
     max_frequency_hz: float = 23.0
@@ -152,6 +160,93 @@ def _highpass_biquad(f_c, q, fs):
 
 
 CONSISTENCY_WEIGHT = 3.0
+FIRST_MODE_WEIGHT = 2.0    # the first mode's confidence counts double in the matching score
+
+
+
+def matching_search(peaks, f, lo, hi, settings, leaves_per_stage=None, held=None, adopts=None,
+                    spacing=None):
+    """Best order-keeping matching of ``peaks`` [(f Hz, prominence dB)] (sorted by frequency)
+    to modes with estimates ``f`` (Hz), allowed ranges ``[lo, hi]``; a generator that yields
+    after every ``leaves_per_stage`` complete matchings scored (None: never) and returns the
+    peak index per mode (None: unmatched).
+
+    Admissible pair: the peak within ``search_ratio`` (log distance) of the mode's estimate and
+    inside its range, and, with ``spacing`` (m−1 ratios ρ_i, e.g. f0_{i+1}/f0_i of the initial
+    frequencies; ∞ switches the rule off for a pair), no nearer to where a neighbouring mode would be if the
+    structure scaled uniformly: ``f_i (1+min_separation)/ρ_{i−1} ≤ f_peak ≤ f_i ρ_i/(1+min_separation)``
+    (a mode hidden by its damping filter must not take its neighbour's peak).  Order: with ``r_i`` the frequency mode i holds after this frame (its
+    peak if ``adopts(i, confidence)``, else ``held[i]``, default ``f``), every mode's peak and
+    ``r_i`` lie at least ``1 + min_separation`` above both ``r`` and the peak of the mode
+    below (pruned while the matching is built) — so a mode can neither take a peak at or
+    below its lower neighbour nor end up below it, even if that neighbour's peak is only
+    measured, not adopted.
+    Score: Σ confidence − CONSISTENCY_WEIGHT Σ |shift − mean shift| over the matched modes
+    (shifts ``log(f_peak/f_est)``, mean weighted by confidence: the modes of one structure move
+    together), plus (FIRST_MODE_WEIGHT − 1) × the first mode's confidence (the mode the damping
+    filter needs; without it a weak extra match lets mode 2 take the first mode's peak).  Ties go to the lower mode (larger residue), then to the more prominent peaks
+    (a new peak grows while the averaged old one fades), then to the smaller distances, then
+    to the first enumerated ("no peak" before the peaks, peaks in frequency order).
+    """
+    s = settings
+    m = len(f)
+    sep = 1.0 + s.min_separation
+    span = s.confidence_high_db - s.confidence_low_db
+    f = [float(v) for v in f]
+    held = f if held is None else [float(v) for v in held]
+    up = [math.inf] * m
+    down = [0.0] * m
+    if spacing is not None:
+        for i in range(m - 1):
+            if math.isfinite(spacing[i]):
+                up[i] = f[i] * spacing[i] / sep
+                down[i + 1] = f[i + 1] * sep / spacing[i]
+    # per mode: admissible (j, f_peak, confidence, log shift, prominence, frequency held after)
+    options = []
+    for i in range(m):
+        row = []
+        for j, (fp, prom) in enumerate(peaks):
+            x = math.log(fp / f[i])
+            if abs(x) <= s.search_ratio and lo[i] <= fp <= hi[i] and down[i] <= fp <= up[i]:
+                c = min(max((prom - s.confidence_low_db) / span, 0.0), 1.0)
+                r = fp if (adopts is None or adopts(i, c)) else held[i]
+                row.append((j, fp, c, x, prom, r))
+        options.append(row)
+    best_key, best = None, [None] * m
+    leaves = 0
+    # explicit depth-first stack: (mode i, next peak index allowed, lower bound, pairs)
+    stack = [(0, 0, 0.0, ())]
+    while stack:
+        i, start, bound, pairs = stack.pop()
+        if i == m:
+            total = 0.0
+            for p in pairs:
+                total += p[3]
+            if len(pairs) > 1 and total > 0:
+                mean = sum(p[3] * p[4] for p in pairs) / total
+                total -= CONSISTENCY_WEIGHT * sum(abs(p[4] - mean) for p in pairs)
+            if pairs and pairs[0][0] == 0:
+                total += (FIRST_MODE_WEIGHT - 1.0) * pairs[0][3]
+            key = (round(total, 9), -sum(p[0] * p[3] for p in pairs),
+                   sum(p[5] for p in pairs), -sum(abs(p[4]) for p in pairs))
+            if best_key is None or key > best_key:
+                best_key = key
+                best = [None] * m
+                for p in pairs:
+                    best[p[0]] = p[1]
+            leaves += 1
+            if leaves_per_stage and leaves % leaves_per_stage == 0:
+                yield
+            continue
+        # children pushed in reverse so they pop in enumeration order ("no peak" first)
+        children = []
+        if held[i] >= bound:
+            children.append((i + 1, start, held[i] * sep, pairs))
+        for j, fp, c, x, prom, r in options[i]:
+            if j >= start and fp >= bound and r >= bound:
+                children.append((i + 1, j + 1, max(fp, r) * sep, pairs + ((i, j, fp, c, x, prom),)))
+        stack.extend(reversed(children))
+    return best
 
 
 class ResonanceTracker:
@@ -171,6 +266,8 @@ class ResonanceTracker:
     Call :meth:`update` once per raw sample and :meth:`work` once per sample when time
     allows (the controller calls it every sample); see the module docstring for the method.
     """
+
+    MATCHING_LEAVES_PER_STAGE = 16  # complete matchings scored per work() call
 
     def __init__(self, initial_hz, dt: float, settings: TrackerSettings | None = None):
         self.settings = s = settings or TrackerSettings()
@@ -194,6 +291,10 @@ class ResonanceTracker:
                 f"initial_hz: ±{s.max_deviation:.0%} around {f0.tolist()} Hz leaves the search band "
                 f"[{s.min_frequency_hz}, {s.max_frequency_hz}] Hz")
         self.initial_hz = f0
+        # spacing rule between the first two modes only (the first is hidden by its damping
+        # filter while locked, and its neighbour's peak is then the nearest one); modes 2 and 3
+        # are only 14 % apart, too close for the rule to allow their ±20 % moves
+        self._spacing = [float(f0[1] / f0[0])] + [math.inf] * (len(f0) - 2) if len(f0) > 1 else []
         self._lo_hz, self._hi_hz = lo, hi
         self.bin_hz = self.fs_decimated / s.fft_size
         f_bins = np.arange(s.fft_size // 2 + 1) * self.bin_hz
@@ -204,6 +305,9 @@ class ResonanceTracker:
         # 4th-order Butterworth = two biquads with Q = 1/(2 cos(π/8)), 1/(2 cos(3π/8))
         self._hp = [_highpass_biquad(s.highpass_hz, 1 / (2 * math.cos(math.pi / 8)), self.fs_decimated),
                     _highpass_biquad(s.highpass_hz, 1 / (2 * math.cos(3 * math.pi / 8)), self.fs_decimated)]
+        self._sos = np.array([[b0, b1, b2, 1.0, a1, a2] for b0, b1, b2, a1, a2 in self._hp])
+        self._block_index = np.arange(s.hop)
+        self._decimation = s.decimation
         self._peak_radius = 3
         self._max_step = s.max_rate * s.decimation * dt      # relative change per decimated sample
         self.reset()
@@ -216,6 +320,7 @@ class ResonanceTracker:
         if f.shape != self.initial_hz.shape:
             raise TrackerError(f"frequencies_hz: expected shape {self.initial_hz.shape}, got {f.shape}")
         self.frequencies_hz = np.clip(f, self._lo_hz, self._hi_hz).astype(float)  # published, slewed
+        self.revision = getattr(self, "revision", 0) + 1
         self.target_hz = self.frequencies_hz.copy()     # last confident measurement (held)
         self.measured_hz = np.full(f.shape, math.nan)   # last peak found (confident or not)
         self.prominence_db = np.full(f.shape, math.nan)
@@ -224,13 +329,18 @@ class ResonanceTracker:
         self.transients_skipped = 0
         # per mode: a peak this confident becomes the target (inf: the caller decides)
         self.accept_confidence = np.full(f.shape, 0.5)
+        self.averaging_floor = s.averaging
         self._acc = 0.0
         self._count = 0
-        self._hp_state = [[0.0, 0.0], [0.0, 0.0]]
-        self._ring = np.zeros(s.fft_size)
+        self._hp_zi = np.zeros((len(self._sos), 2))
+        self._pending = np.zeros(s.hop)          # decimated samples not yet high-passed
+        self._n_pending = 0
+        self._slewing = bool(np.any(self.target_hz != self.frequencies_hz))
+        # doubled ring: every sample is written at pos and pos + N, so the last N samples in
+        # time order are the contiguous view ring[pos:pos + N] (no concatenation per frame)
+        self._ring = np.zeros(2 * s.fft_size)
         self._ring_pos = 0
         self._filled = 0
-        self._since_frame = 0
         self._average = None
         self._loud_frames = 0
         self._job = None
@@ -238,38 +348,69 @@ class ResonanceTracker:
 
     # ---- per sample ------------------------------------------------------------------------
     def update(self, sample: float):
-        """Take one raw sample (float).  Non-finite samples are ignored (state kept)."""
+        """Take one raw sample (float).  Non-finite samples are ignored (state kept).
+
+        Per raw sample one addition; per decimated sample one store (and the slew while an
+        estimate moves); the high-pass runs on each block of ``hop`` decimated samples as the
+        first stage of the frame analysis (one sosfilt call instead of per-sample Python)."""
         if not math.isfinite(sample):
             return
         self._acc += sample
         self._count += 1
-        if self._count < self.settings.decimation:
-            return
-        w = self._acc / self._count
+        if self._count >= self._decimation:
+            self._decimated()
+
+    def _decimated(self):
+        """A decimated sample is complete (``_acc``/``_count``); callers that accumulate
+        ``_acc``/``_count`` themselves (the scheme, on finite input) call this."""
+        k = self._n_pending
+        self._pending[k] = self._acc / self._count
         self._acc = 0.0
         self._count = 0
-        for (b0, b1, b2, a1, a2), st in zip(self._hp, self._hp_state):   # transposed DF II
-            y = b0 * w + st[0]
-            st[0] = b1 * w - a1 * y + st[1]
-            st[1] = b2 * w - a2 * y
-            w = y
-        ring = self._ring
-        ring[self._ring_pos] = w
-        self._ring_pos = (self._ring_pos + 1) % len(ring)
-        self._filled = min(self._filled + 1, len(ring))
-        self._since_frame += 1
-        if self._filled == len(ring) and self._since_frame >= self.settings.hop and self._job is None:
-            self._since_frame = 0
+        self._n_pending = k = k + 1
+        if k == len(self._pending):
+            self._n_pending = 0
+            if self._job is not None:          # previous analysis unfinished (work() not called)
+                self._job = None
             self._job = self._frame_job()
-        self._slew()
+        if self._slewing:
+            self._slew()
 
-    def forget_spectrum(self):
+    def set_target(self, mode: int, frequency_hz: float):
+        """Set a mode's target (Hz, clipped to its allowed range); the estimate slews to it."""
+        self.target_hz[mode] = min(max(float(frequency_hz), self._lo_hz[mode]), self._hi_hz[mode])
+        self._slewing = True
+
+    def _filter_block(self):
+        """High-pass the block of decimated samples (stage 0 of a frame) into the ring."""
+        y, self._hp_zi = sosfilt(self._sos, self._pending, zi=self._hp_zi)
+        n = self.settings.fft_size
+        p, h = self._ring_pos, len(y)
+        if p + h <= n:                      # always when hop divides N (the default)
+            self._ring[p:p + h] = y
+            self._ring[p + n:p + n + h] = y
+        else:
+            idx = (p + self._block_index) % n
+            self._ring[idx] = y
+            self._ring[idx + n] = y
+        self._ring_pos = (p + h) % n
+        self._filled = min(self._filled + len(y), n)
+
+    def forget_spectrum(self, restart_window: bool = True):
         """Drop the averaged spectrum (e.g. after the loop around the structure changed);
-        the estimates are kept and held until ``min_frames`` new frames are averaged."""
+        the estimates are kept and held until ``min_frames`` new frames are averaged.  With
+        ``restart_window`` the sample window restarts too (no frame mixes old samples)."""
         self._average = None
         self._job = None
         self.frames = 0
         self._loud_frames = 0
+        if restart_window:
+            # the next frame holds only samples taken from now on (the pending ones still
+            # advance the high-pass, so it stays continuous)
+            if self._n_pending:
+                _, self._hp_zi = sosfilt(self._sos, self._pending[:self._n_pending], zi=self._hp_zi)
+            self._n_pending = 0
+            self._filled = 0
 
     def work(self) -> bool:
         """Run one stage of pending frame analysis; True if a stage ran."""
@@ -297,17 +438,38 @@ class ResonanceTracker:
 
     # ---- internals -------------------------------------------------------------------------
     def _slew(self):
-        f = self.frequencies_hz
-        step = self._max_step * f
-        f += np.clip(self.target_hz - f, -step, step)
+        # plain floats: cheaper than numpy ufuncs for three modes (runs every R-th sample);
+        # ``revision`` counts changes of the published estimates (callers poll it cheaply)
+        t = self.target_hz.tolist()
+        f = self.frequencies_hz.tolist()
+        if t == f:
+            self._slewing = False
+            return
+        ms = self._max_step
+        for i, (fi, ti) in enumerate(zip(f, t)):
+            d = ti - fi
+            step = ms * fi
+            f[i] = fi + (step if d > step else -step if d < -step else d)
+        self.frequencies_hz[:] = f
+        self.revision += 1
 
     def _frame_job(self):
+        """The analysis of one frame as a generator: each ``next()`` (one :meth:`work` call,
+        i.e. one sample) runs one bounded stage — FFT and average | floor, peak search and
+        refinement | matching, ≤ MATCHING_LEAVES_PER_STAGE complete matchings per stage, then
+        adoption.  Few, bounded stages: each costs 20–100 µs on the reference machine whatever
+        its size (numpy call overhead), so fewer stages keep the share of loaded samples (and
+        the p99) low while the worst sample stays far below the period."""
         s = self.settings
-        p = self._ring_pos
-        frame = np.concatenate((self._ring[p:], self._ring[:p]))
-        spec = np.fft.rfft(frame * self._window)
-        power = spec.real ** 2 + spec.imag ** 2
+        self._filter_block()
+        if self._filled < s.fft_size:
+            return                              # window not full yet
         yield
+        p = self._ring_pos
+        # one rfft of N points (≈ 20 µs with numpy's call overhead dominating at N = 256: not
+        # worth splitting, benchmarks/bench_estimator.py)
+        spec = np.fft.rfft(self._ring[p:p + s.fft_size] * self._window)
+        power = spec.real ** 2 + spec.imag ** 2
         band_power = float(power[self._band_slice].sum())
         avg = self._average
         if avg is None:
@@ -319,118 +481,70 @@ class ResonanceTracker:
                 self.transients_skipped += 1
                 return
             self._loud_frames = 0
-            avg *= (1.0 - s.averaging)
-            avg += s.averaging * power
+            # running mean over the first frames after a restart, then exponential; the floor
+            # ``averaging_floor`` (≤ α) lets a caller average longer (equal weights)
+            a = max(1.0 / (self.frames + 1), self.averaging_floor)
+            avg *= (1.0 - a)
+            avg += a * power
         self.frames += 1
-        floor = float(np.median(self._average[self._band_slice]))
         yield
-        self._candidates = self._find_peaks(floor)
+        peaks_idx, floor = self._peak_bins()
         yield
-        yield from self._assign(self._candidates)
+        self._candidates = self._refine(peaks_idx, floor)
+        yield
+        peaks = sorted(c for c in self._candidates if c[1] >= s.confidence_low_db)
+        accept, ready = self.accept_confidence, self.frames >= s.min_frames
+        choice = yield from matching_search(
+            peaks, self.frequencies_hz, self._lo_hz, self._hi_hz, s, self.MATCHING_LEAVES_PER_STAGE,
+            held=self.target_hz, adopts=lambda i, c: ready and c >= accept[i],
+            spacing=self._spacing)
+        self._adopt(choice, peaks)
 
-    def _find_peaks(self, floor):
-        """Local maxima of P̄ that dominate ±3 bins inside the band: [(f̂ Hz, prominence dB)],
-        the 2 × modes strongest."""
+    def _peak_bins(self):
+        """Bins (absolute indices) of local maxima of P̄ that dominate ±3 bins inside the band,
+        the 2 × modes strongest, and the noise floor (band median)."""
         seg = self._average[self._band_slice]
-        if not floor > 0:
-            return []
-        r = self._peak_radius
         n = len(seg)
-        if n <= 2 * r:
-            return []
+        h = n // 2
+        part = np.partition(seg, (h - 1, h)) if n > 1 else seg
+        floor = float(part[h]) if n % 2 else 0.5 * float(part[h - 1] + part[h])
+        r = self._peak_radius
+        if not floor > 0 or n <= 2 * r:
+            return [], floor
         # a candidate dominates ±r bins (the Hann main lobe is ±2 bins), so the random shoulders
         # on the skirt of a strong peak and a slope at the band edge are not peaks
-        core = seg[r:n - r]
-        ok = np.ones(len(core), dtype=bool)
-        for sh in range(1, r + 1):
-            ok &= core >= seg[r - sh:n - r - sh]
-            ok &= core >= seg[r + sh:n - r + sh]
-        idx = np.nonzero(ok)[0] + r
-        if len(idx) == 0:
+        ok = maximum_filter1d(seg, 2 * r + 1) == seg
+        idx = np.flatnonzero(ok[r:n - r]) + r
+        if len(idx) > 2 * len(self.initial_hz):                # bounded matching cost
+            idx = idx[np.argsort(seg[idx])[::-1][:2 * len(self.initial_hz)]]
+        return (idx + self._band_slice.start).tolist(), floor
+
+    def _refine(self, bins, floor):
+        """[(f̂ Hz, prominence dB)] for the peak bins: Gaussian sub-bin interpolation and the
+        sharpness reference (median of P̄ 4–8 bins either side, at least the floor).  Plain
+        floats: cheaper than numpy for ≤ 2 × modes peaks."""
+        if not bins:
             return []
-        idx = idx[np.argsort(seg[idx])[::-1][:2 * len(self.initial_hz)]]   # bounded matching cost
-        out = []
-        b0 = self._band_slice.start
         avg = self._average
-        for k in idx.tolist():
-            a, b, c = (math.log(v) for v in seg[k - 1:k + 2])
+        last = len(avg) - 1
+        out = []
+        for kk in bins:
+            lo, hi = max(kk - 8, 0), min(kk + 9, last + 1)
+            vals = avg[lo:hi].tolist()
+            c0 = kk - lo
+            a, b, c = (math.log(v) for v in vals[c0 - 1:c0 + 2])
             denom = a - 2 * b + c
             delta = 0.5 * (a - c) / denom if denom < 0 else 0.0
-            kk = b0 + k
             # sharpness: the peak over its surroundings 4–8 bins away (a lightly damped mode is
             # window-limited to ±2 bins; a broad hump — e.g. a mode the loop already damps — is not)
-            ring = sorted(avg[max(kk - 8, 0):max(kk - 3, 0)].tolist() + avg[kk + 4:kk + 9].tolist())
+            ring = sorted(vals[max(c0 - 8, 0):max(c0 - 3, 0)] + vals[c0 + 4:c0 + 9])
             h = len(ring) // 2
             ref = (ring[h] if len(ring) % 2 else 0.5 * (ring[h - 1] + ring[h])) if ring else floor
-            out.append(((kk + delta) * self.bin_hz, 10 * math.log10(seg[k] / max(ref, floor))))
+            out.append(((kk + delta) * self.bin_hz, 10 * math.log10(vals[c0] / max(ref, floor))))
         return out
 
-    def _assign(self, candidates):
-        """Match peaks to modes in frequency order (each mode at most one peak, order kept),
-        each within ``search_ratio`` of the mode's current estimate and inside its allowed
-        range and clear of the neighbouring estimates (ranking: see the code comment)."""
+    def _adopt(self, choice, peaks):
         s = self.settings
-        m = len(self.initial_hz)
-        peaks = sorted(c for c in candidates if c[1] >= s.confidence_low_db)
-        f = self.frequencies_hz
-        # score[i][j]: usable (conf, −dist) of peak j for mode i, or None
-        score = []
-        for i in range(m):
-            row = []
-            for fp, prom in peaks:
-                # inside the mode's allowed range and near its estimate
-                ok = (abs(math.log(fp / f[i])) <= s.search_ratio
-                      and self._lo_hz[i] <= fp <= self._hi_hz[i])
-                row.append((self._conf(prom), -abs(math.log(fp / f[i]))) if ok else None)
-            score.append(row)
-        sep = 1.0 + s.min_separation
-        best = [None, [None] * m]
-        P = len(peaks)
-
-        def consider(assigned):
-            pairs = [(score[i][j], i, j) for i, j in enumerate(assigned) if j is not None]
-            # the resulting frequencies (peaks, or estimates for unmatched modes) keep the mode
-            # order with a margin: two modes never share or swap a peak
-            new_f = [peaks[j][0] if j is not None else f[i] for i, j in enumerate(assigned)]
-            for i in range(m - 1):
-                if new_f[i + 1] < new_f[i] * sep:
-                    return
-            total = 0.0
-            for sc, _, _ in pairs:
-                total += sc[0]
-            if len(pairs) > 1 and total > 0:
-                shifts = [math.log(peaks[j][0] / f[i]) for _, i, j in pairs]
-                mean = sum(sc[0] * x for (sc, _, _), x in zip(pairs, shifts)) / total
-                total -= CONSISTENCY_WEIGHT * sum(abs(x - mean) for x in shifts)
-            # ties (one peak admissible for two modes, or an old and a new peak both confident
-            # after a change) go to the lower mode, whose residue is the larger, then to the
-            # more prominent peaks (a new peak grows while the averaged old one fades), then to
-            # the smaller distance
-            key = (round(total, 9), -sum(i * sc[0] for sc, i, _ in pairs),
-                   sum(peaks[j][1] for _, _, j in pairs), sum(sc[1] for sc, _, _ in pairs))
-            if best[0] is None or key > best[0]:
-                best[0], best[1] = key, list(assigned)
-
-        def extend(i, start, assigned):
-            if i == m:
-                consider(assigned)
-                return
-            extend(i + 1, start, assigned + [None])
-            for j in range(start, P):
-                if score[i][j] is not None:
-                    extend(i + 1, j + 1, assigned + [j])
-
-        # all order-keeping matchings (3 modes, ≤ 4 peaks), scored by the summed confidence
-        # minus a penalty on inconsistent shifts: the modes of one structure move together,
-        # so matched log-shifts log(f_peak/f_est) far from their confidence-weighted mean cost
-        # CONSISTENCY_WEIGHT per unit; one stage per choice for the first mode
-        extend(1, 0, [None])
-        yield
-        for j in range(P):
-            if score[0][j] is not None:
-                extend(1, j + 1, [j])
-                yield
-        choice = best[1]
         for i, j in enumerate(choice):
             if j is None:
                 self.measured_hz[i] = math.nan
@@ -442,7 +556,7 @@ class ResonanceTracker:
             self.prominence_db[i] = prom
             self.confidence[i] = self._conf(prom)
             if self.confidence[i] >= self.accept_confidence[i] and self.frames >= s.min_frames:
-                self.target_hz[i] = min(max(fp, self._lo_hz[i]), self._hi_hz[i])
+                self.set_target(i, fp)
 
     def _conf(self, prominence_db):
         s = self.settings

@@ -46,8 +46,11 @@ state scales with 1/(ω²T²) and does).  Retuning is further rate-limited by th
 ``max_retune_rate ≤ ½ D_N,1² ω_1`` (the frequency moves less than half a notch half-width per
 notch time constant 1/(D_N ω)).
 
-Cost per sample: the engine's one product plus the tracker's per-sample work; a retune
-(new matrices) is computed in stages over several samples and swapped in whole.
+Cost per sample: the engine's one product plus the tracker's per-sample work (an addition,
+a few attribute tests).  A retune writes only what changes — the 2×2 SVF blocks, their cascade
+couplings, input rows and output columns, from closed-form coefficients — into a spare work
+matrix in three stages and swaps the buffers (no matrix assembly, no ControllerCore: the
+analysis core is rebuilt from the work matrix on demand).
 """
 
 from __future__ import annotations
@@ -116,8 +119,8 @@ def first_mode_residue(plant, scale) -> complex:
     """Residue of the first structural pole of ``u → a_m`` for ``plant`` with its resonance and
     anti-resonance frequencies multiplied by ``scale`` (3 factors), including the actuator
     lag and a half-sample ZOH delay (1/s² · m/s² per N·m)."""
-    wp = np.asarray(plant.resonance_omegas) * scale
-    wz = np.asarray(plant.antiresonance_omegas) * scale
+    wp = [float(w) * float(k) for w, k in zip(plant.resonance_omegas, scale)]
+    wz = [float(w) * float(k) for w, k in zip(plant.antiresonance_omegas, scale)]
     dp, dz = plant.resonance_damping, plant.antiresonance_damping
     p1 = complex(-dp[0] * wp[0], wp[0] * math.sqrt(1 - dp[0] ** 2))
     num = lambda s, i: s * s / wz[i] ** 2 + 2 * dz[i] * s / wz[i] + 1  # noqa: E731
@@ -154,7 +157,7 @@ class PdAdaptiveNotchParameters(PdNotchDafParameters):
                                             "phase of the damping filter", minimum=-90.0, maximum=90.0)
     damping_highpass: float = param(40.0, "rad/s", "corner ω_hp of the damping path's high-pass",
                                     minimum=1.0, maximum=1000.0)
-    damping_notch_damping: float = param(0.15, "1", "D of the damping path's notches at the 2nd "
+    damping_notch_damping: float = param(0.25, "1", "D of the damping path's notches at the 2nd "
                                          "and 3rd resonance", minimum=0.01, maximum=2.0)
     max_retune_rate: float = param(0.3, "1/s", "largest relative change of the notch frequencies "
                                    "per second", minimum=0.01, maximum=5.0)
@@ -164,7 +167,7 @@ class PdAdaptiveNotchParameters(PdNotchDafParameters):
                                     minimum=16, maximum=4096)
     estimator_decimation: int = param(20, "samples", "raw samples per decimated sample",
                                       minimum=1, maximum=100)
-    estimator_averaging: float = param(0.1, "1", "weight of a new frame in the averaged spectrum",
+    estimator_averaging: float = param(0.2, "1", "weight of a new frame in the averaged spectrum",
                                        minimum=0.001, maximum=1.0)
     confidence_low_db: float = param(6.0, "dB", "peak over floor giving confidence 0",
                                      minimum=0.0, maximum=60.0)
@@ -186,7 +189,7 @@ class PdAdaptiveNotchParameters(PdNotchDafParameters):
     def tracker_settings(self) -> TrackerSettings:
         return TrackerSettings(decimation=int(self.estimator_decimation),
                                fft_size=int(self.estimator_fft_size),
-                               hop=int(self.estimator_fft_size) // 8,
+                               hop=int(self.estimator_fft_size) // 4,
                                averaging=self.estimator_averaging,
                                confidence_low_db=self.confidence_low_db,
                                confidence_high_db=self.confidence_high_db,
@@ -273,16 +276,106 @@ def work_matrix(core: ControllerCore, c_d, d_d) -> np.ndarray:
     return np.ascontiguousarray(np.vstack([rows_p, rows_v, row_u]))
 
 
+# ---- in-place retune (closed-form coefficients, no matrix assembly) -------------------------
+def _svf_rows(omega, damping, dt):
+    """Scalar TPT SVF coefficients: ``(A, B, band, low, high, k)`` as Python floats, with
+    ``A`` a 2×2 nested list and each output a ``((c1, c2), d)`` pair (as in
+    :func:`svf_coefficients`)."""
+    g = math.tan(omega * dt / 2.0)
+    k = 2.0 * damping
+    a1 = 1.0 / (1.0 + g * (g + k))
+    a2 = g * a1
+    a3 = g * a2
+    A = [[2 * a1 - 1, -2 * a2], [2 * a2, 1 - 2 * a3]]
+    B = (2 * a2, 2 * a3)
+    band = ((a1, -a2), a2)
+    low = ((a2, 1 - a3), a3)
+    high = ((-k * a1 - a2, k * a2 - 1 + a3), 1 - k * a2 - a3)
+    return A, B, band, low, high, k
+
+
+def _notch_rows(omega, damping, depth, dt):
+    A, B, band, _, _, k = _svf_rows(omega, damping, dt)
+    kk = k * (1.0 - depth)
+    (c1, c2), d = band
+    return A, B, (-kk * c1, -kk * c2), 1.0 - kk * d
+
+
+def _rotated_rows(omega, damping, theta, dt):
+    A, B, band, low, high, k = _svf_rows(omega, damping, dt)
+    (cb, db) = band
+    (cq, dq) = high if theta >= 0 else low
+    c, s = math.cos(theta), abs(math.sin(theta))
+    return A, B, (k * (c * cb[0] + s * cq[0]), k * (c * cb[1] + s * cq[1])), k * (c * db + s * dq)
+
+
+def _cascade_rows(sections):
+    """Series connection of 2-state sections ``(A, B, C, D)`` (as :func:`filters.cascade`) in
+    plain floats: ``(A n×n nested list, B, C, D)``."""
+    n = 2 * len(sections)
+    A = [[0.0] * n for _ in range(n)]
+    B, C, D = [], [], 1.0
+    for i, (Ai, Bi, Ci, Di) in enumerate(sections):
+        r = 2 * i
+        for a in range(2):
+            row = A[r + a]
+            for j, cj in enumerate(C):          # input of section i = C x_prev + D w
+                row[j] = Bi[a] * cj
+            row[r] = Ai[a][0]
+            row[r + 1] = Ai[a][1]
+        B = B + [Bi[0] * D, Bi[1] * D]
+        C = [Di * cj for cj in C] + [Ci[0], Ci[1]]
+        D = Di * D
+    return A, B, C, D
+
+
+def _tustin_response(kind, omega, damping, nu):
+    """Continuous prototype at ``s = jν`` (ν = warped frequency): a Tustin section pre-warped
+    at ``omega`` responds at Ω as the prototype at ``ν = ω tan(ΩT/2)/tan(ωT/2)``."""
+    den = complex(omega * omega - nu * nu, 2 * damping * omega * nu)
+    return (-nu * nu if kind == "high" else omega * omega - nu * nu) / den
+
+
+def damping_phase(params, omegas, plant, dt) -> float:
+    """θ of the damping band-pass at ``omegas`` (module docstring), closed form."""
+    w1 = omegas[0]
+    t1 = math.tan(w1 * dt / 2)
+    hp_w = params.damping_highpass
+    pre = _tustin_response("high", hp_w, 1 / math.sqrt(2), hp_w * t1 / math.tan(hp_w * dt / 2))
+    for w in omegas[1:]:
+        pre *= _tustin_response("notch", w, params.damping_notch_damping, w * t1 / math.tan(w * dt / 2))
+    scale = [w / w0 for w, w0 in zip(omegas, params.notch_omega)]
+    R = params.acceleration_sign * first_mode_residue(plant, scale)
+    theta = math.pi - cmath.phase(R) - cmath.phase(pre) + math.radians(params.damping_phase_offset_deg)
+    return math.remainder(theta, 2 * math.pi)
+
+
+def _svf_high_rows(omega, dt):
+    A, B, _, _, (c, d), _ = _svf_rows(omega, 1 / math.sqrt(2), dt)
+    return A, B, c, d
+
+
+def _write_cascade(M, casc, s0, inp, n_states, out_cols, in_gain=1.0):
+    """Write a cascade (from :func:`_cascade_rows`) fed by input ``inp`` into the work matrix
+    ``M`` (transposed layout, see :func:`work_matrix`) at states ``s0..``; ``out_cols`` lists
+    ``(column, gain)`` receiving ``gain·(C x + D w)``."""
+    A, B, C, D = casc
+    n = len(B)
+    M[s0:s0 + n, s0:s0 + n] = np.array(A).T
+    M[n_states + inp, s0:s0 + n] = [in_gain * b for b in B]
+    for col, gain in out_cols:
+        M[s0:s0 + n, col] = [gain * c for c in C]
+        M[n_states + inp, col] = gain * in_gain * D
+
+
 # ---- the scheme ------------------------------------------------------------------------------
 class PdAdaptiveNotch(PdNotch):
     """PD+ on notch-filtered (φ_m, φ̇_m) with notches and a first-mode damping filter that
     follow the online resonance estimate (see the module docstring).
 
-    Supervision of the damping filter (it hides the mode it damps, so it must not be engaged
-    while the estimate is still moving): the damping gain ramps (in ``DAMPING_RAMP_TIME``) to
-    ``damping_gain`` once ``LOCK_FRAMES`` confident first-mode peaks in a row agree with the
-    estimate within ``LOCK_TOLERANCE`` (confidence ≥ ``LOCK_CONFIDENCE``), and back to 0 when
-    a peak with confidence ≥ ``UNLOCK_CONFIDENCE`` lies more than ``UNLOCK_TOLERANCE`` away.  Without a confident peak (a well damped mode, weak excitation)
+    Supervision of the damping filter (it hides the mode it damps, so the mode is measured
+    with the damping off): phases locked → moving → refining → locked, see
+    :meth:`_supervise_frame`.  Without a confident peak (a well damped mode, weak excitation)
     the state and the estimate hold.  The gain multiplies a separate column of the work
     matrix, so ramping it costs nothing and moves no state.
 
@@ -302,21 +395,24 @@ class PdAdaptiveNotch(PdNotch):
     }
     default_preset = "tuned"
 
-    LOCK_FRAMES = 4
-    LOCK_CONFIDENCE = 0.75
+    FOLLOW_CONFIDENCE = 0.5      # a refining peak this confident moves the target
+    LOCK_CONFIDENCE = 0.5        # ... this confident and within LOCK_TOLERANCE of the notch locks
     LOCK_TOLERANCE = 0.01
-    UNLOCK_CONFIDENCE = 0.25
+    UNLOCK_CONFIDENCE = 0.5      # near peak (UNLOCK_TOLERANCE .. NOTCH_CLEARANCE away)
+    FAR_CONFIDENCE = 0.5         # far peak (≥ NOTCH_CLEARANCE away: not the damped mode)
     UNLOCK_TOLERANCE = 0.025
-    NOTCH_CLEARANCE = 0.08
+    NOTCH_CLEARANCE = 0.08       # a peak this far from the notch is a moved mode: coarse jump
+    REFINE_FRAMES = 5            # frames averaged (equal weights) before the target follows
+    LOCK_FRAMES = 12             # frames averaged before locking (≈ 19 s of samples)
     DAMPING_RAMP_TIME = 1.0      # s, 0 → full damping gain
-    RETUNE_PERIOD = 50           # samples between retune checks (20 Hz)
+    RETUNE_PERIOD = 100          # samples between retune checks (10 Hz: ≤ 3 % steps at 0.3/s)
 
     def __init__(self, plant, params=None):
         self._omegas = None          # notch frequencies of the installed design (rad/s)
         self._tracker = None
         self._clones = None
         self._locked = True          # the nominal design is trusted until a peak says otherwise
-        self._agree = 0
+        self._phase = "locked"       # locked | moving | refining (see _supervise)
         self._gain_fraction = 1.0
         self._frames_seen = 0
         super().__init__(plant, params)
@@ -329,7 +425,7 @@ class PdAdaptiveNotch(PdNotch):
             self._tracker = ResonanceTracker(initial_hz, self.dt, params.tracker_settings())
             self._omegas = np.asarray(params.notch_omega, dtype=float)
             self._frames_seen = 0
-            self._locked, self._agree, self._gain_fraction = True, 0, 1.0
+            self._locked, self._phase, self._gain_fraction = True, "locked", 1.0
             # the first mode's target is set by the supervisor (_supervise), not by the tracker
             self._tracker.accept_confidence[0] = math.inf
         core, self._c_d, self._d_d = adaptive_parts(params, tuple(self._omegas), self.plant, self.dt)
@@ -338,8 +434,15 @@ class PdAdaptiveNotch(PdNotch):
     def _install(self, params):
         super()._install(params)
         self._M = work_matrix(self.core, self._c_d, self._d_d)
+        # retunes write the next design into this spare buffer, then swap (double buffering);
+        # both buffers share every frequency-independent entry
+        self._M_spare = self._M.copy()
         self._job = None
         self._retune_counter = self.RETUNE_PERIOD
+        self._revision_seen = -1
+        self._sign = params.acceleration_sign
+        self._damping_now = self._gain_fraction * params.damping_gain
+        self._update_transition()
         self._gain_step = self.dt / self.DAMPING_RAMP_TIME
         for c in self._clones or ():
             c._install_from_parent(params)
@@ -348,6 +451,23 @@ class PdAdaptiveNotch(PdNotch):
         last_v = np.array(self._last_v)
         self._install(params)
         self._reinitialise(last_v, self.last_command)
+
+    @property
+    def core(self) -> ControllerCore:
+        """The linear core (without the damping term) of the design in use; after an in-place
+        retune it is rebuilt from the work matrix on first access (analysis, reset only)."""
+        if self._core is None:
+            M, n = self._M, self._n
+            self._core = ControllerCore(M[:n, :n].T, M[n:n + N_INPUTS, :n].T, M[:n, n],
+                                        M[n:n + N_INPUTS, n], M[:n, n + 1], M[n:n + N_INPUTS, n + 1],
+                                        np.zeros(n))
+            self._c_d = M[:n, n + 2].copy()
+            self._d_d = M[n:n + N_INPUTS, n + 2].copy()
+        return self._core
+
+    @core.setter
+    def core(self, value):
+        self._core = value
 
     @property
     def damping_gain_in_use(self) -> float:
@@ -397,7 +517,7 @@ class PdAdaptiveNotch(PdNotch):
         z[n:n + 3] = y
         z[n + 3:n + 5] = reference
         w = z @ self._M
-        u = float(w[n]) + self._gain_fraction * self.params.damping_gain * float(w[n + 2])
+        u = float(w[n]) + self._damping_now * float(w[n + 2])
         if self._gravity:
             u -= self._mgl * math.sin(w[n + 1])
         u += self._offset
@@ -411,86 +531,127 @@ class PdAdaptiveNotch(PdNotch):
         z[n + 5] = u
         self._offset *= self._decay
         self.last_command = u
-        self._adapt(float(y[2]))
+        # the tracker's per-sample accumulation inlined (y is finite here: u was) and the
+        # supervision only when something is pending — this runs on every sample
+        tr = self._tracker
+        tr._acc += self._sign * float(y[2])
+        tr._count += 1
+        if tr._count >= tr._decimation:
+            tr._decimated()
+        if tr._job is not None or self._job is not None or self._transition or \
+                tr.revision != self._revision_seen:
+            self._adapt_pending()
         return u
 
-    def _adapt(self, a_m):
-        params = self.params
+    def _adapt_pending(self):
+        """At most one stage of frame analysis or retuning, the retune check when the
+        estimates moved, and the ramp/phase logic while something is changing."""
         tr = self._tracker
-        tr.update(params.acceleration_sign * a_m)
-        if tr.work():
-            if tr.frames != self._frames_seen and tr._job is None:
+        if tr._job is not None:
+            tr.work()
+            if tr._job is None and tr.frames != self._frames_seen:
                 self._frames_seen = tr.frames
                 self._supervise()
-        else:
-            job = self._job
-            if job is not None:
-                try:
-                    next(job)
-                except StopIteration:
-                    self._job = None
-            else:
-                self._retune_counter -= 1
-                if self._retune_counter <= 0:
-                    self._retune_counter = self.RETUNE_PERIOD
-                    want = self._wanted_omegas()
-                    if np.max(np.abs(want / self._omegas - 1.0)) > params.retune_tolerance:
-                        self._job = self._retune_job(want)
-        # damping gain ramps towards its supervised target (free: a scalar per sample)
-        target = 1.0 if (self._locked or not params.adaptation_enabled) else 0.0
+        elif self._job is not None:
+            try:
+                next(self._job)
+            except StopIteration:
+                self._job = None
+        elif tr.revision != self._revision_seen:
+            # the estimates (or the switch) changed: check at most every RETUNE_PERIOD samples
+            self._retune_counter -= 1
+            if self._retune_counter <= 0:
+                self._retune_check()
+        if self._transition:
+            self._transition_step()
+
+    def _retune_check(self):
+        params = self.params
+        tr = self._tracker
+        self._retune_counter = self.RETUNE_PERIOD
+        self._revision_seen = tr.revision
+        want = self._wanted_omegas().tolist()
+        tol = params.retune_tolerance
+        if any(abs(w / o - 1.0) > tol for w, o in zip(want, self._omegas.tolist())):
+            self._job = self._retune_job(want)
+
+    def _update_transition(self):
+        """Recompute whether the gain ramp or the moving phase needs per-sample attention."""
+        target = 1.0 if (self._locked or not self.params.adaptation_enabled) else 0.0
+        self._gain_target = target
+        self._transition = self._gain_fraction != target or self._phase == "moving"
+
+    def _transition_step(self):
+        params = self.params
+        tr = self._tracker
+        # damping gain ramps towards its supervised target (a scalar per sample)
+        target = self._gain_target
         f = self._gain_fraction
         if f != target:
             self._gain_fraction = min(f + self._gain_step, target) if target > f \
                 else max(f - self._gain_step, target)
-            if self._gain_fraction == 0.0 and not self._locked:
-                # the damping is off: measure the mode with the notch-only loop from scratch
-                # (frames taken with the mis-tuned damping show a pulled, biased peak)
-                tr.forget_spectrum()
-                self._frames_seen = 0
+            self._damping_now = self._gain_fraction * params.damping_gain
+        if self._phase == "moving" and self._gain_fraction == 0.0 and self._job is None \
+                and abs(self._omegas[0] / (2 * math.pi * tr.target_hz[0]) - 1.0) <= params.retune_tolerance:
+            # damping off and the notch on the coarse estimate: measure the mode afresh with this
+            # loop (frames taken with another loop show a peak pulled elsewhere), equal weights
+            tr.forget_spectrum()
+            tr.averaging_floor = 0.0
+            self._frames_seen = 0
+            self._phase = "refining"
+        self._update_transition()
 
     def _supervise(self):
+        self._supervise_frame()
+        self._update_transition()
+
+    def _supervise_frame(self):
         """After each analysed frame: the first mode's target and the damping lock.
 
-        Locked: hold; a peak (confidence ≥ UNLOCK_CONFIDENCE) more than UNLOCK_TOLERANCE from
-        the estimate unlocks (the damping ramps to 0, then the spectrum restarts).
-        Unlocked, damping off: a peak at least NOTCH_CLEARANCE away from the notch in use is
-        measured with the notch out of its way — the loop barely pulls it — and becomes the
-        target at once; a peak close to the notch is pulled towards the notch by the loop, so
-        it only confirms: LOCK_FRAMES such peaks within LOCK_TOLERANCE of the estimate, with
-        the notch arrived, lock (damping on).
+        Why this procedure: the closed-loop peak of s·a_m is the plant resonance only where the
+        loop has (almost) no gain, i.e. with the notch on it.  With the notch ≥ 8 % away the PD
+        loop pulls the peak 1–2 % down (−20 % side, analytic) and a mis-tuned damping filter
+        up to 6 %; with the damping off and the notch within 6 % the pull is < 0.6 %, within
+        3 % < 0.25 % (docs/ADAPTIVE_NOTCH.md).  And the peak of a 10 s average scatters by
+        ≈ 1 %, so the lock waits for ≈ 19 s of data.
+
+        locked: hold.  A peak more than UNLOCK_TOLERANCE from the estimate with confidence
+          ≥ UNLOCK_CONFIDENCE, or NOTCH_CLEARANCE or more away with confidence ≥
+          FAR_CONFIDENCE, unlocks (damping ramps to 0) → moving; a far peak becomes the
+          (coarse) target at once.
+        moving: once the damping is off and the notch on the target, the spectrum restarts
+          (fresh window, equal-weight running mean) → refining (see :meth:`_adapt`).
+        refining: from REFINE_FRAMES frames on, every peak with confidence ≥
+          FOLLOW_CONFIDENCE becomes the target (the notch follows, the average goes on); from
+          LOCK_FRAMES on, a peak with confidence ≥ LOCK_CONFIDENCE within LOCK_TOLERANCE of the
+          notch locks (damping back on).  No confident peak:
+          keep averaging, hold.
         """
         tr = self._tracker
         conf, meas, est = tr.confidence[0], tr.measured_hz[0], tr.frequencies_hz[0]
         if not (math.isfinite(meas) and tr.frames >= tr.settings.min_frames):
             return                                   # nothing trustworthy: hold
-        dev = abs(meas / est - 1.0)
-        if self._locked:
-            if dev > self.UNLOCK_TOLERANCE and conf >= self.UNLOCK_CONFIDENCE:
-                self._locked = False                 # the mode has moved away from the filter
-                self._agree = 0
+        if not self.params.adaptation_enabled:
             return
-        if self._gain_fraction > 0.0 or not self.params.adaptation_enabled:
-            return                                   # still ramping the damping down
-        notch_hz = self._omegas[0] / (2 * math.pi)
-        far = abs(meas / notch_hz - 1.0) >= self.NOTCH_CLEARANCE
-        if (far and conf >= self.UNLOCK_CONFIDENCE) or \
-                (not far and dev > self.LOCK_TOLERANCE and conf >= self.LOCK_CONFIDENCE):
-            # far: measured with the notch out of the way; near: pulled towards the notch,
-            # so it under-states the error and successive corrections approach the mode
-            tr.target_hz[0] = min(max(meas, tr._lo_hz[0]), tr._hi_hz[0])
-            self._agree = 0
-        elif dev <= self.LOCK_TOLERANCE and conf >= self.LOCK_CONFIDENCE and \
-                abs(notch_hz / tr.target_hz[0] - 1.0) <= self.params.retune_tolerance:
-            self._agree += 1
-            if self._agree >= self.LOCK_FRAMES:
-                self._locked = True
-        else:
-            self._agree = 0
-        if not self._locked and abs(tr.target_hz[0] / notch_hz - 1.0) <= self.params.retune_tolerance \
-                and tr.frames >= 2 * tr.settings.min_frames and self._agree == 0 \
-                and abs(meas / notch_hz - 1.0) < self.NOTCH_CLEARANCE:
-            # arrived on a far measurement and the mode is now hidden near the notch: lock
-            self._locked = True
+        lo, hi = tr._lo_hz[0], tr._hi_hz[0]
+        if self._phase == "locked":
+            dev = abs(meas / est - 1.0)
+            far = dev >= self.NOTCH_CLEARANCE
+            if (far and conf >= self.FAR_CONFIDENCE) or \
+                    (dev > self.UNLOCK_TOLERANCE and conf >= self.UNLOCK_CONFIDENCE):
+                self._locked = False                 # the mode has moved away from the filter
+                self._phase = "moving"
+                if far:                              # clearly moved: jump there (coarse)
+                    tr.set_target(0, meas)
+        elif self._phase == "refining":
+            if tr.frames >= self.REFINE_FRAMES and conf >= self.FOLLOW_CONFIDENCE:
+                tr.set_target(0, meas)
+                notch_hz = self._omegas[0] / (2 * math.pi)
+                if tr.frames >= self.LOCK_FRAMES and conf >= self.LOCK_CONFIDENCE and \
+                        abs(meas / notch_hz - 1.0) <= self.LOCK_TOLERANCE:
+                    tr.averaging_floor = tr.settings.averaging
+                    self._locked = True
+                    self._phase = "locked"
 
     def _step_clones(self, y, reference):
         if self._clones is None or y.shape != (len(self._clones), 3):
@@ -501,19 +662,37 @@ class PdAdaptiveNotch(PdNotch):
         return u
 
     def _retune_job(self, omegas):
-        """New design at ``omegas`` in stages (one per sample), swapped in whole at the end.
+        """Retune to ``omegas`` (rad/s) in stages of a few µs each (one per sample): closed-form
+        SVF coefficients written in place into the spare work matrix — only the filter blocks,
+        their input rows and output columns change — then the buffers are swapped.
 
-        SVF states keep their meaning, so the state vector carries over unchanged."""
+        SVF states keep their meaning, so the state vector carries over unchanged (no torque
+        step; tested).  Three stages: notch cascades (angle and rate paths) | damping path
+        sections (phase θ from the model residue) | its cascade and the swap."""
         params = self.params
         omegas = tuple(float(w) for w in omegas)
+        check_filter_frequencies("notch_omega (estimate)", omegas, self.dt)
+        dt, n = self.dt, self._n
+        M = self._M_spare
+        notch = _cascade_rows([_notch_rows(w, d, params.notch_depth, dt)
+                               for w, d in zip(omegas, params.notch_damping)])
+        m_n = len(notch[1])
+        u_col, g_col, d_col = n, n + 1, n + 2
+        _write_cascade(M, notch, 0, 0, n, [(u_col, -params.k_p), (g_col, 1.0)])
+        _write_cascade(M, notch, m_n, 1, n, [(u_col, -params.k_d)])
         yield
-        core, c_d, d_d = yield from _adaptive_parts_staged(params, omegas, self.plant, self.dt)
-        yield
-        M = work_matrix(core, c_d, d_d)
-        yield
-        if core.n_states != self._n or params is not self.params:
+        if n > 2 * m_n:
+            theta = damping_phase(params, omegas, self.plant, dt)
+            secs = [_svf_high_rows(params.damping_highpass, dt)] + \
+                [_notch_rows(w, params.damping_notch_damping, 0.0, dt) for w in omegas[1:]] + \
+                [_rotated_rows(omegas[0], params.damping_width, theta, dt)]
+            yield
+            _write_cascade(M, _cascade_rows(secs), 2 * m_n, 2, n, [(d_col, 1.0)],
+                           params.acceleration_sign)
+        if params is not self.params or self._M_spare is not M:
             return                      # parameters changed meanwhile; drop this retune
-        self.core, self._c_d, self._d_d, self._M = core, c_d, d_d, M
+        self._M, self._M_spare = M, self._M
+        self._core = None               # rebuilt on demand from the work matrix
         self._omegas = np.array(omegas)
 
     # ---- interface for the node and the analysis -----------------------------------------
@@ -540,6 +719,8 @@ class PdAdaptiveNotch(PdNotch):
         nothing: the notches slew to the new target at the retune rate, bumplessly."""
         if set(changes) == {"adaptation_enabled"}:
             self.params = self.params.replace(**changes)
+            self._revision_seen = -1            # forces a retune check
+            self._update_transition()
             for c in self._clones or ():
                 c.set_parameters(**changes)
             return
