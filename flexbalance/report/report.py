@@ -302,6 +302,16 @@ def build_report(out_dir, schemes: Optional[Sequence[str]] = None, fast: bool = 
             r["at_least_as_good_as_baseline"] = all(
                 v["at_least_as_good"] for v in r["versus_baseline"].values())
 
+    adaptive = None
+    if not fast and any(name == "pd_adaptive_notch" for name, _ in rows):
+        # the adaptive scheme retunes per plant: compare it with the fixed notch after it has
+        # converged on each ±20 % frequency variant (docs/ADAPTIVE_NOTCH.md)
+        from ..estimation.robustness_adaptive import adaptive_robustness, robustness_figure
+
+        bar.update(0.90, "adaptive notch on the frequency variants", force=True)
+        adaptive = adaptive_robustness(plant=plant, seed=seed)
+        robustness_figure(adaptive, out_dir / "adaptive_robustness.png")
+
     bar.update(0.93, "figures", force=True)
     written = _write_figures(evaluated, out_dir,
                    lambda k, n: bar.update(0.93 + 0.06 * k / n, f"figures {k}/{n}", force=True),
@@ -317,6 +327,9 @@ def build_report(out_dir, schemes: Optional[Sequence[str]] = None, fast: bool = 
         },
         "schemes": {r["label"]: {k: v for k, v in r.items() if k != "figure_data"} for r in evaluated},
     }
+    if adaptive is not None:
+        results["meta"]["figures"]["adaptive_robustness"] = "adaptive_robustness.png"
+        results["adaptive_notch_robustness"] = dict(adaptive.as_dict(), markdown=adaptive.markdown())
     results["meta"]["wall_time_s"] = time.perf_counter() - t0
     write_json_atomic(out_dir / "results.json", results)
     write_atomic(out_dir / "report.md", render_markdown(results))
@@ -574,7 +587,17 @@ def render_markdown(results: dict) -> str:
         "robustness": "G_d peak range per resonance over the ±20 % plant variants (nominal marked).",
         "poles": "Closed-loop eigenvalues in the z-plane, and a zoom near z = 1.",
         "impulse_effort": "Torque request and delivered torque during the impulse.",
+        "adaptive_robustness": "First-resonance peak of the fixed and the adaptive notch on each "
+                               "±20 % frequency variant, after the adaptive one has converged.",
     }
+    adaptive = results.get("adaptive_notch_robustness")
+    if adaptive:
+        add("## Adaptive notch versus fixed notch on the ±20 % frequency variants\n")
+        add("The adaptive scheme keeps re-designing itself, so its robustness is measured after it "
+            "has converged on each variant (60 s noisy closed loop with a 3 N·m RMS broadband "
+            "disturbance), from its linear form at the converged estimate; the fixed notch keeps "
+            "its nominal design (docs/ADAPTIVE_NOTCH.md).\n")
+        add(adaptive["markdown"] + "\n")
     for key, fname in meta["figures"].items():
         add(f"![{captions.get(key, key)}]({fname})\n")
         add(f"*{captions.get(key, key)}*\n")
