@@ -579,6 +579,14 @@ def render_markdown(results: dict) -> str:
             f"{_f(r.get('saturation_time_s'), '{:.3f}')} |")
     add("")
 
+    adaptive = results.get("adaptive_notch_robustness")
+    if adaptive:
+        add("## 6b. Adaptive notch versus fixed notch on the ±20 % frequency variants\n")
+        add("The adaptive scheme keeps re-designing itself, so its robustness is measured after it "
+            "has converged on each variant (60 s noisy closed loop with a 3 N·m RMS broadband "
+            "disturbance), from its linear form at the converged estimate; the fixed notch keeps "
+            "its nominal design (docs/ADAPTIVE_NOTCH.md).\n")
+        add(adaptive["markdown"] + "\n")
     add("## 7. Figures\n")
     captions = {
         "step_impulse": "Step and impulse responses (ideal IMU angle and rate) with the requirement limits.",
@@ -590,14 +598,6 @@ def render_markdown(results: dict) -> str:
         "adaptive_robustness": "First-resonance peak of the fixed and the adaptive notch on each "
                                "±20 % frequency variant, after the adaptive one has converged.",
     }
-    adaptive = results.get("adaptive_notch_robustness")
-    if adaptive:
-        add("## Adaptive notch versus fixed notch on the ±20 % frequency variants\n")
-        add("The adaptive scheme keeps re-designing itself, so its robustness is measured after it "
-            "has converged on each variant (60 s noisy closed loop with a 3 N·m RMS broadband "
-            "disturbance), from its linear form at the converged estimate; the fixed notch keeps "
-            "its nominal design (docs/ADAPTIVE_NOTCH.md).\n")
-        add(adaptive["markdown"] + "\n")
     for key, fname in meta["figures"].items():
         add(f"![{captions.get(key, key)}]({fname})\n")
         add(f"*{captions.get(key, key)}*\n")
