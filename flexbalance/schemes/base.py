@@ -359,20 +359,19 @@ class Scheme:
         if z.shape[:-1] != y.shape[:-1]:
             raise ValueError(f"measurement: batch shape {y.shape} does not match the state "
                              f"{z.shape[:-1]}; call reset() with a batch measurement first")
-        z_in = z.copy()
-        z_in[..., n:n + 3] = y
-        z_in[..., n + 3:n + 5] = reference
-        w = z_in @ self._M
-        u = w[..., n].copy()
+        z[..., n:n + 3] = y
+        z[..., n + 3:n + 5] = reference
+        w = z @ self._M
+        u = w[..., n]
         if self._gravity:
-            u -= self._mgl * np.sin(w[..., n + 1])
-        u += self._offset
-        if not np.all(np.isfinite(u)):
+            u = u - self._mgl * np.sin(w[..., n + 1])
+        u = u + self._offset
+        if not math.isfinite(float(np.sum(u))):  # NaN/inf anywhere makes the sum non-finite
+            np.nan_to_num(z[..., n:n + 5], copy=False, nan=0.0, posinf=0.0, neginf=0.0)
             raise NonFiniteInputError(f"{self.name}: non-finite input in the batch; state kept")
         u = np.minimum(np.maximum(u, -self._tmax), self._tmax)  # np.clip is slow on small arrays
-        z_in[..., :n] = w[..., :n]
-        z_in[..., n + 5] = u
-        self._z = z_in
+        z[..., :n] = w[..., :n]
+        z[..., n + 5] = u
         self._offset = self._offset * self._decay
         self.last_command = u
         return u
