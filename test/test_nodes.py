@@ -19,8 +19,6 @@ os.environ["ROS_DOMAIN_ID"] = str(110 + os.getpid() % 100)  # read by rcl at eac
 
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus  # noqa: E402
 from geometry_msgs.msg import WrenchStamped  # noqa: E402
-from rclpy.context import Context  # noqa: E402
-from rclpy.executors import SingleThreadedExecutor  # noqa: E402
 from rclpy.parameter import Parameter  # noqa: E402
 from sensor_msgs.msg import Imu  # noqa: E402
 
@@ -34,6 +32,7 @@ from flexbalance.nodes.ros_params import fill_imu_message, ns_to_stamp, set_torq
 from flexbalance.schemes.registry import make_scheme, scheme_names  # noqa: E402
 from flexbalance.simulation.scenarios import impulse_scenario, step_scenario  # noqa: E402
 from flexbalance.simulation.simulator import simulate  # noqa: E402
+from ros_harness import Harness  # noqa: E402  (test/ helper)
 
 PLANT = PlantParameters()
 G, L = PLANT.gravity, PLANT.length
@@ -41,40 +40,6 @@ DT_NS = 1_000_000
 
 
 # ---- helpers --------------------------------------------------------------------------------
-class Harness:
-    """A private context with an executor, a test node and any nodes under test."""
-
-    def __init__(self):
-        self.context = Context()
-        rclpy.init(context=self.context)
-        self.executor = SingleThreadedExecutor(context=self.context)
-        self.node = rclpy.create_node("test_driver", context=self.context, start_parameter_services=False)
-        self.executor.add_node(self.node)
-        self.nodes = [self.node]
-
-    def add(self, node):
-        self.executor.add_node(node)
-        self.nodes.append(node)
-        return node
-
-    def spin_until(self, cond, timeout=10.0):
-        deadline = time.monotonic() + timeout
-        while not cond():
-            assert time.monotonic() < deadline, "timed out"
-            self.executor.spin_once(timeout_sec=0.002)
-
-    def spin_for(self, seconds):
-        end = time.monotonic() + seconds
-        while time.monotonic() < end:
-            self.executor.spin_once(timeout_sec=0.002)
-
-    def close(self):
-        self.executor.shutdown(timeout_sec=1.0)
-        for n in reversed(self.nodes):
-            n.destroy_node()
-        rclpy.try_shutdown(context=self.context)
-
-
 @pytest.fixture
 def harness():
     h = Harness()

@@ -14,8 +14,6 @@ os.environ["ROS_DOMAIN_ID"] = str(10 + os.getpid() % 50)  # own domain: no cross
 
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus  # noqa: E402
 from geometry_msgs.msg import WrenchStamped  # noqa: E402
-from rclpy.context import Context  # noqa: E402
-from rclpy.executors import SingleThreadedExecutor  # noqa: E402
 from rclpy.parameter import Parameter  # noqa: E402
 from sensor_msgs.msg import Imu, JointState  # noqa: E402
 
@@ -23,6 +21,7 @@ from flexbalance.imu_frames import ImuMounting, encode  # noqa: E402
 from flexbalance.model.parameters import PlantParameters  # noqa: E402
 from flexbalance.nodes.controller_node import ControllerNode  # noqa: E402
 from flexbalance.nodes.ros_params import fill_imu_message, ns_to_stamp  # noqa: E402
+from ros_harness import Harness  # noqa: E402  (test/ helper)
 
 PLANT = PlantParameters()
 MOUNT = ImuMounting(length=PLANT.length, gravity=PLANT.gravity)
@@ -30,19 +29,14 @@ DT_NS = 1_000_000
 Y_GOOD = np.array([0.01, 0.0, 0.0])
 
 
-class Rig:
+class Rig(Harness):
     """One controller node (expects frame 'imu_link') and a driver node in a private context."""
 
     def __init__(self):
-        self.context = Context()
-        rclpy.init(context=self.context)
-        self.executor = SingleThreadedExecutor(context=self.context)
-        self.node = rclpy.create_node("input_driver", context=self.context, start_parameter_services=False)
-        self.ctrl = ControllerNode(context=self.context, parameter_overrides=[
+        super().__init__("input_driver")
+        self.ctrl = self.add(ControllerNode(context=self.context, parameter_overrides=[
             Parameter("scheme", value="pd_notch_daf"), Parameter("imu_frame_id", value="imu_link"),
-            Parameter("timeout", value=5.0), Parameter("diagnostics_period", value=0.05)])
-        for n in (self.node, self.ctrl):
-            self.executor.add_node(n)
+            Parameter("timeout", value=5.0), Parameter("diagnostics_period", value=0.05)]))
         self.imu_pub = self.node.create_publisher(Imu, "imu", 100)
         self.ref_pub = self.node.create_publisher(JointState, "reference", 100)
         self.commands, self.diags = [], []
@@ -53,17 +47,6 @@ class Rig:
         self.spin_until(lambda: self.imu_pub.get_subscription_count() > 0
                         and self.ref_pub.get_subscription_count() > 0)
         self.stamp = time.time_ns()
-
-    def spin_until(self, cond, timeout=10.0):
-        deadline = time.monotonic() + timeout
-        while not cond():
-            assert time.monotonic() < deadline, "timed out"
-            self.executor.spin_once(timeout_sec=0.002)
-
-    def spin_for(self, seconds):
-        end = time.monotonic() + seconds
-        while time.monotonic() < end:
-            self.executor.spin_once(timeout_sec=0.002)
 
     def msg(self, y=Y_GOOD, stamp=None, frame="imu_link"):
         m = Imu()
@@ -95,11 +78,6 @@ class Rig:
         assert stamp_of(m) not in answered  # ...and the bad one was not
         return self.ctrl.counts[counter] - before
 
-    def close(self):
-        self.executor.shutdown(timeout_sec=1.0)
-        for n in (self.ctrl, self.node):
-            n.destroy_node()
-        rclpy.try_shutdown(context=self.context)
 
 
 def stamp_of(m):
