@@ -58,6 +58,19 @@ def time_interleaved(calls, args):
     return out
 
 
+def _stage_costs(job):
+    """Wall time (ns) of each stage of a sliced job (a generator), the last one included."""
+    costs = []
+    while True:
+        t0 = time.perf_counter_ns()
+        try:
+            next(job)
+        except StopIteration:
+            costs.append(time.perf_counter_ns() - t0)
+            return costs
+        costs.append(time.perf_counter_ns() - t0)
+
+
 def stage_costs(plant, ys, ref):
     """Best-of-5 cost (µs) of each stage kind of pd_adaptive_notch, measured by re-running the
     stage's work in isolation on the state reached at the end of the run."""
@@ -76,35 +89,12 @@ def stage_costs(plant, ys, ref):
             ts.append(time.perf_counter_ns() - t0)
         return min(ts) / 1e3
 
-    job_stages = []
-    for _ in range(5):
-        job = tr._frame_job()
-        costs = []
-        while True:
-            t0 = time.perf_counter_ns()
-            try:
-                next(job)
-            except StopIteration:
-                costs.append(time.perf_counter_ns() - t0)
-                break
-            costs.append(time.perf_counter_ns() - t0)
-        job_stages.append(costs)
+    job_stages = [_stage_costs(tr._frame_job()) for _ in range(5)]
     n = min(len(c) for c in job_stages)
     for i in range(n):
         out[f"tracker frame stage {i + 1}"] = min(c[i] for c in job_stages) / 1e3
-    retune = []
-    for scale in (0.97, 1.0 / 0.97, 0.97, 1.0 / 0.97, 0.97):
-        job = s._retune_job(s.notch_omegas * scale)
-        costs = []
-        while True:
-            t0 = time.perf_counter_ns()
-            try:
-                next(job)
-            except StopIteration:
-                costs.append(time.perf_counter_ns() - t0)
-                break
-            costs.append(time.perf_counter_ns() - t0)
-        retune.append(costs)
+    retune = [_stage_costs(s._retune_job(s.notch_omegas * scale))
+              for scale in (0.97, 1.0 / 0.97, 0.97, 1.0 / 0.97, 0.97)]
     for i in range(len(retune[0])):
         out[f"retune stage {i + 1}"] = min(c[i] for c in retune) / 1e3
     out["step (no stage)"] = best(lambda: s.step(ys[-1], ref), 50)
