@@ -71,24 +71,32 @@ def element_transfer_function(s, omega_p, damping_p, omega_z, damping_z):
     return num / den
 
 
+def series_connection(blocks):
+    """Series connection of SISO state-space blocks ``(A, b, c, d)``: the output of block i is
+    the input of block i+1; states stacked, block lower-triangular.
+
+    The formula is the same in continuous and discrete time.  Returns ``(A, b, c, d)``.
+    """
+    A, b, c, d = np.zeros((0, 0)), np.zeros(0), np.zeros(0), 1.0
+    for A_i, b_i, c_i, d_i in blocks:
+        n, m = A.shape[0], A_i.shape[0]
+        A_new = np.zeros((n + m, n + m))
+        A_new[:n, :n] = A
+        A_new[n:, :n] = np.outer(b_i, c)   # block i is driven by the output so far
+        A_new[n:, n:] = A_i
+        b = np.concatenate([b, b_i * d])
+        c = np.concatenate([d_i * c, c_i])
+        d = d_i * d
+        A = A_new
+    return A, b, c, float(d)
+
+
 def chain(blocks) -> StateSpaceBlock:
     """Series connection: the output of block i is the input of block i+1.
 
     The result is block lower-triangular: the state of block i only feeds blocks after it.
     """
-    blocks = list(blocks)
-    A, b, c, d = blocks[0].A, blocks[0].b, blocks[0].c, blocks[0].d
-    for blk in blocks[1:]:
-        n, m = A.shape[0], blk.A.shape[0]
-        A_new = np.zeros((n + m, n + m))
-        A_new[:n, :n] = A
-        A_new[n:, :n] = np.outer(blk.b, c)
-        A_new[n:, n:] = blk.A
-        b = np.concatenate([b, blk.b * d])
-        c = np.concatenate([blk.d * c, blk.c])
-        d = blk.d * d
-        A = A_new
-    return StateSpaceBlock(A, b, c, float(d))
+    return StateSpaceBlock(*series_connection((blk.A, blk.b, blk.c, blk.d) for blk in blocks))
 
 
 def structure(params: PlantParameters) -> StateSpaceBlock:

@@ -33,6 +33,7 @@ from typing import Sequence
 
 import numpy as np
 
+from ..model.structure import series_connection
 from .base import SchemeParameterError
 
 
@@ -146,20 +147,7 @@ def cascade(sections: Sequence[DiscreteSection]) -> DiscreteSection:
     if not sections:
         raise ValueError("cascade: need at least one section")
     dt = _common_dt(sections)
-    A = np.zeros((0, 0))
-    B = np.zeros(0)
-    C = np.zeros(0)   # map from the stacked state to the current signal
-    D = 1.0           # feedthrough from the input to the current signal
-    for s in sections:
-        n0, ni = A.shape[0], s.n_states
-        A_new = np.zeros((n0 + ni, n0 + ni))
-        A_new[:n0, :n0] = A
-        A_new[n0:, :n0] = np.outer(s.B, C)
-        A_new[n0:, n0:] = s.A
-        B = np.concatenate([B, s.B * D])
-        C = np.concatenate([s.D * C, s.C])
-        D = s.D * D
-        A = A_new
+    A, B, C, D = series_connection((s.A, s.B, s.C, s.D) for s in sections)
     return DiscreteSection(A, B, C, D, dt)
 
 
