@@ -12,7 +12,6 @@ Only step 2 imports rclpy; the report runs without ROS.
 from __future__ import annotations
 
 import math
-import sys
 import time
 from pathlib import Path
 
@@ -151,11 +150,3 @@ def run_demo(out_dir="out", fast=False, seed=0, scheme=None, preset=None, skip_r
         if path.is_file():
             _say(f"  {path}")
     return 0
-
-
-def main(argv=None):  # pragma: no cover - thin
-    return run_demo(*(argv or []))
-
-
-if __name__ == "__main__":  # pragma: no cover
-    sys.exit(main())

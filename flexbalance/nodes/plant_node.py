@@ -24,7 +24,6 @@ subscribes ``command``, ``disturbance`` (geometry_msgs/WrenchStamped).  See docs
 
 from __future__ import annotations
 
-import json
 import math
 import time
 

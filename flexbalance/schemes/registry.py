@@ -59,8 +59,7 @@ def make_scheme(name: str, plant: PlantParameters, preset: str | None = None,
 def _load_builtin():
     if _REGISTRY:
         return
-    from . import pd_plus  # noqa: F401  (the built-in schemes register themselves below)
-    from . import builtin  # noqa: F401
+    from . import builtin  # noqa: F401  (registers the built-in schemes on import)
 
 
 def scheme_parameters_from_config(name: str, path=None, node: str = "controller"):
