@@ -149,10 +149,6 @@ class FlexiblePendulum:
         return y, self.imu.measure(y)
 
     # ---- dynamics -------------------------------------------------------------------------
-    def saturate(self, u):
-        """The actuator's saturation ``clip(u, −T_max, T_max)``."""
-        return np.clip(u, -self._tmax, self._tmax)
-
     def step(self, u, d=0.0):
         """Advance one sample with request ``u`` and disturbance ``d`` (N·m) held over it.
 

@@ -126,8 +126,9 @@ def simulate(params: ParamsLike, scheme, scenario: Scenario | None = None, *,
         raise ValueError(f"reference: expected shape {(N, 2)}, got {ref.shape}")
     if dist.shape[0] != N:
         raise ValueError(f"disturbance: expected {N} samples, got {dist.shape[0]}")
-    dist = np.broadcast_to(dist.reshape((N,) + (1,) * (len(vshape) - dist.ndim + 1))
-                           if dist.ndim == 1 and V else dist, (N,) + vshape)
+    if V and dist.ndim == 1:
+        dist = dist[:, None]  # one disturbance signal for every variant
+    dist = np.broadcast_to(dist, (N,) + vshape)
 
     plant.reset(tilt=initial_tilt)
     yi = np.empty((N,) + vshape + (3,))
