@@ -1,4 +1,5 @@
-"""Fault tolerance per scheme, OFFLINE: drop rate and latency at which each scheme fails.
+"""
+Fault tolerance per scheme, OFFLINE: drop rate and latency at which each scheme fails.
 
 Runs :func:`flexbalance.simulation.faults.simulate_with_faults` — the nonlinear plant, the
 seeded fault model the plant node uses and the controller node's safety layer
@@ -33,18 +34,20 @@ from flexbalance.simulation.scenarios import impulse_scenario
 DROPS = [0.0, 0.1, 0.2, 0.3, 0.5, 0.7, 0.8, 0.9, 0.95, 0.98, 0.99, 0.995]
 LATENCIES_MS = [0, 2, 5, 10, 15, 20, 30, 50, 80, 120, 160, 250, 400]
 EXTRA = {
-    "bias step 0.5° at 1.5 s": FaultConfig(bias_time=1.5, bias=(math.radians(0.5), 0.0, 0.0)),
-    "noise burst ×30 σ 1 s": FaultConfig(noise_time=1.2, noise_duration=1.0, noise_std=(0.0023, 0.035, 1.2)),
-    "stuck 50 ms at 1.02 s": FaultConfig(stuck_time=1.02, stuck_duration=0.05),
-    "bursts 20 samples, 1/s": FaultConfig(burst_probability=0.001, burst_length=20),
+    'bias step 0.5° at 1.5 s': FaultConfig(bias_time=1.5, bias=(math.radians(0.5), 0.0, 0.0)),
+    'noise burst ×30 σ 1 s': FaultConfig(
+        noise_time=1.2, noise_duration=1.0, noise_std=(0.0023, 0.035, 1.2)
+    ),
+    'stuck 50 ms at 1.02 s': FaultConfig(stuck_time=1.02, stuck_duration=0.05),
+    'bursts 20 samples, 1/s': FaultConfig(burst_probability=0.001, burst_length=20),
 }
 
 
 def main(argv=None):
-    ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
-    ap.add_argument("--observe", type=float, default=3.0)
-    ap.add_argument("--schemes", nargs="*", default=None)
-    ap.add_argument("--json", default="")
+    ap = argparse.ArgumentParser(description=__doc__.split('\n')[0])
+    ap.add_argument('--observe', type=float, default=3.0)
+    ap.add_argument('--schemes', nargs='*', default=None)
+    ap.add_argument('--json', default='')
     args = ap.parse_args(argv)
     plant = PlantParameters()
     sc = impulse_scenario(observe=args.observe)
@@ -52,17 +55,21 @@ def main(argv=None):
     out = {}
     t0 = time.perf_counter()
     for name in args.schemes or scheme_names():
+
         def run(cfg, seed=0):
-            r = simulate_with_faults(plant, make_scheme(name, plant), sc, cfg, seed=1, fault_seed=seed)
+            r = simulate_with_faults(
+                plant, make_scheme(name, plant), sc, cfg, seed=1, fault_seed=seed
+            )
             return r.upright, math.degrees(r.max_abs_phi)
+
         ok0, peak0 = run(FaultConfig())
-        row = {"peak_deg": round(peak0, 3), "drops": {}, "latency_ms": {}, "extra": {}}
+        row = {'peak_deg': round(peak0, 3), 'drops': {}, 'latency_ms': {}, 'extra': {}}
         for p in DROPS[1:]:
-            row["drops"][p] = run(FaultConfig(drop_probability=p))
+            row['drops'][p] = run(FaultConfig(drop_probability=p))
         for ms in LATENCIES_MS[1:]:
-            row["latency_ms"][ms] = run(FaultConfig(latency=ms / 1000))
+            row['latency_ms'][ms] = run(FaultConfig(latency=ms / 1000))
         for label, cfg in EXTRA.items():
-            row["extra"][label] = run(cfg)
+            row['extra'][label] = run(cfg)
 
         def tolerated(results, graceful):
             best = 0
@@ -72,24 +79,31 @@ def main(argv=None):
                 else:
                     break
             return best
-        row["drop_upright"] = tolerated(row["drops"], False)
-        row["drop_graceful"] = tolerated(row["drops"], True)
-        row["latency_upright_ms"] = tolerated(row["latency_ms"], False)
-        row["latency_graceful_ms"] = tolerated(row["latency_ms"], True)
+
+        row['drop_upright'] = tolerated(row['drops'], False)
+        row['drop_graceful'] = tolerated(row['drops'], True)
+        row['latency_upright_ms'] = tolerated(row['latency_ms'], False)
+        row['latency_graceful_ms'] = tolerated(row['latency_ms'], True)
         out[name] = row
-        print(f"{name:24s} peak {peak0:5.2f}°  drops upright ≤ {row['drop_upright']:.2f} graceful ≤ "
-              f"{row['drop_graceful']:.2f}   latency upright ≤ {row['latency_upright_ms']} ms graceful ≤ "
-              f"{row['latency_graceful_ms']} ms   "
-              + "  ".join(f"{k}: {'up' if v[0] else 'FELL'} {v[1]:.2f}°" for k, v in row["extra"].items()),
-              flush=True)
-    print(f"(upright: max |phi| < {limit:.1f} deg; graceful: upright and ≤ 2× the fault-free peak; "
-          f"grid drops {DROPS[1:]}, latencies {LATENCIES_MS[1:]} ms; {time.perf_counter() - t0:.0f} s, "
-          f"load average {os.getloadavg()[0]:.2f})")
+        print(
+            f'{name:24s} peak {peak0:5.2f}°  drops upright ≤ {row["drop_upright"]:.2f} graceful ≤ '
+            f'{row["drop_graceful"]:.2f}   latency upright ≤ {row["latency_upright_ms"]} ms graceful ≤ '
+            f'{row["latency_graceful_ms"]} ms   '
+            + '  '.join(
+                f'{k}: {"up" if v[0] else "FELL"} {v[1]:.2f}°' for k, v in row['extra'].items()
+            ),
+            flush=True,
+        )
+    print(
+        f'(upright: max |phi| < {limit:.1f} deg; graceful: upright and ≤ 2× the fault-free peak; '
+        f'grid drops {DROPS[1:]}, latencies {LATENCIES_MS[1:]} ms; {time.perf_counter() - t0:.0f} s, '
+        f'load average {os.getloadavg()[0]:.2f})'
+    )
     if args.json:
-        with open(args.json, "w") as fh:
+        with open(args.json, 'w') as fh:
             json.dump(out, fh, indent=1, default=str)
     return 0
 
 
-if __name__ == "__main__":
+if __name__ == '__main__':
     sys.exit(main())

@@ -1,4 +1,5 @@
-"""The ``flexbalance`` command line: model, schemes, simulate, report, demo.
+"""
+The ``flexbalance`` command line: model, schemes, simulate, report, demo.
 
 Every subcommand is a thin shell over the pure core; ``flexbalance <cmd> --help`` documents it.
 """
@@ -8,8 +9,8 @@ from __future__ import annotations
 import argparse
 import json
 import math
-import sys
 from pathlib import Path
+import sys
 
 import numpy as np
 
@@ -27,18 +28,21 @@ def parse_overrides(items) -> dict:
     """``["k_p=2000", "notch_omega=[60,86,98]"]`` → ``{"k_p": 2000, ...}``."""
     out = {}
     for item in items or []:
-        if "=" not in item:
-            raise SystemExit(f"--set expects key=value, got {item!r}")
-        key, value = item.split("=", 1)
+        if '=' not in item:
+            raise SystemExit(f'--set expects key=value, got {item!r}')
+        key, value = item.split('=', 1)
         out[key.strip()] = _parse_value(value.strip())
     return out
 
 
 def _plant(args):
-    from .model import PlantParameters, nominal_parameters
+    from .model import nominal_parameters, PlantParameters
 
-    return PlantParameters.from_yaml(args.plant_config) if getattr(args, "plant_config", None) \
+    return (
+        PlantParameters.from_yaml(args.plant_config)
+        if getattr(args, 'plant_config', None)
         else nominal_parameters()
+    )
 
 
 def _scheme(args, plant):
@@ -54,59 +58,81 @@ def _write_json(path, data):
 
 
 def _add_scheme_arguments(p):
-    p.add_argument("--scheme", default="pd_plus", help="scheme name (see `flexbalance schemes`)")
-    p.add_argument("--preset", default=None, help="named gain set of the scheme (default: its default preset)")
-    p.add_argument("--set", action="append", metavar="KEY=VALUE",
-                   help="override one scheme parameter; repeatable (lists as JSON: k=[1,2,3])")
+    p.add_argument('--scheme', default='pd_plus', help='scheme name (see `flexbalance schemes`)')
+    p.add_argument(
+        '--preset', default=None, help='named gain set of the scheme (default: its default preset)'
+    )
+    p.add_argument(
+        '--set',
+        action='append',
+        metavar='KEY=VALUE',
+        help='override one scheme parameter; repeatable (lists as JSON: k=[1,2,3])',
+    )
 
 
 def _add_plant_argument(p):
-    p.add_argument("--plant-config", metavar="YAML",
-                   help="plant parameter file (default: nominal LOLA, config/plant.yaml)")
+    p.add_argument(
+        '--plant-config',
+        metavar='YAML',
+        help='plant parameter file (default: nominal LOLA, config/plant.yaml)',
+    )
 
 
 # ---- model --------------------------------------------------------------------------------
 def cmd_model(args):
     """Print the linear model (and the scheme's closed-loop poles if --scheme is given)."""
-    from .model import INPUT_NAMES, OUTPUT_NAMES, STATE_NAMES, linear_model
+    from .model import INPUT_NAMES, linear_model, OUTPUT_NAMES, STATE_NAMES
 
     plant = _plant(args)
     lm = linear_model(plant)
     ss = lm.to_statespace()
     poles = np.linalg.eigvals(lm.A)
-    zeros = {f"{i}->{o}": ss[o, i].zeros().tolist() for i in INPUT_NAMES for o in OUTPUT_NAMES}
+    zeros = {f'{i}->{o}': ss[o, i].zeros().tolist() for i in INPUT_NAMES for o in OUTPUT_NAMES}
     data = {
-        "states": STATE_NAMES, "inputs": INPUT_NAMES, "outputs": OUTPUT_NAMES,
-        "A": lm.A.tolist(), "B": lm.B.tolist(), "C": lm.C.tolist(), "D": lm.D.tolist(),
-        "poles": [[p.real, p.imag] for p in poles],
-        "zeros": {k: [[complex(z).real, complex(z).imag] for z in v] for k, v in zeros.items()},
+        'states': STATE_NAMES,
+        'inputs': INPUT_NAMES,
+        'outputs': OUTPUT_NAMES,
+        'A': lm.A.tolist(),
+        'B': lm.B.tolist(),
+        'C': lm.C.tolist(),
+        'D': lm.D.tolist(),
+        'poles': [[p.real, p.imag] for p in poles],
+        'zeros': {k: [[complex(z).real, complex(z).imag] for z in v] for k, v in zeros.items()},
     }
     np.set_printoptions(precision=5, linewidth=150, suppress=False)
-    print("flexible pendulum, linearised about upright (SPEC §1.4)")
-    print("states :", ", ".join(STATE_NAMES))
-    print("inputs :", ", ".join(INPUT_NAMES), "   outputs:", ", ".join(OUTPUT_NAMES))
-    for name in "ABCD":
-        print(f"{name} =\n{getattr(lm, name)}")
-    print("open-loop poles (rad/s):")
+    print('flexible pendulum, linearised about upright (SPEC §1.4)')
+    print('states :', ', '.join(STATE_NAMES))
+    print('inputs :', ', '.join(INPUT_NAMES), '   outputs:', ', '.join(OUTPUT_NAMES))
+    for name in 'ABCD':
+        print(f'{name} =\n{getattr(lm, name)}')
+    print('open-loop poles (rad/s):')
     for p in sorted(poles, key=lambda z: (abs(z), z.imag)):
-        print(f"   {p.real:+11.4f} {p.imag:+11.4f}j   |p| = {abs(p):8.3f} rad/s = {abs(p) / (2 * math.pi):7.3f} Hz")
-    for key in ("u->phi_m", "d->phi_m"):
-        zs = sorted((complex(*z) for z in data["zeros"][key]), key=abs)
-        print(f"zeros {key}: " + ", ".join(f"{z.real:+.3f}{z.imag:+.3f}j" for z in zs))
+        print(
+            f'   {p.real:+11.4f} {p.imag:+11.4f}j   |p| = {abs(p):8.3f} rad/s = {abs(p) / (2 * math.pi):7.3f} Hz'
+        )
+    for key in ('u->phi_m', 'd->phi_m'):
+        zs = sorted((complex(*z) for z in data['zeros'][key]), key=abs)
+        print(f'zeros {key}: ' + ', '.join(f'{z.real:+.3f}{z.imag:+.3f}j' for z in zs))
     if args.scheme:
         from .analysis import closed_loop
 
         scheme = _scheme(args, plant)
         cl = closed_loop(scheme)
         eig = cl.eigenvalues
-        data["closed_loop"] = {"scheme": scheme.name, "params": scheme.params.to_dict(),
-                               "eigenvalues_z": [[e.real, e.imag] for e in eig],
-                               "spectral_radius": cl.spectral_radius, "stable": cl.is_stable}
-        print(f"closed loop with {scheme.name}: spectral radius {cl.spectral_radius:.6f} "
-              f"({'stable' if cl.is_stable else 'UNSTABLE'})")
+        data['closed_loop'] = {
+            'scheme': scheme.name,
+            'params': scheme.params.to_dict(),
+            'eigenvalues_z': [[e.real, e.imag] for e in eig],
+            'spectral_radius': cl.spectral_radius,
+            'stable': cl.is_stable,
+        }
+        print(
+            f'closed loop with {scheme.name}: spectral radius {cl.spectral_radius:.6f} '
+            f'({"stable" if cl.is_stable else "UNSTABLE"})'
+        )
     if args.json:
         _write_json(args.json, data)
-        print(f"wrote {args.json}")
+        print(f'wrote {args.json}')
     return 0
 
 
@@ -117,16 +143,18 @@ def cmd_schemes(args):
 
     for name in scheme_names():
         cls = scheme_class(name)
-        presets = ", ".join(f"{p}{' (default)' if p == cls.default_preset else ''}" for p in cls.presets)
-        print(f"{name}: {cls.description}")
+        presets = ', '.join(
+            f'{p}{" (default)" if p == cls.default_preset else ""}' for p in cls.presets
+        )
+        print(f'{name}: {cls.description}')
         if presets:
-            print(f"  presets: {presets}")
+            print(f'  presets: {presets}')
         defaults = cls.preset_parameters(cls.default_preset).to_dict()
         for pname, _default, unit, desc, lo, hi in cls.Parameters.describe():
-            rng = ""
+            rng = ''
             if lo is not None or hi is not None:
-                rng = f" [{'' if lo is None else lo} .. {'' if hi is None else hi}]"
-            print(f"  {pname:28s} = {defaults[pname]!s:32s} {unit:12s}{desc}{rng}")
+                rng = f' [{"" if lo is None else lo} .. {"" if hi is None else hi}]'
+            print(f'  {pname:28s} = {defaults[pname]!s:32s} {unit:12s}{desc}{rng}')
     return 0
 
 
@@ -139,33 +167,46 @@ def cmd_simulate(args):
     plant = _plant(args)
     scheme = _scheme(args, plant)
     scenario = SCENARIOS[args.scenario](dt=plant.sample_period)
-    res = simulate(plant, scheme, scenario, seed=args.seed, ideal_sensor=args.ideal_sensor,
-                   initial_tilt=math.radians(args.initial_tilt_deg),
-                   progress=None if args.quiet else text_progress(f"simulating {args.scenario}"))
+    res = simulate(
+        plant,
+        scheme,
+        scenario,
+        seed=args.seed,
+        ideal_sensor=args.ideal_sensor,
+        initial_tilt=math.radians(args.initial_tilt_deg),
+        progress=None if args.quiet else text_progress(f'simulating {args.scenario}'),
+    )
     phi_m = res.y_ideal[:, 0]
-    figures = {"scheme": scheme.name, "preset": args.preset or scheme.default_preset,
-               "scenario": args.scenario, "seed": args.seed, "ideal_sensor": args.ideal_sensor,
-               "params": scheme.params.to_dict()}
-    if args.scenario == "step":
-        m = step_metrics(res.t, phi_m, scenario.event_time, phi_m[0], phi_m[0] + scenario.amplitude)
+    figures = {
+        'scheme': scheme.name,
+        'preset': args.preset or scheme.default_preset,
+        'scenario': args.scenario,
+        'seed': args.seed,
+        'ideal_sensor': args.ideal_sensor,
+        'params': scheme.params.to_dict(),
+    }
+    if args.scenario == 'step':
+        m = step_metrics(
+            res.t, phi_m, scenario.event_time, phi_m[0], phi_m[0] + scenario.amplitude
+        )
         figures.update(m.as_dict())
     else:
         m = impulse_metrics(res.t, phi_m, res.u, scenario.event_time, plant.torque_max, phi_m[0])
         figures.update(m.as_dict())
-    figures["realtime_factor"] = res.t[-1] / res.wall_time if res.wall_time > 0 else None
+    figures['realtime_factor'] = res.t[-1] / res.wall_time if res.wall_time > 0 else None
     for k, v in figures.items():
         if isinstance(v, float):
-            print(f"{k:22s} {v:.4g}")
-        elif k != "params":
-            print(f"{k:22s} {v}")
+            print(f'{k:22s} {v:.4g}')
+        elif k != 'params':
+            print(f'{k:22s} {v}')
     if args.json:
-        _write_json(args.json, {"figures": figures, "series": res.as_dict()})
-        print(f"wrote {args.json}")
+        _write_json(args.json, {'figures': figures, 'series': res.as_dict()})
+        print(f'wrote {args.json}')
     if args.plot:
         from .report.figures import plot_time_series
 
-        plot_time_series(res, args.plot, title=f"{scheme.name}: {args.scenario}")
-        print(f"wrote {args.plot}")
+        plot_time_series(res, args.plot, title=f'{scheme.name}: {args.scenario}')
+        print(f'wrote {args.plot}')
     return 0
 
 
@@ -174,16 +215,24 @@ def cmd_report(args):
     """Run every scheme through every scenario and write report.md, results.json, figures."""
     from .report.report import build_report
 
-    schemes = [s for s in args.schemes.split(",") if s.strip()] if args.schemes else None
-    results = build_report(args.out, schemes=schemes, fast=args.fast, seed=args.seed,
-                           progress=not args.quiet, workers=args.workers,
-                           plant=_plant(args) if args.plant_config else None)
-    rows = results["schemes"]
-    met = [k for k, r in rows.items() if r.get("requirements_met")]
-    print(f"wrote {Path(args.out) / 'report.md'}, results.json and "
-          f"{len(results['meta']['figures'])} figures ({len(rows)} scheme rows, "
-          f"{results['meta']['wall_time_s']:.1f} s)")
-    print("requirements met by: " + (", ".join(met) if met else "none"))
+    schemes = [s for s in args.schemes.split(',') if s.strip()] if args.schemes else None
+    results = build_report(
+        args.out,
+        schemes=schemes,
+        fast=args.fast,
+        seed=args.seed,
+        progress=not args.quiet,
+        workers=args.workers,
+        plant=_plant(args) if args.plant_config else None,
+    )
+    rows = results['schemes']
+    met = [k for k, r in rows.items() if r.get('requirements_met')]
+    print(
+        f'wrote {Path(args.out) / "report.md"}, results.json and '
+        f'{len(results["meta"]["figures"])} figures ({len(rows)} scheme rows, '
+        f'{results["meta"]["wall_time_s"]:.1f} s)'
+    )
+    print('requirements met by: ' + (', '.join(met) if met else 'none'))
     return 0
 
 
@@ -192,62 +241,93 @@ def cmd_demo(args):
     """The main job: the full comparison report, then the default scheme over ROS 2 vs offline."""
     from .demo import run_demo
 
-    return run_demo(args.out, fast=args.fast, seed=args.seed, scheme=args.scheme,
-                    preset=args.preset, skip_ros=args.skip_ros)
+    return run_demo(
+        args.out,
+        fast=args.fast,
+        seed=args.seed,
+        scheme=args.scheme,
+        preset=args.preset,
+        skip_ros=args.skip_ros,
+    )
 
 
 # ---- parser -------------------------------------------------------------------------------
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(
-        prog="flexbalance",
-        description="Vibration-aware balance control of a flexible inverted pendulum (LOLA's upper body).")
-    sub = parser.add_subparsers(dest="command", required=True)
+        prog='flexbalance',
+        description="Vibration-aware balance control of a flexible inverted pendulum (LOLA's upper body).",
+    )
+    sub = parser.add_subparsers(dest='command', required=True)
 
-    p = sub.add_parser("model", help="print/write the linear model: A, B, C, D, poles and zeros")
-    p.add_argument("--json", metavar="FILE", help="also write the model as JSON")
+    p = sub.add_parser('model', help='print/write the linear model: A, B, C, D, poles and zeros')
+    p.add_argument('--json', metavar='FILE', help='also write the model as JSON')
     _add_plant_argument(p)
-    p.add_argument("--scheme", default=None, help="also show this scheme's closed-loop eigenvalues")
-    p.add_argument("--preset", default=None, help="preset of --scheme")
-    p.add_argument("--set", action="append", metavar="KEY=VALUE", help="override a parameter of --scheme")
+    p.add_argument(
+        '--scheme', default=None, help="also show this scheme's closed-loop eigenvalues"
+    )
+    p.add_argument('--preset', default=None, help='preset of --scheme')
+    p.add_argument(
+        '--set', action='append', metavar='KEY=VALUE', help='override a parameter of --scheme'
+    )
     p.set_defaults(func=cmd_model)
 
-    p = sub.add_parser("schemes", help="list the control schemes, their parameters, units and presets")
+    p = sub.add_parser(
+        'schemes', help='list the control schemes, their parameters, units and presets'
+    )
     p.set_defaults(func=cmd_schemes)
 
-    p = sub.add_parser("simulate", help="closed-loop simulation of one scheme through a scenario")
-    p.add_argument("--scenario", choices=["step", "impulse"], default="step",
-                   help="step: φ_des +1° at 1 s; impulse: 280 N·m for 50 ms at 1 s (SPEC §3)")
+    p = sub.add_parser('simulate', help='closed-loop simulation of one scheme through a scenario')
+    p.add_argument(
+        '--scenario',
+        choices=['step', 'impulse'],
+        default='step',
+        help='step: φ_des +1° at 1 s; impulse: 280 N·m for 50 ms at 1 s (SPEC §3)',
+    )
     _add_scheme_arguments(p)
     _add_plant_argument(p)
-    p.add_argument("--seed", type=int, default=0, help="IMU noise seed")
-    p.add_argument("--ideal-sensor", action="store_true", help="no IMU noise or quantisation")
-    p.add_argument("--initial-tilt-deg", type=float, default=0.0, help="initial angle, degrees")
-    p.add_argument("--json", metavar="FILE", help="write figures and time series as JSON")
-    p.add_argument("--plot", metavar="FILE.png", help="write a figure of the response")
-    p.add_argument("--quiet", action="store_true", help="no progress display")
+    p.add_argument('--seed', type=int, default=0, help='IMU noise seed')
+    p.add_argument('--ideal-sensor', action='store_true', help='no IMU noise or quantisation')
+    p.add_argument('--initial-tilt-deg', type=float, default=0.0, help='initial angle, degrees')
+    p.add_argument('--json', metavar='FILE', help='write figures and time series as JSON')
+    p.add_argument('--plot', metavar='FILE.png', help='write a figure of the response')
+    p.add_argument('--quiet', action='store_true', help='no progress display')
     p.set_defaults(func=cmd_simulate)
 
     # --- report (analysis helper) ---
-    p = sub.add_parser("report", help="compare all schemes: report.md, results.json and figures")
-    p.add_argument("--schemes", default=None, metavar="A,B,...",
-                   help="comma-separated scheme names or name/preset (default: all registered "
-                        "schemes and presets; pd_plus/aggressive is always added as the baseline)")
-    p.add_argument("--fast", action="store_true",
-                   help="analytic frequency responses only (no sweeps, no walking run)")
-    p.add_argument("--out", default="report", metavar="DIR", help="output directory (default: report)")
-    p.add_argument("--seed", type=int, default=0, help="IMU noise seed")
-    p.add_argument("--workers", type=int, default=2, help="worker processes (default 2)")
+    p = sub.add_parser('report', help='compare all schemes: report.md, results.json and figures')
+    p.add_argument(
+        '--schemes',
+        default=None,
+        metavar='A,B,...',
+        help='comma-separated scheme names or name/preset (default: all registered '
+        'schemes and presets; pd_plus/aggressive is always added as the baseline)',
+    )
+    p.add_argument(
+        '--fast',
+        action='store_true',
+        help='analytic frequency responses only (no sweeps, no walking run)',
+    )
+    p.add_argument(
+        '--out', default='report', metavar='DIR', help='output directory (default: report)'
+    )
+    p.add_argument('--seed', type=int, default=0, help='IMU noise seed')
+    p.add_argument('--workers', type=int, default=2, help='worker processes (default 2)')
     _add_plant_argument(p)
-    p.add_argument("--quiet", action="store_true", help="no progress bar")
+    p.add_argument('--quiet', action='store_true', help='no progress bar')
     p.set_defaults(func=cmd_report)
-    p = sub.add_parser("demo", help="the main job: comparison report + closed loop over ROS 2 vs offline")
-    p.add_argument("--out", default="out", metavar="DIR", help="output directory (default: out)")
-    p.add_argument("--fast", action="store_true", help="analytic report only (no sweeps)")
-    p.add_argument("--seed", type=int, default=0, help="IMU noise seed")
-    p.add_argument("--scheme", default=None,
-                   help="scheme for the ROS closed loop (default: `scheme` in config/controller.yaml)")
-    p.add_argument("--preset", default=None, help="preset of --scheme")
-    p.add_argument("--skip-ros", action="store_true", help="offline report only (no rclpy needed)")
+    p = sub.add_parser(
+        'demo', help='the main job: comparison report + closed loop over ROS 2 vs offline'
+    )
+    p.add_argument('--out', default='out', metavar='DIR', help='output directory (default: out)')
+    p.add_argument('--fast', action='store_true', help='analytic report only (no sweeps)')
+    p.add_argument('--seed', type=int, default=0, help='IMU noise seed')
+    p.add_argument(
+        '--scheme',
+        default=None,
+        help='scheme for the ROS closed loop (default: `scheme` in config/controller.yaml)',
+    )
+    p.add_argument('--preset', default=None, help='preset of --scheme')
+    p.add_argument('--skip-ros', action='store_true', help='offline report only (no rclpy needed)')
     p.set_defaults(func=cmd_demo)
     return parser
 
@@ -258,12 +338,12 @@ def main(argv=None) -> int:
     try:
         return args.func(args) or 0
     except ValueError as exc:  # parameter and design errors carry their reason
-        print(f"flexbalance: error: {exc}", file=sys.stderr)
+        print(f'flexbalance: error: {exc}', file=sys.stderr)
         return 2
     except KeyboardInterrupt:
-        print("flexbalance: interrupted", file=sys.stderr)
+        print('flexbalance: interrupted', file=sys.stderr)
         return 130
 
 
-if __name__ == "__main__":
+if __name__ == '__main__':
     sys.exit(main())

@@ -1,4 +1,5 @@
-"""The IMU's view of the pendulum as a ROS ``sensor_msgs/Imu`` carries it (REP 103 / REP 145).
+"""
+The IMU's view of the pendulum as a ROS ``sensor_msgs/Imu`` carries it (REP 103 / REP 145).
 
 Pure math, no ROS imports: :func:`encode` turns the model's IMU signals
 ``(φ_m [rad], φ̇_m [rad/s], a_m [m/s²])`` into the fields of an Imu message and :func:`decode`
@@ -35,13 +36,17 @@ already reports gravity-free acceleration).
 
 from __future__ import annotations
 
-import math
 from dataclasses import dataclass
+import math
 
 import numpy as np
 
-AXES = {"x": np.array([1.0, 0.0, 0.0]), "y": np.array([0.0, 1.0, 0.0]), "z": np.array([0.0, 0.0, 1.0])}
-PLANE_AXES = {"frontal": "x", "sagittal": "y"}
+AXES = {
+    'x': np.array([1.0, 0.0, 0.0]),
+    'y': np.array([0.0, 1.0, 0.0]),
+    'z': np.array([0.0, 0.0, 1.0]),
+}
+PLANE_AXES = {'frontal': 'x', 'sagittal': 'y'}
 
 
 class ImuFrameError(ValueError):
@@ -50,7 +55,8 @@ class ImuFrameError(ValueError):
 
 @dataclass(frozen=True)
 class ImuMounting:
-    """How the IMU sits on the pendulum.
+    """
+    How the IMU sits on the pendulum.
 
     Attributes
     ----------
@@ -68,37 +74,39 @@ class ImuMounting:
         IMU axis pointing along the torso, away from the joint; must differ from ``axis``.
     """
 
-    axis: str = "x"
+    axis: str = 'x'
     sign: int = 1
     length: float = 0.9
     gravity: float = 9.81
     remove_gravity: bool = True
-    up_axis: str = "z"
+    up_axis: str = 'z'
 
     def __post_init__(self):
         if self.axis not in AXES:
             raise ImuFrameError(f"imu.axis: expected one of 'x', 'y', 'z', got {self.axis!r}")
         if self.up_axis not in AXES:
-            raise ImuFrameError(f"imu.up_axis: expected one of 'x', 'y', 'z', got {self.up_axis!r}")
+            raise ImuFrameError(
+                f"imu.up_axis: expected one of 'x', 'y', 'z', got {self.up_axis!r}"
+            )
         if self.up_axis == self.axis:
-            raise ImuFrameError(f"imu.up_axis: must differ from imu.axis ({self.axis!r})")
+            raise ImuFrameError(f'imu.up_axis: must differ from imu.axis ({self.axis!r})')
         if self.sign not in (1, -1):
-            raise ImuFrameError(f"imu.sign: expected +1 or -1, got {self.sign!r}")
-        for name in ("length", "gravity"):
+            raise ImuFrameError(f'imu.sign: expected +1 or -1, got {self.sign!r}')
+        for name in ('length', 'gravity'):
             v = getattr(self, name)
             if not (isinstance(v, (int, float)) and math.isfinite(v) and v > 0):
-                raise ImuFrameError(f"{name}: expected a positive finite number, got {v!r}")
-        object.__setattr__(self, "sign", int(self.sign))
+                raise ImuFrameError(f'{name}: expected a positive finite number, got {v!r}')
+        object.__setattr__(self, 'sign', int(self.sign))
         # plain-float copies of the frame vectors: encode/decode run at 1 kHz in the nodes
-        for name in ("rotation_axis", "up", "tangential", "lateral"):
-            object.__setattr__(self, f"_{name}", tuple(float(v) for v in getattr(self, name)))
+        for name in ('rotation_axis', 'up', 'tangential', 'lateral'):
+            object.__setattr__(self, f'_{name}', tuple(float(v) for v in getattr(self, name)))
 
     @classmethod
-    def for_plane(cls, plane: str, **kwargs) -> "ImuMounting":
+    def for_plane(cls, plane: str, **kwargs) -> 'ImuMounting':
         """Standard mounting for ``plane`` ('frontal' → axis x, 'sagittal' → axis y)."""
         if plane not in PLANE_AXES:
             raise ImuFrameError(f"plane: expected 'frontal' or 'sagittal', got {plane!r}")
-        kwargs.setdefault("axis", PLANE_AXES[plane])
+        kwargs.setdefault('axis', PLANE_AXES[plane])
         return cls(**kwargs)
 
     @property
@@ -129,7 +137,8 @@ def axis_angle_quaternion(axis, angle) -> np.ndarray:
 
 
 def quaternion_to_matrix(q) -> np.ndarray:
-    """Rotation matrix (sensor → world) of quaternion ``(w, x, y, z)``; normalised first.
+    """
+    Rotation matrix (sensor → world) of quaternion ``(w, x, y, z)``; normalised first.
 
     Raises
     ------
@@ -138,21 +147,24 @@ def quaternion_to_matrix(q) -> np.ndarray:
     """
     q = np.asarray(q, dtype=float)
     if q.shape != (4,) or not np.all(np.isfinite(q)):
-        raise ImuFrameError(f"orientation: expected 4 finite numbers (w, x, y, z), got {q!r}")
+        raise ImuFrameError(f'orientation: expected 4 finite numbers (w, x, y, z), got {q!r}')
     n = float(np.linalg.norm(q))
     if n < 1e-9:
-        raise ImuFrameError("orientation: quaternion of zero norm (orientation unknown)")
+        raise ImuFrameError('orientation: quaternion of zero norm (orientation unknown)')
     w, x, y, z = q / n
-    return np.array([
-        [1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)],
-        [2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x)],
-        [2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)],
-    ])
+    return np.array(
+        [
+            [1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)],
+            [2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x)],
+            [2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)],
+        ]
+    )
 
 
 @dataclass(frozen=True)
 class ImuFields:
-    """The numeric content of a ``sensor_msgs/Imu``.
+    """
+    The numeric content of a ``sensor_msgs/Imu``.
 
     orientation : (4,) quaternion ``(w, x, y, z)``
     angular_velocity : (3,) rad/s, sensor frame
@@ -182,14 +194,15 @@ def _finite3(name, v):
     try:
         x, y, z = (float(c) for c in v)
     except (TypeError, ValueError):
-        raise ImuFrameError(f"{name}: expected 3 numbers, got {v!r}") from None
+        raise ImuFrameError(f'{name}: expected 3 numbers, got {v!r}') from None
     if not (math.isfinite(x) and math.isfinite(y) and math.isfinite(z)):
-        raise ImuFrameError(f"{name}: expected 3 finite numbers, got {(x, y, z)!r}")
+        raise ImuFrameError(f'{name}: expected 3 finite numbers, got {(x, y, z)!r}')
     return x, y, z
 
 
 def encode(measurement, mounting: ImuMounting, noise_variance=(0.0, 0.0, 0.0)) -> ImuFields:
-    """The Imu fields an IMU mounted as ``mounting`` reports for the model's signals.
+    """
+    The Imu fields an IMU mounted as ``mounting`` reports for the model's signals.
 
     Parameters
     ----------
@@ -206,7 +219,7 @@ def encode(measurement, mounting: ImuMounting, noise_variance=(0.0, 0.0, 0.0)) -
     """
     y = np.asarray(measurement, dtype=float)
     if y.shape != (3,):
-        raise ImuFrameError(f"measurement: expected shape (3,), got {y.shape}")
+        raise ImuFrameError(f'measurement: expected shape (3,), got {y.shape}')
     phi, dphi, acc = y.tolist()
     eps, up, t = mounting._rotation_axis, mounting._up, mounting._tangential
     g, l = mounting.gravity, mounting.length
@@ -218,14 +231,23 @@ def encode(measurement, mounting: ImuMounting, noise_variance=(0.0, 0.0, 0.0)) -
     f = tuple(f_t * t[i] + f_u * up[i] for i in range(3))
     var = np.asarray(noise_variance, dtype=float)
     if var.shape != (3,):
-        raise ImuFrameError(f"noise_variance: expected shape (3,), got {var.shape}")
+        raise ImuFrameError(f'noise_variance: expected shape (3,), got {var.shape}')
     e = AXES[mounting.axis]
-    return ImuFields(np.array(q), np.array(omega), np.array(f), _covariance_along(e, var[0]),
-                     _covariance_along(e, var[1]), _covariance_along(t, var[2]))
+    return ImuFields(
+        np.array(q),
+        np.array(omega),
+        np.array(f),
+        _covariance_along(e, var[0]),
+        _covariance_along(e, var[1]),
+        _covariance_along(t, var[2]),
+    )
 
 
-def decode(orientation, angular_velocity, linear_acceleration, mounting: ImuMounting) -> np.ndarray:
-    """The model's IMU signals from the fields of an Imu message.
+def decode(
+    orientation, angular_velocity, linear_acceleration, mounting: ImuMounting
+) -> np.ndarray:
+    """
+    The model's IMU signals from the fields of an Imu message.
 
     Parameters
     ----------
@@ -250,16 +272,22 @@ def decode(orientation, angular_velocity, linear_acceleration, mounting: ImuMoun
     try:
         w, x, y, z = (float(c) for c in orientation)
     except (TypeError, ValueError):
-        raise ImuFrameError(f"orientation: expected 4 numbers (w, x, y, z), got {orientation!r}") from None
+        raise ImuFrameError(
+            f'orientation: expected 4 numbers (w, x, y, z), got {orientation!r}'
+        ) from None
     n2 = w * w + x * x + y * y + z * z
     if not math.isfinite(n2):
-        raise ImuFrameError(f"orientation: expected 4 finite numbers, got {(w, x, y, z)!r}")
+        raise ImuFrameError(f'orientation: expected 4 finite numbers, got {(w, x, y, z)!r}')
     if n2 < 1e-18:
-        raise ImuFrameError("orientation: quaternion of zero norm (orientation unknown)")
-    omega = _finite3("angular_velocity", angular_velocity)
-    f = _finite3("linear_acceleration", linear_acceleration)
+        raise ImuFrameError('orientation: quaternion of zero norm (orientation unknown)')
+    omega = _finite3('angular_velocity', angular_velocity)
+    f = _finite3('linear_acceleration', linear_acceleration)
     # world z in the sensor frame = third row of R(q) (q normalised: divide by |q|²)
-    up_seen = (2.0 * (x * z - w * y) / n2, 2.0 * (y * z + w * x) / n2, 1.0 - 2.0 * (x * x + y * y) / n2)
+    up_seen = (
+        2.0 * (x * z - w * y) / n2,
+        2.0 * (y * z + w * x) / n2,
+        1.0 - 2.0 * (x * x + y * y) / n2,
+    )
     phi = math.atan2(_dot(up_seen, mounting._lateral), _dot(up_seen, mounting._up))
     dphi = _dot(omega, mounting._rotation_axis)
     acc = _dot(f, mounting._tangential)

@@ -1,4 +1,5 @@
-"""Safety layer between the IMU and any balance scheme, and fault models for the plant (pure).
+"""
+Safety layer between the IMU and any balance scheme, and fault models for the plant (pure).
 
 No ROS imports: the controller node calls :class:`SafeController` per IMU message, and the
 offline fault study (:mod:`flexbalance.simulation.faults`) runs the very same object, so the
@@ -35,10 +36,10 @@ its value over ``[t_s, t_s + T_s)`` — :class:`FaultModel`.
 
 from __future__ import annotations
 
-import math
 from collections import deque
 from dataclasses import dataclass, field, fields
-from typing import Callable, Dict, Optional, Sequence, Tuple
+import math
+from typing import Callable, Dict, Optional, Tuple
 
 import numpy as np
 
@@ -52,7 +53,8 @@ class SafetyError(ValueError):
 # ---- bounds -----------------------------------------------------------------------------------
 @dataclass(frozen=True)
 class PhysicalBounds:
-    """Plausibility limits of the decoded IMU signals and of the reference.
+    """
+    Plausibility limits of the decoded IMU signals and of the reference.
 
     Defaults for the nominal plant (m g l = 537.6 N·m, J = I_CoG + m l² = 60.0 kg·m²,
     T_max = 120 N·m, l = 0.9 m):
@@ -81,15 +83,27 @@ class PhysicalBounds:
     def __post_init__(self):
         for f in fields(self):
             v = getattr(self, f.name)
-            if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v) or v <= 0:
-                raise SafetyError(f"{f.name}: expected a positive finite number, got {v!r}")
+            if (
+                isinstance(v, bool)
+                or not isinstance(v, (int, float))
+                or not math.isfinite(v)
+                or v <= 0
+            ):
+                raise SafetyError(f'{f.name}: expected a positive finite number, got {v!r}')
             object.__setattr__(self, f.name, float(v))
 
     @property
     def input_bounds(self) -> np.ndarray:
         """``|v_j|`` bounds of the scheme inputs ``[φ_m, φ̇_m, a_m, φ_des, φ̇_des]``, shape (5,)."""
-        return np.array([self.max_angle, self.max_rate, self.max_acceleration,
-                         self.max_reference_angle, self.max_reference_rate])
+        return np.array(
+            [
+                self.max_angle,
+                self.max_rate,
+                self.max_acceleration,
+                self.max_reference_angle,
+                self.max_reference_rate,
+            ]
+        )
 
 
 def check_quaternion(q, tolerance: float) -> Optional[str]:
@@ -97,43 +111,50 @@ def check_quaternion(q, tolerance: float) -> Optional[str]:
     try:
         w, x, y, z = (float(c) for c in q)
     except (TypeError, ValueError):
-        return f"orientation: expected 4 numbers, got {q!r}"
+        return f'orientation: expected 4 numbers, got {q!r}'
     n2 = w * w + x * x + y * y + z * z
     if not math.isfinite(n2):
-        return f"orientation: non-finite quaternion {(w, x, y, z)!r}"
+        return f'orientation: non-finite quaternion {(w, x, y, z)!r}'
     n = math.sqrt(n2)
     if abs(n - 1.0) > tolerance:
-        return f"orientation: quaternion norm {n:.6g} is not 1 (tolerance {tolerance:g})"
+        return f'orientation: quaternion norm {n:.6g} is not 1 (tolerance {tolerance:g})'
     return None
 
 
 def check_measurement(y, bounds: PhysicalBounds) -> Optional[str]:
     """Reason to reject a decoded sample ``(φ_m, φ̇_m, a_m)``, or None if it is plausible."""
     phi, dphi, acc = (float(v) for v in y)
-    for name, value, limit in (("phi_m", phi, bounds.max_angle), ("dphi_m", dphi, bounds.max_rate),
-                               ("a_m", acc, bounds.max_acceleration)):
+    for name, value, limit in (
+        ('phi_m', phi, bounds.max_angle),
+        ('dphi_m', dphi, bounds.max_rate),
+        ('a_m', acc, bounds.max_acceleration),
+    ):
         if not math.isfinite(value):
-            return f"{name}: non-finite value {value!r}"
+            return f'{name}: non-finite value {value!r}'
         if abs(value) > limit:
-            return f"{name}: {value:.6g} outside the physical bound ±{limit:g}"
+            return f'{name}: {value:.6g} outside the physical bound ±{limit:g}'
     return None
 
 
 def check_reference(phi_des, dphi_des, bounds: PhysicalBounds) -> Optional[str]:
     """Reason to reject a reference ``(φ_des [rad], φ̇_des [rad/s])``, or None."""
-    for name, value, limit in (("phi_des", phi_des, bounds.max_reference_angle),
-                               ("dphi_des", dphi_des, bounds.max_reference_rate)):
+    for name, value, limit in (
+        ('phi_des', phi_des, bounds.max_reference_angle),
+        ('dphi_des', dphi_des, bounds.max_reference_rate),
+    ):
         value = float(value)
         if not math.isfinite(value):
-            return f"reference {name}: non-finite value {value!r}"
+            return f'reference {name}: non-finite value {value!r}'
         if abs(value) > limit:
-            return f"reference {name}: {value:.6g} outside the allowed range ±{limit:g}"
+            return f'reference {name}: {value:.6g} outside the allowed range ±{limit:g}'
     return None
 
 
-def state_bound(scheme, bounds: PhysicalBounds, torque_max: float, margin: float = 2.0,
-                max_terms: int = 20000) -> Optional[np.ndarray]:
-    """Worst-case bound ``margin · X`` on each state of ``scheme`` for admissible inputs.
+def state_bound(
+    scheme, bounds: PhysicalBounds, torque_max: float, margin: float = 2.0, max_terms: int = 20000
+) -> Optional[np.ndarray]:
+    """
+    Worst-case bound ``margin · X`` on each state of ``scheme`` for admissible inputs.
 
     ``X_i = Σ_k Σ_j |(A^k [B E])_ij| w_j`` with ``w = [input bounds, T_max]`` (module
     docstring).  Returns None if the scheme has no state or ``A`` is not stable (no bound
@@ -143,7 +164,7 @@ def state_bound(scheme, bounds: PhysicalBounds, torque_max: float, margin: float
     -------
     ndarray, shape (n,), or None
     """
-    core = getattr(scheme, "core", None)
+    core = getattr(scheme, 'core', None)
     if core is None or core.n_states == 0:
         return None
     A = core.A
@@ -164,7 +185,7 @@ def state_bound(scheme, bounds: PhysicalBounds, torque_max: float, margin: float
     total = np.zeros(n)
     k = 0
     while True:
-        terms = np.abs(flat.reshape(n, 64, m)) @ w          # (n, 64)
+        terms = np.abs(flat.reshape(n, 64, m)) @ w  # (n, 64)
         total += terms.sum(axis=1)
         k += 64
         last = terms[:, -1].max()
@@ -179,7 +200,8 @@ def state_bound(scheme, bounds: PhysicalBounds, torque_max: float, margin: float
 # ---- stamps -----------------------------------------------------------------------------------
 @dataclass(frozen=True)
 class StampPolicy:
-    """How stamps are judged.
+    """
+    How stamps are judged.
 
     ``max_future`` (s): a sample whose *arrival − stamp* offset drops by more than this below
     the running baseline is from the future (its stamp jumped ahead of the clock).
@@ -196,16 +218,28 @@ class StampPolicy:
     resync_after: int = 200
 
     def __post_init__(self):
-        for name in ("max_future", "max_latency", "baseline_leak"):
+        for name in ('max_future', 'max_latency', 'baseline_leak'):
             v = getattr(self, name)
-            if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v) or v < 0:
-                raise SafetyError(f"stamps.{name}: expected a finite number ≥ 0, got {v!r}")
-        if isinstance(self.resync_after, bool) or not isinstance(self.resync_after, int) or self.resync_after < 1:
-            raise SafetyError(f"stamps.resync_after: expected an integer ≥ 1, got {self.resync_after!r}")
+            if (
+                isinstance(v, bool)
+                or not isinstance(v, (int, float))
+                or not math.isfinite(v)
+                or v < 0
+            ):
+                raise SafetyError(f'stamps.{name}: expected a finite number ≥ 0, got {v!r}')
+        if (
+            isinstance(self.resync_after, bool)
+            or not isinstance(self.resync_after, int)
+            or self.resync_after < 1
+        ):
+            raise SafetyError(
+                f'stamps.resync_after: expected an integer ≥ 1, got {self.resync_after!r}'
+            )
 
 
 class StampMonitor:
-    """Classifies IMU stamps against the last accepted one and the arrival clock.
+    """
+    Classifies IMU stamps against the last accepted one and the arrival clock.
 
     Works with any pair of clocks (IMU hardware time vs node time): only differences of the
     offset ``arrival − stamp`` are used.  Classes: ``ok``, ``duplicate`` (same stamp as the
@@ -219,7 +253,7 @@ class StampMonitor:
 
     def reset(self):
         self.last_stamp: Optional[int] = None
-        self._baseline: Optional[int] = None   # ns, minimum of arrival − stamp (leaky)
+        self._baseline: Optional[int] = None  # ns, minimum of arrival − stamp (leaky)
         self._baseline_at: Optional[int] = None
         self._consecutive_rejects = 0
 
@@ -229,20 +263,20 @@ class StampMonitor:
         offset = int(arrival_ns) - int(stamp_ns)
         last = self.last_stamp
         if last is not None and stamp_ns == last:
-            return "duplicate"
+            return 'duplicate'
         verdict = None
         if last is not None and stamp_ns < last:
-            verdict = "old"
+            verdict = 'old'
         elif self._baseline is not None:
             base = self._baseline + int(p.baseline_leak * max(0, arrival_ns - self._baseline_at))
             if offset < base - int(p.max_future * 1e9):
-                verdict = "future"
+                verdict = 'future'
         if verdict is not None:
             self._consecutive_rejects += 1
             if self._consecutive_rejects < p.resync_after:
                 return verdict
             self.reset()  # the stream re-based itself (restart, clock jump): follow it
-            verdict = "resync"
+            verdict = 'resync'
         self._consecutive_rejects = 0
         if self._baseline is None:
             self._baseline, self._baseline_at = offset, arrival_ns
@@ -253,15 +287,16 @@ class StampMonitor:
             if offset <= base:
                 self._baseline, self._baseline_at = offset, arrival_ns
         self.last_stamp = int(stamp_ns)
-        if verdict == "resync":
-            return "resync"
-        return "late" if late else "ok"
+        if verdict == 'resync':
+            return 'resync'
+        return 'late' if late else 'ok'
 
 
 # ---- the supervised controller ------------------------------------------------------------------
 @dataclass(frozen=True)
 class SafetyConfig:
-    """Everything :class:`SafeController` needs besides the schemes.
+    """
+    Everything :class:`SafeController` needs besides the schemes.
 
     ``gap_fill_max``: missed samples (stamp gap − 1) filled by stepping the scheme with the
     held measurement; a larger gap restarts the scheme bumplessly instead (0 = never fill).
@@ -277,41 +312,67 @@ class SafetyConfig:
     gap_fill_max: int = 50
     min_rate_fraction: float = 0.5
     rate_window: int = 20
-    low_rate_action: str = "warn"
+    low_rate_action: str = 'warn'
     state_margin: float = 2.0
     fault_window: int = 100
 
     def __post_init__(self):
-        if isinstance(self.gap_fill_max, bool) or not isinstance(self.gap_fill_max, int) or self.gap_fill_max < 0:
-            raise SafetyError(f"gap_fill_max: expected an integer ≥ 0, got {self.gap_fill_max!r}")
+        if (
+            isinstance(self.gap_fill_max, bool)
+            or not isinstance(self.gap_fill_max, int)
+            or self.gap_fill_max < 0
+        ):
+            raise SafetyError(f'gap_fill_max: expected an integer ≥ 0, got {self.gap_fill_max!r}')
         if not (0.0 < float(self.min_rate_fraction) <= 1.0):
-            raise SafetyError(f"min_rate_fraction: expected 0 < value ≤ 1, got {self.min_rate_fraction!r}")
+            raise SafetyError(
+                f'min_rate_fraction: expected 0 < value ≤ 1, got {self.min_rate_fraction!r}'
+            )
         if not isinstance(self.rate_window, int) or self.rate_window < 2:
-            raise SafetyError(f"rate_window: expected an integer ≥ 2, got {self.rate_window!r}")
-        if self.low_rate_action not in ("warn", "fallback"):
-            raise SafetyError(f"low_rate_action: expected 'warn' or 'fallback', got {self.low_rate_action!r}")
+            raise SafetyError(f'rate_window: expected an integer ≥ 2, got {self.rate_window!r}')
+        if self.low_rate_action not in ('warn', 'fallback'):
+            raise SafetyError(
+                f"low_rate_action: expected 'warn' or 'fallback', got {self.low_rate_action!r}"
+            )
         if not (math.isfinite(self.state_margin) and self.state_margin >= 1.0):
-            raise SafetyError(f"state_margin: expected a number ≥ 1, got {self.state_margin!r}")
+            raise SafetyError(f'state_margin: expected a number ≥ 1, got {self.state_margin!r}')
         if not isinstance(self.fault_window, int) or self.fault_window < 0:
-            raise SafetyError(f"fault_window: expected an integer ≥ 0, got {self.fault_window!r}")
+            raise SafetyError(f'fault_window: expected an integer ≥ 0, got {self.fault_window!r}')
 
 
-COUNTERS = ("samples", "rejected_samples", "rejected_nonfinite", "rejected_quaternion",
-            "rejected_bounds", "rejected_frame", "rejected_old", "rejected_future", "duplicates",
-            "late_samples", "stamp_resyncs", "gap_samples_filled", "gap_restarts", "clamped",
-            "nonfinite_commands", "state_faults", "scheme_exceptions", "fallbacks",
-            "low_rate_events", "rejected_references")
+COUNTERS = (
+    'samples',
+    'rejected_samples',
+    'rejected_nonfinite',
+    'rejected_quaternion',
+    'rejected_bounds',
+    'rejected_frame',
+    'rejected_old',
+    'rejected_future',
+    'duplicates',
+    'late_samples',
+    'stamp_resyncs',
+    'gap_samples_filled',
+    'gap_restarts',
+    'clamped',
+    'nonfinite_commands',
+    'state_faults',
+    'scheme_exceptions',
+    'fallbacks',
+    'low_rate_events',
+    'rejected_references',
+)
 
 
 class TorqueClamp:
-    """Final clamp ``u ← clip(u, −T_max, T_max)``; a non-finite ``u`` becomes ``fallback``.
+    """
+    Final clamp ``u ← clip(u, −T_max, T_max)``; a non-finite ``u`` becomes ``fallback``.
 
     Counts values that needed clipping (``clamped``) and non-finite ones (``nonfinite``).
     """
 
     def __init__(self, torque_max: float):
         if not (math.isfinite(torque_max) and torque_max > 0):
-            raise SafetyError(f"torque_max: expected a positive finite number, got {torque_max!r}")
+            raise SafetyError(f'torque_max: expected a positive finite number, got {torque_max!r}')
         self.torque_max = float(torque_max)
         self.clamped = 0
         self.nonfinite = 0
@@ -329,7 +390,8 @@ class TorqueClamp:
 
 
 class SafeController:
-    """A scheme wrapped with input checks, gap filling, fault detection, fallback and clamp.
+    """
+    A scheme wrapped with input checks, gap filling, fault detection, fallback and clamp.
 
     Parameters
     ----------
@@ -351,29 +413,35 @@ class SafeController:
     (quaternion, frame) first and calls :meth:`reject` for those.
     """
 
-    def __init__(self, scheme, make_fallback: Callable[[], object], torque_max: float,
-                 sample_period: float, config: SafetyConfig = SafetyConfig(),
-                 log: Optional[Callable[[str], None]] = None):
+    def __init__(
+        self,
+        scheme,
+        make_fallback: Callable[[], object],
+        torque_max: float,
+        sample_period: float,
+        config: SafetyConfig = SafetyConfig(),
+        log: Optional[Callable[[str], None]] = None,
+    ):
         self.config = config
         self.make_fallback = make_fallback
         self.dt_ns = int(round(sample_period * 1e9))
         self.clamp = TorqueClamp(torque_max)
         self.stamps = StampMonitor(config.stamps)
-        self.counts: Dict[str, int] = {k: 0 for k in COUNTERS}
+        self.counts: Dict[str, int] = dict.fromkeys(COUNTERS, 0)
         self.log = log or (lambda text: None)
         self.last_command = 0.0
         self.last_measurement: Optional[np.ndarray] = None
         self.last_reference = (0.0, 0.0)
         self.needs_reset = True
         self.fallback_active = False
-        self.fallback_reason = ""
+        self.fallback_reason = ''
         self.low_rate = False
         self._intervals = deque(maxlen=config.rate_window)
         self._since_reset = 10**9
         self._bound = None
-        self._bound_core = None         # the core the bound was computed for
+        self._bound_core = None  # the core the bound was computed for
         self._bound_age = 0
-        self._nominal = None            # the scheme replaced while the rate is low
+        self._nominal = None  # the scheme replaced while the rate is low
         self.install(scheme)
 
     # ---- schemes ------------------------------------------------------------------------------
@@ -388,14 +456,18 @@ class SafeController:
             self.needs_reset = True
 
     def prepare(self, scheme):
-        """Compute ``scheme``'s state bound now (5–50 ms) and keep it on the object, so that a
-        later swap in the sample loop does not stall it (the node calls this where it designs
-        a candidate, in the parameter callback)."""
-        core = getattr(scheme, "core", None)
-        cached = getattr(scheme, "_safety_bound", None)
+        """
+        Compute ``scheme``'s state bound now (5–50 ms) and keep it on the object.
+
+        So that a later swap in the sample loop does not stall it (the node calls this where it
+        designs a candidate, in the parameter callback).
+        """
+        core = getattr(scheme, 'core', None)
+        cached = getattr(scheme, '_safety_bound', None)
         if cached is None or cached[0] is not core:
-            bound = state_bound(scheme, self.config.bounds, self.clamp.torque_max,
-                                self.config.state_margin)
+            bound = state_bound(
+                scheme, self.config.bounds, self.clamp.torque_max, self.config.state_margin
+            )
             try:
                 scheme._safety_bound = (core, bound)
             except AttributeError:  # a scheme object that takes no attributes: no cache
@@ -405,16 +477,18 @@ class SafeController:
 
     def _refresh_bound(self):
         """State bound of the running scheme's current core (cached per core)."""
-        core = getattr(self.scheme, "core", None)
+        core = getattr(self.scheme, 'core', None)
         if core is not self._bound_core:
             self._bound = self.prepare(self.scheme)
             self._bound_core = core
         self._bound_age = 0
 
     def _current_bound(self):
-        """The bound, or None while a self-retuning scheme's new core has no bound yet
-        (recomputed at most every 1000 samples so retuning never costs a design per sample)."""
-        core = getattr(self.scheme, "core", None)
+        """
+        The bound, or None while a self-retuning scheme's new core has no bound yet
+        (recomputed at most every 1000 samples so retuning never costs a design per sample).
+        """
+        core = getattr(self.scheme, 'core', None)
         if core is self._bound_core:
             return self._bound
         self._bound_age += 1
@@ -428,7 +502,7 @@ class SafeController:
         scheme.reset(measurement, self.last_command, reference)
         self.scheme = scheme
         self._refresh_bound()
-        self.fallback_active, self.fallback_reason, self._nominal = False, "", None
+        self.fallback_active, self.fallback_reason, self._nominal = False, '', None
         self.needs_reset = False
 
     def _fall_back(self, reason, y, reference):
@@ -438,20 +512,22 @@ class SafeController:
         self.scheme = fb
         self._refresh_bound()
         self.fallback_active, self.fallback_reason = True, reason
-        self.counts["fallbacks"] += 1
+        self.counts['fallbacks'] += 1
         self.needs_reset = False
-        self.log(f"{getattr(old, 'name', '?')}: {reason}; running the fallback scheme "
-                 f"{getattr(fb, 'name', '?')}")
+        self.log(
+            f'{getattr(old, "name", "?")}: {reason}; running the fallback scheme '
+            f'{getattr(fb, "name", "?")}'
+        )
         return old
 
     # ---- samples ----------------------------------------------------------------------------
     def reject(self, kind: str, why: str):
         """Count a rejected sample of ``kind`` (a COUNTERS key, e.g. 'rejected_frame')."""
-        self.counts["rejected_samples"] += 1
+        self.counts['rejected_samples'] += 1
         self.counts[kind] += 1
-        n = self.counts["rejected_samples"]
+        n = self.counts['rejected_samples']
         if n <= 10 or n % 1000 == 0:
-            self.log(f"rejected IMU sample ({n} so far): {why}")
+            self.log(f'rejected IMU sample ({n} so far): {why}')
 
     def restart(self):
         """After a timeout: the next sample restarts the scheme and any stamp is accepted."""
@@ -459,8 +535,11 @@ class SafeController:
         self.stamps.reset()
         self._intervals.clear()
 
-    def process(self, stamp_ns: int, arrival_ns: int, y, reference, pending=None) -> Tuple[str, float]:
-        """Handle one decoded sample.
+    def process(
+        self, stamp_ns: int, arrival_ns: int, y, reference, pending=None
+    ) -> Tuple[str, float]:
+        """
+        Handle one decoded sample.
 
         Parameters
         ----------
@@ -481,22 +560,25 @@ class SafeController:
         """
         why = check_measurement(y, self.config.bounds)
         if why is not None:
-            self.reject("rejected_nonfinite" if "non-finite" in why else "rejected_bounds", why)
-            return "rejected", self.last_command
+            self.reject('rejected_nonfinite' if 'non-finite' in why else 'rejected_bounds', why)
+            return 'rejected', self.last_command
         last = self.stamps.last_stamp
         verdict = self.stamps.classify(stamp_ns, arrival_ns)
-        if verdict == "duplicate":
-            self.counts["duplicates"] += 1
-            return "duplicate", self.last_command
-        if verdict in ("old", "future"):
-            self.reject(f"rejected_{verdict}", f"stamp {stamp_ns} ns is {'older than' if verdict == 'old' else 'ahead of'} "
-                        f"the stream (last accepted {last} ns)")
-            return "rejected", self.last_command
-        if verdict == "late":
-            self.counts["late_samples"] += 1
-        if verdict == "resync":
-            self.counts["stamp_resyncs"] += 1
-            self.log(f"IMU stamps re-based at {stamp_ns} ns; following the new stream")
+        if verdict == 'duplicate':
+            self.counts['duplicates'] += 1
+            return 'duplicate', self.last_command
+        if verdict in ('old', 'future'):
+            self.reject(
+                f'rejected_{verdict}',
+                f'stamp {stamp_ns} ns is {"older than" if verdict == "old" else "ahead of"} '
+                f'the stream (last accepted {last} ns)',
+            )
+            return 'rejected', self.last_command
+        if verdict == 'late':
+            self.counts['late_samples'] += 1
+        if verdict == 'resync':
+            self.counts['stamp_resyncs'] += 1
+            self.log(f'IMU stamps re-based at {stamp_ns} ns; following the new stream')
             self.needs_reset = True
             last = None
         y = np.asarray(y, dtype=float)
@@ -511,7 +593,7 @@ class SafeController:
         if self.needs_reset:
             gap = 1
         elif gap - 1 > self.config.gap_fill_max:
-            self.counts["gap_restarts"] += 1
+            self.counts['gap_restarts'] += 1
             self.needs_reset = True
             gap = 1
         try:
@@ -524,30 +606,32 @@ class SafeController:
                 held, held_ref = self.last_measurement, self.last_reference
                 for _ in range(gap - 1):
                     scheme.step(held, held_ref)
-                self.counts["gap_samples_filled"] += gap - 1
+                self.counts['gap_samples_filled'] += gap - 1
             try:
                 u = scheme.step(y, reference)
             except NonFiniteInputError:
                 # the inputs were checked finite: the scheme's own state is not
-                self.counts["state_faults"] += 1
-                self.log(f"{getattr(scheme, 'name', '?')}: non-finite state; reset from the measurement")
+                self.counts['state_faults'] += 1
+                self.log(
+                    f'{getattr(scheme, "name", "?")}: non-finite state; reset from the measurement'
+                )
                 scheme.reset(y, self.last_command, reference)
                 self._since_reset = 0
                 u = scheme.step(y, reference)
         except Exception as exc:  # a scheme bug must not take the node (or the robot) down
-            self.counts["scheme_exceptions"] += 1
-            self._fall_back(f"step raised {type(exc).__name__}: {exc}", y, reference)
+            self.counts['scheme_exceptions'] += 1
+            self._fall_back(f'step raised {type(exc).__name__}: {exc}', y, reference)
             u = self.scheme.step(y, reference)
         u = self._check_scheme(u, y, reference)
         u = self.clamp(u, fallback=self.last_command)
-        self.counts["clamped"] = self.clamp.clamped
-        self.counts["nonfinite_commands"] = self.clamp.nonfinite
+        self.counts['clamped'] = self.clamp.clamped
+        self.counts['nonfinite_commands'] = self.clamp.nonfinite
         self.last_command = u
         self.last_measurement = y
         self.last_reference = reference
-        self.counts["samples"] += 1
+        self.counts['samples'] += 1
         self._since_reset += 1
-        return "ok", u
+        return 'ok', u
 
     def _check_scheme(self, u, y, reference):
         """Detect a non-finite or diverged scheme state/output; reset or fall back."""
@@ -555,24 +639,25 @@ class SafeController:
         state = self.scheme.state
         bound = self._current_bound()
         if not math.isfinite(float(u)):
-            fault = f"non-finite output {u!r}"
+            fault = f'non-finite output {u!r}'
         elif state.size and not np.all(np.isfinite(state)):
-            fault = "non-finite state"
+            fault = 'non-finite state'
         elif bound is not None and state.shape == bound.shape and np.any(np.abs(state) > bound):
             i = int(np.argmax(np.abs(state) / bound))
-            fault = f"state x[{i}] = {state[i]:.3g} beyond its bound {bound[i]:.3g}"
+            fault = f'state x[{i}] = {state[i]:.3g} beyond its bound {bound[i]:.3g}'
         if fault is None:
             return u
-        self.counts["state_faults"] += 1
+        self.counts['state_faults'] += 1
         if self._since_reset <= self.config.fault_window and not self.fallback_active:
-            self._fall_back(f"{fault} again within {self.config.fault_window} samples of a reset",
-                            y, reference)
+            self._fall_back(
+                f'{fault} again within {self.config.fault_window} samples of a reset', y, reference
+            )
         else:
-            self.log(f"{getattr(self.scheme, 'name', '?')}: {fault}; reset from the measurement")
+            self.log(f'{getattr(self.scheme, "name", "?")}: {fault}; reset from the measurement')
             try:
                 self.scheme.reset(y, self.last_command, reference)
             except Exception as exc:
-                self._fall_back(f"reset raised {type(exc).__name__}: {exc}", y, reference)
+                self._fall_back(f'reset raised {type(exc).__name__}: {exc}', y, reference)
         self._since_reset = 0
         return self.last_command  # this sample: hold the last (finite, clamped) command
 
@@ -586,15 +671,17 @@ class SafeController:
         slow = mean > self.dt_ns / self.config.min_rate_fraction
         if slow and not self.low_rate:
             self.low_rate = True
-            self.counts["low_rate_events"] += 1
-            self.log(f"IMU rate {1e9 / mean:.1f} Hz below {self.config.min_rate_fraction:.0%} of "
-                     f"nominal {1e9 / self.dt_ns:.0f} Hz")
-            if self.config.low_rate_action == "fallback" and not self.fallback_active:
-                self._nominal = self._fall_back("IMU rate too low", y, reference)
+            self.counts['low_rate_events'] += 1
+            self.log(
+                f'IMU rate {1e9 / mean:.1f} Hz below {self.config.min_rate_fraction:.0%} of '
+                f'nominal {1e9 / self.dt_ns:.0f} Hz'
+            )
+            if self.config.low_rate_action == 'fallback' and not self.fallback_active:
+                self._nominal = self._fall_back('IMU rate too low', y, reference)
         elif not slow and self.low_rate:
             self.low_rate = False
-            self.log(f"IMU rate back to {1e9 / mean:.1f} Hz")
-            if self._nominal is not None and self.fallback_reason == "IMU rate too low":
+            self.log(f'IMU rate back to {1e9 / mean:.1f} Hz')
+            if self._nominal is not None and self.fallback_reason == 'IMU rate too low':
                 self.swap(self._nominal, y, reference)
 
     @property
@@ -608,7 +695,8 @@ class SafeController:
 # ---- fault models for the plant --------------------------------------------------------------------
 @dataclass(frozen=True)
 class FaultConfig:
-    """Faults the plant injects into its IMU stream (all off by default).
+    """
+    Faults the plant injects into its IMU stream (all off by default).
 
     drop_probability : probability of dropping each sample (independent).
     burst_probability : probability per sample that a drop burst starts.
@@ -635,37 +723,49 @@ class FaultConfig:
     stuck_duration: float = 0.0
 
     def __post_init__(self):
-        for name in ("drop_probability", "burst_probability"):
+        for name in ('drop_probability', 'burst_probability'):
             v = getattr(self, name)
             if not (isinstance(v, (int, float)) and 0.0 <= v <= 1.0):
-                raise SafetyError(f"faults.{name}: expected a probability in [0, 1], got {v!r}")
-        if isinstance(self.burst_length, bool) or not isinstance(self.burst_length, int) or self.burst_length < 0:
-            raise SafetyError(f"faults.burst_length: expected an integer ≥ 0, got {self.burst_length!r}")
-        for name in ("latency", "noise_duration", "stuck_duration"):
+                raise SafetyError(f'faults.{name}: expected a probability in [0, 1], got {v!r}')
+        if (
+            isinstance(self.burst_length, bool)
+            or not isinstance(self.burst_length, int)
+            or self.burst_length < 0
+        ):
+            raise SafetyError(
+                f'faults.burst_length: expected an integer ≥ 0, got {self.burst_length!r}'
+            )
+        for name in ('latency', 'noise_duration', 'stuck_duration'):
             v = getattr(self, name)
             if not (isinstance(v, (int, float)) and math.isfinite(v) and v >= 0):
-                raise SafetyError(f"faults.{name}: expected a finite number ≥ 0, got {v!r}")
-        for name in ("bias_time", "noise_time", "stuck_time"):
+                raise SafetyError(f'faults.{name}: expected a finite number ≥ 0, got {v!r}')
+        for name in ('bias_time', 'noise_time', 'stuck_time'):
             v = getattr(self, name)
             if not (isinstance(v, (int, float)) and math.isfinite(v)):
-                raise SafetyError(f"faults.{name}: expected a finite number, got {v!r}")
-        for name in ("bias", "noise_std"):
+                raise SafetyError(f'faults.{name}: expected a finite number, got {v!r}')
+        for name in ('bias', 'noise_std'):
             v = tuple(float(c) for c in getattr(self, name))
             if len(v) != 3 or not all(math.isfinite(c) for c in v):
-                raise SafetyError(f"faults.{name}: expected 3 finite numbers, got {v!r}")
-            if name == "noise_std" and any(c < 0 for c in v):
-                raise SafetyError(f"faults.noise_std: expected values ≥ 0, got {v!r}")
+                raise SafetyError(f'faults.{name}: expected 3 finite numbers, got {v!r}')
+            if name == 'noise_std' and any(c < 0 for c in v):
+                raise SafetyError(f'faults.noise_std: expected values ≥ 0, got {v!r}')
             object.__setattr__(self, name, v)
 
     @property
     def active(self) -> bool:
-        return (self.drop_probability > 0 or (self.burst_probability > 0 and self.burst_length > 0)
-                or self.latency > 0 or self.bias_time >= 0 or self.noise_time >= 0
-                or self.stuck_time >= 0)
+        return (
+            self.drop_probability > 0
+            or (self.burst_probability > 0 and self.burst_length > 0)
+            or self.latency > 0
+            or self.bias_time >= 0
+            or self.noise_time >= 0
+            or self.stuck_time >= 0
+        )
 
 
 class FaultModel:
-    """Applies a :class:`FaultConfig` to the IMU samples, one call per sample (seeded).
+    """
+    Applies a :class:`FaultConfig` to the IMU samples, one call per sample (seeded).
 
     ``apply(k, y)`` returns the sample to publish — ``None`` if dropped — and :meth:`delayed`
     turns a stream into the latency-shifted one: samples emerge ``latency_samples`` later.
@@ -679,7 +779,14 @@ class FaultModel:
         self._burst_left = 0
         self._stuck_value = None
         self._queue: deque = deque()
-        self.counts = {"dropped": 0, "bursts": 0, "biased": 0, "noisy": 0, "stuck": 0, "delayed": 0}
+        self.counts = {
+            'dropped': 0,
+            'bursts': 0,
+            'biased': 0,
+            'noisy': 0,
+            'stuck': 0,
+            'delayed': 0,
+        }
 
     def _in(self, t, start, duration):
         return start >= 0 and start <= t < start + duration
@@ -692,16 +799,16 @@ class FaultModel:
         if self._in(t, c.stuck_time, c.stuck_duration):
             if self._stuck_value is None:
                 self._stuck_value = out.copy()
-            self.counts["stuck"] += 1
+            self.counts['stuck'] += 1
             out = self._stuck_value.copy()
         else:
             self._stuck_value = None
         if c.bias_time >= 0 and t >= c.bias_time:
             out += c.bias
-            self.counts["biased"] += 1
+            self.counts['biased'] += 1
         if self._in(t, c.noise_time, c.noise_duration):
             out += self.rng.standard_normal(3) * np.asarray(c.noise_std)
-            self.counts["noisy"] += 1
+            self.counts['noisy'] += 1
         return out
 
     def dropped(self, k: int) -> bool:
@@ -709,15 +816,19 @@ class FaultModel:
         c = self.config
         if self._burst_left > 0:
             self._burst_left -= 1
-            self.counts["dropped"] += 1
+            self.counts['dropped'] += 1
             return True
-        if c.burst_probability > 0 and c.burst_length > 0 and self.rng.random() < c.burst_probability:
+        if (
+            c.burst_probability > 0
+            and c.burst_length > 0
+            and self.rng.random() < c.burst_probability
+        ):
             self._burst_left = c.burst_length - 1
-            self.counts["bursts"] += 1
-            self.counts["dropped"] += 1
+            self.counts['bursts'] += 1
+            self.counts['dropped'] += 1
             return True
         if c.drop_probability > 0 and self.rng.random() < c.drop_probability:
-            self.counts["dropped"] += 1
+            self.counts['dropped'] += 1
             return True
         return False
 
@@ -727,12 +838,16 @@ class FaultModel:
         return None if self.dropped(k) else out
 
     def delayed(self, k: int, item):
-        """Push ``(k, item)`` (item None = nothing sent); return the list of ``(k', item')``
-        due at sample ``k`` (those sent ``latency_samples`` earlier)."""
+        """
+        Push ``(k, item)`` (item None = nothing sent).
+
+        Return the list of ``(k', item')`` due at sample ``k`` (those sent ``latency_samples``
+        earlier).
+        """
         if item is not None:
             self._queue.append((k, item))
             if self.latency_samples:
-                self.counts["delayed"] += 1
+                self.counts['delayed'] += 1
         due = []
         while self._queue and self._queue[0][0] + self.latency_samples <= k:
             due.append(self._queue.popleft())
@@ -740,7 +855,18 @@ class FaultModel:
 
 
 __all__ = [
-    "SafetyError", "PhysicalBounds", "check_quaternion", "check_measurement", "check_reference",
-    "state_bound", "StampPolicy", "StampMonitor", "SafetyConfig", "COUNTERS", "TorqueClamp",
-    "SafeController", "FaultConfig", "FaultModel",
+    'SafetyError',
+    'PhysicalBounds',
+    'check_quaternion',
+    'check_measurement',
+    'check_reference',
+    'state_bound',
+    'StampPolicy',
+    'StampMonitor',
+    'SafetyConfig',
+    'COUNTERS',
+    'TorqueClamp',
+    'SafeController',
+    'FaultConfig',
+    'FaultModel',
 ]

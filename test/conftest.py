@@ -1,4 +1,5 @@
-"""Shared pytest fixtures.
+"""
+Shared pytest fixtures.
 
 ``colcon_install`` builds this package once per session with colcon into a temporary
 install tree (the way a ROS user does) and returns a :class:`ColconInstall` for running the
@@ -11,47 +12,53 @@ installed executables, e.g. the ROS node tests::
 
 from __future__ import annotations
 
+from dataclasses import dataclass
 import importlib.util
 import os
+from pathlib import Path
 import subprocess
 import sys
-from dataclasses import dataclass
-from pathlib import Path
 from unittest import mock
 
 import pytest
 
 REPO_ROOT = Path(__file__).resolve().parent.parent
-PACKAGE_NAME = "flexbalance"
+PACKAGE_NAME = 'flexbalance'
 COLCON_BUILD_TIMEOUT_S = 600
 
 
 def colcon_command() -> list:
-    """The colcon command line prefix, run by *this* interpreter.
+    """
+    The colcon command line prefix, run by *this* interpreter.
 
     colcon builds Python packages with ``sys.executable``, so running it from the test's own
     interpreter makes the installed scripts' shebang (and their dependencies) this venv's.
     Skips the calling test if colcon is not importable.
     """
-    if importlib.util.find_spec("colcon_core") is None:
-        pytest.skip("colcon is not installed (pip install colcon-common-extensions)")
-    script = Path(sys.executable).with_name("colcon")
+    if importlib.util.find_spec('colcon_core') is None:
+        pytest.skip('colcon is not installed (pip install colcon-common-extensions)')
+    script = Path(sys.executable).with_name('colcon')
     if script.is_file():
         return [str(script)]
-    return [sys.executable, "-c", "import sys; from colcon_core.command import main; sys.exit(main())"]
+    return [
+        sys.executable,
+        '-c',
+        'import sys; from colcon_core.command import main; sys.exit(main())',
+    ]
 
 
 def colcon_environment(home: Path) -> dict:
     """Environment for running colcon: user-level colcon defaults are ignored."""
     env = os.environ.copy()
-    env["COLCON_HOME"] = str(home)
-    env.pop("COLCON_DEFAULTS_FILE", None)
+    env['COLCON_HOME'] = str(home)
+    env.pop('COLCON_DEFAULTS_FILE', None)
     return env
 
 
 @dataclass(frozen=True)
 class ColconInstall:
-    """A colcon install tree of flexbalance (isolated layout).
+    """
+    A colcon install tree of flexbalance (isolated layout).
 
     Attributes
     ----------
@@ -74,50 +81,76 @@ class ColconInstall:
     env: dict
 
     def resolve_executable(self, name: str) -> Path:
-        """Find executable ``name`` of flexbalance the way ``ros2 run flexbalance <name>`` does:
-        package prefix from the ament index (``AMENT_PREFIX_PATH`` of :attr:`env`), then
-        ``<prefix>/lib/flexbalance/<name>``, which must be executable."""
+        """
+        Find executable ``name`` of flexbalance the way ``ros2 run flexbalance <name>`` does.
+
+        Package prefix from the ament index (``AMENT_PREFIX_PATH`` of :attr:`env`), then
+        ``<prefix>/lib/flexbalance/<name>``, which must be executable.
+        """
         ament_packages = pytest.importorskip(
-            "ament_index_python.packages", reason="ament_index_python (ROS 2) is not installed")
+            'ament_index_python.packages', reason='ament_index_python (ROS 2) is not installed'
+        )
         # ament_index_python reads AMENT_PREFIX_PATH at call time.
-        with mock.patch.dict(os.environ, {"AMENT_PREFIX_PATH": self.env["AMENT_PREFIX_PATH"]}):
+        with mock.patch.dict(os.environ, {'AMENT_PREFIX_PATH': self.env['AMENT_PREFIX_PATH']}):
             prefix = Path(ament_packages.get_package_prefix(PACKAGE_NAME))
-        path = prefix / "lib" / PACKAGE_NAME / name
+        path = prefix / 'lib' / PACKAGE_NAME / name
         if not (path.is_file() and os.access(path, os.X_OK)):
-            raise FileNotFoundError(f"no executable {name!r} in {path.parent}")
+            raise FileNotFoundError(f'no executable {name!r} in {path.parent}')
         return path
 
 
 def _python_path_without_source(site_packages: Path) -> str:
-    kept = [p for p in os.environ.get("PYTHONPATH", "").split(os.pathsep)
-            if p and Path(p).resolve() != REPO_ROOT]
+    kept = [
+        p
+        for p in os.environ.get('PYTHONPATH', '').split(os.pathsep)
+        if p and Path(p).resolve() != REPO_ROOT
+    ]
     return os.pathsep.join([str(site_packages)] + kept)
 
 
-@pytest.fixture(scope="session")
+@pytest.fixture(scope='session')
 def colcon_install(tmp_path_factory) -> ColconInstall:
     """Build flexbalance with ``colcon build`` once per session into a temporary tree."""
     command = colcon_command()
-    root = tmp_path_factory.mktemp("colcon")
-    install_base = root / "install"
+    root = tmp_path_factory.mktemp('colcon')
+    install_base = root / 'install'
     result = subprocess.run(
-        command + ["--log-base", str(root / "log"), "build",
-                   "--base-paths", str(REPO_ROOT),
-                   "--build-base", str(root / "build"),
-                   "--install-base", str(install_base),
-                   "--packages-select", PACKAGE_NAME],
-        cwd=root, env=colcon_environment(root / "colcon_home"), stdin=subprocess.DEVNULL,
-        capture_output=True, text=True, timeout=COLCON_BUILD_TIMEOUT_S)
+        command
+        + [
+            '--log-base',
+            str(root / 'log'),
+            'build',
+            '--base-paths',
+            str(REPO_ROOT),
+            '--build-base',
+            str(root / 'build'),
+            '--install-base',
+            str(install_base),
+            '--packages-select',
+            PACKAGE_NAME,
+        ],
+        cwd=root,
+        env=colcon_environment(root / 'colcon_home'),
+        stdin=subprocess.DEVNULL,
+        capture_output=True,
+        text=True,
+        timeout=COLCON_BUILD_TIMEOUT_S,
+    )
     if result.returncode != 0:
-        pytest.fail(f"colcon build failed (exit {result.returncode}):\n"
-                    f"{result.stdout[-4000:]}\n{result.stderr[-4000:]}")
+        pytest.fail(
+            f'colcon build failed (exit {result.returncode}):\n'
+            f'{result.stdout[-4000:]}\n{result.stderr[-4000:]}'
+        )
     prefix = install_base / PACKAGE_NAME
-    python_dir = f"python{sys.version_info.major}.{sys.version_info.minor}"
-    site_packages = prefix / "lib" / python_dir / "site-packages"
-    if not (site_packages / PACKAGE_NAME / "__init__.py").is_file():
-        pytest.fail(f"colcon build succeeded but {site_packages / PACKAGE_NAME} is missing")
+    python_dir = f'python{sys.version_info.major}.{sys.version_info.minor}'
+    site_packages = prefix / 'lib' / python_dir / 'site-packages'
+    if not (site_packages / PACKAGE_NAME / '__init__.py').is_file():
+        pytest.fail(f'colcon build succeeded but {site_packages / PACKAGE_NAME} is missing')
     env = os.environ.copy()
-    env["AMENT_PREFIX_PATH"] = os.pathsep.join(
-        [str(prefix)] + [p for p in os.environ.get("AMENT_PREFIX_PATH", "").split(os.pathsep) if p])
-    env["PYTHONPATH"] = _python_path_without_source(site_packages)
-    return ColconInstall(install_base=install_base, prefix=prefix, site_packages=site_packages, env=env)
+    env['AMENT_PREFIX_PATH'] = os.pathsep.join(
+        [str(prefix)] + [p for p in os.environ.get('AMENT_PREFIX_PATH', '').split(os.pathsep) if p]
+    )
+    env['PYTHONPATH'] = _python_path_without_source(site_packages)
+    return ColconInstall(
+        install_base=install_base, prefix=prefix, site_packages=site_packages, env=env
+    )

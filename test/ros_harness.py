@@ -1,5 +1,9 @@
-"""Shared test helper: a private rclpy context with one SingleThreadedExecutor, a driver node and
-the nodes under test, spun in bounded loops (the pattern of rclpy's own tests)."""
+"""
+Shared test helper.
+
+A private rclpy context with one SingleThreadedExecutor, a driver node and the nodes under test,
+spun in bounded loops (the pattern of rclpy's own tests).
+"""
 
 import time
 
@@ -11,11 +15,13 @@ from rclpy.executors import SingleThreadedExecutor
 class Harness:
     """A private context with an executor, a test node and any nodes under test."""
 
-    def __init__(self, driver_name="test_driver"):
+    def __init__(self, driver_name='test_driver'):
         self.context = Context()
         rclpy.init(context=self.context)
         self.executor = SingleThreadedExecutor(context=self.context)
-        self.node = rclpy.create_node(driver_name, context=self.context, start_parameter_services=False)
+        self.node = rclpy.create_node(
+            driver_name, context=self.context, start_parameter_services=False
+        )
         self.executor.add_node(self.node)
         self.nodes = [self.node]
 
@@ -27,7 +33,7 @@ class Harness:
     def spin_until(self, cond, timeout=10.0):
         deadline = time.monotonic() + timeout
         while not cond():
-            assert time.monotonic() < deadline, "timed out"
+            assert time.monotonic() < deadline, 'timed out'
             self.executor.spin_once(timeout_sec=0.002)
 
     def spin_for(self, seconds):

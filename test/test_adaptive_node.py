@@ -5,13 +5,12 @@ import os
 
 import pytest
 
-pytest.importorskip("rclpy")
-
-from rclpy.parameter import Parameter  # noqa: E402
+pytest.importorskip('rclpy')
 
 from flexbalance.nodes.inprocess import InProcessLoop  # noqa: E402
+from rclpy.parameter import Parameter  # noqa: E402
 
-os.environ["ROS_DOMAIN_ID"] = str(80 + os.getpid() % 20)
+os.environ['ROS_DOMAIN_ID'] = str(80 + os.getpid() % 20)
 
 
 def _values(status):
@@ -19,16 +18,18 @@ def _values(status):
 
 
 def test_estimates_in_diagnostics_and_adaptation_switch():
-    with InProcessLoop("pd_adaptive_notch", seed=1, n_samples=1200) as loop:
+    with InProcessLoop('pd_adaptive_notch', seed=1, n_samples=1200) as loop:
         loop.run_until(600)
         values = _values(loop.controller.diagnostics())
-        estimates = [float(x) for x in values["pd_adaptive_notch.estimates_hz"].split(",")]
-        confidence = [float(x) for x in values["pd_adaptive_notch.confidence"].split(",")]
+        estimates = [float(x) for x in values['pd_adaptive_notch.estimates_hz'].split(',')]
+        confidence = [float(x) for x in values['pd_adaptive_notch.confidence'].split(',')]
         assert len(estimates) == 3 and all(math.isfinite(f) and 5.0 < f < 30.0 for f in estimates)
         assert all(0.0 <= c <= 1.0 for c in confidence)
-        assert values["pd_adaptive_notch.adapting"] == "True"
-        result = loop.set_parameters([Parameter("pd_adaptive_notch.adaptation_enabled", value=False)])
+        assert values['pd_adaptive_notch.adapting'] == 'True'
+        result = loop.set_parameters(
+            [Parameter('pd_adaptive_notch.adaptation_enabled', value=False)]
+        )
         assert all(r.successful for r in result), result
         loop.run_until(1100)  # applied at a loop boundary, i.e. with the next IMU samples
         values = _values(loop.controller.diagnostics())
-        assert values["pd_adaptive_notch.adapting"] == "False"
+        assert values['pd_adaptive_notch.adapting'] == 'False'

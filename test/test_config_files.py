@@ -1,4 +1,5 @@
-"""The shipped parameter files load into the real nodes exactly as `--params-file` gives them.
+"""
+The shipped parameter files load into the real nodes exactly as `--params-file` gives them.
 
 ROS rejects an integer for a double parameter, and the nodes reject unknown keys, so a single
 mistyped value in config/*.yaml would stop `ros2 run flexbalance controller --ros-args
@@ -10,22 +11,21 @@ import os
 
 import pytest
 
-rclpy = pytest.importorskip("rclpy")
-
-from rclpy.context import Context  # noqa: E402
+rclpy = pytest.importorskip('rclpy')
 
 from flexbalance.model.parameters import default_config_dir, load_ros_parameters  # noqa: E402
 from flexbalance.schemes import scheme_names, scheme_parameters_from_config  # noqa: E402
+from rclpy.context import Context  # noqa: E402
 
-os.environ["ROS_DOMAIN_ID"] = str(20 + os.getpid() % 50)
+os.environ['ROS_DOMAIN_ID'] = str(20 + os.getpid() % 50)
 CONFIG = default_config_dir()
 
 
 def _build(node_cls, files):
     ctx = Context()
-    args = ["--ros-args"]
+    args = ['--ros-args']
     for f in files:
-        args += ["--params-file", str(CONFIG / f)]
+        args += ['--params-file', str(CONFIG / f)]
     rclpy.init(args=args, context=ctx)
     try:
         node = node_cls(context=ctx)
@@ -40,30 +40,32 @@ def _build(node_cls, files):
 def test_controller_loads_controller_yaml_with_every_scheme_section():
     from flexbalance.nodes.controller_node import ControllerNode
 
-    values = _build(ControllerNode, ["controller.yaml"])
-    file_values = load_ros_parameters(CONFIG / "controller.yaml", "controller")
-    assert values["scheme"] == file_values["scheme"]
+    values = _build(ControllerNode, ['controller.yaml'])
+    file_values = load_ros_parameters(CONFIG / 'controller.yaml', 'controller')
+    assert values['scheme'] == file_values['scheme']
     for name in scheme_names():
         if name not in file_values:
             continue
         params = scheme_parameters_from_config(name)
         for key, expected in params.to_dict().items():
-            got = values[f"{name}.{key}"]
+            got = values[f'{name}.{key}']
             got = list(got) if isinstance(expected, list) else got
-            assert got == pytest.approx(expected), f"{name}.{key}"
+            assert got == pytest.approx(expected), f'{name}.{key}'
 
 
 def test_plant_loads_plant_and_node_yaml():
     from flexbalance.nodes.plant_node import PlantNode
 
-    values = _build(PlantNode, ["plant.yaml", "plant_node.yaml"])
-    assert values["mass"] == pytest.approx(60.885)
-    assert list(values["resonance_freqs_hz"]) == pytest.approx([9.8, 13.8, 15.7])
+    values = _build(PlantNode, ['plant.yaml', 'plant_node.yaml'])
+    assert values['mass'] == pytest.approx(60.885)
+    assert list(values['resonance_freqs_hz']) == pytest.approx([9.8, 13.8, 15.7])
 
 
 def test_metrics_loads_metrics_yaml(tmp_path, monkeypatch):
     from flexbalance.nodes.metrics_node import MetricsNode
 
     monkeypatch.chdir(tmp_path)  # the file's csv_file is relative: keep it out of the checkout
-    values = _build(MetricsNode, ["metrics.yaml"])
-    assert values["scenario"] == load_ros_parameters(CONFIG / "metrics.yaml", "metrics")["scenario"]
+    values = _build(MetricsNode, ['metrics.yaml'])
+    assert (
+        values['scenario'] == load_ros_parameters(CONFIG / 'metrics.yaml', 'metrics')['scenario']
+    )

@@ -1,14 +1,13 @@
 """Design tools (flexbalance.design) against textbook cases and second methods."""
 
 import control
-import numpy as np
-import pytest
-
 from flexbalance import design
 from flexbalance.design import DesignError
 from flexbalance.model.linear import linear_model, zoh
 from flexbalance.model.parameters import PlantParameters
-from flexbalance.schemes import SchemeParameterError, make_scheme
+from flexbalance.schemes import make_scheme, SchemeParameterError
+import numpy as np
+import pytest
 
 PLANT = PlantParameters()
 
@@ -36,10 +35,10 @@ def test_hautus_detects_uncontrollable_and_unobservable_mode():
 
 def test_hautus_double_integrator():
     A = np.array([[0.0, 1.0], [0.0, 0.0]])
-    assert design.hautus_controllable(A, [0.0, 1.0])[0]          # force on the velocity
-    assert not design.hautus_controllable(A, [1.0, 0.0])[0]      # acts on position only
-    assert design.hautus_observable(A, [1.0, 0.0])[0]            # position measured
-    assert not design.hautus_observable(A, [0.0, 1.0])[0]        # velocity only: position lost
+    assert design.hautus_controllable(A, [0.0, 1.0])[0]  # force on the velocity
+    assert not design.hautus_controllable(A, [1.0, 0.0])[0]  # acts on position only
+    assert design.hautus_observable(A, [1.0, 0.0])[0]  # position measured
+    assert not design.hautus_observable(A, [0.0, 1.0])[0]  # velocity only: position lost
 
 
 def test_hautus_agrees_with_kalman_rank_on_random_systems():
@@ -47,7 +46,7 @@ def test_hautus_agrees_with_kalman_rank_on_random_systems():
     for _ in range(20):
         A = rng.normal(size=(4, 4))
         B = rng.normal(size=(4, 1))
-        if rng.random() < 0.5:   # make it uncontrollable: B in an A-invariant subspace
+        if rng.random() < 0.5:  # make it uncontrollable: B in an A-invariant subspace
             v = np.linalg.eig(A)[1]
             real = [i for i in range(4) if abs(np.linalg.eig(A)[0][i].imag) < 1e-12]
             if not real:
@@ -89,9 +88,9 @@ def test_place_poles_gives_requested_eigenvalues():
 def test_place_poles_refuses_repeated_poles_and_uncontrollable_pairs():
     A = np.array([[0.0, 1.0], [3.0, 0.0]])
     B = np.array([[0.0], [1.0]])
-    with pytest.raises(DesignError, match="repeated"):
+    with pytest.raises(DesignError, match='repeated'):
         design.place_poles(A, B, [-2.0, -2.0])
-    with pytest.raises(DesignError, match="not controllable"):
+    with pytest.raises(DesignError, match='not controllable'):
         design.place_poles(np.diag([1.0, 2.0]), [[1.0], [0.0]], [-1.0, -2.0])
 
 
@@ -100,7 +99,7 @@ def test_dlqr_satisfies_riccati_and_matches_python_control():
     lm = linear_model(PLANT)
     Ad, Bd = zoh(lm.A, lm.B, PLANT.sample_period)
     b = Bd[:, :1]
-    Q = 1.8e7 * np.outer(lm.C[0], lm.C[0])   # Cᵀ Q̃ C with Q̃ = diag(1.8e7, 0, 0)
+    Q = 1.8e7 * np.outer(lm.C[0], lm.C[0])  # Cᵀ Q̃ C with Q̃ = diag(1.8e7, 0, 0)
     R = np.array([[1.0]])
     res = design.dlqr(Ad, b, Q, R)
     P = res.P
@@ -116,7 +115,7 @@ def test_dlqr_satisfies_riccati_and_matches_python_control():
 
 def test_dlqr_rejects_bad_weights():
     A = np.array([[1.1]])
-    with pytest.raises(DesignError, match="R must be positive definite"):
+    with pytest.raises(DesignError, match='R must be positive definite'):
         design.dlqr(A, [[1.0]], [[1.0]], [[0.0]])
 
 
@@ -144,7 +143,7 @@ def test_kalman_without_stabilising_solution_is_refused():
     C = np.array([[0.0, 1.0]])
     with pytest.raises(DesignError):
         design.kalman_gains(A, C, np.diag([0.0, 1.0]), np.array([[1.0]]))
-    with pytest.raises(DesignError, match="positive definite"):
+    with pytest.raises(DesignError, match='positive definite'):
         design.kalman_gains(np.diag([0.5, 0.2]), [[1.0, 1.0]], np.eye(2), [[0.0]])
 
 
@@ -169,7 +168,7 @@ def test_static_feedforward_puts_imu_angle_at_reference():
 
 # ---- scheme-level helpers --------------------------------------------------------------------
 def test_closed_loop_eigenvalues_of_pd_plus_match_hand_built_loop():
-    scheme = make_scheme("pd_plus", PLANT, "aggressive")
+    scheme = make_scheme('pd_plus', PLANT, 'aggressive')
     lm = linear_model(PLANT)
     Ad, Bd = zoh(lm.A, lm.B, PLANT.sample_period)
     k_p, k_d = scheme.params.k_p, scheme.params.k_d

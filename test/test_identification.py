@@ -2,24 +2,37 @@
 
 import math
 
+from flexbalance.analysis import closed_loop, step_metrics
+from flexbalance.analysis.identification import (
+    analytic_bandwidth,
+    analytic_peaks,
+    closed_loop_response,
+    first_crossing_below,
+    IdentificationSettings,
+    identified_bandwidth,
+    identified_peak,
+    identified_static_gain,
+    low_coherence_bands,
+    resonance_bands,
+    tfestimate,
+)
+from flexbalance.analysis.signals import (
+    DISTURBANCE_SWEEP,
+    disturbance_sweep_scenario,
+    log_chirp,
+    REFERENCE_SWEEP,
+    reference_sweep_scenario,
+    SweepSettings,
+    walking_scenario,
+    WalkingSettings,
+)
+from flexbalance.model import nominal_parameters
+from flexbalance.schemes import make_scheme
+from flexbalance.simulation import simulate
 import numpy as np
 import pytest
 from scipy.optimize import brentq
 from scipy.signal import bilinear, freqz, lfilter
-
-from flexbalance.analysis import closed_loop, step_metrics
-from flexbalance.analysis.identification import (IdentificationSettings, analytic_bandwidth,
-                                                 analytic_peaks, closed_loop_response,
-                                                 first_crossing_below, identified_bandwidth,
-                                                 identified_peak, identified_static_gain,
-                                                 low_coherence_bands, resonance_bands,
-                                                 tfestimate)
-from flexbalance.analysis.signals import (DISTURBANCE_SWEEP, REFERENCE_SWEEP, SweepSettings,
-                                          WalkingSettings, disturbance_sweep_scenario,
-                                          log_chirp, reference_sweep_scenario, walking_scenario)
-from flexbalance.model import nominal_parameters
-from flexbalance.schemes import make_scheme
-from flexbalance.simulation import simulate
 
 
 # ---- step measures on an exact second-order response ----------------------------------------------
@@ -29,9 +42,13 @@ def _second_order_step(t, zeta, wn):
 
 
 def _exact_settling_time(zeta, wn, band=0.05):
-    """Independent T_5%: the error 1 − y has its extrema at t_k = kπ/ω_d with magnitude
-    exp(−ζ ω_n t_k); the last one outside the band brackets the final crossing of |e| = band,
-    found by root finding on the exact response."""
+    """
+    Independent T_5%.
+
+    The error 1 − y has its extrema at t_k = kπ/ω_d with magnitude exp(−ζ ω_n t_k); the last one
+    outside the band brackets the final crossing of |e| = band, found by root finding on the exact
+    response.
+    """
     wd = wn * math.sqrt(1 - zeta**2)
     k = 1
     while math.exp(-zeta * wn * k * math.pi / wd) > band:
@@ -45,7 +62,7 @@ def _exact_settling_time(zeta, wn, band=0.05):
     return brentq(g, t_out, t_in, xtol=1e-12)
 
 
-@pytest.mark.parametrize("zeta", [0.2, 0.45, 0.7])
+@pytest.mark.parametrize('zeta', [0.2, 0.45, 0.7])
 def test_step_measures_match_second_order_closed_form(zeta):
     wn = 2 * math.pi * 1.3
     dt = 1e-4
@@ -80,11 +97,11 @@ def _resonant_filter(dt, f0=8.0, zeta=0.05):
     return b, a
 
 
-@pytest.mark.parametrize("excitation", ["chirp", "white"])
+@pytest.mark.parametrize('excitation', ['chirp', 'white'])
 def test_tfestimate_recovers_known_filter(excitation):
     dt = 0.001
     b, a = _resonant_filter(dt)
-    if excitation == "chirp":
+    if excitation == 'chirp':
         _, x, _ = log_chirp(dt, SweepSettings(duration_s=40.0, amplitude=1.0, gain_max=1.0))
         band = (0.1, 30.0)
         settings = IdentificationSettings()
@@ -112,8 +129,12 @@ def test_batched_estimate_equals_single_estimates_and_peak_interpolation():
     batch = tfestimate(x, ys, dt, band_hz=(0.1, 30))
     for i, (b, a) in enumerate(filters):
         single = tfestimate(x, ys[:, i], dt, band_hz=(0.1, 30))
-        np.testing.assert_allclose(batch.variant(i).response, single.response, rtol=1e-6,
-                                   atol=1e-9 * np.max(np.abs(single.response)))
+        np.testing.assert_allclose(
+            batch.variant(i).response,
+            single.response,
+            rtol=1e-6,
+            atol=1e-9 * np.max(np.abs(single.response)),
+        )
     # peak of the 8 Hz, ζ = 0.03 filter: exact maximum of |H| from a dense freqz
     fd = np.linspace(6, 10, 20001)
     _, h = freqz(*filters[0], worN=2 * math.pi * fd * dt)
@@ -139,49 +160,52 @@ def test_noise_lowers_coherence_and_marks_bins():
 
 def test_static_gain_extrapolation_removes_peaking_bias():
     f = np.linspace(0, 2, 41)
-    h = 1.0 / (1 - (f / 1.0) ** 2 + 2j * 0.4 * f / 1.0)   # peaking second-order, |H(0)| = 1
+    h = 1.0 / (1 - (f / 1.0) ** 2 + 2j * 0.4 * f / 1.0)  # peaking second-order, |H(0)| = 1
     from flexbalance.analysis.identification import FrequencyResponseEstimate
 
     est = FrequencyResponseEstimate(f, h, np.ones_like(f), f >= 0.1)
     assert identified_static_gain(est, 0.3) == pytest.approx(1.0, abs=2e-3)
-    assert np.median(np.abs(h[(f >= 0.1) & (f <= 0.3)])) > 1.02   # what a median would give
+    assert np.median(np.abs(h[(f >= 0.1) & (f <= 0.3)])) > 1.02  # what a median would give
 
 
 # ---- the scheme's closed loop ------------------------------------------------------------------------
 def test_vectorised_response_equals_closed_loop_method():
     p = nominal_parameters()
-    cl = closed_loop(make_scheme("pd_plus", p, "aggressive"))
+    cl = closed_loop(make_scheme('pd_plus', p, 'aggressive'))
     f = np.array([0.0, 0.3, 1.4, 9.7, 13.7, 25.0])
-    for inp in ("d", "phi_des"):
-        for out in ("phi_m", "u"):
-            np.testing.assert_allclose(closed_loop_response(cl, f, inp, out),
-                                       cl.frequency_response(2 * np.pi * f, inp, out), rtol=1e-9)
+    for inp in ('d', 'phi_des'):
+        for out in ('phi_m', 'u'):
+            np.testing.assert_allclose(
+                closed_loop_response(cl, f, inp, out),
+                cl.frequency_response(2 * np.pi * f, inp, out),
+                rtol=1e-9,
+            )
 
 
 def test_analytic_peaks_inside_bands_and_local_maxima():
     p = nominal_parameters()
-    cl = closed_loop(make_scheme("pd_plus", p, "nominal"))
+    cl = closed_loop(make_scheme('pd_plus', p, 'nominal'))
     bands = resonance_bands(p)
     fp = p.resonance_omegas / (2 * math.pi)
     for (lo, hi), peak, f_res in zip(bands, analytic_peaks(cl, bands), fp):
         assert lo < f_res < hi
         assert lo < peak.frequency_hz < hi
-        near = closed_loop_response(cl, [peak.frequency_hz - 1e-3, peak.frequency_hz + 1e-3], "d")
+        near = closed_loop_response(cl, [peak.frequency_hz - 1e-3, peak.frequency_hz + 1e-3], 'd')
         assert 20 * np.log10(np.max(np.abs(near))) <= peak.magnitude_db + 1e-9
 
 
 def test_pd_plus_identified_matches_analytic_with_ideal_sensor():
     """SPEC §4 cross-check: G_d peaks within 1.5 dB, bandwidth within 5 %."""
     p = nominal_parameters()
-    scheme = make_scheme("pd_plus", p, "aggressive")
+    scheme = make_scheme('pd_plus', p, 'aggressive')
     cl = closed_loop(scheme)
     rs = reference_sweep_scenario(p.sample_period, REFERENCE_SWEEP)
-    res = simulate(p, make_scheme("pd_plus", p, "aggressive"), rs, ideal_sensor=True)
+    res = simulate(p, make_scheme('pd_plus', p, 'aggressive'), rs, ideal_sensor=True)
     est_r = tfestimate(rs.reference[:, 0], res.y[:, 0], p.sample_period, band_hz=(0.1, 30))
     assert identified_bandwidth(est_r) == pytest.approx(analytic_bandwidth(cl), rel=0.05)
 
     ds = disturbance_sweep_scenario(p.sample_period, DISTURBANCE_SWEEP)
-    res = simulate(p, make_scheme("pd_plus", p, "aggressive"), ds, ideal_sensor=True)
+    res = simulate(p, make_scheme('pd_plus', p, 'aggressive'), ds, ideal_sensor=True)
     est_d = tfestimate(ds.disturbance, res.y[:, 0], p.sample_period, band_hz=(0.1, 30))
     bands = resonance_bands(p)
     for ident, ana in zip([identified_peak(est_d, b) for b in bands], analytic_peaks(cl, bands)):
@@ -192,9 +216,18 @@ def test_pd_plus_identified_matches_analytic_with_ideal_sensor():
 # ---- signals ------------------------------------------------------------------------------------------
 def test_log_chirp_instantaneous_frequency_and_amplitude():
     dt = 1e-4
-    s = SweepSettings(f_start_hz=0.5, f_stop_hz=20.0, duration_s=10.0, amplitude=2.0,
-                      corner_hz=2.0, exponent=2.0, gain_max=10.0, lead_s=0.0, tail_s=0.0,
-                      fade_s=0.0)
+    s = SweepSettings(
+        f_start_hz=0.5,
+        f_stop_hz=20.0,
+        duration_s=10.0,
+        amplitude=2.0,
+        corner_hz=2.0,
+        exponent=2.0,
+        gain_max=10.0,
+        lead_s=0.0,
+        tail_s=0.0,
+        fade_s=0.0,
+    )
     t, x, f = log_chirp(dt, s)
     # upward zero crossings are one period apart; local frequency = 1 / Δt
     zc = t[:-1][(x[:-1] < 0) & (x[1:] >= 0)]

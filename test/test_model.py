@@ -2,19 +2,29 @@
 
 import math
 
-import numpy as np
-import pytest
-
-from flexbalance.model import (ContinuousPlant, ParameterError, PlantParameters, STATE_NAMES,
-                               element, linear_model, linear_statespace, load_ros_parameters,
-                               natural_frequency, nominal_parameters, structure, zoh)
+from flexbalance.model import (
+    ContinuousPlant,
+    element,
+    linear_model,
+    linear_statespace,
+    load_ros_parameters,
+    natural_frequency,
+    nominal_parameters,
+    ParameterError,
+    PlantParameters,
+    STATE_NAMES,
+    structure,
+    zoh,
+)
 from flexbalance.model.parameters import default_config_dir
 from flexbalance.model.structure import element_transfer_function, single_canonical_form
+import numpy as np
+import pytest
 
 P = nominal_parameters()
 
 
-@pytest.mark.parametrize("i", range(3))
+@pytest.mark.parametrize('i', range(3))
 def test_element_frequency_response_equals_its_transfer_function(i):
     wp, wz = P.resonance_omegas[i], P.antiresonance_omegas[i]
     dp, dz = P.resonance_damping[i], P.antiresonance_damping[i]
@@ -46,8 +56,13 @@ def test_chained_structure_equals_product_of_elements_and_is_far_better_conditio
     w = np.logspace(0, 3, 300)
     product = np.ones_like(w, dtype=complex)
     for i in range(3):
-        product *= element_transfer_function(1j * w, P.resonance_omegas[i], P.resonance_damping[i],
-                                             P.antiresonance_omegas[i], P.antiresonance_damping[i])
+        product *= element_transfer_function(
+            1j * w,
+            P.resonance_omegas[i],
+            P.resonance_damping[i],
+            P.antiresonance_omegas[i],
+            P.antiresonance_damping[i],
+        )
     np.testing.assert_allclose(s.frequency_response(w), product, rtol=1e-8)
     np.testing.assert_allclose(single.frequency_response(w), product, rtol=1e-5)
     cond_chain = np.linalg.cond(s.A)
@@ -61,7 +76,7 @@ def test_chained_structure_equals_product_of_elements_and_is_far_better_conditio
 def test_structure_matrix_is_block_lower_triangular():
     A = structure(P).A
     for i in range(3):
-        assert np.all(A[2 * i:2 * i + 2, 2 * i + 2:] == 0.0)
+        assert np.all(A[2 * i: 2 * i + 2, 2 * i + 2:] == 0.0)
 
 
 def test_natural_frequency_from_damped():
@@ -107,11 +122,13 @@ def test_statespace_has_named_signals_and_zoh_matches_second_method():
 
     sys_c = linear_statespace(P)
     assert sys_c.state_labels == STATE_NAMES
-    assert sys_c.input_labels == ["u", "d"]
-    assert sys_c.output_labels == ["phi_m", "dphi_m", "a_m"]
+    assert sys_c.input_labels == ['u', 'd']
+    assert sys_c.output_labels == ['phi_m', 'dphi_m', 'a_m']
     sys_d = linear_statespace(P, dt=P.sample_period)
     assert sys_d.dt == P.sample_period
-    ref = control.c2d(control.ss(sys_c.A, sys_c.B, sys_c.C, sys_c.D), P.sample_period, method="zoh")
+    ref = control.c2d(
+        control.ss(sys_c.A, sys_c.B, sys_c.C, sys_c.D), P.sample_period, method='zoh'
+    )
     np.testing.assert_allclose(sys_d.A, ref.A, rtol=1e-9, atol=1e-12)
     np.testing.assert_allclose(sys_d.B, ref.B, rtol=1e-9, atol=1e-14)
 
@@ -124,16 +141,19 @@ def test_zoh_of_scalar_system_is_analytic():
 
 
 # ---- parameters -----------------------------------------------------------------------------
-@pytest.mark.parametrize("change, field", [
-    ({"mass": 0.0}, "mass"),
-    ({"mass": -1.0}, "mass"),
-    ({"length": float("nan")}, "length"),
-    ({"resonance_damping": (0.015, 1.0, 0.015)}, "resonance_damping[1]"),
-    ({"resonance_freqs_hz": (12.0, 13.8, 15.7)}, "resonance_freqs_hz[0]"),
-    ({"antiresonance_freqs_hz": (11.0, 14.6)}, "antiresonance_freqs_hz"),
-    ({"torque_max": "a lot"}, "torque_max"),
-    ({"actuator_time_constant": float("inf")}, "actuator_time_constant"),
-])
+@pytest.mark.parametrize(
+    'change, field',
+    [
+        ({'mass': 0.0}, 'mass'),
+        ({'mass': -1.0}, 'mass'),
+        ({'length': float('nan')}, 'length'),
+        ({'resonance_damping': (0.015, 1.0, 0.015)}, 'resonance_damping[1]'),
+        ({'resonance_freqs_hz': (12.0, 13.8, 15.7)}, 'resonance_freqs_hz[0]'),
+        ({'antiresonance_freqs_hz': (11.0, 14.6)}, 'antiresonance_freqs_hz'),
+        ({'torque_max': 'a lot'}, 'torque_max'),
+        ({'actuator_time_constant': float('inf')}, 'actuator_time_constant'),
+    ],
+)
 def test_invalid_parameters_are_rejected_naming_the_field(change, field):
     with pytest.raises(ParameterError) as err:
         P.replace(**change)
@@ -145,16 +165,16 @@ def test_parameter_error_is_a_value_error():
 
 
 def test_config_file_holds_the_nominal_parameters():
-    path = default_config_dir() / "plant.yaml"
+    path = default_config_dir() / 'plant.yaml'
     assert PlantParameters.from_yaml(path) == nominal_parameters()
 
 
 def test_typo_in_parameter_file_is_rejected(tmp_path):
-    f = tmp_path / "plant.yaml"
-    f.write_text("plant:\n  ros__parameters:\n    masss: 60.0\n")
-    with pytest.raises(ParameterError, match="masss"):
+    f = tmp_path / 'plant.yaml'
+    f.write_text('plant:\n  ros__parameters:\n    masss: 60.0\n')
+    with pytest.raises(ParameterError, match='masss'):
         PlantParameters.from_yaml(f)
-    assert load_ros_parameters(f, "plant") == {"masss": 60.0}
+    assert load_ros_parameters(f, 'plant') == {'masss': 60.0}
 
 
 def test_round_trip_through_dict():

@@ -1,27 +1,30 @@
-"""Nothing recorded is lost: the metrics node's CSV survives SIGINT, SIGTERM (and SIGKILL)
-mid-run — complete up to the kill — and report files are written atomically (a crash
-mid-write leaves the old file or the new one, never half of one)."""
+"""
+Nothing recorded is lost.
+
+The metrics node's CSV survives SIGINT, SIGTERM (and SIGKILL) mid-run — complete up to the kill —
+and report files are written atomically (a crash mid-write leaves the old file or the new one,
+never half of one).
+"""
 
 import csv
 import json
 import os
+from pathlib import Path
 import signal
 import subprocess
 import sys
 import time
-from pathlib import Path
 
 import pytest
 
-rclpy = pytest.importorskip("rclpy")
-os.environ["ROS_DOMAIN_ID"] = str(170 + os.getpid() % 50)
+rclpy = pytest.importorskip('rclpy')
+os.environ['ROS_DOMAIN_ID'] = str(170 + os.getpid() % 50)
 
+from flexbalance.imu_frames import encode, ImuMounting  # noqa: E402
+from flexbalance.nodes.ros_params import fill_imu_message, ns_to_stamp  # noqa: E402
 from rclpy.context import Context  # noqa: E402
 from rclpy.executors import SingleThreadedExecutor  # noqa: E402
 from sensor_msgs.msg import Imu  # noqa: E402
-
-from flexbalance.imu_frames import ImuMounting, encode  # noqa: E402
-from flexbalance.nodes.ros_params import fill_imu_message, ns_to_stamp  # noqa: E402
 
 REPO = Path(__file__).resolve().parent.parent
 DT_NS = 1_000_000
@@ -34,25 +37,43 @@ def _rows(path):
         return max(0, sum(1 for _ in fh) - 1)
 
 
-@pytest.mark.parametrize("sig", [signal.SIGINT, signal.SIGTERM, signal.SIGKILL])
+@pytest.mark.parametrize('sig', [signal.SIGINT, signal.SIGTERM, signal.SIGKILL])
 def test_metrics_csv_is_complete_up_to_the_kill(tmp_path, sig):
-    path = tmp_path / "rec.csv"
-    env = dict(os.environ, PYTHONPATH=str(REPO), PYTHONUNBUFFERED="1")
-    proc = subprocess.Popen([sys.executable, "-m", "flexbalance.nodes.metrics_node", "--ros-args",
-                             "-p", "scenario:=none", "-p", "exit_when_done:=false",
-                             "-p", f"csv_file:={path}", "-p", "report_file:=''"],
-                            env=env, stdin=subprocess.DEVNULL, stdout=subprocess.PIPE,
-                            stderr=subprocess.STDOUT, text=True)
+    path = tmp_path / 'rec.csv'
+    env = dict(os.environ, PYTHONPATH=str(REPO), PYTHONUNBUFFERED='1')
+    proc = subprocess.Popen(
+        [
+            sys.executable,
+            '-m',
+            'flexbalance.nodes.metrics_node',
+            '--ros-args',
+            '-p',
+            'scenario:=none',
+            '-p',
+            'exit_when_done:=false',
+            '-p',
+            f'csv_file:={path}',
+            '-p',
+            "report_file:=''",
+        ],
+        env=env,
+        stdin=subprocess.DEVNULL,
+        stdout=subprocess.PIPE,
+        stderr=subprocess.STDOUT,
+        text=True,
+    )
     ctx = Context()
     rclpy.init(context=ctx)
-    node = rclpy.create_node("lost_driver", context=ctx, start_parameter_services=False)
+    node = rclpy.create_node('lost_driver', context=ctx, start_parameter_services=False)
     ex = SingleThreadedExecutor(context=ctx)
     ex.add_node(node)
     try:
-        pub = node.create_publisher(Imu, "imu", 100)
+        pub = node.create_publisher(Imu, 'imu', 100)
         deadline = time.monotonic() + 60
         while pub.get_subscription_count() == 0:
-            assert proc.poll() is None and time.monotonic() < deadline, "metrics node did not start"
+            assert proc.poll() is None and time.monotonic() < deadline, (
+                'metrics node did not start'
+            )
             ex.spin_once(timeout_sec=0.01)
         mount = ImuMounting()
         sent = []
@@ -71,7 +92,7 @@ def test_metrics_csv_is_complete_up_to_the_kill(tmp_path, sig):
             t = time.monotonic()
             while _rows(path) == 0 and time.monotonic() - t < 0.2:
                 ex.spin_once(timeout_sec=0.002)
-            assert time.monotonic() < deadline, "nothing recorded"
+            assert time.monotonic() < deadline, 'nothing recorded'
         first = k
         while _rows(path) < 150:  # then one at a time, each confirmed in the file
             k += 1
@@ -80,9 +101,9 @@ def test_metrics_csv_is_complete_up_to_the_kill(tmp_path, sig):
             t = time.monotonic()
             while _rows(path) == n and time.monotonic() - t < 2.0:
                 ex.spin_once(timeout_sec=0.001)
-            assert _rows(path) > n, f"sample {k} not recorded"
+            assert _rows(path) > n, f'sample {k} not recorded'
         confirmed = k
-        for _ in range(50):      # keep publishing while the signal lands
+        for _ in range(50):  # keep publishing while the signal lands
             k += 1
             publish(k)
             if k == confirmed + 20:
@@ -97,15 +118,15 @@ def test_metrics_csv_is_complete_up_to_the_kill(tmp_path, sig):
     if sig != signal.SIGKILL:
         assert proc.returncode == 0, out[-2000:]  # a clean stop on SIGINT and SIGTERM
     text = path.read_text()
-    assert text.endswith("\n")                  # no half line
+    assert text.endswith('\n')  # no half line
     rows = list(csv.DictReader(text.splitlines()))
-    assert all(len(r) == 5 and r["kind"] == "imu" for r in rows)
-    stamps = [int(r["stamp_ns"]) for r in rows]
+    assert all(len(r) == 5 and r['kind'] == 'imu' for r in rows)
+    stamps = [int(r['stamp_ns']) for r in rows]
     # every confirmed sample is there, each line whole, no gap after the first recorded one
     i0 = sent.index(stamps[0])
-    assert i0 < first and stamps == sent[i0:i0 + len(stamps)]
+    assert i0 < first and stamps == sent[i0: i0 + len(stamps)]
     assert stamps[-1] >= confirmed * DT_NS
-    phis = [float(r["v0"]) for r in rows]
+    phis = [float(r['v0']) for r in rows]
     assert phis == pytest.approx([s * 1e-9 for s in stamps], abs=1e-12)  # values intact
 
 
@@ -122,30 +143,42 @@ while True:
 
 
 def test_report_file_written_atomically_survives_kills_mid_write(tmp_path):
-    path = tmp_path / "report.json"
+    path = tmp_path / 'report.json'
     env = dict(os.environ, PYTHONPATH=str(REPO))
     from flexbalance.report.files import write_json_atomic
-    write_json_atomic(path, {"values": list(range(100000)), "version": 0})
+
+    write_json_atomic(path, {'values': list(range(100000)), 'version': 0})
     versions = []
     for trial in range(6):
-        proc = subprocess.Popen([sys.executable, "-c", WRITER, str(path)], env=env,
-                                stdin=subprocess.DEVNULL, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
-        time.sleep(0.6 + 0.13 * trial)          # kill at varying points of a write
+        proc = subprocess.Popen(
+            [sys.executable, '-c', WRITER, str(path)],
+            env=env,
+            stdin=subprocess.DEVNULL,
+            stdout=subprocess.DEVNULL,
+            stderr=subprocess.PIPE,
+        )
+        time.sleep(0.6 + 0.13 * trial)  # kill at varying points of a write
         proc.kill()
         proc.wait()
-        data = json.loads(path.read_text())     # always a complete file
-        assert data["values"][-1] == 99999 and len(data["values"]) == 100000
-        versions.append(data["version"])
+        data = json.loads(path.read_text())  # always a complete file
+        assert data['values'][-1] == 99999 and len(data['values']) == 100000
+        versions.append(data['version'])
     assert max(versions) >= 1  # new versions did land
     # the counterfactual: a plain write killed mid-way leaves a broken file (so the test can fail)
-    plain = tmp_path / "plain.json"
-    code = WRITER.replace("write_json_atomic(path, dict(big, version=i))",
-                          "open(path, 'w').write(__import__('json').dumps(dict(big, version=i)))")
-    write_json_atomic(plain, {"values": list(range(100000)), "version": 0})
+    plain = tmp_path / 'plain.json'
+    code = WRITER.replace(
+        'write_json_atomic(path, dict(big, version=i))',
+        "open(path, 'w').write(__import__('json').dumps(dict(big, version=i)))",
+    )
+    write_json_atomic(plain, {'values': list(range(100000)), 'version': 0})
     broken = 0
     for trial in range(6):
-        proc = subprocess.Popen([sys.executable, "-c", code, str(plain)], env=env,
-                                stdin=subprocess.DEVNULL, stdout=subprocess.DEVNULL)
+        proc = subprocess.Popen(
+            [sys.executable, '-c', code, str(plain)],
+            env=env,
+            stdin=subprocess.DEVNULL,
+            stdout=subprocess.DEVNULL,
+        )
         time.sleep(0.6 + 0.13 * trial)
         proc.kill()
         proc.wait()

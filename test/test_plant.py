@@ -2,12 +2,17 @@
 
 import math
 
+from flexbalance.model import (
+    ContinuousPlant,
+    FlexiblePendulum,
+    ImuParameters,
+    linear_model,
+    nominal_parameters,
+    zoh,
+)
 import numpy as np
 import pytest
 from scipy.integrate import solve_ivp
-
-from flexbalance.model import (ContinuousPlant, FlexiblePendulum, ImuParameters, linear_model,
-                               nominal_parameters, zoh)
 
 P = nominal_parameters()
 IDEAL = P.replace(imu=ImuParameters(ideal=True))
@@ -19,8 +24,14 @@ def _reference_solution(params, x0, inputs, dist, dt):
     x = np.array(x0, dtype=float)
     out = [x.copy()]
     for u, d in zip(inputs, dist):
-        sol = solve_ivp(lambda t, s: cp.derivatives(s, u, d), (0.0, dt), x, method="DOP853",
-                        rtol=1e-11, atol=1e-13)
+        sol = solve_ivp(
+            lambda t, s: cp.derivatives(s, u, d),
+            (0.0, dt),
+            x,
+            method='DOP853',
+            rtol=1e-11,
+            atol=1e-13,
+        )
         x = sol.y[:, -1]
         out.append(x.copy())
     return np.array(out)
@@ -29,7 +40,7 @@ def _reference_solution(params, x0, inputs, dist, dt):
 def test_sampled_plant_matches_adaptive_ode_solver_at_large_angles():
     rng = np.random.default_rng(3)
     n = 200
-    u = np.repeat(rng.uniform(-150, 150, n // 10), 10)   # saturates at times
+    u = np.repeat(rng.uniform(-150, 150, n // 10), 10)  # saturates at times
     d = np.repeat(rng.uniform(-50, 50, n // 10), 10)
     plant = FlexiblePendulum(IDEAL)
     plant.reset(tilt=math.radians(15.0), rate=0.3)
@@ -51,8 +62,9 @@ def test_outputs_match_continuous_output_equations():
     for k in range(50):
         plant.step(100 * math.sin(0.3 * k), 5.0)
     cp = ContinuousPlant(IDEAL)
-    np.testing.assert_allclose(plant.ideal_outputs(7.0), cp.outputs(plant.x, 0.0, 7.0),
-                               rtol=1e-9, atol=1e-12)
+    np.testing.assert_allclose(
+        plant.ideal_outputs(7.0), cp.outputs(plant.x, 0.0, 7.0), rtol=1e-9, atol=1e-12
+    )
 
 
 def test_small_angle_nonlinear_and_linear_simulations_agree():

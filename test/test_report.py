@@ -3,129 +3,184 @@
 import json
 import math
 
-import pytest
-
-from flexbalance.analysis.performance import (REQUIREMENTS, EvaluationSettings,
-                                              requirement_check, versus_baseline)
+from flexbalance.analysis.performance import (
+    EvaluationSettings,
+    requirement_check,
+    REQUIREMENTS,
+    versus_baseline,
+)
 from flexbalance.analysis.signals import DISTURBANCE_SWEEP, REFERENCE_SWEEP, WalkingSettings
 from flexbalance.cli import main
-from flexbalance.report.report import FIGURES, build_report, scheme_rows
+from flexbalance.report.report import build_report, FIGURES, scheme_rows
+import pytest
 
-REQUIRED_KEYS = ["settling_time_s", "overshoot_pct", "impulse_max_deg", "impulse_min_deg",
-                 "bandwidth_hz", "resonance_peaks_db", "resonance_peaks_db_analytic",
-                 "robust_peaks_db_max", "unstable_variants", "requirements_met"]
-PNG_MAGIC = b"\x89PNG\r\n\x1a\n"
+REQUIRED_KEYS = [
+    'settling_time_s',
+    'overshoot_pct',
+    'impulse_max_deg',
+    'impulse_min_deg',
+    'bandwidth_hz',
+    'resonance_peaks_db',
+    'resonance_peaks_db_analytic',
+    'robust_peaks_db_max',
+    'unstable_variants',
+    'requirements_met',
+]
+PNG_MAGIC = b'\x89PNG\r\n\x1a\n'
 
 
 def _strict_load(path):
     def reject(token):
-        raise ValueError(f"non-strict JSON constant {token}")
+        raise ValueError(f'non-strict JSON constant {token}')
 
     return json.loads(path.read_text(), parse_constant=reject)
 
 
 def _check_output_dir(out, labels):
-    assert (out / "report.md").is_file()
-    results = _strict_load(out / "results.json")
-    expected = set(FIGURES.values()) - ({FIGURES["bode_grid"]} if results["meta"]["fast"] else set())
-    assert set(results["meta"]["figures"].values()) == expected
+    assert (out / 'report.md').is_file()
+    results = _strict_load(out / 'results.json')
+    expected = set(FIGURES.values()) - (
+        {FIGURES['bode_grid']} if results['meta']['fast'] else set()
+    )
+    assert set(results['meta']['figures'].values()) == expected
     for name in expected:
         data = (out / name).read_bytes()
         assert data[:8] == PNG_MAGIC and len(data) > 10_000, name
-    assert set(labels) <= set(results["schemes"])
+    assert set(labels) <= set(results['schemes'])
     for label in labels:
-        entry = results["schemes"][label]
+        entry = results['schemes'][label]
         for key in REQUIRED_KEYS:
             assert key in entry, (label, key)
-        assert len(entry["resonance_peaks_db"]) == 3
-        assert len(entry["resonance_peaks_db_analytic"]) == 3
-        assert len(entry["robust_peaks_db_max"]) == 3
-        assert isinstance(entry["requirements_met"], bool)
-        assert isinstance(entry["unstable_variants"], list)
-    text = (out / "report.md").read_text()
+        assert len(entry['resonance_peaks_db']) == 3
+        assert len(entry['resonance_peaks_db_analytic']) == 3
+        assert len(entry['robust_peaks_db_max']) == 3
+        assert isinstance(entry['requirements_met'], bool)
+        assert isinstance(entry['unstable_variants'], list)
+    text = (out / 'report.md').read_text()
     for label in labels:
         assert label in text
     return results, text
 
 
 def test_cli_fast_report_writes_files(tmp_path, capsys):
-    out = tmp_path / "fast"
-    rc = main(["report", "--schemes", "pd_plus/aggressive", "--fast", "--out", str(out),
-               "--quiet", "--workers", "1"])
+    out = tmp_path / 'fast'
+    rc = main(
+        [
+            'report',
+            '--schemes',
+            'pd_plus/aggressive',
+            '--fast',
+            '--out',
+            str(out),
+            '--quiet',
+            '--workers',
+            '1',
+        ]
+    )
     assert rc == 0
-    results, text = _check_output_dir(out, ["pd_plus/aggressive"])
-    entry = results["schemes"]["pd_plus/aggressive"]
-    assert results["meta"]["fast"] is True and entry["identified"] is False
+    results, text = _check_output_dir(out, ['pd_plus/aggressive'])
+    entry = results['schemes']['pd_plus/aggressive']
+    assert results['meta']['fast'] is True and entry['identified'] is False
     # fast mode reports the analytic values in the identified slots
-    assert entry["resonance_peaks_db"] == entry["resonance_peaks_db_analytic"]
-    assert entry["bandwidth_hz"] == entry["bandwidth_hz_analytic"]
+    assert entry['resonance_peaks_db'] == entry['resonance_peaks_db_analytic']
+    assert entry['bandwidth_hz'] == entry['bandwidth_hz_analytic']
     # the baseline compared with itself is at least as good everywhere, difference 0
-    assert all(v["at_least_as_good"] and v["difference"] == 0
-               for v in entry["versus_baseline"].values())
-    assert "wrote" in capsys.readouterr().out
+    assert all(
+        v['at_least_as_good'] and v['difference'] == 0 for v in entry['versus_baseline'].values()
+    )
+    assert 'wrote' in capsys.readouterr().out
 
 
 def test_full_report_with_short_sweeps_two_workers(tmp_path):
     """The identification path end to end, in parallel, with short runs to keep it cheap."""
-    short = dict(duration_s=6.0, f_start_hz=0.5, f_stop_hz=20.0)
+    short = {'duration_s': 6.0, 'f_start_hz': 0.5, 'f_stop_hz': 20.0}
     settings = EvaluationSettings(
         reference_sweep=REFERENCE_SWEEP.replace(**short),
         disturbance_sweep=DISTURBANCE_SWEEP.replace(**short),
         walking=WalkingSettings(duration_s=2.0, settle_s=0.5),
-        step_observe_s=3.0, impulse_observe_s=3.0)
-    out = tmp_path / "full"
-    returned = build_report(out, schemes=["pd_plus"], seed=3, progress=False, workers=2,
-                            settings=settings)
-    results, text = _check_output_dir(out, ["pd_plus/nominal", "pd_plus/aggressive"])
-    assert returned["schemes"].keys() == results["schemes"].keys()
-    for label, entry in results["schemes"].items():
-        assert entry["identified"] is True
-        assert set(entry["walking_rmse"]) >= {"phi_m_deg", "dphi_m_deg_s", "a_m_m_s2"}
-        assert len(entry["robust_peaks_db"]) == 11
-        assert entry["requirements"].keys() == REQUIREMENTS.keys()
+        step_observe_s=3.0,
+        impulse_observe_s=3.0,
+    )
+    out = tmp_path / 'full'
+    returned = build_report(
+        out, schemes=['pd_plus'], seed=3, progress=False, workers=2, settings=settings
+    )
+    results, text = _check_output_dir(out, ['pd_plus/nominal', 'pd_plus/aggressive'])
+    assert returned['schemes'].keys() == results['schemes'].keys()
+    for label, entry in results['schemes'].items():
+        assert entry['identified'] is True
+        assert set(entry['walking_rmse']) >= {'phi_m_deg', 'dphi_m_deg_s', 'a_m_m_s2'}
+        assert len(entry['robust_peaks_db']) == 11
+        assert entry['requirements'].keys() == REQUIREMENTS.keys()
     # nominal PD+ is softer than aggressive PD+: slower, larger impulse deflection
-    vb = results["schemes"]["pd_plus/nominal"]["versus_baseline"]
-    assert not vb["impulse_max_deg"]["at_least_as_good"]
-    assert vb["impulse_max_deg"]["difference"] > 0
-    assert "Who wins what" in text and "Robustness" in text
+    vb = results['schemes']['pd_plus/nominal']['versus_baseline']
+    assert not vb['impulse_max_deg']['at_least_as_good']
+    assert vb['impulse_max_deg']['difference'] > 0
+    assert 'Who wins what' in text and 'Robustness' in text
 
 
 def test_requirement_check_boundaries():
-    ok = {"settling_time_s": 1.0, "overshoot_pct": 19.99, "impulse_min_deg": -0.29,
-          "impulse_max_deg": 1.49, "bandwidth_hz": 1.35}
-    assert all(v["met"] for v in requirement_check(ok).values())       # T_5% ≤ 1 s is allowed
+    ok = {
+        'settling_time_s': 1.0,
+        'overshoot_pct': 19.99,
+        'impulse_min_deg': -0.29,
+        'impulse_max_deg': 1.49,
+        'bandwidth_hz': 1.35,
+    }
+    assert all(v['met'] for v in requirement_check(ok).values())  # T_5% ≤ 1 s is allowed
     bad = dict(ok, overshoot_pct=20.0, settling_time_s=math.inf, bandwidth_hz=None)
     res = requirement_check(bad)
-    assert not res["overshoot_pct"]["met"]          # Δh < 20 % is strict
-    assert not res["settling_time_s"]["met"]        # never settles
-    assert not res["bandwidth_hz"]["met"]           # not measured
-    assert res["impulse_max_deg"]["met"]
+    assert not res['overshoot_pct']['met']  # Δh < 20 % is strict
+    assert not res['settling_time_s']['met']  # never settles
+    assert not res['bandwidth_hz']['met']  # not measured
+    assert res['impulse_max_deg']['met']
 
 
 def test_versus_baseline_directions():
-    base = {"settling_time_s": 1.0, "overshoot_pct": 20.0, "impulse_max_deg": 1.5,
-            "impulse_min_deg": -0.3, "bandwidth_hz": 1.4, "resonance_peaks_db": [-87, -103, -113]}
-    better = {"settling_time_s": 0.8, "overshoot_pct": 10.0, "impulse_max_deg": 1.2,
-              "impulse_min_deg": -0.1, "bandwidth_hz": 2.0, "resonance_peaks_db": [-95, -103, -110]}
+    base = {
+        'settling_time_s': 1.0,
+        'overshoot_pct': 20.0,
+        'impulse_max_deg': 1.5,
+        'impulse_min_deg': -0.3,
+        'bandwidth_hz': 1.4,
+        'resonance_peaks_db': [-87, -103, -113],
+    }
+    better = {
+        'settling_time_s': 0.8,
+        'overshoot_pct': 10.0,
+        'impulse_max_deg': 1.2,
+        'impulse_min_deg': -0.1,
+        'bandwidth_hz': 2.0,
+        'resonance_peaks_db': [-95, -103, -110],
+    }
     v = versus_baseline(better, base)
-    assert all(v[k]["at_least_as_good"] for k in ("settling_time_s", "overshoot_pct",
-               "impulse_max_deg", "impulse_min_deg", "bandwidth_hz", "resonance_peak_1_db",
-               "resonance_peak_2_db"))
-    assert not v["resonance_peak_3_db"]["at_least_as_good"]
-    assert v["resonance_peak_3_db"]["difference"] == pytest.approx(3.0)
+    assert all(
+        v[k]['at_least_as_good']
+        for k in (
+            'settling_time_s',
+            'overshoot_pct',
+            'impulse_max_deg',
+            'impulse_min_deg',
+            'bandwidth_hz',
+            'resonance_peak_1_db',
+            'resonance_peak_2_db',
+        )
+    )
+    assert not v['resonance_peak_3_db']['at_least_as_good']
+    assert v['resonance_peak_3_db']['difference'] == pytest.approx(3.0)
     worse = versus_baseline(base, better)
-    assert not worse["impulse_min_deg"]["at_least_as_good"]   # −0.3° swings back further
-    assert not worse["bandwidth_hz"]["at_least_as_good"]
+    assert not worse['impulse_min_deg']['at_least_as_good']  # −0.3° swings back further
+    assert not worse['bandwidth_hz']['at_least_as_good']
 
 
 def test_scheme_rows_selection():
-    rows = scheme_rows(["pd_plus/nominal"])
-    assert rows == [("pd_plus", "nominal"), ("pd_plus", "aggressive")]  # baseline added
-    assert scheme_rows(["pd_plus"]) == [("pd_plus", "nominal"), ("pd_plus", "aggressive")]
+    rows = scheme_rows(['pd_plus/nominal'])
+    assert rows == [('pd_plus', 'nominal'), ('pd_plus', 'aggressive')]  # baseline added
+    assert scheme_rows(['pd_plus']) == [('pd_plus', 'nominal'), ('pd_plus', 'aggressive')]
     everything = scheme_rows(None)
-    assert ("pd_plus", "aggressive") in everything and ("pd_plus", "nominal") in everything
+    assert ('pd_plus', 'aggressive') in everything and ('pd_plus', 'nominal') in everything
     assert len(set(everything)) == len(everything)
-    with pytest.raises(ValueError, match="preset"):
-        scheme_rows(["pd_plus/nonexistent"])
+    with pytest.raises(ValueError, match='preset'):
+        scheme_rows(['pd_plus/nonexistent'])
     with pytest.raises(ValueError):
-        scheme_rows(["no_such_scheme"])
+        scheme_rows(['no_such_scheme'])

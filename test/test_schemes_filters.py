@@ -1,4 +1,5 @@
-"""Tests of the filter-based schemes (SPEC §2.2–2.5) and their discretisation helpers.
+"""
+Tests of the filter-based schemes (SPEC §2.2–2.5) and their discretisation helpers.
 
 Expectations are independent of the code under test: continuous transfer functions evaluated
 directly, the analytic peak of a 2nd-order low-pass, direct formulas for DAF, the discrete
@@ -9,22 +10,20 @@ from __future__ import annotations
 
 import math
 
-import numpy as np
-import pytest
-import scipy.linalg
-from scipy.optimize import minimize_scalar
-
 from flexbalance.analysis.closed_loop import closed_loop
 from flexbalance.analysis.time_domain import impulse_metrics, step_metrics
 from flexbalance.model.linear import linear_model, zoh
 from flexbalance.model.parameters import nominal_parameters
-from flexbalance.schemes import SchemeParameterError, make_scheme, scheme_names
-from flexbalance.schemes import filters
+from flexbalance.schemes import filters, make_scheme, scheme_names, SchemeParameterError
 from flexbalance.schemes.pd_daf import PdDaf
 from flexbalance.schemes.pd_notch import PdNotch, PdNotchDaf
 from flexbalance.schemes.pd_resonant import PdResonant
 from flexbalance.simulation.scenarios import impulse_scenario, step_scenario
 from flexbalance.simulation.simulator import simulate
+import numpy as np
+import pytest
+import scipy.linalg
+from scipy.optimize import minimize_scalar
 
 PLANT = nominal_parameters()
 DT = PLANT.sample_period
@@ -45,7 +44,9 @@ def continuous_notch_cascade(omega, depth=0.0):
 
 
 def discrete_cascade(depth=0.0, omegas=OMEGA_N, dampings=DAMPING_N):
-    return filters.cascade([filters.notch_section(w, d, depth, DT) for w, d in zip(omegas, dampings)])
+    return filters.cascade(
+        [filters.notch_section(w, d, depth, DT) for w, d in zip(omegas, dampings)]
+    )
 
 
 def tf_from_abcd(sec, omega):
@@ -74,7 +75,9 @@ def test_notch_cascade_dc_gain_and_depth():
         for k, (wn, d) in enumerate(zip(OMEGA_N, DAMPING_N)):
             if k != i:
                 sk = 1j * wn / math.tan(wn * DT / 2) * math.tan(w * DT / 2)
-                others *= abs((sk**2 + 2 * g_min * d * wn * sk + wn**2) / (sk**2 + 2 * d * wn * sk + wn**2))
+                others *= abs(
+                    (sk**2 + 2 * g_min * d * wn * sk + wn**2) / (sk**2 + 2 * d * wn * sk + wn**2)
+                )
         assert abs(tf_from_abcd(sec, [w])[0]) == pytest.approx(g_min * others, rel=1e-7)
 
 
@@ -92,7 +95,9 @@ def test_notch_cascade_matches_continuous():
     # against G_N(jΩ) itself: the warp shifts frequency by ≈ (Ω² − ω_N²) T²/12 ≤ 8.2e-4
     # (relative) for Ω ≤ 30 rad/s; below 30 rad/s |d ln G / d ln Ω| < 1.2 for these notches,
     # so the relative error is below 1.2 · 8.2e-4 ≈ 1e-3
-    np.testing.assert_allclose(tf_from_abcd(sec, omega), continuous_notch_cascade(omega), rtol=1.2e-3)
+    np.testing.assert_allclose(
+        tf_from_abcd(sec, omega), continuous_notch_cascade(omega), rtol=1.2e-3
+    )
     # and at the notch frequencies the discrete cascade is as deep as the continuous one (0)
     assert np.all(np.abs(tf_from_abcd(sec, OMEGA_N)) < 1e-9)
 
@@ -100,26 +105,36 @@ def test_notch_cascade_matches_continuous():
 def test_frequency_response_helper_agrees():
     sec = discrete_cascade(0.1)
     w = np.linspace(0.0, 300.0, 37)
-    np.testing.assert_allclose(filters.frequency_response(sec, w), tf_from_abcd(sec, w), rtol=1e-12, atol=1e-14)
+    np.testing.assert_allclose(
+        filters.frequency_response(sec, w), tf_from_abcd(sec, w), rtol=1e-12, atol=1e-14
+    )
 
 
-@pytest.mark.parametrize("omega, damping, gain", [(61.58, 0.1, 7.0), (86.71, 0.2, 3.0), (98.65, 0.8, 2.0)])
+@pytest.mark.parametrize(
+    'omega, damping, gain', [(61.58, 0.1, 7.0), (86.71, 0.2, 3.0), (98.65, 0.8, 2.0)]
+)
 def test_resonant_section_peak(omega, damping, gain):
     sec = filters.scaled(filters.lowpass_section(omega, damping, DT), -gain)
     mag = lambda w: abs(tf_from_abcd(sec, [w])[0])
     # at its own frequency, exactly the continuous value −g/(2jD)
     assert mag(omega) == pytest.approx(gain / (2 * damping), rel=1e-9)
-    assert abs(tf_from_abcd(sec, [0.0])[0] + gain) < 1e-9 * gain   # static gain −g
+    assert abs(tf_from_abcd(sec, [0.0])[0] + gain) < 1e-9 * gain  # static gain −g
     if damping < 1 / math.sqrt(2):
         # continuous peak of ω²/(s²+2Dωs+ω²): at ω√(1−2D²), value 1/(2D√(1−D²)).  Tustin maps
         # the jω axis onto the unit circle, so the discrete peak has the same height, at the
         # frequency Ω_p with c·tan(Ω_p T/2) = ω√(1−2D²)
         c = omega / math.tan(omega * DT / 2)
         expected_at = 2 / DT * math.atan(omega * math.sqrt(1 - 2 * damping**2) / c)
-        res = minimize_scalar(lambda w: -mag(w), bounds=(0.5 * omega, 1.2 * omega),
-                              method="bounded", options={"xatol": 1e-6})
-        assert res.x == pytest.approx(expected_at, rel=1e-4)   # optimiser resolution ~1e-5
-        assert -res.fun == pytest.approx(gain / (2 * damping * math.sqrt(1 - damping**2)), rel=1e-8)
+        res = minimize_scalar(
+            lambda w: -mag(w),
+            bounds=(0.5 * omega, 1.2 * omega),
+            method='bounded',
+            options={'xatol': 1e-6},
+        )
+        assert res.x == pytest.approx(expected_at, rel=1e-4)  # optimiser resolution ~1e-5
+        assert -res.fun == pytest.approx(
+            gain / (2 * damping * math.sqrt(1 - damping**2)), rel=1e-8
+        )
         # and the continuous peak location itself (warp ≈ 1e-4 relative here)
         assert res.x == pytest.approx(omega * math.sqrt(1 - 2 * damping**2), rel=1e-3)
     else:
@@ -133,11 +148,16 @@ def test_resonant_bank_is_parallel_sum():
     s = PdResonant(PLANT)
     p = s.params
     w = np.array([3.0, 61.58, 80.0, 98.65, 150.0])
-    expected = sum(-g * tf_from_abcd(filters.lowpass_section(om, d, DT), w)
-                   for om, d, g in zip(p.resonant_omega, p.resonant_damping, p.resonant_gain))
+    expected = sum(
+        -g * tf_from_abcd(filters.lowpass_section(om, d, DT), w)
+        for om, d, g in zip(p.resonant_omega, p.resonant_damping, p.resonant_gain)
+    )
     A, B, C, D = s.linear_form()
     # a_m → u of the scheme's own linear core (what step() runs)
-    got = [C @ np.linalg.solve(np.exp(1j * x * DT) * np.eye(A.shape[0]) - A, B[:, 2]) + D[2] for x in w]
+    got = [
+        C @ np.linalg.solve(np.exp(1j * x * DT) * np.eye(A.shape[0]) - A, B[:, 2]) + D[2]
+        for x in w
+    ]
     np.testing.assert_allclose(np.array(got), p.acceleration_sign * expected, rtol=1e-9)
 
 
@@ -151,25 +171,29 @@ def test_notch_scheme_core_is_pd_on_filtered_signals():
     for k, x in enumerate(w):
         z = np.exp(1j * x * DT)
         res = [C @ np.linalg.solve(z * np.eye(A.shape[0]) - A, B[:, j]) + D[j] for j in range(5)]
-        assert res[0] == pytest.approx(-(p.k_p + mgl) * Hd[k], rel=1e-8)   # gravity on φ_f
+        assert res[0] == pytest.approx(-(p.k_p + mgl) * Hd[k], rel=1e-8)  # gravity on φ_f
         assert res[1] == pytest.approx(-p.k_d * Hd[k], rel=1e-8)
         assert res[2] == pytest.approx(-p.acceleration_sign * p.k_a, rel=1e-12)  # unfiltered a_m
         assert res[3] == pytest.approx(p.k_p, rel=1e-12)
 
 
 # ---- DAF --------------------------------------------------------------------------------------
-@pytest.mark.parametrize("sign", [1.0, -1.0])
+@pytest.mark.parametrize('sign', [1.0, -1.0])
 def test_daf_command_formula(sign):
     s = PdDaf(PLANT, PdDaf.Parameters(k_p=2100.0, k_d=350.0, k_a=7.5, acceleration_sign=sign))
     rng = np.random.default_rng(3)
     mgl = PLANT.gravity_torque_gain
 
     def formula(y, r):
-        return (s.params.k_d * (r[1] - y[1]) + s.params.k_p * (r[0] - y[0])
-                - sign * s.params.k_a * y[2] - mgl * math.sin(y[0]))
+        return (
+            s.params.k_d * (r[1] - y[1])
+            + s.params.k_p * (r[0] - y[0])
+            - sign * s.params.k_a * y[2]
+            - mgl * math.sin(y[0])
+        )
 
     y0, r0 = rng.normal(size=3) * [0.01, 0.05, 1.0], np.zeros(2)
-    s.reset(y0, formula(y0, r0), r0)      # last command = own output → no bumpless offset
+    s.reset(y0, formula(y0, r0), r0)  # last command = own output → no bumpless offset
     for _ in range(50):
         y = rng.normal(size=3) * [0.01, 0.05, 2.0]
         r = rng.normal(size=2) * [0.01, 0.02]
@@ -178,17 +202,18 @@ def test_daf_command_formula(sign):
 
 
 # ---- closed loop ------------------------------------------------------------------------------
-@pytest.mark.parametrize("cls, preset", ALL_PRESETS, ids=[f"{c.name}-{p}" for c, p in ALL_PRESETS])
+@pytest.mark.parametrize('cls, preset', ALL_PRESETS, ids=[f'{c.name}-{p}' for c, p in ALL_PRESETS])
 def test_closed_loop_stability(cls, preset):
     cl = closed_loop(cls(PLANT, cls.preset_parameters(preset)))
-    if preset in getattr(cls, "unstable_presets", ()):
-        assert not cl.is_stable       # documented as unstable in docs/schemes_filters.md
+    if preset in getattr(cls, 'unstable_presets', ()):
+        assert not cl.is_stable  # documented as unstable in docs/schemes_filters.md
     else:
         assert cl.is_stable
 
 
 def test_config_sections_load():
     from flexbalance.schemes import scheme_parameters_from_config
+
     for cls in SCHEMES:
         assert scheme_parameters_from_config(cls.name) == cls.preset_parameters(cls.default_preset)
 
@@ -197,34 +222,36 @@ def test_registered():
     names = scheme_names()
     for cls in SCHEMES:
         assert cls.name in names
-        assert cls.default_preset == ("tuned" if "tuned" in cls.presets else "source")
+        assert cls.default_preset == ('tuned' if 'tuned' in cls.presets else 'source')
         assert make_scheme(cls.name, PLANT).params == cls.preset_parameters(cls.default_preset)
 
 
 def noise_driven_std(scheme):
-    """Stationary std (rad) of the ideal φ_m driven by the IMU noise (plus quantisation of φ_m
+    """
+    Stationary std (rad) of the ideal φ_m driven by the IMU noise (plus quantisation of φ_m
     as uniform noise Δ²/12, valid because the noise σ ≈ 0.43Δ dithers it), from the discrete
-    Lyapunov equation of the linear closed loop with the noise entering the controller."""
+    Lyapunov equation of the linear closed loop with the noise entering the controller.
+    """
     lm = linear_model(PLANT)
     Ad, Bd = zoh(lm.A, lm.B, DT)
     bu = Bd[:, 0]
     Ac, Bc, Cc, Dc = scheme.linear_form()
     n = Ac.shape[0]
     cl = closed_loop(scheme)
-    Bn = np.vstack([np.outer(bu, Dc[:3]), Bc[:, :3]])          # (9+n, 3)
-    var = np.array(PLANT.imu.noise_variance) + np.array(PLANT.imu.quantisation)**2 / 12
-    X = scipy.linalg.solve_discrete_lyapunov(cl.A, Bn @ np.diag(var) @ Bn.T, method="bilinear")
+    Bn = np.vstack([np.outer(bu, Dc[:3]), Bc[:, :3]])  # (9+n, 3)
+    var = np.array(PLANT.imu.noise_variance) + np.array(PLANT.imu.quantisation) ** 2 / 12
+    X = scipy.linalg.solve_discrete_lyapunov(cl.A, Bn @ np.diag(var) @ Bn.T, method='bilinear')
     c = cl.C[0]
     assert Bn.shape == (9 + n, 3)
     return math.sqrt(c @ X @ c)
 
 
-@pytest.mark.parametrize("cls", SCHEMES, ids=[c.name for c in SCHEMES])
+@pytest.mark.parametrize('cls', SCHEMES, ids=[c.name for c in SCHEMES])
 def test_noisy_plant_upright_from_tilt(cls):
     s = make_scheme(cls.name, PLANT)
     res = simulate(PLANT, s, n_samples=5000, initial_tilt=math.radians(2.0), seed=11)
     phi = res.y_ideal[:, 0]
-    assert np.all(np.abs(res.phi) < math.radians(5.0))            # never falls
+    assert np.all(np.abs(res.phi) < math.radians(5.0))  # never falls
     sigma = noise_driven_std(s)
     assert 0 < sigma < math.radians(0.05)
     tail = phi[res.t >= 4.0]
@@ -236,22 +263,23 @@ def test_noisy_plant_upright_from_tilt(cls):
 
 def bandwidth_hz(scheme):
     cl = closed_loop(scheme)
-    g0 = abs(cl.dc_gain("phi_des", "phi_m"))
+    g0 = abs(cl.dc_gain('phi_des', 'phi_m'))
     w = np.logspace(-1, 3, 2000)
-    g = np.abs(cl.frequency_response(w, "phi_des", "phi_m"))
-    i = int(np.nonzero(g < g0 / 10**(3 / 20))[0][0])
+    g = np.abs(cl.frequency_response(w, 'phi_des', 'phi_m'))
+    i = int(np.nonzero(g < g0 / 10 ** (3 / 20))[0][0])
     lo, hi = w[i - 1], w[i]
     for _ in range(30):
         mid = math.sqrt(lo * hi)
-        if abs(cl.frequency_response([mid], "phi_des", "phi_m")[0]) < g0 / 10**(3 / 20):
+        if abs(cl.frequency_response([mid], 'phi_des', 'phi_m')[0]) < g0 / 10 ** (3 / 20):
             hi = mid
         else:
             lo = mid
     return hi / (2 * math.pi)
 
 
-@pytest.mark.parametrize("cls", [PdDaf, PdResonant, PdNotch, PdNotchDaf],
-                         ids=[c.name for c in SCHEMES])
+@pytest.mark.parametrize(
+    'cls', [PdDaf, PdResonant, PdNotch, PdNotchDaf], ids=[c.name for c in SCHEMES]
+)
 def test_default_preset_meets_requirements(cls):
     s = make_scheme(cls.name, PLANT)
     sc = step_scenario(dt=DT)
@@ -269,23 +297,23 @@ def test_default_preset_meets_requirements(cls):
 
 # ---- parameters -------------------------------------------------------------------------------
 BAD = [
-    (PdDaf, {"k_a": -1.0}, "k_a"),
-    (PdDaf, {"k_p": -5.0}, "k_p"),
-    (PdDaf, {"acceleration_sign": 0.5}, "acceleration_sign"),
-    (PdResonant, {"resonant_gain": (1.0, -2.0, 0.0)}, "resonant_gain[1]"),
-    (PdResonant, {"resonant_damping": (0.1, 0.0, 0.8)}, "resonant_damping[1]"),
-    (PdResonant, {"resonant_omega": (61.58, 86.71, math.pi / DT)}, "resonant_omega[2]"),
-    (PdResonant, {"resonant_omega": (61.58, float("nan"), 98.65)}, "resonant_omega[1]"),
-    (PdNotch, {"notch_depth": 1.0}, "notch_depth"),
-    (PdNotch, {"notch_depth": -0.1}, "notch_depth"),
-    (PdNotch, {"notch_damping": (-0.15, 0.8, 0.8)}, "notch_damping[0]"),
-    (PdNotch, {"notch_omega": (4000.0, 86.71, 98.65)}, "notch_omega[0]"),
-    (PdNotchDaf, {"k_d": -1.0}, "k_d"),
-    (PdNotchDaf, {"notch_omega": (61.58, 86.71, 3200.0)}, "notch_omega[2]"),
+    (PdDaf, {'k_a': -1.0}, 'k_a'),
+    (PdDaf, {'k_p': -5.0}, 'k_p'),
+    (PdDaf, {'acceleration_sign': 0.5}, 'acceleration_sign'),
+    (PdResonant, {'resonant_gain': (1.0, -2.0, 0.0)}, 'resonant_gain[1]'),
+    (PdResonant, {'resonant_damping': (0.1, 0.0, 0.8)}, 'resonant_damping[1]'),
+    (PdResonant, {'resonant_omega': (61.58, 86.71, math.pi / DT)}, 'resonant_omega[2]'),
+    (PdResonant, {'resonant_omega': (61.58, float('nan'), 98.65)}, 'resonant_omega[1]'),
+    (PdNotch, {'notch_depth': 1.0}, 'notch_depth'),
+    (PdNotch, {'notch_depth': -0.1}, 'notch_depth'),
+    (PdNotch, {'notch_damping': (-0.15, 0.8, 0.8)}, 'notch_damping[0]'),
+    (PdNotch, {'notch_omega': (4000.0, 86.71, 98.65)}, 'notch_omega[0]'),
+    (PdNotchDaf, {'k_d': -1.0}, 'k_d'),
+    (PdNotchDaf, {'notch_omega': (61.58, 86.71, 3200.0)}, 'notch_omega[2]'),
 ]
 
 
-@pytest.mark.parametrize("cls, change, name", BAD, ids=[f"{c.name}-{n}" for c, _, n in BAD])
+@pytest.mark.parametrize('cls, change, name', BAD, ids=[f'{c.name}-{n}' for c, _, n in BAD])
 def test_invalid_parameters_rejected_and_old_design_kept(cls, change, name):
     running = cls(PLANT)
     reference = cls(PLANT)
@@ -306,14 +334,15 @@ def test_invalid_parameters_rejected_and_old_design_kept(cls, change, name):
 
 def re_escape(text):
     import re
+
     return re.escape(text)
 
 
 def test_batched_equals_single_runs():
     variants = [PLANT, PLANT.replace(length=0.95), PLANT.replace(inertia_cog=9.0)]
     sc = impulse_scenario(dt=DT, observe=1.0)
-    batch = simulate(variants, make_scheme("pd_notch_daf", PLANT), sc, ideal_sensor=True)
+    batch = simulate(variants, make_scheme('pd_notch_daf', PLANT), sc, ideal_sensor=True)
     for v, p in enumerate(variants):
-        single = simulate(p, make_scheme("pd_notch_daf", PLANT), sc, ideal_sensor=True)
+        single = simulate(p, make_scheme('pd_notch_daf', PLANT), sc, ideal_sensor=True)
         np.testing.assert_allclose(batch.u[:, v], single.u, rtol=1e-10, atol=1e-9)
         np.testing.assert_allclose(batch.y_ideal[:, v], single.y_ideal, rtol=1e-10, atol=1e-12)

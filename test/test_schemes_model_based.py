@@ -2,25 +2,24 @@
 
 import math
 
+from flexbalance.analysis.closed_loop import closed_loop
+from flexbalance.analysis.time_domain import impulse_metrics, step_metrics
+from flexbalance.design import DesignError
+from flexbalance.model.linear import zoh
+from flexbalance.model.parameters import PlantParameters
+from flexbalance.schemes import make_scheme, SchemeParameterError
+from flexbalance.schemes.kalman import discrete_model
+from flexbalance.simulation.scenarios import impulse_scenario, step_scenario
+from flexbalance.simulation.simulator import simulate
 import numpy as np
 import pytest
 import scipy.optimize
 
-from flexbalance.analysis.closed_loop import closed_loop
-from flexbalance.analysis.time_domain import impulse_metrics, step_metrics
-from flexbalance.design import DesignError
-from flexbalance.model.linear import linear_model, zoh
-from flexbalance.model.parameters import PlantParameters
-from flexbalance.schemes import SchemeParameterError, make_scheme
-from flexbalance.schemes.kalman import discrete_model
-from flexbalance.simulation.scenarios import impulse_scenario, step_scenario
-from flexbalance.simulation.simulator import simulate
-
 PLANT = PlantParameters()
-SCHEMES = ["roo_pd", "kalman_pd", "kalman_lqr"]
+SCHEMES = ['roo_pd', 'kalman_pd', 'kalman_lqr']
 
 
-@pytest.fixture(scope="module", params=SCHEMES)
+@pytest.fixture(scope='module', params=SCHEMES)
 def scheme(request):
     return make_scheme(request.param, PLANT)
 
@@ -28,13 +27,17 @@ def scheme(request):
 # ---- stability and structure -----------------------------------------------------------------
 def test_closed_loop_with_discretised_linear_plant_is_stable(scheme):
     loop = closed_loop(scheme)
-    assert loop.is_stable, f"{scheme.name}: spectral radius {loop.spectral_radius}"
+    assert loop.is_stable, f'{scheme.name}: spectral radius {loop.spectral_radius}'
 
 
-@pytest.mark.parametrize("name", ["kalman_lqr", "kalman_pd"])
+@pytest.mark.parametrize('name', ['kalman_lqr', 'kalman_pd'])
 def test_separation_principle(name):
-    """Kalman filter on the exact plant model: closed-loop eigenvalues = those of the state
-    feedback on the true state ∪ those of the estimator A_d (I − L C)."""
+    """
+    Kalman filter on the exact plant model.
+
+    Closed-loop eigenvalues = those of the state feedback on the true state ∪ those of the
+    estimator A_d (I − L C).
+    """
     s = make_scheme(name, PLANT)
     A_d, b_u, C = discrete_model(PLANT)
     # the law on the a-posteriori estimate, u = F_x x̂[k|k]: the core has C = F_x (I − L C)
@@ -53,7 +56,7 @@ def test_separation_principle(name):
 
 def test_kalman_core_is_the_update_form_filter():
     """Core A = A_d (I − L C) with L = P Cᵀ (C P Cᵀ + R)⁻¹ from the a-priori Riccati solution."""
-    s = make_scheme("kalman_pd", PLANT)
+    s = make_scheme('kalman_pd', PLANT)
     A_d, _, C = discrete_model(PLANT)
     R = np.diag(s.params.measurement_noise)
     Q = np.diag(s.params.process_noise)
@@ -70,7 +73,7 @@ def test_kalman_core_is_the_update_form_filter():
 
 
 def test_roo_observer_poles_follow_spec_rule():
-    s = make_scheme("roo_pd", PLANT)
+    s = make_scheme('roo_pd', PLANT)
     I0 = PLANT.inertia_joint
     p_r = np.linalg.eigvals([[0, 1], [-s.params.k_p / I0, -s.params.k_d / I0]])
     p_o = 5 * np.min(p_r.real) * np.array([1.05, 0.95])
@@ -80,13 +83,17 @@ def test_roo_observer_poles_follow_spec_rule():
 
 
 def test_roo_observer_reconstructs_rigid_state_on_its_design_model():
-    """On the 4-state design model (no actuator, one resonance) the estimate error decays with
+    """
+    On the 4-state design model (no actuator, one resonance) the estimate error decays with
     the observer poles whatever the torque; at an equilibrium (φ₀ held by u = −m g l φ₀) the
-    observer's fixed point is exactly (φ₀, 0)."""
-    s = make_scheme("roo_pd", PLANT)
+    observer's fixed point is exactly (φ₀, 0).
+    """
+    s = make_scheme('roo_pd', PLANT)
     I0, mgl = PLANT.inertia_joint, PLANT.gravity_torque_gain
     w, D = PLANT.resonance_omegas[0], PLANT.resonance_damping[0]
-    A4 = np.array([[0, 1, 0, 0], [mgl / I0, 0, 0, 0], [0, 0, 0, 1], [w * w, 0, -w * w, -2 * D * w]])
+    A4 = np.array(
+        [[0, 1, 0, 0], [mgl / I0, 0, 0, 0], [0, 0, 0, 1], [w * w, 0, -w * w, -2 * D * w]]
+    )
     b4 = np.array([[0], [1 / I0], [0], [0]])
     A4d, b4d = zoh(A4, b4, PLANT.sample_period)
     core = s.core
@@ -121,7 +128,8 @@ def test_keeps_noisy_nonlinear_plant_upright_from_2_degrees(scheme):
 
 
 def test_feedforward_and_pd_put_imu_angle_at_reference(scheme):
-    """Nonlinear plant, ideal sensor, 1° reference step: the IMU angle settles at φ_des.
+    """
+    Nonlinear plant, ideal sensor, 1° reference step: the IMU angle settles at φ_des.
 
     Tolerance: the only model error left is the gravity remainder m g l (sin φ − φ) ≈ 4.7·10⁻⁴
     N·m at 1°, which the linear filter sees as an unknown torque; its static effect is
@@ -132,7 +140,7 @@ def test_feedforward_and_pd_put_imu_angle_at_reference(scheme):
     phi_des = sc.reference[-1, 0]
     loop = closed_loop(scheme)
     remainder = PLANT.gravity_torque_gain * abs(math.sin(phi_des) - phi_des)
-    tol = 2 * abs(loop.dc_gain("d", "phi_m")) * remainder + 1e-7
+    tol = 2 * abs(loop.dc_gain('d', 'phi_m')) * remainder + 1e-7
     final = np.mean(r.y_ideal[-200:, 0])
     assert abs(final - phi_des) < tol, (final - phi_des, tol)
 
@@ -140,7 +148,7 @@ def test_feedforward_and_pd_put_imu_angle_at_reference(scheme):
 def _bandwidth_by_root(loop):
     """ω_c by root finding on |G_r(jω)| = |G_r(0)|/√2 (second method to design.bandwidth)."""
     target = abs(loop.dc_gain()) / math.sqrt(2)
-    f = lambda w: abs(loop.frequency_response([w], "phi_des", "phi_m")[0]) - target  # noqa: E731
+    f = lambda w: abs(loop.frequency_response([w], 'phi_des', 'phi_m')[0]) - target  # noqa: E731
     grid = np.logspace(-1, 3, 400)
     vals = np.array([f(w) for w in grid])
     i = np.nonzero(vals < 0)[0][0]
@@ -164,7 +172,8 @@ def test_default_designs_meet_spec_requirements(scheme):
 
 # ---- Kalman statistics -----------------------------------------------------------------------
 def test_kalman_error_covariance_matches_riccati_prediction():
-    """Simulate the discrete linear model with process noise ~ N(0, Q_K) and measurement noise
+    """
+    Simulate the discrete linear model with process noise ~ N(0, Q_K) and measurement noise
     ~ N(0, R_K), run the scheme's filter (its core matrices), and compare the sample covariance
     of the a-posteriori error with the DARE's P_posterior.
 
@@ -174,7 +183,7 @@ def test_kalman_error_covariance_matches_riccati_prediction():
     (|z| ≈ 0.996, correlation ≈ 250 samples) leaves ≈ 1500 effective samples per variance,
     a relative standard error ≈ 4 %; tolerance 15 %.
     """
-    s = make_scheme("kalman_pd", PLANT, "spec_noise")
+    s = make_scheme('kalman_pd', PLANT, 'spec_noise')
     from flexbalance.schemes.kalman import design_kalman_filter
 
     kd = design_kalman_filter(PLANT, s.params).design
@@ -193,34 +202,34 @@ def test_kalman_error_covariance_matches_riccati_prediction():
         v = rng.standard_normal((chains, 3)) * sr
         w = rng.standard_normal((chains, 9)) * sq
         if k >= burn:
-            e_post = e @ post_x.T - v @ post_y.T     # x − x̂[k|k]
+            e_post = e @ post_x.T - v @ post_y.T  # x − x̂[k|k]
             acc += e_post.T @ e_post
         e = e @ A_core.T - v @ B_y.T + w
     cov = acc / (chains * n)
     want = np.diag(kd.P_posterior)
     got = np.diag(cov)
-    excited = want > 1e-9 * want.max()       # τ and structure-position states are ~1e-11
+    excited = want > 1e-9 * want.max()  # τ and structure-position states are ~1e-11
     assert np.all(np.abs(got[excited] / want[excited] - 1) < 0.15), (got, want)
-    assert excited[1] and excited[2]          # φ and φ̇ are among the tested states
+    assert excited[1] and excited[2]  # φ and φ̇ are among the tested states
 
 
 # ---- parameters ------------------------------------------------------------------------------
 BAD = [
-    ("roo_pd", {"k_p": -1.0}, "k_p"),
-    ("roo_pd", {"k_d": float("nan")}, "k_d"),
-    ("roo_pd", {"observer_pole_split": 0.0}, "observer_pole_split"),
-    ("roo_pd", {"k_d": 0.0}, "k_d"),
-    ("kalman_pd", {"k_d": -5.0}, "k_d"),
-    ("kalman_pd", {"measurement_noise": (0.0, 1e-6, 1e-3)}, "measurement_noise"),
-    ("kalman_pd", {"process_noise": (1e-12,) * 8}, "process_noise"),
-    ("kalman_lqr", {"control_weight": 0.0}, "control_weight"),
-    ("kalman_lqr", {"output_weight": (0.0, 0.0, 0.0)}, "output_weight"),
-    ("kalman_lqr", {"output_weight": (-1.0, 0.0, 0.0)}, "output_weight"),
-    ("kalman_lqr", {"process_noise": (1e-12, float("nan")) + (1e-12,) * 7}, "process_noise"),
+    ('roo_pd', {'k_p': -1.0}, 'k_p'),
+    ('roo_pd', {'k_d': float('nan')}, 'k_d'),
+    ('roo_pd', {'observer_pole_split': 0.0}, 'observer_pole_split'),
+    ('roo_pd', {'k_d': 0.0}, 'k_d'),
+    ('kalman_pd', {'k_d': -5.0}, 'k_d'),
+    ('kalman_pd', {'measurement_noise': (0.0, 1e-6, 1e-3)}, 'measurement_noise'),
+    ('kalman_pd', {'process_noise': (1e-12,) * 8}, 'process_noise'),
+    ('kalman_lqr', {'control_weight': 0.0}, 'control_weight'),
+    ('kalman_lqr', {'output_weight': (0.0, 0.0, 0.0)}, 'output_weight'),
+    ('kalman_lqr', {'output_weight': (-1.0, 0.0, 0.0)}, 'output_weight'),
+    ('kalman_lqr', {'process_noise': (1e-12, float('nan')) + (1e-12,) * 7}, 'process_noise'),
 ]
 
 
-@pytest.mark.parametrize("name,change,field", BAD)
+@pytest.mark.parametrize('name,change,field', BAD)
 def test_bad_parameters_rejected_and_old_design_kept(name, change, field):
     s = make_scheme(name, PLANT)
     ref = make_scheme(name, PLANT)
@@ -231,25 +240,28 @@ def test_bad_parameters_rejected_and_old_design_kept(name, change, field):
     with pytest.raises(SchemeParameterError, match=field):
         s.set_parameters(**change)
     assert s.params is old_params and s.core is old_core
-    for k in range(5):   # still runs exactly like an untouched copy
+    for k in range(5):  # still runs exactly like an untouched copy
         assert s.step(y * (1 + 0.1 * k)) == ref.step(y * (1 + 0.1 * k))
 
 
 def test_repeated_observer_pole_is_a_design_error():
-    with pytest.raises(DesignError, match="repeated"):
-        make_scheme("roo_pd", PLANT, overrides={"observer_pole_split": 0.0})
+    with pytest.raises(DesignError, match='repeated'):
+        make_scheme('roo_pd', PLANT, overrides={'observer_pole_split': 0.0})
 
 
 # ---- bumpless switching ----------------------------------------------------------------------
 def test_bumpless_switch_from_pd_plus(scheme):
-    """Switch from PD+ 0.3 s after the impulse (plant moving): no command jump at the switch
-    and the plant is brought back upright."""
+    """
+    Switch from PD+ 0.3 s after the impulse (plant moving).
+
+    No command jump at the switch and the plant is brought back upright.
+    """
     isc = impulse_scenario()
-    first = make_scheme("pd_plus", PLANT, "aggressive")
+    first = make_scheme('pd_plus', PLANT, 'aggressive')
     t_switch = isc.event_time + 0.3
     r = simulate(PLANT, first, isc, seed=5, switches=[(t_switch, scheme)])
     k = int(round(t_switch / PLANT.sample_period))
     du_switch = abs(r.u[k] - r.u[k - 1])
-    du_typical = np.max(np.abs(np.diff(r.u[k - 50:k])))
+    du_typical = np.max(np.abs(np.diff(r.u[k - 50: k])))
     assert du_switch <= 3 * du_typical + 0.5
     assert np.max(np.abs(np.degrees(r.y_ideal[-500:, 0]))) < 0.1

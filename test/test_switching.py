@@ -2,19 +2,18 @@
 
 import itertools
 
-import numpy as np
-import pytest
-
 from flexbalance.model import nominal_parameters
 from flexbalance.schemes import make_scheme, scheme_names
 from flexbalance.simulation import simulate, step_scenario
+import numpy as np
+import pytest
 
 P = nominal_parameters()
 SWITCH_TIME = 1.3  # s: 0.3 s after the 1° step, while the response is still moving
-WINDOW = 300       # samples either side used for each scheme's own step-to-step variation
+WINDOW = 300  # samples either side used for each scheme's own step-to-step variation
 
 
-@pytest.mark.parametrize("first, second", list(itertools.permutations(scheme_names(), 2)))
+@pytest.mark.parametrize('first, second', list(itertools.permutations(scheme_names(), 2)))
 def test_switch_causes_no_jump_beyond_own_variation(first, second):
     sc = step_scenario(observe=1.0)
     a = make_scheme(first, P)
@@ -23,7 +22,7 @@ def test_switch_causes_no_jump_beyond_own_variation(first, second):
     k = int(round(SWITCH_TIME / P.sample_period))
     u = res.u
     jump = abs(u[k] - u[k - 1])
-    before = np.abs(np.diff(u[k - WINDOW:k])).max()
-    after = np.abs(np.diff(u[k + 1:k + 1 + WINDOW])).max()
+    before = np.abs(np.diff(u[k - WINDOW: k])).max()
+    after = np.abs(np.diff(u[k + 1: k + 1 + WINDOW])).max()
     assert jump <= max(before, after), (jump, before, after)
     assert np.all(np.isfinite(u)) and np.abs(u).max() <= P.torque_max

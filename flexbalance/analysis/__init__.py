@@ -1,9 +1,29 @@
-"""Performance measures (SPEC §4): time-domain measures, the linear closed loop,
-transfer-function identification and robustness analysis.  No ROS."""
+"""
+Performance measures (SPEC §4).
 
-from .closed_loop import ClosedLoop, closed_loop
-from .time_domain import (ImpulseMetrics, StepMetrics, impulse_metrics, overshoot, rms,
-                          settling_time, step_metrics)
+Time-domain measures, the linear closed loop, transfer-function identification and robustness
+analysis. No ROS.
+"""
 
-__all__ = ["ClosedLoop", "ImpulseMetrics", "StepMetrics", "closed_loop", "impulse_metrics",
-           "overshoot", "rms", "settling_time", "step_metrics"]
+from .closed_loop import closed_loop, ClosedLoop
+from .time_domain import (
+    impulse_metrics,
+    ImpulseMetrics,
+    overshoot,
+    rms,
+    settling_time,
+    step_metrics,
+    StepMetrics,
+)
+
+__all__ = [
+    'ClosedLoop',
+    'ImpulseMetrics',
+    'StepMetrics',
+    'closed_loop',
+    'impulse_metrics',
+    'overshoot',
+    'rms',
+    'settling_time',
+    'step_metrics',
+]

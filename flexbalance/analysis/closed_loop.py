@@ -1,4 +1,5 @@
-"""The linear closed loop of any scheme with the ZOH-discretised linear plant.
+"""
+The linear closed loop of any scheme with the ZOH-discretised linear plant.
 
 Plant (ZOH at the sample period T_s): ``x_p⁺ = A_d x_p + b_u u + b_d d``,
 ``y = C x_p + d_y d``.  Scheme (linearised, see :meth:`Scheme.linear_form`):
@@ -18,13 +19,14 @@ import numpy as np
 from ..model.linear import linear_model, zoh
 from ..model.parameters import PlantParameters
 
-CL_INPUTS = ["phi_des", "dphi_des", "d"]
-CL_OUTPUTS = ["phi_m", "dphi_m", "a_m", "u"]
+CL_INPUTS = ['phi_des', 'dphi_des', 'd']
+CL_OUTPUTS = ['phi_m', 'dphi_m', 'a_m', 'u']
 
 
 @dataclass(frozen=True)
 class ClosedLoop:
-    """Discrete closed loop ``z⁺ = A z + B w,  o = C z + D w`` (see module docstring).
+    """
+    Discrete closed loop ``z⁺ = A z + B w,  o = C z + D w`` (see module docstring).
 
     Shapes: A (9+n, 9+n), B (9+n, 3), C (4, 9+n), D (4, 3); ``dt`` the sample period, s.
     """
@@ -47,8 +49,9 @@ class ClosedLoop:
     def is_stable(self) -> bool:
         return self.spectral_radius < 1.0
 
-    def frequency_response(self, omega, input="d", output="phi_m", reference_rate=False):
-        """Complex frequency response at angular frequencies ``omega`` (rad/s).
+    def frequency_response(self, omega, input='d', output='phi_m', reference_rate=False):
+        """
+        Complex frequency response at angular frequencies ``omega`` (rad/s).
 
         Parameters
         ----------
@@ -61,17 +64,17 @@ class ClosedLoop:
         """
         omega = np.atleast_1d(np.asarray(omega, dtype=float))
         if output not in CL_OUTPUTS:
-            raise ValueError(f"output: expected one of {CL_OUTPUTS}, got {output!r}")
+            raise ValueError(f'output: expected one of {CL_OUTPUTS}, got {output!r}')
         o = CL_OUTPUTS.index(output)
         n = self.A.shape[0]
         eye = np.eye(n)
         z = np.exp(1j * omega * self.dt)
         out = np.empty(omega.shape, dtype=complex)
         for k, (w, zk) in enumerate(zip(omega, z)):
-            if input == "d":
+            if input == 'd':
                 bw = self.B[:, 2]
                 dw = self.D[o, 2]
-            elif input == "phi_des":
+            elif input == 'phi_des':
                 rate = 1j * w if reference_rate else 0.0
                 bw = self.B[:, 0] + rate * self.B[:, 1]
                 dw = self.D[o, 0] + rate * self.D[o, 1]
@@ -80,14 +83,16 @@ class ClosedLoop:
             out[k] = self.C[o] @ np.linalg.solve(zk * eye - self.A, bw) + dw
         return out
 
-    def dc_gain(self, input="phi_des", output="phi_m") -> float:
+    def dc_gain(self, input='phi_des', output='phi_m') -> float:
         """Static gain (z = 1) from ``input`` to ``output``."""
         return float(np.real(self.frequency_response([0.0], input, output)[0]))
 
 
 def closed_loop(scheme, plant: PlantParameters | None = None) -> ClosedLoop:
-    """Close the loop of ``scheme`` (designed for its own nominal plant) around ``plant``
-    (default: the scheme's plant; pass a variant for robustness studies)."""
+    """
+    Close the loop of ``scheme`` (designed for its own nominal plant) around ``plant``
+    (default: the scheme's plant; pass a variant for robustness studies).
+    """
     plant = plant or scheme.plant
     lm = linear_model(plant)
     Ad, Bd = zoh(lm.A, lm.B, plant.sample_period)

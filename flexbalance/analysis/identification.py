@@ -1,4 +1,5 @@
-"""Transfer-function identification and frequency-domain measures (SPEC §4).
+"""
+Transfer-function identification and frequency-domain measures (SPEC §4).
 
 H1 estimator, as MATLAB's ``tfestimate``: with Welch-averaged spectra (Hann window, 75 %
 overlap and zero padding by default, see :class:`IdentificationSettings`)
@@ -26,17 +27,18 @@ linearised closed loop (:func:`flexbalance.analysis.closed_loop`).
 
 from __future__ import annotations
 
-import math
 from dataclasses import dataclass
+import math
 
 import numpy as np
 
-THREE_DB = 10.0 ** (-3.0 / 20.0)   # |G| ratio of "3 dB below"
+THREE_DB = 10.0 ** (-3.0 / 20.0)  # |G| ratio of "3 dB below"
 
 
 @dataclass(frozen=True)
 class IdentificationSettings:
-    """Welch settings of the H1 estimator.
+    """
+    Welch settings of the H1 estimator.
 
     Attributes
     ----------
@@ -61,16 +63,19 @@ class IdentificationSettings:
 
     def __post_init__(self):
         if not (self.segment_s > 0 and math.isfinite(self.segment_s)):
-            raise ValueError(f"segment_s: must be a positive number of seconds, got {self.segment_s!r}")
+            raise ValueError(
+                f'segment_s: must be a positive number of seconds, got {self.segment_s!r}'
+            )
         if not 0.0 <= self.overlap < 1.0:
-            raise ValueError(f"overlap: must be in [0, 1), got {self.overlap!r}")
+            raise ValueError(f'overlap: must be in [0, 1), got {self.overlap!r}')
         if not 0.0 <= self.coherence_min <= 1.0:
-            raise ValueError(f"coherence_min: must be in [0, 1], got {self.coherence_min!r}")
+            raise ValueError(f'coherence_min: must be in [0, 1], got {self.coherence_min!r}')
 
 
 @dataclass(frozen=True)
 class FrequencyResponseEstimate:
-    """An identified frequency response.
+    """
+    An identified frequency response.
 
     Attributes
     ----------
@@ -90,19 +95,23 @@ class FrequencyResponseEstimate:
 
     @property
     def magnitude_db(self) -> np.ndarray:
-        with np.errstate(divide="ignore"):
+        with np.errstate(divide='ignore'):
             return 20.0 * np.log10(np.abs(self.response))
 
-    def variant(self, i: int) -> "FrequencyResponseEstimate":
+    def variant(self, i: int) -> 'FrequencyResponseEstimate':
         """The estimate of batch member ``i`` (for a batched estimate of shape (F, V))."""
         if self.response.ndim != 2:
-            raise ValueError("variant: this estimate has no variant axis")
-        return FrequencyResponseEstimate(self.frequency_hz, self.response[:, i],
-                                         self.coherence[:, i], self.valid[:, i])
+            raise ValueError('variant: this estimate has no variant axis')
+        return FrequencyResponseEstimate(
+            self.frequency_hz, self.response[:, i], self.coherence[:, i], self.valid[:, i]
+        )
 
 
-def tfestimate(x, y, dt, settings: IdentificationSettings = IdentificationSettings(), band_hz=None):
-    """H1 estimate of the response from ``x`` to ``y`` with Welch averaging.
+def tfestimate(
+    x, y, dt, settings: IdentificationSettings = IdentificationSettings(), band_hz=None
+):
+    """
+    H1 estimate of the response from ``x`` to ``y`` with Welch averaging.
 
     With ``settings.pad`` both records are zero-padded by one segment at each end, so every
     sample is covered by equally many segments and nothing at the end is dropped.  This is
@@ -133,15 +142,17 @@ def tfestimate(x, y, dt, settings: IdentificationSettings = IdentificationSettin
     x = np.asarray(x, dtype=float)
     y = np.asarray(y, dtype=float)
     if x.ndim != 1:
-        raise ValueError(f"x: expected shape (N,), got {x.shape}")
+        raise ValueError(f'x: expected shape (N,), got {x.shape}')
     if y.shape[:1] != x.shape or y.ndim > 2:
-        raise ValueError(f"y: expected shape ({len(x)},) or ({len(x)}, V), got {y.shape}")
+        raise ValueError(f'y: expected shape ({len(x)},) or ({len(x)}, V), got {y.shape}')
     if not (dt > 0 and math.isfinite(dt)):
-        raise ValueError(f"dt: must be a positive number of seconds, got {dt!r}")
+        raise ValueError(f'dt: must be a positive number of seconds, got {dt!r}')
     fs = 1.0 / dt
     nperseg = int(round(settings.segment_s / dt))
     if nperseg < 8:
-        raise ValueError(f"segment_s: {settings.segment_s} s gives only {nperseg} samples per segment")
+        raise ValueError(
+            f'segment_s: {settings.segment_s} s gives only {nperseg} samples per segment'
+        )
     noverlap = min(nperseg - 1, int(round(settings.overlap * nperseg)))
     if settings.pad:
         # Zero-pad by a segment on each side (and up to a whole number of hops): every sample
@@ -155,21 +166,27 @@ def tfestimate(x, y, dt, settings: IdentificationSettings = IdentificationSettin
         after = n_total - len(x) - before
         x = np.concatenate([np.zeros(before), x, np.zeros(after)])
         y = np.pad(y, ((before, after),) + ((0, 0),) * (y.ndim - 1))
-    kw = dict(fs=fs, window="hann", nperseg=nperseg, noverlap=noverlap, detrend="constant")
+    kw = {
+        'fs': fs,
+        'window': 'hann',
+        'nperseg': nperseg,
+        'noverlap': noverlap,
+        'detrend': 'constant',
+    }
     xb = x if y.ndim == 1 else x[:, None]
     f, pxx = welch(x, axis=0, **kw)
     _, pyy = welch(y, axis=0, **kw)
     _, pxy = csd(xb, y, axis=0, **kw)
     if y.ndim == 2:
         pxx = pxx[:, None]
-    with np.errstate(divide="ignore", invalid="ignore"):
+    with np.errstate(divide='ignore', invalid='ignore'):
         h = pxy / pxx
         coh = np.abs(pxy) ** 2 / (pxx * pyy)
     coh = np.nan_to_num(np.clip(coh.real, 0.0, 1.0))
     # A chirp excites each frequency in only a few segments, so single-bin coherence
     # estimates scatter upwards where the response is buried in noise; a bin counts as valid
     # only if it and both neighbours reach the threshold.
-    coh_local = minimum_filter1d(coh, size=3, axis=0, mode="nearest")
+    coh_local = minimum_filter1d(coh, size=3, axis=0, mode='nearest')
     valid = np.isfinite(h) & (coh_local >= settings.coherence_min) & (pxx > 0)
     if band_hz is not None:
         lo, hi = band_hz
@@ -180,7 +197,8 @@ def tfestimate(x, y, dt, settings: IdentificationSettings = IdentificationSettin
 
 # ---- measures on sampled responses ------------------------------------------------------------
 def first_crossing_below(f_hz, magnitude, level):
-    """First frequency where ``magnitude`` falls below ``level``.
+    """
+    First frequency where ``magnitude`` falls below ``level``.
 
     Between the last bin at or above and the first bin below, ``20 log10 magnitude`` is
     interpolated linearly over ``log f``.  Returns NaN if it never falls below.
@@ -194,7 +212,9 @@ def first_crossing_below(f_hz, magnitude, level):
     f = np.asarray(f_hz, dtype=float)
     m = np.asarray(magnitude, dtype=float)
     if f.shape != m.shape or f.ndim != 1:
-        raise ValueError(f"f_hz and magnitude: expected equal 1-D shapes, got {f.shape}, {m.shape}")
+        raise ValueError(
+            f'f_hz and magnitude: expected equal 1-D shapes, got {f.shape}, {m.shape}'
+        )
     below = np.nonzero(m < level)[0]
     if len(below) == 0:
         return math.nan
@@ -209,8 +229,10 @@ def first_crossing_below(f_hz, magnitude, level):
 
 
 def identified_static_gain(estimate: FrequencyResponseEstimate, f_max_hz=0.3) -> float:
-    """Static value ``|G(0)|`` of an identified response, extrapolated from the lowest
-    excited frequencies.
+    """
+    Static value ``|G(0)|`` of an identified response.
+
+    Extrapolated from the lowest excited frequencies.
 
     ``|G|`` is even in ``f``, so near zero ``|G(f)| ≈ a + b f²``; ``a`` is fitted by least
     squares to the valid bins up to ``f_max_hz`` (the median would be biased by the rise of a
@@ -231,8 +253,11 @@ def identified_static_gain(estimate: FrequencyResponseEstimate, f_max_hz=0.3) ->
 
 
 def identified_bandwidth(estimate: FrequencyResponseEstimate, static=None, f_static_max_hz=0.3):
-    """``ω_c`` (Hz) of an identified ``G_r``: first valid bin falling 3 dB below the static
-    value (:func:`identified_static_gain` unless ``static`` is given), interpolated.
+    """
+    ``ω_c`` (Hz) of an identified ``G_r``.
+
+    First valid bin falling 3 dB below the static value (:func:`identified_static_gain` unless
+    ``static`` is given), interpolated.
 
     Only valid bins are used; returns NaN if the response never falls below in them.
     """
@@ -241,12 +266,14 @@ def identified_bandwidth(estimate: FrequencyResponseEstimate, static=None, f_sta
     if not math.isfinite(static) or static <= 0:
         return math.nan
     sel = estimate.valid & (estimate.frequency_hz > 0)
-    return first_crossing_below(estimate.frequency_hz[sel], np.abs(estimate.response[sel]),
-                                THREE_DB * static)
+    return first_crossing_below(
+        estimate.frequency_hz[sel], np.abs(estimate.response[sel]), THREE_DB * static
+    )
 
 
 def resonance_bands(params):
-    """Search band (Hz) around each structural resonance of ``params``.
+    """
+    Search band (Hz) around each structural resonance of ``params``.
 
     Band i is ``[max(0.9 f_p,i, f_z,i−1), min(1.1 f_p,i, f_z,i)]`` with the *natural*
     resonance and anti-resonance frequencies: the anti-resonances are zeros of ``G_d`` (the
@@ -268,8 +295,12 @@ def resonance_bands(params):
 
 @dataclass(frozen=True)
 class Peak:
-    """A resonance peak: frequency (Hz), magnitude (dB), coherence at the peak bin (NaN for
-    analytic peaks) and whether the identified bins there were valid."""
+    """
+    A resonance peak.
+
+    Frequency (Hz), magnitude (dB), coherence at the peak bin (NaN for analytic peaks) and whether
+    the identified bins there were valid.
+    """
 
     frequency_hz: float
     magnitude_db: float
@@ -278,7 +309,8 @@ class Peak:
 
 
 def identified_peak(estimate: FrequencyResponseEstimate, band_hz) -> Peak:
-    """Largest ``|Ĝ|`` in ``band_hz`` with a parabolic (dB over bin index) refinement.
+    """
+    Largest ``|Ĝ|`` in ``band_hz`` with a parabolic (dB over bin index) refinement.
 
     The bins used need not be valid; the returned ``valid`` says whether the peak bin was.
     """
@@ -286,7 +318,7 @@ def identified_peak(estimate: FrequencyResponseEstimate, band_hz) -> Peak:
     lo, hi = band_hz
     idx = np.nonzero((f >= lo) & (f <= hi))[0]
     if len(idx) == 0:
-        raise ValueError(f"band_hz: no frequency bin in [{lo}, {hi}] Hz; use longer segments")
+        raise ValueError(f'band_hz: no frequency bin in [{lo}, {hi}] Hz; use longer segments')
     mag_db = estimate.magnitude_db
     k = idx[np.argmax(mag_db[idx])]
     f_peak, m_peak = float(f[k]), float(mag_db[k])
@@ -301,9 +333,11 @@ def identified_peak(estimate: FrequencyResponseEstimate, band_hz) -> Peak:
 
 
 # ---- analytic responses of the linearised closed loop ----------------------------------------
-def closed_loop_response(cl, f_hz, input="d", output="phi_m", reference_rate=False):
-    """Frequency response of a :class:`~flexbalance.analysis.ClosedLoop`, vectorised over
-    frequency (same result as ``cl.frequency_response``, tested).
+def closed_loop_response(cl, f_hz, input='d', output='phi_m', reference_rate=False):
+    """
+    Frequency response of a :class:`~flexbalance.analysis.ClosedLoop`.
+
+    Vectorised over frequency (same result as ``cl.frequency_response``, tested).
 
     Uses the complex Schur form of the balanced ``A``, ``S⁻¹ A S = Q T Qᴴ`` (``S`` diagonal,
     ``Q`` unitary, so also a nearly defective ``A`` is fine):
@@ -328,18 +362,18 @@ def closed_loop_response(cl, f_hz, input="d", output="phi_m", reference_rate=Fal
 
     f = np.atleast_1d(np.asarray(f_hz, dtype=float))
     if f.ndim != 1:
-        raise ValueError(f"f_hz: expected a 1-D array of frequencies, got shape {f.shape}")
+        raise ValueError(f'f_hz: expected a 1-D array of frequencies, got shape {f.shape}')
     if output not in CL_OUTPUTS:
-        raise ValueError(f"output: expected one of {CL_OUTPUTS}, got {output!r}")
-    if input not in ("d", "phi_des"):
+        raise ValueError(f'output: expected one of {CL_OUTPUTS}, got {output!r}')
+    if input not in ('d', 'phi_des'):
         raise ValueError(f"input: expected 'd' or 'phi_des', got {input!r}")
     o = CL_OUTPUTS.index(output)
     w = 2 * math.pi * f
     z = np.exp(1j * w * cl.dt)
     T, Q, scale = _schur(cl)
     n = T.shape[0]
-    to_schur = Q.conj().T / scale[None, :]      # Qᴴ S⁻¹
-    if input == "d":
+    to_schur = Q.conj().T / scale[None, :]  # Qᴴ S⁻¹
+    if input == 'd':
         b = np.broadcast_to(to_schur @ cl.B[:, 2], (len(f), n))
         d = np.full(len(f), cl.D[o, 2], dtype=complex)
     else:
@@ -358,17 +392,20 @@ _SCHUR_CACHE: dict = {}
 
 
 def _schur(cl):
-    """``(T, Q, s)`` with ``S⁻¹ A S = Q T Qᴴ``: diagonal balancing ``S = diag(s)`` (powers of
-    two, exact) first — the closed loops mix entries from 10⁻²⁵ to 10⁷, and a unitary
-    transform of the unbalanced matrix loses digits (a 6 % error seen next to a resonance) —
-    then the complex Schur form.  Cached per ClosedLoop object (frozen)."""
+    """
+    ``(T, Q, s)`` with ``S⁻¹ A S = Q T Qᴴ``.
+
+    Diagonal balancing ``S = diag(s)`` (powers of two, exact) first — the closed loops mix entries
+    from 10⁻²⁵ to 10⁷, and a unitary transform of the unbalanced matrix loses digits (a 6 % error
+    seen next to a resonance) — then the complex Schur form. Cached per ClosedLoop object (frozen).
+    """
     from scipy.linalg import matrix_balance, schur
 
     hit = _SCHUR_CACHE.get(id(cl))
     if hit is not None and hit[0] is cl:
         return hit[1]
     balanced, (scale, perm) = matrix_balance(cl.A, permute=False, separate=True)
-    T, Q = schur(balanced, output="complex")
+    T, Q = schur(balanced, output='complex')
     result = (T, Q, scale)
     if len(_SCHUR_CACHE) > 256:
         _SCHUR_CACHE.clear()
@@ -377,29 +414,33 @@ def _schur(cl):
 
 
 def analytic_bandwidth(cl, f_max_hz=50.0, n_grid=4000) -> float:
-    """``ω_c`` (Hz) of the analytic ``G_r`` (``φ̇_des = 0``): the first frequency where
-    ``|G_r|`` falls 3 dB below ``|G_r(0)|``, found on a log grid from 0.001 Hz and refined by
-    root finding.  NaN if it does not fall below up to ``f_max_hz``."""
+    """
+    ``ω_c`` (Hz) of the analytic ``G_r`` (``φ̇_des = 0``).
+
+    The first frequency where ``|G_r|`` falls 3 dB below ``|G_r(0)|``, found on a log grid from
+    0.001 Hz and refined by root finding. NaN if it does not fall below up to ``f_max_hz``.
+    """
     from scipy.optimize import brentq
 
-    static = abs(closed_loop_response(cl, [0.0], "phi_des")[0])
+    static = abs(closed_loop_response(cl, [0.0], 'phi_des')[0])
     if not static > 0:
         return math.nan
     level = THREE_DB * static
     f = np.geomspace(1e-3, f_max_hz, n_grid)
-    mag = np.abs(closed_loop_response(cl, f, "phi_des"))
+    mag = np.abs(closed_loop_response(cl, f, 'phi_des'))
     below = np.nonzero(mag < level)[0]
     if len(below) == 0:
         return math.nan
     k = below[0]
     if k == 0:
         return float(f[0])
-    g = lambda x: abs(closed_loop_response(cl, [x], "phi_des")[0]) - level  # noqa: E731
+    g = lambda x: abs(closed_loop_response(cl, [x], 'phi_des')[0]) - level  # noqa: E731
     return float(brentq(g, f[k - 1], f[k], xtol=1e-9, rtol=1e-10))
 
 
 def analytic_peaks(cl, bands, n_grid=250, refinements=3):
-    """The largest ``|G_d|`` (dB) of the analytic closed loop in each band.
+    """
+    The largest ``|G_d|`` (dB) of the analytic closed loop in each band.
 
     A grid of ``n_grid`` points (spacing ≈ 0.01 Hz in the default bands, below the width of
     even a nearly undamped peak), then ``refinements`` times a 41-point grid over the two
@@ -414,7 +455,7 @@ def analytic_peaks(cl, bands, n_grid=250, refinements=3):
     for lo, hi in bands:
         f = np.linspace(lo, hi, n_grid)
         for _ in range(refinements + 1):
-            m = np.abs(closed_loop_response(cl, f, "d"))
+            m = np.abs(closed_loop_response(cl, f, 'd'))
             k = int(np.argmax(m))
             best_f, best_m = float(f[k]), float(m[k])
             a, b = f[max(k - 1, 0)], f[min(k + 1, len(f) - 1)]
@@ -424,7 +465,8 @@ def analytic_peaks(cl, bands, n_grid=250, refinements=3):
 
 
 def low_coherence_bands(estimate: FrequencyResponseEstimate, band_hz, merge_gap_bins=3):
-    """Frequency ranges (Hz) inside ``band_hz`` whose bins are not valid (coherence below the
+    """
+    Frequency ranges (Hz) inside ``band_hz`` whose bins are not valid (coherence below the
     threshold), as ``[[f_first, f_last], ...]``.
 
     Runs of invalid bins separated by at most ``merge_gap_bins`` valid bins are merged (a

@@ -1,4 +1,5 @@
-"""Robustness study of SPEC §4: the scheme keeps its nominal design, the plant varies.
+"""
+Robustness study of SPEC §4: the scheme keeps its nominal design, the plant varies.
 
 Ten variants, each ±20 % on one group of plant parameters, plus the nominal plant:
 
@@ -21,15 +22,15 @@ resonance and its anti-resonance — which is what "vary the first pair" means p
 
 from __future__ import annotations
 
-import math
 from dataclasses import dataclass
+import math
 from typing import Dict, List
 
 import numpy as np
 
 from ..model.parameters import PlantParameters
 
-NOMINAL = "nominal"
+NOMINAL = 'nominal'
 VARIATION = 0.20
 
 
@@ -39,8 +40,11 @@ def _scaled(values, factor, only_first=False):
     return tuple(v * factor for v in values)
 
 
-def plant_variants(nominal: PlantParameters, variation: float = VARIATION) -> Dict[str, PlantParameters]:
-    """The nominal plant and the ten ±``variation`` variants (see the module docstring).
+def plant_variants(
+    nominal: PlantParameters, variation: float = VARIATION
+) -> Dict[str, PlantParameters]:
+    """
+    The nominal plant and the ten ±``variation`` variants (see the module docstring).
 
     Parameters
     ----------
@@ -54,42 +58,55 @@ def plant_variants(nominal: PlantParameters, variation: float = VARIATION) -> Di
     (``-`` before ``+``).
     """
     if not (0.0 < variation < 1.0):
-        raise ValueError(f"variation: must be in (0, 1), got {variation!r}")
+        raise ValueError(f'variation: must be in (0, 1), got {variation!r}')
     pct = int(round(100 * variation))
     out = {NOMINAL: nominal}
     groups = [
-        ("frequencies", lambda p, k: p.replace(
-            resonance_freqs_hz=_scaled(p.resonance_freqs_hz, k),
-            antiresonance_freqs_hz=_scaled(p.antiresonance_freqs_hz, k))),
-        ("first_pair", lambda p, k: p.replace(
-            resonance_freqs_hz=_scaled(p.resonance_freqs_hz, k, only_first=True),
-            antiresonance_freqs_hz=_scaled(p.antiresonance_freqs_hz, k, only_first=True))),
-        ("damping", lambda p, k: p.replace(
-            resonance_damping=_scaled(p.resonance_damping, k),
-            antiresonance_damping=_scaled(p.antiresonance_damping, k))),
-        ("length", lambda p, k: p.replace(length=p.length * k)),
-        ("inertia", lambda p, k: p.replace(inertia_cog=p.inertia_cog * k)),
+        (
+            'frequencies',
+            lambda p, k: p.replace(
+                resonance_freqs_hz=_scaled(p.resonance_freqs_hz, k),
+                antiresonance_freqs_hz=_scaled(p.antiresonance_freqs_hz, k),
+            ),
+        ),
+        (
+            'first_pair',
+            lambda p, k: p.replace(
+                resonance_freqs_hz=_scaled(p.resonance_freqs_hz, k, only_first=True),
+                antiresonance_freqs_hz=_scaled(p.antiresonance_freqs_hz, k, only_first=True),
+            ),
+        ),
+        (
+            'damping',
+            lambda p, k: p.replace(
+                resonance_damping=_scaled(p.resonance_damping, k),
+                antiresonance_damping=_scaled(p.antiresonance_damping, k),
+            ),
+        ),
+        ('length', lambda p, k: p.replace(length=p.length * k)),
+        ('inertia', lambda p, k: p.replace(inertia_cog=p.inertia_cog * k)),
     ]
     for group, make in groups:
         for sign in (-1, +1):
-            name = f"{group}{'-' if sign < 0 else '+'}{pct}%"
+            name = f'{group}{"-" if sign < 0 else "+"}{pct}%'
             out[name] = make(nominal, 1.0 + sign * variation)
     return out
 
 
 VARIANT_FIELDS = {
-    "frequencies": ("resonance_freqs_hz", "antiresonance_freqs_hz"),
-    "first_pair": ("resonance_freqs_hz", "antiresonance_freqs_hz"),
-    "damping": ("resonance_damping", "antiresonance_damping"),
-    "length": ("length",),
-    "inertia": ("inertia_cog",),
+    'frequencies': ('resonance_freqs_hz', 'antiresonance_freqs_hz'),
+    'first_pair': ('resonance_freqs_hz', 'antiresonance_freqs_hz'),
+    'damping': ('resonance_damping', 'antiresonance_damping'),
+    'length': ('length',),
+    'inertia': ('inertia_cog',),
 }
 """The dataclass fields each variant group changes (documentation and tests)."""
 
 
 @dataclass(frozen=True)
 class RobustnessSummary:
-    """Resonance peaks of ``G_d`` over the plant variants.
+    """
+    Resonance peaks of ``G_d`` over the plant variants.
 
     Attributes
     ----------
@@ -105,8 +122,12 @@ class RobustnessSummary:
     max_db: List[float]
 
     def as_dict(self):
-        return {"peaks_db": self.peaks_db, "unstable_variants": self.unstable,
-                "range_db": [list(r) for r in self.range_db], "max_db": self.max_db}
+        return {
+            'peaks_db': self.peaks_db,
+            'unstable_variants': self.unstable,
+            'range_db': [list(r) for r in self.range_db],
+            'max_db': self.max_db,
+        }
 
 
 def summarise(peaks_db: Dict[str, List[float]], unstable) -> RobustnessSummary:
@@ -115,19 +136,25 @@ def summarise(peaks_db: Dict[str, List[float]], unstable) -> RobustnessSummary:
     n = len(next(iter(peaks_db.values()))) if peaks_db else 3
     if stable:
         arr = np.vstack(stable)
-        with np.errstate(all="ignore"):
+        with np.errstate(all='ignore'):
             lo = np.nanmin(arr, axis=0) if np.any(np.isfinite(arr)) else np.full(n, np.nan)
             hi = np.nanmax(arr, axis=0) if np.any(np.isfinite(arr)) else np.full(n, np.nan)
     else:
         lo = hi = np.full(n, np.nan)
-    return RobustnessSummary(dict(peaks_db), list(unstable),
-                             [(float(a), float(b)) for a, b in zip(lo, hi)],
-                             [float(b) for b in hi])
+    return RobustnessSummary(
+        dict(peaks_db),
+        list(unstable),
+        [(float(a), float(b)) for a, b in zip(lo, hi)],
+        [float(b) for b in hi],
+    )
 
 
 def analytic_robustness(scheme, variants: Dict[str, PlantParameters]) -> RobustnessSummary:
-    """Peaks of the analytic ``G_d`` of ``scheme`` (nominal design) on each plant variant;
-    each variant's peaks are searched around its own resonances."""
+    """
+    Peaks of the analytic ``G_d`` of ``scheme`` (nominal design) on each plant variant.
+
+    Each variant's peaks are searched around its own resonances.
+    """
     from .closed_loop import closed_loop
     from .identification import analytic_peaks, resonance_bands
 

@@ -1,4 +1,5 @@
-"""Excitation signals for identification and the walking-like scenario (SPEC §3).
+"""
+Excitation signals for identification and the walking-like scenario (SPEC §3).
 
 All signals are sampled at ``dt`` and returned as :class:`flexbalance.simulation.Scenario`
 objects (reference ``(φ_des, φ̇_des)`` in rad, rad/s and disturbance torque ``d`` in N·m), so
@@ -25,8 +26,8 @@ Logarithmic chirp with a shaped amplitude::
 
 from __future__ import annotations
 
-import math
 from dataclasses import dataclass
+import math
 
 import numpy as np
 
@@ -35,7 +36,8 @@ from ..simulation.scenarios import Scenario
 
 @dataclass(frozen=True)
 class SweepSettings:
-    """Settings of one logarithmic chirp experiment.
+    """
+    Settings of one logarithmic chirp experiment.
 
     Attributes
     ----------
@@ -72,24 +74,30 @@ class SweepSettings:
     fade_s: float = 0.2
 
     def __post_init__(self):
-        for name in ("f_start_hz", "f_stop_hz", "duration_s", "corner_hz", "gain_min", "gain_max"):
+        for name in ('f_start_hz', 'f_stop_hz', 'duration_s', 'corner_hz', 'gain_min', 'gain_max'):
             v = getattr(self, name)
             if not (math.isfinite(v) and v > 0):
-                raise ValueError(f"{name}: must be a positive number, got {v!r}")
-        for name in ("lead_s", "tail_s", "fade_s"):
+                raise ValueError(f'{name}: must be a positive number, got {v!r}')
+        for name in ('lead_s', 'tail_s', 'fade_s'):
             v = getattr(self, name)
             if not (math.isfinite(v) and v >= 0):
-                raise ValueError(f"{name}: must be ≥ 0, got {v!r}")
+                raise ValueError(f'{name}: must be ≥ 0, got {v!r}')
         if not math.isfinite(self.exponent):
-            raise ValueError(f"exponent: must be finite, got {self.exponent!r}")
+            raise ValueError(f'exponent: must be finite, got {self.exponent!r}')
         if not math.isfinite(self.amplitude):
-            raise ValueError(f"amplitude: must be finite, got {self.amplitude!r}")
+            raise ValueError(f'amplitude: must be finite, got {self.amplitude!r}')
         if self.f_stop_hz <= self.f_start_hz:
-            raise ValueError(f"f_stop_hz: must exceed f_start_hz = {self.f_start_hz}, got {self.f_stop_hz}")
+            raise ValueError(
+                f'f_stop_hz: must exceed f_start_hz = {self.f_start_hz}, got {self.f_stop_hz}'
+            )
         if self.gain_max < self.gain_min:
-            raise ValueError(f"gain_max: must be ≥ gain_min = {self.gain_min}, got {self.gain_max}")
+            raise ValueError(
+                f'gain_max: must be ≥ gain_min = {self.gain_min}, got {self.gain_max}'
+            )
         if self.fade_s > self.duration_s:
-            raise ValueError(f"fade_s: must not exceed duration_s = {self.duration_s}, got {self.fade_s}")
+            raise ValueError(
+                f'fade_s: must not exceed duration_s = {self.duration_s}, got {self.fade_s}'
+            )
 
     @property
     def total_s(self) -> float:
@@ -98,18 +106,19 @@ class SweepSettings:
     def amplitude_at(self, f_hz):
         """The amplitude profile ``A(f)`` (units of ``amplitude``) at frequencies ``f_hz``."""
         f = np.asarray(f_hz, dtype=float)
-        with np.errstate(divide="ignore"):
+        with np.errstate(divide='ignore'):
             shape = (f / self.corner_hz) ** self.exponent
         return self.amplitude * np.clip(shape, self.gain_min, self.gain_max)
 
-    def replace(self, **changes) -> "SweepSettings":
+    def replace(self, **changes) -> 'SweepSettings':
         import dataclasses
 
         return dataclasses.replace(self, **changes)
 
 
 def log_chirp(dt: float, settings: SweepSettings):
-    """Sampled logarithmic chirp with the amplitude profile of ``settings``.
+    """
+    Sampled logarithmic chirp with the amplitude profile of ``settings``.
 
     Parameters
     ----------
@@ -127,7 +136,7 @@ def log_chirp(dt: float, settings: SweepSettings):
         Instantaneous frequency, Hz (NaN outside the chirp).
     """
     if not (dt > 0 and math.isfinite(dt)):
-        raise ValueError(f"dt: must be a positive number of seconds, got {dt!r}")
+        raise ValueError(f'dt: must be a positive number of seconds, got {dt!r}')
     s = settings
     n = int(round(s.total_s / dt))
     t = np.arange(n) * dt
@@ -137,8 +146,14 @@ def log_chirp(dt: float, settings: SweepSettings):
     log_ratio = math.log(ratio)
     tau = np.where(inside, tc, 0.0)
     freq = s.f_start_hz * np.exp(log_ratio * tau / s.duration_s)
-    phase = 2.0 * math.pi * s.f_start_hz * s.duration_s / log_ratio * (
-        np.exp(log_ratio * tau / s.duration_s) - 1.0)
+    phase = (
+        2.0
+        * math.pi
+        * s.f_start_hz
+        * s.duration_s
+        / log_ratio
+        * (np.exp(log_ratio * tau / s.duration_s) - 1.0)
+    )
     fade = np.ones(n)
     if s.fade_s > 0:
         left = s.duration_s - tc  # time to the end of the chirp
@@ -152,10 +167,17 @@ def log_chirp(dt: float, settings: SweepSettings):
 #   reference: 0.5° flat up to 1 Hz, falling with 1/f² to 0.05° (from 3.2 Hz on)
 #   disturbance: 2 N·m flat up to 2 Hz, rising with f² to 120 N·m (from 15.5 Hz on)
 #   both 40 s long (0.1 → 30 Hz), 0.5 s quiet lead, 2 s tail
-REFERENCE_SWEEP = SweepSettings(amplitude=math.radians(0.5), corner_hz=1.0, exponent=-2.0,
-                                gain_min=0.1, gain_max=1.0, duration_s=40.0)
-DISTURBANCE_SWEEP = SweepSettings(amplitude=2.0, corner_hz=2.0, exponent=2.0,
-                                  gain_min=1.0, gain_max=60.0, duration_s=40.0)
+REFERENCE_SWEEP = SweepSettings(
+    amplitude=math.radians(0.5),
+    corner_hz=1.0,
+    exponent=-2.0,
+    gain_min=0.1,
+    gain_max=1.0,
+    duration_s=40.0,
+)
+DISTURBANCE_SWEEP = SweepSettings(
+    amplitude=2.0, corner_hz=2.0, exponent=2.0, gain_min=1.0, gain_max=60.0, duration_s=40.0
+)
 
 
 def reference_sweep_scenario(dt=0.001, settings: SweepSettings = REFERENCE_SWEEP) -> Scenario:
@@ -163,19 +185,23 @@ def reference_sweep_scenario(dt=0.001, settings: SweepSettings = REFERENCE_SWEEP
     t, sig, _ = log_chirp(dt, settings)
     ref = np.zeros((len(t), 2))
     ref[:, 0] = sig
-    return Scenario("reference_sweep", dt, ref, np.zeros(len(t)), settings.lead_s, settings.amplitude)
+    return Scenario(
+        'reference_sweep', dt, ref, np.zeros(len(t)), settings.lead_s, settings.amplitude
+    )
 
 
 def disturbance_sweep_scenario(dt=0.001, settings: SweepSettings = DISTURBANCE_SWEEP) -> Scenario:
     """Chirp on the disturbance torque ``d`` (N·m); the reference stays 0."""
     t, sig, _ = log_chirp(dt, settings)
-    return Scenario("disturbance_sweep", dt, np.zeros((len(t), 2)), sig, settings.lead_s,
-                    settings.amplitude)
+    return Scenario(
+        'disturbance_sweep', dt, np.zeros((len(t), 2)), sig, settings.lead_s, settings.amplitude
+    )
 
 
 @dataclass(frozen=True)
 class WalkingSettings:
-    """A walking-like frontal-plane load on the upper body (our definition, SPEC §3).
+    """
+    A walking-like frontal-plane load on the upper body (our definition, SPEC §3).
 
     While walking, the upper body of a biped is rocked sideways once per stride (two steps)
     as the weight shifts between the feet, and every heel strike sends a short torque pulse,
@@ -217,20 +243,21 @@ class WalkingSettings:
     settle_s: float = 2.0
 
     def __post_init__(self):
-        for name in ("step_frequency_hz", "strike_width_s", "noise_cutoff_hz", "duration_s"):
+        for name in ('step_frequency_hz', 'strike_width_s', 'noise_cutoff_hz', 'duration_s'):
             v = getattr(self, name)
             if not (math.isfinite(v) and v > 0):
-                raise ValueError(f"{name}: must be a positive number, got {v!r}")
-        for name in ("sway_torque_nm", "strike_torque_nm", "noise_rms_nm", "start_s", "settle_s"):
+                raise ValueError(f'{name}: must be a positive number, got {v!r}')
+        for name in ('sway_torque_nm', 'strike_torque_nm', 'noise_rms_nm', 'start_s', 'settle_s'):
             v = getattr(self, name)
             if not (math.isfinite(v) and v >= 0):
-                raise ValueError(f"{name}: must be ≥ 0, got {v!r}")
+                raise ValueError(f'{name}: must be ≥ 0, got {v!r}')
         if self.settle_s >= self.duration_s:
-            raise ValueError(f"settle_s: must be shorter than duration_s = {self.duration_s}")
+            raise ValueError(f'settle_s: must be shorter than duration_s = {self.duration_s}')
 
 
 def walking_scenario(dt=0.001, settings: WalkingSettings = WalkingSettings(), seed=0) -> Scenario:
-    """The walking-like scenario of :class:`WalkingSettings` (deterministic for a seed).
+    """
+    The walking-like scenario of :class:`WalkingSettings` (deterministic for a seed).
 
     ``event_time`` of the result is the first sample included in the RMSE
     (``start_s + settle_s``).
@@ -253,7 +280,7 @@ def walking_scenario(dt=0.001, settings: WalkingSettings = WalkingSettings(), se
         white = rng.standard_normal(n)
         nyquist = 0.5 / dt
         if s.noise_cutoff_hz < nyquist:
-            sos = butter(4, s.noise_cutoff_hz / nyquist, output="sos")
+            sos = butter(4, s.noise_cutoff_hz / nyquist, output='sos')
             white = sosfilt(sos, white)
         white = white[walking]
         if white.size > 1 and np.std(white) > 0:
@@ -262,4 +289,4 @@ def walking_scenario(dt=0.001, settings: WalkingSettings = WalkingSettings(), se
     if s.reference_sway_deg:
         w = math.pi * s.step_frequency_hz
         ref[:, 0] = np.where(walking, math.radians(s.reference_sway_deg) * np.sin(w * tw), 0.0)
-    return Scenario("walking", dt, ref, d, s.start_s + s.settle_s, s.sway_torque_nm)
+    return Scenario('walking', dt, ref, d, s.start_s + s.settle_s, s.sway_torque_nm)

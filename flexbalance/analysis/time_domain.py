@@ -1,4 +1,5 @@
-"""Time-domain performance measures of SPEC §4, from sampled time series.
+"""
+Time-domain performance measures of SPEC §4, from sampled time series.
 
 Pure functions on arrays, so they work on offline simulations, on data recorded from ROS
 topics and on a real robot's logs alike.
@@ -6,15 +7,16 @@ topics and on a real robot's logs alike.
 
 from __future__ import annotations
 
-import math
 from dataclasses import asdict, dataclass
+import math
 
 import numpy as np
 
 
 @dataclass(frozen=True)
 class StepMetrics:
-    """Step-response measures.
+    """
+    Step-response measures.
 
     settling_time_s : time after the step until the output stays within ±band of the step
         around the target (``inf`` if it never does within the record).
@@ -46,17 +48,21 @@ def _check(t, y):
     t = np.asarray(t, dtype=float)
     y = np.asarray(y, dtype=float)
     if t.ndim != 1 or y.shape[:1] != t.shape:
-        raise ValueError(f"t and y must have the same length along the first axis, got {t.shape}, {y.shape}")
+        raise ValueError(
+            f't and y must have the same length along the first axis, got {t.shape}, {y.shape}'
+        )
     return t, y
 
 
 def settling_time(t, y, step_time, initial, target, band=0.05) -> float:
-    """Time (s) after ``step_time`` until ``y`` stays within ``±band·|target − initial|`` of
-    ``target``.  Returns ``inf`` if the last sample is still outside the band."""
+    """
+    Time (s) after ``step_time`` until ``y`` stays within ``±band·|target − initial|`` of
+    ``target``.  Returns ``inf`` if the last sample is still outside the band.
+    """
     t, y = _check(t, y)
     step = abs(target - initial)
     if step == 0:
-        raise ValueError("settling_time: the step size (target − initial) must be non-zero")
+        raise ValueError('settling_time: the step size (target − initial) must be non-zero')
     after = t >= step_time - 1e-12
     outside = np.abs(y - target) > band * step
     idx = np.nonzero(outside & after)[0]
@@ -73,7 +79,7 @@ def overshoot(t, y, step_time, initial, target) -> float:
     t, y = _check(t, y)
     step = target - initial
     if step == 0:
-        raise ValueError("overshoot: the step size (target − initial) must be non-zero")
+        raise ValueError('overshoot: the step size (target − initial) must be non-zero')
     after = t >= step_time - 1e-12
     excess = (y[after] - target) / step
     return float(max(0.0, 100.0 * np.max(excess)))
@@ -81,19 +87,23 @@ def overshoot(t, y, step_time, initial, target) -> float:
 
 def step_metrics(t, y, step_time, initial, target, band=0.05) -> StepMetrics:
     """``T_5%`` and ``Δh`` of a step response (SPEC §4)."""
-    return StepMetrics(settling_time(t, y, step_time, initial, target, band),
-                       overshoot(t, y, step_time, initial, target))
+    return StepMetrics(
+        settling_time(t, y, step_time, initial, target, band),
+        overshoot(t, y, step_time, initial, target),
+    )
 
 
 def impulse_metrics(t, phi, u, event_time, torque_max, baseline=0.0) -> ImpulseMetrics:
-    """``φ_i,max``, ``φ_i,min`` (deg, relative to ``baseline`` rad) after ``event_time`` and the
+    """
+    ``φ_i,max``, ``φ_i,min`` (deg, relative to ``baseline`` rad) after ``event_time`` and the
     control effort over the same window: peak ``|u|``, RMS of ``u`` (N·m), and time (s) with
-    ``|u| ≥ torque_max`` (actuator saturated)."""
+    ``|u| ≥ torque_max`` (actuator saturated).
+    """
     t, phi = _check(t, phi)
     u = np.asarray(u, dtype=float)
     after = t >= event_time - 1e-12
     if not np.any(after):
-        raise ValueError("impulse_metrics: no samples after the event")
+        raise ValueError('impulse_metrics: no samples after the event')
     p = phi[after] - baseline
     ua = u[after]
     dt = float(np.median(np.diff(t))) if len(t) > 1 else 0.0

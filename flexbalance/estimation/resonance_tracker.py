@@ -1,4 +1,5 @@
-"""Online spectral tracking of the structural resonance frequencies, at the sample rate.
+"""
+Online spectral tracking of the structural resonance frequencies, at the sample rate.
 
 Signal path (per raw sample ``s[k]`` at ``T_s``, e.g. the raw IMU ``a_m`` before any notch)::
 
@@ -50,8 +51,8 @@ stage) and adoption), so no sample carries more than one of them.
 
 from __future__ import annotations
 
-import math
 from dataclasses import dataclass
+import math
 
 import numpy as np
 from scipy.ndimage import maximum_filter1d
@@ -64,7 +65,8 @@ class TrackerError(ValueError):
 
 @dataclass(frozen=True)
 class TrackerSettings:
-    """Settings of :class:`ResonanceTracker` (all validated on construction).
+    """
+    Settings of :class:`ResonanceTracker` (all validated on construction).
 
     Attributes
     ----------
@@ -116,42 +118,63 @@ class TrackerSettings:
     min_separation: float = 0.05
 
     def __post_init__(self):
-        for name in ("decimation", "fft_size", "hop", "min_frames"):
+        for name in ('decimation', 'fft_size', 'hop', 'min_frames'):
             v = getattr(self, name)
             if isinstance(v, bool) or not isinstance(v, (int, np.integer)) or v < 1:
-                raise TrackerError(f"{name}: expected a positive integer, got {v!r}")
+                raise TrackerError(f'{name}: expected a positive integer, got {v!r}')
             object.__setattr__(self, name, int(v))
         if self.fft_size < 16 or self.fft_size & (self.fft_size - 1):
-            raise TrackerError(f"fft_size: expected a power of two ≥ 16, got {self.fft_size}")
+            raise TrackerError(f'fft_size: expected a power of two ≥ 16, got {self.fft_size}')
         if self.hop > self.fft_size:
-            raise TrackerError(f"hop: must be ≤ fft_size = {self.fft_size}, got {self.hop}")
-        for name in ("averaging", "highpass_hz", "min_frequency_hz", "max_frequency_hz",
-                     "search_ratio", "max_deviation", "confidence_low_db", "confidence_high_db",
-                     "max_rate", "transient_ratio", "min_separation"):
+            raise TrackerError(f'hop: must be ≤ fft_size = {self.fft_size}, got {self.hop}')
+        for name in (
+            'averaging',
+            'highpass_hz',
+            'min_frequency_hz',
+            'max_frequency_hz',
+            'search_ratio',
+            'max_deviation',
+            'confidence_low_db',
+            'confidence_high_db',
+            'max_rate',
+            'transient_ratio',
+            'min_separation',
+        ):
             v = getattr(self, name)
-            if isinstance(v, bool) or not isinstance(v, (int, float, np.integer, np.floating)) \
-                    or not math.isfinite(v):
-                raise TrackerError(f"{name}: expected a finite number, got {v!r}")
+            if (
+                isinstance(v, bool)
+                or not isinstance(v, (int, float, np.integer, np.floating))
+                or not math.isfinite(v)
+            ):
+                raise TrackerError(f'{name}: expected a finite number, got {v!r}')
             object.__setattr__(self, name, float(v))
         if not 0.0 < self.averaging <= 1.0:
-            raise TrackerError(f"averaging: must be in (0, 1], got {self.averaging}")
+            raise TrackerError(f'averaging: must be in (0, 1], got {self.averaging}')
         if not 0.0 <= self.min_separation < 0.5:
-            raise TrackerError(f"min_separation: must be in [0, 0.5), got {self.min_separation}")
-        for name in ("highpass_hz", "min_frequency_hz", "search_ratio", "max_deviation",
-                     "max_rate"):
+            raise TrackerError(f'min_separation: must be in [0, 0.5), got {self.min_separation}')
+        for name in (
+            'highpass_hz',
+            'min_frequency_hz',
+            'search_ratio',
+            'max_deviation',
+            'max_rate',
+        ):
             if getattr(self, name) <= 0.0:
-                raise TrackerError(f"{name}: must be > 0, got {getattr(self, name)}")
+                raise TrackerError(f'{name}: must be > 0, got {getattr(self, name)}')
         if not self.min_frequency_hz < self.max_frequency_hz:
-            raise TrackerError("max_frequency_hz: must exceed min_frequency_hz")
+            raise TrackerError('max_frequency_hz: must exceed min_frequency_hz')
         if not self.confidence_low_db < self.confidence_high_db:
-            raise TrackerError("confidence_high_db: must exceed confidence_low_db")
+            raise TrackerError('confidence_high_db: must exceed confidence_low_db')
         if self.transient_ratio <= 1.0:
-            raise TrackerError(f"transient_ratio: must be > 1, got {self.transient_ratio}")
+            raise TrackerError(f'transient_ratio: must be > 1, got {self.transient_ratio}')
 
 
 def _highpass_biquad(f_c, q, fs):
-    """Tustin (pre-warped at f_c) 2nd-order high-pass s²/(s² + (ω/q) s + ω²), normalised
-    difference-equation coefficients (b0, b1, b2, a1, a2)."""
+    """
+    Tustin (pre-warped at f_c) 2nd-order high-pass s²/(s² + (ω/q) s + ω²).
+
+    Normalised difference-equation coefficients (b0, b1, b2, a1, a2).
+    """
     w = 2 * math.pi * f_c
     c = w / math.tan(w / (2 * fs))
     a0 = c * c + c * w / q + w * w
@@ -160,13 +183,14 @@ def _highpass_biquad(f_c, q, fs):
 
 
 CONSISTENCY_WEIGHT = 3.0
-FIRST_MODE_WEIGHT = 2.0    # the first mode's confidence counts double in the matching score
+FIRST_MODE_WEIGHT = 2.0  # the first mode's confidence counts double in the matching score
 
 
-
-def matching_search(peaks, f, lo, hi, settings, leaves_per_stage=None, held=None, adopts=None,
-                    spacing=None):
-    """Best order-keeping matching of ``peaks`` [(f Hz, prominence dB)] (sorted by frequency)
+def matching_search(
+    peaks, f, lo, hi, settings, leaves_per_stage=None, held=None, adopts=None, spacing=None
+):
+    """
+    Best order-keeping matching of ``peaks`` [(f Hz, prominence dB)] (sorted by frequency)
     to modes with estimates ``f`` (Hz), allowed ranges ``[lo, hi]``; a generator that yields
     after every ``leaves_per_stage`` complete matchings scored (None: never) and returns the
     peak index per mode (None: unmatched).
@@ -227,8 +251,12 @@ def matching_search(peaks, f, lo, hi, settings, leaves_per_stage=None, held=None
                 total -= CONSISTENCY_WEIGHT * sum(abs(p[4] - mean) for p in pairs)
             if pairs and pairs[0][0] == 0:
                 total += (FIRST_MODE_WEIGHT - 1.0) * pairs[0][3]
-            key = (round(total, 9), -sum(p[0] * p[3] for p in pairs),
-                   sum(p[5] for p in pairs), -sum(abs(p[4]) for p in pairs))
+            key = (
+                round(total, 9),
+                -sum(p[0] * p[3] for p in pairs),
+                sum(p[5] for p in pairs),
+                -sum(abs(p[4]) for p in pairs),
+            )
             if best_key is None or key > best_key:
                 best_key = key
                 best = [None] * m
@@ -244,13 +272,16 @@ def matching_search(peaks, f, lo, hi, settings, leaves_per_stage=None, held=None
             children.append((i + 1, start, held[i] * sep, pairs))
         for j, fp, c, x, prom, r in options[i]:
             if j >= start and fp >= bound and r >= bound:
-                children.append((i + 1, j + 1, max(fp, r) * sep, pairs + ((i, j, fp, c, x, prom),)))
+                children.append(
+                    (i + 1, j + 1, max(fp, r) * sep, pairs + ((i, j, fp, c, x, prom),))
+                )
         stack.extend(reversed(children))
     return best
 
 
 class ResonanceTracker:
-    """Tracks the frequencies (Hz) of ``len(initial_hz)`` structural resonances online.
+    """
+    Tracks the frequencies (Hz) of ``len(initial_hz)`` structural resonances online.
 
     Parameters
     ----------
@@ -272,24 +303,32 @@ class ResonanceTracker:
     def __init__(self, initial_hz, dt: float, settings: TrackerSettings | None = None):
         self.settings = s = settings or TrackerSettings()
         f0 = np.asarray(initial_hz, dtype=float).reshape(-1)
-        if f0.size == 0 or not np.all(np.isfinite(f0)) or np.any(f0 <= 0) \
-                or np.any(np.diff(f0) <= 0):
-            raise TrackerError(f"initial_hz: expected increasing positive frequencies, got {initial_hz!r}")
+        if (
+            f0.size == 0
+            or not np.all(np.isfinite(f0))
+            or np.any(f0 <= 0)
+            or np.any(np.diff(f0) <= 0)
+        ):
+            raise TrackerError(
+                f'initial_hz: expected increasing positive frequencies, got {initial_hz!r}'
+            )
         if not (dt > 0 and math.isfinite(dt)):
-            raise TrackerError(f"dt: must be a positive number of seconds, got {dt!r}")
+            raise TrackerError(f'dt: must be a positive number of seconds, got {dt!r}')
         self.dt = float(dt)
         self.fs_decimated = 1.0 / (s.decimation * dt)
         if s.max_frequency_hz >= 0.5 * self.fs_decimated:
             raise TrackerError(
-                f"max_frequency_hz: {s.max_frequency_hz} Hz is not below the decimated Nyquist "
-                f"frequency {0.5 * self.fs_decimated} Hz (decimation {s.decimation})")
+                f'max_frequency_hz: {s.max_frequency_hz} Hz is not below the decimated Nyquist '
+                f'frequency {0.5 * self.fs_decimated} Hz (decimation {s.decimation})'
+            )
         if s.highpass_hz >= 0.5 * self.fs_decimated:
-            raise TrackerError("highpass_hz: must be below the decimated Nyquist frequency")
+            raise TrackerError('highpass_hz: must be below the decimated Nyquist frequency')
         lo, hi = f0 * (1 - s.max_deviation), f0 * (1 + s.max_deviation)
         if np.any(lo < s.min_frequency_hz) or np.any(hi > s.max_frequency_hz):
             raise TrackerError(
-                f"initial_hz: ±{s.max_deviation:.0%} around {f0.tolist()} Hz leaves the search band "
-                f"[{s.min_frequency_hz}, {s.max_frequency_hz}] Hz")
+                f'initial_hz: ±{s.max_deviation:.0%} around {f0.tolist()} Hz leaves the search band '
+                f'[{s.min_frequency_hz}, {s.max_frequency_hz}] Hz'
+            )
         self.initial_hz = f0
         # spacing rule between the first two modes only (the first is hidden by its damping
         # filter while locked, and its neighbour's peak is then the nearest one); modes 2 and 3
@@ -301,15 +340,19 @@ class ResonanceTracker:
         self._band = np.nonzero((f_bins >= s.min_frequency_hz) & (f_bins <= s.max_frequency_hz))[0]
         self._band_slice = slice(int(self._band[0]), int(self._band[-1]) + 1)
         n = np.arange(s.fft_size)
-        self._window = 0.5 - 0.5 * np.cos(2 * math.pi * n / s.fft_size)   # periodic Hann
+        self._window = 0.5 - 0.5 * np.cos(2 * math.pi * n / s.fft_size)  # periodic Hann
         # 4th-order Butterworth = two biquads with Q = 1/(2 cos(π/8)), 1/(2 cos(3π/8))
-        self._hp = [_highpass_biquad(s.highpass_hz, 1 / (2 * math.cos(math.pi / 8)), self.fs_decimated),
-                    _highpass_biquad(s.highpass_hz, 1 / (2 * math.cos(3 * math.pi / 8)), self.fs_decimated)]
+        self._hp = [
+            _highpass_biquad(s.highpass_hz, 1 / (2 * math.cos(math.pi / 8)), self.fs_decimated),
+            _highpass_biquad(
+                s.highpass_hz, 1 / (2 * math.cos(3 * math.pi / 8)), self.fs_decimated
+            ),
+        ]
         self._sos = np.array([[b0, b1, b2, 1.0, a1, a2] for b0, b1, b2, a1, a2 in self._hp])
         self._block_index = np.arange(s.hop)
         self._decimation = s.decimation
         self._peak_radius = 3
-        self._max_step = s.max_rate * s.decimation * dt      # relative change per decimated sample
+        self._max_step = s.max_rate * s.decimation * dt  # relative change per decimated sample
         self.reset()
 
     # ---- state -----------------------------------------------------------------------------
@@ -318,11 +361,15 @@ class ResonanceTracker:
         s = self.settings
         f = self.initial_hz if frequencies_hz is None else np.asarray(frequencies_hz, dtype=float)
         if f.shape != self.initial_hz.shape:
-            raise TrackerError(f"frequencies_hz: expected shape {self.initial_hz.shape}, got {f.shape}")
-        self.frequencies_hz = np.clip(f, self._lo_hz, self._hi_hz).astype(float)  # published, slewed
-        self.revision = getattr(self, "revision", 0) + 1
-        self.target_hz = self.frequencies_hz.copy()     # last confident measurement (held)
-        self.measured_hz = np.full(f.shape, math.nan)   # last peak found (confident or not)
+            raise TrackerError(
+                f'frequencies_hz: expected shape {self.initial_hz.shape}, got {f.shape}'
+            )
+        self.frequencies_hz = np.clip(f, self._lo_hz, self._hi_hz).astype(
+            float
+        )  # published, slewed
+        self.revision = getattr(self, 'revision', 0) + 1
+        self.target_hz = self.frequencies_hz.copy()  # last confident measurement (held)
+        self.measured_hz = np.full(f.shape, math.nan)  # last peak found (confident or not)
         self.prominence_db = np.full(f.shape, math.nan)
         self.confidence = np.zeros(f.shape)
         self.frames = 0
@@ -333,7 +380,7 @@ class ResonanceTracker:
         self._acc = 0.0
         self._count = 0
         self._hp_zi = np.zeros((len(self._sos), 2))
-        self._pending = np.zeros(s.hop)          # decimated samples not yet high-passed
+        self._pending = np.zeros(s.hop)  # decimated samples not yet high-passed
         self._n_pending = 0
         self._slewing = bool(np.any(self.target_hz != self.frequencies_hz))
         # doubled ring: every sample is written at pos and pos + N, so the last N samples in
@@ -348,11 +395,13 @@ class ResonanceTracker:
 
     # ---- per sample ------------------------------------------------------------------------
     def update(self, sample: float):
-        """Take one raw sample (float).  Non-finite samples are ignored (state kept).
+        """
+        Take one raw sample (float).  Non-finite samples are ignored (state kept).
 
         Per raw sample one addition; per decimated sample one store (and the slew while an
         estimate moves); the high-pass runs on each block of ``hop`` decimated samples as the
-        first stage of the frame analysis (one sosfilt call instead of per-sample Python)."""
+        first stage of the frame analysis (one sosfilt call instead of per-sample Python).
+        """
         if not math.isfinite(sample):
             return
         self._acc += sample
@@ -361,8 +410,12 @@ class ResonanceTracker:
             self._decimated()
 
     def _decimated(self):
-        """A decimated sample is complete (``_acc``/``_count``); callers that accumulate
-        ``_acc``/``_count`` themselves (the scheme, on finite input) call this."""
+        """
+        A decimated sample is complete (``_acc``/``_count``).
+
+        Callers that accumulate ``_acc``/``_count`` themselves (the scheme, on finite input) call
+        this.
+        """
         k = self._n_pending
         self._pending[k] = self._acc / self._count
         self._acc = 0.0
@@ -370,7 +423,7 @@ class ResonanceTracker:
         self._n_pending = k = k + 1
         if k == len(self._pending):
             self._n_pending = 0
-            if self._job is not None:          # previous analysis unfinished (work() not called)
+            if self._job is not None:  # previous analysis unfinished (work() not called)
                 self._job = None
             self._job = self._frame_job()
         if self._slewing:
@@ -386,9 +439,9 @@ class ResonanceTracker:
         y, self._hp_zi = sosfilt(self._sos, self._pending, zi=self._hp_zi)
         n = self.settings.fft_size
         p, h = self._ring_pos, len(y)
-        if p + h <= n:                      # always when hop divides N (the default)
-            self._ring[p:p + h] = y
-            self._ring[p + n:p + n + h] = y
+        if p + h <= n:  # always when hop divides N (the default)
+            self._ring[p: p + h] = y
+            self._ring[p + n: p + n + h] = y
         else:
             idx = (p + self._block_index) % n
             self._ring[idx] = y
@@ -397,9 +450,12 @@ class ResonanceTracker:
         self._filled = min(self._filled + len(y), n)
 
     def forget_spectrum(self, restart_window: bool = True):
-        """Drop the averaged spectrum (e.g. after the loop around the structure changed);
-        the estimates are kept and held until ``min_frames`` new frames are averaged.  With
-        ``restart_window`` the sample window restarts too (no frame mixes old samples)."""
+        """
+        Drop the averaged spectrum (e.g. after the loop around the structure changed).
+
+        The estimates are kept and held until ``min_frames`` new frames are averaged. With
+        ``restart_window`` the sample window restarts too (no frame mixes old samples).
+        """
         self._average = None
         self._job = None
         self.frames = 0
@@ -408,7 +464,9 @@ class ResonanceTracker:
             # the next frame holds only samples taken from now on (the pending ones still
             # advance the high-pass, so it stays continuous)
             if self._n_pending:
-                _, self._hp_zi = sosfilt(self._sos, self._pending[:self._n_pending], zi=self._hp_zi)
+                _, self._hp_zi = sosfilt(
+                    self._sos, self._pending[: self._n_pending], zi=self._hp_zi
+                )
             self._n_pending = 0
             self._filled = 0
 
@@ -424,8 +482,11 @@ class ResonanceTracker:
         return True
 
     def process(self, samples):
-        """Feed a whole record (1-D array) sample by sample, running all work; returns the
-        published estimates (Hz) after every decimated sample, shape (M, modes)."""
+        """
+        Feed a whole record (1-D array) sample by sample, running all work.
+
+        Returns the published estimates (Hz) after every decimated sample, shape (M, modes).
+        """
         x = np.asarray(samples, dtype=float).reshape(-1)
         out = []
         R = self.settings.decimation
@@ -454,22 +515,26 @@ class ResonanceTracker:
         self.revision += 1
 
     def _frame_job(self):
-        """The analysis of one frame as a generator: each ``next()`` (one :meth:`work` call,
-        i.e. one sample) runs one bounded stage — FFT and average | floor, peak search and
-        refinement | matching, ≤ MATCHING_LEAVES_PER_STAGE complete matchings per stage, then
-        adoption.  Few, bounded stages: each costs 20–100 µs on the reference machine whatever
-        its size (numpy call overhead), so fewer stages keep the share of loaded samples (and
-        the p99) low while the worst sample stays far below the period."""
+        """
+        The analysis of one frame as a generator.
+
+        Each ``next()`` (one :meth:`work` call, i.e. one sample) runs one bounded stage — FFT and
+        average | floor, peak search and refinement | matching, ≤ MATCHING_LEAVES_PER_STAGE
+        complete matchings per stage, then adoption. Few, bounded stages: each costs 20–100 µs on
+        the reference machine whatever its size (numpy call overhead), so fewer stages keep the
+        share of loaded samples (and the p99) low while the worst sample stays far below the
+        period.
+        """
         s = self.settings
         self._filter_block()
         if self._filled < s.fft_size:
-            return                              # window not full yet
+            return  # window not full yet
         yield
         p = self._ring_pos
         # one rfft of N points (≈ 20 µs with numpy's call overhead dominating at N = 256: not
         # worth splitting, benchmarks/bench_estimator.py)
-        spec = np.fft.rfft(self._ring[p:p + s.fft_size] * self._window)
-        power = spec.real ** 2 + spec.imag ** 2
+        spec = np.fft.rfft(self._ring[p: p + s.fft_size] * self._window)
+        power = spec.real**2 + spec.imag**2
         band_power = float(power[self._band_slice].sum())
         avg = self._average
         if avg is None:
@@ -477,14 +542,14 @@ class ResonanceTracker:
         else:
             ref = float(avg[self._band_slice].sum())
             if band_power > s.transient_ratio * ref and self._loud_frames < s.fft_size // s.hop:
-                self._loud_frames += 1          # an impulse or step: do not let it into P̄
+                self._loud_frames += 1  # an impulse or step: do not let it into P̄
                 self.transients_skipped += 1
                 return
             self._loud_frames = 0
             # running mean over the first frames after a restart, then exponential; the floor
             # ``averaging_floor`` (≤ α) lets a caller average longer (equal weights)
             a = max(1.0 / (self.frames + 1), self.averaging_floor)
-            avg *= (1.0 - a)
+            avg *= 1.0 - a
             avg += a * power
         self.frames += 1
         yield
@@ -495,14 +560,24 @@ class ResonanceTracker:
         peaks = sorted(c for c in self._candidates if c[1] >= s.confidence_low_db)
         accept, ready = self.accept_confidence, self.frames >= s.min_frames
         choice = yield from matching_search(
-            peaks, self.frequencies_hz, self._lo_hz, self._hi_hz, s, self.MATCHING_LEAVES_PER_STAGE,
-            held=self.target_hz, adopts=lambda i, c: ready and c >= accept[i],
-            spacing=self._spacing)
+            peaks,
+            self.frequencies_hz,
+            self._lo_hz,
+            self._hi_hz,
+            s,
+            self.MATCHING_LEAVES_PER_STAGE,
+            held=self.target_hz,
+            adopts=lambda i, c: ready and c >= accept[i],
+            spacing=self._spacing,
+        )
         self._adopt(choice, peaks)
 
     def _peak_bins(self):
-        """Bins (absolute indices) of local maxima of P̄ that dominate ±3 bins inside the band,
-        the 2 × modes strongest, and the noise floor (band median)."""
+        """
+        Bins (absolute indices) of local maxima of P̄ that dominate ±3 bins inside the band.
+
+        The 2 × modes strongest, and the noise floor (band median).
+        """
         seg = self._average[self._band_slice]
         n = len(seg)
         h = n // 2
@@ -514,15 +589,18 @@ class ResonanceTracker:
         # a candidate dominates ±r bins (the Hann main lobe is ±2 bins), so the random shoulders
         # on the skirt of a strong peak and a slope at the band edge are not peaks
         ok = maximum_filter1d(seg, 2 * r + 1) == seg
-        idx = np.flatnonzero(ok[r:n - r]) + r
-        if len(idx) > 2 * len(self.initial_hz):                # bounded matching cost
-            idx = idx[np.argsort(seg[idx])[::-1][:2 * len(self.initial_hz)]]
+        idx = np.flatnonzero(ok[r: n - r]) + r
+        if len(idx) > 2 * len(self.initial_hz):  # bounded matching cost
+            idx = idx[np.argsort(seg[idx])[::-1][: 2 * len(self.initial_hz)]]
         return (idx + self._band_slice.start).tolist(), floor
 
     def _refine(self, bins, floor):
-        """[(f̂ Hz, prominence dB)] for the peak bins: Gaussian sub-bin interpolation and the
-        sharpness reference (median of P̄ 4–8 bins either side, at least the floor).  Plain
-        floats: cheaper than numpy for ≤ 2 × modes peaks."""
+        """
+        [(f̂ Hz, prominence dB)] for the peak bins.
+
+        Gaussian sub-bin interpolation and the sharpness reference (median of P̄ 4–8 bins either
+        side, at least the floor). Plain floats: cheaper than numpy for ≤ 2 × modes peaks.
+        """
         if not bins:
             return []
         avg = self._average
@@ -532,12 +610,12 @@ class ResonanceTracker:
             lo, hi = max(kk - 8, 0), min(kk + 9, last + 1)
             vals = avg[lo:hi].tolist()
             c0 = kk - lo
-            a, b, c = (math.log(v) for v in vals[c0 - 1:c0 + 2])
+            a, b, c = (math.log(v) for v in vals[c0 - 1: c0 + 2])
             denom = a - 2 * b + c
             delta = 0.5 * (a - c) / denom if denom < 0 else 0.0
             # sharpness: the peak over its surroundings 4–8 bins away (a lightly damped mode is
             # window-limited to ±2 bins; a broad hump — e.g. a mode the loop already damps — is not)
-            ring = sorted(vals[max(c0 - 8, 0):max(c0 - 3, 0)] + vals[c0 + 4:c0 + 9])
+            ring = sorted(vals[max(c0 - 8, 0): max(c0 - 3, 0)] + vals[c0 + 4: c0 + 9])
             h = len(ring) // 2
             ref = (ring[h] if len(ring) % 2 else 0.5 * (ring[h - 1] + ring[h])) if ring else floor
             out.append(((kk + delta) * self.bin_hz, 10 * math.log10(vals[c0] / max(ref, floor))))
@@ -565,9 +643,12 @@ class ResonanceTracker:
 
     def diagnostics(self) -> dict:
         """Published estimates, last measured peaks (Hz), prominence (dB), confidence (0..1)."""
-        return {"frequencies_hz": self.frequencies_hz.tolist(),
-                "target_hz": self.target_hz.tolist(),
-                "measured_hz": self.measured_hz.tolist(),
-                "prominence_db": self.prominence_db.tolist(),
-                "confidence": self.confidence.tolist(),
-                "frames": self.frames, "transients_skipped": self.transients_skipped}
+        return {
+            'frequencies_hz': self.frequencies_hz.tolist(),
+            'target_hz': self.target_hz.tolist(),
+            'measured_hz': self.measured_hz.tolist(),
+            'prominence_db': self.prominence_db.tolist(),
+            'confidence': self.confidence.tolist(),
+            'frames': self.frames,
+            'transients_skipped': self.transients_skipped,
+        }

@@ -1,4 +1,5 @@
-"""IMU measurement errors (SPEC §1.5): additive white Gaussian noise, then quantisation.
+"""
+IMU measurement errors (SPEC §1.5): additive white Gaussian noise, then quantisation.
 
 Signals are ``(φ_m [rad], φ̇_m [rad/s], a_m [m/s²])`` along the last axis.
 """
@@ -11,7 +12,8 @@ from .parameters import ImuParameters
 
 
 class ImuErrorModel:
-    """Adds seedable white noise and quantises, per signal.
+    """
+    Adds seedable white noise and quantises, per signal.
 
     Noise is drawn in blocks for speed; the stream is the same as drawing one sample at a time,
     so a run is reproducible for a seed whatever its length.

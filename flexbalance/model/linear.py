@@ -1,4 +1,5 @@
-"""The linearised design model of SPEC §1.4/§1.5.
+"""
+The linearised design model of SPEC §1.4/§1.5.
 
 State ``x = [τ, φ, φ̇, x_s1..x_s6]`` (N·m, rad, rad/s, structure states), inputs
 ``[u, d]`` (requested torque, disturbance torque, N·m), outputs ``[φ_m, φ̇_m, a_m]``
@@ -16,15 +17,16 @@ import scipy.linalg
 from .parameters import PlantParameters
 from .structure import structure
 
-STATE_NAMES = ["tau", "phi", "dphi", "xs1", "xs2", "xs3", "xs4", "xs5", "xs6"]
-INPUT_NAMES = ["u", "d"]
-OUTPUT_NAMES = ["phi_m", "dphi_m", "a_m"]
+STATE_NAMES = ['tau', 'phi', 'dphi', 'xs1', 'xs2', 'xs3', 'xs4', 'xs5', 'xs6']
+INPUT_NAMES = ['u', 'd']
+OUTPUT_NAMES = ['phi_m', 'dphi_m', 'a_m']
 N_STATES = 9
 
 
 @dataclass(frozen=True)
 class LinearModel:
-    """Continuous linear model ``ẋ = A x + B [u, d]ᵀ,  y = C x + D [u, d]ᵀ`` (plain arrays).
+    """
+    Continuous linear model ``ẋ = A x + B [u, d]ᵀ,  y = C x + D [u, d]ᵀ`` (plain arrays).
 
     Shapes: A (9, 9), B (9, 2), C (3, 9), D (3, 2).
     """
@@ -35,7 +37,8 @@ class LinearModel:
     D: np.ndarray
 
     def to_statespace(self, dt=None):
-        """As a python-control ``StateSpace`` with named states, inputs and outputs.
+        """
+        As a python-control ``StateSpace`` with named states, inputs and outputs.
 
         ``dt=None`` gives the continuous model; pass a sample period to get the ZOH model.
         """
@@ -46,18 +49,29 @@ class LinearModel:
         else:
             A, B = zoh(self.A, self.B, dt)
             C, D, timebase = self.C, self.D, dt
-        return control.ss(A, B, C, D, timebase, states=STATE_NAMES, inputs=INPUT_NAMES,
-                          outputs=OUTPUT_NAMES, name="flexible_pendulum")
+        return control.ss(
+            A,
+            B,
+            C,
+            D,
+            timebase,
+            states=STATE_NAMES,
+            inputs=INPUT_NAMES,
+            outputs=OUTPUT_NAMES,
+            name='flexible_pendulum',
+        )
 
-    def discretise(self, dt: float) -> "LinearModel":
+    def discretise(self, dt: float) -> 'LinearModel':
         """Zero-order-hold discretisation at sample period ``dt`` (s)."""
         Ad, Bd = zoh(self.A, self.B, dt)
         return LinearModel(Ad, Bd, self.C.copy(), self.D.copy())
 
 
 def zoh(A: np.ndarray, B: np.ndarray, dt: float):
-    """Exact zero-order-hold discretisation ``(e^{A dt}, ∫₀^dt e^{A s} ds B)`` via one
-    matrix exponential of the augmented matrix (Van Loan)."""
+    """
+    Exact zero-order-hold discretisation ``(e^{A dt}, ∫₀^dt e^{A s} ds B)`` via one
+    matrix exponential of the augmented matrix (Van Loan).
+    """
     n, m = A.shape[0], B.shape[1]
     M = np.zeros((n + m, n + m))
     M[:n, :n] = A * dt

@@ -1,4 +1,5 @@
-"""The continuous nonlinear plant equations of SPEC §1, written out term by term.
+"""
+The continuous nonlinear plant equations of SPEC §1, written out term by term.
 
 This is the reference the sampled simulator (:mod:`.plant`) and the linear model
 (:mod:`.linear`) are tested against, and the right-hand side that general-purpose ODE
@@ -14,7 +15,8 @@ from .structure import structure
 
 
 class ContinuousPlant:
-    """``ẋ = f(x, u, d)`` and the ideal IMU outputs ``y = h(x, u, d)``.
+    """
+    ``ẋ = f(x, u, d)`` and the ideal IMU outputs ``y = h(x, u, d)``.
 
     Parameters
     ----------
@@ -36,7 +38,7 @@ class ContinuousPlant:
         p = self.params
         x = np.asarray(x, dtype=float)
         if x.shape != (9,):
-            raise ValueError(f"x: expected shape (9,), got {x.shape}")
+            raise ValueError(f'x: expected shape (9,), got {x.shape}')
         u_sat = np.clip(u, -p.torque_max, p.torque_max)
         dx = np.empty(9)
         dx[0] = (u_sat - x[0]) / p.actuator_time_constant

@@ -1,4 +1,5 @@
-"""Validated physical parameters of the flexible inverted pendulum (SPEC §1.6).
+"""
+Validated physical parameters of the flexible inverted pendulum (SPEC §1.6).
 
 Everything is SI: kg, m, s, rad, N·m.  Frequencies of the structure are given as
 *damped* frequencies in Hz (as the source does); :func:`natural_frequency` turns them
@@ -8,8 +9,8 @@ into natural frequencies in rad/s, ``ω = 2π f_d / sqrt(1 − D²)``.
 from __future__ import annotations
 
 import dataclasses
-import math
 from dataclasses import dataclass, field, fields
+import math
 from pathlib import Path
 from typing import Any, Mapping
 
@@ -21,7 +22,8 @@ class ParameterError(ValueError):
 
 
 def natural_frequency(damped_frequency_hz, damping):
-    """Natural frequency (rad/s) of a second-order element from its damped frequency.
+    """
+    Natural frequency (rad/s) of a second-order element from its damped frequency.
 
     Parameters
     ----------
@@ -44,16 +46,16 @@ def _finite(name: str, value: float) -> float:
     try:
         v = float(value)
     except (TypeError, ValueError):
-        raise ParameterError(f"{name}: expected a number, got {value!r}") from None
+        raise ParameterError(f'{name}: expected a number, got {value!r}') from None
     if not math.isfinite(v):
-        raise ParameterError(f"{name}: must be finite, got {value!r}")
+        raise ParameterError(f'{name}: must be finite, got {value!r}')
     return v
 
 
 def _positive(name: str, value: float) -> float:
     v = _finite(name, value)
     if v <= 0.0:
-        raise ParameterError(f"{name}: must be > 0, got {v!r}")
+        raise ParameterError(f'{name}: must be > 0, got {v!r}')
     return v
 
 
@@ -61,21 +63,26 @@ def _triple(name: str, value) -> tuple:
     try:
         seq = tuple(float(x) for x in value)
     except TypeError:
-        raise ParameterError(f"{name}: expected a list of 3 numbers, got {value!r}") from None
+        raise ParameterError(f'{name}: expected a list of 3 numbers, got {value!r}') from None
     except ValueError:
-        raise ParameterError(f"{name}: expected numbers, got {value!r}") from None
+        raise ParameterError(f'{name}: expected numbers, got {value!r}') from None
     if len(seq) != 3:
-        raise ParameterError(f"{name}: expected 3 values (one per structural mode), got {len(seq)}")
+        raise ParameterError(
+            f'{name}: expected 3 values (one per structural mode), got {len(seq)}'
+        )
     for i, x in enumerate(seq):
         if not math.isfinite(x):
-            raise ParameterError(f"{name}[{i}]: must be finite, got {x!r}")
+            raise ParameterError(f'{name}[{i}]: must be finite, got {x!r}')
     return seq
 
 
 @dataclass(frozen=True)
 class ImuParameters:
-    """Measurement-error model of the IMU (SPEC §1.5), applied per signal in the order
-    noise (additive white Gaussian, variance in SI units²) then quantisation (interval Δ).
+    """
+    Measurement-error model of the IMU (SPEC §1.5).
+
+    Applied per signal in the order noise (additive white Gaussian, variance in SI units²) then
+    quantisation (interval Δ).
 
     Signals are ordered ``(φ_m [rad], φ̇_m [rad/s], a_m [m/s²])``.
     ``ideal=True`` switches both off.
@@ -86,24 +93,27 @@ class ImuParameters:
     ideal: bool = False
 
     def __post_init__(self):
-        var = _triple("imu.noise_variance", self.noise_variance)
-        quant = _triple("imu.quantisation", self.quantisation)
+        var = _triple('imu.noise_variance', self.noise_variance)
+        quant = _triple('imu.quantisation', self.quantisation)
         for i, v in enumerate(var):
             if v < 0.0:
-                raise ParameterError(f"imu.noise_variance[{i}]: must be ≥ 0, got {v!r}")
+                raise ParameterError(f'imu.noise_variance[{i}]: must be ≥ 0, got {v!r}')
         for i, q in enumerate(quant):
             if q < 0.0:
-                raise ParameterError(f"imu.quantisation[{i}]: must be ≥ 0 (0 = no quantisation), got {q!r}")
+                raise ParameterError(
+                    f'imu.quantisation[{i}]: must be ≥ 0 (0 = no quantisation), got {q!r}'
+                )
         if not isinstance(self.ideal, (bool, np.bool_)):
-            raise ParameterError(f"imu.ideal: expected true/false, got {self.ideal!r}")
-        object.__setattr__(self, "noise_variance", var)
-        object.__setattr__(self, "quantisation", quant)
-        object.__setattr__(self, "ideal", bool(self.ideal))
+            raise ParameterError(f'imu.ideal: expected true/false, got {self.ideal!r}')
+        object.__setattr__(self, 'noise_variance', var)
+        object.__setattr__(self, 'quantisation', quant)
+        object.__setattr__(self, 'ideal', bool(self.ideal))
 
 
 @dataclass(frozen=True)
 class PlantParameters:
-    """Physical parameters of the frontal flexible pendulum (nominal LOLA, SPEC §1.6).
+    """
+    Physical parameters of the frontal flexible pendulum (nominal LOLA, SPEC §1.6).
 
     Attributes
     ----------
@@ -144,34 +154,47 @@ class PlantParameters:
 
     def __post_init__(self):
         set_ = lambda k, v: object.__setattr__(self, k, v)  # noqa: E731 (frozen dataclass)
-        for name in ("gravity", "mass", "length", "inertia_cog", "torque_max",
-                     "actuator_time_constant", "sample_period"):
+        for name in (
+            'gravity',
+            'mass',
+            'length',
+            'inertia_cog',
+            'torque_max',
+            'actuator_time_constant',
+            'sample_period',
+        ):
             set_(name, _positive(name, getattr(self, name)))
-        for name in ("resonance_freqs_hz", "antiresonance_freqs_hz"):
+        for name in ('resonance_freqs_hz', 'antiresonance_freqs_hz'):
             seq = _triple(name, getattr(self, name))
             for i, f in enumerate(seq):
                 if f <= 0.0:
-                    raise ParameterError(f"{name}[{i}]: must be > 0 Hz, got {f!r}")
+                    raise ParameterError(f'{name}[{i}]: must be > 0 Hz, got {f!r}')
             set_(name, seq)
-        for name in ("resonance_damping", "antiresonance_damping"):
+        for name in ('resonance_damping', 'antiresonance_damping'):
             seq = _triple(name, getattr(self, name))
             for i, d in enumerate(seq):
                 if not 0.0 <= d < 1.0:
-                    raise ParameterError(f"{name}[{i}]: damping ratio must be in [0, 1), got {d!r}")
+                    raise ParameterError(
+                        f'{name}[{i}]: damping ratio must be in [0, 1), got {d!r}'
+                    )
             set_(name, seq)
         nyquist = 0.5 / self.sample_period
         for i, (fp, fz) in enumerate(zip(self.resonance_freqs_hz, self.antiresonance_freqs_hz)):
             if fp >= fz:
                 raise ParameterError(
-                    f"resonance_freqs_hz[{i}]: resonance {fp} Hz must lie below its anti-resonance "
-                    f"antiresonance_freqs_hz[{i}] = {fz} Hz")
+                    f'resonance_freqs_hz[{i}]: resonance {fp} Hz must lie below its anti-resonance '
+                    f'antiresonance_freqs_hz[{i}] = {fz} Hz'
+                )
             if fz >= nyquist:
                 raise ParameterError(
-                    f"antiresonance_freqs_hz[{i}]: {fz} Hz is not below the Nyquist frequency {nyquist} Hz")
+                    f'antiresonance_freqs_hz[{i}]: {fz} Hz is not below the Nyquist frequency {nyquist} Hz'
+                )
         if isinstance(self.imu, Mapping):
-            set_("imu", ImuParameters(**dict(self.imu)))
+            set_('imu', ImuParameters(**dict(self.imu)))
         elif not isinstance(self.imu, ImuParameters):
-            raise ParameterError(f"imu: expected an ImuParameters or a mapping, got {type(self.imu).__name__}")
+            raise ParameterError(
+                f'imu: expected an ImuParameters or a mapping, got {type(self.imu).__name__}'
+            )
 
     # ---- derived quantities -------------------------------------------------------------
     @property
@@ -199,52 +222,56 @@ class PlantParameters:
         """Natural anti-resonance frequencies ω_z (rad/s)."""
         return natural_frequency(self.antiresonance_freqs_hz, self.antiresonance_damping)
 
-    def replace(self, **changes) -> "PlantParameters":
+    def replace(self, **changes) -> 'PlantParameters':
         """A copy with some fields changed (validated again)."""
         return dataclasses.replace(self, **changes)
 
     def to_dict(self) -> dict:
         """Plain-Python dict in the layout of ``config/plant.yaml``'s parameters."""
-        out = {f.name: getattr(self, f.name) for f in fields(self) if f.name != "imu"}
+        out = {f.name: getattr(self, f.name) for f in fields(self) if f.name != 'imu'}
         for k, v in out.items():
             if isinstance(v, tuple):
                 out[k] = list(v)
-        out["imu"] = {
-            "noise_variance": list(self.imu.noise_variance),
-            "quantisation": list(self.imu.quantisation),
-            "ideal": self.imu.ideal,
+        out['imu'] = {
+            'noise_variance': list(self.imu.noise_variance),
+            'quantisation': list(self.imu.quantisation),
+            'ideal': self.imu.ideal,
         }
         return out
 
     @classmethod
-    def from_dict(cls, data: Mapping[str, Any]) -> "PlantParameters":
-        """Build from a mapping; unknown keys are an error (catches typos in YAML files).
+    def from_dict(cls, data: Mapping[str, Any]) -> 'PlantParameters':
+        """
+        Build from a mapping; unknown keys are an error (catches typos in YAML files).
 
         Nested ``imu`` may be a mapping, or its keys may be flattened as ``imu.noise_variance``.
         """
         data = dict(data)
-        imu = dict(data.pop("imu", {}) or {})
+        imu = dict(data.pop('imu', {}) or {})
         for key in list(data):
-            if key.startswith("imu."):
+            if key.startswith('imu.'):
                 imu[key[4:]] = data.pop(key)
-        known = {f.name for f in fields(cls)} - {"imu"}
+        known = {f.name for f in fields(cls)} - {'imu'}
         unknown = sorted(set(data) - known)
         if unknown:
-            raise ParameterError(f"unknown plant parameter(s) {unknown}; valid: {sorted(known)}")
+            raise ParameterError(f'unknown plant parameter(s) {unknown}; valid: {sorted(known)}')
         imu_known = {f.name for f in fields(ImuParameters)}
         imu_unknown = sorted(set(imu) - imu_known)
         if imu_unknown:
-            raise ParameterError(f"unknown imu parameter(s) {imu_unknown}; valid: {sorted(imu_known)}")
+            raise ParameterError(
+                f'unknown imu parameter(s) {imu_unknown}; valid: {sorted(imu_known)}'
+            )
         return cls(imu=ImuParameters(**imu), **data)
 
     @classmethod
-    def from_yaml(cls, path, node: str = "plant") -> "PlantParameters":
+    def from_yaml(cls, path, node: str = 'plant') -> 'PlantParameters':
         """Load from a ROS 2 parameter file (``<node>: ros__parameters: {...}``)."""
         return cls.from_dict(load_ros_parameters(path, node))
 
 
 def load_ros_parameters(path, node: str) -> dict:
-    """Read the ``ros__parameters`` mapping of ``node`` from a ROS 2 parameter YAML file.
+    """
+    Read the ``ros__parameters`` mapping of ``node`` from a ROS 2 parameter YAML file.
 
     Dotted ROS parameter names stay nested dicts as YAML writes them.
     """
@@ -252,17 +279,18 @@ def load_ros_parameters(path, node: str) -> dict:
 
     text = Path(path).read_text()
     doc = yaml.safe_load(text) or {}
-    for key in (node, f"/{node}", "/**"):
+    for key in (node, f'/{node}', '/**'):
         if key in doc and isinstance(doc[key], Mapping):
-            params = doc[key].get("ros__parameters")
+            params = doc[key].get('ros__parameters')
             if params is None:
                 raise ParameterError(f"{path}: section {key!r} has no 'ros__parameters'")
             return dict(params)
-    raise ParameterError(f"{path}: no section for node {node!r} (found {sorted(doc)})")
+    raise ParameterError(f'{path}: no section for node {node!r} (found {sorted(doc)})')
 
 
 def default_config_dir() -> Path:
-    """The directory holding ``plant.yaml`` and ``controller.yaml``.
+    """
+    The directory holding ``plant.yaml`` and ``controller.yaml``.
 
     Searched in this order; the first directory that contains ``plant.yaml`` wins:
 
@@ -287,25 +315,26 @@ def default_config_dir() -> Path:
     import sys
 
     package_dir = Path(__file__).resolve().parent.parent  # .../flexbalance
-    share_tail = Path("share") / "flexbalance" / "config"
+    share_tail = Path('share') / 'flexbalance' / 'config'
     candidates = []
-    if (package_dir.parent / "package.xml").is_file():
-        candidates.append(package_dir.parent / "config")
+    if (package_dir.parent / 'package.xml').is_file():
+        candidates.append(package_dir.parent / 'config')
     # site-packages → pythonX.Y → lib → prefix (Debian's lib/python3/dist-packages is as deep).
     candidates.extend(ancestor / share_tail for ancestor in list(package_dir.parent.parents)[:3])
     candidates.append(Path(sys.prefix) / share_tail)
     try:
         from ament_index_python.packages import get_package_share_directory
 
-        candidates.append(Path(get_package_share_directory("flexbalance")) / "config")
+        candidates.append(Path(get_package_share_directory('flexbalance')) / 'config')
     except Exception:  # ament index absent (plain pip) or flexbalance not in AMENT_PREFIX_PATH
         pass
     for candidate in candidates:
-        if (candidate / "plant.yaml").is_file():
+        if (candidate / 'plant.yaml').is_file():
             return candidate
     raise FileNotFoundError(
-        "flexbalance config directory (with plant.yaml) not found; searched: "
-        + ", ".join(str(c) for c in candidates))
+        'flexbalance config directory (with plant.yaml) not found; searched: '
+        + ', '.join(str(c) for c in candidates)
+    )
 
 
 def nominal_parameters() -> PlantParameters:

@@ -1,4 +1,5 @@
-"""The nonlinear flexible pendulum (SPEC §1), simulated one sample at a time.
+"""
+The nonlinear flexible pendulum (SPEC §1), simulated one sample at a time.
 
 One object simulates one parameter set or many at once (vectorised along a leading axis), so
 robustness studies run all plant variants in one loop.
@@ -23,14 +24,15 @@ from typing import Sequence, Union
 import numpy as np
 
 from .imu import ImuErrorModel
-from .linear import N_STATES, linear_model, zoh
+from .linear import linear_model, N_STATES, zoh
 from .parameters import PlantParameters
 
 ParamsLike = Union[PlantParameters, Sequence[PlantParameters]]
 
 
 class FlexiblePendulum:
-    """Nonlinear flexible inverted pendulum with saturating lagged actuator and IMU.
+    """
+    Nonlinear flexible inverted pendulum with saturating lagged actuator and IMU.
 
     Parameters
     ----------
@@ -50,10 +52,12 @@ class FlexiblePendulum:
         self.batched = not isinstance(params, PlantParameters)
         plist = list(params) if self.batched else [params]
         if not plist:
-            raise ValueError("params: need at least one parameter set")
+            raise ValueError('params: need at least one parameter set')
         dts = {p.sample_period for p in plist}
         if len(dts) != 1:
-            raise ValueError(f"params: all variants must share one sample_period, got {sorted(dts)}")
+            raise ValueError(
+                f'params: all variants must share one sample_period, got {sorted(dts)}'
+            )
         self.params_list = plist
         self.params = plist[0]
         self.dt = dts.pop()
@@ -75,15 +79,15 @@ class FlexiblePendulum:
         prop[:, :N_STATES, :N_STATES] = np.swapaxes(Ad, 1, 2)
         prop[:, :N_STATES, N_STATES:] = np.swapaxes(C @ Ad, 1, 2)
         prop[:, N_STATES, :N_STATES] = Bu
-        prop[:, N_STATES, N_STATES:] = np.einsum("vij,vj->vi", C, Bu)
+        prop[:, N_STATES, N_STATES:] = np.einsum('vij,vj->vi', C, Bu)
         prop[:, N_STATES + 1, :N_STATES] = Bd
-        prop[:, N_STATES + 1, N_STATES:] = np.einsum("vij,vj->vi", C, Bd)
+        prop[:, N_STATES + 1, N_STATES:] = np.einsum('vij,vj->vi', C, Bd)
         self._mgl = np.array([p.gravity_torque_gain for p in plist])
         self._I0 = np.array([p.inertia_joint for p in plist])
         self._tmax = np.array([p.torque_max for p in plist])
         self._dd_a = Dd[:, 2].copy()  # only a_m has a feedthrough from the disturbance
         if np.any(Dd[:, :2]):
-            raise AssertionError("linear model: only a_m may have a feedthrough from d")
+            raise AssertionError('linear model: only a_m may have a feedthrough from d')
         if not self.batched:
             Ad, Bu, Bd, C, Dd, prop = Ad[0], Bu[0], Bd[0], C[0], Dd[0], prop[0]
             self._mgl, self._I0 = float(self._mgl[0]), float(self._I0[0])
@@ -92,9 +96,11 @@ class FlexiblePendulum:
         self._prop = np.ascontiguousarray(prop)
         # mid-sample angle φ_mid = φ + h/2 φ̇ + c (τ + d + m g l sin φ), c = h²/(8 I_0)
         self._mid_c = 0.125 * self.dt**2 / self._I0
-        self.imu = ImuErrorModel(self.params.imu, seed=seed, n_variants=V if self.batched else None)
+        self.imu = ImuErrorModel(
+            self.params.imu, seed=seed, n_variants=V if self.batched else None
+        )
         shape = (V, N_STATES + 2) if self.batched else (N_STATES + 2,)
-        self._work = np.zeros(shape)         # [x, u_sat, w]
+        self._work = np.zeros(shape)  # [x, u_sat, w]
         self._out = np.zeros(shape[:-1] + (N_STATES + 3,))  # [x, C x]
         self.reset()
 
@@ -104,13 +110,17 @@ class FlexiblePendulum:
         return self._out[..., :N_STATES]
 
     def reset(self, tilt=0.0, rate=0.0, torque=0.0, state=None):
-        """Start from rest at angle ``tilt`` (rad), with the structure at its static deflection
-        (``x_s = −A_s⁻¹ b_s φ``, i.e. not vibrating), or from an explicit ``state``."""
+        """
+        Start from rest at angle ``tilt`` (rad).
+
+        With the structure at its static deflection (``x_s = −A_s⁻¹ b_s φ``, i.e. not vibrating),
+        or from an explicit ``state``.
+        """
         shape = self._out.shape[:-1] + (N_STATES,)
         if state is not None:
             x = np.array(state, dtype=float)
             if x.shape != shape:
-                raise ValueError(f"state: expected shape {shape}, got {x.shape}")
+                raise ValueError(f'state: expected shape {shape}, got {x.shape}')
         else:
             x = np.zeros(shape)
             x[..., 0] = torque
@@ -124,13 +134,14 @@ class FlexiblePendulum:
                     x[i, 3:] = xs
                 else:
                     x[3:] = xs
-        cx = np.einsum("...ij,...j->...i", self.C, x)
+        cx = np.einsum('...ij,...j->...i', self.C, x)
         self._out = np.concatenate([x, cx], axis=-1)
         return self.x
 
     # ---- outputs --------------------------------------------------------------------------
     def ideal_outputs(self, d=0.0) -> np.ndarray:
-        """Ideal IMU outputs ``(φ_m, φ̇_m, a_m)`` at the current state with disturbance ``d``.
+        """
+        Ideal IMU outputs ``(φ_m, φ̇_m, a_m)`` at the current state with disturbance ``d``.
 
         ``a_m`` is nonlinear: it uses ``φ̈ = (τ + d + m g l sin φ)/I_0``.
         """
@@ -150,7 +161,8 @@ class FlexiblePendulum:
 
     # ---- dynamics -------------------------------------------------------------------------
     def step(self, u, d=0.0):
-        """Advance one sample with request ``u`` and disturbance ``d`` (N·m) held over it.
+        """
+        Advance one sample with request ``u`` and disturbance ``d`` (N·m) held over it.
 
         Returns the new state.
         """

@@ -1,4 +1,5 @@
-"""Structural dynamics of the elastic spine (SPEC §1.3).
+"""
+Structural dynamics of the elastic spine (SPEC §1.3).
 
 The spine is a filter ``G_s(s) = Π G_e,i(s)`` acting on the rigid angle φ; its output is the
 angle the IMU sees.  Each element is one resonance/anti-resonance pair with static gain 1,
@@ -22,7 +23,8 @@ from .parameters import PlantParameters
 
 @dataclass(frozen=True)
 class StateSpaceBlock:
-    """A single-input single-output realisation ``ẋ = A x + b u,  y = c x + d u``.
+    """
+    A single-input single-output realisation ``ẋ = A x + b u,  y = c x + d u``.
 
     Shapes: ``A`` (n, n), ``b`` (n,), ``c`` (n,), ``d`` scalar.
     """
@@ -44,7 +46,8 @@ class StateSpaceBlock:
 
 
 def element(omega_p: float, damping_p: float, omega_z: float, damping_z: float) -> StateSpaceBlock:
-    """One resonance/anti-resonance element in controllable canonical form (SPEC §1.3).
+    """
+    One resonance/anti-resonance element in controllable canonical form (SPEC §1.3).
 
     Parameters
     ----------
@@ -54,12 +57,14 @@ def element(omega_p: float, damping_p: float, omega_z: float, damping_z: float) 
         Natural anti-resonance frequency (rad/s) and damping ratio of the zeros.
     """
     r = omega_p**2 / omega_z**2
-    A = np.array([[0.0, 1.0], [-omega_p**2, -2.0 * damping_p * omega_p]])
+    A = np.array([[0.0, 1.0], [-(omega_p**2), -2.0 * damping_p * omega_p]])
     b = np.array([0.0, 1.0])
-    c = np.array([
-        omega_p**2 * (1.0 - r),
-        2.0 * (omega_p**2 / omega_z) * (damping_z - damping_p * omega_p / omega_z),
-    ])
+    c = np.array(
+        [
+            omega_p**2 * (1.0 - r),
+            2.0 * (omega_p**2 / omega_z) * (damping_z - damping_p * omega_p / omega_z),
+        ]
+    )
     return StateSpaceBlock(A, b, c, float(r))
 
 
@@ -72,8 +77,10 @@ def element_transfer_function(s, omega_p, damping_p, omega_z, damping_z):
 
 
 def series_connection(blocks):
-    """Series connection of SISO state-space blocks ``(A, b, c, d)``: the output of block i is
-    the input of block i+1; states stacked, block lower-triangular.
+    """
+    Series connection of SISO state-space blocks ``(A, b, c, d)``.
+
+    The output of block i is the input of block i+1; states stacked, block lower-triangular.
 
     The formula is the same in continuous and discrete time.  Returns ``(A, b, c, d)``.
     """
@@ -82,7 +89,7 @@ def series_connection(blocks):
         n, m = A.shape[0], A_i.shape[0]
         A_new = np.zeros((n + m, n + m))
         A_new[:n, :n] = A
-        A_new[n:, :n] = np.outer(b_i, c)   # block i is driven by the output so far
+        A_new[n:, :n] = np.outer(b_i, c)  # block i is driven by the output so far
         A_new[n:, n:] = A_i
         b = np.concatenate([b, b_i * d])
         c = np.concatenate([d_i * c, c_i])
@@ -92,7 +99,8 @@ def series_connection(blocks):
 
 
 def chain(blocks) -> StateSpaceBlock:
-    """Series connection: the output of block i is the input of block i+1.
+    """
+    Series connection: the output of block i is the input of block i+1.
 
     The result is block lower-triangular: the state of block i only feeds blocks after it.
     """
@@ -109,7 +117,8 @@ def structure(params: PlantParameters) -> StateSpaceBlock:
 
 
 def single_canonical_form(params: PlantParameters) -> StateSpaceBlock:
-    """The ill-conditioned alternative: the product polynomial in one controllable canonical form.
+    """
+    The ill-conditioned alternative: the product polynomial in one controllable canonical form.
 
     Only for comparison (condition number of its state matrix); never used in the model.
     """
@@ -118,7 +127,9 @@ def single_canonical_form(params: PlantParameters) -> StateSpaceBlock:
     den = np.array([1.0])
     for i in range(3):
         dz, dp = params.antiresonance_damping[i], params.resonance_damping[i]
-        num = np.polymul(num, np.array([1.0, 2 * dz * wz[i], wz[i] ** 2]) * (wp[i] ** 2 / wz[i] ** 2))
+        num = np.polymul(
+            num, np.array([1.0, 2 * dz * wz[i], wz[i] ** 2]) * (wp[i] ** 2 / wz[i] ** 2)
+        )
         den = np.polymul(den, np.array([1.0, 2 * dp * wp[i], wp[i] ** 2]))
     n = len(den) - 1
     A = np.zeros((n, n))

@@ -1,4 +1,5 @@
-"""ROS 2 nodes: thin shells around the pure core (the only package that imports rclpy).
+"""
+ROS 2 nodes: thin shells around the pure core (the only package that imports rclpy).
 
 * :mod:`.plant_node` — ``plant``: simulates the flexible pendulum, publishes ``sensor_msgs/Imu``.
 * :mod:`.controller_node` — ``controller``: runs a balance scheme, publishes the torque command.

@@ -1,4 +1,5 @@
-"""``metrics`` node: drives a step or impulse scenario (SPEC §3), records, computes SPEC §4 measures.
+"""
+``metrics`` node: drives a step or impulse scenario (SPEC §3), records, computes SPEC §4 measures.
 
 It records ``imu``, ``imu_ideal``, ``command``, ``reference`` and ``disturbance`` to a CSV file
 written line by line (nothing is lost on Ctrl-C), optionally publishes the scenario itself
@@ -19,10 +20,10 @@ import json
 import math
 from pathlib import Path
 
-import numpy as np
-import rclpy
 from geometry_msgs.msg import WrenchStamped
+import numpy as np
 from rcl_interfaces.msg import ParameterType
+import rclpy
 from rclpy.executors import ExternalShutdownException
 from rclpy.node import Node
 from rclpy.qos import HistoryPolicy, QoSProfile, ReliabilityPolicy
@@ -30,23 +31,34 @@ from rclpy.task import Future
 from sensor_msgs.msg import Imu, JointState
 from std_msgs.msg import String
 
-from ..analysis.time_domain import impulse_metrics, step_metrics
-from ..imu_frames import ImuFrameError, decode
-from ..report.files import write_json_atomic
 from .controller_node import load_plant
-from .ros_params import (declare_mounting_parameters, descriptor, get_torque, imu_message_vectors,
-                         mounting_from_node, ns_to_stamp, set_torque, stamp_to_ns)
+from .ros_params import (
+    declare_mounting_parameters,
+    descriptor,
+    get_torque,
+    imu_message_vectors,
+    mounting_from_node,
+    ns_to_stamp,
+    set_torque,
+    stamp_to_ns,
+)
+from ..analysis.time_domain import impulse_metrics, step_metrics
+from ..imu_frames import decode, ImuFrameError
+from ..report.files import write_json_atomic
 
-RECORD_QOS = QoSProfile(depth=1000, reliability=ReliabilityPolicy.BEST_EFFORT,
-                        history=HistoryPolicy.KEEP_LAST)
-SCHEDULE_QOS = QoSProfile(depth=1000, reliability=ReliabilityPolicy.RELIABLE,
-                          history=HistoryPolicy.KEEP_LAST)
-KINDS = ("imu", "imu_ideal", "command", "reference", "disturbance")
-CSV_HEADER = ["kind", "stamp_ns", "v0", "v1", "v2"]
+RECORD_QOS = QoSProfile(
+    depth=1000, reliability=ReliabilityPolicy.BEST_EFFORT, history=HistoryPolicy.KEEP_LAST
+)
+SCHEDULE_QOS = QoSProfile(
+    depth=1000, reliability=ReliabilityPolicy.RELIABLE, history=HistoryPolicy.KEEP_LAST
+)
+KINDS = ('imu', 'imu_ideal', 'command', 'reference', 'disturbance')
+CSV_HEADER = ['kind', 'stamp_ns', 'v0', 'v1', 'v2']
 
 
 def aligned_series(records: dict) -> dict:
-    """Put the recorded topics on the IMU sample times.
+    """
+    Put the recorded topics on the IMU sample times.
 
     Parameters
     ----------
@@ -62,9 +74,9 @@ def aligned_series(records: dict) -> dict:
         command answering each sample (the held one if none answered), ``reference`` (N, 2),
         ``disturbance`` (N,).
     """
-    imu = sorted(records.get("imu", []), key=lambda r: r[0])
+    imu = sorted(records.get('imu', []), key=lambda r: r[0])
     if not imu:
-        raise ValueError("aligned_series: no IMU samples recorded")
+        raise ValueError('aligned_series: no IMU samples recorded')
     stamps = np.array([r[0] for r in imu], dtype=np.int64)
     stamps, first = np.unique(stamps, return_index=True)
     y = np.array([imu[i][1:4] for i in first], dtype=float)
@@ -75,27 +87,38 @@ def aligned_series(records: dict) -> dict:
         out = np.tile(np.asarray(initial, dtype=float), (n, 1))
         if rows:
             rs = np.array([r[0] for r in rows], dtype=np.int64)
-            vals = np.array([r[1:1 + width] for r in rows], dtype=float)
-            idx = np.searchsorted(rs, stamps, side="right") - 1  # last change with stamp ≤ t
+            vals = np.array([r[1: 1 + width] for r in rows], dtype=float)
+            idx = np.searchsorted(rs, stamps, side='right') - 1  # last change with stamp ≤ t
             ok = idx >= 0
             out[ok] = vals[idx[ok]]
         return out
 
     ideal = np.full((n, 3), np.nan)
-    for row in records.get("imu_ideal", []):
+    for row in records.get('imu_ideal', []):
         i = np.searchsorted(stamps, row[0])
         if i < n and stamps[i] == row[0]:
             ideal[i] = row[1:4]
     return {
-        "stamp_ns": stamps, "t": (stamps - stamps[0]) * 1e-9, "y": y, "y_ideal": ideal,
-        "u": held("command", 1, [0.0])[:, 0], "reference": held("reference", 2, [0.0, 0.0]),
-        "disturbance": held("disturbance", 1, [0.0])[:, 0],
+        'stamp_ns': stamps,
+        't': (stamps - stamps[0]) * 1e-9,
+        'y': y,
+        'y_ideal': ideal,
+        'u': held('command', 1, [0.0])[:, 0],
+        'reference': held('reference', 2, [0.0, 0.0]),
+        'disturbance': held('disturbance', 1, [0.0])[:, 0],
     }
 
 
-def measures(series: dict, scenario: str, event_time: float, amplitude: float, torque_max: float,
-             signal: str = "auto") -> dict:
-    """SPEC §4 measures of an aligned record (same calls as ``flexbalance simulate``).
+def measures(
+    series: dict,
+    scenario: str,
+    event_time: float,
+    amplitude: float,
+    torque_max: float,
+    signal: str = 'auto',
+) -> dict:
+    """
+    SPEC §4 measures of an aligned record (same calls as ``flexbalance simulate``).
 
     Parameters
     ----------
@@ -111,18 +134,24 @@ def measures(series: dict, scenario: str, event_time: float, amplitude: float, t
     signal : {'auto', 'ideal', 'measured'}
         Which φ_m: the ideal one (SPEC §4 time-domain measures) if recorded ('auto').
     """
-    ideal_ok = bool(np.all(np.isfinite(series["y_ideal"][:, 0])))
-    if signal == "ideal" and not ideal_ok:
-        raise ValueError("measures: signal 'ideal' requested but imu_ideal was not recorded completely")
-    use_ideal = signal == "ideal" or (signal == "auto" and ideal_ok)
-    phi = series["y_ideal"][:, 0] if use_ideal else series["y"][:, 0]
-    t = series["t"]
-    out = {"scenario": scenario, "signal": "ideal" if use_ideal else "measured",
-           "samples": int(len(t)), "event_time_s": event_time}
-    if scenario == "step":
+    ideal_ok = bool(np.all(np.isfinite(series['y_ideal'][:, 0])))
+    if signal == 'ideal' and not ideal_ok:
+        raise ValueError(
+            "measures: signal 'ideal' requested but imu_ideal was not recorded completely"
+        )
+    use_ideal = signal == 'ideal' or (signal == 'auto' and ideal_ok)
+    phi = series['y_ideal'][:, 0] if use_ideal else series['y'][:, 0]
+    t = series['t']
+    out = {
+        'scenario': scenario,
+        'signal': 'ideal' if use_ideal else 'measured',
+        'samples': int(len(t)),
+        'event_time_s': event_time,
+    }
+    if scenario == 'step':
         out.update(step_metrics(t, phi, event_time, phi[0], phi[0] + amplitude).as_dict())
-    elif scenario == "impulse":
-        out.update(impulse_metrics(t, phi, series["u"], event_time, torque_max, phi[0]).as_dict())
+    elif scenario == 'impulse':
+        out.update(impulse_metrics(t, phi, series['u'], event_time, torque_max, phi[0]).as_dict())
     else:
         raise ValueError(f"scenario: expected 'step' or 'impulse', got {scenario!r}")
     return out
@@ -131,67 +160,131 @@ def measures(series: dict, scenario: str, event_time: float, amplitude: float, t
 def read_csv(path) -> dict:
     """Records (as :func:`aligned_series` takes them) from a CSV written by the node."""
     records = {k: [] for k in KINDS}
-    with open(path, newline="") as fh:
+    with open(path, newline='') as fh:
         for row in csv.DictReader(fh):
-            vals = [float(row[c]) for c in ("v0", "v1", "v2") if row[c] != ""]
-            records[row["kind"]].append((int(row["stamp_ns"]), *vals))
+            vals = [float(row[c]) for c in ('v0', 'v1', 'v2') if row[c] != '']
+            records[row['kind']].append((int(row['stamp_ns']), *vals))
     return records
 
 
 class MetricsNode(Node):
-    """Scenario driver, recorder and measures.
+    """
+    Scenario driver, recorder and measures.
 
     Keyword arguments go to :class:`rclpy.node.Node`.
     """
 
     def __init__(self, **kwargs):
-        super().__init__("metrics", **kwargs)
-        D, S, B = ParameterType.PARAMETER_DOUBLE, ParameterType.PARAMETER_STRING, ParameterType.PARAMETER_BOOL
-        ro = dict(read_only=True)
-        self.declare_parameter("scenario", "step", descriptor(
-            "'step' (reference step) or 'impulse' (disturbance pulse); 'none' = record only", type_=S, **ro))
-        self.declare_parameter("drive", True, descriptor(
-            "publish the scenario's reference / disturbance (false: only record and measure)", type_=B, **ro))
-        self.declare_parameter("step_deg", 1.0, descriptor("reference step size", "deg", -10.0, 10.0, type_=D, **ro))
-        self.declare_parameter("step_time", 1.0, descriptor(
-            "step time after the first IMU sample", "s", 0.0, 3600.0, type_=D, **ro))
-        self.declare_parameter("impulse_torque", 280.0, descriptor(
-            "disturbance pulse torque", "N·m", -10000.0, 10000.0, type_=D, **ro))
-        self.declare_parameter("impulse_width", 0.05, descriptor("disturbance pulse width", "s", 0.0, 10.0, type_=D, **ro))
-        self.declare_parameter("impulse_start", 1.0, descriptor(
-            "pulse start after the first IMU sample", "s", 0.0, 3600.0, type_=D, **ro))
-        self.declare_parameter("observe", 5.0, descriptor(
-            "observation window after the event", "s", 0.0, 3600.0, type_=D, **ro))
-        self.declare_parameter("signal", "auto", descriptor(
-            "phi_m for the measures: 'auto' (ideal if imu_ideal is published), 'ideal', 'measured'",
-            type_=S, **ro))
-        self.declare_parameter("csv_file", "flexbalance_record.csv", descriptor(
-            "record of all topics (written line by line); empty = none", type_=S, **ro))
-        self.declare_parameter("report_file", "flexbalance_metrics.json", descriptor(
-            "JSON report of the measures (written atomically); empty = none", type_=S, **ro))
-        self.declare_parameter("plant_config", "", descriptor(
-            "plant parameter file (T_max, l, g); empty = installed config/plant.yaml", type_=S, **ro))
-        self.declare_parameter("exit_when_done", True, descriptor(
-            "stop the node (main returns) when the measures are out", type_=B, **ro))
+        super().__init__('metrics', **kwargs)
+        D, S, B = (
+            ParameterType.PARAMETER_DOUBLE,
+            ParameterType.PARAMETER_STRING,
+            ParameterType.PARAMETER_BOOL,
+        )
+        ro = {'read_only': True}
+        self.declare_parameter(
+            'scenario',
+            'step',
+            descriptor(
+                "'step' (reference step) or 'impulse' (disturbance pulse); 'none' = record only",
+                type_=S,
+                **ro,
+            ),
+        )
+        self.declare_parameter(
+            'drive',
+            True,
+            descriptor(
+                "publish the scenario's reference / disturbance (false: only record and measure)",
+                type_=B,
+                **ro,
+            ),
+        )
+        self.declare_parameter(
+            'step_deg', 1.0, descriptor('reference step size', 'deg', -10.0, 10.0, type_=D, **ro)
+        )
+        self.declare_parameter(
+            'step_time',
+            1.0,
+            descriptor('step time after the first IMU sample', 's', 0.0, 3600.0, type_=D, **ro),
+        )
+        self.declare_parameter(
+            'impulse_torque',
+            280.0,
+            descriptor('disturbance pulse torque', 'N·m', -10000.0, 10000.0, type_=D, **ro),
+        )
+        self.declare_parameter(
+            'impulse_width',
+            0.05,
+            descriptor('disturbance pulse width', 's', 0.0, 10.0, type_=D, **ro),
+        )
+        self.declare_parameter(
+            'impulse_start',
+            1.0,
+            descriptor('pulse start after the first IMU sample', 's', 0.0, 3600.0, type_=D, **ro),
+        )
+        self.declare_parameter(
+            'observe',
+            5.0,
+            descriptor('observation window after the event', 's', 0.0, 3600.0, type_=D, **ro),
+        )
+        self.declare_parameter(
+            'signal',
+            'auto',
+            descriptor(
+                "phi_m for the measures: 'auto' (ideal if imu_ideal is published), 'ideal', 'measured'",
+                type_=S,
+                **ro,
+            ),
+        )
+        self.declare_parameter(
+            'csv_file',
+            'flexbalance_record.csv',
+            descriptor('record of all topics (written line by line); empty = none', type_=S, **ro),
+        )
+        self.declare_parameter(
+            'report_file',
+            'flexbalance_metrics.json',
+            descriptor(
+                'JSON report of the measures (written atomically); empty = none', type_=S, **ro
+            ),
+        )
+        self.declare_parameter(
+            'plant_config',
+            '',
+            descriptor(
+                'plant parameter file (T_max, l, g); empty = installed config/plant.yaml',
+                type_=S,
+                **ro,
+            ),
+        )
+        self.declare_parameter(
+            'exit_when_done',
+            True,
+            descriptor('stop the node (main returns) when the measures are out', type_=B, **ro),
+        )
         declare_mounting_parameters(self)
-        self.plant, _ = load_plant(self.get_parameter("plant_config").value,
-                                   self.get_parameter("plane").value)
+        self.plant, _ = load_plant(
+            self.get_parameter('plant_config').value, self.get_parameter('plane').value
+        )
         self.mounting, self.plane = mounting_from_node(self, self.plant.length, self.plant.gravity)
 
         g = lambda name: self.get_parameter(name).value  # noqa: E731
-        self.scenario = g("scenario")
-        if self.scenario not in ("step", "impulse", "none"):
-            raise ValueError(f"scenario: expected 'step', 'impulse' or 'none', got {self.scenario!r}")
-        self.drive = g("drive") and self.scenario != "none"
-        if self.scenario == "step":
-            self.event_time, self.amplitude = g("step_time"), math.radians(g("step_deg"))
+        self.scenario = g('scenario')
+        if self.scenario not in ('step', 'impulse', 'none'):
+            raise ValueError(
+                f"scenario: expected 'step', 'impulse' or 'none', got {self.scenario!r}"
+            )
+        self.drive = g('drive') and self.scenario != 'none'
+        if self.scenario == 'step':
+            self.event_time, self.amplitude = g('step_time'), math.radians(g('step_deg'))
         else:
-            self.event_time, self.amplitude = g("impulse_start"), g("impulse_torque")
-        self.end_time = self.event_time + g("observe")
+            self.event_time, self.amplitude = g('impulse_start'), g('impulse_torque')
+        self.end_time = self.event_time + g('observe')
         self.dt = self.plant.sample_period
 
         self.records = {k: [] for k in KINDS}
-        self.counts = {k: 0 for k in KINDS}
+        self.counts = dict.fromkeys(KINDS, 0)
         self.t0 = None
         self._last_imu_stamp = 0
         self._driven = False
@@ -199,35 +292,39 @@ class MetricsNode(Node):
         self.finished = Future()
         self._csv_fh = None
         self._csv = None
-        if g("csv_file"):
-            path = Path(g("csv_file"))
+        if g('csv_file'):
+            path = Path(g('csv_file'))
             path.parent.mkdir(parents=True, exist_ok=True)
-            self._csv_fh = open(path, "w", newline="", buffering=1)  # line-buffered: Ctrl-C safe
+            self._csv_fh = open(path, 'w', newline='', buffering=1)  # line-buffered: Ctrl-C safe
             self._csv = csv.writer(self._csv_fh)
             self._csv.writerow(CSV_HEADER)
 
-        self.reference_pub = self.create_publisher(JointState, "reference", SCHEDULE_QOS)
-        self.disturbance_pub = self.create_publisher(WrenchStamped, "disturbance", SCHEDULE_QOS)
-        self.metrics_pub = self.create_publisher(String, "metrics", 10)
-        self.create_subscription(Imu, "imu", lambda m: self._on_imu(m, "imu"), RECORD_QOS)
-        self.create_subscription(Imu, "imu_ideal", lambda m: self._on_imu(m, "imu_ideal"), RECORD_QOS)
-        self.create_subscription(WrenchStamped, "command", self._on_command, RECORD_QOS)
-        self.create_subscription(JointState, "reference", self._on_reference, SCHEDULE_QOS)
-        self.create_subscription(WrenchStamped, "disturbance", self._on_disturbance, SCHEDULE_QOS)
+        self.reference_pub = self.create_publisher(JointState, 'reference', SCHEDULE_QOS)
+        self.disturbance_pub = self.create_publisher(WrenchStamped, 'disturbance', SCHEDULE_QOS)
+        self.metrics_pub = self.create_publisher(String, 'metrics', 10)
+        self.create_subscription(Imu, 'imu', lambda m: self._on_imu(m, 'imu'), RECORD_QOS)
+        self.create_subscription(
+            Imu, 'imu_ideal', lambda m: self._on_imu(m, 'imu_ideal'), RECORD_QOS
+        )
+        self.create_subscription(WrenchStamped, 'command', self._on_command, RECORD_QOS)
+        self.create_subscription(JointState, 'reference', self._on_reference, SCHEDULE_QOS)
+        self.create_subscription(WrenchStamped, 'disturbance', self._on_disturbance, SCHEDULE_QOS)
         self.create_timer(0.05, self._poll)
         self._end_seen_at = None
         self.get_logger().info(
-            f"metrics: scenario {self.scenario} ({'driving' if self.drive else 'recording only'}), "
-            f"event at {self.event_time} s, window until {self.end_time} s")
+            f'metrics: scenario {self.scenario} ({"driving" if self.drive else "recording only"}), '
+            f'event at {self.event_time} s, window until {self.end_time} s'
+        )
 
     # ---- recording -----------------------------------------------------------------------------
     def _record(self, kind, stamp_ns, *values):
         self.counts[kind] += 1
-        if self.scenario != "none":  # 'none' records to the CSV only: constant memory
+        if self.scenario != 'none':  # 'none' records to the CSV only: constant memory
             self.records[kind].append((stamp_ns, *values))
         if self._csv is not None:
-            self._csv.writerow([kind, stamp_ns] + [repr(float(v)) for v in values]
-                               + [""] * (3 - len(values)))
+            self._csv.writerow(
+                [kind, stamp_ns] + [repr(float(v)) for v in values] + [''] * (3 - len(values))
+            )
 
     def _on_imu(self, msg, kind):
         try:
@@ -235,7 +332,7 @@ class MetricsNode(Node):
         except ImuFrameError:
             return
         stamp = stamp_to_ns(msg.header.stamp)
-        if kind == "imu":
+        if kind == 'imu':
             if self.t0 is None:
                 self.t0 = stamp
             self._last_imu_stamp = max(self._last_imu_stamp, stamp)
@@ -246,39 +343,48 @@ class MetricsNode(Node):
         return stamp_ns if stamp_ns else self._last_imu_stamp + 1
 
     def _on_command(self, msg):
-        self._record("command", stamp_to_ns(msg.header.stamp), get_torque(msg, self.plane))
+        self._record('command', stamp_to_ns(msg.header.stamp), get_torque(msg, self.plane))
 
     def _on_reference(self, msg):
         if len(msg.position):
             dphi = msg.velocity[0] if len(msg.velocity) else 0.0
-            self._record("reference", self._effective(stamp_to_ns(msg.header.stamp)), msg.position[0], dphi)
+            self._record(
+                'reference', self._effective(stamp_to_ns(msg.header.stamp)), msg.position[0], dphi
+            )
 
     def _on_disturbance(self, msg):
-        self._record("disturbance", self._effective(stamp_to_ns(msg.header.stamp)), get_torque(msg, self.plane))
+        self._record(
+            'disturbance',
+            self._effective(stamp_to_ns(msg.header.stamp)),
+            get_torque(msg, self.plane),
+        )
 
     # ---- driving and finishing -----------------------------------------------------------------
     def _drive(self):
         t0 = self.t0
-        if self.scenario == "step":
+        if self.scenario == 'step':
             if self.reference_pub.get_subscription_count() < 1:
                 return
             msg = JointState()
             msg.header.stamp = ns_to_stamp(t0 + int(round(self.event_time * 1e9)))
-            msg.name = ["balance"]
+            msg.name = ['balance']
             msg.position = [self.amplitude]
             msg.velocity = [0.0]
             self.reference_pub.publish(msg)
         else:
             if self.disturbance_pub.get_subscription_count() < 1:
                 return
-            width = self.get_parameter("impulse_width").value
-            for start, torque in ((self.event_time, self.amplitude), (self.event_time + width, 0.0)):
+            width = self.get_parameter('impulse_width').value
+            for start, torque in (
+                (self.event_time, self.amplitude),
+                (self.event_time + width, 0.0),
+            ):
                 msg = WrenchStamped()
                 msg.header.stamp = ns_to_stamp(t0 + int(round(start * 1e9)))
                 set_torque(msg, self.plane, torque)
                 self.disturbance_pub.publish(msg)
         self._driven = True
-        self.get_logger().info(f"scenario {self.scenario} scheduled at t0 + {self.event_time} s")
+        self.get_logger().info(f'scenario {self.scenario} scheduled at t0 + {self.event_time} s')
 
     def _poll(self):
         if self.t0 is None or self.finished.done():
@@ -286,15 +392,19 @@ class MetricsNode(Node):
         if self.drive and not self._driven:
             self._drive()
         dt_ns = int(round(self.dt * 1e9))
-        last_ns = self.t0 + int(round(self.end_time * 1e9)) - dt_ns  # stamp of the window's last sample
+        last_ns = (
+            self.t0 + int(round(self.end_time * 1e9)) - dt_ns
+        )  # stamp of the window's last sample
         end_ns = last_ns + dt_ns // 2
         if self._last_imu_stamp < last_ns - dt_ns // 2:
             return
         # wait briefly for the ideal stream and the last commands to catch up
         now = self.get_clock().now().nanoseconds
         self._end_seen_at = self._end_seen_at or now
-        caught_up = all(max((r[0] for r in self.records[k][-5:]), default=last_ns) >= last_ns - dt_ns // 2
-                        for k in ("imu_ideal", "command"))
+        caught_up = all(
+            max((r[0] for r in self.records[k][-5:]), default=last_ns) >= last_ns - dt_ns // 2
+            for k in ('imu_ideal', 'command')
+        )
         if not caught_up and now - self._end_seen_at < 5e8:
             return
         self.finish(end_ns)
@@ -304,18 +414,28 @@ class MetricsNode(Node):
         recs = self.records
         if end_ns is not None:
             recs = {k: [r for r in v if r[0] <= end_ns] for k, v in self.records.items()}
-        series = aligned_series(recs) if self.scenario != "none" else None
-        if self.scenario == "none":
-            result = {"scenario": "none", "samples": int(self.counts["imu"])}
+        series = aligned_series(recs) if self.scenario != 'none' else None
+        if self.scenario == 'none':
+            result = {'scenario': 'none', 'samples': int(self.counts['imu'])}
         else:
-            result = measures(series, self.scenario, self.event_time, self.amplitude,
-                              self.plant.torque_max, self.get_parameter("signal").value)
+            result = measures(
+                series,
+                self.scenario,
+                self.event_time,
+                self.amplitude,
+                self.plant.torque_max,
+                self.get_parameter('signal').value,
+            )
         self.result = result
-        text = json.dumps({k: (None if isinstance(v, float) and not math.isfinite(v) else v)
-                           for k, v in result.items()})
-        self.get_logger().info(f"measures: {text}")
+        text = json.dumps(
+            {
+                k: (None if isinstance(v, float) and not math.isfinite(v) else v)
+                for k, v in result.items()
+            }
+        )
+        self.get_logger().info(f'measures: {text}')
         self.metrics_pub.publish(String(data=text))
-        path = self.get_parameter("report_file").value
+        path = self.get_parameter('report_file').value
         if path:
             write_json_atomic(path, result)
         if self._csv_fh is not None:
@@ -336,7 +456,7 @@ def main(args=None):
     node = None
     try:
         node = MetricsNode()
-        if node.get_parameter("exit_when_done").value:
+        if node.get_parameter('exit_when_done').value:
             rclpy.spin_until_future_complete(node, node.finished)
         else:
             rclpy.spin(node)
@@ -353,5 +473,5 @@ def main(args=None):
         rclpy.try_shutdown()
 
 
-if __name__ == "__main__":
+if __name__ == '__main__':
     main()

@@ -1,4 +1,5 @@
-"""``plant`` node: the simulated flexible pendulum with its IMU, as a robot would appear on ROS.
+"""
+``plant`` node: the simulated flexible pendulum with its IMU, as a robot would appear on ROS.
 
 Per sample ``k`` (the offline simulator's order, :mod:`flexbalance.simulation.simulator`)::
 
@@ -27,10 +28,10 @@ from __future__ import annotations
 import math
 import time
 
-import numpy as np
-import rclpy
 from geometry_msgs.msg import WrenchStamped
+import numpy as np
 from rcl_interfaces.msg import ParameterType
+import rclpy
 from rclpy.clock import Clock, ClockType
 from rclpy.executors import ExternalShutdownException
 from rclpy.node import Node
@@ -39,17 +40,29 @@ from rclpy.task import Future
 from rosgraph_msgs.msg import Clock as ClockMsg
 from sensor_msgs.msg import Imu
 
+from .ros_params import (
+    declare_mounting_parameters,
+    declare_plant_parameters,
+    descriptor,
+    fill_imu_message,
+    get_torque,
+    mounting_from_node,
+    ns_to_stamp,
+    plant_parameters_from_node,
+    Schedule,
+    stamp_to_ns,
+)
 from ..imu_frames import encode
 from ..model.plant import FlexiblePendulum
 from ..report.files import write_json_atomic
 from ..safety import FaultConfig, FaultModel
-from .ros_params import (Schedule, declare_mounting_parameters, declare_plant_parameters, descriptor,
-                         fill_imu_message, get_torque, mounting_from_node, ns_to_stamp,
-                         plant_parameters_from_node, stamp_to_ns)
 
-RELIABLE = QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE, history=HistoryPolicy.KEEP_LAST)
-SCHEDULE_QOS = QoSProfile(depth=1000, reliability=ReliabilityPolicy.RELIABLE,
-                          history=HistoryPolicy.KEEP_LAST)
+RELIABLE = QoSProfile(
+    depth=10, reliability=ReliabilityPolicy.RELIABLE, history=HistoryPolicy.KEEP_LAST
+)
+SCHEDULE_QOS = QoSProfile(
+    depth=1000, reliability=ReliabilityPolicy.RELIABLE, history=HistoryPolicy.KEEP_LAST
+)
 
 
 STATS_WINDOW = 1 << 17  # samples kept for jitter/latency percentiles (≈ 2 min at 1 kHz)
@@ -79,121 +92,223 @@ class _Ring:
 
 
 class PlantNode(Node):
-    """Simulated flexible pendulum publishing ``sensor_msgs/Imu``.
+    """
+    Simulated flexible pendulum publishing ``sensor_msgs/Imu``.
 
     Keyword arguments go to :class:`rclpy.node.Node` (``context``, ``parameter_overrides``,
     ``cli_args``...).
     """
 
     def __init__(self, **kwargs):
-        super().__init__("plant", **kwargs)
-        P, B, S, I = (ParameterType.PARAMETER_DOUBLE, ParameterType.PARAMETER_BOOL,
-                      ParameterType.PARAMETER_STRING, ParameterType.PARAMETER_INTEGER)
+        super().__init__('plant', **kwargs)
+        P, B, S, I = (
+            ParameterType.PARAMETER_DOUBLE,
+            ParameterType.PARAMETER_BOOL,
+            ParameterType.PARAMETER_STRING,
+            ParameterType.PARAMETER_INTEGER,
+        )
         declare_plant_parameters(self)
         declare_mounting_parameters(self)
-        self.declare_parameter("seed", 0, descriptor("IMU noise seed", read_only=True, type_=I))
-        self.declare_parameter("lockstep", False, descriptor(
-            "advance one sample only when the command for the previous one arrived; stamps are "
-            "simulated time, published on /clock", read_only=True, type_=B))
-        self.declare_parameter("lockstep_resend_timeout", 0.2, descriptor(
-            "lockstep: republish the current sample if its command has not come back after this "
-            "long (wall time)", "s", 0.001, 60.0, read_only=True, type_=P))
-        self.declare_parameter("initial_tilt", 0.0, descriptor(
-            "initial rigid angle phi(0), at rest", "rad", -0.5, 0.5, read_only=True, type_=P))
-        self.declare_parameter("frame_id", "imu_link", descriptor(
-            "header.frame_id of the Imu messages", read_only=True, type_=S))
-        self.declare_parameter("publish_ideal", True, descriptor(
-            "also publish the noise-free IMU signals on imu_ideal (for measures)", read_only=True,
-            type_=B))
-        self.declare_parameter("max_samples", 0, descriptor(
-            "stop after this many samples (0 = run until shut down)", "", 0, 2**62,
-            read_only=True, type_=I))
-        self.declare_parameter("stats_file", "", descriptor(
-            "write loop statistics (JSON) here when stopping; empty = no file", read_only=True,
-            type_=S))
+        self.declare_parameter('seed', 0, descriptor('IMU noise seed', read_only=True, type_=I))
+        self.declare_parameter(
+            'lockstep',
+            False,
+            descriptor(
+                'advance one sample only when the command for the previous one arrived; stamps are '
+                'simulated time, published on /clock',
+                read_only=True,
+                type_=B,
+            ),
+        )
+        self.declare_parameter(
+            'lockstep_resend_timeout',
+            0.2,
+            descriptor(
+                'lockstep: republish the current sample if its command has not come back after this '
+                'long (wall time)',
+                's',
+                0.001,
+                60.0,
+                read_only=True,
+                type_=P,
+            ),
+        )
+        self.declare_parameter(
+            'initial_tilt',
+            0.0,
+            descriptor(
+                'initial rigid angle phi(0), at rest', 'rad', -0.5, 0.5, read_only=True, type_=P
+            ),
+        )
+        self.declare_parameter(
+            'frame_id',
+            'imu_link',
+            descriptor('header.frame_id of the Imu messages', read_only=True, type_=S),
+        )
+        self.declare_parameter(
+            'publish_ideal',
+            True,
+            descriptor(
+                'also publish the noise-free IMU signals on imu_ideal (for measures)',
+                read_only=True,
+                type_=B,
+            ),
+        )
+        self.declare_parameter(
+            'max_samples',
+            0,
+            descriptor(
+                'stop after this many samples (0 = run until shut down)',
+                '',
+                0,
+                2**62,
+                read_only=True,
+                type_=I,
+            ),
+        )
+        self.declare_parameter(
+            'stats_file',
+            '',
+            descriptor(
+                'write loop statistics (JSON) here when stopping; empty = no file',
+                read_only=True,
+                type_=S,
+            ),
+        )
 
         fd = FaultConfig()
-        self.declare_parameter("faults.seed", 0, descriptor(
-            "seed of the random drops and noise bursts", read_only=True, type_=I))
+        self.declare_parameter(
+            'faults.seed',
+            0,
+            descriptor('seed of the random drops and noise bursts', read_only=True, type_=I),
+        )
         for name, unit, text in (
-                ("drop_probability", "", "probability of dropping each IMU sample"),
-                ("burst_probability", "", "probability per sample that a drop burst starts"),
-                ("latency", "s", "extra delay of every IMU message (whole samples)"),
-                ("bias_time", "s", "time of a sensor bias step (< 0 = never)"),
-                ("noise_time", "s", "start of a noise burst (< 0 = never)"),
-                ("noise_duration", "s", "length of the noise burst"),
-                ("stuck_time", "s", "time the sensor freezes at its value (< 0 = never)"),
-                ("stuck_duration", "s", "how long it stays stuck")):
-            self.declare_parameter(f"faults.{name}", float(getattr(fd, name)),
-                                   descriptor(text, unit, read_only=True, type_=P))
-        self.declare_parameter("faults.burst_length", 0, descriptor(
-            "samples per drop burst", "samples", 0, 10**9, read_only=True, type_=I))
-        for name, text in (("bias", "bias step added to (phi_m, dphi_m, a_m)"),
-                           ("noise_std", "std of the noise burst on (phi_m, dphi_m, a_m)")):
-            self.declare_parameter(f"faults.{name}", [0.0, 0.0, 0.0], descriptor(
-                text, "rad, rad/s, m/s²", read_only=True, type_=ParameterType.PARAMETER_DOUBLE_ARRAY))
+            ('drop_probability', '', 'probability of dropping each IMU sample'),
+            ('burst_probability', '', 'probability per sample that a drop burst starts'),
+            ('latency', 's', 'extra delay of every IMU message (whole samples)'),
+            ('bias_time', 's', 'time of a sensor bias step (< 0 = never)'),
+            ('noise_time', 's', 'start of a noise burst (< 0 = never)'),
+            ('noise_duration', 's', 'length of the noise burst'),
+            ('stuck_time', 's', 'time the sensor freezes at its value (< 0 = never)'),
+            ('stuck_duration', 's', 'how long it stays stuck'),
+        ):
+            self.declare_parameter(
+                f'faults.{name}',
+                float(getattr(fd, name)),
+                descriptor(text, unit, read_only=True, type_=P),
+            )
+        self.declare_parameter(
+            'faults.burst_length',
+            0,
+            descriptor('samples per drop burst', 'samples', 0, 10**9, read_only=True, type_=I),
+        )
+        for name, text in (
+            ('bias', 'bias step added to (phi_m, dphi_m, a_m)'),
+            ('noise_std', 'std of the noise burst on (phi_m, dphi_m, a_m)'),
+        ):
+            self.declare_parameter(
+                f'faults.{name}',
+                [0.0, 0.0, 0.0],
+                descriptor(
+                    text,
+                    'rad, rad/s, m/s²',
+                    read_only=True,
+                    type_=ParameterType.PARAMETER_DOUBLE_ARRAY,
+                ),
+            )
 
         self.params = plant_parameters_from_node(self)
-        self.mounting, self.plane = mounting_from_node(self, self.params.length, self.params.gravity)
+        self.mounting, self.plane = mounting_from_node(
+            self, self.params.length, self.params.gravity
+        )
         self.dt = self.params.sample_period
         self.dt_ns = int(round(self.dt * 1e9))
-        self.lockstep = self.get_parameter("lockstep").value
-        self.frame_id = self.get_parameter("frame_id").value
-        self.max_samples = int(self.get_parameter("max_samples").value)
-        self._noise_var = self.params.imu.noise_variance if not self.params.imu.ideal else (0.0, 0.0, 0.0)
+        self.lockstep = self.get_parameter('lockstep').value
+        self.frame_id = self.get_parameter('frame_id').value
+        self.max_samples = int(self.get_parameter('max_samples').value)
+        self._noise_var = (
+            self.params.imu.noise_variance if not self.params.imu.ideal else (0.0, 0.0, 0.0)
+        )
 
-        gp = lambda name: self.get_parameter(f"faults.{name}").value  # noqa: E731
+        gp = lambda name: self.get_parameter(f'faults.{name}').value  # noqa: E731
         self.fault_config = FaultConfig(
-            drop_probability=gp("drop_probability"), burst_probability=gp("burst_probability"),
-            burst_length=int(gp("burst_length")), latency=gp("latency"), bias_time=gp("bias_time"),
-            bias=tuple(gp("bias")), noise_time=gp("noise_time"), noise_duration=gp("noise_duration"),
-            noise_std=tuple(gp("noise_std")), stuck_time=gp("stuck_time"),
-            stuck_duration=gp("stuck_duration"))
-        self.faults = (FaultModel(self.fault_config, self.dt, seed=int(gp("seed")))
-                       if self.fault_config.active else None)
-        self.plant = FlexiblePendulum(self.params, seed=int(self.get_parameter("seed").value))
-        self.plant.reset(tilt=float(self.get_parameter("initial_tilt").value))
+            drop_probability=gp('drop_probability'),
+            burst_probability=gp('burst_probability'),
+            burst_length=int(gp('burst_length')),
+            latency=gp('latency'),
+            bias_time=gp('bias_time'),
+            bias=tuple(gp('bias')),
+            noise_time=gp('noise_time'),
+            noise_duration=gp('noise_duration'),
+            noise_std=tuple(gp('noise_std')),
+            stuck_time=gp('stuck_time'),
+            stuck_duration=gp('stuck_duration'),
+        )
+        self.faults = (
+            FaultModel(self.fault_config, self.dt, seed=int(gp('seed')))
+            if self.fault_config.active
+            else None
+        )
+        self.plant = FlexiblePendulum(self.params, seed=int(self.get_parameter('seed').value))
+        self.plant.reset(tilt=float(self.get_parameter('initial_tilt').value))
         self.disturbance = Schedule(0.0)
 
-        self.imu_pub = self.create_publisher(Imu, "imu", RELIABLE)
-        self.ideal_pub = (self.create_publisher(Imu, "imu_ideal", RELIABLE)
-                          if self.get_parameter("publish_ideal").value else None)
-        self.clock_pub = self.create_publisher(ClockMsg, "/clock", RELIABLE) if self.lockstep else None
-        self.command_sub = self.create_subscription(WrenchStamped, "command", self._on_command, RELIABLE)
-        self.create_subscription(WrenchStamped, "disturbance", self._on_disturbance, SCHEDULE_QOS)
+        self.imu_pub = self.create_publisher(Imu, 'imu', RELIABLE)
+        self.ideal_pub = (
+            self.create_publisher(Imu, 'imu_ideal', RELIABLE)
+            if self.get_parameter('publish_ideal').value
+            else None
+        )
+        self.clock_pub = (
+            self.create_publisher(ClockMsg, '/clock', RELIABLE) if self.lockstep else None
+        )
+        self.command_sub = self.create_subscription(
+            WrenchStamped, 'command', self._on_command, RELIABLE
+        )
+        self.create_subscription(WrenchStamped, 'disturbance', self._on_disturbance, SCHEDULE_QOS)
 
-        self.k = -1                 # index of the last published sample
-        self.stamp_ns = None        # its stamp
-        self.command = 0.0          # held command (N·m)
-        self.finished = Future()    # done when max_samples were run
-        self.hold_at = None         # in-process tests: do not publish sample `hold_at` yet
-        self.recorder = None        # in-process tests: a _Recorder
-        self._d = 0.0               # disturbance over the current sample
+        self.k = -1  # index of the last published sample
+        self.stamp_ns = None  # its stamp
+        self.command = 0.0  # held command (N·m)
+        self.finished = Future()  # done when max_samples were run
+        self.hold_at = None  # in-process tests: do not publish sample `hold_at` yet
+        self.recorder = None  # in-process tests: a _Recorder
+        self._d = 0.0  # disturbance over the current sample
         self._y = self._y_ideal = None
         # loop statistics (steady clock)
-        self.stats = {"samples": 0, "deadline_misses": 0, "late_commands": 0,
-                      "unmatched_commands": 0, "resends": 0, "rejected_commands": 0,
-                      "not_published": 0}  # samples the fault model dropped (or still delays)
-        self._last_msg = None       # the last IMU message published (lockstep resend)
+        self.stats = {
+            'samples': 0,
+            'deadline_misses': 0,
+            'late_commands': 0,
+            'unmatched_commands': 0,
+            'resends': 0,
+            'rejected_commands': 0,
+            'not_published': 0,
+        }  # samples the fault model dropped (or still delays)
+        self._last_msg = None  # the last IMU message published (lockstep resend)
         # bounded (long runs): the last STATS_WINDOW publish instants and latencies
-        self._publish_ns = _Ring(STATS_WINDOW)   # steady-clock publish instants (for jitter)
-        self._latency_ns = _Ring(STATS_WINDOW)   # publish → matching command (steady clock)
-        self._sent_at = {}          # stamp → [steady ns, answered], last few samples
-        self._first_answered = None # index of the first answered sample
-        self._answered_count = 0    # samples whose command came (on time or late)
+        self._publish_ns = _Ring(STATS_WINDOW)  # steady-clock publish instants (for jitter)
+        self._latency_ns = _Ring(STATS_WINDOW)  # publish → matching command (steady clock)
+        self._sent_at = {}  # stamp → [steady ns, answered], last few samples
+        self._first_answered = None  # index of the first answered sample
+        self._answered_count = 0  # samples whose command came (on time or late)
         self._answered = True
         self._last_progress = time.monotonic()
 
         self.steady = Clock(clock_type=ClockType.STEADY_TIME)
         if self.lockstep:
-            self._timer = self.create_timer(min(0.01, self.get_parameter("lockstep_resend_timeout").value),
-                                            self._lockstep_watchdog, clock=self.steady)
+            self._timer = self.create_timer(
+                min(0.01, self.get_parameter('lockstep_resend_timeout').value),
+                self._lockstep_watchdog,
+                clock=self.steady,
+            )
         else:
             self._timer = self.create_timer(self.dt, self._tick, clock=self.steady)
         self.get_logger().info(
-            f"plant: {'lockstep' if self.lockstep else 'real-time'} at {1 / self.dt:.0f} Hz, plane "
-            f"{self.plane}, IMU axis {self.mounting.axis} sign {self.mounting.sign:+d}, "
-            f"{'ideal' if self.params.imu.ideal else 'noisy'} IMU")
+            f'plant: {"lockstep" if self.lockstep else "real-time"} at {1 / self.dt:.0f} Hz, plane '
+            f'{self.plane}, IMU axis {self.mounting.axis} sign {self.mounting.sign:+d}, '
+            f'{"ideal" if self.params.imu.ideal else "noisy"} IMU'
+        )
 
     # ---- publishing -------------------------------------------------------------------------
     def _imu_msg(self, y, stamp, noise_var):
@@ -204,8 +319,10 @@ class PlantNode(Node):
         return msg
 
     def _publish_sample(self, stamp_ns):
-        """Measure sample k = self.k + 1 at ``stamp_ns`` and publish it (or, with faults, what
-        the fault model lets out now).  Returns whether an IMU message was published."""
+        """
+        Measure sample k = self.k + 1 at ``stamp_ns`` and publish it (or, with faults, what
+        the fault model lets out now).  Returns whether an IMU message was published.
+        """
         k = self.k + 1
         self._d = float(self.disturbance.at(stamp_ns))
         self._y_ideal, self._y = self.plant.measure(self._d)
@@ -230,13 +347,13 @@ class PlantNode(Node):
             self.imu_pub.publish(msg)
             self._publish_ns.append(now)
         if not due:
-            self.stats["not_published"] += 1
+            self.stats['not_published'] += 1
             self._answered = True  # nothing to answer: no deadline to miss
         if self.ideal_pub is not None:
             self.ideal_pub.publish(self._imu_msg(self._y_ideal, stamp, (0.0, 0.0, 0.0)))
         if self.recorder is not None:
             self.recorder.sample(k, stamp_ns, self.plant.x, self._y_ideal, self._y, self._d)
-        self.stats["samples"] = k + 1
+        self.stats['samples'] = k + 1
         return bool(due)
 
     def _advance(self, u):
@@ -263,13 +380,16 @@ class PlantNode(Node):
         if self.k >= 0:
             if not self._answered and self._first_answered is not None:
                 # counted from the first answered sample on (discovery may drop the first ones)
-                self.stats["deadline_misses"] += 1
+                self.stats['deadline_misses'] += 1
             self._advance(self.command)
         self._publish_sample(self.get_clock().now().nanoseconds)
 
     # ---- lockstep mode ----------------------------------------------------------------------
     def _peers_ready(self):
-        return self.imu_pub.get_subscription_count() > 0 and self.command_sub.get_publisher_count() > 0
+        return (
+            self.imu_pub.get_subscription_count() > 0
+            and self.command_sub.get_publisher_count() > 0
+        )
 
     def _lockstep_watchdog(self):
         if self.finished.done():
@@ -278,10 +398,10 @@ class PlantNode(Node):
             if self._peers_ready() and self.hold_at != 0:
                 self._lockstep_next()
             return
-        timeout = self.get_parameter("lockstep_resend_timeout").value
+        timeout = self.get_parameter('lockstep_resend_timeout').value
         if not self._answered and time.monotonic() - self._last_progress > timeout:
             # the sample or its answer was lost (e.g. before discovery completed): send again
-            self.stats["resends"] += 1
+            self.stats['resends'] += 1
             self._last_progress = time.monotonic()
             self.imu_pub.publish(self._last_msg)
 
@@ -306,12 +426,12 @@ class PlantNode(Node):
     def _on_command(self, msg):
         u = get_torque(msg, self.plane)
         if not math.isfinite(u):
-            self.stats["rejected_commands"] += 1
+            self.stats['rejected_commands'] += 1
             return
         stamp = stamp_to_ns(msg.header.stamp)
         if self.lockstep:
             if self.k < 0 or stamp != self.stamp_ns or self._answered:
-                self.stats["unmatched_commands"] += 1
+                self.stats['unmatched_commands'] += 1
                 return
             self._answered = True
             self._note_answer(stamp)
@@ -324,10 +444,10 @@ class PlantNode(Node):
             if stamp == self.stamp_ns:
                 self._answered = True
             else:
-                self.stats["late_commands"] += 1  # arrived after the next sample went out
+                self.stats['late_commands'] += 1  # arrived after the next sample went out
             self._note_answer(stamp)
         elif sent is None:
-            self.stats["unmatched_commands"] += 1  # e.g. the controller's timeout command
+            self.stats['unmatched_commands'] += 1  # e.g. the controller's timeout command
         self.command = u
 
     def _note_answer(self, stamp):
@@ -341,7 +461,7 @@ class PlantNode(Node):
     def _on_disturbance(self, msg):
         d = get_torque(msg, self.plane)
         if not math.isfinite(d):
-            self.get_logger().warn("disturbance: ignoring a non-finite torque")
+            self.get_logger().warn('disturbance: ignoring a non-finite torque')
             return
         self.disturbance.add(stamp_to_ns(msg.header.stamp), d)
 
@@ -353,27 +473,37 @@ class PlantNode(Node):
         lat = self._latency_ns.values().astype(float) / 1e3
         if len(periods):
             jitter = np.abs(periods - self.dt * 1e6)
-            out.update(period_median_us=float(np.median(periods)),
-                       jitter_median_us=float(np.median(jitter)),
-                       jitter_p99_us=float(np.percentile(jitter, 99)),
-                       jitter_max_us=float(np.max(jitter)))
+            out.update(
+                period_median_us=float(np.median(periods)),
+                jitter_median_us=float(np.median(jitter)),
+                jitter_p99_us=float(np.percentile(jitter, 99)),
+                jitter_max_us=float(np.max(jitter)),
+            )
         if len(lat):
-            out.update(latency_median_us=float(np.median(lat)),
-                       latency_p99_us=float(np.percentile(lat, 99)),
-                       latency_max_us=float(np.max(lat)))
-        out["commands_answered"] = self._answered_count
+            out.update(
+                latency_median_us=float(np.median(lat)),
+                latency_p99_us=float(np.percentile(lat, 99)),
+                latency_max_us=float(np.max(lat)),
+            )
+        out['commands_answered'] = self._answered_count
         # from the first answered sample on (discovery may drop the very first ones), a sample
         # whose command never came is lost; with no answer at all, every sample is
         first = self._first_answered
         last = 1 if self._answered else 0  # the last sample may still be in flight: not counted
-        out["samples_lost"] = (out["samples"] if first is None else
-                               max(0, (out["samples"] - 1 - first - self.stats["not_published"])
-                                   - (self._answered_count - last)))
-        out["lockstep"] = self.lockstep
+        out['samples_lost'] = (
+            out['samples']
+            if first is None
+            else max(
+                0,
+                (out['samples'] - 1 - first - self.stats['not_published'])
+                - (self._answered_count - last),
+            )
+        )
+        out['lockstep'] = self.lockstep
         return out
 
     def write_stats(self):
-        path = self.get_parameter("stats_file").value
+        path = self.get_parameter('stats_file').value
         if path:
             write_json_atomic(path, self.stats_summary())
 
@@ -382,7 +512,7 @@ class PlantNode(Node):
             try:
                 self.write_stats()
             except Exception as exc:  # a failed statistics file must not hide the shutdown
-                self.get_logger().error(f"stats_file: {exc}")
+                self.get_logger().error(f'stats_file: {exc}')
         return super().destroy_node()
 
 
@@ -400,7 +530,13 @@ class Recorder:
 
     def sample(self, k, stamp_ns, x, y_ideal, y, d):
         if k < len(self.t_ns):
-            self.t_ns[k], self.x[k], self.y_ideal[k], self.y[k], self.d[k] = stamp_ns, x, y_ideal, y, d
+            self.t_ns[k], self.x[k], self.y_ideal[k], self.y[k], self.d[k] = (
+                stamp_ns,
+                x,
+                y_ideal,
+                y,
+                d,
+            )
             self.n = max(self.n, k + 1)
 
     def command(self, k, u):
@@ -409,7 +545,8 @@ class Recorder:
 
 
 def make_executor(args=None):
-    """The executor of the node executables: rclpy's SingleThreadedExecutor.
+    """
+    The executor of the node executables: rclpy's SingleThreadedExecutor.
 
     (rclpy.experimental.EventsExecutor is several times cheaper per callback and is measured
     in benchmarks/bench_ros_loop.py in one process, but in this rclpy (Jazzy wheels) a node
@@ -442,5 +579,5 @@ def main(args=None):
         rclpy.try_shutdown()
 
 
-if __name__ == "__main__":
+if __name__ == '__main__':
     main()

@@ -5,8 +5,8 @@ from __future__ import annotations
 import json
 import math
 import os
-import tempfile
 from pathlib import Path
+import tempfile
 
 
 def _jsonable(obj):
@@ -32,12 +32,15 @@ def _jsonable(obj):
 
 
 def write_atomic(path, data: bytes | str):
-    """Write ``data`` to ``path`` via a temporary file in the same directory, fsync, then
-    ``os.replace`` — so a crash leaves either the old file or the new one, never half."""
+    """
+    Write ``data`` to ``path`` via a temporary file in the same directory, fsync.
+
+    Then ``os.replace`` — so a crash leaves either the old file or the new one, never half.
+    """
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
-    mode = "wb" if isinstance(data, bytes) else "w"
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
+    mode = 'wb' if isinstance(data, bytes) else 'w'
+    fd, tmp = tempfile.mkstemp(prefix=f'.{path.name}.', suffix='.tmp', dir=path.parent)
     try:
         umask = os.umask(0)
         os.umask(umask)
@@ -57,4 +60,4 @@ def write_atomic(path, data: bytes | str):
 
 def write_json_atomic(path, obj, indent=1):
     """Strict JSON (NaN/inf written as null) written atomically."""
-    write_atomic(path, json.dumps(_jsonable(obj), indent=indent, allow_nan=False) + "\n")
+    write_atomic(path, json.dumps(_jsonable(obj), indent=indent, allow_nan=False) + '\n')

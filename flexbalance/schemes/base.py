@@ -1,4 +1,5 @@
-"""The common interface and engine of every balance-control scheme.
+"""
+The common interface and engine of every balance-control scheme.
 
 Every scheme of SPEC §2 is, per sample, a discrete linear core plus (optionally) PD+'s
 nonlinear gravity compensation.  With the input vector
@@ -26,8 +27,8 @@ command sent by the previous scheme; ``b`` then decays with time constant ``T_bu
 from __future__ import annotations
 
 import dataclasses
-import math
 from dataclasses import dataclass, field, fields
+import math
 from typing import Any, ClassVar, Dict, Mapping
 
 import numpy as np
@@ -35,7 +36,7 @@ import numpy as np
 from ..model.parameters import PlantParameters
 
 N_INPUTS = 5
-INPUT_NAMES = ["phi_m", "dphi_m", "a_m", "phi_des", "dphi_des"]
+INPUT_NAMES = ['phi_m', 'dphi_m', 'a_m', 'phi_des', 'dphi_des']
 
 
 class SchemeParameterError(ValueError):
@@ -46,26 +47,43 @@ class NonFiniteInputError(ValueError):
     """A measurement or reference given to ``step`` is NaN or infinite."""
 
 
-def param(default, unit: str, description: str, minimum=None, maximum=None, exclusive_minimum=False):
-    """A scheme parameter field with units, description and range (shown by ``flexbalance
-    schemes`` and used for ROS parameter descriptors)."""
-    return field(default=default, metadata={
-        "unit": unit, "description": description, "min": minimum, "max": maximum,
-        "exclusive_min": exclusive_minimum,
-    })
+def param(
+    default, unit: str, description: str, minimum=None, maximum=None, exclusive_minimum=False
+):
+    """
+    A scheme parameter field with units.
+
+    Description and range (shown by ``flexbalance schemes`` and used for ROS parameter
+    descriptors).
+    """
+    return field(
+        default=default,
+        metadata={
+            'unit': unit,
+            'description': description,
+            'min': minimum,
+            'max': maximum,
+            'exclusive_min': exclusive_minimum,
+        },
+    )
 
 
 @dataclass(frozen=True)
 class SchemeParameters:
-    """Base of every scheme's parameter set.  Subclasses add fields made with :func:`param`.
+    """
+    Base of every scheme's parameter set.  Subclasses add fields made with :func:`param`.
 
     Validation on construction: numbers finite and within their declared range, tuples of the
     declared length; subclasses add checks in ``check()``.
     """
 
     bumpless_time_constant: float = param(
-        0.05, "s", "decay time of the bumpless-transfer offset after a scheme switch",
-        minimum=0.0, exclusive_minimum=True)
+        0.05,
+        's',
+        'decay time of the bumpless-transfer offset after a scheme switch',
+        minimum=0.0,
+        exclusive_minimum=True,
+    )
 
     def __post_init__(self):
         for f in fields(self):
@@ -75,7 +93,7 @@ class SchemeParameters:
                 value = _check_tuple(f, value, len(default))
             elif isinstance(default, bool):
                 if not isinstance(value, (bool, np.bool_)):
-                    raise SchemeParameterError(f"{f.name}: expected true/false, got {value!r}")
+                    raise SchemeParameterError(f'{f.name}: expected true/false, got {value!r}')
                 value = bool(value)
             elif isinstance(default, (int, float)):
                 value = _check_number(f, value)
@@ -85,11 +103,12 @@ class SchemeParameters:
     def check(self):
         """Cross-field validation; raise :class:`SchemeParameterError` naming the field."""
 
-    def replace(self, **changes) -> "SchemeParameters":
+    def replace(self, **changes) -> 'SchemeParameters':
         unknown = sorted(set(changes) - {f.name for f in fields(self)})
         if unknown:
             raise SchemeParameterError(
-                f"unknown parameter(s) {unknown} for {type(self).__name__}; valid: {self.names()}")
+                f'unknown parameter(s) {unknown} for {type(self).__name__}; valid: {self.names()}'
+            )
         return dataclasses.replace(self, **changes)
 
     @classmethod
@@ -102,21 +121,33 @@ class SchemeParameters:
         out = []
         for f in fields(cls):
             md = f.metadata
-            out.append((f.name, f.default, md.get("unit", ""), md.get("description", ""),
-                        md.get("min"), md.get("max")))
+            out.append(
+                (
+                    f.name,
+                    f.default,
+                    md.get('unit', ''),
+                    md.get('description', ''),
+                    md.get('min'),
+                    md.get('max'),
+                )
+            )
         return out
 
     def to_dict(self) -> Dict[str, Any]:
-        return {f.name: (list(v) if isinstance(v := getattr(self, f.name), tuple) else v)
-                for f in fields(self)}
+        return {
+            f.name: (list(v) if isinstance(v := getattr(self, f.name), tuple) else v)
+            for f in fields(self)
+        }
 
 
 def _check_number(f, value):
-    if isinstance(value, (bool, np.bool_)) or not isinstance(value, (int, float, np.integer, np.floating)):
-        raise SchemeParameterError(f"{f.name}: expected a number, got {value!r}")
+    if isinstance(value, (bool, np.bool_)) or not isinstance(
+        value, (int, float, np.integer, np.floating)
+    ):
+        raise SchemeParameterError(f'{f.name}: expected a number, got {value!r}')
     v = float(value)
     if not math.isfinite(v):
-        raise SchemeParameterError(f"{f.name}: must be finite, got {value!r}")
+        raise SchemeParameterError(f'{f.name}: must be finite, got {value!r}')
     _check_range(f.name, f.metadata, v)
     return v
 
@@ -125,35 +156,40 @@ def _check_tuple(f, value, n):
     try:
         seq = tuple(value)
     except TypeError:
-        raise SchemeParameterError(f"{f.name}: expected a list of {n} numbers, got {value!r}") from None
+        raise SchemeParameterError(
+            f'{f.name}: expected a list of {n} numbers, got {value!r}'
+        ) from None
     if len(seq) != n:
-        raise SchemeParameterError(f"{f.name}: expected {n} values, got {len(seq)}")
+        raise SchemeParameterError(f'{f.name}: expected {n} values, got {len(seq)}')
     out = []
     for i, x in enumerate(seq):
-        if isinstance(x, (bool, np.bool_)) or not isinstance(x, (int, float, np.integer, np.floating)):
-            raise SchemeParameterError(f"{f.name}[{i}]: expected a number, got {x!r}")
+        if isinstance(x, (bool, np.bool_)) or not isinstance(
+            x, (int, float, np.integer, np.floating)
+        ):
+            raise SchemeParameterError(f'{f.name}[{i}]: expected a number, got {x!r}')
         x = float(x)
         if not math.isfinite(x):
-            raise SchemeParameterError(f"{f.name}[{i}]: must be finite, got {x!r}")
-        _check_range(f"{f.name}[{i}]", f.metadata, x)
+            raise SchemeParameterError(f'{f.name}[{i}]: must be finite, got {x!r}')
+        _check_range(f'{f.name}[{i}]', f.metadata, x)
         out.append(x)
     return tuple(out)
 
 
 def _check_range(name, md, v):
-    lo, hi = md.get("min"), md.get("max")
+    lo, hi = md.get('min'), md.get('max')
     if lo is not None:
-        if md.get("exclusive_min") and v <= lo:
-            raise SchemeParameterError(f"{name}: must be > {lo}, got {v}")
+        if md.get('exclusive_min') and v <= lo:
+            raise SchemeParameterError(f'{name}: must be > {lo}, got {v}')
         if v < lo:
-            raise SchemeParameterError(f"{name}: must be ≥ {lo}, got {v}")
+            raise SchemeParameterError(f'{name}: must be ≥ {lo}, got {v}')
     if hi is not None and v > hi:
-        raise SchemeParameterError(f"{name}: must be ≤ {hi}, got {v}")
+        raise SchemeParameterError(f'{name}: must be ≤ {hi}, got {v}')
 
 
 @dataclass(frozen=True)
 class ControllerCore:
-    """The designed matrices of a scheme (see the module docstring for the equations).
+    """
+    The designed matrices of a scheme (see the module docstring for the equations).
 
     Shapes, with ``n`` controller states: A (n, n), B (n, 5), C (n,), D (5,), C_g (n,),
     D_g (5,), E (n,).  ``gravity_compensation`` enables the ``− m g l sin(g)`` term.
@@ -170,12 +206,19 @@ class ControllerCore:
 
     def __post_init__(self):
         n = np.asarray(self.A).shape[0] if np.ndim(self.A) == 2 else 0
-        shapes = {"A": (n, n), "B": (n, N_INPUTS), "C": (n,), "D": (N_INPUTS,),
-                  "C_g": (n,), "D_g": (N_INPUTS,), "E": (n,)}
+        shapes = {
+            'A': (n, n),
+            'B': (n, N_INPUTS),
+            'C': (n,),
+            'D': (N_INPUTS,),
+            'C_g': (n,),
+            'D_g': (N_INPUTS,),
+            'E': (n,),
+        }
         for name, shape in shapes.items():
             arr = np.asarray(getattr(self, name), dtype=float).reshape(shape)
             if not np.all(np.isfinite(arr)):
-                raise SchemeParameterError(f"design produced non-finite {name}")
+                raise SchemeParameterError(f'design produced non-finite {name}')
             object.__setattr__(self, name, arr)
 
     @property
@@ -183,8 +226,10 @@ class ControllerCore:
         return self.A.shape[0]
 
     def linearised(self, mgl: float):
-        """The linear discrete controller ``x⁺ = A_l x + B_l v, u = C_l x + D_l v`` with
-        ``sin g ≈ g`` and the ``E u`` feedback closed (no saturation, no offset)."""
+        """
+        The linear discrete controller ``x⁺ = A_l x + B_l v, u = C_l x + D_l v`` with
+        ``sin g ≈ g`` and the ``E u`` feedback closed (no saturation, no offset).
+        """
         C_l = self.C - (mgl * self.C_g if self.gravity_compensation else 0.0)
         D_l = self.D - (mgl * self.D_g if self.gravity_compensation else 0.0)
         A_l = self.A + np.outer(self.E, C_l)
@@ -193,7 +238,8 @@ class ControllerCore:
 
 
 class Scheme:
-    """Base class of every balance-control scheme.
+    """
+    Base class of every balance-control scheme.
 
     Subclasses set ``name``, ``Parameters`` (a :class:`SchemeParameters` subclass),
     optionally ``presets`` and ``default_preset``, and implement :meth:`design`.
@@ -211,8 +257,8 @@ class Scheme:
     the new design is computed first and swapped in whole only if it succeeds.
     """
 
-    name: ClassVar[str] = ""
-    description: ClassVar[str] = ""
+    name: ClassVar[str] = ''
+    description: ClassVar[str] = ''
     Parameters: ClassVar[type] = SchemeParameters
     presets: ClassVar[Mapping[str, Mapping[str, Any]]] = {}
     default_preset: ClassVar[str | None] = None
@@ -236,22 +282,28 @@ class Scheme:
             return cls.Parameters()
         if preset not in cls.presets:
             raise SchemeParameterError(
-                f"preset: {cls.name} has no preset {preset!r}; valid: {sorted(cls.presets)}")
+                f'preset: {cls.name} has no preset {preset!r}; valid: {sorted(cls.presets)}'
+            )
         return cls.Parameters(**cls.presets[preset])
 
     def design(self, params) -> ControllerCore:
-        """Compute the controller matrices for ``params``; raise SchemeParameterError if the
-        design fails.  Called when parameters are set, never from :meth:`step`."""
+        """
+        Compute the controller matrices for ``params``.
+
+        Raise SchemeParameterError if the design fails. Called when parameters are set, never from
+        :meth:`step`.
+        """
         raise NotImplementedError
 
     def _install(self, params):
         """Design for ``params`` and swap the design in; on failure nothing changes."""
         if not isinstance(params, self.Parameters):
             raise SchemeParameterError(
-                f"{self.name}: expected {self.Parameters.__name__}, got {type(params).__name__}")
+                f'{self.name}: expected {self.Parameters.__name__}, got {type(params).__name__}'
+            )
         core = self.design(params)
         if not isinstance(core, ControllerCore):
-            raise TypeError("design() must return a ControllerCore")
+            raise TypeError('design() must return a ControllerCore')
         n = core.n_states
         # Work vector z = [p, v, u_prev] with the pre-state p = x − E u_prev: the last command
         # is a sixth input, so one product z·M per sample yields [p⁺, u_lin, g]
@@ -268,7 +320,8 @@ class Scheme:
         self._decay = math.exp(-self.dt / params.bumpless_time_constant)
 
     def set_parameters(self, **changes):
-        """Change parameters by name; the running design is kept if validation or design fails.
+        """
+        Change parameters by name; the running design is kept if validation or design fails.
 
         The controller state is re-initialised bumplessly from the last input.
         """
@@ -278,7 +331,8 @@ class Scheme:
 
     # ---- running ---------------------------------------------------------------------------
     def reset(self, measurement, last_command=0.0, reference=(0.0, 0.0)):
-        """Initialise from the current measurement ``(φ_m, φ̇_m, a_m)`` and the last command
+        """
+        Initialise from the current measurement ``(φ_m, φ̇_m, a_m)`` and the last command
         sent (N·m), so that taking over from another scheme causes no torque jump.
 
         ``measurement`` has shape (3,) or (V, 3) for V plant variants.
@@ -301,7 +355,8 @@ class Scheme:
                 x = np.linalg.lstsq(lhs, rhs, rcond=None)[0].T
         u_prev = np.broadcast_to(np.asarray(last_command, dtype=float), v.shape[:-1])
         self._z = np.ascontiguousarray(
-            np.concatenate([x - self._E * u_prev[..., None], v, u_prev[..., None]], axis=-1))
+            np.concatenate([x - self._E * u_prev[..., None], v, u_prev[..., None]], axis=-1)
+        )
         self._offset = 0.0
         u0 = self._output()
         offset = u_prev - u0
@@ -318,7 +373,8 @@ class Scheme:
         return u + self._offset
 
     def step(self, measurement, reference=(0.0, 0.0)):
-        """One sample: the torque request ``u`` (N·m) for measurement ``(φ_m, φ̇_m, a_m)`` and
+        """
+        One sample: the torque request ``u`` (N·m) for measurement ``(φ_m, φ̇_m, a_m)`` and
         reference ``(φ_des, φ̇_des)``.  Returns a float, or shape (V,) for a batch.
 
         Raises
@@ -331,19 +387,19 @@ class Scheme:
             return self._step_batch(y, reference)
         z = self._z
         if y.shape != (3,) or z.ndim != 1:
-            raise ValueError(f"measurement: expected shape {z.shape[:-1] + (3,)}, got {y.shape}")
+            raise ValueError(f'measurement: expected shape {z.shape[:-1] + (3,)}, got {y.shape}')
         n = self._n
-        z[n:n + 3] = y
-        z[n + 3:n + 5] = reference
+        z[n: n + 3] = y
+        z[n + 3: n + 5] = reference
         w = z @ self._M
         u = float(w[n])
         if self._gravity:
             u -= self._mgl * math.sin(w[n + 1])
         u += self._offset
         if not math.isfinite(u):
-            bad = z[n:n + 5].tolist()
-            np.nan_to_num(z[n:n + 5], copy=False, nan=0.0, posinf=0.0, neginf=0.0)
-            raise NonFiniteInputError(f"{self.name}: non-finite input {bad}; state kept")
+            bad = z[n: n + 5].tolist()
+            np.nan_to_num(z[n: n + 5], copy=False, nan=0.0, posinf=0.0, neginf=0.0)
+            raise NonFiniteInputError(f'{self.name}: non-finite input {bad}; state kept')
         tmax = self._tmax
         u = min(max(u, -tmax), tmax)
         if n:
@@ -357,18 +413,20 @@ class Scheme:
         z = self._z
         n = self._n
         if z.shape[:-1] != y.shape[:-1]:
-            raise ValueError(f"measurement: batch shape {y.shape} does not match the state "
-                             f"{z.shape[:-1]}; call reset() with a batch measurement first")
-        z[..., n:n + 3] = y
-        z[..., n + 3:n + 5] = reference
+            raise ValueError(
+                f'measurement: batch shape {y.shape} does not match the state '
+                f'{z.shape[:-1]}; call reset() with a batch measurement first'
+            )
+        z[..., n: n + 3] = y
+        z[..., n + 3: n + 5] = reference
         w = z @ self._M
         u = w[..., n]
         if self._gravity:
             u = u - self._mgl * np.sin(w[..., n + 1])
         u = u + self._offset
         if not math.isfinite(float(np.sum(u))):  # NaN/inf anywhere makes the sum non-finite
-            np.nan_to_num(z[..., n:n + 5], copy=False, nan=0.0, posinf=0.0, neginf=0.0)
-            raise NonFiniteInputError(f"{self.name}: non-finite input in the batch; state kept")
+            np.nan_to_num(z[..., n: n + 5], copy=False, nan=0.0, posinf=0.0, neginf=0.0)
+            raise NonFiniteInputError(f'{self.name}: non-finite input in the batch; state kept')
         u = np.minimum(np.maximum(u, -self._tmax), self._tmax)  # np.clip is slow on small arrays
         z[..., :n] = w[..., :n]
         z[..., n + 5] = u
@@ -380,11 +438,11 @@ class Scheme:
     def _x(self):
         """The controller state ``x = p + E u_prev``."""
         n = self._n
-        return self._z[..., :n] + self._E * self._z[..., n + 5:n + 6]
+        return self._z[..., :n] + self._E * self._z[..., n + 5: n + 6]
 
     @property
     def _last_v(self):
-        return self._z[..., self._n:self._n + 5]
+        return self._z[..., self._n: self._n + 5]
 
     @property
     def state(self) -> np.ndarray:
@@ -392,18 +450,21 @@ class Scheme:
         return np.array(self._x)
 
     def linear_form(self):
-        """The linear discrete controller ``(A_l, B_l, C_l, D_l)`` for closed-loop analysis:
-        inputs ``v = [φ_m, φ̇_m, a_m, φ_des, φ̇_des]``, output ``u``; ``sin`` linearised."""
+        """
+        The linear discrete controller ``(A_l, B_l, C_l, D_l)`` for closed-loop analysis.
+
+        Inputs ``v = [φ_m, φ̇_m, a_m, φ_des, φ̇_des]``, output ``u``; ``sin`` linearised.
+        """
         return self.core.linearised(self._mgl)
 
 
 def _inputs(measurement, reference):
     y = np.asarray(measurement, dtype=float)
     if y.shape[-1:] != (3,):
-        raise ValueError(f"measurement: expected shape (3,) or (V, 3), got {y.shape}")
+        raise ValueError(f'measurement: expected shape (3,) or (V, 3), got {y.shape}')
     r = np.asarray(reference, dtype=float)
     if r.shape[-1:] != (2,):
-        raise ValueError(f"reference: expected shape (2,) or (V, 2), got {r.shape}")
+        raise ValueError(f'reference: expected shape (2,) or (V, 2), got {r.shape}')
     if r.shape[:-1] != y.shape[:-1]:
         r = np.broadcast_to(r, y.shape[:-1] + (2,))
     return np.concatenate([y, r], axis=-1)

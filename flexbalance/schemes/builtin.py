@@ -6,8 +6,8 @@ from .registry import register
 register(PdPlus)
 # --- filter-based schemes (SPEC §2.2–2.5) ---
 from .pd_daf import PdDaf  # noqa: E402
-from .pd_resonant import PdResonant  # noqa: E402
 from .pd_notch import PdNotch, PdNotchDaf  # noqa: E402
+from .pd_resonant import PdResonant  # noqa: E402
 
 register(PdDaf)
 register(PdResonant)
@@ -15,9 +15,9 @@ register(PdNotch)
 register(PdNotchDaf)
 
 # --- model-based schemes (SPEC §2.6–2.8) ---
-from .roo_pd import RooPd  # noqa: E402
-from .kalman_pd import KalmanPd  # noqa: E402
 from .kalman_lqr import KalmanLqr  # noqa: E402
+from .kalman_pd import KalmanPd  # noqa: E402
+from .roo_pd import RooPd  # noqa: E402
 
 register(RooPd)
 register(KalmanPd)

@@ -1,4 +1,5 @@
-"""Discrete second-order filter sections for the filter-based schemes (SPEC §2.3–2.5).
+"""
+Discrete second-order filter sections for the filter-based schemes (SPEC §2.3–2.5).
 
 A continuous section
 
@@ -27,19 +28,20 @@ input, outputs summed).  Everything here is SISO and returns plain numpy arrays
 
 from __future__ import annotations
 
-import math
 from dataclasses import dataclass
+import math
 from typing import Sequence
 
 import numpy as np
 
-from ..model.structure import series_connection
 from .base import SchemeParameterError
+from ..model.structure import series_connection
 
 
 @dataclass(frozen=True)
 class DiscreteSection:
-    """A SISO discrete state space ``x⁺ = A x + B w,  y = C x + D w``.
+    """
+    A SISO discrete state space ``x⁺ = A x + B w,  y = C x + D w``.
 
     Shapes: A (n, n), B (n,), C (n,); D a float.  ``dt`` is the sample period in s.
     """
@@ -54,15 +56,15 @@ class DiscreteSection:
         A = np.asarray(self.A, dtype=float)
         n = A.shape[0] if A.ndim == 2 else -1
         if A.shape != (n, n):
-            raise ValueError(f"A: expected a square matrix, got shape {A.shape}")
+            raise ValueError(f'A: expected a square matrix, got shape {A.shape}')
         B = np.asarray(self.B, dtype=float).reshape(-1)
         C = np.asarray(self.C, dtype=float).reshape(-1)
         if B.shape != (n,) or C.shape != (n,):
-            raise ValueError(f"B, C: expected shape ({n},), got {B.shape}, {C.shape}")
-        object.__setattr__(self, "A", A)
-        object.__setattr__(self, "B", B)
-        object.__setattr__(self, "C", C)
-        object.__setattr__(self, "D", float(self.D))
+            raise ValueError(f'B, C: expected shape ({n},), got {B.shape}, {C.shape}')
+        object.__setattr__(self, 'A', A)
+        object.__setattr__(self, 'B', B)
+        object.__setattr__(self, 'C', C)
+        object.__setattr__(self, 'D', float(self.D))
 
     @property
     def n_states(self) -> int:
@@ -76,13 +78,17 @@ class DiscreteSection:
 def prewarp_constant(omega_warp: float, dt: float) -> float:
     """Tustin constant ``c = ω_w / tan(ω_w T/2)`` (1/s); ``ω_w`` must be in (0, π/T)."""
     if not (0.0 < omega_warp < math.pi / dt):
-        raise ValueError(f"omega_warp: must be in (0, π/T = {math.pi / dt:.6g}) rad/s, got {omega_warp}")
+        raise ValueError(
+            f'omega_warp: must be in (0, π/T = {math.pi / dt:.6g}) rad/s, got {omega_warp}'
+        )
     return omega_warp / math.tan(omega_warp * dt / 2.0)
 
 
-def tustin_biquad(num: Sequence[float], den: Sequence[float], omega_warp: float,
-                  dt: float) -> DiscreteSection:
-    """Discretise ``(b2 s² + b1 s + b0)/(s² + a1 s + a0)`` by Tustin pre-warped at ``omega_warp``.
+def tustin_biquad(
+    num: Sequence[float], den: Sequence[float], omega_warp: float, dt: float
+) -> DiscreteSection:
+    """
+    Discretise ``(b2 s² + b1 s + b0)/(s² + a1 s + a0)`` by Tustin pre-warped at ``omega_warp``.
 
     Parameters
     ----------
@@ -103,7 +109,9 @@ def tustin_biquad(num: Sequence[float], den: Sequence[float], omega_warp: float,
     b2, b1, b0 = (float(v) for v in num)
     a2, a1, a0 = (float(v) for v in den)
     if a2 == 0.0:
-        raise ValueError("den: the leading coefficient must be non-zero (a proper 2nd-order section)")
+        raise ValueError(
+            'den: the leading coefficient must be non-zero (a proper 2nd-order section)'
+        )
     c = prewarp_constant(omega_warp, dt)
     c2 = c * c
     # (b2 s² + b1 s + b0)(z+1)² with s = c (z−1)/(z+1), collected in powers z², z¹, z⁰
@@ -118,12 +126,17 @@ def tustin_biquad(num: Sequence[float], den: Sequence[float], omega_warp: float,
 
 
 def notch_section(omega: float, damping: float, depth: float, dt: float) -> DiscreteSection:
-    """Discrete notch ``(s² + 2 g D ω s + ω²)/(s² + 2 D ω s + ω²)``, pre-warped at ω.
+    """
+    Discrete notch ``(s² + 2 g D ω s + ω²)/(s² + 2 D ω s + ω²)``, pre-warped at ω.
 
     ``depth`` is ``g`` = |G_N(jω)| (0: infinite depth); unity gain at DC and at high frequency.
     """
-    return tustin_biquad((1.0, 2.0 * depth * damping * omega, omega**2),
-                         (1.0, 2.0 * damping * omega, omega**2), omega, dt)
+    return tustin_biquad(
+        (1.0, 2.0 * depth * damping * omega, omega**2),
+        (1.0, 2.0 * damping * omega, omega**2),
+        omega,
+        dt,
+    )
 
 
 def lowpass_section(omega: float, damping: float, dt: float) -> DiscreteSection:
@@ -137,7 +150,8 @@ def scaled(section: DiscreteSection, gain: float) -> DiscreteSection:
 
 
 def cascade(sections: Sequence[DiscreteSection]) -> DiscreteSection:
-    """Series connection ``H = H_m ⋯ H_2 H_1`` (section 1 sees the input), states stacked.
+    """
+    Series connection ``H = H_m ⋯ H_2 H_1`` (section 1 sees the input), states stacked.
 
     With ``w_1 = w`` and ``w_{i+1} = y_i = C_i x_i + D_i w_i``, the block lower-triangular
     state matrix has ``A_ii = A_i`` and, below the diagonal, ``B_i`` times the map from the
@@ -145,7 +159,7 @@ def cascade(sections: Sequence[DiscreteSection]) -> DiscreteSection:
     """
     sections = list(sections)
     if not sections:
-        raise ValueError("cascade: need at least one section")
+        raise ValueError('cascade: need at least one section')
     dt = _common_dt(sections)
     A, B, C, D = series_connection((s.A, s.B, s.C, s.D) for s in sections)
     return DiscreteSection(A, B, C, D, dt)
@@ -155,17 +169,21 @@ def parallel(sections: Sequence[DiscreteSection]) -> DiscreteSection:
     """Parallel connection ``H = Σ H_i`` (common input, outputs summed), block-diagonal A."""
     sections = list(sections)
     if not sections:
-        raise ValueError("parallel: need at least one section")
+        raise ValueError('parallel: need at least one section')
     dt = _common_dt(sections)
     n = sum(s.n_states for s in sections)
     A = np.zeros((n, n))
     i = 0
     for s in sections:
-        A[i:i + s.n_states, i:i + s.n_states] = s.A
+        A[i: i + s.n_states, i: i + s.n_states] = s.A
         i += s.n_states
-    return DiscreteSection(A, np.concatenate([s.B for s in sections]),
-                           np.concatenate([s.C for s in sections]),
-                           sum(s.D for s in sections), dt)
+    return DiscreteSection(
+        A,
+        np.concatenate([s.B for s in sections]),
+        np.concatenate([s.C for s in sections]),
+        sum(s.D for s in sections),
+        dt,
+    )
 
 
 def frequency_response(section: DiscreteSection, omega) -> np.ndarray:
@@ -180,19 +198,22 @@ def frequency_response(section: DiscreteSection, omega) -> np.ndarray:
 
 
 def check_filter_frequencies(name: str, omegas: Sequence[float], dt: float):
-    """Raise :class:`SchemeParameterError` naming ``name[i]`` if a filter frequency is not
-    below the Nyquist frequency π/T (rad/s), where Tustin pre-warping is undefined."""
+    """
+    Raise :class:`SchemeParameterError` naming ``name[i]`` if a filter frequency is not
+    below the Nyquist frequency π/T (rad/s), where Tustin pre-warping is undefined.
+    """
     nyquist = math.pi / dt
     for i, w in enumerate(omegas):
         if not (0.0 < w < nyquist):
             raise SchemeParameterError(
-                f"{name}[{i}]: must be in (0, π/T_s = {nyquist:.6g}) rad/s "
-                f"for T_s = {dt} s, got {w}")
+                f'{name}[{i}]: must be in (0, π/T_s = {nyquist:.6g}) rad/s '
+                f'for T_s = {dt} s, got {w}'
+            )
 
 
 def _common_dt(sections):
     dt = sections[0].dt
     for s in sections[1:]:
         if s.dt != dt:
-            raise ValueError(f"sections have different sample periods: {dt} and {s.dt}")
+            raise ValueError(f'sections have different sample periods: {dt} and {s.dt}')
     return dt

@@ -1,4 +1,5 @@
-"""Shared estimator code of the model-based schemes (SPEC §2.6–2.8).
+"""
+Shared estimator code of the model-based schemes (SPEC §2.6–2.8).
 
 * :class:`KalmanFilterParameters` — the filter's noise covariances (parameters of both Kalman
   schemes).
@@ -22,10 +23,10 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from .base import ControllerCore, N_INPUTS, param, SchemeParameters
 from ..design import DesignError, hautus_controllable, hautus_observable, kalman_gains
 from ..model.linear import linear_model, zoh
 from ..model.parameters import PlantParameters
-from .base import N_INPUTS, ControllerCore, SchemeParameters, param
 
 #: SPEC §2.8 defaults, state order [τ, φ, φ̇, x_s1..x_s6] and output order [φ_m, φ̇_m, a_m].
 DEFAULT_PROCESS_NOISE = (1e-12, 1e-4, 1e-3) + (1e-12,) * 6
@@ -37,19 +38,26 @@ class KalmanFilterParameters(SchemeParameters):
     """Noise covariances of the steady-state Kalman filter (per sample, discrete)."""
 
     process_noise: tuple = param(
-        DEFAULT_PROCESS_NOISE, "SI² per sample",
-        "diagonal of the Kalman process-noise covariance Q_K in the state order "
-        "[tau (N·m)², phi rad², dphi (rad/s)², xs1..xs6]", minimum=0.0)
+        DEFAULT_PROCESS_NOISE,
+        'SI² per sample',
+        'diagonal of the Kalman process-noise covariance Q_K in the state order '
+        '[tau (N·m)², phi rad², dphi (rad/s)², xs1..xs6]',
+        minimum=0.0,
+    )
     measurement_noise: tuple = param(
-        DEFAULT_MEASUREMENT_NOISE, "SI²",
-        "diagonal of the Kalman measurement-noise covariance R_K for "
-        "[phi_m rad², dphi_m (rad/s)², a_m (m/s²)²]; must be > 0 (the DARE needs R_K > 0)",
-        minimum=0.0, exclusive_minimum=True)
+        DEFAULT_MEASUREMENT_NOISE,
+        'SI²',
+        'diagonal of the Kalman measurement-noise covariance R_K for '
+        '[phi_m rad², dphi_m (rad/s)², a_m (m/s²)²]; must be > 0 (the DARE needs R_K > 0)',
+        minimum=0.0,
+        exclusive_minimum=True,
+    )
 
 
 @dataclass(frozen=True)
 class KalmanFilter:
-    """A designed steady-state Kalman filter on the ZOH 9-state model.
+    """
+    A designed steady-state Kalman filter on the ZOH 9-state model.
 
     ``A_d (9, 9)``, ``b_u (9,)``, ``C (3, 9)``: the model; ``L (9, 3)``: update gain;
     ``design``: the full :class:`~flexbalance.design.KalmanDesign` (covariances, predictor gain).
@@ -70,7 +78,9 @@ def discrete_model(plant: PlantParameters):
 
 
 def design_kalman_filter(plant: PlantParameters, params: KalmanFilterParameters) -> KalmanFilter:
-    """Steady-state Kalman filter for ``plant`` with ``Q_K = diag(process_noise)``,
+    """
+    Steady-state Kalman filter for ``plant`` with ``Q_K = diag(process_noise)``.
+
     ``R_K = diag(measurement_noise)``.
 
     Raises
@@ -83,17 +93,23 @@ def design_kalman_filter(plant: PlantParameters, params: KalmanFilterParameters)
     A_d, b_u, C = discrete_model(plant)
     ok, bad = hautus_controllable(A_d, b_u)
     if not ok:
-        raise DesignError(f"plant: the design model is not controllable from u (modes {bad})")
+        raise DesignError(f'plant: the design model is not controllable from u (modes {bad})')
     ok, bad = hautus_observable(A_d, C)
     if not ok:
-        raise DesignError(f"plant: the design model is not observable from the IMU (modes {bad})")
-    kd = kalman_gains(A_d, C, np.diag(params.process_noise), np.diag(params.measurement_noise),
-                      what="process_noise/measurement_noise")
+        raise DesignError(f'plant: the design model is not observable from the IMU (modes {bad})')
+    kd = kalman_gains(
+        A_d,
+        C,
+        np.diag(params.process_noise),
+        np.diag(params.measurement_noise),
+        what='process_noise/measurement_noise',
+    )
     return KalmanFilter(A_d, b_u, C, kd.L_update, kd)
 
 
 def estimate_feedback_core(A, B_y, E, W_x, W_y, F_w, F_r, g_w=None, *, gravity) -> ControllerCore:
-    """Engine matrices of an observer with a linear law on its estimate.
+    """
+    Engine matrices of an observer with a linear law on its estimate.
 
     Observer (core state ``x``, measurement ``y = v[:3]``, command sent ``u_out``)::
 
@@ -124,14 +140,18 @@ def estimate_feedback_core(A, B_y, E, W_x, W_y, F_w, F_r, g_w=None, *, gravity) 
     else:
         C_g = np.zeros(n)
         D_g = np.zeros(N_INPUTS)
-    return ControllerCore(A, B, C, D, C_g, D_g, np.asarray(E, dtype=float).reshape(n),
-                          gravity_compensation=gravity)
+    return ControllerCore(
+        A, B, C, D, C_g, D_g, np.asarray(E, dtype=float).reshape(n), gravity_compensation=gravity
+    )
 
 
 def kalman_feedback_core(kf: KalmanFilter, F_x, F_r, g_x=None, *, gravity) -> ControllerCore:
-    """Engine matrices of the update-form Kalman filter with the law ``u = F_x x̂[k|k] + F_r r
-    (− m g l sin(g_x x̂[k|k]))`` (see the module docstring)."""
+    """
+    Engine matrices of the update-form Kalman filter with the law ``u = F_x x̂[k|k] + F_r r
+    (− m g l sin(g_x x̂[k|k]))`` (see the module docstring).
+    """
     n = kf.A_d.shape[0]
-    post_x = np.eye(n) - kf.L @ kf.C          # x̂[k|k] = post_x x̂⁻ + L y
-    return estimate_feedback_core(kf.A_d @ post_x, kf.A_d @ kf.L, kf.b_u, post_x, kf.L,
-                                  F_x, F_r, g_x, gravity=gravity)
+    post_x = np.eye(n) - kf.L @ kf.C  # x̂[k|k] = post_x x̂⁻ + L y
+    return estimate_feedback_core(
+        kf.A_d @ post_x, kf.A_d @ kf.L, kf.b_u, post_x, kf.L, F_x, F_r, g_x, gravity=gravity
+    )

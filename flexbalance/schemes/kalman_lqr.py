@@ -1,4 +1,5 @@
-"""Steady-state Kalman filter + discrete LQR with static feedforward (SPEC §2.8).
+"""
+Steady-state Kalman filter + discrete LQR with static feedforward (SPEC §2.8).
 
 Difference equations (core state ``x̂⁻ = x̂[k|k−1]``, 9 states of SPEC §1.4, ZOH model)::
 
@@ -17,34 +18,37 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from .base import ControllerCore, param, Scheme
+from .kalman import design_kalman_filter, kalman_feedback_core, KalmanFilterParameters
 from ..design import DesignError, dlqr, hautus_observable, static_feedforward
-from .base import ControllerCore, Scheme, param
-from .kalman import KalmanFilterParameters, design_kalman_filter, kalman_feedback_core
 
 
 @dataclass(frozen=True)
 class KalmanLqrParameters(KalmanFilterParameters):
     output_weight: tuple = param(
-        (1.8e7, 0.0, 0.0), "1/rad², s²/rad², s⁴/m²",
-        "diagonal of the LQR output weight Q̃ on [phi_m, dphi_m, a_m] (state cost Q = Cᵀ Q̃ C)",
-        minimum=0.0)
-    control_weight: float = param(1.0, "1/(N·m)²", "LQR weight R on the torque request",
-                                  minimum=0.0, exclusive_minimum=True)
+        (1.8e7, 0.0, 0.0),
+        '1/rad², s²/rad², s⁴/m²',
+        'diagonal of the LQR output weight Q̃ on [phi_m, dphi_m, a_m] (state cost Q = Cᵀ Q̃ C)',
+        minimum=0.0,
+    )
+    control_weight: float = param(
+        1.0, '1/(N·m)²', 'LQR weight R on the torque request', minimum=0.0, exclusive_minimum=True
+    )
 
 
 class KalmanLqr(Scheme):
     """Steady-state Kalman filter with LQR state feedback and static reference feedforward."""
 
-    name = "kalman_lqr"
-    description = "steady-state Kalman filter (9-state model) + discrete LQR, static feedforward"
+    name = 'kalman_lqr'
+    description = 'steady-state Kalman filter (9-state model) + discrete LQR, static feedforward'
     Parameters = KalmanLqrParameters
     presets = {
         # SPEC §2.8 as given: misses ω_c and φ_i,max in our model (kept, see the docs)
-        "source": {"output_weight": (1.8e7, 0.0, 0.0), "control_weight": 1.0},
+        'source': {'output_weight': (1.8e7, 0.0, 0.0), 'control_weight': 1.0},
         # output weight scanned in factors of 2 (docs/schemes_model_based.md); 64 × source
-        "tuned": {"output_weight": (1.152e9, 0.0, 0.0), "control_weight": 1.0},
+        'tuned': {'output_weight': (1.152e9, 0.0, 0.0), 'control_weight': 1.0},
     }
-    default_preset = "tuned"
+    default_preset = 'tuned'
 
     def design(self, params: KalmanLqrParameters) -> ControllerCore:
         kf = design_kalman_filter(self.plant, params)
@@ -54,10 +58,17 @@ class KalmanLqr(Scheme):
         weighted = np.sqrt(Q_out) @ kf.C
         ok, bad = hautus_observable(kf.A_d, weighted)
         if not ok and np.any(np.abs(bad) >= 1.0 - 1e-9):
-            raise DesignError(f"output_weight: the LQR cost does not see the unstable/marginal "
-                              f"mode(s) {bad[np.abs(bad) >= 1.0 - 1e-9]}; weight phi_m")
-        lqr = dlqr(kf.A_d, kf.b_u[:, None], kf.C.T @ Q_out @ kf.C,
-                   np.array([[params.control_weight]]), what="output_weight/control_weight")
+            raise DesignError(
+                f'output_weight: the LQR cost does not see the unstable/marginal '
+                f'mode(s) {bad[np.abs(bad) >= 1.0 - 1e-9]}; weight phi_m'
+            )
+        lqr = dlqr(
+            kf.A_d,
+            kf.b_u[:, None],
+            kf.C.T @ Q_out @ kf.C,
+            np.array([[params.control_weight]]),
+            what='output_weight/control_weight',
+        )
         K = lqr.K[0]
         M_x, M_u = static_feedforward(kf.A_d, kf.b_u, kf.C[0], discrete=True)
         # u = −K x̂ + (M_u + K M_x) φ_des

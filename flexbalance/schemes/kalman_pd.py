@@ -1,4 +1,5 @@
-"""Steady-state Kalman filter + PD+ (SPEC §2.7).
+"""
+Steady-state Kalman filter + PD+ (SPEC §2.7).
 
 Difference equations (core state ``x̂⁻ = x̂[k|k−1]``, 9 states of SPEC §1.4, ZOH model)::
 
@@ -15,9 +16,13 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .base import ControllerCore, Scheme, param
-from .kalman import (DEFAULT_PROCESS_NOISE, KalmanFilterParameters, design_kalman_filter,
-                     kalman_feedback_core)
+from .base import ControllerCore, param, Scheme
+from .kalman import (
+    DEFAULT_PROCESS_NOISE,
+    design_kalman_filter,
+    kalman_feedback_core,
+    KalmanFilterParameters,
+)
 
 PHI, DPHI = 1, 2  # indices of φ and φ̇ in the 9-state model
 
@@ -29,26 +34,32 @@ TUNED_PROCESS_NOISE = (100.0, 1e-4, 1e-3) + (1e-20,) * 6
 
 @dataclass(frozen=True)
 class KalmanPdParameters(KalmanFilterParameters):
-    k_p: float = param(5000.0, "N·m/rad", "proportional gain on the estimated rigid angle", minimum=0.0)
-    k_d: float = param(800.0, "N·m·s/rad", "derivative gain on the estimated rigid rate", minimum=0.0)
+    k_p: float = param(
+        5000.0, 'N·m/rad', 'proportional gain on the estimated rigid angle', minimum=0.0
+    )
+    k_d: float = param(
+        800.0, 'N·m·s/rad', 'derivative gain on the estimated rigid rate', minimum=0.0
+    )
 
 
 class KalmanPd(Scheme):
     """Steady-state Kalman filter (update form) with PD+ on the estimated rigid angle and rate."""
 
-    name = "kalman_pd"
-    description = "steady-state Kalman filter (9-state model) + PD+ on the estimated angle and rate"
+    name = 'kalman_pd'
+    description = (
+        'steady-state Kalman filter (9-state model) + PD+ on the estimated angle and rate'
+    )
     Parameters = KalmanPdParameters
     presets = {
         # PD gains lost in the source: found by the grid search documented in
         # docs/schemes_model_based.md (minimise the worst normalised SPEC §4 measure)
         # Q_K changed from SPEC §2.8 (τ: 1e-12 → 100 (N·m)², structure: 1e-12 → 1e-20): with the
         # SPEC's Q_K no PD gains meet φ_i,max < 1.5° (best found: preset "spec_noise")
-        "tuned": {"k_p": 5000.0, "k_d": 800.0, "process_noise": TUNED_PROCESS_NOISE},
+        'tuned': {'k_p': 5000.0, 'k_d': 800.0, 'process_noise': TUNED_PROCESS_NOISE},
         # best PD gains of the grid with the SPEC's Q_K: misses φ_i,max (1.68°)
-        "spec_noise": {"k_p": 7000.0, "k_d": 1000.0, "process_noise": DEFAULT_PROCESS_NOISE},
+        'spec_noise': {'k_p': 7000.0, 'k_d': 1000.0, 'process_noise': DEFAULT_PROCESS_NOISE},
     }
-    default_preset = "tuned"
+    default_preset = 'tuned'
 
     def design(self, params: KalmanPdParameters) -> ControllerCore:
         kf = design_kalman_filter(self.plant, params)

@@ -1,5 +1,8 @@
-"""Self-tuning notch schemes: PD+ with notches that follow the identified resonances, plus
-modal damping of the first resonance at the identified frequency (issue 7).
+"""
+Self-tuning notch schemes.
+
+PD+ with notches that follow the identified resonances, plus modal damping of the first resonance
+at the identified frequency (issue 7).
 
 ``pd_adaptive_notch`` (and ``pd_adaptive_notch_daf``, the same with ``− K_A s a_m`` on the raw
 acceleration, i.e. the adaptive option of ``pd_notch_daf``).  With the current estimates
@@ -56,21 +59,24 @@ analysis core is rebuilt from the work matrix on demand).
 from __future__ import annotations
 
 import cmath
-import math
 from dataclasses import dataclass
+import math
 
 import numpy as np
 
+from .base import ControllerCore, N_INPUTS, NonFiniteInputError, param, SchemeParameterError
+from .filters import cascade, check_filter_frequencies, DiscreteSection
+from .pd_notch import NOTCH_OMEGA, PdNotch, PdNotchDafParameters
 from ..estimation.resonance_tracker import ResonanceTracker, TrackerSettings
-from .base import ControllerCore, N_INPUTS, NonFiniteInputError, SchemeParameterError, param
-from .filters import DiscreteSection, cascade, check_filter_frequencies
-from .pd_notch import NOTCH_OMEGA, PdNotchDafParameters, PdNotch
 
 
 # ---- state-variable filter sections ----------------------------------------------------------
 def svf_coefficients(omega: float, damping: float, dt: float):
-    """``(A (2,2), B (2,), rows)`` of the TPT SVF at ``omega`` (rad/s); ``rows`` maps output name
-    (band, low, high) to ``(C (2,), D)``; ``k = 2·damping``."""
+    """
+    ``(A (2,2), B (2,), rows)`` of the TPT SVF at ``omega`` (rad/s).
+
+    ``rows`` maps output name (band, low, high) to ``(C (2,), D)``; ``k = 2·damping``.
+    """
     g = math.tan(omega * dt / 2.0)
     k = 2.0 * damping
     a1 = 1.0 / (1.0 + g * (g + k))
@@ -81,29 +87,31 @@ def svf_coefficients(omega: float, damping: float, dt: float):
     band = (np.array([a1, -a2]), a2)
     low = (np.array([a2, 1 - a3]), a3)
     high = (-k * band[0] - low[0], 1 - k * band[1] - low[1])
-    return A, B, {"band": band, "low": low, "high": high}, k
+    return A, B, {'band': band, 'low': low, 'high': high}, k
 
 
 def svf_notch(omega, damping, depth, dt) -> DiscreteSection:
-    """Notch ``(s² + 2 g_min D ω s + ω²)/(s² + 2 D ω s + ω²)`` (Tustin pre-warped at ω) in SVF
-    coordinates."""
+    """
+    Notch ``(s² + 2 g_min D ω s + ω²)/(s² + 2 D ω s + ω²)`` (Tustin pre-warped at ω) in SVF
+    coordinates.
+    """
     A, B, rows, k = svf_coefficients(omega, damping, dt)
     kk = k * (1.0 - depth)
-    c, d = rows["band"]
+    c, d = rows['band']
     return DiscreteSection(A, B, -kk * c, 1.0 - kk * d, dt)
 
 
 def svf_highpass(omega, damping, dt) -> DiscreteSection:
     """High-pass ``s²/(s² + 2 D ω s + ω²)`` in SVF coordinates."""
     A, B, rows, _ = svf_coefficients(omega, damping, dt)
-    return DiscreteSection(A, B, *rows["high"], dt)
+    return DiscreteSection(A, B, *rows['high'], dt)
 
 
 def svf_rotated_bandpass(omega, damping, theta, dt) -> DiscreteSection:
     """Band-pass whose response at ``omega`` is exactly ``e^{jθ}`` (see module docstring)."""
     A, B, rows, k = svf_coefficients(omega, damping, dt)
-    cb, db = rows["band"]
-    cq, dq = rows["high"] if theta >= 0 else rows["low"]
+    cb, db = rows['band']
+    cq, dq = rows['high'] if theta >= 0 else rows['low']
     c, s = math.cos(theta), abs(math.sin(theta))
     return DiscreteSection(A, B, k * (c * cb + s * cq), k * (c * db + s * dq), dt)
 
@@ -116,9 +124,11 @@ def section_response(sec: DiscreteSection, omega: float) -> complex:
 
 
 def first_mode_residue(plant, scale) -> complex:
-    """Residue of the first structural pole of ``u → a_m`` for ``plant`` with its resonance and
+    """
+    Residue of the first structural pole of ``u → a_m`` for ``plant`` with its resonance and
     anti-resonance frequencies multiplied by ``scale`` (3 factors), including the actuator
-    lag and a half-sample ZOH delay (1/s² · m/s² per N·m)."""
+    lag and a half-sample ZOH delay (1/s² · m/s² per N·m).
+    """
     wp = [float(w) * float(k) for w, k in zip(plant.resonance_omegas, scale)]
     wz = [float(w) * float(k) for w, k in zip(plant.antiresonance_omegas, scale)]
     dp, dz = plant.resonance_damping, plant.antiresonance_damping
@@ -136,78 +146,147 @@ def first_mode_residue(plant, scale) -> complex:
 # ---- parameters ------------------------------------------------------------------------------
 @dataclass(frozen=True)
 class PdAdaptiveNotchParameters(PdNotchDafParameters):
-    k_p: float = param(4000.0, "N·m/rad", "proportional gain on the filtered angle error",
-                       minimum=0.0, maximum=1.0e5)
-    k_d: float = param(750.0, "N·m·s/rad", "derivative gain on the filtered rate error",
-                       minimum=0.0, maximum=1.0e4)
-    k_a: float = param(0.0, "N·m·s²/m", "gain of the negative feedback of the unfiltered s·a_m "
-                       "(0: pd_adaptive_notch; > 0: the adaptive pd_notch_daf)",
-                       minimum=0.0, maximum=1.0e3)
-    acceleration_sign: float = param(-1.0, "1", "sign s of a_m used by the scheme (s·a_m), as in "
-                                     "pd_daf (docs/schemes_filters.md)", minimum=-1.0, maximum=1.0)
-    notch_damping: tuple = param((0.1, 0.15, 0.15), "1", "notch damping ratios D_N (width)",
-                                 minimum=0.0, maximum=10.0, exclusive_minimum=True)
-    adaptation_enabled: bool = param(True, "", "notches and damping filter follow the estimates "
-                                     "(false: they slew back to notch_omega; estimation continues)")
-    damping_gain: float = param(40.0, "N·m·s²/m", "g_d, gain of the first-mode damping filter "
-                                "on s·a_m (0: pure adaptive notch)", minimum=0.0, maximum=1.0e3)
-    damping_width: float = param(0.15, "1", "D_f, damping ratio of the damping band-pass",
-                                 minimum=0.01, maximum=2.0)
-    damping_phase_offset_deg: float = param(-15.0, "deg", "θ_offset added to the model-based "
-                                            "phase of the damping filter", minimum=-90.0, maximum=90.0)
-    damping_highpass: float = param(40.0, "rad/s", "corner ω_hp of the damping path's high-pass",
-                                    minimum=1.0, maximum=1000.0)
-    damping_notch_damping: float = param(0.25, "1", "D of the damping path's notches at the 2nd "
-                                         "and 3rd resonance", minimum=0.01, maximum=2.0)
-    max_retune_rate: float = param(0.3, "1/s", "largest relative change of the notch frequencies "
-                                   "per second", minimum=0.01, maximum=5.0)
-    retune_tolerance: float = param(0.005, "1", "relative frequency change that triggers a "
-                                    "retune", minimum=1e-5, maximum=0.1)
-    estimator_fft_size: int = param(256, "samples", "periodogram length at the decimated rate",
-                                    minimum=16, maximum=4096)
-    estimator_decimation: int = param(20, "samples", "raw samples per decimated sample",
-                                      minimum=1, maximum=100)
-    estimator_averaging: float = param(0.2, "1", "weight of a new frame in the averaged spectrum",
-                                       minimum=0.001, maximum=1.0)
-    confidence_low_db: float = param(6.0, "dB", "peak over floor giving confidence 0",
-                                     minimum=0.0, maximum=60.0)
-    confidence_high_db: float = param(12.0, "dB", "peak over floor giving confidence 1 "
-                                      "(adaptation needs confidence ≥ 0.5)", minimum=0.0, maximum=80.0)
+    k_p: float = param(
+        4000.0,
+        'N·m/rad',
+        'proportional gain on the filtered angle error',
+        minimum=0.0,
+        maximum=1.0e5,
+    )
+    k_d: float = param(
+        750.0,
+        'N·m·s/rad',
+        'derivative gain on the filtered rate error',
+        minimum=0.0,
+        maximum=1.0e4,
+    )
+    k_a: float = param(
+        0.0,
+        'N·m·s²/m',
+        'gain of the negative feedback of the unfiltered s·a_m '
+        '(0: pd_adaptive_notch; > 0: the adaptive pd_notch_daf)',
+        minimum=0.0,
+        maximum=1.0e3,
+    )
+    acceleration_sign: float = param(
+        -1.0,
+        '1',
+        'sign s of a_m used by the scheme (s·a_m), as in pd_daf (docs/schemes_filters.md)',
+        minimum=-1.0,
+        maximum=1.0,
+    )
+    notch_damping: tuple = param(
+        (0.1, 0.15, 0.15),
+        '1',
+        'notch damping ratios D_N (width)',
+        minimum=0.0,
+        maximum=10.0,
+        exclusive_minimum=True,
+    )
+    adaptation_enabled: bool = param(
+        True,
+        '',
+        'notches and damping filter follow the estimates '
+        '(false: they slew back to notch_omega; estimation continues)',
+    )
+    damping_gain: float = param(
+        40.0,
+        'N·m·s²/m',
+        'g_d, gain of the first-mode damping filter on s·a_m (0: pure adaptive notch)',
+        minimum=0.0,
+        maximum=1.0e3,
+    )
+    damping_width: float = param(
+        0.15, '1', 'D_f, damping ratio of the damping band-pass', minimum=0.01, maximum=2.0
+    )
+    damping_phase_offset_deg: float = param(
+        -15.0,
+        'deg',
+        'θ_offset added to the model-based phase of the damping filter',
+        minimum=-90.0,
+        maximum=90.0,
+    )
+    damping_highpass: float = param(
+        40.0, 'rad/s', "corner ω_hp of the damping path's high-pass", minimum=1.0, maximum=1000.0
+    )
+    damping_notch_damping: float = param(
+        0.25,
+        '1',
+        "D of the damping path's notches at the 2nd and 3rd resonance",
+        minimum=0.01,
+        maximum=2.0,
+    )
+    max_retune_rate: float = param(
+        0.3,
+        '1/s',
+        'largest relative change of the notch frequencies per second',
+        minimum=0.01,
+        maximum=5.0,
+    )
+    retune_tolerance: float = param(
+        0.005, '1', 'relative frequency change that triggers a retune', minimum=1e-5, maximum=0.1
+    )
+    estimator_fft_size: int = param(
+        256, 'samples', 'periodogram length at the decimated rate', minimum=16, maximum=4096
+    )
+    estimator_decimation: int = param(
+        20, 'samples', 'raw samples per decimated sample', minimum=1, maximum=100
+    )
+    estimator_averaging: float = param(
+        0.2, '1', 'weight of a new frame in the averaged spectrum', minimum=0.001, maximum=1.0
+    )
+    confidence_low_db: float = param(
+        6.0, 'dB', 'peak over floor giving confidence 0', minimum=0.0, maximum=60.0
+    )
+    confidence_high_db: float = param(
+        12.0,
+        'dB',
+        'peak over floor giving confidence 1 (adaptation needs confidence ≥ 0.5)',
+        minimum=0.0,
+        maximum=80.0,
+    )
 
     def check(self):
         super().check()
         if not self.confidence_low_db < self.confidence_high_db:
-            raise SchemeParameterError("confidence_high_db: must exceed confidence_low_db")
+            raise SchemeParameterError('confidence_high_db: must exceed confidence_low_db')
         n = int(self.estimator_fft_size)
         if n != self.estimator_fft_size or n & (n - 1):
-            raise SchemeParameterError(f"estimator_fft_size: must be a power of two, got {self.estimator_fft_size}")
+            raise SchemeParameterError(
+                f'estimator_fft_size: must be a power of two, got {self.estimator_fft_size}'
+            )
         if int(self.estimator_decimation) != self.estimator_decimation:
-            raise SchemeParameterError("estimator_decimation: must be an integer")
+            raise SchemeParameterError('estimator_decimation: must be an integer')
         if sorted(self.notch_omega) != list(self.notch_omega):
-            raise SchemeParameterError("notch_omega: must be increasing (mode order)")
+            raise SchemeParameterError('notch_omega: must be increasing (mode order)')
 
     def tracker_settings(self) -> TrackerSettings:
-        return TrackerSettings(decimation=int(self.estimator_decimation),
-                               fft_size=int(self.estimator_fft_size),
-                               hop=int(self.estimator_fft_size) // 4,
-                               averaging=self.estimator_averaging,
-                               confidence_low_db=self.confidence_low_db,
-                               confidence_high_db=self.confidence_high_db,
-                               max_rate=self.max_retune_rate)
+        return TrackerSettings(
+            decimation=int(self.estimator_decimation),
+            fft_size=int(self.estimator_fft_size),
+            hop=int(self.estimator_fft_size) // 4,
+            averaging=self.estimator_averaging,
+            confidence_low_db=self.confidence_low_db,
+            confidence_high_db=self.confidence_high_db,
+            max_rate=self.max_retune_rate,
+        )
 
 
 def _adaptive_parts_staged(params, omegas, plant, dt):
-    """The linear core for notch/damping frequencies ``omegas`` (rad/s, 3 values), with the
-    damping output kept apart: ``(core_0, c_d (n,), d_d (5,))`` where ``core_0`` has no damping
-    output and ``u_d = g_d (c_d x + d_d v)`` is the damping term per unit gain.
+    """
+    The linear core for notch/damping frequencies ``omegas`` (rad/s, 3 values).
+
+    With the damping output kept apart: ``(core_0, c_d (n,), d_d (5,))`` where ``core_0`` has no
+    damping output and ``u_d = g_d (c_d x + d_d v)`` is the damping term per unit gain.
 
     State order: ``[x_φ (6), x_ω (6), x_damp (6, only if damping_gain > 0)]``, all SVF states.
     A generator: it yields between stages (so a retune spreads over samples) and returns the
     result (see :func:`adaptive_parts` for the one-call form).
     """
-    check_filter_frequencies("notch_omega (estimate)", omegas, dt)
-    N = cascade([svf_notch(w, d, params.notch_depth, dt)
-                 for w, d in zip(omegas, params.notch_damping)])
+    check_filter_frequencies('notch_omega (estimate)', omegas, dt)
+    N = cascade(
+        [svf_notch(w, d, params.notch_depth, dt) for w, d in zip(omegas, params.notch_damping)]
+    )
     n = N.n_states
     sign = params.acceleration_sign
     yield
@@ -218,8 +297,13 @@ def _adaptive_parts_staged(params, omegas, plant, dt):
         for sec in secs:
             pre *= section_response(sec, omegas[0])
         scale = np.asarray(omegas) / np.asarray(params.notch_omega)
-        R = sign * first_mode_residue(plant, scale)     # the path u → s·a_m
-        theta = math.pi - cmath.phase(R) - cmath.phase(pre) + math.radians(params.damping_phase_offset_deg)
+        R = sign * first_mode_residue(plant, scale)  # the path u → s·a_m
+        theta = (
+            math.pi
+            - cmath.phase(R)
+            - cmath.phase(pre)
+            + math.radians(params.damping_phase_offset_deg)
+        )
         theta = math.remainder(theta, 2 * math.pi)
         secs.append(svf_rotated_bandpass(omegas[0], params.damping_width, theta, dt))
         yield
@@ -231,10 +315,10 @@ def _adaptive_parts_staged(params, omegas, plant, dt):
     A = np.zeros((2 * n + m, 2 * n + m))
     B = np.zeros((2 * n + m, N_INPUTS))
     A[:n, :n] = N.A
-    A[n:2 * n, n:2 * n] = N.A
+    A[n: 2 * n, n: 2 * n] = N.A
     A[2 * n:, 2 * n:] = F.A
     B[:n, 0] = N.B
-    B[n:2 * n, 1] = N.B
+    B[n: 2 * n, 1] = N.B
     B[2 * n:, 2] = sign * F.B
     k_p, k_d = params.k_p, params.k_d
     C = np.concatenate([-k_p * N.C, -k_d * N.C, np.zeros(m)])
@@ -258,8 +342,16 @@ def adaptive_parts(params: PdAdaptiveNotchParameters, omegas, plant, dt):
 
 def with_damping(core: ControllerCore, c_d, d_d, gain: float) -> ControllerCore:
     """``core`` with the damping term ``gain·(c_d x + d_d v)`` added to its output."""
-    return ControllerCore(core.A, core.B, core.C + gain * c_d, core.D + gain * d_d, core.C_g,
-                          core.D_g, core.E, core.gravity_compensation)
+    return ControllerCore(
+        core.A,
+        core.B,
+        core.C + gain * c_d,
+        core.D + gain * d_d,
+        core.C_g,
+        core.D_g,
+        core.E,
+        core.gravity_compensation,
+    )
 
 
 def adaptive_core(params, omegas, plant, dt, gain=None) -> ControllerCore:
@@ -278,9 +370,12 @@ def work_matrix(core: ControllerCore, c_d, d_d) -> np.ndarray:
 
 # ---- in-place retune (closed-form coefficients, no matrix assembly) -------------------------
 def _svf_rows(omega, damping, dt):
-    """Scalar TPT SVF coefficients: ``(A, B, band, low, high, k)`` as Python floats, with
-    ``A`` a 2×2 nested list and each output a ``((c1, c2), d)`` pair (as in
-    :func:`svf_coefficients`)."""
+    """
+    Scalar TPT SVF coefficients.
+
+    ``(A, B, band, low, high, k)`` as Python floats, with ``A`` a 2×2 nested list and each output a
+    ``((c1, c2), d)`` pair (as in :func:`svf_coefficients`).
+    """
     g = math.tan(omega * dt / 2.0)
     k = 2.0 * damping
     a1 = 1.0 / (1.0 + g * (g + k))
@@ -310,8 +405,10 @@ def _rotated_rows(omega, damping, theta, dt):
 
 
 def _cascade_rows(sections):
-    """Series connection of 2-state sections ``(A, B, C, D)`` (as :func:`filters.cascade`) in
-    plain floats: ``(A n×n nested list, B, C, D)``."""
+    """
+    Series connection of 2-state sections ``(A, B, C, D)`` (as :func:`filters.cascade`) in
+    plain floats: ``(A n×n nested list, B, C, D)``.
+    """
     n = 2 * len(sections)
     A = [[0.0] * n for _ in range(n)]
     B, C, D = [], [], 1.0
@@ -319,7 +416,7 @@ def _cascade_rows(sections):
         r = 2 * i
         for a in range(2):
             row = A[r + a]
-            for j, cj in enumerate(C):          # input of section i = C x_prev + D w
+            for j, cj in enumerate(C):  # input of section i = C x_prev + D w
                 row[j] = Bi[a] * cj
             row[r] = Ai[a][0]
             row[r + 1] = Ai[a][1]
@@ -330,10 +427,14 @@ def _cascade_rows(sections):
 
 
 def _tustin_response(kind, omega, damping, nu):
-    """Continuous prototype at ``s = jν`` (ν = warped frequency): a Tustin section pre-warped
-    at ``omega`` responds at Ω as the prototype at ``ν = ω tan(ΩT/2)/tan(ωT/2)``."""
+    """
+    Continuous prototype at ``s = jν`` (ν = warped frequency).
+
+    A Tustin section pre-warped at ``omega`` responds at Ω as the prototype at ``ν = ω
+    tan(ΩT/2)/tan(ωT/2)``.
+    """
     den = complex(omega * omega - nu * nu, 2 * damping * omega * nu)
-    return (-nu * nu if kind == "high" else omega * omega - nu * nu) / den
+    return (-nu * nu if kind == 'high' else omega * omega - nu * nu) / den
 
 
 def damping_phase(params, omegas, plant, dt) -> float:
@@ -341,12 +442,16 @@ def damping_phase(params, omegas, plant, dt) -> float:
     w1 = omegas[0]
     t1 = math.tan(w1 * dt / 2)
     hp_w = params.damping_highpass
-    pre = _tustin_response("high", hp_w, 1 / math.sqrt(2), hp_w * t1 / math.tan(hp_w * dt / 2))
+    pre = _tustin_response('high', hp_w, 1 / math.sqrt(2), hp_w * t1 / math.tan(hp_w * dt / 2))
     for w in omegas[1:]:
-        pre *= _tustin_response("notch", w, params.damping_notch_damping, w * t1 / math.tan(w * dt / 2))
+        pre *= _tustin_response(
+            'notch', w, params.damping_notch_damping, w * t1 / math.tan(w * dt / 2)
+        )
     scale = [w / w0 for w, w0 in zip(omegas, params.notch_omega)]
     R = params.acceleration_sign * first_mode_residue(plant, scale)
-    theta = math.pi - cmath.phase(R) - cmath.phase(pre) + math.radians(params.damping_phase_offset_deg)
+    theta = (
+        math.pi - cmath.phase(R) - cmath.phase(pre) + math.radians(params.damping_phase_offset_deg)
+    )
     return math.remainder(theta, 2 * math.pi)
 
 
@@ -356,21 +461,24 @@ def _svf_high_rows(omega, dt):
 
 
 def _write_cascade(M, casc, s0, inp, n_states, out_cols, in_gain=1.0):
-    """Write a cascade (from :func:`_cascade_rows`) fed by input ``inp`` into the work matrix
+    """
+    Write a cascade (from :func:`_cascade_rows`) fed by input ``inp`` into the work matrix
     ``M`` (transposed layout, see :func:`work_matrix`) at states ``s0..``; ``out_cols`` lists
-    ``(column, gain)`` receiving ``gain·(C x + D w)``."""
+    ``(column, gain)`` receiving ``gain·(C x + D w)``.
+    """
     A, B, C, D = casc
     n = len(B)
-    M[s0:s0 + n, s0:s0 + n] = np.array(A).T
-    M[n_states + inp, s0:s0 + n] = [in_gain * b for b in B]
+    M[s0: s0 + n, s0: s0 + n] = np.array(A).T
+    M[n_states + inp, s0: s0 + n] = [in_gain * b for b in B]
     for col, gain in out_cols:
-        M[s0:s0 + n, col] = [gain * c for c in C]
+        M[s0: s0 + n, col] = [gain * c for c in C]
         M[n_states + inp, col] = gain * in_gain * D
 
 
 # ---- the scheme ------------------------------------------------------------------------------
 class PdAdaptiveNotch(PdNotch):
-    """PD+ on notch-filtered (φ_m, φ̇_m) with notches and a first-mode damping filter that
+    """
+    PD+ on notch-filtered (φ_m, φ̇_m) with notches and a first-mode damping filter that
     follow the online resonance estimate (see the module docstring).
 
     Supervision of the damping filter (it hides the mode it damps, so the mode is measured
@@ -383,36 +491,36 @@ class PdAdaptiveNotch(PdNotch):
     copies (each with its own tracker), so each variant adapts to itself.
     """
 
-    name = "pd_adaptive_notch"
-    description = "PD+ with self-tuning notches and first-mode damping (online resonance tracking)"
+    name = 'pd_adaptive_notch'
+    description = 'PD+ with self-tuning notches and first-mode damping (online resonance tracking)'
     Parameters = PdAdaptiveNotchParameters
     presets = {
         # grid search over g_d, D_f, ω_hp, damping-path notches and PD gains on the analytic
         # closed loop at the aligned design, scored by the ±20 % frequency variants' first
         # peak and the nominal §4 measures against pd_notch "tuned" (docs/ADAPTIVE_NOTCH.md)
-        "tuned": {},
-        "notch_only": {"damping_gain": 0.0, "k_p": 3000.0, "k_d": 600.0},
+        'tuned': {},
+        'notch_only': {'damping_gain': 0.0, 'k_p': 3000.0, 'k_d': 600.0},
     }
-    default_preset = "tuned"
+    default_preset = 'tuned'
 
-    FOLLOW_CONFIDENCE = 0.5      # a refining peak this confident moves the target
-    LOCK_CONFIDENCE = 0.5        # ... this confident and within LOCK_TOLERANCE of the notch locks
+    FOLLOW_CONFIDENCE = 0.5  # a refining peak this confident moves the target
+    LOCK_CONFIDENCE = 0.5  # ... this confident and within LOCK_TOLERANCE of the notch locks
     LOCK_TOLERANCE = 0.01
-    UNLOCK_CONFIDENCE = 0.5      # near peak (UNLOCK_TOLERANCE .. NOTCH_CLEARANCE away)
-    FAR_CONFIDENCE = 0.5         # far peak (≥ NOTCH_CLEARANCE away: not the damped mode)
+    UNLOCK_CONFIDENCE = 0.5  # near peak (UNLOCK_TOLERANCE .. NOTCH_CLEARANCE away)
+    FAR_CONFIDENCE = 0.5  # far peak (≥ NOTCH_CLEARANCE away: not the damped mode)
     UNLOCK_TOLERANCE = 0.025
-    NOTCH_CLEARANCE = 0.08       # a peak this far from the notch is a moved mode: coarse jump
-    REFINE_FRAMES = 5            # frames averaged (equal weights) before the target follows
-    LOCK_FRAMES = 12             # frames averaged before locking (≈ 19 s of samples)
-    DAMPING_RAMP_TIME = 1.0      # s, 0 → full damping gain
-    RETUNE_PERIOD = 100          # samples between retune checks (10 Hz: ≤ 3 % steps at 0.3/s)
+    NOTCH_CLEARANCE = 0.08  # a peak this far from the notch is a moved mode: coarse jump
+    REFINE_FRAMES = 5  # frames averaged (equal weights) before the target follows
+    LOCK_FRAMES = 12  # frames averaged before locking (≈ 19 s of samples)
+    DAMPING_RAMP_TIME = 1.0  # s, 0 → full damping gain
+    RETUNE_PERIOD = 100  # samples between retune checks (10 Hz: ≤ 3 % steps at 0.3/s)
 
     def __init__(self, plant, params=None):
-        self._omegas = None          # notch frequencies of the installed design (rad/s)
+        self._omegas = None  # notch frequencies of the installed design (rad/s)
         self._tracker = None
         self._clones = None
-        self._locked = True          # the nominal design is trusted until a peak says otherwise
-        self._phase = "locked"       # locked | moving | refining (see _supervise)
+        self._locked = True  # the nominal design is trusted until a peak says otherwise
+        self._phase = 'locked'  # locked | moving | refining (see _supervise)
         self._gain_fraction = 1.0
         self._frames_seen = 0
         super().__init__(plant, params)
@@ -420,15 +528,20 @@ class PdAdaptiveNotch(PdNotch):
     # ---- design --------------------------------------------------------------------------
     def design(self, params: PdAdaptiveNotchParameters) -> ControllerCore:
         initial_hz = np.asarray(params.notch_omega) / (2 * math.pi)
-        if self._tracker is None or self._tracker.settings != params.tracker_settings() or \
-                not np.array_equal(self._tracker.initial_hz, initial_hz):
+        if (
+            self._tracker is None
+            or self._tracker.settings != params.tracker_settings()
+            or not np.array_equal(self._tracker.initial_hz, initial_hz)
+        ):
             self._tracker = ResonanceTracker(initial_hz, self.dt, params.tracker_settings())
             self._omegas = np.asarray(params.notch_omega, dtype=float)
             self._frames_seen = 0
-            self._locked, self._phase, self._gain_fraction = True, "locked", 1.0
+            self._locked, self._phase, self._gain_fraction = True, 'locked', 1.0
             # the first mode's target is set by the supervisor (_supervise), not by the tracker
             self._tracker.accept_confidence[0] = math.inf
-        core, self._c_d, self._d_d = adaptive_parts(params, tuple(self._omegas), self.plant, self.dt)
+        core, self._c_d, self._d_d = adaptive_parts(
+            params, tuple(self._omegas), self.plant, self.dt
+        )
         return core
 
     def _install(self, params):
@@ -454,15 +567,25 @@ class PdAdaptiveNotch(PdNotch):
 
     @property
     def core(self) -> ControllerCore:
-        """The linear core (without the damping term) of the design in use; after an in-place
-        retune it is rebuilt from the work matrix on first access (analysis, reset only)."""
+        """
+        The linear core (without the damping term) of the design in use.
+
+        After an in-place retune it is rebuilt from the work matrix on first access (analysis,
+        reset only).
+        """
         if self._core is None:
             M, n = self._M, self._n
-            self._core = ControllerCore(M[:n, :n].T, M[n:n + N_INPUTS, :n].T, M[:n, n],
-                                        M[n:n + N_INPUTS, n], M[:n, n + 1], M[n:n + N_INPUTS, n + 1],
-                                        np.zeros(n))
+            self._core = ControllerCore(
+                M[:n, :n].T,
+                M[n: n + N_INPUTS, :n].T,
+                M[:n, n],
+                M[n: n + N_INPUTS, n],
+                M[:n, n + 1],
+                M[n: n + N_INPUTS, n + 1],
+                np.zeros(n),
+            )
             self._c_d = M[:n, n + 2].copy()
-            self._d_d = M[n:n + N_INPUTS, n + 2].copy()
+            self._d_d = M[n: n + N_INPUTS, n + 2].copy()
         return self._core
 
     @core.setter
@@ -505,26 +628,30 @@ class PdAdaptiveNotch(PdNotch):
         return u + self._offset
 
     def step(self, measurement, reference=(0.0, 0.0)):
-        """One sample (see :meth:`Scheme.step`): the command, then the tracker's per-sample
-        work and at most one stage of pending analysis or retuning."""
+        """
+        One sample (see :meth:`Scheme.step`).
+
+        The command, then the tracker's per-sample work and at most one stage of pending analysis
+        or retuning.
+        """
         y = np.asarray(measurement, dtype=float)
         if y.ndim != 1:
             return self._step_clones(y, reference)
         z = self._z
         if y.shape != (3,) or z.ndim != 1:
-            raise ValueError(f"measurement: expected shape {z.shape[:-1] + (3,)}, got {y.shape}")
+            raise ValueError(f'measurement: expected shape {z.shape[:-1] + (3,)}, got {y.shape}')
         n = self._n
-        z[n:n + 3] = y
-        z[n + 3:n + 5] = reference
+        z[n: n + 3] = y
+        z[n + 3: n + 5] = reference
         w = z @ self._M
         u = float(w[n]) + self._damping_now * float(w[n + 2])
         if self._gravity:
             u -= self._mgl * math.sin(w[n + 1])
         u += self._offset
         if not math.isfinite(u):
-            bad = z[n:n + 5].tolist()
-            np.nan_to_num(z[n:n + 5], copy=False, nan=0.0, posinf=0.0, neginf=0.0)
-            raise NonFiniteInputError(f"{self.name}: non-finite input {bad}; state kept")
+            bad = z[n: n + 5].tolist()
+            np.nan_to_num(z[n: n + 5], copy=False, nan=0.0, posinf=0.0, neginf=0.0)
+            raise NonFiniteInputError(f'{self.name}: non-finite input {bad}; state kept')
         tmax = self._tmax
         u = min(max(u, -tmax), tmax)
         z[:n] = w[:n]
@@ -538,14 +665,21 @@ class PdAdaptiveNotch(PdNotch):
         tr._count += 1
         if tr._count >= tr._decimation:
             tr._decimated()
-        if tr._job is not None or self._job is not None or self._transition or \
-                tr.revision != self._revision_seen:
+        if (
+            tr._job is not None
+            or self._job is not None
+            or self._transition
+            or tr.revision != self._revision_seen
+        ):
             self._adapt_pending()
         return u
 
     def _adapt_pending(self):
-        """At most one stage of frame analysis or retuning, the retune check when the
-        estimates moved, and the ramp/phase logic while something is changing."""
+        """
+        At most one stage of frame analysis or retuning, the retune check when the estimates moved.
+
+        And the ramp/phase logic while something is changing.
+        """
         tr = self._tracker
         if tr._job is not None:
             tr.work()
@@ -579,7 +713,7 @@ class PdAdaptiveNotch(PdNotch):
         """Recompute whether the gain ramp or the moving phase needs per-sample attention."""
         target = 1.0 if (self._locked or not self.params.adaptation_enabled) else 0.0
         self._gain_target = target
-        self._transition = self._gain_fraction != target or self._phase == "moving"
+        self._transition = self._gain_fraction != target or self._phase == 'moving'
 
     def _transition_step(self):
         params = self.params
@@ -588,17 +722,25 @@ class PdAdaptiveNotch(PdNotch):
         target = self._gain_target
         f = self._gain_fraction
         if f != target:
-            self._gain_fraction = min(f + self._gain_step, target) if target > f \
+            self._gain_fraction = (
+                min(f + self._gain_step, target)
+                if target > f
                 else max(f - self._gain_step, target)
+            )
             self._damping_now = self._gain_fraction * params.damping_gain
-        if self._phase == "moving" and self._gain_fraction == 0.0 and self._job is None \
-                and abs(self._omegas[0] / (2 * math.pi * tr.target_hz[0]) - 1.0) <= params.retune_tolerance:
+        if (
+            self._phase == 'moving'
+            and self._gain_fraction == 0.0
+            and self._job is None
+            and abs(self._omegas[0] / (2 * math.pi * tr.target_hz[0]) - 1.0)
+            <= params.retune_tolerance
+        ):
             # damping off and the notch on the coarse estimate: measure the mode afresh with this
             # loop (frames taken with another loop show a peak pulled elsewhere), equal weights
             tr.forget_spectrum()
             tr.averaging_floor = 0.0
             self._frames_seen = 0
-            self._phase = "refining"
+            self._phase = 'refining'
         self._update_transition()
 
     def _supervise(self):
@@ -606,7 +748,8 @@ class PdAdaptiveNotch(PdNotch):
         self._update_transition()
 
     def _supervise_frame(self):
-        """After each analysed frame: the first mode's target and the damping lock.
+        """
+        After each analysed frame: the first mode's target and the damping lock.
 
         Why this procedure: the closed-loop peak of s·a_m is the plant resonance only where the
         loop has (almost) no gain, i.e. with the notch on it.  With the notch ≥ 8 % away the PD
@@ -630,52 +773,65 @@ class PdAdaptiveNotch(PdNotch):
         tr = self._tracker
         conf, meas, est = tr.confidence[0], tr.measured_hz[0], tr.frequencies_hz[0]
         if not (math.isfinite(meas) and tr.frames >= tr.settings.min_frames):
-            return                                   # nothing trustworthy: hold
+            return  # nothing trustworthy: hold
         if not self.params.adaptation_enabled:
             return
-        lo, hi = tr._lo_hz[0], tr._hi_hz[0]
-        if self._phase == "locked":
+        _lo, _hi = tr._lo_hz[0], tr._hi_hz[0]
+        if self._phase == 'locked':
             dev = abs(meas / est - 1.0)
             far = dev >= self.NOTCH_CLEARANCE
-            if (far and conf >= self.FAR_CONFIDENCE) or \
-                    (dev > self.UNLOCK_TOLERANCE and conf >= self.UNLOCK_CONFIDENCE):
-                self._locked = False                 # the mode has moved away from the filter
-                self._phase = "moving"
-                if far:                              # clearly moved: jump there (coarse)
+            if (far and conf >= self.FAR_CONFIDENCE) or (
+                dev > self.UNLOCK_TOLERANCE and conf >= self.UNLOCK_CONFIDENCE
+            ):
+                self._locked = False  # the mode has moved away from the filter
+                self._phase = 'moving'
+                if far:  # clearly moved: jump there (coarse)
                     tr.set_target(0, meas)
-        elif self._phase == "refining":
+        elif self._phase == 'refining':
             if tr.frames >= self.REFINE_FRAMES and conf >= self.FOLLOW_CONFIDENCE:
                 tr.set_target(0, meas)
                 notch_hz = self._omegas[0] / (2 * math.pi)
-                if tr.frames >= self.LOCK_FRAMES and conf >= self.LOCK_CONFIDENCE and \
-                        abs(meas / notch_hz - 1.0) <= self.LOCK_TOLERANCE:
+                if (
+                    tr.frames >= self.LOCK_FRAMES
+                    and conf >= self.LOCK_CONFIDENCE
+                    and abs(meas / notch_hz - 1.0) <= self.LOCK_TOLERANCE
+                ):
                     tr.averaging_floor = tr.settings.averaging
                     self._locked = True
-                    self._phase = "locked"
+                    self._phase = 'locked'
 
     def _step_clones(self, y, reference):
         if self._clones is None or y.shape != (len(self._clones), 3):
-            raise ValueError(f"measurement: batch shape {y.shape}; call reset() with a batch first")
+            raise ValueError(
+                f'measurement: batch shape {y.shape}; call reset() with a batch first'
+            )
         r = np.broadcast_to(np.asarray(reference, dtype=float), (y.shape[0], 2))
         u = np.array([c.step(yi, ri) for c, yi, ri in zip(self._clones, y, r)])
         self.last_command = u
         return u
 
     def _retune_job(self, omegas):
-        """Retune to ``omegas`` (rad/s) in stages of a few µs each (one per sample): closed-form
-        SVF coefficients written in place into the spare work matrix — only the filter blocks,
-        their input rows and output columns change — then the buffers are swapped.
+        """
+        Retune to ``omegas`` (rad/s) in stages of a few µs each (one per sample).
+
+        Closed-form SVF coefficients written in place into the spare work matrix — only the filter
+        blocks, their input rows and output columns change — then the buffers are swapped.
 
         SVF states keep their meaning, so the state vector carries over unchanged (no torque
         step; tested).  Three stages: notch cascades (angle and rate paths) | damping path
-        sections (phase θ from the model residue) | its cascade and the swap."""
+        sections (phase θ from the model residue) | its cascade and the swap.
+        """
         params = self.params
         omegas = tuple(float(w) for w in omegas)
-        check_filter_frequencies("notch_omega (estimate)", omegas, self.dt)
+        check_filter_frequencies('notch_omega (estimate)', omegas, self.dt)
         dt, n = self.dt, self._n
         M = self._M_spare
-        notch = _cascade_rows([_notch_rows(w, d, params.notch_depth, dt)
-                               for w, d in zip(omegas, params.notch_damping)])
+        notch = _cascade_rows(
+            [
+                _notch_rows(w, d, params.notch_depth, dt)
+                for w, d in zip(omegas, params.notch_damping)
+            ]
+        )
         m_n = len(notch[1])
         u_col, g_col, d_col = n, n + 1, n + 2
         _write_cascade(M, notch, 0, 0, n, [(u_col, -params.k_p), (g_col, 1.0)])
@@ -683,16 +839,19 @@ class PdAdaptiveNotch(PdNotch):
         yield
         if n > 2 * m_n:
             theta = damping_phase(params, omegas, self.plant, dt)
-            secs = [_svf_high_rows(params.damping_highpass, dt)] + \
-                [_notch_rows(w, params.damping_notch_damping, 0.0, dt) for w in omegas[1:]] + \
-                [_rotated_rows(omegas[0], params.damping_width, theta, dt)]
+            secs = (
+                [_svf_high_rows(params.damping_highpass, dt)]
+                + [_notch_rows(w, params.damping_notch_damping, 0.0, dt) for w in omegas[1:]]
+                + [_rotated_rows(omegas[0], params.damping_width, theta, dt)]
+            )
             yield
-            _write_cascade(M, _cascade_rows(secs), 2 * m_n, 2, n, [(d_col, 1.0)],
-                           params.acceleration_sign)
+            _write_cascade(
+                M, _cascade_rows(secs), 2 * m_n, 2, n, [(d_col, 1.0)], params.acceleration_sign
+            )
         if params is not self.params or self._M_spare is not M:
-            return                      # parameters changed meanwhile; drop this retune
+            return  # parameters changed meanwhile; drop this retune
         self._M, self._M_spare = M, self._M
-        self._core = None               # rebuilt on demand from the work matrix
+        self._core = None  # rebuilt on demand from the work matrix
         self._omegas = np.array(omegas)
 
     # ---- interface for the node and the analysis -----------------------------------------
@@ -715,11 +874,14 @@ class PdAdaptiveNotch(PdNotch):
         self.set_parameters(adaptation_enabled=bool(enabled))
 
     def set_parameters(self, **changes):
-        """As :meth:`Scheme.set_parameters`; changing only ``adaptation_enabled`` redesigns
-        nothing: the notches slew to the new target at the retune rate, bumplessly."""
-        if set(changes) == {"adaptation_enabled"}:
+        """
+        As :meth:`Scheme.set_parameters`; changing only ``adaptation_enabled`` redesigns nothing.
+
+        The notches slew to the new target at the retune rate, bumplessly.
+        """
+        if set(changes) == {'adaptation_enabled'}:
             self.params = self.params.replace(**changes)
-            self._revision_seen = -1            # forces a retune check
+            self._revision_seen = -1  # forces a retune check
             self._update_transition()
             for c in self._clones or ():
                 c.set_parameters(**changes)
@@ -727,7 +889,8 @@ class PdAdaptiveNotch(PdNotch):
         super().set_parameters(**changes)
 
     def diagnostics(self) -> dict:
-        """Estimates (Hz), confidence (0..1) and state of the adaptation, JSON-ready.
+        """
+        Estimates (Hz), confidence (0..1) and state of the adaptation, JSON-ready.
 
         Keys: ``adapting`` (bool, the parameter), ``estimates_hz`` (published tracker estimates,
         3), ``confidence`` (3), ``notch_hz`` (notches in use, 3), ``damping_locked`` (bool),
@@ -737,20 +900,22 @@ class PdAdaptiveNotch(PdNotch):
         if self._clones is not None:
             return [c.diagnostics() for c in self._clones]
         tr = self._tracker
-        return {"adapting": bool(self.params.adaptation_enabled),
-                "estimates_hz": tr.frequencies_hz.tolist(),
-                "confidence": tr.confidence.tolist(),
-                "notch_hz": (self._omegas / (2 * math.pi)).tolist(),
-                "damping_locked": bool(self._locked),
-                "damping_gain": float(self.damping_gain_in_use),
-                "measured_hz": tr.measured_hz.tolist(),
-                "prominence_db": tr.prominence_db.tolist(),
-                "frames": int(tr.frames)}
+        return {
+            'adapting': bool(self.params.adaptation_enabled),
+            'estimates_hz': tr.frequencies_hz.tolist(),
+            'confidence': tr.confidence.tolist(),
+            'notch_hz': (self._omegas / (2 * math.pi)).tolist(),
+            'damping_locked': bool(self._locked),
+            'damping_gain': float(self.damping_gain_in_use),
+            'measured_hz': tr.measured_hz.tolist(),
+            'prominence_db': tr.prominence_db.tolist(),
+            'frames': int(tr.frames),
+        }
 
     def linear_form(self):
         """The linear controller at the design in use (current estimate and damping gain)."""
         if self._clones is not None:
-            raise ValueError("linear_form: a batch has one design per variant; use .clones[i]")
+            raise ValueError('linear_form: a batch has one design per variant; use .clones[i]')
         core = with_damping(self.core, self._c_d, self._d_d, self.damping_gain_in_use)
         return core.linearised(self._mgl)
 
@@ -758,13 +923,25 @@ class PdAdaptiveNotch(PdNotch):
 class PdAdaptiveNotchDaf(PdAdaptiveNotch):
     """``pd_notch_daf`` with the adaptive notches and damping: ``− K_A s a_m`` on the raw a_m."""
 
-    name = "pd_adaptive_notch_daf"
-    description = "PD+ with self-tuning notches, first-mode damping and direct acceleration feedback"
-    presets = {"tuned": {"k_a": 5.0},
-               "notch_only": {"k_a": 5.0, "damping_gain": 0.0}}
-    default_preset = "tuned"
+    name = 'pd_adaptive_notch_daf'
+    description = (
+        'PD+ with self-tuning notches, first-mode damping and direct acceleration feedback'
+    )
+    presets = {'tuned': {'k_a': 5.0}, 'notch_only': {'k_a': 5.0, 'damping_gain': 0.0}}
+    default_preset = 'tuned'
 
 
-__all__ = ["PdAdaptiveNotch", "PdAdaptiveNotchDaf", "PdAdaptiveNotchParameters", "adaptive_core",
-           "adaptive_parts", "with_damping", "work_matrix",
-           "svf_notch", "svf_highpass", "svf_rotated_bandpass", "first_mode_residue", "NOTCH_OMEGA"]
+__all__ = [
+    'PdAdaptiveNotch',
+    'PdAdaptiveNotchDaf',
+    'PdAdaptiveNotchParameters',
+    'adaptive_core',
+    'adaptive_parts',
+    'with_damping',
+    'work_matrix',
+    'svf_notch',
+    'svf_highpass',
+    'svf_rotated_bandpass',
+    'first_mode_residue',
+    'NOTCH_OMEGA',
+]

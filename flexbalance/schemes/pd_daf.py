@@ -1,4 +1,5 @@
-"""PD+ with direct acceleration feedback (DAF) — SPEC §2.2.
+"""
+PD+ with direct acceleration feedback (DAF) — SPEC §2.2.
 
 Difference equation (no internal state)::
 
@@ -15,29 +16,41 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .base import ControllerCore, Scheme, SchemeParameterError, SchemeParameters, param
+from .base import ControllerCore, param, Scheme, SchemeParameterError, SchemeParameters
 
 
 def acceleration_sign_param():
     """The ``acceleration_sign`` field shared by the schemes that feed back ``a_m``."""
-    return param(1.0, "1", "sign s of the acceleration fed back (the scheme uses s·a_m): +1 = a_m "
-                 "as the model defines it (positive along φ), −1 = the opposite axis convention",
-                 minimum=-1.0, maximum=1.0)
+    return param(
+        1.0,
+        '1',
+        'sign s of the acceleration fed back (the scheme uses s·a_m): +1 = a_m '
+        'as the model defines it (positive along φ), −1 = the opposite axis convention',
+        minimum=-1.0,
+        maximum=1.0,
+    )
 
 
 def check_acceleration_sign(value: float):
     if value not in (-1.0, 1.0):
-        raise SchemeParameterError(f"acceleration_sign: must be +1 or −1, got {value}")
+        raise SchemeParameterError(f'acceleration_sign: must be +1 or −1, got {value}')
 
 
 @dataclass(frozen=True)
 class PdDafParameters(SchemeParameters):
-    k_p: float = param(2400.0, "N·m/rad", "proportional gain on the IMU angle error",
-                       minimum=0.0, maximum=1.0e5)
-    k_d: float = param(400.0, "N·m·s/rad", "derivative gain on the IMU rate error",
-                       minimum=0.0, maximum=1.0e4)
-    k_a: float = param(5.0, "N·m·s²/m", "gain of the negative feedback of the IMU acceleration a_m",
-                       minimum=0.0, maximum=1.0e3)
+    k_p: float = param(
+        2400.0, 'N·m/rad', 'proportional gain on the IMU angle error', minimum=0.0, maximum=1.0e5
+    )
+    k_d: float = param(
+        400.0, 'N·m·s/rad', 'derivative gain on the IMU rate error', minimum=0.0, maximum=1.0e4
+    )
+    k_a: float = param(
+        5.0,
+        'N·m·s²/m',
+        'gain of the negative feedback of the IMU acceleration a_m',
+        minimum=0.0,
+        maximum=1.0e3,
+    )
     acceleration_sign: float = acceleration_sign_param()
 
     def check(self):
@@ -55,16 +68,16 @@ def pd_daf_core(k_p: float, k_d: float, k_a: float, sign: float = 1.0) -> Contro
 class PdDaf(Scheme):
     """PD+ with direct (negative) feedback of the measured IMU acceleration."""
 
-    name = "pd_daf"
-    description = "PD+ with direct acceleration feedback (− K_A a_m)"
+    name = 'pd_daf'
+    description = 'PD+ with direct acceleration feedback (− K_A a_m)'
     Parameters = PdDafParameters
     presets = {
-        "source": {"k_p": 2400.0, "k_d": 400.0, "k_a": 5.0},   # SPEC §2.2 (misses §4 here)
+        'source': {'k_p': 2400.0, 'k_d': 400.0, 'k_a': 5.0},  # SPEC §2.2 (misses §4 here)
         # Nelder–Mead on the mean |G_d| peak with the §4 requirements as penalties
         # (docs/schemes_filters.md); needs the flipped acceleration sign, see there
-        "tuned": {"k_p": 2800.0, "k_d": 620.0, "k_a": 9.0, "acceleration_sign": -1.0},
+        'tuned': {'k_p': 2800.0, 'k_d': 620.0, 'k_a': 9.0, 'acceleration_sign': -1.0},
     }
-    default_preset = "tuned"
+    default_preset = 'tuned'
 
     def design(self, params: PdDafParameters) -> ControllerCore:
         return pd_daf_core(params.k_p, params.k_d, params.k_a, params.acceleration_sign)

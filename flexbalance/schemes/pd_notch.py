@@ -1,4 +1,5 @@
-"""PD+ with notch filters (SPEC §2.4) and PD+ with notch filters and DAF (SPEC §2.5).
+"""
+PD+ with notch filters (SPEC §2.4) and PD+ with notch filters and DAF (SPEC §2.5).
 
 The measured angle and rate pass each through the same cascade of three notches
 
@@ -24,41 +25,83 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .base import ControllerCore, Scheme, SchemeParameterError, SchemeParameters, param
+from .base import ControllerCore, param, Scheme, SchemeParameterError, SchemeParameters
 from .filters import cascade, check_filter_frequencies, notch_section
 from .pd_daf import acceleration_sign_param, check_acceleration_sign
 
-NOTCH_OMEGA = (61.58, 86.71, 98.65)   # rad/s, SPEC §2.4 (= the structural resonances)
+NOTCH_OMEGA = (61.58, 86.71, 98.65)  # rad/s, SPEC §2.4 (= the structural resonances)
 NOTCH_DAMPING = (0.15, 0.8, 0.8)
 
 
 @dataclass(frozen=True)
 class PdNotchParameters(SchemeParameters):
-    k_p: float = param(2500.0, "N·m/rad", "proportional gain on the filtered angle error",
-                       minimum=0.0, maximum=1.0e5)
-    k_d: float = param(550.0, "N·m·s/rad", "derivative gain on the filtered rate error",
-                       minimum=0.0, maximum=1.0e4)
-    notch_omega: tuple = param(NOTCH_OMEGA, "rad/s", "notch frequencies ω_N (< π/T_s)",
-                               minimum=0.0, exclusive_minimum=True)
-    notch_damping: tuple = param(NOTCH_DAMPING, "1", "notch damping ratios D_N (width)",
-                                 minimum=0.0, maximum=10.0, exclusive_minimum=True)
-    notch_depth: float = param(0.0, "1", "g_min: gain of each notch at its frequency, 0 ≤ g_min < 1 "
-                               "(0 = infinite depth)", minimum=0.0, maximum=1.0)
+    k_p: float = param(
+        2500.0,
+        'N·m/rad',
+        'proportional gain on the filtered angle error',
+        minimum=0.0,
+        maximum=1.0e5,
+    )
+    k_d: float = param(
+        550.0,
+        'N·m·s/rad',
+        'derivative gain on the filtered rate error',
+        minimum=0.0,
+        maximum=1.0e4,
+    )
+    notch_omega: tuple = param(
+        NOTCH_OMEGA,
+        'rad/s',
+        'notch frequencies ω_N (< π/T_s)',
+        minimum=0.0,
+        exclusive_minimum=True,
+    )
+    notch_damping: tuple = param(
+        NOTCH_DAMPING,
+        '1',
+        'notch damping ratios D_N (width)',
+        minimum=0.0,
+        maximum=10.0,
+        exclusive_minimum=True,
+    )
+    notch_depth: float = param(
+        0.0,
+        '1',
+        'g_min: gain of each notch at its frequency, 0 ≤ g_min < 1 (0 = infinite depth)',
+        minimum=0.0,
+        maximum=1.0,
+    )
 
     def check(self):
         if not self.notch_depth < 1.0:
             raise SchemeParameterError(
-                f"notch_depth: must be in [0, 1) (1 would be no notch), got {self.notch_depth}")
+                f'notch_depth: must be in [0, 1) (1 would be no notch), got {self.notch_depth}'
+            )
 
 
 @dataclass(frozen=True)
 class PdNotchDafParameters(PdNotchParameters):
-    k_p: float = param(2800.0, "N·m/rad", "proportional gain on the filtered angle error",
-                       minimum=0.0, maximum=1.0e5)
-    k_d: float = param(600.0, "N·m·s/rad", "derivative gain on the filtered rate error",
-                       minimum=0.0, maximum=1.0e4)
-    k_a: float = param(20.0, "N·m·s²/m", "gain of the negative feedback of the unfiltered a_m",
-                       minimum=0.0, maximum=1.0e3)
+    k_p: float = param(
+        2800.0,
+        'N·m/rad',
+        'proportional gain on the filtered angle error',
+        minimum=0.0,
+        maximum=1.0e5,
+    )
+    k_d: float = param(
+        600.0,
+        'N·m·s/rad',
+        'derivative gain on the filtered rate error',
+        minimum=0.0,
+        maximum=1.0e4,
+    )
+    k_a: float = param(
+        20.0,
+        'N·m·s²/m',
+        'gain of the negative feedback of the unfiltered a_m',
+        minimum=0.0,
+        maximum=1.0e3,
+    )
     acceleration_sign: float = acceleration_sign_param()
 
     def check(self):
@@ -68,9 +111,13 @@ class PdNotchDafParameters(PdNotchParameters):
 
 def notch_cascade(params: PdNotchParameters, dt: float):
     """The discrete cascade of the three notches (6 states)."""
-    check_filter_frequencies("notch_omega", params.notch_omega, dt)
-    return cascade([notch_section(w, d, params.notch_depth, dt)
-                    for w, d in zip(params.notch_omega, params.notch_damping)])
+    check_filter_frequencies('notch_omega', params.notch_omega, dt)
+    return cascade(
+        [
+            notch_section(w, d, params.notch_depth, dt)
+            for w, d in zip(params.notch_omega, params.notch_damping)
+        ]
+    )
 
 
 def notch_core(params: PdNotchParameters, k_a: float, dt: float) -> ControllerCore:
@@ -78,14 +125,14 @@ def notch_core(params: PdNotchParameters, k_a: float, dt: float) -> ControllerCo
     N = notch_cascade(params, dt)
     n = N.n_states
     Z = np.zeros((n, n))
-    A = np.block([[N.A, Z], [Z, N.A]])          # states [x_φ, x_ω]
+    A = np.block([[N.A, Z], [Z, N.A]])  # states [x_φ, x_ω]
     B = np.zeros((2 * n, 5))
     B[:n, 0] = N.B
     B[n:, 1] = N.B
     k_p, k_d = params.k_p, params.k_d
     C = np.concatenate([-k_p * N.C, -k_d * N.C])
-    D = np.array([-k_p * N.D, -k_d * N.D, -k_a, k_p, k_d])   # k_a here already carries the sign
-    C_g = np.concatenate([N.C, np.zeros(n)])       # gravity compensation on φ_f
+    D = np.array([-k_p * N.D, -k_d * N.D, -k_a, k_p, k_d])  # k_a here already carries the sign
+    C_g = np.concatenate([N.C, np.zeros(n)])  # gravity compensation on φ_f
     D_g = np.array([N.D, 0.0, 0.0, 0.0, 0.0])
     return ControllerCore(A, B, C, D, C_g, D_g, np.zeros(2 * n))
 
@@ -93,18 +140,28 @@ def notch_core(params: PdNotchParameters, k_a: float, dt: float) -> ControllerCo
 class PdNotch(Scheme):
     """PD+ on the notch-filtered IMU angle and rate."""
 
-    name = "pd_notch"
-    description = "PD+ with notch filters on angle and rate"
+    name = 'pd_notch'
+    description = 'PD+ with notch filters on angle and rate'
     Parameters = PdNotchParameters
     presets = {
-        "source": {"k_p": 2500.0, "k_d": 550.0, "notch_omega": NOTCH_OMEGA,
-                   "notch_damping": NOTCH_DAMPING, "notch_depth": 0.0},
+        'source': {
+            'k_p': 2500.0,
+            'k_d': 550.0,
+            'notch_omega': NOTCH_OMEGA,
+            'notch_damping': NOTCH_DAMPING,
+            'notch_depth': 0.0,
+        },
         # narrower notches (less phase lag below the resonances) and stiffer PD: meets SPEC §4
         # in our model (docs/schemes_filters.md, "tuned notch presets")
-        "tuned": {"k_p": 3000.0, "k_d": 600.0, "notch_omega": NOTCH_OMEGA,
-                  "notch_damping": (0.1, 0.15, 0.15), "notch_depth": 0.0},
+        'tuned': {
+            'k_p': 3000.0,
+            'k_d': 600.0,
+            'notch_omega': NOTCH_OMEGA,
+            'notch_damping': (0.1, 0.15, 0.15),
+            'notch_depth': 0.0,
+        },
     }
-    default_preset = "tuned"
+    default_preset = 'tuned'
 
     def design(self, params: PdNotchParameters) -> ControllerCore:
         return notch_core(params, 0.0, self.dt)
@@ -113,17 +170,29 @@ class PdNotch(Scheme):
 class PdNotchDaf(Scheme):
     """PD+ on the notch-filtered IMU angle and rate, minus K_A times the unfiltered a_m."""
 
-    name = "pd_notch_daf"
-    description = "PD+ with notch filters and direct acceleration feedback"
+    name = 'pd_notch_daf'
+    description = 'PD+ with notch filters and direct acceleration feedback'
     Parameters = PdNotchDafParameters
     presets = {
-        "source": {"k_p": 2800.0, "k_d": 600.0, "k_a": 20.0, "notch_omega": NOTCH_OMEGA,
-                   "notch_damping": NOTCH_DAMPING, "notch_depth": 0.0},
-        "tuned": {"k_p": 4000.0, "k_d": 750.0, "k_a": 5.0, "acceleration_sign": -1.0,
-                  "notch_omega": NOTCH_OMEGA, "notch_damping": (0.1, 0.15, 0.15),
-                  "notch_depth": 0.0},
+        'source': {
+            'k_p': 2800.0,
+            'k_d': 600.0,
+            'k_a': 20.0,
+            'notch_omega': NOTCH_OMEGA,
+            'notch_damping': NOTCH_DAMPING,
+            'notch_depth': 0.0,
+        },
+        'tuned': {
+            'k_p': 4000.0,
+            'k_d': 750.0,
+            'k_a': 5.0,
+            'acceleration_sign': -1.0,
+            'notch_omega': NOTCH_OMEGA,
+            'notch_damping': (0.1, 0.15, 0.15),
+            'notch_depth': 0.0,
+        },
     }
-    default_preset = "tuned"
+    default_preset = 'tuned'
 
     def design(self, params: PdNotchDafParameters) -> ControllerCore:
         return notch_core(params, params.acceleration_sign * params.k_a, self.dt)

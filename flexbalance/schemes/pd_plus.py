@@ -1,4 +1,5 @@
-"""PD+ — PD control with gravity compensation, the controller LOLA used (SPEC §2.1).
+"""
+PD+ — PD control with gravity compensation, the controller LOLA used (SPEC §2.1).
 
 Difference equation (no internal state)::
 
@@ -11,13 +12,13 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .base import ControllerCore, Scheme, SchemeParameters, param
+from .base import ControllerCore, param, Scheme, SchemeParameters
 
 
 @dataclass(frozen=True)
 class PdPlusParameters(SchemeParameters):
-    k_p: float = param(1250.0, "N·m/rad", "proportional gain on the IMU angle error", minimum=0.0)
-    k_d: float = param(260.0, "N·m·s/rad", "derivative gain on the IMU rate error", minimum=0.0)
+    k_p: float = param(1250.0, 'N·m/rad', 'proportional gain on the IMU angle error', minimum=0.0)
+    k_d: float = param(260.0, 'N·m·s/rad', 'derivative gain on the IMU rate error', minimum=0.0)
 
 
 def pd_core(k_p: float, k_d: float) -> ControllerCore:
@@ -31,14 +32,14 @@ def pd_core(k_p: float, k_d: float) -> ControllerCore:
 class PdPlus(Scheme):
     """PD+ with gravity compensation on the measured IMU angle and rate."""
 
-    name = "pd_plus"
+    name = 'pd_plus'
     description = "PD with gravity compensation (LOLA's controller)"
     Parameters = PdPlusParameters
     presets = {
-        "nominal": {"k_p": 1250.0, "k_d": 260.0},     # LOLA's previous tuning
-        "aggressive": {"k_p": 2200.0, "k_d": 390.0},  # defines the requirements of SPEC §4
+        'nominal': {'k_p': 1250.0, 'k_d': 260.0},  # LOLA's previous tuning
+        'aggressive': {'k_p': 2200.0, 'k_d': 390.0},  # defines the requirements of SPEC §4
     }
-    default_preset = "nominal"
+    default_preset = 'nominal'
 
     def design(self, params: PdPlusParameters) -> ControllerCore:
         return pd_core(params.k_p, params.k_d)

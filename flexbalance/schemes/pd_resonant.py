@@ -1,4 +1,5 @@
-"""PD+ with resonant controllers on the acceleration — SPEC §2.3.
+"""
+PD+ with resonant controllers on the acceleration — SPEC §2.3.
 
 A parallel bank of second-order low-passes, one per structural resonance, driven by the IMU
 acceleration ``a_m`` (m/s²) and added to PD+::
@@ -23,27 +24,43 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .base import ControllerCore, Scheme, SchemeParameters, param
-from .pd_daf import acceleration_sign_param, check_acceleration_sign
+from .base import ControllerCore, param, Scheme, SchemeParameters
 from .filters import check_filter_frequencies, lowpass_section, parallel, scaled
+from .pd_daf import acceleration_sign_param, check_acceleration_sign
 
-RESONANCES = (61.58, 86.71, 98.65)   # rad/s, SPEC §2.3 (= the structural resonances)
+RESONANCES = (61.58, 86.71, 98.65)  # rad/s, SPEC §2.3 (= the structural resonances)
 
 
 @dataclass(frozen=True)
 class PdResonantParameters(SchemeParameters):
-    k_p: float = param(2200.0, "N·m/rad", "proportional gain on the IMU angle error",
-                       minimum=0.0, maximum=1.0e5)
-    k_d: float = param(390.0, "N·m·s/rad", "derivative gain on the IMU rate error",
-                       minimum=0.0, maximum=1.0e4)
-    resonant_omega: tuple = param(RESONANCES, "rad/s",
-                                  "natural frequencies ω_f of the resonant filters (< π/T_s)",
-                                  minimum=0.0, exclusive_minimum=True)
-    resonant_damping: tuple = param((0.1, 0.2, 0.8), "1", "damping ratios D_f of the resonant filters",
-                                    minimum=0.0, maximum=10.0, exclusive_minimum=True)
-    resonant_gain: tuple = param((0.0, 0.0, 0.0), "N·m·s²/m",
-                                 "gains g_i of the resonant filters (static gain −g_i from a_m to u)",
-                                 minimum=0.0, maximum=1.0e3)
+    k_p: float = param(
+        2200.0, 'N·m/rad', 'proportional gain on the IMU angle error', minimum=0.0, maximum=1.0e5
+    )
+    k_d: float = param(
+        390.0, 'N·m·s/rad', 'derivative gain on the IMU rate error', minimum=0.0, maximum=1.0e4
+    )
+    resonant_omega: tuple = param(
+        RESONANCES,
+        'rad/s',
+        'natural frequencies ω_f of the resonant filters (< π/T_s)',
+        minimum=0.0,
+        exclusive_minimum=True,
+    )
+    resonant_damping: tuple = param(
+        (0.1, 0.2, 0.8),
+        '1',
+        'damping ratios D_f of the resonant filters',
+        minimum=0.0,
+        maximum=10.0,
+        exclusive_minimum=True,
+    )
+    resonant_gain: tuple = param(
+        (0.0, 0.0, 0.0),
+        'N·m·s²/m',
+        'gains g_i of the resonant filters (static gain −g_i from a_m to u)',
+        minimum=0.0,
+        maximum=1.0e3,
+    )
     acceleration_sign: float = acceleration_sign_param()
 
     def check(self):
@@ -52,34 +69,50 @@ class PdResonantParameters(SchemeParameters):
 
 def resonant_bank(params: PdResonantParameters, dt: float):
     """The discrete parallel bank Σ −g_i ω_i²/(s² + 2 D_i ω_i s + ω_i²) (6 states)."""
-    check_filter_frequencies("resonant_omega", params.resonant_omega, dt)
-    return parallel([scaled(lowpass_section(w, d, dt), -g) for w, d, g in
-                     zip(params.resonant_omega, params.resonant_damping, params.resonant_gain)])
+    check_filter_frequencies('resonant_omega', params.resonant_omega, dt)
+    return parallel(
+        [
+            scaled(lowpass_section(w, d, dt), -g)
+            for w, d, g in zip(
+                params.resonant_omega, params.resonant_damping, params.resonant_gain
+            )
+        ]
+    )
 
 
 class PdResonant(Scheme):
     """PD+ plus a parallel bank of resonant (2nd-order low-pass) filters on ``a_m``."""
 
-    name = "pd_resonant"
-    description = "PD+ with resonant controllers on the acceleration"
+    name = 'pd_resonant'
+    description = 'PD+ with resonant controllers on the acceleration'
     Parameters = PdResonantParameters
     presets = {
         # g_i lost in the source: designed here (docs/schemes_filters.md)
-        "source": {"k_p": 2200.0, "k_d": 390.0, "resonant_omega": RESONANCES,
-                   "resonant_damping": (0.1, 0.2, 0.8), "resonant_gain": (0.01, 0.0, 1.51),
-                   "acceleration_sign": -1.0},
-        "tuned": {"k_p": 2090.0, "k_d": 404.0, "resonant_omega": RESONANCES,
-                  "resonant_damping": (0.1, 0.2, 0.8), "resonant_gain": (0.01, 0.0, 1.51),
-                  "acceleration_sign": -1.0},
+        'source': {
+            'k_p': 2200.0,
+            'k_d': 390.0,
+            'resonant_omega': RESONANCES,
+            'resonant_damping': (0.1, 0.2, 0.8),
+            'resonant_gain': (0.01, 0.0, 1.51),
+            'acceleration_sign': -1.0,
+        },
+        'tuned': {
+            'k_p': 2090.0,
+            'k_d': 404.0,
+            'resonant_omega': RESONANCES,
+            'resonant_damping': (0.1, 0.2, 0.8),
+            'resonant_gain': (0.01, 0.0, 1.51),
+            'acceleration_sign': -1.0,
+        },
     }
-    default_preset = "tuned"
+    default_preset = 'tuned'
 
     def design(self, params: PdResonantParameters) -> ControllerCore:
         bank = resonant_bank(params, self.dt)
         n = bank.n_states
         B = np.zeros((n, 5))
         sign = params.acceleration_sign
-        B[:, 2] = sign * bank.B                # driven by s·a_m
+        B[:, 2] = sign * bank.B  # driven by s·a_m
         D = np.array([-params.k_p, -params.k_d, sign * bank.D, params.k_p, params.k_d])
-        D_g = np.array([1.0, 0.0, 0.0, 0.0, 0.0])   # gravity compensation on raw φ_m (as PD+)
+        D_g = np.array([1.0, 0.0, 0.0, 0.0, 0.0])  # gravity compensation on raw φ_m (as PD+)
         return ControllerCore(bank.A, B, bank.C, D, np.zeros(n), D_g, np.zeros(n))

@@ -4,8 +4,8 @@ from __future__ import annotations
 
 from typing import Dict, Mapping, Type
 
-from ..model.parameters import PlantParameters
 from .base import Scheme, SchemeParameterError
+from ..model.parameters import PlantParameters
 
 _REGISTRY: Dict[str, Type[Scheme]] = {}
 
@@ -13,7 +13,7 @@ _REGISTRY: Dict[str, Type[Scheme]] = {}
 def register(cls: Type[Scheme]) -> Type[Scheme]:
     """Add a scheme class to the registry under ``cls.name``."""
     if not cls.name:
-        raise ValueError(f"{cls.__name__} has no name")
+        raise ValueError(f'{cls.__name__} has no name')
     _REGISTRY[cls.name] = cls
     return cls
 
@@ -31,12 +31,18 @@ def scheme_class(name: str) -> Type[Scheme]:
         return _REGISTRY[name]
     except KeyError:
         raise SchemeParameterError(
-            f"scheme: unknown scheme {name!r}; valid: {', '.join(_REGISTRY)}") from None
+            f'scheme: unknown scheme {name!r}; valid: {", ".join(_REGISTRY)}'
+        ) from None
 
 
-def make_scheme(name: str, plant: PlantParameters, preset: str | None = None,
-                overrides: Mapping[str, object] | None = None) -> Scheme:
-    """Build and design scheme ``name`` for ``plant``.
+def make_scheme(
+    name: str,
+    plant: PlantParameters,
+    preset: str | None = None,
+    overrides: Mapping[str, object] | None = None,
+) -> Scheme:
+    """
+    Build and design scheme ``name`` for ``plant``.
 
     Parameters
     ----------
@@ -62,8 +68,9 @@ def _load_builtin():
     from . import builtin  # noqa: F401  (registers the built-in schemes on import)
 
 
-def scheme_parameters_from_config(name: str, path=None, node: str = "controller"):
-    """The parameter set of scheme ``name`` from a ROS parameter file (default
+def scheme_parameters_from_config(name: str, path=None, node: str = 'controller'):
+    """
+    The parameter set of scheme ``name`` from a ROS parameter file (default
     ``config/controller.yaml``): the ``<name>`` mapping under ``ros__parameters``.
 
     Keys the scheme does not have are an error naming them (catches typos); keys left out
@@ -72,10 +79,11 @@ def scheme_parameters_from_config(name: str, path=None, node: str = "controller"
     from ..model.parameters import default_config_dir, load_ros_parameters
 
     cls = scheme_class(name)
-    path = path or (default_config_dir() / "controller.yaml")
+    path = path or (default_config_dir() / 'controller.yaml')
     section = load_ros_parameters(path, node).get(name, {}) or {}
     unknown = sorted(set(section) - set(cls.Parameters.names()))
     if unknown:
         raise SchemeParameterError(
-            f"{path}: {name}: unknown parameter(s) {unknown}; valid: {cls.Parameters.names()}")
+            f'{path}: {name}: unknown parameter(s) {unknown}; valid: {cls.Parameters.names()}'
+        )
     return cls.preset_parameters(cls.default_preset).replace(**section)

@@ -1,4 +1,5 @@
-"""Reduced-order (Luenberger) observer + PD+ (SPEC §2.6).
+"""
+Reduced-order (Luenberger) observer + PD+ (SPEC §2.6).
 
 Design model (4 states, no actuator, the command taken as the joint torque): the linearised
 rigid pendulum and only the first structural resonance as a low-pass driven by φ::
@@ -33,22 +34,35 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from .base import ControllerCore, param, Scheme, SchemeParameters
+from .kalman import estimate_feedback_core
 from ..design import DesignError, hautus_observable, place_poles
 from ..model.linear import zoh
-from .base import ControllerCore, Scheme, SchemeParameters, param
-from .kalman import estimate_feedback_core
 
 
 @dataclass(frozen=True)
 class RooPdParameters(SchemeParameters):
-    k_p: float = param(8000.0, "N·m/rad", "proportional gain on the estimated rigid angle", minimum=0.0)
-    k_d: float = param(1400.0, "N·m·s/rad", "derivative gain on the estimated rigid rate", minimum=0.0)
+    k_p: float = param(
+        8000.0, 'N·m/rad', 'proportional gain on the estimated rigid angle', minimum=0.0
+    )
+    k_d: float = param(
+        1400.0, 'N·m·s/rad', 'derivative gain on the estimated rigid rate', minimum=0.0
+    )
     observer_pole_factor: float = param(
-        5.0, "1", "observer poles = factor × the real part of the fastest PD+ regulator pole",
-        minimum=0.0, exclusive_minimum=True)
+        5.0,
+        '1',
+        'observer poles = factor × the real part of the fastest PD+ regulator pole',
+        minimum=0.0,
+        exclusive_minimum=True,
+    )
     observer_pole_split: float = param(
-        0.05, "1", "relative split of the two observer poles (±); 0 gives a repeated pole, "
-        "which pole placement refuses", minimum=0.0, maximum=0.9)
+        0.05,
+        '1',
+        'relative split of the two observer poles (±); 0 gives a repeated pole, '
+        'which pole placement refuses',
+        minimum=0.0,
+        maximum=0.9,
+    )
 
 
 def observer_poles(k_p, k_d, inertia, factor, split):
@@ -61,40 +75,59 @@ def observer_poles(k_p, k_d, inertia, factor, split):
 class RooPd(Scheme):
     """Reduced-order Luenberger observer of (φ, φ̇) on a 4-state model, PD+ on the estimates."""
 
-    name = "roo_pd"
-    description = "reduced-order observer (rigid pendulum + first resonance) + PD+ on the estimates"
+    name = 'roo_pd'
+    description = (
+        'reduced-order observer (rigid pendulum + first resonance) + PD+ on the estimates'
+    )
     Parameters = RooPdParameters
     presets = {
         # PD gains lost in the source: found by the grid search documented in
         # docs/schemes_model_based.md (minimise the worst normalised SPEC §4 measure)
-        "tuned": {"k_p": 8000.0, "k_d": 1400.0, "observer_pole_factor": 5.0, "observer_pole_split": 0.05},
+        'tuned': {
+            'k_p': 8000.0,
+            'k_d': 1400.0,
+            'observer_pole_factor': 5.0,
+            'observer_pole_split': 0.05,
+        },
     }
-    default_preset = "tuned"
+    default_preset = 'tuned'
 
     def design(self, params: RooPdParameters) -> ControllerCore:
         p = self.plant
         I0, mgl = p.inertia_joint, p.gravity_torque_gain
         omega, damping = float(p.resonance_omegas[0]), float(p.resonance_damping[0])
-        poles, p_r = observer_poles(params.k_p, params.k_d, I0, params.observer_pole_factor,
-                                    params.observer_pole_split)
+        poles, p_r = observer_poles(
+            params.k_p, params.k_d, I0, params.observer_pole_factor, params.observer_pole_split
+        )
         if not np.all(poles < 0):
             raise DesignError(
-                f"k_d: the PD+ regulator poles {p_r} have no negative real part, so the observer "
-                f"poles {poles} would not be stable; use k_d > 0")
+                f'k_d: the PD+ regulator poles {p_r} have no negative real part, so the observer '
+                f'poles {poles} would not be stable; use k_d > 0'
+            )
         A_ww = np.array([[0.0, 1.0], [mgl / I0, 0.0]])
         c = np.array([[omega**2, 0.0]])
         ok, bad = hautus_observable(A_ww, c)
         if not ok:
-            raise DesignError(f"plant: (φ, φ̇) is not observable through the first resonance (modes {bad})")
-        k = place_poles(A_ww.T, c.T, poles, what="observer_pole_split").T[:, 0]   # (2,)
+            raise DesignError(
+                f'plant: (φ, φ̇) is not observable through the first resonance (modes {bad})'
+            )
+        k = place_poles(A_ww.T, c.T, poles, what='observer_pole_split').T[:, 0]  # (2,)
         F = A_ww - np.outer(k, c[0])
-        A_yy_row2 = np.array([-omega**2, -2.0 * damping * omega])
+        A_yy_row2 = np.array([-(omega**2), -2.0 * damping * omega])
         G = F @ np.outer(k, [0.0, 1.0]) - np.outer(k, A_yy_row2)
         H = np.array([0.0, 1.0 / I0])
         Phi, Gamma = zoh(F, np.column_stack([G, H]), self.dt)
-        B_y = np.column_stack([Gamma[:, :2], np.zeros(2)])      # a_m is not used
+        B_y = np.column_stack([Gamma[:, :2], np.zeros(2)])  # a_m is not used
         W_y = np.zeros((2, 3))
         W_y[:, 1] = k
-        return estimate_feedback_core(Phi, B_y, Gamma[:, 2], np.eye(2), W_y,
-                                      [-params.k_p, -params.k_d], [params.k_p, params.k_d],
-                                      [1.0, 0.0], gravity=True)
+        return estimate_feedback_core(
+            Phi,
+            B_y,
+            Gamma[:, 2],
+            np.eye(2),
+            W_y,
+            [-params.k_p, -params.k_d],
+            [params.k_p, params.k_d],
+            [1.0, 0.0],
+            gravity=True,
+        )

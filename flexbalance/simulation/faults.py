@@ -1,4 +1,5 @@
-"""Offline closed loop with injected IMU faults and the controller node's safety layer (pure).
+"""
+Offline closed loop with injected IMU faults and the controller node's safety layer (pure).
 
 Per sample ``k`` (the real-time plant node's order; the plant holds the latest command)::
 
@@ -17,22 +18,26 @@ in lockstep on the plant and controller nodes (``faults.*`` plant parameters).
 
 from __future__ import annotations
 
-import math
 from dataclasses import dataclass
+import math
 from typing import Callable, Optional
 
 import numpy as np
 
+from .scenarios import Scenario
+from .simulator import SimulationResult
 from ..model.parameters import PlantParameters
 from ..model.plant import FlexiblePendulum
 from ..safety import FaultConfig, FaultModel, SafeController, SafetyConfig
-from .scenarios import Scenario
-from .simulator import SimulationResult
 
 
 def fall_angle(params: PlantParameters) -> float:
-    """The static recovery limit ``asin(T_max / (m g l))`` (rad): beyond it the actuator
-    cannot even hold the pendulum at rest — it has fallen (12.9° for the nominal plant)."""
+    """
+    The static recovery limit ``asin(T_max / (m g l))`` (rad).
+
+    Beyond it the actuator cannot even hold the pendulum at rest — it has fallen (12.9° for the
+    nominal plant).
+    """
     return math.asin(min(1.0, params.torque_max / params.gravity_torque_gain))
 
 
@@ -48,11 +53,21 @@ class FaultRun:
     rms_phi_error: float
 
 
-def simulate_with_faults(params: PlantParameters, scheme, scenario: Scenario, faults: FaultConfig,
-                         *, seed=0, fault_seed=0, make_fallback: Optional[Callable] = None,
-                         safety: SafetyConfig = SafetyConfig(), timeout: float = 0.1,
-                         ideal_sensor=False) -> FaultRun:
-    """Run ``scheme`` through ``scenario`` with ``faults`` injected into its IMU stream.
+def simulate_with_faults(
+    params: PlantParameters,
+    scheme,
+    scenario: Scenario,
+    faults: FaultConfig,
+    *,
+    seed=0,
+    fault_seed=0,
+    make_fallback: Optional[Callable] = None,
+    safety: SafetyConfig = SafetyConfig(),
+    timeout: float = 0.1,
+    ideal_sensor=False,
+) -> FaultRun:
+    """
+    Run ``scheme`` through ``scenario`` with ``faults`` injected into its IMU stream.
 
     Parameters
     ----------
@@ -70,12 +85,12 @@ def simulate_with_faults(params: PlantParameters, scheme, scenario: Scenario, fa
     timeout : float
         s; the node's IMU timeout (zero torque).
     """
-    from ..schemes.registry import make_scheme
     from .simulator import with_ideal_sensor
+    from ..schemes.registry import make_scheme
 
     if ideal_sensor:
         params = with_ideal_sensor(params)
-    make_fallback = make_fallback or (lambda: make_scheme("pd_plus", params, preset="nominal"))
+    make_fallback = make_fallback or (lambda: make_scheme('pd_plus', params, preset='nominal'))
     plant = FlexiblePendulum(params, seed=seed)
     plant.reset()
     N = scenario.n_samples
@@ -100,7 +115,7 @@ def simulate_with_faults(params: PlantParameters, scheme, scenario: Scenario, fa
         sent = model.apply(k, y)
         for j, sample in model.delayed(k, sent):
             status, u = sc.process(j * dt_ns, k * dt_ns, sample, ref[j])
-            if status == "ok":
+            if status == 'ok':
                 command = u
                 last_ok = k
                 timed_out = False
@@ -113,13 +128,28 @@ def simulate_with_faults(params: PlantParameters, scheme, scenario: Scenario, fa
             command = 0.0
         xs[k], yi[k], ym[k], us[k] = plant.x, y_ideal, y, command
         plant.step(command, d)
-    result = SimulationResult(np.arange(N) * dt, xs, yi, ym, us, np.array(ref), np.array(dist),
-                              [(0.0, getattr(scheme, "name", "?"))], 0.0, dt)
+    result = SimulationResult(
+        np.arange(N) * dt,
+        xs,
+        yi,
+        ym,
+        us,
+        np.array(ref),
+        np.array(dist),
+        [(0.0, getattr(scheme, 'name', '?'))],
+        0.0,
+        dt,
+    )
     counts = dict(sc.counts, timeouts=timeouts, fallback_active=sc.fallback_active)
     phi = xs[:, 1]
     finite = bool(np.all(np.isfinite(phi)))
     max_abs = float(np.max(np.abs(phi))) if finite else math.inf
     err = phi - ref[:, 0]
-    return FaultRun(result, counts, dict(model.counts),
-                    upright=finite and max_abs < fall_angle(params), max_abs_phi=max_abs,
-                    rms_phi_error=float(np.sqrt(np.mean(err ** 2))) if finite else math.inf)
+    return FaultRun(
+        result,
+        counts,
+        dict(model.counts),
+        upright=finite and max_abs < fall_angle(params),
+        max_abs_phi=max_abs,
+        rms_phi_error=float(np.sqrt(np.mean(err**2))) if finite else math.inf,
+    )

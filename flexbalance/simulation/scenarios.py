@@ -1,4 +1,5 @@
-"""Scenario inputs of SPEC §3 as sampled signals (all configurable).
+"""
+Scenario inputs of SPEC §3 as sampled signals (all configurable).
 
 A :class:`Scenario` is the reference ``(φ_des, φ̇_des)`` (rad, rad/s) and the disturbance
 torque ``d`` (N·m) at each sample.
@@ -6,15 +7,16 @@ torque ``d`` (N·m) at each sample.
 
 from __future__ import annotations
 
-import math
 from dataclasses import dataclass
+import math
 
 import numpy as np
 
 
 @dataclass(frozen=True)
 class Scenario:
-    """Sampled inputs of one experiment.
+    """
+    Sampled inputs of one experiment.
 
     Attributes
     ----------
@@ -49,12 +51,13 @@ class Scenario:
 
 def _n(duration, dt):
     if not (duration > 0 and math.isfinite(duration)):
-        raise ValueError(f"duration: must be a positive number of seconds, got {duration!r}")
+        raise ValueError(f'duration: must be a positive number of seconds, got {duration!r}')
     return int(round(duration / dt))
 
 
 def step_scenario(dt=0.001, step_deg=1.0, step_time=1.0, observe=5.0) -> Scenario:
-    """``φ_des`` steps by ``step_deg`` degrees at ``step_time``; observed ``observe`` s after.
+    """
+    ``φ_des`` steps by ``step_deg`` degrees at ``step_time``; observed ``observe`` s after.
 
     ``φ̇_des`` stays 0 (the derivative of a step is not fed forward).
     """
@@ -62,7 +65,7 @@ def step_scenario(dt=0.001, step_deg=1.0, step_time=1.0, observe=5.0) -> Scenari
     t = np.arange(n) * dt
     ref = np.zeros((n, 2))
     ref[t >= step_time - 1e-12, 0] = math.radians(step_deg)
-    return Scenario("step", dt, ref, np.zeros(n), step_time, math.radians(step_deg))
+    return Scenario('step', dt, ref, np.zeros(n), step_time, math.radians(step_deg))
 
 
 def impulse_scenario(dt=0.001, torque=280.0, width=0.05, start=1.0, observe=5.0) -> Scenario:
@@ -70,7 +73,7 @@ def impulse_scenario(dt=0.001, torque=280.0, width=0.05, start=1.0, observe=5.0)
     n = _n(start + observe, dt)
     t = np.arange(n) * dt
     d = np.where((t >= start - 1e-12) & (t < start + width - 1e-12), torque, 0.0)
-    return Scenario("impulse", dt, np.zeros((n, 2)), d, start, torque)
+    return Scenario('impulse', dt, np.zeros((n, 2)), d, start, torque)
 
 
-SCENARIOS = {"step": step_scenario, "impulse": impulse_scenario}
+SCENARIOS = {'step': step_scenario, 'impulse': impulse_scenario}

@@ -1,4 +1,5 @@
-"""The offline closed loop: plant + any scheme at the sample rate, no ROS.
+"""
+The offline closed loop: plant + any scheme at the sample rate, no ROS.
 
 Per sample ``k`` (controller output held over the sample, ZOH)::
 
@@ -12,21 +13,22 @@ vectorised; the scheme keeps its nominal design and runs batched.
 
 from __future__ import annotations
 
+from dataclasses import dataclass, field
 import sys
 import time as _time
-from dataclasses import dataclass, field
 from typing import Callable, Optional, Sequence
 
 import numpy as np
 
+from .scenarios import Scenario
 from ..model.parameters import ImuParameters, PlantParameters
 from ..model.plant import FlexiblePendulum, ParamsLike
-from .scenarios import Scenario
 
 
 @dataclass
 class SimulationResult:
-    """Time series of one closed-loop run.
+    """
+    Time series of one closed-loop run.
 
     Arrays have a leading time axis of N samples and, for a batch, a variant axis next.
 
@@ -66,10 +68,14 @@ class SimulationResult:
     def as_dict(self) -> dict:
         """Plain lists for JSON."""
         return {
-            "t": self.t.tolist(), "state": self.x.tolist(), "y_ideal": self.y_ideal.tolist(),
-            "y_measured": self.y.tolist(), "u": self.u.tolist(),
-            "reference": self.reference.tolist(), "disturbance": self.disturbance.tolist(),
-            "schemes": [[t, n] for t, n in self.scheme_names],
+            't': self.t.tolist(),
+            'state': self.x.tolist(),
+            'y_ideal': self.y_ideal.tolist(),
+            'y_measured': self.y.tolist(),
+            'u': self.u.tolist(),
+            'reference': self.reference.tolist(),
+            'disturbance': self.disturbance.tolist(),
+            'schemes': [[t, n] for t, n in self.scheme_names],
         }
 
 
@@ -79,11 +85,22 @@ def with_ideal_sensor(params: PlantParameters) -> PlantParameters:
     return params.replace(imu=ImuParameters(imu.noise_variance, imu.quantisation, ideal=True))
 
 
-def simulate(params: ParamsLike, scheme, scenario: Scenario | None = None, *,
-             n_samples: Optional[int] = None, reference=None, disturbance=None, seed=0,
-             ideal_sensor=False, initial_tilt=0.0, switches: Sequence = (),
-             progress: Optional[Callable[[float], None]] = None) -> SimulationResult:
-    """Run the closed loop.
+def simulate(
+    params: ParamsLike,
+    scheme,
+    scenario: Scenario | None = None,
+    *,
+    n_samples: Optional[int] = None,
+    reference=None,
+    disturbance=None,
+    seed=0,
+    ideal_sensor=False,
+    initial_tilt=0.0,
+    switches: Sequence = (),
+    progress: Optional[Callable[[float], None]] = None,
+) -> SimulationResult:
+    """
+    Run the closed loop.
 
     Parameters
     ----------
@@ -112,10 +129,13 @@ def simulate(params: ParamsLike, scheme, scenario: Scenario | None = None, *,
         disturbance = scenario.disturbance if disturbance is None else disturbance
         n_samples = scenario.n_samples if n_samples is None else n_samples
     if n_samples is None:
-        raise ValueError("simulate: give a scenario or n_samples")
+        raise ValueError('simulate: give a scenario or n_samples')
     if ideal_sensor:
-        params = with_ideal_sensor(params) if isinstance(params, PlantParameters) \
+        params = (
+            with_ideal_sensor(params)
+            if isinstance(params, PlantParameters)
             else [with_ideal_sensor(p) for p in params]
+        )
     plant = FlexiblePendulum(params, seed=seed)
     N = int(n_samples)
     V = plant.n_variants if plant.batched else None
@@ -123,9 +143,9 @@ def simulate(params: ParamsLike, scheme, scenario: Scenario | None = None, *,
     ref = np.zeros((N, 2)) if reference is None else np.asarray(reference, dtype=float)
     dist = np.zeros((N,) + vshape) if disturbance is None else np.asarray(disturbance, dtype=float)
     if ref.shape != (N, 2):
-        raise ValueError(f"reference: expected shape {(N, 2)}, got {ref.shape}")
+        raise ValueError(f'reference: expected shape {(N, 2)}, got {ref.shape}')
     if dist.shape[0] != N:
-        raise ValueError(f"disturbance: expected {N} samples, got {dist.shape[0]}")
+        raise ValueError(f'disturbance: expected {N} samples, got {dist.shape[0]}')
     if V and dist.ndim == 1:
         dist = dist[:, None]  # one disturbance signal for every variant
     dist = np.broadcast_to(dist, (N,) + vshape)
@@ -135,7 +155,7 @@ def simulate(params: ParamsLike, scheme, scenario: Scenario | None = None, *,
     ym = np.empty((N,) + vshape + (3,))
     us = np.empty((N,) + vshape)
     pending = sorted(((int(round(t / plant.dt)), s) for t, s in switches), key=lambda p: p[0])
-    names = [(0.0, getattr(scheme, "name", type(scheme).__name__))]
+    names = [(0.0, getattr(scheme, 'name', type(scheme).__name__))]
 
     start = _time.perf_counter()
     y_ideal, y = plant.measure(dist[0])
@@ -152,7 +172,7 @@ def simulate(params: ParamsLike, scheme, scenario: Scenario | None = None, *,
             _, new = pending.pop(0)
             new.reset(y, scheme.last_command, ref[k])
             scheme = new
-            names.append((k * plant.dt, getattr(new, "name", type(new).__name__)))
+            names.append((k * plant.dt, getattr(new, 'name', type(new).__name__)))
         u = scheme.step(y, ref[k])
         out_rec[k] = plant._out  # [x, C x]: the state, recorded in one copy
         yi[k] = y_ideal
@@ -163,8 +183,9 @@ def simulate(params: ParamsLike, scheme, scenario: Scenario | None = None, *,
             progress((k + 1) / N)
     wall = _time.perf_counter() - start
     xs = out_rec[..., :9]
-    return SimulationResult(np.arange(N) * plant.dt, xs, yi, ym, us, ref, np.array(dist),
-                            names, wall, plant.dt)
+    return SimulationResult(
+        np.arange(N) * plant.dt, xs, yi, ym, us, ref, np.array(dist), names, wall, plant.dt
+    )
 
 
 def text_progress(label: str, stream=None):
@@ -172,9 +193,9 @@ def text_progress(label: str, stream=None):
     stream = stream or sys.stderr
 
     def show(fraction):
-        stream.write(f"\r{label} {100 * fraction:5.1f} %")
+        stream.write(f'\r{label} {100 * fraction:5.1f} %')
         if fraction >= 1.0:
-            stream.write("\n")
+            stream.write('\n')
         stream.flush()
 
     return show
