@@ -22,6 +22,8 @@ from unittest import mock
 
 import pytest
 
+from flexbalance.testing.ros_domain import lease_domain
+
 REPO_ROOT = Path(__file__).resolve().parent.parent
 PACKAGE_NAME = 'flexbalance'
 COLCON_BUILD_TIMEOUT_S = 600
@@ -147,6 +149,7 @@ def colcon_install(tmp_path_factory) -> ColconInstall:
     if not (site_packages / PACKAGE_NAME / '__init__.py').is_file():
         pytest.fail(f'colcon build succeeded but {site_packages / PACKAGE_NAME} is missing')
     env = os.environ.copy()
+    env.pop('ROS_DOMAIN_ID', None)  # each test module's own domain is added where a node runs
     env['AMENT_PREFIX_PATH'] = os.pathsep.join(
         [str(prefix)] + [p for p in os.environ.get('AMENT_PREFIX_PATH', '').split(os.pathsep) if p]
     )
@@ -154,3 +157,26 @@ def colcon_install(tmp_path_factory) -> ColconInstall:
     return ColconInstall(
         install_base=install_base, prefix=prefix, site_packages=site_packages, env=env
     )
+
+
+@pytest.fixture(scope='module', autouse=True)
+def ros_domain(request):
+    """
+    Give each test module a ROS 2 domain id no other module or process on this machine holds.
+
+    Set in ``ROS_DOMAIN_ID`` before the module's first test (rcl reads it at each context
+    init), restored after its last, so two suites on one machine never hear each other.
+    """
+    previous = os.environ.get('ROS_DOMAIN_ID')
+    with lease_domain(avoid=set(MODULE_DOMAINS.values())) as lease:
+        os.environ['ROS_DOMAIN_ID'] = str(lease.domain_id)
+        MODULE_DOMAINS[request.module.__name__] = lease.domain_id
+        yield lease.domain_id
+    if previous is None:
+        os.environ.pop('ROS_DOMAIN_ID', None)
+    else:
+        os.environ['ROS_DOMAIN_ID'] = previous
+
+
+# Module name → the domain id it was leased, for every module this session ran.
+MODULE_DOMAINS = {}

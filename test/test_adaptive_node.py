@@ -10,7 +10,6 @@ pytest.importorskip('rclpy')
 from flexbalance.nodes.inprocess import InProcessLoop  # noqa: E402
 from rclpy.parameter import Parameter  # noqa: E402
 
-os.environ['ROS_DOMAIN_ID'] = str(80 + os.getpid() % 20)
 
 
 def _values(status):

@@ -17,7 +17,6 @@ from flexbalance.model.parameters import default_config_dir, load_ros_parameters
 from flexbalance.schemes import scheme_names, scheme_parameters_from_config  # noqa: E402
 from rclpy.context import Context  # noqa: E402
 
-os.environ['ROS_DOMAIN_ID'] = str(20 + os.getpid() % 50)
 CONFIG = default_config_dir()
 
 

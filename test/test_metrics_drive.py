@@ -17,7 +17,6 @@ from flexbalance.schemes import make_scheme  # noqa: E402
 from flexbalance.simulation import impulse_scenario, simulate, step_scenario  # noqa: E402
 from rclpy.parameter import Parameter  # noqa: E402
 
-os.environ['ROS_DOMAIN_ID'] = str(150 + os.getpid() % 50)
 P = nominal_parameters()
 
 

@@ -2,8 +2,8 @@
 The ROS nodes over real DDS: real rclpy nodes and message types, private contexts, no mocks.
 
 Each in-process test builds its nodes in a private rclpy Context and spins a
-SingleThreadedExecutor in bounded loops.  ROS_DOMAIN_ID is set per test module (from the
-process id) so tests running in parallel on this machine do not hear each other.
+SingleThreadedExecutor in bounded loops.  ROS_DOMAIN_ID is leased per test module (conftest's
+``ros_domain``) so suites running in parallel on this machine do not hear each other.
 """
 
 import math
@@ -16,7 +16,6 @@ import numpy as np
 import pytest
 
 rclpy = pytest.importorskip('rclpy')
-os.environ['ROS_DOMAIN_ID'] = str(110 + os.getpid() % 100)  # read by rcl at each init
 
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus  # noqa: E402
 from flexbalance.analysis.time_domain import impulse_metrics, step_metrics  # noqa: E402

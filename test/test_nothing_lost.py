@@ -18,7 +18,6 @@ import time
 import pytest
 
 rclpy = pytest.importorskip('rclpy')
-os.environ['ROS_DOMAIN_ID'] = str(170 + os.getpid() % 50)
 
 from flexbalance.imu_frames import encode, ImuMounting  # noqa: E402
 from flexbalance.nodes.ros_params import fill_imu_message, ns_to_stamp  # noqa: E402

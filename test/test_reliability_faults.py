@@ -12,7 +12,6 @@ import numpy as np
 import pytest
 
 rclpy = pytest.importorskip('rclpy')
-os.environ['ROS_DOMAIN_ID'] = str(120 + os.getpid() % 50)
 
 from flexbalance.model.parameters import PlantParameters  # noqa: E402
 from flexbalance.nodes.inprocess import InProcessLoop  # noqa: E402

@@ -13,7 +13,6 @@ import numpy as np
 import pytest
 
 rclpy = pytest.importorskip('rclpy')
-os.environ['ROS_DOMAIN_ID'] = str(10 + os.getpid() % 50)  # own domain: no crosstalk
 
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus  # noqa: E402
 from flexbalance.imu_frames import encode, ImuMounting  # noqa: E402

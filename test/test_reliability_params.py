@@ -16,7 +16,6 @@ import numpy as np
 import pytest
 
 rclpy = pytest.importorskip('rclpy')
-os.environ['ROS_DOMAIN_ID'] = str(60 + os.getpid() % 50)
 
 from flexbalance.model.parameters import ParameterError, PlantParameters  # noqa: E402
 from flexbalance.nodes.controller_node import ControllerNode  # noqa: E402
