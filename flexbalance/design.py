@@ -39,6 +39,10 @@ __all__ = [
     'zoh',
     'hautus_controllable',
     'hautus_observable',
+    'stabilisable',
+    'detectable',
+    'DARE_RESIDUAL_BOUND',
+    'GAIN_BOUND',
     'place_poles',
     'dlqr',
     'LqrDesign',
@@ -150,6 +154,71 @@ def hautus_observable(A, C, rtol=1e-12):
     return _pbh(A, C, 'v', rtol)
 
 
+# Stated validity bounds of a Riccati design: a candidate whose relative DARE residual is above
+# DARE_RESIDUAL_BOUND is not a solution, and gains above GAIN_BOUND (any entry) are numerically
+# meaningless for this plant, whatever a solver returned.
+DARE_RESIDUAL_BOUND = 1e-9
+GAIN_BOUND = 1e12
+# |λ| within this of 1 counts as on the unit circle (marginal).
+UNIT_CIRCLE_TOLERANCE = 1e-9
+
+
+def _modes_failing(A, M, stack, region, rtol):
+    """
+    Return the eigenvalues of ``A`` in ``region`` at which the PBH rank test fails.
+
+    ``region`` is ``'unstable'`` (|λ| ≥ 1 − tol) or ``'circle'`` (||λ| − 1| ≤ tol).
+    """
+    _, failing = _pbh(A, M, stack, rtol)
+    radius = np.abs(failing)
+    if region == 'unstable':
+        keep = radius >= 1.0 - UNIT_CIRCLE_TOLERANCE
+    else:
+        keep = np.abs(radius - 1.0) <= UNIT_CIRCLE_TOLERANCE
+    return failing[keep]
+
+
+def stabilisable(A, B, rtol=1e-12):
+    """
+    Discrete stabilisability: every mode with ``|λ| ≥ 1`` passes the PBH test of ``(A, B)``.
+
+    Returns ``(stabilisable, failing_eigenvalues)``; ``rtol`` as :func:`hautus_controllable`.
+    """
+    A = _square('A', A)
+    B = _as_matrix('B', np.asarray(B, dtype=float).reshape(A.shape[0], -1), rows=A.shape[0])
+    bad = _modes_failing(A, B, 'h', 'unstable', rtol)
+    return bad.size == 0, bad
+
+
+def detectable(A, C, rtol=1e-12):
+    """
+    Discrete detectability: every mode with ``|λ| ≥ 1`` passes the PBH test of ``(A, C)``.
+
+    Returns ``(detectable, failing_eigenvalues)``; ``rtol`` as :func:`hautus_observable`.
+    """
+    A = _square('A', A)
+    C = _as_matrix('C', np.asarray(C, dtype=float).reshape(-1, A.shape[0]), cols=A.shape[0])
+    bad = _modes_failing(A, C, 'v', 'unstable', rtol)
+    return bad.size == 0, bad
+
+
+def _check_riccati_design(what, residual, gains, eigenvalues, loop):
+    """Raise :class:`DesignError` naming the first stated property the design fails."""
+    if not np.all(np.isfinite(gains)) or np.max(np.abs(gains)) > GAIN_BOUND:
+        raise DesignError(
+            f'{what}: the {loop} gains are not finite or exceed {GAIN_BOUND:.0e} '
+            f'(max |gain| {np.max(np.abs(gains)):.3g})'
+        )
+    if not residual <= DARE_RESIDUAL_BOUND:
+        raise DesignError(
+            f'{what}: the Riccati solution is not one (relative residual {residual:.3g} above '
+            f'{DARE_RESIDUAL_BOUND:.0e})'
+        )
+    radius = float(np.max(np.abs(eigenvalues)))
+    if not radius < 1.0:
+        raise DesignError(f'{what}: the {loop} is not stable (spectral radius {radius:.6g} ≥ 1)')
+
+
 # ---- pole placement ----------------------------------------------------------------------------
 def place_poles(A, B, poles, what='poles', min_separation=1e-6):
     """
@@ -259,20 +328,23 @@ def dlqr(A, B, Q, R, what='lqr'):
         raise DesignError(f'{what}: R must be positive definite')
     if np.min(np.linalg.eigvalsh(0.5 * (Q + Q.T))) < -1e-12 * max(1.0, np.abs(Q).max()):
         raise DesignError(f'{what}: Q must be positive semi-definite')
+    # Existence of the stabilising DARE solution, decided from the model, not the solver:
+    # (A, B) stabilisable and no mode on the unit circle unobservable in Q (ker Q = ker Q^½).
+    ok, bad = stabilisable(A, B)
+    if not ok:
+        raise DesignError(f'{what}: (A, B) is not stabilisable: unstable mode(s) {bad}')
+    hidden = _modes_failing(A, 0.5 * (Q + Q.T), 'v', 'circle', 1e-12)
+    if hidden.size:
+        raise DesignError(f'{what}: Q hides the marginal mode(s) {hidden} on the unit circle')
     try:
         P = scipy.linalg.solve_discrete_are(A, B, Q, R)
     except (ValueError, np.linalg.LinAlgError) as exc:
-        raise DesignError(
-            f'{what}: the Riccati equation has no stabilising solution ({exc})'
-        ) from None
+        raise DesignError(f'{what}: the Riccati solver returned no solution ({exc})') from None
     K = np.linalg.solve(R + B.T @ P @ B, B.T @ P @ A)
     eig = np.linalg.eigvals(A - B @ K)
-    if not np.all(np.isfinite(K)) or np.max(np.abs(eig)) >= 1.0:
-        raise DesignError(
-            f'{what}: the LQR closed loop is not stable (spectral radius '
-            f'{np.max(np.abs(eig)):.6g})'
-        )
-    return LqrDesign(K, P, dare_residual(A, B, Q, R, P), eig)
+    residual = dare_residual(A, B, Q, R, P)
+    _check_riccati_design(what, residual, K, eig, 'LQR closed loop')
+    return LqrDesign(K, P, residual, eig)
 
 
 # ---- Kalman filter -----------------------------------------------------------------------------
@@ -336,13 +408,18 @@ def kalman_gains(A, C, Q, R, what='kalman'):
         raise DesignError(f'{what}: the measurement-noise covariance R must be positive definite')
     if np.min(np.linalg.eigvalsh(0.5 * (Q + Q.T))) < -1e-12 * max(1.0, np.abs(Q).max()):
         raise DesignError(f'{what}: the process-noise covariance Q must be positive semi-definite')
+    # the dual of dlqr's conditions: (A, C) detectable, no marginal mode unexcited by Q
+    ok, bad = detectable(A, C)
+    if not ok:
+        raise DesignError(f'{what}: (A, C) is not detectable: unstable mode(s) {bad} unmeasured')
+    unexcited = _modes_failing(A, 0.5 * (Q + Q.T), 'h', 'circle', 1e-12)
+    if unexcited.size:
+        raise DesignError(f'{what}: Q does not excite the marginal mode(s) {unexcited}')
     try:
         # the filter DARE is the control DARE of the dual system (Aᵀ, Cᵀ)
         P = scipy.linalg.solve_discrete_are(A.T, C.T, Q, R)
     except (ValueError, np.linalg.LinAlgError) as exc:
-        raise DesignError(
-            f'{what}: the Riccati equation has no stabilising solution ({exc})'
-        ) from None
+        raise DesignError(f'{what}: the Riccati solver returned no solution ({exc})') from None
     P = 0.5 * (P + P.T)
     S = C @ P @ C.T + R
     L_update = np.linalg.solve(S, C @ P).T  # P Cᵀ S⁻¹ (S, P symmetric)
@@ -350,12 +427,8 @@ def kalman_gains(A, C, Q, R, what='kalman'):
     P_post = (np.eye(n) - L_update @ C) @ P
     P_post = 0.5 * (P_post + P_post.T)
     eig = np.linalg.eigvals(A - L_predictor @ C)
-    if not (np.all(np.isfinite(L_update)) and np.max(np.abs(eig)) < 1.0):
-        raise DesignError(
-            f'{what}: the Kalman estimator is not stable (spectral radius '
-            f'{np.max(np.abs(eig)):.6g}); check observability and Q, R'
-        )
     residual = dare_residual(A.T, C.T, Q, R, P)
+    _check_riccati_design(what, residual, L_update, eig, 'Kalman estimator')
     return KalmanDesign(L_update, L_predictor, P, P_post, residual, eig)
 
 

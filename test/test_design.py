@@ -117,6 +117,27 @@ def test_dlqr_rejects_bad_weights():
     A = np.array([[1.1]])
     with pytest.raises(DesignError, match='R must be positive definite'):
         design.dlqr(A, [[1.0]], [[1.0]], [[0.0]])
+    with pytest.raises(DesignError, match='positive semi-definite'):
+        design.dlqr(A, [[1.0]], [[-1.0]], [[1.0]])
+
+
+def test_dlqr_refuses_a_model_without_stabilising_solution():
+    # the unstable mode 1.2 is not reached by the input: no gain can stabilise it
+    A = np.diag([1.2, 0.5])
+    with pytest.raises(DesignError, match='not stabilisable'):
+        design.dlqr(A, [[0.0], [1.0]], np.eye(2), [[1.0]])
+    # a marginal mode the cost does not see: the DARE has no stabilising solution
+    with pytest.raises(DesignError, match='hides the marginal'):
+        design.dlqr(np.diag([1.0, 0.5]), [[1.0], [1.0]], np.diag([0.0, 1.0]), [[1.0]])
+
+
+def test_stabilisability_and_detectability_look_only_at_unstable_modes():
+    A = np.diag([0.5, 1.5])
+    assert design.stabilisable(A, [[0.0], [1.0]])[0]  # the stable mode may be unreachable
+    ok, bad = design.stabilisable(A, [[1.0], [0.0]])
+    assert not ok and np.allclose(bad, [1.5])
+    assert design.detectable(A, [[0.0, 1.0]])[0]
+    assert not design.detectable(A, [[1.0, 0.0]])[0]
 
 
 # ---- Kalman ----------------------------------------------------------------------------------
@@ -141,8 +162,11 @@ def test_kalman_without_stabilising_solution_is_refused():
     # the marginal mode (eigenvalue 1) is neither measured nor excited: not detectable
     A = np.diag([1.0, 0.5])
     C = np.array([[0.0, 1.0]])
-    with pytest.raises(DesignError):
+    with pytest.raises(DesignError, match='not detectable'):
         design.kalman_gains(A, C, np.diag([0.0, 1.0]), np.array([[1.0]]))
+    # measured but never excited by the process noise: the filter would stop tracking it
+    with pytest.raises(DesignError, match='does not excite'):
+        design.kalman_gains(A, [[1.0, 1.0]], np.diag([0.0, 1.0]), np.array([[1.0]]))
     with pytest.raises(DesignError, match='positive definite'):
         design.kalman_gains(np.diag([0.5, 0.2]), [[1.0, 1.0]], np.eye(2), [[0.0]])
 

@@ -46,13 +46,16 @@ CASES = [
     ),
     # unknown scheme: the reason lists the valid names
     ([Parameter('scheme', value='pd_pluss')], ['scheme', 'pd_pluss'] + list(scheme_names())),
-    # designs that fail
-    ([Parameter('kalman_lqr.output_weight', value=[0.0, 0.0, 0.0])], ['kalman_lqr.output_weight']),
+    # designs invalid by a stated property on every machine (not by a solver's failure):
+    # a weight that hides the unstable mode, a negative weight, a repeated pole, observer poles
+    # on the stability boundary
     (
-        [Parameter('kalman_lqr.output_weight', value=[0.0, 0.0, 1e9])],
-        ['kalman_lqr.output_weight', 'Riccati'],
+        [Parameter('kalman_lqr.output_weight', value=[0.0, 0.0, 0.0])],
+        ['kalman_lqr.output_weight', 'not detectable'],
     ),
+    ([Parameter('kalman_lqr.output_weight', value=[-1.0, 0.0, 0.0])], ['kalman_lqr.output_weight']),
     ([Parameter('roo_pd.observer_pole_split', value=0.0)], ['roo_pd.observer_pole_split', 'pole']),
+    ([Parameter('roo_pd.k_d', value=0.0)], ['roo_pd.k_d', 'not be stable']),
     # read-only safety limits, an undeclared (typo'd) name
     ([Parameter('limits.max_angle', value=3.0)], ['limits.max_angle', 'read-only']),
     ([Parameter('pd_plus.kp', value=1000.0)], ['pd_plus.kp']),

@@ -20,7 +20,7 @@ import numpy as np
 
 from .base import ControllerCore, param, Scheme
 from .kalman import design_kalman_filter, kalman_feedback_core, KalmanFilterParameters
-from ..design import DesignError, dlqr, hautus_observable, static_feedforward
+from ..design import DesignError, detectable, dlqr, static_feedforward
 
 
 @dataclass(frozen=True)
@@ -56,11 +56,11 @@ class KalmanLqr(Scheme):
         # the cost must see every unstable mode, otherwise LQR leaves it to the minimum-energy
         # solution (the rigid pendulum would be stabilised "for free" and not weighted)
         weighted = np.sqrt(Q_out) @ kf.C
-        ok, bad = hautus_observable(kf.A_d, weighted)
-        if not ok and np.any(np.abs(bad) >= 1.0 - 1e-9):
+        ok, bad = detectable(kf.A_d, weighted)
+        if not ok:
             raise DesignError(
-                f'output_weight: the LQR cost does not see the unstable/marginal '
-                f'mode(s) {bad[np.abs(bad) >= 1.0 - 1e-9]}; weight phi_m'
+                f'output_weight: the LQR cost hides the unstable/marginal mode(s) {bad} '
+                f'(not detectable); weight phi_m'
             )
         lqr = dlqr(
             kf.A_d,
