@@ -137,6 +137,7 @@ def hautus_controllable(A, B, rtol=1e-12):
     Notes
     -----
     The test is the same for continuous and discrete systems (it concerns the modes of ``A``).
+
     """
     A = _square('A', A)
     B = _as_matrix('B', np.asarray(B, dtype=float).reshape(A.shape[0], -1), rows=A.shape[0])
@@ -245,6 +246,7 @@ def place_poles(A, B, poles, what='poles', min_separation=1e-6):
         Repeated poles (scipy's YT algorithm cannot place them: multiplicity above rank B),
         the wrong number of poles, an uncontrollable pair, or a result whose eigenvalues miss
         the requested ones.
+
     """
     A = _square('A', A)
     n = A.shape[0]
@@ -317,6 +319,7 @@ def dlqr(A, B, Q, R, what='lqr'):
     LqrDesign
         ``K = (R + BᵀPB)⁻¹ BᵀPA``; raises :class:`DesignError` if the DARE has no stabilising
         solution (e.g. an unstable mode that is uncontrollable or unobservable in Q).
+
     """
     A = _square('A', A)
     n = A.shape[0]
@@ -369,6 +372,7 @@ class KalmanDesign:
         Relative residual of the filter DARE.
     estimator_eigenvalues : ndarray
         Eigenvalues of ``A (I − L_update C)`` (= ``A − L_predictor C``), inside the unit circle.
+
     """
 
     L_update: np.ndarray
@@ -397,6 +401,7 @@ def kalman_gains(A, C, Q, R, what='kalman'):
     DesignError
         ``R`` not positive definite, or no stabilising DARE solution (an unstable mode that
         is unobservable from ``C`` or not excited by ``Q``), or an unstable estimator.
+
     """
     A = _square('A', A)
     n = A.shape[0]
@@ -455,6 +460,7 @@ def static_feedforward(A, b, c, discrete=True):
     so ``(A_d − I) x + b_d u = (∫₀ᵀ e^{A_c s} ds)(A_c x + b_c u)`` and the integral is invertible
     for the sample periods used (no eigenvalue of ``A_c T`` is a non-zero multiple of 2πj).
     Using the discrete form avoids keeping the continuous model next to the discrete one.
+
     """
     A = _square('A', A)
     n = A.shape[0]
@@ -533,6 +539,7 @@ def requirement_measures(scheme, plant=None, resonances=True):
         ``bandwidth_hz``, ``spectral_radius``, ``meets`` (bool: all five requirements) and
         ``margin`` (the largest normalised requirement ratio; < 1 means all met, the tuning
         cost), and if ``resonances`` also ``gd_peaks_db`` (3 values, dB re 1 rad/(N·m)).
+
     """
     from .analysis.closed_loop import closed_loop
     from .analysis.time_domain import impulse_metrics, step_metrics
@@ -621,6 +628,7 @@ def grid_search(scheme_factory, grid, plant=None):
     -------
     list of (point dict, measures dict), sorted by the tuning cost ``margin`` (the largest
     normalised SPEC §4 measure; < 1 meets every requirement).
+
     """
     import itertools
 

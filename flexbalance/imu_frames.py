@@ -72,6 +72,7 @@ class ImuMounting:
         Decode ``a_m = f·t + g sin φ_m`` (True) or ``a_m = f·t`` (False).
     up_axis : {'x', 'y', 'z'}
         IMU axis pointing along the torso, away from the joint; must differ from ``axis``.
+
     """
 
     axis: str = 'x'
@@ -144,6 +145,7 @@ def quaternion_to_matrix(q) -> np.ndarray:
     ------
     ImuFrameError
         If ``q`` is not 4 finite numbers of non-zero norm.
+
     """
     q = np.asarray(q, dtype=float)
     if q.shape != (4,) or not np.all(np.isfinite(q)):
@@ -216,6 +218,7 @@ def encode(measurement, mounting: ImuMounting, noise_variance=(0.0, 0.0, 0.0)) -
     Returns
     -------
     ImuFields
+
     """
     y = np.asarray(measurement, dtype=float)
     if y.shape != (3,):
@@ -268,6 +271,7 @@ def decode(
     ------
     ImuFrameError
         On non-finite numbers or a degenerate quaternion (the caller rejects the sample).
+
     """
     try:
         w, x, y, z = (float(c) for c in orientation)

@@ -163,6 +163,7 @@ def state_bound(
     Returns
     -------
     ndarray, shape (n,), or None
+
     """
     core = getattr(scheme, 'core', None)
     if core is None or core.n_states == 0:
@@ -411,6 +412,7 @@ class SafeController:
     -----
     :meth:`process` takes the *decoded* sample; the caller checks the message fields
     (quaternion, frame) first and calls :meth:`reject` for those.
+
     """
 
     def __init__(
@@ -557,6 +559,7 @@ class SafeController:
         (status, u)
             status ``'ok'`` (u to send), ``'duplicate'`` (answer with ``u`` = the last
             command, nothing stepped) or ``'rejected'`` (no command).
+
         """
         why = check_measurement(y, self.config.bounds)
         if why is not None:

@@ -75,6 +75,7 @@ class ColconInstall:
         Environment for running installed executables: ``AMENT_PREFIX_PATH`` and
         ``PYTHONPATH`` start with the install tree and the source checkout is removed from
         ``PYTHONPATH``, so the *installed* code runs.
+
     """
 
     install_base: Path

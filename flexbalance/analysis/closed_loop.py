@@ -61,6 +61,7 @@ class ClosedLoop:
         reference_rate : bool
             For ``input="phi_des"``: also feed ``φ̇_des = dφ_des/dt`` (an exact ``jω`` for a
             sampled sinusoid); otherwise ``φ̇_des = 0``.
+
         """
         omega = np.atleast_1d(np.asarray(omega, dtype=float))
         if output not in CL_OUTPUTS:

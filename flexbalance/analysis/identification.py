@@ -54,6 +54,7 @@ class IdentificationSettings:
         Bins with ``γ² < coherence_min`` are marked invalid.
     pad : bool
         Zero-pad the record by a segment at each end (see :func:`tfestimate`).
+
     """
 
     segment_s: float = 20.48
@@ -86,6 +87,7 @@ class FrequencyResponseEstimate:
     valid : ndarray of bool, same shape
         Inside the excited band, and the bin and both its neighbours have
         ``coherence ≥ coherence_min``.
+
     """
 
     frequency_hz: np.ndarray
@@ -135,6 +137,7 @@ def tfestimate(
     Returns
     -------
     FrequencyResponseEstimate
+
     """
     from scipy.ndimage import minimum_filter1d
     from scipy.signal import csd, welch
@@ -208,6 +211,7 @@ def first_crossing_below(f_hz, magnitude, level):
     f_hz : ndarray, shape (F,), increasing, > 0
     magnitude : ndarray, shape (F,), ≥ 0
     level : float
+
     """
     f = np.asarray(f_hz, dtype=float)
     m = np.asarray(magnitude, dtype=float)
@@ -282,6 +286,7 @@ def resonance_bands(params):
     Returns
     -------
     list of (float, float)
+
     """
     fp = np.asarray(params.resonance_omegas) / (2 * math.pi)
     fz = np.asarray(params.antiresonance_omegas) / (2 * math.pi)
@@ -357,6 +362,7 @@ def closed_loop_response(cl, f_hz, input='d', output='phi_m', reference_rate=Fal
     Returns
     -------
     ndarray, shape (F,), complex
+
     """
     from .closed_loop import CL_OUTPUTS
 
@@ -450,6 +456,7 @@ def analytic_peaks(cl, bands, n_grid=250, refinements=3):
     Returns
     -------
     list of Peak
+
     """
     peaks = []
     for lo, hi in bands:

@@ -97,6 +97,7 @@ class EvaluationSettings:
         Observation time after the step / impulse, s.
     series_stride : int
         Keep every n-th sample of the step and impulse time series for figures.
+
     """
 
     reference_sweep: SweepSettings = REFERENCE_SWEEP
@@ -266,6 +267,7 @@ def evaluate_scheme(
     -------
     dict
         The measures (see docs/ANALYSIS.md for every key and unit).
+
     """
     from ..model.parameters import nominal_parameters
     from ..schemes import make_scheme, scheme_class

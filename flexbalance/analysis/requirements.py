@@ -31,6 +31,7 @@ class Requirement:
         Unit of the measure and the limit.
     description : str
         What is measured, in words.
+
     """
 
     name: str

@@ -56,6 +56,7 @@ def plant_variants(
     -------
     dict name → PlantParameters, ``"nominal"`` first, then the variants in the table's order
     (``-`` before ``+``).
+
     """
     if not (0.0 < variation < 1.0):
         raise ValueError(f'variation: must be in (0, 1), got {variation!r}')
@@ -114,6 +115,7 @@ class RobustnessSummary:
     unstable : list of variant names whose linear closed loop is unstable
     range_db : list of 3 (min, max) over the stable variants
     max_db : list of 3 floats, ``|G_d(jω_r,i)|_max`` over the stable variants
+
     """
 
     peaks_db: Dict[str, List[float]]

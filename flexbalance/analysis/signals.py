@@ -59,6 +59,7 @@ class SweepSettings:
         response ringing out, so the last frequencies are identified too).
     fade_s : float
         Raised-cosine fade at the end of the chirp, s.
+
     """
 
     f_start_hz: float = 0.1
@@ -134,6 +135,7 @@ def log_chirp(dt: float, settings: SweepSettings):
         The chirp (0 during the lead and the tail).
     frequency : ndarray, shape (N,)
         Instantaneous frequency, Hz (NaN outside the chirp).
+
     """
     if not (dt > 0 and math.isfinite(dt)):
         raise ValueError(f'dt: must be a positive number of seconds, got {dt!r}')
@@ -229,6 +231,7 @@ class WalkingSettings:
         Quiet time before walking starts and duration of the walking, s.
     settle_s : float
         Time after the start excluded from the RMSE (the initial transient), s.
+
     """
 
     step_frequency_hz: float = 1.25

@@ -99,6 +99,7 @@ class TrackerSettings:
     transient_ratio : float
         A frame whose band power exceeds this multiple of the average is a transient (impulse,
         step) and is skipped, unless frames stay this loud for a whole window (a new level).
+
     """
 
     decimation: int = 20
@@ -296,6 +297,7 @@ class ResonanceTracker:
     -----
     Call :meth:`update` once per raw sample and :meth:`work` once per sample when time
     allows (the controller calls it every sample); see the module docstring for the method.
+
     """
 
     MATCHING_LEAVES_PER_STAGE = 16  # complete matchings scored per work() call

@@ -42,6 +42,7 @@ class AdaptiveRobustness:
     fixed_max_db, adaptive_max_db : first-resonance maximum over the variants
     improvement_db : ``fixed_max_db − adaptive_max_db`` (requirement: ≥ 6 dB)
     nominal : dict scheme → SPEC §4 measures on the nominal plant (see :func:`nominal_measures`)
+
     """
 
     rows: List[dict]
@@ -161,6 +162,7 @@ def adaptive_robustness(
         RMS of the white disturbance torque, N·m.
     seed : int
         Seed of the IMU noise and of the disturbance.
+
     """
     from ..analysis.robustness import plant_variants
     from ..model.parameters import PlantParameters

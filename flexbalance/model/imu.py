@@ -26,6 +26,7 @@ class ImuErrorModel:
         Seed of the noise generator (``numpy.random.default_rng``).
     n_variants : int or None
         Number of plant variants measured at once (leading axis); ``None`` for a single one.
+
     """
 
     _BLOCK = 4096

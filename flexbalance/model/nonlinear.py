@@ -21,6 +21,7 @@ class ContinuousPlant:
     Parameters
     ----------
     params : PlantParameters
+
     """
 
     def __init__(self, params: PlantParameters):

@@ -36,6 +36,7 @@ def natural_frequency(damped_frequency_hz, damping):
     -------
     float or ndarray
         ``ω = 2π f_d / sqrt(1 − D²)`` in rad/s.
+
     """
     f = np.asarray(damped_frequency_hz, dtype=float)
     d = np.asarray(damping, dtype=float)
@@ -137,6 +138,7 @@ class PlantParameters:
         IMU and controller sample period in s.
     imu : ImuParameters
         Measurement-error model.
+
     """
 
     gravity: float = 9.81
@@ -311,6 +313,7 @@ def default_config_dir() -> Path:
     ------
     FileNotFoundError
         If none of the candidates holds ``plant.yaml``; the message lists them.
+
     """
     import sys
 

@@ -46,6 +46,7 @@ class FlexiblePendulum:
     ----------
     x : ndarray, shape (9,) or (n_variants, 9)
         State ``[τ, φ, φ̇, x_s1..x_s6]`` (read-only view; use :meth:`reset` to set it).
+
     """
 
     def __init__(self, params: ParamsLike, seed=None):

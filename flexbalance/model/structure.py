@@ -55,6 +55,7 @@ def element(omega_p: float, damping_p: float, omega_z: float, damping_z: float) 
         Natural resonance frequency (rad/s) and damping ratio of the poles.
     omega_z, damping_z : float
         Natural anti-resonance frequency (rad/s) and damping ratio of the zeros.
+
     """
     r = omega_p**2 / omega_z**2
     A = np.array([[0.0, 1.0], [-(omega_p**2), -2.0 * damping_p * omega_p]])

@@ -132,6 +132,7 @@ class ControllerNode(Node):
         ``plant_config``.
     **kwargs
         Go to :class:`rclpy.node.Node` (``context``, ``parameter_overrides``...).
+
     """
 
     def __init__(self, plant: PlantParameters | None = None, **kwargs):

@@ -89,6 +89,7 @@ class InProcessLoop:
         Extra ROS parameter overrides (name → value).
     executor_class : type
         rclpy executor class (SingleThreadedExecutor or rclpy.experimental.EventsExecutor).
+
     """
 
     def __init__(
@@ -318,6 +319,7 @@ def run_closed_loop_inprocess(
     SimulationResult
         Recorded by the plant node: state, ideal and measured IMU signals, the command applied
         over each sample and the disturbance, one row per sample.
+
     """
     with InProcessLoop(
         scheme, seed=seed, n_samples=scenario.n_samples, lockstep=lockstep, **kwargs

@@ -73,6 +73,7 @@ def aligned_series(records: dict) -> dict:
         ``y_ideal`` (N, 3) ideal (NaN where not recorded) ``(φ_m, φ̇_m, a_m)``, ``u`` (N,)
         command answering each sample (the held one if none answered), ``reference`` (N, 2),
         ``disturbance`` (N,).
+
     """
     imu = sorted(records.get('imu', []), key=lambda r: r[0])
     if not imu:
@@ -133,6 +134,7 @@ def measures(
         N·m, for the saturation time.
     signal : {'auto', 'ideal', 'measured'}
         Which φ_m: the ideal one (SPEC §4 time-domain measures) if recorded ('auto').
+
     """
     ideal_ok = bool(np.all(np.isfinite(series['y_ideal'][:, 0])))
     if signal == 'ideal' and not ideal_ok:

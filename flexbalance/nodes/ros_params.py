@@ -153,6 +153,7 @@ def scheme_parameters_from_values(name: str, values: Mapping[str, Any]):
     ------
     SchemeParameterError
         Naming the ROS parameter (``<scheme>.<field>``) and the reason.
+
     """
     cls = scheme_class(name)
     preset = cls.preset_parameters(cls.default_preset)
@@ -206,6 +207,7 @@ def plant_parameters_from_node(node) -> PlantParameters:
     ------
     ParameterError
         Naming the parameter and the reason.
+
     """
     data = {}
     for f in fields(PlantParameters):
@@ -289,6 +291,7 @@ def mounting_from_node(node, length: float, gravity: float):
     ------
     ImuFrameError
         Naming the parameter.
+
     """
     from ..imu_frames import ImuFrameError, ImuMounting
 

@@ -340,6 +340,7 @@ def build_report(
     -------
     dict
         The content of ``results.json``.
+
     """
     t0 = time.perf_counter()
     out_dir = Path(out_dir)

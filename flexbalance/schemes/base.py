@@ -255,6 +255,7 @@ class Scheme:
     -----
     Change parameters only with :meth:`set_parameters`, between two calls of :meth:`step`:
     the new design is computed first and swapped in whole only if it succeeds.
+
     """
 
     name: ClassVar[str] = ''
@@ -381,6 +382,7 @@ class Scheme:
         ------
         NonFiniteInputError
             If the inputs are not finite; the scheme's state is left unchanged.
+
         """
         y = np.asarray(measurement, dtype=float)
         if y.ndim != 1:

@@ -105,6 +105,7 @@ def tustin_biquad(
     -------
     DiscreteSection
         2-state controllable-canonical realisation (see module docstring).
+
     """
     b2, b1, b0 = (float(v) for v in num)
     a2, a1, a0 = (float(v) for v in den)

@@ -89,6 +89,7 @@ def design_kalman_filter(plant: PlantParameters, params: KalmanFilterParameters)
         The model is not controllable from u / not observable from the IMU (Hautus), or the
         filter DARE has no stabilising solution (message names ``process_noise`` /
         ``measurement_noise``).
+
     """
     A_d, b_u, C = discrete_model(plant)
     ok, bad = hautus_controllable(A_d, b_u)
@@ -122,6 +123,7 @@ def estimate_feedback_core(A, B_y, E, W_x, W_y, F_w, F_r, g_w=None, *, gravity) 
     g_w : (q,), optional
         Row selecting the angle of the gravity compensation from ``ŵ``.
     gravity : bool
+
     """
     A = np.asarray(A, dtype=float)
     n = A.shape[0]

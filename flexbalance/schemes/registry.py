@@ -54,6 +54,7 @@ def make_scheme(
         A named gain set of the scheme (default: the scheme's default preset).
     overrides : mapping, optional
         Parameter values replacing the preset's, one by one.
+
     """
     cls = scheme_class(name)
     params = cls.preset_parameters(preset if preset is not None else cls.default_preset)

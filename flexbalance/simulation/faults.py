@@ -84,6 +84,7 @@ def simulate_with_faults(
     safety : SafetyConfig
     timeout : float
         s; the node's IMU timeout (zero torque).
+
     """
     from .simulator import with_ideal_sensor
     from ..schemes.registry import make_scheme

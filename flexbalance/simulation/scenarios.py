@@ -31,6 +31,7 @@ class Scenario:
         Time of the step / impulse start (s); measures are taken from here.
     amplitude : float
         Step size (rad) or impulse torque (N·m), for normalising measures.
+
     """
 
     name: str

@@ -42,6 +42,7 @@ class SimulationResult:
     disturbance : (N, [V]) N·m
     scheme_names : list of (time, name) — which scheme ran from when
     wall_time : float, s
+
     """
 
     t: np.ndarray
@@ -123,6 +124,7 @@ def simulate(
         measurement and the last command.
     progress : callable, optional
         Called with the completed fraction (0..1) about every 5 %.
+
     """
     if scenario is not None:
         reference = scenario.reference if reference is None else reference

@@ -52,6 +52,7 @@ def lease_domain(avoid=()) -> DomainLease:
     ------
     RuntimeError
         If all of :data:`DOMAIN_IDS` are held.
+
     """
     LOCK_DIR.mkdir(mode=0o777, parents=True, exist_ok=True)
     preferred = [d for d in DOMAIN_IDS if d not in avoid] + [d for d in DOMAIN_IDS if d in avoid]
