@@ -151,7 +151,7 @@ def ros_versus_offline(out_dir: Path, scheme_name: str, preset, seed: int):
 
 
 def run_demo(out_dir='out', fast=False, seed=0, scheme=None, preset=None, skip_ros=False) -> int:
-    """The main job; returns a process exit code."""
+    """Run the main job and return a process exit code."""
     from .model.parameters import default_config_dir, load_ros_parameters
     from .report.report import build_report
 

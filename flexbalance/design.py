@@ -526,7 +526,7 @@ RESONANCE_PEAK_BAND = 0.10  # ±10 % around each resonance for the |G_d| peak
 
 def requirement_measures(scheme, plant=None, resonances=True):
     """
-    The SPEC §4 measures of ``scheme`` on ``plant`` (default: its nominal plant).
+    Return the SPEC §4 measures of ``scheme`` on ``plant`` (default: its nominal plant).
 
     Time-domain measures from the nonlinear simulation with ideal sensor on the default step
     and impulse scenarios (IMU angle ``y_ideal[:, 0]``); bandwidth and resonance peaks from the

@@ -104,7 +104,7 @@ class ImuMounting:
 
     @classmethod
     def for_plane(cls, plane: str, **kwargs) -> 'ImuMounting':
-        """Standard mounting for ``plane`` ('frontal' → axis x, 'sagittal' → axis y)."""
+        """Return standard mounting for ``plane`` ('frontal' → axis x, 'sagittal' → axis y)."""
         if plane not in PLANE_AXES:
             raise ImuFrameError(f"plane: expected 'frontal' or 'sagittal', got {plane!r}")
         kwargs.setdefault('axis', PLANE_AXES[plane])
@@ -204,7 +204,7 @@ def _finite3(name, v):
 
 def encode(measurement, mounting: ImuMounting, noise_variance=(0.0, 0.0, 0.0)) -> ImuFields:
     """
-    The Imu fields an IMU mounted as ``mounting`` reports for the model's signals.
+    Return the Imu fields an IMU mounted as ``mounting`` reports for the model's signals.
 
     Parameters
     ----------
@@ -250,7 +250,7 @@ def decode(
     orientation, angular_velocity, linear_acceleration, mounting: ImuMounting
 ) -> np.ndarray:
     """
-    The model's IMU signals from the fields of an Imu message.
+    Return the model's IMU signals from the fields of an Imu message.
 
     Parameters
     ----------

@@ -487,7 +487,7 @@ class SafeController:
 
     def _current_bound(self):
         """
-        The bound, or None while a self-retuning scheme's new core has no bound yet
+        Return the bound, or None while a self-retuning scheme's new core has no bound yet
         (recomputed at most every 1000 samples so retuning never costs a design per sample).
         """
         core = getattr(self.scheme, 'core', None)

@@ -31,7 +31,7 @@ COLCON_BUILD_TIMEOUT_S = 600
 
 def colcon_command() -> list:
     """
-    The colcon command line prefix, run by *this* interpreter.
+    Return the colcon command line prefix, run by *this* interpreter.
 
     colcon builds Python packages with ``sys.executable``, so running it from the test's own
     interpreter makes the installed scripts' shebang (and their dependencies) this venv's.

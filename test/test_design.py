@@ -13,7 +13,7 @@ PLANT = PlantParameters()
 
 
 def _disguise(A, B, C, seed=1):
-    """A random similarity transform: controllability/observability must not change."""
+    """Return a random similarity transform: controllability/observability must not change."""
     T = np.random.default_rng(seed).normal(size=A.shape) + 3 * np.eye(A.shape[0])
     Ti = np.linalg.inv(T)
     return T @ A @ Ti, T @ B, C @ Ti

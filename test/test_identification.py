@@ -90,7 +90,7 @@ def test_first_crossing_interpolates_first_order_lowpass():
 
 # ---- identification of a known linear system ----------------------------------------------------
 def _resonant_filter(dt, f0=8.0, zeta=0.05):
-    """A 2nd-order resonant low-pass discretised by Tustin with pre-warping at f0."""
+    """Return a 2nd-order resonant low-pass discretised by Tustin with pre-warping at f0."""
     w0 = 2 * math.pi * f0
     wp = 2 / dt * math.tan(w0 * dt / 2)
     b, a = bilinear([wp**2], [1, 2 * zeta * wp, wp**2], fs=1 / dt)

@@ -85,7 +85,7 @@ class ClosedLoop:
         return out
 
     def dc_gain(self, input='phi_des', output='phi_m') -> float:
-        """Static gain (z = 1) from ``input`` to ``output``."""
+        """Return static gain (z = 1) from ``input`` to ``output``."""
         return float(np.real(self.frequency_response([0.0], input, output)[0]))
 
 

@@ -101,7 +101,7 @@ class FrequencyResponseEstimate:
             return 20.0 * np.log10(np.abs(self.response))
 
     def variant(self, i: int) -> 'FrequencyResponseEstimate':
-        """The estimate of batch member ``i`` (for a batched estimate of shape (F, V))."""
+        """Return the estimate of batch member ``i`` (for a batched estimate of shape (F, V))."""
         if self.response.ndim != 2:
             raise ValueError('variant: this estimate has no variant axis')
         return FrequencyResponseEstimate(
@@ -234,7 +234,7 @@ def first_crossing_below(f_hz, magnitude, level):
 
 def identified_static_gain(estimate: FrequencyResponseEstimate, f_max_hz=0.3) -> float:
     """
-    Static value ``|G(0)|`` of an identified response.
+    Return static value ``|G(0)|`` of an identified response.
 
     Extrapolated from the lowest excited frequencies.
 
@@ -446,7 +446,7 @@ def analytic_bandwidth(cl, f_max_hz=50.0, n_grid=4000) -> float:
 
 def analytic_peaks(cl, bands, n_grid=250, refinements=3):
     """
-    The largest ``|G_d|`` (dB) of the analytic closed loop in each band.
+    Return the largest ``|G_d|`` (dB) of the analytic closed loop in each band.
 
     A grid of ``n_grid`` points (spacing ≈ 0.01 Hz in the default bands, below the width of
     even a nearly undamped peak), then ``refinements`` times a 41-point grid over the two

@@ -44,7 +44,7 @@ def plant_variants(
     nominal: PlantParameters, variation: float = VARIATION
 ) -> Dict[str, PlantParameters]:
     """
-    The nominal plant and the ten ±``variation`` variants (see the module docstring).
+    Return the nominal plant and the ten ±``variation`` variants (see the module docstring).
 
     Parameters
     ----------

@@ -260,7 +260,7 @@ class WalkingSettings:
 
 def walking_scenario(dt=0.001, settings: WalkingSettings = WalkingSettings(), seed=0) -> Scenario:
     """
-    The walking-like scenario of :class:`WalkingSettings` (deterministic for a seed).
+    Return the walking-like scenario of :class:`WalkingSettings` (deterministic for a seed).
 
     ``event_time`` of the result is the first sample included in the RMSE
     (``start_s + settle_s``).

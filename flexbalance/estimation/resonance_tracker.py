@@ -413,7 +413,7 @@ class ResonanceTracker:
 
     def _decimated(self):
         """
-        A decimated sample is complete (``_acc``/``_count``).
+        Take the next decimated sample once it is complete (``_acc``/``_count``).
 
         Callers that accumulate ``_acc``/``_count`` themselves (the scheme, on finite input) call
         this.
@@ -518,7 +518,7 @@ class ResonanceTracker:
 
     def _frame_job(self):
         """
-        The analysis of one frame as a generator.
+        Return the analysis of one frame as a generator.
 
         Each ``next()`` (one :meth:`work` call, i.e. one sample) runs one bounded stage — FFT and
         average | floor, peak search and refinement | matching, ≤ MATCHING_LEAVES_PER_STAGE

@@ -63,7 +63,7 @@ class AdaptiveRobustness:
         }
 
     def markdown(self) -> str:
-        """The robustness table and the nominal table as Markdown."""
+        """Return the robustness table and the nominal table as Markdown."""
         out = [
             '| variant | true f₁ Hz | estimate f₁ Hz | error % | fixed pk1 dB | adaptive pk1 dB '
             '| adaptation off pk1 dB | fixed pk2/pk3 dB | adaptive pk2/pk3 dB |',

@@ -47,7 +47,7 @@ class ImuErrorModel:
         self._pos = 0
 
     def noise(self) -> np.ndarray:
-        """The next noise sample, shape ``(3,)`` or ``(n_variants, 3)``."""
+        """Return the next noise sample, shape ``(3,)`` or ``(n_variants, 3)``."""
         if self._pos >= len(self._block):
             self._block = self._rng.standard_normal((self._BLOCK,) + self._shape) * self._sigma
             self._pos = 0

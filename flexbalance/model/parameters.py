@@ -225,7 +225,7 @@ class PlantParameters:
         return natural_frequency(self.antiresonance_freqs_hz, self.antiresonance_damping)
 
     def replace(self, **changes) -> 'PlantParameters':
-        """A copy with some fields changed (validated again)."""
+        """Return a copy with some fields changed (validated again)."""
         return dataclasses.replace(self, **changes)
 
     def to_dict(self) -> dict:
@@ -292,7 +292,7 @@ def load_ros_parameters(path, node: str) -> dict:
 
 def default_config_dir() -> Path:
     """
-    The directory holding ``plant.yaml`` and ``controller.yaml``.
+    Return the directory holding ``plant.yaml`` and ``controller.yaml``.
 
     Searched in this order; the first directory that contains ``plant.yaml`` wins:
 

@@ -459,7 +459,7 @@ class ControllerNode(Node):
     # ---- schemes ------------------------------------------------------------------------------
     @property
     def scheme(self):
-        """The scheme running now (the fallback after a scheme fault)."""
+        """Return the scheme running now (the fallback after a scheme fault)."""
         return self.safe.scheme
 
     @property

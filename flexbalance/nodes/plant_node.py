@@ -80,7 +80,7 @@ class _Ring:
         self._n += 1
 
     def values(self) -> np.ndarray:
-        """The kept values in arrival order."""
+        """Return the kept values in arrival order."""
         n, size = self._n, len(self._buf)
         if n <= size:
             return self._buf[:n].copy()
@@ -546,7 +546,7 @@ class Recorder:
 
 def make_executor(args=None):
     """
-    The executor of the node executables: rclpy's SingleThreadedExecutor.
+    Return the executor of the node executables: rclpy's SingleThreadedExecutor.
 
     (rclpy.experimental.EventsExecutor is several times cheaper per callback and is measured
     in benchmarks/bench_ros_loop.py in one process, but in this rclpy (Jazzy wheels) a node

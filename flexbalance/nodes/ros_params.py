@@ -57,7 +57,7 @@ def descriptor(
     type_: int | None = None,
 ) -> ParameterDescriptor:
     """
-    A ParameterDescriptor; the unit is appended to the description in brackets.
+    Return a ParameterDescriptor; the unit is appended to the description in brackets.
 
     ``minimum``/``maximum`` become a FloatingPointRange (an open side is ±inf) for doubles or
     an IntegerRange for integers (``type_`` = ``ParameterType.PARAMETER_INTEGER``).
@@ -169,7 +169,7 @@ def scheme_parameters_from_values(name: str, values: Mapping[str, Any]):
 
 
 def scheme_values_from_node(node, name: str) -> Dict[str, Any]:
-    """Current ROS values of scheme ``name``'s parameters, keyed ``<name>.<field>``."""
+    """Return current ROS values of scheme ``name``'s parameters, keyed ``<name>.<field>``."""
     return {f'{name}.{k}': p.value for k, p in node.get_parameters_by_prefix(name).items()}
 
 
@@ -201,7 +201,7 @@ def declare_plant_parameters(
 
 def plant_parameters_from_node(node) -> PlantParameters:
     """
-    The validated PlantParameters from the node's parameters.
+    Return the validated PlantParameters from the node's parameters.
 
     Raises
     ------
@@ -330,7 +330,7 @@ def set_torque(wrench_stamped, plane: str, value: float) -> None:
 
 
 def get_torque(wrench_stamped, plane: str) -> float:
-    """The torque (N·m) about the plane's axis of a WrenchStamped."""
+    """Return the torque (N·m) about the plane's axis of a WrenchStamped."""
     return float(getattr(wrench_stamped.wrench.torque, PLANE_TORQUE_AXIS[plane]))
 
 

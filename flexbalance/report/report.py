@@ -41,7 +41,7 @@ FIGURES = {
 # ---- which rows ---------------------------------------------------------------------------------
 def scheme_rows(schemes: Optional[Iterable[str]] = None) -> List[Tuple[str, Optional[str]]]:
     """
-    The (scheme, preset) pairs to evaluate, in registry order.
+    Return the (scheme, preset) pairs to evaluate, in registry order.
 
     ``schemes`` items are a scheme name (all its presets; a scheme without presets gives one
     row with preset None) or ``name/preset``.  ``None`` means every registered scheme.  The

@@ -51,7 +51,7 @@ def param(
     default, unit: str, description: str, minimum=None, maximum=None, exclusive_minimum=False
 ):
     """
-    A scheme parameter field with units.
+    Return a scheme parameter field with units.
 
     Description and range (shown by ``flexbalance schemes`` and used for ROS parameter
     descriptors).
@@ -227,7 +227,7 @@ class ControllerCore:
 
     def linearised(self, mgl: float):
         """
-        The linear discrete controller ``x⁺ = A_l x + B_l v, u = C_l x + D_l v`` with
+        Return the linear discrete controller ``x⁺ = A_l x + B_l v, u = C_l x + D_l v`` with
         ``sin g ≈ g`` and the ``E u`` feedback closed (no saturation, no offset).
         """
         C_l = self.C - (mgl * self.C_g if self.gravity_compensation else 0.0)
@@ -438,7 +438,7 @@ class Scheme:
 
     @property
     def _x(self):
-        """The controller state ``x = p + E u_prev``."""
+        """Return the controller state ``x = p + E u_prev``."""
         n = self._n
         return self._z[..., :n] + self._E * self._z[..., n + 5: n + 6]
 
@@ -448,12 +448,12 @@ class Scheme:
 
     @property
     def state(self) -> np.ndarray:
-        """The controller's internal state ``x`` (copy)."""
+        """Return the controller's internal state ``x`` (copy)."""
         return np.array(self._x)
 
     def linear_form(self):
         """
-        The linear discrete controller ``(A_l, B_l, C_l, D_l)`` for closed-loop analysis.
+        Return the linear discrete controller ``(A_l, B_l, C_l, D_l)`` for closed-loop analysis.
 
         Inputs ``v = [φ_m, φ̇_m, a_m, φ_des, φ̇_des]``, output ``u``; ``sin`` linearised.
         """

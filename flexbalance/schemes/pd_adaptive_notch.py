@@ -274,7 +274,7 @@ class PdAdaptiveNotchParameters(PdNotchDafParameters):
 
 def _adaptive_parts_staged(params, omegas, plant, dt):
     """
-    The linear core for notch/damping frequencies ``omegas`` (rad/s, 3 values).
+    Return the linear core for notch/damping frequencies ``omegas`` (rad/s, 3 values).
 
     With the damping output kept apart: ``(core_0, c_d (n,), d_d (5,))`` where ``core_0`` has no
     damping output and ``u_d = g_d (c_d x + d_d v)`` is the damping term per unit gain.
@@ -355,7 +355,7 @@ def with_damping(core: ControllerCore, c_d, d_d, gain: float) -> ControllerCore:
 
 
 def adaptive_core(params, omegas, plant, dt, gain=None) -> ControllerCore:
-    """The full core at ``omegas`` with damping gain ``gain`` (default ``damping_gain``)."""
+    """Return the full core at ``omegas`` with damping gain ``gain`` (default ``damping_gain``)."""
     core, c_d, d_d = adaptive_parts(params, omegas, plant, dt)
     return with_damping(core, c_d, d_d, params.damping_gain if gain is None else gain)
 
@@ -568,7 +568,7 @@ class PdAdaptiveNotch(PdNotch):
     @property
     def core(self) -> ControllerCore:
         """
-        The linear core (without the damping term) of the design in use.
+        Return the linear core (without the damping term) of the design in use.
 
         After an in-place retune it is rebuilt from the work matrix on first access (analysis,
         reset only).
@@ -594,7 +594,7 @@ class PdAdaptiveNotch(PdNotch):
 
     @property
     def damping_gain_in_use(self) -> float:
-        """The damping gain g_d applied now (N·m·s²/m)."""
+        """Return the damping gain g_d applied now (N·m·s²/m)."""
         return self._gain_fraction * self.params.damping_gain
 
     def _wanted_omegas(self):
@@ -866,7 +866,7 @@ class PdAdaptiveNotch(PdNotch):
 
     @property
     def clones(self):
-        """The per-variant copies of a batch run (None for a single plant)."""
+        """Return the per-variant copies of a batch run (None for a single plant)."""
         return self._clones
 
     def set_adaptation(self, enabled: bool):

@@ -20,7 +20,7 @@ from .base import ControllerCore, param, Scheme, SchemeParameterError, SchemePar
 
 
 def acceleration_sign_param():
-    """The ``acceleration_sign`` field shared by the schemes that feed back ``a_m``."""
+    """Return the ``acceleration_sign`` field shared by the schemes that feed back ``a_m``."""
     return param(
         1.0,
         '1',

@@ -110,7 +110,7 @@ class PdNotchDafParameters(PdNotchParameters):
 
 
 def notch_cascade(params: PdNotchParameters, dt: float):
-    """The discrete cascade of the three notches (6 states)."""
+    """Return the discrete cascade of the three notches (6 states)."""
     check_filter_frequencies('notch_omega', params.notch_omega, dt)
     return cascade(
         [

@@ -22,7 +22,7 @@ class PdPlusParameters(SchemeParameters):
 
 
 def pd_core(k_p: float, k_d: float) -> ControllerCore:
-    """The stateless PD+ core on the raw measurement (also the base of DAF)."""
+    """Return the stateless PD+ core on the raw measurement (also the base of DAF)."""
     D = np.array([-k_p, -k_d, 0.0, k_p, k_d])
     D_g = np.array([1.0, 0.0, 0.0, 0.0, 0.0])
     empty = np.zeros(0)

@@ -68,7 +68,7 @@ class PdResonantParameters(SchemeParameters):
 
 
 def resonant_bank(params: PdResonantParameters, dt: float):
-    """The discrete parallel bank Σ −g_i ω_i²/(s² + 2 D_i ω_i s + ω_i²) (6 states)."""
+    """Return the discrete parallel bank Σ −g_i ω_i²/(s² + 2 D_i ω_i s + ω_i²) (6 states)."""
     check_filter_frequencies('resonant_omega', params.resonant_omega, dt)
     return parallel(
         [

@@ -25,7 +25,7 @@ def scheme_names():
 
 
 def scheme_class(name: str) -> Type[Scheme]:
-    """The class registered as ``name``; unknown names list the valid ones."""
+    """Return the class registered as ``name``; unknown names list the valid ones."""
     _load_builtin()
     try:
         return _REGISTRY[name]
@@ -71,7 +71,7 @@ def _load_builtin():
 
 def scheme_parameters_from_config(name: str, path=None, node: str = 'controller'):
     """
-    The parameter set of scheme ``name`` from a ROS parameter file (default
+    Return the parameter set of scheme ``name`` from a ROS parameter file (default
     ``config/controller.yaml``): the ``<name>`` mapping under ``ros__parameters``.
 
     Keys the scheme does not have are an error naming them (catches typos); keys left out

@@ -33,7 +33,7 @@ from ..safety import FaultConfig, FaultModel, SafeController, SafetyConfig
 
 def fall_angle(params: PlantParameters) -> float:
     """
-    The static recovery limit ``asin(T_max / (m g l))`` (rad).
+    Return the static recovery limit ``asin(T_max / (m g l))`` (rad).
 
     Beyond it the actuator cannot even hold the pendulum at rest — it has fallen (12.9° for the
     nominal plant).

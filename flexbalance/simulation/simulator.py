@@ -81,7 +81,7 @@ class SimulationResult:
 
 
 def with_ideal_sensor(params: PlantParameters) -> PlantParameters:
-    """The same plant with noise and quantisation switched off."""
+    """Return the same plant with noise and quantisation switched off."""
     imu = params.imu
     return params.replace(imu=ImuParameters(imu.noise_variance, imu.quantisation, ideal=True))
 
@@ -191,7 +191,7 @@ def simulate(
 
 
 def text_progress(label: str, stream=None):
-    """A simple progress callback printing ``label  45 %`` on one line."""
+    """Return a simple progress callback printing ``label  45 %`` on one line."""
     stream = stream or sys.stderr
 
     def show(fraction):
