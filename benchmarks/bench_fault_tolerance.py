@@ -13,7 +13,8 @@ max |φ| ≤ 2× the fault-free peak.  Reported per scheme: the largest random d
 and extra latency still upright / graceful (of the grid), and the fault-free peak; then the
 peak under a bias step, a noise burst and a stuck sensor.
 
-    PYTHONPATH=. .venv/bin/python benchmarks/bench_fault_tolerance.py [--observe 3] [--json out.json]
+    PYTHONPATH=. .venv/bin/python benchmarks/bench_fault_tolerance.py \
+        [--observe 3] [--json out.json]
 """
 
 from __future__ import annotations
@@ -87,7 +88,8 @@ def main(argv=None):
         out[name] = row
         print(
             f'{name:24s} peak {peak0:5.2f}°  drops upright ≤ {row["drop_upright"]:.2f} graceful ≤ '
-            f'{row["drop_graceful"]:.2f}   latency upright ≤ {row["latency_upright_ms"]} ms graceful ≤ '
+            f'{row["drop_graceful"]:.2f}   latency upright ≤ {row["latency_upright_ms"]} ms '
+            'graceful ≤ '
             f'{row["latency_graceful_ms"]} ms   '
             + '  '.join(
                 f'{k}: {"up" if v[0] else "FELL"} {v[1]:.2f}°' for k, v in row['extra'].items()
@@ -96,7 +98,8 @@ def main(argv=None):
         )
     print(
         f'(upright: max |phi| < {limit:.1f} deg; graceful: upright and ≤ 2× the fault-free peak; '
-        f'grid drops {DROPS[1:]}, latencies {LATENCIES_MS[1:]} ms; {time.perf_counter() - t0:.0f} s, '
+        f'grid drops {DROPS[1:]}, latencies {LATENCIES_MS[1:]} ms; '
+        f'{time.perf_counter() - t0:.0f} s, '
         f'load average {os.getloadavg()[0]:.2f})'
     )
     if args.json:

@@ -51,7 +51,8 @@ def main(argv=None):
     if not args.skip_full:
         t_full, n = _run(False, schemes, args.workers)
         print(
-            f'full report : {t_full:7.2f} s for {n} scheme rows  -> {t_full / GOAL_FULL_S:5.2f} x the '
+            f'full report : {t_full:7.2f} s for {n} scheme rows  '
+            f'-> {t_full / GOAL_FULL_S:5.2f} x the '
             f'{GOAL_FULL_S:.0f} s goal ({"met" if t_full <= GOAL_FULL_S else "MISSED"})'
         )
         print(f'full / fast : {t_full / t_fast:5.1f}')

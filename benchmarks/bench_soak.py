@@ -160,7 +160,8 @@ def main(argv=None):
             if t >= next_rss:
                 rss_series.append((round(t), round(rss_mb(), 1)))
                 print(
-                    f't = {t:6.0f} s  RSS {rss_series[-1][1]:.1f} MB  swaps {loop.controller.counts["swaps"]}',
+                    f't = {t:6.0f} s  RSS {rss_series[-1][1]:.1f} MB  '
+                    f'swaps {loop.controller.counts["swaps"]}',
                     file=sys.stderr,
                     flush=True,
                 )

@@ -35,7 +35,7 @@ from scipy.optimize import brentq
 from scipy.signal import bilinear, freqz, lfilter
 
 
-# ---- step measures on an exact second-order response ----------------------------------------------
+# ---- step measures on an exact second-order response --------------------------------------------
 def _second_order_step(t, zeta, wn):
     wd = wn * math.sqrt(1 - zeta**2)
     return 1 - np.exp(-zeta * wn * t) / math.sqrt(1 - zeta**2) * np.sin(wd * t + math.acos(zeta))
@@ -58,7 +58,9 @@ def _exact_settling_time(zeta, wn, band=0.05):
     sign = 1.0 if (k - 1) % 2 == 1 else -1.0  # odd k−1: overshoot (y > 1)
     if k - 1 == 0:
         sign = -1.0
-    g = lambda t: (_second_order_step(np.array([t]), zeta, wn)[0] - 1.0) - sign * band  # noqa: E731
+
+    def g(t):
+        return (_second_order_step(np.array([t]), zeta, wn)[0] - 1.0) - sign * band
     return brentq(g, t_out, t_in, xtol=1e-12)
 
 
@@ -168,7 +170,7 @@ def test_static_gain_extrapolation_removes_peaking_bias():
     assert np.median(np.abs(h[(f >= 0.1) & (f <= 0.3)])) > 1.02  # what a median would give
 
 
-# ---- the scheme's closed loop ------------------------------------------------------------------------
+# ---- the scheme's closed loop -------------------------------------------------------------------
 def test_vectorised_response_equals_closed_loop_method():
     p = nominal_parameters()
     cl = closed_loop(make_scheme('pd_plus', p, 'aggressive'))
@@ -213,7 +215,7 @@ def test_pd_plus_identified_matches_analytic_with_ideal_sensor():
         assert abs(ident.frequency_hz - ana.frequency_hz) < 0.1
 
 
-# ---- signals ------------------------------------------------------------------------------------------
+# ---- signals ------------------------------------------------------------------------------------
 def test_log_chirp_instantaneous_frequency_and_amplitude():
     dt = 1e-4
     s = SweepSettings(

@@ -115,7 +115,10 @@ def test_frequency_response_helper_agrees():
 )
 def test_resonant_section_peak(omega, damping, gain):
     sec = filters.scaled(filters.lowpass_section(omega, damping, DT), -gain)
-    mag = lambda w: abs(tf_from_abcd(sec, [w])[0])
+
+    def mag(w):
+        return abs(tf_from_abcd(sec, [w])[0])
+
     # at its own frequency, exactly the continuous value −g/(2jD)
     assert mag(omega) == pytest.approx(gain / (2 * damping), rel=1e-9)
     assert abs(tf_from_abcd(sec, [0.0])[0] + gain) < 1e-9 * gain  # static gain −g
@@ -228,9 +231,11 @@ def test_registered():
 
 def noise_driven_std(scheme):
     """
-    Stationary std (rad) of the ideal φ_m driven by the IMU noise (plus quantisation of φ_m
-    as uniform noise Δ²/12, valid because the noise σ ≈ 0.43Δ dithers it), from the discrete
-    Lyapunov equation of the linear closed loop with the noise entering the controller.
+    Return the stationary std (rad) of the ideal φ_m driven by the IMU noise.
+
+    The quantisation of φ_m is added as uniform noise Δ²/12, valid because the noise σ ≈ 0.43Δ
+    dithers it; the std follows from the discrete Lyapunov equation of the linear closed loop
+    with the noise entering the controller.
     """
     lm = linear_model(PLANT)
     Ad, Bd = zoh(lm.A, lm.B, DT)

@@ -84,9 +84,10 @@ def test_roo_observer_poles_follow_spec_rule():
 
 def test_roo_observer_reconstructs_rigid_state_on_its_design_model():
     """
-    On the 4-state design model (no actuator, one resonance) the estimate error decays with
-    the observer poles whatever the torque; at an equilibrium (φ₀ held by u = −m g l φ₀) the
-    observer's fixed point is exactly (φ₀, 0).
+    Check the observer on its own 4-state design model (no actuator, one resonance).
+
+    The estimate error decays with the observer poles whatever the torque; at an equilibrium
+    (φ₀ held by u = −m g l φ₀) the observer's fixed point is exactly (φ₀, 0).
     """
     s = make_scheme('roo_pd', PLANT)
     I0, mgl = PLANT.inertia_joint, PLANT.gravity_torque_gain
@@ -173,6 +174,8 @@ def test_default_designs_meet_spec_requirements(scheme):
 # ---- Kalman statistics -----------------------------------------------------------------------
 def test_kalman_error_covariance_matches_riccati_prediction():
     """
+    Compare the filter's sample error covariance with the DARE's P_posterior.
+
     Simulate the discrete linear model with process noise ~ N(0, Q_K) and measurement noise
     ~ N(0, R_K), run the scheme's filter (its core matrices), and compare the sample covariance
     of the a-posteriori error with the DARE's P_posterior.

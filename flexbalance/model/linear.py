@@ -69,8 +69,9 @@ class LinearModel:
 
 def zoh(A: np.ndarray, B: np.ndarray, dt: float):
     """
-    Exact zero-order-hold discretisation ``(e^{A dt}, ∫₀^dt e^{A s} ds B)`` via one
-    matrix exponential of the augmented matrix (Van Loan).
+    Discretise exactly with a zero-order hold: ``(e^{A dt}, ∫₀^dt e^{A s} ds B)``.
+
+    One matrix exponential of the augmented matrix (Van Loan).
     """
     n, m = A.shape[0], B.shape[1]
     M = np.zeros((n + m, n + m))
@@ -85,7 +86,7 @@ def linear_model(params: PlantParameters) -> LinearModel:
     s = structure(params)
     I0 = params.inertia_joint
     mgl = params.gravity_torque_gain
-    l = params.length
+    length = params.length
     T = params.actuator_time_constant
 
     A = np.zeros((9, 9))
@@ -106,13 +107,13 @@ def linear_model(params: PlantParameters) -> LinearModel:
     C[1, 1] = s.c @ s.b
     C[1, 2] = s.d
     C[1, 3:] = s.c @ s.A
-    C[2, 0] = l * s.d / I0
-    C[2, 1] = l * (s.c @ s.A @ s.b) + s.d * mgl * l / I0
-    C[2, 2] = l * (s.c @ s.b)
-    C[2, 3:] = l * (s.c @ s.A @ s.A)
+    C[2, 0] = length * s.d / I0
+    C[2, 1] = length * (s.c @ s.A @ s.b) + s.d * mgl * length / I0
+    C[2, 2] = length * (s.c @ s.b)
+    C[2, 3:] = length * (s.c @ s.A @ s.A)
 
     D = np.zeros((3, 2))
-    D[2, 1] = l * s.d / I0
+    D[2, 1] = length * s.d / I0
     return LinearModel(A, B, C, D)
 
 

@@ -50,7 +50,7 @@ class ContinuousPlant:
 
     def outputs(self, x, u=0.0, d=0.0) -> np.ndarray:
         """Ideal ``(φ_m, φ̇_m, a_m)``: ``y_s``, ``ẏ_s`` and ``l·ÿ_s`` of the spine output."""
-        s, l = self.spine, self.params.length
+        s, length = self.spine, self.params.length
         x = np.asarray(x, dtype=float)
         xs, phi, dphi = x[3:], x[1], x[2]
         dxs = s.A @ xs + s.b * phi
@@ -58,4 +58,4 @@ class ContinuousPlant:
         y_s = s.c @ xs + s.d * phi
         dy_s = s.c @ dxs + s.d * dphi
         ddy_s = s.c @ ddxs + s.d * self.phi_ddot(x, d)
-        return np.array([y_s, dy_s, l * ddy_s])
+        return np.array([y_s, dy_s, length * ddy_s])

@@ -184,12 +184,13 @@ class PlantParameters:
         for i, (fp, fz) in enumerate(zip(self.resonance_freqs_hz, self.antiresonance_freqs_hz)):
             if fp >= fz:
                 raise ParameterError(
-                    f'resonance_freqs_hz[{i}]: resonance {fp} Hz must lie below its anti-resonance '
-                    f'antiresonance_freqs_hz[{i}] = {fz} Hz'
+                    f'resonance_freqs_hz[{i}]: resonance {fp} Hz must lie below its '
+                    f'anti-resonance antiresonance_freqs_hz[{i}] = {fz} Hz'
                 )
             if fz >= nyquist:
                 raise ParameterError(
-                    f'antiresonance_freqs_hz[{i}]: {fz} Hz is not below the Nyquist frequency {nyquist} Hz'
+                    f'antiresonance_freqs_hz[{i}]: {fz} Hz is not below the Nyquist '
+                    f'frequency {nyquist} Hz'
                 )
         if isinstance(self.imu, Mapping):
             set_('imu', ImuParameters(**dict(self.imu)))
@@ -206,7 +207,7 @@ class PlantParameters:
 
     @property
     def gravity_torque_gain(self) -> float:
-        """m g l in N·m/rad: the gravity torque is ``m g l sin φ``."""
+        """Gravity torque gain ``m g l`` in N·m/rad: the gravity torque is ``m g l sin φ``."""
         return self.mass * self.gravity * self.length
 
     @property
@@ -299,7 +300,8 @@ def default_config_dir() -> Path:
     1. the source checkout (plain checkout on ``PYTHONPATH`` or ``pip install -e``):
        ``<repo>/config``, recognised by ``<repo>/package.xml`` next to the package;
     2. the prefix this module was installed into, found from its own location
-       (``<prefix>/lib/pythonX.Y/site-packages/flexbalance`` → ``<prefix>/share/flexbalance/config``):
+       (``<prefix>/lib/pythonX.Y/site-packages/flexbalance`` →
+       ``<prefix>/share/flexbalance/config``):
        colcon's ``<install>/flexbalance``, ``pip install`` into a venv, ``--user`` or ``--prefix``;
     3. ``<sys.prefix>/share/flexbalance/config`` (pip's ``data_files`` of the running interpreter);
     4. the ament index share directory of ``flexbalance`` (``AMENT_PREFIX_PATH``).

@@ -35,7 +35,7 @@ class StateSpaceBlock:
     d: float
 
     def frequency_response(self, omega) -> np.ndarray:
-        """Complex response ``c (jωI − A)⁻¹ b + d`` at the angular frequencies ``omega`` (rad/s)."""
+        """Return the response ``c (jωI − A)⁻¹ b + d`` at angular frequencies ``omega`` (rad/s)."""
         omega = np.atleast_1d(np.asarray(omega, dtype=float))
         n = self.A.shape[0]
         eye = np.eye(n)
@@ -109,7 +109,7 @@ def chain(blocks) -> StateSpaceBlock:
 
 
 def structure(params: PlantParameters) -> StateSpaceBlock:
-    """The chained 6-state spine structure ``G_s`` of a parameter set (input φ, output y_s)."""
+    """Return the chained 6-state spine structure ``G_s`` (input φ, output y_s)."""
     wp, wz = params.resonance_omegas, params.antiresonance_omegas
     return chain(
         element(wp[i], params.resonance_damping[i], wz[i], params.antiresonance_damping[i])
@@ -119,7 +119,7 @@ def structure(params: PlantParameters) -> StateSpaceBlock:
 
 def single_canonical_form(params: PlantParameters) -> StateSpaceBlock:
     """
-    The ill-conditioned alternative: the product polynomial in one controllable canonical form.
+    Return the product polynomial in one controllable canonical form (ill-conditioned).
 
     Only for comparison (condition number of its state matrix); never used in the model.
     """

@@ -200,8 +200,10 @@ def frequency_response(section: DiscreteSection, omega) -> np.ndarray:
 
 def check_filter_frequencies(name: str, omegas: Sequence[float], dt: float):
     """
-    Raise :class:`SchemeParameterError` naming ``name[i]`` if a filter frequency is not
-    below the Nyquist frequency π/T (rad/s), where Tustin pre-warping is undefined.
+    Check that every filter frequency lies below the Nyquist frequency π/T (rad/s).
+
+    Raises :class:`SchemeParameterError` naming ``name[i]`` otherwise: Tustin pre-warping is
+    undefined there.
     """
     nyquist = math.pi / dt
     for i, w in enumerate(omegas):

@@ -110,7 +110,7 @@ def design_kalman_filter(plant: PlantParameters, params: KalmanFilterParameters)
 
 def estimate_feedback_core(A, B_y, E, W_x, W_y, F_w, F_r, g_w=None, *, gravity) -> ControllerCore:
     """
-    Engine matrices of an observer with a linear law on its estimate.
+    Return the engine matrices of an observer with a linear law on its estimate.
 
     Observer (core state ``x``, measurement ``y = v[:3]``, command sent ``u_out``)::
 
@@ -119,10 +119,24 @@ def estimate_feedback_core(A, B_y, E, W_x, W_y, F_w, F_r, g_w=None, *, gravity) 
 
     Parameters
     ----------
-    A : (n, n), B_y : (n, 3), E : (n,), W_x : (q, n), W_y : (q, 3), F_w : (q,), F_r : (2,)
-    g_w : (q,), optional
+    A : (n, n) array
+        Observer state matrix.
+    B_y : (n, 3) array
+        Observer input matrix of the measurement ``(φ_m, φ̇_m, a_m)``.
+    E : (n,) array
+        Observer input vector of the command sent.
+    W_x : (q, n) array
+        Estimate from the observer state.
+    W_y : (q, 3) array
+        Estimate from the measurement (feedthrough).
+    F_w : (q,) array
+        Feedback gains on the estimate (N·m per estimate unit).
+    F_r : (2,) array
+        Feedforward gains on ``[φ_des, φ̇_des]``.
+    g_w : (q,) array, optional
         Row selecting the angle of the gravity compensation from ``ŵ``.
     gravity : bool
+        Whether the law includes the gravity compensation ``− m g l sin(g_w ŵ)``.
 
     """
     A = np.asarray(A, dtype=float)
@@ -149,8 +163,10 @@ def estimate_feedback_core(A, B_y, E, W_x, W_y, F_w, F_r, g_w=None, *, gravity) 
 
 def kalman_feedback_core(kf: KalmanFilter, F_x, F_r, g_x=None, *, gravity) -> ControllerCore:
     """
-    Engine matrices of the update-form Kalman filter with the law ``u = F_x x̂[k|k] + F_r r
-    (− m g l sin(g_x x̂[k|k]))`` (see the module docstring).
+    Return the engine matrices of the update-form Kalman filter with a state-feedback law.
+
+    The law is ``u = F_x x̂[k|k] + F_r r (− m g l sin(g_x x̂[k|k]))`` (see the module
+    docstring).
     """
     n = kf.A_d.shape[0]
     post_x = np.eye(n) - kf.L @ kf.C  # x̂[k|k] = post_x x̂⁻ + L y

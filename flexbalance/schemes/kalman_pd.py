@@ -3,7 +3,7 @@ Steady-state Kalman filter + PD+ (SPEC §2.7).
 
 Difference equations (core state ``x̂⁻ = x̂[k|k−1]``, 9 states of SPEC §1.4, ZOH model)::
 
-    x̂[k|k]   = x̂⁻[k] + L (y[k] − C x̂⁻[k])                  L = P Cᵀ (C P Cᵀ + R_K)⁻¹ (update form)
+    x̂[k|k]   = x̂⁻[k] + L (y[k] − C x̂⁻[k])         L = P Cᵀ (C P Cᵀ + R_K)⁻¹ (update form)
     u[k]     = K_P (φ_des − φ̂) + K_D (φ̇_des − φ̂̇) − m g l sin(φ̂)     (φ̂, φ̂̇ from x̂[k|k])
     x̂⁻[k+1] = A_d x̂[k|k] + b_u clip(u[k] + b[k], ±T_max)
 

@@ -19,7 +19,7 @@ def register(cls: Type[Scheme]) -> Type[Scheme]:
 
 
 def scheme_names():
-    """Registered scheme names, in registration order."""
+    """Return the registered scheme names, in registration order."""
     _load_builtin()
     return list(_REGISTRY)
 
@@ -71,8 +71,10 @@ def _load_builtin():
 
 def scheme_parameters_from_config(name: str, path=None, node: str = 'controller'):
     """
-    Return the parameter set of scheme ``name`` from a ROS parameter file (default
-    ``config/controller.yaml``): the ``<name>`` mapping under ``ros__parameters``.
+    Return the parameter set of scheme ``name`` from a ROS parameter file.
+
+    The file defaults to ``config/controller.yaml``; the set is the ``<name>`` mapping under
+    ``ros__parameters``.
 
     Keys the scheme does not have are an error naming them (catches typos); keys left out
     keep the scheme's default preset values.
