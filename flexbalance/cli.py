@@ -202,12 +202,98 @@ def cmd_simulate(args):
     if args.json:
         _write_json(args.json, {'figures': figures, 'series': res.as_dict()})
         print(f'wrote {args.json}')
+    if args.bag:
+        from .recording.messages import export_simulation
+
+        counts = export_simulation(res, args.bag, plant, storage=args.bag_storage)
+        print(f'wrote {args.bag} ({args.bag_storage}: {sum(counts.values())} messages)')
     if args.plot:
         from .report.figures import plot_time_series
 
         plot_time_series(res, args.plot, title=f'{scheme.name}: {args.scenario}')
         print(f'wrote {args.plot}')
     return 0
+
+
+# ---- analyze (recorded runs) ----------------------------------------------------------------
+_ANALYZE_TOPICS = ('imu', 'imu_ideal', 'command', 'reference', 'disturbance')
+
+
+def cmd_analyze(args):
+    """Measure a recorded run (rosbag2, MCAP or sqlite3): events, identification, spectrum."""
+    from .recording.analyze import AnalysisOptions
+    from .recording.events import parse_given_events
+    from .recording.run import TopicNames
+    from .recording.summary import write_analysis
+
+    given = {role: getattr(args, role) for role in _ANALYZE_TOPICS}
+    names = TopicNames(
+        **{role: v for role, v in given.items() if v is not None},
+        required=frozenset({'imu'} | {role for role, v in given.items() if v is not None}),
+    )
+    mounting = {'sign': args.imu_sign, 'up_axis': args.imu_up_axis,
+                'remove_gravity': not args.keep_gravity}
+    if args.imu_axis:
+        mounting['axis'] = args.imu_axis
+    options = AnalysisOptions(
+        topics=names,
+        plane=args.plane,
+        mounting=mounting,
+        signal=args.signal,
+        events=parse_given_events(args.events),
+        step_rad=math.radians(args.step_deg),
+        plant=_plant(args),
+    )
+    result = write_analysis(args.bag, args.out, options, figures=not args.no_figures)
+    for ev in result['events']:
+        values = ', '.join(
+            f'{k} {ev[k]:.4g}' for k in ('settling_time_s', 'overshoot_pct', 'impulse_max_deg',
+                                        'impulse_min_deg', 'effort_peak_nm') if ev[k] is not None
+        )
+        failed = '; '.join(sorted({f'{k}: {v}' for k, v in ev['failures'].items()}))
+        print(f'{ev["kind"]:8s} at {ev["time_s"]:8.3f} s  {values}'
+              + (f'  FAILED {failed}' if failed else ''))
+    for item in result['not_measured']:
+        print(f'not measured: {item["measure"]}: {item["reason"]}')
+    if result['gaps']:
+        print(f'gaps: {len(result["gaps"])} in the IMU stamps (see analysis.md)')
+    print(f'wrote {Path(args.out) / "analysis.json"} and analysis.md')
+    return 0
+
+
+def _add_analyze_parser(sub):
+    p = sub.add_parser(
+        'analyze', help='measure a recorded run (rosbag2: MCAP or sqlite3) from sim or robot'
+    )
+    p.add_argument('bag', help='rosbag2 directory (metadata.yaml) or a .mcap / .db3 file')
+    p.add_argument('--out', required=True, metavar='DIR', help='output directory')
+    for role in _ANALYZE_TOPICS:
+        p.add_argument(
+            f'--{role.replace("_", "-")}',
+            dest=role,
+            metavar='TOPIC',
+            default=None,
+            help=f'topic of the {role} (default {role!r} or /{role}; given = required)',
+        )
+    p.add_argument('--plane', choices=['frontal', 'sagittal'], default='frontal')
+    p.add_argument('--imu-axis', choices=['x', 'y', 'z'], default=None,
+                   help="IMU axis of the plane's rotation (default x frontal, y sagittal)")
+    p.add_argument('--imu-sign', type=int, choices=[1, -1], default=1,
+                   help='-1 if a positive model angle is a negative rotation about it')
+    p.add_argument('--imu-up-axis', choices=['x', 'y', 'z'], default='z',
+                   help='IMU axis along the torso')
+    p.add_argument('--keep-gravity', action='store_true',
+                   help='the IMU reports gravity-free acceleration (no gravity removal)')
+    p.add_argument('--signal', choices=['auto', 'ideal', 'measured'], default='auto',
+                   help='φ_m for the measures: auto = imu_ideal if the bag has it')
+    p.add_argument('--events', metavar='KIND@T,...', default=None,
+                   help='measure these events instead of the ones found, e.g. step@1,impulse@6.5 '
+                   '(T in s from the first IMU sample)')
+    p.add_argument('--step-deg', type=float, default=1.0,
+                   help='step size of a given step when the bag has no reference (deg)')
+    _add_plant_argument(p)
+    p.add_argument('--no-figures', action='store_true', help='JSON and Markdown only')
+    p.set_defaults(func=cmd_analyze)
 
 
 # ---- report (analysis helper) ---------------------------------------------------------------
@@ -290,8 +376,17 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument('--initial-tilt-deg', type=float, default=0.0, help='initial angle, degrees')
     p.add_argument('--json', metavar='FILE', help='write figures and time series as JSON')
     p.add_argument('--plot', metavar='FILE.png', help='write a figure of the response')
+    p.add_argument(
+        '--bag',
+        metavar='DIR',
+        help='write the run as a rosbag2 bag (the topics the metrics node records)',
+    )
+    p.add_argument(
+        '--bag-storage', choices=['mcap', 'sqlite3'], default='mcap', help='storage of --bag'
+    )
     p.add_argument('--quiet', action='store_true', help='no progress display')
     p.set_defaults(func=cmd_simulate)
+    _add_analyze_parser(sub)
 
     # --- report (analysis helper) ---
     p = sub.add_parser('report', help='compare all schemes: report.md, results.json and figures')
