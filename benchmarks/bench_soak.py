@@ -141,6 +141,7 @@ def main(argv=None):
             Parameter('drive', value=False),
             Parameter('exit_when_done', value=False),
             Parameter('csv_file', value=csv_path),
+            Parameter('record_format', value='csv'),
             Parameter('report_file', value=''),
         ],
     )

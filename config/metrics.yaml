@@ -11,6 +11,8 @@ metrics:
     impulse_start: 1.0              # s after the first IMU sample
     observe: 5.0                    # s after the event
     signal: auto                    # auto (ideal if imu_ideal exists) | ideal | measured
+    record_format: mcap             # mcap: rosbag2 bag at bag_path | csv: csv_file
+    bag_path: ""                    # "" = flexbalance_<date>-<time> in the working directory
     csv_file: flexbalance_record.csv       # every message, one line each, flushed line by line
     report_file: flexbalance_metrics.json  # measures, written atomically
     plant_config: ""                # "" = installed config/plant.yaml (T_max, l, g)

@@ -32,6 +32,7 @@ def test_metrics_node_drives_the_scenario_and_matches_offline(tmp_path, scenario
                 Parameter('observe', value=2.4),
                 Parameter('exit_when_done', value=False),
                 Parameter('csv_file', value=str(tmp_path / 'record.csv')),
+                Parameter('record_format', value='csv'),
                 Parameter('report_file', value=str(tmp_path / 'metrics.json')),
             ],
         )

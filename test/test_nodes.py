@@ -291,6 +291,7 @@ def test_metrics_node_measures_equal_offline_on_the_same_data(harness, tmp_path)
                 Parameter('drive', value=False),
                 Parameter('observe', value=1.0),
                 Parameter('csv_file', value=str(tmp_path / 'rec.csv')),
+                Parameter('record_format', value='csv'),
                 Parameter('report_file', value=str(tmp_path / 'report.json')),
             ],
         )

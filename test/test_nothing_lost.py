@@ -53,6 +53,8 @@ def test_metrics_csv_is_complete_up_to_the_kill(tmp_path, sig):
             '-p',
             f'csv_file:={path}',
             '-p',
+            'record_format:=csv',
+            '-p',
             "report_file:=''",
         ],
         env=env,

@@ -19,7 +19,9 @@ import csv
 import json
 import math
 from pathlib import Path
+import time
 
+from diagnostic_msgs.msg import DiagnosticArray
 from geometry_msgs.msg import WrenchStamped
 import numpy as np
 from rcl_interfaces.msg import ParameterType
@@ -44,6 +46,7 @@ from .ros_params import (
 )
 from ..analysis.time_domain import impulse_metrics, step_metrics
 from ..imu_frames import decode, ImuFrameError
+from ..recording.bag import BagWriter, DEFAULT_FLUSH_PERIOD_S, RUN_TOPICS
 from ..report.files import write_json_atomic
 
 RECORD_QOS = QoSProfile(
@@ -243,6 +246,22 @@ class MetricsNode(Node):
             descriptor('record of all topics (written line by line); empty = none', type_=S, **ro),
         )
         self.declare_parameter(
+            'record_format',
+            'mcap',
+            descriptor(
+                "'mcap': record the topics as a rosbag2 bag (bag_path); 'csv': to csv_file",
+                type_=S,
+                **ro,
+            ),
+        )
+        self.declare_parameter(
+            'bag_path',
+            '',
+            descriptor(
+                'rosbag2 directory to create; empty = flexbalance_<date>-<time> here', type_=S, **ro
+            ),
+        )
+        self.declare_parameter(
             'report_file',
             'flexbalance_metrics.json',
             descriptor(
@@ -292,7 +311,12 @@ class MetricsNode(Node):
         self.finished = Future()
         self._csv_fh = None
         self._csv = None
-        if g('csv_file'):
+        self.bag = None
+        if g('record_format') not in ('mcap', 'csv'):
+            raise ValueError(f"record_format: expected 'mcap' or 'csv', got {g('record_format')!r}")
+        if g('record_format') == 'mcap':
+            self._open_bag(g('bag_path'))
+        elif g('csv_file'):
             path = Path(g('csv_file'))
             path.parent.mkdir(parents=True, exist_ok=True)
             self._csv_fh = open(path, 'w', newline='', buffering=1)  # line-buffered: Ctrl-C safe
@@ -317,6 +341,32 @@ class MetricsNode(Node):
         )
 
     # ---- recording -----------------------------------------------------------------------------
+    def _open_bag(self, path):
+        """Record every run topic, serialised as received, to a crash-safe MCAP bag."""
+        path = path or time.strftime('flexbalance_%Y_%m_%d-%H_%M_%S')
+        qos = {'reference': SCHEDULE_QOS, 'disturbance': SCHEDULE_QOS}
+        subs = {
+            name: self.create_subscription(
+                msg_type, name, lambda data, n=name: self._on_raw(n, data),
+                qos.get(name, RECORD_QOS), raw=True,
+            )
+            for name, msg_type in (
+                ('imu', Imu), ('imu_ideal', Imu), ('command', WrenchStamped),
+                ('reference', JointState), ('disturbance', WrenchStamped),
+                ('/diagnostics', DiagnosticArray),
+            )
+        }
+        self._bag_topics = {name: sub.topic_name for name, sub in subs.items()}
+        self.bag = BagWriter(
+            path, {self._bag_topics[n]: t for n, t in RUN_TOPICS.items()}, storage='mcap'
+        )
+        self.create_timer(DEFAULT_FLUSH_PERIOD_S / 2, self.bag.flush_if_due)
+        self.get_logger().info(f'recording to the bag {path} (MCAP)')
+
+    def _on_raw(self, name, data):
+        if self.bag is not None:
+            self.bag.write(self._bag_topics[name], self.get_clock().now().nanoseconds, data)
+
     def _record(self, kind, stamp_ns, *values):
         self.counts[kind] += 1
         if self.scenario != 'none':  # 'none' records to the CSV only: constant memory
@@ -438,6 +488,8 @@ class MetricsNode(Node):
         path = self.get_parameter('report_file').value
         if path:
             write_json_atomic(path, result)
+        if self.bag is not None:  # the result next to the recording
+            write_json_atomic(self.bag.path / 'metrics.json', result)
         if self._csv_fh is not None:
             self._csv_fh.flush()
         if not self.finished.done():
@@ -445,6 +497,9 @@ class MetricsNode(Node):
         return result
 
     def destroy_node(self):
+        if self.bag is not None:
+            self.bag.close()
+            self.bag = None
         if self._csv_fh is not None:
             self._csv_fh.close()
             self._csv_fh = None

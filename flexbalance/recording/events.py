@@ -181,5 +181,7 @@ def parse_given_events(text: Optional[str]) -> Optional[Sequence[Event]]:
                 f'--events: expected KIND@TIME with KIND step or impulse and TIME ≥ 0 s, '
                 f'got {item!r}'
             )
+        if any(e.time_s == time_s for e in events):
+            raise ValueError(f'--events: two events at {time_s} s; give each its own time')
         events.append(Event(kind, time_s))
     return sorted(events, key=lambda e: e.time_s)
