@@ -246,10 +246,9 @@ def cmd_analyze(args):
     )
     result = write_analysis(args.bag, args.out, options, figures=not args.no_figures)
     for ev in result['events']:
-        values = ', '.join(
-            f'{k} {ev[k]:.4g}' for k in ('settling_time_s', 'overshoot_pct', 'impulse_max_deg',
-                                        'impulse_min_deg', 'effort_peak_nm') if ev[k] is not None
-        )
+        shown = ('settling_time_s', 'overshoot_pct', 'impulse_max_deg', 'impulse_min_deg',
+                 'effort_peak_nm')
+        values = ', '.join(f'{k} {ev[k]:.4g}' for k in shown if ev[k] is not None)
         failed = '; '.join(sorted({f'{k}: {v}' for k, v in ev['failures'].items()}))
         print(f'{ev["kind"]:8s} at {ev["time_s"]:8.3f} s  {values}'
               + (f'  FAILED {failed}' if failed else ''))

@@ -10,24 +10,23 @@ import json
 import math
 import shutil
 
-import numpy as np
-import pytest
-from rosbags.rosbag2 import Reader, StoragePlugin, Writer
-from scipy.optimize import brentq
-
 from flexbalance.analysis.closed_loop import closed_loop
 from flexbalance.analysis.identification import closed_loop_response
-from flexbalance.analysis.signals import disturbance_sweep_scenario, DISTURBANCE_SWEEP
+from flexbalance.analysis.signals import DISTURBANCE_SWEEP, disturbance_sweep_scenario
 from flexbalance.cli import main
 from flexbalance.model import nominal_parameters
 from flexbalance.recording import bag as bagmod
-from flexbalance.recording.analyze import analyze_bag, AnalysisOptions
+from flexbalance.recording.analyze import AnalysisOptions, analyze_bag
 from flexbalance.recording.bag import BagError, BagWriter, RUN_TOPICS, typestore
 from flexbalance.recording.events import Event, parse_given_events
 from flexbalance.recording.messages import export_simulation, reference_message
 from flexbalance.recording.run import TopicNames
 from flexbalance.schemes import make_scheme
 from flexbalance.simulation import simulate, with_ideal_sensor
+import numpy as np
+import pytest
+from rosbags.rosbag2 import Reader, StoragePlugin, Writer
+from scipy.optimize import brentq
 
 P = nominal_parameters()
 G, L = 9.81, 0.9
@@ -89,7 +88,7 @@ def _second_order(tau):
 
 
 def _true_settling(band=0.05):
-    """Last time the closed-form error leaves ±band: between the last extremum beyond it and the zero after."""
+    """Return the last time the closed-form error leaves ±band (root after the last peak)."""
     # error extrema at τ_n = nπ/ω_d with |e| = e^{−σ τ_n}; the last one above the band:
     n = math.floor(math.log(1 / band) / (SIGMA * math.pi / W_D))
     t_n = n * math.pi / W_D
@@ -99,7 +98,7 @@ def _true_settling(band=0.05):
 
 
 def _write_library_bag(path, storage, n=5000, drop=(), with_command=True, latency_ns=0):
-    """A rosbag2 bag written with ``rosbags.rosbag2.Writer`` (the library, not our writer)."""
+    """Write a rosbag2 bag with ``rosbags.rosbag2.Writer`` (the library, not our writer)."""
     k = np.arange(n)
     t = k * 1e-3
     y, dy, ddy = _second_order(t - T_STEP)

@@ -258,7 +258,9 @@ class MetricsNode(Node):
             'bag_path',
             '',
             descriptor(
-                'rosbag2 directory to create; empty = flexbalance_<date>-<time> here', type_=S, **ro
+                'rosbag2 directory to create; empty = flexbalance_<date>-<time> here',
+                type_=S,
+                **ro,
             ),
         )
         self.declare_parameter(
@@ -312,9 +314,10 @@ class MetricsNode(Node):
         self._csv_fh = None
         self._csv = None
         self.bag = None
-        if g('record_format') not in ('mcap', 'csv'):
-            raise ValueError(f"record_format: expected 'mcap' or 'csv', got {g('record_format')!r}")
-        if g('record_format') == 'mcap':
+        record_format = g('record_format')
+        if record_format not in ('mcap', 'csv'):
+            raise ValueError(f"record_format: expected 'mcap' or 'csv', got {record_format!r}")
+        if record_format == 'mcap':
             self._open_bag(g('bag_path'))
         elif g('csv_file'):
             path = Path(g('csv_file'))

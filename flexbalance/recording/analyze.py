@@ -32,9 +32,9 @@ import numpy as np
 from .events import Event, EventSettings, find_events
 from .run import align, load_run, Samples, TopicNames
 from ..analysis.identification import (
+    IdentificationSettings,
     identified_bandwidth,
     identified_peak,
-    IdentificationSettings,
     low_coherence_bands,
     resonance_bands,
     tfestimate,
@@ -80,6 +80,7 @@ class AnalysisOptions:
     plant : PlantParameters, optional
         T_max, l, g and the resonance bands (default: the nominal plant).
     event_settings : EventSettings
+
     """
 
     topics: TopicNames = TopicNames()
@@ -107,23 +108,26 @@ def _phi(samples: Samples, signal: str):
     if signal not in ('auto', 'ideal', 'measured'):
         raise ValueError(f"signal: expected 'auto', 'ideal' or 'measured', got {signal!r}")
     use_ideal = signal == 'ideal' or (signal == 'auto' and ideal_ok)
-    return (samples.y_ideal if use_ideal else samples.y)[:, 0], 'ideal' if use_ideal else 'measured'
+    phi = (samples.y_ideal if use_ideal else samples.y)[:, 0]
+    return phi, 'ideal' if use_ideal else 'measured'
 
 
 def _windows(t, events):
-    """``[(a, b)]`` sample index ranges of each event's window (module docstring)."""
+    """Return the ``(a, b)`` sample index range of each event's window (module docstring)."""
     out = []
     for i, ev in enumerate(events):
         start = t[0] if i == 0 else 0.5 * (events[i - 1].time_s + ev.time_s)
         a = int(np.searchsorted(t, start - 1e-12))
-        b = len(t) if i == len(events) - 1 else int(np.searchsorted(t, events[i + 1].time_s - 1e-12))
+        b = len(t)
+        if i < len(events) - 1:
+            b = int(np.searchsorted(t, events[i + 1].time_s - 1e-12))
         out.append((a, b))
     return out
 
 
 def measure_event(event: Event, t, phi, u, torque_max, has_command, gaps=()) -> dict:
     """
-    The measures of one event on its window ``t, phi, u`` (arrays of the window only).
+    Measure one event on its window ``t, phi, u`` (arrays of the window only).
 
     Returns a dict with ``kind``, ``time_s``, every name of :data:`MEASURES` (a number, or None
     with the reason in ``failures`` / ``not_measured``) and the window.
@@ -178,7 +182,7 @@ def measure_event(event: Event, t, phi, u, torque_max, has_command, gaps=()) -> 
 
 
 def _given_events(events, samples: Samples, options, has_reference, has_disturbance):
-    """Given events with their amplitude from the bag (the step size from the reference)."""
+    """Return the given events with their amplitude from the bag (step size: reference)."""
     out = []
     for ev in events:
         k = min(int(np.searchsorted(samples.t, ev.time_s - 1e-12)), len(samples.t) - 1)
@@ -193,7 +197,7 @@ def _given_events(events, samples: Samples, options, has_reference, has_disturba
 
 
 def _identify(sweep, samples: Samples, phi, plant, next_event_s):
-    """Identified G_r (reference sweep) or G_d (disturbance sweep) with coherence."""
+    """Identify G_r (reference sweep) or G_d (disturbance sweep) with coherence."""
     t, dt = samples.t, samples.dt
     a = int(np.searchsorted(t, sweep.start_s - SWEEP_LEAD_S - 1e-12))
     k0 = int(np.searchsorted(t, sweep.start_s - 1e-12))
@@ -240,7 +244,7 @@ def _identify(sweep, samples: Samples, phi, plant, next_event_s):
 
 
 def _spectrum(a_m, dt):
-    """Welch PSD of a_m ((m/s²)²/Hz) and its largest peaks above 1 Hz."""
+    """Return the Welch PSD of a_m ((m/s²)²/Hz) and its largest peaks above 1 Hz."""
     from scipy.signal import find_peaks, welch
 
     nperseg = min(len(a_m), int(round(SPECTRUM_SEGMENT_S / dt)))
@@ -303,6 +307,7 @@ def analyze_bag(path, options: AnalysisOptions = AnalysisOptions()):
     ------
     BagError
         Unreadable bag, missing required topic, wrong message type, no IMU sample.
+
     """
     plant = _plant(options)
     mounting = ImuMounting.for_plane(
@@ -320,13 +325,16 @@ def analyze_bag(path, options: AnalysisOptions = AnalysisOptions()):
     )
     events = found.events
     if options.events is not None:
-        events = _given_events(options.events, samples, options, has['reference'],
-                               has['disturbance'])
+        events = _given_events(
+            options.events, samples, options, has['reference'], has['disturbance']
+        )
     records = []
     for ev, (a, b) in zip(events, _windows(samples.t, events)):
         records.append(
-            measure_event(ev, samples.t[a:b], phi[a:b], samples.u[a:b], plant.torque_max,
-                          has['command'], samples.gaps)
+            measure_event(
+                ev, samples.t[a:b], phi[a:b], samples.u[a:b], plant.torque_max,
+                has['command'], samples.gaps,
+            )
         )
     identification = []
     for sw in found.sweeps:
@@ -349,7 +357,9 @@ def analyze_bag(path, options: AnalysisOptions = AnalysisOptions()):
         'rates_hz': rates,
         'gaps': samples.gaps,
         'duplicate_imu_stamps': samples.duplicates,
-        'rejected_messages': {k: {'count': len(v), 'first': v[:3]} for k, v in run.rejected.items()},
+        'rejected_messages': {
+            k: {'count': len(v), 'first': v[:3]} for k, v in run.rejected.items()
+        },
         'latency': latency,
         'events': records,
         'sweeps': [vars(s) for s in found.sweeps],
@@ -366,7 +376,7 @@ def analyze_bag(path, options: AnalysisOptions = AnalysisOptions()):
 
 
 def _not_measured(run, events, found):
-    """What the bag could not give, and why."""
+    """List what the bag could not give, and why."""
     out = []
 
     def why(role, what):

@@ -172,6 +172,7 @@ class BagWriter:
         :meth:`flush_if_due` for a recorder whose messages may stop coming.
     compress : bool
         zstd-compress MCAP chunks (as ``ros2 bag record``'s default MCAP profile does).
+
     """
 
     def __init__(
@@ -269,6 +270,7 @@ def open_bag(path) -> Reader:
     ------
     BagError
         Naming the path and what is wrong (missing, not a bag, a truncated MCAP file).
+
     """
     path = Path(path)
     if not path.exists():
@@ -289,12 +291,12 @@ def open_bag(path) -> Reader:
 
 
 def bag_topics(reader: Reader) -> Dict[str, Tuple[str, int]]:
-    """Topic → (message type, message count) of an open bag."""
+    """Return topic → (message type, message count) of an open bag."""
     return {name: (info.msgtype, info.msgcount) for name, info in reader.topics.items()}
 
 
 def describe_topics(topics: Mapping[str, Tuple[str, int]]) -> str:
-    """One line per topic, ``name (type, n messages)``, for error messages."""
+    """Describe the topics as ``name (type, n messages), ...`` for error messages."""
     if not topics:
         return 'no topics'
     return ', '.join(f'{n} ({t}, {c} messages)' for n, (t, c) in sorted(topics.items()))
@@ -308,7 +310,7 @@ def resolve_topic(
     role: str,
 ) -> Optional[str]:
     """
-    The bag's topic for ``name`` (``imu`` matches ``imu`` and ``/imu``), type-checked.
+    Find the bag's topic for ``name`` (``imu`` matches ``imu`` and ``/imu``), type-checked.
 
     Returns None if absent and not ``required``.
 
@@ -317,6 +319,7 @@ def resolve_topic(
     BagError
         If required and absent (listing the bag's topics), or of another type than
         ``expected_type`` (naming the type found).
+
     """
     candidates = [name] if name.startswith('/') else [name, '/' + name]
     found = next((c for c in candidates if c in topics), None)

@@ -36,6 +36,7 @@ class EventSettings:
         Value changes allowed inside a pulse (a shaped pulse has a few).
     sweep_min_changes : int
         Changes that make a run a sweep.
+
     """
 
     min_hold_s: float = 0.5
@@ -65,7 +66,7 @@ class Event:
 
 @dataclass(frozen=True)
 class Sweep:
-    """A run of many changes of ``signal`` ('reference' or 'disturbance') from start to end (s)."""
+    """A run of many changes of ``signal`` ('reference' or 'disturbance'), start to end (s)."""
 
     signal: str
     start_s: float
@@ -75,7 +76,7 @@ class Sweep:
 
 @dataclass
 class FoundEvents:
-    """Events (sorted by time), sweeps and the unclassified change runs ``(signal, start, end)``."""
+    """Events (sorted by time), sweeps and unclassified change runs ``(signal, start, end)``."""
 
     events: List[Event] = field(default_factory=list)
     sweeps: List[Sweep] = field(default_factory=list)
@@ -101,7 +102,7 @@ def _runs(t, idx, gap_s):
 
 def find_events(t, reference, disturbance, settings: EventSettings = EventSettings()):
     """
-    Steps, impulses and sweeps in inputs sampled at ``t``.
+    Find the steps, impulses and sweeps in inputs sampled at ``t``.
 
     Parameters
     ----------
@@ -112,10 +113,13 @@ def find_events(t, reference, disturbance, settings: EventSettings = EventSettin
     disturbance : ndarray, shape (N,) or None
         Disturbance torque in force at each sample, N·m.
     settings : EventSettings
+        The thresholds.
 
     Returns
     -------
     FoundEvents
+        Events (sorted by time), sweeps, unclassified change runs.
+
     """
     t = np.asarray(t, dtype=float)
     out = FoundEvents()
@@ -125,8 +129,8 @@ def find_events(t, reference, disturbance, settings: EventSettings = EventSettin
             if n >= settings.sweep_min_changes:
                 out.sweeps.append(Sweep('reference', float(t[a]), float(t[b]), n))
             elif n == 1:
-                out.events.append(Event('step', float(t[a]), float(ref[a] - ref[a - 1]), 0.0,
-                                        'reference'))
+                jump = float(ref[a] - ref[a - 1])
+                out.events.append(Event('step', float(t[a]), jump, 0.0, 'reference'))
             else:
                 out.unclassified.append(('reference', float(t[a]), float(t[b])))
     if disturbance is not None:
@@ -160,7 +164,7 @@ def _disturbance_events(t, d, settings, out):
 
 def parse_given_events(text: Optional[str]) -> Optional[Sequence[Event]]:
     """
-    Events from ``--events``: ``KIND@TIME[,KIND@TIME...]``, e.g. ``step@1.0,impulse@6.5``.
+    Parse ``--events``: ``KIND@TIME[,KIND@TIME...]``, e.g. ``step@1.0,impulse@6.5``.
 
     TIME is seconds from the first IMU sample; KIND is ``step`` or ``impulse``.
     """

@@ -15,7 +15,7 @@ def _decimate(n):
 
 
 def plot_overview(samples, phi, signal, path, title=''):
-    """φ_m, φ_des, command and disturbance over the whole run."""
+    """Plot φ_m, φ_des, command and disturbance over the whole run."""
     s = _decimate(len(samples.t))
     t = samples.t[s]
     fig, axes = plt.subplots(2, 1, figsize=(9, 5.5), sharex=True)
@@ -39,7 +39,7 @@ def plot_overview(samples, phi, signal, path, title=''):
 
 
 def plot_events(records, samples, phi, path):
-    """One panel per event (up to :data:`MAX_EVENT_PANELS`): φ_m and the command in its window."""
+    """Plot φ_m and the command in each event's window (up to :data:`MAX_EVENT_PANELS`)."""
     shown = [r for r in records if r['window_s'] is not None][:MAX_EVENT_PANELS]
     fig, axes = plt.subplots(len(shown), 1, figsize=(9, 2.6 * len(shown)), squeeze=False)
     for ax, rec in zip(axes[:, 0], shown):
@@ -69,7 +69,7 @@ def plot_events(records, samples, phi, path):
 
 
 def plot_spectrum(spectrum, path):
-    """Welch PSD of a_m with its largest peaks marked."""
+    """Plot the Welch PSD of a_m with its largest peaks marked."""
     fig, ax = plt.subplots(figsize=(8, 3.8))
     f, psd = spectrum['frequency_hz'], spectrum['psd']
     keep = f > 0
@@ -85,7 +85,7 @@ def plot_spectrum(spectrum, path):
 
 
 def plot_identification(identified, path):
-    """Identified magnitude (valid bins solid) and coherence of each response."""
+    """Plot the identified magnitude (valid bins bold) and coherence of each response."""
     fig, axes = plt.subplots(2, 1, figsize=(8, 6), sharex=True)
     for item in identified:
         f, m, v = item['frequency_hz'], item['magnitude_db'], item['valid']

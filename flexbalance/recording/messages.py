@@ -21,7 +21,7 @@ DEFAULT_COMMAND_FRAME = 'base_link'
 
 
 def stamp_ns(header) -> int:
-    """``header.stamp`` as integer nanoseconds."""
+    """Return ``header.stamp`` as integer nanoseconds."""
     return int(header.stamp.sec) * 1_000_000_000 + int(header.stamp.nanosec)
 
 
@@ -40,7 +40,7 @@ def _vector3(v):
 
 
 def imu_message(ns: int, fields, frame_id: str = DEFAULT_IMU_FRAME):
-    """A ``sensor_msgs/Imu`` from :class:`~flexbalance.imu_frames.ImuFields`."""
+    """Build a ``sensor_msgs/Imu`` from :class:`~flexbalance.imu_frames.ImuFields`."""
     types = typestore().types
     w, x, y, z = (float(c) for c in fields.orientation)
     return types[IMU_TYPE](
@@ -59,7 +59,7 @@ def imu_message(ns: int, fields, frame_id: str = DEFAULT_IMU_FRAME):
 
 
 def wrench_message(ns: int, plane: str, torque: float, frame_id: str = DEFAULT_COMMAND_FRAME):
-    """A ``geometry_msgs/WrenchStamped`` with ``torque`` (N·m) about the plane's axis."""
+    """Build a ``geometry_msgs/WrenchStamped`` with ``torque`` (N·m) about the plane's axis."""
     types = typestore().types
     t = [0.0, 0.0, 0.0]
     t['xyz'.index(PLANE_AXES[plane])] = float(torque)
@@ -70,7 +70,7 @@ def wrench_message(ns: int, plane: str, torque: float, frame_id: str = DEFAULT_C
 
 
 def reference_message(ns: int, phi_des: float, dphi_des: float = 0.0):
-    """A ``sensor_msgs/JointState`` reference taking effect at stamp ``ns``."""
+    """Build a ``sensor_msgs/JointState`` reference taking effect at stamp ``ns``."""
     return typestore().types[JOINT_STATE_TYPE](
         header=_header(ns, ''),
         name=['balance'],
@@ -81,25 +81,25 @@ def reference_message(ns: int, phi_des: float, dphi_des: float = 0.0):
 
 
 def imu_vectors(msg):
-    """``(q (w, x, y, z), ω, f)`` as tuples of floats, the arguments of ``imu_frames.decode``."""
+    """Return ``(q (w, x, y, z), ω, f)`` as tuples, the arguments of ``imu_frames.decode``."""
     o, w, a = msg.orientation, msg.angular_velocity, msg.linear_acceleration
     return (o.w, o.x, o.y, o.z), (w.x, w.y, w.z), (a.x, a.y, a.z)
 
 
 def torque_about(msg, plane: str) -> float:
-    """The torque (N·m) about the plane's axis of a ``WrenchStamped``."""
+    """Return the torque (N·m) about the plane's axis of a ``WrenchStamped``."""
     return float(getattr(msg.wrench.torque, PLANE_AXES[plane]))
 
 
 def reference_values(msg):
-    """``(φ_des, φ̇_des)`` of a JointState reference, or None if it has no position."""
+    """Return ``(φ_des, φ̇_des)`` of a JointState reference, or None without a position."""
     if not len(msg.position):
         return None
     return float(msg.position[0]), float(msg.velocity[0]) if len(msg.velocity) else 0.0
 
 
 def _changes(values):
-    """``[(index, row)]`` where a sampled signal changes (index 0 if it starts non-zero)."""
+    """Return ``[(index, row)]`` where a signal changes (index 0 if it starts non-zero)."""
     v = np.asarray(values, dtype=float).reshape(len(values), -1)
     idx = [0] if np.any(v[0] != 0.0) else []
     idx += list(np.nonzero(np.any(v[1:] != v[:-1], axis=1))[0] + 1)
@@ -132,9 +132,11 @@ def export_simulation(
     plant : PlantParameters
         For the sample period, the IMU mounting's length and gravity, the noise variances.
     plane : {'frontal', 'sagittal'}
+        Balance plane: the torque axis and the default mounting.
     mounting : ImuMounting, optional
         Default: the plane's standard mounting with the plant's ``l`` and ``g``.
     storage : {'mcap', 'sqlite3'}
+        Storage of the bag.
     start_ns : int
         Stamp of the first sample.
 
@@ -142,6 +144,7 @@ def export_simulation(
     -------
     dict
         Messages written per topic.
+
     """
     if np.ndim(result.u) != 1:
         raise ValueError('export_simulation: one plant only (the result has a variant axis)')
@@ -151,8 +154,8 @@ def export_simulation(
     dt_ns = int(round(plant.sample_period * 1e9))
     noise = (0.0, 0.0, 0.0) if plant.imu.ideal else tuple(plant.imu.noise_variance)
     stamps = start_ns + dt_ns * np.arange(len(result.t), dtype=np.int64)
-    topics = {f'/{k}': RUN_TOPICS[k] for k in ('imu', 'imu_ideal', 'command', 'reference',
-                                                 'disturbance')}
+    names = ('imu', 'imu_ideal', 'command', 'reference', 'disturbance')
+    topics = {f'/{k}': RUN_TOPICS[k] for k in names}
     ref_changes = dict(_changes(result.reference))
     dist_changes = dict(_changes(result.disturbance))
     with BagWriter(path, topics, storage=storage) as bag:
@@ -163,7 +166,9 @@ def export_simulation(
             if k in dist_changes:
                 d = float(dist_changes[k][0])
                 bag.write_message('/disturbance', ns, wrench_message(ns, plane, d))
-            bag.write_message('/imu', ns, imu_message(ns, encode(result.y[k], mounting, noise)))
-            bag.write_message('/imu_ideal', ns, imu_message(ns, encode(result.y_ideal[k], mounting)))
+            measured = encode(result.y[k], mounting, noise)
+            bag.write_message('/imu', ns, imu_message(ns, measured))
+            ideal = encode(result.y_ideal[k], mounting)
+            bag.write_message('/imu_ideal', ns, imu_message(ns, ideal))
             bag.write_message('/command', ns, wrench_message(ns, plane, float(result.u[k])))
         return dict(bag.counts)

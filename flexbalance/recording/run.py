@@ -94,6 +94,7 @@ def load_run(path, names: TopicNames, mounting: ImuMounting, plane: str) -> Run:
     BagError
         The bag cannot be read, a required topic is missing (the message lists the bag's
         topics), a topic has the wrong type (the message names it), or no IMU sample decodes.
+
     """
     reader = open_bag(path)
     try:
@@ -129,7 +130,7 @@ def load_run(path, names: TopicNames, mounting: ImuMounting, plane: str) -> Run:
 
 
 def _row(role, msg, mounting, plane):
-    """The values of one message, or a string saying why it was rejected."""
+    """Return the values of one message, or a string saying why it was rejected."""
     if role in ('imu', 'imu_ideal'):
         try:
             return tuple(decode(*imu_vectors(msg), mounting))
@@ -170,7 +171,7 @@ class Samples:
 
 
 def _effective(stream: Stream, imu_stamps_by_log, imu_log):
-    """Stamps at which scheduled values take effect (stamp 0: after the last IMU received)."""
+    """Return when scheduled values take effect (stamp 0: after the last IMU received)."""
     eff = stream.stamp_ns.copy()
     zero = eff == 0
     if np.any(zero):

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 from pathlib import Path
 
-from .analyze import analyze_bag, AnalysisOptions, MEASURES
+from .analyze import AnalysisOptions, analyze_bag, MEASURES
 from ..analysis.requirements import REQUIREMENTS
 from ..report.files import write_atomic, write_json_atomic
 
@@ -111,7 +111,7 @@ def _identification_lines(items):
 
 
 def markdown(result: dict) -> str:
-    """The analysis as a Markdown document."""
+    """Render the analysis as a Markdown document."""
     lines = [f'# Analysis of `{result["bag"]}`', '', '## Topics', '',
              '| topic | type | messages | used as |', '|---|---|---|---|']
     used = {v: k for k, v in result['used_topics'].items() if v}
