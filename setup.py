@@ -44,6 +44,7 @@ setup(
         'control',
         'matplotlib',
         'pyyaml',
+        'rosbags>=0.11.9',  # rosbag2 (MCAP, sqlite3) without ROS; recording/bag.py
     ],
     extras_require={
         'ros': ['ros-jazzy-rclpy[fastrtps]', 'ros-jazzy-common-interfaces'],

@@ -1,8 +1,10 @@
 """
 ``metrics`` node: drives a step or impulse scenario (SPEC §3), records, computes SPEC §4 measures.
 
-It records ``imu``, ``imu_ideal``, ``command``, ``reference`` and ``disturbance`` to a CSV file
-written line by line (nothing is lost on Ctrl-C), optionally publishes the scenario itself
+It records ``imu``, ``imu_ideal``, ``command``, ``reference``, ``disturbance`` and
+``/diagnostics`` as received to a rosbag2 bag (``record_format: mcap``, the default; MCAP,
+flushed at least every 0.5 s so a kill loses at most that — :mod:`flexbalance.recording.bag`)
+or the first five to a CSV file written line by line (``csv``), optionally publishes the scenario itself
 (reference step or disturbance pulse, scheduled by stamp relative to the first IMU sample it
 sees), and when the observation window is complete computes the measures with
 :mod:`flexbalance.analysis.time_domain` — the functions the offline tools use — on the
