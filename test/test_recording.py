@@ -27,6 +27,7 @@ import numpy as np
 import pytest
 from rosbags.rosbag2 import Reader, StoragePlugin, Writer
 from scipy.optimize import brentq
+import yaml
 
 P = nominal_parameters()
 G, L = 9.81, 0.9
@@ -150,6 +151,27 @@ def test_library_written_second_order_step_is_measured_as_its_closed_form(
     assert ev['failures'] == {} and ev['not_measured'] == {}
     assert result['latency']['median_s'] == pytest.approx(2e-3, abs=1e-12)
     assert result['gaps'] == [] and result['signal'] == 'measured'
+
+
+def test_a_directory_whose_metadata_disagrees_with_its_storage_is_still_read(tmp_path):
+    # rosbags pairs metadata.yaml topics with the storage's by QoS too; a converted or edited
+    # bag (like rosbag2's own test bags) would otherwise read as empty
+    t, phi, _ = _write_library_bag(tmp_path / 'bag', 'mcap', n=1500)
+    meta_path = tmp_path / 'bag' / 'metadata.yaml'
+    meta = yaml.safe_load(meta_path.read_text())
+    qos = {'history': 'keep_last', 'depth': 7, 'reliability': 'reliable',
+           'durability': 'volatile', 'deadline': {'sec': 0, 'nsec': 0},
+           'lifespan': {'sec': 0, 'nsec': 0}, 'liveliness': 'automatic',
+           'liveliness_lease_duration': {'sec': 0, 'nsec': 0},
+           'avoid_ros_namespace_conventions': False}
+    for topic in meta['rosbag2_bagfile_information']['topics_with_message_count']:
+        topic['topic_metadata']['offered_qos_profiles'] = [qos]
+    meta_path.write_text(yaml.safe_dump(meta))
+    with Reader(tmp_path / 'bag') as r:  # the library alone: nothing
+        assert not list(r.messages())
+    result, series = analyze_bag(tmp_path / 'bag')
+    np.testing.assert_allclose(series['samples'].y[:, 0], phi, rtol=0, atol=1e-15)
+    assert result['events'][0]['kind'] == 'step'
 
 
 def test_gaps_are_reported_and_missing_topics_named(tmp_path):

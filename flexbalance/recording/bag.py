@@ -26,6 +26,7 @@ from functools import lru_cache
 import io
 import os
 from pathlib import Path
+import re
 import struct
 import time
 from typing import Dict, Mapping, Optional, Tuple
@@ -337,11 +338,38 @@ def resolve_topic(
     return found
 
 
+def _raw_messages(reader: Reader, topic: str):
+    """
+    Yield ``(connection, log_time_ns, raw)`` of one topic.
+
+    ``rosbags`` pairs a directory's ``metadata.yaml`` topics with the storage's by topic, type
+    *and* QoS profiles; where those disagree (a hand-edited or converted bag) it yields nothing.
+    Then the storage files are read one by one, in their split order.
+    """
+    connections = [c for c in reader.connections if c.topic == topic]
+    expected = sum(c.msgcount for c in connections)
+    count = 0
+    for item in reader.messages(connections=connections):
+        count += 1
+        yield item
+    path = Path(reader.path)
+    if count or not expected or not path.is_dir():
+        return
+    files = sorted(
+        [*path.glob('*.mcap'), *path.glob('*.db3')],
+        key=lambda f: [int(p) if p.isdigit() else p for p in re.split(r'(\d+)', f.name)],
+    )
+    for file in files:
+        with Reader(file) as part:
+            own = [c for c in part.connections if c.topic == topic]
+            if own:
+                yield from part.messages(connections=own)
+
+
 def read_messages(reader: Reader, topic: str):
     """Yield ``(log_time_ns, message)`` of one topic, deserialised with the Jazzy types."""
     store = typestore()
-    connections = [c for c in reader.connections if c.topic == topic]
-    for connection, log_ns, raw in reader.messages(connections=connections):
+    for connection, log_ns, raw in _raw_messages(reader, topic):
         try:
             yield log_ns, store.deserialize_cdr(raw, connection.msgtype)
         except Exception as exc:  # a corrupt or foreign-layout message: say which
