@@ -41,6 +41,7 @@ from ..analysis.identification import (
 )
 from ..analysis.time_domain import impulse_metrics, step_metrics
 from ..imu_frames import ImuMounting
+from ..model import nominal_parameters
 
 FALL_ANGLE_RAD = 1.0  # |φ_m| beyond this is a fall (as the design tools' screening takes it)
 MEASURES = (
@@ -94,11 +95,7 @@ class AnalysisOptions:
 
 
 def _plant(options):
-    if options.plant is not None:
-        return options.plant
-    from ..model import nominal_parameters
-
-    return nominal_parameters()
+    return options.plant if options.plant is not None else nominal_parameters()
 
 
 def _phi(samples: Samples, signal: str):
