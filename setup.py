@@ -46,6 +46,7 @@ setup(
         'control>=0.10.1',
         'matplotlib>=3.7',
         'pyyaml>=6.0',
+        'rosbags>=0.11.9',  # rosbag2 (MCAP, sqlite3) without ROS; recording/bag.py
     ],
     extras_require={
         'ros': ['ros-jazzy-rclpy[fastrtps]>=7.1.6', 'ros-jazzy-common-interfaces>=5.3'],

@@ -1,8 +1,10 @@
 """
 ``metrics`` node: drives a step or impulse scenario (SPEC §3), records, computes SPEC §4 measures.
 
-It records ``imu``, ``imu_ideal``, ``command``, ``reference`` and ``disturbance`` to a CSV file
-written line by line (nothing is lost on Ctrl-C), optionally publishes the scenario itself
+It records ``imu``, ``imu_ideal``, ``command``, ``reference``, ``disturbance`` and
+``/diagnostics`` as received to a rosbag2 bag (``record_format: mcap``, the default; MCAP,
+flushed at least every 0.5 s so a kill loses at most that — :mod:`flexbalance.recording.bag`)
+or the first five to a CSV file written line by line (``csv``), optionally publishes the scenario itself
 (reference step or disturbance pulse, scheduled by stamp relative to the first IMU sample it
 sees), and when the observation window is complete computes the measures with
 :mod:`flexbalance.analysis.time_domain` — the functions the offline tools use — on the
@@ -19,7 +21,9 @@ import csv
 import json
 import math
 from pathlib import Path
+import time
 
+from diagnostic_msgs.msg import DiagnosticArray
 from geometry_msgs.msg import WrenchStamped
 import numpy as np
 from rcl_interfaces.msg import ParameterType
@@ -44,6 +48,7 @@ from .ros_params import (
 )
 from ..analysis.time_domain import impulse_metrics, step_metrics
 from ..imu_frames import decode, ImuFrameError
+from ..recording.bag import BagWriter, DEFAULT_FLUSH_PERIOD_S, RUN_TOPICS
 from ..report.files import write_json_atomic
 
 RECORD_QOS = QoSProfile(
@@ -245,6 +250,24 @@ class MetricsNode(Node):
             descriptor('record of all topics (written line by line); empty = none', type_=S, **ro),
         )
         self.declare_parameter(
+            'record_format',
+            'mcap',
+            descriptor(
+                "'mcap': record the topics as a rosbag2 bag (bag_path); 'csv': to csv_file",
+                type_=S,
+                **ro,
+            ),
+        )
+        self.declare_parameter(
+            'bag_path',
+            '',
+            descriptor(
+                'rosbag2 directory to create; empty = flexbalance_<date>-<time> here',
+                type_=S,
+                **ro,
+            ),
+        )
+        self.declare_parameter(
             'report_file',
             'flexbalance_metrics.json',
             descriptor(
@@ -294,7 +317,13 @@ class MetricsNode(Node):
         self.finished = Future()
         self._csv_fh = None
         self._csv = None
-        if g('csv_file'):
+        self.bag = None
+        record_format = g('record_format')
+        if record_format not in ('mcap', 'csv'):
+            raise ValueError(f"record_format: expected 'mcap' or 'csv', got {record_format!r}")
+        if record_format == 'mcap':
+            self._open_bag(g('bag_path'))
+        elif g('csv_file'):
             path = Path(g('csv_file'))
             path.parent.mkdir(parents=True, exist_ok=True)
             self._csv_fh = open(path, 'w', newline='', buffering=1)  # line-buffered: Ctrl-C safe
@@ -319,6 +348,32 @@ class MetricsNode(Node):
         )
 
     # ---- recording -----------------------------------------------------------------------------
+    def _open_bag(self, path):
+        """Record every run topic, serialised as received, to a crash-safe MCAP bag."""
+        path = path or time.strftime('flexbalance_%Y_%m_%d-%H_%M_%S')
+        qos = {'reference': SCHEDULE_QOS, 'disturbance': SCHEDULE_QOS}
+        subs = {
+            name: self.create_subscription(
+                msg_type, name, lambda data, n=name: self._on_raw(n, data),
+                qos.get(name, RECORD_QOS), raw=True,
+            )
+            for name, msg_type in (
+                ('imu', Imu), ('imu_ideal', Imu), ('command', WrenchStamped),
+                ('reference', JointState), ('disturbance', WrenchStamped),
+                ('/diagnostics', DiagnosticArray),
+            )
+        }
+        self._bag_topics = {name: sub.topic_name for name, sub in subs.items()}
+        self.bag = BagWriter(
+            path, {self._bag_topics[n]: t for n, t in RUN_TOPICS.items()}, storage='mcap'
+        )
+        self.create_timer(DEFAULT_FLUSH_PERIOD_S / 2, self.bag.flush_if_due)
+        self.get_logger().info(f'recording to the bag {path} (MCAP)')
+
+    def _on_raw(self, name, data):
+        if self.bag is not None:
+            self.bag.write(self._bag_topics[name], self.get_clock().now().nanoseconds, data)
+
     def _record(self, kind, stamp_ns, *values):
         self.counts[kind] += 1
         if self.scenario != 'none':  # 'none' records to the CSV only: constant memory
@@ -440,6 +495,8 @@ class MetricsNode(Node):
         path = self.get_parameter('report_file').value
         if path:
             write_json_atomic(path, result)
+        if self.bag is not None:  # the result next to the recording
+            write_json_atomic(self.bag.path / 'metrics.json', result)
         if self._csv_fh is not None:
             self._csv_fh.flush()
         if not self.finished.done():
@@ -447,6 +504,9 @@ class MetricsNode(Node):
         return result
 
     def destroy_node(self):
+        if self.bag is not None:
+            self.bag.close()
+            self.bag = None
         if self._csv_fh is not None:
             self._csv_fh.close()
             self._csv_fh = None
