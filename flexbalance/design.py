@@ -28,8 +28,8 @@ import numpy as np
 import scipy.linalg
 import scipy.signal
 
-from .model.linear import linear_model, linear_statespace, LinearModel, zoh  # noqa: F401 (re-export)
-from .schemes.base import SchemeParameterError
+from .errors import DesignError
+from .model.linear import linear_model, linear_statespace, LinearModel, zoh
 
 __all__ = [
     'DesignError',
@@ -54,14 +54,6 @@ __all__ = [
     'requirement_measures',
     'REQUIREMENTS',
 ]
-
-
-class DesignError(SchemeParameterError):
-    """
-    A design step failed (uncontrollable/unobservable pair, poles that cannot be placed,
-    Riccati equation without a stabilising solution).  A :class:`SchemeParameterError`, hence
-    a ``ValueError``; the message names the offending quantity.
-    """
 
 
 def _as_matrix(name, a, rows=None, cols=None):

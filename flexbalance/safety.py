@@ -43,11 +43,7 @@ from typing import Callable, Dict, Optional, Tuple
 
 import numpy as np
 
-from .schemes.base import NonFiniteInputError
-
-
-class SafetyError(ValueError):
-    """An invalid safety or fault configuration (the message names the field)."""
+from .errors import NonFiniteInputError, SafetyError
 
 
 # ---- bounds -----------------------------------------------------------------------------------

@@ -16,9 +16,7 @@ from typing import Any, Mapping
 
 import numpy as np
 
-
-class ParameterError(ValueError):
-    """A parameter value is invalid.  The message names the field and the reason."""
+from ..errors import ParameterError
 
 
 def natural_frequency(damped_frequency_hz, damping):

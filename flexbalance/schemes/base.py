@@ -33,18 +33,11 @@ from typing import Any, ClassVar, Dict, Mapping
 
 import numpy as np
 
+from ..errors import NonFiniteInputError, SchemeParameterError
 from ..model.parameters import PlantParameters
 
 N_INPUTS = 5
 INPUT_NAMES = ['phi_m', 'dphi_m', 'a_m', 'phi_des', 'dphi_des']
-
-
-class SchemeParameterError(ValueError):
-    """A scheme parameter is invalid or its design failed; the message names the parameter."""
-
-
-class NonFiniteInputError(ValueError):
-    """A measurement or reference given to ``step`` is NaN or infinite."""
 
 
 def param(
