@@ -1,30 +1,26 @@
-"""Registers the built-in schemes, in the order of SPEC §2."""
+"""The built-in schemes, in the order of SPEC §2 (the registry registers them in this order)."""
 
+from .kalman_lqr import KalmanLqr
+from .kalman_pd import KalmanPd
+from .pd_adaptive_notch import PdAdaptiveNotch, PdAdaptiveNotchDaf
+from .pd_daf import PdDaf
+from .pd_notch import PdNotch, PdNotchDaf
 from .pd_plus import PdPlus
-from .registry import register
+from .pd_resonant import PdResonant
+from .roo_pd import RooPd
 
-register(PdPlus)
-# --- filter-based schemes (SPEC §2.2–2.5) ---
-from .pd_daf import PdDaf  # noqa: E402
-from .pd_notch import PdNotch, PdNotchDaf  # noqa: E402
-from .pd_resonant import PdResonant  # noqa: E402
-
-register(PdDaf)
-register(PdResonant)
-register(PdNotch)
-register(PdNotchDaf)
-
-# --- model-based schemes (SPEC §2.6–2.8) ---
-from .kalman_lqr import KalmanLqr  # noqa: E402
-from .kalman_pd import KalmanPd  # noqa: E402
-from .roo_pd import RooPd  # noqa: E402
-
-register(RooPd)
-register(KalmanPd)
-register(KalmanLqr)
-
-# --- self-tuning notch schemes (issue 7, docs/ADAPTIVE_NOTCH.md) ---
-from .pd_adaptive_notch import PdAdaptiveNotch, PdAdaptiveNotchDaf  # noqa: E402
-
-register(PdAdaptiveNotch)
-register(PdAdaptiveNotchDaf)
+BUILTIN_SCHEMES = (
+    PdPlus,
+    # filter-based schemes (SPEC §2.2–2.5)
+    PdDaf,
+    PdResonant,
+    PdNotch,
+    PdNotchDaf,
+    # model-based schemes (SPEC §2.6–2.8)
+    RooPd,
+    KalmanPd,
+    KalmanLqr,
+    # self-tuning notch schemes (issue 7, docs/ADAPTIVE_NOTCH.md)
+    PdAdaptiveNotch,
+    PdAdaptiveNotchDaf,
+)

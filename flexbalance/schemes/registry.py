@@ -5,7 +5,8 @@ from __future__ import annotations
 from typing import Dict, Mapping, Type
 
 from .base import Scheme, SchemeParameterError
-from ..model.parameters import PlantParameters
+from .builtin import BUILTIN_SCHEMES
+from ..model.parameters import default_config_dir, load_ros_parameters, PlantParameters
 
 _REGISTRY: Dict[str, Type[Scheme]] = {}
 
@@ -19,14 +20,12 @@ def register(cls: Type[Scheme]) -> Type[Scheme]:
 
 
 def scheme_names():
-    """Registered scheme names, in registration order."""
-    _load_builtin()
+    """Return the registered scheme names, in registration order."""
     return list(_REGISTRY)
 
 
 def scheme_class(name: str) -> Type[Scheme]:
-    """The class registered as ``name``; unknown names list the valid ones."""
-    _load_builtin()
+    """Return the class registered as ``name``; unknown names list the valid ones."""
     try:
         return _REGISTRY[name]
     except KeyError:
@@ -54,6 +53,7 @@ def make_scheme(
         A named gain set of the scheme (default: the scheme's default preset).
     overrides : mapping, optional
         Parameter values replacing the preset's, one by one.
+
     """
     cls = scheme_class(name)
     params = cls.preset_parameters(preset if preset is not None else cls.default_preset)
@@ -62,22 +62,16 @@ def make_scheme(
     return cls(plant, params)
 
 
-def _load_builtin():
-    if _REGISTRY:
-        return
-    from . import builtin  # noqa: F401  (registers the built-in schemes on import)
-
-
 def scheme_parameters_from_config(name: str, path=None, node: str = 'controller'):
     """
-    The parameter set of scheme ``name`` from a ROS parameter file (default
-    ``config/controller.yaml``): the ``<name>`` mapping under ``ros__parameters``.
+    Return the parameter set of scheme ``name`` from a ROS parameter file.
+
+    The file defaults to ``config/controller.yaml``; the set is the ``<name>`` mapping under
+    ``ros__parameters``.
 
     Keys the scheme does not have are an error naming them (catches typos); keys left out
     keep the scheme's default preset values.
     """
-    from ..model.parameters import default_config_dir, load_ros_parameters
-
     cls = scheme_class(name)
     path = path or (default_config_dir() / 'controller.yaml')
     section = load_ros_parameters(path, node).get(name, {}) or {}
@@ -87,3 +81,7 @@ def scheme_parameters_from_config(name: str, path=None, node: str = 'controller'
             f'{path}: {name}: unknown parameter(s) {unknown}; valid: {cls.Parameters.names()}'
         )
     return cls.preset_parameters(cls.default_preset).replace(**section)
+
+
+for _cls in BUILTIN_SCHEMES:
+    register(_cls)
