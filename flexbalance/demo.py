@@ -18,6 +18,8 @@ import time
 
 import numpy as np
 
+from .analysis.requirements import REQUIREMENTS
+
 
 def _say(text=''):
     print(text, flush=True)
@@ -171,8 +173,9 @@ def run_demo(out_dir='out', fast=False, seed=0, scheme=None, preset=None, skip_r
     _say(summary_table(results))
     _say()
     _say(
-        'requirements (SPEC §4): T5% ≤ 1 s, Δh < 20 %, φmin > −0.3°, φmax < 1.5°, ωc > 1.34 Hz; '
-        'peaks: lower is less vibration'
+        'requirements (SPEC §4): '
+        + ', '.join(req.text() for req in REQUIREMENTS.values())
+        + '; peaks: lower is less vibration'
     )
     if not skip_ros:
         _say()

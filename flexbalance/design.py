@@ -11,8 +11,11 @@ by hand:
 * :func:`dlqr` — discrete LQR gain from the discrete algebraic Riccati equation (DARE).
 * :func:`kalman_gains` — steady-state Kalman filter, update *and* predictor gains.
 * :func:`static_feedforward` — the steady state ``(M_x, M_u)`` that puts an output at 1.
-* :func:`closed_loop_eigenvalues` — eigenvalues of any scheme's loop on the linear plant.
-* :func:`bandwidth`, :func:`requirement_measures` — the SPEC §4 measures used for tuning.
+
+Closed-loop measures and the design search run simulations and live one layer up:
+:func:`flexbalance.analysis.closed_loop.closed_loop_eigenvalues`,
+:func:`flexbalance.analysis.measures.spec_measures`,
+:func:`flexbalance.analysis.tuning.grid_search`.
 
 Conventions: the discrete system is ``x⁺ = A x + B u``, ``y = C x``; a state-feedback gain
 ``K`` acts as ``u = −K x``; the Kalman filter's process noise enters as ``x⁺ = A x + B u + w``
@@ -22,7 +25,6 @@ with ``cov(w) = Q`` per sample and the measurement noise has ``cov(v) = R``.
 from __future__ import annotations
 
 from dataclasses import dataclass
-import math
 
 import numpy as np
 import scipy.linalg
@@ -49,10 +51,6 @@ __all__ = [
     'kalman_gains',
     'KalmanDesign',
     'static_feedforward',
-    'closed_loop_eigenvalues',
-    'bandwidth',
-    'requirement_measures',
-    'REQUIREMENTS',
 ]
 
 
@@ -465,165 +463,3 @@ def static_feedforward(A, b, c, discrete=True):
         )
     sol = np.linalg.solve(M, rhs)
     return sol[:n], float(sol[n])
-
-
-# ---- analysis helpers --------------------------------------------------------------------------
-def closed_loop_eigenvalues(scheme, plant=None):
-    """
-    Eigenvalues of the discrete closed loop of ``scheme`` with the ZOH linear ``plant``
-    (default: the scheme's nominal plant); see :func:`flexbalance.analysis.closed_loop`.
-    """
-    from .analysis.closed_loop import closed_loop
-
-    return closed_loop(scheme, plant).eigenvalues
-
-
-def bandwidth(loop, omega=None):
-    """
-    First angular frequency (rad/s) where ``|G_r|`` (φ_des → φ_m) falls 3 dB below its static
-    value, interpolated linearly in log-frequency and dB; ``inf`` if it never does in ``omega``.
-    """
-    if omega is None:
-        omega = np.logspace(-1, math.log10(0.99 * math.pi / loop.dt), 4000)
-    mag = 20 * np.log10(np.abs(loop.frequency_response(omega, 'phi_des', 'phi_m')))
-    dc = 20 * np.log10(abs(loop.dc_gain('phi_des', 'phi_m')))
-    below = np.nonzero(mag < dc - 3.0)[0]
-    if len(below) == 0:
-        return math.inf
-    i = below[0]
-    if i == 0:
-        return float(omega[0])
-    lw = np.log(omega[i - 1: i + 1])
-    m = mag[i - 1: i + 1] - (dc - 3.0)
-    return float(np.exp(lw[0] - m[0] * (lw[1] - lw[0]) / (m[1] - m[0])))
-
-
-#: SPEC §4 requirements: (measure, limit, sense) — "max" means the measure must stay below.
-REQUIREMENTS = {
-    'settling_time_s': (1.0, 'max'),
-    'overshoot_pct': (20.0, 'max'),
-    'impulse_max_deg': (1.5, 'max'),
-    'impulse_min_deg': (-0.3, 'min'),
-    'bandwidth_hz': (1.34, 'min'),
-}
-
-RESONANCE_PEAK_BAND = 0.10  # ±10 % around each resonance for the |G_d| peak
-
-
-def requirement_measures(scheme, plant=None, resonances=True):
-    """
-    The SPEC §4 measures of ``scheme`` on ``plant`` (default: its nominal plant).
-
-    Time-domain measures from the nonlinear simulation with ideal sensor on the default step
-    and impulse scenarios (IMU angle ``y_ideal[:, 0]``); bandwidth and resonance peaks from the
-    analytic linear closed loop.
-
-    Returns
-    -------
-    dict
-        ``settling_time_s``, ``overshoot_pct``, ``impulse_max_deg``, ``impulse_min_deg``,
-        ``bandwidth_hz``, ``spectral_radius``, ``meets`` (bool: all five requirements) and
-        ``margin`` (the largest normalised requirement ratio; < 1 means all met, the tuning
-        cost), and if ``resonances`` also ``gd_peaks_db`` (3 values, dB re 1 rad/(N·m)).
-    """
-    from .analysis.closed_loop import closed_loop
-    from .analysis.time_domain import impulse_metrics, step_metrics
-    from .simulation.scenarios import impulse_scenario, step_scenario
-    from .simulation.simulator import simulate
-
-    plant = plant or scheme.plant
-    loop = closed_loop(scheme, plant)
-    out = {'spectral_radius': loop.spectral_radius}
-    if not loop.is_stable:
-        out.update(
-            settling_time_s=math.inf,
-            overshoot_pct=math.inf,
-            impulse_max_deg=math.inf,
-            impulse_min_deg=-math.inf,
-            bandwidth_hz=0.0,
-            meets=False,
-            margin=math.inf,
-        )
-        return out
-    sc = step_scenario(dt=plant.sample_period)
-    r = simulate(plant, scheme, sc, ideal_sensor=True)
-    phi = r.y_ideal[:, 0]
-    if not np.all(np.isfinite(phi)) or np.max(np.abs(phi)) > 1.0:
-        sm = None
-    else:
-        sm = step_metrics(r.t, phi, sc.event_time, 0.0, sc.amplitude)
-    im_sc = impulse_scenario(dt=plant.sample_period)
-    ri = simulate(plant, scheme, im_sc, ideal_sensor=True)
-    phi_i = ri.y_ideal[:, 0]
-    fallen = sm is None or not np.all(np.isfinite(phi_i)) or np.max(np.abs(phi_i)) > 1.0
-    if fallen:
-        out.update(
-            settling_time_s=math.inf,
-            overshoot_pct=math.inf,
-            impulse_max_deg=math.inf,
-            impulse_min_deg=-math.inf,
-            bandwidth_hz=0.0,
-            meets=False,
-            margin=math.inf,
-        )
-        return out
-    im = impulse_metrics(ri.t, phi_i, ri.u, im_sc.event_time, plant.torque_max)
-    out.update(
-        settling_time_s=sm.settling_time_s,
-        overshoot_pct=sm.overshoot_pct,
-        impulse_max_deg=im.impulse_max_deg,
-        impulse_min_deg=im.impulse_min_deg,
-        bandwidth_hz=bandwidth(loop) / (2 * math.pi),
-    )
-    ratios = []
-    for key, (limit, sense) in REQUIREMENTS.items():
-        value = out[key]
-        ratios.append(
-            value / limit
-            if sense == 'max'
-            else limit / value
-            if key == 'bandwidth_hz'
-            else value / limit
-        )  # impulse_min: both negative, ratio > 1 violates
-    out['margin'] = float(max(ratios))
-    out['meets'] = bool(out['margin'] < 1.0)
-    if resonances:
-        peaks = []
-        for w_r in plant.resonance_omegas:
-            w = np.linspace((1 - RESONANCE_PEAK_BAND) * w_r, (1 + RESONANCE_PEAK_BAND) * w_r, 401)
-            peaks.append(
-                float(20 * np.log10(np.max(np.abs(loop.frequency_response(w, 'd', 'phi_m')))))
-            )
-        out['gd_peaks_db'] = peaks
-    return out
-
-
-def grid_search(scheme_factory, grid, plant=None):
-    """
-    Evaluate :func:`requirement_measures` on every point of a parameter grid.
-
-    Parameters
-    ----------
-    scheme_factory : callable
-        ``scheme_factory(**point) -> Scheme``; points whose design fails are skipped.
-    grid : mapping name -> sequence
-        The full Cartesian product is evaluated.
-
-    Returns
-    -------
-    list of (point dict, measures dict), sorted by the tuning cost ``margin`` (the largest
-    normalised SPEC §4 measure; < 1 meets every requirement).
-    """
-    import itertools
-
-    names = list(grid)
-    results = []
-    for values in itertools.product(*(grid[n] for n in names)):
-        point = dict(zip(names, values))
-        try:
-            scheme = scheme_factory(**point)
-        except SchemeParameterError:
-            continue
-        results.append((point, requirement_measures(scheme, plant, resonances=False)))
-    results.sort(key=lambda pm: pm[1]['margin'])
-    return results

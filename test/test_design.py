@@ -2,6 +2,7 @@
 
 import control
 from flexbalance import design
+from flexbalance.analysis.closed_loop import closed_loop_eigenvalues
 from flexbalance.design import DesignError
 from flexbalance.model.linear import linear_model, zoh
 from flexbalance.model.parameters import PlantParameters
@@ -200,7 +201,7 @@ def test_closed_loop_eigenvalues_of_pd_plus_match_hand_built_loop():
     gain = np.array([k_p + PLANT.gravity_torque_gain, k_d, 0.0])
     A_cl = Ad - np.outer(Bd[:, 0], gain @ lm.C)
     want = np.sort_complex(np.linalg.eigvals(A_cl))
-    got = np.sort_complex(design.closed_loop_eigenvalues(scheme))
+    got = np.sort_complex(closed_loop_eigenvalues(scheme))
     assert np.allclose(got, want, atol=1e-10)
 
 

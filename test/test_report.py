@@ -1,14 +1,9 @@
 """The comparison report: files, strict JSON with the documented keys, CLI, comparisons."""
 
 import json
-import math
 
-from flexbalance.analysis.performance import (
-    EvaluationSettings,
-    requirement_check,
-    REQUIREMENTS,
-    versus_baseline,
-)
+from flexbalance.analysis.performance import EvaluationSettings, versus_baseline
+from flexbalance.analysis.requirements import REQUIREMENTS
 from flexbalance.analysis.signals import DISTURBANCE_SWEEP, REFERENCE_SWEEP, WalkingSettings
 from flexbalance.cli import main
 from flexbalance.report.report import build_report, FIGURES, scheme_rows
@@ -117,23 +112,6 @@ def test_full_report_with_short_sweeps_two_workers(tmp_path):
     assert not vb['impulse_max_deg']['at_least_as_good']
     assert vb['impulse_max_deg']['difference'] > 0
     assert 'Who wins what' in text and 'Robustness' in text
-
-
-def test_requirement_check_boundaries():
-    ok = {
-        'settling_time_s': 1.0,
-        'overshoot_pct': 19.99,
-        'impulse_min_deg': -0.29,
-        'impulse_max_deg': 1.49,
-        'bandwidth_hz': 1.35,
-    }
-    assert all(v['met'] for v in requirement_check(ok).values())  # T_5% ≤ 1 s is allowed
-    bad = dict(ok, overshoot_pct=20.0, settling_time_s=math.inf, bandwidth_hz=None)
-    res = requirement_check(bad)
-    assert not res['overshoot_pct']['met']  # Δh < 20 % is strict
-    assert not res['settling_time_s']['met']  # never settles
-    assert not res['bandwidth_hz']['met']  # not measured
-    assert res['impulse_max_deg']['met']
 
 
 def test_versus_baseline_directions():

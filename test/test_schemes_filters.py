@@ -11,6 +11,7 @@ from __future__ import annotations
 import math
 
 from flexbalance.analysis.closed_loop import closed_loop
+from flexbalance.analysis.requirements import REQUIREMENTS
 from flexbalance.analysis.time_domain import impulse_metrics, step_metrics
 from flexbalance.model.linear import linear_model, zoh
 from flexbalance.model.parameters import nominal_parameters
@@ -31,8 +32,17 @@ SCHEMES = [PdDaf, PdResonant, PdNotch, PdNotchDaf]
 OMEGA_N = (61.58, 86.71, 98.65)
 DAMPING_N = (0.15, 0.8, 0.8)
 ALL_PRESETS = [(cls, preset) for cls in SCHEMES for preset in cls.presets]
-# SPEC §4 requirements
-REQ_T5, REQ_OVERSHOOT, REQ_PHI_MIN, REQ_PHI_MAX, REQ_BANDWIDTH_HZ = 1.0, 20.0, -0.3, 1.5, 1.34
+# SPEC §4 requirements (the limits are stated once, in flexbalance.analysis.requirements)
+REQ_T5, REQ_OVERSHOOT, REQ_PHI_MIN, REQ_PHI_MAX, REQ_BANDWIDTH_HZ = (
+    REQUIREMENTS[name].limit
+    for name in (
+        'settling_time_s',
+        'overshoot_pct',
+        'impulse_min_deg',
+        'impulse_max_deg',
+        'bandwidth_hz',
+    )
+)
 
 
 def continuous_notch_cascade(omega, depth=0.0):

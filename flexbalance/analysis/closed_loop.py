@@ -123,3 +123,8 @@ def closed_loop(scheme, plant: PlantParameters | None = None) -> ClosedLoop:
     D[3, :2] = Dr
     D[3, 2] = Dy @ dy
     return ClosedLoop(A, B, C, D, plant.sample_period)
+
+
+def closed_loop_eigenvalues(scheme, plant: PlantParameters | None = None) -> np.ndarray:
+    """Return the eigenvalues of :func:`closed_loop` of ``scheme`` and ``plant``."""
+    return closed_loop(scheme, plant).eigenvalues

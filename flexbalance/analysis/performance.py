@@ -21,6 +21,7 @@ The returned dict has the keys of one scheme entry of ``results.json`` (docs/ANA
 from __future__ import annotations
 
 import copy
+import dataclasses
 from dataclasses import dataclass, field
 import math
 from typing import Callable, Optional
@@ -39,6 +40,8 @@ from .identification import (
     resonance_bands,
     tfestimate,
 )
+from .measures import step_impulse_measures
+from .requirements import check_requirements, REQUIREMENTS, requirements_met
 from .robustness import analytic_robustness, NOMINAL, plant_variants, summarise, VARIATION
 from .signals import (
     DISTURBANCE_SWEEP,
@@ -49,26 +52,20 @@ from .signals import (
     walking_scenario,
     WalkingSettings,
 )
-from .time_domain import impulse_metrics, rms, step_metrics
-from ..model.parameters import PlantParameters
+from .time_domain import rms
+from ..model.parameters import nominal_parameters, PlantParameters
+from ..schemes import make_scheme, scheme_class
+from ..simulation import simulate
 
-# SPEC §4 requirements: measure → (comparison, limit)
-REQUIREMENTS = {
-    'settling_time_s': ('<=', 1.0),
-    'overshoot_pct': ('<', 20.0),
-    'impulse_min_deg': ('>', -0.3),
-    'impulse_max_deg': ('<', 1.5),
-    'bandwidth_hz': ('>', 1.34),
-}
-
-# For "versus aggressive PD+": which direction of each measure is better.
-LOWER_IS_BETTER = {
-    'settling_time_s': True,
-    'overshoot_pct': True,
-    'impulse_max_deg': True,
-    'impulse_min_deg': False,
-    'bandwidth_hz': False,
-}
+# The measures compared with aggressive PD+, in table order; the better direction of each is
+# its requirement's (lower is better for a maximum).
+COMPARED_MEASURES = (
+    'settling_time_s',
+    'overshoot_pct',
+    'impulse_max_deg',
+    'impulse_min_deg',
+    'bandwidth_hz',
+)
 
 BASELINE_LABEL = 'pd_plus/aggressive'
 
@@ -111,8 +108,6 @@ class EvaluationSettings:
     series_stride: int = 4
 
     def replace(self, **changes):
-        import dataclasses
-
         return dataclasses.replace(self, **changes)
 
     def cost(self, dt: float = 0.001) -> float:
@@ -127,24 +122,6 @@ class EvaluationSettings:
             n += _BATCH_COST * self.disturbance_sweep.total_s / dt
             n += (self.walking.start_s + self.walking.duration_s) / dt
         return n
-
-
-def requirement_check(measures: dict) -> dict:
-    """
-    Each SPEC §4 requirement: ``{measure: {"value", "op", "limit", "met"}}``.
-
-    A missing or non-finite value fails its requirement.
-    """
-    out = {}
-    for key, (op, limit) in REQUIREMENTS.items():
-        v = measures.get(key)
-        ok = (
-            v is not None
-            and math.isfinite(v)
-            and {'<=': v <= limit, '<': v < limit, '>': v > limit}[op]
-        )
-        out[key] = {'value': v, 'op': op, 'limit': limit, 'met': bool(ok)}
-    return out
 
 
 def versus_baseline(result: dict, baseline: dict) -> dict:
@@ -166,8 +143,8 @@ def versus_baseline(result: dict, baseline: dict) -> dict:
             good = v is not None and b is not None and v == b
         return {'value': v, 'baseline': b, 'difference': diff, 'at_least_as_good': bool(good)}
 
-    for key, lower in LOWER_IS_BETTER.items():
-        out[key] = entry(result.get(key), baseline.get(key), lower)
+    for key in COMPARED_MEASURES:
+        out[key] = entry(result.get(key), baseline.get(key), REQUIREMENTS[key].upper_bound)
     peaks = result.get('resonance_peaks_db') or [None] * 3
     base = baseline.get('resonance_peaks_db') or [None] * 3
     for i, (v, b) in enumerate(zip(peaks, base)):
@@ -267,10 +244,6 @@ def evaluate_scheme(
     dict
         The measures (see docs/ANALYSIS.md for every key and unit).
     """
-    from ..model.parameters import nominal_parameters
-    from ..schemes import make_scheme, scheme_class
-    from ..simulation import impulse_scenario, simulate, step_scenario
-
     plant = plant or nominal_parameters()
     cls = scheme_class(name)
     preset = preset if preset is not None else cls.default_preset
@@ -312,20 +285,18 @@ def evaluate_scheme(
     fig = {}
 
     # ---- step and impulse -------------------------------------------------------------------
-    step = step_scenario(dt=dt, observe=settings.step_observe_s)
-    res = simulate(
+    runs = step_impulse_measures(
+        scheme,
         plant,
-        new_scheme(),
-        step,
         seed=seed,
         ideal_sensor=settings.ideal_sensor,
-        progress=stage(f'{label}: step', step.n_samples),
+        step_observe_s=settings.step_observe_s,
+        impulse_observe_s=settings.impulse_observe_s,
+        stage=lambda run, n: stage(f'{label}: {run}', n),
     )
-    phi_m = res.y_ideal[:, 0]
-    sm = step_metrics(res.t, phi_m, step.event_time, phi_m[0], phi_m[0] + step.amplitude)
-    out['settling_time_s'] = sm.settling_time_s
-    out['overshoot_pct'] = sm.overshoot_pct
+    out.update(runs.measures)
     stride = max(1, int(settings.series_stride))
+    res, step = runs.step_run, runs.step
     fig['step'] = {
         't': res.t[::stride],
         'y': res.y_ideal[::stride],
@@ -333,19 +304,7 @@ def evaluate_scheme(
         'event_time': step.event_time,
         'amplitude': step.amplitude,
     }
-
-    imp = impulse_scenario(dt=dt, observe=settings.impulse_observe_s)
-    res = simulate(
-        plant,
-        new_scheme(),
-        imp,
-        seed=seed + 1,
-        ideal_sensor=settings.ideal_sensor,
-        progress=stage(f'{label}: impulse', imp.n_samples),
-    )
-    phi_m = res.y_ideal[:, 0]
-    im = impulse_metrics(res.t, phi_m, res.u, imp.event_time, plant.torque_max, phi_m[0])
-    out.update(im.as_dict())
+    res, imp = runs.impulse_run, runs.impulse
     fig['impulse'] = {
         't': res.t[::stride],
         'y': res.y_ideal[::stride],
@@ -483,8 +442,8 @@ def evaluate_scheme(
         out['robust_peaks_db_max'] = rob_a.max_db
         out['walking_rmse'] = None
 
-    out['requirements'] = requirement_check(out)
-    out['requirements_met'] = all(r['met'] for r in out['requirements'].values())
+    out['requirements'] = check_requirements(out)
+    out['requirements_met'] = requirements_met(out)
     if progress is not None:
         progress(1.0, f'{label}: done')
     if keep_series:

@@ -9,6 +9,7 @@ import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 
 from .files import write_atomic  # noqa: E402
+from ..analysis.requirements import REQUIREMENTS  # noqa: E402
 
 
 def save_figure(fig, path, dpi=110):
@@ -115,6 +116,12 @@ def _with_data(rows, key):
     return [r for r in rows if r.get('figure_data', {}).get(key) is not None]
 
 
+def _limit_label(name):
+    """Return the legend label of a requirement's limit line, e.g. ``T_5% limit 1 s``."""
+    req = REQUIREMENTS[name]
+    return f'{req.symbol} limit {req.limit_text()}'
+
+
 def plot_step_impulse(rows, path):
     """
     Step (φ_des +1°) and impulse responses of every scheme.
@@ -139,10 +146,14 @@ def plot_step_impulse(rows, path):
         step_deg = np.degrees(rows[0]['figure_data']['step']['amplitude'])
         for lvl in (0.95, 1.05):
             axes[0, 0].axhline(lvl * step_deg, color='0.5', lw=0.8, ls=':')
-        axes[0, 0].axvline(1.0, color='r', lw=0.8, ls=':', label='T_5% limit 1 s')
-        axes[0, 0].axhline(1.2 * step_deg, color='r', lw=0.8, ls='-.', label='Δh limit 20 %')
-        axes[0, 1].axhline(1.5, color='r', lw=0.8, ls='-.', label='φ_i,max limit 1.5°')
-        axes[0, 1].axhline(-0.3, color='r', lw=0.8, ls=':', label='φ_i,min limit −0.3°')
+        red = {'color': 'r', 'lw': 0.8}
+        t_5 = REQUIREMENTS['settling_time_s'].limit
+        peak = (1.0 + REQUIREMENTS['overshoot_pct'].limit / 100.0) * step_deg
+        axes[0, 0].axvline(t_5, ls=':', label=_limit_label('settling_time_s'), **red)
+        axes[0, 0].axhline(peak, ls='-.', label=_limit_label('overshoot_pct'), **red)
+        for name, ls in (('impulse_max_deg', '-.'), ('impulse_min_deg', ':')):
+            limit = REQUIREMENTS[name].limit
+            axes[0, 1].axhline(limit, ls=ls, label=_limit_label(name), **red)
     axes[0, 0].set_title('step φ_des +1°: IMU angle φ_m (ideal)')
     axes[0, 1].set_title('impulse 280 N·m × 50 ms: IMU angle φ_m (ideal)')
     axes[1, 0].set_title('step: IMU rate φ̇_m')
@@ -216,7 +227,8 @@ def plot_bode(rows, path, f_range=(0.1, 30.0)):
             axes[3].semilogx(f, ident['G_d_coherence'], color=c, lw=0.8)
             axes[3].semilogx(f, ident['G_r_coherence'], color=c, lw=0.8, ls=':')
     axes[0].axhline(-3.0, color='0.4', lw=0.8, ls=':', label='−3 dB')
-    axes[0].axvline(1.34, color='r', lw=0.8, ls='-.', label='ω_c limit 1.34 Hz')
+    limit = REQUIREMENTS['bandwidth_hz'].limit
+    axes[0].axvline(limit, color='r', lw=0.8, ls='-.', label=_limit_label('bandwidth_hz'))
     axes[0].set_title('G_r: reference φ_des → IMU angle φ_m   (lines analytic, dots identified)')
     axes[0].set_ylabel('|G_r| [dB]')
     axes[0].set_ylim(-80, 15)

@@ -24,9 +24,9 @@ from ..analysis.performance import (
     BASELINE_LABEL,
     evaluate_scheme,
     EvaluationSettings,
-    REQUIREMENTS,
     versus_baseline,
 )
+from ..analysis.requirements import requirements_table
 
 FIGURES = {
     'step_impulse': 'step_impulse.png',
@@ -392,7 +392,7 @@ def build_report(
             'baseline': BASELINE_LABEL,
             'rows': [r['label'] for r in evaluated],
             'settings': _settings_dict(settings),
-            'requirements': {k: {'op': op, 'limit': lim} for k, (op, lim) in REQUIREMENTS.items()},
+            'requirements': requirements_table(),
             'evaluation_wall_time_s': t_eval,
             'figures': written,
         },

@@ -54,7 +54,7 @@ class KalmanPd(Scheme):
         # PD gains lost in the source: found by the grid search documented in
         # docs/schemes_model_based.md (minimise the worst normalised SPEC §4 measure)
         # Q_K changed from SPEC §2.8 (τ: 1e-12 → 100 (N·m)², structure: 1e-12 → 1e-20): with the
-        # SPEC's Q_K no PD gains meet φ_i,max < 1.5° (best found: preset "spec_noise")
+        # SPEC's Q_K no PD gains meet the φ_i,max requirement (best found: preset "spec_noise")
         'tuned': {'k_p': 5000.0, 'k_d': 800.0, 'process_noise': TUNED_PROCESS_NOISE},
         # best PD gains of the grid with the SPEC's Q_K: misses φ_i,max (1.68°)
         'spec_noise': {'k_p': 7000.0, 'k_d': 1000.0, 'process_noise': DEFAULT_PROCESS_NOISE},

@@ -1,0 +1,190 @@
+"""
+The SPEC §4 measures of one scheme: the one evaluator every caller uses.
+
+* :func:`step_impulse_measures` — ``T_5%``, ``Δh`` from the +1° step and ``φ_i,max``,
+  ``φ_i,min`` and the control effort from the 280 N·m impulse, on the nonlinear plant with the
+  offline simulator, measured on the *ideal* IMU angle; a run in which the pendulum falls
+  (``|φ_m|`` beyond :func:`~flexbalance.simulation.faults.fall_angle`, or not finite) gives
+  ``inf`` for its angle measures, never a number.
+* :func:`spec_measures` — those plus the bandwidth and the ``G_d`` resonance peaks of the
+  analytic linear closed loop, the spectral radius, and the verdict against
+  :data:`~flexbalance.analysis.requirements.REQUIREMENTS` (``meets``, ``margin``).
+
+The report (:func:`flexbalance.analysis.performance.evaluate_scheme`) takes its time-domain
+measures from :func:`step_impulse_measures` and adds the identified frequency responses; the
+design search (:func:`flexbalance.analysis.tuning.grid_search`) ranks by
+:func:`spec_measures`.
+"""
+
+from __future__ import annotations
+
+import copy
+from dataclasses import dataclass
+import math
+from typing import Callable, Optional
+
+import numpy as np
+
+from .closed_loop import closed_loop
+from .identification import analytic_bandwidth, analytic_peaks, resonance_bands
+from .requirements import requirement_margin, requirements_met
+from .time_domain import impulse_metrics, step_metrics
+from ..model.parameters import PlantParameters
+from ..simulation.faults import fall_angle
+from ..simulation.scenarios import impulse_scenario, Scenario, step_scenario
+from ..simulation.simulator import simulate, SimulationResult
+
+#: ``stage(label, n_samples)`` → a progress callback ``f(fraction)`` for that run, or None.
+StageFactory = Callable[[str, int], Optional[Callable[[float], None]]]
+
+
+@dataclass(frozen=True)
+class StepImpulse:
+    """
+    The step and impulse runs of one scheme and their measures.
+
+    Attributes
+    ----------
+    measures : dict
+        ``settling_time_s`` (s), ``overshoot_pct`` (%), ``impulse_max_deg``,
+        ``impulse_min_deg`` (°), ``effort_peak_nm``, ``effort_rms_nm`` (N·m),
+        ``saturation_time_s`` (s).
+    step, impulse : Scenario
+        The scenarios run.
+    step_run, impulse_run : SimulationResult
+        Their time series.
+
+    """
+
+    measures: dict
+    step: Scenario
+    step_run: SimulationResult
+    impulse: Scenario
+    impulse_run: SimulationResult
+
+
+def _fell(phi, plant):
+    return not np.all(np.isfinite(phi)) or float(np.max(np.abs(phi))) > fall_angle(plant)
+
+
+def step_impulse_measures(
+    scheme,
+    plant: Optional[PlantParameters] = None,
+    *,
+    seed: int = 0,
+    ideal_sensor: bool = True,
+    step_observe_s: float = 5.0,
+    impulse_observe_s: float = 5.0,
+    stage: Optional[StageFactory] = None,
+) -> StepImpulse:
+    """
+    Run the step and the impulse scenario of SPEC §3 and measure them (SPEC §4).
+
+    Parameters
+    ----------
+    scheme : Scheme
+        Designed scheme; each run gets a fresh copy (the simulator resets it).
+    plant : PlantParameters, optional
+        The plant (default: the scheme's nominal plant).
+    seed : int
+        IMU-noise seed of the step run; the impulse run uses ``seed + 1``.
+    ideal_sensor : bool
+        Switch IMU noise and quantisation off (the measures use the ideal angle either way;
+        the noise changes what the controller sees).
+    step_observe_s, impulse_observe_s : float
+        Observation time after the step / impulse, s.
+    stage : callable, optional
+        ``stage(label, n_samples)`` is called before each run and may return its progress
+        callback.
+
+    Returns
+    -------
+    StepImpulse
+
+    """
+    plant = plant or scheme.plant
+    dt = plant.sample_period
+    step = step_scenario(dt=dt, observe=step_observe_s)
+    impulse = impulse_scenario(dt=dt, observe=impulse_observe_s)
+    runs = []
+    for offset, (label, scenario) in enumerate((('step', step), ('impulse', impulse))):
+        progress = stage(label, scenario.n_samples) if stage is not None else None
+        runs.append(
+            simulate(
+                plant,
+                copy.deepcopy(scheme),
+                scenario,
+                seed=seed + offset,
+                ideal_sensor=ideal_sensor,
+                progress=progress,
+            )
+        )
+    step_run, impulse_run = runs
+    phi = step_run.y_ideal[:, 0]
+    sm = step_metrics(step_run.t, phi, step.event_time, phi[0], phi[0] + step.amplitude)
+    measures = sm.as_dict()
+    if _fell(phi, plant):
+        measures.update(settling_time_s=math.inf, overshoot_pct=math.inf)
+    phi = impulse_run.y_ideal[:, 0]
+    im = impulse_metrics(
+        impulse_run.t, phi, impulse_run.u, impulse.event_time, plant.torque_max, phi[0]
+    )
+    measures.update(im.as_dict())
+    if _fell(phi, plant):
+        measures.update(impulse_max_deg=math.inf, impulse_min_deg=-math.inf)
+    return StepImpulse(measures, step, step_run, impulse, impulse_run)
+
+
+def spec_measures(
+    scheme, plant: Optional[PlantParameters] = None, resonances: bool = True
+) -> dict:
+    """
+    Return the SPEC §4 measures of ``scheme`` on ``plant`` and the verdict.
+
+    Time-domain measures from :func:`step_impulse_measures` with the ideal sensor; bandwidth
+    and resonance peaks from the analytic linear closed loop.  An unstable closed loop is not
+    simulated: its time-domain measures are ``inf`` (``−inf`` for ``φ_i,min``), bandwidth and
+    peaks ``NaN``.
+
+    Parameters
+    ----------
+    scheme : Scheme
+        Designed scheme (copied for each run).
+    plant : PlantParameters, optional
+        Default: the scheme's nominal plant (pass a variant for robustness).
+    resonances : bool
+        Also compute the ``G_d`` peaks (skip them in a design search).
+
+    Returns
+    -------
+    dict
+        ``stable``, ``spectral_radius``, ``settling_time_s``, ``overshoot_pct``,
+        ``impulse_min_deg``, ``impulse_max_deg``, ``bandwidth_hz``, the effort measures of
+        :class:`StepImpulse`, ``peaks_db`` (3 values, dB re 1 rad/(N·m); if ``resonances``),
+        ``meets`` (every requirement met and the loop stable) and ``margin``
+        (:func:`~flexbalance.analysis.requirements.requirement_margin`; ``inf`` if
+        unstable).
+
+    """
+    plant = plant or scheme.plant
+    loop = closed_loop(scheme, plant)
+    out = {'stable': loop.is_stable, 'spectral_radius': loop.spectral_radius}
+    if loop.is_stable:
+        out.update(step_impulse_measures(scheme, plant).measures)
+        out['bandwidth_hz'] = analytic_bandwidth(loop)
+        if resonances:
+            peaks = analytic_peaks(loop, resonance_bands(plant))
+            out['peaks_db'] = [p.magnitude_db for p in peaks]
+    else:
+        out.update(
+            settling_time_s=math.inf,
+            overshoot_pct=math.inf,
+            impulse_max_deg=math.inf,
+            impulse_min_deg=-math.inf,
+            bandwidth_hz=math.nan,
+        )
+        if resonances:
+            out['peaks_db'] = [math.nan] * len(plant.resonance_omegas)
+    out['meets'] = bool(loop.is_stable and requirements_met(out))
+    out['margin'] = requirement_margin(out) if loop.is_stable else math.inf
+    return out
