@@ -1,5 +1,5 @@
 """
-Safety layer between the IMU and any balance scheme, and fault models for the plant (pure).
+Safety layer between the IMU and any balance scheme (pure).
 
 No ROS imports: the controller node calls :class:`SafeController` per IMU message, and the
 offline fault study (:mod:`flexbalance.simulation.faults`) runs the very same object, so the
@@ -28,10 +28,8 @@ which is the exact worst-case (peak-to-peak) gain, so a state beyond ``margin·X
 from valid data: it is a numerical or injected fault.  For an unstable ``A`` no such bound
 exists and only finiteness is checked.
 
-Fault models (plant side, seeded, per sample ``k``): random drop with probability ``p`` and
-drop bursts (start probability per sample, fixed length), extra latency of ``L`` samples, a
-bias step ``b`` from ``t_b``, a noise burst ``σ`` over ``[t_n, t_n + T_n)``, a sensor stuck at
-its value over ``[t_s, t_s + T_s)`` — :class:`FaultModel`.
+The plant-side fault models the offline study injects are in
+:mod:`flexbalance.simulation.fault_injection`.
 """
 
 from __future__ import annotations
@@ -688,168 +686,6 @@ class SafeController:
         return 1e9 * len(self._intervals) / max(sum(self._intervals), 1)
 
 
-# ---- fault models for the plant --------------------------------------------------------------------
-@dataclass(frozen=True)
-class FaultConfig:
-    """
-    Faults the plant injects into its IMU stream (all off by default).
-
-    drop_probability : probability of dropping each sample (independent).
-    burst_probability : probability per sample that a drop burst starts.
-    burst_length : samples per burst.
-    latency : extra delay of every sample, s (rounded to whole samples).
-    bias_time, bias : from ``bias_time`` s on, ``bias`` (rad, rad/s, m/s²) is added.
-    noise_time, noise_duration, noise_std : Gaussian noise of std ``noise_std`` (rad, rad/s,
-        m/s²) added over ``[noise_time, noise_time + noise_duration)`` s.
-    stuck_time, stuck_duration : the measurement is frozen at its value at ``stuck_time`` over
-        ``[stuck_time, stuck_time + stuck_duration)`` s (stamps keep advancing).
-    Negative times mean "never".
-    """
-
-    drop_probability: float = 0.0
-    burst_probability: float = 0.0
-    burst_length: int = 0
-    latency: float = 0.0
-    bias_time: float = -1.0
-    bias: Tuple[float, float, float] = (0.0, 0.0, 0.0)
-    noise_time: float = -1.0
-    noise_duration: float = 0.0
-    noise_std: Tuple[float, float, float] = (0.0, 0.0, 0.0)
-    stuck_time: float = -1.0
-    stuck_duration: float = 0.0
-
-    def __post_init__(self):
-        for name in ('drop_probability', 'burst_probability'):
-            v = getattr(self, name)
-            if not (isinstance(v, (int, float)) and 0.0 <= v <= 1.0):
-                raise SafetyError(f'faults.{name}: expected a probability in [0, 1], got {v!r}')
-        if (
-            isinstance(self.burst_length, bool)
-            or not isinstance(self.burst_length, int)
-            or self.burst_length < 0
-        ):
-            raise SafetyError(
-                f'faults.burst_length: expected an integer ≥ 0, got {self.burst_length!r}'
-            )
-        for name in ('latency', 'noise_duration', 'stuck_duration'):
-            v = getattr(self, name)
-            if not (isinstance(v, (int, float)) and math.isfinite(v) and v >= 0):
-                raise SafetyError(f'faults.{name}: expected a finite number ≥ 0, got {v!r}')
-        for name in ('bias_time', 'noise_time', 'stuck_time'):
-            v = getattr(self, name)
-            if not (isinstance(v, (int, float)) and math.isfinite(v)):
-                raise SafetyError(f'faults.{name}: expected a finite number, got {v!r}')
-        for name in ('bias', 'noise_std'):
-            v = tuple(float(c) for c in getattr(self, name))
-            if len(v) != 3 or not all(math.isfinite(c) for c in v):
-                raise SafetyError(f'faults.{name}: expected 3 finite numbers, got {v!r}')
-            if name == 'noise_std' and any(c < 0 for c in v):
-                raise SafetyError(f'faults.noise_std: expected values ≥ 0, got {v!r}')
-            object.__setattr__(self, name, v)
-
-    @property
-    def active(self) -> bool:
-        return (
-            self.drop_probability > 0
-            or (self.burst_probability > 0 and self.burst_length > 0)
-            or self.latency > 0
-            or self.bias_time >= 0
-            or self.noise_time >= 0
-            or self.stuck_time >= 0
-        )
-
-
-class FaultModel:
-    """
-    Applies a :class:`FaultConfig` to the IMU samples, one call per sample (seeded).
-
-    ``apply(k, y)`` returns the sample to publish — ``None`` if dropped — and :meth:`delayed`
-    turns a stream into the latency-shifted one: samples emerge ``latency_samples`` later.
-    """
-
-    def __init__(self, config: FaultConfig, sample_period: float, seed: int = 0):
-        self.config = config
-        self.dt = float(sample_period)
-        self.rng = np.random.default_rng(seed)
-        self.latency_samples = int(round(config.latency / self.dt))
-        self._burst_left = 0
-        self._stuck_value = None
-        self._queue: deque = deque()
-        self.counts = {
-            'dropped': 0,
-            'bursts': 0,
-            'biased': 0,
-            'noisy': 0,
-            'stuck': 0,
-            'delayed': 0,
-        }
-
-    def _in(self, t, start, duration):
-        return start >= 0 and start <= t < start + duration
-
-    def corrupt(self, k: int, y) -> np.ndarray:
-        """Bias, noise burst and stuck sensor applied to sample ``k`` (no drop, no delay)."""
-        c = self.config
-        t = k * self.dt
-        out = np.array(y, dtype=float)
-        if self._in(t, c.stuck_time, c.stuck_duration):
-            if self._stuck_value is None:
-                self._stuck_value = out.copy()
-            self.counts['stuck'] += 1
-            out = self._stuck_value.copy()
-        else:
-            self._stuck_value = None
-        if c.bias_time >= 0 and t >= c.bias_time:
-            out += c.bias
-            self.counts['biased'] += 1
-        if self._in(t, c.noise_time, c.noise_duration):
-            out += self.rng.standard_normal(3) * np.asarray(c.noise_std)
-            self.counts['noisy'] += 1
-        return out
-
-    def dropped(self, k: int) -> bool:
-        """Whether sample ``k`` is lost (random drop or inside a burst)."""
-        c = self.config
-        if self._burst_left > 0:
-            self._burst_left -= 1
-            self.counts['dropped'] += 1
-            return True
-        if (
-            c.burst_probability > 0
-            and c.burst_length > 0
-            and self.rng.random() < c.burst_probability
-        ):
-            self._burst_left = c.burst_length - 1
-            self.counts['bursts'] += 1
-            self.counts['dropped'] += 1
-            return True
-        if c.drop_probability > 0 and self.rng.random() < c.drop_probability:
-            self.counts['dropped'] += 1
-            return True
-        return False
-
-    def apply(self, k: int, y) -> Optional[np.ndarray]:
-        """Sample ``k`` as it leaves the sensor: corrupted, or None if dropped."""
-        out = self.corrupt(k, y)
-        return None if self.dropped(k) else out
-
-    def delayed(self, k: int, item):
-        """
-        Push ``(k, item)`` (item None = nothing sent).
-
-        Return the list of ``(k', item')`` due at sample ``k`` (those sent ``latency_samples``
-        earlier).
-        """
-        if item is not None:
-            self._queue.append((k, item))
-            if self.latency_samples:
-                self.counts['delayed'] += 1
-        due = []
-        while self._queue and self._queue[0][0] + self.latency_samples <= k:
-            due.append(self._queue.popleft())
-        return due
-
-
 __all__ = [
     'SafetyError',
     'PhysicalBounds',
@@ -863,6 +699,4 @@ __all__ = [
     'COUNTERS',
     'TorqueClamp',
     'SafeController',
-    'FaultConfig',
-    'FaultModel',
 ]

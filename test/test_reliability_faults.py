@@ -15,8 +15,9 @@ rclpy = pytest.importorskip('rclpy')
 
 from flexbalance.model.parameters import PlantParameters  # noqa: E402
 from flexbalance.nodes.inprocess import InProcessLoop  # noqa: E402
-from flexbalance.safety import FaultConfig, FaultModel, PhysicalBounds, SafeController, state_bound  # noqa: E402
+from flexbalance.safety import PhysicalBounds, SafeController, state_bound  # noqa: E402
 from flexbalance.schemes.registry import make_scheme  # noqa: E402
+from flexbalance.simulation.fault_injection import FaultConfig, FaultModel  # noqa: E402
 from flexbalance.simulation.faults import fall_angle, simulate_with_faults  # noqa: E402
 from flexbalance.simulation.scenarios import impulse_scenario, step_scenario  # noqa: E402
 from flexbalance.simulation.simulator import simulate  # noqa: E402

@@ -55,7 +55,7 @@ from .ros_params import (
 from ..imu_frames import encode
 from ..model.plant import FlexiblePendulum
 from ..report.files import write_json_atomic
-from ..safety import FaultConfig, FaultModel
+from ..simulation.fault_injection import FaultConfig, FaultModel
 
 RELIABLE = QoSProfile(
     depth=10, reliability=ReliabilityPolicy.RELIABLE, history=HistoryPolicy.KEEP_LAST

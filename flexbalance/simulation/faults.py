@@ -24,11 +24,12 @@ from typing import Callable, Optional
 
 import numpy as np
 
+from .fault_injection import FaultConfig, FaultModel
 from .scenarios import Scenario
 from .simulator import SimulationResult
 from ..model.parameters import PlantParameters
 from ..model.plant import FlexiblePendulum
-from ..safety import FaultConfig, FaultModel, SafeController, SafetyConfig
+from ..safety import SafeController, SafetyConfig
 
 
 def fall_angle(params: PlantParameters) -> float:
