@@ -14,6 +14,21 @@ import sys
 
 import numpy as np
 
+from .analysis import closed_loop, impulse_metrics, step_metrics
+from .demo import run_demo
+from .model import (
+    INPUT_NAMES,
+    linear_model,
+    nominal_parameters,
+    OUTPUT_NAMES,
+    PlantParameters,
+    STATE_NAMES,
+)
+from .report.files import write_json_atomic
+from .report.report import build_report
+from .schemes import make_scheme, scheme_class, scheme_names
+from .simulation import SCENARIOS, simulate, text_progress
+
 
 # ---- helpers ------------------------------------------------------------------------------
 def _parse_value(text: str):
@@ -36,8 +51,6 @@ def parse_overrides(items) -> dict:
 
 
 def _plant(args):
-    from .model import nominal_parameters, PlantParameters
-
     return (
         PlantParameters.from_yaml(args.plant_config)
         if getattr(args, 'plant_config', None)
@@ -46,14 +59,10 @@ def _plant(args):
 
 
 def _scheme(args, plant):
-    from .schemes import make_scheme
-
     return make_scheme(args.scheme, plant, args.preset, parse_overrides(args.set))
 
 
 def _write_json(path, data):
-    from .report.files import write_json_atomic
-
     write_json_atomic(path, data)
 
 
@@ -81,8 +90,6 @@ def _add_plant_argument(p):
 # ---- model --------------------------------------------------------------------------------
 def cmd_model(args):
     """Print the linear model (and the scheme's closed-loop poles if --scheme is given)."""
-    from .model import INPUT_NAMES, linear_model, OUTPUT_NAMES, STATE_NAMES
-
     plant = _plant(args)
     lm = linear_model(plant)
     ss = lm.to_statespace()
@@ -114,8 +121,6 @@ def cmd_model(args):
         zs = sorted((complex(*z) for z in data['zeros'][key]), key=abs)
         print(f'zeros {key}: ' + ', '.join(f'{z.real:+.3f}{z.imag:+.3f}j' for z in zs))
     if args.scheme:
-        from .analysis import closed_loop
-
         scheme = _scheme(args, plant)
         cl = closed_loop(scheme)
         eig = cl.eigenvalues
@@ -139,8 +144,6 @@ def cmd_model(args):
 # ---- schemes ------------------------------------------------------------------------------
 def cmd_schemes(args):
     """List schemes with parameters, defaults, units and presets."""
-    from .schemes import scheme_class, scheme_names
-
     for name in scheme_names():
         cls = scheme_class(name)
         presets = ', '.join(
@@ -161,9 +164,6 @@ def cmd_schemes(args):
 # ---- simulate -----------------------------------------------------------------------------
 def cmd_simulate(args):
     """Run one scheme through one scenario with the offline simulator."""
-    from .analysis import impulse_metrics, step_metrics
-    from .simulation import SCENARIOS, simulate, text_progress
-
     plant = _plant(args)
     scheme = _scheme(args, plant)
     scenario = SCENARIOS[args.scenario](dt=plant.sample_period)
@@ -203,7 +203,7 @@ def cmd_simulate(args):
         _write_json(args.json, {'figures': figures, 'series': res.as_dict()})
         print(f'wrote {args.json}')
     if args.plot:
-        from .report.figures import plot_time_series
+        from .report.figures import plot_time_series  # matplotlib: only when plotting
 
         plot_time_series(res, args.plot, title=f'{scheme.name}: {args.scenario}')
         print(f'wrote {args.plot}')
@@ -213,8 +213,6 @@ def cmd_simulate(args):
 # ---- report (analysis helper) ---------------------------------------------------------------
 def cmd_report(args):
     """Run every scheme through every scenario and write report.md, results.json, figures."""
-    from .report.report import build_report
-
     schemes = [s for s in args.schemes.split(',') if s.strip()] if args.schemes else None
     results = build_report(
         args.out,
@@ -239,8 +237,6 @@ def cmd_report(args):
 # ---- demo ---------------------------------------------------------------------------------
 def cmd_demo(args):
     """The main job: the full comparison report, then the default scheme over ROS 2 vs offline."""
-    from .demo import run_demo
-
     return run_demo(
         args.out,
         fast=args.fast,

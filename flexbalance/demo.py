@@ -18,7 +18,13 @@ import time
 
 import numpy as np
 
+from .analysis import impulse_metrics, step_metrics
 from .analysis.requirements import REQUIREMENTS
+from .model.parameters import default_config_dir, load_ros_parameters, nominal_parameters
+from .report.files import write_json_atomic
+from .report.report import build_report
+from .schemes import make_scheme
+from .simulation import impulse_scenario, simulate, step_scenario
 
 
 def _say(text=''):
@@ -59,8 +65,6 @@ def summary_table(results: dict) -> str:
 
 
 def _measures(result, scenario, plant):
-    from .analysis import impulse_metrics, step_metrics
-
     phi = result.y_ideal[:, 0]
     if scenario.name == 'step':
         m = step_metrics(result.t, phi, scenario.event_time, phi[0], phi[0] + scenario.amplitude)
@@ -70,7 +74,7 @@ def _measures(result, scenario, plant):
 
 
 def _overlay_figure(runs, path):
-    from .report.figures import plt, save_figure
+    from .report.figures import plt, save_figure  # matplotlib: only when plotting
 
     fig, axes = plt.subplots(len(runs), 2, figsize=(11, 3.2 * len(runs)), squeeze=False)
     for row, (name, offline, ros) in enumerate(runs):
@@ -102,11 +106,7 @@ def _overlay_figure(runs, path):
 
 def ros_versus_offline(out_dir: Path, scheme_name: str, preset, seed: int):
     """Run step and impulse over DDS and offline; print and return both sets of measures."""
-    from .model.parameters import nominal_parameters
-    from .nodes.inprocess import run_closed_loop_inprocess
-    from .report.files import write_json_atomic
-    from .schemes import make_scheme
-    from .simulation import impulse_scenario, simulate, step_scenario
+    from .nodes.inprocess import run_closed_loop_inprocess  # rclpy: only for the ROS part
 
     plant = nominal_parameters()
     rows, runs, data = [], [], {}
@@ -154,9 +154,6 @@ def ros_versus_offline(out_dir: Path, scheme_name: str, preset, seed: int):
 
 def run_demo(out_dir='out', fast=False, seed=0, scheme=None, preset=None, skip_ros=False) -> int:
     """The main job; returns a process exit code."""
-    from .model.parameters import default_config_dir, load_ros_parameters
-    from .report.report import build_report
-
     out_dir = Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
     if scheme is None:

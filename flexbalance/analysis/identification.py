@@ -31,6 +31,12 @@ from dataclasses import dataclass
 import math
 
 import numpy as np
+from scipy.linalg import matrix_balance, schur
+from scipy.ndimage import minimum_filter1d
+from scipy.optimize import brentq
+from scipy.signal import csd, welch
+
+from .closed_loop import CL_OUTPUTS
 
 THREE_DB = 10.0 ** (-3.0 / 20.0)  # |G| ratio of "3 dB below"
 
@@ -136,9 +142,6 @@ def tfestimate(
     -------
     FrequencyResponseEstimate
     """
-    from scipy.ndimage import minimum_filter1d
-    from scipy.signal import csd, welch
-
     x = np.asarray(x, dtype=float)
     y = np.asarray(y, dtype=float)
     if x.ndim != 1:
@@ -358,8 +361,6 @@ def closed_loop_response(cl, f_hz, input='d', output='phi_m', reference_rate=Fal
     -------
     ndarray, shape (F,), complex
     """
-    from .closed_loop import CL_OUTPUTS
-
     f = np.atleast_1d(np.asarray(f_hz, dtype=float))
     if f.ndim != 1:
         raise ValueError(f'f_hz: expected a 1-D array of frequencies, got shape {f.shape}')
@@ -399,8 +400,6 @@ def _schur(cl):
     from 10⁻²⁵ to 10⁷, and a unitary transform of the unbalanced matrix loses digits (a 6 % error
     seen next to a resonance) — then the complex Schur form. Cached per ClosedLoop object (frozen).
     """
-    from scipy.linalg import matrix_balance, schur
-
     hit = _SCHUR_CACHE.get(id(cl))
     if hit is not None and hit[0] is cl:
         return hit[1]
@@ -420,8 +419,6 @@ def analytic_bandwidth(cl, f_max_hz=50.0, n_grid=4000) -> float:
     The first frequency where ``|G_r|`` falls 3 dB below ``|G_r(0)|``, found on a log grid from
     0.001 Hz and refined by root finding. NaN if it does not fall below up to ``f_max_hz``.
     """
-    from scipy.optimize import brentq
-
     static = abs(closed_loop_response(cl, [0.0], 'phi_des')[0])
     if not static > 0:
         return math.nan

@@ -28,6 +28,8 @@ from typing import Dict, List
 
 import numpy as np
 
+from .closed_loop import closed_loop
+from .identification import analytic_peaks, resonance_bands
 from ..model.parameters import PlantParameters
 
 NOMINAL = 'nominal'
@@ -155,9 +157,6 @@ def analytic_robustness(scheme, variants: Dict[str, PlantParameters]) -> Robustn
 
     Each variant's peaks are searched around its own resonances.
     """
-    from .closed_loop import closed_loop
-    from .identification import analytic_peaks, resonance_bands
-
     peaks, unstable = {}, []
     for name, plant in variants.items():
         cl = closed_loop(scheme, plant)
@@ -171,6 +170,4 @@ def analytic_robustness(scheme, variants: Dict[str, PlantParameters]) -> Robustn
 
 def unstable_variants(scheme, variants: Dict[str, PlantParameters]) -> List[str]:
     """Names of the variants whose linear closed loop with ``scheme`` is unstable."""
-    from .closed_loop import closed_loop
-
     return [name for name, plant in variants.items() if not closed_loop(scheme, plant).is_stable]

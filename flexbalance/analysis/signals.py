@@ -26,10 +26,12 @@ Logarithmic chirp with a shaped amplitude::
 
 from __future__ import annotations
 
+import dataclasses
 from dataclasses import dataclass
 import math
 
 import numpy as np
+from scipy.signal import butter, sosfilt
 
 from ..simulation.scenarios import Scenario
 
@@ -111,8 +113,6 @@ class SweepSettings:
         return self.amplitude * np.clip(shape, self.gain_min, self.gain_max)
 
     def replace(self, **changes) -> 'SweepSettings':
-        import dataclasses
-
         return dataclasses.replace(self, **changes)
 
 
@@ -262,8 +262,6 @@ def walking_scenario(dt=0.001, settings: WalkingSettings = WalkingSettings(), se
     ``event_time`` of the result is the first sample included in the RMSE
     (``start_s + settle_s``).
     """
-    from scipy.signal import butter, sosfilt
-
     s = settings
     n = int(round((s.start_s + s.duration_s) / dt))
     t = np.arange(n) * dt

@@ -12,9 +12,11 @@ import dataclasses
 from dataclasses import dataclass, field, fields
 import math
 from pathlib import Path
+import sys
 from typing import Any, Mapping
 
 import numpy as np
+import yaml
 
 from ..errors import ParameterError
 
@@ -273,8 +275,6 @@ def load_ros_parameters(path, node: str) -> dict:
 
     Dotted ROS parameter names stay nested dicts as YAML writes them.
     """
-    import yaml
-
     text = Path(path).read_text()
     doc = yaml.safe_load(text) or {}
     for key in (node, f'/{node}', '/**'):
@@ -310,8 +310,6 @@ def default_config_dir() -> Path:
     FileNotFoundError
         If none of the candidates holds ``plant.yaml``; the message lists them.
     """
-    import sys
-
     package_dir = Path(__file__).resolve().parent.parent  # .../flexbalance
     share_tail = Path('share') / 'flexbalance' / 'config'
     candidates = []
@@ -320,7 +318,7 @@ def default_config_dir() -> Path:
     # site-packages → pythonX.Y → lib → prefix (Debian's lib/python3/dist-packages is as deep).
     candidates.extend(ancestor / share_tail for ancestor in list(package_dir.parent.parents)[:3])
     candidates.append(Path(sys.prefix) / share_tail)
-    try:
+    try:  # the ament index exists only in a ROS environment
         from ament_index_python.packages import get_package_share_directory
 
         candidates.append(Path(get_package_share_directory('flexbalance')) / 'config')

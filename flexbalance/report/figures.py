@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import io
+
 import matplotlib
 
 matplotlib.use('Agg')
@@ -14,8 +16,6 @@ from ..analysis.requirements import REQUIREMENTS  # noqa: E402
 
 def save_figure(fig, path, dpi=110):
     """Save a figure as PNG atomically and close it."""
-    import io
-
     buf = io.BytesIO()
     fig.savefig(buf, format='png', dpi=dpi, bbox_inches='tight')
     plt.close(fig)

@@ -8,11 +8,11 @@ import os
 from pathlib import Path
 import tempfile
 
+import numpy as np
+
 
 def _jsonable(obj):
     """numpy scalars/arrays to plain Python; non-finite floats to None (strict JSON)."""
-    import numpy as np
-
     if isinstance(obj, dict):
         return {str(k): _jsonable(v) for k, v in obj.items()}
     if isinstance(obj, (list, tuple)):

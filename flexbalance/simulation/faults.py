@@ -26,10 +26,11 @@ import numpy as np
 
 from .fault_injection import FaultConfig, FaultModel
 from .scenarios import Scenario
-from .simulator import SimulationResult
+from .simulator import SimulationResult, with_ideal_sensor
 from ..model.parameters import PlantParameters
 from ..model.plant import FlexiblePendulum
 from ..safety import SafeController, SafetyConfig
+from ..schemes.registry import make_scheme
 
 
 def fall_angle(params: PlantParameters) -> float:
@@ -86,9 +87,6 @@ def simulate_with_faults(
     timeout : float
         s; the node's IMU timeout (zero torque).
     """
-    from .simulator import with_ideal_sensor
-    from ..schemes.registry import make_scheme
-
     if ideal_sensor:
         params = with_ideal_sensor(params)
     make_fallback = make_fallback or (lambda: make_scheme('pd_plus', params, preset='nominal'))
