@@ -4,8 +4,8 @@ import math
 
 from flexbalance.analysis.requirements import (
     check_requirements,
-    REQUIREMENTS,
     requirement_margin,
+    REQUIREMENTS,
     requirements_met,
 )
 import pytest
