@@ -94,6 +94,7 @@ class EvaluationSettings:
         Observation time after the step / impulse, s.
     series_stride : int
         Keep every n-th sample of the step and impulse time series for figures.
+
     """
 
     reference_sweep: SweepSettings = REFERENCE_SWEEP
@@ -112,9 +113,9 @@ class EvaluationSettings:
 
     def cost(self, dt: float = 0.001) -> float:
         """
-        Simulated samples one evaluation takes.
+        Return the simulated samples one evaluation takes.
 
-        Weighting a variant batch by its cost (for progress bars and scheduling).
+        A variant batch is weighted by its cost (for progress bars and scheduling).
         """
         n = (2.0 + self.step_observe_s + 1.0 + self.impulse_observe_s) / dt
         if not self.fast:
@@ -126,10 +127,10 @@ class EvaluationSettings:
 
 def versus_baseline(result: dict, baseline: dict) -> dict:
     """
-    Each measure of ``result`` against the same measure of ``baseline`` (aggressive PD+
-    measured in the same run).
+    Compare each measure of ``result`` with that of ``baseline``.
 
-    Returns ``{measure: {"value", "baseline", "difference", "at_least_as_good"}}`` for the
+    The baseline is aggressive PD+ measured in the same run.  Returns
+    ``{measure: {"value", "baseline", "difference", "at_least_as_good"}}`` for the
     requirement measures and, per resonance, ``resonance_peak_i_db`` (lower is better).
     """
     out = {}
@@ -159,7 +160,7 @@ BANDWIDTH_AGREEMENT_REL = 0.05
 
 def _agreement(out: dict) -> dict:
     """
-    Identified versus analytic: differences and whether they are within the tolerances.
+    Return identified versus analytic: differences and whether they are within tolerance.
 
     Disagreement means the identification is not trustworthy there: a peak narrower than the
     frequency resolution (a nearly unstable mode), noise-driven wander of the angle at low
@@ -197,8 +198,10 @@ def _agreement(out: dict) -> dict:
 
 def _from_rest(y, scenario):
     """
-    ``y`` minus its mean over the quiet lead before the sweep starts (the resting output,
-    e.g. a quantisation offset of the measured angle), as :func:`tfestimate` expects.
+    Return ``y`` minus its mean over the quiet lead before the sweep starts.
+
+    That is the resting output (e.g. a quantisation offset of the measured angle), which
+    :func:`tfestimate` expects removed.
     """
     n_lead = int(round(scenario.event_time / scenario.dt))
     if n_lead < 1:
@@ -231,6 +234,7 @@ def evaluate_scheme(
     plant : PlantParameters, optional
         Nominal plant (default: nominal LOLA).
     settings : EvaluationSettings
+        What to run (fast or full, scenario and identification settings).
     seed : int
         IMU-noise seed (each scenario uses ``seed`` plus a fixed offset) and walking-noise seed.
     progress : callable(fraction, stage), optional
@@ -243,153 +247,196 @@ def evaluate_scheme(
     -------
     dict
         The measures (see docs/ANALYSIS.md for every key and unit).
+
     """
     plant = plant or nominal_parameters()
-    cls = scheme_class(name)
-    preset = preset if preset is not None else cls.default_preset
-    dt = plant.sample_period
-    total = settings.cost(dt)
-    done = [0.0]
+    preset = preset if preset is not None else scheme_class(name).default_preset
+    run = _Evaluation(name, preset, plant, settings, seed, progress)
+    run.time_domain()
+    run.analytic()
+    run.out['identified'] = bool(not settings.fast and run.stable)
+    if run.out['identified']:
+        est_r = run.reference_sweep()
+        est_d, band = run.disturbance_sweep()
+        run.coherence(est_r, est_d, band)
+        run.out['identified_vs_analytic'] = _agreement(run.out)
+        run.walking()
+    else:
+        run.analytic_in_place_of_identified()
+    out = run.out
+    out['requirements'] = check_requirements(out)
+    out['requirements_met'] = requirements_met(out)
+    if progress is not None:
+        progress(1.0, f'{run.label}: done')
+    if keep_series:
+        out['figure_data'] = run.fig
+    return out
 
-    def stage(label, n_samples):
-        base = done[0]
-        done[0] += n_samples
-        if progress is None:
+
+class _Evaluation:
+    """
+    One scheme row of :func:`evaluate_scheme`, measured stage by stage.
+
+    Each stage adds its measures to :attr:`out` (the row of ``results.json``, keys in the
+    documented order) and its arrays to :attr:`fig` (the report's figure data).
+    """
+
+    def __init__(self, name, preset, plant, settings, seed, progress):
+        self.plant, self.settings, self.seed = plant, settings, seed
+        self.dt = plant.sample_period
+        self.label = f'{name}/{preset}' if preset else name
+        self._progress = progress
+        self._total = settings.cost(self.dt)
+        self._done = 0.0
+        self.scheme = make_scheme(name, plant, preset)
+        self.cl = closed_loop(self.scheme)
+        self.stable = self.cl.is_stable
+        self.variants = plant_variants(plant, settings.variation)
+        self.fig = {}
+        self.out = {
+            'scheme': name,
+            'preset': preset,
+            'label': self.label,
+            'description': scheme_class(name).description,
+            'params': self.scheme.params.to_dict(),
+            'fast': settings.fast,
+            'ideal_sensor': settings.ideal_sensor,
+            'seed': seed,
+            'stable': bool(self.stable),
+            'spectral_radius': self.cl.spectral_radius,
+            'eigenvalues_z': [[float(e.real), float(e.imag)] for e in self.cl.eigenvalues],
+        }
+
+    def stage(self, what, n_samples):
+        """Return the progress callback of a run of ``n_samples`` (weighted by its cost)."""
+        base = self._done
+        self._done += n_samples
+        if self._progress is None:
             return None
+        label, progress, total = f'{self.label}: {what}', self._progress, self._total
         progress(base / total, label)
         return lambda frac: progress((base + frac * n_samples) / total, label)
 
-    scheme = make_scheme(name, plant, preset)
-
-    def new_scheme():
-        # a fresh copy per run (the simulator resets it anyway); designing once is cheaper
-        return copy.deepcopy(scheme)
-
-    cl = closed_loop(scheme)
-    stable = cl.is_stable
-    bands = resonance_bands(plant)
-    label = f'{name}/{preset}' if preset else name
-    out = {
-        'scheme': name,
-        'preset': preset,
-        'label': label,
-        'description': cls.description,
-        'params': scheme.params.to_dict(),
-        'fast': settings.fast,
-        'ideal_sensor': settings.ideal_sensor,
-        'seed': seed,
-        'stable': bool(stable),
-        'spectral_radius': cl.spectral_radius,
-        'eigenvalues_z': [[float(e.real), float(e.imag)] for e in cl.eigenvalues],
-    }
-    fig = {}
-
-    # ---- step and impulse -------------------------------------------------------------------
-    runs = step_impulse_measures(
-        scheme,
-        plant,
-        seed=seed,
-        ideal_sensor=settings.ideal_sensor,
-        step_observe_s=settings.step_observe_s,
-        impulse_observe_s=settings.impulse_observe_s,
-        stage=lambda run, n: stage(f'{label}: {run}', n),
-    )
-    out.update(runs.measures)
-    stride = max(1, int(settings.series_stride))
-    res, step = runs.step_run, runs.step
-    fig['step'] = {
-        't': res.t[::stride],
-        'y': res.y_ideal[::stride],
-        'u': res.u[::stride],
-        'event_time': step.event_time,
-        'amplitude': step.amplitude,
-    }
-    res, imp = runs.impulse_run, runs.impulse
-    fig['impulse'] = {
-        't': res.t[::stride],
-        'y': res.y_ideal[::stride],
-        'u': res.u[::stride],
-        'tau': res.tau[::stride],
-        'd': res.disturbance[::stride],
-        'event_time': imp.event_time,
-        'torque_max': plant.torque_max,
-    }
-
-    # ---- analytic frequency domain ------------------------------------------------------------
-    bw_analytic = analytic_bandwidth(cl) if stable else math.nan
-    peaks_analytic = analytic_peaks(cl, bands)
-    out['bandwidth_hz_analytic'] = _finite_or_none(bw_analytic)
-    out['resonance_peaks_db_analytic'] = [p.magnitude_db for p in peaks_analytic]
-    out['resonance_peaks_hz_analytic'] = [p.frequency_hz for p in peaks_analytic]
-    f_plot = np.unique(
-        np.concatenate(
-            [np.geomspace(0.1, 30.0, 1500), *[np.linspace(lo, hi, 200) for lo, hi in bands]]
-        )
-    )
-    fig['analytic'] = {
-        'f': f_plot,
-        'G_r': closed_loop_response(cl, f_plot, 'phi_des'),
-        'G_d': closed_loop_response(cl, f_plot, 'd'),
-    }
-    variants = plant_variants(plant, settings.variation)
-    rob_a = analytic_robustness(scheme, variants)
-    out['robust_peaks_db_analytic'] = rob_a.peaks_db
-    out['robust_peaks_db_range_analytic'] = [list(r) for r in rob_a.range_db]
-    out['robust_peaks_db_max_analytic'] = rob_a.max_db
-    out['unstable_variants'] = rob_a.unstable
-
-    # ---- identification and walking -------------------------------------------------------------
-    identify = not settings.fast and stable
-    out['identified'] = bool(identify)
-    if identify:
-        ident = settings.identification
-        rs = reference_sweep_scenario(dt, settings.reference_sweep)
-        band = (settings.reference_sweep.f_start_hz, settings.reference_sweep.f_stop_hz)
-        res = simulate(
+    def simulate(self, plant, scenario, seed_offset, what, cost=1.0):
+        """Run a fresh copy of the scheme through ``scenario`` (designing once is cheaper)."""
+        return simulate(
             plant,
-            new_scheme(),
-            rs,
-            seed=seed + 2,
-            ideal_sensor=settings.ideal_sensor,
-            progress=stage(f'{label}: reference sweep', rs.n_samples),
+            copy.deepcopy(self.scheme),
+            scenario,
+            seed=self.seed + seed_offset,
+            ideal_sensor=self.settings.ideal_sensor,
+            progress=self.stage(what, cost * scenario.n_samples),
         )
-        est_r = tfestimate(rs.reference[:, 0], _from_rest(res.y[:, 0], rs), dt, ident, band)
-        out['bandwidth_hz'] = _finite_or_none(identified_bandwidth(est_r))
-        out['reference_sweep_peak_u_nm'] = float(np.max(np.abs(res.u)))
 
-        ds = disturbance_sweep_scenario(dt, settings.disturbance_sweep)
-        band = (settings.disturbance_sweep.f_start_hz, settings.disturbance_sweep.f_stop_hz)
-        names = list(variants)
-        res = simulate(
-            [variants[n] for n in names],
-            new_scheme(),
-            ds,
-            seed=seed + 3,
-            ideal_sensor=settings.ideal_sensor,
-            progress=stage(
-                f'{label}: disturbance sweep ×{len(names)}', _BATCH_COST * ds.n_samples
-            ),
+    def time_domain(self):
+        """Step and impulse: the SPEC §4 time-domain measures (seeds ``seed``, ``seed + 1``)."""
+        s = self.settings
+        runs = step_impulse_measures(
+            self.scheme,
+            self.plant,
+            seed=self.seed,
+            ideal_sensor=s.ideal_sensor,
+            step_observe_s=s.step_observe_s,
+            impulse_observe_s=s.impulse_observe_s,
+            stage=self.stage,
         )
-        est_all = tfestimate(ds.disturbance, _from_rest(res.y[:, :, 0], ds), dt, ident, band)
+        self.out.update(runs.measures)
+        stride = max(1, int(s.series_stride))
+        res, step = runs.step_run, runs.step
+        self.fig['step'] = {
+            't': res.t[::stride],
+            'y': res.y_ideal[::stride],
+            'u': res.u[::stride],
+            'event_time': step.event_time,
+            'amplitude': step.amplitude,
+        }
+        res, imp = runs.impulse_run, runs.impulse
+        self.fig['impulse'] = {
+            't': res.t[::stride],
+            'y': res.y_ideal[::stride],
+            'u': res.u[::stride],
+            'tau': res.tau[::stride],
+            'd': res.disturbance[::stride],
+            'event_time': imp.event_time,
+            'torque_max': self.plant.torque_max,
+        }
+
+    def analytic(self):
+        """Bandwidth, peaks and robustness of the linear closed loop."""
+        cl, out = self.cl, self.out
+        bands = resonance_bands(self.plant)
+        peaks = analytic_peaks(cl, bands)
+        out['bandwidth_hz_analytic'] = _finite_or_none(
+            analytic_bandwidth(cl) if self.stable else math.nan
+        )
+        out['resonance_peaks_db_analytic'] = [p.magnitude_db for p in peaks]
+        out['resonance_peaks_hz_analytic'] = [p.frequency_hz for p in peaks]
+        f_plot = np.unique(
+            np.concatenate(
+                [np.geomspace(0.1, 30.0, 1500), *[np.linspace(lo, hi, 200) for lo, hi in bands]]
+            )
+        )
+        self.fig['analytic'] = {
+            'f': f_plot,
+            'G_r': closed_loop_response(cl, f_plot, 'phi_des'),
+            'G_d': closed_loop_response(cl, f_plot, 'd'),
+        }
+        self.robust = analytic_robustness(self.scheme, self.variants)
+        out['robust_peaks_db_analytic'] = self.robust.peaks_db
+        out['robust_peaks_db_range_analytic'] = [list(r) for r in self.robust.range_db]
+        out['robust_peaks_db_max_analytic'] = self.robust.max_db
+        out['unstable_variants'] = self.robust.unstable
+
+    def reference_sweep(self):
+        """Identify ``G_r`` from the reference sweep (seed ``seed + 2``); return the estimate."""
+        s = self.settings
+        rs = reference_sweep_scenario(self.dt, s.reference_sweep)
+        band = (s.reference_sweep.f_start_hz, s.reference_sweep.f_stop_hz)
+        res = self.simulate(self.plant, rs, 2, 'reference sweep')
+        y = _from_rest(res.y[:, 0], rs)
+        est_r = tfestimate(rs.reference[:, 0], y, self.dt, s.identification, band)
+        self.out['bandwidth_hz'] = _finite_or_none(identified_bandwidth(est_r))
+        self.out['reference_sweep_peak_u_nm'] = float(np.max(np.abs(res.u)))
+        return est_r
+
+    def disturbance_sweep(self):
+        """
+        Identify ``G_d`` on every plant variant at once (seed ``seed + 3``).
+
+        Returns the nominal estimate and the swept band.
+        """
+        s, variants, unstable = self.settings, self.variants, self.robust.unstable
+        ds = disturbance_sweep_scenario(self.dt, s.disturbance_sweep)
+        band = (s.disturbance_sweep.f_start_hz, s.disturbance_sweep.f_stop_hz)
+        names = list(variants)
+        what = f'disturbance sweep ×{len(names)}'
+        res = self.simulate([variants[n] for n in names], ds, 3, what, _BATCH_COST)
+        y = _from_rest(res.y[:, :, 0], ds)
+        est_all = tfestimate(ds.disturbance, y, self.dt, s.identification, band)
         peaks_by_variant, peak_objs = {}, {}
         for i, vname in enumerate(names):
-            if vname in rob_a.unstable:
+            if vname in unstable:
                 peaks_by_variant[vname] = [math.nan] * 3
                 continue
             pk = [identified_peak(est_all.variant(i), b) for b in resonance_bands(variants[vname])]
             peak_objs[vname] = pk
             peaks_by_variant[vname] = [p.magnitude_db for p in pk]
+        out = self.out
         nominal_peaks = peak_objs[NOMINAL]
         out['resonance_peaks_db'] = [p.magnitude_db for p in nominal_peaks]
         out['resonance_peaks_hz'] = [p.frequency_hz for p in nominal_peaks]
         out['resonance_peaks_coherence'] = [p.coherence for p in nominal_peaks]
         out['resonance_peaks_valid'] = [p.valid for p in nominal_peaks]
         out['disturbance_sweep_peak_u_nm'] = float(np.max(np.abs(res.u[:, 0])))
-        rob = summarise(peaks_by_variant, rob_a.unstable)
+        rob = summarise(peaks_by_variant, unstable)
         out['robust_peaks_db'] = rob.peaks_db
         out['robust_peaks_db_range'] = [list(r) for r in rob.range_db]
         out['robust_peaks_db_max'] = rob.max_db
-        est_d = est_all.variant(0)
+        return est_all.variant(0), band
+
+    def coherence(self, est_r, est_d, band):
+        """Coherence summaries of both estimates in ``band`` and the identified figure data."""
+        out = self.out
         inband = (est_r.frequency_hz >= band[0]) & (est_r.frequency_hz <= band[1])
         out['coherence_valid_fraction'] = {
             'G_r': float(np.mean(est_r.valid[inband])),
@@ -399,9 +446,9 @@ def evaluate_scheme(
             'G_r': low_coherence_bands(est_r, band),
             'G_d': low_coherence_bands(est_d, band),
         }
-        out['coherence_min'] = ident.coherence_min
+        out['coherence_min'] = self.settings.identification.coherence_min
         keep = est_r.frequency_hz <= band[1]
-        fig['identified'] = {
+        self.fig['identified'] = {
             'f': est_r.frequency_hz[keep],
             'G_r': est_r.response[keep],
             'G_r_coherence': est_r.coherence[keep],
@@ -411,41 +458,32 @@ def evaluate_scheme(
             'G_d_valid': est_d.valid[keep],
         }
 
-        out['identified_vs_analytic'] = _agreement(out)
-
-        ws = walking_scenario(dt, settings.walking, seed=seed)
-        res = simulate(
-            plant,
-            new_scheme(),
-            ws,
-            seed=seed + 4,
-            ideal_sensor=settings.ideal_sensor,
-            progress=stage(f'{label}: walking', ws.n_samples),
-        )
+    def walking(self):
+        """RMSE of each ideal IMU signal under the walking-like load (seed ``seed + 4``)."""
+        ws = walking_scenario(self.dt, self.settings.walking, seed=self.seed)
+        res = self.simulate(self.plant, ws, 4, 'walking')
         after = res.t >= ws.event_time - 1e-12
         err = res.y_ideal[after] - np.column_stack([res.reference[after], np.zeros(after.sum())])
-        out['walking_rmse'] = {
+        self.out['walking_rmse'] = {
             'phi_m_deg': float(np.degrees(rms(err[:, 0]))),
             'dphi_m_deg_s': float(np.degrees(rms(err[:, 1]))),
             'a_m_m_s2': float(rms(err[:, 2])),
             'u_rms_nm': float(rms(res.u[after])),
             'u_peak_nm': float(np.max(np.abs(res.u[after]))),
         }
-    else:
-        # fast mode (or an unstable nominal loop, where identification is meaningless)
-        use = settings.fast and stable
+
+    def analytic_in_place_of_identified(self):
+        """
+        Fill the identified keys in fast mode (analytic values) or for an unstable loop.
+
+        Identification is meaningless on an unstable nominal loop: its keys stay empty.
+        """
+        out, rob = self.out, self.robust
+        use = self.settings.fast and self.stable
         out['bandwidth_hz'] = out['bandwidth_hz_analytic'] if use else None
         out['resonance_peaks_db'] = list(out['resonance_peaks_db_analytic']) if use else [None] * 3
         out['resonance_peaks_hz'] = list(out['resonance_peaks_hz_analytic']) if use else [None] * 3
-        out['robust_peaks_db'] = rob_a.peaks_db
-        out['robust_peaks_db_range'] = [list(r) for r in rob_a.range_db]
-        out['robust_peaks_db_max'] = rob_a.max_db
+        out['robust_peaks_db'] = rob.peaks_db
+        out['robust_peaks_db_range'] = [list(r) for r in rob.range_db]
+        out['robust_peaks_db_max'] = rob.max_db
         out['walking_rmse'] = None
-
-    out['requirements'] = check_requirements(out)
-    out['requirements_met'] = requirements_met(out)
-    if progress is not None:
-        progress(1.0, f'{label}: done')
-    if keep_series:
-        out['figure_data'] = fig
-    return out
