@@ -158,17 +158,7 @@ def tfestimate(
         )
     noverlap = min(nperseg - 1, int(round(settings.overlap * nperseg)))
     if settings.pad:
-        # Zero-pad by a segment on each side (and up to a whole number of hops): every sample
-        # is then covered by the same number of overlapping segments, and scipy's Welch does
-        # not drop the end of the record.  Consistent for records that start at rest and
-        # end rung out (the sweeps have a quiet lead and tail).
-        hop = nperseg - noverlap
-        n_total = len(x) + 2 * nperseg
-        n_total += (-(n_total - nperseg)) % hop
-        before = nperseg
-        after = n_total - len(x) - before
-        x = np.concatenate([np.zeros(before), x, np.zeros(after)])
-        y = np.pad(y, ((before, after),) + ((0, 0),) * (y.ndim - 1))
+        x, y = _pad_by_segment(x, y, nperseg, noverlap)
     kw = {
         'fs': fs,
         'window': 'hann',
@@ -196,6 +186,24 @@ def tfestimate(
         inband = (f >= lo) & (f <= hi)
         valid &= inband if y.ndim == 1 else inband[:, None]
     return FrequencyResponseEstimate(f, h, coh, valid)
+
+
+def _pad_by_segment(x, y, nperseg, noverlap):
+    """
+    Return ``x`` and ``y`` zero-padded by a segment on each side.
+
+    Padded up to a whole number of hops: every sample is then covered by the same number of
+    overlapping segments, and scipy's Welch does not drop the end of the record.  Consistent
+    for records that start at rest and end rung out (the sweeps have a quiet lead and tail).
+    """
+    hop = nperseg - noverlap
+    n_total = len(x) + 2 * nperseg
+    n_total += (-(n_total - nperseg)) % hop
+    before = nperseg
+    after = n_total - len(x) - before
+    x = np.concatenate([np.zeros(before), x, np.zeros(after)])
+    y = np.pad(y, ((before, after),) + ((0, 0),) * (y.ndim - 1))
+    return x, y
 
 
 # ---- measures on sampled responses ------------------------------------------------------------

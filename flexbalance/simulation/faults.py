@@ -92,13 +92,32 @@ def simulate_with_faults(
     make_fallback = make_fallback or (lambda: make_scheme('pd_plus', params, preset='nominal'))
     plant = FlexiblePendulum(params, seed=seed)
     plant.reset()
+    model = FaultModel(faults, plant.dt, seed=fault_seed)
+    sc = SafeController(scheme, make_fallback, params.torque_max, plant.dt, safety)
+    result, timeouts = _run(plant, model, sc, scenario, timeout)
+    counts = dict(sc.counts, timeouts=timeouts, fallback_active=sc.fallback_active)
+    phi = result.x[:, 1]
+    finite = bool(np.all(np.isfinite(phi)))
+    max_abs = float(np.max(np.abs(phi))) if finite else math.inf
+    err = phi - scenario.reference[:, 0]
+    return FaultRun(
+        result,
+        counts,
+        dict(model.counts),
+        upright=finite and max_abs < fall_angle(params),
+        max_abs_phi=max_abs,
+        rms_phi_error=float(np.sqrt(np.mean(err**2))) if finite else math.inf,
+    )
+
+
+def _run(plant, model, sc: SafeController, scenario, timeout):
+    """Run the sample loop of :func:`simulate_with_faults`; return the result and timeouts."""
+    names = [(0.0, getattr(sc.scheme, 'name', '?'))]  # the scheme at the start
     N = scenario.n_samples
     dt = plant.dt
     dt_ns = int(round(dt * 1e9))
     ref = scenario.reference
     dist = scenario.disturbance
-    model = FaultModel(faults, dt, seed=fault_seed)
-    sc = SafeController(scheme, make_fallback, params.torque_max, dt, safety)
     xs = np.empty((N, 9))
     yi = np.empty((N, 3))
     ym = np.empty((N, 3))
@@ -127,28 +146,6 @@ def simulate_with_faults(
             command = 0.0
         xs[k], yi[k], ym[k], us[k] = plant.x, y_ideal, y, command
         plant.step(command, d)
-    result = SimulationResult(
-        np.arange(N) * dt,
-        xs,
-        yi,
-        ym,
-        us,
-        np.array(ref),
-        np.array(dist),
-        [(0.0, getattr(scheme, 'name', '?'))],
-        0.0,
-        dt,
-    )
-    counts = dict(sc.counts, timeouts=timeouts, fallback_active=sc.fallback_active)
-    phi = xs[:, 1]
-    finite = bool(np.all(np.isfinite(phi)))
-    max_abs = float(np.max(np.abs(phi))) if finite else math.inf
-    err = phi - ref[:, 0]
-    return FaultRun(
-        result,
-        counts,
-        dict(model.counts),
-        upright=finite and max_abs < fall_angle(params),
-        max_abs_phi=max_abs,
-        rms_phi_error=float(np.sqrt(np.mean(err**2))) if finite else math.inf,
-    )
+    t = np.arange(N) * dt
+    result = SimulationResult(t, xs, yi, ym, us, np.array(ref), np.array(dist), names, 0.0, dt)
+    return result, timeouts

@@ -138,6 +138,13 @@ def simulate(
         )
     plant = FlexiblePendulum(params, seed=seed)
     N = int(n_samples)
+    ref, dist = _inputs(plant, N, reference, disturbance)
+    plant.reset(tilt=initial_tilt)
+    return _run(plant, scheme, ref, dist, switches, progress)
+
+
+def _inputs(plant, N, reference, disturbance):
+    """Return the reference (N, 2) and the disturbance (N[, V]) checked and broadcast."""
     V = plant.n_variants if plant.batched else None
     vshape = () if V is None else (V,)
     ref = np.zeros((N, 2)) if reference is None else np.asarray(reference, dtype=float)
@@ -148,9 +155,13 @@ def simulate(
         raise ValueError(f'disturbance: expected {N} samples, got {dist.shape[0]}')
     if V and dist.ndim == 1:
         dist = dist[:, None]  # one disturbance signal for every variant
-    dist = np.broadcast_to(dist, (N,) + vshape)
+    return ref, np.broadcast_to(dist, (N,) + vshape)
 
-    plant.reset(tilt=initial_tilt)
+
+def _run(plant, scheme, ref, dist, switches, progress) -> SimulationResult:
+    """Run the sample loop of :func:`simulate` from the reset ``plant``."""
+    N = len(ref)
+    vshape = dist.shape[1:]
     yi = np.empty((N,) + vshape + (3,))
     ym = np.empty((N,) + vshape + (3,))
     us = np.empty((N,) + vshape)
@@ -162,7 +173,7 @@ def simulate(
     scheme.reset(y, 0.0, ref[0])
     report_every = max(1, N // 20)
     # plain floats for one plant: numpy scalars make the per-sample arithmetic several times slower
-    dist_k = dist.tolist() if V is None else dist
+    dist_k = dist.tolist() if not vshape else dist
     out_rec = np.empty((N,) + plant._out.shape)
     for k in range(N):
         d = dist_k[k]
