@@ -57,6 +57,7 @@ def _check_output_dir(out, labels):
     return results, text
 
 
+@pytest.mark.slow
 def test_cli_fast_report_writes_files(tmp_path, capsys):
     out = tmp_path / 'fast'
     rc = main(
@@ -86,6 +87,7 @@ def test_cli_fast_report_writes_files(tmp_path, capsys):
     assert 'wrote' in capsys.readouterr().out
 
 
+@pytest.mark.slow
 def test_full_report_with_short_sweeps_two_workers(tmp_path):
     """The identification path end to end, in parallel, with short runs to keep it cheap."""
     short = {'duration_s': 6.0, 'f_start_hz': 0.5, 'f_stop_hz': 20.0}
