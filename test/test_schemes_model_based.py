@@ -3,6 +3,7 @@
 import math
 
 from flexbalance.analysis.closed_loop import closed_loop
+from flexbalance.analysis.requirements import REQUIREMENTS
 from flexbalance.analysis.time_domain import impulse_metrics, step_metrics
 from flexbalance.design import DesignError
 from flexbalance.model.linear import zoh
@@ -163,11 +164,12 @@ def test_default_designs_meet_spec_requirements(scheme):
     ri = simulate(PLANT, scheme, isc, ideal_sensor=True)
     im = impulse_metrics(ri.t, ri.y_ideal[:, 0], ri.u, isc.event_time, PLANT.torque_max)
     w_c = _bandwidth_by_root(closed_loop(scheme))
-    assert sm.settling_time_s <= 1.0
-    assert sm.overshoot_pct < 20.0
-    assert im.impulse_min_deg > -0.3
-    assert im.impulse_max_deg < 1.5
-    assert w_c / (2 * math.pi) > 1.34
+    limit = {name: req.limit for name, req in REQUIREMENTS.items()}  # SPEC §4, stated once
+    assert sm.settling_time_s <= limit['settling_time_s']
+    assert sm.overshoot_pct < limit['overshoot_pct']
+    assert im.impulse_min_deg > limit['impulse_min_deg']
+    assert im.impulse_max_deg < limit['impulse_max_deg']
+    assert w_c / (2 * math.pi) > limit['bandwidth_hz']
 
 
 # ---- Kalman statistics -----------------------------------------------------------------------
