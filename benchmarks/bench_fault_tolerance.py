@@ -26,8 +26,8 @@ import sys
 import time
 
 from flexbalance.model.parameters import PlantParameters
-from flexbalance.simulation.fault_injection import FaultConfig
 from flexbalance.schemes.registry import make_scheme, scheme_names
+from flexbalance.simulation.fault_injection import FaultConfig
 from flexbalance.simulation.faults import fall_angle, simulate_with_faults
 from flexbalance.simulation.scenarios import impulse_scenario
 
