@@ -31,6 +31,12 @@ from dataclasses import dataclass
 import math
 
 import numpy as np
+from scipy.linalg import matrix_balance, schur
+from scipy.ndimage import minimum_filter1d
+from scipy.optimize import brentq
+from scipy.signal import csd, welch
+
+from .closed_loop import CL_OUTPUTS
 
 THREE_DB = 10.0 ** (-3.0 / 20.0)  # |G| ratio of "3 dB below"
 
@@ -139,9 +145,6 @@ def tfestimate(
     FrequencyResponseEstimate
 
     """
-    from scipy.ndimage import minimum_filter1d
-    from scipy.signal import csd, welch
-
     x = np.asarray(x, dtype=float)
     y = np.asarray(y, dtype=float)
     if x.ndim != 1:
@@ -158,17 +161,7 @@ def tfestimate(
         )
     noverlap = min(nperseg - 1, int(round(settings.overlap * nperseg)))
     if settings.pad:
-        # Zero-pad by a segment on each side (and up to a whole number of hops): every sample
-        # is then covered by the same number of overlapping segments, and scipy's Welch does
-        # not drop the end of the record.  Consistent for records that start at rest and
-        # end rung out (the sweeps have a quiet lead and tail).
-        hop = nperseg - noverlap
-        n_total = len(x) + 2 * nperseg
-        n_total += (-(n_total - nperseg)) % hop
-        before = nperseg
-        after = n_total - len(x) - before
-        x = np.concatenate([np.zeros(before), x, np.zeros(after)])
-        y = np.pad(y, ((before, after),) + ((0, 0),) * (y.ndim - 1))
+        x, y = _pad_by_segment(x, y, nperseg, noverlap)
     kw = {
         'fs': fs,
         'window': 'hann',
@@ -196,6 +189,24 @@ def tfestimate(
         inband = (f >= lo) & (f <= hi)
         valid &= inband if y.ndim == 1 else inband[:, None]
     return FrequencyResponseEstimate(f, h, coh, valid)
+
+
+def _pad_by_segment(x, y, nperseg, noverlap):
+    """
+    Return ``x`` and ``y`` zero-padded by a segment on each side.
+
+    Padded up to a whole number of hops: every sample is then covered by the same number of
+    overlapping segments, and scipy's Welch does not drop the end of the record.  Consistent
+    for records that start at rest and end rung out (the sweeps have a quiet lead and tail).
+    """
+    hop = nperseg - noverlap
+    n_total = len(x) + 2 * nperseg
+    n_total += (-(n_total - nperseg)) % hop
+    before = nperseg
+    after = n_total - len(x) - before
+    x = np.concatenate([np.zeros(before), x, np.zeros(after)])
+    y = np.pad(y, ((before, after),) + ((0, 0),) * (y.ndim - 1))
+    return x, y
 
 
 # ---- measures on sampled responses ------------------------------------------------------------
@@ -364,8 +375,6 @@ def closed_loop_response(cl, f_hz, input='d', output='phi_m', reference_rate=Fal
     ndarray, shape (F,), complex
 
     """
-    from .closed_loop import CL_OUTPUTS
-
     f = np.atleast_1d(np.asarray(f_hz, dtype=float))
     if f.ndim != 1:
         raise ValueError(f'f_hz: expected a 1-D array of frequencies, got shape {f.shape}')
@@ -405,8 +414,6 @@ def _schur(cl):
     from 10⁻²⁵ to 10⁷, and a unitary transform of the unbalanced matrix loses digits (a 6 % error
     seen next to a resonance) — then the complex Schur form. Cached per ClosedLoop object (frozen).
     """
-    from scipy.linalg import matrix_balance, schur
-
     hit = _SCHUR_CACHE.get(id(cl))
     if hit is not None and hit[0] is cl:
         return hit[1]
@@ -426,8 +433,6 @@ def analytic_bandwidth(cl, f_max_hz=50.0, n_grid=4000) -> float:
     The first frequency where ``|G_r|`` falls 3 dB below ``|G_r(0)|``, found on a log grid from
     0.001 Hz and refined by root finding. NaN if it does not fall below up to ``f_max_hz``.
     """
-    from scipy.optimize import brentq
-
     static = abs(closed_loop_response(cl, [0.0], 'phi_des')[0])
     if not static > 0:
         return math.nan

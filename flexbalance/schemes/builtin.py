@@ -1,4 +1,4 @@
-"""Register the built-in schemes, in the order of SPEC §2."""
+"""The built-in schemes, in the order of SPEC §2 (the registry registers them in this order)."""
 
 from .kalman_lqr import KalmanLqr
 from .kalman_pd import KalmanPd
@@ -7,19 +7,20 @@ from .pd_daf import PdDaf
 from .pd_notch import PdNotch, PdNotchDaf
 from .pd_plus import PdPlus
 from .pd_resonant import PdResonant
-from .registry import register
 from .roo_pd import RooPd
 
-register(PdPlus)
-# filter-based schemes (SPEC §2.2–2.5)
-register(PdDaf)
-register(PdResonant)
-register(PdNotch)
-register(PdNotchDaf)
-# model-based schemes (SPEC §2.6–2.8)
-register(RooPd)
-register(KalmanPd)
-register(KalmanLqr)
-# self-tuning notch schemes (docs/ADAPTIVE_NOTCH.md)
-register(PdAdaptiveNotch)
-register(PdAdaptiveNotchDaf)
+BUILTIN_SCHEMES = (
+    PdPlus,
+    # filter-based schemes (SPEC §2.2–2.5)
+    PdDaf,
+    PdResonant,
+    PdNotch,
+    PdNotchDaf,
+    # model-based schemes (SPEC §2.6–2.8)
+    RooPd,
+    KalmanPd,
+    KalmanLqr,
+    # self-tuning notch schemes (issue 7, docs/ADAPTIVE_NOTCH.md)
+    PdAdaptiveNotch,
+    PdAdaptiveNotchDaf,
+)

@@ -5,7 +5,8 @@ from __future__ import annotations
 from typing import Dict, Mapping, Type
 
 from .base import Scheme, SchemeParameterError
-from ..model.parameters import PlantParameters
+from .builtin import BUILTIN_SCHEMES
+from ..model.parameters import default_config_dir, load_ros_parameters, PlantParameters
 
 _REGISTRY: Dict[str, Type[Scheme]] = {}
 
@@ -20,13 +21,11 @@ def register(cls: Type[Scheme]) -> Type[Scheme]:
 
 def scheme_names():
     """Return the registered scheme names, in registration order."""
-    _load_builtin()
     return list(_REGISTRY)
 
 
 def scheme_class(name: str) -> Type[Scheme]:
     """Return the class registered as ``name``; unknown names list the valid ones."""
-    _load_builtin()
     try:
         return _REGISTRY[name]
     except KeyError:
@@ -63,12 +62,6 @@ def make_scheme(
     return cls(plant, params)
 
 
-def _load_builtin():
-    if _REGISTRY:
-        return
-    from . import builtin  # noqa: F401  (registers the built-in schemes on import)
-
-
 def scheme_parameters_from_config(name: str, path=None, node: str = 'controller'):
     """
     Return the parameter set of scheme ``name`` from a ROS parameter file.
@@ -79,8 +72,6 @@ def scheme_parameters_from_config(name: str, path=None, node: str = 'controller'
     Keys the scheme does not have are an error naming them (catches typos); keys left out
     keep the scheme's default preset values.
     """
-    from ..model.parameters import default_config_dir, load_ros_parameters
-
     cls = scheme_class(name)
     path = path or (default_config_dir() / 'controller.yaml')
     section = load_ros_parameters(path, node).get(name, {}) or {}
@@ -90,3 +81,7 @@ def scheme_parameters_from_config(name: str, path=None, node: str = 'controller'
             f'{path}: {name}: unknown parameter(s) {unknown}; valid: {cls.Parameters.names()}'
         )
     return cls.preset_parameters(cls.default_preset).replace(**section)
+
+
+for _cls in BUILTIN_SCHEMES:
+    register(_cls)
