@@ -75,6 +75,7 @@ def test_metrics_node_bag_analysed_equals_the_offline_simulator(tmp_path, kind):
                 20.0,
                 'the last samples to reach the recorder',
             )
+            resends = loop.plant.stats['resends']
         finally:
             loop.executor.remove_node(metrics)
             metrics.destroy_node()  # closes the bag
@@ -98,7 +99,8 @@ def test_metrics_node_bag_analysed_equals_the_offline_simulator(tmp_path, kind):
     for name, value in expected.items():
         assert ev[name] == pytest.approx(value, rel=0, abs=1e-9), name
     assert ev['failures'] == {}
-    assert result['gaps'] == [] and result['duplicate_imu_stamps'] == 0
+    # a lockstep resend (a command late under load) is the one legitimate repeated stamp
+    assert result['gaps'] == [] and result['duplicate_imu_stamps'] == resends
 
 
 def _metadata_count(bag, topic):
