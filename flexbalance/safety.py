@@ -37,259 +37,23 @@ its value over ``[t_s, t_s + T_s)`` — :class:`FaultModel`.
 from __future__ import annotations
 
 from collections import deque
-from dataclasses import dataclass, field, fields
+from dataclasses import dataclass, field
 import math
 from typing import Callable, Dict, Optional, Tuple
 
 import numpy as np
 
+from .imu_frames import ImuSample, REFUSALS
+from .input_checks import (  # noqa: F401  (re-exported: the safety layer's public names)
+    check_measurement,
+    check_quaternion,
+    check_reference,
+    PhysicalBounds,
+    SafetyError,
+    state_bound,
+)
 from .schemes.base import NonFiniteInputError
-
-
-class SafetyError(ValueError):
-    """An invalid safety or fault configuration (the message names the field)."""
-
-
-# ---- bounds -----------------------------------------------------------------------------------
-@dataclass(frozen=True)
-class PhysicalBounds:
-    """
-    Plausibility limits of the decoded IMU signals and of the reference.
-
-    Defaults for the nominal plant (m g l = 537.6 N·m, J = I_CoG + m l² = 60.0 kg·m²,
-    T_max = 120 N·m, l = 0.9 m):
-
-    * ``max_angle`` = π/2 rad: beyond it the torso would be below the horizontal; a standing
-      robot cannot report that except through a sensor fault.
-    * ``max_rate`` = 10 rad/s: the kinetic energy gained falling from upright to horizontal
-      with full torque helping, ½ J ω² = m g l + T_max·π/2, gives ω = 4.9 rad/s; ×2 margin for
-      the structural modes seen by the gyro.
-    * ``max_acceleration`` = 50 m/s²: l·(T_max + m g l + 280 N·m impulse)/J = 14 m/s² rigid,
-      ×3.5 for the spine modes (the simulated 280 N·m impulse peaks below 15 m/s²).
-    * ``quaternion_tolerance`` = 0.01: drivers publish unit quaternions (float32 rounding is
-      10⁻⁷); a norm off by more than 1 % is corrupt data, including the zero quaternion.
-    * ``max_reference_angle`` = 0.1 rad (5.7°): holding it costs m g l sin φ = 54 N·m, leaving
-      55 % of T_max for balancing (the static limit asin(T_max / m g l) is 12.9°).
-    * ``max_reference_rate`` = 0.5 rad/s.
-    """
-
-    max_angle: float = math.pi / 2
-    max_rate: float = 10.0
-    max_acceleration: float = 50.0
-    quaternion_tolerance: float = 0.01
-    max_reference_angle: float = 0.1
-    max_reference_rate: float = 0.5
-
-    def __post_init__(self):
-        for f in fields(self):
-            v = getattr(self, f.name)
-            if (
-                isinstance(v, bool)
-                or not isinstance(v, (int, float))
-                or not math.isfinite(v)
-                or v <= 0
-            ):
-                raise SafetyError(f'{f.name}: expected a positive finite number, got {v!r}')
-            object.__setattr__(self, f.name, float(v))
-
-    @property
-    def input_bounds(self) -> np.ndarray:
-        """``|v_j|`` bounds of the scheme inputs ``[φ_m, φ̇_m, a_m, φ_des, φ̇_des]``, shape (5,)."""
-        return np.array(
-            [
-                self.max_angle,
-                self.max_rate,
-                self.max_acceleration,
-                self.max_reference_angle,
-                self.max_reference_rate,
-            ]
-        )
-
-
-def check_quaternion(q, tolerance: float) -> Optional[str]:
-    """Reason to reject the orientation ``q = (w, x, y, z)``, or None if it is usable."""
-    try:
-        w, x, y, z = (float(c) for c in q)
-    except (TypeError, ValueError):
-        return f'orientation: expected 4 numbers, got {q!r}'
-    n2 = w * w + x * x + y * y + z * z
-    if not math.isfinite(n2):
-        return f'orientation: non-finite quaternion {(w, x, y, z)!r}'
-    n = math.sqrt(n2)
-    if abs(n - 1.0) > tolerance:
-        return f'orientation: quaternion norm {n:.6g} is not 1 (tolerance {tolerance:g})'
-    return None
-
-
-def check_measurement(y, bounds: PhysicalBounds) -> Optional[str]:
-    """Reason to reject a decoded sample ``(φ_m, φ̇_m, a_m)``, or None if it is plausible."""
-    phi, dphi, acc = (float(v) for v in y)
-    for name, value, limit in (
-        ('phi_m', phi, bounds.max_angle),
-        ('dphi_m', dphi, bounds.max_rate),
-        ('a_m', acc, bounds.max_acceleration),
-    ):
-        if not math.isfinite(value):
-            return f'{name}: non-finite value {value!r}'
-        if abs(value) > limit:
-            return f'{name}: {value:.6g} outside the physical bound ±{limit:g}'
-    return None
-
-
-def check_reference(phi_des, dphi_des, bounds: PhysicalBounds) -> Optional[str]:
-    """Reason to reject a reference ``(φ_des [rad], φ̇_des [rad/s])``, or None."""
-    for name, value, limit in (
-        ('phi_des', phi_des, bounds.max_reference_angle),
-        ('dphi_des', dphi_des, bounds.max_reference_rate),
-    ):
-        value = float(value)
-        if not math.isfinite(value):
-            return f'reference {name}: non-finite value {value!r}'
-        if abs(value) > limit:
-            return f'reference {name}: {value:.6g} outside the allowed range ±{limit:g}'
-    return None
-
-
-def state_bound(
-    scheme, bounds: PhysicalBounds, torque_max: float, margin: float = 2.0, max_terms: int = 20000
-) -> Optional[np.ndarray]:
-    """
-    Worst-case bound ``margin · X`` on each state of ``scheme`` for admissible inputs.
-
-    ``X_i = Σ_k Σ_j |(A^k [B E])_ij| w_j`` with ``w = [input bounds, T_max]`` (module
-    docstring).  Returns None if the scheme has no state or ``A`` is not stable (no bound
-    exists); the tail beyond ``max_terms`` is bounded geometrically.
-
-    Returns
-    -------
-    ndarray, shape (n,), or None
-    """
-    core = getattr(scheme, 'core', None)
-    if core is None or core.n_states == 0:
-        return None
-    A = core.A
-    rho = float(np.max(np.abs(np.linalg.eigvals(A))))
-    if not rho < 1.0:
-        return None
-    G = np.hstack([core.B, core.E[:, None]])
-    w = np.concatenate([bounds.input_bounds, [float(torque_max)]])
-    n, m = G.shape
-    # terms in blocks of 64: block_{j+1} = A^64 · block_j, one product per 64 terms
-    block = np.empty((n, 64, m))
-    M = G.copy()
-    for i in range(64):
-        block[:, i, :] = M
-        M = A @ M
-    A64 = np.linalg.matrix_power(A, 64)
-    flat = block.reshape(n, 64 * m)
-    total = np.zeros(n)
-    k = 0
-    while True:
-        terms = np.abs(flat.reshape(n, 64, m)) @ w  # (n, 64)
-        total += terms.sum(axis=1)
-        k += 64
-        last = terms[:, -1].max()
-        if last <= 1e-12 * max(total.max(), 1e-300) or k >= max_terms:
-            break
-        flat = A64 @ flat
-    # the rest: ‖A^k G‖ decays like rho^k asymptotically; bound the tail geometrically
-    total += terms.max(axis=1) * rho / (1.0 - rho)
-    return margin * total
-
-
-# ---- stamps -----------------------------------------------------------------------------------
-@dataclass(frozen=True)
-class StampPolicy:
-    """
-    How stamps are judged.
-
-    ``max_future`` (s): a sample whose *arrival − stamp* offset drops by more than this below
-    the running baseline is from the future (its stamp jumped ahead of the clock).
-    ``max_latency`` (s): arrival − stamp more than this above the baseline → late (used, counted).
-    ``baseline_leak`` (s per s): the baseline (minimum offset) rises this fast so a lasting
-    latency change or clock drift becomes the new normal.
-    ``resync_after``: consecutive samples rejected as old/future after which the stream is
-    accepted as re-based (an IMU or plant restart).
-    """
-
-    max_future: float = 0.05
-    max_latency: float = 0.02
-    baseline_leak: float = 1e-3
-    resync_after: int = 200
-
-    def __post_init__(self):
-        for name in ('max_future', 'max_latency', 'baseline_leak'):
-            v = getattr(self, name)
-            if (
-                isinstance(v, bool)
-                or not isinstance(v, (int, float))
-                or not math.isfinite(v)
-                or v < 0
-            ):
-                raise SafetyError(f'stamps.{name}: expected a finite number ≥ 0, got {v!r}')
-        if (
-            isinstance(self.resync_after, bool)
-            or not isinstance(self.resync_after, int)
-            or self.resync_after < 1
-        ):
-            raise SafetyError(
-                f'stamps.resync_after: expected an integer ≥ 1, got {self.resync_after!r}'
-            )
-
-
-class StampMonitor:
-    """
-    Classifies IMU stamps against the last accepted one and the arrival clock.
-
-    Works with any pair of clocks (IMU hardware time vs node time): only differences of the
-    offset ``arrival − stamp`` are used.  Classes: ``ok``, ``duplicate`` (same stamp as the
-    last accepted), ``old`` (older), ``future`` (offset dropped > max_future below baseline),
-    ``late`` (offset > baseline + max_latency; the sample is still used, in order).
-    """
-
-    def __init__(self, policy: StampPolicy = StampPolicy()):
-        self.policy = policy
-        self.reset()
-
-    def reset(self):
-        self.last_stamp: Optional[int] = None
-        self._baseline: Optional[int] = None  # ns, minimum of arrival − stamp (leaky)
-        self._baseline_at: Optional[int] = None
-        self._consecutive_rejects = 0
-
-    def classify(self, stamp_ns: int, arrival_ns: int) -> str:
-        """Class of a sample; ``ok``/``late`` samples become the last accepted one."""
-        p = self.policy
-        offset = int(arrival_ns) - int(stamp_ns)
-        last = self.last_stamp
-        if last is not None and stamp_ns == last:
-            return 'duplicate'
-        verdict = None
-        if last is not None and stamp_ns < last:
-            verdict = 'old'
-        elif self._baseline is not None:
-            base = self._baseline + int(p.baseline_leak * max(0, arrival_ns - self._baseline_at))
-            if offset < base - int(p.max_future * 1e9):
-                verdict = 'future'
-        if verdict is not None:
-            self._consecutive_rejects += 1
-            if self._consecutive_rejects < p.resync_after:
-                return verdict
-            self.reset()  # the stream re-based itself (restart, clock jump): follow it
-            verdict = 'resync'
-        self._consecutive_rejects = 0
-        if self._baseline is None:
-            self._baseline, self._baseline_at = offset, arrival_ns
-            late = False
-        else:
-            base = self._baseline + int(p.baseline_leak * max(0, arrival_ns - self._baseline_at))
-            late = offset > base + int(p.max_latency * 1e9)
-            if offset <= base:
-                self._baseline, self._baseline_at = offset, arrival_ns
-        self.last_stamp = int(stamp_ns)
-        if verdict == 'resync':
-            return 'resync'
-        return 'late' if late else 'ok'
+from .stamps import InterleaveDetector, RateCheck, SampleClock, StampMonitor, StampPolicy
 
 
 # ---- the supervised controller ------------------------------------------------------------------
@@ -302,7 +66,9 @@ class SafetyConfig:
     held measurement; a larger gap restarts the scheme bumplessly instead (0 = never fill).
     ``min_rate_fraction``: below this fraction of the nominal IMU rate the stream is "slow"
     (diagnostics WARN; ``low_rate_action`` 'fallback' also runs the fallback scheme meanwhile).
-    ``rate_window``: samples of the stamp-interval average.
+    ``rate_window``: samples of the stamp-interval average.  ``rate_hysteresis``: a slow
+    stream counts as recovered only above ``min_rate_fraction · (1 + rate_hysteresis)`` (at
+    most the nominal rate), so a rate near the threshold does not flap.
     ``state_margin``: factor on the ℓ1 state bound.  ``fault_window``: a scheme that faults
     again within this many samples after a reset is replaced by the fallback scheme.
     """
@@ -315,6 +81,7 @@ class SafetyConfig:
     low_rate_action: str = 'warn'
     state_margin: float = 2.0
     fault_window: int = 100
+    rate_hysteresis: float = 0.2
 
     def __post_init__(self):
         if (
@@ -337,6 +104,15 @@ class SafetyConfig:
             raise SafetyError(f'state_margin: expected a number ≥ 1, got {self.state_margin!r}')
         if not isinstance(self.fault_window, int) or self.fault_window < 0:
             raise SafetyError(f'fault_window: expected an integer ≥ 0, got {self.fault_window!r}')
+        if not (math.isfinite(self.rate_hysteresis) and 0.0 <= self.rate_hysteresis <= 1.0):
+            raise SafetyError(
+                f'rate_hysteresis: expected a number in [0, 1], got {self.rate_hysteresis!r}'
+            )
+
+    @property
+    def recover_rate_fraction(self) -> float:
+        """Fraction of the nominal rate above which a slow stream counts as recovered."""
+        return min(1.0, self.min_rate_fraction * (1.0 + self.rate_hysteresis))
 
 
 COUNTERS = (
@@ -360,7 +136,11 @@ COUNTERS = (
     'fallbacks',
     'low_rate_events',
     'rejected_references',
-)
+    'repeated_stamps',
+    'refused_samples',
+    'refused_rate',
+    'refused_interleaved',
+) + REFUSALS
 
 
 class TorqueClamp:
@@ -406,11 +186,19 @@ class SafeController:
     config : SafetyConfig
     log : callable(str), optional
         Receives one line per notable event (rate-limited by the caller).
+    tilt : TiltEstimator, optional
+        Estimates ``φ_m`` for samples without orientation
+        (:class:`flexbalance.estimation.tilt.TiltEstimator`, designed at ``sample_period``).
 
     Notes
     -----
-    :meth:`process` takes the *decoded* sample; the caller checks the message fields
-    (quaternion, frame) first and calls :meth:`reject` for those.
+    :meth:`process` takes the *decoded* sample — ``(φ_m, φ̇_m, a_m)`` or an
+    :class:`~flexbalance.imu_frames.ImuSample` — ; the caller checks the message's frame and
+    fields first (:class:`~flexbalance.imu_frames.ImuDecoder`) and calls :meth:`reject` or
+    :meth:`refuse` for those.  A refused stream (no gyro, no usable angle, a stamp rate that
+    is not ``sample_period``'s, two interleaved streams) is answered with zero torque and
+    :attr:`refusal` says why, until the stream is right again (a rate refusal until
+    :meth:`restart`).
     """
 
     def __init__(
@@ -421,12 +209,21 @@ class SafeController:
         sample_period: float,
         config: SafetyConfig = SafetyConfig(),
         log: Optional[Callable[[str], None]] = None,
+        tilt=None,
     ):
         self.config = config
         self.make_fallback = make_fallback
         self.dt_ns = int(round(sample_period * 1e9))
         self.clamp = TorqueClamp(torque_max)
-        self.stamps = StampMonitor(config.stamps)
+        sp = config.stamps
+        self.stamps = StampMonitor(sp)
+        self.clock = SampleClock(self.dt_ns, int(round(sp.burst_window * 1e9)))
+        self.rate_check = RateCheck(self.dt_ns, sp.rate_tolerance, sp.rate_check_time)
+        self.interleave = InterleaveDetector(self.dt_ns, sp.interleave_window)
+        self.tilt = tilt
+        self.refusal: Optional[str] = None
+        self.refusal_kind = ''
+        self._last_input = None
         self.counts: Dict[str, int] = dict.fromkeys(COUNTERS, 0)
         self.log = log or (lambda text: None)
         self.last_command = 0.0
@@ -529,11 +326,37 @@ class SafeController:
         if n <= 10 or n % 1000 == 0:
             self.log(f'rejected IMU sample ({n} so far): {why}')
 
+    def refuse(self, kind: str, why: str) -> Tuple[str, float]:
+        """
+        Refuse the stream (``kind`` a COUNTERS key); return ``('refused', 0.0)``.
+
+        The scheme restarts from the next usable sample; the caller sends zero torque.
+        """
+        self.counts['refused_samples'] += 1
+        self.counts[kind] += 1
+        if self.refusal != why:
+            self.log(f'refusing the IMU stream: {why}')
+        self.refusal, self.refusal_kind = why, kind
+        self.last_command = 0.0
+        self.needs_reset = True
+        return 'refused', 0.0
+
+    def _clear_refusal(self, why: str):
+        self.log(f'IMU stream accepted again ({why})')
+        self.refusal, self.refusal_kind = None, ''
+
     def restart(self):
-        """After a timeout: the next sample restarts the scheme and any stamp is accepted."""
+        """After a timeout: the next sample restarts the scheme, any stamp is accepted, the
+        stream's rate is checked again."""
         self.needs_reset = True
         self.stamps.reset()
+        self.clock.reset()
+        self.rate_check.reset()
+        self.interleave.reset()
         self._intervals.clear()
+        self._last_input = None
+        if self.refusal is not None:
+            self._clear_refusal('restart')
 
     def process(
         self, stamp_ns: int, arrival_ns: int, y, reference, pending=None
@@ -545,8 +368,9 @@ class SafeController:
         ----------
         stamp_ns, arrival_ns : int
             Sample stamp and arrival time (any clock; only offsets are compared), ns.
-        y : array_like, shape (3,)
-            ``(φ_m, φ̇_m, a_m)``.
+        y : array_like, shape (3,), or ImuSample
+            ``(φ_m, φ̇_m, a_m)``, or a decoded message whose angle may be missing (then the
+            tilt estimator gives it).
         reference : (2,) or callable(stamp_ns) -> (2,)
             ``(φ_des, φ̇_des)``; a callable is evaluated only for an accepted sample.
         pending : Scheme, optional
@@ -556,17 +380,24 @@ class SafeController:
         -------
         (status, u)
             status ``'ok'`` (u to send), ``'duplicate'`` (answer with ``u`` = the last
-            command, nothing stepped) or ``'rejected'`` (no command).
+            command, nothing stepped), ``'refused'`` (send ``u`` = 0: see :attr:`refusal`) or
+            ``'rejected'`` (no command).
         """
-        why = check_measurement(y, self.config.bounds)
+        sample = y if isinstance(y, ImuSample) else None
+        if sample is None:
+            y = np.asarray(y, dtype=float)
+        why = self._check_input(y, sample)
         if why is not None:
             self.reject('rejected_nonfinite' if 'non-finite' in why else 'rejected_bounds', why)
             return 'rejected', self.last_command
+        if self.refusal_kind in REFUSALS:  # a per-message refusal: this message is usable
+            self._clear_refusal('the messages carry what the controller needs')
         last = self.stamps.last_stamp
-        verdict = self.stamps.classify(stamp_ns, arrival_ns)
+        verdict = self._classify(stamp_ns, arrival_ns, y)
         if verdict == 'duplicate':
             self.counts['duplicates'] += 1
             return 'duplicate', self.last_command
+        self._watch_stream(stamp_ns, verdict)
         if verdict in ('old', 'future'):
             self.reject(
                 f'rejected_{verdict}',
@@ -574,41 +405,122 @@ class SafeController:
                 f'the stream (last accepted {last} ns)',
             )
             return 'rejected', self.last_command
-        if verdict == 'late':
-            self.counts['late_samples'] += 1
-        if verdict == 'resync':
-            self.counts['stamp_resyncs'] += 1
-            self.log(f'IMU stamps re-based at {stamp_ns} ns; following the new stream')
-            self.needs_reset = True
-            last = None
-        y = np.asarray(y, dtype=float)
+        if self.refusal is not None:
+            return self.refuse(self.refusal_kind, self.refusal)
+        self._last_input = y
+        periods = self._periods(stamp_ns, verdict)
+        y = self._measurement(y, sample, periods)
+        if y is None:
+            return 'rejected', self.last_command
         if callable(reference):
             reference = reference(stamp_ns)
         reference = (float(reference[0]), float(reference[1]))
         if pending is not None:
             self.swap(pending, y, reference)
-        gap = 1 if last is None else max(1, int(round((stamp_ns - last) / self.dt_ns)))
         self._update_rate(stamp_ns, last, y, reference)
-        scheme = self.scheme
         if self.needs_reset:
-            gap = 1
-        elif gap - 1 > self.config.gap_fill_max:
+            periods = 1
+        elif periods - 1 > self.config.gap_fill_max:
             self.counts['gap_restarts'] += 1
             self.needs_reset = True
-            gap = 1
+            periods = 1
+        u = self._step(y, reference, periods)
+        return 'ok', self._send(u, y, reference)
+
+    def _check_input(self, y, sample) -> Optional[str]:
+        """Reason to reject the sample's values before its stamp is looked at, or None."""
+        if sample is None:
+            return check_measurement(y, self.config.bounds)
+        if sample.has_orientation:
+            return check_measurement(sample[:3], self.config.bounds)
+        b = self.config.bounds
+        for name, value in (('dphi_m', sample.rate), ('f_t', sample.f_t), ('f_u', sample.f_u)):
+            if not math.isfinite(value):
+                return f'{name}: non-finite value {value!r}'
+        if abs(sample.rate) > b.max_rate:
+            return f'dphi_m: {sample.rate:.6g} outside the physical bound ±{b.max_rate:g}'
+        return None
+
+    def _classify(self, stamp_ns, arrival_ns, y) -> str:
+        """The stamp's class; a repeated stamp with new data is ``repeat`` (a new sample)."""
+        verdict = self.stamps.classify(stamp_ns, arrival_ns)
+        if verdict == 'duplicate' and self._last_input is not None:
+            same = (
+                y == self._last_input
+                if isinstance(y, ImuSample)
+                else np.array_equal(y, self._last_input)
+            )
+            if not same:
+                self.counts['repeated_stamps'] += 1
+                return 'repeat'
+        if verdict == 'late':
+            self.counts['late_samples'] += 1
+        elif verdict == 'resync':
+            self.counts['stamp_resyncs'] += 1
+            self.log(f'IMU stamps re-based at {stamp_ns} ns; following the new stream')
+            self.needs_reset = True
+            self.clock.reset()
+        return verdict
+
+    def _watch_stream(self, stamp_ns, verdict):
+        """Interleaved streams (refused while seen) and the start rate check (refused, latched)."""
+        reason = self.interleave.observe(stamp_ns, verdict)
+        if reason is not None and self.refusal is None:
+            self.refuse('refused_interleaved', reason)
+        elif reason is None and self.refusal_kind == 'refused_interleaved':
+            self._clear_refusal('one stamp stream again')
+        if verdict in ('old', 'future'):
+            return
+        checked = self.rate_check.add(stamp_ns)
+        if checked and self.refusal_kind != 'refused_rate':
+            self.refuse('refused_rate', checked)
+
+    def _periods(self, stamp_ns, verdict) -> int:
+        """Sample periods this sample advances the time base (``n − 1`` were missed)."""
+        if verdict == 'repeat':
+            self.clock.advance(stamp_ns)
+            return 1
+        return self.clock.advance(stamp_ns)
+
+    def _measurement(self, y, sample, periods):
+        """``(φ_m, φ̇_m, a_m)`` to run on: the tilt estimate advanced where the angle is missing."""
+        if sample is None:
+            return y
+        tilt = self.tilt
+        if tilt is not None and self.config is not None:
+            rate, f_t, f_u = sample[1], sample[3], sample[4]
+            if self.needs_reset or not tilt.initialised or periods - 1 > self.config.gap_fill_max:
+                tilt.reset(rate, f_t, f_u)
+            else:
+                for _ in range(periods - 1):
+                    tilt.hold()
+                tilt.update(rate, f_t, f_u)
+        if sample.has_orientation:
+            return np.array(sample[:3], dtype=float)
+        phi = tilt.angle
+        y = np.array([phi, sample.rate, sample.f_t + tilt.gravity * math.sin(phi)])
+        why = check_measurement(y, self.config.bounds)
+        if why is not None:
+            self.reject('rejected_bounds', f'{why} (estimated tilt)')
+            return None
+        return y
+
+    def _step(self, y, reference, periods) -> float:
+        """Reset if due, fill ``periods − 1`` missed samples with the held input, step."""
+        scheme = self.scheme
         try:
             if self.needs_reset:
                 scheme.reset(y, self.last_command, reference)
                 self.needs_reset = False
                 self._since_reset = 0
-            if gap > 1 and self.last_measurement is not None:
+            if periods > 1 and self.last_measurement is not None:
                 # missed samples: the filters advance with the measurement held (ZOH of y)
                 held, held_ref = self.last_measurement, self.last_reference
-                for _ in range(gap - 1):
+                for _ in range(periods - 1):
                     scheme.step(held, held_ref)
-                self.counts['gap_samples_filled'] += gap - 1
+                self.counts['gap_samples_filled'] += periods - 1
             try:
-                u = scheme.step(y, reference)
+                return scheme.step(y, reference)
             except NonFiniteInputError:
                 # the inputs were checked finite: the scheme's own state is not
                 self.counts['state_faults'] += 1
@@ -617,11 +529,14 @@ class SafeController:
                 )
                 scheme.reset(y, self.last_command, reference)
                 self._since_reset = 0
-                u = scheme.step(y, reference)
+                return scheme.step(y, reference)
         except Exception as exc:  # a scheme bug must not take the node (or the robot) down
             self.counts['scheme_exceptions'] += 1
             self._fall_back(f'step raised {type(exc).__name__}: {exc}', y, reference)
-            u = self.scheme.step(y, reference)
+            return self.scheme.step(y, reference)
+
+    def _send(self, u, y, reference) -> float:
+        """Check the scheme, clamp, remember; return the command to send."""
         u = self._check_scheme(u, y, reference)
         u = self.clamp(u, fallback=self.last_command)
         self.counts['clamped'] = self.clamp.clamped
@@ -631,7 +546,7 @@ class SafeController:
         self.last_reference = reference
         self.counts['samples'] += 1
         self._since_reset += 1
-        return 'ok', u
+        return u
 
     def _check_scheme(self, u, y, reference):
         """Detect a non-finite or diverged scheme state/output; reset or fall back."""
@@ -668,7 +583,10 @@ class SafeController:
         if len(self._intervals) < self._intervals.maxlen:
             return
         mean = sum(self._intervals) / len(self._intervals)
-        slow = mean > self.dt_ns / self.config.min_rate_fraction
+        if self.low_rate:  # hysteresis: recover only clearly above the threshold
+            slow = mean > self.dt_ns / self.config.recover_rate_fraction
+        else:
+            slow = mean > self.dt_ns / self.config.min_rate_fraction
         if slow and not self.low_rate:
             self.low_rate = True
             self.counts['low_rate_events'] += 1
@@ -864,6 +782,9 @@ __all__ = [
     'StampPolicy',
     'StampMonitor',
     'SafetyConfig',
+    'SampleClock',
+    'RateCheck',
+    'InterleaveDetector',
     'COUNTERS',
     'TorqueClamp',
     'SafeController',

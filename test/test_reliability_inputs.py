@@ -43,6 +43,8 @@ class Rig(Harness):
                     Parameter('imu_frame_id', value='imu_link'),
                     Parameter('timeout', value=5.0),
                     Parameter('diagnostics_period', value=0.05),
+                    # stamps follow the wall clock at whatever rate the test sends: no start check
+                    Parameter('stamps.rate_tolerance', value=0.0),
                 ],
             )
         )

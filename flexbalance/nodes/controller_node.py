@@ -40,6 +40,7 @@ from rclpy.qos import HistoryPolicy, QoSProfile, ReliabilityPolicy
 from rclpy.task import Future
 from sensor_msgs.msg import Imu, JointState
 
+from .imu_input import declare_imu_input_parameters, imu_input_from_node
 from .ros_params import (
     declare_mounting_parameters,
     declare_scheme_parameters,
@@ -52,7 +53,7 @@ from .ros_params import (
     set_torque,
     stamp_to_ns,
 )
-from ..imu_frames import decode, ImuFrameError
+from ..imu_frames import ImuDecoder, ImuFrameError
 from ..model.parameters import (
     default_config_dir,
     load_ros_parameters,
@@ -61,7 +62,6 @@ from ..model.parameters import (
     PlantParameters,
 )
 from ..safety import (
-    check_quaternion,
     check_reference,
     PhysicalBounds,
     SafeController,
@@ -177,7 +177,7 @@ class ControllerNode(Node):
             'imu.length',
             self.plant.length,
             descriptor(
-                'distance joint → IMU (centripetal term; only used when encoding)',
+                'distance joint → IMU (lever arm of the tilt estimator; centripetal term)',
                 'm',
                 0.0,
                 10.0,
@@ -185,6 +185,7 @@ class ControllerNode(Node):
                 type_=D,
             ),
         )
+        declare_imu_input_parameters(self, self.plant)  # issue 12: rate, conventions, tilt
         self.declare_parameter(
             'timeout',
             0.1,
@@ -370,6 +371,9 @@ class ControllerNode(Node):
         self.mounting, self.plane = mounting_from_node(
             self, self.get_parameter('imu.length').value, self.get_parameter('gravity').value
         )
+        # issue 12: every scheme (and the fallback) is designed at the IMU's sample_rate
+        self.imu_input = imu_input_from_node(self, self.plant, self.mounting)
+        self.plant = self.imu_input.plant
         self.timeout = float(self.get_parameter('timeout').value)
         self.timeout_action = self._check_timeout_action(
             self.get_parameter('timeout_action').value
@@ -400,12 +404,14 @@ class ControllerNode(Node):
                     g('stamps.max_latency'),
                     g('stamps.baseline_leak'),
                     int(g('stamps.resync_after')),
+                    **self.imu_input.stamp_options,
                 ),
                 gap_fill_max=int(g('gap_fill_max')),
                 min_rate_fraction=g('min_rate_fraction'),
                 low_rate_action=g('low_rate_action'),
                 state_margin=g('state_margin'),
                 fault_window=int(g('fault_window')),
+                rate_hysteresis=self.imu_input.rate_hysteresis,
             )
             self._fallback_name, self._fallback_preset = (
                 g('fallback_scheme'),
@@ -422,6 +428,10 @@ class ControllerNode(Node):
             self.plant.sample_period,
             safety,
             log=self.get_logger().warn,
+            tilt=self.imu_input.make_tilt() if self.imu_input.make_tilt else None,
+        )
+        self.decoder = ImuDecoder(
+            self.mounting, self.imu_input.decoder, self.bounds.quaternion_tolerance
         )
 
         self.reference = Schedule((0.0, 0.0))
@@ -560,11 +570,6 @@ class ControllerNode(Node):
         start = time.perf_counter_ns()
         safe = self.safe
         stamp = stamp_to_ns(msg.header.stamp)
-        if stamp == safe.stamps.last_stamp:
-            # a repeated sample (lockstep resend): answer it again, do not step the scheme
-            self.counts['duplicates'] += 1
-            self._publish(self.last_command, msg.header.stamp)
-            return
         if self.expected_frame and msg.header.frame_id != self.expected_frame:
             safe.reject(
                 'rejected_frame',
@@ -572,25 +577,33 @@ class ControllerNode(Node):
             )
             return
         q, w, f = imu_message_vectors(msg)
-        why = check_quaternion(q, self.bounds.quaternion_tolerance)
-        if why is not None:
-            safe.reject(
-                'rejected_nonfinite' if 'non-finite' in why else 'rejected_quaternion', why
-            )
-            return
-        try:
-            y = decode(q, w, f, self.mounting)
-        except ImuFrameError as exc:
-            safe.reject('rejected_nonfinite', str(exc))
-            return
         now = self.get_clock().now().nanoseconds
+        try:  # issue 12: REP 145 availability, NED, mounting rotation (imu_frames.ImuDecoder)
+            y = self.decoder.decode(
+                q,
+                w,
+                f,
+                msg.orientation_covariance[0],
+                msg.angular_velocity_covariance[0],
+                msg.header.frame_id,
+            )
+        except ImuFrameError as exc:
+            if exc.kind.startswith('refused'):  # the stream cannot be balanced on: zero torque
+                safe.refuse(exc.kind, str(exc))
+                self._last_valid_time = now * 1e-9
+                self._publish(0.0, msg.header.stamp)
+            else:
+                safe.reject(exc.kind, str(exc))
+            return
         with self._lock:
             pending = self._pending
         old = safe.scheme.name
         status, u = safe.process(stamp, now, y, self.reference.at, pending=pending)
         if status == 'rejected':
             return
-        if status == 'duplicate':
+        if status in ('duplicate', 'refused'):  # refused: zero torque, stream still alive
+            if status == 'refused':
+                self._last_valid_time = now * 1e-9
             self._publish(u, msg.header.stamp)
             return
         if pending is not None:
@@ -692,6 +705,8 @@ class ControllerNode(Node):
                 DiagnosticStatus.ERROR,
                 f'IMU timeout ({self.timeout_action})',
             )
+        elif safe.refusal is not None:  # issue 12: zero torque, the reason named
+            status.level, status.message = DiagnosticStatus.ERROR, f'refused: {safe.refusal}'
         elif safe.fallback_active:
             status.level = DiagnosticStatus.ERROR
             status.message = f'running fallback {safe.scheme.name}: {safe.fallback_reason}'
@@ -715,6 +730,14 @@ class ControllerNode(Node):
             'imu_stamp_rate_hz': f'{safe.imu_rate_hz:.1f}',
             'imu_rate_hz': f'{rate:.1f}',
             'imu_age_s': f'{age:.4f}',
+            'sample_rate_hz': f'{1.0 / self.plant.sample_period:.1f}',
+            'stamp_rate_check': 'measuring' if safe.rate_check.verdict is None else 'passed'
+            if not safe.rate_check.verdict else 'failed',
+            'measured_stamp_rate_hz': f'{safe.rate_check.rate_hz:.1f}',
+            'stamp_jitter_s': f'{safe.rate_check.jitter_s:.4f}',
+            'orientation_source': self.imu_input.decoder.orientation_source,
+            'tilt_estimate_rad': f'{safe.tilt.angle:.5f}' if safe.tilt else 'off',
+            'gyro_bias_estimate_rad_s': f'{safe.tilt.bias:.5f}' if safe.tilt else 'off',
             'compute_time_median_us': f'{comp[len(comp) // 2] / 1e3:.1f}' if comp else 'nan',
             'compute_time_max_us': f'{comp[-1] / 1e3:.1f}' if comp else 'nan',
             'last_command_nm': f'{self.last_command:.4f}',

@@ -1,0 +1,291 @@
+"""
+Tilt of the IMU from its gyro and the gravity direction its accelerometer sees (pure).
+
+For an IMU that publishes no orientation (REP 145: ``orientation_covariance[0] = −1``, the
+``imu/data_raw`` of most drivers) the controller still needs ``φ_m``.  This complementary
+filter with gyro-bias estimation fuses, in the balance plane,
+
+* ``ω`` — the gyro rate about the plane's axis (``φ̇_m``), rad/s;
+* ``f_t``, ``f_u`` — the specific force along the tangential and the "up" axis of the IMU
+  (:mod:`flexbalance.imu_frames`), m/s², gravity included.
+
+Model: the IMU sits a distance ``l`` from the joint and is turned by ``φ_m``, so (SPEC §1.5,
+:func:`flexbalance.imu_frames.encode`)
+
+    f_t = l φ̈_m − g sin φ_m            f_u = g cos φ_m − l φ̇_m²
+
+The gravity direction with the centripetal term put back, ``θ_g = atan2(−f_t, f_u + l ω²)``,
+equals ``φ_m − (l/g) cos φ_m · φ̈_m``: at the structural resonances the tangential acceleration
+term is ~10³ times the angle, so it must be compensated, not merely filtered.  The filter
+(``k = 1/τ``, ``k_i = k/τ_b``)::
+
+    dφ̂/dt = ω − b̂ + k e        db̂/dt = −k_i e        e = θ_g + (l/g) ω̇ − φ̂
+
+has ``φ̂ = H_g θ_g + H_ω ω`` with ``H_g = (k s + k_i)/(s² + k s + k_i)`` and
+``H_ω = s (1 + (l/g)(k s + k_i))/(s² + k s + k_i)``, and for ideal signals
+``H_g (1 − (l/g) s²) + H_ω s = 1``: **φ̂ = φ_m exactly, with no lag, for any τ** (complementary).
+What the estimate does differ by (docs/NODES.md, "Tilt estimate"):
+
+* gyro bias ``b``: no steady-state error (``H_ω(0) = 0``), it decays with ``τ_b``; without bias
+  estimation (``τ_b = 0``) the error is ``τ b``;
+* accelerometer bias ``b_a`` along t: ``−b_a / g`` (not observable from these signals);
+* lever-arm error ``δl``: ``(δl/g) Ω k |φ|`` at a frequency Ω ≫ k (the vibration leaks in);
+* gyro white noise passes with the gain ``k l / g``, accelerometer noise low-passed by ``H_g``;
+* ``cos φ_m`` in the lever term is taken as 1 (a relative error 1 − cos φ_m of that term).
+
+Discretisation (states ``x = [φ̂, b̂]``, ``A = [[−k, −1], [k_i, 0]]``, ``b_θ = [k, −k_i]ᵀ``,
+``b_ω = [1, 0]ᵀ``): the trapezoid rule with ``h = T/2``, so the gyro integral is exact to
+``(ΩT)²/12`` in the balance band, and the lever-arm term ``(l/g) ω̇`` by the Tustin derivative
+pre-warped at ``ω_w`` (exact there: put it among the structural resonances, where the
+cancellation matters)::
+
+    (I − hA) x_k = (I + hA) x_{k−1} + h b_θ (θ_k + θ_{k−1}) + ρ (l/g) b_θ (ω_k − ω_{k−1})
+                   + h b_ω (ω_k + ω_{k−1}),          ρ = (ω_w T/2) / tan(ω_w T/2)
+
+(``h (ω̇_k + ω̇_{k−1})`` of the trapezoid is ``ρ (ω_k − ω_{k−1})`` for the pre-warped derivative,
+so no derivative is ever formed).  One call of :meth:`TiltEstimator.update` is one sample
+period; over a gap the caller holds the last sample for each missed period, as the schemes do.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+import math
+from typing import Optional
+
+import numpy as np
+
+
+class TiltError(ValueError):
+    """An invalid tilt-estimator setting (the message names it)."""
+
+
+@dataclass(frozen=True)
+class TiltSettings:
+    """
+    Time constants of the tilt estimator.
+
+    Attributes
+    ----------
+    time_constant : float
+        ``τ`` (s): below ``1/τ`` rad/s the accelerometer's gravity direction dominates, above it
+        the integrated gyro.
+    bias_time_constant : float
+        ``τ_b`` (s) of the gyro-bias estimate; 0 switches bias estimation off.
+    """
+
+    time_constant: float = field(
+        default=1.0,
+        metadata={
+            'unit': 's',
+            'description': 'crossover time constant: accelerometer below 1/tau, gyro above',
+            'min': 0.01,
+            'max': 100.0,
+        },
+    )
+    bias_time_constant: float = field(
+        default=10.0,
+        metadata={
+            'unit': 's',
+            'description': 'time constant of the gyro-bias estimate; 0 = no bias estimation',
+            'min': 0.0,
+            'max': 1.0e4,
+        },
+    )
+
+    def __post_init__(self):
+        for name, lo in (('time_constant', 0.0), ('bias_time_constant', -1.0)):
+            v = getattr(self, name)
+            if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v):
+                raise TiltError(f'tilt.{name}: expected a finite number, got {v!r}')
+            if not v > lo or (name == 'bias_time_constant' and v < 0):
+                raise TiltError(f'tilt.{name}: must be {"> 0" if lo == 0 else "≥ 0"}, got {v!r}')
+            object.__setattr__(self, name, float(v))
+        if 0 < self.bias_time_constant <= self.time_constant:
+            raise TiltError(
+                f'tilt.bias_time_constant: must exceed tilt.time_constant = '
+                f'{self.time_constant} s (or be 0), got {self.bias_time_constant}'
+            )
+
+
+def gravity_angle(rate: float, f_t: float, f_u: float, length: float) -> float:
+    """``θ_g = atan2(−f_t, f_u + l ω²)``: the tilt gravity shows, tangential acceleration aside."""
+    return math.atan2(-f_t, f_u + length * rate * rate)
+
+
+class TiltEstimator:
+    """
+    Complementary filter with gyro-bias estimate (module docstring), one plane, float maths.
+
+    After :meth:`reset` the crossover gain starts at ``1/τ_0`` (``STARTUP_TIME_CONSTANT``) and
+    falls as ``1/(τ_0 + t)`` to ``1/τ``, without bias estimation: the first estimate averages
+    the gravity direction over the time since the start instead of trusting one sample.
+
+    Parameters
+    ----------
+    settings : TiltSettings
+    sample_period : float
+        ``T`` (s), one :meth:`update` per period.
+    length : float
+        ``l`` (m), joint → IMU.
+    gravity : float
+        ``g`` (m/s²).
+    prewarp : float, optional
+        ``ω_w`` (rad/s) of the Tustin discretisation, below π/T; None: plain Tustin.
+    """
+
+    STARTUP_TIME_CONSTANT = 0.05  # s
+
+    def __init__(
+        self,
+        settings: TiltSettings,
+        sample_period: float,
+        length: float,
+        gravity: float,
+        prewarp: Optional[float] = None,
+    ):
+        for name, v in (('sample_period', sample_period), ('length', length), ('gravity', gravity)):
+            if not (isinstance(v, (int, float)) and math.isfinite(v) and v > 0):
+                raise TiltError(f'{name}: expected a positive finite number, got {v!r}')
+        self.settings = settings
+        self.dt = float(sample_period)
+        self.length, self.gravity = float(length), float(gravity)
+        h = 0.5 * self.dt
+        if prewarp is None:
+            rho = 1.0
+        else:
+            if not (0.0 < prewarp < math.pi / self.dt):
+                raise TiltError(
+                    f'prewarp: must be in (0, π/T = {math.pi / self.dt:.6g}) rad/s, got {prewarp}'
+                )
+            rho = 0.5 * prewarp * self.dt / math.tan(0.5 * prewarp * self.dt)
+        self._h, self._rho = h, rho
+        self._gains = self._design(1.0 / settings.time_constant, with_bias=True)
+        self.angle = math.nan
+        self.bias = 0.0
+        self._prev = (0.0, 0.0)
+        self.initialised = False
+        self._since_reset = 0
+
+    def _design(self, k: float, with_bias: bool):
+        """Discrete gains ``(M, n_θ, n_Δ, n_ω)`` for the crossover gain ``k`` (1/s), as tuples."""
+        tb = self.settings.bias_time_constant
+        ki = k / tb if (with_bias and tb > 0) else 0.0
+        h = self._h
+        A = np.array([[-k, -1.0], [ki, 0.0]])
+        b_theta = np.array([k, -ki])
+        inv = np.linalg.inv(np.eye(2) - h * A)
+        return (
+            tuple(float(v) for v in (inv @ (np.eye(2) + h * A)).ravel()),
+            tuple(float(v) for v in inv @ (h * b_theta)),
+            tuple(float(v) for v in inv @ (self._rho * self.length / self.gravity * b_theta)),
+            tuple(float(v) for v in inv @ np.array([h, 0.0])),
+        )
+
+    def reset(self, rate: float, f_t: float, f_u: float, bias: Optional[float] = None) -> float:
+        """
+        Start from the gravity direction of this sample (the IMU taken as not accelerating).
+
+        ``bias`` (rad/s): the gyro-bias estimate to start from; None keeps the current one.
+        Return the angle estimate (rad).
+        """
+        if bias is not None:
+            self.bias = float(bias)
+        theta = gravity_angle(rate, f_t, f_u, self.length)
+        self._prev = (theta, rate)
+        self.angle = theta
+        self.initialised = True
+        self._since_reset = 0
+        return theta
+
+    def _advance(self, theta_sum, delta, rate_sum):
+        n = self._since_reset = self._since_reset + 1
+        tau, tau0 = self.settings.time_constant, self.STARTUP_TIME_CONSTANT
+        if n * self.dt + tau0 < tau:
+            # start-up: the crossover gain falls as 1/(τ0 + t) towards 1/τ (a running mean of the
+            # gravity direction, so one noisy first sample does not linger for τ); no bias yet
+            m, nt, nd, nr = self._design(1.0 / (tau0 + n * self.dt), with_bias=False)
+        else:
+            m, nt, nd, nr = self._gains
+        phi, b = self.angle, self.bias
+        self.angle = m[0] * phi + m[1] * b + nt[0] * theta_sum + nd[0] * delta + nr[0] * rate_sum
+        self.bias = m[2] * phi + m[3] * b + nt[1] * theta_sum + nd[1] * delta + nr[1] * rate_sum
+
+    def update(self, rate: float, f_t: float, f_u: float) -> float:
+        """Advance one sample period with this sample; return ``φ̂`` (rad)."""
+        if not self.initialised:
+            return self.reset(rate, f_t, f_u)
+        theta = gravity_angle(rate, f_t, f_u, self.length)
+        prev_theta, prev_rate = self._prev
+        self._advance(theta + prev_theta, rate - prev_rate, rate + prev_rate)
+        self._prev = (theta, rate)
+        return self.angle
+
+    def hold(self):
+        """Advance one period over a missed sample, the last sample's signals held."""
+        if self.initialised:
+            theta, rate = self._prev
+            self._advance(2.0 * theta, 0.0, 2.0 * rate)
+
+    def frequency_response(self, omega) -> tuple:
+        """``(H_g, H_ω)`` of the discrete filter at ``omega`` (rad/s), complex arrays."""
+        omega = np.atleast_1d(np.asarray(omega, dtype=float))
+        m, nt, nd, nr = (np.array(v) for v in self._gains)
+        M = m.reshape(2, 2)
+        out_g, out_w = [], []
+        for w in omega:
+            z = np.exp(1j * w * self.dt)
+            lhs = z * np.eye(2) - M  # x (z − M) = n_θ (z + 1) θ + (n_Δ (z − 1) + n_ω (z + 1)) ω
+            out_g.append(np.linalg.solve(lhs, nt * (z + 1.0))[0])
+            out_w.append(np.linalg.solve(lhs, nd * (z - 1.0) + nr * (z + 1.0))[0])
+        return np.array(out_g), np.array(out_w)
+
+
+class TiltEstimatingScheme:
+    """
+    A scheme fed the estimated instead of the measured IMU angle (offline comparison).
+
+    From the measured ``(φ_m, φ̇_m, a_m)`` it rebuilds what the accelerometer reads,
+    ``f_t = a_m − g sin φ_m`` and ``f_u = g cos φ_m − l φ̇_m²`` (the noise of ``a_m`` is the
+    accelerometer's; the measured angle's noise adds ``g σ_φ``, 2 % of it), and runs ``scheme``
+    on ``(φ̂, φ̇_m, f_t + g sin φ̂)`` — the signals the controller node decodes from an IMU
+    without orientation.  One plant only (no variant batch).
+    """
+
+    def __init__(self, scheme, estimator: TiltEstimator):
+        self.scheme = scheme
+        self.estimator = estimator
+        self.name = f'{getattr(scheme, "name", "?")}+tilt_estimate'
+
+    def _signals(self, measurement):
+        phi, rate, acc = (float(v) for v in np.asarray(measurement, dtype=float).reshape(3))
+        g, l = self.estimator.gravity, self.estimator.length
+        return rate, acc - g * math.sin(phi), g * math.cos(phi) - l * rate * rate
+
+    def _input(self, rate, f_t):
+        phi = self.estimator.angle
+        return np.array([phi, rate, f_t + self.estimator.gravity * math.sin(phi)])
+
+    @property
+    def last_command(self):
+        return self.scheme.last_command
+
+    def reset(self, measurement, last_command=0.0, reference=(0.0, 0.0)):
+        rate, f_t, f_u = self._signals(measurement)
+        self.estimator.reset(rate, f_t, f_u, bias=0.0)
+        self.scheme.reset(self._input(rate, f_t), last_command, reference)
+        return self
+
+    def step(self, measurement, reference=(0.0, 0.0)):
+        rate, f_t, f_u = self._signals(measurement)
+        self.estimator.update(rate, f_t, f_u)
+        return self.scheme.step(self._input(rate, f_t), reference)
+
+
+__all__ = [
+    'TiltError',
+    'TiltSettings',
+    'TiltEstimator',
+    'TiltEstimatingScheme',
+    'gravity_angle',
+]

@@ -1,0 +1,177 @@
+"""
+Plausibility checks of the controller's inputs and the worst-case state bound (pure).
+
+:class:`PhysicalBounds` holds the limits of the decoded IMU signals and of the reference;
+the ``check_*`` functions return the reason to reject a value (or None); :func:`state_bound`
+is the ℓ1 bound on a scheme's state that :class:`flexbalance.safety.SafeController` uses to
+detect a diverged state (derivation in :mod:`flexbalance.safety`).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, fields
+import math
+from typing import Optional
+
+import numpy as np
+
+
+class SafetyError(ValueError):
+    """An invalid safety or fault configuration (the message names the field)."""
+
+
+# ---- bounds -----------------------------------------------------------------------------------
+@dataclass(frozen=True)
+class PhysicalBounds:
+    """
+    Plausibility limits of the decoded IMU signals and of the reference.
+
+    Defaults for the nominal plant (m g l = 537.6 N·m, J = I_CoG + m l² = 60.0 kg·m²,
+    T_max = 120 N·m, l = 0.9 m):
+
+    * ``max_angle`` = π/2 rad: beyond it the torso would be below the horizontal; a standing
+      robot cannot report that except through a sensor fault.
+    * ``max_rate`` = 10 rad/s: the kinetic energy gained falling from upright to horizontal
+      with full torque helping, ½ J ω² = m g l + T_max·π/2, gives ω = 4.9 rad/s; ×2 margin for
+      the structural modes seen by the gyro.
+    * ``max_acceleration`` = 50 m/s²: l·(T_max + m g l + 280 N·m impulse)/J = 14 m/s² rigid,
+      ×3.5 for the spine modes (the simulated 280 N·m impulse peaks below 15 m/s²).
+    * ``quaternion_tolerance`` = 0.01: drivers publish unit quaternions (float32 rounding is
+      10⁻⁷); a norm off by more than 1 % is corrupt data, including the zero quaternion.
+    * ``max_reference_angle`` = 0.1 rad (5.7°): holding it costs m g l sin φ = 54 N·m, leaving
+      55 % of T_max for balancing (the static limit asin(T_max / m g l) is 12.9°).
+    * ``max_reference_rate`` = 0.5 rad/s.
+    """
+
+    max_angle: float = math.pi / 2
+    max_rate: float = 10.0
+    max_acceleration: float = 50.0
+    quaternion_tolerance: float = 0.01
+    max_reference_angle: float = 0.1
+    max_reference_rate: float = 0.5
+
+    def __post_init__(self):
+        for f in fields(self):
+            v = getattr(self, f.name)
+            if (
+                isinstance(v, bool)
+                or not isinstance(v, (int, float))
+                or not math.isfinite(v)
+                or v <= 0
+            ):
+                raise SafetyError(f'{f.name}: expected a positive finite number, got {v!r}')
+            object.__setattr__(self, f.name, float(v))
+
+    @property
+    def input_bounds(self) -> np.ndarray:
+        """``|v_j|`` bounds of the scheme inputs ``[φ_m, φ̇_m, a_m, φ_des, φ̇_des]``, shape (5,)."""
+        return np.array(
+            [
+                self.max_angle,
+                self.max_rate,
+                self.max_acceleration,
+                self.max_reference_angle,
+                self.max_reference_rate,
+            ]
+        )
+
+
+def check_quaternion(q, tolerance: float) -> Optional[str]:
+    """Reason to reject the orientation ``q = (w, x, y, z)``, or None if it is usable."""
+    try:
+        w, x, y, z = (float(c) for c in q)
+    except (TypeError, ValueError):
+        return f'orientation: expected 4 numbers, got {q!r}'
+    n2 = w * w + x * x + y * y + z * z
+    if not math.isfinite(n2):
+        return f'orientation: non-finite quaternion {(w, x, y, z)!r}'
+    n = math.sqrt(n2)
+    if abs(n - 1.0) > tolerance:
+        return f'orientation: quaternion norm {n:.6g} is not 1 (tolerance {tolerance:g})'
+    return None
+
+
+def check_measurement(y, bounds: PhysicalBounds) -> Optional[str]:
+    """Reason to reject a decoded sample ``(φ_m, φ̇_m, a_m)``, or None if it is plausible."""
+    phi, dphi, acc = (float(v) for v in y)
+    for name, value, limit in (
+        ('phi_m', phi, bounds.max_angle),
+        ('dphi_m', dphi, bounds.max_rate),
+        ('a_m', acc, bounds.max_acceleration),
+    ):
+        if not math.isfinite(value):
+            return f'{name}: non-finite value {value!r}'
+        if abs(value) > limit:
+            return f'{name}: {value:.6g} outside the physical bound ±{limit:g}'
+    return None
+
+
+def check_reference(phi_des, dphi_des, bounds: PhysicalBounds) -> Optional[str]:
+    """Reason to reject a reference ``(φ_des [rad], φ̇_des [rad/s])``, or None."""
+    for name, value, limit in (
+        ('phi_des', phi_des, bounds.max_reference_angle),
+        ('dphi_des', dphi_des, bounds.max_reference_rate),
+    ):
+        value = float(value)
+        if not math.isfinite(value):
+            return f'reference {name}: non-finite value {value!r}'
+        if abs(value) > limit:
+            return f'reference {name}: {value:.6g} outside the allowed range ±{limit:g}'
+    return None
+
+
+def state_bound(
+    scheme, bounds: PhysicalBounds, torque_max: float, margin: float = 2.0, max_terms: int = 20000
+) -> Optional[np.ndarray]:
+    """
+    Worst-case bound ``margin · X`` on each state of ``scheme`` for admissible inputs.
+
+    ``X_i = Σ_k Σ_j |(A^k [B E])_ij| w_j`` with ``w = [input bounds, T_max]`` (module
+    docstring).  Returns None if the scheme has no state or ``A`` is not stable (no bound
+    exists); the tail beyond ``max_terms`` is bounded geometrically.
+
+    Returns
+    -------
+    ndarray, shape (n,), or None
+    """
+    core = getattr(scheme, 'core', None)
+    if core is None or core.n_states == 0:
+        return None
+    A = core.A
+    rho = float(np.max(np.abs(np.linalg.eigvals(A))))
+    if not rho < 1.0:
+        return None
+    G = np.hstack([core.B, core.E[:, None]])
+    w = np.concatenate([bounds.input_bounds, [float(torque_max)]])
+    n, m = G.shape
+    # terms in blocks of 64: block_{j+1} = A^64 · block_j, one product per 64 terms
+    block = np.empty((n, 64, m))
+    M = G.copy()
+    for i in range(64):
+        block[:, i, :] = M
+        M = A @ M
+    A64 = np.linalg.matrix_power(A, 64)
+    flat = block.reshape(n, 64 * m)
+    total = np.zeros(n)
+    k = 0
+    while True:
+        terms = np.abs(flat.reshape(n, 64, m)) @ w  # (n, 64)
+        total += terms.sum(axis=1)
+        k += 64
+        last = terms[:, -1].max()
+        if last <= 1e-12 * max(total.max(), 1e-300) or k >= max_terms:
+            break
+        flat = A64 @ flat
+    # the rest: ‖A^k G‖ decays like rho^k asymptotically; bound the tail geometrically
+    total += terms.max(axis=1) * rho / (1.0 - rho)
+    return margin * total
+
+
+__all__ = [
+    'SafetyError',
+    'PhysicalBounds',
+    'check_quaternion',
+    'check_measurement',
+    'check_reference',
+    'state_bound',
+]

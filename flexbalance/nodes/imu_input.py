@@ -1,0 +1,192 @@
+"""
+The controller's IMU-input parameters: sample rate, driver conventions, tilt estimator, stamps.
+
+Declared from the core dataclasses' field metadata (description, unit, range) where there is
+one; :func:`imu_input_from_node` turns the values into the core objects the controller node
+passes on: the plant designed at ``sample_rate``, the :class:`~flexbalance.imu_frames.ImuDecoder`
+settings, the tilt estimator and the stamp policy options.  docs/NODES.md ("Connecting a real
+IMU") has the table of driver conventions → parameters.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, fields
+from typing import Callable, Optional
+
+from rcl_interfaces.msg import ParameterType
+
+from .ros_params import descriptor
+from ..estimation.tilt import TiltEstimator, TiltSettings
+from ..imu_frames import DecoderConfig, FRAME_CONVENTIONS, ImuFrameError, ORIENTATION_SOURCES
+from ..model.parameters import ParameterError, PlantParameters
+from ..safety import SafetyConfig
+from ..stamps import StampPolicy
+
+SAMPLE_RATE_RANGE = (100.0, 1000.0)  # Hz: the rates the schemes are designed and tested at
+
+_STAMP_OPTIONS = {
+    'burst_window': (
+        's',
+        'a bursty stream (USB drivers stamping on arrival) may run this far behind its schedule '
+        'before the gap counts as missed samples',
+    ),
+    'rate_tolerance': (
+        '',
+        'refuse the stream at start when its stamp rate differs from sample_rate by more than '
+        'this fraction (0 = no check)',
+    ),
+    'rate_check_time': ('s', 'span of stamps the start rate check measures over'),
+}
+
+
+@dataclass(frozen=True)
+class ImuInput:
+    """
+    What the controller node needs from these parameters.
+
+    Attributes
+    ----------
+    plant : PlantParameters
+        The design plant with ``sample_period = 1 / sample_rate``.
+    decoder : DecoderConfig
+    stamp_options : dict
+        Extra :class:`~flexbalance.stamps.StampPolicy` fields.
+    rate_hysteresis : float
+        :attr:`~flexbalance.safety.SafetyConfig.rate_hysteresis`.
+    make_tilt : callable () -> TiltEstimator, or None
+        None when the angle always comes from the message (``orientation_source: message``)
+        or the driver removed gravity (nothing to estimate from).
+    """
+
+    plant: PlantParameters
+    decoder: DecoderConfig
+    stamp_options: dict
+    rate_hysteresis: float
+    make_tilt: Optional[Callable[[], TiltEstimator]]
+
+
+def declare_imu_input_parameters(node, plant: PlantParameters) -> None:
+    """Declare ``sample_rate``, ``orientation_source``, ``imu.frame_convention``, ... (read-only)."""
+    D, S, DA = (
+        ParameterType.PARAMETER_DOUBLE,
+        ParameterType.PARAMETER_STRING,
+        ParameterType.PARAMETER_DOUBLE_ARRAY,
+    )
+    ro = {'read_only': True}
+    node.declare_parameter(
+        'sample_rate',
+        1.0 / plant.sample_period,
+        descriptor(
+            "IMU rate the schemes are designed at; checked against the stamps' rate at start",
+            'Hz',
+            *SAMPLE_RATE_RANGE,
+            type_=D,
+            **ro,
+        ),
+    )
+    node.declare_parameter(
+        'orientation_source',
+        DecoderConfig.orientation_source,
+        descriptor(
+            f'where phi_m comes from: {", ".join(ORIENTATION_SOURCES)} (message: refuse IMUs '
+            'without orientation; estimate: the tilt estimator; auto: orientation if present)',
+            type_=S,
+            **ro,
+        ),
+    )
+    node.declare_parameter(
+        'imu.frame_convention',
+        DecoderConfig.frame_convention,
+        descriptor(
+            f'{", ".join(FRAME_CONVENTIONS)}: ned = orientation w.r.t. north-east-down, '
+            'vectors forward-right-down; auto = ned when header.frame_id ends in _ned',
+            type_=S,
+            **ro,
+        ),
+    )
+    node.declare_parameter(
+        'imu.mounting_rpy',
+        list(DecoderConfig.mounting_rpy),
+        descriptor(
+            'rotation of the IMU frame in the torso frame (roll, pitch, yaw as in URDF)',
+            'rad',
+            type_=DA,
+            **ro,
+        ),
+    )
+    for f in fields(TiltSettings):
+        md = f.metadata
+        node.declare_parameter(
+            f'tilt.{f.name}',
+            float(f.default),
+            descriptor(
+                f'tilt estimator: {md["description"]}', md['unit'], md['min'], md['max'],
+                type_=D, **ro,
+            ),
+        )
+    sp = StampPolicy()
+    for name, (unit, text) in _STAMP_OPTIONS.items():
+        node.declare_parameter(
+            f'stamps.{name}', float(getattr(sp, name)),
+            descriptor(text, unit, 0.0, 1e6, type_=D, **ro),
+        )
+    node.declare_parameter(
+        'rate_hysteresis',
+        SafetyConfig.rate_hysteresis,
+        descriptor(
+            'a slow IMU stream counts as recovered above min_rate_fraction * (1 + this)',
+            '',
+            0.0,
+            1.0,
+            type_=D,
+            **ro,
+        ),
+    )
+
+
+def imu_input_from_node(node, plant: PlantParameters, mounting) -> ImuInput:
+    """
+    The core objects from the declared parameters.
+
+    Raises
+    ------
+    ParameterError
+        Naming the parameter (a sample rate the plant cannot be designed at, an unknown
+        convention, an estimator setting out of range).
+    """
+    g = lambda key: node.get_parameter(key).value  # noqa: E731
+    rate = float(g('sample_rate'))
+    lo, hi = SAMPLE_RATE_RANGE
+    if not lo <= rate <= hi:
+        raise ParameterError(f'sample_rate: must be in [{lo:g}, {hi:g}] Hz, got {rate:g}')
+    try:
+        design_plant = plant.replace(sample_period=1.0 / rate)
+        decoder = DecoderConfig(
+            g('orientation_source'), g('imu.frame_convention'), tuple(g('imu.mounting_rpy'))
+        )
+        settings = TiltSettings(**{f.name: g(f'tilt.{f.name}') for f in fields(TiltSettings)})
+    except (ImuFrameError, ValueError) as exc:
+        raise ParameterError(str(exc)) from None
+    if decoder.orientation_source == 'estimate' and not mounting.remove_gravity:
+        raise ParameterError(
+            'orientation_source: estimate needs gravity in linear_acceleration, but '
+            'imu.remove_gravity is false (the driver removed it)'
+        )
+    make_tilt = None
+    if decoder.orientation_source != 'message' and mounting.remove_gravity:
+
+        def make_tilt():
+            return TiltEstimator(
+                settings, design_plant.sample_period, mounting.length, mounting.gravity
+            )
+
+    return ImuInput(
+        design_plant,
+        decoder,
+        {name: float(g(f'stamps.{name}')) for name in _STAMP_OPTIONS},
+        float(g('rate_hysteresis')),
+        make_tilt,
+    )
+
+
+__all__ = ['ImuInput', 'SAMPLE_RATE_RANGE', 'declare_imu_input_parameters', 'imu_input_from_node']
