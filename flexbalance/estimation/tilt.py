@@ -6,18 +6,21 @@ For an IMU that publishes no orientation (REP 145: ``orientation_covariance[0] =
 filter with gyro-bias estimation fuses, in the balance plane,
 
 * ``ω`` — the gyro rate about the plane's axis (``φ̇_m``), rad/s;
-* ``f_t``, ``f_u`` — the specific force along the tangential and the "up" axis of the IMU
-  (:mod:`flexbalance.imu_frames`), m/s², gravity included.
+* ``f_t`` — the specific force along the tangential axis of the IMU
+  (:mod:`flexbalance.imu_frames`), m/s², gravity included (``f_u``, along the torso, is
+  taken for the interface but not needed: the lever-arm model uses only ``f_t``).
 
 Model: the IMU sits a distance ``l`` from the joint and is turned by ``φ_m``, so (SPEC §1.5,
 :func:`flexbalance.imu_frames.encode`)
 
     f_t = l φ̈_m − g sin φ_m            f_u = g cos φ_m − l φ̇_m²
 
-The gravity direction with the centripetal term put back, ``θ_g = atan2(−f_t, f_u + l ω²)``,
-equals ``φ_m − (l/g) cos φ_m · φ̈_m``: at the structural resonances the tangential acceleration
-term is ~10³ times the angle, so it must be compensated, not merely filtered.  The filter
-(``k = 1/τ``, ``k_i = k/τ_b``)::
+The tangential specific force gives ``−f_t/g = sin φ_m − (l/g) φ̈_m``: at the structural
+resonances the tangential acceleration term is ~10³ times the angle (and up to half a g), so it
+must be compensated, not merely filtered, and before any nonlinearity — an ``atan2`` of the raw
+force would bend the vibration into a bias.  With ``θ_g = −f_t/g + (φ̂ − sin φ̂)`` (the
+sine's curvature taken at the last estimate, a correction of φ³/6 ≈ 1 µrad at 2°),
+``θ_g = φ_m − (l/g) φ̈_m`` and the filter (``k = 1/τ``, ``k_i = k/τ_b``)::
 
     dφ̂/dt = ω − b̂ + k e        db̂/dt = −k_i e        e = θ_g + (l/g) ω̇ − φ̂
 
@@ -31,7 +34,7 @@ What the estimate does differ by (docs/NODES.md, "Tilt estimate"):
 * accelerometer bias ``b_a`` along t: ``−b_a / g`` (not observable from these signals);
 * lever-arm error ``δl``: ``(δl/g) Ω k |φ|`` at a frequency Ω ≫ k (the vibration leaks in);
 * gyro white noise passes with the gain ``k l / g``, accelerometer noise low-passed by ``H_g``;
-* ``cos φ_m`` in the lever term is taken as 1 (a relative error 1 − cos φ_m of that term).
+* ``g`` is the configured one (a 1 % error in g scales ``−f_t/g`` by 1 %: a 1 % tilt error).
 
 Discretisation (states ``x = [φ̂, b̂]``, ``A = [[−k, −1], [k_i, 0]]``, ``b_θ = [k, −k_i]ᵀ``,
 ``b_ω = [1, 0]ᵀ``): the trapezoid rule with ``h = T/2``, so the gyro integral is exact to
@@ -108,9 +111,13 @@ class TiltSettings:
             )
 
 
-def gravity_angle(rate: float, f_t: float, f_u: float, length: float) -> float:
-    """``θ_g = atan2(−f_t, f_u + l ω²)``: the tilt gravity shows, tangential acceleration aside."""
-    return math.atan2(-f_t, f_u + length * rate * rate)
+def gravity_angle(f_t: float, gravity: float, near: float = 0.0) -> float:
+    """
+    Return ``θ_g = −f_t/g + (φ − sin φ)`` at ``φ = near`` (rad).
+
+    For ideal signals ``θ_g = φ_m − (l/g) φ̈_m`` (the sine's curvature taken at ``near``).
+    """
+    return -f_t / gravity + (near - math.sin(near))
 
 
 class TiltEstimator:
@@ -191,7 +198,8 @@ class TiltEstimator:
         """
         if bias is not None:
             self.bias = float(bias)
-        theta = gravity_angle(rate, f_t, f_u, self.length)
+        theta = math.asin(max(-1.0, min(1.0, -f_t / self.gravity)))  # at rest: sin φ = −f_t/g
+        theta = gravity_angle(f_t, self.gravity, theta)
         self._prev = (theta, rate)
         self.angle = theta
         self.initialised = True
@@ -215,7 +223,7 @@ class TiltEstimator:
         """Advance one sample period with this sample; return ``φ̂`` (rad)."""
         if not self.initialised:
             return self.reset(rate, f_t, f_u)
-        theta = gravity_angle(rate, f_t, f_u, self.length)
+        theta = gravity_angle(f_t, self.gravity, self.angle)
         prev_theta, prev_rate = self._prev
         self._advance(theta + prev_theta, rate - prev_rate, rate + prev_rate)
         self._prev = (theta, rate)

@@ -230,7 +230,11 @@ class PdAdaptiveNotchParameters(PdNotchDafParameters):
         256, 'samples', 'periodogram length at the decimated rate', minimum=16, maximum=4096
     )
     estimator_decimation: int = param(
-        20, 'samples', 'raw samples per decimated sample', minimum=1, maximum=100
+        20,
+        'samples',
+        'raw samples per decimated sample at 1 kHz (scaled with the sample rate)',
+        minimum=1,
+        maximum=100,
     )
     estimator_averaging: float = param(
         0.2, '1', 'weight of a new frame in the averaged spectrum', minimum=0.001, maximum=1.0
@@ -260,9 +264,10 @@ class PdAdaptiveNotchParameters(PdNotchDafParameters):
         if sorted(self.notch_omega) != list(self.notch_omega):
             raise SchemeParameterError('notch_omega: must be increasing (mode order)')
 
-    def tracker_settings(self) -> TrackerSettings:
+    def tracker_settings(self, sample_period: float = 0.001) -> TrackerSettings:
+        """Tracker settings at ``sample_period`` (s): the decimated rate kept at its 1 kHz value."""
         return TrackerSettings(
-            decimation=int(self.estimator_decimation),
+            decimation=max(1, int(round(self.estimator_decimation * 0.001 / sample_period))),
             fft_size=int(self.estimator_fft_size),
             hop=int(self.estimator_fft_size) // 4,
             averaging=self.estimator_averaging,
@@ -530,10 +535,10 @@ class PdAdaptiveNotch(PdNotch):
         initial_hz = np.asarray(params.notch_omega) / (2 * math.pi)
         if (
             self._tracker is None
-            or self._tracker.settings != params.tracker_settings()
+            or self._tracker.settings != params.tracker_settings(self.dt)
             or not np.array_equal(self._tracker.initial_hz, initial_hz)
         ):
-            self._tracker = ResonanceTracker(initial_hz, self.dt, params.tracker_settings())
+            self._tracker = ResonanceTracker(initial_hz, self.dt, params.tracker_settings(self.dt))
             self._omegas = np.asarray(params.notch_omega, dtype=float)
             self._frames_seen = 0
             self._locked, self._phase, self._gain_fraction = True, 'locked', 1.0
