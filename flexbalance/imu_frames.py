@@ -81,6 +81,7 @@ class ImuMounting:
         Decode ``a_m = f·t + g sin φ_m`` (True) or ``a_m = f·t`` (False).
     up_axis : {'x', 'y', 'z'}
         IMU axis pointing along the torso, away from the joint; must differ from ``axis``.
+
     """
 
     axis: str = 'x'
@@ -112,7 +113,7 @@ class ImuMounting:
 
     @classmethod
     def for_plane(cls, plane: str, **kwargs) -> 'ImuMounting':
-        """Standard mounting for ``plane`` ('frontal' → axis x, 'sagittal' → axis y)."""
+        """Return the standard mounting for ``plane`` ('frontal' → axis x, 'sagittal' → axis y)."""
         if plane not in PLANE_AXES:
             raise ImuFrameError(f"plane: expected 'frontal' or 'sagittal', got {plane!r}")
         kwargs.setdefault('axis', PLANE_AXES[plane])
@@ -140,7 +141,7 @@ class ImuMounting:
 
 
 def axis_angle_quaternion(axis, angle) -> np.ndarray:
-    """Unit quaternion ``(w, x, y, z)`` of a rotation by ``angle`` (rad) about unit ``axis``."""
+    """Return the unit quaternion ``(w, x, y, z)`` of a rotation by ``angle`` about ``axis``."""
     a = np.asarray(axis, dtype=float)
     return np.concatenate([[math.cos(0.5 * angle)], math.sin(0.5 * angle) * a])
 
@@ -153,6 +154,7 @@ def quaternion_to_matrix(q) -> np.ndarray:
     ------
     ImuFrameError
         If ``q`` is not 4 finite numbers of non-zero norm.
+
     """
     q = np.asarray(q, dtype=float)
     if q.shape != (4,) or not np.all(np.isfinite(q)):
@@ -211,13 +213,14 @@ def _finite3(name, v):
 
 def encode(measurement, mounting: ImuMounting, noise_variance=(0.0, 0.0, 0.0)) -> ImuFields:
     """
-    The Imu fields an IMU mounted as ``mounting`` reports for the model's signals.
+    Return the Imu fields an IMU mounted as ``mounting`` reports for the model's signals.
 
     Parameters
     ----------
     measurement : array_like, shape (3,)
         ``(φ_m [rad], φ̇_m [rad/s], a_m [m/s²])``.
     mounting : ImuMounting
+        How the IMU sits on the pendulum.
     noise_variance : array_like, shape (3,)
         Variances of the three signals; they fill the covariances along the plane's axes
         (orientation about ``e``, angular velocity about ``e``, acceleration along ``t``).
@@ -225,18 +228,20 @@ def encode(measurement, mounting: ImuMounting, noise_variance=(0.0, 0.0, 0.0)) -
     Returns
     -------
     ImuFields
+        The message's numeric content.
+
     """
     y = np.asarray(measurement, dtype=float)
     if y.shape != (3,):
         raise ImuFrameError(f'measurement: expected shape (3,), got {y.shape}')
     phi, dphi, acc = y.tolist()
     eps, up, t = mounting._rotation_axis, mounting._up, mounting._tangential
-    g, l = mounting.gravity, mounting.length
+    g, arm = mounting.gravity, mounting.length
     s = math.sin(0.5 * phi)
     q = (math.cos(0.5 * phi), s * eps[0], s * eps[1], s * eps[2])
     omega = (dphi * eps[0], dphi * eps[1], dphi * eps[2])
     f_t = acc - g * math.sin(phi)
-    f_u = g * math.cos(phi) - l * dphi * dphi
+    f_u = g * math.cos(phi) - arm * dphi * dphi
     f = tuple(f_t * t[i] + f_u * up[i] for i in range(3))
     var = np.asarray(noise_variance, dtype=float)
     if var.shape != (3,):
@@ -256,7 +261,7 @@ def decode(
     orientation, angular_velocity, linear_acceleration, mounting: ImuMounting
 ) -> np.ndarray:
     """
-    The model's IMU signals from the fields of an Imu message.
+    Return the model's IMU signals from the fields of an Imu message.
 
     Parameters
     ----------
@@ -267,6 +272,7 @@ def decode(
     linear_acceleration : array_like, shape (3,)
         Specific force, m/s², sensor frame.
     mounting : ImuMounting
+        How the IMU sits on the pendulum.
 
     Returns
     -------
@@ -277,6 +283,7 @@ def decode(
     ------
     ImuFrameError
         On non-finite numbers or a degenerate quaternion (the caller rejects the sample).
+
     """
     try:
         w, x, y, z = (float(c) for c in orientation)
@@ -352,6 +359,7 @@ class DecoderConfig:
     mounting_rpy : (3,) rad
         Rotation of the IMU's (forward-left-up) frame in the torso frame whose axes
         ``imu.axis``/``imu.up_axis`` name: roll, pitch, yaw as in URDF.
+
     """
 
     orientation_source: str = 'auto'
@@ -469,8 +477,10 @@ class ImuDecoder:
         frame_id='',
     ) -> ImuSample:
         """
-        Decode one message's fields (quaternion ``(w, x, y, z)``, ω, f, the first element of
-        the orientation and angular-velocity covariances, ``header.frame_id``).
+        Decode one message's fields into an :class:`ImuSample`.
+
+        The fields: quaternion ``(w, x, y, z)``, ω, f, the first element of the orientation
+        and angular-velocity covariances, ``header.frame_id``.
         """
         if rate_cov0 == -1.0:
             raise ImuRefusal(

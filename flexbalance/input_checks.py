@@ -64,7 +64,7 @@ class PhysicalBounds:
 
     @property
     def input_bounds(self) -> np.ndarray:
-        """``|v_j|`` bounds of the scheme inputs ``[φ_m, φ̇_m, a_m, φ_des, φ̇_des]``, shape (5,)."""
+        """Return the bounds ``|v_j|`` of the inputs ``[φ_m, φ̇_m, a_m, φ_des, φ̇_des]``, (5,)."""
         return np.array(
             [
                 self.max_angle,
@@ -133,6 +133,8 @@ def state_bound(
     Returns
     -------
     ndarray, shape (n,), or None
+        The bound per state.
+
     """
     core = getattr(scheme, 'core', None)
     if core is None or core.n_states == 0:

@@ -199,6 +199,7 @@ class SafeController:
     is not ``sample_period``'s, two interleaved streams) is answered with zero torque and
     :attr:`refusal` says why, until the stream is right again (a rate refusal until
     :meth:`restart`).
+
     """
 
     def __init__(
@@ -282,8 +283,9 @@ class SafeController:
 
     def _current_bound(self):
         """
-        The bound, or None while a self-retuning scheme's new core has no bound yet
-        (recomputed at most every 1000 samples so retuning never costs a design per sample).
+        Return the bound, or None while a self-retuning scheme's new core has none yet.
+
+        Recomputed at most every 1000 samples, so retuning never costs a design per sample.
         """
         core = getattr(self.scheme, 'core', None)
         if core is self._bound_core:
@@ -295,7 +297,7 @@ class SafeController:
         return None
 
     def swap(self, scheme, measurement, reference):
-        """Operator swap (parameter change): ``scheme`` takes over bumplessly; ends a fallback."""
+        """Swap ``scheme`` in for an operator change, bumplessly; this ends a fallback."""
         scheme.reset(measurement, self.last_command, reference)
         self.scheme = scheme
         self._refresh_bound()
@@ -346,8 +348,11 @@ class SafeController:
         self.refusal, self.refusal_kind = None, ''
 
     def restart(self):
-        """After a timeout: the next sample restarts the scheme, any stamp is accepted, the
-        stream's rate is checked again."""
+        """
+        Restart after a timeout.
+
+        The next sample restarts the scheme, any stamp is accepted, the rate is checked again.
+        """
         self.needs_reset = True
         self.stamps.reset()
         self.clock.reset()
@@ -382,6 +387,7 @@ class SafeController:
             status ``'ok'`` (u to send), ``'duplicate'`` (answer with ``u`` = the last
             command, nothing stepped), ``'refused'`` (send ``u`` = 0: see :attr:`refusal`) or
             ``'rejected'`` (no command).
+
         """
         sample = y if isinstance(y, ImuSample) else None
         if sample is None:
@@ -442,7 +448,7 @@ class SafeController:
         return None
 
     def _classify(self, stamp_ns, arrival_ns, y) -> str:
-        """The stamp's class; a repeated stamp with new data is ``repeat`` (a new sample)."""
+        """Return the stamp's class; a repeated stamp with new data is a new sample, ``repeat``."""
         verdict = self.stamps.classify(stamp_ns, arrival_ns)
         if verdict == 'duplicate' and self._last_input is not None:
             same = (
@@ -483,7 +489,7 @@ class SafeController:
         return self.clock.advance(stamp_ns)
 
     def _measurement(self, y, sample, periods):
-        """``(φ_m, φ̇_m, a_m)`` to run on: the tilt estimate advanced where the angle is missing."""
+        """Return ``(φ_m, φ̇_m, a_m)`` to run on; the tilt estimate where the angle is missing."""
         if sample is None:
             return y
         tilt = self.tilt
@@ -610,7 +616,7 @@ class SafeController:
         return 1e9 * len(self._intervals) / max(sum(self._intervals), 1)
 
 
-# ---- fault models for the plant --------------------------------------------------------------------
+# ---- fault models for the plant ---------------------------------------------------------------
 @dataclass(frozen=True)
 class FaultConfig:
     """

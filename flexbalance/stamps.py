@@ -170,6 +170,7 @@ class SampleClock:
         Configured sample period ``T``, ns.
     burst_window_ns : int
         How far the schedule may run ahead of the stamps, ns.
+
     """
 
     def __init__(self, period_ns: int, burst_window_ns: int):
@@ -234,7 +235,8 @@ class RateCheck:
         sxx = sum((i - x_mean) ** 2 for i in range(n))
         slope = sum((i - x_mean) * (v - y_mean) for i, v in enumerate(y)) / sxx  # ns per sample
         self.rate_hz = 1e9 / slope if slope > 0 else math.inf
-        self.jitter_s = 1e-9 * max(abs(v - (y_mean + (i - x_mean) * slope)) for i, v in enumerate(y))
+        residuals = (abs(v - (y_mean + (i - x_mean) * slope)) for i, v in enumerate(y))
+        self.jitter_s = 1e-9 * max(residuals)
         T, tol = self.period_ns, self.tolerance
         nominal = 1e9 / T
         if abs(slope / T - 1.0) <= tol:
@@ -286,7 +288,8 @@ class InterleaveDetector:
         old = [s for s, ok in self._recent if not ok]
         flags = [ok for _, ok in self._recent]
         switches = sum(a != b for a, b in zip(flags, flags[1:]))
-        if len(old) < self.OLD_FRACTION * self.window or switches < self.OLD_FRACTION * self.window:
+        least = self.OLD_FRACTION * self.window
+        if len(old) < least or switches < least:
             return None  # (one switch: a restarted stream, resynchronised after resync_after)
         rising = sum(b > a for a, b in zip(old, old[1:]))
         if rising < 0.8 * (len(old) - 1):

@@ -24,8 +24,8 @@ from flexbalance.nodes.controller_node import ControllerNode  # noqa: E402
 from flexbalance.nodes.ros_params import ns_to_stamp, stamp_to_ns  # noqa: E402
 from geometry_msgs.msg import WrenchStamped  # noqa: E402
 from rclpy.parameter import Parameter  # noqa: E402
-from rosgraph_msgs.msg import Clock  # noqa: E402
 from ros_harness import Harness  # noqa: E402  (test/ helper)
+from rosgraph_msgs.msg import Clock  # noqa: E402
 from sensor_msgs.msg import Imu  # noqa: E402
 from test_imu_drivers import driver_message, rot  # noqa: E402  (independent kinematics)
 
@@ -53,8 +53,12 @@ STREAMS = {
 
 
 def stamp_of(k, period_ns, kind):
-    """Stamp of sample k: regular, USB bursts (9 samples stamped on arrival 10 µs apart), or
-    a stamp clock of twice the sample period (pairs share a stamp)."""
+    """
+    Return the stamp of sample k.
+
+    Regular, USB bursts (9 samples stamped on arrival 10 µs apart), or a stamp clock of twice
+    the sample period (pairs share a stamp).
+    """
     if kind == 'bursty':
         return T0_NS + (k // 9 + 1) * 9 * period_ns + (k % 9) * 10_000
     if kind == 'coarse':
@@ -142,7 +146,9 @@ class DriverRig(Harness):
 
 def run_stream(stream, duration=2.5, seed=4, hold=1.0):
     """
-    Run the loop: ``hold`` s with the plant held at 2° (the robot supported while the
+    Run the loop and return its record.
+
+    ``hold`` s with the plant held at 2° (the robot supported while the
     controller starts, as docs/NODES.md asks: its commands are not applied, the tilt estimate
     settles), then released for ``duration`` s.
     """

@@ -81,7 +81,8 @@ Y = (0.03, -0.4, 2.5)  # φ_m [rad], φ̇_m [rad/s], a_m [m/s²]
 def test_enu_with_orientation_is_the_plain_decode_bit_for_bit():
     f = encode(Y, MOUNT)
     s = ImuDecoder(MOUNT).decode(f.orientation, f.angular_velocity, f.linear_acceleration)
-    assert list(s[:3]) == list(decode(f.orientation, f.angular_velocity, f.linear_acceleration, MOUNT))
+    plain = decode(f.orientation, f.angular_velocity, f.linear_acceleration, MOUNT)
+    assert list(s[:3]) == list(plain)
 
 
 @pytest.mark.parametrize('ned', [False, True])

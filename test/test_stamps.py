@@ -52,7 +52,7 @@ def test_sample_clock_fills_missed_samples_like_the_stamp_gap():
 
 
 def bursty_stamps(n, period_ns, per_burst, spacing_ns=10_000):
-    """USB-style stamps: ``per_burst`` samples stamped on arrival 10 µs apart, bursts at the mean rate."""
+    """Return USB-style stamps: ``per_burst`` samples stamped on arrival 10 µs apart."""
     return [
         (k // per_burst + 1) * per_burst * period_ns + (k % per_burst) * spacing_ns
         for k in range(n)
@@ -144,11 +144,12 @@ def test_low_rate_check_does_not_flap_on_its_threshold():
 
 def test_the_estimated_tilt_is_used_without_orientation():
     sc = controller()
-    phi, t = 0.02, 0
+    phi = 0.02
     f_t = -PLANT.gravity * math.sin(phi)  # a still IMU tilted by phi
     f_u = PLANT.gravity * math.cos(phi)
     for k in range(3000):
-        status, u = sc.process(k * MS, k * MS, ImuSample(math.nan, 0.0, math.nan, f_t, f_u), (0, 0))
+        sample = ImuSample(math.nan, 0.0, math.nan, f_t, f_u)
+        status, u = sc.process(k * MS, k * MS, sample, (0, 0))
         assert status == 'ok'
     assert sc.last_measurement[0] == pytest.approx(phi, abs=1e-6)
     assert sc.last_measurement[2] == pytest.approx(0.0, abs=1e-5)  # a_m: gravity put back

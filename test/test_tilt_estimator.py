@@ -10,9 +10,8 @@ G, L = 9.81, 0.9
 
 
 def imu_signals(phi, dphi, ddphi):
-    """Gyro rate and specific force (tangential, up) of an IMU at L turned by phi (kinematics)."""
-    # position L (sin φ·(−1)... in the plane: p = L (−sin φ, cos φ) with t = (−cos φ, −sin φ)
-    # is what the frontal plane gives; the components along the IMU's own axes:
+    """Return the gyro rate and specific force (tangential, up) of an IMU at L turned by phi."""
+    # rigid-body kinematics of a point at L on a link at angle φ, in the link's own axes
     f_t = L * ddphi - G * math.sin(phi)  # tangential: l φ̈ minus gravity's component
     f_u = G * math.cos(phi) - L * dphi**2  # along the torso: gravity minus centripetal
     return dphi, f_t, f_u

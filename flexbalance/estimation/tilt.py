@@ -75,6 +75,7 @@ class TiltSettings:
         the integrated gyro.
     bias_time_constant : float
         ``τ_b`` (s) of the gyro-bias estimate; 0 switches bias estimation off.
+
     """
 
     time_constant: float = field(
@@ -139,6 +140,7 @@ class TiltEstimator:
         ``g`` (m/s²).
     prewarp : float, optional
         ``ω_w`` (rad/s) of the Tustin discretisation, below π/T; None: plain Tustin.
+
     """
 
     STARTUP_TIME_CONSTANT = 0.05  # s
@@ -151,7 +153,8 @@ class TiltEstimator:
         gravity: float,
         prewarp: Optional[float] = None,
     ):
-        for name, v in (('sample_period', sample_period), ('length', length), ('gravity', gravity)):
+        checked = (('sample_period', sample_period), ('length', length), ('gravity', gravity))
+        for name, v in checked:
             if not (isinstance(v, (int, float)) and math.isfinite(v) and v > 0):
                 raise TiltError(f'{name}: expected a positive finite number, got {v!r}')
         self.settings = settings
@@ -267,8 +270,8 @@ class TiltEstimatingScheme:
 
     def _signals(self, measurement):
         phi, rate, acc = (float(v) for v in np.asarray(measurement, dtype=float).reshape(3))
-        g, l = self.estimator.gravity, self.estimator.length
-        return rate, acc - g * math.sin(phi), g * math.cos(phi) - l * rate * rate
+        g, arm = self.estimator.gravity, self.estimator.length
+        return rate, acc - g * math.sin(phi), g * math.cos(phi) - arm * rate * rate
 
     def _input(self, rate, f_t):
         phi = self.estimator.angle

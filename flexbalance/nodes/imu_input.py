@@ -56,6 +56,7 @@ class ImuInput:
     make_tilt : callable () -> TiltEstimator, or None
         None when the angle always comes from the message (``orientation_source: message``)
         or the driver removed gravity (nothing to estimate from).
+
     """
 
     plant: PlantParameters
@@ -66,7 +67,7 @@ class ImuInput:
 
 
 def declare_imu_input_parameters(node, plant: PlantParameters) -> None:
-    """Declare ``sample_rate``, ``orientation_source``, ``imu.frame_convention``, ... (read-only)."""
+    """Declare ``sample_rate``, ``orientation_source``, ``imu.*``, ``tilt.*`` (read-only)."""
     D, S, DA = (
         ParameterType.PARAMETER_DOUBLE,
         ParameterType.PARAMETER_STRING,
@@ -146,13 +147,14 @@ def declare_imu_input_parameters(node, plant: PlantParameters) -> None:
 
 def imu_input_from_node(node, plant: PlantParameters, mounting) -> ImuInput:
     """
-    The core objects from the declared parameters.
+    Return the core objects from the declared parameters.
 
     Raises
     ------
     ParameterError
         Naming the parameter (a sample rate the plant cannot be designed at, an unknown
         convention, an estimator setting out of range).
+
     """
     g = lambda key: node.get_parameter(key).value  # noqa: E731
     rate = float(g('sample_rate'))
@@ -172,20 +174,18 @@ def imu_input_from_node(node, plant: PlantParameters, mounting) -> ImuInput:
             'orientation_source: estimate needs gravity in linear_acceleration, but '
             'imu.remove_gravity is false (the driver removed it)'
         )
-    make_tilt = None
-    if decoder.orientation_source != 'message' and mounting.remove_gravity:
 
-        def make_tilt():
-            return TiltEstimator(
-                settings, design_plant.sample_period, mounting.length, mounting.gravity
-            )
+    def make_tilt():
+        return TiltEstimator(
+            settings, design_plant.sample_period, mounting.length, mounting.gravity
+        )
 
     return ImuInput(
         design_plant,
         decoder,
         {name: float(g(f'stamps.{name}')) for name in _STAMP_OPTIONS},
         float(g('rate_hysteresis')),
-        make_tilt,
+        make_tilt if decoder.orientation_source != 'message' and mounting.remove_gravity else None,
     )
 
 

@@ -1,6 +1,7 @@
 """
-The SPEC §4 measures of every default scheme at IMU rates 1000, 500, 400, 200 Hz, and the
-effect of the estimated tilt (issue 12).
+The SPEC §4 measures of every default scheme at IMU rates 1000 to 200 Hz (issue 12).
+
+With the effect of the estimated tilt on each.
 
 For each rate ``f`` the plant is the nominal one with ``sample_period = 1/f`` (the offline
 simulator integrates it exactly between samples, the IMU samples at ``f``) and each scheme at
@@ -41,7 +42,7 @@ MEASURES = TIME_MEASURES + ('bandwidth_hz',)
 
 
 def plant_at(rate_hz: float, plant: Optional[PlantParameters] = None) -> PlantParameters:
-    """The plant (nominal by default) sampled at ``rate_hz``."""
+    """Return the plant (nominal by default) sampled at ``rate_hz``."""
     return (plant or nominal_parameters()).replace(sample_period=1.0 / rate_hz)
 
 
@@ -142,6 +143,10 @@ def _f(v, fmt='{:.3g}'):
     return fmt.format(v)
 
 
+def _miss(key, value):
+    return '' if REQUIREMENTS[key].met(value) else ' ✗'
+
+
 def _cell(row, key):
     if 'error' in row:
         return 'no design'
@@ -195,7 +200,7 @@ def render_markdown(results: dict) -> str:
         '## True vs estimated tilt',
         '',
         'The same scheme fed the measured IMU angle (as an IMU with orientation gives it) or '
-        'the tilt estimator\'s angle from gyro and accelerometer (an IMU without orientation, '
+        "the tilt estimator's angle from gyro and accelerometer (an IMU without orientation, "
         f'`orientation_source: estimate`; τ = {ts["time_constant"]:g} s, '
         f'τ_b = {ts["bias_time_constant"]:g} s). Cells: true → estimated. Estimator error: '
         'RMS / largest |φ̂ − φ_m| over the step run after 0.5 s, in millidegrees.',
@@ -210,13 +215,40 @@ def render_markdown(results: dict) -> str:
                 lines.append(f'| {n} | {r:g} | no design | | | | |')
                 continue
             t, e = row['true'], row['estimated']
-            cells = [f'{_f(t[k])} → {_f(e[k])}' for k in TIME_MEASURES]
+            cells = [
+                f'{_f(t[k])}{_miss(k, t[k])} → {_f(e[k])}{_miss(k, e[k])}' for k in TIME_MEASURES
+            ]
             err = e['tilt_error_rad']
             cells.append(
                 f'{1e3 * math.degrees(err["rms"]):.1f} / {1e3 * math.degrees(err["max"]):.1f}'
             )
             lines.append(f'| {n} | {r:g} | ' + ' | '.join(cells) + ' |')
-    lines += ['', f'Wall time {results["wall_time_s"]:.0f} s.', '']
+    lines += ['', '### Schemes that miss a time-domain requirement only with the estimated tilt']
+    lines.append('')
+    for r in rates:
+        worse = []
+        for n in names:
+            row = by[(n, r)]
+            if 'error' in row:
+                continue
+            new = [
+                k
+                for k in TIME_MEASURES
+                if REQUIREMENTS[k].met(row['true'][k])
+                and not REQUIREMENTS[k].met(row['estimated'][k])
+            ]
+            if new:
+                worse.append(f'{n} ({", ".join(new)})')
+        lines.append(f'- **{r:g} Hz**: ' + ('; '.join(worse) if worse else 'none'))
+    lines += [
+        '',
+        "pd_plus runs its default preset `nominal` (LOLA's previous tuning), which misses SPEC "
+        '§4 at every rate as in the main report: the requirements are set by its `aggressive` '
+        'preset.',
+        '',
+        f'Wall time {results["wall_time_s"]:.0f} s (2 worker processes).',
+        '',
+    ]
     return '\n'.join(lines)
 
 

@@ -265,7 +265,7 @@ class PdAdaptiveNotchParameters(PdNotchDafParameters):
             raise SchemeParameterError('notch_omega: must be increasing (mode order)')
 
     def tracker_settings(self, sample_period: float = 0.001) -> TrackerSettings:
-        """Tracker settings at ``sample_period`` (s): the decimated rate kept at its 1 kHz value."""
+        """Return the tracker settings at ``sample_period`` (s), decimated rate as at 1 kHz."""
         return TrackerSettings(
             decimation=max(1, int(round(self.estimator_decimation * 0.001 / sample_period))),
             fft_size=int(self.estimator_fft_size),
