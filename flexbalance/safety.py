@@ -9,8 +9,13 @@ Per received IMU sample (stamp ``t_k``, arrival time ``a_k`` on the node clock):
 
     reject   if a used field is NaN/Inf, |‖q‖ − 1| > tol, a decoded value is outside the
              physical bounds (|φ_m| ≤ φ_lim, |φ̇_m| ≤ ω_lim, |a_m| ≤ α_lim), or the stamp is older
-             than the last accepted one / from the future (see :class:`StampMonitor`)
-    gap      n_k = round((t_k − t_last) / T_s)
+             than the last accepted one / from the future (:mod:`flexbalance.stamps`)
+    refuse   (zero torque, :attr:`SafeController.refusal` says why) while the stream cannot be
+             balanced on: no gyro or no usable angle (the decoder), a stamp rate that is not
+             the design rate (checked at start), two interleaved stamp streams
+    gap      n_k periods from the stamps (:class:`~flexbalance.stamps.SampleClock`: n_k =
+             round((t_k − t_last) / T_s) for a regular stream, 1 per message for a bursty one)
+    angle    φ_m from the message, or the tilt estimate advanced n_k periods (no orientation)
     fill     for n_k − 1 missed samples (1 < n_k ≤ N_fill): x ← scheme step with the last
              accepted measurement held (the schemes' filters keep their time base)
     u_k      = scheme.step(y_k, r_k)
@@ -37,138 +42,29 @@ its value over ``[t_s, t_s + T_s)`` — :class:`FaultModel`.
 from __future__ import annotations
 
 from collections import deque
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 import math
 from typing import Callable, Dict, Optional, Tuple
 
 import numpy as np
 
 from .imu_frames import ImuSample, REFUSALS
-from .input_checks import (  # noqa: F401  (re-exported: the safety layer's public names)
+from .safety_checks import (  # noqa: F401  (re-exported: the safety layer's public names)
     check_measurement,
     check_quaternion,
     check_reference,
+    COUNTERS,
     PhysicalBounds,
+    SafetyConfig,
     SafetyError,
     state_bound,
+    TorqueClamp,
 )
 from .schemes.base import NonFiniteInputError
 from .stamps import InterleaveDetector, RateCheck, SampleClock, StampMonitor, StampPolicy
 
 
-# ---- the supervised controller ------------------------------------------------------------------
-@dataclass(frozen=True)
-class SafetyConfig:
-    """
-    Everything :class:`SafeController` needs besides the schemes.
-
-    ``gap_fill_max``: missed samples (stamp gap − 1) filled by stepping the scheme with the
-    held measurement; a larger gap restarts the scheme bumplessly instead (0 = never fill).
-    ``min_rate_fraction``: below this fraction of the nominal IMU rate the stream is "slow"
-    (diagnostics WARN; ``low_rate_action`` 'fallback' also runs the fallback scheme meanwhile).
-    ``rate_window``: samples of the stamp-interval average.  ``rate_hysteresis``: a slow
-    stream counts as recovered only above ``min_rate_fraction · (1 + rate_hysteresis)`` (at
-    most the nominal rate), so a rate near the threshold does not flap.
-    ``state_margin``: factor on the ℓ1 state bound.  ``fault_window``: a scheme that faults
-    again within this many samples after a reset is replaced by the fallback scheme.
-    """
-
-    bounds: PhysicalBounds = field(default_factory=PhysicalBounds)
-    stamps: StampPolicy = field(default_factory=StampPolicy)
-    gap_fill_max: int = 50
-    min_rate_fraction: float = 0.5
-    rate_window: int = 20
-    low_rate_action: str = 'warn'
-    state_margin: float = 2.0
-    fault_window: int = 100
-    rate_hysteresis: float = 0.2
-
-    def __post_init__(self):
-        if (
-            isinstance(self.gap_fill_max, bool)
-            or not isinstance(self.gap_fill_max, int)
-            or self.gap_fill_max < 0
-        ):
-            raise SafetyError(f'gap_fill_max: expected an integer ≥ 0, got {self.gap_fill_max!r}')
-        if not (0.0 < float(self.min_rate_fraction) <= 1.0):
-            raise SafetyError(
-                f'min_rate_fraction: expected 0 < value ≤ 1, got {self.min_rate_fraction!r}'
-            )
-        if not isinstance(self.rate_window, int) or self.rate_window < 2:
-            raise SafetyError(f'rate_window: expected an integer ≥ 2, got {self.rate_window!r}')
-        if self.low_rate_action not in ('warn', 'fallback'):
-            raise SafetyError(
-                f"low_rate_action: expected 'warn' or 'fallback', got {self.low_rate_action!r}"
-            )
-        if not (math.isfinite(self.state_margin) and self.state_margin >= 1.0):
-            raise SafetyError(f'state_margin: expected a number ≥ 1, got {self.state_margin!r}')
-        if not isinstance(self.fault_window, int) or self.fault_window < 0:
-            raise SafetyError(f'fault_window: expected an integer ≥ 0, got {self.fault_window!r}')
-        if not (math.isfinite(self.rate_hysteresis) and 0.0 <= self.rate_hysteresis <= 1.0):
-            raise SafetyError(
-                f'rate_hysteresis: expected a number in [0, 1], got {self.rate_hysteresis!r}'
-            )
-
-    @property
-    def recover_rate_fraction(self) -> float:
-        """Fraction of the nominal rate above which a slow stream counts as recovered."""
-        return min(1.0, self.min_rate_fraction * (1.0 + self.rate_hysteresis))
-
-
-COUNTERS = (
-    'samples',
-    'rejected_samples',
-    'rejected_nonfinite',
-    'rejected_quaternion',
-    'rejected_bounds',
-    'rejected_frame',
-    'rejected_old',
-    'rejected_future',
-    'duplicates',
-    'late_samples',
-    'stamp_resyncs',
-    'gap_samples_filled',
-    'gap_restarts',
-    'clamped',
-    'nonfinite_commands',
-    'state_faults',
-    'scheme_exceptions',
-    'fallbacks',
-    'low_rate_events',
-    'rejected_references',
-    'repeated_stamps',
-    'refused_samples',
-    'refused_rate',
-    'refused_interleaved',
-) + REFUSALS
-
-
-class TorqueClamp:
-    """
-    Final clamp ``u ← clip(u, −T_max, T_max)``; a non-finite ``u`` becomes ``fallback``.
-
-    Counts values that needed clipping (``clamped``) and non-finite ones (``nonfinite``).
-    """
-
-    def __init__(self, torque_max: float):
-        if not (math.isfinite(torque_max) and torque_max > 0):
-            raise SafetyError(f'torque_max: expected a positive finite number, got {torque_max!r}')
-        self.torque_max = float(torque_max)
-        self.clamped = 0
-        self.nonfinite = 0
-
-    def __call__(self, u, fallback: float = 0.0) -> float:
-        u = float(u)
-        if not math.isfinite(u):
-            self.nonfinite += 1
-            u = float(fallback) if math.isfinite(fallback) else 0.0
-        t = self.torque_max
-        if u > t or u < -t:
-            self.clamped += 1
-            u = t if u > t else -t
-        return u
-
-
+# ---- the supervised controller ----------------------------------------------------------------
 class SafeController:
     """
     A scheme wrapped with input checks, gap filling, fault detection, fallback and clamp.

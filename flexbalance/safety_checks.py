@@ -1,19 +1,23 @@
 """
-Plausibility checks of the controller's inputs and the worst-case state bound (pure).
+The safety layer's checks and configuration (pure): bounds, state bound, clamp, counters.
 
 :class:`PhysicalBounds` holds the limits of the decoded IMU signals and of the reference;
 the ``check_*`` functions return the reason to reject a value (or None); :func:`state_bound`
 is the ℓ1 bound on a scheme's state that :class:`flexbalance.safety.SafeController` uses to
-detect a diverged state (derivation in :mod:`flexbalance.safety`).
+detect a diverged state (derivation in :mod:`flexbalance.safety`); :class:`TorqueClamp` is the
+final clamp of every command.
 """
 
 from __future__ import annotations
 
-from dataclasses import dataclass, fields
+from dataclasses import dataclass, field, fields
 import math
 from typing import Optional
 
 import numpy as np
+
+from .imu_frames import REFUSALS
+from .stamps import StampPolicy
 
 
 class SafetyError(ValueError):
@@ -169,6 +173,119 @@ def state_bound(
     return margin * total
 
 
+# ---- configuration and counters of the supervised controller --------------------------------
+@dataclass(frozen=True)
+class SafetyConfig:
+    """
+    Everything :class:`SafeController` needs besides the schemes.
+
+    ``gap_fill_max``: missed samples (stamp gap − 1) filled by stepping the scheme with the
+    held measurement; a larger gap restarts the scheme bumplessly instead (0 = never fill).
+    ``min_rate_fraction``: below this fraction of the nominal IMU rate the stream is "slow"
+    (diagnostics WARN; ``low_rate_action`` 'fallback' also runs the fallback scheme meanwhile).
+    ``rate_window``: samples of the stamp-interval average.  ``rate_hysteresis``: a slow
+    stream counts as recovered only above ``min_rate_fraction · (1 + rate_hysteresis)`` (at
+    most the nominal rate), so a rate near the threshold does not flap.
+    ``state_margin``: factor on the ℓ1 state bound.  ``fault_window``: a scheme that faults
+    again within this many samples after a reset is replaced by the fallback scheme.
+    """
+
+    bounds: PhysicalBounds = field(default_factory=PhysicalBounds)
+    stamps: StampPolicy = field(default_factory=StampPolicy)
+    gap_fill_max: int = 50
+    min_rate_fraction: float = 0.5
+    rate_window: int = 20
+    low_rate_action: str = 'warn'
+    state_margin: float = 2.0
+    fault_window: int = 100
+    rate_hysteresis: float = 0.2
+
+    def __post_init__(self):
+        if (
+            isinstance(self.gap_fill_max, bool)
+            or not isinstance(self.gap_fill_max, int)
+            or self.gap_fill_max < 0
+        ):
+            raise SafetyError(f'gap_fill_max: expected an integer ≥ 0, got {self.gap_fill_max!r}')
+        if not (0.0 < float(self.min_rate_fraction) <= 1.0):
+            raise SafetyError(
+                f'min_rate_fraction: expected 0 < value ≤ 1, got {self.min_rate_fraction!r}'
+            )
+        if not isinstance(self.rate_window, int) or self.rate_window < 2:
+            raise SafetyError(f'rate_window: expected an integer ≥ 2, got {self.rate_window!r}')
+        if self.low_rate_action not in ('warn', 'fallback'):
+            raise SafetyError(
+                f"low_rate_action: expected 'warn' or 'fallback', got {self.low_rate_action!r}"
+            )
+        if not (math.isfinite(self.state_margin) and self.state_margin >= 1.0):
+            raise SafetyError(f'state_margin: expected a number ≥ 1, got {self.state_margin!r}')
+        if not isinstance(self.fault_window, int) or self.fault_window < 0:
+            raise SafetyError(f'fault_window: expected an integer ≥ 0, got {self.fault_window!r}')
+        if not (math.isfinite(self.rate_hysteresis) and 0.0 <= self.rate_hysteresis <= 1.0):
+            raise SafetyError(
+                f'rate_hysteresis: expected a number in [0, 1], got {self.rate_hysteresis!r}'
+            )
+
+    @property
+    def recover_rate_fraction(self) -> float:
+        """Fraction of the nominal rate above which a slow stream counts as recovered."""
+        return min(1.0, self.min_rate_fraction * (1.0 + self.rate_hysteresis))
+
+
+COUNTERS = (
+    'samples',
+    'rejected_samples',
+    'rejected_nonfinite',
+    'rejected_quaternion',
+    'rejected_bounds',
+    'rejected_frame',
+    'rejected_old',
+    'rejected_future',
+    'duplicates',
+    'late_samples',
+    'stamp_resyncs',
+    'gap_samples_filled',
+    'gap_restarts',
+    'clamped',
+    'nonfinite_commands',
+    'state_faults',
+    'scheme_exceptions',
+    'fallbacks',
+    'low_rate_events',
+    'rejected_references',
+    'repeated_stamps',
+    'refused_samples',
+    'refused_rate',
+    'refused_interleaved',
+) + REFUSALS
+
+
+class TorqueClamp:
+    """
+    Final clamp ``u ← clip(u, −T_max, T_max)``; a non-finite ``u`` becomes ``fallback``.
+
+    Counts values that needed clipping (``clamped``) and non-finite ones (``nonfinite``).
+    """
+
+    def __init__(self, torque_max: float):
+        if not (math.isfinite(torque_max) and torque_max > 0):
+            raise SafetyError(f'torque_max: expected a positive finite number, got {torque_max!r}')
+        self.torque_max = float(torque_max)
+        self.clamped = 0
+        self.nonfinite = 0
+
+    def __call__(self, u, fallback: float = 0.0) -> float:
+        u = float(u)
+        if not math.isfinite(u):
+            self.nonfinite += 1
+            u = float(fallback) if math.isfinite(fallback) else 0.0
+        t = self.torque_max
+        if u > t or u < -t:
+            self.clamped += 1
+            u = t if u > t else -t
+        return u
+
+
 __all__ = [
     'SafetyError',
     'PhysicalBounds',
@@ -176,4 +293,7 @@ __all__ = [
     'check_measurement',
     'check_reference',
     'state_bound',
+    'SafetyConfig',
+    'COUNTERS',
+    'TorqueClamp',
 ]
