@@ -244,3 +244,23 @@ def test_stamps_at_another_rate_than_sample_rate_are_refused():
     answers, diag, counts = refused_run({'rate': 500.0}, 400)
     assert answers[-100:] == [0.0] * 100 and counts['refused_rate'] >= 100
     assert diag.level == diag.ERROR and 'sample_rate' in diag.message and '500' in diag.message
+
+
+def test_a_second_publisher_with_its_own_stamps_is_refused_and_named():
+    # a forgotten second plant on the topic: its stamps run 5 s behind, interleaved
+    rig = DriverRig(1000.0, {})
+    second = rig.node.create_publisher(Imu, 'imu', 100)
+    plant = FlexiblePendulum(NOMINAL, seed=2)
+    try:
+        answers = []
+        for k in range(200):
+            _, y = plant.measure(0.0)
+            answers.append(rig.exchange(imu_message(y, T0_NS + 5 * 10**9 + k * 10**6, {})))
+            old = rig.ctrl.counts['rejected_old']
+            second.publish(imu_message(y, T0_NS + k * 10**6, {}))
+            rig.spin_until(lambda: rig.ctrl.counts['rejected_old'] > old)
+        diag = rig.ctrl.diagnostics()
+    finally:
+        rig.close()
+    assert answers[-50:] == [0.0] * 50
+    assert diag.level == diag.ERROR and 'interleaved' in diag.message

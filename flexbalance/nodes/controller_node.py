@@ -3,7 +3,8 @@
 
 Per valid IMU sample (stamp ``t``)::
 
-    (φ_m, φ̇_m, a_m) = imu_frames.decode(msg, mounting)
+    (φ_m, φ̇_m, a_m) = ImuDecoder.decode(msg)       (REP 145 fields, NED, mounting; issue 12)
+                      φ_m from the tilt estimator when the message has no orientation
     r               = reference in force at t          (sensor_msgs/JointState, scheduled by stamp)
     u               = scheme.step((φ_m, φ̇_m, a_m), r)
     publish WrenchStamped(stamp = t, torque about the plane's axis = u) on `command`
@@ -21,7 +22,9 @@ reset from the measurement, a scheme whose step raises is replaced by the fallba
 (PD+ nominal); every command passes a final clamp to ±T_max.  With no valid sample for
 ``timeout`` seconds the node commands zero torque (or holds the last command,
 ``timeout_action``) and restarts the scheme from the first sample when data returns.
-Diagnostics go to ``/diagnostics`` at ~2 Hz.
+Every scheme is designed at ``sample_rate`` (the IMU's rate, checked against the stamps at
+start); a stream that cannot be balanced on is refused with zero torque and the reason
+(docs/NODES.md, "Connecting a real IMU").  Diagnostics go to ``/diagnostics`` at ~2 Hz.
 """
 
 from __future__ import annotations
