@@ -593,8 +593,7 @@ class ControllerNode(Node):
         except ImuFrameError as exc:
             if exc.kind.startswith('refused'):  # the stream cannot be balanced on: zero torque
                 safe.refuse(exc.kind, str(exc))
-                self._last_valid_time = now * 1e-9
-                self._publish(0.0, msg.header.stamp)
+                self._answer_refused(msg, now)
             else:
                 safe.reject(exc.kind, str(exc))
             return
@@ -604,9 +603,10 @@ class ControllerNode(Node):
         status, u = safe.process(stamp, now, y, self.reference.at, pending=pending)
         if status == 'rejected':
             return
-        if status in ('duplicate', 'refused'):  # refused: zero torque, stream still alive
-            if status == 'refused':
-                self._last_valid_time = now * 1e-9
+        if status == 'refused':
+            self._answer_refused(msg, now)
+            return
+        if status == 'duplicate':
             self._publish(u, msg.header.stamp)
             return
         if pending is not None:
@@ -626,6 +626,12 @@ class ControllerNode(Node):
             self.counts['saturated'] += 1
         self._publish(u, msg.header.stamp)
         self._compute_ns.append(time.perf_counter_ns() - start)
+
+    def _answer_refused(self, msg, now_ns):
+        # issue 12: zero torque for a refused stream; data is arriving, so no IMU timeout
+        self._last_valid_time = now_ns * 1e-9
+        self.timed_out = False
+        self._publish(0.0, msg.header.stamp)
 
     def _publish(self, u, stamp):
         cmd = WrenchStamped()
@@ -734,8 +740,9 @@ class ControllerNode(Node):
             'imu_rate_hz': f'{rate:.1f}',
             'imu_age_s': f'{age:.4f}',
             'sample_rate_hz': f'{1.0 / self.plant.sample_period:.1f}',
-            'stamp_rate_check': 'measuring' if safe.rate_check.verdict is None else 'passed'
-            if not safe.rate_check.verdict else 'failed',
+            'stamp_rate_check': {None: 'measuring', '': 'passed'}.get(
+                safe.rate_check.verdict, 'failed'
+            ),
             'measured_stamp_rate_hz': f'{safe.rate_check.rate_hz:.1f}',
             'stamp_jitter_s': f'{safe.rate_check.jitter_s:.4f}',
             'orientation_source': self.imu_input.decoder.orientation_source,
