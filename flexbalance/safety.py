@@ -310,7 +310,7 @@ class SafeController:
         if self.refusal is not None:
             return self.refuse(self.refusal_kind, self.refusal)
         self._last_input = y
-        periods = self._periods(stamp_ns, verdict)
+        periods = self._periods(stamp_ns)
         y = self._measurement(y, sample, periods)
         if y is None:
             return 'rejected', self.last_command
@@ -377,19 +377,16 @@ class SafeController:
         if checked and self.refusal_kind != 'refused_rate':
             self.refuse('refused_rate', checked)
 
-    def _periods(self, stamp_ns, verdict) -> int:
-        """Sample periods this sample advances the time base (``n − 1`` were missed)."""
-        if verdict == 'repeat':
-            self.clock.advance(stamp_ns)
-            return 1
-        return self.clock.advance(stamp_ns)
+    def _periods(self, stamp_ns) -> int:
+        """Return the periods this sample advances the time base (``n − 1`` were missed)."""
+        return self.clock.advance(stamp_ns)  # a repeated stamp gives 1
 
     def _measurement(self, y, sample, periods):
         """Return ``(φ_m, φ̇_m, a_m)`` to run on; the tilt estimate where the angle is missing."""
         if sample is None:
             return y
         tilt = self.tilt
-        if tilt is not None and self.config is not None:
+        if tilt is not None:
             rate, f_t, f_u = sample[1], sample[3], sample[4]
             if self.needs_reset or not tilt.initialised or periods - 1 > self.config.gap_fill_max:
                 tilt.reset(rate, f_t, f_u)
