@@ -56,6 +56,7 @@ setup(
             'plant = flexbalance.nodes.plant_node:main',
             'controller = flexbalance.nodes.controller_node:main',
             'metrics = flexbalance.nodes.metrics_node:main',
+            'sim = flexbalance.nodes.sim:main',
         ],
     },
 )

@@ -43,7 +43,7 @@ from typing import Callable, Dict, Optional, Tuple
 
 import numpy as np
 
-from .schemes.base import NonFiniteInputError
+from .schemes.base import NonFiniteInputError, param
 
 
 class SafetyError(ValueError):
@@ -73,12 +73,20 @@ class PhysicalBounds:
     * ``max_reference_rate`` = 0.5 rad/s.
     """
 
-    max_angle: float = math.pi / 2
-    max_rate: float = 10.0
-    max_acceleration: float = 50.0
-    quaternion_tolerance: float = 0.01
-    max_reference_angle: float = 0.1
-    max_reference_rate: float = 0.5
+    max_angle: float = param(
+        math.pi / 2, 'rad', '|phi_m| above this is physically impossible: sample rejected', 0.0
+    )
+    max_rate: float = param(10.0, 'rad/s', '|dphi_m| above this: sample rejected', 0.0)
+    max_acceleration: float = param(50.0, 'm/s²', '|a_m| above this: sample rejected', 0.0)
+    quaternion_tolerance: float = param(
+        0.01, '', '| |q| - 1 | above this: sample rejected', 0.0
+    )
+    max_reference_angle: float = param(
+        0.1, 'rad', '|phi_des| above this: reference rejected', 0.0
+    )
+    max_reference_rate: float = param(
+        0.5, 'rad/s', '|dphi_des| above this: reference rejected', 0.0
+    )
 
     def __post_init__(self):
         for f in fields(self):
@@ -212,10 +220,22 @@ class StampPolicy:
     accepted as re-based (an IMU or plant restart).
     """
 
-    max_future: float = 0.05
-    max_latency: float = 0.02
-    baseline_leak: float = 1e-3
-    resync_after: int = 200
+    max_future: float = param(
+        0.05, 's', "a stamp this far ahead of the stream's clock offset is rejected", 0.0
+    )
+    max_latency: float = param(
+        0.02, 's', 'arrival this much later than the best seen → counted as late', 0.0
+    )
+    baseline_leak: float = param(
+        1e-3, 's/s', 'rise of the latency baseline (clock drift, lasting latency change)', 0.0, 1.0
+    )
+    resync_after: int = param(
+        200,
+        '',
+        'consecutive old/future stamps after which the stream is followed (restart)',
+        1,
+        10**9,
+    )
 
     def __post_init__(self):
         for name in ('max_future', 'max_latency', 'baseline_leak'):
@@ -309,12 +329,37 @@ class SafetyConfig:
 
     bounds: PhysicalBounds = field(default_factory=PhysicalBounds)
     stamps: StampPolicy = field(default_factory=StampPolicy)
-    gap_fill_max: int = 50
-    min_rate_fraction: float = 0.5
-    rate_window: int = 20
-    low_rate_action: str = 'warn'
-    state_margin: float = 2.0
-    fault_window: int = 100
+    gap_fill_max: int = param(
+        50,
+        'samples',
+        'missed samples filled by stepping the scheme with the measurement held; larger gaps '
+        'restart the scheme',
+        0,
+        10**6,
+    )
+    min_rate_fraction: float = param(
+        0.5, '', 'IMU rate below this fraction of nominal → WARN (and low_rate_action)', 0.0, 1.0
+    )
+    rate_window: int = param(
+        20, 'samples', 'stamp intervals averaged for the IMU rate', 2, 10**6
+    )
+    low_rate_action: str = param(
+        'warn', '', "on a low IMU rate: 'warn' only, or run the 'fallback' scheme until it recovers"
+    )
+    state_margin: float = param(
+        2.0,
+        '',
+        'factor on the worst-case state bound beyond which a scheme state is diverged',
+        1.0,
+        1e9,
+    )
+    fault_window: int = param(
+        100,
+        'samples',
+        'a scheme faulting again within this many samples of a reset is replaced by the fallback',
+        0,
+        10**9,
+    )
 
     def __post_init__(self):
         if (

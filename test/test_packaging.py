@@ -17,13 +17,14 @@ import sys
 from conftest import colcon_command, colcon_environment, PACKAGE_NAME, REPO_ROOT
 import pytest
 
-EXECUTABLES = ('flexbalance', 'plant', 'controller', 'metrics')
+EXECUTABLES = ('flexbalance', 'plant', 'controller', 'metrics', 'sim')
 # console script -> module (must agree with setup.py's entry_points)
 ENTRY_POINT_MODULES = {
     'flexbalance': 'flexbalance.cli',
     'plant': 'flexbalance.nodes.plant_node',
     'controller': 'flexbalance.nodes.controller_node',
     'metrics': 'flexbalance.nodes.metrics_node',
+    'sim': 'flexbalance.nodes.sim',
 }
 
 

@@ -236,7 +236,7 @@ class InProcessLoop:
             self.plant.release()
         self.spin_until(
             lambda: (
-                self.plant.finished.done() or (self.plant.k == target - 1 and self.plant._answered)
+                self.plant.finished.done() or (self.plant.k == target - 1 and self.plant.answered)
             ),
             timeout,
             f'sample {target}',

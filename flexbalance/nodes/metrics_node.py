@@ -23,8 +23,6 @@ from pathlib import Path
 from geometry_msgs.msg import WrenchStamped
 import numpy as np
 from rcl_interfaces.msg import ParameterType
-import rclpy
-from rclpy.executors import ExternalShutdownException
 from rclpy.node import Node
 from rclpy.qos import HistoryPolicy, QoSProfile, ReliabilityPolicy
 from rclpy.task import Future
@@ -42,6 +40,7 @@ from .ros_params import (
     set_torque,
     stamp_to_ns,
 )
+from .runner import run_nodes
 from ..analysis.time_domain import impulse_metrics, step_metrics
 from ..imu_frames import decode, ImuFrameError
 from ..report.files import write_json_atomic
@@ -451,27 +450,10 @@ class MetricsNode(Node):
         return super().destroy_node()
 
 
-def main(args=None):
-    rclpy.init(args=args)
-    node = None
-    try:
-        node = MetricsNode()
-        if node.get_parameter('exit_when_done').value:
-            rclpy.spin_until_future_complete(node, node.finished)
-        else:
-            rclpy.spin(node)
-    except (KeyboardInterrupt, ExternalShutdownException):
-        pass
-    except Exception:
-        # SIGINT/SIGTERM shut the context down while the executor was building its wait set:
-        # rclpy raises RCLError instead of ExternalShutdownException — still a clean stop
-        if rclpy.ok():
-            raise
-    finally:
-        if node is not None:
-            node.destroy_node()
-        rclpy.try_shutdown()
+def main(args=None) -> int:
+    """Run the ``metrics`` executable; return the exit code."""
+    return run_nodes([MetricsNode], args=args, name='metrics')
 
 
 if __name__ == '__main__':
-    main()
+    raise SystemExit(main())

@@ -31,9 +31,7 @@ import time
 from geometry_msgs.msg import WrenchStamped
 import numpy as np
 from rcl_interfaces.msg import ParameterType
-import rclpy
 from rclpy.clock import Clock, ClockType
-from rclpy.executors import ExternalShutdownException
 from rclpy.node import Node
 from rclpy.qos import HistoryPolicy, QoSProfile, ReliabilityPolicy
 from rclpy.task import Future
@@ -52,6 +50,7 @@ from .ros_params import (
     Schedule,
     stamp_to_ns,
 )
+from .runner import run_nodes
 from ..imu_frames import encode
 from ..model.plant import FlexiblePendulum
 from ..report.files import write_json_atomic
@@ -410,6 +409,11 @@ class PlantNode(Node):
         if self.k >= 0 and self._answered and not self.finished.done():
             self._lockstep_next()
 
+    @property
+    def answered(self) -> bool:
+        """Whether the command answering the last published sample has come back."""
+        return self._answered
+
     def _lockstep_next(self):
         while True:
             if self._done():
@@ -544,40 +548,10 @@ class Recorder:
             self.u[k] = u
 
 
-def make_executor(args=None):
-    """
-    The executor of the node executables: rclpy's SingleThreadedExecutor.
-
-    (rclpy.experimental.EventsExecutor is several times cheaper per callback and is measured
-    in benchmarks/bench_ros_loop.py in one process, but in this rclpy (Jazzy wheels) a node
-    process spinning it neither ran its 1 kHz loop nor stopped on SIGINT, so the executables
-    do not offer it; see docs/NODES.md.)
-    """
-    from rclpy.executors import SingleThreadedExecutor
-
-    return SingleThreadedExecutor()
-
-
-def main(args=None):
-    rclpy.init(args=args)
-    node = None
-    try:
-        node = PlantNode()
-        executor = make_executor(args)
-        executor.add_node(node)
-        executor.spin_until_future_complete(node.finished)
-    except (KeyboardInterrupt, ExternalShutdownException):
-        pass
-    except Exception:
-        # SIGINT/SIGTERM shut the context down while the executor was building its wait set:
-        # rclpy raises RCLError instead of ExternalShutdownException — still a clean stop
-        if rclpy.ok():
-            raise
-    finally:
-        if node is not None:
-            node.destroy_node()
-        rclpy.try_shutdown()
+def main(args=None) -> int:
+    """Run the ``plant`` executable; return the exit code."""
+    return run_nodes([PlantNode], args=args, name='plant')
 
 
 if __name__ == '__main__':
-    main()
+    raise SystemExit(main())

@@ -1,26 +1,46 @@
 """
-ROS parameters ↔ core parameter objects, shared by the three nodes.
+ROS parameters ↔ core parameter objects, shared by the nodes.
 
-* Scheme gains: every registered scheme's fields are declared as ``<scheme>.<field>``, with a
-  :class:`rcl_interfaces.msg.ParameterDescriptor` built from ``SchemeParameters.describe()``
-  (description with unit, ``FloatingPointRange`` where the field has a minimum or maximum;
-  tuples are double arrays).  Defaults are the scheme's default preset.
+* Any dataclass whose fields are made with :func:`flexbalance.schemes.base.param` (unit,
+  description, range in the field metadata) is declared field by field
+  (:func:`declare_dataclass`) and read back into an instance (:func:`dataclass_from_node`):
+  the scheme gains, the controller's safety settings, the node and process settings.  A field
+  is described once, in its dataclass.
+* Scheme gains: every registered scheme's fields are declared as ``<scheme>.<field>``, with
+  defaults from the scheme's default preset.
 * Plant: the fields of :class:`~flexbalance.model.parameters.PlantParameters` under the same
   names as in ``config/plant.yaml`` (``mass``, ``imu.noise_variance``, ...).
 
-Values coming from ROS (``array.array`` for arrays) are converted to the core's types here;
-validation is the core's (``SchemeParameters`` / ``PlantParameters`` constructors).
+Values coming from ROS (``array.array`` for arrays, None for an unset array) are converted to
+the core's types here; validation is the core's (the dataclass constructors).
+
+The message helpers and :class:`Schedule` moved to :mod:`.messages` and :mod:`.schedule`;
+they are re-exported here for the modules that still import them from this one.
 """
 
 from __future__ import annotations
 
 import array
-from dataclasses import fields
+from dataclasses import fields, is_dataclass, MISSING
 import math
 from typing import Any, Dict, Iterable, List, Mapping, Tuple
 
 from rcl_interfaces.msg import FloatingPointRange, IntegerRange, ParameterDescriptor, ParameterType
+from rclpy.exceptions import ParameterUninitializedException
+from rclpy.parameter import Parameter
 
+from .messages import (
+    fill_imu_message,
+    get_torque,
+    imu_message_vectors,
+    ns_to_stamp,
+    PLANE_TORQUE_AXIS,
+    set_torque,
+    stamp_to_ns,
+)
+from .rclpy_compat import closest, declared_names, parameter_overrides
+from .schedule import Schedule
+from ..imu_frames import ImuFrameError, ImuMounting
 from ..model.parameters import ImuParameters, ParameterError, PlantParameters
 from ..schemes.base import SchemeParameterError
 from ..schemes.registry import scheme_class, scheme_names
@@ -46,6 +66,11 @@ _IMU_UNITS = {
     ),
     'ideal': ('', 'true: no IMU noise and no quantisation'),
 }
+_INT64 = (-(2**63), 2**63 - 1)
+_UNSET_ARRAY = {
+    ParameterType.PARAMETER_INTEGER_ARRAY: Parameter.Type.INTEGER_ARRAY,
+    ParameterType.PARAMETER_DOUBLE_ARRAY: Parameter.Type.DOUBLE_ARRAY,
+}
 
 
 def descriptor(
@@ -57,10 +82,11 @@ def descriptor(
     type_: int | None = None,
 ) -> ParameterDescriptor:
     """
-    A ParameterDescriptor; the unit is appended to the description in brackets.
+    Return a ParameterDescriptor; the unit is appended to the description in brackets.
 
     ``minimum``/``maximum`` become a FloatingPointRange (an open side is ±inf) for doubles or
-    an IntegerRange for integers (``type_`` = ``ParameterType.PARAMETER_INTEGER``).
+    an IntegerRange for integers (``type_`` = ``ParameterType.PARAMETER_INTEGER``; an open side
+    is the int64 limit).
     """
     text = f'{description} [{unit}]' if unit else description
     d = ParameterDescriptor(description=text, read_only=read_only)
@@ -68,9 +94,9 @@ def descriptor(
         d.type = type_
     if minimum is not None or maximum is not None:
         if type_ == ParameterType.PARAMETER_INTEGER:
-            d.integer_range = [
-                IntegerRange(from_value=int(minimum), to_value=int(maximum), step=1)
-            ]
+            lo = _INT64[0] if minimum is None else int(minimum)
+            hi = _INT64[1] if maximum is None else int(maximum)
+            d.integer_range = [IntegerRange(from_value=lo, to_value=hi, step=1)]
         else:
             lo = -math.inf if minimum is None else float(minimum)
             hi = math.inf if maximum is None else float(maximum)
@@ -79,7 +105,7 @@ def descriptor(
 
 
 def to_ros_value(value):
-    """Core value → something rclpy declares with the right type (tuples → list of floats)."""
+    """Return a core value as rclpy declares it (tuples → list of floats, ints → float)."""
     if isinstance(value, tuple):
         return [float(v) for v in value]
     if isinstance(value, bool):
@@ -90,8 +116,10 @@ def to_ros_value(value):
 
 
 def from_ros_value(value, default):
-    """ROS value → the core's type, guided by the field's default (arrays → tuple of floats)."""
+    """Return a ROS value as the core's type, guided by the field's default (arrays → tuple)."""
     if isinstance(default, tuple):
+        if value is None:  # an array parameter declared without a value
+            return ()
         if isinstance(value, (array.array, list, tuple)):
             return tuple(value)
         return value
@@ -112,28 +140,130 @@ def _ros_type(default) -> int:
     raise TypeError(f'no ROS parameter type for {default!r}')
 
 
+# ---- dataclasses made with param() --------------------------------------------------------
+def _field_type(f, value) -> int:
+    """ROS type of a dataclass field: ints stay INTEGER, empty tuples typed by annotation."""
+    if isinstance(value, int) and not isinstance(value, bool):
+        return ParameterType.PARAMETER_INTEGER
+    if isinstance(value, tuple):
+        ints = all(isinstance(v, int) for v in value) if value else 'int' in str(f.type)
+        if ints:
+            return ParameterType.PARAMETER_INTEGER_ARRAY
+        return ParameterType.PARAMETER_DOUBLE_ARRAY
+    return _ros_type(value)
+
+
+def _field_default(f):
+    if f.default is not MISSING:
+        return f.default
+    if f.default_factory is not MISSING:
+        return f.default_factory()
+    return MISSING
+
+
+def dataclass_declarations(
+    obj, prefix: str = '', read_only: bool = True, writable: Iterable[str] = (), label: str = ''
+) -> List[Tuple[str, Any, ParameterDescriptor]]:
+    """
+    Return ``[(ros_name, value, descriptor)]`` for the fields of the dataclass ``obj``.
+
+    Parameters
+    ----------
+    obj : dataclass instance or class
+        Values from the instance (or the field defaults of a class).  Fields holding another
+        dataclass are skipped (declare them under their own prefix).
+    prefix : str
+        Put before each field name (``'limits.'``).
+    read_only : bool
+        Descriptor ``read_only`` of every field except those in ``writable``.
+    writable : iterable of str
+        Field names declared writable (set at run time).
+    label : str
+        Put before each description (``'pd_plus: '``).
+
+    """
+    writable = set(writable)
+    out = []
+    for f in fields(obj):
+        value = getattr(obj, f.name) if not isinstance(obj, type) else _field_default(f)
+        if value is MISSING or is_dataclass(value):
+            continue
+        try:
+            type_ = _field_type(f, value)
+        except TypeError:
+            continue  # a field type ROS parameters cannot carry; it keeps its value
+        md = f.metadata
+        scalar = type_ in (ParameterType.PARAMETER_DOUBLE, ParameterType.PARAMETER_INTEGER)
+        lo, hi = md.get('min'), md.get('max')
+        d = descriptor(
+            label + md.get('description', f.name.replace('_', ' ')),
+            md.get('unit', ''),
+            *((lo, hi) if scalar else (None, None)),
+            read_only=read_only and f.name not in writable,
+            type_=type_,
+        )
+        if type_ in _UNSET_ARRAY and (lo is not None or hi is not None):
+            d.additional_constraints = f'each element in [{lo}, {hi}]'
+        if isinstance(value, tuple):
+            value = list(value) if value else _UNSET_ARRAY[type_]
+        out.append((prefix + f.name, value, d))
+    return out
+
+
+def declare_dataclass(node, obj, prefix: str = '', read_only: bool = True, writable=()) -> None:
+    """Declare every field of the dataclass ``obj`` (see :func:`dataclass_declarations`)."""
+    for name, value, d in dataclass_declarations(obj, prefix, read_only, writable):
+        node.declare_parameter(name, value, d)
+
+
+def dataclass_values(node, cls, prefix: str = '') -> Dict[str, Any]:
+    """Return the node's values of ``cls``'s (non-dataclass) fields, keyed by field name."""
+    out = {}
+    for f in fields(cls):
+        default = _field_default(f)
+        if default is MISSING or is_dataclass(default) or not node.has_parameter(prefix + f.name):
+            continue
+        try:
+            value = node.get_parameter(prefix + f.name).value
+        except ParameterUninitializedException:  # an array declared without a value: unset
+            value = None
+        out[f.name] = from_ros_value(value, default)
+    return out
+
+
+def dataclass_from_node(node, cls, prefix: str = '', **given):
+    """Build ``cls`` from the node's parameters; ``given`` supplies the other fields."""
+    return cls(**dataclass_values(node, cls, prefix), **given)
+
+
+def unknown_parameter_names(node, also_declared: Iterable[str] = ()) -> List[str]:
+    """
+    Return the overrides (params file, ``-p``) naming no declared parameter, with hints.
+
+    Each name carries the closest declared name ("did you mean ..."): rclpy silently ignores
+    such an override, so a typo would go unnoticed.  ``also_declared`` adds the names of other
+    nodes of the same process (a global ``-p`` reaches every node).
+    """
+    declared = set(declared_names(node)) | set(also_declared)
+    return [
+        closest(name, declared)
+        for name in sorted(parameter_overrides(node))
+        if name not in declared and not name.startswith('qos_overrides.')
+    ]
+
+
 # ---- schemes ------------------------------------------------------------------------------
 def scheme_declarations(name: str) -> List[Tuple[str, Any, ParameterDescriptor]]:
     """
-    ``[(ros_name, default, descriptor)]`` for every field of scheme ``name``.
+    Return ``[(ros_name, default, descriptor)]`` for every field of scheme ``name``.
 
-    Defaults are the values of the scheme's default preset.
+    Defaults are the values of the scheme's default preset (numbers are doubles).
     """
     cls = scheme_class(name)
     preset = cls.preset_parameters(cls.default_preset)
-    out = []
-    for field_name, _default, unit, text, lo, hi in cls.Parameters.describe():
-        value = getattr(preset, field_name)
-        try:
-            type_ = _ros_type(value)
-        except TypeError:
-            continue  # a field type ROS parameters cannot carry; it keeps its preset value
-        rng = (lo, hi) if type_ == ParameterType.PARAMETER_DOUBLE else (None, None)
-        d = descriptor(f'{cls.name}: {text}', unit, *rng, type_=type_)
-        if type_ == ParameterType.PARAMETER_DOUBLE_ARRAY and (lo is not None or hi is not None):
-            d.additional_constraints = f'each element in [{lo}, {hi}]'
-        out.append((f'{name}.{field_name}', to_ros_value(value), d))
-    return out
+    return dataclass_declarations(
+        preset, prefix=f'{name}.', read_only=False, label=f'{cls.name}: '
+    )
 
 
 def declare_scheme_parameters(node, names: Iterable[str] | None = None) -> None:
@@ -153,6 +283,7 @@ def scheme_parameters_from_values(name: str, values: Mapping[str, Any]):
     ------
     SchemeParameterError
         Naming the ROS parameter (``<scheme>.<field>``) and the reason.
+
     """
     cls = scheme_class(name)
     preset = cls.preset_parameters(cls.default_preset)
@@ -168,7 +299,7 @@ def scheme_parameters_from_values(name: str, values: Mapping[str, Any]):
 
 
 def scheme_values_from_node(node, name: str) -> Dict[str, Any]:
-    """Current ROS values of scheme ``name``'s parameters, keyed ``<name>.<field>``."""
+    """Return the current ROS values of scheme ``name``'s parameters, keyed ``<name>.<field>``."""
     return {f'{name}.{k}': p.value for k, p in node.get_parameters_by_prefix(name).items()}
 
 
@@ -200,12 +331,13 @@ def declare_plant_parameters(
 
 def plant_parameters_from_node(node) -> PlantParameters:
     """
-    The validated PlantParameters from the node's parameters.
+    Return the validated PlantParameters from the node's parameters.
 
     Raises
     ------
     ParameterError
         Naming the parameter and the reason.
+
     """
     data = {}
     for f in fields(PlantParameters):
@@ -220,12 +352,9 @@ def plant_parameters_from_node(node) -> PlantParameters:
     return PlantParameters.from_dict(data)
 
 
-# ---- mounting, plane and messages -----------------------------------------------------------
-PLANE_TORQUE_AXIS = {'frontal': 'x', 'sagittal': 'y'}
-
-
+# ---- mounting and plane -------------------------------------------------------------------
 def declare_mounting_parameters(node) -> None:
-    """``plane`` and ``imu.axis``/``imu.sign``/``imu.up_axis``/``imu.remove_gravity`` (read-only)."""
+    """Declare ``plane`` and ``imu.axis``, ``.sign``, ``.up_axis``, ``.remove_gravity``."""
     S, I, B = (
         ParameterType.PARAMETER_STRING,
         ParameterType.PARAMETER_INTEGER,
@@ -283,15 +412,14 @@ def declare_mounting_parameters(node) -> None:
 
 def mounting_from_node(node, length: float, gravity: float):
     """
-    The :class:`~flexbalance.imu_frames.ImuMounting` and plane name from the node's parameters.
+    Return the :class:`~flexbalance.imu_frames.ImuMounting` and plane name from the parameters.
 
     Raises
     ------
     ImuFrameError
         Naming the parameter.
-    """
-    from ..imu_frames import ImuFrameError, ImuMounting
 
+    """
     plane = node.get_parameter('plane').value
     if plane not in PLANE_TORQUE_AXIS:
         raise ImuFrameError(f"plane: expected 'frontal' or 'sagittal', got {plane!r}")
@@ -308,101 +436,31 @@ def mounting_from_node(node, length: float, gravity: float):
     return ImuMounting.for_plane(plane, **kwargs), plane
 
 
-def stamp_to_ns(stamp) -> int:
-    """builtin_interfaces/Time → integer nanoseconds."""
-    return int(stamp.sec) * 1_000_000_000 + int(stamp.nanosec)
-
-
-def ns_to_stamp(ns: int):
-    """Integer nanoseconds → builtin_interfaces/Time."""
-    from builtin_interfaces.msg import Time
-
-    ns = int(ns)
-    return Time(sec=ns // 1_000_000_000, nanosec=ns % 1_000_000_000)
-
-
-def set_torque(wrench_stamped, plane: str, value: float) -> None:
-    """Put ``value`` (N·m) on the plane's axis of a WrenchStamped's torque."""
-    setattr(wrench_stamped.wrench.torque, PLANE_TORQUE_AXIS[plane], float(value))
-
-
-def get_torque(wrench_stamped, plane: str) -> float:
-    """The torque (N·m) about the plane's axis of a WrenchStamped."""
-    return float(getattr(wrench_stamped.wrench.torque, PLANE_TORQUE_AXIS[plane]))
-
-
-def fill_imu_message(msg, imu_fields) -> None:
-    """Copy :class:`~flexbalance.imu_frames.ImuFields` into a ``sensor_msgs/Imu``."""
-    q = imu_fields.orientation
-    msg.orientation.w, msg.orientation.x, msg.orientation.y, msg.orientation.z = (
-        float(v) for v in q
-    )
-    w = imu_fields.angular_velocity
-    msg.angular_velocity.x, msg.angular_velocity.y, msg.angular_velocity.z = (float(v) for v in w)
-    f = imu_fields.linear_acceleration
-    msg.linear_acceleration.x, msg.linear_acceleration.y, msg.linear_acceleration.z = (
-        float(v) for v in f
-    )
-    msg.orientation_covariance = [float(v) for v in imu_fields.orientation_covariance]
-    msg.angular_velocity_covariance = [float(v) for v in imu_fields.angular_velocity_covariance]
-    msg.linear_acceleration_covariance = [
-        float(v) for v in imu_fields.linear_acceleration_covariance
-    ]
-
-
-def imu_message_vectors(msg):
-    """``(q (w,x,y,z), ω, f)`` as tuples of floats from a ``sensor_msgs/Imu``."""
-    o, w, a = msg.orientation, msg.angular_velocity, msg.linear_acceleration
-    return (o.w, o.x, o.y, o.z), (w.x, w.y, w.z), (a.x, a.y, a.z)
-
-
-class Schedule:
-    """
-    Values that take effect at a time stamp (ns); stamp 0 means "at the next sample".
-
-    Used for the reference (controller) and the disturbance (plant), so a scenario can be sent
-    ahead of time and applied at exactly the sample it names, whatever the topic latency.
-    """
-
-    def __init__(self, initial):
-        self.value = initial
-        self._pending: List[Tuple[int, int, Any]] = []
-        self._count = 0
-
-    def add(self, stamp_ns: int, value) -> None:
-        self._count += 1  # arrival order breaks ties between equal stamps
-        self._pending.append((int(stamp_ns), self._count, value))
-        self._pending.sort(key=lambda p: (p[0], p[1]))
-
-    def at(self, stamp_ns: int):
-        """The value in force at ``stamp_ns``: every pending change with stamp ≤ it applied."""
-        while self._pending and self._pending[0][0] <= stamp_ns:
-            self.value = self._pending.pop(0)[2]
-        return self.value
-
-    def __len__(self):
-        return len(self._pending)
-
-
 __all__ = [
-    'descriptor',
-    'to_ros_value',
-    'from_ros_value',
-    'scheme_declarations',
+    'dataclass_declarations',
+    'dataclass_from_node',
+    'dataclass_values',
+    'declare_dataclass',
+    'declare_mounting_parameters',
+    'declare_plant_parameters',
     'declare_scheme_parameters',
+    'descriptor',
+    'from_ros_value',
+    'mounting_from_node',
+    'ParameterError',
+    'plant_parameters_from_node',
+    'scheme_declarations',
     'scheme_parameters_from_values',
     'scheme_values_from_node',
-    'declare_plant_parameters',
-    'plant_parameters_from_node',
-    'ParameterError',
-    'PLANE_TORQUE_AXIS',
-    'declare_mounting_parameters',
-    'mounting_from_node',
-    'stamp_to_ns',
-    'ns_to_stamp',
-    'set_torque',
-    'get_torque',
+    'to_ros_value',
+    'unknown_parameter_names',
+    # moved to .messages / .schedule; re-exported for the modules that import them from here
     'fill_imu_message',
+    'get_torque',
     'imu_message_vectors',
+    'ns_to_stamp',
+    'PLANE_TORQUE_AXIS',
     'Schedule',
+    'set_torque',
+    'stamp_to_ns',
 ]

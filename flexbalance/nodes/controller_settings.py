@@ -1,0 +1,191 @@
+"""
+The controller node's parameters: declared from dataclasses, read back into them.
+
+Each setting is described once, in a dataclass made with
+:func:`~flexbalance.schemes.base.param` (unit, description, range): :class:`ControllerSettings`
+here, and the safety layer's :class:`~flexbalance.safety.PhysicalBounds` (``limits.*``),
+:class:`~flexbalance.safety.StampPolicy` (``stamps.*``) and
+:class:`~flexbalance.safety.SafetyConfig` (top level).  The ROS descriptors are generated from
+them (:mod:`.ros_params`); the dataclasses validate the values.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+import math
+
+from rcl_interfaces.msg import ParameterType
+
+from .ros_params import (
+    dataclass_from_node,
+    declare_dataclass,
+    declare_mounting_parameters,
+    declare_scheme_parameters,
+    descriptor,
+    unknown_parameter_names,
+)
+from .runner import declare_process_parameters
+from ..model.parameters import (
+    default_config_dir,
+    load_ros_parameters,
+    nominal_parameters,
+    ParameterError,
+    PlantParameters,
+)
+from ..safety import PhysicalBounds, SafetyConfig, StampPolicy
+from ..schemes.base import param
+from ..schemes.registry import scheme_names
+
+TIMEOUT_ACTIONS = ('zero', 'hold')
+# set at run time (ros2 param set); every other controller parameter is read-only
+RUNTIME_PARAMETERS = ('scheme', 'timeout', 'timeout_action')
+
+
+@dataclass(frozen=True)
+class ControllerSettings:
+    """The controller node's own parameters (scheme gains and safety limits aside)."""
+
+    scheme: str = param(
+        'pd_plus', '', f'active balance scheme; one of {", ".join(scheme_names())}'
+    )
+    plant_config: str = param(
+        '', '', 'plant parameter file the schemes are designed for; empty = installed '
+        'config/plant.yaml'
+    )
+    timeout: float = param(
+        0.1, 's', 'no valid IMU sample for this long → timeout_action', 0.001, 60.0
+    )
+    timeout_action: str = param(
+        'zero', '', "on IMU timeout: 'zero' torque or 'hold' the last command"
+    )
+    frame_id: str = param('base_link', '', 'header.frame_id of the command')
+    diagnostics_period: float = param(
+        0.5, 's', 'period of /diagnostics messages', 0.05, 60.0
+    )
+    imu_frame_id: str = param(
+        '', '', 'expected header.frame_id of the IMU messages; others are rejected; empty = any'
+    )
+    max_imu_publishers: int = param(
+        1,
+        '',
+        'more publishers than this on the IMU topic → safe state (timeout_action) until they '
+        'are gone; 0 = no check',
+        0,
+        1000,
+    )
+    fallback_scheme: str = param('pd_plus', '', 'safe scheme run after a scheme fault')
+    fallback_preset: str = param(
+        'nominal', '', "preset of the fallback scheme ('' = its default preset)"
+    )
+    strict_parameters: bool = param(
+        True, '', 'refuse to start when an override (params file, -p) names no declared parameter'
+    )
+
+    def __post_init__(self):
+        t = self.timeout
+        if not (isinstance(t, (int, float)) and math.isfinite(t) and t > 0):
+            raise ParameterError(
+                f'timeout: must be a positive number of seconds, got {self.timeout}'
+            )
+        if self.timeout_action not in TIMEOUT_ACTIONS:
+            raise ParameterError(
+                f'timeout_action: expected one of {TIMEOUT_ACTIONS}, got {self.timeout_action!r}'
+            )
+
+
+def load_plant(path: str, plane: str):
+    """
+    Return the plant parameters the schemes are designed for, and where they came from.
+
+    Frontal: section ``plant`` of ``path`` (default ``config/plant.yaml``).  Sagittal: section
+    ``plant_sagittal`` if the file has one, else the nominal (frontal) constants — the source
+    gives no sagittal data.
+    """
+    path = path or str(default_config_dir() / 'plant.yaml')
+    section = 'plant' if plane == 'frontal' else 'plant_sagittal'
+    try:
+        return PlantParameters.from_dict(load_ros_parameters(path, section)), f'{path} [{section}]'
+    except ParameterError:
+        if plane == 'frontal':
+            raise
+        return nominal_parameters(), f"nominal constants (no '{section}' section in {path})"
+
+
+def _declare_decoding(node, plant: PlantParameters) -> None:
+    """``gravity`` and ``imu.length``: defaults from the design plant (read-only)."""
+    D = ParameterType.PARAMETER_DOUBLE
+    node.declare_parameter(
+        'gravity',
+        plant.gravity,
+        descriptor('g used to remove gravity from the specific force', 'm/s²', 0.0, 100.0,
+                   read_only=True, type_=D),
+    )
+    node.declare_parameter(
+        'imu.length',
+        plant.length,
+        descriptor('distance joint → IMU (centripetal term; only used when encoding)', 'm', 0.0,
+                   10.0, read_only=True, type_=D),
+    )
+
+
+def declare_controller_parameters(node, plant: PlantParameters | None = None):
+    """
+    Declare every controller parameter on ``node`` and check the overrides for typos.
+
+    Parameters
+    ----------
+    node : rclpy.node.Node
+        The controller node, before anything else is declared on it.
+    plant : PlantParameters, optional
+        The design plant given directly; by default loaded from ``plant_config``.
+
+    Returns
+    -------
+    (ControllerSettings, PlantParameters, str)
+        The settings, the design plant and where it came from.
+
+    Raises
+    ------
+    ParameterError
+        An override naming no parameter (with ``strict_parameters``), an invalid setting.
+
+    """
+    declare_dataclass(node, ControllerSettings, writable=RUNTIME_PARAMETERS)
+    declare_mounting_parameters(node)
+    if plant is None:
+        plant, source = load_plant(
+            node.get_parameter('plant_config').value, node.get_parameter('plane').value
+        )
+    else:
+        source = 'the caller'
+    _declare_decoding(node, plant)
+    declare_dataclass(node, PhysicalBounds(), 'limits.')
+    declare_dataclass(node, StampPolicy(), 'stamps.')
+    declare_dataclass(node, SafetyConfig())  # its bounds and stamps: the two lines above
+    declare_scheme_parameters(node)
+    declare_process_parameters(node)
+    unknown = unknown_parameter_names(node)
+    if unknown:
+        text = f'controller: unknown parameter(s) {", ".join(unknown)}'
+        if node.get_parameter('strict_parameters').value:
+            raise ParameterError(text)
+        node.get_logger().warn(text + ' (ignored)')
+    return dataclass_from_node(node, ControllerSettings), plant, source
+
+
+def safety_config_from_node(node) -> SafetyConfig:
+    """
+    Return the safety layer's configuration from the node's parameters.
+
+    Raises
+    ------
+    SafetyError
+        Naming the field.
+
+    """
+    return dataclass_from_node(
+        node,
+        SafetyConfig,
+        bounds=dataclass_from_node(node, PhysicalBounds, 'limits.'),
+        stamps=dataclass_from_node(node, StampPolicy, 'stamps.'),
+    )
