@@ -685,11 +685,12 @@ class SafeController:
         bound = self._current_bound()
         if not math.isfinite(float(u)):
             fault = f'non-finite output {u!r}'
-        elif state.size and not np.all(np.isfinite(state)):
+        elif bound is not None and state.shape == bound.shape:
+            # one comparison per sample: NaN and ±inf fail ``<=`` as a state beyond its bound does
+            if not (np.abs(state) <= bound).all():
+                fault = _state_fault(state, bound)
+        elif state.size and not np.isfinite(state).all():
             fault = 'non-finite state'
-        elif bound is not None and state.shape == bound.shape and np.any(np.abs(state) > bound):
-            i = int(np.argmax(np.abs(state) / bound))
-            fault = f'state x[{i}] = {state[i]:.3g} beyond its bound {bound[i]:.3g}'
         if fault is None:
             return u
         self.counts['state_faults'] += 1
@@ -735,6 +736,14 @@ class SafeController:
         if not self._intervals:
             return math.nan
         return 1e9 * len(self._intervals) / max(sum(self._intervals), 1)
+
+
+def _state_fault(state, bound) -> str:
+    """Return why ``state`` fails its ``bound`` (non-finite, or the worst entry beyond it)."""
+    if not np.isfinite(state).all():
+        return 'non-finite state'
+    i = int(np.argmax(np.abs(state) / bound))
+    return f'state x[{i}] = {state[i]:.3g} beyond its bound {bound[i]:.3g}'
 
 
 # ---- fault models for the plant --------------------------------------------------------------------

@@ -1,0 +1,198 @@
+"""
+Cost of the controller node's IMU callback — decode, safety checks, ``Scheme.step``, publish.
+
+For every registered scheme (default preset) a real :class:`ControllerNode` is built in a
+private rclpy context (its own leased ROS domain), and the IMU messages of a noisy closed-loop
+run of the nominal plant (1° step, 280 N·m impulse) — real ``sensor_msgs/Imu`` objects, encoded
+as the plant node encodes them — are handed to the node's subscription callback one by one,
+each stamped with the wall clock just before the call (an on-time stream).  Each call is timed
+with ``time.perf_counter_ns``; the command is really published (serialised and written to
+DDS, with no subscriber).  The garbage collector runs as in the executables (objects built at
+start-up frozen with ``gc.freeze()``).  Then the same decoded measurements are replayed
+through ``Scheme.step`` alone.
+
+Printed per scheme: callback median / p99 / max and ``Scheme.step`` median / p99, in µs.
+``--breakdown`` adds the cost of each stage of the callback for one scheme.
+Goal (issue 11): callback p99 < 60 µs.
+
+Run:  PYTHONPATH=. .venv/bin/python benchmarks/bench_controller_callback.py [--samples N]
+"""
+
+from __future__ import annotations
+
+import argparse
+import gc
+import os
+import time
+
+from flexbalance.imu_frames import decode, encode
+from flexbalance.model.parameters import PlantParameters
+from flexbalance.nodes.controller_node import ControllerNode
+from flexbalance.nodes.messages import fill_imu_message, imu_message_vectors, ns_to_stamp
+from flexbalance.safety import check_quaternion
+from flexbalance.schemes import make_scheme, scheme_names
+from flexbalance.simulation.simulator import simulate
+from flexbalance.testing.ros_domain import lease_domain
+import numpy as np
+import rclpy
+from rclpy.context import Context
+from rclpy.parameter import Parameter
+from sensor_msgs.msg import Imu
+
+GOAL_P99_US = 60.0
+
+
+def recorded_measurements(plant, n, seed=3):
+    """Return noisy IMU measurements ``(n, 3)`` of a closed-loop step + impulse run."""
+    dt = plant.sample_period
+    t = np.arange(n) * dt
+    reference = np.zeros((n, 2))
+    reference[t >= 0.5, 0] = np.radians(1.0)
+    disturbance = np.where((t >= 1.5) & (t < 1.55), 280.0, 0.0)
+    result = simulate(
+        plant,
+        make_scheme('pd_plus', plant, 'nominal'),
+        n_samples=n,
+        reference=reference,
+        disturbance=disturbance,
+        seed=seed,
+    )
+    return result.y
+
+
+def imu_messages(y, mounting, frame_id='imu_link'):
+    """Return one ``sensor_msgs/Imu`` per row of ``y``, encoded as the plant node does."""
+    out = []
+    for row in y:
+        msg = Imu()
+        msg.header.frame_id = frame_id
+        fill_imu_message(msg, encode(row, mounting))
+        out.append(msg)
+    return out
+
+
+def time_callback(node, messages):
+    """Return per-call ns of the node's IMU callback, each message stamped just before."""
+    callback = node.imu_sub.callback
+    clock = time.perf_counter_ns
+    out = np.empty(len(messages), dtype=np.int64)
+    for k, msg in enumerate(messages):
+        msg.header.stamp = ns_to_stamp(time.time_ns())
+        t0 = clock()
+        callback(msg)
+        out[k] = clock() - t0
+    return out
+
+
+def time_step(name, plant, y):
+    """Return per-call ns of ``Scheme.step`` alone on the measurements ``y``."""
+    scheme = make_scheme(name, plant)
+    rows = list(y)
+    scheme.reset(rows[0], 0.0, (0.0, 0.0))
+    step, clock = scheme.step, time.perf_counter_ns
+    out = np.empty(len(rows), dtype=np.int64)
+    for k, row in enumerate(rows):
+        t0 = clock()
+        step(row, (0.0, 0.0))
+        out[k] = clock() - t0
+    return out
+
+
+def breakdown(node, messages):
+    """Return ``{stage: per-call ns}`` of the callback's stages on ``messages``."""
+    clock, safe, mount = time.perf_counter_ns, node.safe, node.mounting
+    tol = node.bounds.quaternion_tolerance
+    stages = {k: [] for k in ('vectors', 'check_quaternion', 'decode', 'safe.process', 'publish')}
+    for msg in messages:
+        stamp = time.time_ns()
+        msg.header.stamp = ns_to_stamp(stamp)
+        t0 = clock()
+        q, w, f = imu_message_vectors(msg)
+        t1 = clock()
+        check_quaternion(q, tol)
+        t2 = clock()
+        y = decode(q, w, f, mount)
+        t3 = clock()
+        _, u = safe.process(stamp, time.time_ns(), y, node.reference.at)
+        t4 = clock()
+        node._publish(u, msg.header.stamp)
+        t5 = clock()
+        for key, a, b in zip(stages, (t0, t1, t2, t3, t4), (t1, t2, t3, t4, t5)):
+            stages[key].append(b - a)
+    return {k: np.array(v) for k, v in stages.items()}
+
+
+def _us(ns, q):
+    return float(np.percentile(ns, q)) / 1e3
+
+
+def run(args, domain_id):
+    os.environ['ROS_DOMAIN_ID'] = str(domain_id)
+    plant = PlantParameters()
+    y = recorded_measurements(plant, args.samples)
+    warm = min(1000, args.samples // 10)
+    rows = []
+    for name in args.schemes or scheme_names():
+        ctx = Context()
+        rclpy.init(context=ctx)
+        node = ControllerNode(
+            context=ctx,
+            parameter_overrides=[
+                Parameter('scheme', value=name),
+                Parameter('imu_frame_id', value='imu_link'),
+            ],
+        )
+        try:
+            messages = imu_messages(y, node.mounting)
+            gc.collect()
+            gc.freeze()  # as the runner does after start-up
+            ns = time_callback(node, messages)[warm:]
+            answered = node.counts['samples']
+            step_ns = time_step(name, plant, node_measurements(node, messages))[warm:]
+            stages = breakdown(node, messages[:5000]) if args.breakdown == name else None
+        finally:
+            node.destroy_node()
+            rclpy.try_shutdown(context=ctx)
+            gc.unfreeze()
+        rows.append((name, ns, step_ns, answered, stages))
+    return rows
+
+
+def node_measurements(node, messages):
+    """Return the decoded ``(φ_m, φ̇_m, a_m)`` of ``messages`` (what ``step`` gets)."""
+    return np.array([decode(*imu_message_vectors(m), node.mounting) for m in messages])
+
+
+def main(argv=None):
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[1])
+    ap.add_argument('--samples', type=int, default=20000, help='IMU messages per scheme')
+    ap.add_argument('--schemes', nargs='*', help='schemes (default: all registered)')
+    ap.add_argument('--breakdown', default='kalman_lqr', help="scheme for the stage costs ('')")
+    args = ap.parse_args(argv)
+    with lease_domain() as lease:
+        rows = run(args, lease.domain_id)
+    print(
+        f'controller IMU callback over {args.samples} real Imu messages per scheme; '
+        f'goal p99 < {GOAL_P99_US:.0f} µs; load average {os.getloadavg()[0]:.2f}'
+    )
+    print(
+        f'{"scheme":<22} {"answered":>8} {"cb median":>10} {"cb p99":>8} {"cb max":>8} '
+        f'{"step median":>12} {"step p99":>9}  goal'
+    )
+    for name, ns, step_ns, answered, _ in rows:
+        p99 = _us(ns, 99)
+        print(
+            f'{name:<22} {answered:>8d} {_us(ns, 50):>10.1f} {p99:>8.1f} {ns.max() / 1e3:>8.0f} '
+            f'{_us(step_ns, 50):>12.1f} {_us(step_ns, 99):>9.1f}  '
+            f'{"ok" if p99 < GOAL_P99_US else "MISSED"}'
+        )
+    for name, *_, stages in rows:
+        if stages:
+            print(f'stages of the callback ({name}, µs):')
+            for key, ns in stages.items():
+                print(f'  {key:<18} median {_us(ns, 50):6.2f}  p99 {_us(ns, 99):6.2f}')
+    return rows
+
+
+if __name__ == '__main__':
+    main()

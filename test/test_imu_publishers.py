@@ -1,0 +1,135 @@
+"""
+A second publisher on the controller's IMU topic (a forgotten plant, a bag replay).
+
+The controller must not balance on two interleaved streams: it goes to the safe state (zero
+torque), names the publishers in its diagnostics and log, ignores the IMU meanwhile, and
+resumes — the scheme restarted from the next sample — when the extra publisher is gone.
+Real nodes over DDS in a private context.
+"""
+
+import time
+
+import numpy as np
+import pytest
+
+rclpy = pytest.importorskip('rclpy')
+
+from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus  # noqa: E402, I100
+from flexbalance.imu_frames import encode, ImuMounting  # noqa: E402
+from flexbalance.model.parameters import PlantParameters  # noqa: E402
+from flexbalance.nodes.controller_node import ControllerNode  # noqa: E402
+from flexbalance.nodes.messages import fill_imu_message, ns_to_stamp, stamp_to_ns  # noqa: E402
+from geometry_msgs.msg import WrenchStamped  # noqa: E402
+from rclpy.parameter import Parameter  # noqa: E402
+from ros_harness import Harness  # noqa: E402  (test/ helper)
+from sensor_msgs.msg import Imu  # noqa: E402
+
+PLANT = PlantParameters()
+MOUNT = ImuMounting(length=PLANT.length, gravity=PLANT.gravity)
+DT_NS = 1_000_000
+
+
+class Rig(Harness):
+    def __init__(self):
+        super().__init__('imu_driver')
+        self.ctrl = self.add(
+            ControllerNode(
+                context=self.context,
+                parameter_overrides=[
+                    Parameter('scheme', value='pd_plus'),
+                    Parameter('timeout', value=5.0),
+                    Parameter('diagnostics_period', value=0.05),
+                ],
+            )
+        )
+        self.imu_pub = self.node.create_publisher(Imu, 'imu', 100)
+        self.commands, self.diags = [], []
+        self.node.create_subscription(
+            WrenchStamped,
+            'command',
+            lambda m: self.commands.append((stamp_to_ns(m.header.stamp), m.wrench.torque.x)),
+            1000,
+        )
+        self.node.create_subscription(
+            DiagnosticArray, '/diagnostics', lambda m: self.diags.append(m.status[0]), 100
+        )
+        self.spin_until(lambda: self.imu_pub.get_subscription_count() > 0)
+        self.stamp = time.time_ns()
+
+    def send(self, n, answered=True):
+        """Publish n timely samples of a 0.02 rad tilt, wait for each answer; return the stamps."""
+        sent = []
+        for _ in range(n):
+            self.stamp = max(self.stamp + DT_NS, time.time_ns())
+            msg = Imu()
+            msg.header.stamp = ns_to_stamp(self.stamp)
+            msg.header.frame_id = 'imu_link'
+            fill_imu_message(msg, encode([0.02, 0.0, 0.0], MOUNT))
+            self.imu_pub.publish(msg)
+            s = self.stamp
+            sent.append(s)
+            if answered:
+                self.spin_until(lambda: any(c[0] == s for c in self.commands[-5:]))
+            else:
+                self.spin_for(0.003)
+        return sent
+
+
+@pytest.fixture
+def rig():
+    r = Rig()
+    yield r
+    r.close()
+
+
+def test_second_imu_publisher_sends_the_controller_to_the_safe_state_and_back(rig):
+    rig.send(30)
+    assert abs(rig.commands[-1][1]) > 1.0  # balancing a 0.02 rad tilt: a real torque
+    intruder = rclpy.create_node('forgotten_plant', context=rig.context)
+    rig.add(intruder)
+    intruder_pub = intruder.create_publisher(Imu, 'imu', 10)
+    n_diag = len(rig.diags)
+    rig.spin_until(
+        lambda: any(d.level == DiagnosticStatus.ERROR for d in rig.diags[n_diag:]), timeout=15.0
+    )
+    error = next(d for d in rig.diags[n_diag:] if d.level == DiagnosticStatus.ERROR)
+    # the diagnostic names the count and both publishing nodes
+    assert '2 publishers on /imu' in error.message
+    assert '/forgotten_plant' in error.message and '/imu_driver' in error.message
+    values = {kv.key: kv.value for kv in error.values}
+    assert values['imu_publishers'] == '2' and values['publisher_conflicts'] == '1'
+    # safe state: samples are not used, the command is zero torque
+    answered = rig.ctrl.counts['samples']
+    ignored = rig.ctrl.counts['ignored_samples']
+    n_cmd = len(rig.commands)
+    ignored_stamps = rig.send(20, answered=False)
+    rig.spin_for(0.1)
+    assert rig.ctrl.counts['samples'] == answered
+    assert rig.ctrl.counts['ignored_samples'] - ignored == 20
+    safe = rig.commands[n_cmd:]
+    assert safe and all(u == 0.0 for _, u in safe)
+    assert not {s for s, _ in safe} & set(ignored_stamps)  # none of them answered
+    # the second publisher goes away: the controller resumes from the next sample
+    intruder.destroy_publisher(intruder_pub)
+    rig.spin_until(lambda: not rig.ctrl.imu_conflict, timeout=15.0)
+    rig.send(30)
+    assert rig.ctrl.counts['samples'] == answered + 30
+    u = np.array([c[1] for c in rig.commands[-30:]])
+    assert np.all(np.isfinite(u)) and abs(u[-1]) > 1.0
+    rig.spin_until(lambda: rig.diags and rig.diags[-1].level == DiagnosticStatus.OK, timeout=5.0)
+
+
+def test_the_check_can_be_switched_off():
+    r = Harness('imu_driver_2')
+    try:
+        ctrl = r.add(
+            ControllerNode(
+                context=r.context, parameter_overrides=[Parameter('max_imu_publishers', value=0)]
+            )
+        )
+        pubs = [r.node.create_publisher(Imu, 'imu', 10) for _ in range(2)]
+        r.spin_until(lambda: ctrl.imu_sub.get_publisher_count() == len(pubs))
+        r.spin_for(0.5)
+        assert not ctrl.imu_conflict and ctrl.counts['publisher_conflicts'] == 0
+    finally:
+        r.close()
