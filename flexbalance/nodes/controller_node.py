@@ -36,6 +36,7 @@ import dataclasses
 import threading
 from time import monotonic, perf_counter_ns, time_ns
 
+from builtin_interfaces.msg import Time
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 from geometry_msgs.msg import WrenchStamped
 from rcl_interfaces.msg import SetParametersResult
@@ -50,7 +51,7 @@ from .controller_settings import (
     safety_config_from_node,
 )
 from .log_limiter import LogLimiter
-from .messages import imu_message_vectors, PLANE_TORQUE_AXIS, stamp_to_ns
+from .messages import imu_message_vectors, PLANE_TORQUE_AXIS, SerializedCommand, stamp_to_ns
 from .rclpy_compat import NamedReasons
 from .ros_params import (
     mounting_from_node,
@@ -149,9 +150,12 @@ class ControllerNode(NamedReasons, Node):
 
     def _create_interfaces(self):
         """Create the publishers, subscriptions, timers and parameter callbacks."""
-        self._command = WrenchStamped()  # reused by the IMU callback: no allocation per sample
-        self._command.header.frame_id = self.settings.frame_id
-        self._torque, self._axis = self._command.wrench.torque, PLANE_TORQUE_AXIS[self.plane]
+        self._axis = PLANE_TORQUE_AXIS[self.plane]
+        try:  # the command kept serialised: per sample 16 bytes patched (SerializedCommand)
+            self._encode = SerializedCommand(self.settings.frame_id, self.plane).encode
+        except ValueError as exc:
+            self.get_logger().warn(f'{exc}; publishing message objects')
+            self._encode = self._command_message
         self.command_pub = self.create_publisher(WrenchStamped, 'command', RELIABLE)
         self.diag_pub = self.create_publisher(DiagnosticArray, '/diagnostics', 10)
         self.imu_sub = self.create_subscription(Imu, 'imu', self._on_imu, SENSOR_QOS)
@@ -296,10 +300,16 @@ class ControllerNode(NamedReasons, Node):
         self._costs.append(perf_counter_ns() - start)
 
     def _publish(self, u, stamp):
-        """Publish command ``u`` (N·m, a float) stamped ``stamp`` (the reused message)."""
-        self._command.header.stamp = stamp
-        setattr(self._torque, self._axis, u)
-        self.command_pub.publish(self._command)
+        """Publish command ``u`` (N·m, a float) stamped ``stamp`` (builtin_interfaces/Time)."""
+        self.command_pub.publish(self._encode(stamp.sec, stamp.nanosec, u))
+
+    def _command_message(self, sec, nanosec, u):
+        """Return the command as a new WrenchStamped (where SerializedCommand is unusable)."""
+        cmd = WrenchStamped()
+        cmd.header.stamp = Time(sec=sec, nanosec=nanosec)
+        cmd.header.frame_id = self.settings.frame_id
+        setattr(cmd.wrench.torque, self._axis, float(u))
+        return cmd
 
     def _swapped(self, pending, old, stamp):
         with self._lock:
@@ -340,11 +350,9 @@ class ControllerNode(NamedReasons, Node):
         """Publish the safe-state command: zero torque, or the last one ('hold')."""
         if self.settings.timeout_action == 'zero':
             self.safe.last_command = 0.0
-        cmd = WrenchStamped()  # not the IMU callback's message: a timer may run concurrently
-        cmd.header.stamp = now.to_msg()
-        cmd.header.frame_id = self.settings.frame_id
-        setattr(cmd.wrench.torque, self._axis, float(self.safe.last_command))
-        self.command_pub.publish(cmd)
+        sec, nanosec = divmod(now.nanoseconds, 1_000_000_000)
+        # a message object, not the IMU callback's buffer: a timer may run concurrently
+        self.command_pub.publish(self._command_message(sec, nanosec, self.safe.last_command))
 
     def _check_timeout(self):
         now = self._clock.now()
