@@ -2,14 +2,16 @@
 The two-process loop (plant + controller, as ``ros2 run`` starts them) on each executor.
 
 Per configuration (``--executors``, default ``events`` and ``single_threaded``, used by both
-processes) the plant and the controller run as two processes (``python -m`` of the node
-modules, each in its own session, in a leased ROS domain) for ``--duration`` seconds.  The plant
+processes; ``--realtime-priority P`` adds events with SCHED_FIFO priority P) the plant and the
+controller run as two processes (``python -m`` of the node modules, each in its own session,
+in a leased ROS domain) for ``--duration`` seconds once the loop runs, then each is stopped
+with SIGTERM.  The plant
 measures on the steady clock (its stats file): samples, samples unanswered (lost), deadline
 misses, late commands, IMU publish → command latency (median / p99), publish-period jitter.
 This script adds the CPU of each process (``/proc/<pid>/stat`` over the run), the controller's
 own figures from its ``/diagnostics`` (IMU rate received, callback cost median / p99 per
-report; the medians over the reports are printed) and how long the controller takes to stop
-after SIGTERM.
+report; the medians over the reports are printed) and how long each process takes to stop
+after SIGTERM (the plant writes its statistics then).
 
 Goals (issue 11, quiet machine): 0 samples lost, latency p99 < 1 ms, callback p99 < 60 µs,
 CPU < 35 % of a core per process.
@@ -105,45 +107,44 @@ class DiagnosticsMonitor:
         rclpy.try_shutdown(context=self.context)
 
 
-def run(executor, duration, scheme, domain):
+def run(executor, duration, scheme, domain, extra=()):
     """Run one configuration; return its figures."""
     env = dict(os.environ, ROS_DOMAIN_ID=str(domain), PYTHONPATH=str(REPO))
     monitor = DiagnosticsMonitor(domain)
     with tempfile.TemporaryDirectory() as tmp:
         stats = Path(tmp) / 'stats.json'
+        common = ['-p', f'executor:={executor}', *extra]
         ctrl = start(
             'flexbalance.nodes.controller_node', env, '-p', f'scheme:={scheme}',
-            '-p', f'executor:={executor}', '-p', 'diagnostics_period:=1.0',
+            '-p', 'diagnostics_period:=1.0', *common,
         )
         plant = start(
             'flexbalance.nodes.plant_node', env, '-p', f'stats_file:={stats}',
-            '-p', f'max_samples:={int(duration * 1000)}', '-p', 'publish_ideal:=false',
-            '-p', f'executor:={executor}',
+            '-p', 'publish_ideal:=false', *common,
         )
+        out = {}
         try:
-            cpu0, t0, deadline = None, None, time.monotonic() + duration + 90
-            while plant.poll() is None and time.monotonic() < deadline:
-                monitor.spin_for(1.0)
-                if cpu0 is None and monitor.reports:  # the loop runs: start the CPU window
-                    cpu0 = cpu1 = (cpu_seconds(plant.pid), cpu_seconds(ctrl.pid))
-                    t0 = t1 = time.monotonic()
-                if cpu0 is not None and plant.poll() is None:
-                    cpu1 = (cpu_seconds(plant.pid), cpu_seconds(ctrl.pid))
-                    t1 = time.monotonic()
-            monitor.spin_for(1.5)
-            stop_s = stop(ctrl, signal.SIGTERM)
+            deadline = time.monotonic() + 90
+            while not monitor.reports and time.monotonic() < deadline:
+                monitor.spin_for(0.5)  # until the loop runs (the controller reports)
+            monitor.reports.clear()
+            cpu0, t0 = (cpu_seconds(plant.pid), cpu_seconds(ctrl.pid)), time.monotonic()
+            monitor.spin_for(duration)
+            cpu1, t1 = (cpu_seconds(plant.pid), cpu_seconds(ctrl.pid)), time.monotonic()
+            out['cpu_plant_pct'] = 100 * (cpu1[0] - cpu0[0]) / (t1 - t0)
+            out['cpu_controller_pct'] = 100 * (cpu1[1] - cpu0[1]) / (t1 - t0)
+            out['plant_stop_s'] = stop(plant, signal.SIGTERM)  # it writes its stats file
+            monitor.spin_for(0.5)
+            out['controller_stop_s'] = stop(ctrl, signal.SIGTERM)
         finally:
             for proc in (plant, ctrl):
                 stop(proc, signal.SIGKILL, 5.0)
             monitor.close()
-        out = json.loads(stats.read_text()) if stats.exists() else {}
-    if cpu0 is not None and t1 > t0:
-        out['cpu_plant_pct'] = 100 * (cpu1[0] - cpu0[0]) / (t1 - t0)
-        out['cpu_controller_pct'] = 100 * (cpu1[1] - cpu0[1]) / (t1 - t0)
+        if stats.exists():
+            out.update(json.loads(stats.read_text()))
     out['imu_rate_hz'] = monitor.median('imu_rate_hz')
     out['callback_median_us'] = monitor.median('compute_time_median_us')
     out['callback_p99_us'] = monitor.median('compute_time_p99_us')
-    out['controller_stop_s'] = stop_s
     return out
 
 
@@ -152,12 +153,24 @@ def main(argv=None):
     ap.add_argument('--duration', type=float, default=60.0, help='s per configuration')
     ap.add_argument('--scheme', default='pd_plus')
     ap.add_argument('--executors', nargs='*', default=['events', 'single_threaded'])
+    ap.add_argument(
+        '--realtime-priority', type=int, default=0,
+        help='also run the events configuration with realtime.priority (SCHED_FIFO) at this',
+    )
     args = ap.parse_args(argv)
+    configs = [(e, e, ()) for e in args.executors]
+    if args.realtime_priority:
+        configs.append(
+            (f'events+fifo{args.realtime_priority}', 'events',
+             ('-p', f'realtime.priority:={args.realtime_priority}'))
+        )
     rows = []
     load = [os.getloadavg()[0]]
     with lease_domain() as lease:
-        for executor in args.executors:
-            rows.append((executor, run(executor, args.duration, args.scheme, lease.domain_id)))
+        for label, executor, extra in configs:
+            rows.append(
+                (label, run(executor, args.duration, args.scheme, lease.domain_id, extra))
+            )
             load.append(os.getloadavg()[0])
     print(
         f'plant + controller as two processes, scheme {args.scheme}, {args.duration:.0f} s each; '
@@ -176,14 +189,15 @@ def main(argv=None):
         ('cb p99 µs', 'callback_p99_us', '.1f'),
         ('CPU plant %', 'cpu_plant_pct', '.0f'),
         ('CPU ctrl %', 'cpu_controller_pct', '.0f'),
-        ('stop s', 'controller_stop_s', '.2f'),
+        ('stop plant s', 'plant_stop_s', '.2f'),
+        ('stop ctrl s', 'controller_stop_s', '.2f'),
     ]
-    print(f'{"executor":<16}' + ''.join(f'{c[0]:>12}' for c in cols))
+    print(f'{"executor":<16}' + ''.join(f'{c[0]:>13}' for c in cols))
     for executor, out in rows:
         cells = []
         for _, key, fmt in cols:
             v = out.get(key)
-            cells.append(f'{v:>12{fmt}}' if isinstance(v, (int, float)) else f'{"-":>12}')
+            cells.append(f'{v:>13{fmt}}' if isinstance(v, (int, float)) else f'{"-":>13}')
         print(f'{executor:<16}' + ''.join(cells))
     return rows
 

@@ -118,3 +118,11 @@ controller:
     fallback_scheme: pd_plus      # safe scheme after a scheme fault
     fallback_preset: nominal
     strict_parameters: true       # refuse to start on an unknown key (typo) in this file
+    max_imu_publishers: 1         # more publishers on the IMU topic → safe state; 0 = no check
+    rate_window: 20               # stamp intervals averaged for the IMU rate
+    # --- process (flexbalance/nodes/runner.py, docs/NODES.md "Process settings"); read-only ---
+    executor: events              # events | single_threaded (events falls back if unavailable)
+    realtime:                     # all off by default; refused with exit code 2 without the right
+      priority: 0                 # SCHED_FIFO priority 1-99 of every thread; 0 = off
+      cpu_affinity: []            # CPUs the threads may run on, e.g. [1]; [] = any
+      lock_memory: false          # mlockall: no page fault stalls the loop
