@@ -399,6 +399,8 @@ class ControllerNode(NamedReasons, Node):
                 'reset from the next sample)'
             )
             self.imu_conflict = ''
+            # the safe command goes on until a valid sample comes (as after a timeout)
+            self.timed_out = self._last_valid_ns is not None
 
     # ---- diagnostics (low rate) ----------------------------------------------------------------
     def _status(self, problems):
