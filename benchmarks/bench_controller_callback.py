@@ -28,7 +28,8 @@ import time
 from flexbalance.imu_frames import decode, encode
 from flexbalance.model.parameters import PlantParameters
 from flexbalance.nodes.controller_node import ControllerNode
-from flexbalance.nodes.messages import fill_imu_message, imu_message_vectors, ns_to_stamp
+# (from ros_params, not .messages: the script also runs on older checkouts, for a before/after)
+from flexbalance.nodes.ros_params import fill_imu_message, imu_message_vectors, ns_to_stamp
 from flexbalance.safety import check_quaternion
 from flexbalance.schemes import make_scheme, scheme_names
 from flexbalance.simulation.simulator import simulate
@@ -73,7 +74,7 @@ def imu_messages(y, mounting, frame_id='imu_link'):
 
 def time_callback(node, messages):
     """Return per-call ns of the node's IMU callback, each message stamped just before."""
-    callback = node.imu_sub.callback
+    callback = imu_callback(node)
     clock = time.perf_counter_ns
     out = np.empty(len(messages), dtype=np.int64)
     for k, msg in enumerate(messages):
@@ -82,6 +83,11 @@ def time_callback(node, messages):
         callback(msg)
         out[k] = clock() - t0
     return out
+
+
+def imu_callback(node):
+    """Return the callback of the node's subscription to ``imu``."""
+    return next(s.callback for s in node.subscriptions if s.topic_name.endswith('/imu'))
 
 
 def time_step(name, plant, y):

@@ -513,6 +513,8 @@ class SafeController:
             bound = state_bound(
                 scheme, self.config.bounds, self.clamp.torque_max, self.config.state_margin
             )
+            if bound is not None:  # finite, so that ``|x| <= bound`` also rejects x = ±inf
+                bound = np.nan_to_num(bound, nan=_HUGE, posinf=_HUGE)
             try:
                 scheme._safety_bound = (core, bound)
             except AttributeError:  # a scheme object that takes no attributes: no cache
@@ -736,6 +738,9 @@ class SafeController:
         if not self._intervals:
             return math.nan
         return 1e9 * len(self._intervals) / max(sum(self._intervals), 1)
+
+
+_HUGE = np.finfo(float).max
 
 
 def _state_fault(state, bound) -> str:

@@ -9,10 +9,10 @@ figures are in docs/BENCHMARKS.md.
 
 import os
 from pathlib import Path
-import select
 import signal
 import subprocess
 import sys
+import threading
 import time
 
 import pytest
@@ -36,9 +36,9 @@ def _env():
     return dict(os.environ, PYTHONPATH=str(REPO), PYTHONUNBUFFERED='1')
 
 
-def _start(module, *ros_args):
-    args = [sys.executable, '-m', module] + (['--ros-args', *ros_args] if ros_args else [])
-    return subprocess.Popen(
+def _popen(args):
+    """Start ``args`` in its own session; a thread collects its output lines (``.lines``)."""
+    proc = subprocess.Popen(
         args,
         env=_env(),
         stdin=subprocess.DEVNULL,
@@ -47,22 +47,37 @@ def _start(module, *ros_args):
         text=True,
         start_new_session=True,
     )
+    proc.lines = []
+    proc.reader = threading.Thread(target=lambda: proc.lines.extend(proc.stdout), daemon=True)
+    proc.reader.start()
+    return proc
+
+
+def _start(module, *ros_args):
+    return _popen([sys.executable, '-m', module] + (['--ros-args', *ros_args] if ros_args else []))
+
+
+def _output(proc):
+    return ''.join(proc.lines)
 
 
 def _wait_for(proc, text, timeout=60.0):
     """Return the output up to the first line containing ``text`` (fail if the process ends)."""
-    lines = []
     deadline = time.monotonic() + timeout
     while time.monotonic() < deadline:
-        ready, _, _ = select.select([proc.stdout], [], [], 0.2)
-        if ready:
-            line = proc.stdout.readline()
-            if not line:
-                break
-            lines.append(line)
-            if text in line:
-                return ''.join(lines)
-    pytest.fail(f'no line with {text!r} (exit {proc.poll()}):\n' + ''.join(lines)[-3000:])
+        if any(text in line for line in list(proc.lines)):
+            return _output(proc)
+        if proc.poll() is not None and not proc.reader.is_alive():
+            break
+        time.sleep(0.05)
+    pytest.fail(f'no line with {text!r} (exit {proc.poll()}):\n' + _output(proc)[-3000:])
+
+
+def _finish(proc, timeout=HANG_S):
+    """Wait for the process to exit; return its whole output."""
+    proc.wait(timeout=timeout)
+    proc.reader.join(timeout=timeout)
+    return _output(proc)
 
 
 def _end(proc):
@@ -71,7 +86,7 @@ def _end(proc):
         os.killpg(proc.pid, signal.SIGKILL)
     except ProcessLookupError:
         pass
-    proc.communicate(timeout=HANG_S)
+    _finish(proc)
 
 
 @pytest.mark.parametrize('sig', [signal.SIGINT, signal.SIGTERM], ids=['SIGINT', 'SIGTERM'])
@@ -88,8 +103,9 @@ def test_node_process_stops_cleanly_on_a_signal(exe, sig, tmp_path):
         _wait_for(proc, 'Executor (events)')  # the runner's "running ... on the ..." line
         sent = time.monotonic()
         os.killpg(proc.pid, sig)
-        out, _ = proc.communicate(timeout=HANG_S)
+        proc.wait(timeout=HANG_S)
         stopped = time.monotonic() - sent
+        out = _finish(proc)
     finally:
         if proc.poll() is None:
             _end(proc)
@@ -119,15 +135,7 @@ def _running(pid):
 
 @pytest.mark.skipif(not sys.platform.startswith('linux'), reason='PR_SET_PDEATHSIG is Linux')
 def test_node_dies_with_its_launcher():
-    launcher = subprocess.Popen(
-        [sys.executable, '-c', LAUNCHER],
-        env=_env(),
-        stdin=subprocess.DEVNULL,
-        stdout=subprocess.PIPE,
-        stderr=subprocess.STDOUT,
-        text=True,
-        start_new_session=True,
-    )
+    launcher = _popen([sys.executable, '-c', LAUNCHER])
     try:
         out = _wait_for(launcher, 'node pid')
         pid = int(out.split('node pid')[1].split()[0])
@@ -177,7 +185,7 @@ def test_single_threaded_executor_by_parameter():
     try:
         _wait_for(proc, 'SingleThreadedExecutor (single_threaded)')
         os.killpg(proc.pid, signal.SIGINT)
-        out, _ = proc.communicate(timeout=HANG_S)
+        out = _finish(proc)
     finally:
         if proc.poll() is None:
             _end(proc)

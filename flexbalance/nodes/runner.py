@@ -18,7 +18,11 @@ The process parameters, declared on every node by :func:`declare_process_paramet
 
 Every process also asks the kernel for SIGTERM when its launcher dies (``PR_SET_PDEATHSIG``),
 so killing a ``ros2 run`` process stops the node instead of orphaning it.  SIGINT and SIGTERM
-are rclpy's (its handlers shut the context down and wake the executor).
+are rclpy's: its handlers shut the context down and wake the executor, then call the Python
+handlers the runner installed before ``rclpy.init``, which only note the signal.  So no
+``KeyboardInterrupt`` is raised inside a callback (the EventsExecutor turns that into a
+``RuntimeError`` from pybind11), and an error raised while the stop is under way is a clean
+stop, not a crash.
 
 After start-up the objects built so far are frozen out of the garbage collector
 (``gc.freeze()``): a full collection then scans only what the loop allocates, not the ~10⁵
@@ -29,7 +33,9 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 import gc
+import signal
 import sys
+import threading
 from typing import Callable, Iterable, List, Sequence
 
 from rcl_interfaces.msg import ParameterType
@@ -140,14 +146,41 @@ def exit_futures(nodes) -> List:
     return out
 
 
-def spin(executor, context, futures: Sequence = ()) -> None:
-    """Spin ``executor`` in bounded steps until ``context`` shuts down or a future completes."""
+class StopSignals:
+    """Note SIGINT and SIGTERM (rclpy's handlers chain to these after shutting rclpy down)."""
+
+    SIGNALS = (signal.SIGINT, signal.SIGTERM)
+
+    def __init__(self):
+        self.received = None
+        self._previous = {}
+
+    def install(self) -> 'StopSignals':
+        """Install the handlers (main thread only; elsewhere nothing changes)."""
+        if threading.current_thread() is threading.main_thread():
+            for sig in self.SIGNALS:
+                self._previous[sig] = signal.signal(sig, self._note)
+        return self
+
+    def _note(self, sig, frame):
+        self.received = sig
+
+    def restore(self) -> None:
+        """Put the previous handlers back."""
+        for sig, handler in self._previous.items():
+            signal.signal(sig, handler)
+        self._previous.clear()
+
+
+def spin(executor, context, futures: Sequence = (), stop: StopSignals | None = None) -> None:
+    """
+    Spin ``executor`` in bounded steps until ``context`` shuts down or a future completes.
+
+    Also until ``stop`` noted a signal (rclpy shuts the context down a moment later).
+    """
     spin_once = executor.spin_once
-    if not futures:
-        while context.ok():
-            spin_once(timeout_sec=SPIN_TIMEOUT_S)
-        return
-    while context.ok() and not any(f.done() for f in futures):
+    stop = stop or StopSignals()
+    while context.ok() and stop.received is None and not any(f.done() for f in futures):
         spin_once(timeout_sec=SPIN_TIMEOUT_S)
 
 
@@ -211,6 +244,7 @@ def run_nodes(node_factories: Iterable[Callable[[], object]], args=None, name: s
 
     """
     die_with_parent()
+    stop = StopSignals().install()
     rclpy.init(args=args)
     nodes, holder, code = [], [], 0
     try:
@@ -223,7 +257,7 @@ def run_nodes(node_factories: Iterable[Callable[[], object]], args=None, name: s
             f'running {names} on the {type(executor).__name__} ({settings.executor})'
         )
         gc.freeze()  # start-up objects leave the collector's scans (module docstring)
-        spin(executor, nodes[0].context, exit_futures(nodes))
+        spin(executor, nodes[0].context, exit_futures(nodes), stop)
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
     except CONFIGURATION_ERRORS as exc:
@@ -231,9 +265,9 @@ def run_nodes(node_factories: Iterable[Callable[[], object]], args=None, name: s
         print(f'[{prog}] {exc}', file=sys.stderr)
         code = 2
     except Exception:
-        # SIGINT/SIGTERM shut the context down while the executor was building its wait set:
-        # rclpy raises RCLError instead of ExternalShutdownException — still a clean stop
-        if rclpy.ok():
+        # SIGINT/SIGTERM shut the context down while the executor was waiting or taking a
+        # message: rclpy raises RCLError or RuntimeError instead of ExternalShutdownException
+        if rclpy.ok() and stop.received is None:
             raise
     finally:
         for executor in holder:
@@ -241,4 +275,5 @@ def run_nodes(node_factories: Iterable[Callable[[], object]], args=None, name: s
         for node in reversed(nodes):
             node.destroy_node()
         rclpy.try_shutdown()
+        stop.restore()
     return code
