@@ -11,7 +11,9 @@ DDS, with no subscriber).  The garbage collector runs as in the executables (obj
 start-up frozen with ``gc.freeze()``).  Then the same decoded measurements are replayed
 through ``Scheme.step`` alone.
 
-Printed per scheme: callback median / p99 / max and ``Scheme.step`` median / p99, in µs.
+Printed per scheme, in µs: the callback's wall time (median / p99 / max), its CPU time
+(median / p99: the thread's time on a core, without the time it was preempted — on a loaded
+machine the wall time's tail is other processes), and ``Scheme.step`` alone (median / p99).
 ``--breakdown`` adds the cost of each stage of the callback for one scheme.
 Goal (issue 11): callback p99 < 60 µs.
 
@@ -73,16 +75,24 @@ def imu_messages(y, mounting, frame_id='imu_link'):
 
 
 def time_callback(node, messages):
-    """Return per-call ns of the node's IMU callback, each message stamped just before."""
+    """
+    Return per-call wall and CPU ns of the node's IMU callback (each message stamped just before).
+
+    The CPU time (``time.thread_time_ns``: this thread on a core) leaves out the time the thread
+    was preempted, which on a loaded machine dominates the wall time's tail.
+    """
     callback = imu_callback(node)
-    clock = time.perf_counter_ns
-    out = np.empty(len(messages), dtype=np.int64)
+    clock, cpu = time.perf_counter_ns, time.thread_time_ns
+    wall = np.empty(len(messages), dtype=np.int64)
+    busy = np.empty(len(messages), dtype=np.int64)
     for k, msg in enumerate(messages):
         msg.header.stamp = ns_to_stamp(time.time_ns())
+        c0 = cpu()
         t0 = clock()
         callback(msg)
-        out[k] = clock() - t0
-    return out
+        wall[k] = clock() - t0
+        busy[k] = cpu() - c0
+    return wall, busy
 
 
 def imu_callback(node):
@@ -152,7 +162,7 @@ def run(args, domain_id):
             messages = imu_messages(y, node.mounting)
             gc.collect()
             gc.freeze()  # as the runner does after start-up
-            ns = time_callback(node, messages)[warm:]
+            ns, cpu_ns = (a[warm:] for a in time_callback(node, messages))
             answered = node.counts['samples']
             step_ns = time_step(name, plant, node_measurements(node, messages))[warm:]
             stages = breakdown(node, messages[:5000]) if args.breakdown == name else None
@@ -160,7 +170,7 @@ def run(args, domain_id):
             node.destroy_node()
             rclpy.try_shutdown(context=ctx)
             gc.unfreeze()
-        rows.append((name, ns, step_ns, answered, stages))
+        rows.append((name, ns, cpu_ns, step_ns, answered, stages))
     return rows
 
 
@@ -183,14 +193,15 @@ def main(argv=None):
     )
     print(
         f'{"scheme":<22} {"answered":>8} {"cb median":>10} {"cb p99":>8} {"cb max":>8} '
-        f'{"step median":>12} {"step p99":>9}  goal'
+        f'{"cpu median":>11} {"cpu p99":>8} {"step median":>12} {"step p99":>9}  goal (p99)'
     )
-    for name, ns, step_ns, answered, _ in rows:
-        p99 = _us(ns, 99)
+    for name, ns, cpu_ns, step_ns, answered, _ in rows:
+        p99, cpu99 = _us(ns, 99), _us(cpu_ns, 99)
+        verdict = 'ok' if p99 < GOAL_P99_US else ('cpu ok' if cpu99 < GOAL_P99_US else 'MISSED')
         print(
             f'{name:<22} {answered:>8d} {_us(ns, 50):>10.1f} {p99:>8.1f} {ns.max() / 1e3:>8.0f} '
-            f'{_us(step_ns, 50):>12.1f} {_us(step_ns, 99):>9.1f}  '
-            f'{"ok" if p99 < GOAL_P99_US else "MISSED"}'
+            f'{_us(cpu_ns, 50):>11.1f} {cpu99:>8.1f} '
+            f'{_us(step_ns, 50):>12.1f} {_us(step_ns, 99):>9.1f}  {verdict}'
         )
     for name, *_, stages in rows:
         if stages:
