@@ -145,6 +145,9 @@ def run(executor, duration, scheme, domain, extra=()):
     out['imu_rate_hz'] = monitor.median('imu_rate_hz')
     out['callback_median_us'] = monitor.median('compute_time_median_us')
     out['callback_p99_us'] = monitor.median('compute_time_p99_us')
+    last = monitor.reports[-1] if monitor.reports else {}
+    for key in ('rejected_samples', 'late_samples', 'gap_samples_filled', 'timeouts'):
+        out[f'controller_{key}'] = int(last[key]) if key in last else None
     return out
 
 
@@ -189,6 +192,9 @@ def main(argv=None):
         ('cb p99 µs', 'callback_p99_us', '.1f'),
         ('CPU plant %', 'cpu_plant_pct', '.0f'),
         ('CPU ctrl %', 'cpu_controller_pct', '.0f'),
+        ('ctl rejected', 'controller_rejected_samples', 'd'),
+        ('ctl gap fill', 'controller_gap_samples_filled', 'd'),
+        ('ctl timeouts', 'controller_timeouts', 'd'),
         ('stop plant s', 'plant_stop_s', '.2f'),
         ('stop ctrl s', 'controller_stop_s', '.2f'),
     ]
