@@ -72,6 +72,7 @@ setup(
             'plant = flexbalance.nodes.plant_node:main',
             'controller = flexbalance.nodes.controller_node:main',
             'metrics = flexbalance.nodes.metrics_node:main',
+            'sim = flexbalance.nodes.sim:main',
         ],
     },
 )

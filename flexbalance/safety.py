@@ -61,6 +61,17 @@ from .errors import NonFiniteInputError
 from .stamps import InterleaveDetector, RateCheck, SampleClock, StampMonitor, StampPolicy
 
 
+_HUGE = np.finfo(float).max
+
+
+def _state_fault(state, bound) -> str:
+    """Return why ``state`` fails its ``bound`` (non-finite, or the worst entry beyond it)."""
+    if not np.isfinite(state).all():
+        return 'non-finite state'
+    i = int(np.argmax(np.abs(state) / bound))
+    return f'state x[{i}] = {state[i]:.3g} beyond its bound {bound[i]:.3g}'
+
+
 # ---- the supervised controller ----------------------------------------------------------------
 class SafeController:
     """
@@ -159,6 +170,8 @@ class SafeController:
             bound = state_bound(
                 scheme, self.config.bounds, self.clamp.torque_max, self.config.state_margin
             )
+            if bound is not None:  # finite, so that ``|x| <= bound`` also rejects x = ±inf
+                bound = np.nan_to_num(bound, nan=_HUGE, posinf=_HUGE)
             try:
                 scheme._safety_bound = (core, bound)
             except AttributeError:  # a scheme object that takes no attributes: no cache
@@ -451,11 +464,12 @@ class SafeController:
         bound = self._current_bound()
         if not math.isfinite(float(u)):
             fault = f'non-finite output {u!r}'
-        elif state.size and not np.all(np.isfinite(state)):
+        elif bound is not None and state.shape == bound.shape:
+            # one comparison per sample: NaN and ±inf fail ``<=`` as a state beyond its bound does
+            if not (np.abs(state) <= bound).all():
+                fault = _state_fault(state, bound)
+        elif state.size and not np.isfinite(state).all():
             fault = 'non-finite state'
-        elif bound is not None and state.shape == bound.shape and np.any(np.abs(state) > bound):
-            i = int(np.argmax(np.abs(state) / bound))
-            fault = f'state x[{i}] = {state[i]:.3g} beyond its bound {bound[i]:.3g}'
         if fault is None:
             return u
         self.counts['state_faults'] += 1

@@ -37,6 +37,8 @@ from dataclasses import dataclass
 import math
 from typing import Optional
 
+from .schemes.base import param
+
 
 class StampError(ValueError):
     """An invalid stamp policy (the message names the field)."""
@@ -63,15 +65,48 @@ class StampPolicy:
     ``interleave_window``: messages the interleave detector looks back over.
     """
 
-    max_future: float = 0.05
-    max_latency: float = 0.02
-    baseline_leak: float = 1e-3
-    resync_after: int = 200
-    baseline_samples: int = 20
-    burst_window: float = 0.05
-    rate_tolerance: float = 0.05
-    rate_check_time: float = 0.5
-    interleave_window: int = 64
+    max_future: float = param(
+        0.05, 's', "a stamp this far ahead of the stream's clock offset is rejected", 0.0
+    )
+    max_latency: float = param(
+        0.02, 's', 'arrival this much later than the best seen → counted as late', 0.0
+    )
+    baseline_leak: float = param(
+        1e-3, 's/s', 'rise of the latency baseline (clock drift, lasting latency change)', 0.0, 1.0
+    )
+    resync_after: int = param(
+        200,
+        '',
+        'consecutive old/future stamps after which the stream is followed (restart)',
+        1,
+        10**9,
+    )
+    baseline_samples: int = param(
+        20, 'samples', 'samples after a (re)start over which the latency baseline is provisional',
+        1, 10**6,
+    )
+    burst_window: float = param(
+        0.05,
+        's',
+        'a bursty stream (USB drivers stamping on arrival) may run this far behind its schedule '
+        'before the gap counts as missed samples',
+        0.0,
+        1e6,
+    )
+    rate_tolerance: float = param(
+        0.05,
+        '',
+        'refuse the stream at start when its stamp rate differs from sample_rate by more than '
+        'this fraction (0 = no check)',
+        0.0,
+        0.99,
+    )
+    rate_check_time: float = param(
+        0.5, 's', 'span of stamps the start rate check measures over', 0.0, 1e6
+    )
+    interleave_window: int = param(
+        64, 'messages', 'messages the interleaved-stream detector looks back over', 8, 10**6
+    )
 
     def __post_init__(self):
         for name in (

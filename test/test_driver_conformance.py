@@ -247,8 +247,10 @@ def test_stamps_at_another_rate_than_sample_rate_are_refused():
 
 
 def test_a_second_publisher_with_its_own_stamps_is_refused_and_named():
-    # a forgotten second plant on the topic: its stamps run 5 s behind, interleaved
-    rig = DriverRig(1000.0, {})
+    # a forgotten second plant on the topic: its stamps run 5 s behind, interleaved.  The
+    # publisher-count check (test_imu_publishers.py) is off: the stamps alone must tell (two
+    # streams behind one bridge or relay show as one publisher)
+    rig = DriverRig(1000.0, {'max_imu_publishers': 0})
     second = rig.node.create_publisher(Imu, 'imu', 100)
     plant = FlexiblePendulum(NOMINAL, seed=2)
     try:

@@ -1,11 +1,11 @@
 """
-The controller's IMU-input parameters: sample rate, driver conventions, tilt estimator, stamps.
+The controller's IMU-input parameters: sample rate, driver conventions, tilt estimator.
 
 Declared from the core dataclasses' field metadata (description, unit, range) where there is
 one; :func:`imu_input_from_node` turns the values into the core objects the controller node
 passes on: the plant designed at ``sample_rate``, the :class:`~flexbalance.imu_frames.ImuDecoder`
-settings, the tilt estimator and the stamp policy options.  docs/NODES.md ("Connecting a real
-IMU") has the table of driver conventions → parameters.
+settings and the tilt estimator (the stamp policy is declared with the safety settings).
+docs/NODES.md ("Connecting a real IMU") has the table of driver conventions → parameters.
 """
 
 from __future__ import annotations
@@ -19,25 +19,8 @@ from .ros_params import descriptor
 from ..estimation.tilt import TiltEstimator, TiltSettings
 from ..imu_frames import DecoderConfig, FRAME_CONVENTIONS, ImuFrameError, ORIENTATION_SOURCES
 from ..model.parameters import ParameterError, PlantParameters
-from ..safety import SafetyConfig
-from ..stamps import StampPolicy
 
 SAMPLE_RATE_RANGE = (100.0, 1000.0)  # Hz: the rates the schemes are designed and tested at
-
-_STAMP_OPTIONS = {
-    'burst_window': (
-        's',
-        'a bursty stream (USB drivers stamping on arrival) may run this far behind its schedule '
-        'before the gap counts as missed samples',
-    ),
-    'rate_tolerance': (
-        '',
-        'refuse the stream at start when its stamp rate differs from sample_rate by more than '
-        'this fraction (0 = no check)',
-    ),
-    'rate_check_time': ('s', 'span of stamps the start rate check measures over'),
-}
-
 
 @dataclass(frozen=True)
 class ImuInput:
@@ -49,10 +32,6 @@ class ImuInput:
     plant : PlantParameters
         The design plant with ``sample_period = 1 / sample_rate``.
     decoder : DecoderConfig
-    stamp_options : dict
-        Extra :class:`~flexbalance.stamps.StampPolicy` fields.
-    rate_hysteresis : float
-        :attr:`~flexbalance.safety.SafetyConfig.rate_hysteresis`.
     make_tilt : callable () -> TiltEstimator, or None
         None when the angle always comes from the message (``orientation_source: message``)
         or the driver removed gravity (nothing to estimate from).
@@ -61,8 +40,6 @@ class ImuInput:
 
     plant: PlantParameters
     decoder: DecoderConfig
-    stamp_options: dict
-    rate_hysteresis: float
     make_tilt: Optional[Callable[[], TiltEstimator]]
 
 
@@ -125,24 +102,6 @@ def declare_imu_input_parameters(node, plant: PlantParameters) -> None:
                 type_=D, **ro,
             ),
         )
-    sp = StampPolicy()
-    for name, (unit, text) in _STAMP_OPTIONS.items():
-        node.declare_parameter(
-            f'stamps.{name}', float(getattr(sp, name)),
-            descriptor(text, unit, 0.0, 1e6, type_=D, **ro),
-        )
-    node.declare_parameter(
-        'rate_hysteresis',
-        SafetyConfig.rate_hysteresis,
-        descriptor(
-            'a slow IMU stream counts as recovered above min_rate_fraction * (1 + this)',
-            '',
-            0.0,
-            1.0,
-            type_=D,
-            **ro,
-        ),
-    )
 
 
 def imu_input_from_node(node, plant: PlantParameters, mounting) -> ImuInput:
@@ -183,8 +142,6 @@ def imu_input_from_node(node, plant: PlantParameters, mounting) -> ImuInput:
     return ImuInput(
         design_plant,
         decoder,
-        {name: float(g(f'stamps.{name}')) for name in _STAMP_OPTIONS},
-        float(g('rate_hysteresis')),
         make_tilt if decoder.orientation_source != 'message' and mounting.remove_gravity else None,
     )
 
