@@ -14,7 +14,7 @@ import itertools
 import math
 
 from flexbalance.estimation import ResonanceTracker, TrackerError, TrackerSettings
-from flexbalance.estimation.resonance_tracker import (
+from flexbalance.estimation.matching import (
     CONSISTENCY_WEIGHT,
     FIRST_MODE_WEIGHT,
     matching_search,
@@ -33,9 +33,10 @@ STEP_ALL_S = 30.0  # ... and all three (the averaged old peaks must fade first)
 
 def resonances(f_hz, n, rng, gains=(1.0, 0.7, 0.7), damping=0.015, noise=1.0):
     """
-    Sum of white-noise-driven band-pass resonators at f_hz plus white measurement noise
-    (with the default gains the first peak stands ≈ 17 dB, the others 6–10 dB over their
-    surroundings in the averaged spectrum).
+    Return white-noise-driven band-pass resonators at f_hz plus white measurement noise.
+
+    With the default gains the first peak stands ≈ 17 dB, the others 6–10 dB over their
+    surroundings in the averaged spectrum.
     """
     x = np.zeros(n)
     for f, g in zip(f_hz, gains):
@@ -129,6 +130,23 @@ def test_stage_work_is_split():
         tr.update(float(v))
         stages += tr.work()
     assert tr.frames >= 1 and stages >= 4 * tr.frames
+
+
+def test_push_is_update_and_reports_pending_work():
+    """``push`` (the per-sample API of a caller that runs the stages) equals ``update``."""
+    rng = np.random.default_rng(1)
+    x = resonances(np.array(NOMINAL_HZ), 12000, rng)
+    a, b = ResonanceTracker(NOMINAL_HZ, DT), ResonanceTracker(NOMINAL_HZ, DT)
+    for v in x:
+        a.update(float(v))
+        a.work()
+        pending = b.push(float(v))
+        assert pending == b.pending
+        if pending:
+            b.work()
+    assert b.push(math.nan) == b.pending  # a non-finite sample is ignored
+    np.testing.assert_array_equal(a.frequencies_hz, b.frequencies_hz)
+    assert a.frames == b.frames > 0
 
 
 def brute_force_matching(peaks, f, lo, hi, s, held, adopts, spacing):

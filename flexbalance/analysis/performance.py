@@ -27,6 +27,7 @@ from typing import Callable, Optional
 
 import numpy as np
 
+from .adaptive_robustness import apply_adapted_robustness
 from .closed_loop import closed_loop
 from .identification import (
     analytic_bandwidth,
@@ -483,6 +484,8 @@ def evaluate_scheme(
         out['robust_peaks_db_max'] = rob_a.max_db
         out['walking_rmse'] = None
 
+    # a scheme that adapts online: robustness at the design it reaches (docs/ADAPTIVE_NOTCH.md)
+    apply_adapted_robustness(out, scheme, variants, seed)
     out['requirements'] = requirement_check(out)
     out['requirements_met'] = all(r['met'] for r in out['requirements'].values())
     if progress is not None:

@@ -58,6 +58,8 @@ import numpy as np
 from scipy.ndimage import maximum_filter1d
 from scipy.signal import sosfilt
 
+from .matching import CONSISTENCY_WEIGHT, FIRST_MODE_WEIGHT, matching_search  # noqa: F401
+
 
 class TrackerError(ValueError):
     """Invalid tracker settings or input."""
@@ -99,6 +101,7 @@ class TrackerSettings:
     transient_ratio : float
         A frame whose band power exceeds this multiple of the average is a transient (impulse,
         step) and is skipped, unless frames stay this loud for a whole window (a new level).
+
     """
 
     decimation: int = 20
@@ -182,103 +185,6 @@ def _highpass_biquad(f_c, q, fs):
     return (b0, -2 * b0, b0, 2 * (w * w - c * c) / a0, (c * c - c * w / q + w * w) / a0)
 
 
-CONSISTENCY_WEIGHT = 3.0
-FIRST_MODE_WEIGHT = 2.0  # the first mode's confidence counts double in the matching score
-
-
-def matching_search(
-    peaks, f, lo, hi, settings, leaves_per_stage=None, held=None, adopts=None, spacing=None
-):
-    """
-    Best order-keeping matching of ``peaks`` [(f Hz, prominence dB)] (sorted by frequency)
-    to modes with estimates ``f`` (Hz), allowed ranges ``[lo, hi]``; a generator that yields
-    after every ``leaves_per_stage`` complete matchings scored (None: never) and returns the
-    peak index per mode (None: unmatched).
-
-    Admissible pair: the peak within ``search_ratio`` (log distance) of the mode's estimate and
-    inside its range, and, with ``spacing`` (m−1 ratios ρ_i, e.g. f0_{i+1}/f0_i of the initial
-    frequencies; ∞ switches the rule off for a pair), no nearer to where a neighbouring mode would be if the
-    structure scaled uniformly: ``f_i (1+min_separation)/ρ_{i−1} ≤ f_peak ≤ f_i ρ_i/(1+min_separation)``
-    (a mode hidden by its damping filter must not take its neighbour's peak).  Order: with ``r_i`` the frequency mode i holds after this frame (its
-    peak if ``adopts(i, confidence)``, else ``held[i]``, default ``f``), every mode's peak and
-    ``r_i`` lie at least ``1 + min_separation`` above both ``r`` and the peak of the mode
-    below (pruned while the matching is built) — so a mode can neither take a peak at or
-    below its lower neighbour nor end up below it, even if that neighbour's peak is only
-    measured, not adopted.
-    Score: Σ confidence − CONSISTENCY_WEIGHT Σ |shift − mean shift| over the matched modes
-    (shifts ``log(f_peak/f_est)``, mean weighted by confidence: the modes of one structure move
-    together), plus (FIRST_MODE_WEIGHT − 1) × the first mode's confidence (the mode the damping
-    filter needs; without it a weak extra match lets mode 2 take the first mode's peak).  Ties go to the lower mode (larger residue), then to the more prominent peaks
-    (a new peak grows while the averaged old one fades), then to the smaller distances, then
-    to the first enumerated ("no peak" before the peaks, peaks in frequency order).
-    """
-    s = settings
-    m = len(f)
-    sep = 1.0 + s.min_separation
-    span = s.confidence_high_db - s.confidence_low_db
-    f = [float(v) for v in f]
-    held = f if held is None else [float(v) for v in held]
-    up = [math.inf] * m
-    down = [0.0] * m
-    if spacing is not None:
-        for i in range(m - 1):
-            if math.isfinite(spacing[i]):
-                up[i] = f[i] * spacing[i] / sep
-                down[i + 1] = f[i + 1] * sep / spacing[i]
-    # per mode: admissible (j, f_peak, confidence, log shift, prominence, frequency held after)
-    options = []
-    for i in range(m):
-        row = []
-        for j, (fp, prom) in enumerate(peaks):
-            x = math.log(fp / f[i])
-            if abs(x) <= s.search_ratio and lo[i] <= fp <= hi[i] and down[i] <= fp <= up[i]:
-                c = min(max((prom - s.confidence_low_db) / span, 0.0), 1.0)
-                r = fp if (adopts is None or adopts(i, c)) else held[i]
-                row.append((j, fp, c, x, prom, r))
-        options.append(row)
-    best_key, best = None, [None] * m
-    leaves = 0
-    # explicit depth-first stack: (mode i, next peak index allowed, lower bound, pairs)
-    stack = [(0, 0, 0.0, ())]
-    while stack:
-        i, start, bound, pairs = stack.pop()
-        if i == m:
-            total = 0.0
-            for p in pairs:
-                total += p[3]
-            if len(pairs) > 1 and total > 0:
-                mean = sum(p[3] * p[4] for p in pairs) / total
-                total -= CONSISTENCY_WEIGHT * sum(abs(p[4] - mean) for p in pairs)
-            if pairs and pairs[0][0] == 0:
-                total += (FIRST_MODE_WEIGHT - 1.0) * pairs[0][3]
-            key = (
-                round(total, 9),
-                -sum(p[0] * p[3] for p in pairs),
-                sum(p[5] for p in pairs),
-                -sum(abs(p[4]) for p in pairs),
-            )
-            if best_key is None or key > best_key:
-                best_key = key
-                best = [None] * m
-                for p in pairs:
-                    best[p[0]] = p[1]
-            leaves += 1
-            if leaves_per_stage and leaves % leaves_per_stage == 0:
-                yield
-            continue
-        # children pushed in reverse so they pop in enumeration order ("no peak" first)
-        children = []
-        if held[i] >= bound:
-            children.append((i + 1, start, held[i] * sep, pairs))
-        for j, fp, c, x, prom, r in options[i]:
-            if j >= start and fp >= bound and r >= bound:
-                children.append(
-                    (i + 1, j + 1, max(fp, r) * sep, pairs + ((i, j, fp, c, x, prom),))
-                )
-        stack.extend(reversed(children))
-    return best
-
-
 class ResonanceTracker:
     """
     Tracks the frequencies (Hz) of ``len(initial_hz)`` structural resonances online.
@@ -294,8 +200,9 @@ class ResonanceTracker:
 
     Notes
     -----
-    Call :meth:`update` once per raw sample and :meth:`work` once per sample when time
-    allows (the controller calls it every sample); see the module docstring for the method.
+    Call :meth:`push` (or :meth:`update`) once per raw sample and :meth:`work` when time allows
+    (once per sample while :meth:`push` returns True); see the module docstring for the method.
+
     """
 
     MATCHING_LEAVES_PER_STAGE = 16  # complete matchings scored per work() call
@@ -326,8 +233,8 @@ class ResonanceTracker:
         lo, hi = f0 * (1 - s.max_deviation), f0 * (1 + s.max_deviation)
         if np.any(lo < s.min_frequency_hz) or np.any(hi > s.max_frequency_hz):
             raise TrackerError(
-                f'initial_hz: ±{s.max_deviation:.0%} around {f0.tolist()} Hz leaves the search band '
-                f'[{s.min_frequency_hz}, {s.max_frequency_hz}] Hz'
+                f'initial_hz: ±{s.max_deviation:.0%} around {f0.tolist()} Hz leaves the search '
+                f'band [{s.min_frequency_hz}, {s.max_frequency_hz}] Hz'
             )
         self.initial_hz = f0
         # spacing rule between the first two modes only (the first is hidden by its damping
@@ -402,20 +309,29 @@ class ResonanceTracker:
         estimate moves); the high-pass runs on each block of ``hop`` decimated samples as the
         first stage of the frame analysis (one sosfilt call instead of per-sample Python).
         """
-        if not math.isfinite(sample):
-            return
-        self._acc += sample
-        self._count += 1
-        if self._count >= self._decimation:
-            self._decimated()
+        self.push(sample)
+
+    def push(self, sample: float) -> bool:
+        """
+        Take one raw sample (as :meth:`update`); return :attr:`pending`.
+
+        The per-sample entry point of a caller that runs the analysis stages itself: call
+        :meth:`work` (one bounded stage) while it returns True.
+        """
+        if math.isfinite(sample):
+            self._acc += sample
+            self._count += 1
+            if self._count >= self._decimation:
+                self._decimated()
+        return self._job is not None
+
+    @property
+    def pending(self) -> bool:
+        """Return True while a frame analysis waits for :meth:`work`."""
+        return self._job is not None
 
     def _decimated(self):
-        """
-        A decimated sample is complete (``_acc``/``_count``).
-
-        Callers that accumulate ``_acc``/``_count`` themselves (the scheme, on finite input) call
-        this.
-        """
+        """Store a complete decimated sample (``_acc``/``_count``)."""
         k = self._n_pending
         self._pending[k] = self._acc / self._count
         self._acc = 0.0
@@ -516,7 +432,7 @@ class ResonanceTracker:
 
     def _frame_job(self):
         """
-        The analysis of one frame as a generator.
+        Analyse one frame, as a generator.
 
         Each ``next()`` (one :meth:`work` call, i.e. one sample) runs one bounded stage — FFT and
         average | floor, peak search and refinement | matching, ≤ MATCHING_LEAVES_PER_STAGE
@@ -614,7 +530,8 @@ class ResonanceTracker:
             denom = a - 2 * b + c
             delta = 0.5 * (a - c) / denom if denom < 0 else 0.0
             # sharpness: the peak over its surroundings 4–8 bins away (a lightly damped mode is
-            # window-limited to ±2 bins; a broad hump — e.g. a mode the loop already damps — is not)
+            # window-limited to ±2 bins; a broad hump — e.g. a mode the loop already damps — is
+            # not)
             ring = sorted(vals[max(c0 - 8, 0): max(c0 - 3, 0)] + vals[c0 + 4: c0 + 9])
             h = len(ring) // 2
             ref = (ring[h] if len(ring) % 2 else 0.5 * (ring[h - 1] + ring[h])) if ring else floor
@@ -642,7 +559,7 @@ class ResonanceTracker:
         return min(max(c, 0.0), 1.0)
 
     def diagnostics(self) -> dict:
-        """Published estimates, last measured peaks (Hz), prominence (dB), confidence (0..1)."""
+        """Return the estimates, last measured peaks (Hz), prominence (dB), confidence (0..1)."""
         return {
             'frequencies_hz': self.frequencies_hz.tolist(),
             'target_hz': self.target_hz.tolist(),

@@ -20,6 +20,12 @@ import time
 from typing import Callable, Iterable, List, Optional, Sequence, Tuple
 
 from .files import write_atomic, write_json_atomic
+from ..analysis.adaptive_robustness import (
+    adaptive_comparison,
+    CONVERGENCE_TIME_S,
+    EXCITATION_RMS,
+    robustness_figure,
+)
 from ..analysis.performance import (
     BASELINE_LABEL,
     evaluate_scheme,
@@ -28,6 +34,10 @@ from ..analysis.performance import (
     versus_baseline,
 )
 
+ADAPTATION_RUN_TEXT = (
+    f'{CONVERGENCE_TIME_S:g} s noisy closed loop with a {EXCITATION_RMS:g} N·m RMS white '
+    'disturbance'
+)
 FIGURES = {
     'step_impulse': 'step_impulse.png',
     'bode': 'bode.png',
@@ -368,14 +378,10 @@ def build_report(
                 v['at_least_as_good'] for v in r['versus_baseline'].values()
             )
 
-    adaptive = None
-    if not fast and any(name == 'pd_adaptive_notch' for name, _ in rows):
-        # the adaptive scheme retunes per plant: compare it with the fixed notch after it has
-        # converged on each ±20 % frequency variant (docs/ADAPTIVE_NOTCH.md)
-        from ..estimation.robustness_adaptive import adaptive_robustness, robustness_figure
-
-        bar.update(0.90, 'adaptive notch on the frequency variants', force=True)
-        adaptive = adaptive_robustness(plant=plant, seed=seed)
+    # the adaptive scheme against the fixed notch and the best fixed scheme on the frequency
+    # variants, from the rows above (the same adapted figures as the main table)
+    adaptive = adaptive_comparison({r['label']: r for r in evaluated if 'error' not in r})
+    if adaptive is not None:
         robustness_figure(adaptive, out_dir / 'adaptive_robustness.png')
 
     bar.update(0.93, 'figures', force=True)
@@ -402,9 +408,7 @@ def build_report(
     }
     if adaptive is not None:
         results['meta']['figures']['adaptive_robustness'] = 'adaptive_robustness.png'
-        results['adaptive_notch_robustness'] = dict(
-            adaptive.as_dict(), markdown=adaptive.markdown()
-        )
+        results['adaptive_notch_robustness'] = adaptive
     results['meta']['wall_time_s'] = time.perf_counter() - t0
     write_json_atomic(out_dir / 'results.json', results)
     write_atomic(out_dir / 'report.md', render_markdown(results))
@@ -696,11 +700,13 @@ def render_markdown(results: dict) -> str:
         mxa = r.get('robust_peaks_db_max_analytic') or [None] * 3
         cells = [f'[{_f(a, "{:.1f}")}, {_f(b, "{:.1f}")}]' for a, b in rng]
         agree = ((r.get('identified_vs_analytic') or {}).get('robust_max_agree')) or [True] * 3
+        frozen = r.get('robust_peaks_db_max_frozen')  # adaptive: adapted figure, frozen beside
         maxes = ' / '.join(
             f'{_f(m, "{:.1f}")}'
-            + ('' if fast else f' ({_f(ma, "{:.1f}")})')
+            + ('' if fast or frozen else f' ({_f(ma, "{:.1f}")})')
+            + (f' [frozen {_f(mf, "{:.1f}")}]' if frozen else '')
             + ('' if ok else ' †')
-            for m, ma, ok in zip(mx, mxa, agree)
+            for m, ma, ok, mf in zip(mx, mxa, agree, frozen or mx)
         )
         unstable = ', '.join(r.get('unstable_variants') or []) or 'none'
         add(f'| {r["label"]} | ' + ' | '.join(cells) + f' | {maxes} | {unstable} |')
@@ -710,6 +716,12 @@ def render_markdown(results: dict) -> str:
             "† identified and analytic maximum differ by more than 1.5 dB: the worst variant's "
             'mode is nearly undamped, its peak narrower than the frequency resolution; the '
             'analytic value is the one to trust there.\n'
+        )
+    if any(r.get('robust_peaks_db_max_frozen') for r in good):
+        add(
+            'Schemes that adapt online (pd_adaptive_notch*): the adapted figures — analytic, at '
+            "the design each variant's copy has reached after a "
+            f'{ADAPTATION_RUN_TEXT}; [frozen …] is the initial design (§6b).\n'
         )
 
     # 6. walking and effort
@@ -737,12 +749,11 @@ def render_markdown(results: dict) -> str:
 
     adaptive = results.get('adaptive_notch_robustness')
     if adaptive:
-        add('## 6b. Adaptive notch versus fixed notch on the ±20 % frequency variants\n')
+        add('## 6b. Adaptive notch versus the fixed schemes on the ±20 % frequency variants\n')
         add(
-            'The adaptive scheme keeps re-designing itself, so its robustness is measured after it '
-            'has converged on each variant (60 s noisy closed loop with a 3 N·m RMS broadband '
-            'disturbance), from its linear form at the converged estimate; the fixed notch keeps '
-            'its nominal design (docs/ADAPTIVE_NOTCH.md).\n'
+            'The adaptive scheme keeps re-designing itself, so its robustness is measured at the '
+            f'design it has reached on each variant after a {ADAPTATION_RUN_TEXT} (the same '
+            'figures as §5); the fixed schemes keep their nominal design (docs/ADAPTIVE_NOTCH.md).\n'
         )
         add(adaptive['markdown'] + '\n')
     add('## 7. Figures\n')
@@ -753,8 +764,8 @@ def render_markdown(results: dict) -> str:
         'robustness': 'G_d peak range per resonance over the ±20 % plant variants (nominal marked).',
         'poles': 'Closed-loop eigenvalues in the z-plane, and a zoom near z = 1.',
         'impulse_effort': 'Torque request and delivered torque during the impulse.',
-        'adaptive_robustness': 'First-resonance peak of the fixed and the adaptive notch on each '
-        '±20 % frequency variant, after the adaptive one has converged.',
+        'adaptive_robustness': 'First-resonance peak of the fixed schemes and of the adaptive '
+        'notch (adapted and frozen) on each ±20 % frequency and first-pair variant.',
     }
     for key, fname in meta['figures'].items():
         add(f'![{captions.get(key, key)}]({fname})\n')

@@ -262,6 +262,14 @@ class Scheme:
     Parameters: ClassVar[type] = SchemeParameters
     presets: ClassVar[Mapping[str, Mapping[str, Any]]] = {}
     default_preset: ClassVar[str | None] = None
+    # Engine hooks for a scheme that adapts while running (off for the fixed schemes).  With
+    # ``_hooked`` the work matrix has a third output column whose value times ``_aux_gain`` is
+    # added to u (a gain changed at run time without a redesign), ``_excitation`` (N·m) is
+    # added to u (e.g. an identification probe), and ``_after_step(y, u)`` runs after every
+    # finite single-plant sample with the measurement and the command sent.
+    _hooked: ClassVar[bool] = False
+    _aux_gain = 0.0
+    _excitation = 0.0
 
     def __init__(self, plant: PlantParameters, params: SchemeParameters | None = None):
         self.plant = plant
@@ -368,6 +376,8 @@ class Scheme:
         w = self._z @ self._M
         n = self._n
         u = w[..., n]
+        if self._hooked:
+            u = u + self._aux_gain * w[..., n + 2]
         if self._gravity:
             u = u - self._mgl * np.sin(w[..., n + 1])
         return u + self._offset
@@ -396,6 +406,8 @@ class Scheme:
         if self._gravity:
             u -= self._mgl * math.sin(w[n + 1])
         u += self._offset
+        if self._hooked:
+            u += self._aux_gain * float(w[n + 2]) + self._excitation
         if not math.isfinite(u):
             bad = z[n: n + 5].tolist()
             np.nan_to_num(z[n: n + 5], copy=False, nan=0.0, posinf=0.0, neginf=0.0)
@@ -407,7 +419,12 @@ class Scheme:
         z[n + 5] = u
         self._offset *= self._decay
         self.last_command = u
+        if self._hooked:
+            self._after_step(y, u)
         return u
+
+    def _after_step(self, y, u):
+        """Per-sample work after the command ``u`` for measurement ``y`` (hooked schemes)."""
 
     def _step_batch(self, y, reference):
         z = self._z

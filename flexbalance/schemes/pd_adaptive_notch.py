@@ -1,59 +1,44 @@
 """
-Self-tuning notch schemes.
-
-PD+ with notches that follow the identified resonances, plus modal damping of the first resonance
-at the identified frequency (issue 7).
+Self-tuning notch schemes: PD+ with notches and modal damping that follow the structural modes.
 
 ``pd_adaptive_notch`` (and ``pd_adaptive_notch_daf``, the same with ``− K_A s a_m`` on the raw
-acceleration, i.e. the adaptive option of ``pd_notch_daf``).  With the current estimates
-``ω̂_i = 2π f̂_i`` of :class:`~flexbalance.estimation.ResonanceTracker` (fed with the raw
-``s·a_m``, before any filter)::
+acceleration).  With the estimates ``ω̂_i = 2π f̂_i`` of
+:class:`~flexbalance.estimation.modal_probe.ModalProbeTracker` (the open-loop response
+``u → s·a_m`` measured with a small probe torque ``p`` the scheme adds to its command)::
 
-    φ_f  = N(ω̂) φ_m,   φ̇_f = N(ω̂) φ̇_m           N = Π_i notch(ω̂_i, D_N,i, g_min)
-    u_d  = g_d · F(ω̂) (s a_m)                     F = damping path (below)
-    u    = K_D (φ̇_des − φ̇_f) + K_P (φ_des − φ_f) − K_A s a_m + u_d − m g l sin(φ_f)
+    φ_f  = N φ_m,   φ̇_f = N φ̇_m            N = Π_i notch(ω̂_i, D_i)
+    u    = K_D (φ̇_des − φ̇_f) + K_P (φ_des − φ_f) − K_A s a_m + Σ_i g_i F_i (s a_m)
+           − m g l sin(φ_f) + p
 
-Damping path: ``F = B_θ(ω̂_1, D_f) · N(ω̂_2) N(ω̂_3) · HP(ω_hp)``: a 2nd-order high-pass (keeps
-the pendulum band and the a_m feedthrough of the disturbance out), notches at the 2nd and 3rd
-resonances (leaves those peaks as they are) and a phase-rotated band-pass at ω̂_1 whose
-response there is ``e^{jθ}`` (unit gain)::
+Per mode i the supervision (:meth:`PdAdaptiveNotch._supervise`) decides:
 
-    B_θ = cos θ · (2D_f · band) + |sin θ| · (2D_f · high   if θ ≥ 0,   2D_f · low  otherwise)
+* *prior* (from the start until ``confirm_time``, while the mode is not yet confident): the
+  nominal design is trusted: narrow notch (``notch_damping``) at ``notch_omega``, damping on;
+* *tracking* (the estimator is confident, ``σ_f/f`` small): narrow notch and damping at the
+  estimate;
+* *unconfirmed* (no confident estimate after ``confirm_time``, or confidence lost): a wide notch
+  (``wide_notch_damping``) at the last confident estimate (or the nominal one) and no damping
+  for that mode — a wide notch rather than a wrong narrow one, and no mis-phased damping.
 
-``θ = π − arg R(ω̂_1) − arg[N(ω̂_2)N(ω̂_3)HP](jω̂_1) + θ_offset``, with ``R`` the residue of the
-first structural pole in the path ``u → s a_m`` of the linear plant whose resonances and
-anti-resonances are scaled to the estimates (actuator lag, rigid pendulum, half-sample ZOH
-delay).  By first-order perturbation the closed-loop pole then moves by ``g_d R e^{jθ}``
-(real and negative for θ_offset = 0): damping is added, the frequency stays.
+Damping path of mode i: ``F_i = B_θi(ω̂_i, D_f,i) · Π_{j≠i} notch'(ω̂_j) · HP(ω_hp)``: a
+high-pass (pendulum band and the a_m feedthrough of the disturbance out), notches at the other
+modes (their peaks left as they are) and a phase-rotated band-pass whose response at ω̂_i is
+``e^{jθ_i}``, ``θ_i = π − arg R_i − arg[Π notch' HP](jω̂_i) + θ_offset,i`` with ``R_i`` the
+residue of structural pole i of ``u → s a_m`` of the plant model scaled to the estimates
+(:func:`~.modal_filters.mode_residue`).  By first-order perturbation the closed-loop pole then
+moves by ``g_i R_i e^{jθ_i}`` (real and negative for θ_offset = 0): damping is added, the
+frequency stays.  Why: an aligned notch hides its mode from PD+ and leaves it at the
+structure's own damping — notches alone cannot lower the peaks (docs/ADAPTIVE_NOTCH.md).
 
-Why the damping path: following the resonances with notches alone cannot lower the first
-|G_d| peak — an aligned notch hides the mode from PD+ and leaves it at the structure's own
-1.5 % damping (aligned notches on the −20 % variant give −85.1 dB, the fixed nominal notch
-−86.1 dB; docs/ADAPTIVE_NOTCH.md).  The identified frequency is what makes a narrow, correctly
-phased damping filter possible.
+Sections are TPT state-variable filters (:mod:`.modal_filters`): their states do not depend on
+the coefficients at low frequency, so a retune moves no state and no torque.  The notch
+frequencies follow the published estimates, which slew at ≤ ``max_retune_rate`` per second.
 
-Every 2nd-order section is a trapezoidal (Tustin, pre-warped) state-variable filter with states
-``(ic1, ic2)`` (A. Simper's TPT SVF): ``g = tan(ωT/2)``, ``k = 2D``,
-``a1 = 1/(1 + g(g + k))``, ``a2 = g a1``, ``a3 = g a2``::
-
-    v1 = a1 ic1 + a2 (w − ic2)       band  (peak 1/k at ω)
-    v2 = ic2 + a2 ic1 + a3 (w − ic2) low   (unit DC gain)
-    ic1⁺ = 2 v1 − ic1,   ic2⁺ = 2 v2 − ic2
-    notch = w − k (1 − g_min) v1,   high = w − k v1 − v2
-
-Its transfer function equals :func:`filters.notch_section` exactly, but its state is
-meaningful for any (ω, D): for a slowly varying input ``ic2 ≈ w`` and ``ic1 ≈ 0`` whatever
-the coefficients, so retuning moves no state and causes no torque step (a canonical-form
-state scales with 1/(ω²T²) and does).  Retuning is further rate-limited by the tracker
-(``max_retune_rate``, relative per second) to stay well inside what the notches follow:
-``max_retune_rate ≤ ½ D_N,1² ω_1`` (the frequency moves less than half a notch half-width per
-notch time constant 1/(D_N ω)).
-
-Cost per sample: the engine's one product plus the tracker's per-sample work (an addition,
-a few attribute tests).  A retune writes only what changes — the 2×2 SVF blocks, their cascade
-couplings, input rows and output columns, from closed-form coefficients — into a spare work
-matrix in three stages and swaps the buffers (no matrix assembly, no ControllerCore: the
-analysis core is rebuilt from the work matrix on demand).
+Engine: the scheme runs on :meth:`Scheme.step` with its hooks: the first mode's damping is the
+auxiliary output column (its gain ramps without a redesign), the probe is the per-sample
+excitation, and ``_after_step`` feeds the estimator and runs at most one stage of analysis or
+retuning per sample.  A retune rebuilds the design in stages (one cascade per sample) and swaps
+the work matrix whole.
 """
 
 from __future__ import annotations
@@ -64,275 +49,181 @@ import math
 
 import numpy as np
 
-from .base import ControllerCore, N_INPUTS, NonFiniteInputError, param, SchemeParameterError
-from .filters import cascade, check_filter_frequencies, DiscreteSection
+from .base import ControllerCore, N_INPUTS, param, SchemeParameterError
+from .filters import cascade, check_filter_frequencies
+from .modal_filters import (
+    mode_residue,
+    rigid_factor,
+    section_response,
+    svf_highpass,
+    svf_notch,
+    svf_rotated_bandpass,
+)
 from .pd_notch import NOTCH_OMEGA, PdNotch, PdNotchDafParameters
-from ..estimation.resonance_tracker import ResonanceTracker, TrackerSettings
+from ..estimation.modal_probe import ModalProbeTracker
+from ..estimation.probe import ProbeSettings
 
 
-# ---- state-variable filter sections ----------------------------------------------------------
-def svf_coefficients(omega: float, damping: float, dt: float):
-    """
-    ``(A (2,2), B (2,), rows)`` of the TPT SVF at ``omega`` (rad/s).
-
-    ``rows`` maps output name (band, low, high) to ``(C (2,), D)``; ``k = 2·damping``.
-    """
-    g = math.tan(omega * dt / 2.0)
-    k = 2.0 * damping
-    a1 = 1.0 / (1.0 + g * (g + k))
-    a2 = g * a1
-    a3 = g * a2
-    A = np.array([[2 * a1 - 1, -2 * a2], [2 * a2, 1 - 2 * a3]])
-    B = np.array([2 * a2, 2 * a3])
-    band = (np.array([a1, -a2]), a2)
-    low = (np.array([a2, 1 - a3]), a3)
-    high = (-k * band[0] - low[0], 1 - k * band[1] - low[1])
-    return A, B, {'band': band, 'low': low, 'high': high}, k
+def _triple(default, unit, description, minimum=0.0, maximum=None, exclusive_minimum=False):
+    return param(default, unit, description, minimum, maximum, exclusive_minimum)
 
 
-def svf_notch(omega, damping, depth, dt) -> DiscreteSection:
-    """
-    Notch ``(s² + 2 g_min D ω s + ω²)/(s² + 2 D ω s + ω²)`` (Tustin pre-warped at ω) in SVF
-    coordinates.
-    """
-    A, B, rows, k = svf_coefficients(omega, damping, dt)
-    kk = k * (1.0 - depth)
-    c, d = rows['band']
-    return DiscreteSection(A, B, -kk * c, 1.0 - kk * d, dt)
-
-
-def svf_highpass(omega, damping, dt) -> DiscreteSection:
-    """High-pass ``s²/(s² + 2 D ω s + ω²)`` in SVF coordinates."""
-    A, B, rows, _ = svf_coefficients(omega, damping, dt)
-    return DiscreteSection(A, B, *rows['high'], dt)
-
-
-def svf_rotated_bandpass(omega, damping, theta, dt) -> DiscreteSection:
-    """Band-pass whose response at ``omega`` is exactly ``e^{jθ}`` (see module docstring)."""
-    A, B, rows, k = svf_coefficients(omega, damping, dt)
-    cb, db = rows['band']
-    cq, dq = rows['high'] if theta >= 0 else rows['low']
-    c, s = math.cos(theta), abs(math.sin(theta))
-    return DiscreteSection(A, B, k * (c * cb + s * cq), k * (c * db + s * dq), dt)
-
-
-def section_response(sec: DiscreteSection, omega: float) -> complex:
-    """``H(e^{jωT})`` of a section (scalar)."""
-    z = cmath.exp(1j * omega * sec.dt)
-    n = sec.n_states
-    return complex(sec.C @ np.linalg.solve(z * np.eye(n) - sec.A, sec.B.astype(complex)) + sec.D)
-
-
-def first_mode_residue(plant, scale) -> complex:
-    """
-    Residue of the first structural pole of ``u → a_m`` for ``plant`` with its resonance and
-    anti-resonance frequencies multiplied by ``scale`` (3 factors), including the actuator
-    lag and a half-sample ZOH delay (1/s² · m/s² per N·m).
-    """
-    wp = [float(w) * float(k) for w, k in zip(plant.resonance_omegas, scale)]
-    wz = [float(w) * float(k) for w, k in zip(plant.antiresonance_omegas, scale)]
-    dp, dz = plant.resonance_damping, plant.antiresonance_damping
-    p1 = complex(-dp[0] * wp[0], wp[0] * math.sqrt(1 - dp[0] ** 2))
-    num = lambda s, i: s * s / wz[i] ** 2 + 2 * dz[i] * s / wz[i] + 1  # noqa: E731
-    den = lambda s, i: s * s / wp[i] ** 2 + 2 * dp[i] * s / wp[i] + 1  # noqa: E731
-    r = num(p1, 0) / (2 * p1 / wp[0] ** 2 + 2 * dp[0] / wp[0])
-    for i in range(1, len(wp)):
-        r *= num(p1, i) / den(p1, i)
-    rigid = 1.0 / (plant.inertia_joint * p1 * p1 - plant.gravity_torque_gain)
-    lag = 1.0 / (1.0 + p1 * plant.actuator_time_constant)
-    return plant.length * p1 * p1 * r * rigid * lag * cmath.exp(-p1 * plant.sample_period / 2)
-
-
-# ---- parameters ------------------------------------------------------------------------------
 @dataclass(frozen=True)
 class PdAdaptiveNotchParameters(PdNotchDafParameters):
+    """Parameters of :class:`PdAdaptiveNotch` (per-mode values are triples, mode order)."""
+
     k_p: float = param(
-        4000.0,
-        'N·m/rad',
-        'proportional gain on the filtered angle error',
-        minimum=0.0,
-        maximum=1.0e5,
+        4000.0, 'N·m/rad', 'proportional gain on the filtered angle error', 0.0, 1.0e5
     )
     k_d: float = param(
-        750.0,
-        'N·m·s/rad',
-        'derivative gain on the filtered rate error',
-        minimum=0.0,
-        maximum=1.0e4,
+        750.0, 'N·m·s/rad', 'derivative gain on the filtered rate error', 0.0, 1.0e4
     )
     k_a: float = param(
         0.0,
         'N·m·s²/m',
         'gain of the negative feedback of the unfiltered s·a_m '
         '(0: pd_adaptive_notch; > 0: the adaptive pd_notch_daf)',
-        minimum=0.0,
-        maximum=1.0e3,
+        0.0,
+        1.0e3,
     )
     acceleration_sign: float = param(
-        -1.0,
-        '1',
-        'sign s of a_m used by the scheme (s·a_m), as in pd_daf (docs/schemes_filters.md)',
-        minimum=-1.0,
-        maximum=1.0,
+        -1.0, '1', 'sign s of a_m used by the scheme (s·a_m), as in pd_daf', -1.0, 1.0
     )
-    notch_damping: tuple = param(
-        (0.1, 0.15, 0.15),
-        '1',
-        'notch damping ratios D_N (width)',
-        minimum=0.0,
-        maximum=10.0,
-        exclusive_minimum=True,
+    notch_damping: tuple = _triple(
+        (0.1, 0.15, 0.15), '1', 'D_N of a notch at a prior or confident estimate', 0.0, 10.0, True
+    )
+    wide_notch_damping: tuple = _triple(
+        (0.3, 0.4, 0.4), '1', 'D_N of the notch of an unconfirmed mode', 0.0, 10.0, True
     )
     adaptation_enabled: bool = param(
         True,
         '',
-        'notches and damping filter follow the estimates '
-        '(false: they slew back to notch_omega; estimation continues)',
+        'notches and damping follow the estimates (false: the nominal design; estimation '
+        'continues)',
     )
-    damping_gain: float = param(
-        40.0,
+    damping_gain: tuple = _triple(
+        (70.0, 40.0, 60.0),
         'N·m·s²/m',
-        'g_d, gain of the first-mode damping filter on s·a_m (0: pure adaptive notch)',
-        minimum=0.0,
-        maximum=1.0e3,
+        'g_i, gain of the damping filter of mode i on s·a_m (0: no damping path)',
+        0.0,
+        1.0e3,
     )
-    damping_width: float = param(
-        0.15, '1', 'D_f, damping ratio of the damping band-pass', minimum=0.01, maximum=2.0
+    damping_width: tuple = _triple(
+        (0.25, 0.1, 0.1), '1', 'D_f,i, damping ratio of the damping band-pass', 0.01, 2.0
     )
-    damping_phase_offset_deg: float = param(
-        -15.0,
-        'deg',
-        'θ_offset added to the model-based phase of the damping filter',
-        minimum=-90.0,
-        maximum=90.0,
+    damping_phase_offset_deg: tuple = _triple(
+        (-30.0, 0.0, 0.0), 'deg', 'θ_offset,i added to the model phase', -90.0, 90.0
     )
     damping_highpass: float = param(
-        40.0, 'rad/s', "corner ω_hp of the damping path's high-pass", minimum=1.0, maximum=1000.0
+        40.0, 'rad/s', "corner ω_hp of the damping paths' high-pass", 1.0, 1000.0
     )
     damping_notch_damping: float = param(
-        0.25,
-        '1',
-        "D of the damping path's notches at the 2nd and 3rd resonance",
-        minimum=0.01,
-        maximum=2.0,
+        0.25, '1', 'D of the notches at the other modes in a damping path', 0.01, 2.0
     )
     max_retune_rate: float = param(
-        0.3,
-        '1/s',
-        'largest relative change of the notch frequencies per second',
-        minimum=0.01,
-        maximum=5.0,
+        0.3, '1/s', 'largest relative change of the estimates per second', 0.01, 5.0
     )
     retune_tolerance: float = param(
-        0.005, '1', 'relative frequency change that triggers a retune', minimum=1e-5, maximum=0.1
+        0.005, '1', 'relative frequency change that triggers a retune', 1e-5, 0.1
     )
-    estimator_fft_size: int = param(
-        256, 'samples', 'periodogram length at the decimated rate', minimum=16, maximum=4096
+    confirm_time: float = param(
+        25.0, 's', 'a mode not confident by then (from the start) gets its wide notch', 0.0, 1e4
     )
-    estimator_decimation: int = param(
-        20, 'samples', 'raw samples per decimated sample', minimum=1, maximum=100
+    probe_rms: float = param(
+        4.0, 'N·m', 'RMS of the identification probe torque (0: no probe, no estimates)', 0.0, 50.0
     )
     estimator_averaging: float = param(
-        0.2, '1', 'weight of a new frame in the averaged spectrum', minimum=0.001, maximum=1.0
+        0.1, '1', 'weight of a new frame in the averaged response', 0.001, 1.0
     )
-    confidence_low_db: float = param(
-        6.0, 'dB', 'peak over floor giving confidence 0', minimum=0.0, maximum=60.0
+    estimator_sigma: float = param(
+        0.006, '1', 'largest relative 1-σ uncertainty of a confident estimate', 1e-4, 0.1
     )
-    confidence_high_db: float = param(
-        12.0,
-        'dB',
-        'peak over floor giving confidence 1 (adaptation needs confidence ≥ 0.5)',
-        minimum=0.0,
-        maximum=80.0,
+    estimator_detection: float = param(
+        25.0, '1', 'χ² a confident mode must explain in the fit', 1.0, 1e4
     )
 
     def check(self):
         super().check()
-        if not self.confidence_low_db < self.confidence_high_db:
-            raise SchemeParameterError('confidence_high_db: must exceed confidence_low_db')
-        n = int(self.estimator_fft_size)
-        if n != self.estimator_fft_size or n & (n - 1):
-            raise SchemeParameterError(
-                f'estimator_fft_size: must be a power of two, got {self.estimator_fft_size}'
-            )
-        if int(self.estimator_decimation) != self.estimator_decimation:
-            raise SchemeParameterError('estimator_decimation: must be an integer')
         if sorted(self.notch_omega) != list(self.notch_omega):
             raise SchemeParameterError('notch_omega: must be increasing (mode order)')
 
-    def tracker_settings(self) -> TrackerSettings:
-        return TrackerSettings(
-            decimation=int(self.estimator_decimation),
-            fft_size=int(self.estimator_fft_size),
-            hop=int(self.estimator_fft_size) // 4,
+    def tracker_settings(self) -> ProbeSettings:
+        return ProbeSettings(
+            probe_rms=self.probe_rms,
             averaging=self.estimator_averaging,
-            confidence_low_db=self.confidence_low_db,
-            confidence_high_db=self.confidence_high_db,
+            sigma_confident=self.estimator_sigma,
+            detection=self.estimator_detection,
             max_rate=self.max_retune_rate,
         )
 
 
-def _adaptive_parts_staged(params, omegas, plant, dt):
+# ---- design ----------------------------------------------------------------------------------
+def _design_stages(params, omegas, wide, damped, plant, dt):
     """
-    The linear core for notch/damping frequencies ``omegas`` (rad/s, 3 values).
+    Build the linear core for notch/damping frequencies ``omegas`` (rad/s), staged.
 
-    With the damping output kept apart: ``(core_0, c_d (n,), d_d (5,))`` where ``core_0`` has no
-    damping output and ``u_d = g_d (c_d x + d_d v)`` is the damping term per unit gain.
+    ``wide[i]``: mode i gets its wide notch; ``damped[i]``: its damping path is in the output
+    (for modes ≥ 2; the first mode's path is returned apart, per unit gain, for the ramp).
+    A generator that yields between cascades and returns ``(core, c_d, d_d)``: ``core`` with
+    the damping of modes ≥ 2, ``u_d = g c_d x + g d_d v`` the first mode's damping term.
 
-    State order: ``[x_φ (6), x_ω (6), x_damp (6, only if damping_gain > 0)]``, all SVF states.
-    A generator: it yields between stages (so a retune spreads over samples) and returns the
-    result (see :func:`adaptive_parts` for the one-call form).
+    State order: ``[x_φ, x_ω, x_F1, x_F2, …]`` (notch cascades, then one damping path per mode
+    with ``damping_gain > 0``); all SVF states, the layout independent of ``omegas``.
     """
     check_filter_frequencies('notch_omega (estimate)', omegas, dt)
-    N = cascade(
-        [svf_notch(w, d, params.notch_depth, dt) for w, d in zip(omegas, params.notch_damping)]
-    )
-    n = N.n_states
+    widths = [
+        wd if w else nd
+        for w, nd, wd in zip(wide, params.notch_damping, params.wide_notch_damping)
+    ]
+    N = cascade([svf_notch(w, d, params.notch_depth, dt) for w, d in zip(omegas, widths)])
     sign = params.acceleration_sign
-    yield
-    if params.damping_gain > 0:
-        hp = svf_highpass(params.damping_highpass, 1 / math.sqrt(2), dt)
-        secs = [hp] + [svf_notch(w, params.damping_notch_damping, 0.0, dt) for w in omegas[1:]]
-        pre = 1.0 + 0j
-        for sec in secs:
-            pre *= section_response(sec, omegas[0])
-        scale = np.asarray(omegas) / np.asarray(params.notch_omega)
-        R = sign * first_mode_residue(plant, scale)  # the path u → s·a_m
-        theta = (
-            math.pi
-            - cmath.phase(R)
-            - cmath.phase(pre)
-            + math.radians(params.damping_phase_offset_deg)
-        )
-        theta = math.remainder(theta, 2 * math.pi)
-        secs.append(svf_rotated_bandpass(omegas[0], params.damping_width, theta, dt))
+    scale = np.asarray(omegas) / np.asarray(params.notch_omega)
+    paths = []
+    for i, g in enumerate(params.damping_gain):
+        if g <= 0:
+            continue
         yield
-        F = cascade(secs)
-    else:
-        F = DiscreteSection(np.zeros((0, 0)), np.zeros(0), np.zeros(0), 0.0, dt)
-    m = F.n_states
+        secs = [svf_highpass(params.damping_highpass, 1 / math.sqrt(2), dt)] + [
+            svf_notch(w, params.damping_notch_damping, 0.0, dt)
+            for j, w in enumerate(omegas)
+            if j != i
+        ]
+        pre = np.prod([section_response(sec, omegas[i]) for sec in secs])
+        R = sign * mode_residue(plant, scale, i)
+        theta = math.pi - cmath.phase(R) - cmath.phase(pre)
+        theta += math.radians(params.damping_phase_offset_deg[i])
+        theta = math.remainder(theta, 2 * math.pi)
+        secs.append(svf_rotated_bandpass(omegas[i], params.damping_width[i], theta, dt))
+        gain = 1.0 if i == 0 else (g if damped[i] else 0.0)
+        paths.append((i, gain, cascade(secs)))
     yield
+    n = N.n_states
+    m = sum(F.n_states for _, _, F in paths)
     A = np.zeros((2 * n + m, 2 * n + m))
     B = np.zeros((2 * n + m, N_INPUTS))
-    A[:n, :n] = N.A
-    A[n: 2 * n, n: 2 * n] = N.A
-    A[2 * n:, 2 * n:] = F.A
-    B[:n, 0] = N.B
-    B[n: 2 * n, 1] = N.B
-    B[2 * n:, 2] = sign * F.B
+    A[:n, :n] = A[n: 2 * n, n: 2 * n] = N.A
+    B[:n, 0] = B[n: 2 * n, 1] = N.B
     k_p, k_d = params.k_p, params.k_d
     C = np.concatenate([-k_p * N.C, -k_d * N.C, np.zeros(m)])
     D = np.array([-k_p * N.D, -k_d * N.D, -sign * params.k_a, k_p, k_d])
+    c_d, d_d = np.zeros(2 * n + m), np.zeros(N_INPUTS)
+    o = 2 * n
+    for i, gain, F in paths:
+        q = F.n_states
+        A[o: o + q, o: o + q] = F.A
+        B[o: o + q, 2] = sign * F.B
+        c, d = (c_d, d_d) if i == 0 else (C, D)
+        c[o: o + q] += gain * F.C
+        d[2] += gain * sign * F.D
+        o += q
     C_g = np.concatenate([N.C, np.zeros(n + m)])
     D_g = np.array([N.D, 0.0, 0.0, 0.0, 0.0])
-    c_d = np.concatenate([np.zeros(2 * n), F.C])
-    d_d = np.array([0.0, 0.0, sign * F.D, 0.0, 0.0])
     return ControllerCore(A, B, C, D, C_g, D_g, np.zeros(2 * n + m)), c_d, d_d
 
 
-def adaptive_parts(params: PdAdaptiveNotchParameters, omegas, plant, dt):
-    """``(core_0, c_d, d_d)`` at ``omegas`` in one call (see :func:`_adaptive_parts_staged`)."""
-    gen = _adaptive_parts_staged(params, omegas, plant, dt)
+def adaptive_parts(params, omegas, plant, dt, wide=(False,) * 3, damped=(True,) * 3):
+    """Return ``(core, c_d, d_d)`` at ``omegas`` in one call (see :func:`_design_stages`)."""
+    gen = _design_stages(params, tuple(omegas), tuple(wide), tuple(damped), plant, dt)
     while True:
         try:
             next(gen)
@@ -341,266 +232,108 @@ def adaptive_parts(params: PdAdaptiveNotchParameters, omegas, plant, dt):
 
 
 def with_damping(core: ControllerCore, c_d, d_d, gain: float) -> ControllerCore:
-    """``core`` with the damping term ``gain·(c_d x + d_d v)`` added to its output."""
+    """Return ``core`` with the damping term ``gain·(c_d x + d_d v)`` added to its output."""
     return ControllerCore(
-        core.A,
-        core.B,
-        core.C + gain * c_d,
-        core.D + gain * d_d,
-        core.C_g,
-        core.D_g,
-        core.E,
+        core.A, core.B, core.C + gain * c_d, core.D + gain * d_d, core.C_g, core.D_g, core.E,
         core.gravity_compensation,
     )
 
 
-def adaptive_core(params, omegas, plant, dt, gain=None) -> ControllerCore:
-    """The full core at ``omegas`` with damping gain ``gain`` (default ``damping_gain``)."""
-    core, c_d, d_d = adaptive_parts(params, omegas, plant, dt)
-    return with_damping(core, c_d, d_d, params.damping_gain if gain is None else gain)
+def adaptive_core(params, omegas, plant, dt, gain=None, **modes) -> ControllerCore:
+    """Return the full core at ``omegas`` with first-mode damping gain ``gain`` (default g_1)."""
+    core, c_d, d_d = adaptive_parts(params, omegas, plant, dt, **modes)
+    return with_damping(core, c_d, d_d, params.damping_gain[0] if gain is None else gain)
 
 
 def work_matrix(core: ControllerCore, c_d, d_d) -> np.ndarray:
-    """``M`` with ``z M = [p⁺, u_lin, g, u_d/g_d]`` for ``z = [p, v, u_prev]`` (E = 0 here)."""
+    """Return ``M`` with ``z M = [p⁺, u_lin, g, u_d/g_1]`` for ``z = [p, v, u_prev]`` (E = 0)."""
     rows_p = np.hstack([core.A.T, core.C[:, None], core.C_g[:, None], c_d[:, None]])
     rows_v = np.hstack([core.B.T, core.D[:, None], core.D_g[:, None], d_d[:, None]])
     row_u = np.zeros((1, rows_p.shape[1]))
     return np.ascontiguousarray(np.vstack([rows_p, rows_v, row_u]))
 
 
-# ---- in-place retune (closed-form coefficients, no matrix assembly) -------------------------
-def _svf_rows(omega, damping, dt):
-    """
-    Scalar TPT SVF coefficients.
-
-    ``(A, B, band, low, high, k)`` as Python floats, with ``A`` a 2×2 nested list and each output a
-    ``((c1, c2), d)`` pair (as in :func:`svf_coefficients`).
-    """
-    g = math.tan(omega * dt / 2.0)
-    k = 2.0 * damping
-    a1 = 1.0 / (1.0 + g * (g + k))
-    a2 = g * a1
-    a3 = g * a2
-    A = [[2 * a1 - 1, -2 * a2], [2 * a2, 1 - 2 * a3]]
-    B = (2 * a2, 2 * a3)
-    band = ((a1, -a2), a2)
-    low = ((a2, 1 - a3), a3)
-    high = ((-k * a1 - a2, k * a2 - 1 + a3), 1 - k * a2 - a3)
-    return A, B, band, low, high, k
-
-
-def _notch_rows(omega, damping, depth, dt):
-    A, B, band, _, _, k = _svf_rows(omega, damping, dt)
-    kk = k * (1.0 - depth)
-    (c1, c2), d = band
-    return A, B, (-kk * c1, -kk * c2), 1.0 - kk * d
-
-
-def _rotated_rows(omega, damping, theta, dt):
-    A, B, band, low, high, k = _svf_rows(omega, damping, dt)
-    (cb, db) = band
-    (cq, dq) = high if theta >= 0 else low
-    c, s = math.cos(theta), abs(math.sin(theta))
-    return A, B, (k * (c * cb[0] + s * cq[0]), k * (c * cb[1] + s * cq[1])), k * (c * db + s * dq)
-
-
-def _cascade_rows(sections):
-    """
-    Series connection of 2-state sections ``(A, B, C, D)`` (as :func:`filters.cascade`) in
-    plain floats: ``(A n×n nested list, B, C, D)``.
-    """
-    n = 2 * len(sections)
-    A = [[0.0] * n for _ in range(n)]
-    B, C, D = [], [], 1.0
-    for i, (Ai, Bi, Ci, Di) in enumerate(sections):
-        r = 2 * i
-        for a in range(2):
-            row = A[r + a]
-            for j, cj in enumerate(C):  # input of section i = C x_prev + D w
-                row[j] = Bi[a] * cj
-            row[r] = Ai[a][0]
-            row[r + 1] = Ai[a][1]
-        B = B + [Bi[0] * D, Bi[1] * D]
-        C = [Di * cj for cj in C] + [Ci[0], Ci[1]]
-        D = Di * D
-    return A, B, C, D
-
-
-def _tustin_response(kind, omega, damping, nu):
-    """
-    Continuous prototype at ``s = jν`` (ν = warped frequency).
-
-    A Tustin section pre-warped at ``omega`` responds at Ω as the prototype at ``ν = ω
-    tan(ΩT/2)/tan(ωT/2)``.
-    """
-    den = complex(omega * omega - nu * nu, 2 * damping * omega * nu)
-    return (-nu * nu if kind == 'high' else omega * omega - nu * nu) / den
-
-
-def damping_phase(params, omegas, plant, dt) -> float:
-    """θ of the damping band-pass at ``omegas`` (module docstring), closed form."""
-    w1 = omegas[0]
-    t1 = math.tan(w1 * dt / 2)
-    hp_w = params.damping_highpass
-    pre = _tustin_response('high', hp_w, 1 / math.sqrt(2), hp_w * t1 / math.tan(hp_w * dt / 2))
-    for w in omegas[1:]:
-        pre *= _tustin_response(
-            'notch', w, params.damping_notch_damping, w * t1 / math.tan(w * dt / 2)
-        )
-    scale = [w / w0 for w, w0 in zip(omegas, params.notch_omega)]
-    R = params.acceleration_sign * first_mode_residue(plant, scale)
-    theta = (
-        math.pi - cmath.phase(R) - cmath.phase(pre) + math.radians(params.damping_phase_offset_deg)
-    )
-    return math.remainder(theta, 2 * math.pi)
-
-
-def _svf_high_rows(omega, dt):
-    A, B, _, _, (c, d), _ = _svf_rows(omega, 1 / math.sqrt(2), dt)
-    return A, B, c, d
-
-
-def _write_cascade(M, casc, s0, inp, n_states, out_cols, in_gain=1.0):
-    """
-    Write a cascade (from :func:`_cascade_rows`) fed by input ``inp`` into the work matrix
-    ``M`` (transposed layout, see :func:`work_matrix`) at states ``s0..``; ``out_cols`` lists
-    ``(column, gain)`` receiving ``gain·(C x + D w)``.
-    """
-    A, B, C, D = casc
-    n = len(B)
-    M[s0: s0 + n, s0: s0 + n] = np.array(A).T
-    M[n_states + inp, s0: s0 + n] = [in_gain * b for b in B]
-    for col, gain in out_cols:
-        M[s0: s0 + n, col] = [gain * c for c in C]
-        M[n_states + inp, col] = gain * in_gain * D
-
-
 # ---- the scheme ------------------------------------------------------------------------------
 class PdAdaptiveNotch(PdNotch):
     """
-    PD+ on notch-filtered (φ_m, φ̇_m) with notches and a first-mode damping filter that
-    follow the online resonance estimate (see the module docstring).
+    PD+ on notch-filtered (φ_m, φ̇_m) with notches and modal damping that follow the modes.
 
-    Supervision of the damping filter (it hides the mode it damps, so the mode is measured
-    with the damping off): phases locked → moving → refining → locked, see
-    :meth:`_supervise_frame`.  Without a confident peak (a well damped mode, weak excitation)
-    the state and the estimate hold.  The gain multiplies a separate column of the work
-    matrix, so ramping it costs nothing and moves no state.
-
-    Runs one plant (measurement shape (3,)) or a batch (V, 3): a batch runs V independent
-    copies (each with its own tracker), so each variant adapts to itself.
+    See the module docstring.  Runs one plant (measurement shape (3,)) or a batch (V, 3): a
+    batch runs V independent copies (each with its own estimator), so each variant adapts to
+    itself.
     """
 
     name = 'pd_adaptive_notch'
-    description = 'PD+ with self-tuning notches and first-mode damping (online resonance tracking)'
+    description = 'PD+ with self-tuning notches and modal damping (online probe identification)'
     Parameters = PdAdaptiveNotchParameters
     presets = {
-        # grid search over g_d, D_f, ω_hp, damping-path notches and PD gains on the analytic
-        # closed loop at the aligned design, scored by the ±20 % frequency variants' first
-        # peak and the nominal §4 measures against pd_notch "tuned" (docs/ADAPTIVE_NOTCH.md)
+        # damping gains, widths and phase offsets from a grid on the analytic closed loop of
+        # the aligned design, scored by the ±20 % frequency and first-pair variants' peaks and
+        # the nominal §4 measures (docs/ADAPTIVE_NOTCH.md)
         'tuned': {},
-        'notch_only': {'damping_gain': 0.0, 'k_p': 3000.0, 'k_d': 600.0},
+        'notch_only': {'damping_gain': (0.0, 0.0, 0.0), 'k_p': 3000.0, 'k_d': 600.0},
     }
     default_preset = 'tuned'
+    adapts_online = True  # the analysis measures its robustness after convergence
 
-    FOLLOW_CONFIDENCE = 0.5  # a refining peak this confident moves the target
-    LOCK_CONFIDENCE = 0.5  # ... this confident and within LOCK_TOLERANCE of the notch locks
-    LOCK_TOLERANCE = 0.01
-    UNLOCK_CONFIDENCE = 0.5  # near peak (UNLOCK_TOLERANCE .. NOTCH_CLEARANCE away)
-    FAR_CONFIDENCE = 0.5  # far peak (≥ NOTCH_CLEARANCE away: not the damped mode)
-    UNLOCK_TOLERANCE = 0.025
-    NOTCH_CLEARANCE = 0.08  # a peak this far from the notch is a moved mode: coarse jump
-    REFINE_FRAMES = 5  # frames averaged (equal weights) before the target follows
-    LOCK_FRAMES = 12  # frames averaged before locking (≈ 19 s of samples)
-    DAMPING_RAMP_TIME = 1.0  # s, 0 → full damping gain
+    _hooked = True
+    DAMPING_RAMP_TIME = 1.0  # s, first-mode damping 0 ↔ full gain
     RETUNE_PERIOD = 100  # samples between retune checks (10 Hz: ≤ 3 % steps at 0.3/s)
 
     def __init__(self, plant, params=None):
-        self._omegas = None  # notch frequencies of the installed design (rad/s)
         self._tracker = None
         self._clones = None
-        self._locked = True  # the nominal design is trusted until a peak says otherwise
-        self._phase = 'locked'  # locked | moving | refining (see _supervise)
-        self._gain_fraction = 1.0
-        self._frames_seen = 0
         super().__init__(plant, params)
 
     # ---- design --------------------------------------------------------------------------
     def design(self, params: PdAdaptiveNotchParameters) -> ControllerCore:
         initial_hz = np.asarray(params.notch_omega) / (2 * math.pi)
+        tr = self._tracker
         if (
-            self._tracker is None
-            or self._tracker.settings != params.tracker_settings()
-            or not np.array_equal(self._tracker.initial_hz, initial_hz)
+            tr is None
+            or tr.settings != params.tracker_settings()
+            or not np.array_equal(tr.initial_hz, initial_hz)
         ):
-            self._tracker = ResonanceTracker(initial_hz, self.dt, params.tracker_settings())
+            self._tracker = ModalProbeTracker(
+                initial_hz, self.dt, rigid_factor(self.plant), params.tracker_settings()
+            )
+            m = len(initial_hz)
             self._omegas = np.asarray(params.notch_omega, dtype=float)
-            self._frames_seen = 0
-            self._locked, self._phase, self._gain_fraction = True, 'locked', 1.0
-            # the first mode's target is set by the supervisor (_supervise), not by the tracker
-            self._tracker.accept_confidence[0] = math.inf
+            self._ever = [False] * m  # a mode was confident once
+            self._wide, self._damped = (False,) * m, (True,) * m
+            self._want_modes = (self._wide, self._damped)  # set by the supervision
+            self._excitation = self._tracker.excitation
+            self._samples = 0
+            self._fits_seen = 0
+            self._gain_fraction = 1.0
         core, self._c_d, self._d_d = adaptive_parts(
-            params, tuple(self._omegas), self.plant, self.dt
+            params, self._omegas, self.plant, self.dt, self._wide, self._damped
         )
         return core
 
     def _install(self, params):
         super()._install(params)
         self._M = work_matrix(self.core, self._c_d, self._d_d)
-        # retunes write the next design into this spare buffer, then swap (double buffering);
-        # both buffers share every frequency-independent entry
-        self._M_spare = self._M.copy()
         self._job = None
         self._retune_counter = self.RETUNE_PERIOD
         self._revision_seen = -1
         self._sign = params.acceleration_sign
-        self._damping_now = self._gain_fraction * params.damping_gain
-        self._update_transition()
         self._gain_step = self.dt / self.DAMPING_RAMP_TIME
+        self._update_gain()
         for c in self._clones or ():
-            c._install_from_parent(params)
-
-    def _install_from_parent(self, params):
-        last_v = np.array(self._last_v)
-        self._install(params)
-        self._reinitialise(last_v, self.last_command)
-
-    @property
-    def core(self) -> ControllerCore:
-        """
-        The linear core (without the damping term) of the design in use.
-
-        After an in-place retune it is rebuilt from the work matrix on first access (analysis,
-        reset only).
-        """
-        if self._core is None:
-            M, n = self._M, self._n
-            self._core = ControllerCore(
-                M[:n, :n].T,
-                M[n: n + N_INPUTS, :n].T,
-                M[:n, n],
-                M[n: n + N_INPUTS, n],
-                M[:n, n + 1],
-                M[n: n + N_INPUTS, n + 1],
-                np.zeros(n),
-            )
-            self._c_d = M[:n, n + 2].copy()
-            self._d_d = M[n: n + N_INPUTS, n + 2].copy()
-        return self._core
-
-    @core.setter
-    def core(self, value):
-        self._core = value
+            last_v = np.array(c._last_v)
+            c._install(params)
+            c._reinitialise(last_v, c.last_command)
 
     @property
     def damping_gain_in_use(self) -> float:
-        """The damping gain g_d applied now (N·m·s²/m)."""
-        return self._gain_fraction * self.params.damping_gain
+        """Return the first mode's damping gain applied now (N·m·s²/m)."""
+        return self._gain_fraction * self.params.damping_gain[0]
 
-    def _wanted_omegas(self):
-        if self.params.adaptation_enabled:
-            return 2 * math.pi * self._tracker.frequencies_hz
-        return np.asarray(self.params.notch_omega)
+    def _update_gain(self):
+        self._gain_target = 1.0 if self._damped[0] else 0.0
+        self._ramping = self._gain_fraction != self._gain_target
+        self._aux_gain = self.damping_gain_in_use
 
     # ---- running -------------------------------------------------------------------------
     def reset(self, measurement, last_command=0.0, reference=(0.0, 0.0)):
@@ -619,188 +352,7 @@ class PdAdaptiveNotch(PdNotch):
         self._clones = None
         return super().reset(measurement, last_command, reference)
 
-    def _output(self):
-        w = self._z @ self._M
-        n = self._n
-        u = w[..., n] + self.damping_gain_in_use * w[..., n + 2]
-        if self._gravity:
-            u = u - self._mgl * np.sin(w[..., n + 1])
-        return u + self._offset
-
-    def step(self, measurement, reference=(0.0, 0.0)):
-        """
-        One sample (see :meth:`Scheme.step`).
-
-        The command, then the tracker's per-sample work and at most one stage of pending analysis
-        or retuning.
-        """
-        y = np.asarray(measurement, dtype=float)
-        if y.ndim != 1:
-            return self._step_clones(y, reference)
-        z = self._z
-        if y.shape != (3,) or z.ndim != 1:
-            raise ValueError(f'measurement: expected shape {z.shape[:-1] + (3,)}, got {y.shape}')
-        n = self._n
-        z[n: n + 3] = y
-        z[n + 3: n + 5] = reference
-        w = z @ self._M
-        u = float(w[n]) + self._damping_now * float(w[n + 2])
-        if self._gravity:
-            u -= self._mgl * math.sin(w[n + 1])
-        u += self._offset
-        if not math.isfinite(u):
-            bad = z[n: n + 5].tolist()
-            np.nan_to_num(z[n: n + 5], copy=False, nan=0.0, posinf=0.0, neginf=0.0)
-            raise NonFiniteInputError(f'{self.name}: non-finite input {bad}; state kept')
-        tmax = self._tmax
-        u = min(max(u, -tmax), tmax)
-        z[:n] = w[:n]
-        z[n + 5] = u
-        self._offset *= self._decay
-        self.last_command = u
-        # the tracker's per-sample accumulation inlined (y is finite here: u was) and the
-        # supervision only when something is pending — this runs on every sample
-        tr = self._tracker
-        tr._acc += self._sign * float(y[2])
-        tr._count += 1
-        if tr._count >= tr._decimation:
-            tr._decimated()
-        if (
-            tr._job is not None
-            or self._job is not None
-            or self._transition
-            or tr.revision != self._revision_seen
-        ):
-            self._adapt_pending()
-        return u
-
-    def _adapt_pending(self):
-        """
-        At most one stage of frame analysis or retuning, the retune check when the estimates moved.
-
-        And the ramp/phase logic while something is changing.
-        """
-        tr = self._tracker
-        if tr._job is not None:
-            tr.work()
-            if tr._job is None and tr.frames != self._frames_seen:
-                self._frames_seen = tr.frames
-                self._supervise()
-        elif self._job is not None:
-            try:
-                next(self._job)
-            except StopIteration:
-                self._job = None
-        elif tr.revision != self._revision_seen:
-            # the estimates (or the switch) changed: check at most every RETUNE_PERIOD samples
-            self._retune_counter -= 1
-            if self._retune_counter <= 0:
-                self._retune_check()
-        if self._transition:
-            self._transition_step()
-
-    def _retune_check(self):
-        params = self.params
-        tr = self._tracker
-        self._retune_counter = self.RETUNE_PERIOD
-        self._revision_seen = tr.revision
-        want = self._wanted_omegas().tolist()
-        tol = params.retune_tolerance
-        if any(abs(w / o - 1.0) > tol for w, o in zip(want, self._omegas.tolist())):
-            self._job = self._retune_job(want)
-
-    def _update_transition(self):
-        """Recompute whether the gain ramp or the moving phase needs per-sample attention."""
-        target = 1.0 if (self._locked or not self.params.adaptation_enabled) else 0.0
-        self._gain_target = target
-        self._transition = self._gain_fraction != target or self._phase == 'moving'
-
-    def _transition_step(self):
-        params = self.params
-        tr = self._tracker
-        # damping gain ramps towards its supervised target (a scalar per sample)
-        target = self._gain_target
-        f = self._gain_fraction
-        if f != target:
-            self._gain_fraction = (
-                min(f + self._gain_step, target)
-                if target > f
-                else max(f - self._gain_step, target)
-            )
-            self._damping_now = self._gain_fraction * params.damping_gain
-        if (
-            self._phase == 'moving'
-            and self._gain_fraction == 0.0
-            and self._job is None
-            and abs(self._omegas[0] / (2 * math.pi * tr.target_hz[0]) - 1.0)
-            <= params.retune_tolerance
-        ):
-            # damping off and the notch on the coarse estimate: measure the mode afresh with this
-            # loop (frames taken with another loop show a peak pulled elsewhere), equal weights
-            tr.forget_spectrum()
-            tr.averaging_floor = 0.0
-            self._frames_seen = 0
-            self._phase = 'refining'
-        self._update_transition()
-
-    def _supervise(self):
-        self._supervise_frame()
-        self._update_transition()
-
-    def _supervise_frame(self):
-        """
-        After each analysed frame: the first mode's target and the damping lock.
-
-        Why this procedure: the closed-loop peak of s·a_m is the plant resonance only where the
-        loop has (almost) no gain, i.e. with the notch on it.  With the notch ≥ 8 % away the PD
-        loop pulls the peak 1–2 % down (−20 % side, analytic) and a mis-tuned damping filter
-        up to 6 %; with the damping off and the notch within 6 % the pull is < 0.6 %, within
-        3 % < 0.25 % (docs/ADAPTIVE_NOTCH.md).  And the peak of a 10 s average scatters by
-        ≈ 1 %, so the lock waits for ≈ 19 s of data.
-
-        locked: hold.  A peak more than UNLOCK_TOLERANCE from the estimate with confidence
-          ≥ UNLOCK_CONFIDENCE, or NOTCH_CLEARANCE or more away with confidence ≥
-          FAR_CONFIDENCE, unlocks (damping ramps to 0) → moving; a far peak becomes the
-          (coarse) target at once.
-        moving: once the damping is off and the notch on the target, the spectrum restarts
-          (fresh window, equal-weight running mean) → refining (see :meth:`_adapt`).
-        refining: from REFINE_FRAMES frames on, every peak with confidence ≥
-          FOLLOW_CONFIDENCE becomes the target (the notch follows, the average goes on); from
-          LOCK_FRAMES on, a peak with confidence ≥ LOCK_CONFIDENCE within LOCK_TOLERANCE of the
-          notch locks (damping back on).  No confident peak:
-          keep averaging, hold.
-        """
-        tr = self._tracker
-        conf, meas, est = tr.confidence[0], tr.measured_hz[0], tr.frequencies_hz[0]
-        if not (math.isfinite(meas) and tr.frames >= tr.settings.min_frames):
-            return  # nothing trustworthy: hold
-        if not self.params.adaptation_enabled:
-            return
-        _lo, _hi = tr._lo_hz[0], tr._hi_hz[0]
-        if self._phase == 'locked':
-            dev = abs(meas / est - 1.0)
-            far = dev >= self.NOTCH_CLEARANCE
-            if (far and conf >= self.FAR_CONFIDENCE) or (
-                dev > self.UNLOCK_TOLERANCE and conf >= self.UNLOCK_CONFIDENCE
-            ):
-                self._locked = False  # the mode has moved away from the filter
-                self._phase = 'moving'
-                if far:  # clearly moved: jump there (coarse)
-                    tr.set_target(0, meas)
-        elif self._phase == 'refining':
-            if tr.frames >= self.REFINE_FRAMES and conf >= self.FOLLOW_CONFIDENCE:
-                tr.set_target(0, meas)
-                notch_hz = self._omegas[0] / (2 * math.pi)
-                if (
-                    tr.frames >= self.LOCK_FRAMES
-                    and conf >= self.LOCK_CONFIDENCE
-                    and abs(meas / notch_hz - 1.0) <= self.LOCK_TOLERANCE
-                ):
-                    tr.averaging_floor = tr.settings.averaging
-                    self._locked = True
-                    self._phase = 'locked'
-
-    def _step_clones(self, y, reference):
+    def _step_batch(self, y, reference):
         if self._clones is None or y.shape != (len(self._clones), 3):
             raise ValueError(
                 f'measurement: batch shape {y.shape}; call reset() with a batch first'
@@ -810,53 +362,102 @@ class PdAdaptiveNotch(PdNotch):
         self.last_command = u
         return u
 
-    def _retune_job(self, omegas):
-        """
-        Retune to ``omegas`` (rad/s) in stages of a few µs each (one per sample).
+    def _after_step(self, y, u):
+        """Feed the estimator; at most one stage of analysis or retuning (engine hook)."""
+        tr = self._tracker
+        self._samples += 1
+        if (
+            tr.push(self._sign * float(y[2]), u)
+            or self._job is not None
+            or self._ramping
+            or tr.revision != self._revision_seen
+        ):
+            self._adapt_pending()
+        self._excitation = tr.excitation
 
-        Closed-form SVF coefficients written in place into the spare work matrix — only the filter
-        blocks, their input rows and output columns change — then the buffers are swapped.
+    def _adapt_pending(self):
+        tr = self._tracker
+        if tr.pending:
+            tr.work()
+            if not tr.pending and tr.fits != self._fits_seen:
+                self._fits_seen = tr.fits
+                self._supervise()
+        elif self._job is not None:
+            try:
+                next(self._job)
+            except StopIteration:
+                self._job = None
+        elif tr.revision != self._revision_seen:
+            self._retune_counter -= 1
+            if self._retune_counter <= 0:
+                self._retune_check()
+        if self._ramping:
+            f, target = self._gain_fraction, self._gain_target
+            step = self._gain_step
+            self._gain_fraction = min(f + step, target) if target > f else max(f - step, target)
+            self._update_gain()
+
+    def _supervise(self):
+        """
+        After each fit: every mode's state (prior | tracking | unconfirmed, module docstring).
+
+        A change of a mode's state, like a moved estimate, is picked up by the retune check.
+        """
+        tr = self._tracker
+        wide, damped = list(self._wide), list(self._damped)
+        if self.params.adaptation_enabled:
+            late = self._samples * self.dt >= self.params.confirm_time
+            for i, ok in enumerate(tr.confident):
+                self._ever[i] = self._ever[i] or bool(ok)
+                unconfirmed = not ok and (self._ever[i] or late)
+                wide[i], damped[i] = unconfirmed, not unconfirmed
+        else:
+            wide, damped = [False] * len(wide), [True] * len(damped)
+        want = (tuple(wide), tuple(damped))
+        if want != self._want_modes:
+            self._want_modes = want
+            self._revision_seen = -1  # forces a retune check
+            self._retune_counter = 0
+
+    def _wanted(self):
+        if self.params.adaptation_enabled:
+            omegas = 2 * math.pi * self._tracker.frequencies_hz
+        else:
+            omegas = np.asarray(self.params.notch_omega)
+        return omegas, self._want_modes
+
+    def _retune_check(self):
+        self._retune_counter = self.RETUNE_PERIOD
+        self._revision_seen = self._tracker.revision
+        omegas, (wide, damped) = self._wanted()
+        tol = self.params.retune_tolerance
+        moved = np.any(np.abs(omegas / self._omegas - 1.0) > tol)
+        if moved or (wide, damped) != (self._wide, self._damped):
+            self._job = self._retune_job(omegas, wide, damped)
+
+    def _retune_job(self, omegas, wide, damped):
+        """
+        Retune to ``omegas`` (rad/s) and the mode states, one cascade per sample.
 
         SVF states keep their meaning, so the state vector carries over unchanged (no torque
-        step; tested).  Three stages: notch cascades (angle and rate paths) | damping path
-        sections (phase θ from the model residue) | its cascade and the swap.
+        step; tested); the work matrix is swapped whole at the end.
         """
         params = self.params
         omegas = tuple(float(w) for w in omegas)
-        check_filter_frequencies('notch_omega (estimate)', omegas, self.dt)
-        dt, n = self.dt, self._n
-        M = self._M_spare
-        notch = _cascade_rows(
-            [
-                _notch_rows(w, d, params.notch_depth, dt)
-                for w, d in zip(omegas, params.notch_damping)
-            ]
-        )
-        m_n = len(notch[1])
-        u_col, g_col, d_col = n, n + 1, n + 2
-        _write_cascade(M, notch, 0, 0, n, [(u_col, -params.k_p), (g_col, 1.0)])
-        _write_cascade(M, notch, m_n, 1, n, [(u_col, -params.k_d)])
+        stages = _design_stages(params, omegas, wide, damped, self.plant, self.dt)
+        core, c_d, d_d = yield from stages
         yield
-        if n > 2 * m_n:
-            theta = damping_phase(params, omegas, self.plant, dt)
-            secs = (
-                [_svf_high_rows(params.damping_highpass, dt)]
-                + [_notch_rows(w, params.damping_notch_damping, 0.0, dt) for w in omegas[1:]]
-                + [_rotated_rows(omegas[0], params.damping_width, theta, dt)]
-            )
-            yield
-            _write_cascade(
-                M, _cascade_rows(secs), 2 * m_n, 2, n, [(d_col, 1.0)], params.acceleration_sign
-            )
-        if params is not self.params or self._M_spare is not M:
+        M = work_matrix(core, c_d, d_d)
+        if params is not self.params:
             return  # parameters changed meanwhile; drop this retune
-        self._M, self._M_spare = M, self._M
-        self._core = None  # rebuilt on demand from the work matrix
+        self._M, self.core, self._c_d, self._d_d = M, core, c_d, d_d
         self._omegas = np.array(omegas)
+        self._wide, self._damped = wide, damped
+        self._update_gain()
 
     # ---- interface for the node and the analysis -----------------------------------------
     @property
-    def tracker(self) -> ResonanceTracker:
+    def tracker(self) -> ModalProbeTracker:
         return self._tracker
 
     @property
@@ -866,7 +467,7 @@ class PdAdaptiveNotch(PdNotch):
 
     @property
     def clones(self):
-        """The per-variant copies of a batch run (None for a single plant)."""
+        """Return the per-variant copies of a batch run (None for a single plant)."""
         return self._clones
 
     def set_adaptation(self, enabled: bool):
@@ -881,8 +482,8 @@ class PdAdaptiveNotch(PdNotch):
         """
         if set(changes) == {'adaptation_enabled'}:
             self.params = self.params.replace(**changes)
-            self._revision_seen = -1  # forces a retune check
-            self._update_transition()
+            self._supervise()
+            self._revision_seen = -1
             for c in self._clones or ():
                 c.set_parameters(**changes)
             return
@@ -892,10 +493,11 @@ class PdAdaptiveNotch(PdNotch):
         """
         Estimates (Hz), confidence (0..1) and state of the adaptation, JSON-ready.
 
-        Keys: ``adapting`` (bool, the parameter), ``estimates_hz`` (published tracker estimates,
-        3), ``confidence`` (3), ``notch_hz`` (notches in use, 3), ``damping_locked`` (bool),
-        ``damping_gain`` (in use, N·m·s²/m), ``measured_hz`` (last peaks, NaN if none),
-        ``prominence_db``, ``frames``.  For a batch: a list of such dicts, one per variant.
+        Keys: ``adapting`` (bool, the parameter), ``estimates_hz`` (published estimates, 3),
+        ``confidence`` (3), ``confident`` (3 bools), ``notch_hz`` (notches in use, 3),
+        ``wide`` (3 bools: unconfirmed modes), ``damping_gain`` (first mode's, in use,
+        N·m·s²/m), ``measured_hz`` (last fitted poles), ``sigma_rel``, ``frames``.  For a batch:
+        a list of such dicts, one per variant.
         """
         if self._clones is not None:
             return [c.diagnostics() for c in self._clones]
@@ -904,16 +506,17 @@ class PdAdaptiveNotch(PdNotch):
             'adapting': bool(self.params.adaptation_enabled),
             'estimates_hz': tr.frequencies_hz.tolist(),
             'confidence': tr.confidence.tolist(),
+            'confident': [bool(c) for c in tr.confident],
             'notch_hz': (self._omegas / (2 * math.pi)).tolist(),
-            'damping_locked': bool(self._locked),
+            'wide': list(self._wide),
             'damping_gain': float(self.damping_gain_in_use),
             'measured_hz': tr.measured_hz.tolist(),
-            'prominence_db': tr.prominence_db.tolist(),
+            'sigma_rel': tr.sigma_rel.tolist(),
             'frames': int(tr.frames),
         }
 
     def linear_form(self):
-        """The linear controller at the design in use (current estimate and damping gain)."""
+        """Return the linear controller of the design in use (estimates, damping gain now)."""
         if self._clones is not None:
             raise ValueError('linear_form: a batch has one design per variant; use .clones[i]')
         core = with_damping(self.core, self._c_d, self._d_d, self.damping_gain_in_use)
@@ -925,9 +528,12 @@ class PdAdaptiveNotchDaf(PdAdaptiveNotch):
 
     name = 'pd_adaptive_notch_daf'
     description = (
-        'PD+ with self-tuning notches, first-mode damping and direct acceleration feedback'
+        'PD+ with self-tuning notches, modal damping and direct acceleration feedback'
     )
-    presets = {'tuned': {'k_a': 5.0}, 'notch_only': {'k_a': 5.0, 'damping_gain': 0.0}}
+    presets = {
+        'tuned': {'k_a': 5.0},
+        'notch_only': {'k_a': 5.0, 'damping_gain': (0.0, 0.0, 0.0)},
+    }
     default_preset = 'tuned'
 
 
@@ -939,9 +545,5 @@ __all__ = [
     'adaptive_parts',
     'with_damping',
     'work_matrix',
-    'svf_notch',
-    'svf_highpass',
-    'svf_rotated_bandpass',
-    'first_mode_residue',
     'NOTCH_OMEGA',
 ]
