@@ -1,18 +1,17 @@
 """
-Per-sample cost of the online resonance tracker and of the self-tuning notch schemes.
+Per-sample cost of the self-tuning notch schemes and their estimators, beside the fixed schemes.
 
-Alongside the fixed schemes, on realistic inputs.
-
-Inputs: a noisy closed-loop run (pd_notch) of the plant with all structural frequencies −20 %
-(variant ``frequencies-20%``) and a 3 N·m RMS white disturbance torque, so the tracker finds a
-peak, retunes the notches and locks the damping during the timed steps.  The schemes are
-stepped *interleaved* (sample k of every scheme before sample k + 1 of any), so a load burst
-on the shared machine hits all of them alike; each call is timed with
-``time.perf_counter_ns``.  Printed per call: median, 99th percentile and maximum (µs), the
-share of samples over the goal, p99 as a fraction of the 1 ms period and relative to
-pd_notch's p99 (one run).  Goals: p99 < 20 µs; worst sample < 150 µs (the worst of the fixed
-schemes in the same run shows what the machine itself adds).  Then the deterministic part:
-the cost of every analysis/retune stage of pd_adaptive_notch (re-run in isolation, best of 5).
+Inputs: a noisy closed-loop run of ``pd_adaptive_notch`` itself on the plant with all structural
+frequencies −20 % (variant ``frequencies-20%``) and a 3 N·m RMS white disturbance torque; the
+scheme is deterministic and its probe starts at reset, so replaying the recorded measurements
+reproduces that run (its frame analyses, its confidence and its retunes) while every scheme is
+timed.  The schemes are stepped *interleaved* (sample k of every scheme before sample k + 1 of
+any), so a load burst on the shared machine hits all of them alike; each call is timed with
+``time.perf_counter_ns``.  Printed per call: median, 99th percentile and maximum (µs), the share
+of samples over the goal, p99 as a fraction of the 1 ms period and relative to pd_notch's p99
+(one run).  Goals: p99 < 20 µs; worst sample < 150 µs (the worst of the fixed schemes in the same
+run shows what the machine itself adds).  Then pd_adaptive_notch's samples by kind — plain, with
+a stage of frame analysis, with a stage of retuning — median and maximum (µs).
 
 Run:  PYTHONPATH=. .venv/bin/python benchmarks/bench_estimator.py [--steps N]
 """
@@ -43,16 +42,21 @@ SCHEMES = (
 
 
 def recorded_inputs(plant, variant, n_steps, seed=3):
+    """Measurements of a closed-loop run of pd_adaptive_notch on ``variant``."""
     rng = np.random.default_rng(seed)
     d = 3.0 * rng.standard_normal(n_steps)
     r = simulate(
-        variant, make_scheme('pd_notch', plant), n_samples=n_steps, disturbance=d, seed=seed
+        variant,
+        make_scheme('pd_adaptive_notch', plant),
+        n_samples=n_steps,
+        disturbance=d,
+        seed=seed,
     )
-    return list(r.y)
+    return list(r.y), list(r.u)
 
 
 def time_interleaved(calls, args):
-    """``calls``: list of one-argument functions; returns (len(calls), len(args)) ns."""
+    """Time ``calls`` (one-argument functions) on each of ``args``; (calls, args) ns."""
     out = np.empty((len(calls), len(args)), dtype=np.int64)
     clock = time.perf_counter_ns
     gc.disable()
@@ -67,93 +71,73 @@ def time_interleaved(calls, args):
     return out
 
 
-def _stage_costs(job):
-    """Wall time (ns) of each stage of a sliced job (a generator), the last one included."""
-    costs = []
-    while True:
-        t0 = time.perf_counter_ns()
-        try:
-            next(job)
-        except StopIteration:
-            costs.append(time.perf_counter_ns() - t0)
-            return costs
-        costs.append(time.perf_counter_ns() - t0)
-
-
-def stage_costs(plant, ys, ref):
-    """
-    Best-of-5 cost (µs) of each stage kind of pd_adaptive_notch.
-
-    Measured by re-running the stage's work in isolation on the state reached at the end of the
-    run.
-    """
+def sample_kinds(plant, ys, ref):
+    """Step times (ns) of pd_adaptive_notch by kind: plain, analysis stage, retune stage."""
     s = make_scheme('pd_adaptive_notch', plant)
     s.reset(ys[0], 0.0, ref)
-    for y in ys:
-        s.step(y, ref)
-    tr = s.tracker
-    out = {}
-
-    def best(fn, n=5):
-        ts = []
-        for _ in range(n):
-            t0 = time.perf_counter_ns()
-            fn()
-            ts.append(time.perf_counter_ns() - t0)
-        return min(ts) / 1e3
-
-    job_stages = [_stage_costs(tr._frame_job()) for _ in range(5)]
-    n = min(len(c) for c in job_stages)
-    for i in range(n):
-        out[f'tracker frame stage {i + 1}'] = min(c[i] for c in job_stages) / 1e3
-    retune = [
-        _stage_costs(s._retune_job(s.notch_omegas * scale))
-        for scale in (0.97, 1.0 / 0.97, 0.97, 1.0 / 0.97, 0.97)
-    ]
-    for i in range(len(retune[0])):
-        out[f'retune stage {i + 1}'] = min(c[i] for c in retune) / 1e3
-    out['step (no stage)'] = best(lambda: s.step(ys[-1], ref), 50)
-    return out
+    tr, stages = s.tracker, []
+    work = tr.work
+    tr.work = lambda: stages.append(1) or work()  # count the analysis stages run
+    kinds = {'plain': [], 'analysis stage': [], 'retune stage': []}
+    clock = time.perf_counter_ns
+    gc.disable()
+    try:
+        for y in ys:
+            retune, before = s.retune_pending, len(stages)
+            t0 = clock()
+            s.step(y, ref)
+            dt = clock() - t0
+            analysis = len(stages) > before
+            kinds['analysis stage' if analysis else 'retune stage' if retune else 'plain'].append(dt)
+    finally:
+        gc.enable()
+    return s, {k: np.asarray(v) for k, v in kinds.items()}
 
 
 def main(argv=None):
-    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[1])
     ap.add_argument(
         '--steps',
         type=int,
-        default=40000,
-        help='timed steps (≥ 30000: the tracker needs ≈ 10–35 s of samples to retune and lock)',
+        default=30000,
+        help='timed steps (≥ 20000: the modes are confident after ≈ 17 s and then retuned)',
     )
     args = ap.parse_args(argv)
     plant = PlantParameters()
     variant = plant_variants(plant)['frequencies-20%']
-    ys = recorded_inputs(plant, variant, args.steps)
+    ys, us = recorded_inputs(plant, variant, args.steps)
     ref = np.zeros(2)
-    tr = ResonanceTracker(np.asarray(plant.resonance_freqs_hz), plant.sample_period)
+    passive = ResonanceTracker(np.asarray(plant.resonance_freqs_hz), plant.sample_period)
+    probe = make_scheme('pd_adaptive_notch', plant).tracker  # its own estimator, fed alone
+    pairs = list(zip(ys, us))
 
-    def tracker_call(y):
-        tr.update(float(y[2]))
-        tr.work()
+    def passive_call(yu):
+        if passive.push(-float(yu[0][2])):
+            passive.work()
 
-    names = ['tracker (update+work)'] + list(SCHEMES)
-    calls = [tracker_call]
+    def probe_call(yu):
+        if probe.push(-float(yu[0][2]), float(yu[1])):
+            probe.work()
+
+    names = ['resonance tracker', 'probe tracker'] + list(SCHEMES)
+    calls = [passive_call, probe_call]
     schemes = {}
     for name in SCHEMES:
         s = make_scheme(name, plant)
         s.reset(ys[0], 0.0, ref)
         schemes[name] = s
-        calls.append(lambda y, s=s: s.step(y, ref))
-    ns = time_interleaved(calls, ys)
+        calls.append(lambda yu, s=s: s.step(yu[0], ref))
+    ns = time_interleaved(calls, pairs)
     rows = list(zip(names, ns))
     base_p99 = np.percentile(dict(rows)['pd_notch'], 99) / 1e3
     period_us = plant.sample_period * 1e6
     print(
-        f'per-call cost over {args.steps} samples, interleaved (variant frequencies-20%, noisy IMU, '
-        f'3 N·m RMS disturbance); goals p99 < {GOAL_P99_US:.0f} µs, max < {GOAL_MAX_US:.0f} µs'
+        f'per-call cost over {args.steps} samples, interleaved (variant frequencies-20%, noisy '
+        f'IMU, 3 N·m RMS disturbance); goals p99 < {GOAL_P99_US:.0f} µs, max < {GOAL_MAX_US:.0f} µs'
     )
     print(
-        f'{"call":<24} {"median µs":>10} {"p99 µs":>8} {"max µs":>8} {">20µs %":>8} {"p99/T_s":>8} '
-        f'{"p99/pd_notch":>12}  goal'
+        f'{"call":<24} {"median µs":>10} {"p99 µs":>8} {"max µs":>8} {">20µs %":>8} '
+        f'{"p99/T_s":>8} {"p99/pd_notch":>12}  goal'
     )
     for name, t in rows:
         med, p99 = np.percentile(t, [50, 99]) / 1e3
@@ -161,19 +145,22 @@ def main(argv=None):
         over = 100.0 * np.mean(t > GOAL_P99_US * 1e3)
         ok = p99 < GOAL_P99_US and mx < GOAL_MAX_US
         print(
-            f'{name:<24} {med:>10.2f} {p99:>8.2f} {mx:>8.1f} {over:>8.2f} {p99 / period_us:>8.4f} '
-            f'{p99 / base_p99:>12.2f}  {"ok" if ok else "MISSED"}'
+            f'{name:<24} {med:>10.2f} {p99:>8.2f} {mx:>8.1f} {over:>8.2f} '
+            f'{p99 / period_us:>8.4f} {p99 / base_p99:>12.2f}  {"ok" if ok else "MISSED"}'
         )
     d = schemes['pd_adaptive_notch'].diagnostics()
     print(
         f'pd_adaptive_notch at the end: notch {np.round(d["notch_hz"], 3).tolist()} Hz, '
-        f'locked {d["damping_locked"]}, true {variant.resonance_freqs_hz} Hz'
+        f'confident {d["confident"]}, true {variant.resonance_freqs_hz} Hz'
     )
-    print(
-        'stage costs of pd_adaptive_notch (best of 5, µs; one stage per sample, on top of the step):'
-    )
-    for k, v in stage_costs(plant, ys, ref).items():
-        print(f'  {k:<26} {v:8.1f}')
+    _, kinds = sample_kinds(plant, ys, ref)
+    print('pd_adaptive_notch samples by kind (one run, µs):')
+    for k, t in kinds.items():
+        if len(t):
+            print(
+                f'  {k:<16} {len(t):>7} samples  median {np.median(t) / 1e3:7.2f}  '
+                f'max {t.max() / 1e3:7.1f}'
+            )
     return rows
 
 

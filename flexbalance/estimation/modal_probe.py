@@ -62,6 +62,8 @@ import numpy as np
 from .probe import probe_lines, probe_table, ProbeSettings
 from .resonance_tracker import TrackerError
 
+GRID_PARTS = 2  # the pursuit's profile over the search grid is computed in this many stages
+
 
 class ModalProbeTracker:
     """
@@ -124,7 +126,7 @@ class ModalProbeTracker:
         self._grid = np.exp(
             np.arange(math.log(self._lo.min()), math.log(self._hi.max()), s.grid_step)
         )
-        self._grid_cols = self._pole_columns(self._grid)
+        self._grid_cols = np.array_split(self._pole_columns(self._grid), GRID_PARTS, axis=1)
         n = np.arange(s.fft_size)
         self._window = 0.5 - 0.5 * np.cos(2 * math.pi * n / s.fft_size)
         p_dec = self._table.reshape(-1, s.decimation).mean(axis=1)
@@ -269,6 +271,7 @@ class ModalProbeTracker:
         A = np.fft.rfft(self._window * a)[self._lines]
         U = np.fft.rfft(self._window * u)[self._lines]
         P = self._probe_spec[(self._n_dec - n) % n]
+        yield
         self._accumulate(A, U, P)
         if self._avg is None or self.frames < s.min_frames:
             return
@@ -280,7 +283,12 @@ class ModalProbeTracker:
         yield
         found, gains = [], []
         for _ in range(s.candidates):
-            J0, J = self._profile(h, w, found, self._grid_cols)
+            parts = []
+            for cols in self._grid_cols:  # the grid in parts: one profile part per stage
+                J0, J = self._profile(h, w, found, cols)
+                parts.append(J)
+                yield
+            J = np.concatenate(parts)
             for f in found:
                 J[np.abs(np.log(self._grid / f)) < s.min_separation] = np.inf
             k = int(np.argmin(J))
@@ -288,7 +296,6 @@ class ModalProbeTracker:
                 break
             found.append(float(self._grid[k]))
             gains.append(J0 - float(J[k]))
-            yield
         fr = self._assign(found, gains)
         if fr is None:
             self._adopt(None, None, None)
@@ -311,7 +318,8 @@ class ModalProbeTracker:
             else:
                 stat = float(np.mean(np.sort(e / self._e_ref)[-4:]))
                 self.change_stat = stat
-                if self._e_count >= 6 and stat > s.change_threshold:
+                limit = s.change_threshold * (0.5 if self._loud else 1.0)  # hysteresis
+                if self._e_count >= 6 and stat > limit:
                     # a transient (impulse, step: it leaves the window after N/H frames) or a
                     # plant change (it stays): the frame is left out of the average
                     self._loud += 1

@@ -63,9 +63,9 @@ class ProbeSettings:
     change_threshold : float
         A frame whose residual ``|A − G U|²`` (the open-loop part of a: the disturbance
         response, whatever the controller) at its 4 worst lines exceeds this multiple of the
-        level seen so far is left out of the average (a transient); more than N/H such frames
-        in a row, the last still half as loud as the first (not a decaying ringing), are a
-        plant change: the average restarts (the estimates are held, no mode is
+        level seen so far is left out of the average (a transient, until a frame is below
+        half the threshold); more than N/H such frames in a row, the last still half as loud
+        as the first (not a decaying ringing), are a plant change: the average restarts (the estimates are held, no mode is
         confident until measured again).
 
     """
@@ -85,7 +85,7 @@ class ProbeSettings:
     max_deviation: float = 0.35
     min_separation: float = 0.04
     candidates: int = 4
-    grid_step: float = 0.004
+    grid_step: float = 0.005
     refine_span: float = 0.03
     refine_step: float = 0.002
     detection: float = 25.0

@@ -189,6 +189,7 @@ def _design_stages(params, omegas, wide, damped, plant, dt):
             if j != i
         ]
         pre = np.prod([section_response(sec, omegas[i]) for sec in secs])
+        yield
         R = sign * mode_residue(plant, scale, i)
         theta = math.pi - cmath.phase(R) - cmath.phase(pre)
         theta += math.radians(params.damping_phase_offset_deg[i])
@@ -461,6 +462,11 @@ class PdAdaptiveNotch(PdNotch):
         return self._tracker
 
     @property
+    def retune_pending(self) -> bool:
+        """Return True while a staged retune runs (one stage per sample)."""
+        return self._job is not None
+
+    @property
     def notch_omegas(self) -> np.ndarray:
         """Notch frequencies (rad/s) of the design in use."""
         return np.array(self._omegas)
@@ -531,7 +537,14 @@ class PdAdaptiveNotchDaf(PdAdaptiveNotch):
         'PD+ with self-tuning notches, modal damping and direct acceleration feedback'
     )
     presets = {
-        'tuned': {'k_a': 5.0},
+        # less damping than pd_adaptive_notch: with the DAF the impulse deflection is near its
+        # limit (φ_i,max < 1.5°) already, and the damping path adds to it (docs/ADAPTIVE_NOTCH.md)
+        'tuned': {
+            'k_a': 5.0,
+            'damping_gain': (40.0, 20.0, 30.0),
+            'damping_width': (0.15, 0.1, 0.1),
+            'damping_phase_offset_deg': (-15.0, 0.0, 0.0),
+        },
         'notch_only': {'k_a': 5.0, 'damping_gain': (0.0, 0.0, 0.0)},
     }
     default_preset = 'tuned'
