@@ -88,7 +88,8 @@ def sample_kinds(plant, ys, ref):
             s.step(y, ref)
             dt = clock() - t0
             analysis = len(stages) > before
-            kinds['analysis stage' if analysis else 'retune stage' if retune else 'plain'].append(dt)
+            kind = 'analysis stage' if analysis else 'retune stage' if retune else 'plain'
+            kinds[kind].append(dt)
     finally:
         gc.enable()
     return s, {k: np.asarray(v) for k, v in kinds.items()}
@@ -133,7 +134,8 @@ def main(argv=None):
     period_us = plant.sample_period * 1e6
     print(
         f'per-call cost over {args.steps} samples, interleaved (variant frequencies-20%, noisy '
-        f'IMU, 3 N·m RMS disturbance); goals p99 < {GOAL_P99_US:.0f} µs, max < {GOAL_MAX_US:.0f} µs'
+        f'IMU, 3 N·m RMS disturbance); goals p99 < {GOAL_P99_US:.0f} µs, '
+        f'max < {GOAL_MAX_US:.0f} µs'
     )
     print(
         f'{"call":<24} {"median µs":>10} {"p99 µs":>8} {"max µs":>8} {">20µs %":>8} '

@@ -249,9 +249,12 @@ def robustness_figure(comparison: dict, path):
         ('adapted_db', f'{lab["adaptive"]} adapted'),
         ('frozen_db', f'{lab["adaptive"]} frozen'),
     ]
+    vals = [r[key][0] for r in rows for key, _ in series]
+    floor = min(vals) - 5  # bars rise from here (lower is better)
     fig, ax = plt.subplots(figsize=(8, 4))
     for k, (key, label) in enumerate(series):
-        ax.bar(x + (k - 1.5) * 0.2, [r[key][0] for r in rows], 0.2, label=label)
+        heights = [r[key][0] - floor for r in rows]
+        ax.bar(x + (k - 1.5) * 0.2, heights, 0.2, bottom=floor, label=label)
     ax.axhline(
         comparison['worst']['best_fixed'][0] - 6.0,
         color='k',
@@ -261,9 +264,8 @@ def robustness_figure(comparison: dict, path):
     )
     ax.set_xticks(x, [r['variant'] for r in rows], rotation=15)
     ax.set_ylabel('|G_d(jω_r,1)| dB')
-    vals = [r[key][0] for r in rows for key, _ in series]
-    ax.set_ylim(min(vals) - 5, max(vals) + 3)
-    ax.legend(fontsize=7)
+    ax.set_ylim(floor, max(vals) + 8)
+    ax.legend(fontsize=7, loc='upper center', ncol=3)
     ax.set_title('First-resonance peak: fixed schemes vs the self-tuning notch')
     fig.tight_layout()
     fig.savefig(path, dpi=120)

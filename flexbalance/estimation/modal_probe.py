@@ -126,7 +126,10 @@ class ModalProbeTracker:
         self._grid = np.exp(
             np.arange(math.log(self._lo.min()), math.log(self._hi.max()), s.grid_step)
         )
-        self._grid_cols = np.array_split(self._pole_columns(self._grid), GRID_PARTS, axis=1)
+        cols = self._pole_columns(self._grid)
+        self._grid_cols = [
+            np.ascontiguousarray(c) for c in np.array_split(cols, GRID_PARTS, axis=1)
+        ]
         n = np.arange(s.fft_size)
         self._window = 0.5 - 0.5 * np.cos(2 * math.pi * n / s.fft_size)
         p_dec = self._table.reshape(-1, s.decimation).mean(axis=1)

@@ -65,8 +65,8 @@ class ProbeSettings:
         response, whatever the controller) at its 4 worst lines exceeds this multiple of the
         level seen so far is left out of the average (a transient, until a frame is below
         half the threshold); more than N/H such frames in a row, the last still half as loud
-        as the first (not a decaying ringing), are a plant change: the average restarts (the estimates are held, no mode is
-        confident until measured again).
+        as the first (not a decaying ringing), are a plant change: the average restarts (the
+        estimates are held, no mode is confident until measured again).
 
     """
 
