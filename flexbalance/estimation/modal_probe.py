@@ -42,10 +42,11 @@ and ``1.5 sigma_confident``), and every mode below it is confident (the order an
 assignment).  A confident estimate becomes the mode's target; the published estimate slews to
 it at ``max_rate``.
 
-Why a probe: with the 3 N·m broadband disturbance of the tests the third mode stands only
-≈ 4 dB over the IMU noise in the spectrum of a_m (:mod:`.resonance_tracker`), and closed-loop
-peaks are pulled by the loop; the ratio of two cross spectra with a known input is the
-open-loop response whatever the loop does, so the damping stays on while the modes are measured.
+Why a probe: in the closed-loop spectrum of a_m the weakest mode barely stands over the IMU
+noise with broadband disturbances of the size the tests use (:mod:`.resonance_tracker`,
+docs/ADAPTIVE_NOTCH.md), and closed-loop peaks are pulled by the loop; the ratio of two cross
+spectra with a known input is the open-loop response whatever the loop does, so the damping
+stays on while the modes are measured.
 
 Per-sample cost: two additions, a counter and a table lookup; each frame's analysis runs in
 bounded stages (:meth:`ModalProbeTracker.work`, one per call): spectra | response and weights |
