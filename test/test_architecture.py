@@ -25,11 +25,6 @@ LAYERS = [
     'cli',
     'testing',
 ]
-# TEMPORARY (issue 13: remove when robustness_adaptive.py has moved to analysis/, where it
-# belongs; until then it is counted in the analysis layer).
-LAYER_OF = {'flexbalance.estimation.robustness_adaptive': 'analysis'}
-
-
 def import_graph():
     """Return ``{module: {flexbalance modules it imports}}``, imports inside functions too."""
     files = sorted((ROOT / 'flexbalance').rglob('*.py'))
@@ -52,7 +47,7 @@ def import_graph():
 
 
 def layer(module):
-    return LAYER_OF.get(module, module.split('.')[1] if '.' in module else None)
+    return module.split('.')[1] if '.' in module else None
 
 
 def test_every_import_points_down_the_layers():

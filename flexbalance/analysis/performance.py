@@ -28,6 +28,7 @@ from typing import Callable, Optional
 
 import numpy as np
 
+from .adaptive_robustness import apply_adapted_robustness
 from .closed_loop import closed_loop
 from .identification import (
     analytic_bandwidth,
@@ -264,6 +265,8 @@ def evaluate_scheme(
     else:
         run.analytic_in_place_of_identified()
     out = run.out
+    # a scheme that adapts online: robustness at the design it reaches (docs/ADAPTIVE_NOTCH.md)
+    apply_adapted_robustness(out, run.scheme, run.variants, seed)
     out['requirements'] = check_requirements(out)
     out['requirements_met'] = requirements_met(out)
     if progress is not None:

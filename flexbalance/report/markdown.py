@@ -9,8 +9,14 @@ from __future__ import annotations
 
 import math
 
+from ..analysis.adaptive_robustness import CONVERGENCE_TIME_S, EXCITATION_RMS
 from ..analysis.performance import BANDWIDTH_AGREEMENT_REL, PEAK_AGREEMENT_DB
 from ..analysis.requirements import REQUIREMENTS
+
+ADAPTATION_RUN_TEXT = (
+    f'{CONVERGENCE_TIME_S:g} s noisy closed loop with a {EXCITATION_RMS:g} N·m RMS white '
+    'disturbance'
+)
 
 
 def render_markdown(results: dict) -> str:
@@ -274,11 +280,13 @@ def _robustness_section(good, fast):
         mxa = r.get('robust_peaks_db_max_analytic') or [None] * 3
         cells = [f'[{_f(a, "{:.1f}")}, {_f(b, "{:.1f}")}]' for a, b in rng]
         agree = ((r.get('identified_vs_analytic') or {}).get('robust_max_agree')) or [True] * 3
+        frozen = r.get('robust_peaks_db_max_frozen')  # adaptive: adapted figure, frozen beside
         maxes = ' / '.join(
             f'{_f(m, "{:.1f}")}'
-            + ('' if fast else f' ({_f(ma, "{:.1f}")})')
+            + ('' if fast or frozen else f' ({_f(ma, "{:.1f}")})')
+            + (f' [frozen {_f(mf, "{:.1f}")}]' if frozen else '')
             + ('' if ok else ' †')
-            for m, ma, ok in zip(mx, mxa, agree)
+            for m, ma, ok, mf in zip(mx, mxa, agree, frozen or mx)
         )
         unstable = ', '.join(r.get('unstable_variants') or []) or 'none'
         add(f'| {r["label"]} | ' + ' | '.join(cells) + f' | {maxes} | {unstable} |')
@@ -289,6 +297,12 @@ def _robustness_section(good, fast):
             "the worst variant's "
             'mode is nearly undamped, its peak narrower than the frequency resolution; the '
             'analytic value is the one to trust there.\n'
+        )
+    if any(r.get('robust_peaks_db_max_frozen') for r in good):
+        add(
+            'Schemes that adapt online (pd_adaptive_notch*): the adapted figures — analytic, at '
+            "the design each variant's copy has reached after a "
+            f'{ADAPTATION_RUN_TEXT}; [frozen …] is the initial design (§6b).\n'
         )
     return lines
 
@@ -329,12 +343,11 @@ def _adaptive_section(results):
     add = lines.append
     adaptive = results.get('adaptive_notch_robustness')
     if adaptive:
-        add('## 6b. Adaptive notch versus fixed notch on the ±20 % frequency variants\n')
+        add('## 6b. Adaptive notch versus the fixed schemes on the ±20 % frequency variants\n')
         add(
-            'The adaptive scheme keeps re-designing itself, so its robustness is measured after '
-            'it has converged on each variant (60 s noisy closed loop with a 3 N·m RMS broadband '
-            'disturbance), from its linear form at the converged estimate; the fixed notch keeps '
-            'its nominal design (docs/ADAPTIVE_NOTCH.md).\n'
+            'The adaptive scheme keeps re-designing itself, so its robustness is measured at the '
+            f'design it has reached on each variant after a {ADAPTATION_RUN_TEXT} (the same '
+            'figures as §5); the fixed schemes keep their nominal design (docs/ADAPTIVE_NOTCH.md).\n'
         )
         add(adaptive['markdown'] + '\n')
     return lines
@@ -356,8 +369,8 @@ def _figures_section(meta):
         'marked).',
         'poles': 'Closed-loop eigenvalues in the z-plane, and a zoom near z = 1.',
         'impulse_effort': 'Torque request and delivered torque during the impulse.',
-        'adaptive_robustness': 'First-resonance peak of the fixed and the adaptive notch on each '
-        '±20 % frequency variant, after the adaptive one has converged.',
+        'adaptive_robustness': 'First-resonance peak of the fixed schemes and of the adaptive '
+        'notch (adapted and frozen) on each ±20 % frequency and first-pair variant.',
     }
     for key, fname in meta['figures'].items():
         add(f'![{captions.get(key, key)}]({fname})\n')

@@ -25,7 +25,7 @@ from .parallel import run_rows, write_figures
 from .progress import ProgressBar
 from ..analysis.performance import BASELINE_LABEL, EvaluationSettings, versus_baseline
 from ..analysis.requirements import requirements_table
-from ..estimation.robustness_adaptive import adaptive_robustness, robustness_figure
+from ..analysis.adaptive_robustness import adaptive_comparison, robustness_figure
 from ..schemes import scheme_class, scheme_names
 
 FIGURES = {
@@ -37,7 +37,6 @@ FIGURES = {
     'impulse_effort': 'impulse_effort.png',
 }
 ADAPTIVE_FIGURE = 'adaptive_robustness.png'
-ADAPTIVE_SCHEME = 'pd_adaptive_notch'
 
 
 # ---- which rows ---------------------------------------------------------------------------------
@@ -144,10 +143,11 @@ def build_report(
     )
     t_eval = time.perf_counter() - t0
     _compare_with_baseline(evaluated)
-    adaptive = None
-    if not fast and any(name == ADAPTIVE_SCHEME for name, _ in rows):
-        bar.update(0.90, 'adaptive notch on the frequency variants', force=True)
-        adaptive = _adaptive_comparison(out_dir, plant, seed)
+    # the adaptive scheme against the fixed notch and the best fixed scheme on the frequency
+    # variants, from the rows above (the same adapted figures as the main table)
+    adaptive = adaptive_comparison({r['label']: r for r in evaluated if 'error' not in r})
+    if adaptive is not None:
+        robustness_figure(adaptive, out_dir / ADAPTIVE_FIGURE)
     bar.update(0.93, 'figures', force=True)
     written = write_figures(
         evaluated,
@@ -178,18 +178,6 @@ def _compare_with_baseline(evaluated):
             )
 
 
-def _adaptive_comparison(out_dir, plant, seed):
-    """
-    Compare the adaptive notch with the fixed one after convergence; draw its figure.
-
-    The adaptive scheme retunes per plant, so its robustness is measured after it has
-    converged on each ±20 % frequency variant (docs/ADAPTIVE_NOTCH.md).
-    """
-    adaptive = adaptive_robustness(plant=plant, seed=seed)
-    robustness_figure(adaptive, out_dir / ADAPTIVE_FIGURE)
-    return adaptive
-
-
 def _results(evaluated, settings, seed, t_eval, figures, adaptive) -> dict:
     """Return the content of ``results.json`` (without the final wall time)."""
     results = {
@@ -209,7 +197,5 @@ def _results(evaluated, settings, seed, t_eval, figures, adaptive) -> dict:
     }
     if adaptive is not None:
         results['meta']['figures']['adaptive_robustness'] = ADAPTIVE_FIGURE
-        results['adaptive_notch_robustness'] = dict(
-            adaptive.as_dict(), markdown=adaptive.markdown()
-        )
+        results['adaptive_notch_robustness'] = adaptive
     return results
