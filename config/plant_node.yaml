@@ -6,6 +6,7 @@ plant:
   ros__parameters:
     seed: 0                       # IMU noise seed
     lockstep: false               # true: one sample per answered command, sim time on /clock
+    wait_for_controller: false    # real time: publish only once a controller is connected
     lockstep_resend_timeout: 0.2  # s (wall), lockstep: republish an unanswered sample
     initial_tilt: 0.0             # rad, phi(0)
     frame_id: imu_link            # header.frame_id of the Imu messages

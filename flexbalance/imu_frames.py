@@ -200,9 +200,31 @@ def _finite3(name, v):
     return x, y, z
 
 
+def encode_vectors(phi: float, dphi: float, acc: float, mounting: ImuMounting):
+    """
+    Return the quaternion, angular velocity and specific force an IMU reports, as plain floats.
+
+    The hot-path form of :func:`encode` (no arrays, no covariances, no checks): ``phi`` [rad],
+    ``dphi`` [rad/s], ``acc`` [m/s²] are the model's IMU signals ``(φ_m, φ̇_m, a_m)``.
+
+    Returns
+    -------
+    tuple
+        ``((w, x, y, z), (ω_x, ω_y, ω_z) [rad/s], (f_x, f_y, f_z) [m/s²])``.
+    """
+    eps, up, t = mounting._rotation_axis, mounting._up, mounting._tangential
+    s = math.sin(0.5 * phi)
+    q = (math.cos(0.5 * phi), s * eps[0], s * eps[1], s * eps[2])
+    omega = (dphi * eps[0], dphi * eps[1], dphi * eps[2])
+    f_t = acc - mounting.gravity * math.sin(phi)
+    f_u = mounting.gravity * math.cos(phi) - mounting.length * dphi * dphi
+    f = (f_t * t[0] + f_u * up[0], f_t * t[1] + f_u * up[1], f_t * t[2] + f_u * up[2])
+    return q, omega, f
+
+
 def encode(measurement, mounting: ImuMounting, noise_variance=(0.0, 0.0, 0.0)) -> ImuFields:
     """
-    The Imu fields an IMU mounted as ``mounting`` reports for the model's signals.
+    Return the Imu fields an IMU mounted as ``mounting`` reports for the model's signals.
 
     Parameters
     ----------
@@ -220,19 +242,12 @@ def encode(measurement, mounting: ImuMounting, noise_variance=(0.0, 0.0, 0.0)) -
     y = np.asarray(measurement, dtype=float)
     if y.shape != (3,):
         raise ImuFrameError(f'measurement: expected shape (3,), got {y.shape}')
-    phi, dphi, acc = y.tolist()
-    eps, up, t = mounting._rotation_axis, mounting._up, mounting._tangential
-    g, l = mounting.gravity, mounting.length
-    s = math.sin(0.5 * phi)
-    q = (math.cos(0.5 * phi), s * eps[0], s * eps[1], s * eps[2])
-    omega = (dphi * eps[0], dphi * eps[1], dphi * eps[2])
-    f_t = acc - g * math.sin(phi)
-    f_u = g * math.cos(phi) - l * dphi * dphi
-    f = tuple(f_t * t[i] + f_u * up[i] for i in range(3))
+    q, omega, f = encode_vectors(*y.tolist(), mounting)
     var = np.asarray(noise_variance, dtype=float)
     if var.shape != (3,):
         raise ImuFrameError(f'noise_variance: expected shape (3,), got {var.shape}')
     e = AXES[mounting.axis]
+    t = mounting._tangential
     return ImuFields(
         np.array(q),
         np.array(omega),

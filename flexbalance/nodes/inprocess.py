@@ -129,6 +129,7 @@ class InProcessLoop:
             p_over = plant_overrides(plant) + [
                 Parameter('seed', value=int(seed)),
                 Parameter('lockstep', value=bool(lockstep)),
+                Parameter('wait_for_controller', value=True),  # real time: start with the loop
                 Parameter('max_samples', value=self.n_samples),
                 Parameter('initial_tilt', value=float(initial_tilt)),
             ]

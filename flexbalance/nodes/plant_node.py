@@ -7,17 +7,22 @@ Per sample ``k`` (the offline simulator's order, :mod:`flexbalance.simulation.si
     u[k]             = command answering sample k  (held: the latest command received)
     x[k+1]           = plant(x[k], u[k], d[k])
 
-Real-time mode: a steady-clock timer at ``sample_period`` advances the plant with the latest
-command and publishes; commands that did not answer the previous sample in time are counted.
+Real-time mode: sample ``k`` is taken at ``t_0 + k·T_s`` (steady clock from the first sample
+on) and stamped with that instant on the ROS clock, like an IMU stamping with its own sample
+clock; a steady-clock timer publishes every sample that is due, so a late wake-up publishes
+the samples it owes (up to :data:`MAX_CATCH_UP` of them) instead of slowing the simulated
+time down.  It publishes from the start (``wait_for_controller`` false) or once a controller
+is connected; commands that did not answer a sample before the next one went out are counted.
 Lockstep mode: sample ``k+1`` is computed only when the command stamped with sample ``k``'s
 stamp arrived; stamps are simulated time ``k·T_s`` (also published on ``/clock``), so a run is
 deterministic and as fast as the loop allows.
 
-Fault injection (``faults.*`` parameters, all off by default; :class:`flexbalance.safety.FaultModel`):
-dropped samples (random and bursts), extra latency (real time: the message of sample j goes
-out L samples later; lockstep: likewise, and the plant advances with the held command while
-nothing is due), a bias step, a noise burst and a stuck sensor — seeded, so the offline
-:func:`flexbalance.simulation.faults.simulate_with_faults` runs the same faults.
+Fault injection (``faults.*`` parameters, all off by default;
+:class:`flexbalance.safety.FaultModel`): dropped samples (random and bursts), extra latency
+(real time: the message of sample j goes out L samples later; lockstep: likewise, and the plant
+advances with the held command while nothing is due), a bias step, a noise burst and a stuck
+sensor — seeded, so the offline :func:`flexbalance.simulation.faults.simulate_with_faults`
+runs the same faults.  Node parameters: :mod:`flexbalance.nodes.plant_parameters`.
 
 Topics: publishes ``imu``, ``imu_ideal`` (sensor_msgs/Imu), ``/clock`` (lockstep);
 subscribes ``command``, ``disturbance`` (geometry_msgs/WrenchStamped).  See docs/NODES.md.
@@ -30,7 +35,6 @@ import time
 
 from geometry_msgs.msg import WrenchStamped
 import numpy as np
-from rcl_interfaces.msg import ParameterType
 import rclpy
 from rclpy.clock import Clock, ClockType
 from rclpy.executors import ExternalShutdownException
@@ -40,10 +44,10 @@ from rclpy.task import Future
 from rosgraph_msgs.msg import Clock as ClockMsg
 from sensor_msgs.msg import Imu
 
+from .plant_parameters import declare_node_parameters, fault_config_from_node
 from .ros_params import (
     declare_mounting_parameters,
     declare_plant_parameters,
-    descriptor,
     fill_imu_message,
     get_torque,
     mounting_from_node,
@@ -52,10 +56,10 @@ from .ros_params import (
     Schedule,
     stamp_to_ns,
 )
-from ..imu_frames import encode
+from ..imu_frames import encode, encode_vectors
 from ..model.plant import FlexiblePendulum
 from ..report.files import write_json_atomic
-from ..safety import FaultConfig, FaultModel
+from ..safety import FaultModel
 
 RELIABLE = QoSProfile(
     depth=10, reliability=ReliabilityPolicy.RELIABLE, history=HistoryPolicy.KEEP_LAST
@@ -66,6 +70,9 @@ SCHEDULE_QOS = QoSProfile(
 
 
 STATS_WINDOW = 1 << 17  # samples kept for jitter/latency percentiles (≈ 2 min at 1 kHz)
+# Real time: a wake-up this many samples late or more simulates the older samples without
+# publishing them (counted as skipped): a burst of stale samples would only be rejected.
+MAX_CATCH_UP = 20
 
 
 class _Ring:
@@ -80,7 +87,7 @@ class _Ring:
         self._n += 1
 
     def values(self) -> np.ndarray:
-        """The kept values in arrival order."""
+        """Return the kept values in arrival order."""
         n, size = self._n, len(self._buf)
         if n <= size:
             return self._buf[:n].copy()
@@ -89,6 +96,35 @@ class _Ring:
 
     def __len__(self):
         return min(self._n, len(self._buf))
+
+
+class _ImuWriter:
+    """
+    One reused ``sensor_msgs/Imu`` per topic, refilled in place for every sample.
+
+    Frame id and covariances are constant and set once; per sample only the stamp and the ten
+    numbers change, written as plain floats (:func:`~flexbalance.imu_frames.encode_vectors`).
+    rclpy serialises at ``publish``, so reusing the message object is safe.
+    """
+
+    def __init__(self, publisher, frame_id, mounting, noise_variance):
+        self.publisher = publisher
+        self.mounting = mounting
+        self.msg = Imu()
+        self.msg.header.frame_id = frame_id
+        fill_imu_message(self.msg, encode((0.0, 0.0, 0.0), mounting, noise_variance))
+        m = self.msg
+        self._fields = (m.header.stamp, m.orientation, m.angular_velocity, m.linear_acceleration)
+
+    def publish(self, stamp_ns, y):
+        stamp, o, w, a = self._fields
+        stamp.sec, stamp.nanosec = divmod(stamp_ns, 1_000_000_000)
+        phi, dphi, acc = y.tolist()
+        (o.w, o.x, o.y, o.z), (w.x, w.y, w.z), (a.x, a.y, a.z) = encode_vectors(
+            phi, dphi, acc, self.mounting
+        )
+        self.publisher.publish(self.msg)
+        return self.msg
 
 
 class PlantNode(Node):
@@ -101,164 +137,36 @@ class PlantNode(Node):
 
     def __init__(self, **kwargs):
         super().__init__('plant', **kwargs)
-        P, B, S, I = (
-            ParameterType.PARAMETER_DOUBLE,
-            ParameterType.PARAMETER_BOOL,
-            ParameterType.PARAMETER_STRING,
-            ParameterType.PARAMETER_INTEGER,
-        )
         declare_plant_parameters(self)
         declare_mounting_parameters(self)
-        self.declare_parameter('seed', 0, descriptor('IMU noise seed', read_only=True, type_=I))
-        self.declare_parameter(
-            'lockstep',
-            False,
-            descriptor(
-                'advance one sample only when the command for the previous one arrived; stamps are '
-                'simulated time, published on /clock',
-                read_only=True,
-                type_=B,
-            ),
-        )
-        self.declare_parameter(
-            'lockstep_resend_timeout',
-            0.2,
-            descriptor(
-                'lockstep: republish the current sample if its command has not come back after this '
-                'long (wall time)',
-                's',
-                0.001,
-                60.0,
-                read_only=True,
-                type_=P,
-            ),
-        )
-        self.declare_parameter(
-            'initial_tilt',
-            0.0,
-            descriptor(
-                'initial rigid angle phi(0), at rest', 'rad', -0.5, 0.5, read_only=True, type_=P
-            ),
-        )
-        self.declare_parameter(
-            'frame_id',
-            'imu_link',
-            descriptor('header.frame_id of the Imu messages', read_only=True, type_=S),
-        )
-        self.declare_parameter(
-            'publish_ideal',
-            True,
-            descriptor(
-                'also publish the noise-free IMU signals on imu_ideal (for measures)',
-                read_only=True,
-                type_=B,
-            ),
-        )
-        self.declare_parameter(
-            'max_samples',
-            0,
-            descriptor(
-                'stop after this many samples (0 = run until shut down)',
-                '',
-                0,
-                2**62,
-                read_only=True,
-                type_=I,
-            ),
-        )
-        self.declare_parameter(
-            'stats_file',
-            '',
-            descriptor(
-                'write loop statistics (JSON) here when stopping; empty = no file',
-                read_only=True,
-                type_=S,
-            ),
-        )
-
-        fd = FaultConfig()
-        self.declare_parameter(
-            'faults.seed',
-            0,
-            descriptor('seed of the random drops and noise bursts', read_only=True, type_=I),
-        )
-        for name, unit, text in (
-            ('drop_probability', '', 'probability of dropping each IMU sample'),
-            ('burst_probability', '', 'probability per sample that a drop burst starts'),
-            ('latency', 's', 'extra delay of every IMU message (whole samples)'),
-            ('bias_time', 's', 'time of a sensor bias step (< 0 = never)'),
-            ('noise_time', 's', 'start of a noise burst (< 0 = never)'),
-            ('noise_duration', 's', 'length of the noise burst'),
-            ('stuck_time', 's', 'time the sensor freezes at its value (< 0 = never)'),
-            ('stuck_duration', 's', 'how long it stays stuck'),
-        ):
-            self.declare_parameter(
-                f'faults.{name}',
-                float(getattr(fd, name)),
-                descriptor(text, unit, read_only=True, type_=P),
-            )
-        self.declare_parameter(
-            'faults.burst_length',
-            0,
-            descriptor('samples per drop burst', 'samples', 0, 10**9, read_only=True, type_=I),
-        )
-        for name, text in (
-            ('bias', 'bias step added to (phi_m, dphi_m, a_m)'),
-            ('noise_std', 'std of the noise burst on (phi_m, dphi_m, a_m)'),
-        ):
-            self.declare_parameter(
-                f'faults.{name}',
-                [0.0, 0.0, 0.0],
-                descriptor(
-                    text,
-                    'rad, rad/s, m/s²',
-                    read_only=True,
-                    type_=ParameterType.PARAMETER_DOUBLE_ARRAY,
-                ),
-            )
-
+        declare_node_parameters(self)
+        g = lambda name: self.get_parameter(name).value  # noqa: E731
         self.params = plant_parameters_from_node(self)
         self.mounting, self.plane = mounting_from_node(
             self, self.params.length, self.params.gravity
         )
         self.dt = self.params.sample_period
         self.dt_ns = int(round(self.dt * 1e9))
-        self.lockstep = self.get_parameter('lockstep').value
-        self.frame_id = self.get_parameter('frame_id').value
-        self.max_samples = int(self.get_parameter('max_samples').value)
-        self._noise_var = (
-            self.params.imu.noise_variance if not self.params.imu.ideal else (0.0, 0.0, 0.0)
-        )
-
-        gp = lambda name: self.get_parameter(f'faults.{name}').value  # noqa: E731
-        self.fault_config = FaultConfig(
-            drop_probability=gp('drop_probability'),
-            burst_probability=gp('burst_probability'),
-            burst_length=int(gp('burst_length')),
-            latency=gp('latency'),
-            bias_time=gp('bias_time'),
-            bias=tuple(gp('bias')),
-            noise_time=gp('noise_time'),
-            noise_duration=gp('noise_duration'),
-            noise_std=tuple(gp('noise_std')),
-            stuck_time=gp('stuck_time'),
-            stuck_duration=gp('stuck_duration'),
-        )
+        self.lockstep = g('lockstep')
+        self.wait_for_controller = self.lockstep or g('wait_for_controller')
+        self.max_samples = int(g('max_samples'))
+        self.fault_config = fault_config_from_node(self)
         self.faults = (
-            FaultModel(self.fault_config, self.dt, seed=int(gp('seed')))
+            FaultModel(self.fault_config, self.dt, seed=int(g('faults.seed')))
             if self.fault_config.active
             else None
         )
-        self.plant = FlexiblePendulum(self.params, seed=int(self.get_parameter('seed').value))
-        self.plant.reset(tilt=float(self.get_parameter('initial_tilt').value))
+        self.plant = FlexiblePendulum(self.params, seed=int(g('seed')))
+        self.plant.reset(tilt=float(g('initial_tilt')))
         self.disturbance = Schedule(0.0)
 
+        noise = self.params.imu.noise_variance if not self.params.imu.ideal else (0.0,) * 3
         self.imu_pub = self.create_publisher(Imu, 'imu', RELIABLE)
-        self.ideal_pub = (
-            self.create_publisher(Imu, 'imu_ideal', RELIABLE)
-            if self.get_parameter('publish_ideal').value
-            else None
-        )
+        self._imu_out = _ImuWriter(self.imu_pub, g('frame_id'), self.mounting, noise)
+        self._ideal_out = None
+        if g('publish_ideal'):
+            self.ideal_pub = self.create_publisher(Imu, 'imu_ideal', RELIABLE)
+            self._ideal_out = _ImuWriter(self.ideal_pub, g('frame_id'), self.mounting, (0.0,) * 3)
         self.clock_pub = (
             self.create_publisher(ClockMsg, '/clock', RELIABLE) if self.lockstep else None
         )
@@ -272,9 +180,26 @@ class PlantNode(Node):
         self.command = 0.0  # held command (N·m)
         self.finished = Future()  # done when max_samples were run
         self.hold_at = None  # in-process tests: do not publish sample `hold_at` yet
-        self.recorder = None  # in-process tests: a _Recorder
+        self.recorder = None  # in-process tests: a Recorder
         self._d = 0.0  # disturbance over the current sample
         self._y = self._y_ideal = None
+        self._start_ns = self._stamp0_ns = None  # real time: steady / ROS time of sample 0
+        self._reset_statistics()
+
+        self.steady = Clock(clock_type=ClockType.STEADY_TIME)
+        if self.lockstep:
+            period, callback = min(0.01, g('lockstep_resend_timeout')), self._lockstep_watchdog
+        else:
+            period, callback = self.dt, self._tick
+        self._timer = self.create_timer(period, callback, clock=self.steady)
+        self.get_logger().info(
+            f'plant: {"lockstep" if self.lockstep else "real-time"} at {1 / self.dt:.0f} Hz, '
+            f'plane {self.plane}, IMU axis {self.mounting.axis} sign {self.mounting.sign:+d}, '
+            f'{"ideal" if self.params.imu.ideal else "noisy"} IMU'
+            + (', waiting for a controller' if self.wait_for_controller else '')
+        )
+
+    def _reset_statistics(self):
         # loop statistics (steady clock)
         self.stats = {
             'samples': 0,
@@ -283,78 +208,73 @@ class PlantNode(Node):
             'unmatched_commands': 0,
             'resends': 0,
             'rejected_commands': 0,
-            'not_published': 0,
-        }  # samples the fault model dropped (or still delays)
+            'not_published': 0,  # samples the fault model dropped (or still delays)
+            'skipped': 0,  # real time: samples simulated but not published (MAX_CATCH_UP)
+        }
         self._last_msg = None  # the last IMU message published (lockstep resend)
         # bounded (long runs): the last STATS_WINDOW publish instants and latencies
         self._publish_ns = _Ring(STATS_WINDOW)  # steady-clock publish instants (for jitter)
+        self._delay_ns = _Ring(STATS_WINDOW)  # real time: publish instant − sample instant
         self._latency_ns = _Ring(STATS_WINDOW)  # publish → matching command (steady clock)
-        self._sent_at = {}  # stamp → [steady ns, answered], last few samples
+        self._published = 0
+        self._first_publish_ns = self._last_publish_ns = None
+        self._sent_at = {}  # stamp → [steady ns, answered, sample index], last few samples
         self._first_answered = None  # index of the first answered sample
         self._answered_count = 0  # samples whose command came (on time or late)
         self._answered = True
         self._last_progress = time.monotonic()
 
-        self.steady = Clock(clock_type=ClockType.STEADY_TIME)
-        if self.lockstep:
-            self._timer = self.create_timer(
-                min(0.01, self.get_parameter('lockstep_resend_timeout').value),
-                self._lockstep_watchdog,
-                clock=self.steady,
-            )
-        else:
-            self._timer = self.create_timer(self.dt, self._tick, clock=self.steady)
-        self.get_logger().info(
-            f'plant: {"lockstep" if self.lockstep else "real-time"} at {1 / self.dt:.0f} Hz, plane '
-            f'{self.plane}, IMU axis {self.mounting.axis} sign {self.mounting.sign:+d}, '
-            f'{"ideal" if self.params.imu.ideal else "noisy"} IMU'
-        )
-
     # ---- publishing -------------------------------------------------------------------------
-    def _imu_msg(self, y, stamp, noise_var):
-        msg = Imu()
-        msg.header.stamp = stamp
-        msg.header.frame_id = self.frame_id
-        fill_imu_message(msg, encode(y, self.mounting, noise_var))
-        return msg
-
-    def _publish_sample(self, stamp_ns):
+    def _publish_sample(self, stamp_ns, publish=True):
         """
-        Measure sample k = self.k + 1 at ``stamp_ns`` and publish it (or, with faults, what
-        the fault model lets out now).  Returns whether an IMU message was published.
+        Measure sample k = self.k + 1 at ``stamp_ns`` and publish it.
+
+        With faults, publish what the fault model lets out now; with ``publish`` false
+        (real time, too far behind) only simulate the measurement.  Returns whether an IMU
+        message was published.
         """
         k = self.k + 1
-        self._d = float(self.disturbance.at(stamp_ns))
-        self._y_ideal, self._y = self.plant.measure(self._d)
-        stamp = ns_to_stamp(stamp_ns)
+        self._d = d = float(self.disturbance.at(stamp_ns))
+        self._y_ideal, self._y = self.plant.measure(d)
         if self.clock_pub is not None:
-            self.clock_pub.publish(ClockMsg(clock=stamp))
+            self.clock_pub.publish(ClockMsg(clock=ns_to_stamp(stamp_ns)))
         self.k = k
-        if self.faults is None:
-            due = [(k, (stamp_ns, self._y))]
+        if not publish:
+            due = ()
+            self.stats['skipped'] += 1
+        elif self.faults is None:
+            due = ((k, (stamp_ns, self._y)),)
         else:
             sent = self.faults.apply(k, self._y)
             due = self.faults.delayed(k, None if sent is None else (stamp_ns, sent))
+            if not due:
+                self.stats['not_published'] += 1
         for j, (out_ns, y_out) in due:
-            msg = self._imu_msg(y_out, ns_to_stamp(out_ns), self._noise_var)
             self.stamp_ns = out_ns
             self._answered = False
             now = time.monotonic_ns()
             self._sent_at[out_ns] = [now, False, j]
-            if len(self._sent_at) > 16:
-                self._sent_at.pop(next(iter(self._sent_at)))
-            self._last_msg = msg
-            self.imu_pub.publish(msg)
-            self._publish_ns.append(now)
+            if len(self._sent_at) > 32:
+                del self._sent_at[next(iter(self._sent_at))]
+            self._last_msg = self._imu_out.publish(out_ns, y_out)
+            self._note_publish(now)
         if not due:
-            self.stats['not_published'] += 1
             self._answered = True  # nothing to answer: no deadline to miss
-        if self.ideal_pub is not None:
-            self.ideal_pub.publish(self._imu_msg(self._y_ideal, stamp, (0.0, 0.0, 0.0)))
+        if self._ideal_out is not None and publish:
+            self._ideal_out.publish(stamp_ns, self._y_ideal)
         if self.recorder is not None:
-            self.recorder.sample(k, stamp_ns, self.plant.x, self._y_ideal, self._y, self._d)
+            self.recorder.sample(k, stamp_ns, self.plant.x, self._y_ideal, self._y, d)
         self.stats['samples'] = k + 1
         return bool(due)
+
+    def _note_publish(self, now):
+        self._publish_ns.append(now)
+        if self._start_ns is not None:
+            self._delay_ns.append(now - self._start_ns - self.k * self.dt_ns)
+        self._published += 1
+        if self._first_publish_ns is None:
+            self._first_publish_ns = now
+        self._last_publish_ns = now
 
     def _advance(self, u):
         """Apply ``u`` over the current sample (k → k+1)."""
@@ -373,16 +293,22 @@ class PlantNode(Node):
 
     # ---- real-time mode ---------------------------------------------------------------------
     def _tick(self):
-        if self._done():
+        now = time.monotonic_ns()
+        if self.k < 0:
+            if self._done() or (self.wait_for_controller and not self._peers_ready()):
+                return
+            self._start_ns, self._stamp0_ns = now, self.get_clock().now().nanoseconds
+            self._publish_sample(self._stamp0_ns)
             return
-        if self.k < 0 and not self._peers_ready():
-            return  # start the loop when a controller is connected
-        if self.k >= 0:
+        # the sample due now, from the steady clock (half a period of timer jitter tolerated)
+        due = (now - self._start_ns + self.dt_ns // 2) // self.dt_ns
+        while self.k < due and not self._done():
             if not self._answered and self._first_answered is not None:
                 # counted from the first answered sample on (discovery may drop the first ones)
                 self.stats['deadline_misses'] += 1
             self._advance(self.command)
-        self._publish_sample(self.get_clock().now().nanoseconds)
+            k = self.k + 1
+            self._publish_sample(self._stamp0_ns + k * self.dt_ns, due - k < MAX_CATCH_UP)
 
     # ---- lockstep mode ----------------------------------------------------------------------
     def _peers_ready(self):
@@ -467,37 +393,50 @@ class PlantNode(Node):
 
     # ---- statistics -------------------------------------------------------------------------
     def stats_summary(self) -> dict:
-        """Counts, publish-period jitter and IMU→command latency (µs, steady clock)."""
+        """
+        Return counts, publish rate, period jitter and IMU→command latency.
+
+        Times in µs on the steady clock: ``period_*`` and ``jitter_*`` (``|period − T_s|``) of
+        the publish instants, ``publish_delay_*`` (real time: publish instant − the sample's
+        instant ``t_0 + k·T_s``, the age of a sample when it goes out), ``latency_*`` (publish
+        → matching command back).  ``publish_rate_hz``: IMU messages per second.
+        """
         out = dict(self.stats)
         periods = np.diff(self._publish_ns.values().astype(float)) / 1e3
-        lat = self._latency_ns.values().astype(float) / 1e3
+        out['published'] = self._published
+        if self._published > 1:
+            span = (self._last_publish_ns - self._first_publish_ns) * 1e-9
+            out['publish_rate_hz'] = (self._published - 1) / span if span > 0 else math.nan
         if len(periods):
             jitter = np.abs(periods - self.dt * 1e6)
             out.update(
                 period_median_us=float(np.median(periods)),
+                period_p99_us=float(np.percentile(periods, 99)),
+                period_max_us=float(np.max(periods)),
                 jitter_median_us=float(np.median(jitter)),
                 jitter_p99_us=float(np.percentile(jitter, 99)),
                 jitter_max_us=float(np.max(jitter)),
             )
-        if len(lat):
-            out.update(
-                latency_median_us=float(np.median(lat)),
-                latency_p99_us=float(np.percentile(lat, 99)),
-                latency_max_us=float(np.max(lat)),
-            )
+        for name, ring in (('latency', self._latency_ns), ('publish_delay', self._delay_ns)):
+            values = ring.values().astype(float) / 1e3
+            if len(values):
+                out.update(
+                    {
+                        f'{name}_median_us': float(np.median(values)),
+                        f'{name}_p99_us': float(np.percentile(values, 99)),
+                        f'{name}_max_us': float(np.max(values)),
+                    }
+                )
         out['commands_answered'] = self._answered_count
         # from the first answered sample on (discovery may drop the very first ones), a sample
         # whose command never came is lost; with no answer at all, every sample is
         first = self._first_answered
         last = 1 if self._answered else 0  # the last sample may still be in flight: not counted
+        unpublished = self.stats['not_published'] + self.stats['skipped']
         out['samples_lost'] = (
             out['samples']
             if first is None
-            else max(
-                0,
-                (out['samples'] - 1 - first - self.stats['not_published'])
-                - (self._answered_count - last),
-            )
+            else max(0, (out['samples'] - 1 - first - unpublished) - (self._answered_count - last))
         )
         out['lockstep'] = self.lockstep
         return out
