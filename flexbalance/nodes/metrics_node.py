@@ -1,16 +1,26 @@
 """
 ``metrics`` node: drives a step or impulse scenario (SPEC §3), records, computes SPEC §4 measures.
 
-It records ``imu``, ``imu_ideal``, ``command``, ``reference`` and ``disturbance`` to a CSV file
-written line by line (nothing is lost on Ctrl-C), optionally publishes the scenario itself
+It records ``imu``, ``imu_ideal``, ``command``, ``reference`` and ``disturbance`` (to a CSV file
+written line by line, so nothing is lost on Ctrl-C), optionally publishes the scenario itself
 (reference step or disturbance pulse, scheduled by stamp relative to the first IMU sample it
 sees), and when the observation window is complete computes the measures with
 :mod:`flexbalance.analysis.time_domain` — the functions the offline tools use — on the
 recorded data, logs them, publishes them as JSON (std_msgs/String on ``metrics``) and writes
 a JSON report atomically.
 
-The alignment of the recorded topics on the IMU samples (:func:`aligned_series`) and the
-measures (:func:`measures`) are plain functions, usable on a CSV written by this node.
+A run that is no result is reported as an error, never as numbers: ``"status": "error"`` with
+a ``"reason"`` and the measures null, when the pendulum fell, the scenario never reached the
+loop, the actuator saturated for most of the window, samples are missing
+(:func:`flexbalance.analysis.run_checks.check_run`), when the loop or the scenario's
+subscriber was not found in time, when the IMU stream stopped, or when two nodes publish on
+``imu``.  The scenario is published reliably and transient-local only once the subscriber it
+is meant for (the controller for ``reference``, the plant for ``disturbance``) is matched, and
+the node waits for the subscriber's acknowledgement before the event.
+
+The alignment of the recorded topics on the IMU samples (:func:`aligned_series`), the measures
+(:func:`measures`) and the checked result (:func:`evaluate`) are plain functions, usable on a
+CSV written by this node (:func:`read_csv`).
 """
 
 from __future__ import annotations
@@ -19,14 +29,15 @@ import csv
 import json
 import math
 from pathlib import Path
+import time
 
 from geometry_msgs.msg import WrenchStamped
-import numpy as np
 from rcl_interfaces.msg import ParameterType
 import rclpy
+from rclpy.duration import Duration
 from rclpy.executors import ExternalShutdownException
 from rclpy.node import Node
-from rclpy.qos import HistoryPolicy, QoSProfile, ReliabilityPolicy
+from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 from rclpy.task import Future
 from sensor_msgs.msg import Imu, JointState
 from std_msgs.msg import String
@@ -42,7 +53,15 @@ from .ros_params import (
     set_torque,
     stamp_to_ns,
 )
-from ..analysis.time_domain import impulse_metrics, step_metrics
+from ..analysis.recorded import (  # noqa: F401 (read_csv, measures: this module's API)
+    aligned_series,
+    CSV_HEADER,
+    error_result,
+    evaluate,
+    KINDS,
+    measures,
+    read_csv,
+)
 from ..imu_frames import decode, ImuFrameError
 from ..report.files import write_json_atomic
 
@@ -52,119 +71,86 @@ RECORD_QOS = QoSProfile(
 SCHEDULE_QOS = QoSProfile(
     depth=1000, reliability=ReliabilityPolicy.RELIABLE, history=HistoryPolicy.KEEP_LAST
 )
-KINDS = ('imu', 'imu_ideal', 'command', 'reference', 'disturbance')
-CSV_HEADER = ['kind', 'stamp_ns', 'v0', 'v1', 'v2']
+# The scenario's publishers: reliable and transient-local, which every reliable subscriber
+# accepts (volatile ones too), so a late-joining transient-local reader still gets it.
+SCENARIO_QOS = QoSProfile(
+    depth=100,
+    reliability=ReliabilityPolicy.RELIABLE,
+    history=HistoryPolicy.KEEP_LAST,
+    durability=DurabilityPolicy.TRANSIENT_LOCAL,
+)
+# the scenario must be acknowledged this long (stamp time) before its event, else it is
+# re-scheduled relative to the newest sample (discovery took longer than the lead time)
+MIN_LEAD_S = 0.2
 
 
-def aligned_series(records: dict) -> dict:
+# ---- recorders: where every recorded message goes (one place, one interface) ----------------
+class CsvRecorder:
     """
-    Put the recorded topics on the IMU sample times.
+    Every message as one CSV line ``kind,stamp_ns,v0,v1,v2``, line-buffered (Ctrl-C safe).
 
-    Parameters
-    ----------
-    records : dict
-        ``kind → list of (stamp_ns, values...)`` for the kinds of :data:`KINDS`.  Reference and
-        disturbance stamps are the times they take effect.
-
-    Returns
-    -------
-    dict
-        ``stamp_ns`` (N,) int, ``t`` (N,) s from the first sample, ``y`` (N, 3) measured and
-        ``y_ideal`` (N, 3) ideal (NaN where not recorded) ``(φ_m, φ̇_m, a_m)``, ``u`` (N,)
-        command answering each sample (the held one if none answered), ``reference`` (N, 2),
-        ``disturbance`` (N,).
+    The recorder interface of the node: ``write(kind, stamp_ns, values)``, ``flush()``,
+    ``close()``.
     """
-    imu = sorted(records.get('imu', []), key=lambda r: r[0])
-    if not imu:
-        raise ValueError('aligned_series: no IMU samples recorded')
-    stamps = np.array([r[0] for r in imu], dtype=np.int64)
-    stamps, first = np.unique(stamps, return_index=True)
-    y = np.array([imu[i][1:4] for i in first], dtype=float)
-    n = len(stamps)
 
-    def held(kind, width, initial):
-        rows = sorted(records.get(kind, []), key=lambda r: r[0])
-        out = np.tile(np.asarray(initial, dtype=float), (n, 1))
-        if rows:
-            rs = np.array([r[0] for r in rows], dtype=np.int64)
-            vals = np.array([r[1: 1 + width] for r in rows], dtype=float)
-            idx = np.searchsorted(rs, stamps, side='right') - 1  # last change with stamp ≤ t
-            ok = idx >= 0
-            out[ok] = vals[idx[ok]]
-        return out
+    def __init__(self, path):
+        path = Path(path)
+        path.parent.mkdir(parents=True, exist_ok=True)
+        self._fh = open(path, 'w', newline='', buffering=1)
+        self._csv = csv.writer(self._fh)
+        self._csv.writerow(CSV_HEADER)
 
-    ideal = np.full((n, 3), np.nan)
-    for row in records.get('imu_ideal', []):
-        i = np.searchsorted(stamps, row[0])
-        if i < n and stamps[i] == row[0]:
-            ideal[i] = row[1:4]
-    return {
-        'stamp_ns': stamps,
-        't': (stamps - stamps[0]) * 1e-9,
-        'y': y,
-        'y_ideal': ideal,
-        'u': held('command', 1, [0.0])[:, 0],
-        'reference': held('reference', 2, [0.0, 0.0]),
-        'disturbance': held('disturbance', 1, [0.0])[:, 0],
-    }
-
-
-def measures(
-    series: dict,
-    scenario: str,
-    event_time: float,
-    amplitude: float,
-    torque_max: float,
-    signal: str = 'auto',
-) -> dict:
-    """
-    SPEC §4 measures of an aligned record (same calls as ``flexbalance simulate``).
-
-    Parameters
-    ----------
-    series : dict
-        From :func:`aligned_series`.
-    scenario : {'step', 'impulse'}
-    event_time : float
-        Step / impulse time after the first sample, s.
-    amplitude : float
-        Step size (rad) for 'step'; unused for 'impulse'.
-    torque_max : float
-        N·m, for the saturation time.
-    signal : {'auto', 'ideal', 'measured'}
-        Which φ_m: the ideal one (SPEC §4 time-domain measures) if recorded ('auto').
-    """
-    ideal_ok = bool(np.all(np.isfinite(series['y_ideal'][:, 0])))
-    if signal == 'ideal' and not ideal_ok:
-        raise ValueError(
-            "measures: signal 'ideal' requested but imu_ideal was not recorded completely"
+    def write(self, kind, stamp_ns, values):
+        self._csv.writerow(
+            [kind, stamp_ns] + [repr(float(v)) for v in values] + [''] * (3 - len(values))
         )
-    use_ideal = signal == 'ideal' or (signal == 'auto' and ideal_ok)
-    phi = series['y_ideal'][:, 0] if use_ideal else series['y'][:, 0]
-    t = series['t']
-    out = {
-        'scenario': scenario,
-        'signal': 'ideal' if use_ideal else 'measured',
-        'samples': int(len(t)),
-        'event_time_s': event_time,
-    }
-    if scenario == 'step':
-        out.update(step_metrics(t, phi, event_time, phi[0], phi[0] + amplitude).as_dict())
-    elif scenario == 'impulse':
-        out.update(impulse_metrics(t, phi, series['u'], event_time, torque_max, phi[0]).as_dict())
-    else:
-        raise ValueError(f"scenario: expected 'step' or 'impulse', got {scenario!r}")
-    return out
+
+    def flush(self):
+        self._fh.flush()
+
+    def close(self):
+        self._fh.close()
 
 
-def read_csv(path) -> dict:
-    """Records (as :func:`aligned_series` takes them) from a CSV written by the node."""
-    records = {k: [] for k in KINDS}
-    with open(path, newline='') as fh:
-        for row in csv.DictReader(fh):
-            vals = [float(row[c]) for c in ('v0', 'v1', 'v2') if row[c] != '']
-            records[row['kind']].append((int(row['stamp_ns']), *vals))
-    return records
+def open_recorders(node) -> list:
+    """Return the recorders the node's parameters ask for (``csv_file``)."""
+    path = node.get_parameter('csv_file').value
+    return [CsvRecorder(path)] if path else []
+
+
+# Node parameters (read-only; ROS type from the default): name, default, description, unit,
+# minimum, maximum
+NODE_PARAMETERS = (
+    ('scenario', 'step', "'step' (reference step) or 'impulse' (disturbance pulse); 'none' = "
+        'record only', '', None, None),
+    ('drive', True, "publish the scenario's reference / disturbance (false: only record and "
+        'measure)', '', None, None),
+    ('step_deg', 1.0, 'reference step size', 'deg', -10.0, 10.0),
+    ('step_time', 1.0, 'step time after the first IMU sample', 's', 0.0, 3600.0),
+    ('impulse_torque', 280.0, 'disturbance pulse torque', 'N·m', -10000.0, 10000.0),
+    ('impulse_width', 0.05, 'disturbance pulse width', 's', 0.0, 10.0),
+    ('impulse_start', 1.0, 'pulse start after the first IMU sample', 's', 0.0, 3600.0),
+    ('observe', 5.0, 'observation window after the event', 's', 0.0, 3600.0),
+    ('signal', 'auto', "phi_m for the measures: 'auto' (ideal if imu_ideal is published), "
+        "'ideal', 'measured'", '', None, None),
+    ('csv_file', 'flexbalance_record.csv', 'record of all topics (written line by line); '
+        'empty = none', '', None, None),
+    ('report_file', 'flexbalance_metrics.json', 'JSON report of the measures (written '
+        'atomically); empty = none', '', None, None),
+    ('plant_config', '', 'plant parameter file (T_max, l, g); empty = installed '
+        'config/plant.yaml', '', None, None),
+    ('exit_when_done', True, 'stop the node (main returns) when the measures are out', '',
+        None, None),
+    ('discovery_timeout', 10.0, 'report an error if the IMU stream, the loop (commands) or the '
+        "scenario's subscriber is not there this long after the start", 's', 0.1, 3600.0),
+    ('data_timeout', 2.0, 'report an error if the IMU stream stops this long within the '
+        'window', 's', 0.01, 3600.0),
+)
+_ROS_TYPES = {
+    bool: ParameterType.PARAMETER_BOOL,
+    float: ParameterType.PARAMETER_DOUBLE,
+    str: ParameterType.PARAMETER_STRING,
+}
 
 
 class MetricsNode(Node):
@@ -176,100 +162,13 @@ class MetricsNode(Node):
 
     def __init__(self, **kwargs):
         super().__init__('metrics', **kwargs)
-        D, S, B = (
-            ParameterType.PARAMETER_DOUBLE,
-            ParameterType.PARAMETER_STRING,
-            ParameterType.PARAMETER_BOOL,
-        )
-        ro = {'read_only': True}
-        self.declare_parameter(
-            'scenario',
-            'step',
-            descriptor(
-                "'step' (reference step) or 'impulse' (disturbance pulse); 'none' = record only",
-                type_=S,
-                **ro,
-            ),
-        )
-        self.declare_parameter(
-            'drive',
-            True,
-            descriptor(
-                "publish the scenario's reference / disturbance (false: only record and measure)",
-                type_=B,
-                **ro,
-            ),
-        )
-        self.declare_parameter(
-            'step_deg', 1.0, descriptor('reference step size', 'deg', -10.0, 10.0, type_=D, **ro)
-        )
-        self.declare_parameter(
-            'step_time',
-            1.0,
-            descriptor('step time after the first IMU sample', 's', 0.0, 3600.0, type_=D, **ro),
-        )
-        self.declare_parameter(
-            'impulse_torque',
-            280.0,
-            descriptor('disturbance pulse torque', 'N·m', -10000.0, 10000.0, type_=D, **ro),
-        )
-        self.declare_parameter(
-            'impulse_width',
-            0.05,
-            descriptor('disturbance pulse width', 's', 0.0, 10.0, type_=D, **ro),
-        )
-        self.declare_parameter(
-            'impulse_start',
-            1.0,
-            descriptor('pulse start after the first IMU sample', 's', 0.0, 3600.0, type_=D, **ro),
-        )
-        self.declare_parameter(
-            'observe',
-            5.0,
-            descriptor('observation window after the event', 's', 0.0, 3600.0, type_=D, **ro),
-        )
-        self.declare_parameter(
-            'signal',
-            'auto',
-            descriptor(
-                "phi_m for the measures: 'auto' (ideal if imu_ideal is published), 'ideal', 'measured'",
-                type_=S,
-                **ro,
-            ),
-        )
-        self.declare_parameter(
-            'csv_file',
-            'flexbalance_record.csv',
-            descriptor('record of all topics (written line by line); empty = none', type_=S, **ro),
-        )
-        self.declare_parameter(
-            'report_file',
-            'flexbalance_metrics.json',
-            descriptor(
-                'JSON report of the measures (written atomically); empty = none', type_=S, **ro
-            ),
-        )
-        self.declare_parameter(
-            'plant_config',
-            '',
-            descriptor(
-                'plant parameter file (T_max, l, g); empty = installed config/plant.yaml',
-                type_=S,
-                **ro,
-            ),
-        )
-        self.declare_parameter(
-            'exit_when_done',
-            True,
-            descriptor('stop the node (main returns) when the measures are out', type_=B, **ro),
-        )
+        for name, default, text, unit, lo, hi in NODE_PARAMETERS:
+            d = descriptor(text, unit, lo, hi, read_only=True, type_=_ROS_TYPES[type(default)])
+            self.declare_parameter(name, default, d)
         declare_mounting_parameters(self)
-        self.plant, _ = load_plant(
-            self.get_parameter('plant_config').value, self.get_parameter('plane').value
-        )
-        self.mounting, self.plane = mounting_from_node(self, self.plant.length, self.plant.gravity)
-
         g = lambda name: self.get_parameter(name).value  # noqa: E731
+        self.plant, _ = load_plant(g('plant_config'), g('plane'))
+        self.mounting, self.plane = mounting_from_node(self, self.plant.length, self.plant.gravity)
         self.scenario = g('scenario')
         if self.scenario not in ('step', 'impulse', 'none'):
             raise ValueError(
@@ -281,50 +180,51 @@ class MetricsNode(Node):
         else:
             self.event_time, self.amplitude = g('impulse_start'), g('impulse_torque')
         self.end_time = self.event_time + g('observe')
-        self.dt = self.plant.sample_period
+        self.dt_ns = int(round(self.plant.sample_period * 1e9))
 
         self.records = {k: [] for k in KINDS}
         self.counts = dict.fromkeys(KINDS, 0)
-        self.t0 = None
+        self.recorders = open_recorders(self)
+        self.t0 = None  # stamp the scenario's times count from (first IMU sample, or re-based)
         self._last_imu_stamp = 0
+        self._last_imu_wall = None
         self._driven = False
+        self._acked = False  # the scenario's subscribers acknowledged it before the event
+        self._ack_pending = False  # sent, acknowledgement not seen yet, event not passed
+        self._scenario_stamp = None  # stamp of the event
+        self._started = time.monotonic()
         self.result = None
         self.finished = Future()
-        self._csv_fh = None
-        self._csv = None
-        if g('csv_file'):
-            path = Path(g('csv_file'))
-            path.parent.mkdir(parents=True, exist_ok=True)
-            self._csv_fh = open(path, 'w', newline='', buffering=1)  # line-buffered: Ctrl-C safe
-            self._csv = csv.writer(self._csv_fh)
-            self._csv.writerow(CSV_HEADER)
 
-        self.reference_pub = self.create_publisher(JointState, 'reference', SCHEDULE_QOS)
-        self.disturbance_pub = self.create_publisher(WrenchStamped, 'disturbance', SCHEDULE_QOS)
+        self.reference_pub = self.create_publisher(JointState, 'reference', SCENARIO_QOS)
+        self.disturbance_pub = self.create_publisher(WrenchStamped, 'disturbance', SCENARIO_QOS)
         self.metrics_pub = self.create_publisher(String, 'metrics', 10)
-        self.create_subscription(Imu, 'imu', lambda m: self._on_imu(m, 'imu'), RECORD_QOS)
+        self.imu_sub = self.create_subscription(
+            Imu, 'imu', lambda m: self._on_imu(m, 'imu'), RECORD_QOS
+        )
         self.create_subscription(
             Imu, 'imu_ideal', lambda m: self._on_imu(m, 'imu_ideal'), RECORD_QOS
         )
-        self.create_subscription(WrenchStamped, 'command', self._on_command, RECORD_QOS)
+        sub = self.create_subscription(WrenchStamped, 'command', self._on_command, RECORD_QOS)
+        self._command_topic = sub.topic_name
+        self._waiting_for = f'the first IMU sample on {self.imu_sub.topic_name}'
         self.create_subscription(JointState, 'reference', self._on_reference, SCHEDULE_QOS)
         self.create_subscription(WrenchStamped, 'disturbance', self._on_disturbance, SCHEDULE_QOS)
         self.create_timer(0.05, self._poll)
         self._end_seen_at = None
         self.get_logger().info(
-            f'metrics: scenario {self.scenario} ({"driving" if self.drive else "recording only"}), '
-            f'event at {self.event_time} s, window until {self.end_time} s'
+            f'metrics: scenario {self.scenario} '
+            f'({"driving" if self.drive else "recording only"}), event at {self.event_time} s, '
+            f'window until {self.end_time} s'
         )
 
     # ---- recording -----------------------------------------------------------------------------
     def _record(self, kind, stamp_ns, *values):
         self.counts[kind] += 1
-        if self.scenario != 'none':  # 'none' records to the CSV only: constant memory
+        if self.scenario != 'none':  # 'none' records to the files only: constant memory
             self.records[kind].append((stamp_ns, *values))
-        if self._csv is not None:
-            self._csv.writerow(
-                [kind, stamp_ns] + [repr(float(v)) for v in values] + [''] * (3 - len(values))
-            )
+        for recorder in self.recorders:
+            recorder.write(kind, stamp_ns, values)
 
     def _on_imu(self, msg, kind):
         try:
@@ -336,6 +236,9 @@ class MetricsNode(Node):
             if self.t0 is None:
                 self.t0 = stamp
             self._last_imu_stamp = max(self._last_imu_stamp, stamp)
+            self._last_imu_wall = time.monotonic()
+            if self._ack_pending:
+                self._check_acknowledged()
         self._record(kind, stamp, *y)
 
     def _effective(self, stamp_ns):
@@ -359,21 +262,56 @@ class MetricsNode(Node):
             get_torque(msg, self.plane),
         )
 
+    # ---- the ROS graph -------------------------------------------------------------------------
+    def _scenario_publisher(self):
+        return self.reference_pub if self.scenario == 'step' else self.disturbance_pub
+
+    def _not_ready(self):
+        """Return what the scenario still waits for, or None if it can be sent."""
+        if self.counts['command'] == 0:
+            return f'a command on {self._command_topic} (is the controller running?)'
+        pub = self._scenario_publisher()
+        topic = pub.topic_name
+        endpoints = self.get_subscriptions_info_by_topic(topic)
+        me = (self.get_name(), self.get_namespace())
+        others = [e for e in endpoints if (e.node_name, e.node_namespace) != me]
+        if not others:
+            who = 'the controller' if self.scenario == 'step' else 'the plant'
+            return f'a subscriber of {topic} besides this node ({who})'
+        if pub.get_subscription_count() < len(endpoints):
+            return f'the match with the subscribers of {topic} ({", ".join(_names(others))})'
+        return None
+
+    def imu_publisher_problem(self):
+        """Return a reason if more than one node publishes on ``imu``, else None."""
+        endpoints = self.get_publishers_info_by_topic(self.imu_sub.topic_name)
+        if len(endpoints) > 1:
+            return (
+                f'{len(endpoints)} publishers on {self.imu_sub.topic_name} '
+                f'({", ".join(_names(endpoints))}): interleaved streams, no result'
+            )
+        return None
+
     # ---- driving and finishing -----------------------------------------------------------------
     def _drive(self):
+        lead_ns = self.t0 + int(round(self.event_time * 1e9)) - self._last_imu_stamp
+        if lead_ns < MIN_LEAD_S * 1e9:
+            # discovery took longer than the event time: count the scenario from the newest sample
+            self.t0 = self._last_imu_stamp
+            self.get_logger().info(
+                f'scenario re-based on the sample at {self.t0 * 1e-9:.3f} s (the loop and its '
+                f'subscribers were found {(time.monotonic() - self._started):.1f} s after start)'
+            )
         t0 = self.t0
+        self._scenario_stamp = t0 + int(round(self.event_time * 1e9))
         if self.scenario == 'step':
-            if self.reference_pub.get_subscription_count() < 1:
-                return
             msg = JointState()
-            msg.header.stamp = ns_to_stamp(t0 + int(round(self.event_time * 1e9)))
+            msg.header.stamp = ns_to_stamp(self._scenario_stamp)
             msg.name = ['balance']
             msg.position = [self.amplitude]
             msg.velocity = [0.0]
             self.reference_pub.publish(msg)
         else:
-            if self.disturbance_pub.get_subscription_count() < 1:
-                return
             width = self.get_parameter('impulse_width').value
             for start, torque in (
                 (self.event_time, self.amplitude),
@@ -383,72 +321,139 @@ class MetricsNode(Node):
                 msg.header.stamp = ns_to_stamp(t0 + int(round(start * 1e9)))
                 set_torque(msg, self.plane, torque)
                 self.disturbance_pub.publish(msg)
-        self._driven = True
+        self._driven = self._ack_pending = True
+        self._check_acknowledged()
         self.get_logger().info(f'scenario {self.scenario} scheduled at t0 + {self.event_time} s')
 
+    def _check_acknowledged(self):
+        # never blocks: the plant may share this process's executor (the `sim` executable)
+        if self._scenario_publisher().wait_for_all_acked(Duration(seconds=0)):
+            self._acked, self._ack_pending = True, False
+        elif self._last_imu_stamp >= self._scenario_stamp:
+            self._ack_pending = False  # the event passed unacknowledged: no result
+            self.get_logger().error(
+                f'the {self.scenario} was not acknowledged by its subscribers before the event'
+            )
+
     def _poll(self):
-        if self.t0 is None or self.finished.done():
+        if self.finished.done():
             return
-        if self.drive and not self._driven:
-            self._drive()
-        dt_ns = int(round(self.dt * 1e9))
-        last_ns = (
-            self.t0 + int(round(self.end_time * 1e9)) - dt_ns
-        )  # stamp of the window's last sample
-        end_ns = last_ns + dt_ns // 2
+        timeout = self.get_parameter('discovery_timeout').value
+        waited = time.monotonic() - self._started
+        if self.t0 is not None and self.drive and not self._driven:
+            problem = self.imu_publisher_problem()
+            if problem is not None:
+                self.finish(problems=[problem])
+                return
+            self._waiting_for = self._not_ready()
+            if self._waiting_for is None:
+                self._drive()
+        if self.t0 is None or (self.drive and not self._driven):
+            if waited > timeout:
+                self.finish(problems=[f'waited {timeout:g} s for {self._waiting_for}'])
+            return
+        if self._ack_pending:
+            self._check_acknowledged()
+        if time.monotonic() - self._last_imu_wall > self.get_parameter('data_timeout').value:
+            at = (self._last_imu_stamp - self.t0) * 1e-9
+            why = f'the IMU stream stopped at {at:.3f} s of the {self.end_time:g} s window'
+            self.finish(problems=[why])
+            return
+        self._finish_when_complete()
+
+    def _finish_when_complete(self):
+        dt_ns = self.dt_ns
+        last_ns = self.t0 + int(round(self.end_time * 1e9)) - dt_ns  # the window's last sample
         if self._last_imu_stamp < last_ns - dt_ns // 2:
             return
         # wait briefly for the ideal stream and the last commands to catch up
-        now = self.get_clock().now().nanoseconds
+        now = time.monotonic()
         self._end_seen_at = self._end_seen_at or now
         caught_up = all(
             max((r[0] for r in self.records[k][-5:]), default=last_ns) >= last_ns - dt_ns // 2
             for k in ('imu_ideal', 'command')
         )
-        if not caught_up and now - self._end_seen_at < 5e8:
+        if not caught_up and now - self._end_seen_at < 0.5:
             return
-        self.finish(end_ns)
+        self.finish(last_ns + dt_ns // 2)
 
-    def finish(self, end_ns=None):
-        """Compute, log, publish and write the measures of the recorded window."""
-        recs = self.records
-        if end_ns is not None:
-            recs = {k: [r for r in v if r[0] <= end_ns] for k, v in self.records.items()}
-        series = aligned_series(recs) if self.scenario != 'none' else None
+    def _window(self, end_ns):
+        """Return the records of the scenario's window ``[t0, end_ns]``."""
+        out = {}
+        for kind, rows in self.records.items():
+            if kind in ('reference', 'disturbance'):
+                out[kind] = list(rows)  # changes before t0 set the value in force at t0
+            else:
+                out[kind] = [r for r in rows if self.t0 <= r[0] <= end_ns]
+        return out
+
+    def finish(self, end_ns=None, problems=()):
+        """Compute, log, publish and write the report of the recorded window."""
+        problems = list(problems)
         if self.scenario == 'none':
-            result = {'scenario': 'none', 'samples': int(self.counts['imu'])}
+            result = {'status': 'ok', 'scenario': 'none', 'samples': int(self.counts['imu'])}
         else:
-            result = measures(
-                series,
-                self.scenario,
-                self.event_time,
-                self.amplitude,
-                self.plant.torque_max,
-                self.get_parameter('signal').value,
-            )
+            problems += [p for p in (self.imu_publisher_problem(),) if p and p not in problems]
+            recs = {} if self.t0 is None else self._window(math.inf if end_ns is None else end_ns)
+            if not recs.get('imu') or (self.drive and not self._driven):
+                # the scenario never started: the reason is all there is to say
+                result = error_result(
+                    self.scenario,
+                    '; '.join(problems or ['no IMU samples']),
+                    samples=len(recs.get('imu', ())),
+                )
+            else:
+                result = evaluate(
+                    aligned_series(recs),
+                    self.scenario,
+                    self.event_time,
+                    self.end_time,
+                    self.amplitude,
+                    self.plant,
+                    self.get_parameter('signal').value,
+                    delivered=self._delivered(),
+                    impulse_width=self.get_parameter('impulse_width').value,
+                    problems=problems,
+                )
         self.result = result
+        self._report(result)
+        if not self.finished.done():
+            self.finished.set_result(result)
+        return result
+
+    def _delivered(self):
+        if self.drive:
+            return self._acked
+        # recording only: the event was seen on its topic
+        return bool(self.records['reference' if self.scenario == 'step' else 'disturbance'])
+
+    def _report(self, result):
         text = json.dumps(
             {
                 k: (None if isinstance(v, float) and not math.isfinite(v) else v)
                 for k, v in result.items()
             }
         )
-        self.get_logger().info(f'measures: {text}')
+        if result.get('status') == 'error':
+            self.get_logger().error(f'no result: {result["reason"]}; report: {text}')
+        else:
+            self.get_logger().info(f'measures: {text}')
         self.metrics_pub.publish(String(data=text))
         path = self.get_parameter('report_file').value
         if path:
             write_json_atomic(path, result)
-        if self._csv_fh is not None:
-            self._csv_fh.flush()
-        if not self.finished.done():
-            self.finished.set_result(result)
-        return result
+        for recorder in self.recorders:
+            recorder.flush()
 
     def destroy_node(self):
-        if self._csv_fh is not None:
-            self._csv_fh.close()
-            self._csv_fh = None
+        for recorder in self.recorders:
+            recorder.close()
+        self.recorders = []
         return super().destroy_node()
+
+
+def _names(endpoints):
+    return [f'{e.node_namespace.rstrip("/")}/{e.node_name}' for e in endpoints]
 
 
 def main(args=None):
