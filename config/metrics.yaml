@@ -15,6 +15,8 @@ metrics:
     report_file: flexbalance_metrics.json  # measures, written atomically
     plant_config: ""                # "" = installed config/plant.yaml (T_max, l, g)
     exit_when_done: true
+    discovery_timeout: 10.0         # s: no IMU stream / loop / scenario subscriber by then → error report
+    data_timeout: 2.0               # s: IMU stream silent this long within the window → error report
     plane: frontal
     imu:
       axis: ""

@@ -30,6 +30,7 @@ subscribes ``command``, ``disturbance`` (geometry_msgs/WrenchStamped).  See docs
 
 from __future__ import annotations
 
+from collections import deque
 import math
 import time
 
@@ -67,9 +68,14 @@ RELIABLE = QoSProfile(
 SCHEDULE_QOS = QoSProfile(
     depth=1000, reliability=ReliabilityPolicy.RELIABLE, history=HistoryPolicy.KEEP_LAST
 )
+# commands: a reader stalled for up to 0.1 s loses none
+COMMAND_QOS = QoSProfile(
+    depth=100, reliability=ReliabilityPolicy.RELIABLE, history=HistoryPolicy.KEEP_LAST
+)
 
 
 STATS_WINDOW = 1 << 17  # samples kept for jitter/latency percentiles (≈ 2 min at 1 kHz)
+ANSWER_WINDOW = 1000  # real time: a command this many samples late still counts as an answer
 # Real time: a wake-up this many samples late or more simulates the older samples without
 # publishing them (counted as skipped): a burst of stale samples would only be rejected.
 MAX_CATCH_UP = 20
@@ -171,7 +177,7 @@ class PlantNode(Node):
             self.create_publisher(ClockMsg, '/clock', RELIABLE) if self.lockstep else None
         )
         self.command_sub = self.create_subscription(
-            WrenchStamped, 'command', self._on_command, RELIABLE
+            WrenchStamped, 'command', self._on_command, COMMAND_QOS
         )
         self.create_subscription(WrenchStamped, 'disturbance', self._on_disturbance, SCHEDULE_QOS)
 
@@ -218,7 +224,9 @@ class PlantNode(Node):
         self._latency_ns = _Ring(STATS_WINDOW)  # publish → matching command (steady clock)
         self._published = 0
         self._first_publish_ns = self._last_publish_ns = None
-        self._sent_at = {}  # stamp → [steady ns, answered, sample index], last few samples
+        self._sent_at = {}  # stamp → [steady ns, answered, sample index], last ANSWER_WINDOW
+        self._sent_order = deque()  # their stamps, oldest first
+        self._max_abs_phi = 0.0  # largest |φ_m| (ideal) so far, rad
         self._first_answered = None  # index of the first answered sample
         self._answered_count = 0  # samples whose command came (on time or late)
         self._answered = True
@@ -236,6 +244,9 @@ class PlantNode(Node):
         k = self.k + 1
         self._d = d = float(self.disturbance.at(stamp_ns))
         self._y_ideal, self._y = self.plant.measure(d)
+        phi = abs(float(self._y_ideal[0]))
+        if not phi <= self._max_abs_phi:  # (NaN too)
+            self._max_abs_phi = phi
         if self.clock_pub is not None:
             self.clock_pub.publish(ClockMsg(clock=ns_to_stamp(stamp_ns)))
         self.k = k
@@ -254,8 +265,9 @@ class PlantNode(Node):
             self._answered = False
             now = time.monotonic_ns()
             self._sent_at[out_ns] = [now, False, j]
-            if len(self._sent_at) > 32:
-                del self._sent_at[next(iter(self._sent_at))]
+            self._sent_order.append(out_ns)
+            if len(self._sent_order) > ANSWER_WINDOW:
+                del self._sent_at[self._sent_order.popleft()]
             self._last_msg = self._imu_out.publish(out_ns, y_out)
             self._note_publish(now)
         if not due:
@@ -335,6 +347,11 @@ class PlantNode(Node):
         """In-process tests: continue a lockstep run held at ``hold_at``."""
         if self.k >= 0 and self._answered and not self.finished.done():
             self._lockstep_next()
+
+    @property
+    def answered(self) -> bool:
+        """Whether the command answering the last published sample has come back."""
+        return self._answered
 
     def _lockstep_next(self):
         while True:
@@ -439,6 +456,8 @@ class PlantNode(Node):
             else max(0, (out['samples'] - 1 - first - unpublished) - (self._answered_count - last))
         )
         out['lockstep'] = self.lockstep
+        out['max_abs_phi_deg'] = math.degrees(self._max_abs_phi)
+        out['final_phi_deg'] = math.degrees(float(self._y_ideal[0])) if self.k >= 0 else 0.0
         return out
 
     def write_stats(self):

@@ -14,19 +14,52 @@ from ..safety import FaultConfig
 # unit, minimum, maximum
 NODE_PARAMETERS = (
     ('seed', 0, 'IMU noise seed', '', None, None),
-    ('lockstep', False, 'advance one sample only when the command for the previous one arrived;'
-        ' stamps are simulated time, published on /clock', '', None, None),
-    ('wait_for_controller', False, 'real time: start publishing only once a controller is '
-        'connected (imu subscribed, command published); lockstep always waits', '', None, None),
-    ('lockstep_resend_timeout', 0.2, 'lockstep: republish the current sample if its command has '
-        'not come back after this long (wall time)', 's', 0.001, 60.0),
+    (
+        'lockstep',
+        False,
+        'advance one sample only when the command for the previous one arrived;'
+        ' stamps are simulated time, published on /clock',
+        '',
+        None,
+        None,
+    ),
+    (
+        'wait_for_controller',
+        False,
+        'real time: start publishing only once a controller is '
+        'connected (imu subscribed, command published); lockstep always waits',
+        '',
+        None,
+        None,
+    ),
+    (
+        'lockstep_resend_timeout',
+        0.2,
+        'lockstep: republish the current sample if its command has '
+        'not come back after this long (wall time)',
+        's',
+        0.001,
+        60.0,
+    ),
     ('initial_tilt', 0.0, 'initial rigid angle phi(0), at rest', 'rad', -0.5, 0.5),
     ('frame_id', 'imu_link', 'header.frame_id of the Imu messages', '', None, None),
-    ('publish_ideal', True, 'also publish the noise-free IMU signals on imu_ideal (for measures)',
-        '', None, None),
+    (
+        'publish_ideal',
+        True,
+        'also publish the noise-free IMU signals on imu_ideal (for measures)',
+        '',
+        None,
+        None,
+    ),
     ('max_samples', 0, 'stop after this many samples (0 = run until shut down)', '', 0, 2**62),
-    ('stats_file', '', 'write loop statistics (JSON) here when stopping; empty = no file', '',
-        None, None),
+    (
+        'stats_file',
+        '',
+        'write loop statistics (JSON) here when stopping; empty = no file',
+        '',
+        None,
+        None,
+    ),
 )
 _ROS_TYPES = {
     bool: ParameterType.PARAMETER_BOOL,
@@ -100,9 +133,7 @@ def declare_node_parameters(node) -> None:
 
 def fault_config_from_node(node) -> FaultConfig:
     """Return the validated :class:`FaultConfig` of the node's ``faults.*`` parameters."""
-    values = {
-        name: node.get_parameter(f'faults.{name}').value for name, _, _ in FAULT_FLOATS
-    }
+    values = {name: node.get_parameter(f'faults.{name}').value for name, _, _ in FAULT_FLOATS}
     values.update(
         {name: tuple(node.get_parameter(f'faults.{name}').value) for name, _ in FAULT_TRIPLES}
     )

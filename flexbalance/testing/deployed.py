@@ -1,0 +1,361 @@
+"""
+The deployed shape: the colcon-installed executables as separate processes, as ``ros2 run``.
+
+Used by ``benchmarks/bench_deployed.py`` and ``test/test_deployed.py``.  :func:`colcon_build`
+builds the package into a temporary install tree (as the test suite's ``colcon_install``
+fixture does) and :class:`Install` resolves ``lib/flexbalance/<exe>`` through the ament index;
+:func:`run_loop` starts one configuration — ``plant`` alone, ``sim`` + ``controller``,
+``plant`` + ``controller``, or ``plant`` + ``controller`` + ``metrics`` — each process in its
+own session, parameters from a params file with one section per node, and ends every process
+by SIGINT to its process group (SIGKILL after a timeout).  It returns what the nodes wrote
+(the plant's loop statistics, the metrics report), the CPU each process used (from
+``/proc/<pid>/stat``) and how long each took to stop.  No rclpy here: the processes are the
+installed ones.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+import json
+import os
+from pathlib import Path
+import signal
+import subprocess
+import sys
+import time
+from typing import Dict, List, Mapping, Optional
+
+import yaml
+
+PACKAGE = 'flexbalance'
+CLK_TCK = os.sysconf('SC_CLK_TCK')
+SHAPES = {
+    # configuration → the processes, started in this order (the plant last: it starts the loop)
+    'plant': ('plant',),
+    'sim+controller': ('controller', 'sim'),
+    'plant+controller': ('controller', 'plant'),
+    'plant+controller+metrics': ('controller', 'metrics', 'plant'),
+}
+NODES = {
+    'plant': ('plant',),
+    'controller': ('controller',),
+    'metrics': ('metrics',),
+    'sim': ('plant', 'metrics'),
+}
+
+
+class DeployedError(RuntimeError):
+    """A process of the deployed shape failed to start, exited early or did not finish."""
+
+
+# ---- the install tree -------------------------------------------------------------------------
+@dataclass(frozen=True)
+class Install:
+    """A colcon install tree: its environment and the package's executables."""
+
+    prefix: Path
+    env: dict
+
+    def executable(self, name: str) -> Optional[Path]:
+        """Return ``<prefix>/lib/flexbalance/<name>`` as ``ros2 run`` finds it, or None."""
+        prefixes = self.env.get('AMENT_PREFIX_PATH', '').split(os.pathsep)
+        for prefix in prefixes:
+            marker = Path(prefix) / 'share/ament_index/resource_index/packages' / PACKAGE
+            path = Path(prefix) / 'lib' / PACKAGE / name
+            if marker.is_file():
+                return path if path.is_file() and os.access(path, os.X_OK) else None
+        return None
+
+
+def install_from(prefix: Path, base_env: Optional[Mapping] = None) -> Install:
+    """Return the :class:`Install` of a package prefix ``<install_base>/flexbalance``."""
+    env = dict(os.environ if base_env is None else base_env)
+    py = f'python{sys.version_info.major}.{sys.version_info.minor}'
+    site = prefix / 'lib' / py / 'site-packages'
+    env['AMENT_PREFIX_PATH'] = os.pathsep.join(
+        [str(prefix)] + [p for p in env.get('AMENT_PREFIX_PATH', '').split(os.pathsep) if p]
+    )
+    env['PYTHONPATH'] = os.pathsep.join([str(site)])  # the installed code only
+    env.pop('ROS_DOMAIN_ID', None)
+    return Install(prefix=prefix, env=env)
+
+
+def colcon_build(source: Path, root: Path, timeout: float = 600.0) -> Install:
+    """
+    Build the package at ``source`` with ``colcon build`` into ``root``; return the tree.
+
+    colcon runs from this interpreter, so the installed scripts run this interpreter too.
+
+    Raises
+    ------
+    DeployedError
+        If the build fails (with colcon's output).
+
+    """
+    script = Path(sys.executable).with_name('colcon')
+    command = (
+        [str(script)]
+        if script.is_file()
+        else [
+            sys.executable,
+            '-c',
+            'import sys; from colcon_core.command import main; sys.exit(main())',
+        ]
+    )
+    env = dict(os.environ, COLCON_HOME=str(root / 'colcon_home'))
+    env.pop('COLCON_DEFAULTS_FILE', None)
+    result = subprocess.run(
+        command
+        + [
+            '--log-base',
+            str(root / 'log'),
+            'build',
+            '--base-paths',
+            str(source),
+            '--build-base',
+            str(root / 'build'),
+            '--install-base',
+            str(root / 'install'),
+            '--packages-select',
+            PACKAGE,
+        ],
+        cwd=root,
+        env=env,
+        stdin=subprocess.DEVNULL,
+        capture_output=True,
+        text=True,
+        timeout=timeout,
+    )
+    if result.returncode != 0:
+        raise DeployedError(
+            f'colcon build failed ({result.returncode}):\n{result.stdout[-3000:]}\n'
+            f'{result.stderr[-3000:]}'
+        )
+    return install_from(root / 'install' / PACKAGE)
+
+
+# ---- processes --------------------------------------------------------------------------------
+def cpu_seconds(pid: int) -> float:
+    """Return utime + stime of process ``pid`` (s), from ``/proc/<pid>/stat``."""
+    fields = Path(f'/proc/{pid}/stat').read_text().rsplit(')', 1)[1].split()
+    return (int(fields[11]) + int(fields[12])) / CLK_TCK
+
+
+class NodeProcess:
+    """One installed executable in its own session (process group), output to a log file."""
+
+    def __init__(self, name: str, exe: Path, args: List[str], env: dict, log: Path):
+        self.name, self.log = name, log
+        with open(log, 'w') as fh:
+            self.proc = subprocess.Popen(
+                [str(exe)] + args,
+                env=env,
+                stdin=subprocess.DEVNULL,
+                stdout=fh,
+                stderr=subprocess.STDOUT,
+                start_new_session=True,
+            )
+        self.cpu: List[tuple] = []  # (monotonic s, cpu s) samples
+        self.stop_s: Optional[float] = None
+
+    def alive(self) -> bool:
+        """Return True while the process runs."""
+        return self.proc.poll() is None
+
+    def logged(self, text: str) -> bool:
+        """Return True once ``text`` appears in the process's output."""
+        try:
+            return text in self.log.read_text(errors='replace')
+        except FileNotFoundError:
+            return False
+
+    def sample_cpu(self) -> None:
+        """Append a CPU-time sample (nothing once the process is gone)."""
+        try:
+            self.cpu.append((time.monotonic(), cpu_seconds(self.proc.pid)))
+        except (FileNotFoundError, ProcessLookupError, ValueError):
+            pass
+
+    def cpu_percent(self, start: float, end: float) -> float:
+        """Return the CPU used between monotonic ``start`` and ``end``, % of one core."""
+        inside = [(t, c) for t, c in self.cpu if start <= t <= end]
+        if len(inside) < 2 or inside[-1][0] - inside[0][0] < 0.5:
+            return float('nan')
+        return 100.0 * (inside[-1][1] - inside[0][1]) / (inside[-1][0] - inside[0][0])
+
+    def stop(self, timeout: float = 5.0) -> None:
+        """SIGINT to the process group; SIGKILL after ``timeout`` s; note the time it took."""
+        t0 = time.monotonic()
+        if self.alive():
+            try:
+                os.killpg(self.proc.pid, signal.SIGINT)
+            except ProcessLookupError:
+                pass
+            try:
+                self.proc.wait(timeout=timeout)
+            except subprocess.TimeoutExpired:
+                os.killpg(self.proc.pid, signal.SIGKILL)
+                self.proc.wait(timeout=5.0)
+            self.stop_s = time.monotonic() - t0
+        try:  # anything left in the group (the node's own children)
+            os.killpg(self.proc.pid, signal.SIGKILL)
+        except (ProcessLookupError, PermissionError):
+            pass
+
+    def tail(self, lines: int = 15) -> str:
+        """Return the last lines of the output."""
+        try:
+            return '\n'.join(self.log.read_text(errors='replace').splitlines()[-lines:])
+        except FileNotFoundError:
+            return ''
+
+
+# ---- one configuration ------------------------------------------------------------------------
+@dataclass
+class LoopRun:
+    """What one run of a configuration left: node outputs, CPU and stop times per process."""
+
+    shape: str
+    report: Optional[dict]
+    plant: Optional[dict]
+    cpu_pct: Dict[str, float] = field(default_factory=dict)
+    stop_s: Dict[str, Optional[float]] = field(default_factory=dict)
+    returncodes: Dict[str, Optional[int]] = field(default_factory=dict)
+    wall_s: float = 0.0
+    loop_start: float = 0.0  # monotonic s when the plant was up (reference of `steady`)
+    processes: Dict[str, NodeProcess] = field(default_factory=dict)
+
+
+def _params_file(path: Path, process: str, params: Mapping[str, Mapping]) -> Path:
+    sections = {node: {'ros__parameters': dict(params.get(node, {}))} for node in NODES[process]}
+    path.write_text(yaml.safe_dump(sections, sort_keys=True))
+    return path
+
+
+def _wait(cond, timeout, what, procs, may_exit=()):
+    """Sample CPU until ``cond()``; DeployedError on timeout or a process exiting early."""
+    deadline = time.monotonic() + timeout
+    while not cond():
+        for p in procs:
+            p.sample_cpu()
+        dead = [p for p in procs if not p.alive() and p.name not in may_exit]
+        if dead and not cond():
+            p = dead[0]
+            raise DeployedError(
+                f'{p.name} exited ({p.proc.returncode}) while waiting for {what}:\n{p.tail()}'
+            )
+        if time.monotonic() > deadline:
+            raise DeployedError(f'timed out after {timeout:g} s waiting for {what}')
+        time.sleep(0.05)
+
+
+def run_loop(
+    install: Install,
+    shape: str,
+    domain_id: int,
+    workdir: Path,
+    params: Mapping[str, Mapping],
+    until: str = 'report',
+    timeout: float = 60.0,
+    start_timeout: float = 60.0,
+    on_started=None,
+) -> LoopRun:
+    """
+    Run one configuration of the deployed shape until it is done; return what it left.
+
+    Parameters
+    ----------
+    install : Install
+        The executables and their environment.
+    shape : str
+        A key of :data:`SHAPES`.
+    domain_id : int
+        ``ROS_DOMAIN_ID`` of every process (a leased one).
+    workdir : Path
+        Params files, logs, ``plant_stats.json`` and ``metrics.json`` go here.
+    params : mapping
+        Node name (``plant``, ``controller``, ``metrics``) → parameters; ``stats_file`` and
+        ``report_file`` are set here.
+    until : {'report', 'plant'}
+        Stop when the metrics report is written, or when the plant process exits (it ran
+        ``max_samples``).
+    timeout : float
+        s from the start of the last process to the end condition.
+    start_timeout : float
+        s for each process to log its first line.
+    on_started : callable, optional
+        Called with the run once every process is up (e.g. to start a probe).
+
+    Raises
+    ------
+    DeployedError
+        A process missing, exiting early, or the end condition not reached in time (every
+        process is stopped first; the message has the tail of each one's output).
+
+    """
+    workdir.mkdir(parents=True, exist_ok=True)
+    stats, report = workdir / 'plant_stats.json', workdir / 'metrics.json'
+    for f in (stats, report):
+        f.unlink(missing_ok=True)
+    params = {k: dict(v) for k, v in params.items()}
+    params.setdefault('plant', {})['stats_file'] = str(stats)
+    params.setdefault('metrics', {})['report_file'] = str(report)
+    env = dict(
+        install.env,
+        ROS_DOMAIN_ID=str(domain_id),
+        PYTHONUNBUFFERED='1',
+        RCUTILS_LOGGING_BUFFERED_STREAM='0',
+    )
+    run = LoopRun(shape, None, None)
+    t_start = time.monotonic()
+    try:
+        for name in SHAPES[shape]:
+            exe = install.executable(name)
+            if exe is None:
+                raise DeployedError(f'no installed executable {name!r} in {install.prefix}')
+            pf = _params_file(workdir / f'{name}.yaml', name, params)
+            proc = NodeProcess(
+                name, exe, ['--ros-args', '--params-file', str(pf)], env, workdir / f'{name}.log'
+            )
+            run.processes[name] = proc
+            procs = list(run.processes.values())
+            _wait(
+                lambda p=proc: p.logged(f'[{NODES[name][-1]}]'),
+                start_timeout,
+                f'{name} to start',
+                procs,
+            )
+        run.loop_start = time.monotonic()
+        if on_started is not None:
+            on_started(run)
+        procs = list(run.processes.values())
+        last = run.processes[SHAPES[shape][-1]]
+        if until == 'report':
+            done = report.exists  # (the metrics or sim process exits after writing it)
+            may_exit = ()
+        else:
+            done = lambda: not last.alive()  # noqa: E731
+            may_exit = (last.name,)
+        _wait(done, timeout, f'the end of the run ({until})', procs, may_exit)
+        for p in procs:
+            p.sample_cpu()
+        end = time.monotonic()
+        run.cpu_pct = {
+            n: p.cpu_percent(run.loop_start + 1.0, end) for n, p in run.processes.items()
+        }
+    finally:
+        for p in reversed(list(run.processes.values())):
+            p.stop()
+        run.wall_s = time.monotonic() - t_start
+    run.stop_s = {n: p.stop_s for n, p in run.processes.items()}
+    run.returncodes = {n: p.proc.returncode for n, p in run.processes.items()}
+    run.report = _read_json(report)
+    run.plant = _read_json(stats)
+    return run
+
+
+def _read_json(path: Path) -> Optional[dict]:
+    try:
+        return json.loads(path.read_text())
+    except (FileNotFoundError, json.JSONDecodeError):
+        return None
