@@ -167,11 +167,11 @@ def test_an_impulse_lost_in_the_wander_before_it_did_not_reach_the_loop(ratio):
     assert check.ok is (ratio > IMPULSE_NOISE_RATIO)
 
 
-def test_a_scenario_not_acknowledged_is_an_error_even_if_phi_moved():
+def test_a_scenario_not_delivered_is_an_error_even_if_phi_moved():
     phi, _ = second_order_step()
     check = check_run(T, phi, 0 * T, 'step', EVENT, END, STEP, PLANT, delivered=False)
     assert check.reasons == (
-        'the step never reached the loop: the reference step was not acknowledged',
+        'the step never reached the loop: the reference step was not delivered',
     )
 
 

@@ -29,7 +29,7 @@ MEASURE_KEYS = {
 
 def aligned_series(records: dict) -> dict:
     """
-    Put the recorded topics on the IMU sample times.
+    Put the recorded topics on the IMU sample times (stamps of ``imu`` or ``imu_ideal``).
 
     Parameters
     ----------
@@ -41,18 +41,21 @@ def aligned_series(records: dict) -> dict:
     -------
     dict
         ``stamp_ns`` (N,) int, ``t`` (N,) s from the first sample, ``y`` (N, 3) measured and
-        ``y_ideal`` (N, 3) ideal (NaN where not recorded) ``(φ_m, φ̇_m, a_m)``, ``u`` (N,)
+        ``y_ideal`` (N, 3) ideal ``(φ_m, φ̇_m, a_m)`` (NaN where not recorded), ``u`` (N,)
         command answering each sample (the held one if none answered), ``reference`` (N, 2),
         ``disturbance`` (N,).
 
     """
-    imu = sorted(records.get('imu', []), key=lambda r: r[0])
-    if not imu:
+    imu_stamps, imu_values = _unique_rows(records.get('imu', []))
+    ideal_stamps, ideal_values = _unique_rows(records.get('imu_ideal', []))
+    stamps = np.union1d(imu_stamps, ideal_stamps)
+    if not len(stamps):
         raise ValueError('aligned_series: no IMU samples recorded')
-    stamps = np.array([r[0] for r in imu], dtype=np.int64)
-    stamps, first = np.unique(stamps, return_index=True)
-    y = np.array([imu[i][1:4] for i in first], dtype=float)
     n = len(stamps)
+    y = np.full((n, 3), np.nan)
+    y[np.searchsorted(stamps, imu_stamps)] = imu_values
+    ideal = np.full((n, 3), np.nan)
+    ideal[np.searchsorted(stamps, ideal_stamps)] = ideal_values
 
     def held(kind, width, initial):
         rows = sorted(records.get(kind, []), key=lambda r: r[0])
@@ -65,11 +68,6 @@ def aligned_series(records: dict) -> dict:
             out[ok] = vals[idx[ok]]
         return out
 
-    ideal = np.full((n, 3), np.nan)
-    for row in records.get('imu_ideal', []):
-        i = np.searchsorted(stamps, row[0])
-        if i < n and stamps[i] == row[0]:
-            ideal[i] = row[1:4]
     return {
         'stamp_ns': stamps,
         't': (stamps - stamps[0]) * 1e-9,
@@ -81,19 +79,28 @@ def aligned_series(records: dict) -> dict:
     }
 
 
+def _unique_rows(rows):
+    """Return the sorted unique stamps of IMU rows and their first values, (N,), (N, 3)."""
+    rows = sorted(rows, key=lambda r: r[0])
+    stamps, first = np.unique(np.array([r[0] for r in rows], dtype=np.int64), return_index=True)
+    return stamps, np.array([rows[i][1:4] for i in first], dtype=float).reshape(-1, 3)
+
+
 def _phi(series: dict, signal: str):
-    """Return the φ_m column the measures use and its name ('ideal' or 'measured')."""
-    ideal_ok = bool(np.all(np.isfinite(series['y_ideal'][:, 0])))
-    if signal == 'ideal' and not ideal_ok:
-        raise ValueError(
-            "measures: signal 'ideal' requested but imu_ideal was not recorded completely"
-        )
+    """
+    Return the φ_m column the measures use, its name and the rows where it was recorded.
+
+    'auto' takes the ideal φ_m if ``imu_ideal`` was recorded at all; rows missing from the
+    chosen stream are left out (a missing sample is no measurement, not a fall).
+    """
     if signal not in ('auto', 'ideal', 'measured'):
         raise ValueError(f"signal: expected 'auto', 'ideal' or 'measured', got {signal!r}")
-    use_ideal = signal == 'ideal' or (signal == 'auto' and ideal_ok)
-    return (series['y_ideal'] if use_ideal else series['y'])[:, 0], (
-        'ideal' if use_ideal else 'measured'
-    )
+    has_ideal = bool(np.any(np.isfinite(series['y_ideal'][:, 0])))
+    if signal == 'ideal' and not has_ideal:
+        raise ValueError("measures: signal 'ideal' requested but imu_ideal was not recorded")
+    use_ideal = signal == 'ideal' or (signal == 'auto' and has_ideal)
+    phi = (series['y_ideal'] if use_ideal else series['y'])[:, 0]
+    return phi, 'ideal' if use_ideal else 'measured', np.isfinite(phi)
 
 
 def measures(
@@ -130,8 +137,8 @@ def measures(
         ``scenario``, ``signal``, ``samples``, ``event_time_s`` and the measures.
 
     """
-    phi, used = _phi(series, signal)
-    t = series['t']
+    phi, used, rows = _phi(series, signal)
+    t, phi, u = series['t'][rows], phi[rows], series['u'][rows]
     out = {
         'scenario': scenario,
         'signal': used,
@@ -141,7 +148,7 @@ def measures(
     if scenario == 'step':
         out.update(step_metrics(t, phi, event_time, phi[0], phi[0] + amplitude).as_dict())
     elif scenario == 'impulse':
-        out.update(impulse_metrics(t, phi, series['u'], event_time, torque_max, phi[0]).as_dict())
+        out.update(impulse_metrics(t, phi, u, event_time, torque_max, phi[0]).as_dict())
     else:
         raise ValueError(f"scenario: expected 'step' or 'impulse', got {scenario!r}")
     return out
@@ -185,7 +192,7 @@ def evaluate(
     signal : {'auto', 'ideal', 'measured'}
         As :func:`measures`.
     delivered : bool
-        False if the scenario's reference / disturbance was not acknowledged.
+        False if the scenario's reference / disturbance did not reach its subscriber.
     impulse_width : float
         Pulse length, s.
     problems : iterable of str
@@ -198,11 +205,11 @@ def evaluate(
         error), ``checks`` (:meth:`~flexbalance.analysis.run_checks.RunCheck.as_dict`).
 
     """
-    phi, used = _phi(series, signal)
+    phi, used, rows = _phi(series, signal)
     check = check_run(
-        series['t'],
-        phi,
-        series['u'],
+        series['t'][rows],
+        phi[rows],
+        series['u'][rows],
         scenario,
         event_time,
         end_time,

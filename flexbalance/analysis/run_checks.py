@@ -20,7 +20,7 @@ The thresholds, stated once here:
   ``½ (|T_d| / I_0) w²``, and :data:`IMPULSE_NOISE_RATIO` × the peak before the event;
 * saturated: ``|u| ≥ T_max`` on more than :data:`SATURATED_FRACTION` of the samples after the
   event;
-* not delivered: the caller says the reference / disturbance was not acknowledged.
+* not delivered: the caller says the reference / disturbance did not reach its subscriber.
 """
 
 from __future__ import annotations
@@ -138,7 +138,7 @@ def check_run(
     plant : PlantParameters
         For ``T_max``, the fall angle, ``I_0`` and ``T_s``.
     delivered : bool
-        False if the caller knows the reference / disturbance was not acknowledged.
+        False if the caller knows the reference / disturbance did not reach its subscriber.
     impulse_width : float
         Pulse length, s.
 
@@ -179,7 +179,7 @@ def check_run(
             f'the actuator can hold (asin(T_max / m g l))'
         )
     if not delivered:
-        reasons.append(f'the {scenario} never reached the loop: the {what} was not acknowledged')
+        reasons.append(f'the {scenario} never reached the loop: the {what} was not delivered')
     response = _response(t, phi, after, scenario, amplitude, plant, impulse_width, reasons)
     if sat > SATURATED_FRACTION:
         reasons.append(

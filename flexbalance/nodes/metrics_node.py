@@ -15,8 +15,10 @@ loop, the actuator saturated for most of the window, samples are missing
 (:func:`flexbalance.analysis.run_checks.check_run`), when the loop or the scenario's
 subscriber was not found in time, when the IMU stream stopped, or when two nodes publish on
 ``imu``.  The scenario is published reliably and transient-local only once the subscriber it
-is meant for (the controller for ``reference``, the plant for ``disturbance``) is matched, and
-the node waits for the subscriber's acknowledgement before the event.
+is meant for (the controller for ``reference``, the plant for ``disturbance``) is matched —
+a reliable writer then delivers it — and that subscriber must still be matched when the event
+is due.  (DDS acknowledgements are no use here: Fast DDS acknowledges on its heartbeat, every
+3 s, and ``Publisher.wait_for_all_acked`` holds the GIL while it waits.)
 
 The alignment of the recorded topics on the IMU samples (:func:`aligned_series`), the measures
 (:func:`measures`) and the checked result (:func:`evaluate`) are plain functions, usable on a
@@ -34,7 +36,6 @@ import time
 from geometry_msgs.msg import WrenchStamped
 from rcl_interfaces.msg import ParameterType
 import rclpy
-from rclpy.duration import Duration
 from rclpy.executors import ExternalShutdownException
 from rclpy.node import Node
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
@@ -68,6 +69,10 @@ from ..report.files import write_json_atomic
 RECORD_QOS = QoSProfile(
     depth=1000, reliability=ReliabilityPolicy.BEST_EFFORT, history=HistoryPolicy.KEEP_LAST
 )
+# imu_ideal (published only by the plant node, reliably): the samples the measures use
+IDEAL_QOS = QoSProfile(
+    depth=1000, reliability=ReliabilityPolicy.RELIABLE, history=HistoryPolicy.KEEP_LAST
+)
 SCHEDULE_QOS = QoSProfile(
     depth=1000, reliability=ReliabilityPolicy.RELIABLE, history=HistoryPolicy.KEEP_LAST
 )
@@ -79,8 +84,8 @@ SCENARIO_QOS = QoSProfile(
     history=HistoryPolicy.KEEP_LAST,
     durability=DurabilityPolicy.TRANSIENT_LOCAL,
 )
-# the scenario must be acknowledged this long (stamp time) before its event, else it is
-# re-scheduled relative to the newest sample (discovery took longer than the lead time)
+# the scenario must be sent this long (stamp time) before its event, else it is scheduled
+# relative to the newest sample (discovery took longer than the event time)
 MIN_LEAD_S = 0.2
 
 
@@ -189,8 +194,8 @@ class MetricsNode(Node):
         self._last_imu_stamp = 0
         self._last_imu_wall = None
         self._driven = False
-        self._acked = False  # the scenario's subscribers acknowledged it before the event
-        self._ack_pending = False  # sent, acknowledgement not seen yet, event not passed
+        self._reached = False  # sent matched, and its subscriber still matched at the event
+        self._delivery_pending = False  # sent, event not yet due
         self._scenario_stamp = None  # stamp of the event
         self._started = time.monotonic()
         self.result = None
@@ -203,7 +208,7 @@ class MetricsNode(Node):
             Imu, 'imu', lambda m: self._on_imu(m, 'imu'), RECORD_QOS
         )
         self.create_subscription(
-            Imu, 'imu_ideal', lambda m: self._on_imu(m, 'imu_ideal'), RECORD_QOS
+            Imu, 'imu_ideal', lambda m: self._on_imu(m, 'imu_ideal'), IDEAL_QOS
         )
         sub = self.create_subscription(WrenchStamped, 'command', self._on_command, RECORD_QOS)
         self._command_topic = sub.topic_name
@@ -237,8 +242,8 @@ class MetricsNode(Node):
                 self.t0 = stamp
             self._last_imu_stamp = max(self._last_imu_stamp, stamp)
             self._last_imu_wall = time.monotonic()
-            if self._ack_pending:
-                self._check_acknowledged()
+            if self._delivery_pending and stamp >= self._scenario_stamp:
+                self._check_delivered()
         self._record(kind, stamp, *y)
 
     def _effective(self, stamp_ns):
@@ -321,19 +326,16 @@ class MetricsNode(Node):
                 msg.header.stamp = ns_to_stamp(t0 + int(round(start * 1e9)))
                 set_torque(msg, self.plane, torque)
                 self.disturbance_pub.publish(msg)
-        self._driven = self._ack_pending = True
-        self._check_acknowledged()
+        self._driven = self._delivery_pending = True
         self.get_logger().info(f'scenario {self.scenario} scheduled at t0 + {self.event_time} s')
 
-    def _check_acknowledged(self):
-        # never blocks: the plant may share this process's executor (the `sim` executable)
-        if self._scenario_publisher().wait_for_all_acked(Duration(seconds=0)):
-            self._acked, self._ack_pending = True, False
-        elif self._last_imu_stamp >= self._scenario_stamp:
-            self._ack_pending = False  # the event passed unacknowledged: no result
-            self.get_logger().error(
-                f'the {self.scenario} was not acknowledged by its subscribers before the event'
-            )
+    def _check_delivered(self):
+        # at the event: the subscriber the scenario was sent to must still be there
+        self._delivery_pending = False
+        lost = self._not_ready()
+        self._reached = lost is None
+        if lost is not None:
+            self.get_logger().error(f'at the {self.scenario}: no longer {lost}')
 
     def _poll(self):
         if self.finished.done():
@@ -352,8 +354,6 @@ class MetricsNode(Node):
             if waited > timeout:
                 self.finish(problems=[f'waited {timeout:g} s for {self._waiting_for}'])
             return
-        if self._ack_pending:
-            self._check_acknowledged()
         if time.monotonic() - self._last_imu_wall > self.get_parameter('data_timeout').value:
             at = (self._last_imu_stamp - self.t0) * 1e-9
             why = f'the IMU stream stopped at {at:.3f} s of the {self.end_time:g} s window'
@@ -423,7 +423,7 @@ class MetricsNode(Node):
 
     def _delivered(self):
         if self.drive:
-            return self._acked
+            return self._reached
         # recording only: the event was seen on its topic
         return bool(self.records['reference' if self.scenario == 'step' else 'disturbance'])
 

@@ -68,8 +68,8 @@ RELIABLE = QoSProfile(
 SCHEDULE_QOS = QoSProfile(
     depth=1000, reliability=ReliabilityPolicy.RELIABLE, history=HistoryPolicy.KEEP_LAST
 )
-# commands: a reader stalled for up to 0.1 s loses none
-COMMAND_QOS = QoSProfile(
+# commands and imu_ideal: a reliable reader stalled for up to 0.1 s loses none
+BUFFERED_QOS = QoSProfile(
     depth=100, reliability=ReliabilityPolicy.RELIABLE, history=HistoryPolicy.KEEP_LAST
 )
 
@@ -171,13 +171,13 @@ class PlantNode(Node):
         self._imu_out = _ImuWriter(self.imu_pub, g('frame_id'), self.mounting, noise)
         self._ideal_out = None
         if g('publish_ideal'):
-            self.ideal_pub = self.create_publisher(Imu, 'imu_ideal', RELIABLE)
+            self.ideal_pub = self.create_publisher(Imu, 'imu_ideal', BUFFERED_QOS)
             self._ideal_out = _ImuWriter(self.ideal_pub, g('frame_id'), self.mounting, (0.0,) * 3)
         self.clock_pub = (
             self.create_publisher(ClockMsg, '/clock', RELIABLE) if self.lockstep else None
         )
         self.command_sub = self.create_subscription(
-            WrenchStamped, 'command', self._on_command, COMMAND_QOS
+            WrenchStamped, 'command', self._on_command, BUFFERED_QOS
         )
         self.create_subscription(WrenchStamped, 'disturbance', self._on_disturbance, SCHEDULE_QOS)
 

@@ -102,6 +102,7 @@ def colcon_build(source: Path, root: Path, timeout: float = 600.0) -> Install:
             'import sys; from colcon_core.command import main; sys.exit(main())',
         ]
     )
+    root.mkdir(parents=True, exist_ok=True)
     env = dict(os.environ, COLCON_HOME=str(root / 'colcon_home'))
     env.pop('COLCON_DEFAULTS_FILE', None)
     result = subprocess.run(

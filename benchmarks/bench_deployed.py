@@ -1,0 +1,400 @@
+"""
+The deployed shape: the colcon-installed executables as separate processes, as ``ros2 run``.
+
+Builds the package with colcon into a temporary install tree, then per configuration — each
+run on its own leased ROS domain, each process in its own session:
+
+* ``plant`` — the plant alone (``wait_for_controller`` false) and a subscriber in this process
+  counting what arrives on ``imu`` (as ``ros2 topic hz`` does);
+* ``two`` — ``sim`` (plant and metrics in one process) + ``controller``; if no ``sim``
+  executable is installed, ``plant`` + ``controller`` (rate figures only: that shape has no
+  metrics node) — the output says which shape was measured;
+* ``three`` — ``plant`` + ``controller`` + ``metrics``.
+
+For each loop configuration one rate run of ``--duration`` s (metrics node, if any, recording
+only), then step and impulse runs driven by the metrics node for every scheme and run.  Printed
+per configuration: IMU publish rate and period, samples lost, deadline misses, IMU stamp →
+command latency median / p99, period jitter p99, CPU per process (``/proc``), stop time after
+SIGINT; per scheme: T5 %, Δh, φi,max, φi,min measured (median over runs, errors counted)
+next to the offline lockstep prediction (``flexbalance.simulation.simulate``, same scheme and
+seed) and how many runs are within the goal tolerances (T5 % 10 %, Δh 3 points, φi 5 %).
+
+    PYTHONPATH=. .venv/bin/python benchmarks/bench_deployed.py --quick
+    PYTHONPATH=. .venv/bin/python benchmarks/bench_deployed.py --runs 10 --duration 60
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import os
+from pathlib import Path
+import statistics
+import sys
+import tempfile
+import threading
+import time
+
+from flexbalance.analysis.recorded import measures
+from flexbalance.model.parameters import nominal_parameters
+from flexbalance.schemes import make_scheme
+from flexbalance.schemes.registry import scheme_names
+from flexbalance.simulation import impulse_scenario, simulate, step_scenario
+from flexbalance.testing.deployed import (
+    colcon_build,
+    DeployedError,
+    install_from,
+    run_loop,
+)
+from flexbalance.testing.ros_domain import lease_domain
+import numpy as np
+
+REPO = Path(__file__).resolve().parent.parent
+QUICK_SCHEMES = ('pd_plus', 'pd_notch_daf', 'kalman_lqr')
+TOLERANCE = {  # measure → (kind, tolerance): relative (fraction) or absolute (points)
+    'settling_time_s': ('rel', 0.10),
+    'overshoot_pct': ('abs', 3.0),
+    'impulse_max_deg': ('rel', 0.05),
+    'impulse_min_deg': ('rel', 0.05),
+}
+SCENARIO_MEASURES = {
+    'step': ('settling_time_s', 'overshoot_pct'),
+    'impulse': ('impulse_max_deg', 'impulse_min_deg'),
+}
+EVENT_S = 1.0
+
+
+def say(text=''):
+    print(text, flush=True)
+
+
+def log(text):
+    print(text, file=sys.stderr, flush=True)
+
+
+# ---- a `ros2 topic hz` in this process ------------------------------------------------------
+class HzProbe:
+    """Subscribe ``imu`` in a thread; record arrival instants and stamps."""
+
+    def __init__(self, domain_id):
+        import rclpy
+        from rclpy.context import Context
+        from rclpy.qos import qos_profile_sensor_data
+        from sensor_msgs.msg import Imu
+
+        self.context = Context()
+        rclpy.init(context=self.context, domain_id=domain_id)
+        self.node = rclpy.create_node('hz_probe', context=self.context)
+        self.arrivals, self.stamps = [], []
+        self.node.create_subscription(Imu, 'imu', self._on_imu, qos_profile_sensor_data)
+        try:
+            from rclpy.experimental import EventsExecutor
+
+            self.executor = EventsExecutor(context=self.context)
+        except Exception:
+            from rclpy.executors import SingleThreadedExecutor
+
+            self.executor = SingleThreadedExecutor(context=self.context)
+        self.executor.add_node(self.node)
+        self._stop = False
+        self.thread = threading.Thread(target=self._spin, daemon=True)
+        self.thread.start()
+
+    def _on_imu(self, msg):
+        self.arrivals.append(time.monotonic_ns())
+        self.stamps.append(msg.header.stamp.sec * 1_000_000_000 + msg.header.stamp.nanosec)
+
+    def _spin(self):
+        while not self._stop and self.context.ok():
+            self.executor.spin_once(timeout_sec=0.1)
+
+    def close(self) -> dict:
+        """Stop; return rate and period figures of what arrived (the first second dropped)."""
+        import rclpy
+
+        self._stop = True
+        self.thread.join(timeout=5)
+        self.executor.shutdown(timeout_sec=1.0)
+        self.node.destroy_node()
+        rclpy.try_shutdown(context=self.context)
+        arr = np.array(self.arrivals, dtype=float)
+        st = np.array(self.stamps, dtype=float)
+        if len(arr) < 3:
+            return {'received': len(arr)}
+        keep = arr >= arr[0] + 1e9
+        arr, st = arr[keep], st[keep]
+        if len(arr) < 3:
+            return {'received': len(self.arrivals)}
+        return {
+            'received': len(self.arrivals),
+            'rate_hz': (len(arr) - 1) / ((arr[-1] - arr[0]) * 1e-9),
+            'arrival_period_p99_us': float(np.percentile(np.diff(arr), 99) / 1e3),
+            'stamp_period_p99_us': float(np.percentile(np.diff(st), 99) / 1e3),
+            'stamp_period_max_us': float(np.max(np.diff(st)) / 1e3),
+        }
+
+
+# ---- offline prediction ------------------------------------------------------------------------
+_OFFLINE = {}
+
+
+def offline(scheme, scenario, seed, observe):
+    """Return the offline lockstep simulator's measures for the same scheme, scenario, seed."""
+    key = (scheme, scenario, seed, observe)
+    if key not in _OFFLINE:
+        plant = nominal_parameters()
+        make = step_scenario if scenario == 'step' else impulse_scenario
+        kwargs = {'step_time': EVENT_S} if scenario == 'step' else {'start': EVENT_S}
+        sc = make(dt=plant.sample_period, observe=observe, **kwargs)
+        r = simulate(plant, make_scheme(scheme, plant), sc, seed=seed)
+        series = {'t': r.t, 'y': r.y, 'y_ideal': r.y_ideal, 'u': r.u}
+        _OFFLINE[key] = measures(
+            series, scenario, sc.event_time, sc.amplitude, plant.torque_max, 'ideal'
+        )
+    return _OFFLINE[key]
+
+
+def within(measured, predicted, name) -> bool:
+    kind, tol = TOLERANCE[name]
+    if measured is None or predicted is None:
+        return False
+    if not (math.isfinite(measured) and math.isfinite(predicted)):
+        return False
+    if kind == 'abs':
+        return abs(measured - predicted) <= tol
+    return abs(measured - predicted) <= tol * abs(predicted)
+
+
+# ---- one run ----------------------------------------------------------------------------------
+def one_run(install, shape, params, workdir, until, timeout, used_domains, probe=False):
+    """Run one configuration on a freshly leased domain (a probe subscribing first, if asked)."""
+    with lease_domain(avoid=used_domains) as lease:
+        used_domains.add(lease.domain_id)
+        hz = HzProbe(lease.domain_id) if probe else None
+        load0 = os.getloadavg()[0]
+        try:
+            run = run_loop(install, shape, lease.domain_id, workdir, params, until, timeout)
+        finally:
+            figures = hz.close() if hz is not None else None
+        run.load = (load0, os.getloadavg()[0])
+        run.hz = figures
+        return run
+
+
+def rate_run(install, config, shape, args, workdir, used):
+    n = int(round(args.duration * 1000))
+    params = {
+        'plant': {'max_samples': n, 'wait_for_controller': config != 'plant', 'seed': 0},
+        'controller': {'scheme': args.rate_scheme},
+        'metrics': {'scenario': 'none', 'csv_file': '', 'exit_when_done': False},
+    }
+    return one_run(
+        install, shape, params, workdir, 'plant', args.duration + 60, used, probe=config == 'plant'
+    )
+
+
+def scenario_run(install, shape, scheme, scenario, seed, args, workdir, used):
+    params = {
+        'plant': {'seed': seed, 'wait_for_controller': True},
+        'controller': {'scheme': scheme},
+        'metrics': {
+            'scenario': scenario,
+            'observe': args.observe,
+            'step_time': EVENT_S,
+            'impulse_start': EVENT_S,
+            'csv_file': str(workdir / 'record.csv'),
+            'discovery_timeout': 30.0,
+        },
+    }
+    return one_run(install, shape, params, workdir, 'report', args.observe + 90, used)
+
+
+# ---- tables -------------------------------------------------------------------------------------
+def fmt(v, digits=1):
+    if v is None or (isinstance(v, float) and not math.isfinite(v)):
+        return '—'
+    if isinstance(v, float):
+        return f'{v:.{digits}f}'
+    return str(v)
+
+
+def rate_rows(name, run):
+    p = run.plant or {}
+    hz = run.hz or {}
+    cpu = ', '.join(f'{n} {fmt(c, 0)}' for n, c in run.cpu_pct.items())
+    stops = ', '.join(f'{n} {fmt(s, 2)}' for n, s in run.stop_s.items())
+    rate = hz.get('rate_hz', p.get('publish_rate_hz'))
+    period = hz.get('stamp_period_p99_us')
+    return (
+        f'| {name} | {fmt(rate, 1)} | {fmt(p.get("period_p99_us"), 0)} / {fmt(period, 0)} '
+        f'| {fmt(p.get("samples_lost"))} | {fmt(p.get("deadline_misses"))} '
+        f'| {fmt(p.get("latency_median_us"), 0)} / {fmt(p.get("latency_p99_us"), 0)} '
+        f'| {fmt(p.get("jitter_p99_us"), 0)} | {cpu} | {stops} '
+        f'| {run.load[0]:.1f}–{run.load[1]:.1f} |'
+    )
+
+
+RATE_HEAD = (
+    '| configuration | IMU rate Hz | period p99 µs (publish / stamp at receiver) | lost '
+    '| deadline misses | latency median / p99 µs | jitter p99 µs | CPU % of a core '
+    '| stop s after SIGINT | load |\n|---|---|---|---|---|---|---|---|---|---|'
+)
+
+
+def scheme_rows(config, results, observe):
+    lines = []
+    for (scheme, scenario), runs in results.items():
+        keys = SCENARIO_MEASURES[scenario]
+        ok = [r for r in runs if (r['report'] or {}).get('status') == 'ok']
+        errors = [
+            (r['report'] or {}).get('reason') or r.get('failure') or 'no report'
+            for r in runs
+            if r not in ok
+        ]
+        falls = sum('fell' in e for e in errors)
+        cells = []
+        for k in keys:
+            meas = [r['report'][k] for r in ok if r['report'].get(k) is not None]
+            pred = [offline(scheme, scenario, r['seed'], observe)[k] for r in runs]
+            n_in = sum(
+                within(r['report'].get(k), offline(scheme, scenario, r['seed'], observe)[k], k)
+                for r in ok
+            )
+            med = statistics.median(meas) if meas else None
+            cells.append(f'{fmt(med, 3)} / {fmt(statistics.median(pred), 3)} | {n_in}/{len(runs)}')
+        lost = sum((r['plant'] or {}).get('samples_lost', 0) for r in runs)
+        late = sum((r['plant'] or {}).get('deadline_misses', 0) for r in runs)
+        lat = [(r['plant'] or {}).get('latency_p99_us') for r in runs]
+        lat = max((v for v in lat if v is not None), default=None)
+        lines.append(
+            f'| {config} | {scheme} | {scenario} | {" | ".join(cells)} | {len(errors)} ({falls}) '
+            f'| {lost} / {late} | {fmt(lat, 0)} |'
+        )
+    return lines
+
+
+SCHEME_HEAD = (
+    '| configuration | scheme | scenario | T5 % s or φi,max ° measured / offline | within '
+    '| Δh % or φi,min ° measured / offline | within | errors (falls) | lost / deadline misses '
+    '| latency p99 µs (worst run) |\n|---|---|---|---|---|---|---|---|---|---|'
+)
+
+
+# ---- main ---------------------------------------------------------------------------------------
+def shape_of(config, install):
+    if config == 'plant':
+        return 'plant', 'plant alone (1 process) + a subscriber in the benchmark'
+    if config == 'three':
+        return 'plant+controller+metrics', 'plant + controller + metrics (3 processes)'
+    if install.executable('sim') is not None:
+        return 'sim+controller', 'sim (plant + metrics) + controller (2 processes)'
+    return (
+        'plant+controller',
+        'plant + controller (2 processes; no `sim` executable installed, so no metrics node '
+        'and no scenario runs in this shape)',
+    )
+
+
+def parse(argv):
+    ap = argparse.ArgumentParser(description=__doc__.split('\n\n')[0])
+    ap.add_argument('--schemes', default=','.join(scheme_names()), help='comma-separated')
+    ap.add_argument('--runs', type=int, default=10, help='runs per scheme and scenario')
+    ap.add_argument('--duration', type=float, default=60.0, help='s of each rate run')
+    ap.add_argument('--observe', type=float, default=5.0, help='s observed after the event')
+    ap.add_argument('--configs', default='plant,two,three', help='plant, two, three')
+    ap.add_argument('--scenarios', default='step,impulse')
+    ap.add_argument('--rate-scheme', default='pd_plus', help='scheme of the rate runs')
+    ap.add_argument('--quick', action='store_true', help=f'{",".join(QUICK_SCHEMES)}, 1 run, 10 s')
+    ap.add_argument('--source', default=str(REPO), help='package source to build')
+    ap.add_argument('--install', help='use this install prefix (<install>/flexbalance) instead')
+    ap.add_argument('--json', help='write every figure to this JSON file')
+    ap.add_argument('--workdir', help='keep params, logs and records here (default: temporary)')
+    args = ap.parse_args(argv)
+    if args.quick:
+        args.schemes, args.runs, args.duration = ','.join(QUICK_SCHEMES), 1, 10.0
+    return args
+
+
+def main(argv=None):
+    args = parse(argv)
+    tmp = tempfile.TemporaryDirectory(prefix='bench_deployed_')
+    root = Path(args.workdir or tmp.name)
+    t0 = time.monotonic()
+    if args.install:
+        install = install_from(Path(args.install))
+    else:
+        log(f'colcon build of {args.source} ...')
+        install = colcon_build(Path(args.source), root / 'colcon')
+    used, out = set(), {'load_start': os.getloadavg(), 'configs': {}}
+    rate_lines, scheme_lines = [], []
+    for config in args.configs.split(','):
+        shape, text = shape_of(config, install)
+        say(f'{config}: {text}')
+        entry = out['configs'][config] = {'shape': shape, 'description': text}
+        log(f'{config}: rate run, {args.duration:g} s ...')
+        try:
+            run = rate_run(install, config, shape, args, root / config / 'rate', used)
+            entry['rate'] = {
+                'plant': run.plant,
+                'probe': run.hz,
+                'cpu_pct': run.cpu_pct,
+                'stop_s': run.stop_s,
+                'load': run.load,
+            }
+            rate_lines.append(rate_rows(f'{config}: {shape}', run))
+        except DeployedError as exc:
+            entry['rate'] = {'failure': str(exc)}
+            rate_lines.append(f'| {config}: {shape} | failed: {str(exc).splitlines()[0]} |')
+        if 'metrics' not in shape and shape != 'sim+controller':
+            continue
+        results = entry['scenarios'] = {}
+        for scheme in args.schemes.split(','):
+            for scenario in args.scenarios.split(','):
+                runs = results[(scheme, scenario)] = []
+                for seed in range(args.runs):
+                    log(f'{config}: {scheme} {scenario} run {seed + 1}/{args.runs} ...')
+                    wd = root / config / f'{scheme}_{scenario}_{seed}'
+                    try:
+                        r = scenario_run(install, shape, scheme, scenario, seed, args, wd, used)
+                        runs.append(
+                            {
+                                'seed': seed,
+                                'report': r.report,
+                                'plant': r.plant,
+                                'cpu_pct': r.cpu_pct,
+                                'stop_s': r.stop_s,
+                                'load': r.load,
+                            }
+                        )
+                    except DeployedError as exc:
+                        runs.append(
+                            {'seed': seed, 'report': None, 'plant': None, 'failure': str(exc)}
+                        )
+                    if runs[-1]['report'] and runs[-1]['report'].get('status') != 'ok':
+                        log(f'  error: {runs[-1]["report"].get("reason")}')
+        scheme_lines += scheme_rows(config, results, args.observe)
+        entry['scenarios'] = {f'{k[0]}/{k[1]}': v for k, v in results.items()}
+    say()
+    say(RATE_HEAD)
+    for line in rate_lines:
+        say(line)
+    if scheme_lines:
+        say()
+        say(SCHEME_HEAD)
+        for line in scheme_lines:
+            say(line)
+    out['load_end'] = os.getloadavg()
+    out['wall_s'] = time.monotonic() - t0
+    say()
+    say(
+        f'load average at start {out["load_start"][0]:.2f}, at the end {out["load_end"][0]:.2f}; '
+        f'{out["wall_s"] / 60:.1f} min'
+    )
+    if args.json:
+        Path(args.json).write_text(json.dumps(out, indent=1, default=str))
+    return 0
+
+
+if __name__ == '__main__':
+    sys.exit(main())
