@@ -468,7 +468,10 @@ class PlantNode(Node):
     def destroy_node(self):
         if not self.finished.done():
             try:
-                self.write_stats()
+                try:
+                    self.write_stats()
+                except KeyboardInterrupt:  # a stop signal while stopping: write them anyway
+                    self.write_stats()
             except Exception as exc:  # a failed statistics file must not hide the shutdown
                 self.get_logger().error(f'stats_file: {exc}')
         return super().destroy_node()

@@ -36,6 +36,8 @@ SHAPES = {
     'plant+controller': ('controller', 'plant'),
     'plant+controller+metrics': ('controller', 'metrics', 'plant'),
 }
+SELF_EXITING = ('metrics', 'sim')  # they exit after writing the report (exit_when_done)
+SELF_EXIT_GRACE_S = 5.0
 NODES = {
     'plant': ('plant',),
     'controller': ('controller',),
@@ -341,6 +343,14 @@ def run_loop(
         for p in procs:
             p.sample_cpu()
         end = time.monotonic()
+        # a process that ends itself after the report (metrics, sim: exit_when_done) is given
+        # time to finish writing before the stop signal
+        for p in procs:
+            if p.name in SELF_EXITING and until == 'report':
+                try:
+                    p.proc.wait(timeout=SELF_EXIT_GRACE_S)
+                except subprocess.TimeoutExpired:
+                    pass
         run.cpu_pct = {
             n: p.cpu_percent(run.loop_start + 1.0, end) for n, p in run.processes.items()
         }
