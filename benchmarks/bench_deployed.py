@@ -223,23 +223,35 @@ def rate_rows(name, run):
     p = run.plant or {}
     hz = run.hz or {}
     cpu = ', '.join(f'{n} {fmt(c, 0)}' for n, c in run.cpu_pct.items())
-    stops = ', '.join(f'{n} {fmt(s, 2)}' for n, s in run.stop_s.items())
-    rate = hz.get('rate_hz', p.get('publish_rate_hz'))
-    period = hz.get('stamp_period_p99_us')
+    rate = fmt(p.get('publish_rate_hz'), 1)
+    if hz:
+        rate += f' (received {fmt(hz.get("rate_hz"), 1)})'
+    answered = p.get('commands_answered', 0) > 0
+    lost = f'{fmt(p.get("samples_lost"))} / {fmt(p.get("skipped"))}' if answered else '— / —'
     return (
-        f'| {name} | {fmt(rate, 1)} | {fmt(p.get("period_p99_us"), 0)} / {fmt(period, 0)} '
-        f'| {fmt(p.get("samples_lost"))} | {fmt(p.get("deadline_misses"))} '
+        f'| {name} | {rate} | {fmt(p.get("period_p99_us"), 0)} | {lost} '
+        f'| {fmt(p.get("deadline_misses")) if answered else "—"} '
         f'| {fmt(p.get("latency_median_us"), 0)} / {fmt(p.get("latency_p99_us"), 0)} '
-        f'| {fmt(p.get("jitter_p99_us"), 0)} | {cpu} | {stops} '
-        f'| {run.load[0]:.1f}–{run.load[1]:.1f} |'
+        f'| {fmt(p.get("jitter_p99_us"), 0)} | {cpu} | {run.load[0]:.1f}–{run.load[1]:.1f} |'
     )
 
 
 RATE_HEAD = (
-    '| configuration | IMU rate Hz | period p99 µs (publish / stamp at receiver) | lost '
-    '| deadline misses | latency median / p99 µs | jitter p99 µs | CPU % of a core '
-    '| stop s after SIGINT | load |\n|---|---|---|---|---|---|---|---|---|---|'
+    '| configuration | IMU publish rate Hz | publish period p99 µs | lost / skipped '
+    '| deadline misses | latency median / p99 µs | jitter p99 µs | CPU % of a core | load |\n'
+    '|---|---|---|---|---|---|---|---|---|'
 )
+
+
+def stop_line(config, runs):
+    """Return the slowest SIGINT → exit per process over the scenario runs."""
+    worst = {}
+    for r in runs:
+        for name, s in (r.get('stop_s') or {}).items():
+            if s is not None:
+                worst[name] = max(worst.get(name, 0.0), s)
+    text = ', '.join(f'{n} {s:.2f} s' for n, s in sorted(worst.items()))
+    return f'{config}: slowest stop after SIGINT over the runs: {text or "—"}'
 
 
 def scheme_rows(config, results, observe):
@@ -298,21 +310,26 @@ def shape_of(config, install):
 
 def parse(argv):
     ap = argparse.ArgumentParser(description=__doc__.split('\n\n')[0])
-    ap.add_argument('--schemes', default=','.join(scheme_names()), help='comma-separated')
-    ap.add_argument('--runs', type=int, default=10, help='runs per scheme and scenario')
-    ap.add_argument('--duration', type=float, default=60.0, help='s of each rate run')
+    ap.add_argument('--schemes', help='comma-separated (default: all ten)')
+    ap.add_argument('--runs', type=int, help='runs per scheme and scenario (default 10)')
+    ap.add_argument('--duration', type=float, help='s of each rate run (default 60)')
     ap.add_argument('--observe', type=float, default=5.0, help='s observed after the event')
     ap.add_argument('--configs', default='plant,two,three', help='plant, two, three')
     ap.add_argument('--scenarios', default='step,impulse')
     ap.add_argument('--rate-scheme', default='pd_plus', help='scheme of the rate runs')
-    ap.add_argument('--quick', action='store_true', help=f'{",".join(QUICK_SCHEMES)}, 1 run, 10 s')
+    ap.add_argument(
+        '--quick', action='store_true', help=f'defaults {",".join(QUICK_SCHEMES)}, 1 run, 10 s'
+    )
     ap.add_argument('--source', default=str(REPO), help='package source to build')
     ap.add_argument('--install', help='use this install prefix (<install>/flexbalance) instead')
     ap.add_argument('--json', help='write every figure to this JSON file')
     ap.add_argument('--workdir', help='keep params, logs and records here (default: temporary)')
     args = ap.parse_args(argv)
-    if args.quick:
-        args.schemes, args.runs, args.duration = ','.join(QUICK_SCHEMES), 1, 10.0
+    quick = (','.join(QUICK_SCHEMES), 1, 10.0)
+    full = (','.join(scheme_names()), 10, 60.0)
+    for name, value in zip(('schemes', 'runs', 'duration'), quick if args.quick else full):
+        if getattr(args, name) is None:
+            setattr(args, name, value)
     return args
 
 
@@ -327,7 +344,7 @@ def main(argv=None):
         log(f'colcon build of {args.source} ...')
         install = colcon_build(Path(args.source), root / 'colcon')
     used, out = set(), {'load_start': os.getloadavg(), 'configs': {}}
-    rate_lines, scheme_lines = [], []
+    rate_lines, scheme_lines, stop_lines = [], [], []
     for config in args.configs.split(','):
         shape, text = shape_of(config, install)
         say(f'{config}: {text}')
@@ -374,6 +391,7 @@ def main(argv=None):
                     if runs[-1]['report'] and runs[-1]['report'].get('status') != 'ok':
                         log(f'  error: {runs[-1]["report"].get("reason")}')
         scheme_lines += scheme_rows(config, results, args.observe)
+        stop_lines.append(stop_line(config, [r for runs in results.values() for r in runs]))
         entry['scenarios'] = {f'{k[0]}/{k[1]}': v for k, v in results.items()}
     say()
     say(RATE_HEAD)
@@ -384,6 +402,8 @@ def main(argv=None):
         say(SCHEME_HEAD)
         for line in scheme_lines:
             say(line)
+    for line in stop_lines:
+        say(line)
     out['load_end'] = os.getloadavg()
     out['wall_s'] = time.monotonic() - t0
     say()

@@ -76,9 +76,12 @@ BUFFERED_QOS = QoSProfile(
 
 STATS_WINDOW = 1 << 17  # samples kept for jitter/latency percentiles (≈ 2 min at 1 kHz)
 ANSWER_WINDOW = 1000  # real time: a command this many samples late still counts as an answer
-# Real time: a wake-up this many samples late or more simulates the older samples without
-# publishing them (counted as skipped): a burst of stale samples would only be rejected.
-MAX_CATCH_UP = 20
+IN_FLIGHT_S = 0.2  # unanswered samples this recent when the statistics are taken are not lost
+# Real time: of the samples due at one wake-up, only the newest MAX_CATCH_UP are published; the
+# older ones are simulated and counted as skipped.  Back-to-back bursts of 3 or more messages
+# lose about 40 % at a subscriber in another process (docs/BENCHMARKS.md), and stale samples
+# are no use to a controller anyway.
+MAX_CATCH_UP = 2
 
 
 class _Ring:
@@ -446,14 +449,19 @@ class PlantNode(Node):
                 )
         out['commands_answered'] = self._answered_count
         # from the first answered sample on (discovery may drop the very first ones), a sample
-        # whose command never came is lost; with no answer at all, every sample is
+        # whose command never came is lost, except the last ones, still in flight when the
+        # statistics are taken; with no answer at all, every sample is
         first = self._first_answered
-        last = 1 if self._answered else 0  # the last sample may still be in flight: not counted
         unpublished = self.stats['not_published'] + self.stats['skipped']
+        since = time.monotonic_ns() - int(IN_FLIGHT_S * 1e9)
+        in_flight = sum(1 for t, done, _ in self._sent_at.values() if not done and t > since)
+        out['samples_in_flight'] = in_flight
         out['samples_lost'] = (
             out['samples']
             if first is None
-            else max(0, (out['samples'] - 1 - first - unpublished) - (self._answered_count - last))
+            else max(
+                0, out['samples'] - first - unpublished - self._answered_count - in_flight
+            )
         )
         out['lockstep'] = self.lockstep
         out['max_abs_phi_deg'] = math.degrees(self._max_abs_phi)
