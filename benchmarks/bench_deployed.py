@@ -294,6 +294,54 @@ SCHEME_HEAD = (
 
 
 # ---- main ---------------------------------------------------------------------------------------
+def measure_rate(install, config, shape, args, root, used, entry) -> str:
+    """Run the rate run of a configuration; return its table row (figures into ``entry``)."""
+    log(f'{config}: rate run, {args.duration:g} s ...')
+    try:
+        run = rate_run(install, config, shape, args, root / config / 'rate', used)
+    except DeployedError as exc:
+        entry['rate'] = {'failure': str(exc)}
+        return f'| {config}: {shape} | failed: {str(exc).splitlines()[0]} |'
+    entry['rate'] = {
+        'plant': run.plant,
+        'probe': run.hz,
+        'cpu_pct': run.cpu_pct,
+        'stop_s': run.stop_s,
+        'load': run.load,
+    }
+    return rate_rows(f'{config}: {shape}', run)
+
+
+def measure_schemes(install, config, shape, args, root, used) -> dict:
+    """Run step and impulse for every scheme and run; return ``(scheme, scenario) → runs``."""
+    results = {}
+    for scheme in args.schemes.split(','):
+        for scenario in args.scenarios.split(','):
+            runs = results[(scheme, scenario)] = []
+            for seed in range(args.runs):
+                log(f'{config}: {scheme} {scenario} run {seed + 1}/{args.runs} ...')
+                wd = root / config / f'{scheme}_{scenario}_{seed}'
+                try:
+                    r = scenario_run(install, shape, scheme, scenario, seed, args, wd, used)
+                    runs.append(
+                        {
+                            'seed': seed,
+                            'report': r.report,
+                            'plant': r.plant,
+                            'cpu_pct': r.cpu_pct,
+                            'stop_s': r.stop_s,
+                            'load': r.load,
+                        }
+                    )
+                except DeployedError as exc:
+                    runs.append({'seed': seed, 'report': None, 'plant': None, 'failure': str(exc)})
+                    log(f'  failed: {exc}')
+                report = runs[-1]['report']
+                if report and report.get('status') != 'ok':
+                    log(f'  error: {report.get("reason")}')
+    return results
+
+
 def shape_of(config, install):
     if config == 'plant':
         return 'plant', 'plant alone (1 process) + a subscriber in the benchmark'
@@ -349,47 +397,10 @@ def main(argv=None):
         shape, text = shape_of(config, install)
         say(f'{config}: {text}')
         entry = out['configs'][config] = {'shape': shape, 'description': text}
-        log(f'{config}: rate run, {args.duration:g} s ...')
-        try:
-            run = rate_run(install, config, shape, args, root / config / 'rate', used)
-            entry['rate'] = {
-                'plant': run.plant,
-                'probe': run.hz,
-                'cpu_pct': run.cpu_pct,
-                'stop_s': run.stop_s,
-                'load': run.load,
-            }
-            rate_lines.append(rate_rows(f'{config}: {shape}', run))
-        except DeployedError as exc:
-            entry['rate'] = {'failure': str(exc)}
-            rate_lines.append(f'| {config}: {shape} | failed: {str(exc).splitlines()[0]} |')
+        rate_lines.append(measure_rate(install, config, shape, args, root, used, entry))
         if 'metrics' not in shape and shape != 'sim+controller':
             continue
-        results = entry['scenarios'] = {}
-        for scheme in args.schemes.split(','):
-            for scenario in args.scenarios.split(','):
-                runs = results[(scheme, scenario)] = []
-                for seed in range(args.runs):
-                    log(f'{config}: {scheme} {scenario} run {seed + 1}/{args.runs} ...')
-                    wd = root / config / f'{scheme}_{scenario}_{seed}'
-                    try:
-                        r = scenario_run(install, shape, scheme, scenario, seed, args, wd, used)
-                        runs.append(
-                            {
-                                'seed': seed,
-                                'report': r.report,
-                                'plant': r.plant,
-                                'cpu_pct': r.cpu_pct,
-                                'stop_s': r.stop_s,
-                                'load': r.load,
-                            }
-                        )
-                    except DeployedError as exc:
-                        runs.append(
-                            {'seed': seed, 'report': None, 'plant': None, 'failure': str(exc)}
-                        )
-                    if runs[-1]['report'] and runs[-1]['report'].get('status') != 'ok':
-                        log(f'  error: {runs[-1]["report"].get("reason")}')
+        results = measure_schemes(install, config, shape, args, root, used)
         scheme_lines += scheme_rows(config, results, args.observe)
         stop_lines.append(stop_line(config, [r for runs in results.values() for r in runs]))
         entry['scenarios'] = {f'{k[0]}/{k[1]}': v for k, v in results.items()}

@@ -150,16 +150,8 @@ def check_run(
     """
     if scenario not in ('step', 'impulse'):
         raise ValueError(f"scenario: expected 'step' or 'impulse', got {scenario!r}")
-    t = np.asarray(t, dtype=float)
-    phi = np.asarray(phi, dtype=float)
-    u = np.asarray(u, dtype=float)
-    if not (t.shape == phi.shape == u.shape and t.ndim == 1):
-        raise ValueError(
-            f't, phi, u: expected equal 1-D shapes, got {t.shape}, {phi.shape}, {u.shape}'
-        )
+    t, phi, u = _window(t, phi, u, end_time, plant.sample_period)
     dt = plant.sample_period
-    window = t < end_time - 0.5 * dt
-    t, phi, u = t[window], phi[window], u[window]
     expected = int(round(end_time / dt))
     after = t >= event_time - 1e-9
     finite = bool(np.all(np.isfinite(phi)))
@@ -187,6 +179,17 @@ def check_run(
             f'window after the event'
         )
     return RunCheck(tuple(reasons), int(len(t)), expected, math.degrees(max_abs), response, sat)
+
+
+def _window(t, phi, u, end_time, dt):
+    """Return ``t, phi, u`` as float arrays, cut to ``[0, end_time)``; ValueError on bad shapes."""
+    t, phi, u = (np.asarray(v, dtype=float) for v in (t, phi, u))
+    if not (t.shape == phi.shape == u.shape and t.ndim == 1):
+        raise ValueError(
+            f't, phi, u: expected equal 1-D shapes, got {t.shape}, {phi.shape}, {u.shape}'
+        )
+    inside = t < end_time - 0.5 * dt
+    return t[inside], phi[inside], u[inside]
 
 
 def _deg(x):

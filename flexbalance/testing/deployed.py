@@ -312,48 +312,10 @@ def run_loop(
     run = LoopRun(shape, None, None)
     t_start = time.monotonic()
     try:
-        for name in SHAPES[shape]:
-            exe = install.executable(name)
-            if exe is None:
-                raise DeployedError(f'no installed executable {name!r} in {install.prefix}')
-            pf = _params_file(workdir / f'{name}.yaml', name, params)
-            proc = NodeProcess(
-                name, exe, ['--ros-args', '--params-file', str(pf)], env, workdir / f'{name}.log'
-            )
-            run.processes[name] = proc
-            procs = list(run.processes.values())
-            _wait(
-                lambda p=proc: p.logged(f'[{NODES[name][-1]}]'),
-                start_timeout,
-                f'{name} to start',
-                procs,
-            )
-        run.loop_start = time.monotonic()
+        _start(run, install, env, workdir, params, start_timeout)
         if on_started is not None:
             on_started(run)
-        procs = list(run.processes.values())
-        last = run.processes[SHAPES[shape][-1]]
-        if until == 'report':
-            done = report.exists  # (the metrics or sim process exits after writing it)
-            may_exit = ()
-        else:
-            done = lambda: not last.alive()  # noqa: E731
-            may_exit = (last.name,)
-        _wait(done, timeout, f'the end of the run ({until})', procs, may_exit)
-        for p in procs:
-            p.sample_cpu()
-        end = time.monotonic()
-        # a process that ends itself after the report (metrics, sim: exit_when_done) is given
-        # time to finish writing before the stop signal
-        for p in procs:
-            if p.name in SELF_EXITING and until == 'report':
-                try:
-                    p.proc.wait(timeout=SELF_EXIT_GRACE_S)
-                except subprocess.TimeoutExpired:
-                    pass
-        run.cpu_pct = {
-            n: p.cpu_percent(run.loop_start + 1.0, end) for n, p in run.processes.items()
-        }
+        _until_done(run, until, report, timeout)
     finally:
         for p in reversed(list(run.processes.values())):
             p.stop()
@@ -363,6 +325,51 @@ def run_loop(
     run.report = _read_json(report)
     run.plant = _read_json(stats)
     return run
+
+
+def _start(run, install, env, workdir, params, start_timeout):
+    """Start the shape's processes in order, each once the one before has logged its start."""
+    for name in SHAPES[run.shape]:
+        exe = install.executable(name)
+        if exe is None:
+            raise DeployedError(f'no installed executable {name!r} in {install.prefix}')
+        pf = _params_file(workdir / f'{name}.yaml', name, params)
+        proc = NodeProcess(
+            name, exe, ['--ros-args', '--params-file', str(pf)], env, workdir / f'{name}.log'
+        )
+        run.processes[name] = proc
+        _wait(
+            lambda p=proc: p.logged(f'[{NODES[name][-1]}]'),
+            start_timeout,
+            f'{name} to start',
+            list(run.processes.values()),
+        )
+    run.loop_start = time.monotonic()
+
+
+def _until_done(run, until, report, timeout):
+    """Wait for the end condition; note the CPU each process used since the loop started."""
+    procs = list(run.processes.values())
+    last = run.processes[SHAPES[run.shape][-1]]
+    if until == 'report':
+        done = report.exists  # (the metrics or sim process exits after writing it)
+        may_exit = ()
+    else:
+        done = lambda: not last.alive()  # noqa: E731
+        may_exit = (last.name,)
+    _wait(done, timeout, f'the end of the run ({until})', procs, may_exit)
+    for p in procs:
+        p.sample_cpu()
+    end = time.monotonic()
+    # a process that ends itself after the report (metrics, sim: exit_when_done) is given
+    # time to finish writing before the stop signal
+    for p in procs:
+        if p.name in SELF_EXITING and until == 'report':
+            try:
+                p.proc.wait(timeout=SELF_EXIT_GRACE_S)
+            except subprocess.TimeoutExpired:
+                pass
+    run.cpu_pct = {n: p.cpu_percent(run.loop_start + 1.0, end) for n, p in run.processes.items()}
 
 
 def _read_json(path: Path) -> Optional[dict]:
