@@ -77,10 +77,11 @@ BUFFERED_QOS = QoSProfile(
 STATS_WINDOW = 1 << 17  # samples kept for jitter/latency percentiles (≈ 2 min at 1 kHz)
 ANSWER_WINDOW = 1000  # real time: a command this many samples late still counts as an answer
 IN_FLIGHT_S = 0.2  # unanswered samples this recent when the statistics are taken are not lost
-# Real time: of the samples due at one wake-up, only the newest MAX_CATCH_UP are published; the
-# older ones are simulated and counted as skipped.  Back-to-back bursts of 3 or more messages
-# lose about 40 % at a subscriber in another process (docs/BENCHMARKS.md), and stale samples
-# are no use to a controller anyway.
+# Real time: of the samples due at one wake-up, only the newest MAX_CATCH_UP go out on `imu`;
+# the older ones are counted as skipped (imu_ideal, reliable, carries every sample for the
+# measures).  Back-to-back bursts of 3 or more messages lose about 40 % at a best-effort
+# subscriber in another process (docs/BENCHMARKS.md), and stale samples are no use to a
+# controller anyway.
 MAX_CATCH_UP = 2
 
 
@@ -241,8 +242,8 @@ class PlantNode(Node):
         Measure sample k = self.k + 1 at ``stamp_ns`` and publish it.
 
         With faults, publish what the fault model lets out now; with ``publish`` false
-        (real time, too far behind) only simulate the measurement.  Returns whether an IMU
-        message was published.
+        (real time, too far behind) ``imu`` skips the sample (``imu_ideal`` still carries it).
+        Returns whether an ``imu`` message was published.
         """
         k = self.k + 1
         self._d = d = float(self.disturbance.at(stamp_ns))
@@ -275,7 +276,7 @@ class PlantNode(Node):
             self._note_publish(now)
         if not due:
             self._answered = True  # nothing to answer: no deadline to miss
-        if self._ideal_out is not None and publish:
+        if self._ideal_out is not None:  # every sample: the measures need them all
             self._ideal_out.publish(stamp_ns, self._y_ideal)
         if self.recorder is not None:
             self.recorder.sample(k, stamp_ns, self.plant.x, self._y_ideal, self._y, d)
