@@ -66,9 +66,10 @@ def wait_matched(harness, *publishers):
 def test_a_fall_is_reported_as_an_error_with_null_measures(harness, tmp_path):
     node = metrics_node(harness, tmp_path, drive=False)
     imu = harness.node.create_publisher(Imu, 'imu', 100)
+    ideal = harness.node.create_publisher(Imu, 'imu_ideal', 1000)  # reliable, as the plant's
     cmd = harness.node.create_publisher(WrenchStamped, 'command', 100)
     ref = harness.node.create_publisher(JointState, 'reference', 10)
-    wait_matched(harness, imu, cmd, ref)
+    wait_matched(harness, imu, ideal, cmd, ref)
     step = JointState()
     step.header.stamp = ns_to_stamp(1000 * DT_NS)
     step.position = [math.radians(1.0)]
@@ -78,12 +79,13 @@ def test_a_fall_is_reported_as_an_error_with_null_measures(harness, tmp_path):
     for k in range(2000):
         phi = 1e-3 * math.exp(lam * k * 1e-3)
         imu.publish(imu_msg([phi, lam * phi, 0.0], k * DT_NS))
+        ideal.publish(imu_msg([phi, lam * phi, 0.0], k * DT_NS))
         c = WrenchStamped()
         c.header.stamp = ns_to_stamp(k * DT_NS)
         set_torque(c, 'frontal', PLANT.torque_max)
         cmd.publish(c)
-        if k % 10 == 0:
-            harness.spin_for(0.002)
+        if k % 10 == 0:  # keep the backlog far below the subscriptions' depth
+            harness.spin_until(lambda k=k: node.counts['imu_ideal'] > k - 20)
     harness.spin_until(node.finished.done, 10.0)
     report = json.loads((tmp_path / 'report.json').read_text())
     assert report['status'] == 'error'

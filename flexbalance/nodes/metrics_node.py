@@ -1,10 +1,10 @@
 """
 ``metrics`` node: drives a step or impulse scenario (SPEC §3), records, computes SPEC §4 measures.
 
-It records ``imu``, ``imu_ideal``, ``command``, ``reference`` and ``disturbance`` (to a CSV file
-written line by line, so nothing is lost on Ctrl-C), optionally publishes the scenario itself
-(reference step or disturbance pulse, scheduled by stamp relative to the first IMU sample it
-sees), and when the observation window is complete computes the measures with
+It records ``imu``, ``imu_ideal``, ``command``, ``reference`` and ``disturbance`` (to a CSV
+file flushed every 50 ms and at the stop, so nothing is lost on Ctrl-C), optionally publishes
+the scenario itself (reference step or disturbance pulse, scheduled by stamp relative to the
+first IMU sample it sees), and when the observation window is complete computes the measures with
 :mod:`flexbalance.analysis.time_domain` — the functions the offline tools use — on the
 recorded data, logs them, publishes them as JSON (std_msgs/String on ``metrics``) and writes
 a JSON report atomically.
@@ -27,7 +27,6 @@ CSV written by this node (:func:`read_csv`).
 
 from __future__ import annotations
 
-import csv
 import json
 import math
 from pathlib import Path
@@ -87,28 +86,30 @@ SCENARIO_QOS = QoSProfile(
 # the scenario must be sent this long (stamp time) before its event, else it is scheduled
 # relative to the newest sample (discovery took longer than the event time)
 MIN_LEAD_S = 0.2
+FLUSH_PERIOD_S = 0.05  # recorders flushed (and the scenario's state looked at) this often
 
 
 # ---- recorders: where every recorded message goes (one place, one interface) ----------------
 class CsvRecorder:
     """
-    Every message as one CSV line ``kind,stamp_ns,v0,v1,v2``, line-buffered (Ctrl-C safe).
+    Every message as one CSV line ``kind,stamp_ns,v0,v1,v2``.
 
     The recorder interface of the node: ``write(kind, stamp_ns, values)``, ``flush()``,
-    ``close()``.
+    ``close()``.  Block-buffered and flushed by the node every :data:`FLUSH_PERIOD_S` and at
+    the stop: a write per line would cost a system call per message (26 of the 32 µs an IMU
+    message took), and a killed process (SIGKILL) loses at most the last flush period.
     """
 
     def __init__(self, path):
         path = Path(path)
         path.parent.mkdir(parents=True, exist_ok=True)
-        self._fh = open(path, 'w', newline='', buffering=1)
-        self._csv = csv.writer(self._fh)
-        self._csv.writerow(CSV_HEADER)
+        self._fh = open(path, 'w', newline='')
+        self._fh.write(','.join(CSV_HEADER) + '\n')
+        self._fh.flush()
 
     def write(self, kind, stamp_ns, values):
-        self._csv.writerow(
-            [kind, stamp_ns] + [repr(float(v)) for v in values] + [''] * (3 - len(values))
-        )
+        cells = [repr(float(v)) for v in values] + [''] * (3 - len(values))
+        self._fh.write(f'{kind},{stamp_ns},{",".join(cells)}\n')
 
     def flush(self):
         self._fh.flush()
@@ -215,7 +216,7 @@ class MetricsNode(Node):
         self._waiting_for = f'the first IMU sample on {self.imu_sub.topic_name}'
         self.create_subscription(JointState, 'reference', self._on_reference, SCHEDULE_QOS)
         self.create_subscription(WrenchStamped, 'disturbance', self._on_disturbance, SCHEDULE_QOS)
-        self.create_timer(0.05, self._poll)
+        self.create_timer(FLUSH_PERIOD_S, self._poll)
         self._end_seen_at = None
         self.get_logger().info(
             f'metrics: scenario {self.scenario} '
@@ -244,7 +245,7 @@ class MetricsNode(Node):
             self._last_imu_wall = time.monotonic()
             if self._delivery_pending and stamp >= self._scenario_stamp:
                 self._check_delivered()
-        self._record(kind, stamp, *y)
+        self._record(kind, stamp, *y.tolist())
 
     def _effective(self, stamp_ns):
         # stamp 0 = "at the next sample": take effect after the last sample seen
@@ -338,6 +339,8 @@ class MetricsNode(Node):
             self.get_logger().error(f'at the {self.scenario}: no longer {lost}')
 
     def _poll(self):
+        for recorder in self.recorders:
+            recorder.flush()
         if self.finished.done():
             return
         timeout = self.get_parameter('discovery_timeout').value
