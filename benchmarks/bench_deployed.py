@@ -17,7 +17,9 @@ per configuration: IMU publish rate and period, samples lost, deadline misses, I
 command latency median / p99, period jitter p99, CPU per process (``/proc``), stop time after
 SIGINT; per scheme: T5 %, Δh, φi,max, φi,min measured (median over runs, errors counted)
 next to the offline lockstep prediction (``flexbalance.simulation.simulate``, same scheme and
-seed) and how many runs are within the goal tolerances (T5 % 10 %, Δh 3 points, φi 5 %).
+seed; in brackets its range over seeds 0–9, the spread the IMU noise alone gives) and how many
+runs are within the goal tolerances of the same-seed prediction (T5 % 10 %, Δh 3 points,
+φi 5 %).
 
     PYTHONPATH=. .venv/bin/python benchmarks/bench_deployed.py --quick
     PYTHONPATH=. .venv/bin/python benchmarks/bench_deployed.py --runs 10 --duration 60
@@ -35,6 +37,7 @@ import sys
 import tempfile
 import threading
 import time
+from types import SimpleNamespace
 
 from flexbalance.analysis.recorded import measures
 from flexbalance.model.parameters import nominal_parameters
@@ -63,6 +66,7 @@ SCENARIO_MEASURES = {
     'impulse': ('impulse_max_deg', 'impulse_min_deg'),
 }
 EVENT_S = 1.0
+SPREAD_SEEDS = range(10)  # the offline prediction's own spread over the IMU noise seed
 
 
 def say(text=''):
@@ -274,7 +278,11 @@ def scheme_rows(config, results, observe):
                 for r in ok
             )
             med = statistics.median(meas) if meas else None
-            cells.append(f'{fmt(med, 3)} / {fmt(statistics.median(pred), 3)} | {n_in}/{len(runs)}')
+            spread = [offline(scheme, scenario, seed, observe)[k] for seed in SPREAD_SEEDS]
+            cells.append(
+                f'{fmt(med, 3)} / {fmt(statistics.median(pred), 3)} '
+                f'({fmt(min(spread), 3)} – {fmt(max(spread), 3)}) | {n_in}/{len(runs)}'
+            )
         lost = sum((r['plant'] or {}).get('samples_lost', 0) for r in runs)
         late = sum((r['plant'] or {}).get('deadline_misses', 0) for r in runs)
         lat = [(r['plant'] or {}).get('latency_p99_us') for r in runs]
@@ -287,9 +295,10 @@ def scheme_rows(config, results, observe):
 
 
 SCHEME_HEAD = (
-    '| configuration | scheme | scenario | T5 % s or φi,max ° measured / offline | within '
-    '| Δh % or φi,min ° measured / offline | within | errors (falls) | lost / deadline misses '
-    '| latency p99 µs (worst run) |\n|---|---|---|---|---|---|---|---|---|---|'
+    '| configuration | scheme | scenario | T5 % s or φi,max °: measured / offline (offline, '
+    'seeds 0–9) | within | Δh % or φi,min °: measured / offline (offline, seeds 0–9) | within '
+    '| errors (falls) | lost / deadline misses | latency p99 µs (worst run) |\n'
+    '|---|---|---|---|---|---|---|---|---|---|'
 )
 
 
@@ -359,7 +368,9 @@ def shape_of(config, install):
 def parse(argv):
     ap = argparse.ArgumentParser(description=__doc__.split('\n\n')[0])
     ap.add_argument('--schemes', help='comma-separated (default: all ten)')
-    ap.add_argument('--runs', type=int, help='runs per scheme and scenario (default 10)')
+    ap.add_argument(
+        '--runs', type=int, help='runs per scheme and scenario (default 10; 0: rate runs only)'
+    )
     ap.add_argument('--duration', type=float, help='s of each rate run (default 60)')
     ap.add_argument('--observe', type=float, default=5.0, help='s observed after the event')
     ap.add_argument('--configs', default='plant,two,three', help='plant, two, three')
@@ -372,6 +383,7 @@ def parse(argv):
     ap.add_argument('--install', help='use this install prefix (<install>/flexbalance) instead')
     ap.add_argument('--json', help='write every figure to this JSON file')
     ap.add_argument('--workdir', help='keep params, logs and records here (default: temporary)')
+    ap.add_argument('--tables-from', help='only print the tables of a --json file of a past run')
     args = ap.parse_args(argv)
     quick = (','.join(QUICK_SCHEMES), 1, 10.0)
     full = (','.join(scheme_names()), 10, 60.0)
@@ -381,8 +393,34 @@ def parse(argv):
     return args
 
 
+def tables_from(path, observe) -> int:
+    """Print the tables of a past run's JSON file."""
+    out = json.loads(Path(path).read_text())
+    rate_lines, scheme_lines = [], []
+    for config, entry in out['configs'].items():
+        say(f'{config}: {entry["description"]}')
+        rate = entry.get('rate', {})
+        if 'plant' in rate:
+            run = SimpleNamespace(
+                plant=rate['plant'], hz=rate['probe'], cpu_pct=rate['cpu_pct'], load=rate['load']
+            )
+            rate_lines.append(rate_rows(f'{config}: {entry["shape"]}', run))
+        results = {tuple(k.split('/')): v for k, v in entry.get('scenarios', {}).items()}
+        scheme_lines += scheme_rows(config, results, observe)
+    say(RATE_HEAD)
+    for line in rate_lines:
+        say(line)
+    say()
+    say(SCHEME_HEAD)
+    for line in scheme_lines:
+        say(line)
+    return 0
+
+
 def main(argv=None):
     args = parse(argv)
+    if args.tables_from:
+        return tables_from(args.tables_from, args.observe)
     tmp = tempfile.TemporaryDirectory(prefix='bench_deployed_')
     root = Path(args.workdir or tmp.name)
     t0 = time.monotonic()
@@ -398,7 +436,7 @@ def main(argv=None):
         say(f'{config}: {text}')
         entry = out['configs'][config] = {'shape': shape, 'description': text}
         rate_lines.append(measure_rate(install, config, shape, args, root, used, entry))
-        if 'metrics' not in shape and shape != 'sim+controller':
+        if args.runs < 1 or ('metrics' not in shape and shape != 'sim+controller'):
             continue
         results = measure_schemes(install, config, shape, args, root, used)
         scheme_lines += scheme_rows(config, results, args.observe)
