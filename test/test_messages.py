@@ -27,5 +27,19 @@ def test_patched_bytes_equal_rclpy_serialisation(plane, axis, frame_id):
         expected.header.frame_id = frame_id
         setattr(expected.wrench.torque, axis, torque)
         raw = encoder.encode(sec, nanosec, torque)
-        assert raw == serialize_message(expected)
+        assert _without_padding(raw, frame_id) == _without_padding(
+            serialize_message(expected), frame_id
+        )
         assert deserialize_message(raw, WrenchStamped) == expected
+
+
+def _without_padding(raw: bytes, frame_id: str) -> bytes:
+    """
+    Return ``raw`` with the CDR alignment padding after ``header.frame_id`` zeroed.
+
+    The serializer does not define the padding bytes' values (they can be uninitialised
+    memory), so only the bytes that carry data are compared.
+    """
+    end = 4 + 4 + 4 + 4 + len(frame_id) + 1  # encapsulation, sec, nanosec, length, text + NUL
+    pad = (-(end - 4)) % 8  # doubles align to 8 from the end of the encapsulation header
+    return raw[:end] + bytes(pad) + raw[end + pad:]

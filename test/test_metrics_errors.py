@@ -45,6 +45,7 @@ def metrics_node(harness, tmp_path, **params):
     values = {
         'scenario': 'step',
         'observe': 1.0,
+        'record_format': 'csv',  # these tests are about the verdict, not the recording
         'csv_file': '',
         'report_file': str(tmp_path / 'report.json'),
         'exit_when_done': False,

@@ -94,7 +94,7 @@ def _end(proc):
 def test_node_process_stops_cleanly_on_a_signal(exe, sig, tmp_path):
     extra = []
     if exe == 'sim':
-        extra += ['-p', 'scenario:=none', '-p', f'csv_file:={tmp_path / "rec.csv"}']
+        extra += ['-p', 'scenario:=none', '-p', f'bag_path:={tmp_path / "bag"}']
         extra += ['-p', "report_file:=''"]
     if exe in ('plant', 'sim'):
         extra += ['-p', f'stats_file:={tmp_path / "stats.json"}']
