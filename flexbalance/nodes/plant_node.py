@@ -41,6 +41,7 @@ from rclpy.clock import Clock, ClockType
 from rclpy.executors import ExternalShutdownException
 from rclpy.node import Node
 from rclpy.qos import HistoryPolicy, QoSProfile, ReliabilityPolicy
+from rclpy.qos_overriding_options import QoSOverridingOptions
 from rclpy.task import Future
 from rosgraph_msgs.msg import Clock as ClockMsg
 from sensor_msgs.msg import Imu
@@ -171,7 +172,12 @@ class PlantNode(Node):
         self.disturbance = Schedule(0.0)
 
         noise = self.params.imu.noise_variance if not self.params.imu.ideal else (0.0,) * 3
-        self.imu_pub = self.create_publisher(Imu, 'imu', RELIABLE)
+        # reliable (REP 2003: reliable and best-effort readers can connect); a user may trade
+        # that for a cheaper publish: qos_overrides./imu.publisher.reliability: best_effort
+        overridable = QoSOverridingOptions.with_default_policies()
+        self.imu_pub = self.create_publisher(
+            Imu, 'imu', RELIABLE, qos_overriding_options=overridable
+        )
         self._imu_out = _ImuWriter(self.imu_pub, g('frame_id'), self.mounting, noise)
         self._ideal_out = None
         if g('publish_ideal'):
