@@ -44,6 +44,8 @@ setup(
         'control',
         'matplotlib',
         'pyyaml',
+        'tqdm>=4.60',  # progress bar of `flexbalance tune`
+        'threadpoolctl>=3.5',  # one BLAS thread for the tuner's small matrices
     ],
     extras_require={
         'ros': ['ros-jazzy-rclpy[fastrtps]', 'ros-jazzy-common-interfaces'],

@@ -1,5 +1,5 @@
 """
-The ``flexbalance`` command line: model, schemes, simulate, report, demo.
+The ``flexbalance`` command line: model, schemes, simulate, report, tune, demo.
 
 Every subcommand is a thin shell over the pure core; ``flexbalance <cmd> --help`` documents it.
 """
@@ -48,6 +48,23 @@ def _plant(args):
 def _scheme(args, plant):
     from .schemes import make_scheme
 
+    params_file = getattr(args, 'params_file', None)
+    if params_file:
+        from .schemes import scheme_class, scheme_parameters_from_config
+
+        from .model.parameters import load_ros_parameters
+
+        if args.preset:
+            raise SystemExit('--preset and --params-file exclude each other')
+        section = load_ros_parameters(params_file, 'controller')
+        if args.scheme not in section:
+            raise SystemExit(
+                f'{params_file} has no {args.scheme} section (its scheme is '
+                f'{section.get("scheme")!r}); pass --scheme {section.get("scheme")}'
+            )
+        params = scheme_parameters_from_config(args.scheme, params_file)
+        params = params.replace(**parse_overrides(args.set))
+        return scheme_class(args.scheme)(plant, params)
     return make_scheme(args.scheme, plant, args.preset, parse_overrides(args.set))
 
 
@@ -180,6 +197,7 @@ def cmd_simulate(args):
     figures = {
         'scheme': scheme.name,
         'preset': args.preset or scheme.default_preset,
+        'params_file': args.params_file,
         'scenario': args.scenario,
         'seed': args.seed,
         'ideal_sensor': args.ideal_sensor,
@@ -234,6 +252,25 @@ def cmd_report(args):
     )
     print('requirements met by: ' + (', '.join(met) if met else 'none'))
     return 0
+
+
+# ---- tune ---------------------------------------------------------------------------------
+def cmd_tune(args):
+    """Tune one scheme against goals on the plant variants; write DIR/SCHEME.yaml and reports."""
+    from .tuning import tune_to_directory
+
+    result, _ = tune_to_directory(
+        args.scheme,
+        args.out,
+        goals_path=args.goals,
+        variants=args.variants,
+        plant=_plant(args) if args.plant_config else None,
+        fast=args.fast,
+        seed=args.seed,
+        evaluations=args.evaluations,
+        progress=not args.quiet,
+    )
+    return 0 if result.feasible else 3
 
 
 # ---- demo ---------------------------------------------------------------------------------
@@ -291,6 +328,11 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument('--json', metavar='FILE', help='write figures and time series as JSON')
     p.add_argument('--plot', metavar='FILE.png', help='write a figure of the response')
     p.add_argument('--quiet', action='store_true', help='no progress display')
+    p.add_argument(
+        '--params-file',
+        metavar='YAML',
+        help='scheme parameters from a ROS parameter file (as `flexbalance tune` writes)',
+    )
     p.set_defaults(func=cmd_simulate)
 
     # --- report (analysis helper) ---
@@ -315,6 +357,27 @@ def build_parser() -> argparse.ArgumentParser:
     _add_plant_argument(p)
     p.add_argument('--quiet', action='store_true', help='no progress bar')
     p.set_defaults(func=cmd_report)
+    # --- tune (docs/TUNING.md) ---
+    p = sub.add_parser(
+        'tune', help='tune a scheme against goals over plant variants (robust, fixed structure)'
+    )
+    p.add_argument('scheme', help='scheme name (see `flexbalance schemes`)')
+    p.add_argument('--goals', metavar='YAML', help='goals file (default config/tune_goals.yaml)')
+    p.add_argument(
+        '--variants',
+        default='spec',
+        metavar='SET',
+        help='plants: spec (nominal + the ten ±20 %% variants, default), nominal, '
+        'random:N[:SPREAD], or a YAML file of variants',
+    )
+    p.add_argument('--fast', action='store_true', help='small budget, no sweeps in verification')
+    p.add_argument('--seed', type=int, default=0, help='search and IMU-noise seed')
+    p.add_argument('--evaluations', type=int, default=None, help='global search budget')
+    p.add_argument('--out', required=True, metavar='DIR', help='output directory')
+    _add_plant_argument(p)
+    p.add_argument('--quiet', action='store_true', help='no progress bar')
+    p.set_defaults(func=cmd_tune)
+
     p = sub.add_parser(
         'demo', help='the main job: comparison report + closed loop over ROS 2 vs offline'
     )

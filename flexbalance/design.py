@@ -99,6 +99,21 @@ def _equilibrate(M, iterations=30):
 
 
 def _pbh(A, M, stack, rtol):
+    # memoised: a design repeats the same plant-only tests for every gain it is given (tuner)
+    key = (A.shape, M.shape, A.tobytes(), M.tobytes(), stack, rtol)
+    hit = _PBH_CACHE.get(key)
+    if hit is None:
+        hit = _pbh_uncached(A, M, stack, rtol)
+        if len(_PBH_CACHE) > 128:
+            _PBH_CACHE.clear()
+        _PBH_CACHE[key] = hit
+    return hit[0], hit[1].copy()
+
+
+_PBH_CACHE: dict = {}
+
+
+def _pbh_uncached(A, M, stack, rtol):
     n = A.shape[0]
     failing = []
     for lam in np.linalg.eigvals(A):

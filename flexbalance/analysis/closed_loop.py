@@ -88,38 +88,71 @@ class ClosedLoop:
         return float(np.real(self.frequency_response([0.0], input, output)[0]))
 
 
+def discrete_plant(plant: PlantParameters):
+    """
+    Return the ZOH plant of the closed loop: ``(A_d, b_u, b_d, C, d_y)``.
+
+    Shapes (9, 9), (9,), (9,), (3, 9), (3,); memoised per parameter set (a frozen dataclass),
+    since robustness studies and the tuner close many loops around the same plants.
+    """
+    hit = _PLANT_CACHE.get(plant)
+    if hit is None:
+        lm = linear_model(plant)
+        Ad, Bd = zoh(lm.A, lm.B, plant.sample_period)
+        hit = (Ad, Bd[:, 0].copy(), Bd[:, 1].copy(), lm.C, lm.D[:, 1].copy())
+        if len(_PLANT_CACHE) > 256:
+            _PLANT_CACHE.clear()
+        _PLANT_CACHE[plant] = hit
+    return hit
+
+
+_PLANT_CACHE: dict = {}
+
+
+def assemble(plant_d, controller):
+    """
+    Closed-loop ``(A, B, C, D)`` of a discrete plant and a linear controller.
+
+    ``plant_d = (A_d, b_u, b_d, C_p, d_y)`` as :func:`discrete_plant` returns, optionally with
+    a leading variant axis on every array (V plants at once); ``controller = (A_c, B_c, C_c,
+    D_c)`` as :meth:`Scheme.linear_form` returns.  The results get the same leading axis.
+    """
+    Ad, bu, bd, Cp, dy = (np.asarray(a, dtype=float) for a in plant_d)
+    Ac, Bc, Cc, Dc = controller
+    lead = Ad.shape[:-2]
+    n = Ac.shape[0]
+    Dy, Dr = Dc[:3], Dc[3:]
+    By, Br = Bc[:, :3], Bc[:, 3:]
+    N = 9 + n
+    DyCp = np.einsum('i,...ij->...j', Dy, Cp)
+    Dydy = dy @ Dy
+    A = np.zeros(lead + (N, N))
+    B = np.zeros(lead + (N, 3))
+    # u = Cc xc + Dy (Cp xp + dy d) + Dr r
+    A[..., :9, :9] = Ad + bu[..., :, None] * DyCp[..., None, :]
+    A[..., :9, 9:] = bu[..., :, None] * Cc
+    A[..., 9:, :9] = np.einsum('ij,...jk->...ik', By, Cp)
+    A[..., 9:, 9:] = Ac
+    B[..., :9, :2] = bu[..., :, None] * Dr
+    B[..., :9, 2] = bd + bu * Dydy[..., None]
+    B[..., 9:, :2] = Br
+    B[..., 9:, 2] = dy @ By.T
+    C = np.zeros(lead + (4, N))
+    D = np.zeros(lead + (4, 3))
+    C[..., :3, :9] = Cp
+    D[..., :3, 2] = dy
+    C[..., 3, :9] = DyCp
+    C[..., 3, 9:] = Cc
+    D[..., 3, :2] = Dr
+    D[..., 3, 2] = Dydy
+    return A, B, C, D
+
+
 def closed_loop(scheme, plant: PlantParameters | None = None) -> ClosedLoop:
     """
     Close the loop of ``scheme`` (designed for its own nominal plant) around ``plant``
     (default: the scheme's plant; pass a variant for robustness studies).
     """
     plant = plant or scheme.plant
-    lm = linear_model(plant)
-    Ad, Bd = zoh(lm.A, lm.B, plant.sample_period)
-    bu, bd = Bd[:, 0], Bd[:, 1]
-    Cp, dy = lm.C, lm.D[:, 1]
-    Ac, Bc, Cc, Dc = scheme.linear_form()
-    n = Ac.shape[0]
-    Dy, Dr = Dc[:3], Dc[3:]
-    By, Br = Bc[:, :3], Bc[:, 3:]
-    N = 9 + n
-    A = np.zeros((N, N))
-    B = np.zeros((N, 3))
-    # u = Cc xc + Dy (Cp xp + dy d) + Dr r
-    A[:9, :9] = Ad + np.outer(bu, Dy @ Cp)
-    A[:9, 9:] = np.outer(bu, Cc)
-    A[9:, :9] = By @ Cp
-    A[9:, 9:] = Ac
-    B[:9, :2] = np.outer(bu, Dr)
-    B[:9, 2] = bd + bu * (Dy @ dy)
-    B[9:, :2] = Br
-    B[9:, 2] = By @ dy
-    C = np.zeros((4, N))
-    D = np.zeros((4, 3))
-    C[:3, :9] = Cp
-    D[:3, 2] = dy
-    C[3, :9] = Dy @ Cp
-    C[3, 9:] = Cc
-    D[3, :2] = Dr
-    D[3, 2] = Dy @ dy
+    A, B, C, D = assemble(discrete_plant(plant), scheme.linear_form())
     return ClosedLoop(A, B, C, D, plant.sample_period)

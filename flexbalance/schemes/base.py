@@ -48,14 +48,31 @@ class NonFiniteInputError(ValueError):
 
 
 def param(
-    default, unit: str, description: str, minimum=None, maximum=None, exclusive_minimum=False
+    default,
+    unit: str,
+    description: str,
+    minimum=None,
+    maximum=None,
+    exclusive_minimum=False,
+    *,
+    tunable=False,
+    tune_bounds=None,
+    tune_scale='linear',
+    tune_elements=None,
 ):
     """
     A scheme parameter field with units.
 
     Description and range (shown by ``flexbalance schemes`` and used for ROS parameter
-    descriptors).
+    descriptors).  ``tunable=True`` offers the field to ``flexbalance tune`` (docs/TUNING.md)
+    with its search box ``tune_bounds = (lo, hi)`` in the field's unit, searched on a
+    ``tune_scale`` of ``'log'`` (gains, weights: lo > 0) or ``'linear'``; for a tuple field,
+    ``tune_elements`` lists the indices tuned (default: all), the others keep their value.
     """
+    if tunable:
+        lo, hi = tune_bounds
+        if tune_scale not in ('log', 'linear') or not lo < hi or (tune_scale == 'log' and lo <= 0):
+            raise ValueError(f'param: bad tuning box {tune_bounds} on a {tune_scale!r} scale')
     return field(
         default=default,
         metadata={
@@ -64,6 +81,10 @@ def param(
             'min': minimum,
             'max': maximum,
             'exclusive_min': exclusive_minimum,
+            'tunable': bool(tunable),
+            'tune_bounds': tuple(tune_bounds) if tunable else None,
+            'tune_scale': tune_scale,
+            'tune_elements': None if tune_elements is None else tuple(tune_elements),
         },
     )
 

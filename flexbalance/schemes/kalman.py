@@ -43,6 +43,10 @@ class KalmanFilterParameters(SchemeParameters):
         'diagonal of the Kalman process-noise covariance Q_K in the state order '
         '[tau (N·m)², phi rad², dphi (rad/s)², xs1..xs6]',
         minimum=0.0,
+        tunable=True,
+        tune_bounds=(1e-12, 1e4),
+        tune_scale='log',
+        tune_elements=(0, 1, 2),
     )
     measurement_noise: tuple = param(
         DEFAULT_MEASUREMENT_NOISE,

@@ -30,6 +30,10 @@ class KalmanLqrParameters(KalmanFilterParameters):
         '1/rad², s²/rad², s⁴/m²',
         'diagonal of the LQR output weight Q̃ on [phi_m, dphi_m, a_m] (state cost Q = Cᵀ Q̃ C)',
         minimum=0.0,
+        tunable=True,
+        tune_bounds=(1e1, 1e12),
+        tune_scale='log',
+        tune_elements=(0, 1),
     )
     control_weight: float = param(
         1.0, '1/(N·m)²', 'LQR weight R on the torque request', minimum=0.0, exclusive_minimum=True
@@ -55,7 +59,8 @@ class KalmanLqr(Scheme):
         Q_out = np.diag(params.output_weight)
         # the cost must see every unstable mode, otherwise LQR leaves it to the minimum-energy
         # solution (the rigid pendulum would be stabilised "for free" and not weighted)
-        weighted = np.sqrt(Q_out) @ kf.C
+        # (the rows of C with a non-zero weight span what √Q̃ C sees: same test, cacheable)
+        weighted = kf.C[np.asarray(params.output_weight) > 0]
         ok, bad = hautus_observable(kf.A_d, weighted)
         if not ok and np.any(np.abs(bad) >= 1.0 - 1e-9):
             raise DesignError(

@@ -152,6 +152,9 @@ class PdAdaptiveNotchParameters(PdNotchDafParameters):
         'proportional gain on the filtered angle error',
         minimum=0.0,
         maximum=1.0e5,
+        tunable=True,
+        tune_bounds=(500.0, 30000.0),
+        tune_scale='log',
     )
     k_d: float = param(
         750.0,
@@ -159,6 +162,9 @@ class PdAdaptiveNotchParameters(PdNotchDafParameters):
         'derivative gain on the filtered rate error',
         minimum=0.0,
         maximum=1.0e4,
+        tunable=True,
+        tune_bounds=(50.0, 5000.0),
+        tune_scale='log',
     )
     k_a: float = param(
         0.0,
@@ -175,6 +181,13 @@ class PdAdaptiveNotchParameters(PdNotchDafParameters):
         minimum=-1.0,
         maximum=1.0,
     )
+    notch_omega: tuple = param(  # the tracker's start: the identified resonances, not tuned
+        NOTCH_OMEGA,
+        'rad/s',
+        'notch frequencies ω_N (< π/T_s)',
+        minimum=0.0,
+        exclusive_minimum=True,
+    )
     notch_damping: tuple = param(
         (0.1, 0.15, 0.15),
         '1',
@@ -182,6 +195,9 @@ class PdAdaptiveNotchParameters(PdNotchDafParameters):
         minimum=0.0,
         maximum=10.0,
         exclusive_minimum=True,
+        tunable=True,
+        tune_bounds=(0.03, 1.0),
+        tune_scale='log',
     )
     adaptation_enabled: bool = param(
         True,
@@ -195,9 +211,12 @@ class PdAdaptiveNotchParameters(PdNotchDafParameters):
         'g_d, gain of the first-mode damping filter on s·a_m (0: pure adaptive notch)',
         minimum=0.0,
         maximum=1.0e3,
+        tunable=True,
+        tune_bounds=(0.0, 150.0),
     )
     damping_width: float = param(
-        0.15, '1', 'D_f, damping ratio of the damping band-pass', minimum=0.01, maximum=2.0
+        0.15, '1', 'D_f, damping ratio of the damping band-pass', minimum=0.01, maximum=2.0,
+        tunable=True, tune_bounds=(0.03, 1.0), tune_scale='log',
     )
     damping_phase_offset_deg: float = param(
         -15.0,
@@ -205,9 +224,12 @@ class PdAdaptiveNotchParameters(PdNotchDafParameters):
         'θ_offset added to the model-based phase of the damping filter',
         minimum=-90.0,
         maximum=90.0,
+        tunable=True,
+        tune_bounds=(-60.0, 60.0),
     )
     damping_highpass: float = param(
-        40.0, 'rad/s', "corner ω_hp of the damping path's high-pass", minimum=1.0, maximum=1000.0
+        40.0, 'rad/s', "corner ω_hp of the damping path's high-pass", minimum=1.0, maximum=1000.0,
+        tunable=True, tune_bounds=(10.0, 300.0), tune_scale='log',
     )
     damping_notch_damping: float = param(
         0.25,

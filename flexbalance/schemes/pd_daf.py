@@ -39,10 +39,12 @@ def check_acceleration_sign(value: float):
 @dataclass(frozen=True)
 class PdDafParameters(SchemeParameters):
     k_p: float = param(
-        2400.0, 'N·m/rad', 'proportional gain on the IMU angle error', minimum=0.0, maximum=1.0e5
+        2400.0, 'N·m/rad', 'proportional gain on the IMU angle error', minimum=0.0, maximum=1.0e5,
+        tunable=True, tune_bounds=(500.0, 30000.0), tune_scale='log',
     )
     k_d: float = param(
-        400.0, 'N·m·s/rad', 'derivative gain on the IMU rate error', minimum=0.0, maximum=1.0e4
+        400.0, 'N·m·s/rad', 'derivative gain on the IMU rate error', minimum=0.0, maximum=1.0e4,
+        tunable=True, tune_bounds=(50.0, 5000.0), tune_scale='log',
     )
     k_a: float = param(
         5.0,
@@ -50,6 +52,8 @@ class PdDafParameters(SchemeParameters):
         'gain of the negative feedback of the IMU acceleration a_m',
         minimum=0.0,
         maximum=1.0e3,
+        tunable=True,
+        tune_bounds=(0.0, 60.0),
     )
     acceleration_sign: float = acceleration_sign_param()
 

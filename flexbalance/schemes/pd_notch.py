@@ -41,6 +41,9 @@ class PdNotchParameters(SchemeParameters):
         'proportional gain on the filtered angle error',
         minimum=0.0,
         maximum=1.0e5,
+        tunable=True,
+        tune_bounds=(500.0, 30000.0),
+        tune_scale='log',
     )
     k_d: float = param(
         550.0,
@@ -48,6 +51,9 @@ class PdNotchParameters(SchemeParameters):
         'derivative gain on the filtered rate error',
         minimum=0.0,
         maximum=1.0e4,
+        tunable=True,
+        tune_bounds=(50.0, 5000.0),
+        tune_scale='log',
     )
     notch_omega: tuple = param(
         NOTCH_OMEGA,
@@ -55,6 +61,8 @@ class PdNotchParameters(SchemeParameters):
         'notch frequencies ω_N (< π/T_s)',
         minimum=0.0,
         exclusive_minimum=True,
+        tunable=True,
+        tune_bounds=(40.0, 130.0),
     )
     notch_damping: tuple = param(
         NOTCH_DAMPING,
@@ -63,6 +71,9 @@ class PdNotchParameters(SchemeParameters):
         minimum=0.0,
         maximum=10.0,
         exclusive_minimum=True,
+        tunable=True,
+        tune_bounds=(0.03, 1.0),
+        tune_scale='log',
     )
     notch_depth: float = param(
         0.0,
@@ -70,6 +81,8 @@ class PdNotchParameters(SchemeParameters):
         'g_min: gain of each notch at its frequency, 0 ≤ g_min < 1 (0 = infinite depth)',
         minimum=0.0,
         maximum=1.0,
+        tunable=True,
+        tune_bounds=(0.0, 0.8),
     )
 
     def check(self):
@@ -87,6 +100,9 @@ class PdNotchDafParameters(PdNotchParameters):
         'proportional gain on the filtered angle error',
         minimum=0.0,
         maximum=1.0e5,
+        tunable=True,
+        tune_bounds=(500.0, 30000.0),
+        tune_scale='log',
     )
     k_d: float = param(
         600.0,
@@ -94,6 +110,9 @@ class PdNotchDafParameters(PdNotchParameters):
         'derivative gain on the filtered rate error',
         minimum=0.0,
         maximum=1.0e4,
+        tunable=True,
+        tune_bounds=(50.0, 5000.0),
+        tune_scale='log',
     )
     k_a: float = param(
         20.0,
@@ -101,6 +120,8 @@ class PdNotchDafParameters(PdNotchParameters):
         'gain of the negative feedback of the unfiltered a_m',
         minimum=0.0,
         maximum=1.0e3,
+        tunable=True,
+        tune_bounds=(0.0, 60.0),
     )
     acceleration_sign: float = acceleration_sign_param()
 

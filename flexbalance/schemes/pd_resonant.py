@@ -34,10 +34,12 @@ RESONANCES = (61.58, 86.71, 98.65)  # rad/s, SPEC §2.3 (= the structural resona
 @dataclass(frozen=True)
 class PdResonantParameters(SchemeParameters):
     k_p: float = param(
-        2200.0, 'N·m/rad', 'proportional gain on the IMU angle error', minimum=0.0, maximum=1.0e5
+        2200.0, 'N·m/rad', 'proportional gain on the IMU angle error', minimum=0.0, maximum=1.0e5,
+        tunable=True, tune_bounds=(500.0, 30000.0), tune_scale='log',
     )
     k_d: float = param(
-        390.0, 'N·m·s/rad', 'derivative gain on the IMU rate error', minimum=0.0, maximum=1.0e4
+        390.0, 'N·m·s/rad', 'derivative gain on the IMU rate error', minimum=0.0, maximum=1.0e4,
+        tunable=True, tune_bounds=(50.0, 5000.0), tune_scale='log',
     )
     resonant_omega: tuple = param(
         RESONANCES,
@@ -53,6 +55,9 @@ class PdResonantParameters(SchemeParameters):
         minimum=0.0,
         maximum=10.0,
         exclusive_minimum=True,
+        tunable=True,
+        tune_bounds=(0.02, 2.0),
+        tune_scale='log',
     )
     resonant_gain: tuple = param(
         (0.0, 0.0, 0.0),
@@ -60,6 +65,8 @@ class PdResonantParameters(SchemeParameters):
         'gains g_i of the resonant filters (static gain −g_i from a_m to u)',
         minimum=0.0,
         maximum=1.0e3,
+        tunable=True,
+        tune_bounds=(0.0, 20.0),
     )
     acceleration_sign: float = acceleration_sign_param()
 

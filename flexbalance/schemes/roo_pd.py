@@ -43,10 +43,12 @@ from ..model.linear import zoh
 @dataclass(frozen=True)
 class RooPdParameters(SchemeParameters):
     k_p: float = param(
-        8000.0, 'N·m/rad', 'proportional gain on the estimated rigid angle', minimum=0.0
+        8000.0, 'N·m/rad', 'proportional gain on the estimated rigid angle', minimum=0.0,
+        tunable=True, tune_bounds=(500.0, 30000.0), tune_scale='log',
     )
     k_d: float = param(
-        1400.0, 'N·m·s/rad', 'derivative gain on the estimated rigid rate', minimum=0.0
+        1400.0, 'N·m·s/rad', 'derivative gain on the estimated rigid rate', minimum=0.0,
+        tunable=True, tune_bounds=(50.0, 5000.0), tune_scale='log',
     )
     observer_pole_factor: float = param(
         5.0,
@@ -54,6 +56,9 @@ class RooPdParameters(SchemeParameters):
         'observer poles = factor × the real part of the fastest PD+ regulator pole',
         minimum=0.0,
         exclusive_minimum=True,
+        tunable=True,
+        tune_bounds=(1.5, 20.0),
+        tune_scale='log',
     )
     observer_pole_split: float = param(
         0.05,
@@ -62,6 +67,8 @@ class RooPdParameters(SchemeParameters):
         'which pole placement refuses',
         minimum=0.0,
         maximum=0.9,
+        tunable=True,
+        tune_bounds=(0.02, 0.5),
     )
 
 

@@ -1,0 +1,108 @@
+"""
+Cost of the tuner: one candidate on the 11 plants (fast linear evaluation), and whole runs.
+
+1. Per scheme, the fast evaluation of random candidates from its tuning box (design for the
+   nominal plant, eleven closed loops, eigenvalues, G_d peaks, bandwidth, disk margins, step
+   and impulse with the clip): median and 95th percentile of the wall time per candidate.
+   Goal: ≤ 20 ms.
+2. With ``--runs``: ``flexbalance tune SCHEME --fast`` and the full run for each scheme, wall
+   time (goals ≤ 20 s and ≤ 120 s) and the result (worst first peak, preset → tuned).
+
+The machine is shared: the load average is printed with the figures.
+
+Run:  PYTHONPATH=. .venv/bin/python benchmarks/bench_tuner.py [--candidates N] [--runs]
+      [--schemes a,b] [--out DIR]
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import tempfile
+import time
+
+from flexbalance.model import nominal_parameters
+from flexbalance.schemes import scheme_class
+from flexbalance.tuning import ParameterSpace, PlantSet, tune_to_directory, variant_set
+from flexbalance.tuning.evaluator import LinearEvaluator
+import numpy as np
+from threadpoolctl import threadpool_limits
+
+SCHEMES = [
+    'pd_plus', 'pd_daf', 'pd_resonant', 'pd_notch', 'pd_notch_daf', 'roo_pd', 'kalman_pd',
+    'kalman_lqr', 'pd_adaptive_notch',
+]
+GOAL_CANDIDATE_MS = 20.0
+GOAL_RUN_S = 120.0
+GOAL_FAST_RUN_S = 20.0
+
+
+def load():
+    return ' '.join(f'{x:.2f}' for x in os.getloadavg())
+
+
+def time_candidates(name, plants, n, seed=0):
+    """Wall times (ms) of ``n`` random candidates of scheme ``name`` (design failures too)."""
+    cls = scheme_class(name)
+    space = ParameterSpace(cls.preset_parameters(cls.default_preset))
+    evaluator = LinearEvaluator(cls, plants)
+    rng = np.random.default_rng(seed)
+    evaluator.measures(space.base)  # warm caches (plant discretisation, Hautus tests)
+    out = []
+    for _ in range(n):
+        u = rng.random(space.dimension)
+        t0 = time.perf_counter()
+        try:
+            evaluator.measures(space.parameters(u))
+        except ValueError:
+            pass  # a parameter set the scheme refuses costs its design attempt, timed too
+        out.append(1e3 * (time.perf_counter() - t0))
+    return np.array(out)
+
+
+def main(argv=None):
+    parser = argparse.ArgumentParser(description=__doc__.split('\n\n')[0])
+    parser.add_argument('--candidates', type=int, default=200)
+    parser.add_argument('--runs', action='store_true', help='also time whole tune runs')
+    parser.add_argument('--schemes', default=','.join(SCHEMES))
+    parser.add_argument('--out', default=None, help='keep the run outputs here')
+    args = parser.parse_args(argv)
+    names = [s for s in args.schemes.split(',') if s]
+    plants = PlantSet.from_mapping(variant_set('spec', nominal_parameters()))
+    print(f'one candidate on {len(plants)} plants (goal ≤ {GOAL_CANDIDATE_MS:g} ms); '
+          f'load average {load()}')
+    print(f'{"scheme":22s} {"median ms":>10s} {"p95 ms":>8s} {"max ms":>8s}  goal')
+    with threadpool_limits(limits=1, user_api='blas'):
+        for name in names:
+            ms = time_candidates(name, plants, args.candidates)
+            med, p95 = np.median(ms), np.percentile(ms, 95)
+            ok = 'met' if p95 <= GOAL_CANDIDATE_MS else 'NOT met'
+            print(f'{name:22s} {med:10.2f} {p95:8.2f} {ms.max():8.2f}  {ok}', flush=True)
+    print(f'load average {load()}')
+    if not args.runs:
+        return 0
+    base = args.out or tempfile.mkdtemp(prefix='bench_tuner_')
+    print(f'\nwhole runs (goals: --fast ≤ {GOAL_FAST_RUN_S:g} s, full ≤ {GOAL_RUN_S:g} s), '
+          f'outputs in {base}')
+    for name in names:
+        for fast in (True, False):
+            t0 = time.perf_counter()
+            result, _ = tune_to_directory(
+                name, os.path.join(base, name + ('_fast' if fast else '')), fast=fast,
+                progress=False, stream=open(os.devnull, 'w'),
+            )
+            wall = time.perf_counter() - t0
+            data = result.as_dict()
+            goal = GOAL_FAST_RUN_S if fast else GOAL_RUN_S
+            print(
+                f'{name:22s} {"--fast" if fast else "full  "} {wall:6.1f} s '
+                f'({"met" if wall <= goal else "NOT met"}) feasible {result.feasible} '
+                f'peak 1 {data["baseline_robust_peaks_db_max"][0]:.2f} → '
+                f'{data["robust_peaks_db_max"][0]:.2f} dB  load {load()}',
+                flush=True,
+            )
+    return 0
+
+
+if __name__ == '__main__':
+    raise SystemExit(main())

@@ -1,0 +1,356 @@
+"""
+Tuning goals: what a tuned scheme must do (hard goals) and what it should minimise (soft goals).
+
+A goal names a measure of :data:`flexbalance.tuning.fast.MEASURES`, where it is taken
+(``over: nominal`` — the nominal plant — or ``over: variants`` — the worst case over every
+plant of the set) and either a limit or a direction:
+
+* a **hard** goal is a constraint ``value <sense> limit``; the SPEC §4 requirements are
+  referenced by name (``requirement: settling_time_s``) and take their sense and limit from
+  :data:`flexbalance.analysis.requirements.REQUIREMENTS`, the only place they are stated;
+* a **soft** goal is minimised (``minimize: true``) or maximised (``maximize: true``), with a
+  ``weight``; a soft goal with a limit is a soft constraint (its weighted violation is
+  minimised).
+
+As MATLAB's ``systune`` separates them, hard goals are constraints and soft goals the
+objective: a candidate that violates a hard goal is worse than every candidate that meets all
+of them (:meth:`GoalSet.score`).  Violations are normalised by the goal's ``scale`` (default
+``|limit|``).  ``margin`` tightens a hard limit in the linear search by that fraction of the
+scale, so that the winner keeps a margin for what the linear model leaves out (noise,
+quantisation, saturation); it never changes what "met" means.
+
+The file format is documented in docs/TUNING.md; ``config/tune_goals.yaml`` is the default.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field, replace
+import math
+from pathlib import Path
+from typing import Any, Dict, List, Mapping, Optional
+
+import numpy as np
+
+from .fast import MEASURES
+from ..analysis.requirements import Requirement, REQUIREMENTS
+
+INFEASIBLE_OFFSET = 1.0e6  # every infeasible score is above every feasible one
+VIOLATION_CAP = 1.0e3  # normalised violation of a NaN/inf value (a fall, no settling)
+SENSES = ('<=', '<', '>=', '>')
+
+
+class GoalError(ValueError):
+    """A goals file or goal is invalid; the message names the goal and the key."""
+
+
+@dataclass(frozen=True)
+class Goal:
+    """
+    One tuning goal (see the module docstring).
+
+    Attributes
+    ----------
+    name : str
+    measure : str
+    hard : bool
+    over : str
+        ``'nominal'`` or ``'variants'`` (worst case over the plant set).
+    sense, limit : str, float or None
+        The constraint; both None for a pure objective.
+    objective : str or None
+        ``'minimize'`` or ``'maximize'`` (soft goals only).
+    weight, margin : float
+    scale : float or None
+        Normaliser of a violation (default ``|limit|``, or 1 for a zero limit).
+    requirement : str or None
+        The SPEC §4 requirement the sense and limit come from.
+
+    """
+
+    name: str
+    measure: str
+    hard: bool
+    over: str = 'nominal'
+    sense: Optional[str] = None
+    limit: Optional[float] = None
+    objective: Optional[str] = None
+    weight: float = 1.0
+    margin: float = 0.0
+    scale: Optional[float] = None
+    requirement: Optional[str] = None
+
+    @property
+    def unit(self) -> str:
+        return MEASURES[self.measure][0]
+
+    @property
+    def is_constraint(self) -> bool:
+        return self.limit is not None
+
+    @property
+    def upper_bound(self) -> bool:
+        """Return True if larger values are worse (a maximum, or a minimised measure)."""
+        if self.sense is not None:
+            return self.sense in ('<', '<=')
+        return self.objective == 'minimize'
+
+    @property
+    def norm(self) -> float:
+        if self.scale is not None:
+            return self.scale
+        return abs(self.limit) if self.limit else 1.0
+
+    def as_requirement(self) -> Requirement:
+        """Return the constraint as a :class:`Requirement` (its ``met`` is the one definition)."""
+        if self.requirement is not None:
+            return REQUIREMENTS[self.requirement]
+        return Requirement(self.name, self.sense, float(self.limit), self.unit, self.name)
+
+    def value(self, measures: Mapping[str, np.ndarray]) -> float:
+        """Return the goal's value: nominal, or the worst over the plants (NaN if any is NaN)."""
+        values = np.asarray(measures[self.measure], dtype=float)
+        if self.over == 'nominal':
+            return float(values[0])
+        if np.any(np.isnan(values)):
+            return math.nan
+        return float(np.max(values) if self.upper_bound else np.min(values))
+
+    def met(self, value: float) -> bool:
+        """Return True if a constraint is satisfied by ``value`` (objectives: if finite)."""
+        if not self.is_constraint:
+            return value is not None and math.isfinite(value)
+        return self.as_requirement().met(value)
+
+    def violation(self, value: float, offset: float = 0.0) -> float:
+        """
+        Return how far ``value`` violates the searched limit, normalised (≥ 0).
+
+        The limit is tightened by the margin and by ``offset`` (in the measure's unit); NaN or
+        inf count :data:`VIOLATION_CAP`.
+        """
+        if value is None or not math.isfinite(value):
+            return VIOLATION_CAP
+        tighten = self.margin * self.norm + offset
+        if self.upper_bound:
+            excess = value - (self.limit - tighten)
+        else:
+            excess = (self.limit + tighten) - value
+        strict = self.sense in ('<', '>')
+        if excess < 0 or (excess == 0 and not strict):
+            return 0.0
+        return min(VIOLATION_CAP, excess / self.norm + (1e-9 if excess == 0 else 0.0))
+
+    def objective_term(self, value: float) -> float:
+        """Contribution of a soft goal to the objective."""
+        if self.is_constraint:
+            return self.weight * self.violation(value)
+        if value is None or not math.isfinite(value):
+            return self.weight * VIOLATION_CAP
+        return self.weight * (value if self.objective == 'minimize' else -value)
+
+    def describe(self) -> str:
+        where = 'worst over the plants' if self.over == 'variants' else 'nominal plant'
+        if self.is_constraint:
+            return f'{self.measure} {self.sense} {self.limit:g} {self.unit} ({where})'
+        return f'{self.objective} {self.measure} [{self.unit}] ({where}), weight {self.weight:g}'
+
+
+@dataclass(frozen=True)
+class Score:
+    """Scalar search score and its parts (see :meth:`GoalSet.score`)."""
+
+    value: float
+    feasible: bool
+    violations: Dict[str, float]
+    objective: float
+    values: Dict[str, float]
+
+
+@dataclass(frozen=True)
+class GoalSet:
+    """
+    Goals, and optional per-scheme parameter boxes and search settings, from one file.
+
+    Attributes
+    ----------
+    goals : list of Goal
+    parameters : dict scheme → {field: box or False} (see :class:`ParameterSpace`)
+    search : dict of search settings (keys of :class:`~flexbalance.tuning.search.SearchSettings`)
+    source : str
+        Where the goals came from.
+
+    """
+
+    goals: List[Goal]
+    parameters: Dict[str, Dict[str, Any]] = field(default_factory=dict)
+    search: Dict[str, Any] = field(default_factory=dict)
+    source: str = ''
+
+    @property
+    def hard(self) -> List[Goal]:
+        return [g for g in self.goals if g.hard]
+
+    @property
+    def soft(self) -> List[Goal]:
+        return [g for g in self.goals if not g.hard]
+
+    @property
+    def needs_time_on_variants(self) -> bool:
+        from .fast import TIME_MEASURES
+
+        return any(g.over == 'variants' and g.measure in TIME_MEASURES for g in self.goals)
+
+    def score(self, measures, offsets: Optional[Mapping[str, float]] = None) -> Score:
+        """
+        Score a candidate's measures.
+
+        ``value`` is the soft objective if every hard goal is met (with margins and
+        ``offsets``), else :data:`INFEASIBLE_OFFSET` + the sum of the normalised violations.
+        """
+        offsets = offsets or {}
+        values = {g.name: g.value(measures) for g in self.goals}
+        violations = {
+            g.name: g.violation(values[g.name], offsets.get(g.name, 0.0)) for g in self.hard
+        }
+        objective = float(sum(g.objective_term(values[g.name]) for g in self.soft))
+        total = sum(violations.values())
+        feasible = total == 0.0
+        value = objective if feasible else INFEASIBLE_OFFSET + total
+        return Score(value, feasible, violations, objective, values)
+
+    def with_goals(self, goals: List[Goal]) -> 'GoalSet':
+        return replace(self, goals=goals)
+
+
+_GOAL_KEYS = {
+    'name', 'measure', 'requirement', 'hard', 'over', 'sense', 'limit', 'minimize', 'maximize',
+    'weight', 'margin', 'scale',
+}
+
+
+def goal_from_dict(entry: Mapping[str, Any], index: int = 0) -> Goal:
+    """Build one :class:`Goal` from its mapping in a goals file (errors name the goal)."""
+    if not isinstance(entry, Mapping):
+        raise GoalError(f'goals[{index}]: expected a mapping, got {entry!r}')
+    label = entry.get('name') or entry.get('requirement') or entry.get('measure') or index
+    where = f'goal {label!r}'
+    unknown = sorted(set(entry) - _GOAL_KEYS)
+    if unknown:
+        raise GoalError(f'{where}: unknown key(s) {unknown}; valid: {sorted(_GOAL_KEYS)}')
+    req_name = entry.get('requirement')
+    measure = entry.get('measure', req_name)
+    if measure not in MEASURES:
+        raise GoalError(f'{where}: unknown measure {measure!r}; valid: {sorted(MEASURES)}')
+    sense, limit = entry.get('sense'), entry.get('limit')
+    if req_name is not None:
+        if req_name not in REQUIREMENTS:
+            raise GoalError(
+                f'{where}: unknown requirement {req_name!r}; valid: {sorted(REQUIREMENTS)}'
+            )
+        if sense is not None or limit is not None:
+            raise GoalError(f'{where}: a requirement takes its sense and limit from '
+                            'REQUIREMENTS; give no sense/limit')
+        sense, limit = REQUIREMENTS[req_name].sense, REQUIREMENTS[req_name].limit
+    objective = None
+    if entry.get('minimize') and entry.get('maximize'):
+        raise GoalError(f'{where}: minimize and maximize exclude each other')
+    if entry.get('minimize'):
+        objective = 'minimize'
+    elif entry.get('maximize'):
+        objective = 'maximize'
+    hard = entry.get('hard', objective is None)
+    if not isinstance(hard, bool):
+        raise GoalError(f'{where}: hard must be true or false, got {hard!r}')
+    if (sense is None) != (limit is None):
+        raise GoalError(f'{where}: give both sense and limit (or a requirement)')
+    if sense is not None and sense not in SENSES:
+        raise GoalError(f'{where}: sense must be one of {SENSES}, got {sense!r}')
+    if limit is not None:
+        limit = _number(where, 'limit', limit)
+    if objective is not None and limit is not None:
+        raise GoalError(f'{where}: a goal has either a limit or minimize/maximize, not both')
+    if limit is None and objective is None:
+        raise GoalError(f'{where}: needs a limit (sense + limit, or requirement) or minimize')
+    if hard and limit is None:
+        raise GoalError(f'{where}: a hard goal needs a limit; minimize/maximize goals are soft')
+    over = entry.get('over', 'nominal')
+    if over not in ('nominal', 'variants'):
+        raise GoalError(f"{where}: over must be 'nominal' or 'variants', got {over!r}")
+    weight = _number(where, 'weight', entry.get('weight', 1.0), minimum=0.0)
+    margin = _number(where, 'margin', entry.get('margin', 0.0), minimum=0.0)
+    scale = entry.get('scale')
+    scale = None if scale is None else _number(where, 'scale', scale, minimum=0.0, strict=True)
+    name = str(entry.get('name') or measure)
+    return Goal(name, measure, hard, over, sense, limit, objective, weight, margin, scale,
+                req_name)
+
+
+def _number(where, key, value, minimum=None, strict=False):
+    if isinstance(value, bool) or not isinstance(value, (int, float)):
+        raise GoalError(f'{where}: {key} must be a number, got {value!r}')
+    value = float(value)
+    if not math.isfinite(value):
+        raise GoalError(f'{where}: {key} must be finite, got {value!r}')
+    if minimum is not None and (value < minimum or (strict and value == minimum)):
+        raise GoalError(f'{where}: {key} must be {">" if strict else "≥"} {minimum}, got {value}')
+    return value
+
+
+def goals_from_dict(data: Mapping[str, Any], source: str = '') -> GoalSet:
+    """Build a :class:`GoalSet` from the mapping of a goals file."""
+    if not isinstance(data, Mapping) or 'goals' not in data:
+        raise GoalError(f'{source or "goals"}: expected a mapping with a goals list')
+    unknown = sorted(set(data) - {'goals', 'parameters', 'search'})
+    if unknown:
+        raise GoalError(f'{source}: unknown section(s) {unknown}; valid: goals, parameters, '
+                        'search')
+    entries = data['goals']
+    if not isinstance(entries, list) or not entries:
+        raise GoalError(f'{source}: goals must be a non-empty list')
+    goals = [goal_from_dict(e, i) for i, e in enumerate(entries)]
+    names = [g.name for g in goals]
+    dup = sorted({n for n in names if names.count(n) > 1})
+    if dup:
+        raise GoalError(f'{source}: goal names must be unique; repeated: {dup}')
+    if not any(not g.hard for g in goals):
+        raise GoalError(f'{source}: needs at least one soft goal (something to minimise)')
+    parameters = data.get('parameters') or {}
+    search = data.get('search') or {}
+    if not isinstance(parameters, Mapping) or not isinstance(search, Mapping):
+        raise GoalError(f'{source}: parameters and search must be mappings')
+    return GoalSet(goals, {k: dict(v or {}) for k, v in parameters.items()}, dict(search),
+                   source)
+
+
+def default_goals_path() -> Path:
+    """``config/tune_goals.yaml`` (found like the other parameter files)."""
+    from ..model.parameters import default_config_dir
+
+    return default_config_dir() / 'tune_goals.yaml'
+
+
+def load_goals(path=None) -> GoalSet:
+    """Read a goals file (default :func:`default_goals_path`)."""
+    import yaml
+
+    path = Path(path) if path is not None else default_goals_path()
+    try:
+        data = yaml.safe_load(path.read_text())
+    except OSError as exc:
+        raise GoalError(f'goals file {path}: {exc.strerror or exc}') from None
+    except yaml.YAMLError as exc:
+        raise GoalError(f'goals file {path}: not valid YAML ({exc})') from None
+    return goals_from_dict(data, str(path))
+
+
+__all__ = [
+    'Goal',
+    'GoalError',
+    'GoalSet',
+    'INFEASIBLE_OFFSET',
+    'Score',
+    'default_goals_path',
+    'goal_from_dict',
+    'goals_from_dict',
+    'load_goals',
+]

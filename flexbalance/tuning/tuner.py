@@ -1,0 +1,371 @@
+"""
+``tune``: robust fixed-structure tuning of one scheme against a goal set on a plant set.
+
+1. The search space is the scheme's tunable fields (:class:`ParameterSpace`), around its
+   default preset; the preset is a start point of the search.
+2. Global-then-local search (:func:`~flexbalance.tuning.search.search`) on the fast linear
+   measures of every plant (:class:`LinearEvaluator`), scored by :meth:`GoalSet.score`.
+3. The winner and the preset are verified on the nonlinear simulator (:func:`verify`).  If
+   the winner misses a hard goal there that it met in the linear search, that goal's limit is
+   tightened by the difference (nonlinear − linear) and the local search is run again from
+   the winner; at most :data:`CORRECTIONS` times.
+4. The result reports the verified figures, which goals are met, and — if no candidate met
+   every hard goal — that the goal set is infeasible and which goals are violated.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+import math
+import sys
+import time
+from typing import Dict, List, Optional
+
+import numpy as np
+
+from .evaluator import LinearEvaluator
+from .fast import FastSettings, MEASURES, PlantSet
+from .goals import Goal, GoalSet, INFEASIBLE_OFFSET
+from .parameters import ParameterSpace
+from .search import local_polish, search, SearchHistory, SearchSettings
+from .verify import Verification, verify
+from ..schemes.base import SchemeParameterError
+from ..schemes.registry import scheme_class
+
+CORRECTIONS = 2
+FAST_BUDGET = {'global_evaluations': 900, 'local_evaluations': 250}  # --fast: ≤ 20 s
+DESIGN_FAILURE = 2 * INFEASIBLE_OFFSET  # score of a parameter set the scheme cannot design
+
+
+@dataclass
+class TuneResult:
+    """
+    Outcome of :func:`tune` (see :meth:`as_dict` for the JSON layout).
+
+    ``goals`` / ``baseline_goals``: one entry per goal on the verified run of the tuned
+    parameters / of the default preset.
+    """
+
+    scheme: str
+    preset: Optional[str]
+    params: object
+    baseline_params: object
+    space: ParameterSpace
+    goals: List[dict]
+    baseline_goals: List[dict]
+    feasible: bool
+    violated: List[str]
+    verification: Verification
+    baseline_verification: Verification
+    linear: Dict[str, np.ndarray]
+    history: SearchHistory
+    evaluations: int
+    wall_time_s: float
+    plant_names: List[str]
+    fast: bool
+    seed: int
+    corrections: Dict[str, float] = field(default_factory=dict)
+    goal_source: str = ''
+
+    @staticmethod
+    def robust_peaks(verification: Verification) -> List[float]:
+        """
+        Return the worst ``|G_d|`` peak per resonance over the stable plants.
+
+        As the report's robustness summary; the unstable ones are listed apart
+        (:meth:`unstable`).
+        """
+        out = []
+        for i in range(3):
+            values = np.asarray(verification.measures[f'resonance_peak_{i + 1}_db'])
+            finite = values[np.isfinite(values)]
+            out.append(float(np.max(finite)) if finite.size else math.nan)
+        return out
+
+    def unstable(self, verification: Verification) -> List[str]:
+        """List the plants with an unstable loop, by linear eigenvalues or in the nonlinear run."""
+        rho = np.asarray(verification.measures['spectral_radius'])
+        return [n for n, r in zip(self.plant_names, rho) if not r < 1.0]
+
+    def as_dict(self) -> dict:
+        """Return the content of ``tune.json`` (docs/TUNING.md)."""
+        ver, base = self.verification, self.baseline_verification
+        return {
+            'scheme': self.scheme,
+            'params': self.params.to_dict(),
+            'goals': self.goals,
+            'robust_peaks_db_max': self.robust_peaks(ver),
+            'baseline_robust_peaks_db_max': self.robust_peaks(base),
+            'evaluations': self.evaluations,
+            'wall_time_s': self.wall_time_s,
+            'feasible': self.feasible,
+            'violated_goals': self.violated,
+            'baseline_preset': self.preset,
+            'baseline_params': self.baseline_params.to_dict(),
+            'baseline_goals': self.baseline_goals,
+            'tuned_parameters': self.space.describe(),
+            'plants': self.plant_names,
+            'robust_peaks_db': _per_plant(ver, self.plant_names),
+            'baseline_robust_peaks_db': _per_plant(base, self.plant_names),
+            'unstable_plants': self.unstable(ver),
+            'baseline_unstable_plants': self.unstable(base),
+            'nonlinear_stable': dict(zip(self.plant_names, ver.nonlinear_stable)),
+            'baseline_nonlinear_stable': dict(zip(self.plant_names, base.nonlinear_stable)),
+            'verification': 'fast' if self.fast else 'full',
+            'sources': ver.sources,
+            'seed': self.seed,
+            'goals_file': self.goal_source,
+            'corrections': self.corrections,
+            'history': self.history.as_dict(),
+        }
+
+
+def _per_plant(ver, names):
+    return {
+        n: [float(ver.measures[f'resonance_peak_{i + 1}_db'][v]) for i in range(3)]
+        for v, n in enumerate(names)
+    }
+
+
+def goal_report(goals: GoalSet, ver: Verification, linear=None) -> List[dict]:
+    """``[{name, value, limit, met, hard, ...}]`` of every goal on a verified run."""
+    out = []
+    for g in goals.goals:
+        value = g.value(ver.measures)
+        entry = {
+            'name': g.name,
+            'value': value if math.isfinite(value) else None,
+            'limit': g.limit,
+            'met': g.met(value),
+            'hard': g.hard,
+            'measure': g.measure,
+            'sense': g.sense,
+            'objective': g.objective,
+            'over': g.over,
+            'unit': MEASURES[g.measure][0],
+            'source': ver.sources.get(g.measure, 'linear'),
+        }
+        if linear is not None:
+            lv = g.value(linear)
+            entry['linear_value'] = lv if math.isfinite(lv) else None
+        out.append(entry)
+    return out
+
+
+class _Objective:
+    """``u → (score, feasible)`` for the search, on the fast linear measures."""
+
+    def __init__(self, space, evaluator, goals, offsets):
+        self.space, self.evaluator, self.goals, self.offsets = space, evaluator, goals, offsets
+
+    def measures(self, u):
+        try:
+            return self.evaluator.measures(self.space.parameters(u))
+        except (SchemeParameterError, np.linalg.LinAlgError, ValueError):
+            return None
+
+    def __call__(self, u):
+        m = self.measures(u)
+        if m is None:
+            return DESIGN_FAILURE, False
+        s = self.goals.score(m, self.offsets)
+        return s.value, s.feasible
+
+
+def _progress_bar(total, label, enabled):
+    from tqdm import tqdm
+
+    bar = tqdm(total=total, desc=label, unit='eval', disable=not enabled, file=sys.stderr,
+               mininterval=0.5, dynamic_ncols=True, leave=True)
+
+    def update(n, best, feasible):
+        bar.update(n)
+        if bar.n % 50 == 0:
+            text = f'{best:.2f}' if best < INFEASIBLE_OFFSET else f'infeasible {best - 1e6:.3g}'
+            bar.set_postfix_str(f'best {text}', refresh=False)
+
+    return bar, update
+
+
+def tune(
+    name: str,
+    goals: GoalSet,
+    plants: PlantSet,
+    *,
+    fast: bool = False,
+    seed: int = 0,
+    settings: Optional[SearchSettings] = None,
+    progress: bool = True,
+) -> TuneResult:
+    """
+    Tune scheme ``name`` (see the module docstring).
+
+    Parameters
+    ----------
+    name : str
+        Registered scheme name.
+    goals : GoalSet
+        Hard and soft goals, and optional parameter boxes and search settings.
+    plants : PlantSet
+        Nominal plant first; the scheme is designed for it, the goals are evaluated on all.
+    fast : bool
+        Smaller search budget (:data:`FAST_BUDGET`) and verification without the sweeps.
+    seed : int
+        Seed of the search and of the verification runs' IMU noise.
+    settings : SearchSettings, optional
+        Default: the goals file's ``search`` section, then :data:`FAST_BUDGET` if ``fast``.
+    progress : bool
+        Show a progress bar (tqdm, on stderr).
+
+    """
+    from threadpoolctl import threadpool_limits
+
+    # the matrices are ≤ 40×40: BLAS threads only add overhead (and contend on a busy machine)
+    with threadpool_limits(limits=1, user_api='blas'):
+        return _tune(name, goals, plants, fast, seed, settings, progress)
+
+
+def _tune(name, goals, plants, fast, seed, settings, progress):
+    t0 = time.perf_counter()
+    cls = scheme_class(name)
+    baseline = cls.preset_parameters(cls.default_preset)
+    space = ParameterSpace(baseline, goals.parameters.get(name))
+    if settings is None:
+        settings = SearchSettings.from_dict({**(FAST_BUDGET if fast else {}), **goals.search})
+    settings = settings.replace(seed=seed)
+    evaluator = LinearEvaluator(cls, plants, FastSettings(
+        time_on_variants=goals.needs_time_on_variants))
+    offsets: Dict[str, float] = {}
+    objective = _Objective(space, evaluator, goals, offsets)
+    total = 1 + settings.global_evaluations + settings.local_evaluations
+    bar, update = _progress_bar(total, f'tune {name}', progress)
+    try:
+        found = search(objective, space.dimension, [space.unit_point(baseline)], settings,
+                       update)
+        u = found.u
+        params = space.parameters(u)
+        linear = evaluator.measures(params)
+        ver = verify(cls, params, plants, linear, fast=fast, seed=seed,
+                     time_on_variants=goals.needs_time_on_variants)
+        evaluations = found.evaluations
+        for _ in range(CORRECTIONS):
+            missed = _missed_in_verification(goals, linear, ver, offsets)
+            if not missed or not goals.score(linear, offsets).feasible:
+                break
+            for g, gap in missed:
+                offsets[g.name] = offsets.get(g.name, 0.0) + gap
+            bar.total += settings.local_evaluations + 1
+            again = local_polish(objective, u, settings, found.history, update)
+            evaluations += again.evaluations
+            if again.u is None or again.score >= INFEASIBLE_OFFSET:
+                break
+            u = again.u
+            params = space.parameters(u)
+            linear = evaluator.measures(params)
+            ver = verify(cls, params, plants, linear, fast=fast, seed=seed,
+                         time_on_variants=goals.needs_time_on_variants)
+    finally:
+        bar.close()
+    base_linear = evaluator.measures(baseline)
+    base_ver = verify(cls, baseline, plants, base_linear, fast=fast, seed=seed,
+                      time_on_variants=goals.needs_time_on_variants)
+    report = goal_report(goals, ver, linear)
+    violated = [e['name'] for e in report if e['hard'] and not e['met']]
+    return TuneResult(
+        name, cls.default_preset, params, baseline, space, report,
+        goal_report(goals, base_ver, base_linear), not violated, violated, ver, base_ver,
+        linear, found.history, evaluations, time.perf_counter() - t0, list(plants.names),
+        fast, seed, dict(offsets), goals.source,
+    )
+
+
+def _missed_in_verification(goals: GoalSet, linear, ver, offsets):
+    """Hard goals met linearly but missed verified, with the gap (nonlinear − linear)."""
+    out = []
+    for g in goals.hard:
+        v_lin, v_ver = g.value(linear), g.value(ver.measures)
+        if g.met(v_ver) or not math.isfinite(v_lin):
+            continue
+        if not math.isfinite(v_ver):
+            continue  # a fall or no settling: no finite gap to learn from
+        gap = (v_ver - v_lin) if g.upper_bound else (v_lin - v_ver)
+        out.append((g, max(gap, 0.0) + 0.1 * g.margin * g.norm + 1e-3 * g.norm))
+    return out
+
+
+def tune_to_directory(name, out_dir, *, goals_path=None, variants=None, plant=None,
+                      fast=False, seed=0, evaluations=None, progress=True, stream=None):
+    """
+    Tune ``name`` and write ``<out>/<name>.yaml``, ``tune.json``, ``tune.md`` and the plot.
+
+    Parameters
+    ----------
+    name : str
+        Registered scheme name.
+    out_dir : path
+        Output directory (created if missing).
+    goals_path : path, optional
+        Goals file (default ``config/tune_goals.yaml``).
+    variants : str, optional
+        Plant set (:func:`~flexbalance.tuning.variants.variant_set`; default ``spec``).
+    plant : PlantParameters, optional
+        Nominal plant (default: nominal LOLA).
+    fast, seed, progress
+        As :func:`tune`.
+    evaluations : int, optional
+        Global search budget (the local one scales with it).
+    stream : file, optional
+        Where the summary is printed (default stdout).
+
+    Returns
+    -------
+    (TuneResult, dict of written paths)
+
+    """
+    from .goals import load_goals
+    from .output import write_outputs
+    from .variants import variant_set
+    from ..model.parameters import nominal_parameters
+
+    stream = stream or sys.stdout
+    goals = load_goals(goals_path)
+    plant = plant or nominal_parameters()
+    plants = PlantSet.from_mapping(variant_set(variants, plant, seed))
+    settings = None
+    if evaluations is not None:
+        if evaluations < 10:
+            raise ValueError(f'evaluations: need at least 10, got {evaluations}')
+        base = SearchSettings.from_dict({**(FAST_BUDGET if fast else {}), **goals.search})
+        ratio = base.local_evaluations / max(base.global_evaluations, 1)
+        settings = base.replace(global_evaluations=int(evaluations),
+                                local_evaluations=max(10, int(ratio * evaluations)))
+    result = tune(name, goals, plants, fast=fast, seed=seed, settings=settings,
+                  progress=progress)
+    paths = write_outputs(result, out_dir)
+    summary(result, stream)
+    for p in paths.values():
+        print(f'wrote {p}', file=stream)
+    return result, paths
+
+
+def summary(result: TuneResult, stream):
+    """Print the verified goals, before and after, to ``stream``."""
+    data = result.as_dict()
+    state = 'all hard goals met' if result.feasible else (
+        'INFEASIBLE, violated: ' + ', '.join(result.violated))
+    print(f'{result.scheme}: {state} ({result.evaluations} evaluations, '
+          f'{result.wall_time_s:.1f} s)', file=stream)
+
+    def fmt(v):
+        return '—' if v is None else f'{v:.4g}'
+
+    for g, b in zip(result.goals, result.baseline_goals):
+        mark = ('ok' if g['met'] else 'MISSED') if g['hard'] else 'soft'
+        print(f"  {g['name']:24s} preset {fmt(b['value']):>10s}  tuned {fmt(g['value']):>10s}"
+              f'  {mark}', file=stream)
+    before = [round(v, 2) for v in data['baseline_robust_peaks_db_max']]
+    after = [round(v, 2) for v in data['robust_peaks_db_max']]
+    print(f'  robust peaks [dB]: preset {before} → tuned {after}', file=stream)
+
+
+__all__ = ['Goal', 'TuneResult', 'goal_report', 'summary', 'tune', 'tune_to_directory']

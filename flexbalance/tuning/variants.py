@@ -1,0 +1,109 @@
+"""
+The plant sets a scheme is tuned on: SPEC §4's ±20 % variants, random draws, or a user file.
+
+Every set starts with the nominal plant (the one the scheme is designed for).
+
+* ``spec`` — :func:`flexbalance.analysis.robustness.plant_variants`: nominal + ten variants;
+* ``nominal`` — the nominal plant alone;
+* ``random:N`` or ``random:N:V`` — nominal + N draws; each draw scales the five groups of the
+  SPEC study (all structural frequencies, the first pair, all damping ratios, ``l``,
+  ``I_CoG``) by independent uniform factors in ``[1 − V, 1 + V]`` (V = 0.2 by default),
+  seeded;
+* a YAML file ``variants: [{name: ..., scale: {field: factor}, set: {field: value}}, ...]``
+  with :class:`~flexbalance.model.parameters.PlantParameters` field names.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Dict
+
+import numpy as np
+
+from ..analysis.robustness import NOMINAL, plant_variants, VARIATION
+from ..model.parameters import ParameterError, PlantParameters
+
+
+def _scale_first(values, factor):
+    return (values[0] * factor,) + tuple(values[1:])
+
+
+def random_variants(nominal: PlantParameters, n: int, variation=VARIATION, seed=0):
+    """Nominal + ``n`` random draws (see the module docstring)."""
+    if n < 1:
+        raise ValueError(f'variants: random:N needs N ≥ 1, got {n}')
+    if not 0.0 < variation < 1.0:
+        raise ValueError(f'variants: the spread must be in (0, 1), got {variation}')
+    rng = np.random.default_rng(seed)
+    out = {NOMINAL: nominal}
+    for i in range(n):
+        k = rng.uniform(1.0 - variation, 1.0 + variation, 5)
+        freqs = tuple(f * k[0] for f in nominal.resonance_freqs_hz)
+        anti = tuple(f * k[0] for f in nominal.antiresonance_freqs_hz)
+        out[f'random{i + 1}'] = nominal.replace(
+            resonance_freqs_hz=_scale_first(freqs, k[1]),
+            antiresonance_freqs_hz=_scale_first(anti, k[1]),
+            resonance_damping=tuple(d * k[2] for d in nominal.resonance_damping),
+            antiresonance_damping=tuple(d * k[2] for d in nominal.antiresonance_damping),
+            length=nominal.length * k[3],
+            inertia_cog=nominal.inertia_cog * k[4],
+        )
+    return out
+
+
+def variants_from_file(nominal: PlantParameters, path) -> Dict[str, PlantParameters]:
+    """Nominal + the variants of a YAML file (see the module docstring)."""
+    import yaml
+
+    path = Path(path)
+    try:
+        data = yaml.safe_load(path.read_text()) or {}
+    except (OSError, yaml.YAMLError) as exc:
+        raise ValueError(f'variants file {path}: {exc}') from None
+    entries = data.get('variants') if isinstance(data, dict) else None
+    if not isinstance(entries, list) or not entries:
+        raise ValueError(f'variants file {path}: expected a non-empty list under "variants"')
+    out = {NOMINAL: nominal}
+    base = nominal.to_dict()
+    for i, entry in enumerate(entries):
+        if not isinstance(entry, dict) or set(entry) - {'name', 'scale', 'set'}:
+            raise ValueError(f'variants file {path}: variants[{i}]: expected name, scale, set')
+        name = str(entry.get('name', f'variant{i + 1}'))
+        if name in out:
+            raise ValueError(f'variants file {path}: variant name {name!r} is repeated')
+        values = dict(base)
+        for key, factor in (entry.get('scale') or {}).items():
+            if key not in values or key == 'imu':
+                raise ValueError(f'variants file {path}: {name}: cannot scale {key!r}')
+            v = values[key]
+            values[key] = [x * factor for x in v] if isinstance(v, list) else v * factor
+        values.update(entry.get('set') or {})
+        try:
+            out[name] = PlantParameters.from_dict(values)
+        except (ParameterError, TypeError) as exc:
+            raise ValueError(f'variants file {path}: {name}: {exc}') from None
+    return out
+
+
+def variant_set(spec, nominal: PlantParameters, seed: int = 0) -> Dict[str, PlantParameters]:
+    """Return the plant set named by ``spec`` (``None``: ``spec``), nominal first."""
+    spec = 'spec' if spec in (None, '') else str(spec)
+    if spec == 'spec':
+        return plant_variants(nominal)
+    if spec == 'nominal':
+        return {NOMINAL: nominal}
+    if spec.startswith('random:'):
+        parts = spec.split(':')
+        try:
+            n = int(parts[1])
+            spread = float(parts[2]) if len(parts) > 2 else VARIATION
+        except (IndexError, ValueError):
+            raise ValueError(f'variants: expected random:N or random:N:SPREAD, got {spec!r}')
+        return random_variants(nominal, n, spread, seed)
+    if Path(spec).is_file():
+        return variants_from_file(nominal, spec)
+    raise ValueError(f'variants: expected spec, nominal, random:N[:SPREAD] or a YAML file, '
+                     f'got {spec!r}')
+
+
+__all__ = ['random_variants', 'variant_set', 'variants_from_file']
