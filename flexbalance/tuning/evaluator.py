@@ -67,7 +67,9 @@ class LinearEvaluator:
         """Every measure of a designed scheme, each an array over the plants."""
         s = self.settings
         A, B, C, D = assemble(self.plants.matrices, scheme.linear_form())
-        modal = Modal(A, B, C, D, self.dt, self.plants.matrices[1], self._check_hz)
+        b_w = np.zeros(A.shape[:2])
+        b_w[:, :9] = self.plants.matrices[1]  # added to u at the plant input
+        modal = Modal(A, B, C, D, self.dt, b_w, self._check_hz)
         V = len(self.plants)
         stable = modal.stable
         out = {k: np.full(V, math.nan) for k in MEASURES}

@@ -155,8 +155,9 @@ class Modal:
     A, B, C, D : arrays with a leading plant axis (closed loops of :func:`assemble`)
     dt : float
         Sample period, s.
-    b_u : array (V, 9)
-        Input vector of each plant (the input sensitivity is seen at the plant input).
+    b_w : array (V, N)
+        How a signal added to the command at the plant input enters each loop's state (the
+        plant's input vector, zero on the controller states): the input sensitivity's input.
     check_hz : array (V,)
         Frequency per plant where the modal form is checked against a direct solve (a point
         near the first resonance); a plant that disagrees uses direct solves.
@@ -166,13 +167,11 @@ class Modal:
     # response name → (input column or 'w', output row)
     CHANNELS = {'G_d': (2, 0), 'G_r': (0, 0), 'S': ('w', 3)}
 
-    def __init__(self, A, B, C, D, dt, b_u, check_hz):
+    def __init__(self, A, B, C, D, dt, b_w, check_hz):
         self.dt = dt
-        V, N = A.shape[0], A.shape[-1]
+        V = A.shape[0]
         _, (scale, _) = matrix_balance(A[0], permute=False, separate=True)
         Ab = A / scale[:, None] * scale[None, :]
-        b_w = np.zeros((V, N))
-        b_w[:, :9] = b_u
         inputs = np.stack([B[:, :, 2], B[:, :, 0], b_w], axis=-1) / scale[None, :, None]
         self.lam, vec = np.linalg.eig(Ab)
         self.spectral_radius = np.max(np.abs(self.lam), axis=1)
