@@ -219,7 +219,7 @@ def test_impossible_impulse_goal_is_reported_infeasible_naming_it(tmp_path):
 
 @pytest.fixture(scope='module')
 def tuned_run(tmp_path_factory):
-    out = tmp_path_factory.mktemp('tune')
+    out = tmp_path_factory.mktemp('tune_results') / 'pd_notch'
     code = cli_main(['tune', 'pd_notch', '--fast', '--evaluations', '40', '--variants',
                      'random:2', '--out', str(out), '--quiet'])
     return code, out
@@ -289,3 +289,18 @@ def test_controller_node_loads_the_params_file(tuned_run):
     for key, expected in data['params'].items():
         got = values[f'pd_notch.{key}']
         assert (list(got) if isinstance(expected, list) else got) == pytest.approx(expected)
+
+
+def test_report_section_reads_the_tune_results(tuned_run):
+    from flexbalance.report.tuning import load_tuning_results, tuning_section
+
+    _, out = tuned_run
+    results = load_tuning_results(out.parent)
+    assert list(results) == ['pd_notch']
+    data = json.loads((out / 'tune.json').read_text())
+    text = tuning_section(results)
+    row = next(line for line in text.splitlines() if line.startswith('| pd_notch |'))
+    before, after = data['baseline_robust_peaks_db_max'][0], data['robust_peaks_db_max'][0]
+    assert f'{before:.2f} → {after:.2f}' in row
+    assert f"[tune.md](tuning/{results['pd_notch']['_dir']}/tune.md)" in row
+    assert load_tuning_results(out / 'nothing_here') == {}

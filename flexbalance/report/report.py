@@ -14,12 +14,14 @@ then writes into the output directory, each file atomically:
 from __future__ import annotations
 
 import math
+import os
 from pathlib import Path
 import sys
 import time
 from typing import Callable, Iterable, List, Optional, Sequence, Tuple
 
 from .files import write_atomic, write_json_atomic
+from .tuning import default_tuning_dir, load_tuning_results, tuning_section
 from ..analysis.performance import (
     BASELINE_LABEL,
     evaluate_scheme,
@@ -405,6 +407,12 @@ def build_report(
         results['adaptive_notch_robustness'] = dict(
             adaptive.as_dict(), markdown=adaptive.markdown()
         )
+    tuning_dir = default_tuning_dir(out_dir)  # `flexbalance tune` results, docs/TUNING.md
+    if tuning_dir is not None and load_tuning_results(tuning_dir):
+        results['tuning'] = {
+            'dir': os.path.relpath(tuning_dir, out_dir),
+            'schemes': load_tuning_results(tuning_dir),
+        }
     results['meta']['wall_time_s'] = time.perf_counter() - t0
     write_json_atomic(out_dir / 'results.json', results)
     write_atomic(out_dir / 'report.md', render_markdown(results))
@@ -745,6 +753,10 @@ def render_markdown(results: dict) -> str:
             'its nominal design (docs/ADAPTIVE_NOTCH.md).\n'
         )
         add(adaptive['markdown'] + '\n')
+    if results.get('tuning'):
+        tuned = results['tuning']
+        add(tuning_section(tuned['schemes'], '6c. Tuner versus hand-tuned presets',
+                           base_path=tuned['dir']))
     add('## 7. Figures\n')
     captions = {
         'step_impulse': 'Step and impulse responses (ideal IMU angle and rate) with the requirement limits.',

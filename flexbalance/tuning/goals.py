@@ -333,6 +333,7 @@ def load_goals(path=None) -> GoalSet:
     """Read a goals file (default :func:`default_goals_path`)."""
     import yaml
 
+    source = str(path) if path is not None else 'config/tune_goals.yaml (default)'
     path = Path(path) if path is not None else default_goals_path()
     try:
         data = yaml.safe_load(path.read_text())
@@ -340,7 +341,7 @@ def load_goals(path=None) -> GoalSet:
         raise GoalError(f'goals file {path}: {exc.strerror or exc}') from None
     except yaml.YAMLError as exc:
         raise GoalError(f'goals file {path}: not valid YAML ({exc})') from None
-    return goals_from_dict(data, str(path))
+    return goals_from_dict(data, source)
 
 
 __all__ = [

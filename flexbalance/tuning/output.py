@@ -56,7 +56,7 @@ def write_outputs(result, out_dir) -> dict:
     data = result.as_dict()
     header = (
         f'flexbalance tune {result.scheme}: tuned parameters (seed {result.seed}, goals '
-        f'{Path(result.goal_source).name or "default"}, '
+        f'{result.goal_source or "given in Python"}, '
         f'{"feasible" if result.feasible else "INFEASIBLE: " + ", ".join(result.violated)}).\n'
         f'ros2 run flexbalance controller --ros-args --params-file {result.scheme}.yaml'
     )

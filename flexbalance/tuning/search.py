@@ -207,28 +207,43 @@ def local_polish(f_objective, u0, settings, history, progress=None) -> SearchRes
 
 
 def _local(f, u0, budget, settings, t0):
-    d = len(u0)
-    step = 0.05
-    simplex = [u0]
-    for i in range(d):
-        v = u0.copy()
-        v[i] = v[i] + step if v[i] + step <= 1.0 else v[i] - step
-        simplex.append(v)
+    """
+    Run Nelder–Mead from ``u0``, restarted from the best point while budget is left.
+
+    Each restart has a fresh simplex, smaller after a restart without progress (a collapsed
+    simplex stalls on the kinks of a worst-case objective).
+    """
     budget_end = f.count + budget
+    step = 0.05
 
     def limited(u):
         if f.count >= budget_end or _late(settings, t0):
             raise _Stop
         return f(u)
 
-    try:
-        minimize(
-            limited, u0, method='Nelder-Mead', bounds=[(0.0, 1.0)] * d,
-            options={'maxfev': budget, 'xatol': 1e-5, 'fatol': 1e-5,
-                     'initial_simplex': np.array(simplex), 'adaptive': d > 3},
-        )
-    except _Stop:
-        pass
+    while f.count < budget_end and step > 1e-3:
+        start = f.best_u.copy() if f.best_u is not None else np.asarray(u0, dtype=float)
+        before = f.best
+        try:
+            minimize(
+                limited, start, method='Nelder-Mead', bounds=[(0.0, 1.0)] * len(start),
+                options={'maxfev': budget_end - f.count, 'xatol': 1e-5, 'fatol': 1e-5,
+                         'initial_simplex': _simplex(start, step),
+                         'adaptive': len(start) > 3},
+            )
+        except _Stop:
+            return
+        if not f.best < before - 1e-9:
+            step /= 3.0  # no progress from this scale: look closer
+
+
+def _simplex(u0, step):
+    simplex = [u0]
+    for i in range(len(u0)):
+        v = u0.copy()
+        v[i] = v[i] + step if v[i] + step <= 1.0 else v[i] - step
+        simplex.append(v)
+    return np.array(simplex)
 
 
 def _late(settings, t0):

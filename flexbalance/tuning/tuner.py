@@ -33,7 +33,7 @@ from ..schemes.base import SchemeParameterError
 from ..schemes.registry import scheme_class
 
 CORRECTIONS = 2
-FAST_BUDGET = {'global_evaluations': 900, 'local_evaluations': 250}  # --fast: ≤ 20 s
+FAST_BUDGET = {'global_evaluations': 700, 'local_evaluations': 250}  # --fast: ≤ 20 s
 DESIGN_FAILURE = 2 * INFEASIBLE_OFFSET  # score of a parameter set the scheme cannot design
 
 
@@ -66,6 +66,7 @@ class TuneResult:
     seed: int
     corrections: Dict[str, float] = field(default_factory=dict)
     goal_source: str = ''
+    plant: dict = field(default_factory=dict)
 
     @staticmethod
     def robust_peaks(verification: Verification) -> List[float]:
@@ -105,6 +106,7 @@ class TuneResult:
             'baseline_goals': self.baseline_goals,
             'tuned_parameters': self.space.describe(),
             'plants': self.plant_names,
+            'plant': self.plant,
             'robust_peaks_db': _per_plant(ver, self.plant_names),
             'baseline_robust_peaks_db': _per_plant(base, self.plant_names),
             'unstable_plants': self.unstable(ver),
@@ -275,7 +277,7 @@ def _tune(name, goals, plants, fast, seed, settings, progress):
         name, cls.default_preset, params, baseline, space, report,
         goal_report(goals, base_ver, base_linear), not violated, violated, ver, base_ver,
         linear, found.history, evaluations, time.perf_counter() - t0, list(plants.names),
-        fast, seed, dict(offsets), goals.source,
+        fast, seed, dict(offsets), goals.source, plants.nominal.to_dict(),
     )
 
 
