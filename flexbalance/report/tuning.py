@@ -115,4 +115,28 @@ def tuning_section(results: Dict[str, dict], title: str = 'Tuner versus hand-tun
     return '\n'.join(lines)
 
 
-__all__ = ['default_tuning_dir', 'load_tuning_results', 'tuning_section']
+def main(argv=None) -> int:
+    """Write ``<dir>/README.md``: the section for the results under ``<dir>``."""
+    import argparse
+
+    from .files import write_atomic
+
+    parser = argparse.ArgumentParser(description='render the tuner-versus-presets table')
+    parser.add_argument('directory', help='directory with <scheme>/tune.json results')
+    parser.add_argument('--title', default='Tuner versus hand-tuned presets')
+    args = parser.parse_args(argv)
+    results = load_tuning_results(args.directory)
+    if not results:
+        print(f'{args.directory}: no <scheme>/tune.json found')
+        return 1
+    text = tuning_section(results, args.title, level='#', base_path='.')
+    write_atomic(Path(args.directory) / 'README.md', text)
+    print(f'wrote {Path(args.directory) / "README.md"} ({len(results)} schemes)')
+    return 0
+
+
+__all__ = ['default_tuning_dir', 'load_tuning_results', 'main', 'tuning_section']
+
+
+if __name__ == '__main__':
+    raise SystemExit(main())

@@ -34,6 +34,9 @@ class SearchSettings:
         Evaluations of the Nelder–Mead polish.
     population : int
         Population size multiplier of differential evolution (members = population × d).
+    strategy, recombination
+        Of scipy's differential evolution; a crossover of 0.9 suits parameters that act
+        together (a non-separable objective; see docs/TUNING.md).
     seed : int
     time_limit_s : float or None
         Stop a stage early once this wall time has passed (then the run is no longer
@@ -43,7 +46,9 @@ class SearchSettings:
 
     global_evaluations: int = 4000
     local_evaluations: int = 600
-    population: int = 10
+    population: int = 15
+    strategy: str = 'best1bin'
+    recombination: float = 0.9
     seed: int = 0
     time_limit_s: Optional[float] = None
 
@@ -180,6 +185,7 @@ def _global(f, d, starts, settings, t0):
         differential_evolution(
             f, [(0.0, 1.0)] * d, maxiter=generations, init=init, rng=rng, tol=0.0,
             atol=1e-6, polish=False, updating='immediate', callback=callback,
+            strategy=settings.strategy, recombination=settings.recombination,
         )
     except _Stop:
         pass

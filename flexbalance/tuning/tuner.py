@@ -33,7 +33,7 @@ from ..schemes.base import SchemeParameterError
 from ..schemes.registry import scheme_class
 
 CORRECTIONS = 2
-FAST_BUDGET = {'global_evaluations': 700, 'local_evaluations': 250}  # --fast: ≤ 20 s
+FAST_BUDGET = {'global_evaluations': 700, 'local_evaluations': 250, 'population': 8}
 DESIGN_FAILURE = 2 * INFEASIBLE_OFFSET  # score of a parameter set the scheme cannot design
 
 
