@@ -11,7 +11,7 @@ Cost of the tuner: one candidate on the 11 plants (fast linear evaluation), and 
 The machine is shared: the load average is printed with the figures.
 
 Run:  PYTHONPATH=. .venv/bin/python benchmarks/bench_tuner.py [--candidates N] [--runs]
-      [--schemes a,b] [--out DIR]
+      [--fast-only] [--schemes a,b] [--out DIR]
 """
 
 from __future__ import annotations
@@ -64,6 +64,7 @@ def main(argv=None):
     parser = argparse.ArgumentParser(description=__doc__.split('\n\n')[0])
     parser.add_argument('--candidates', type=int, default=200)
     parser.add_argument('--runs', action='store_true', help='also time whole tune runs')
+    parser.add_argument('--fast-only', action='store_true', help='with --runs: only --fast')
     parser.add_argument('--schemes', default=','.join(SCHEMES))
     parser.add_argument('--out', default=None, help='keep the run outputs here')
     args = parser.parse_args(argv)
@@ -85,7 +86,7 @@ def main(argv=None):
     print(f'\nwhole runs (goals: --fast ≤ {GOAL_FAST_RUN_S:g} s, full ≤ {GOAL_RUN_S:g} s), '
           f'outputs in {base}')
     for name in names:
-        for fast in (True, False):
+        for fast in (True,) if args.fast_only else (True, False):
             t0 = time.perf_counter()
             result, _ = tune_to_directory(
                 name, os.path.join(base, name + ('_fast' if fast else '')), fast=fast,

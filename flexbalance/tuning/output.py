@@ -103,31 +103,40 @@ def markdown(data: dict, plot_name: str = 'convergence.png') -> str:
          '**Result: INFEASIBLE — violated hard goal(s): '
          + ', '.join(data['violated_goals']) + '.**'),
         '',
-        f"| goal | kind | limit | preset `{data['baseline_preset']}` | tuned | tuned met |",
+        f"| goal | kind | limit | hand-tuned preset `{data['baseline_preset']}` | tuner | |",
         '|---|---|---|---|---|---|',
     ]
     for g, b in zip(data['goals'], data['baseline_goals']):
-        where = 'worst' if g['over'] == 'variants' else 'nominal'
+        where = 'worst plant' if g['over'] == 'variants' else 'nominal'
         kind = f"{'hard' if g['hard'] else 'soft'}, {where}"
+        mark = ('✓' if g['met'] else '✗ missed') if g['hard'] else ''
         lines.append(
             f"| {g['name']} [{g['unit']}] | {kind} | {_limit_text(g)} | "
-            f"{_fmt(b['value'])}{'' if b['met'] or not b['hard'] else ' ✗'} | "
-            f"{_fmt(g['value'])} | {'✓' if g['met'] else '✗'} |"
+            f"{_fmt(b['value'])}{' ✗' if b['hard'] and not b['met'] else ''} | "
+            f"{_fmt(g['value'])} | {mark} |"
         )
     tuned = data['params']
     base = data['baseline_params']
-    lines += ['', '| robust peak (worst over plants) [dB] | preset | tuned |', '|---|---|---|']
+    lines += ['', '| \\|G_d\\| peak, worst over the stable plants [dB] | preset | tuner |',
+              '|---|---|---|']
     for i, (b, t) in enumerate(zip(data['baseline_robust_peaks_db_max'],
                                    data['robust_peaks_db_max'])):
         lines.append(f'| resonance {i + 1} | {_fmt(b)} | {_fmt(t)} |')
     if data['baseline_unstable_plants'] or data['unstable_plants']:
         lines += ['', f"Unstable plants: preset {data['baseline_unstable_plants'] or 'none'}, "
                   f"tuned {data['unstable_plants'] or 'none'} (their peaks are left out)."]
-    lines += ['', '| parameter | preset | tuned | box |', '|---|---|---|---|']
+    lines += ['', '| parameter | preset | tuner | search box |', '|---|---|---|---|']
     boxes = {}
     for c in data['tuned_parameters']:
-        boxes.setdefault(c['name'].split('[')[0], []).append(
-            f"{c['name']} ∈ [{c['lower']:g}, {c['upper']:g}] {c['scale']}")
+        field, _, index = c['name'].partition('[')
+        text = f"[{c['lower']:g}, {c['upper']:g}] {c['scale']}"
+        entry = boxes.setdefault(field, {})
+        entry.setdefault(text, []).append(index.rstrip(']'))
+    boxes = {
+        k: ['; '.join(f"{'[' + ','.join(i) + '] ' if i != [''] else ''}{t}"
+                      for t, i in v.items())]
+        for k, v in boxes.items()
+    }
     for key in tuned:
         if key in boxes or tuned[key] != base[key]:
             lines.append(f'| {key} | {_short(base[key])} | {_short(tuned[key])} | '
@@ -175,7 +184,7 @@ def convergence_plot(data: dict, path):
     ax.set_xlabel('evaluation')
     ax.set_ylabel('soft objective (weighted worst peaks, dB)')
     ax.set_title(f"flexbalance tune {data['scheme']}")
-    ax.legend(loc='upper right', fontsize=8)
+    ax.legend(loc='lower left', fontsize=8)
     ax.grid(alpha=0.3)
     fig.tight_layout()
     Path(path).parent.mkdir(parents=True, exist_ok=True)
