@@ -304,3 +304,25 @@ def test_report_section_reads_the_tune_results(tuned_run):
     assert f'{before:.2f} → {after:.2f}' in row
     assert f"[tune.md](tuning/{results['pd_notch']['_dir']}/tune.md)" in row
     assert load_tuning_results(out / 'nothing_here') == {}
+
+
+def test_preset_that_cannot_be_designed_is_reported_as_failing(monkeypatch):
+    from flexbalance.schemes.base import SchemeParameterError
+    from flexbalance.tuning.evaluator import LinearEvaluator
+
+    preset = scheme_class('pd_plus').preset_parameters('nominal')
+    original = LinearEvaluator.measures
+
+    def refusing(self, params):
+        if params == preset:  # as a preset made for another robot might
+            raise SchemeParameterError('k_p: cannot be designed for this plant')
+        return original(self, params)
+
+    monkeypatch.setattr(LinearEvaluator, 'measures', refusing)
+    goals = load_goals()
+    plants = PlantSet.from_mapping(variant_set('nominal', PLANT))
+    result = tune('pd_plus', goals, plants, fast=True, settings=TINY, progress=False)
+    assert all(g['value'] is None and (not g['met'] or not g['hard'])
+               for g in result.baseline_goals)
+    assert 'cannot be designed' in result.baseline_verification.sources['bandwidth_hz']
+    assert result.params != preset

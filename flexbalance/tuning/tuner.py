@@ -268,9 +268,7 @@ def _tune(name, goals, plants, fast, seed, settings, progress):
                          time_on_variants=goals.needs_time_on_variants)
     finally:
         bar.close()
-    base_linear = evaluator.measures(baseline)
-    base_ver = verify(cls, baseline, plants, base_linear, fast=fast, seed=seed,
-                      time_on_variants=goals.needs_time_on_variants)
+    base_linear, base_ver = _verify_baseline(cls, baseline, evaluator, plants, goals, fast, seed)
     report = goal_report(goals, ver, linear)
     violated = [e['name'] for e in report if e['hard'] and not e['met']]
     return TuneResult(
@@ -279,6 +277,20 @@ def _tune(name, goals, plants, fast, seed, settings, progress):
         linear, found.history, evaluations, time.perf_counter() - t0, list(plants.names),
         fast, seed, dict(offsets), goals.source, plants.nominal.to_dict(),
     )
+
+
+def _verify_baseline(cls, baseline, evaluator, plants, goals, fast, seed):
+    """Measure the preset, linear and verified; all NaN if it cannot be designed here."""
+    try:
+        linear = evaluator.measures(baseline)
+    except (SchemeParameterError, np.linalg.LinAlgError) as exc:
+        # e.g. a preset designed for another robot: report it as failing, not as a crash
+        nan = {k: np.full(len(plants), math.nan) for k in MEASURES}
+        sources = dict.fromkeys(MEASURES, f'preset not designable: {exc}')
+        return nan, Verification(nan, sources, [False] * len(plants), fast, 0.0)
+    ver = verify(cls, baseline, plants, linear, fast=fast, seed=seed,
+                 time_on_variants=goals.needs_time_on_variants)
+    return linear, ver
 
 
 def _missed_in_verification(goals: GoalSet, linear, ver, offsets):
