@@ -161,8 +161,8 @@ def convergence_plot(data: dict, path):
     import matplotlib.pyplot as plt
 
     hist = data['history']
-    best = np.asarray(hist['best_so_far'], dtype=float)
     scores = np.asarray(hist['scores'], dtype=float)
+    best = np.minimum.accumulate(scores)
     feasible = np.asarray(hist['feasible'], dtype=bool)
     x = np.arange(1, len(best) + 1)
     fig, ax = plt.subplots(figsize=(7.5, 4.0))

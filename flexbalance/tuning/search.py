@@ -78,11 +78,10 @@ class SearchHistory:
         return np.minimum.accumulate(np.asarray(self.scores, dtype=float))
 
     def as_dict(self) -> dict:
-        best = self.best_so_far()
+        """Return the history for JSON (scores to 7 significant digits: a plot's worth)."""
         return {
-            'scores': [float(s) for s in self.scores],
-            'feasible': [bool(f) for f in self.feasible],
-            'best_so_far': [float(b) for b in best],
+            'scores': [float(f'{s:.7g}') for s in self.scores],
+            'feasible': [int(f) for f in self.feasible],
             'stages': [[name, int(i)] for name, i in self.stages],
         }
 
