@@ -1,5 +1,5 @@
 """
-The ``flexbalance`` command line: model, schemes, simulate, report, demo.
+The ``flexbalance`` command line: model, schemes, simulate, report, tune, demo.
 
 Every subcommand is a thin shell over the pure core; ``flexbalance <cmd> --help`` documents it.
 """
@@ -24,9 +24,10 @@ from .model import (
     PlantParameters,
     STATE_NAMES,
 )
+from .model.parameters import load_ros_parameters
 from .report.files import write_json_atomic
 from .report.report import build_report
-from .schemes import make_scheme, scheme_class, scheme_names
+from .schemes import make_scheme, scheme_class, scheme_names, scheme_parameters_from_config
 from .simulation import SCENARIOS, simulate, text_progress
 
 
@@ -59,6 +60,19 @@ def _plant(args):
 
 
 def _scheme(args, plant):
+    params_file = getattr(args, 'params_file', None)
+    if params_file:
+        if args.preset:
+            raise SystemExit('--preset and --params-file exclude each other')
+        section = load_ros_parameters(params_file, 'controller')
+        if args.scheme not in section:
+            raise SystemExit(
+                f'{params_file} has no {args.scheme} section (its scheme is '
+                f'{section.get("scheme")!r}); pass --scheme {section.get("scheme")}'
+            )
+        params = scheme_parameters_from_config(args.scheme, params_file)
+        params = params.replace(**parse_overrides(args.set))
+        return scheme_class(args.scheme)(plant, params)
     return make_scheme(args.scheme, plant, args.preset, parse_overrides(args.set))
 
 
@@ -180,6 +194,7 @@ def cmd_simulate(args):
     figures = {
         'scheme': scheme.name,
         'preset': args.preset or scheme.default_preset,
+        'params_file': args.params_file,
         'scenario': args.scenario,
         'seed': args.seed,
         'ideal_sensor': args.ideal_sensor,
@@ -319,6 +334,25 @@ def cmd_report(args):
     return 0
 
 
+# ---- tune ---------------------------------------------------------------------------------
+def cmd_tune(args):
+    """Tune one scheme against goals on the plant variants; write DIR/SCHEME.yaml and reports."""
+    from .tuning import tune_to_directory
+
+    result, _ = tune_to_directory(
+        args.scheme,
+        args.out,
+        goals_path=args.goals,
+        variants=args.variants,
+        plant=_plant(args) if args.plant_config else None,
+        fast=args.fast,
+        seed=args.seed,
+        evaluations=args.evaluations,
+        progress=not args.quiet,
+    )
+    return 0 if result.feasible else 3
+
+
 # ---- demo ---------------------------------------------------------------------------------
 def cmd_demo(args):
     """The main job: the full comparison report, then the default scheme over ROS 2 vs offline."""
@@ -380,6 +414,11 @@ def build_parser() -> argparse.ArgumentParser:
         '--bag-storage', choices=['mcap', 'sqlite3'], default='mcap', help='storage of --bag'
     )
     p.add_argument('--quiet', action='store_true', help='no progress display')
+    p.add_argument(
+        '--params-file',
+        metavar='YAML',
+        help='scheme parameters from a ROS parameter file (as `flexbalance tune` writes)',
+    )
     p.set_defaults(func=cmd_simulate)
     _add_analyze_parser(sub)
 
@@ -405,6 +444,27 @@ def build_parser() -> argparse.ArgumentParser:
     _add_plant_argument(p)
     p.add_argument('--quiet', action='store_true', help='no progress bar')
     p.set_defaults(func=cmd_report)
+    # --- tune (docs/TUNING.md) ---
+    p = sub.add_parser(
+        'tune', help='tune a scheme against goals over plant variants (robust, fixed structure)'
+    )
+    p.add_argument('scheme', help='scheme name (see `flexbalance schemes`)')
+    p.add_argument('--goals', metavar='YAML', help='goals file (default config/tune_goals.yaml)')
+    p.add_argument(
+        '--variants',
+        default='spec',
+        metavar='SET',
+        help='plants: spec (nominal + the ten ±20 %% variants, default), nominal, '
+        'random:N[:SPREAD], or a YAML file of variants',
+    )
+    p.add_argument('--fast', action='store_true', help='small budget, no sweeps in verification')
+    p.add_argument('--seed', type=int, default=0, help='search and IMU-noise seed')
+    p.add_argument('--evaluations', type=int, default=None, help='global search budget')
+    p.add_argument('--out', required=True, metavar='DIR', help='output directory')
+    _add_plant_argument(p)
+    p.add_argument('--quiet', action='store_true', help='no progress bar')
+    p.set_defaults(func=cmd_tune)
+
     p = sub.add_parser(
         'demo', help='the main job: comparison report + closed loop over ROS 2 vs offline'
     )

@@ -20,6 +20,7 @@ LAYERS = [
     'analysis',
     'report',
     'recording',
+    'tuning',
     'nodes',
     'demo',
     'cli',

@@ -11,6 +11,7 @@ import math
 
 from ..analysis.adaptive_robustness import CONVERGENCE_TIME_S, EXCITATION_RMS
 from ..analysis.performance import BANDWIDTH_AGREEMENT_REL, PEAK_AGREEMENT_DB
+from .tuning import tuning_section
 from ..analysis.requirements import REQUIREMENTS
 
 ADAPTATION_RUN_TEXT = (
@@ -34,6 +35,7 @@ def render_markdown(results: dict) -> str:
     lines += _robustness_section(good, fast)
     lines += _walking_section(good)
     lines += _adaptive_section(results)
+    lines += _tuning_section(results)
     lines += _figures_section(meta)
     lines += _errors_section(rows)
     return '\n'.join(lines) + '\n'
@@ -335,6 +337,16 @@ def _walking_section(good):
         )
     add('')
     return lines
+
+
+def _tuning_section(results):
+    """Return the lines of section 6c, the tuner's results against the hand-tuned presets."""
+    tuned = results.get('tuning')
+    if not tuned:
+        return []
+    return [
+        tuning_section(tuned['schemes'], '6c. Tuner versus hand-tuned presets', base_path=tuned['dir'])
+    ]
 
 
 def _adaptive_section(results):

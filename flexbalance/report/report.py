@@ -15,6 +15,7 @@ The comparison report: every scheme through every scenario of SPEC §3, measured
 from __future__ import annotations
 
 import dataclasses
+import os
 from pathlib import Path
 import time
 from typing import Iterable, List, Optional, Sequence, Tuple
@@ -23,6 +24,7 @@ from .files import write_atomic, write_json_atomic
 from .markdown import render_markdown
 from .parallel import run_rows, write_figures
 from .progress import ProgressBar
+from .tuning import default_tuning_dir, load_tuning_results
 from ..analysis.performance import BASELINE_LABEL, EvaluationSettings, versus_baseline
 from ..analysis.requirements import requirements_table
 from ..analysis.adaptive_robustness import adaptive_comparison, robustness_figure
@@ -157,6 +159,12 @@ def build_report(
         workers=workers,
     )
     results = _results(evaluated, settings, seed, t_eval, written, adaptive)
+    tuning_dir = default_tuning_dir(out_dir)  # `flexbalance tune` results, docs/TUNING.md
+    if tuning_dir is not None and load_tuning_results(tuning_dir):
+        results['tuning'] = {
+            'dir': os.path.relpath(tuning_dir, out_dir),
+            'schemes': load_tuning_results(tuning_dir),
+        }
     results['meta']['wall_time_s'] = time.perf_counter() - t0
     write_json_atomic(out_dir / 'results.json', results)
     write_atomic(out_dir / 'report.md', render_markdown(results))

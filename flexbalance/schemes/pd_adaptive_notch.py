@@ -73,10 +73,16 @@ class PdAdaptiveNotchParameters(PdNotchDafParameters):
     """Parameters of :class:`PdAdaptiveNotch` (per-mode values are triples, mode order)."""
 
     k_p: float = param(
-        4000.0, 'N·m/rad', 'proportional gain on the filtered angle error', 0.0, 1.0e5
+        4000.0, 'N·m/rad', 'proportional gain on the filtered angle error', 0.0, 1.0e5,
+        tunable=True, tune_bounds=(500.0, 30000.0), tune_scale='log',
     )
     k_d: float = param(
-        750.0, 'N·m·s/rad', 'derivative gain on the filtered rate error', 0.0, 1.0e4
+        750.0, 'N·m·s/rad', 'derivative gain on the filtered rate error', 0.0, 1.0e4,
+        tunable=True, tune_bounds=(50.0, 5000.0), tune_scale='log',
+    )
+    notch_omega: tuple = param(  # the tracker's start: the identified resonances, not tuned
+        NOTCH_OMEGA, 'rad/s', 'notch frequencies ω_N (< π/T_s)', minimum=0.0,
+        exclusive_minimum=True,
     )
     k_a: float = param(
         0.0,
