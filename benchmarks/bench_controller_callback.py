@@ -30,6 +30,7 @@ import time
 from flexbalance.imu_frames import decode, encode
 from flexbalance.model.parameters import PlantParameters
 from flexbalance.nodes.controller_node import ControllerNode
+
 # (from ros_params, not .messages: the script also runs on older checkouts, for a before/after)
 from flexbalance.nodes.ros_params import fill_imu_message, imu_message_vectors, ns_to_stamp
 from flexbalance.safety import check_quaternion

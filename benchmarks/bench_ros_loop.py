@@ -36,7 +36,7 @@ CLK_TCK = os.sysconf('SC_CLK_TCK')
 
 
 def cpu_seconds(pid) -> float:
-    """utime + stime of a process (s), from /proc."""
+    """Return utime + stime of a process (s), from /proc."""
     fields = Path(f'/proc/{pid}/stat').read_text().rsplit(')', 1)[1].split()
     return (int(fields[11]) + int(fields[12])) / CLK_TCK
 
@@ -204,7 +204,8 @@ def main(argv=None):
     print(head)
     for config, r in results.items():
         cpu = (
-            f'plant {r.get("cpu_plant_pct", float("nan")):.0f} / ctrl {r.get("cpu_controller_pct", float("nan")):.0f}'
+            f'plant {r.get("cpu_plant_pct", float("nan")):.0f} / '
+            f'ctrl {r.get("cpu_controller_pct", float("nan")):.0f}'
             if config.startswith('processes')
             else f'both {r.get("cpu_process_pct", float("nan")):.0f}'
         )

@@ -129,7 +129,8 @@ def cmd_model(args):
     print('open-loop poles (rad/s):')
     for p in sorted(poles, key=lambda z: (abs(z), z.imag)):
         print(
-            f'   {p.real:+11.4f} {p.imag:+11.4f}j   |p| = {abs(p):8.3f} rad/s = {abs(p) / (2 * math.pi):7.3f} Hz'
+            f'   {p.real:+11.4f} {p.imag:+11.4f}j   |p| = {abs(p):8.3f} rad/s = '
+            f'{abs(p) / (2 * math.pi):7.3f} Hz'
         )
     for key in ('u->phi_m', 'd->phi_m'):
         zs = sorted((complex(*z) for z in data['zeros'][key]), key=abs)
@@ -355,7 +356,7 @@ def cmd_tune(args):
 
 # ---- demo ---------------------------------------------------------------------------------
 def cmd_demo(args):
-    """The main job: the full comparison report, then the default scheme over ROS 2 vs offline."""
+    """Run the main job: the comparison report, then the default scheme over ROS 2 vs offline."""
     return run_demo(
         args.out,
         fast=args.fast,
@@ -370,7 +371,9 @@ def cmd_demo(args):
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(
         prog='flexbalance',
-        description="Vibration-aware balance control of a flexible inverted pendulum (LOLA's upper body).",
+        description=(
+            "Vibration-aware balance control of a flexible inverted pendulum (LOLA's upper body)."
+        ),
     )
     sub = parser.add_subparsers(dest='command', required=True)
 

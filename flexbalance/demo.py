@@ -128,7 +128,8 @@ def ros_versus_offline(out_dir: Path, scheme_name: str, preset, seed: int):
         n = min(len(offline.u), len(ros.u))
         max_du = float(np.max(np.abs(offline.u[:n] - ros.u[:n])))
         _say(
-            f'    done in {wall:.1f} s ({scenario.n_samples * scenario.dt / wall:.1f}x real time); '
+            f'    done in {wall:.1f} s '
+            f'({scenario.n_samples * scenario.dt / wall:.1f}x real time); '
             f'largest command difference ROS vs offline {max_du:.3g} N·m'
         )
         for key in m_off:
@@ -163,7 +164,8 @@ def run_demo(out_dir='out', fast=False, seed=0, scheme=None, preset=None, skip_r
     t_start = time.perf_counter()
     _say("flexbalance demo — vibration-aware balance control of LOLA's flexible upper body")
     _say(
-        f'[1/2] offline comparison report ({"fast, analytic" if fast else "full"}) → {out_dir / "report"}'
+        f'[1/2] offline comparison report ({"fast, analytic" if fast else "full"}) '
+        f'→ {out_dir / "report"}'
     )
     results = build_report(out_dir / 'report', fast=fast, seed=seed, progress=True)
     _say()
@@ -177,7 +179,8 @@ def run_demo(out_dir='out', fast=False, seed=0, scheme=None, preset=None, skip_r
     if not skip_ros:
         _say()
         _say(
-            f"[2/2] default scheme '{scheme}' over ROS 2 (real rclpy nodes, real DDS) vs offline, seed {seed}"
+            f"[2/2] default scheme '{scheme}' over ROS 2 (real rclpy nodes, real DDS) "
+            f'vs offline, seed {seed}'
         )
         ros_versus_offline(out_dir, scheme, preset, seed)
     _say()

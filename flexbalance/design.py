@@ -126,7 +126,9 @@ def hautus_controllable(A, B, rtol=1e-12):
     Parameters
     ----------
     A : (n, n) array
+        State matrix.
     B : (n, m) array
+        Input matrix.
     rtol : float
         The rank is deficient when, after row/column equilibration of ``[λI − A, B]``, its
         n-th singular value is ≤ ``rtol`` × the largest.  An exactly uncontrollable mode gives
@@ -142,6 +144,7 @@ def hautus_controllable(A, B, rtol=1e-12):
     Notes
     -----
     The test is the same for continuous and discrete systems (it concerns the modes of ``A``).
+
     """
     A = _square('A', A)
     B = _as_matrix('B', np.asarray(B, dtype=float).reshape(A.shape[0], -1), rows=A.shape[0])
@@ -232,7 +235,9 @@ def place_poles(A, B, poles, what='poles', min_separation=1e-6):
     Parameters
     ----------
     A : (n, n) array
+        State matrix.
     B : (n, m) array
+        Input matrix.
     poles : sequence of n complex
         Desired eigenvalues (complex ones in conjugate pairs).
     what : str
@@ -250,6 +255,7 @@ def place_poles(A, B, poles, what='poles', min_separation=1e-6):
         Repeated poles (scipy's YT algorithm cannot place them: multiplicity above rank B),
         the wrong number of poles, an uncontrollable pair, or a result whose eigenvalues miss
         the requested ones.
+
     """
     A = _square('A', A)
     n = A.shape[0]
@@ -313,7 +319,14 @@ def dlqr(A, B, Q, R, what='lqr'):
 
     Parameters
     ----------
-    A : (n, n), B : (n, m), Q : (n, n) symmetric ≥ 0, R : (m, m) symmetric > 0
+    A : (n, n) array
+        State matrix.
+    B : (n, m) array
+        Input matrix.
+    Q : (n, n) array
+        State weight, symmetric ≥ 0.
+    R : (m, m) array
+        Input weight, symmetric > 0.
     what : str
         Name used in error messages.
 
@@ -322,6 +335,7 @@ def dlqr(A, B, Q, R, what='lqr'):
     LqrDesign
         ``K = (R + BᵀPB)⁻¹ BᵀPA``; raises :class:`DesignError` if the DARE has no stabilising
         solution (e.g. an unstable mode that is uncontrollable or unobservable in Q).
+
     """
     A = _square('A', A)
     n = A.shape[0]
@@ -374,6 +388,7 @@ class KalmanDesign:
         Relative residual of the filter DARE.
     estimator_eigenvalues : ndarray
         Eigenvalues of ``A (I − L_update C)`` (= ``A − L_predictor C``), inside the unit circle.
+
     """
 
     L_update: np.ndarray
@@ -390,10 +405,14 @@ def kalman_gains(A, C, Q, R, what='kalman'):
 
     Parameters
     ----------
-    A : (n, n) discrete state matrix
-    C : (p, n) output matrix
-    Q : (n, n) process-noise covariance per sample, symmetric ≥ 0
-    R : (p, p) measurement-noise covariance, symmetric > 0
+    A : (n, n) array
+        Discrete state matrix.
+    C : (p, n) array
+        Output matrix.
+    Q : (n, n) array
+        Process-noise covariance per sample, symmetric ≥ 0.
+    R : (p, p) array
+        Measurement-noise covariance, symmetric > 0.
     what : str
         Name used in error messages.
 
@@ -402,6 +421,7 @@ def kalman_gains(A, C, Q, R, what='kalman'):
     DesignError
         ``R`` not positive definite, or no stabilising DARE solution (an unstable mode that
         is unobservable from ``C`` or not excited by ``Q``), or an unstable estimator.
+
     """
     A = _square('A', A)
     n = A.shape[0]
@@ -446,8 +466,12 @@ def static_feedforward(A, b, c, discrete=True):
 
     Parameters
     ----------
-    A : (n, n), b : (n,), c : (n,)
-        State matrix, input vector and the output row to be held (e.g. φ_m).
+    A : (n, n) array
+        State matrix.
+    b : (n,) array
+        Input vector.
+    c : (n,) array
+        The output row to be held (e.g. φ_m).
     discrete : bool
         ``True`` (default): equilibrium of ``x⁺ = A x + b u``, i.e. solve
         ``[[A − I, b], [c, 0]] [M_x; M_u] = [0; 1]``.  ``False``: equilibrium of
@@ -456,10 +480,12 @@ def static_feedforward(A, b, c, discrete=True):
     Notes
     -----
     Our schemes use the discrete form with the ZOH model they run on.  For a ZOH model both
-    give the same steady state: ``A_d − I = A_c·∫₀ᵀ e^{A_c s} ds`` and ``b_d = ∫₀ᵀ e^{A_c s} ds·b_c``,
+    give the same steady state: ``A_d − I = A_c·∫₀ᵀ e^{A_c s} ds`` and
+    ``b_d = ∫₀ᵀ e^{A_c s} ds·b_c``,
     so ``(A_d − I) x + b_d u = (∫₀ᵀ e^{A_c s} ds)(A_c x + b_c u)`` and the integral is invertible
     for the sample periods used (no eigenvalue of ``A_c T`` is a non-zero multiple of 2πj).
     Using the discrete form avoids keeping the continuous model next to the discrete one.
+
     """
     A = _square('A', A)
     n = A.shape[0]

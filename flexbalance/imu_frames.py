@@ -222,6 +222,7 @@ def encode_vectors(phi: float, dphi: float, acc: float, mounting: ImuMounting):
     -------
     tuple
         ``((w, x, y, z), (ω_x, ω_y, ω_z) [rad/s], (f_x, f_y, f_z) [m/s²])``.
+
     """
     eps, up, t = mounting._rotation_axis, mounting._up, mounting._tangential
     s = math.sin(0.5 * phi)

@@ -39,12 +39,12 @@ The plant-side fault models are in :mod:`flexbalance.simulation.fault_injection`
 from __future__ import annotations
 
 from collections import deque
-from dataclasses import dataclass
 import math
 from typing import Callable, Dict, Optional, Tuple
 
 import numpy as np
 
+from .errors import NonFiniteInputError
 from .imu_frames import ImuSample, REFUSALS
 from .safety_checks import (  # noqa: F401  (re-exported: the safety layer's public names)
     check_measurement,
@@ -57,9 +57,7 @@ from .safety_checks import (  # noqa: F401  (re-exported: the safety layer's pub
     state_bound,
     TorqueClamp,
 )
-from .errors import NonFiniteInputError
 from .stamps import InterleaveDetector, RateCheck, SampleClock, StampMonitor, StampPolicy
-
 
 _HUGE = np.finfo(float).max
 

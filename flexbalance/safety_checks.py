@@ -213,7 +213,9 @@ class SafetyConfig:
         20, 'samples', 'stamp intervals averaged for the IMU rate', 2, 10**6
     )
     low_rate_action: str = param(
-        'warn', '', "on a low IMU rate: 'warn' only, or run the 'fallback' scheme until it recovers"
+        'warn',
+        '',
+        "on a low IMU rate: 'warn' only, or run the 'fallback' scheme until it recovers"
     )
     state_margin: float = param(
         2.0,

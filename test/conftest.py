@@ -20,9 +20,8 @@ import subprocess
 import sys
 from unittest import mock
 
-import pytest
-
 from flexbalance.testing.ros_domain import lease_domain
+import pytest
 
 REPO_ROOT = Path(__file__).resolve().parent.parent
 PACKAGE_NAME = 'flexbalance'

@@ -1,15 +1,13 @@
-"""The controller node publishes the adaptive notch's estimates and switches adaptation by parameter."""
+"""The controller node publishes the adaptive notch's estimates; a parameter stops adapting."""
 
 import math
-import os
 
 import pytest
 
 pytest.importorskip('rclpy')
 
-from flexbalance.nodes.inprocess import InProcessLoop  # noqa: E402
+from flexbalance.nodes.inprocess import InProcessLoop  # noqa: E402, I100
 from rclpy.parameter import Parameter  # noqa: E402
-
 
 
 def _values(status):

@@ -26,6 +26,8 @@ LAYERS = [
     'cli',
     'testing',
 ]
+
+
 def import_graph():
     """Return ``{module: {flexbalance modules it imports}}``, imports inside functions too."""
     files = sorted((ROOT / 'flexbalance').rglob('*.py'))

@@ -7,13 +7,15 @@ mistyped value in config/*.yaml would stop `ros2 run flexbalance controller --ro
 the files as command-line arguments.
 """
 
-import os
 
 import pytest
 
 rclpy = pytest.importorskip('rclpy')
 
-from flexbalance.model.parameters import default_config_dir, load_ros_parameters  # noqa: E402
+from flexbalance.model.parameters import (  # noqa: E402, I100
+    default_config_dir,
+    load_ros_parameters,
+)
 from flexbalance.schemes import scheme_names, scheme_parameters_from_config  # noqa: E402
 from rclpy.context import Context  # noqa: E402
 

@@ -18,7 +18,7 @@ import pytest
 
 rclpy = pytest.importorskip('rclpy')
 
-from flexbalance.model.parameters import PlantParameters  # noqa: E402
+from flexbalance.model.parameters import PlantParameters  # noqa: E402, I100
 from flexbalance.model.plant import FlexiblePendulum  # noqa: E402
 from flexbalance.nodes.controller_node import ControllerNode  # noqa: E402
 from flexbalance.nodes.ros_params import ns_to_stamp, stamp_to_ns  # noqa: E402

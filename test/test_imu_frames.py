@@ -47,7 +47,7 @@ def matrix_to_quaternion(R):
 
 def real_imu(plane, phi, dphi, ddphi, mount_yaw=0.0, world_yaw=0.0):
     """
-    What a real IMU on the pendulum reports, from rigid-body kinematics.
+    Return what a real IMU on the pendulum reports, from rigid-body kinematics.
 
     The robot rotates by ``phi`` about its x (frontal) or y (sagittal) axis; the IMU sits at
     height ``L`` on the torso, turned by ``mount_yaw`` about z relative to the robot; the IMU's

@@ -2,14 +2,13 @@
 
 import json
 import math
-import os
 import time
 
 import pytest
 
 pytest.importorskip('rclpy')
 
-from flexbalance.analysis import impulse_metrics, step_metrics  # noqa: E402
+from flexbalance.analysis import impulse_metrics, step_metrics  # noqa: E402, I100
 from flexbalance.model import nominal_parameters  # noqa: E402
 from flexbalance.nodes.inprocess import InProcessLoop  # noqa: E402
 from flexbalance.nodes.metrics_node import MetricsNode  # noqa: E402

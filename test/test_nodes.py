@@ -17,13 +17,18 @@ import pytest
 
 rclpy = pytest.importorskip('rclpy')
 
-from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus  # noqa: E402
+from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus  # noqa: E402, I100
 from flexbalance.analysis.time_domain import impulse_metrics, step_metrics  # noqa: E402
 from flexbalance.imu_frames import encode, ImuMounting  # noqa: E402
 from flexbalance.model.parameters import PlantParameters  # noqa: E402
 from flexbalance.nodes.controller_node import ControllerNode  # noqa: E402
 from flexbalance.nodes.inprocess import InProcessLoop  # noqa: E402
-from flexbalance.nodes.metrics_node import aligned_series, measures, MetricsNode, read_csv  # noqa: E402
+from flexbalance.nodes.metrics_node import (  # noqa: E402
+    aligned_series,
+    measures,
+    MetricsNode,
+    read_csv,
+)
 from flexbalance.nodes.ros_params import fill_imu_message, ns_to_stamp, set_torque  # noqa: E402
 from flexbalance.schemes.registry import make_scheme, scheme_names  # noqa: E402
 from flexbalance.simulation.scenarios import impulse_scenario, step_scenario  # noqa: E402
@@ -38,7 +43,7 @@ G, L = PLANT.gravity, PLANT.length
 DT_NS = 1_000_000
 
 
-# ---- helpers --------------------------------------------------------------------------------
+# ---- helpers ------------------------------------------------------------------------------------
 @pytest.fixture
 def harness():
     h = Harness()
@@ -63,7 +68,7 @@ def rot(axis, angle):
     }[axis]
 
 
-# ---- closed loop over DDS vs the offline simulator ------------------------------------------------
+# ---- closed loop over DDS vs the offline simulator ----------------------------------------------
 def test_lockstep_loop_reproduces_offline_step_response():
     scheme = 'pd_notch_daf' if 'pd_notch_daf' in scheme_names() else 'pd_plus'
     scenario = step_scenario(observe=2.0)
@@ -93,8 +98,9 @@ def test_lockstep_loop_reproduces_offline_step_response():
 
 def _dc_output(scheme, v):
     """
-    Output of a scheme at the steady state of its linearised core for input v held (no
-    bumpless offset) — what a swap without bumpless transfer would command.
+    Return a scheme's output at the steady state of its linearised core for input v held.
+
+    No bumpless offset: what a swap without bumpless transfer would command.
     """
     A, B, C, D = scheme.linear_form()
     if len(A) == 0:
@@ -168,7 +174,7 @@ def test_rejected_parameter_changes_leave_the_running_scheme_untouched():
     np.testing.assert_allclose(res.u, off.u, rtol=0, atol=1e-6)  # same commands as undisturbed
 
 
-# ---- controller alone ----------------------------------------------------------------------------
+# ---- controller alone ---------------------------------------------------------------------------
 def test_imu_timeout_engages_and_releases(harness):
     ctrl = harness.add(
         ControllerNode(
@@ -279,7 +285,7 @@ def test_real_imu_message_sagittal_rotated_mount_is_decoded(harness):
     assert len(commands) == 1
 
 
-# ---- metrics node --------------------------------------------------------------------------------
+# ---- metrics node -------------------------------------------------------------------------------
 def test_metrics_node_measures_equal_offline_on_the_same_data(harness, tmp_path):
     scenario = impulse_scenario(observe=1.0)
     off = simulate(PLANT, make_scheme('pd_plus', PLANT, preset='aggressive'), scenario, seed=11)
@@ -336,7 +342,7 @@ def test_metrics_node_measures_equal_offline_on_the_same_data(harness, tmp_path)
     assert report['impulse_max_deg'] == pytest.approx(expected['impulse_max_deg'], rel=1e-12)
 
 
-# ---- the installed executable, as `ros2 run flexbalance controller` starts it -------------------------
+# ---- the installed executable, as `ros2 run flexbalance controller` starts it -------------------
 def test_installed_controller_executable_publishes_commands(colcon_install, harness):
     exe = colcon_install.resolve_executable('controller')
     env = dict(colcon_install.env, ROS_DOMAIN_ID=os.environ['ROS_DOMAIN_ID'], PYTHONUNBUFFERED='1')

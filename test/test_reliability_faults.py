@@ -6,14 +6,13 @@ fault model sample by sample.
 """
 
 import math
-import os
 
 import numpy as np
 import pytest
 
 rclpy = pytest.importorskip('rclpy')
 
-from flexbalance.model.parameters import PlantParameters  # noqa: E402
+from flexbalance.model.parameters import PlantParameters  # noqa: E402, I100
 from flexbalance.nodes.inprocess import InProcessLoop  # noqa: E402
 from flexbalance.safety import PhysicalBounds, SafeController, state_bound  # noqa: E402
 from flexbalance.schemes.registry import make_scheme  # noqa: E402

@@ -6,7 +6,6 @@ diagnostics say so, and good data that follows is used again (docs/RELIABILITY.m
 """
 
 import math
-import os
 import time
 
 import numpy as np
@@ -14,7 +13,7 @@ import pytest
 
 rclpy = pytest.importorskip('rclpy')
 
-from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus  # noqa: E402
+from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus  # noqa: E402, I100
 from flexbalance.imu_frames import encode, ImuMounting  # noqa: E402
 from flexbalance.model.parameters import PlantParameters  # noqa: E402
 from flexbalance.nodes.controller_node import ControllerNode  # noqa: E402

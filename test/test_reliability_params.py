@@ -17,7 +17,7 @@ import pytest
 
 rclpy = pytest.importorskip('rclpy')
 
-from flexbalance.model.parameters import ParameterError, PlantParameters  # noqa: E402
+from flexbalance.model.parameters import ParameterError, PlantParameters  # noqa: E402, I100
 from flexbalance.nodes.controller_node import ControllerNode  # noqa: E402
 from flexbalance.nodes.inprocess import InProcessLoop  # noqa: E402
 from flexbalance.schemes.registry import make_scheme, scheme_names  # noqa: E402
@@ -53,7 +53,10 @@ CASES = [
         [Parameter('kalman_lqr.output_weight', value=[0.0, 0.0, 0.0])],
         ['kalman_lqr.output_weight', 'not detectable'],
     ),
-    ([Parameter('kalman_lqr.output_weight', value=[-1.0, 0.0, 0.0])], ['kalman_lqr.output_weight']),
+    (
+        [Parameter('kalman_lqr.output_weight', value=[-1.0, 0.0, 0.0])],
+        ['kalman_lqr.output_weight'],
+    ),
     ([Parameter('roo_pd.observer_pole_split', value=0.0)], ['roo_pd.observer_pole_split', 'pole']),
     ([Parameter('roo_pd.k_d', value=0.0)], ['roo_pd.k_d', 'not be stable']),
     # read-only safety limits, an undeclared (typo'd) name

@@ -127,7 +127,8 @@ def test_small_step_and_impulse_equal_the_nonlinear_simulator(name):
     assert sm_lin.overshoot_pct == pytest.approx(sm_sim.overshoot_pct, abs=0.01)
     dist = np.zeros(k0 + n)
     dist[k0: k0 + width] = 2.8
-    res = simulate(PLANT, make_scheme(name, PLANT, overrides=overrides), n_samples=k0 + n, disturbance=dist,
+    res = simulate(PLANT, make_scheme(name, PLANT, overrides=overrides), n_samples=k0 + n,
+                   disturbance=dist,
                    ideal_sensor=True)
     pulse = shifted_sum(unit[:, :, 1].T, [(0, 2.8), (width, -2.8)])
     scale = np.max(np.abs(pulse[0]))

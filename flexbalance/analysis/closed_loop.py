@@ -49,15 +49,20 @@ class ClosedLoop:
     def is_stable(self) -> bool:
         return self.spectral_radius < 1.0
 
-    def frequency_response(self, omega, input='d', output='phi_m', reference_rate=False):
+    def frequency_response(
+        self, omega, input='d', output='phi_m', reference_rate=False  # noqa: A002 (python-control)
+    ):
         """
-        Complex frequency response at angular frequencies ``omega`` (rad/s).
+        Return the complex frequency response at angular frequencies ``omega`` (rad/s).
 
         Parameters
         ----------
+        omega : array_like
+            Angular frequencies, rad/s.
         input : {"d", "phi_des"}
             Disturbance torque (G_d, rad/N·m for φ_m) or reference angle (G_r).
         output : one of ``CL_OUTPUTS``
+            Output signal (``CL_OUTPUTS``).
         reference_rate : bool
             For ``input="phi_des"``: also feed ``φ̇_des = dφ_des/dt`` (an exact ``jω`` for a
             sampled sinusoid); otherwise ``φ̇_des = 0``.
@@ -84,7 +89,7 @@ class ClosedLoop:
             out[k] = self.C[o] @ np.linalg.solve(zk * eye - self.A, bw) + dw
         return out
 
-    def dc_gain(self, input='phi_des', output='phi_m') -> float:
+    def dc_gain(self, input='phi_des', output='phi_m') -> float:  # noqa: A002
         """Return static gain (z = 1) from ``input`` to ``output``."""
         return float(np.real(self.frequency_response([0.0], input, output)[0]))
 
@@ -151,8 +156,9 @@ def assemble(plant_d, controller):
 
 def closed_loop(scheme, plant: PlantParameters | None = None) -> ClosedLoop:
     """
-    Close the loop of ``scheme`` (designed for its own nominal plant) around ``plant``
-    (default: the scheme's plant; pass a variant for robustness studies).
+    Close the loop of ``scheme`` (designed for its own nominal plant) around ``plant``.
+
+    ``plant`` defaults to the scheme's plant; pass a variant for robustness studies.
     """
     plant = plant or scheme.plant
     A, B, C, D = assemble(discrete_plant(plant), scheme.linear_form())

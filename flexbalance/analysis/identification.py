@@ -137,6 +137,7 @@ def tfestimate(
     dt : float
         Sample period, s.
     settings : IdentificationSettings
+        Segment length, overlap, window and padding.
     band_hz : (float, float), optional
         The excited band; bins outside are marked invalid.
 
@@ -220,8 +221,11 @@ def first_crossing_below(f_hz, magnitude, level):
     Parameters
     ----------
     f_hz : ndarray, shape (F,), increasing, > 0
+        Frequencies, Hz.
     magnitude : ndarray, shape (F,), ≥ 0
+        Magnitudes at ``f_hz``.
     level : float
+        The level (same unit as ``magnitude``).
 
     """
     f = np.asarray(f_hz, dtype=float)
@@ -349,7 +353,7 @@ def identified_peak(estimate: FrequencyResponseEstimate, band_hz) -> Peak:
 
 
 # ---- analytic responses of the linearised closed loop ----------------------------------------
-def closed_loop_response(cl, f_hz, input='d', output='phi_m', reference_rate=False):
+def closed_loop_response(cl, f_hz, input='d', output='phi_m', reference_rate=False):  # noqa: A002
     """
     Frequency response of a :class:`~flexbalance.analysis.ClosedLoop`.
 
@@ -363,10 +367,13 @@ def closed_loop_response(cl, f_hz, input='d', output='phi_m', reference_rate=Fal
     Parameters
     ----------
     cl : ClosedLoop
+        The closed loop.
     f_hz : array_like, shape (F,)
         Frequencies, Hz.
     input : {"d", "phi_des"}
+        Disturbance torque (G_d) or reference angle (G_r).
     output : {"phi_m", "dphi_m", "a_m", "u"}
+        Output signal.
     reference_rate : bool
         For ``input="phi_des"``: also feed ``φ̇_des = jω φ_des``.
 
@@ -478,8 +485,10 @@ def analytic_peaks(cl, bands, n_grid=250, refinements=3):
 
 def low_coherence_bands(estimate: FrequencyResponseEstimate, band_hz, merge_gap_bins=3):
     """
-    Frequency ranges (Hz) inside ``band_hz`` whose bins are not valid (coherence below the
-    threshold), as ``[[f_first, f_last], ...]``.
+    Return the frequency ranges (Hz) inside ``band_hz`` whose bins are not valid.
+
+    A bin is not valid where the coherence is below the threshold; the ranges come as
+    ``[[f_first, f_last], ...]``.
 
     Runs of invalid bins separated by at most ``merge_gap_bins`` valid bins are merged (a
     scatter of single valid bins inside a poorly excited range does not make it usable).

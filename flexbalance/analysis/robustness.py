@@ -51,6 +51,7 @@ def plant_variants(
     Parameters
     ----------
     nominal : PlantParameters
+        The nominal plant.
     variation : float
         Relative change, 0.2 for ±20 %.
 

@@ -107,7 +107,7 @@ class SweepSettings:
         return self.lead_s + self.duration_s + self.tail_s
 
     def amplitude_at(self, f_hz):
-        """The amplitude profile ``A(f)`` (units of ``amplitude``) at frequencies ``f_hz``."""
+        """Return the amplitude profile ``A(f)`` (units of ``amplitude``) at ``f_hz``."""
         f = np.asarray(f_hz, dtype=float)
         with np.errstate(divide='ignore'):
             shape = (f / self.corner_hz) ** self.exponent
@@ -119,13 +119,14 @@ class SweepSettings:
 
 def log_chirp(dt: float, settings: SweepSettings):
     """
-    Sampled logarithmic chirp with the amplitude profile of ``settings``.
+    Return a sampled logarithmic chirp with the amplitude profile of ``settings``.
 
     Parameters
     ----------
     dt : float
         Sample period, s.
     settings : SweepSettings
+        Band, duration and amplitude profile of the sweep.
 
     Returns
     -------

@@ -56,8 +56,10 @@ def _check(t, y):
 
 def settling_time(t, y, step_time, initial, target, band=0.05) -> float:
     """
-    Time (s) after ``step_time`` until ``y`` stays within ``±band·|target − initial|`` of
-    ``target``.  Returns ``inf`` if the last sample is still outside the band.
+    Return the time (s) after ``step_time`` until ``y`` stays within its band of ``target``.
+
+    The band is ``±band·|target − initial|``.  Returns ``inf`` if the last sample is still
+    outside the band.
     """
     t, y = _check(t, y)
     step = abs(target - initial)
@@ -95,9 +97,11 @@ def step_metrics(t, y, step_time, initial, target, band=0.05) -> StepMetrics:
 
 def impulse_metrics(t, phi, u, event_time, torque_max, baseline=0.0) -> ImpulseMetrics:
     """
-    ``φ_i,max``, ``φ_i,min`` (deg, relative to ``baseline`` rad) after ``event_time`` and the
-    control effort over the same window: peak ``|u|``, RMS of ``u`` (N·m), and time (s) with
-    ``|u| ≥ torque_max`` (actuator saturated).
+    Return the impulse response measures after ``event_time``.
+
+    ``φ_i,max``, ``φ_i,min`` (deg, relative to ``baseline`` rad) and the control effort over
+    the same window: peak ``|u|``, RMS of ``u`` (N·m), and time (s) with ``|u| ≥ torque_max``
+    (actuator saturated).
     """
     t, phi = _check(t, phi)
     u = np.asarray(u, dtype=float)

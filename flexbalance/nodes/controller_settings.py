@@ -16,6 +16,7 @@ import math
 
 from rcl_interfaces.msg import ParameterType
 
+from .imu_input import declare_imu_input_parameters
 from .ros_params import (
     dataclass_from_node,
     declare_dataclass,
@@ -32,7 +33,6 @@ from ..model.parameters import (
     ParameterError,
     PlantParameters,
 )
-from .imu_input import declare_imu_input_parameters
 from ..safety import PhysicalBounds, SafetyConfig, StampPolicy
 from ..schemes.base import param
 from ..schemes.registry import scheme_names

@@ -22,6 +22,7 @@ from ..model.parameters import ParameterError, PlantParameters
 
 SAMPLE_RATE_RANGE = (100.0, 1000.0)  # Hz: the rates the schemes are designed and tested at
 
+
 @dataclass(frozen=True)
 class ImuInput:
     """

@@ -58,7 +58,7 @@ def plant_overrides(plant: PlantParameters) -> list:
 
 
 def _changes(values: np.ndarray):
-    """Indices where a sampled signal changes (index 0 if it starts non-zero)."""
+    """Return the indices where a sampled signal changes (index 0 if it starts non-zero)."""
     v = np.asarray(values, dtype=float).reshape(len(values), -1)
     idx = [0] if np.any(v[0] != 0.0) else []
     idx += list(np.nonzero(np.any(v[1:] != v[:-1], axis=1))[0] + 1)
@@ -307,7 +307,9 @@ def run_closed_loop_inprocess(
     Parameters
     ----------
     scheme : str or Scheme
+        Scheme name, or a scheme object to run.
     scenario : Scenario
+        Reference and disturbance signals.
     seed : int
         IMU noise seed (the offline simulator's ``seed``).
     lockstep : bool

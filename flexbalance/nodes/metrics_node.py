@@ -54,6 +54,7 @@ from .ros_params import (
     set_torque,
     stamp_to_ns,
 )
+from .runner import run_nodes
 from ..analysis.recorded import (  # noqa: F401 (read_csv, measures: this module's API)
     aligned_series,
     CSV_HEADER,
@@ -63,7 +64,6 @@ from ..analysis.recorded import (  # noqa: F401 (read_csv, measures: this module
     measures,
     read_csv,
 )
-from .runner import run_nodes
 from ..imu_frames import decode, ImuFrameError
 from ..recording.bag import BagWriter, DEFAULT_FLUSH_PERIOD_S, RUN_TOPICS
 from ..report.files import write_json_atomic

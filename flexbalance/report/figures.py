@@ -268,9 +268,11 @@ def plot_bode(rows, path, f_range=(0.1, 30.0)):
 
 def plot_robustness(rows, path):
     """
-    Per resonance: a bar from the smallest to the largest G_d peak over the ±20 % plant
-    variants (identified, thick — or analytic in fast mode; analytic, thin), the nominal
-    plant marked; schemes with unstable variants are flagged.
+    Draw the G_d peak range of each resonance over the ±20 % plant variants.
+
+    Per resonance a bar from the smallest to the largest peak (identified, thick — or analytic
+    in fast mode; analytic, thin), the nominal plant marked; schemes with unstable variants
+    are flagged.
     """
     rows = [r for r in rows if r.get('robust_peaks_db')]
     col = _colours(rows)

@@ -12,7 +12,7 @@ import numpy as np
 
 
 def _jsonable(obj):
-    """numpy scalars/arrays to plain Python; non-finite floats to None (strict JSON)."""
+    """Convert numpy scalars/arrays to plain Python, non-finite floats to None (strict JSON)."""
     if isinstance(obj, dict):
         return {str(k): _jsonable(v) for k, v in obj.items()}
     if isinstance(obj, (list, tuple)):

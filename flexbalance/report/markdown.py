@@ -9,9 +9,9 @@ from __future__ import annotations
 
 import math
 
+from .tuning import tuning_section
 from ..analysis.adaptive_robustness import CONVERGENCE_TIME_S, EXCITATION_RMS
 from ..analysis.performance import BANDWIDTH_AGREEMENT_REL, PEAK_AGREEMENT_DB
-from .tuning import tuning_section
 from ..analysis.requirements import REQUIREMENTS
 
 ADAPTATION_RUN_TEXT = (
@@ -345,7 +345,9 @@ def _tuning_section(results):
     if not tuned:
         return []
     return [
-        tuning_section(tuned['schemes'], '6c. Tuner versus hand-tuned presets', base_path=tuned['dir'])
+        tuning_section(
+            tuned['schemes'], '6c. Tuner versus hand-tuned presets', base_path=tuned['dir']
+        )
     ]
 
 
@@ -359,7 +361,8 @@ def _adaptive_section(results):
         add(
             'The adaptive scheme keeps re-designing itself, so its robustness is measured at the '
             f'design it has reached on each variant after a {ADAPTATION_RUN_TEXT} (the same '
-            'figures as §5); the fixed schemes keep their nominal design (docs/ADAPTIVE_NOTCH.md).\n'
+            'figures as §5); the fixed schemes keep their nominal design '
+            '(docs/ADAPTIVE_NOTCH.md).\n'
         )
         add(adaptive['markdown'] + '\n')
     return lines

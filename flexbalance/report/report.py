@@ -25,9 +25,9 @@ from .markdown import render_markdown
 from .parallel import run_rows, write_figures
 from .progress import ProgressBar
 from .tuning import default_tuning_dir, load_tuning_results
+from ..analysis.adaptive_robustness import adaptive_comparison, robustness_figure
 from ..analysis.performance import BASELINE_LABEL, EvaluationSettings, versus_baseline
 from ..analysis.requirements import requirements_table
-from ..analysis.adaptive_robustness import adaptive_comparison, robustness_figure
 from ..schemes import scheme_class, scheme_names
 
 FIGURES = {

@@ -241,8 +241,10 @@ class ControllerCore:
 
     def linearised(self, mgl: float):
         """
-        Return the linear discrete controller ``x⁺ = A_l x + B_l v, u = C_l x + D_l v`` with
-        ``sin g ≈ g`` and the ``E u`` feedback closed (no saturation, no offset).
+        Return the linear discrete controller ``(A_l, B_l, C_l, D_l)``.
+
+        ``x⁺ = A_l x + B_l v, u = C_l x + D_l v`` with ``sin g ≈ g`` and the ``E u`` feedback
+        closed (no saturation, no offset).
         """
         C_l = self.C - (mgl * self.C_g if self.gravity_compensation else 0.0)
         D_l = self.D - (mgl * self.D_g if self.gravity_compensation else 0.0)
@@ -355,8 +357,10 @@ class Scheme:
     # ---- running ---------------------------------------------------------------------------
     def reset(self, measurement, last_command=0.0, reference=(0.0, 0.0)):
         """
-        Initialise from the current measurement ``(φ_m, φ̇_m, a_m)`` and the last command
-        sent (N·m), so that taking over from another scheme causes no torque jump.
+        Initialise from the current measurement and the last command sent.
+
+        The measurement is ``(φ_m, φ̇_m, a_m)``, the command in N·m, so that taking over from
+        another scheme causes no torque jump.
 
         ``measurement`` has shape (3,) or (V, 3) for V plant variants.
         """
@@ -399,8 +403,10 @@ class Scheme:
 
     def step(self, measurement, reference=(0.0, 0.0)):
         """
-        One sample: the torque request ``u`` (N·m) for measurement ``(φ_m, φ̇_m, a_m)`` and
-        reference ``(φ_des, φ̇_des)``.  Returns a float, or shape (V,) for a batch.
+        Return the torque request ``u`` (N·m) of one sample.
+
+        For measurement ``(φ_m, φ̇_m, a_m)`` and reference ``(φ_des, φ̇_des)``; a float, or
+        shape (V,) for a batch.
 
         Raises
         ------

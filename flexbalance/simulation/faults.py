@@ -74,9 +74,13 @@ def simulate_with_faults(
     Parameters
     ----------
     params : PlantParameters
+        The plant.
     scheme : Scheme
+        The supervised scheme.
     scenario : Scenario
+        Reference and disturbance signals.
     faults : FaultConfig
+        The faults the plant injects into its IMU stream.
     seed : int
         IMU noise seed (as :func:`simulate`).
     fault_seed : int
@@ -84,8 +88,11 @@ def simulate_with_faults(
     make_fallback : callable, optional
         Builds the fallback scheme (default PD+ nominal).
     safety : SafetyConfig
+        The supervisor's configuration.
     timeout : float
         s; the node's IMU timeout (zero torque).
+    ideal_sensor : bool
+        Switch the IMU noise and quantisation off.
 
     """
     if ideal_sensor:

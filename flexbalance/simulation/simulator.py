@@ -112,7 +112,13 @@ def simulate(
         ``step(measurement, reference) -> torque``.
     scenario : Scenario, optional
         Reference and disturbance signals; alternatively give ``n_samples`` and optionally
-        ``reference`` (N, 2) and ``disturbance`` (N,) or (N, V) arrays.
+        ``reference`` and ``disturbance``.
+    n_samples : int, optional
+        Samples to run without a scenario.
+    reference : array_like, shape (N, 2), optional
+        ``(φ_des, φ̇_des)`` per sample without a scenario (default zero).
+    disturbance : array_like, shape (N,) or (N, V), optional
+        Disturbance torque d per sample without a scenario, N·m (default zero).
     seed : int
         IMU noise seed.
     ideal_sensor : bool
