@@ -17,6 +17,8 @@ from flexbalance.simulation.faults import fall_angle
 from flexbalance.testing.deployed import Install, run_loop
 import pytest
 
+pytestmark = pytest.mark.slow  # colcon-installed executables as separate processes
+
 pytest.importorskip('rclpy')
 # the executables spin the EventsExecutor through the runner of issue 11; with the
 # SingleThreadedExecutor a 1 kHz loop over two Python processes loses samples (docs/NODES.md)

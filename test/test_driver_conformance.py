@@ -17,6 +17,7 @@ import numpy as np
 import pytest
 
 rclpy = pytest.importorskip('rclpy')
+pytestmark = pytest.mark.slow  # twelve driver streams closing the loop over DDS
 
 from flexbalance.model.parameters import PlantParameters  # noqa: E402, I100
 from flexbalance.model.plant import FlexiblePendulum  # noqa: E402

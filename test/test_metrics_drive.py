@@ -19,6 +19,7 @@ from rclpy.parameter import Parameter  # noqa: E402
 P = nominal_parameters()
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize('scenario', ['step', 'impulse'])
 def test_metrics_node_drives_the_scenario_and_matches_offline(tmp_path, scenario):
     seed = 3

@@ -143,6 +143,7 @@ while True:
 """
 
 
+@pytest.mark.slow
 def test_report_file_written_atomically_survives_kills_mid_write(tmp_path):
     path = tmp_path / 'report.json'
     env = dict(os.environ, PYTHONPATH=str(REPO))

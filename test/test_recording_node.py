@@ -21,6 +21,7 @@ import numpy as np
 import pytest
 
 rclpy = pytest.importorskip('rclpy')
+pytestmark = pytest.mark.slow  # lockstep runs over DDS and killed recorder processes
 
 from flexbalance.analysis import impulse_metrics, step_metrics  # noqa: E402, I100
 from flexbalance.model import nominal_parameters  # noqa: E402
