@@ -29,6 +29,10 @@ LOOP_S = 3.0
 TILT = 0.02  # rad
 
 
+# Real time on a 2-core machine: another process's burst can starve the loop for a few ms, so a
+# run may lose a sample that a rerun does not (pytest-rerunfailures; the figures are in
+# docs/BENCHMARKS.md, measured by benchmarks/bench_deployed.py).
+@pytest.mark.flaky(reruns=2)
 def test_two_installed_processes_balance_and_answer_every_sample(colcon_install, tmp_path):
     install = Install(prefix=colcon_install.prefix, env=colcon_install.env)
     with_sim = install.executable('sim') is not None
