@@ -186,15 +186,38 @@ def one_run(install, shape, params, workdir, until, timeout, used_domains, probe
         return run
 
 
+# With --realtime: SCHED_FIFO priority for every process, the controller on its own core.
+REALTIME_CPUS = {'controller': [1], 'plant': [0], 'metrics': [0]}
+
+
+def with_process_settings(params, args):
+    """Return ``params`` with the ``realtime.*`` settings of ``--realtime`` for every node."""
+    if not args.realtime:
+        return params
+    return {
+        node: dict(values, **{
+            'realtime.priority': args.realtime,
+            'realtime.cpu_affinity': REALTIME_CPUS[node],
+            'realtime.lock_memory': True,
+        })
+        for node, values in params.items()
+    }
+
+
 def rate_run(install, config, shape, args, workdir, used):
     n = int(round(args.duration * 1000))
     params = {
         'plant': {'max_samples': n, 'wait_for_controller': config != 'plant', 'seed': 0},
         'controller': {'scheme': args.rate_scheme},
-        'metrics': {'scenario': 'none', 'csv_file': '', 'exit_when_done': False},
+        'metrics': {
+            'scenario': 'none', 'csv_file': '', 'exit_when_done': False,
+            # 'csv' without a csv_file records nothing: the loop alone; --rate-record mcap
+            'record_format': args.rate_record,
+        },
     }
     return one_run(
-        install, shape, params, workdir, 'plant', args.duration + 60, used, probe=config == 'plant'
+        install, shape, with_process_settings(params, args), workdir, 'plant', args.duration + 60,
+        used, probe=config == 'plant',
     )
 
 
@@ -211,7 +234,10 @@ def scenario_run(install, shape, scheme, scenario, seed, args, workdir, used):
             'discovery_timeout': 30.0,
         },
     }
-    return one_run(install, shape, params, workdir, 'report', args.observe + 90, used)
+    return one_run(
+        install, shape, with_process_settings(params, args), workdir, 'report', args.observe + 90,
+        used,
+    )
 
 
 # ---- tables -------------------------------------------------------------------------------------
@@ -376,6 +402,15 @@ def parse(argv):
     ap.add_argument('--configs', default='plant,two,three', help='plant, two, three')
     ap.add_argument('--scenarios', default='step,impulse')
     ap.add_argument('--rate-scheme', default='pd_plus', help='scheme of the rate runs')
+    ap.add_argument(
+        '--rate-record', choices=['csv', 'mcap'], default='csv',
+        help="the rate runs' metrics node: 'csv' (no file: records nothing) or 'mcap' (the bag)",
+    )
+    ap.add_argument(
+        '--realtime', type=int, default=0, metavar='PRIORITY',
+        help='SCHED_FIFO priority of every process, controller on CPU 1, the rest on CPU 0, '
+        'memory locked (0: normal scheduling)',
+    )
     ap.add_argument(
         '--quick', action='store_true', help=f'defaults {",".join(QUICK_SCHEMES)}, 1 run, 10 s'
     )

@@ -92,6 +92,14 @@ controller:
       sign: 1               # +1 | -1 (e.g. IMU turned 180° about z)
       up_axis: z            # IMU axis along the torso, away from the joint
       remove_gravity: true  # a_m = f·t + g sin(phi_m) from the specific force
+      frame_convention: auto  # auto (ned iff frame_id ends in _ned) | enu | ned
+      mounting_rpy: [0.0, 0.0, 0.0]  # rad, IMU frame in the torso frame (URDF roll, pitch, yaw)
+    # --- the IMU driver (docs/NODES.md "Connecting a real IMU"); read-only ---
+    sample_rate: 1000.0     # Hz, the IMU's rate (100-1000): every scheme is designed at it
+    orientation_source: auto  # message | estimate (tilt estimator) | auto (message if present)
+    tilt:                   # the tilt estimator (flexbalance/estimation/tilt.py)
+      time_constant: 1.0    # s, crossover: accelerometer below 1/tau, gyro above
+      bias_time_constant: 10.0  # s, gyro-bias estimate; 0 = none
     timeout: 0.1            # s without a valid IMU sample → timeout_action
     timeout_action: zero    # zero | hold
     frame_id: base_link     # header.frame_id of the command
@@ -111,8 +119,14 @@ controller:
       max_latency: 0.02           # s later than the best seen → counted as late (still used)
       baseline_leak: 0.001        # s/s, the latency baseline follows drift / lasting changes
       resync_after: 200           # consecutive old/future stamps → follow the re-based stream
+      baseline_samples: 20        # samples after a (re)start with a provisional latency baseline
+      burst_window: 0.05          # s a bursty (USB) stream may lag its schedule
+      rate_tolerance: 0.05        # refuse at start beyond this stamp-rate mismatch; 0 = no check
+      rate_check_time: 0.5        # s of stamps the start rate check measures
+      interleave_window: 64       # messages the interleaved-stream detector looks back over
     gap_fill_max: 50              # missed samples filled with the held measurement; more → restart
     min_rate_fraction: 0.5        # IMU rate below this × nominal → WARN
+    rate_hysteresis: 0.2          # recovered only above min_rate_fraction × (1 + this)
     low_rate_action: warn         # warn | fallback (run fallback_scheme while the rate is low)
     state_margin: 2.0             # × the worst-case (ℓ1) state bound → state diverged → reset
     fault_window: 100             # samples; a second fault this soon after a reset → fallback
