@@ -368,32 +368,8 @@ def cmd_demo(args):
 
 
 # ---- parser -------------------------------------------------------------------------------
-def build_parser() -> argparse.ArgumentParser:
-    parser = argparse.ArgumentParser(
-        prog='flexbalance',
-        description=(
-            "Vibration-aware balance control of a flexible inverted pendulum (LOLA's upper body)."
-        ),
-    )
-    sub = parser.add_subparsers(dest='command', required=True)
-
-    p = sub.add_parser('model', help='print/write the linear model: A, B, C, D, poles and zeros')
-    p.add_argument('--json', metavar='FILE', help='also write the model as JSON')
-    _add_plant_argument(p)
-    p.add_argument(
-        '--scheme', default=None, help="also show this scheme's closed-loop eigenvalues"
-    )
-    p.add_argument('--preset', default=None, help='preset of --scheme')
-    p.add_argument(
-        '--set', action='append', metavar='KEY=VALUE', help='override a parameter of --scheme'
-    )
-    p.set_defaults(func=cmd_model)
-
-    p = sub.add_parser(
-        'schemes', help='list the control schemes, their parameters, units and presets'
-    )
-    p.set_defaults(func=cmd_schemes)
-
+def _add_simulate_parser(sub):
+    """Add the ``simulate`` subcommand to the subparsers ``sub``."""
     p = sub.add_parser('simulate', help='closed-loop simulation of one scheme through a scenario')
     p.add_argument(
         '--scenario',
@@ -423,6 +399,58 @@ def build_parser() -> argparse.ArgumentParser:
         help='scheme parameters from a ROS parameter file (as `flexbalance tune` writes)',
     )
     p.set_defaults(func=cmd_simulate)
+
+
+def _add_tune_parser(sub):
+    """Add the ``tune`` subcommand (docs/TUNING.md) to the subparsers ``sub``."""
+    p = sub.add_parser(
+        'tune', help='tune a scheme against goals over plant variants (robust, fixed structure)'
+    )
+    p.add_argument('scheme', help='scheme name (see `flexbalance schemes`)')
+    p.add_argument('--goals', metavar='YAML', help='goals file (default config/tune_goals.yaml)')
+    p.add_argument(
+        '--variants',
+        default='spec',
+        metavar='SET',
+        help='plants: spec (nominal + the ten ±20 %% variants, default), nominal, '
+        'random:N[:SPREAD], or a YAML file of variants',
+    )
+    p.add_argument('--fast', action='store_true', help='small budget, no sweeps in verification')
+    p.add_argument('--seed', type=int, default=0, help='search and IMU-noise seed')
+    p.add_argument('--evaluations', type=int, default=None, help='global search budget')
+    p.add_argument('--out', required=True, metavar='DIR', help='output directory')
+    _add_plant_argument(p)
+    p.add_argument('--quiet', action='store_true', help='no progress bar')
+    p.set_defaults(func=cmd_tune)
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(
+        prog='flexbalance',
+        description=(
+            "Vibration-aware balance control of a flexible inverted pendulum (LOLA's upper body)."
+        ),
+    )
+    sub = parser.add_subparsers(dest='command', required=True)
+
+    p = sub.add_parser('model', help='print/write the linear model: A, B, C, D, poles and zeros')
+    p.add_argument('--json', metavar='FILE', help='also write the model as JSON')
+    _add_plant_argument(p)
+    p.add_argument(
+        '--scheme', default=None, help="also show this scheme's closed-loop eigenvalues"
+    )
+    p.add_argument('--preset', default=None, help='preset of --scheme')
+    p.add_argument(
+        '--set', action='append', metavar='KEY=VALUE', help='override a parameter of --scheme'
+    )
+    p.set_defaults(func=cmd_model)
+
+    p = sub.add_parser(
+        'schemes', help='list the control schemes, their parameters, units and presets'
+    )
+    p.set_defaults(func=cmd_schemes)
+
+    _add_simulate_parser(sub)
     _add_analyze_parser(sub)
 
     # --- report (analysis helper) ---
@@ -447,26 +475,7 @@ def build_parser() -> argparse.ArgumentParser:
     _add_plant_argument(p)
     p.add_argument('--quiet', action='store_true', help='no progress bar')
     p.set_defaults(func=cmd_report)
-    # --- tune (docs/TUNING.md) ---
-    p = sub.add_parser(
-        'tune', help='tune a scheme against goals over plant variants (robust, fixed structure)'
-    )
-    p.add_argument('scheme', help='scheme name (see `flexbalance schemes`)')
-    p.add_argument('--goals', metavar='YAML', help='goals file (default config/tune_goals.yaml)')
-    p.add_argument(
-        '--variants',
-        default='spec',
-        metavar='SET',
-        help='plants: spec (nominal + the ten ±20 %% variants, default), nominal, '
-        'random:N[:SPREAD], or a YAML file of variants',
-    )
-    p.add_argument('--fast', action='store_true', help='small budget, no sweeps in verification')
-    p.add_argument('--seed', type=int, default=0, help='search and IMU-noise seed')
-    p.add_argument('--evaluations', type=int, default=None, help='global search budget')
-    p.add_argument('--out', required=True, metavar='DIR', help='output directory')
-    _add_plant_argument(p)
-    p.add_argument('--quiet', action='store_true', help='no progress bar')
-    p.set_defaults(func=cmd_tune)
+    _add_tune_parser(sub)
 
     p = sub.add_parser(
         'demo', help='the main job: comparison report + closed loop over ROS 2 vs offline'

@@ -159,18 +159,23 @@ def build_report(
         workers=workers,
     )
     results = _results(evaluated, settings, seed, t_eval, written, adaptive)
-    tuning_dir = default_tuning_dir(out_dir)  # `flexbalance tune` results, docs/TUNING.md
-    if tuning_dir is not None and load_tuning_results(tuning_dir):
-        results['tuning'] = {
-            'dir': os.path.relpath(tuning_dir, out_dir),
-            'schemes': load_tuning_results(tuning_dir),
-        }
+    _add_tuning_results(results, out_dir)
     results['meta']['wall_time_s'] = time.perf_counter() - t0
     write_json_atomic(out_dir / 'results.json', results)
     write_atomic(out_dir / 'report.md', render_markdown(results))
     results['meta']['wall_time_s'] = time.perf_counter() - t0
     bar.close(f'wrote {out_dir} in {results["meta"]["wall_time_s"]:.1f} s')
     return results
+
+
+def _add_tuning_results(results, out_dir):
+    """Add the stored `flexbalance tune` results (docs/TUNING.md), if any, to ``results``."""
+    tuning_dir = default_tuning_dir(out_dir)
+    if tuning_dir is not None and load_tuning_results(tuning_dir):
+        results['tuning'] = {
+            'dir': os.path.relpath(tuning_dir, out_dir),
+            'schemes': load_tuning_results(tuning_dir),
+        }
 
 
 def _compare_with_baseline(evaluated):
