@@ -5,23 +5,24 @@ controller:
     scheme: pd_adaptive_notch
     pd_adaptive_notch:
       bumpless_time_constant: 0.05
-      k_p: 4514.195512291796
-      k_d: 1036.3724933731066
+      k_p: 4484.659366390553
+      k_d: 657.046866881572
       notch_omega: [61.58, 86.71, 98.65]
-      notch_damping: [0.30957153150777644, 0.26492733122831025, 0.30825972821006453]
-      notch_depth: 0.008732053336384802
+      notch_damping: [0.1, 0.15, 0.15]
+      notch_depth: 1.1081133586234133e-08
       k_a: 0.0
       acceleration_sign: -1.0
+      wide_notch_damping: [0.3, 0.4, 0.4]
       adaptation_enabled: true
-      damping_gain: 28.214605633095765
-      damping_width: 0.9577775466559171
-      damping_phase_offset_deg: -18.34558794339827
-      damping_highpass: 23.54896710024384
+      damping_gain: [70.0, 40.0, 60.0]
+      damping_width: [0.25, 0.1, 0.1]
+      damping_phase_offset_deg: [-30.0, 0.0, 0.0]
+      damping_highpass: 40.0
       damping_notch_damping: 0.25
       max_retune_rate: 0.3
       retune_tolerance: 0.005
-      estimator_fft_size: 256.0
-      estimator_decimation: 20.0
-      estimator_averaging: 0.2
-      confidence_low_db: 6.0
-      confidence_high_db: 12.0
+      confirm_time: 25.0
+      probe_rms: 4.0
+      estimator_averaging: 0.1
+      estimator_sigma: 0.006
+      estimator_detection: 25.0
