@@ -230,7 +230,8 @@ def scenario_run(install, shape, scheme, scenario, seed, args, workdir, used):
             'observe': args.observe,
             'step_time': EVENT_S,
             'impulse_start': EVENT_S,
-            'csv_file': str(workdir / 'record.csv'),
+            # the node's default recording, the MCAP bag, into the work directory
+            'bag_path': str(workdir / f'bag-{scheme}-{scenario}-{seed}-{time.time_ns()}'),
             'discovery_timeout': 30.0,
         },
     }

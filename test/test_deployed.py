@@ -46,6 +46,7 @@ def test_two_installed_processes_balance_and_answer_every_sample(colcon_install,
             'scenario': 'step',
             'step_time': 1.0,
             'observe': LOOP_S - 1.0,
+            'record_format': 'csv',
             'csv_file': str(tmp_path / 'record.csv'),
             'discovery_timeout': 60.0,
         }
