@@ -16,10 +16,11 @@ from dataclasses import dataclass
 import importlib.util
 import os
 from pathlib import Path
-import subprocess
 import sys
 from unittest import mock
 
+from flexbalance.testing import deployed
+from flexbalance.testing.deployed import colcon_environment  # noqa: F401 (test_packaging)
 from flexbalance.testing.ros_domain import lease_domain
 import pytest
 
@@ -29,31 +30,10 @@ COLCON_BUILD_TIMEOUT_S = 600
 
 
 def colcon_command() -> list:
-    """
-    Return the colcon command line prefix, run by *this* interpreter.
-
-    colcon builds Python packages with ``sys.executable``, so running it from the test's own
-    interpreter makes the installed scripts' shebang (and their dependencies) this venv's.
-    Skips the calling test if colcon is not importable.
-    """
+    """Return the colcon command line prefix; skip the calling test if colcon is missing."""
     if importlib.util.find_spec('colcon_core') is None:
         pytest.skip('colcon is not installed (pip install colcon-common-extensions)')
-    script = Path(sys.executable).with_name('colcon')
-    if script.is_file():
-        return [str(script)]
-    return [
-        sys.executable,
-        '-c',
-        'import sys; from colcon_core.command import main; sys.exit(main())',
-    ]
-
-
-def colcon_environment(home: Path) -> dict:
-    """Environment for running colcon: user-level colcon defaults are ignored."""
-    env = os.environ.copy()
-    env['COLCON_HOME'] = str(home)
-    env.pop('COLCON_DEFAULTS_FILE', None)
-    return env
+    return deployed.colcon_command()
 
 
 @dataclass(frozen=True)
@@ -113,36 +93,13 @@ def _python_path_without_source(site_packages: Path) -> str:
 @pytest.fixture(scope='session')
 def colcon_install(tmp_path_factory) -> ColconInstall:
     """Build flexbalance with ``colcon build`` once per session into a temporary tree."""
-    command = colcon_command()
+    colcon_command()  # skips the session's colcon tests if colcon is missing
     root = tmp_path_factory.mktemp('colcon')
     install_base = root / 'install'
-    result = subprocess.run(
-        command
-        + [
-            '--log-base',
-            str(root / 'log'),
-            'build',
-            '--base-paths',
-            str(REPO_ROOT),
-            '--build-base',
-            str(root / 'build'),
-            '--install-base',
-            str(install_base),
-            '--packages-select',
-            PACKAGE_NAME,
-        ],
-        cwd=root,
-        env=colcon_environment(root / 'colcon_home'),
-        stdin=subprocess.DEVNULL,
-        capture_output=True,
-        text=True,
-        timeout=COLCON_BUILD_TIMEOUT_S,
-    )
-    if result.returncode != 0:
-        pytest.fail(
-            f'colcon build failed (exit {result.returncode}):\n'
-            f'{result.stdout[-4000:]}\n{result.stderr[-4000:]}'
-        )
+    try:
+        deployed.colcon_build(REPO_ROOT, root, COLCON_BUILD_TIMEOUT_S)
+    except deployed.DeployedError as exc:
+        pytest.fail(str(exc))
     prefix = install_base / PACKAGE_NAME
     python_dir = f'python{sys.version_info.major}.{sys.version_info.minor}'
     site_packages = prefix / 'lib' / python_dir / 'site-packages'

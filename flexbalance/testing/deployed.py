@@ -82,6 +82,31 @@ def install_from(prefix: Path, base_env: Optional[Mapping] = None) -> Install:
     return Install(prefix=prefix, env=env)
 
 
+def colcon_command() -> List[str]:
+    """
+    Return the colcon command line prefix, run by *this* interpreter.
+
+    colcon builds Python packages with ``sys.executable``, so running it from this interpreter
+    makes the installed scripts' shebang (and their dependencies) this environment's.
+    """
+    script = Path(sys.executable).with_name('colcon')
+    if script.is_file():
+        return [str(script)]
+    return [
+        sys.executable,
+        '-c',
+        'import sys; from colcon_core.command import main; sys.exit(main())',
+    ]
+
+
+def colcon_environment(home: Path) -> dict:
+    """Return the environment for running colcon: user-level colcon defaults are ignored."""
+    env = os.environ.copy()
+    env['COLCON_HOME'] = str(home)
+    env.pop('COLCON_DEFAULTS_FILE', None)
+    return env
+
+
 def colcon_build(source: Path, root: Path, timeout: float = 600.0) -> Install:
     """
     Build the package at ``source`` with ``colcon build`` into ``root``; return the tree.
@@ -94,19 +119,9 @@ def colcon_build(source: Path, root: Path, timeout: float = 600.0) -> Install:
         If the build fails (with colcon's output).
 
     """
-    script = Path(sys.executable).with_name('colcon')
-    command = (
-        [str(script)]
-        if script.is_file()
-        else [
-            sys.executable,
-            '-c',
-            'import sys; from colcon_core.command import main; sys.exit(main())',
-        ]
-    )
+    command = colcon_command()
     root.mkdir(parents=True, exist_ok=True)
-    env = dict(os.environ, COLCON_HOME=str(root / 'colcon_home'))
-    env.pop('COLCON_DEFAULTS_FILE', None)
+    env = colcon_environment(root / 'colcon_home')
     result = subprocess.run(
         command
         + [
