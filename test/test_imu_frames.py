@@ -10,39 +10,11 @@ from flexbalance.imu_frames import (
     ImuMounting,
     quaternion_to_matrix,
 )
+from kinematics import matrix_to_quaternion, rot  # test/ helper
 import numpy as np
 import pytest
 
 G, L = 9.81, 0.9
-
-
-def rot(axis, angle):
-    """Rotation matrix about a principal axis (independent of the quaternion code)."""
-    c, s = math.cos(angle), math.sin(angle)
-    if axis == 'x':
-        return np.array([[1, 0, 0], [0, c, -s], [0, s, c]])
-    if axis == 'y':
-        return np.array([[c, 0, s], [0, 1, 0], [-s, 0, c]])
-    return np.array([[c, -s, 0], [s, c, 0], [0, 0, 1]])
-
-
-def matrix_to_quaternion(R):
-    """(w, x, y, z) of a rotation matrix (Shepperd's method, largest diagonal branch)."""
-    tr = np.trace(R)
-    if tr > 0:
-        s = 2 * math.sqrt(1 + tr)
-        return np.array(
-            [s / 4, (R[2, 1] - R[1, 2]) / s, (R[0, 2] - R[2, 0]) / s, (R[1, 0] - R[0, 1]) / s]
-        )
-    i = int(np.argmax(np.diag(R)))
-    j, k = (i + 1) % 3, (i + 2) % 3
-    s = 2 * math.sqrt(1 + R[i, i] - R[j, j] - R[k, k])
-    q = np.empty(4)
-    q[0] = (R[k, j] - R[j, k]) / s
-    q[1 + i] = s / 4
-    q[1 + j] = (R[j, i] + R[i, j]) / s
-    q[1 + k] = (R[k, i] + R[i, k]) / s
-    return q
 
 
 def real_imu(plane, phi, dphi, ddphi, mount_yaw=0.0, world_yaw=0.0):
