@@ -62,11 +62,12 @@ import numpy as np
 
 from .probe import probe_lines, probe_table, ProbeSettings
 from .resonance_tracker import TrackerError
+from .staged import StagedWork
 
 GRID_PARTS = 2  # the pursuit's profile over the search grid is computed in this many stages
 
 
-class ModalProbeTracker:
+class ModalProbeTracker(StagedWork):
     """
     Identifies ``len(initial_hz)`` structural modes (Hz) online with a probe torque.
 
@@ -226,17 +227,6 @@ class ModalProbeTracker:
             self._job = self._frame_job(a, u)
         if self._slewing:
             self._slew()
-
-    def work(self) -> bool:
-        """Run one stage of pending frame analysis; True if a stage ran."""
-        job = self._job
-        if job is None:
-            return False
-        try:
-            next(job)
-        except StopIteration:
-            self._job = None
-        return True
 
     def process(self, a, u):
         """

@@ -59,6 +59,7 @@ from scipy.ndimage import maximum_filter1d
 from scipy.signal import sosfilt
 
 from .matching import CONSISTENCY_WEIGHT, FIRST_MODE_WEIGHT, matching_search  # noqa: F401
+from .staged import StagedWork
 
 
 class TrackerError(ValueError):
@@ -185,7 +186,7 @@ def _highpass_biquad(f_c, q, fs):
     return (b0, -2 * b0, b0, 2 * (w * w - c * c) / a0, (c * c - c * w / q + w * w) / a0)
 
 
-class ResonanceTracker:
+class ResonanceTracker(StagedWork):
     """
     Tracks the frequencies (Hz) of ``len(initial_hz)`` structural resonances online.
 
@@ -385,17 +386,6 @@ class ResonanceTracker:
                 )
             self._n_pending = 0
             self._filled = 0
-
-    def work(self) -> bool:
-        """Run one stage of pending frame analysis; True if a stage ran."""
-        job = self._job
-        if job is None:
-            return False
-        try:
-            next(job)
-        except StopIteration:
-            self._job = None
-        return True
 
     def process(self, samples):
         """
