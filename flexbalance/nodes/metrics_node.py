@@ -3,7 +3,8 @@
 
 It records ``imu``, ``imu_ideal``, ``command``, ``reference``, ``disturbance`` and
 ``/diagnostics`` as received to a rosbag2 bag (``record_format: mcap``, the default; MCAP,
-flushed at least every 0.5 s so a kill loses at most that — :mod:`flexbalance.recording.bag`),
+written by a child process so that the bag costs the loop nothing and a killed node still
+leaves a complete bag — :mod:`flexbalance.recording.bag_process`),
 or the first five to a CSV file flushed every 50 ms and at the stop (``csv``), optionally publishes
 the scenario itself (reference step or disturbance pulse, scheduled by stamp relative to the
 first IMU sample it sees), and when the observation window is complete computes the measures with
@@ -39,6 +40,7 @@ from geometry_msgs.msg import WrenchStamped
 from rcl_interfaces.msg import ParameterType
 from rclpy.node import Node
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
+from rclpy.serialization import serialize_message
 from rclpy.task import Future
 from sensor_msgs.msg import Imu, JointState
 from std_msgs.msg import String
@@ -65,7 +67,8 @@ from ..analysis.recorded import (  # noqa: F401 (read_csv, measures: this module
     read_csv,
 )
 from ..imu_frames import decode, ImuFrameError
-from ..recording.bag import BagWriter, DEFAULT_FLUSH_PERIOD_S, RUN_TOPICS
+from ..recording.bag import RUN_TOPICS
+from ..recording.bag_process import BagWriterProcess, PIPE_PERIOD_S
 from ..report.files import write_json_atomic
 
 RECORD_QOS = QoSProfile(
@@ -202,6 +205,7 @@ class MetricsNode(Node):
         self.counts = dict.fromkeys(KINDS, 0)
         self.recorders = open_recorders(self)
         self.bag = None
+        self._use_sim_time = bool(g('use_sim_time'))
         if g('record_format') == 'mcap':
             self._open_bag(g('bag_path'))
         self.t0 = None  # stamp the scenario's times count from (first IMU sample, or re-based)
@@ -218,17 +222,28 @@ class MetricsNode(Node):
         self.reference_pub = self.create_publisher(JointState, 'reference', SCENARIO_QOS)
         self.disturbance_pub = self.create_publisher(WrenchStamped, 'disturbance', SCENARIO_QOS)
         self.metrics_pub = self.create_publisher(String, 'metrics', 10)
-        self.imu_sub = self.create_subscription(
-            Imu, 'imu', lambda m: self._on_imu(m, 'imu'), RECORD_QOS
-        )
-        self.create_subscription(
-            Imu, 'imu_ideal', lambda m: self._on_imu(m, 'imu_ideal'), IDEAL_QOS
-        )
+        self._imu_subs = [
+            self.create_subscription(Imu, kind, lambda m, k=kind: self._on_imu(m, k), qos)
+            for kind, qos in (('imu', RECORD_QOS), ('imu_ideal', IDEAL_QOS))
+        ]
+        self.imu_topic = self._imu_subs[0].topic_name
         sub = self.create_subscription(WrenchStamped, 'command', self._on_command, RECORD_QOS)
         self._command_topic = sub.topic_name
-        self._waiting_for = f'the first IMU sample on {self.imu_sub.topic_name}'
+        self._waiting_for = f'the first IMU sample on {self.imu_topic}'
         self.create_subscription(JointState, 'reference', self._on_reference, SCHEDULE_QOS)
         self.create_subscription(WrenchStamped, 'disturbance', self._on_disturbance, SCHEDULE_QOS)
+        if self.bag is not None:
+            # the rare topics as received: rclpy's serializer pads a JointState's bytes
+            for name, msg_type in (
+                ('reference', JointState),
+                ('disturbance', WrenchStamped),
+                ('/diagnostics', DiagnosticArray),
+            ):
+                self.create_subscription(
+                    msg_type, name, lambda data, n=name: self._to_bag(n, data), SCHEDULE_QOS,
+                    raw=True,
+                )
+            self.create_timer(PIPE_PERIOD_S, self.bag.flush_if_due)
         self.create_timer(FLUSH_PERIOD_S, self._poll)
         self._end_seen_at = None
         self.get_logger().info(
@@ -239,30 +254,41 @@ class MetricsNode(Node):
 
     # ---- recording -----------------------------------------------------------------------------
     def _open_bag(self, path):
-        """Record every run topic, serialised as received, to a crash-safe MCAP bag."""
+        """Record every run topic to a crash-safe MCAP bag, written by a child process."""
         path = path or time.strftime('flexbalance_%Y_%m_%d-%H_%M_%S')
-        qos = {'reference': SCHEDULE_QOS, 'disturbance': SCHEDULE_QOS}
-        subs = {
-            name: self.create_subscription(
-                msg_type, name, lambda data, n=name: self._on_raw(n, data),
-                qos.get(name, RECORD_QOS), raw=True,
-            )
-            for name, msg_type in (
-                ('imu', Imu), ('imu_ideal', Imu), ('command', WrenchStamped),
-                ('reference', JointState), ('disturbance', WrenchStamped),
-                ('/diagnostics', DiagnosticArray),
-            )
-        }
-        self._bag_topics = {name: sub.topic_name for name, sub in subs.items()}
-        self.bag = BagWriter(
+        self._bag_topics = {name: self.resolve_topic_name(name) for name in RUN_TOPICS}
+        self.bag = BagWriterProcess(
             path, {self._bag_topics[n]: t for n, t in RUN_TOPICS.items()}, storage='mcap'
         )
-        self.create_timer(DEFAULT_FLUSH_PERIOD_S / 2, self.bag.flush_if_due)
-        self.get_logger().info(f'recording to the bag {path} (MCAP)')
+        self.get_logger().info(f'recording to the bag {path} (MCAP, by a child process)')
 
-    def _on_raw(self, name, data):
+    def _to_bag(self, kind, msg):
+        # imu, imu_ideal, command: the typed message serialised again (6 µs; exactly the bytes
+        # received for these types, which end on an 8-byte field) instead of a second, raw
+        # subscription at 1 kHz
         if self.bag is not None:
-            self.bag.write(self._bag_topics[name], self.get_clock().now().nanoseconds, data)
+            data = msg if isinstance(msg, bytes) else serialize_message(msg)
+            self.bag.write(self._bag_topics[kind], self._log_time_ns(), data)
+
+    def _log_time_ns(self):
+        # receive time on the node's clock (system time unless use_sim_time: cheaper read)
+        if self._use_sim_time:
+            return self.get_clock().now().nanoseconds
+        return time.time_ns()
+
+    def take_samples_from(self, plant) -> None:
+        """
+        Receive ``plant``'s IMU samples by a call instead of over DDS (one process: ``sim``).
+
+        The plant hands over every message it publishes on ``imu`` and ``imu_ideal``
+        (serialised, with its vectors: :meth:`_on_imu_sample`); the DDS
+        subscriptions of those topics are dropped.  The publishers of ``imu`` are still looked
+        at in the ROS graph (a second plant on the topic is still an error).
+        """
+        for sub in self._imu_subs:
+            self.destroy_subscription(sub)
+        self._imu_subs = []
+        plant.sample_listeners.append(self._on_imu_sample)
 
     def _record(self, kind, stamp_ns, *values):
         self.counts[kind] += 1
@@ -272,11 +298,15 @@ class MetricsNode(Node):
             recorder.write(kind, stamp_ns, values)
 
     def _on_imu(self, msg, kind):
+        self._on_imu_sample(kind, stamp_to_ns(msg.header.stamp), msg, imu_message_vectors(msg))
+
+    def _on_imu_sample(self, kind, stamp, msg, vectors):
+        """Record one IMU sample: ``msg`` a message or its serialised bytes, ``(q, ω, f)``."""
+        self._to_bag(kind, msg)
         try:
-            y = decode(*imu_message_vectors(msg), self.mounting)
+            y = decode(*vectors, self.mounting)
         except ImuFrameError:
             return
-        stamp = stamp_to_ns(msg.header.stamp)
         if kind == 'imu':
             if self.t0 is None:
                 self.t0 = stamp
@@ -291,6 +321,7 @@ class MetricsNode(Node):
         return stamp_ns if stamp_ns else self._last_imu_stamp + 1
 
     def _on_command(self, msg):
+        self._to_bag('command', msg)
         self._record('command', stamp_to_ns(msg.header.stamp), get_torque(msg, self.plane))
 
     def _on_reference(self, msg):
@@ -329,10 +360,10 @@ class MetricsNode(Node):
 
     def imu_publisher_problem(self):
         """Return a reason if more than one node publishes on ``imu``, else None."""
-        endpoints = self.get_publishers_info_by_topic(self.imu_sub.topic_name)
+        endpoints = self.get_publishers_info_by_topic(self.imu_topic)
         if len(endpoints) > 1:
             return (
-                f'{len(endpoints)} publishers on {self.imu_sub.topic_name} '
+                f'{len(endpoints)} publishers on {self.imu_topic} '
                 f'({", ".join(_names(endpoints))}): interleaved streams, no result'
             )
         return None

@@ -1,0 +1,97 @@
+"""The bag written by a child process: every message back in order, also when the parent dies."""
+
+import os
+import signal
+import subprocess
+import sys
+import time
+
+from flexbalance.recording.bag import BagError, open_bag, RUN_TOPICS, typestore
+from flexbalance.recording.bag_process import BagWriterProcess
+from flexbalance.recording.messages import reference_message
+import pytest
+
+DT_NS = 1_000_000
+
+
+def _positions(path):
+    store = typestore()
+    reader = open_bag(path)
+    try:
+        return [
+            (log_ns, store.deserialize_cdr(raw, c.msgtype).position[0])
+            for c, log_ns, raw in reader.messages()
+        ]
+    finally:
+        reader.close()
+
+
+def _serialized(k):
+    return bytes(typestore().serialize_cdr(reference_message(k * DT_NS, float(k)),
+                                           RUN_TOPICS['reference']))
+
+
+def test_every_message_written_is_in_the_closed_bag_in_order(tmp_path):
+    with BagWriterProcess(tmp_path / 'bag', RUN_TOPICS) as bag:
+        for k in range(3000):
+            bag.write('reference', k * DT_NS, _serialized(k))
+            if k % 100 == 0:
+                time.sleep(0.021)  # a hand-over to the child now and then, as a node's timer
+                bag.flush_if_due()
+    assert bag.counts['reference'] == 3000
+    assert _positions(tmp_path / 'bag') == [(k * DT_NS, float(k)) for k in range(3000)]
+
+
+def test_bad_input_is_refused_in_the_parent(tmp_path):
+    (tmp_path / 'there').mkdir()
+    with pytest.raises(BagError, match='exists already'):
+        BagWriterProcess(tmp_path / 'there')
+    with BagWriterProcess(tmp_path / 'bag') as bag:
+        with pytest.raises(BagError, match='not a topic of this bag'):
+            bag.write('/nope', 0, b'')
+    with pytest.raises(BagError, match='closed'):
+        bag.write('reference', 0, _serialized(0))
+
+
+PARENT = """
+import sys, time
+from flexbalance.recording.bag import RUN_TOPICS, typestore
+from flexbalance.recording.bag_process import BagWriterProcess
+from flexbalance.recording.messages import reference_message
+bag = BagWriterProcess(sys.argv[1], RUN_TOPICS)
+store = typestore()
+for k in range(500):
+    raw = store.serialize_cdr(reference_message(k * 1_000_000, float(k)), RUN_TOPICS['reference'])
+    bag.write('reference', k * 1_000_000, bytes(raw))
+time.sleep(0.05)
+bag.flush_if_due()  # everything handed over to the child
+print('handed over', flush=True)
+time.sleep(60)
+"""
+
+
+def test_a_killed_parent_leaves_a_complete_bag(tmp_path):
+    """SIGKILL of the recording process: the child reads the end of the pipe and closes."""
+    path = tmp_path / 'bag'
+    parent = subprocess.Popen(
+        [sys.executable, '-c', PARENT, str(path)],
+        stdout=subprocess.PIPE,
+        env=dict(os.environ, PYTHONPATH=os.pathsep.join(sys.path)),
+    )
+    try:
+        assert parent.stdout.readline().strip() == b'handed over'
+        os.kill(parent.pid, signal.SIGKILL)
+        parent.wait(10)
+        deadline = time.monotonic() + 20
+        while time.monotonic() < deadline:
+            try:
+                got = _positions(path)
+            except BagError:
+                got = None
+            if got is not None and len(got) == 500:
+                break
+            time.sleep(0.1)
+    finally:
+        if parent.poll() is None:
+            parent.kill()
+    assert got == [(k * DT_NS, float(k)) for k in range(500)]
