@@ -1,4 +1,4 @@
-"""The serialised command buffer: the bytes it publishes are the WrenchStamped rclpy would send."""
+"""The serialised command and IMU buffers: their bytes are the messages rclpy would send."""
 
 import math
 
@@ -7,9 +7,10 @@ import pytest
 rclpy = pytest.importorskip('rclpy')
 
 from builtin_interfaces.msg import Time  # noqa: E402, I100
-from flexbalance.nodes.messages import SerializedCommand  # noqa: E402
+from flexbalance.nodes.messages import SerializedCommand, SerializedImu  # noqa: E402
 from geometry_msgs.msg import WrenchStamped  # noqa: E402
 from rclpy.serialization import deserialize_message, serialize_message  # noqa: E402
+from sensor_msgs.msg import Imu  # noqa: E402
 
 
 @pytest.mark.parametrize('plane,axis', [('frontal', 'x'), ('sagittal', 'y')])
@@ -43,3 +44,44 @@ def _without_padding(raw: bytes, frame_id: str) -> bytes:
     end = 4 + 4 + 4 + 4 + len(frame_id) + 1  # encapsulation, sec, nanosec, length, text + NUL
     pad = (-(end - 4)) % 8  # doubles align to 8 from the end of the encapsulation header
     return raw[:end] + bytes(pad) + raw[end + pad:]
+
+
+@pytest.mark.parametrize('frame_id', ['imu_link', '', 'odd'])
+def test_serialized_imu_equals_the_message_rclpy_would_send(frame_id):
+    template = Imu()
+    template.header.frame_id = frame_id
+    template.orientation_covariance[0] = -1.0  # REP 145: orientation unknown
+    template.angular_velocity_covariance[0] = 3e-6
+    template.linear_acceleration_covariance[8] = 0.25
+    encoder = SerializedImu(template)
+    for stamp_ns, q, omega, f in [
+        (0, (1.0, 0.0, 0.0, 0.0), (0.0, 0.0, 0.0), (0.0, 0.0, 9.81)),
+        (1797364756_999_999_999, (0.5, -0.5, 0.5, -0.5), (1e-300, -2.0, math.pi), (1.0, 2.0, 3.0)),
+    ]:
+        expected = Imu()
+        expected.header.frame_id = frame_id
+        expected.header.stamp = Time(sec=stamp_ns // 10**9, nanosec=stamp_ns % 10**9)
+        expected.orientation_covariance = template.orientation_covariance
+        expected.angular_velocity_covariance = template.angular_velocity_covariance
+        expected.linear_acceleration_covariance = template.linear_acceleration_covariance
+        o, w, a = expected.orientation, expected.angular_velocity, expected.linear_acceleration
+        o.w, o.x, o.y, o.z = q
+        w.x, w.y, w.z = omega
+        a.x, a.y, a.z = f
+        assert deserialize_message(encoder.encode(stamp_ns, q, omega, f), Imu) == expected
+
+
+def test_rclpy_serialisation_of_the_1khz_types_is_exact_cdr_for_rosbags():
+    """The metrics node records imu and command re-serialised: rosbags must read them back."""
+    from flexbalance.recording.bag import IMU_TYPE, typestore, WRENCH_TYPE
+
+    store = typestore()
+    imu = Imu()
+    imu.header.frame_id = 'imu_link'
+    imu.orientation.w, imu.angular_velocity.y, imu.linear_acceleration.z = 0.5, -2.0, 9.81
+    wrench = WrenchStamped()
+    wrench.header.frame_id = 'odd'
+    wrench.wrench.torque.x = -12.5
+    for msg, msgtype in ((imu, IMU_TYPE), (wrench, WRENCH_TYPE)):
+        back = store.deserialize_cdr(serialize_message(msg), msgtype)  # its size check passes
+        assert deserialize_message(bytes(store.serialize_cdr(back, msgtype)), type(msg)) == msg

@@ -2,8 +2,9 @@
 ROS message helpers shared by the nodes: stamps, the torque axis of a plane, Imu fields.
 
 Plain attribute access on rclpy message objects; no node, no parameters.
-:class:`SerializedCommand` keeps the controller's command serialised, so the hot path patches
-eight bytes of stamp and eight of torque instead of converting a message object per sample.
+:class:`SerializedCommand` and :class:`SerializedImu` keep the controller's command and the
+plant's IMU message serialised, so the hot paths patch a few bytes instead of converting a
+message object per sample (:class:`PatchedMessage`).
 """
 
 from __future__ import annotations
@@ -13,6 +14,7 @@ import struct
 from builtin_interfaces.msg import Time
 from geometry_msgs.msg import WrenchStamped
 from rclpy.serialization import deserialize_message, serialize_message
+from sensor_msgs.msg import Imu
 
 PLANE_TORQUE_AXIS = {'frontal': 'x', 'sagittal': 'y'}
 
@@ -63,15 +65,69 @@ def imu_message_vectors(msg):
     return (o.w, o.x, o.y, o.z), (w.x, w.y, w.z), (a.x, a.y, a.z)
 
 
+class PatchedMessage:
+    """
+    A ROS message kept as its serialised (CDR) bytes, some fields patched in place per use.
+
+    The bytes are made by rclpy's own serializer from ``template``; the fields' offsets are
+    found by serialising ``probe`` (``template`` with distinct marker values in those fields)
+    and checked by deserialising the patched bytes, which must equal ``probe``.  Publishing
+    the bytes (``Publisher.publish`` takes them as they are) skips the Python → C message
+    conversion per sample, the costliest step of a publish.
+
+    Parameters
+    ----------
+    template, probe : ROS message
+        Same type; ``probe`` holds ``fields``' values where ``template`` may hold anything.
+    fields : mapping
+        Name → (``struct.Struct``, values in ``probe``): each name patched with one struct.
+
+    Raises
+    ------
+    ValueError
+        If a field cannot be located or the bytes do not round-trip (then publish objects).
+
+    """
+
+    def __init__(self, template, probe, fields):
+        self._buffer = bytearray(serialize_message(template))
+        if self._buffer[:2] != b'\x00\x01':  # CDR little-endian encapsulation
+            raise ValueError(f'{type(template).__name__}: not serialised as little-endian CDR')
+        raw = serialize_message(probe)
+        self._fields = {
+            name: (st, _unique_offset(raw, st.pack(*values), type(probe).__name__))
+            for name, (st, values) in fields.items()
+        }
+        for name, (_, values) in fields.items():
+            self.patch(name, *values)
+        if deserialize_message(bytes(self._buffer), type(probe)) != probe:
+            raise ValueError(f'{type(probe).__name__}: patched bytes do not round-trip')
+
+    def patch(self, name: str, *values) -> None:
+        """Write ``values`` into field ``name``."""
+        st, at = self._fields[name]
+        st.pack_into(self._buffer, at, *values)
+
+    def packers(self):
+        """Return ``name → (pack_into, offset)`` for hot paths that patch without a lookup."""
+        return {name: (st.pack_into, at) for name, (st, at) in self._fields.items()}
+
+    @property
+    def buffer(self) -> bytearray:
+        """Return the bytes, patched in place (copy with ``bytes()`` before the next patch)."""
+        return self._buffer
+
+
+_STAMP = struct.Struct('<iI')
+_MARK_STAMP = (0x5EC0_1D, 0x0A_05EC)  # distinct byte patterns
+
+
 class SerializedCommand:
     """
-    A ``geometry_msgs/WrenchStamped`` command kept as its serialised (CDR) bytes.
+    A ``geometry_msgs/WrenchStamped`` command kept serialised (:class:`PatchedMessage`).
 
     Per sample only the stamp (``sec``, ``nanosec``) and the torque about the plane's axis
-    change; they are written into a buffer made by rclpy's own serializer at construction,
-    at offsets found there by serialising marker values, and the result is checked by
-    deserialising it.  ``Publisher.publish`` takes the bytes as they are (``publish_raw``):
-    no Python → C message conversion per sample, the costliest step of the publish.
+    change: sixteen bytes patched instead of a message object converted.
 
     Parameters
     ----------
@@ -87,40 +143,102 @@ class SerializedCommand:
 
     """
 
-    _STAMP = struct.Struct('<iI')
     _TORQUE = struct.Struct('<d')
 
     def __init__(self, frame_id: str, plane: str):
         self.axis = PLANE_TORQUE_AXIS[plane]
-        template = WrenchStamped()
-        template.header.frame_id = frame_id
-        self._buffer = bytearray(serialize_message(template))
-        if self._buffer[:2] != b'\x00\x01':  # CDR little-endian encapsulation
-            raise ValueError('command: serialised WrenchStamped is not little-endian CDR')
-        sec, nanosec, torque = 0x5EC0_1D, 0x0A_05EC, -1234.5678125  # distinct byte patterns
-        probe = WrenchStamped()
-        probe.header.frame_id = frame_id
-        probe.header.stamp = Time(sec=sec, nanosec=nanosec)
+        template, probe = WrenchStamped(), WrenchStamped()
+        template.header.frame_id = probe.header.frame_id = frame_id
+        torque = -1234.5678125
+        probe.header.stamp = Time(sec=_MARK_STAMP[0], nanosec=_MARK_STAMP[1])
         setattr(probe.wrench.torque, self.axis, torque)
-        raw = serialize_message(probe)
-        self._stamp_at = _unique_offset(raw, self._STAMP.pack(sec, nanosec))
-        self._torque_at = _unique_offset(raw, self._TORQUE.pack(torque))
-        check = deserialize_message(self.encode(sec, nanosec, torque), WrenchStamped)
-        if check != probe:
-            raise ValueError('command: patched WrenchStamped bytes do not round-trip')
+        message = PatchedMessage(
+            template, probe, {'stamp': (_STAMP, _MARK_STAMP), 'torque': (self._TORQUE, (torque,))}
+        )
+        packers = message.packers()
+        self._buffer = message.buffer
+        (self._pack_stamp, self._stamp_at), (self._pack_torque, self._torque_at) = (
+            packers['stamp'],
+            packers['torque'],
+        )
 
     def encode(self, sec: int, nanosec: int, torque: float) -> bytes:
         """Return the serialised command stamped ``sec``/``nanosec`` with ``torque`` (N·m)."""
         buffer = self._buffer
-        self._STAMP.pack_into(buffer, self._stamp_at, sec, nanosec)
-        self._TORQUE.pack_into(buffer, self._torque_at, torque)
+        self._pack_stamp(buffer, self._stamp_at, sec, nanosec)
+        self._pack_torque(buffer, self._torque_at, torque)
         return bytes(buffer)
 
 
-def _unique_offset(raw: bytes, pattern: bytes) -> int:
+class SerializedImu:
+    """
+    A ``sensor_msgs/Imu`` kept serialised (:class:`PatchedMessage`): stamp and vectors patched.
+
+    Frame id and covariances are those of ``template`` and stay; per sample the stamp, the
+    orientation, the angular velocity and the linear acceleration are written.
+
+    Raises
+    ------
+    ValueError
+        If the layout cannot be found or does not round-trip (then publish message objects).
+
+    """
+
+    _QUATERNION = struct.Struct('<4d')  # x, y, z, w: the message's field order
+    _VECTOR = struct.Struct('<3d')
+
+    def __init__(self, template: Imu):
+        probe = Imu()
+        probe.header.frame_id = template.header.frame_id
+        probe.orientation_covariance = template.orientation_covariance
+        probe.angular_velocity_covariance = template.angular_velocity_covariance
+        probe.linear_acceleration_covariance = template.linear_acceleration_covariance
+        probe.header.stamp = Time(sec=_MARK_STAMP[0], nanosec=_MARK_STAMP[1])
+        marks = [-1000.0 - 0.03125 * i for i in range(10)]  # exact, distinct, not in a covariance
+        o, w, a = probe.orientation, probe.angular_velocity, probe.linear_acceleration
+        o.x, o.y, o.z, o.w = marks[:4]
+        w.x, w.y, w.z = marks[4:7]
+        a.x, a.y, a.z = marks[7:]
+        message = PatchedMessage(
+            template,
+            probe,
+            {
+                'stamp': (_STAMP, _MARK_STAMP),
+                'orientation': (self._QUATERNION, marks[:4]),
+                'angular_velocity': (self._VECTOR, marks[4:7]),
+                'linear_acceleration': (self._VECTOR, marks[7:]),
+            },
+        )
+        self._buffer = message.buffer
+        p = message.packers()
+        self._stamp, self._q, self._w, self._a = (
+            p[name] for name in ('stamp', 'orientation', 'angular_velocity', 'linear_acceleration')
+        )
+
+    def encode(self, stamp_ns: int, q, omega, f) -> bytes:
+        """
+        Return the serialised message for one sample.
+
+        ``q`` is ``(w, x, y, z)`` (the order of :mod:`flexbalance.imu_frames`), ``omega`` rad/s
+        and ``f`` m/s² are 3-tuples of floats.
+        """
+        buffer = self._buffer
+        sec, nanosec = divmod(stamp_ns, 1_000_000_000)
+        pack, at = self._stamp
+        pack(buffer, at, sec, nanosec)
+        pack, at = self._q
+        pack(buffer, at, q[1], q[2], q[3], q[0])
+        pack, at = self._w
+        pack(buffer, at, *omega)
+        pack, at = self._a
+        pack(buffer, at, *f)
+        return bytes(buffer)
+
+
+def _unique_offset(raw: bytes, pattern: bytes, type_name: str) -> int:
     at = raw.find(pattern)
     if at < 0 or raw.find(pattern, at + 1) >= 0:
-        raise ValueError('command: cannot locate a field in the serialised WrenchStamped')
+        raise ValueError(f'{type_name}: cannot locate a field in the serialised message')
     return at
 
 
@@ -129,8 +247,10 @@ __all__ = [
     'get_torque',
     'imu_message_vectors',
     'ns_to_stamp',
+    'PatchedMessage',
     'PLANE_TORQUE_AXIS',
     'SerializedCommand',
+    'SerializedImu',
     'set_torque',
     'stamp_to_ns',
 ]

@@ -44,6 +44,7 @@ from rclpy.task import Future
 from rosgraph_msgs.msg import Clock as ClockMsg
 from sensor_msgs.msg import Imu
 
+from .messages import SerializedImu
 from .plant_parameters import declare_node_parameters, fault_config_from_node
 from .ros_params import (
     declare_mounting_parameters,
@@ -110,31 +111,29 @@ class _Ring:
 
 class _ImuWriter:
     """
-    One reused ``sensor_msgs/Imu`` per topic, refilled in place for every sample.
+    One topic's ``sensor_msgs/Imu`` kept serialised and patched per sample (SerializedImu).
 
     Frame id and covariances are constant and set once; per sample only the stamp and the ten
-    numbers change, written as plain floats (:func:`~flexbalance.imu_frames.encode_vectors`).
-    rclpy serialises at ``publish``, so reusing the message object is safe.
+    numbers change (:func:`~flexbalance.imu_frames.encode_vectors`), and the bytes are
+    published as they are.  ``data`` and ``vectors`` hold the last sample's bytes and
+    ``(q, ω, f)`` for the plant's sample listeners.
     """
 
     def __init__(self, publisher, frame_id, mounting, noise_variance):
         self.publisher = publisher
         self.mounting = mounting
-        self.msg = Imu()
-        self.msg.header.frame_id = frame_id
-        fill_imu_message(self.msg, encode((0.0, 0.0, 0.0), mounting, noise_variance))
-        m = self.msg
-        self._fields = (m.header.stamp, m.orientation, m.angular_velocity, m.linear_acceleration)
+        template = Imu()
+        template.header.frame_id = frame_id
+        fill_imu_message(template, encode((0.0, 0.0, 0.0), mounting, noise_variance))
+        self._encode = SerializedImu(template).encode
+        self.data = self.vectors = None
 
     def publish(self, stamp_ns, y):
-        stamp, o, w, a = self._fields
-        stamp.sec, stamp.nanosec = divmod(stamp_ns, 1_000_000_000)
         phi, dphi, acc = y.tolist()
-        (o.w, o.x, o.y, o.z), (w.x, w.y, w.z), (a.x, a.y, a.z) = encode_vectors(
-            phi, dphi, acc, self.mounting
-        )
-        self.publisher.publish(self.msg)
-        return self.msg
+        self.vectors = q, omega, f = encode_vectors(phi, dphi, acc, self.mounting)
+        self.data = self._encode(stamp_ns, q, omega, f)
+        self.publisher.publish(self.data)
+        return self.data
 
 
 class PlantNode(Node):
@@ -196,6 +195,10 @@ class PlantNode(Node):
         self.finished = Future()  # done when max_samples were run
         self.hold_at = None  # in-process tests: do not publish sample `hold_at` yet
         self.recorder = None  # in-process tests: a Recorder
+        # called (topic, stamp ns, serialised message, (q, ω, f)) with every message published
+        # on imu and imu_ideal: a node of the same process takes the samples without DDS
+        # (MetricsNode.take_samples_from)
+        self.sample_listeners = []
         self._d = 0.0  # disturbance over the current sample
         self._y = self._y_ideal = None
         self._start_ns = self._stamp0_ns = None  # real time: steady / ROS time of sample 0
@@ -226,7 +229,7 @@ class PlantNode(Node):
             'not_published': 0,  # samples the fault model dropped (or still delays)
             'skipped': 0,  # real time: samples simulated but not published (MAX_CATCH_UP)
         }
-        self._last_msg = None  # the last IMU message published (lockstep resend)
+        self._last_msg = None  # the last IMU message published, serialised (lockstep resend)
         # bounded (long runs): the last STATS_WINDOW publish instants and latencies
         self._publish_ns = _Ring(STATS_WINDOW)  # steady-clock publish instants (for jitter)
         self._delay_ns = _Ring(STATS_WINDOW)  # real time: publish instant − sample instant
@@ -279,10 +282,14 @@ class PlantNode(Node):
                 del self._sent_at[self._sent_order.popleft()]
             self._last_msg = self._imu_out.publish(out_ns, y_out)
             self._note_publish(now)
+            for listener in self.sample_listeners:
+                listener('imu', out_ns, self._last_msg, self._imu_out.vectors)
         if not due:
             self._answered = True  # nothing to answer: no deadline to miss
         if self._ideal_out is not None:  # every sample: the measures need them all
-            self._ideal_out.publish(stamp_ns, self._y_ideal)
+            data = self._ideal_out.publish(stamp_ns, self._y_ideal)
+            for listener in self.sample_listeners:
+                listener('imu_ideal', stamp_ns, data, self._ideal_out.vectors)
         if self.recorder is not None:
             self.recorder.sample(k, stamp_ns, self.plant.x, self._y_ideal, self._y, d)
         self.stats['samples'] = k + 1

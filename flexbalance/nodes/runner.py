@@ -223,7 +223,12 @@ def _start(nodes, executor_holder) -> ProcessSettings:
     return settings
 
 
-def run_nodes(node_factories: Iterable[Callable[[], object]], args=None, name: str = '') -> int:
+def run_nodes(
+    node_factories: Iterable[Callable[[], object]],
+    args=None,
+    name: str = '',
+    connect: Callable[..., None] | None = None,
+) -> int:
     """
     Build the nodes with ``node_factories``, spin them on one executor, return the exit code.
 
@@ -235,6 +240,8 @@ def run_nodes(node_factories: Iterable[Callable[[], object]], args=None, name: s
         Command line for ``rclpy.init`` (default ``sys.argv``).
     name : str
         Executable name for messages on stderr.
+    connect : callable (*nodes) -> None, optional
+        Called with the built nodes before they spin (in-process wiring).
 
     Returns
     -------
@@ -250,6 +257,8 @@ def run_nodes(node_factories: Iterable[Callable[[], object]], args=None, name: s
     try:
         for factory in node_factories:
             nodes.append(factory())
+        if connect is not None:
+            connect(*nodes)
         settings = _start(nodes, holder)
         executor = holder[0]
         names = ', '.join(n.get_name() for n in nodes)

@@ -9,6 +9,10 @@ nodes are the same as in the ``plant`` and ``metrics`` executables; a params fil
     ros2 run flexbalance sim --ros-args --params-file config/plant.yaml \\
         --params-file config/plant_node.yaml --params-file config/metrics.yaml -p scenario:=step
 
+The metrics node takes the plant's samples by a call (:meth:`MetricsNode.take_samples_from`),
+not over DDS: per sample the process then sends one message (``imu``, to the controller) and
+takes one (``command``) instead of also delivering ``imu`` and ``imu_ideal`` to itself.
+
 The process ends on SIGINT/SIGTERM, when the plant ran ``max_samples`` or when the metrics
 node wrote its report (``exit_when_done``).
 """
@@ -22,7 +26,12 @@ from .runner import run_nodes
 
 def main(args=None) -> int:
     """Run the plant and metrics nodes in one process; return the exit code."""
-    return run_nodes([PlantNode, MetricsNode], args=args, name='sim')
+    return run_nodes(
+        [PlantNode, MetricsNode],
+        args=args,
+        name='sim',
+        connect=lambda plant, metrics: metrics.take_samples_from(plant),
+    )
 
 
 if __name__ == '__main__':
