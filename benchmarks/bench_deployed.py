@@ -33,6 +33,7 @@ import math
 import os
 from pathlib import Path
 import statistics
+import subprocess
 import sys
 import tempfile
 import threading
@@ -137,6 +138,35 @@ class HzProbe:
             'stamp_period_p99_us': float(np.percentile(np.diff(st), 99) / 1e3),
             'stamp_period_max_us': float(np.max(np.diff(st)) / 1e3),
         }
+
+
+# ---- how quiet the machine is ------------------------------------------------------------------
+# A 1 kHz absolute-deadline sleep loop alone in a process (SCHED_FIFO with --realtime): its
+# wake-up latency is the floor under every figure of the loop (a virtual machine's host can
+# raise it from ~0.2 ms to several ms p99 within minutes), so it is measured next to them.
+WAKEUP_PROBE = """
+import os, sys, time
+prio = int(sys.argv[1])
+if prio:
+    os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(prio))
+late, t = [], time.monotonic_ns()
+for _ in range(int(float(sys.argv[2]) * 1000)):
+    t += 1_000_000
+    time.sleep(max(0.0, (t - time.monotonic_ns()) / 1e9))
+    late.append(time.monotonic_ns() - t)
+late.sort()
+print(late[len(late) // 2] / 1e3, late[int(len(late) * 0.99)] / 1e3, late[-1] / 1e3)
+"""
+
+
+def machine_wakeup(priority, seconds=3.0) -> dict:
+    """Return the timer wake-up latency (µs) of a lone 1 kHz sleep loop on this machine."""
+    out = subprocess.run(
+        [sys.executable, '-c', WAKEUP_PROBE, str(priority), str(seconds)],
+        capture_output=True, text=True, timeout=seconds + 30, check=True,
+    )
+    median, p99, worst = (float(v) for v in out.stdout.split())
+    return {'median_us': median, 'p99_us': p99, 'max_us': worst}
 
 
 # ---- offline prediction ------------------------------------------------------------------------
@@ -254,6 +284,8 @@ def rate_rows(name, run):
     p = run.plant or {}
     hz = run.hz or {}
     cpu = ', '.join(f'{n} {fmt(c, 0)}' for n, c in run.cpu_pct.items())
+    machine = getattr(run, 'machine', None) or {}
+    wake = ' – '.join(fmt((machine.get(k) or {}).get('p99_us'), 0) for k in ('before', 'after'))
     rate = fmt(p.get('publish_rate_hz'), 1)
     if hz:
         rate += f' (received {fmt(hz.get("rate_hz"), 1)})'
@@ -263,14 +295,16 @@ def rate_rows(name, run):
         f'| {name} | {rate} | {fmt(p.get("period_p99_us"), 0)} | {lost} '
         f'| {fmt(p.get("deadline_misses")) if answered else "—"} '
         f'| {fmt(p.get("latency_median_us"), 0)} / {fmt(p.get("latency_p99_us"), 0)} '
-        f'| {fmt(p.get("jitter_p99_us"), 0)} | {cpu} | {run.load[0]:.1f}–{run.load[1]:.1f} |'
+        f'| {fmt(p.get("jitter_p99_us"), 0)} | {cpu} | {run.load[0]:.1f}–{run.load[1]:.1f} '
+        f'| {wake} |'
     )
 
 
 RATE_HEAD = (
     '| configuration | IMU publish rate Hz | publish period p99 µs | lost / skipped '
-    '| deadline misses | latency median / p99 µs | jitter p99 µs | CPU % of a core | load |\n'
-    '|---|---|---|---|---|---|---|---|---|'
+    '| deadline misses | latency median / p99 µs | jitter p99 µs | CPU % of a core | load '
+    '| machine wake-up p99 µs before – after |\n'
+    '|---|---|---|---|---|---|---|---|---|---|'
 )
 
 
@@ -314,9 +348,10 @@ def scheme_rows(config, results, observe):
         late = sum((r['plant'] or {}).get('deadline_misses', 0) for r in runs)
         lat = [(r['plant'] or {}).get('latency_p99_us') for r in runs]
         lat = max((v for v in lat if v is not None), default=None)
+        machine = max((r.get('machine_p99_us') or 0.0 for r in runs), default=None)
         lines.append(
             f'| {config} | {scheme} | {scenario} | {" | ".join(cells)} | {len(errors)} ({falls}) '
-            f'| {lost} / {late} | {fmt(lat, 0)} |'
+            f'| {lost} / {late} | {fmt(lat, 0)} | {fmt(machine, 0)} |'
         )
     return lines
 
@@ -324,8 +359,9 @@ def scheme_rows(config, results, observe):
 SCHEME_HEAD = (
     '| configuration | scheme | scenario | T5 % s or φi,max °: measured / offline (offline, '
     'seeds 0–9) | within | Δh % or φi,min °: measured / offline (offline, seeds 0–9) | within '
-    '| errors (falls) | lost / deadline misses | latency p99 µs (worst run) |\n'
-    '|---|---|---|---|---|---|---|---|---|---|'
+    '| errors (falls) | lost / deadline misses | latency p99 µs (worst run) '
+    '| machine wake-up p99 µs |\n'
+    '|---|---|---|---|---|---|---|---|---|---|---|'
 )
 
 
@@ -333,17 +369,20 @@ SCHEME_HEAD = (
 def measure_rate(install, config, shape, args, root, used, entry) -> str:
     """Run the rate run of a configuration; return its table row (figures into ``entry``)."""
     log(f'{config}: rate run, {args.duration:g} s ...')
+    before = machine_wakeup(args.realtime)
     try:
         run = rate_run(install, config, shape, args, root / config / 'rate', used)
     except DeployedError as exc:
         entry['rate'] = {'failure': str(exc)}
         return f'| {config}: {shape} | failed: {str(exc).splitlines()[0]} |'
+    run.machine = {'before': before, 'after': machine_wakeup(args.realtime)}
     entry['rate'] = {
         'plant': run.plant,
         'probe': run.hz,
         'cpu_pct': run.cpu_pct,
         'stop_s': run.stop_s,
         'load': run.load,
+        'machine': run.machine,
     }
     return rate_rows(f'{config}: {shape}', run)
 
@@ -354,6 +393,7 @@ def measure_schemes(install, config, shape, args, root, used) -> dict:
     for scheme in args.schemes.split(','):
         for scenario in args.scenarios.split(','):
             runs = results[(scheme, scenario)] = []
+            machine = machine_wakeup(args.realtime, seconds=2.0)['p99_us']
             for seed in range(args.runs):
                 log(f'{config}: {scheme} {scenario} run {seed + 1}/{args.runs} ...')
                 wd = root / config / f'{scheme}_{scenario}_{seed}'
@@ -367,6 +407,7 @@ def measure_schemes(install, config, shape, args, root, used) -> dict:
                             'cpu_pct': r.cpu_pct,
                             'stop_s': r.stop_s,
                             'load': r.load,
+                            'machine_p99_us': machine,
                         }
                     )
                 except DeployedError as exc:
@@ -438,7 +479,8 @@ def tables_from(path, observe) -> int:
         rate = entry.get('rate', {})
         if 'plant' in rate:
             run = SimpleNamespace(
-                plant=rate['plant'], hz=rate['probe'], cpu_pct=rate['cpu_pct'], load=rate['load']
+                plant=rate['plant'], hz=rate['probe'], cpu_pct=rate['cpu_pct'], load=rate['load'],
+                machine=rate.get('machine'),
             )
             rate_lines.append(rate_rows(f'{config}: {entry["shape"]}', run))
         results = {tuple(k.split('/')): v for k, v in entry.get('scenarios', {}).items()}

@@ -160,7 +160,11 @@ def cpu_seconds(pid: int) -> float:
 
 
 class NodeProcess:
-    """One installed executable in its own session (process group), output to a log file."""
+    """
+    One installed executable in its own session (process group), output to a log file.
+
+    It runs in the log file's directory, so its default output files (a bag) land there.
+    """
 
     def __init__(self, name: str, exe: Path, args: List[str], env: dict, log: Path):
         self.name, self.log = name, log
@@ -172,6 +176,7 @@ class NodeProcess:
                 stdout=fh,
                 stderr=subprocess.STDOUT,
                 start_new_session=True,
+                cwd=log.parent,
             )
         self.cpu: List[tuple] = []  # (monotonic s, cpu s) samples
         self.stop_s: Optional[float] = None
