@@ -70,3 +70,34 @@ def test_metrics_loads_metrics_yaml(tmp_path, monkeypatch):
     assert (
         values['scenario'] == load_ros_parameters(CONFIG / 'metrics.yaml', 'metrics')['scenario']
     )
+
+
+@pytest.mark.parametrize('section', ['controller', 'plant', 'metrics'])
+def test_realtime_yaml_gives_every_node_its_process_settings(section, tmp_path, monkeypatch):
+    import importlib
+
+    from flexbalance.nodes.process_control import RealtimeSettings
+    from flexbalance.nodes.runner import declare_process_parameters, process_settings
+    import yaml
+
+    monkeypatch.chdir(tmp_path)  # the metrics node's default bag goes to the working directory
+    module = importlib.import_module(f'flexbalance.nodes.{section}_node')
+    node_cls = {'controller': 'ControllerNode', 'plant': 'PlantNode', 'metrics': 'MetricsNode'}
+    expected = yaml.safe_load((CONFIG / 'realtime.yaml').read_text())[section]
+    expected = expected['ros__parameters']['realtime']
+    ctx = Context()
+    rclpy.init(args=['--ros-args', '--params-file', str(CONFIG / 'realtime.yaml')], context=ctx)
+    try:
+        node = getattr(module, node_cls[section])(context=ctx)
+        try:
+            declare_process_parameters(node)
+            settings = process_settings(node)
+        finally:
+            node.destroy_node()
+    finally:
+        rclpy.try_shutdown(context=ctx)
+    assert settings.realtime == RealtimeSettings(
+        priority=expected['priority'],
+        cpu_affinity=tuple(expected['cpu_affinity']),
+        lock_memory=expected['lock_memory'],
+    )
