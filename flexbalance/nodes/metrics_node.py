@@ -214,6 +214,7 @@ class MetricsNode(Node):
         self._driven = False
         self._reached = False  # sent matched, and its subscriber still matched at the event
         self._delivery_pending = False  # sent, event not yet due
+        self._event_seen = False  # a sample at or after the event arrived (delivery to check)
         self._scenario_stamp = None  # stamp of the event
         self._started = time.monotonic()
         self.result = None
@@ -313,7 +314,7 @@ class MetricsNode(Node):
             self._last_imu_stamp = max(self._last_imu_stamp, stamp)
             self._last_imu_wall = time.monotonic()
             if self._delivery_pending and stamp >= self._scenario_stamp:
-                self._check_delivered()
+                self._event_seen = True  # checked by _poll: no graph query in the sample path
         self._record(kind, stamp, *y.tolist())
 
     def _effective(self, stamp_ns):
@@ -413,6 +414,8 @@ class MetricsNode(Node):
             recorder.flush()
         if self.finished.done():
             return
+        if self._event_seen and self._delivery_pending:
+            self._check_delivered()
         timeout = self.get_parameter('discovery_timeout').value
         waited = time.monotonic() - self._started
         if self.t0 is not None and self.drive and not self._driven:
