@@ -159,6 +159,19 @@ print(late[len(late) // 2] / 1e3, late[int(len(late) * 0.99)] / 1e3, late[-1] / 
 """
 
 
+def cpu_times():
+    """Return (steal, total) jiffies of all CPUs from ``/proc/stat`` (steal: taken by the host)."""
+    with open('/proc/stat') as fh:
+        fields = [int(v) for v in fh.readline().split()[1:]]
+    return fields[7], sum(fields[:8])
+
+
+def steal_pct(start, end) -> float:
+    """Return the share (%) of CPU time the hypervisor took from this machine between two reads."""
+    total = end[1] - start[1]
+    return 100.0 * (end[0] - start[0]) / total if total > 0 else math.nan
+
+
 def machine_wakeup(priority, seconds=3.0) -> dict:
     """Return the timer wake-up latency (µs) of a lone 1 kHz sleep loop on this machine."""
     out = subprocess.run(
@@ -206,12 +219,13 @@ def one_run(install, shape, params, workdir, until, timeout, used_domains, probe
     with lease_domain(avoid=used_domains) as lease:
         used_domains.add(lease.domain_id)
         hz = HzProbe(lease.domain_id) if probe else None
-        load0 = os.getloadavg()[0]
+        load0, cpu0 = os.getloadavg()[0], cpu_times()
         try:
             run = run_loop(install, shape, lease.domain_id, workdir, params, until, timeout)
         finally:
             figures = hz.close() if hz is not None else None
         run.load = (load0, os.getloadavg()[0])
+        run.steal_pct = steal_pct(cpu0, cpu_times())
         run.hz = figures
         return run
 
@@ -286,6 +300,7 @@ def rate_rows(name, run):
     cpu = ', '.join(f'{n} {fmt(c, 0)}' for n, c in run.cpu_pct.items())
     machine = getattr(run, 'machine', None) or {}
     wake = ' – '.join(fmt((machine.get(k) or {}).get('p99_us'), 0) for k in ('before', 'after'))
+    wake += f'; steal {fmt(getattr(run, "steal_pct", None))} %'
     rate = fmt(p.get('publish_rate_hz'), 1)
     if hz:
         rate += f' (received {fmt(hz.get("rate_hz"), 1)})'
@@ -303,7 +318,7 @@ def rate_rows(name, run):
 RATE_HEAD = (
     '| configuration | IMU publish rate Hz | publish period p99 µs | lost / skipped '
     '| deadline misses | latency median / p99 µs | jitter p99 µs | CPU % of a core | load '
-    '| machine wake-up p99 µs before – after |\n'
+    '| machine: wake-up p99 µs before – after; CPU steal during |\n'
     '|---|---|---|---|---|---|---|---|---|---|'
 )
 
@@ -349,9 +364,10 @@ def scheme_rows(config, results, observe):
         lat = [(r['plant'] or {}).get('latency_p99_us') for r in runs]
         lat = max((v for v in lat if v is not None), default=None)
         machine = max((r.get('machine_p99_us') or 0.0 for r in runs), default=None)
+        steal = max((r.get('steal_pct') or 0.0 for r in runs), default=None)
         lines.append(
             f'| {config} | {scheme} | {scenario} | {" | ".join(cells)} | {len(errors)} ({falls}) '
-            f'| {lost} / {late} | {fmt(lat, 0)} | {fmt(machine, 0)} |'
+            f'| {lost} / {late} | {fmt(lat, 0)} | {fmt(machine, 0)}; {fmt(steal)} % |'
         )
     return lines
 
@@ -360,7 +376,7 @@ SCHEME_HEAD = (
     '| configuration | scheme | scenario | T5 % s or φi,max °: measured / offline (offline, '
     'seeds 0–9) | within | Δh % or φi,min °: measured / offline (offline, seeds 0–9) | within '
     '| errors (falls) | lost / deadline misses | latency p99 µs (worst run) '
-    '| machine wake-up p99 µs |\n'
+    '| machine: wake-up p99 µs; CPU steal, worst run |\n'
     '|---|---|---|---|---|---|---|---|---|---|---|'
 )
 
@@ -383,6 +399,7 @@ def measure_rate(install, config, shape, args, root, used, entry) -> str:
         'stop_s': run.stop_s,
         'load': run.load,
         'machine': run.machine,
+        'steal_pct': run.steal_pct,
     }
     return rate_rows(f'{config}: {shape}', run)
 
@@ -408,6 +425,7 @@ def measure_schemes(install, config, shape, args, root, used) -> dict:
                             'stop_s': r.stop_s,
                             'load': r.load,
                             'machine_p99_us': machine,
+                            'steal_pct': r.steal_pct,
                         }
                     )
                 except DeployedError as exc:
@@ -480,7 +498,7 @@ def tables_from(path, observe) -> int:
         if 'plant' in rate:
             run = SimpleNamespace(
                 plant=rate['plant'], hz=rate['probe'], cpu_pct=rate['cpu_pct'], load=rate['load'],
-                machine=rate.get('machine'),
+                machine=rate.get('machine'), steal_pct=rate.get('steal_pct'),
             )
             rate_lines.append(rate_rows(f'{config}: {entry["shape"]}', run))
         results = {tuple(k.split('/')): v for k, v in entry.get('scenarios', {}).items()}
