@@ -118,7 +118,11 @@ def test_second_imu_publisher_sends_the_controller_to_the_safe_state_and_back(ri
     assert rig.ctrl.counts['samples'] == answered + 30
     u = np.array([c[1] for c in rig.commands[-30:]])
     assert np.all(np.isfinite(u)) and abs(u[-1]) > 1.0
-    rig.spin_until(lambda: rig.diags and rig.diags[-1].level == DiagnosticStatus.OK, timeout=5.0)
+    # the stream goes on (a pause would be an IMU timeout): the next diagnostic is OK again
+    deadline = time.monotonic() + 5.0
+    while not (rig.diags and rig.diags[-1].level == DiagnosticStatus.OK):
+        assert time.monotonic() < deadline, 'no OK diagnostic after the conflict ended'
+        rig.send(10)
 
 
 def test_the_check_can_be_switched_off():
