@@ -33,7 +33,6 @@ import math
 import os
 from pathlib import Path
 import statistics
-import subprocess
 import sys
 import tempfile
 import threading
@@ -47,9 +46,12 @@ from flexbalance.schemes.registry import scheme_names
 from flexbalance.simulation import impulse_scenario, simulate, step_scenario
 from flexbalance.testing.deployed import (
     colcon_build,
+    cpu_times,
     DeployedError,
     install_from,
+    machine_wakeup,
     run_loop,
+    steal_pct,
 )
 from flexbalance.testing.ros_domain import lease_domain
 import numpy as np
@@ -138,48 +140,6 @@ class HzProbe:
             'stamp_period_p99_us': float(np.percentile(np.diff(st), 99) / 1e3),
             'stamp_period_max_us': float(np.max(np.diff(st)) / 1e3),
         }
-
-
-# ---- how quiet the machine is ------------------------------------------------------------------
-# A 1 kHz absolute-deadline sleep loop alone in a process (SCHED_FIFO with --realtime): its
-# wake-up latency is the floor under every figure of the loop (a virtual machine's host can
-# raise it from ~0.2 ms to several ms p99 within minutes), so it is measured next to them.
-WAKEUP_PROBE = """
-import os, sys, time
-prio = int(sys.argv[1])
-if prio:
-    os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(prio))
-late, t = [], time.monotonic_ns()
-for _ in range(int(float(sys.argv[2]) * 1000)):
-    t += 1_000_000
-    time.sleep(max(0.0, (t - time.monotonic_ns()) / 1e9))
-    late.append(time.monotonic_ns() - t)
-late.sort()
-print(late[len(late) // 2] / 1e3, late[int(len(late) * 0.99)] / 1e3, late[-1] / 1e3)
-"""
-
-
-def cpu_times():
-    """Return (steal, total) jiffies of all CPUs from ``/proc/stat`` (steal: taken by the host)."""
-    with open('/proc/stat') as fh:
-        fields = [int(v) for v in fh.readline().split()[1:]]
-    return fields[7], sum(fields[:8])
-
-
-def steal_pct(start, end) -> float:
-    """Return the share (%) of CPU time the hypervisor took from this machine between two reads."""
-    total = end[1] - start[1]
-    return 100.0 * (end[0] - start[0]) / total if total > 0 else math.nan
-
-
-def machine_wakeup(priority, seconds=3.0) -> dict:
-    """Return the timer wake-up latency (µs) of a lone 1 kHz sleep loop on this machine."""
-    out = subprocess.run(
-        [sys.executable, '-c', WAKEUP_PROBE, str(priority), str(seconds)],
-        capture_output=True, text=True, timeout=seconds + 30, check=True,
-    )
-    median, p99, worst = (float(v) for v in out.stdout.split())
-    return {'median_us': median, 'p99_us': p99, 'max_us': worst}
 
 
 # ---- offline prediction ------------------------------------------------------------------------

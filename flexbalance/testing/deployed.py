@@ -17,6 +17,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass, field
 import json
+import math
 import os
 from pathlib import Path
 import signal
@@ -397,3 +398,45 @@ def _read_json(path: Path) -> Optional[dict]:
         return json.loads(path.read_text())
     except (FileNotFoundError, json.JSONDecodeError):
         return None
+
+
+# ---- how quiet the machine is ---------------------------------------------------------------
+# A 1 kHz absolute-deadline sleep loop alone in a process (SCHED_FIFO with --realtime): its
+# wake-up latency is the floor under every figure of the loop (a virtual machine's host can
+# raise it from ~0.2 ms to several ms p99 within minutes), so it is measured next to them.
+WAKEUP_PROBE = """
+import os, sys, time
+prio = int(sys.argv[1])
+if prio:
+    os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(prio))
+late, t = [], time.monotonic_ns()
+for _ in range(int(float(sys.argv[2]) * 1000)):
+    t += 1_000_000
+    time.sleep(max(0.0, (t - time.monotonic_ns()) / 1e9))
+    late.append(time.monotonic_ns() - t)
+late.sort()
+print(late[len(late) // 2] / 1e3, late[int(len(late) * 0.99)] / 1e3, late[-1] / 1e3)
+"""
+
+
+def cpu_times():
+    """Return (steal, total) jiffies of all CPUs from ``/proc/stat`` (steal: taken by the host)."""
+    with open('/proc/stat') as fh:
+        fields = [int(v) for v in fh.readline().split()[1:]]
+    return fields[7], sum(fields[:8])
+
+
+def steal_pct(start, end) -> float:
+    """Return the share (%) of CPU time the hypervisor took from this machine between two reads."""
+    total = end[1] - start[1]
+    return 100.0 * (end[0] - start[0]) / total if total > 0 else math.nan
+
+
+def machine_wakeup(priority, seconds=3.0) -> dict:
+    """Return the timer wake-up latency (µs) of a lone 1 kHz sleep loop on this machine."""
+    out = subprocess.run(
+        [sys.executable, '-c', WAKEUP_PROBE, str(priority), str(seconds)],
+        capture_output=True, text=True, timeout=seconds + 30, check=True,
+    )
+    median, p99, worst = (float(v) for v in out.stdout.split())
+    return {'median_us': median, 'p99_us': p99, 'max_us': worst}
