@@ -157,6 +157,16 @@ class _Writer(Writer):
             self.storage = storage
 
 
+def check_new_bag(path: Path, storage: str, flush_period_s: float) -> None:
+    """Refuse, with the reason, a bag that :class:`BagWriter` could not create as asked."""
+    if storage not in STORAGES:
+        raise BagError(f"storage: expected 'mcap' or 'sqlite3', got {storage!r}")
+    if not flush_period_s > 0:
+        raise BagError(f'flush_period_s: must be positive, got {flush_period_s!r}')
+    if Path(path).exists():
+        raise BagError(f'{path}: exists already; a bag is never overwritten')
+
+
 class BagWriter:
     """
     A rosbag2 bag written incrementally; a kill loses at most the last ``flush_period_s``.
@@ -185,12 +195,7 @@ class BagWriter:
         compress: bool = True,
     ):
         self.path = Path(path)
-        if storage not in STORAGES:
-            raise BagError(f"storage: expected 'mcap' or 'sqlite3', got {storage!r}")
-        if not flush_period_s > 0:
-            raise BagError(f'flush_period_s: must be positive, got {flush_period_s!r}')
-        if self.path.exists():
-            raise BagError(f'{self.path}: exists already; a bag is never overwritten')
+        check_new_bag(self.path, storage, flush_period_s)
         self.storage = storage
         self.flush_period_s = float(flush_period_s)
         self._writer = _Writer(self.path, version=9, storage_plugin=STORAGES[storage])

@@ -30,10 +30,11 @@ import signal
 import struct
 import subprocess
 import sys
+import tempfile
 import time
 from typing import Dict, Mapping
 
-from .bag import BagError, BagWriter, DEFAULT_FLUSH_PERIOD_S, RUN_TOPICS
+from .bag import BagError, BagWriter, check_new_bag, DEFAULT_FLUSH_PERIOD_S, RUN_TOPICS
 
 _FRAME = struct.Struct('<BqI')
 PIPE_PERIOD_S = 0.02  # buffered messages go to the child at least this often
@@ -58,8 +59,7 @@ class BagWriterProcess:
         flush_period_s: float = DEFAULT_FLUSH_PERIOD_S,
     ):
         self.path = Path(path)
-        if self.path.exists():
-            raise BagError(f'{self.path}: exists already; a bag is never overwritten')
+        check_new_bag(self.path, storage, flush_period_s)  # refused here, not in the child
         self.types = dict(topics)
         self._index = {topic: i for i, topic in enumerate(self.types)}
         self.counts: Dict[str, int] = dict.fromkeys(self.types, 0)
@@ -70,11 +70,13 @@ class BagWriterProcess:
             'flush_period_s': flush_period_s,
         }
         env = dict(os.environ, PYTHONPATH=os.pathsep.join(p for p in sys.path if p))
+        # the child's stderr to a file: a pipe nobody reads while it runs could fill and stall it
+        self._errors = tempfile.TemporaryFile()
         self._child = subprocess.Popen(
             [sys.executable, '-m', __name__, json.dumps(config)],
             stdin=subprocess.PIPE,
             stdout=subprocess.PIPE,
-            stderr=subprocess.PIPE,
+            stderr=self._errors,
             env=env,
         )
         self._buffer = bytearray()
@@ -83,6 +85,7 @@ class BagWriterProcess:
         answer = self._read_answer(START_TIMEOUT_S)
         if answer != 'ready':
             self._abort()
+            self._errors.close()
             raise BagError(f'{self.path}: the bag recorder did not start: {answer}')
         os.set_blocking(self._child.stdin.fileno(), False)
 
@@ -133,6 +136,7 @@ class BagWriterProcess:
             self._child.wait(timeout=CLOSE_TIMEOUT_S)
         except subprocess.TimeoutExpired:
             self._abort()
+        self._errors.close()
         if not answer.startswith('closed'):
             raise BagError(f'{self.path}: the bag recorder failed: {answer}')
 
@@ -147,7 +151,8 @@ class BagWriterProcess:
     def _stderr(self) -> str:
         if self._child.poll() is None:
             return 'still running'
-        text = self._child.stderr.read().decode(errors='replace').strip()
+        self._errors.seek(0)
+        text = self._errors.read().decode(errors='replace').strip()
         return text.splitlines()[-1] if text else f'exit code {self._child.returncode}'
 
     def _abort(self) -> None:
