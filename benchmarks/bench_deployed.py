@@ -50,6 +50,7 @@ from flexbalance.testing.deployed import (
     DeployedError,
     install_from,
     machine_wakeup,
+    realtime_params,
     run_loop,
     steal_pct,
 )
@@ -190,22 +191,12 @@ def one_run(install, shape, params, workdir, until, timeout, used_domains, probe
         return run
 
 
-# With --realtime: SCHED_FIFO priority for every process, the controller on its own core.
-REALTIME_CPUS = {'controller': [1], 'plant': [0], 'metrics': [0]}
-
-
 def with_process_settings(params, args):
-    """Return ``params`` with the ``realtime.*`` settings of ``--realtime`` for every node."""
+    """Return ``params`` with config/realtime.yaml's settings, at ``--realtime``'s priority."""
     if not args.realtime:
         return params
-    return {
-        node: dict(values, **{
-            'realtime.priority': args.realtime,
-            'realtime.cpu_affinity': REALTIME_CPUS[node],
-            'realtime.lock_memory': True,
-        })
-        for node, values in params.items()
-    }
+    shipped = realtime_params(args.realtime)
+    return {node: dict(values, **shipped[node]) for node, values in params.items()}
 
 
 def rate_run(install, config, shape, args, workdir, used):
@@ -428,8 +419,8 @@ def parse(argv):
     )
     ap.add_argument(
         '--realtime', type=int, default=0, metavar='PRIORITY',
-        help='SCHED_FIFO priority of every process, controller on CPU 1, the rest on CPU 0, '
-        'memory locked (0: normal scheduling)',
+        help='config/realtime.yaml for every process at this SCHED_FIFO priority (controller '
+        'on CPU 1, the rest on CPU 0, memory locked; 0: normal scheduling)',
     )
     ap.add_argument(
         '--quick', action='store_true', help=f'defaults {",".join(QUICK_SCHEMES)}, 1 run, 10 s'

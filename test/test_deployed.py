@@ -17,16 +17,20 @@ allows :data:`NOISY_LOST_FRACTION` of them unanswered and says so in a warning.
 
 import math
 import os
-import subprocess
-import sys
 import warnings
 
 from flexbalance.model import nominal_parameters
-from flexbalance.model.parameters import default_config_dir
 from flexbalance.simulation.faults import fall_angle
-from flexbalance.testing.deployed import cpu_times, Install, machine_wakeup, run_loop, steal_pct
+from flexbalance.testing.deployed import (
+    cpu_times,
+    Install,
+    machine_wakeup,
+    realtime_allowed,
+    realtime_params,
+    run_loop,
+    steal_pct,
+)
 import pytest
-import yaml
 
 pytestmark = pytest.mark.slow  # colcon-installed executables as separate processes
 
@@ -43,24 +47,6 @@ QUIET_STEAL_PCT = 2.0
 NOISY_LOST_FRACTION = 0.01
 
 
-def realtime_params():
-    """
-    Return the shipped ``config/realtime.yaml`` settings per node, if this machine allows them.
-
-    As a user of a 2-core machine runs the loop; without the right to SCHED_FIFO (or with one
-    CPU) the nodes run at normal priority.
-    """
-    probe = 'import os; os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(80))'
-    allowed = subprocess.run([sys.executable, '-c', probe], capture_output=True).returncode == 0
-    if not allowed or len(os.sched_getaffinity(0)) < 2:
-        return {}
-    shipped = yaml.safe_load((default_config_dir() / 'realtime.yaml').read_text())
-    return {
-        node: {f'realtime.{k}': v for k, v in section['ros__parameters']['realtime'].items()}
-        for node, section in shipped.items()
-    }
-
-
 # Real time on a 2-core virtual machine: a burst of another process or of the host (CPU steal)
 # can starve the loop for tens of ms, so a run may lose samples that a rerun, a little later,
 # does not (pytest-rerunfailures; the figures are in docs/BENCHMARKS.md, measured by
@@ -69,7 +55,8 @@ def realtime_params():
 def test_two_installed_processes_balance_and_answer_every_sample(colcon_install, tmp_path):
     install = Install(prefix=colcon_install.prefix, env=colcon_install.env)
     with_sim = install.executable('sim') is not None
-    realtime = realtime_params()
+    # as a user of a 2-core machine runs the loop: config/realtime.yaml where it is allowed
+    realtime = realtime_params() if realtime_allowed() else {}
     priority = 90 if realtime else 0
     params = {
         'plant': {'seed': 1, 'wait_for_controller': True, **realtime.get('plant', {})},

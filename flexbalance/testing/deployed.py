@@ -28,6 +28,8 @@ from typing import Dict, List, Mapping, Optional
 
 import yaml
 
+from ..model.parameters import default_config_dir
+
 PACKAGE = 'flexbalance'
 CLK_TCK = os.sysconf('SC_CLK_TCK')
 SHAPES = {
@@ -440,3 +442,27 @@ def machine_wakeup(priority, seconds=3.0) -> dict:
     )
     median, p99, worst = (float(v) for v in out.stdout.split())
     return {'median_us': median, 'p99_us': p99, 'max_us': worst}
+
+
+# ---- real-time settings -----------------------------------------------------------------------
+def realtime_params(priority: Optional[int] = None) -> Dict[str, dict]:
+    """
+    Return the shipped ``config/realtime.yaml`` as ``realtime.*`` overrides per node.
+
+    ``priority`` (if given) replaces the file's SCHED_FIFO priority.
+    """
+    shipped = yaml.safe_load((default_config_dir() / 'realtime.yaml').read_text())
+    out = {}
+    for node, section in shipped.items():
+        values = {f'realtime.{k}': v for k, v in section['ros__parameters']['realtime'].items()}
+        if priority is not None:
+            values['realtime.priority'] = priority
+        out[node] = values
+    return out
+
+
+def realtime_allowed(priority: int = 80) -> bool:
+    """Return whether a process here may take SCHED_FIFO ``priority`` and has two CPUs."""
+    probe = f'import os; os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param({priority}))'
+    allowed = subprocess.run([sys.executable, '-c', probe], capture_output=True).returncode == 0
+    return allowed and len(os.sched_getaffinity(0)) >= 2
