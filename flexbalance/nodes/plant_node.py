@@ -115,8 +115,8 @@ class _ImuWriter:
 
     Frame id and covariances are constant and set once; per sample only the stamp and the ten
     numbers change (:func:`~flexbalance.imu_frames.encode_vectors`), and the bytes are
-    published as they are.  ``data`` and ``vectors`` hold the last sample's bytes and
-    ``(q, ω, f)`` for the plant's sample listeners.
+    published as they are.  ``vectors`` holds the last sample's ``(q, ω, f)`` for the plant's
+    sample listeners.
     """
 
     def __init__(self, publisher, frame_id, mounting, noise_variance):
@@ -126,14 +126,14 @@ class _ImuWriter:
         template.header.frame_id = frame_id
         fill_imu_message(template, encode((0.0, 0.0, 0.0), mounting, noise_variance))
         self._encode = SerializedImu(template).encode
-        self.data = self.vectors = None
+        self.vectors = None
 
     def publish(self, stamp_ns, y):
         phi, dphi, acc = y.tolist()
         self.vectors = q, omega, f = encode_vectors(phi, dphi, acc, self.mounting)
-        self.data = self._encode(stamp_ns, q, omega, f)
-        self.publisher.publish(self.data)
-        return self.data
+        data = self._encode(stamp_ns, q, omega, f)
+        self.publisher.publish(data)
+        return data
 
 
 class PlantNode(Node):
