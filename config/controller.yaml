@@ -46,6 +46,8 @@ controller:
       k_d: 1400.0                   # N·m·s/rad, on the estimated rigid rate
       observer_pole_factor: 5.0     # observer poles = factor × min Re(PD+ regulator poles)
       observer_pole_split: 0.05     # ± relative split (must be > 0: no repeated poles)
+      model_frequency_scale: 1.0    # ω of resonance 1 in the design model / the plant's
+      model_damping_scale: 1.0      # D of resonance 1 in the design model / the plant's
       bumpless_time_constant: 0.05  # s
     kalman_pd:          # SPEC §2.7, preset "tuned" (Q_K differs from SPEC §2.8, see docs)
       k_p: 5000.0                   # N·m/rad

@@ -83,6 +83,29 @@ def test_roo_observer_poles_follow_spec_rule():
     assert np.allclose(np.sort(np.linalg.eigvals(s.core.A).real), want, rtol=1e-9)
 
 
+def test_roo_model_scales_act_as_a_detuned_design_model():
+    """Scaling ω and D of the design model equals designing for a plant with that resonance."""
+    f_scale, d_scale = 0.85, 3.0  # below the anti-resonance, as a plant must be
+    detuned = make_scheme(
+        'roo_pd',
+        PLANT,
+        overrides={'model_frequency_scale': f_scale, 'model_damping_scale': d_scale},
+    )
+    damping = list(PLANT.resonance_damping)
+    damping[0] *= d_scale
+    omega = PLANT.resonance_omegas[0] * f_scale
+    freqs = list(PLANT.resonance_freqs_hz)
+    freqs[0] = omega * math.sqrt(1.0 - damping[0] ** 2) / (2.0 * math.pi)  # damped frequency
+    other = PlantParameters(resonance_freqs_hz=tuple(freqs), resonance_damping=tuple(damping))
+    assert math.isclose(other.resonance_omegas[0], omega, rel_tol=1e-12)
+    reference = make_scheme('roo_pd', other)
+    for name in ('A', 'B', 'C', 'D', 'C_g', 'D_g', 'E'):
+        assert np.allclose(getattr(detuned.core, name), getattr(reference.core, name),
+                           rtol=1e-10, atol=1e-14), name
+    plain = make_scheme('roo_pd', PLANT)
+    assert not np.allclose(detuned.core.B, plain.core.B)
+
+
 def test_roo_observer_reconstructs_rigid_state_on_its_design_model():
     """
     Check the observer on its own 4-state design model (no actuator, one resonance).

@@ -5,7 +5,8 @@ Design model (4 states, no actuator, the command taken as the joint torque): the
 rigid pendulum and only the first structural resonance as a low-pass driven by φ::
 
     φ̈   = (m g l φ + u) / I_0
-    ÿ_s = ω² (φ − y_s) − 2 D ω ẏ_s          (ω, D: natural frequency and damping of resonance 1)
+    ÿ_s = ω² (φ − y_s) − 2 D ω ẏ_s          (ω, D: natural frequency and damping of resonance 1,
+                                             times model_frequency_scale, model_damping_scale)
 
 ``y = (y_s, ẏ_s) = (φ_m, φ̇_m)`` is measured (taken as exact); ``w = (φ, φ̇)`` is hidden.  Only
 the ẏ_s equation carries information on w (``ÿ_s + ω² y_s + 2Dω ẏ_s = ω² φ``), so the observer
@@ -70,6 +71,29 @@ class RooPdParameters(SchemeParameters):
         tunable=True,
         tune_bounds=(0.02, 0.5),
     )
+    # The design model may be detuned from the plant, a knob for the tuner (1 = SPEC).
+    model_frequency_scale: float = param(
+        1.0,
+        '1',
+        'natural frequency ω of resonance 1 in the observer design model, relative to the '
+        "plant's",
+        minimum=0.0,
+        exclusive_minimum=True,
+        tunable=True,
+        tune_bounds=(0.5, 4.0),
+        tune_scale='log',
+    )
+    model_damping_scale: float = param(
+        1.0,
+        '1',
+        'damping ratio D of resonance 1 in the observer design model, relative to the '
+        "plant's",
+        minimum=0.0,
+        exclusive_minimum=True,
+        tunable=True,
+        tune_bounds=(0.2, 30.0),
+        tune_scale='log',
+    )
 
 
 def observer_poles(k_p, k_d, inertia, factor, split):
@@ -102,7 +126,8 @@ class RooPd(Scheme):
     def design(self, params: RooPdParameters) -> ControllerCore:
         p = self.plant
         I0, mgl = p.inertia_joint, p.gravity_torque_gain
-        omega, damping = float(p.resonance_omegas[0]), float(p.resonance_damping[0])
+        omega = float(p.resonance_omegas[0]) * params.model_frequency_scale
+        damping = float(p.resonance_damping[0]) * params.model_damping_scale
         poles, p_r = observer_poles(
             params.k_p, params.k_d, I0, params.observer_pole_factor, params.observer_pole_split
         )

@@ -3,5 +3,5 @@
 controller:
   ros__parameters:
     scheme: roo_pd
-    roo_pd: {bumpless_time_constant: 0.05, k_p: 7937.3659797949595, k_d: 1602.9654320365048, observer_pole_factor: 1.5000337640354655,
-      observer_pole_split: 0.04588469062265763}
+    roo_pd: {bumpless_time_constant: 0.05, k_p: 6530.308309991278, k_d: 1396.764666888635, observer_pole_factor: 2.9920635448439388,
+      observer_pole_split: 0.021332622794609003, model_frequency_scale: 3.9613294704039013, model_damping_scale: 0.7758084884595232}
