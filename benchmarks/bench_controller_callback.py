@@ -3,9 +3,11 @@ Cost of the controller node's IMU callback — decode, safety checks, ``Scheme.s
 
 For every registered scheme (default preset) a real :class:`ControllerNode` is built in a
 private rclpy context (its own leased ROS domain), and the IMU messages of a noisy closed-loop
-run of the nominal plant (1° step, 280 N·m impulse) — real ``sensor_msgs/Imu`` objects, encoded
-as the plant node encodes them — are handed to the node's subscription callback one by one,
-each stamped with the wall clock just before the call (an on-time stream).  Each call is timed
+run of the nominal plant (1° step, 280 N·m impulse) — serialised ``sensor_msgs/Imu``, the bytes
+the plant node publishes and the controller's raw subscription takes — are handed to the node's
+subscription callback one by one, each stamped with the wall clock just before the call (an
+on-time stream), paced at the sample rate by a busy wait (a faster stream is refused by the
+node as two interleaved streams; a sleep would measure the OS's wake-up instead).  Each call is timed
 with ``time.perf_counter_ns``; the command is really published (serialised and written to
 DDS, with no subscriber).  The garbage collector runs as in the executables (objects built at
 start-up frozen with ``gc.freeze()``).  Then the same decoded measurements are replayed
@@ -27,12 +29,11 @@ import gc
 import os
 import time
 
-from flexbalance.imu_frames import decode, encode
+from flexbalance.imu_frames import decode, encode, encode_vectors
 from flexbalance.model.parameters import PlantParameters
 from flexbalance.nodes.controller_node import ControllerNode
 
-# (from ros_params, not .messages: the script also runs on older checkouts, for a before/after)
-from flexbalance.nodes.ros_params import fill_imu_message, imu_message_vectors, ns_to_stamp
+from flexbalance.nodes.messages import fill_imu_message, ImuReader, SerializedImu
 from flexbalance.safety import check_quaternion
 from flexbalance.schemes import make_scheme, scheme_names
 from flexbalance.simulation.simulator import simulate
@@ -64,18 +65,25 @@ def recorded_measurements(plant, n, seed=3):
     return result.y
 
 
-def imu_messages(y, mounting, frame_id='imu_link'):
-    """Return one ``sensor_msgs/Imu`` per row of ``y``, encoded as the plant node does."""
-    out = []
-    for row in y:
-        msg = Imu()
-        msg.header.frame_id = frame_id
-        fill_imu_message(msg, encode(row, mounting))
-        out.append(msg)
-    return out
+class ImuStream:
+    """The rows of ``y`` as the plant node publishes them: serialised Imu, stamped on demand."""
+
+    def __init__(self, y, mounting, frame_id='imu_link'):
+        template = Imu()
+        template.header.frame_id = frame_id
+        fill_imu_message(template, encode(y[0], mounting))
+        self._encode = SerializedImu(template).encode
+        self.vectors = [encode_vectors(*row.tolist(), mounting) for row in y]
+
+    def __len__(self):
+        return len(self.vectors)
+
+    def message(self, k, stamp_ns):
+        """Return the serialised message of sample ``k`` stamped ``stamp_ns``."""
+        return self._encode(stamp_ns, *self.vectors[k])
 
 
-def time_callback(node, messages):
+def time_callback(node, stream):
     """
     Return per-call wall and CPU ns of the node's IMU callback (each message stamped just before).
 
@@ -84,13 +92,18 @@ def time_callback(node, messages):
     """
     callback = imu_callback(node)
     clock, cpu = time.perf_counter_ns, time.thread_time_ns
-    wall = np.empty(len(messages), dtype=np.int64)
-    busy = np.empty(len(messages), dtype=np.int64)
-    for k, msg in enumerate(messages):
-        msg.header.stamp = ns_to_stamp(time.time_ns())
+    wall = np.empty(len(stream), dtype=np.int64)
+    busy = np.empty(len(stream), dtype=np.int64)
+    period = int(round(node.plant.sample_period * 1e9))
+    due = clock()
+    for k in range(len(stream)):
+        due += period  # paced at the sample rate (busy wait): faster is refused as two streams
+        while clock() < due:
+            pass
+        data = stream.message(k, time.time_ns())
         c0 = cpu()
         t0 = clock()
-        callback(msg)
+        callback(data)
         wall[k] = clock() - t0
         busy[k] = cpu() - c0
     return wall, busy
@@ -115,16 +128,18 @@ def time_step(name, plant, y):
     return out
 
 
-def breakdown(node, messages):
-    """Return ``{stage: per-call ns}`` of the callback's stages on ``messages``."""
+def breakdown(node, stream, n):
+    """Return ``{stage: per-call ns}`` of the callback's stages on the first ``n`` samples."""
     clock, safe, mount = time.perf_counter_ns, node.safe, node.mounting
     tol = node.bounds.quaternion_tolerance
-    stages = {k: [] for k in ('vectors', 'check_quaternion', 'decode', 'safe.process', 'publish')}
-    for msg in messages:
+    read = ImuReader().sample
+    stages = {k: [] for k in ('read bytes', 'check_quaternion', 'decode', 'safe.process',
+                              'publish')}
+    for k in range(n):
         stamp = time.time_ns()
-        msg.header.stamp = ns_to_stamp(stamp)
+        data = stream.message(k, stamp)
         t0 = clock()
-        q, w, f = imu_message_vectors(msg)
+        sec, nanosec, _, q, w, f, _, _ = read(data)
         t1 = clock()
         check_quaternion(q, tol)
         t2 = clock()
@@ -132,7 +147,7 @@ def breakdown(node, messages):
         t3 = clock()
         _, u = safe.process(stamp, time.time_ns(), y, node.reference.at)
         t4 = clock()
-        node._publish(u, msg.header.stamp)
+        node._publish(u, sec, nanosec)
         t5 = clock()
         for key, a, b in zip(stages, (t0, t1, t2, t3, t4), (t1, t2, t3, t4, t5)):
             stages[key].append(b - a)
@@ -160,13 +175,13 @@ def run(args, domain_id):
             ],
         )
         try:
-            messages = imu_messages(y, node.mounting)
+            stream = ImuStream(y, node.mounting)
             gc.collect()
             gc.freeze()  # as the runner does after start-up
-            ns, cpu_ns = (a[warm:] for a in time_callback(node, messages))
+            ns, cpu_ns = (a[warm:] for a in time_callback(node, stream))
             answered = node.counts['samples']
-            step_ns = time_step(name, plant, node_measurements(node, messages))[warm:]
-            stages = breakdown(node, messages[:5000]) if args.breakdown == name else None
+            step_ns = time_step(name, plant, node_measurements(node, stream))[warm:]
+            stages = breakdown(node, stream, 5000) if args.breakdown == name else None
         finally:
             node.destroy_node()
             rclpy.try_shutdown(context=ctx)
@@ -175,9 +190,9 @@ def run(args, domain_id):
     return rows
 
 
-def node_measurements(node, messages):
-    """Return the decoded ``(φ_m, φ̇_m, a_m)`` of ``messages`` (what ``step`` gets)."""
-    return np.array([decode(*imu_message_vectors(m), node.mounting) for m in messages])
+def node_measurements(node, stream):
+    """Return the decoded ``(φ_m, φ̇_m, a_m)`` of the stream (what ``step`` gets)."""
+    return np.array([decode(*vectors, node.mounting) for vectors in stream.vectors])
 
 
 def main(argv=None):
@@ -189,7 +204,7 @@ def main(argv=None):
     with lease_domain() as lease:
         rows = run(args, lease.domain_id)
     print(
-        f'controller IMU callback over {args.samples} real Imu messages per scheme; '
+        f'controller IMU callback over {args.samples} serialised Imu messages per scheme; '
         f'goal p99 < {GOAL_P99_US:.0f} µs; load average {os.getloadavg()[0]:.2f}'
     )
     print(

@@ -95,7 +95,12 @@ class HzProbe:
         rclpy.init(context=self.context, domain_id=domain_id)
         self.node = rclpy.create_node('hz_probe', context=self.context)
         self.arrivals, self.stamps = [], []
-        self.node.create_subscription(Imu, 'imu', self._on_imu, qos_profile_sensor_data)
+        from flexbalance.nodes.messages import ImuReader
+
+        self._read = ImuReader().read  # raw subscription, as the controller takes it
+        self.node.create_subscription(
+            Imu, 'imu', self._on_imu, qos_profile_sensor_data, raw=True
+        )
         try:
             from rclpy.experimental import EventsExecutor
 
@@ -109,9 +114,10 @@ class HzProbe:
         self.thread = threading.Thread(target=self._spin, daemon=True)
         self.thread.start()
 
-    def _on_imu(self, msg):
+    def _on_imu(self, data):
         self.arrivals.append(time.monotonic_ns())
-        self.stamps.append(msg.header.stamp.sec * 1_000_000_000 + msg.header.stamp.nanosec)
+        sec, nanosec = self._read(data)[:2]
+        self.stamps.append(sec * 1_000_000_000 + nanosec)
 
     def _spin(self):
         while not self._stop and self.context.ok():

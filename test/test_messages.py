@@ -7,7 +7,12 @@ import pytest
 rclpy = pytest.importorskip('rclpy')
 
 from builtin_interfaces.msg import Time  # noqa: E402, I100
-from flexbalance.nodes.messages import SerializedCommand, SerializedImu  # noqa: E402
+from flexbalance.nodes.messages import (  # noqa: E402
+    CommandReader,
+    ImuReader,
+    SerializedCommand,
+    SerializedImu,
+)
 from geometry_msgs.msg import WrenchStamped  # noqa: E402
 from rclpy.serialization import deserialize_message, serialize_message  # noqa: E402
 from sensor_msgs.msg import Imu  # noqa: E402
@@ -85,3 +90,57 @@ def test_rclpy_serialisation_of_the_1khz_types_is_exact_cdr_for_rosbags():
     for msg, msgtype in ((imu, IMU_TYPE), (wrench, WRENCH_TYPE)):
         back = store.deserialize_cdr(serialize_message(msg), msgtype)  # its size check passes
         assert deserialize_message(bytes(store.serialize_cdr(back, msgtype)), type(msg)) == msg
+
+
+def _random_imu(rng, frame_id):
+    msg = Imu()
+    msg.header.frame_id = frame_id
+    msg.header.stamp = Time(sec=int(rng.integers(0, 2**31)), nanosec=int(rng.integers(0, 10**9)))
+    o, w, a = msg.orientation, msg.angular_velocity, msg.linear_acceleration
+    o.x, o.y, o.z, o.w, w.x, w.y, w.z, a.x, a.y, a.z = (float(v) for v in rng.normal(size=10))
+    msg.orientation_covariance = [float(v) for v in rng.normal(size=9)]
+    msg.angular_velocity_covariance = [float(v) for v in rng.normal(size=9)]
+    msg.linear_acceleration_covariance = [float(v) for v in rng.normal(size=9)]
+    return msg
+
+
+FRAMES = ['imu_link', '', 'odd', 'a_much_longer_frame_name_with_odd_len', 'imu_ü_ned']
+
+
+@pytest.mark.parametrize('frame_id', FRAMES)
+def test_imu_reader_reads_what_rclpy_deserialises(frame_id):
+    """The fields read from the bytes are those of rclpy's own deserialisation."""
+    import numpy as np
+
+    rng = np.random.default_rng(len(frame_id))
+    reader = ImuReader()
+    for _ in range(5):
+        data = serialize_message(_random_imu(rng, frame_id))
+        msg = deserialize_message(data, Imu)
+        o, w, a = msg.orientation, msg.angular_velocity, msg.linear_acceleration
+        expected = (
+            msg.header.stamp.sec, msg.header.stamp.nanosec, msg.header.frame_id,
+            (o.w, o.x, o.y, o.z), (w.x, w.y, w.z), (a.x, a.y, a.z),
+            msg.orientation_covariance[0], msg.angular_velocity_covariance[0],
+        )
+        assert reader.sample(data) == expected
+        # bytes in another layout (here: trailing padding) go through rclpy, same fields
+        assert reader.sample(data + bytes(4)) == expected
+
+
+@pytest.mark.parametrize('plane,axis', [('frontal', 'x'), ('sagittal', 'y')])
+@pytest.mark.parametrize('frame_id', FRAMES)
+def test_command_reader_reads_the_plane_torque(plane, axis, frame_id):
+    reader = CommandReader(plane)
+    for sec, nanosec, torque in [(0, 0, 0.0), (2**31 - 1, 999_999_999, -120.0), (7, 1, 1e-300)]:
+        msg = WrenchStamped()
+        msg.header.stamp = Time(sec=sec, nanosec=nanosec)
+        msg.header.frame_id = frame_id
+        msg.wrench.force.x, msg.wrench.torque.z = 11.0, 13.0  # other fields: not read
+        setattr(msg.wrench.torque, axis, torque)
+        data = serialize_message(msg)
+        assert reader.read(data) == (sec, nanosec, frame_id, torque)
+        assert reader.read(data + bytes(4)) == (sec, nanosec, frame_id, torque)
+        assert reader.read(SerializedCommand(frame_id, plane).encode(sec, nanosec, torque)) == (
+            sec, nanosec, frame_id, torque,
+        )

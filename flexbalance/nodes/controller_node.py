@@ -3,16 +3,17 @@
 
 Per valid IMU sample (stamp ``t``)::
 
-    (φ_m, φ̇_m, a_m) = ImuDecoder.decode(msg)       (REP 145 fields, NED, mounting)
+    (φ_m, φ̇_m, a_m) = ImuDecoder.decode(fields)    (REP 145 fields, NED, mounting)
                       φ_m from the tilt estimator when the message has no orientation
     r               = reference in force at t          (sensor_msgs/JointState, scheduled by stamp)
     u               = scheme.step((φ_m, φ̇_m, a_m), r)
     publish WrenchStamped(stamp = t, torque about the plane's axis = u) on `command`
 
 The IMU callback is the hot path: decode, the safety layer's checks, ``Scheme.step`` and the
-publish, nothing else — no logging, no allocation beyond the decoded sample, one reused
-command message, the callback's cost appended to a list.  Statistics and diagnostics are
-aggregated from that list by a low-rate timer (``diagnostics_period``).
+publish, nothing else — no logging, no message objects (the subscription is raw: the fields are
+read from the serialised bytes, :class:`~.messages.ImuReader`; the command is patched bytes,
+:class:`~.messages.SerializedCommand`), the callback's cost appended to a list.  Statistics
+and diagnostics are aggregated from that list by a low-rate timer (``diagnostics_period``).
 
 Parameter changes (``ros2 param set /controller scheme kalman_lqr``, gains ``<scheme>.<field>``)
 are validated — the candidate design is built — in the set-parameters callback; the candidate
@@ -57,7 +58,7 @@ from .controller_settings import (
 )
 from .imu_input import imu_input_from_node
 from .log_limiter import LogLimiter
-from .messages import imu_message_vectors, PLANE_TORQUE_AXIS, SerializedCommand, stamp_to_ns
+from .messages import ImuReader, PLANE_TORQUE_AXIS, SerializedCommand, stamp_to_ns
 from .rclpy_compat import NamedReasons
 from .ros_params import (
     mounting_from_node,
@@ -171,7 +172,9 @@ class ControllerNode(NamedReasons, Node):
             self._encode = self._command_message
         self.command_pub = self.create_publisher(WrenchStamped, 'command', RELIABLE)
         self.diag_pub = self.create_publisher(DiagnosticArray, '/diagnostics', 10)
-        self.imu_sub = self.create_subscription(Imu, 'imu', self._on_imu, SENSOR_QOS)
+        # raw: the fields are read from the bytes (ImuReader), no message object per sample
+        self._read_imu = ImuReader().sample
+        self.imu_sub = self.create_subscription(Imu, 'imu', self._on_imu, SENSOR_QOS, raw=True)
         self.create_subscription(JointState, 'reference', self._on_reference, SCHEDULE_QOS)
         self.add_on_set_parameters_callback(self._validate_parameters)
         self.add_post_set_parameters_callback(self._parameters_set)
@@ -263,31 +266,26 @@ class ControllerNode(NamedReasons, Node):
             self._sim_time = bool(self.get_parameter('use_sim_time').value)
 
     # ---- the loop (hot path) -------------------------------------------------------------------
-    def _on_imu(self, msg):
+    def _on_imu(self, data):
+        """Answer one IMU sample, ``data`` the serialised ``sensor_msgs/Imu`` (raw take)."""
         start = perf_counter_ns()
         if self.imu_conflict:
             self.counts['ignored_samples'] += 1  # the safe state holds: the watchdog commands
             return
-        stamp_msg = msg.header.stamp
-        stamp = stamp_msg.sec * 1_000_000_000 + stamp_msg.nanosec
+        sec, nanosec, frame_id, q, w, f, cov_o, cov_w = self._read_imu(data)
+        stamp = sec * 1_000_000_000 + nanosec
         safe = self.safe
-        if self.expected_frame and msg.header.frame_id != self.expected_frame:
-            safe.reject(
-                'rejected_frame',
-                f'frame_id {msg.header.frame_id!r}, expected {self.expected_frame!r}',
-            )
+        if self.expected_frame and frame_id != self.expected_frame:
+            expected = self.expected_frame
+            safe.reject('rejected_frame', f'frame_id {frame_id!r}, expected {expected!r}')
             return
-        q, w, f = imu_message_vectors(msg)
         now = self._clock.now().nanoseconds if self._sim_time else time_ns()
         try:  # REP 145 availability, NED, mounting rotation (imu_frames.ImuDecoder)
-            y = self.decoder.decode(
-                q, w, f, msg.orientation_covariance[0], msg.angular_velocity_covariance[0],
-                msg.header.frame_id,
-            )
+            y = self.decoder.decode(q, w, f, cov_o, cov_w, frame_id)
         except ImuFrameError as exc:
             if exc.kind.startswith('refused'):  # the stream cannot be balanced on: zero torque
                 safe.refuse(exc.kind, str(exc))
-                self._answer_refused(stamp_msg, now)
+                self._answer_refused(sec, nanosec, now)
             else:
                 safe.reject(exc.kind, str(exc))
             return
@@ -296,9 +294,9 @@ class ControllerNode(NamedReasons, Node):
         status, u = safe.process(stamp, now, y, self.reference.at, pending=pending)
         if status != 'ok':
             if status == 'duplicate':
-                self._publish(u, stamp_msg)
+                self._publish(u, sec, nanosec)
             elif status == 'refused':
-                self._answer_refused(stamp_msg, now)
+                self._answer_refused(sec, nanosec, now)
             return
         if pending is not None:
             self._swapped(pending, old, stamp)
@@ -307,18 +305,18 @@ class ControllerNode(NamedReasons, Node):
             self._resume()
         if u >= self._saturation or u <= -self._saturation:
             self.counts['saturated'] += 1
-        self._publish(u, stamp_msg)
+        self._publish(u, sec, nanosec)
         self._costs.append(perf_counter_ns() - start)
 
-    def _answer_refused(self, stamp, now_ns):
+    def _answer_refused(self, sec, nanosec, now_ns):
         # zero torque for a refused stream; data is arriving, so no IMU timeout
         self._last_valid_ns = now_ns
         self.timed_out = False
-        self._publish(0.0, stamp)
+        self._publish(0.0, sec, nanosec)
 
-    def _publish(self, u, stamp):
-        """Publish command ``u`` (N·m, a float) stamped ``stamp`` (builtin_interfaces/Time)."""
-        self.command_pub.publish(self._encode(stamp.sec, stamp.nanosec, u))
+    def _publish(self, u, sec, nanosec):
+        """Publish command ``u`` (N·m, a float) stamped ``sec``/``nanosec``."""
+        self.command_pub.publish(self._encode(sec, nanosec, u))
 
     def _command_message(self, sec, nanosec, u):
         """Return the command as a new WrenchStamped (where SerializedCommand is unusable)."""

@@ -93,11 +93,8 @@ class PatchedMessage:
         self._buffer = bytearray(serialize_message(template))
         if self._buffer[:2] != b'\x00\x01':  # CDR little-endian encapsulation
             raise ValueError(f'{type(template).__name__}: not serialised as little-endian CDR')
-        raw = serialize_message(probe)
-        self._fields = {
-            name: (st, _unique_offset(raw, st.pack(*values), type(probe).__name__))
-            for name, (st, values) in fields.items()
-        }
+        offsets = field_offsets(probe, fields)
+        self._fields = {name: (st, offsets[name]) for name, (st, _) in fields.items()}
         for name, (_, values) in fields.items():
             self.patch(name, *values)
         if deserialize_message(bytes(self._buffer), type(probe)) != probe:
@@ -118,8 +115,172 @@ class PatchedMessage:
         return self._buffer
 
 
+def field_offsets(probe, fields) -> dict:
+    """
+    Return ``name → byte offset`` of ``fields`` in ``probe``'s serialised bytes.
+
+    ``fields`` maps a name to ``(struct.Struct, values)``, the values ``probe`` holds there
+    (distinct markers: each packed pattern must occur exactly once).
+
+    Raises
+    ------
+    ValueError
+        If a field's pattern is not found exactly once.
+
+    """
+    raw = serialize_message(probe)
+    return {
+        name: _unique_offset(raw, st.pack(*values), type(probe).__name__)
+        for name, (st, values) in fields.items()
+    }
+
+
 _STAMP = struct.Struct('<iI')
 _MARK_STAMP = (0x5EC0_1D, 0x0A_05EC)  # distinct byte patterns
+_CDR_LE = b'\x00\x01'  # encapsulation: plain CDR, little endian
+_STRING_LENGTH_AT = 12  # encapsulation (4) + header.stamp (8): header.frame_id's length (uint32)
+_STRING_LENGTH = struct.Struct('<I')
+
+
+class _Layout:
+    """
+    Where a message's fields lie in its bytes, for one length of ``header.frame_id``.
+
+    One ``struct.Struct`` reads every field in one call (pad bytes between them), and the
+    message's serialised length is kept to recognise bytes in this layout.
+    """
+
+    def __init__(self, probe, fields):
+        offsets = field_offsets(probe, fields)
+        order = sorted(fields, key=offsets.get)
+        fmt, at = '<', offsets[order[0]]
+        self.start = at
+        for name in order:
+            fmt += f'{offsets[name] - at}x' if offsets[name] > at else ''
+            code = fields[name][0].format.lstrip('<')
+            fmt += code
+            at = offsets[name] + fields[name][0].size
+        self.reader = struct.Struct(fmt)
+        self.order = order
+        self.size = len(serialize_message(probe))
+
+
+class SerializedReader:
+    """
+    Read fields of a serialised message (a raw subscription's bytes) without a message object.
+
+    Converting a ``sensor_msgs/Imu`` to a Python object costs ≈ 35 µs of the taking thread;
+    these fields are read from the bytes in about a microsecond.  The offsets depend on the
+    length of ``header.frame_id`` only; for each length they are found once by serialising a
+    probe with marker values (:func:`field_offsets`), as :class:`PatchedMessage` does.  Bytes
+    in any other layout (big-endian, a length that does not match) are deserialised by rclpy
+    and read from the message, so every valid message is read.
+
+    Subclasses give ``msg_type``, ``_probe(frame_id)`` → ``(probe, fields)`` and
+    ``_from_message(msg)`` → the same tuple :meth:`read` returns.
+    """
+
+    msg_type = None
+
+    def __init__(self):
+        self._layouts = {}
+        self._frame = (b'', '')  # the last frame id, bytes → str (decoded once per change)
+
+    def read(self, data: bytes) -> tuple:
+        """Return ``(sec, nanosec, frame_id, *fields)`` of the serialised message ``data``."""
+        if len(data) >= 16 and data[:2] == _CDR_LE:
+            (length,) = _STRING_LENGTH.unpack_from(data, _STRING_LENGTH_AT)
+            layout = self._layouts.get(length)
+            if layout is None and 0 < length < 4096:
+                layout = self._layouts[length] = self._layout(length)
+            if layout is not None and len(data) == layout.size:
+                sec, nanosec = _STAMP.unpack_from(data, 4)
+                raw = data[16:15 + length]
+                if raw != self._frame[0]:
+                    self._frame = (raw, raw.decode('utf-8', 'replace'))
+                return (sec, nanosec, self._frame[1], *layout.reader.unpack_from(data,
+                                                                                 layout.start))
+        msg = deserialize_message(data, self.msg_type)
+        return (msg.header.stamp.sec, msg.header.stamp.nanosec, msg.header.frame_id,
+                *self._from_message(msg))
+
+    def _layout(self, length):
+        probe, fields = self._probe('f' * (length - 1))
+        layout = _Layout(probe, fields)
+        if layout.order != list(fields):
+            raise ValueError(f'{self.msg_type.__name__}: fields out of their declared order')
+        return layout
+
+
+class ImuReader(SerializedReader):
+    """
+    Read a serialised ``sensor_msgs/Imu`` (:class:`SerializedReader`).
+
+    :meth:`read` returns ``(sec, nanosec, frame_id, qx, qy, qz, qw,
+    orientation_covariance[0], ωx, ωy, ωz, angular_velocity_covariance[0], fx, fy, fz)`` (the
+    message's order); :meth:`sample` groups them as the nodes use them.
+    """
+
+    msg_type = Imu
+    _FIELDS = (('orientation', 4), ('orientation_covariance', 1), ('angular_velocity', 3),
+               ('angular_velocity_covariance', 1), ('linear_acceleration', 3))
+
+    def sample(self, data: bytes) -> tuple:
+        """
+        Return ``(sec, nanosec, frame_id, q, ω, f, orientation_cov0, angular_velocity_cov0)``.
+
+        ``q`` is ``(w, x, y, z)`` (the order of :mod:`flexbalance.imu_frames`), ``ω`` (rad/s)
+        and ``f`` (m/s²) 3-tuples; the covariances' first elements carry REP 145's "unknown".
+        """
+        sec, nanosec, frame, qx, qy, qz, qw, cov_o, wx, wy, wz, cov_w, fx, fy, fz = self.read(data)
+        return sec, nanosec, frame, (qw, qx, qy, qz), (wx, wy, wz), (fx, fy, fz), cov_o, cov_w
+
+    def _probe(self, frame_id):
+        probe = Imu()
+        probe.header.frame_id = frame_id
+        probe.header.stamp = Time(sec=_MARK_STAMP[0], nanosec=_MARK_STAMP[1])
+        marks = iter([-1000.0 - 0.03125 * i for i in range(12)])  # exact and distinct
+        fields = {}
+        for name, n in self._FIELDS:
+            values = tuple(next(marks) for _ in range(n))
+            if name.endswith('covariance'):
+                getattr(probe, name)[0] = values[0]
+            else:
+                for axis, value in zip('xyzw', values):
+                    setattr(getattr(probe, name), axis, value)
+            fields[name] = (struct.Struct(f'<{n}d'), values)
+        return probe, fields
+
+    def _from_message(self, msg):
+        o, w, a = msg.orientation, msg.angular_velocity, msg.linear_acceleration
+        return (o.x, o.y, o.z, o.w, msg.orientation_covariance[0], w.x, w.y, w.z,
+                msg.angular_velocity_covariance[0], a.x, a.y, a.z)
+
+
+class CommandReader(SerializedReader):
+    """
+    Read a serialised ``geometry_msgs/WrenchStamped`` command (:class:`SerializedReader`).
+
+    :meth:`read` returns ``(sec, nanosec, frame_id, torque)``: the torque (N·m) about the
+    plane's axis.
+    """
+
+    msg_type = WrenchStamped
+
+    def __init__(self, plane: str):
+        super().__init__()
+        self.axis = PLANE_TORQUE_AXIS[plane]
+
+    def _probe(self, frame_id):
+        probe = WrenchStamped()
+        probe.header.frame_id = frame_id
+        probe.header.stamp = Time(sec=_MARK_STAMP[0], nanosec=_MARK_STAMP[1])
+        torque = -1234.5678125
+        setattr(probe.wrench.torque, self.axis, torque)
+        return probe, {'torque': (struct.Struct('<d'), (torque,))}
+
+    def _from_message(self, msg):
+        return (getattr(msg.wrench.torque, self.axis),)
 
 
 class SerializedCommand:
@@ -243,14 +404,18 @@ def _unique_offset(raw: bytes, pattern: bytes, type_name: str) -> int:
 
 
 __all__ = [
+    'CommandReader',
+    'field_offsets',
     'fill_imu_message',
     'get_torque',
     'imu_message_vectors',
+    'ImuReader',
     'ns_to_stamp',
     'PatchedMessage',
     'PLANE_TORQUE_AXIS',
     'SerializedCommand',
     'SerializedImu',
+    'SerializedReader',
     'set_torque',
     'stamp_to_ns',
 ]

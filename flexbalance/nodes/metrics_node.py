@@ -40,17 +40,16 @@ from geometry_msgs.msg import WrenchStamped
 from rcl_interfaces.msg import ParameterType
 from rclpy.node import Node
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
-from rclpy.serialization import serialize_message
 from rclpy.task import Future
 from sensor_msgs.msg import Imu, JointState
 from std_msgs.msg import String
 
 from .controller_node import load_plant
+from .messages import CommandReader, ImuReader
 from .ros_params import (
     declare_mounting_parameters,
     descriptor,
     get_torque,
-    imu_message_vectors,
     mounting_from_node,
     ns_to_stamp,
     set_torque,
@@ -223,12 +222,19 @@ class MetricsNode(Node):
         self.reference_pub = self.create_publisher(JointState, 'reference', SCENARIO_QOS)
         self.disturbance_pub = self.create_publisher(WrenchStamped, 'disturbance', SCENARIO_QOS)
         self.metrics_pub = self.create_publisher(String, 'metrics', 10)
+        # raw: the fields are read from the bytes, which go to the bag as received
+        self._read_imu = ImuReader().sample
+        self._read_command = CommandReader(self.plane).read
         self._imu_subs = [
-            self.create_subscription(Imu, kind, lambda m, k=kind: self._on_imu(m, k), qos)
+            self.create_subscription(
+                Imu, kind, lambda data, k=kind: self._on_imu(data, k), qos, raw=True
+            )
             for kind, qos in (('imu', RECORD_QOS), ('imu_ideal', IDEAL_QOS))
         ]
         self.imu_topic = self._imu_subs[0].topic_name
-        sub = self.create_subscription(WrenchStamped, 'command', self._on_command, RECORD_QOS)
+        sub = self.create_subscription(
+            WrenchStamped, 'command', self._on_command, RECORD_QOS, raw=True
+        )
         self._command_topic = sub.topic_name
         self._waiting_for = f'the first IMU sample on {self.imu_topic}'
         self.create_subscription(JointState, 'reference', self._on_reference, SCHEDULE_QOS)
@@ -263,12 +269,9 @@ class MetricsNode(Node):
         )
         self.get_logger().info(f'recording to the bag {path} (MCAP, by a child process)')
 
-    def _to_bag(self, kind, msg):
-        # imu, imu_ideal, command: the typed message serialised again (6 µs; exactly the bytes
-        # received for these types, which end on an 8-byte field) instead of a second, raw
-        # subscription at 1 kHz
+    def _to_bag(self, kind, data):
+        # every message as received (serialised): raw subscriptions, or the plant's bytes in sim
         if self.bag is not None:
-            data = msg if isinstance(msg, bytes) else serialize_message(msg)
             self.bag.write(self._bag_topics[kind], self._log_time_ns(), data)
 
     def _log_time_ns(self):
@@ -298,12 +301,13 @@ class MetricsNode(Node):
         for recorder in self.recorders:
             recorder.write(kind, stamp_ns, values)
 
-    def _on_imu(self, msg, kind):
-        self._on_imu_sample(kind, stamp_to_ns(msg.header.stamp), msg, imu_message_vectors(msg))
+    def _on_imu(self, data, kind):
+        sec, nanosec, _, q, w, f, _, _ = self._read_imu(data)
+        self._on_imu_sample(kind, sec * 1_000_000_000 + nanosec, data, (q, w, f))
 
-    def _on_imu_sample(self, kind, stamp, msg, vectors):
-        """Record one IMU sample: ``msg`` a message or its serialised bytes, ``(q, ω, f)``."""
-        self._to_bag(kind, msg)
+    def _on_imu_sample(self, kind, stamp, data, vectors):
+        """Record one IMU sample: its serialised message ``data`` and ``(q, ω, f)``."""
+        self._to_bag(kind, data)
         try:
             y = decode(*vectors, self.mounting)
         except ImuFrameError:
@@ -321,9 +325,10 @@ class MetricsNode(Node):
         # stamp 0 = "at the next sample": take effect after the last sample seen
         return stamp_ns if stamp_ns else self._last_imu_stamp + 1
 
-    def _on_command(self, msg):
-        self._to_bag('command', msg)
-        self._record('command', stamp_to_ns(msg.header.stamp), get_torque(msg, self.plane))
+    def _on_command(self, data):
+        self._to_bag('command', data)
+        sec, nanosec, _, torque = self._read_command(data)
+        self._record('command', sec * 1_000_000_000 + nanosec, torque)
 
     def _on_reference(self, msg):
         if len(msg.position):

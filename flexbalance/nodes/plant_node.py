@@ -44,7 +44,7 @@ from rclpy.task import Future
 from rosgraph_msgs.msg import Clock as ClockMsg
 from sensor_msgs.msg import Imu
 
-from .messages import SerializedImu
+from .messages import CommandReader, SerializedImu
 from .plant_parameters import declare_node_parameters, fault_config_from_node
 from .ros_params import (
     declare_mounting_parameters,
@@ -184,8 +184,9 @@ class PlantNode(Node):
         self.clock_pub = (
             self.create_publisher(ClockMsg, '/clock', RELIABLE) if self.lockstep else None
         )
+        self._read_command = CommandReader(self.plane).read  # raw: no message object per sample
         self.command_sub = self.create_subscription(
-            WrenchStamped, 'command', self._on_command, BUFFERED_QOS
+            WrenchStamped, 'command', self._on_command, BUFFERED_QOS, raw=True
         )
         self.create_subscription(WrenchStamped, 'disturbance', self._on_disturbance, SCHEDULE_QOS)
 
@@ -382,12 +383,12 @@ class PlantNode(Node):
             self._advance(self.command)
 
     # ---- subscriptions ----------------------------------------------------------------------
-    def _on_command(self, msg):
-        u = get_torque(msg, self.plane)
+    def _on_command(self, data):
+        sec, nanosec, _, u = self._read_command(data)
         if not math.isfinite(u):
             self.stats['rejected_commands'] += 1
             return
-        stamp = stamp_to_ns(msg.header.stamp)
+        stamp = sec * 1_000_000_000 + nanosec
         if self.lockstep:
             if self.k < 0 or stamp != self.stamp_ns or self._answered:
                 self.stats['unmatched_commands'] += 1
