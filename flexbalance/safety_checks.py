@@ -104,6 +104,12 @@ def check_quaternion(q, tolerance: float) -> Optional[str]:
 def check_measurement(y, bounds: PhysicalBounds) -> Optional[str]:
     """Reason to reject a decoded sample ``(φ_m, φ̇_m, a_m)``, or None if it is plausible."""
     phi, dphi, acc = (float(v) for v in y)
+    if (
+        abs(phi) <= bounds.max_angle
+        and abs(dphi) <= bounds.max_rate
+        and abs(acc) <= bounds.max_acceleration
+    ):
+        return None  # the common case in three comparisons (NaN and ±inf fail them too)
     for name, value, limit in (
         ('phi_m', phi, bounds.max_angle),
         ('dphi_m', dphi, bounds.max_rate),

@@ -309,23 +309,50 @@ class InterleaveDetector:
     def reset(self):
         self.reason: Optional[str] = None
         self._recent = deque(maxlen=self.window)  # (stamp, accepted)
+        # kept up to date per sample, so that a clean stream costs O(1), not O(window):
+        self._index = 0  # samples observed
+        self._old = 0  # samples in the window not accepted
+        self._switches = 0  # neighbours in the window whose flags differ
+        self._max = deque()  # (index, stamp) of accepted samples, stamps decreasing: max first
+        self._min = deque()  # the same, stamps increasing: min first
 
     def observe(self, stamp_ns: int, verdict: str) -> Optional[str]:
         """Take one sample; return the reason while an interleaved stream is seen."""
         accepted = verdict not in ('old', 'future')
-        self._recent.append((int(stamp_ns), accepted))
-        if len(self._recent) < self.window:
+        stamp = int(stamp_ns)
+        recent = self._recent
+        if len(recent) == self.window:  # the oldest sample leaves the window
+            oldest = recent[0][1]
+            self._old -= not oldest
+            self._switches -= oldest != recent[1][1]
+        if recent:
+            self._switches += recent[-1][1] != accepted
+        recent.append((stamp, accepted))
+        self._old += not accepted
+        self._index = i = self._index + 1
+        highest, lowest = self._max, self._min
+        gone = i - self.window  # indices up to this one have left the window
+        while highest and highest[0][0] <= gone:
+            highest.popleft()
+        while lowest and lowest[0][0] <= gone:
+            lowest.popleft()
+        if accepted:
+            while highest and highest[-1][1] <= stamp:
+                highest.pop()
+            highest.append((i, stamp))
+            while lowest and lowest[-1][1] >= stamp:
+                lowest.pop()
+            lowest.append((i, stamp))
+        if len(recent) < self.window:
             return self.reason
         self.reason = self._old_stream() or self._too_many()
         return self.reason
 
     def _old_stream(self) -> Optional[str]:
-        old = [s for s, ok in self._recent if not ok]
-        flags = [ok for _, ok in self._recent]
-        switches = sum(a != b for a, b in zip(flags, flags[1:]))
         least = self.OLD_FRACTION * self.window
-        if len(old) < least or switches < least:
+        if self._old < least or self._switches < least:
             return None  # (one switch: a restarted stream, resynchronised after resync_after)
+        old = [s for s, ok in self._recent if not ok]
         rising = sum(b > a for a, b in zip(old, old[1:]))
         if rising < 0.8 * (len(old) - 1):
             return None
@@ -338,11 +365,11 @@ class InterleaveDetector:
         )
 
     def _too_many(self) -> Optional[str]:
-        ok = [s for s, accepted in self._recent if accepted]
-        if len(ok) < 2:
+        n_ok = len(self._recent) - self._old
+        if n_ok < 2:
             return None
-        span = max(ok) - min(ok)
-        ratio = (len(ok) - 1) * self.period_ns / max(span, 1)
+        span = self._max[0][1] - self._min[0][1]  # of the accepted stamps in the window
+        ratio = (n_ok - 1) * self.period_ns / max(span, 1)
         if ratio < self.RATE_RATIO:
             return None
         return (

@@ -119,6 +119,52 @@ def test_interleaved_streams_are_named():
     assert all(f is None for f in flags)
 
 
+def _interleave_by_definition(recent, period_ns, window):
+    """Return the detector's verdict computed from the whole window (its definition)."""
+    if len(recent) < window:
+        return None
+    old = [s for s, ok in recent if not ok]
+    flags = [ok for _, ok in recent]
+    switches = sum(a != b for a, b in zip(flags, flags[1:]))
+    least = InterleaveDetector.OLD_FRACTION * window
+    if len(old) >= least and switches >= least:
+        if sum(b > a for a, b in zip(old, old[1:])) >= 0.8 * (len(old) - 1):
+            return 'old stream'
+    ok = [s for s, accepted in recent if accepted]
+    if len(ok) >= 2:
+        ratio = (len(ok) - 1) * period_ns / max(max(ok) - min(ok), 1)
+        if ratio >= InterleaveDetector.RATE_RATIO:
+            return 'too many'
+    return None
+
+
+@pytest.mark.parametrize('seed', range(6))
+def test_interleave_detector_keeps_its_definition_per_sample(seed):
+    """The O(1) bookkeeping gives, at every sample, what the whole window gives."""
+    rng = np.random.default_rng(seed)
+    window = int(rng.integers(8, 40))
+    det = InterleaveDetector(MS, window)
+    recent = []
+    stamp, second = 10_000 * MS, 2_000 * MS
+    for k in range(3000):
+        phase = (k // 300) % 4  # clean, two streams, fast driver, jittery
+        if phase == 1 and k % 2:
+            second += MS
+            s, verdict = second, 'old'
+        else:
+            stamp += MS // 2 if phase == 2 else int(MS * rng.uniform(0.2, 1.8))
+            s = stamp - (int(rng.integers(0, 3 * MS)) if phase == 3 else 0)
+            verdict = str(rng.choice(['ok', 'ok', 'ok', 'late', 'future', 'repeat']))
+        got = det.observe(s, verdict)
+        recent = (recent + [(s, verdict not in ('old', 'future'))])[-window:]
+        want = _interleave_by_definition(recent, MS, window)
+        assert (got is None) == (want is None), (k, got, want)
+        if want == 'old stream':
+            assert 'second, increasing stream' in got
+        elif want == 'too many':
+            assert 'messages per sample period' in got
+
+
 def controller(scheme='pd_plus', **kw):
     cfg = SafetyConfig(stamps=StampPolicy(rate_tolerance=kw.pop('rate_tolerance', 0.05)), **kw)
     return SafeController(
