@@ -7,8 +7,8 @@ run of the nominal plant (1° step, 280 N·m impulse) — serialised ``sensor_ms
 the plant node publishes and the controller's raw subscription takes — are handed to the node's
 subscription callback one by one, each stamped with the wall clock just before the call (an
 on-time stream), paced at the sample rate by a busy wait (a faster stream is refused by the
-node as two interleaved streams; a sleep would measure the OS's wake-up instead).  Each call is timed
-with ``time.perf_counter_ns``; the command is really published (serialised and written to
+node as two interleaved streams; a sleep would measure the OS's wake-up instead).  Each call
+is timed with ``time.perf_counter_ns``; the command is really published (serialised and written to
 DDS, with no subscriber).  The garbage collector runs as in the executables (objects built at
 start-up frozen with ``gc.freeze()``).  Then the same decoded measurements are replayed
 through ``Scheme.step`` alone.
