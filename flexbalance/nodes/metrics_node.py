@@ -285,7 +285,7 @@ class MetricsNode(Node):
         Receive ``plant``'s IMU samples by a call instead of over DDS (one process: ``sim``).
 
         The plant hands over every message it publishes on ``imu`` and ``imu_ideal``
-        (serialised, with its vectors: :meth:`_on_imu_sample`); the DDS
+        (serialised, with the measurement it encodes: :meth:`_on_imu_sample`); the DDS
         subscriptions of those topics are dropped.  The publishers of ``imu`` are still looked
         at in the ROS graph (a second plant on the topic is still an error).
         """
@@ -303,15 +303,16 @@ class MetricsNode(Node):
 
     def _on_imu(self, data, kind):
         sec, nanosec, _, q, w, f, _, _ = self._read_imu(data)
-        self._on_imu_sample(kind, sec * 1_000_000_000 + nanosec, data, (q, w, f))
-
-    def _on_imu_sample(self, kind, stamp, data, vectors):
-        """Record one IMU sample: its serialised message ``data`` and ``(q, ω, f)``."""
-        self._to_bag(kind, data)
         try:
-            y = decode(*vectors, self.mounting)
+            y = decode(q, w, f, self.mounting).tolist()
         except ImuFrameError:
+            self._to_bag(kind, data)  # recorded as received, not measured
             return
+        self._on_imu_sample(kind, sec * 1_000_000_000 + nanosec, data, y)
+
+    def _on_imu_sample(self, kind, stamp, data, y):
+        """Record one IMU sample: its serialised message ``data``, ``y = (φ_m, φ̇_m, a_m)``."""
+        self._to_bag(kind, data)
         if kind == 'imu':
             if self.t0 is None:
                 self.t0 = stamp
@@ -319,7 +320,7 @@ class MetricsNode(Node):
             self._last_imu_wall = time.monotonic()
             if self._delivery_pending and stamp >= self._scenario_stamp:
                 self._event_seen = True  # checked by _poll: no graph query in the sample path
-        self._record(kind, stamp, *y.tolist())
+        self._record(kind, stamp, *y)
 
     def _effective(self, stamp_ns):
         # stamp 0 = "at the next sample": take effect after the last sample seen

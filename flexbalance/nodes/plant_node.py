@@ -115,8 +115,8 @@ class _ImuWriter:
 
     Frame id and covariances are constant and set once; per sample only the stamp and the ten
     numbers change (:func:`~flexbalance.imu_frames.encode_vectors`), and the bytes are
-    published as they are.  ``vectors`` holds the last sample's ``(q, ω, f)`` for the plant's
-    sample listeners.
+    published as they are.  ``values`` holds the last sample's ``(φ_m, φ̇_m, a_m)`` for the
+    plant's sample listeners (the measurement the message encodes, so they need not decode it).
     """
 
     def __init__(self, publisher, frame_id, mounting, noise_variance):
@@ -126,12 +126,11 @@ class _ImuWriter:
         template.header.frame_id = frame_id
         fill_imu_message(template, encode((0.0, 0.0, 0.0), mounting, noise_variance))
         self._encode = SerializedImu(template).encode
-        self.vectors = None
+        self.values = None
 
     def publish(self, stamp_ns, y):
-        phi, dphi, acc = y.tolist()
-        self.vectors = q, omega, f = encode_vectors(phi, dphi, acc, self.mounting)
-        data = self._encode(stamp_ns, q, omega, f)
+        self.values = phi, dphi, acc = y.tolist()
+        data = self._encode(stamp_ns, *encode_vectors(phi, dphi, acc, self.mounting))
         self.publisher.publish(data)
         return data
 
@@ -196,7 +195,7 @@ class PlantNode(Node):
         self.finished = Future()  # done when max_samples were run
         self.hold_at = None  # in-process tests: do not publish sample `hold_at` yet
         self.recorder = None  # in-process tests: a Recorder
-        # called (topic, stamp ns, serialised message, (q, ω, f)) with every message published
+        # called (topic, stamp ns, serialised message, (φ_m, φ̇_m, a_m)) with every message sent
         # on imu and imu_ideal: a node of the same process takes the samples without DDS
         # (MetricsNode.take_samples_from)
         self.sample_listeners = []
@@ -284,13 +283,13 @@ class PlantNode(Node):
             self._last_msg = self._imu_out.publish(out_ns, y_out)
             self._note_publish(now)
             for listener in self.sample_listeners:
-                listener('imu', out_ns, self._last_msg, self._imu_out.vectors)
+                listener('imu', out_ns, self._last_msg, self._imu_out.values)
         if not due:
             self._answered = True  # nothing to answer: no deadline to miss
         if self._ideal_out is not None:  # every sample: the measures need them all
             data = self._ideal_out.publish(stamp_ns, self._y_ideal)
             for listener in self.sample_listeners:
-                listener('imu_ideal', stamp_ns, data, self._ideal_out.vectors)
+                listener('imu_ideal', stamp_ns, data, self._ideal_out.values)
         if self.recorder is not None:
             self.recorder.sample(k, stamp_ns, self.plant.x, self._y_ideal, self._y, d)
         self.stats['samples'] = k + 1
