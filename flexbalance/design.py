@@ -89,6 +89,8 @@ def _equilibrate(M, iterations=30):
         r[r == 0] = 1.0
         c[c == 0] = 1.0
         M = M / r[:, None] / c[None, :]
+        if np.abs(r - 1.0).max() < 1e-3 and np.abs(c - 1.0).max() < 1e-3:
+            break  # converged: further sweeps change the scales by < 0.1 %
     return M
 
 
@@ -108,15 +110,21 @@ _PBH_CACHE: dict = {}
 
 
 def _pbh_uncached(A, M, stack, rtol):
+    failing = _pbh_failing_at(A, M, stack, rtol, np.linalg.eigvals(A))
+    return failing.size == 0, failing
+
+
+def _pbh_failing_at(A, M, stack, rtol, eigenvalues):
+    """Return those of ``eigenvalues`` (of ``A``) at which the PBH rank test fails."""
     n = A.shape[0]
     failing = []
-    for lam in np.linalg.eigvals(A):
+    for lam in eigenvalues:
         lhs = lam * np.eye(n) - A
         test = np.hstack([lhs, M]) if stack == 'h' else np.vstack([lhs, M])
         s = np.linalg.svd(_equilibrate(test), compute_uv=False)
         if s[n - 1] <= rtol * s[0]:
             failing.append(lam)
-    return len(failing) == 0, np.array(failing, dtype=complex)
+    return np.array(failing, dtype=complex)
 
 
 def hautus_controllable(A, B, rtol=1e-12):
@@ -177,13 +185,23 @@ def _modes_failing(A, M, stack, region, rtol):
 
     ``region`` is ``'unstable'`` (|λ| ≥ 1 − tol) or ``'circle'`` (||λ| − 1| ≤ tol).
     """
-    _, failing = _pbh(A, M, stack, rtol)
-    radius = np.abs(failing)
+    # the test only at the region's eigenvalues: M changes with every weight a tuner tries, so
+    # the memo rarely hits, and the plant has one or two modes in the region, not n
+    key = (A.shape, A.tobytes())
+    eigenvalues = _EIGENVALUE_CACHE.get(key)
+    if eigenvalues is None:
+        if len(_EIGENVALUE_CACHE) > 128:
+            _EIGENVALUE_CACHE.clear()
+        eigenvalues = _EIGENVALUE_CACHE[key] = np.linalg.eigvals(A)
+    radius = np.abs(eigenvalues)
     if region == 'unstable':
         keep = radius >= 1.0 - UNIT_CIRCLE_TOLERANCE
     else:
         keep = np.abs(radius - 1.0) <= UNIT_CIRCLE_TOLERANCE
-    return failing[keep]
+    return _pbh_failing_at(A, M, stack, rtol, eigenvalues[keep])
+
+
+_EIGENVALUE_CACHE: dict = {}
 
 
 def stabilisable(A, B, rtol=1e-12):

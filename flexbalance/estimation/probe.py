@@ -9,6 +9,7 @@ The probe torque is a sum of cosines (Schroeder phases, low crest factor) on eve
 from __future__ import annotations
 
 from dataclasses import dataclass, fields
+import functools
 import math
 
 import numpy as np
@@ -138,9 +139,10 @@ def probe_lines(settings: ProbeSettings, dt: float) -> np.ndarray:
     return k[keep]
 
 
+@functools.lru_cache(maxsize=16)  # a design per tuner candidate rebuilds the same table
 def probe_table(settings: ProbeSettings, dt: float) -> np.ndarray:
     """
-    One period (N R raw samples) of the multisine probe, N·m, RMS ``probe_rms``.
+    One period (N R raw samples) of the multisine probe, N·m, RMS ``probe_rms`` (read-only).
 
     Lines at :func:`probe_lines` (``low_lines`` scales the low ones), Schroeder phases
     ``−π k(k+1)/K`` (low crest factor).
@@ -156,4 +158,6 @@ def probe_table(settings: ProbeSettings, dt: float) -> np.ndarray:
     f_split, g_low = s.low_lines
     gains = np.where(lines / (s.fft_size * s.decimation * dt) < f_split, g_low, 1.0)
     p = np.cos(2 * math.pi * np.outer(t, lines) / n_raw + phases) @ gains
-    return s.probe_rms * p / math.sqrt(np.sum(gains**2) / 2.0)
+    table = s.probe_rms * p / math.sqrt(np.sum(gains**2) / 2.0)
+    table.setflags(write=False)  # shared by every caller (memoised)
+    return table
