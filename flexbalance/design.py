@@ -94,24 +94,31 @@ def _equilibrate(M, iterations=30):
     return M
 
 
-def _pbh(A, M, stack, rtol):
-    # memoised: a design repeats the same plant-only tests for every gain it is given (tuner)
-    key = (A.shape, M.shape, A.tobytes(), M.tobytes(), stack, rtol)
-    hit = _PBH_CACHE.get(key)
+def _memoised(cache: dict, key, compute):
+    # a design repeats the same plant-only work for every gain it is given (tuner)
+    hit = cache.get(key)
     if hit is None:
-        hit = _pbh_uncached(A, M, stack, rtol)
-        if len(_PBH_CACHE) > 128:
-            _PBH_CACHE.clear()
-        _PBH_CACHE[key] = hit
-    return hit[0], hit[1].copy()
+        if len(cache) > 128:
+            cache.clear()
+        hit = cache[key] = compute()
+    return hit
 
 
 _PBH_CACHE: dict = {}
+_EIGENVALUE_CACHE: dict = {}
 
 
-def _pbh_uncached(A, M, stack, rtol):
-    failing = _pbh_failing_at(A, M, stack, rtol, np.linalg.eigvals(A))
-    return failing.size == 0, failing
+def _eigenvalues(A):
+    """Return the eigenvalues of ``A`` (memoised; do not modify)."""
+    return _memoised(_EIGENVALUE_CACHE, (A.shape, A.tobytes()), lambda: np.linalg.eigvals(A))
+
+
+def _pbh(A, M, stack, rtol):
+    key = (A.shape, M.shape, A.tobytes(), M.tobytes(), stack, rtol)
+    failing = _memoised(
+        _PBH_CACHE, key, lambda: _pbh_failing_at(A, M, stack, rtol, _eigenvalues(A))
+    )
+    return failing.size == 0, failing.copy()
 
 
 def _pbh_failing_at(A, M, stack, rtol, eigenvalues):
@@ -186,22 +193,14 @@ def _modes_failing(A, M, stack, region, rtol):
     ``region`` is ``'unstable'`` (|λ| ≥ 1 − tol) or ``'circle'`` (||λ| − 1| ≤ tol).
     """
     # the test only at the region's eigenvalues: M changes with every weight a tuner tries, so
-    # the memo rarely hits, and the plant has one or two modes in the region, not n
-    key = (A.shape, A.tobytes())
-    eigenvalues = _EIGENVALUE_CACHE.get(key)
-    if eigenvalues is None:
-        if len(_EIGENVALUE_CACHE) > 128:
-            _EIGENVALUE_CACHE.clear()
-        eigenvalues = _EIGENVALUE_CACHE[key] = np.linalg.eigvals(A)
+    # a memo of the whole test rarely hits, and the plant has one or two modes there, not n
+    eigenvalues = _eigenvalues(A)
     radius = np.abs(eigenvalues)
     if region == 'unstable':
         keep = radius >= 1.0 - UNIT_CIRCLE_TOLERANCE
     else:
         keep = np.abs(radius - 1.0) <= UNIT_CIRCLE_TOLERANCE
     return _pbh_failing_at(A, M, stack, rtol, eigenvalues[keep])
-
-
-_EIGENVALUE_CACHE: dict = {}
 
 
 def stabilisable(A, B, rtol=1e-12):

@@ -140,6 +140,8 @@ _MARK_STAMP = (0x5EC0_1D, 0x0A_05EC)  # distinct byte patterns
 _CDR_LE = b'\x00\x01'  # encapsulation: plain CDR, little endian
 _STRING_LENGTH_AT = 12  # encapsulation (4) + header.stamp (8): header.frame_id's length (uint32)
 _STRING_LENGTH = struct.Struct('<I')
+_STRING_AT = _STRING_LENGTH_AT + _STRING_LENGTH.size  # header.frame_id's text
+_TORQUE = struct.Struct('<d')
 
 
 class _Layout:
@@ -188,14 +190,14 @@ class SerializedReader:
 
     def read(self, data: bytes) -> tuple:
         """Return ``(sec, nanosec, frame_id, *fields)`` of the serialised message ``data``."""
-        if len(data) >= 16 and data[:2] == _CDR_LE:
+        if len(data) >= _STRING_AT and data[:2] == _CDR_LE:
             (length,) = _STRING_LENGTH.unpack_from(data, _STRING_LENGTH_AT)
             layout = self._layouts.get(length)
             if layout is None and 0 < length < 4096:
                 layout = self._layouts[length] = self._layout(length)
             if layout is not None and len(data) == layout.size:
                 sec, nanosec = _STAMP.unpack_from(data, 4)
-                raw = data[16:15 + length]
+                raw = data[_STRING_AT:_STRING_AT + length - 1]  # without the NUL
                 if raw != self._frame[0]:
                     self._frame = (raw, raw.decode('utf-8', 'replace'))
                 return (sec, nanosec, self._frame[1], *layout.reader.unpack_from(data,
@@ -272,15 +274,20 @@ class CommandReader(SerializedReader):
         self.axis = PLANE_TORQUE_AXIS[plane]
 
     def _probe(self, frame_id):
-        probe = WrenchStamped()
-        probe.header.frame_id = frame_id
-        probe.header.stamp = Time(sec=_MARK_STAMP[0], nanosec=_MARK_STAMP[1])
-        torque = -1234.5678125
-        setattr(probe.wrench.torque, self.axis, torque)
-        return probe, {'torque': (struct.Struct('<d'), (torque,))}
+        return _command_probe(frame_id, self.axis)
 
     def _from_message(self, msg):
         return (getattr(msg.wrench.torque, self.axis),)
+
+
+def _command_probe(frame_id: str, axis: str):
+    """Return a WrenchStamped with marker stamp and torque on ``axis``, and its torque field."""
+    probe = WrenchStamped()
+    probe.header.frame_id = frame_id
+    probe.header.stamp = Time(sec=_MARK_STAMP[0], nanosec=_MARK_STAMP[1])
+    torque = -1234.5678125  # exact in binary, not a value a header or another field holds
+    setattr(probe.wrench.torque, axis, torque)
+    return probe, {'torque': (_TORQUE, (torque,))}
 
 
 class SerializedCommand:
@@ -304,18 +311,12 @@ class SerializedCommand:
 
     """
 
-    _TORQUE = struct.Struct('<d')
-
     def __init__(self, frame_id: str, plane: str):
         self.axis = PLANE_TORQUE_AXIS[plane]
-        template, probe = WrenchStamped(), WrenchStamped()
-        template.header.frame_id = probe.header.frame_id = frame_id
-        torque = -1234.5678125
-        probe.header.stamp = Time(sec=_MARK_STAMP[0], nanosec=_MARK_STAMP[1])
-        setattr(probe.wrench.torque, self.axis, torque)
-        message = PatchedMessage(
-            template, probe, {'stamp': (_STAMP, _MARK_STAMP), 'torque': (self._TORQUE, (torque,))}
-        )
+        template = WrenchStamped()
+        template.header.frame_id = frame_id
+        probe, fields = _command_probe(frame_id, self.axis)
+        message = PatchedMessage(template, probe, {'stamp': (_STAMP, _MARK_STAMP), **fields})
         packers = message.packers()
         self._buffer = message.buffer
         (self._pack_stamp, self._stamp_at), (self._pack_torque, self._torque_at) = (
