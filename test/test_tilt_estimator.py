@@ -45,6 +45,25 @@ def test_complementary_within_the_trapezoid_error(dt):
     assert np.all(err <= 1.1 * bound + 1e-12), (err, bound)
 
 
+@pytest.mark.parametrize('with_bias', [True, False])
+def test_closed_form_gains_are_the_trapezoid_rule_solved_by_matrices(with_bias):
+    # the gains as the docstring writes them, by numpy's inverse of (I − hA)
+    dt, k, tb, warp = 1e-3, 3.7, 10.0, 80.0
+    est = TiltEstimator(TiltSettings(1.0, tb), dt, L, G, prewarp=warp)
+    ki = k / tb if with_bias else 0.0
+    h, rho = dt / 2, (warp * dt / 2) / math.tan(warp * dt / 2)
+    A, b_theta = np.array([[-k, -1.0], [ki, 0.0]]), np.array([k, -ki])
+    inv = np.linalg.inv(np.eye(2) - h * A)
+    expected = (
+        (inv @ (np.eye(2) + h * A)).ravel(),
+        inv @ (h * b_theta),
+        inv @ (rho * L / G * b_theta),
+        inv @ np.array([h, 0.0]),
+    )
+    for got, want in zip(est._design(k, with_bias), expected):
+        np.testing.assert_allclose(got, want, rtol=1e-13, atol=1e-16)
+
+
 def test_tracks_a_swinging_imu_with_no_lag():
     # 2° at 0.7 Hz plus a 0.05° structural vibration at 12 Hz: the lever term is 10× the angle
     A, W, a, w = math.radians(2), 2 * math.pi * 0.7, math.radians(0.05), 2 * math.pi * 12

@@ -178,18 +178,27 @@ class TiltEstimator:
         self._since_reset = 0
 
     def _design(self, k: float, with_bias: bool):
-        """Discrete gains ``(M, n_θ, n_Δ, n_ω)`` for the crossover gain ``k`` (1/s), as tuples."""
+        """
+        Discrete gains ``(M, n_θ, n_Δ, n_ω)`` for the crossover gain ``k`` (1/s), as tuples.
+
+        ``(I − hA)⁻¹ = [[1, −h], [h k_i, 1 + h k]] / D`` with ``D = 1 + h k + h² k_i``, in
+        closed form: the start-up designs one gain per sample.
+        """
         tb = self.settings.bias_time_constant
         ki = k / tb if (with_bias and tb > 0) else 0.0
         h = self._h
-        A = np.array([[-k, -1.0], [ki, 0.0]])
-        b_theta = np.array([k, -ki])
-        inv = np.linalg.inv(np.eye(2) - h * A)
+        d = 1.0 + h * k + h * h * ki
+
+        def solve(v0, v1):  # (I − hA)⁻¹ v
+            return ((v0 - h * v1) / d, (h * ki * v0 + (1.0 + h * k) * v1) / d)
+
+        c = self._rho * self.length / self.gravity
+        (m00, m10), (m01, m11) = solve(1.0 - h * k, h * ki), solve(-h, 1.0)  # columns of I + hA
         return (
-            tuple(float(v) for v in (inv @ (np.eye(2) + h * A)).ravel()),
-            tuple(float(v) for v in inv @ (h * b_theta)),
-            tuple(float(v) for v in inv @ (self._rho * self.length / self.gravity * b_theta)),
-            tuple(float(v) for v in inv @ np.array([h, 0.0])),
+            (m00, m01, m10, m11),  # (I − hA)⁻¹ (I + hA), row-major
+            solve(h * k, -h * ki),
+            solve(c * k, -c * ki),
+            solve(h, 0.0),
         )
 
     def reset(self, rate: float, f_t: float, f_u: float, bias: Optional[float] = None) -> float:
