@@ -203,7 +203,8 @@ def _dot(a, b):
 
 def _finite3(name, v):
     try:
-        x, y, z = (float(c) for c in v)
+        x, y, z = v
+        x, y, z = float(x), float(y), float(z)
     except (TypeError, ValueError):
         raise ImuFrameError(f'{name}: expected 3 numbers, got {v!r}') from None
     if not (math.isfinite(x) and math.isfinite(y) and math.isfinite(z)):
@@ -509,8 +510,9 @@ class ImuDecoder:
         omega = _finite3('angular_velocity', angular_velocity)
         f = _finite3('linear_acceleration', linear_acceleration)
         use_q = has_q and self._source != 'estimate'
-        up_seen = self._up_seen(orientation, frame_id) if use_q else None
-        if self.is_ned(frame_id):  # forward-right-down → forward-left-up
+        ned = self.is_ned(frame_id)
+        up_seen = self._up_seen(orientation, ned) if use_q else None
+        if ned:  # forward-right-down → forward-left-up
             omega = (omega[0], -omega[1], -omega[2])
             f = (f[0], -f[1], -f[2])
         if self._rotation is not None:
@@ -526,10 +528,11 @@ class ImuDecoder:
         acc = f_t + m.gravity * math.sin(phi) if m.remove_gravity else f_t
         return ImuSample(phi, rate, acc, f_t, f_u)
 
-    def _up_seen(self, orientation, frame_id):
-        """World "up" in the (forward-left-up) sensor frame from a checked quaternion."""
+    def _up_seen(self, orientation, ned):
+        """World "up" in the (forward-left-up) sensor frame (NED if ``ned``) from a quaternion."""
         try:
-            w, x, y, z = (float(c) for c in orientation)
+            w, x, y, z = orientation
+            w, x, y, z = float(w), float(x), float(y), float(z)
         except (TypeError, ValueError):
             raise ImuFrameError(
                 f'orientation: expected 4 numbers (w, x, y, z), got {orientation!r}'
@@ -548,7 +551,7 @@ class ImuDecoder:
             2.0 * (y * z + w * x) / n2,
             1.0 - 2.0 * (x * x + y * y) / n2,
         )
-        if self.is_ned(frame_id):
+        if ned:
             # third row of R = "down" in the forward-right-down frame → "up" forward-left-up
             return (-r3[0], r3[1], r3[2])
         return r3

@@ -137,8 +137,10 @@ class SafeController:
         self.fallback_reason = ''
         self.low_rate = False
         self._intervals = deque(maxlen=config.rate_window)
+        self._interval_sum = 0  # ns: of _intervals, kept as samples come and go
         self._since_reset = 10**9
         self._bound = None
+        self._bound_values = None  # the bound as floats: a loop beats numpy on a few states
         self._bound_core = None  # the core the bound was computed for
         self._bound_age = 0
         self._nominal = None  # the scheme replaced while the rate is low
@@ -182,6 +184,7 @@ class SafeController:
         core = getattr(self.scheme, 'core', None)
         if core is not self._bound_core:
             self._bound = self.prepare(self.scheme)
+            self._bound_values = None if self._bound is None else self._bound.tolist()
             self._bound_core = core
         self._bound_age = 0
 
@@ -263,6 +266,7 @@ class SafeController:
         self.rate_check.reset()
         self.interleave.reset()
         self._intervals.clear()
+        self._interval_sum = 0
         self._last_input = None
         if self.refusal is not None:
             self._clear_refusal('restart')
@@ -463,9 +467,11 @@ class SafeController:
         if not math.isfinite(float(u)):
             fault = f'non-finite output {u!r}'
         elif bound is not None and state.shape == bound.shape:
-            # one comparison per sample: NaN and ±inf fail ``<=`` as a state beyond its bound does
-            if not (np.abs(state) <= bound).all():
-                fault = _state_fault(state, bound)
+            # NaN and ±inf fail ``<=`` as a state beyond its bound does
+            for value, limit in zip(state.tolist(), self._bound_values):
+                if not -limit <= value <= limit:
+                    fault = _state_fault(state, bound)
+                    break
         elif state.size and not np.isfinite(state).all():
             fault = 'non-finite state'
         if fault is None:
@@ -487,10 +493,15 @@ class SafeController:
     def _update_rate(self, stamp_ns, last, y, reference):
         if last is None:
             return
-        self._intervals.append(stamp_ns - last)
-        if len(self._intervals) < self._intervals.maxlen:
+        intervals = self._intervals
+        if len(intervals) == intervals.maxlen:
+            self._interval_sum -= intervals[0]  # the append drops it
+        interval = stamp_ns - last
+        intervals.append(interval)
+        self._interval_sum += interval
+        if len(intervals) < intervals.maxlen:
             return
-        mean = sum(self._intervals) / len(self._intervals)
+        mean = self._interval_sum / len(intervals)
         if self.low_rate:  # hysteresis: recover only clearly above the threshold
             slow = mean > self.dt_ns / self.config.recover_rate_fraction
         else:
@@ -515,7 +526,7 @@ class SafeController:
         """Rate from the mean stamp interval of the last ``rate_window`` accepted samples."""
         if not self._intervals:
             return math.nan
-        return 1e9 * len(self._intervals) / max(sum(self._intervals), 1)
+        return 1e9 * len(self._intervals) / max(self._interval_sum, 1)
 
 
 __all__ = [

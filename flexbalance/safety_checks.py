@@ -103,7 +103,8 @@ def check_quaternion(q, tolerance: float) -> Optional[str]:
 
 def check_measurement(y, bounds: PhysicalBounds) -> Optional[str]:
     """Reason to reject a decoded sample ``(φ_m, φ̇_m, a_m)``, or None if it is plausible."""
-    phi, dphi, acc = (float(v) for v in y)
+    phi, dphi, acc = y
+    phi, dphi, acc = float(phi), float(dphi), float(acc)
     if (
         abs(phi) <= bounds.max_angle
         and abs(dphi) <= bounds.max_rate

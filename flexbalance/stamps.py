@@ -143,6 +143,10 @@ class StampMonitor:
 
     def __init__(self, policy: StampPolicy = StampPolicy()):
         self.policy = policy
+        # the policy's limits in ns, once: classify runs per sample
+        self._future_ns = int(policy.max_future * 1e9)
+        self._provisional_future_ns = int(max(policy.max_future, self.PROVISIONAL_DROP) * 1e9)
+        self._latency_ns = int(policy.max_latency * 1e9)
         self.reset()
 
     def reset(self):
@@ -167,25 +171,25 @@ class StampMonitor:
             return 'duplicate'
         settled = self._baseline_count >= p.baseline_samples
         # provisional baseline: an offset up to PROVISIONAL_DROP lower lowers it instead
-        allowed = p.max_future if settled else max(p.max_future, self.PROVISIONAL_DROP)
+        allowed_ns = self._future_ns if settled else self._provisional_future_ns
+        base = None if self._baseline is None else self._base(arrival_ns)
         verdict = None
         if last is not None and stamp_ns < last:
             verdict = 'old'
-        elif self._baseline is not None and offset < self._base(arrival_ns) - int(allowed * 1e9):
+        elif base is not None and offset < base - allowed_ns:
             verdict = 'future'
         if verdict is not None:
             self._consecutive_rejects += 1
             if self._consecutive_rejects < p.resync_after:
                 return verdict
             self.reset()  # the stream re-based itself (restart, clock jump): follow it
-            verdict = 'resync'
+            verdict, base = 'resync', None
         self._consecutive_rejects = 0
         late = False
-        if self._baseline is None:
+        if base is None:
             self._baseline, self._baseline_at = offset, arrival_ns
         else:
-            base = self._base(arrival_ns)
-            late = settled and offset > base + int(p.max_latency * 1e9)
+            late = settled and offset > base + self._latency_ns
             if offset <= base:
                 self._baseline, self._baseline_at = offset, arrival_ns
         self._baseline_count += 1

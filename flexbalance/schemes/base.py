@@ -485,8 +485,11 @@ class Scheme:
 
     @property
     def state(self) -> np.ndarray:
-        """Return the controller's internal state ``x`` (copy)."""
-        return np.array(self._x)
+        """Return the controller's internal state ``x`` (a new array)."""
+        n, z = self._n, self._z
+        if z.ndim == 1:  # checked every sample by the safety layer: the fewest array operations
+            return z[:n] + self._E * float(z[n + 5]) if n else np.zeros(0)
+        return self._x
 
     def linear_form(self):
         """
