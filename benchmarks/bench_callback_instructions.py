@@ -1,0 +1,135 @@
+"""
+Instructions per controller IMU callback, counted by valgrind (callgrind).
+
+The count is the hot path's cost independent of what else the machine is doing.
+On this shared VM the callback's time varies 2–3× from one run to the next (the neighbours'
+load, cold caches after every 1 ms idle: docs/BENCHMARKS.md), so a change to the hot path cannot
+be judged by its time.  ``valgrind --tool=callgrind`` counts the instructions executed, which are
+the same run after run for the same code and inputs.  For each scheme this script runs itself
+under callgrind: a real :class:`ControllerNode` (private rclpy context, its own ROS domain)
+takes ``WARM`` serialised ``sensor_msgs/Imu`` messages of a noisy closed-loop run, then
+``--calls`` more inside ``sys.call_tracing``, the only place callgrind counts
+(``--toggle-collect``): the count over ``--calls`` is the cost of one callback (decode, safety
+checks, ``Scheme.step``, publish to DDS).  Only the main thread is counted: the DDS and OpenBLAS
+threads run by the clock (valgrind's runs ~50× slow), not per sample.
+
+The node's wall clock is replaced by the stamps' clock (each message arrives exactly at its
+stamp, 1 ms apart): under valgrind a call takes about a millisecond of real time, and a real
+clock would make every sample late.
+
+Needs valgrind (Debian package ``valgrind``).  Run:
+    PYTHONPATH=. .venv/bin/python benchmarks/bench_callback_instructions.py [--schemes a b]
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+from pathlib import Path
+import re
+import shutil
+import subprocess
+import sys
+import tempfile
+
+WARM = 1500  # samples before the counted ones: the tilt estimate's start-up is over
+TOTALS = re.compile(r'^(?:summary|totals): (\d+)', re.MULTILINE)
+
+
+def child(scheme: str, calls: int, domain_id: int) -> None:
+    """Run ``WARM + calls`` callbacks of a controller node on ``scheme`` (under callgrind)."""
+    import time
+
+    sys.path.insert(0, str(Path(__file__).resolve().parent))
+    import bench_controller_callback as bench
+    from flexbalance.model.parameters import PlantParameters
+    import flexbalance.nodes.controller_node as controller_node
+    import rclpy
+    from rclpy.context import Context
+    from rclpy.parameter import Parameter
+
+    os.environ['ROS_DOMAIN_ID'] = str(domain_id)
+    plant = PlantParameters()
+    total = WARM + calls
+    ctx = Context()
+    rclpy.init(context=ctx)
+    node = controller_node.ControllerNode(
+        context=ctx,
+        parameter_overrides=[
+            Parameter('scheme', value=scheme),
+            Parameter('imu_frame_id', value='imu_link'),
+        ],
+    )
+    try:
+        stream = bench.ImuStream(bench.recorded_measurements(plant, total), node.mounting)
+        clock = [time.time_ns()]
+        controller_node.time_ns = lambda: clock[0]  # arrival = stamp (see the module docstring)
+        messages = []
+        for k in range(total):
+            clock[0] += 1_000_000
+            messages.append((clock[0], stream.message(k, clock[0])))
+        callback = bench.imu_callback(node)
+
+        def answer(batch):
+            for stamp, data in batch:
+                clock[0] = stamp
+                callback(data)
+
+        answer(messages[:WARM])
+        # counted: valgrind collects only inside sys.call_tracing (--toggle-collect)
+        sys.call_tracing(answer, (messages[WARM:],))
+        answered = node.counts['samples']
+        if answered != total:
+            raise SystemExit(f'{scheme}: {answered} of {total} samples answered')
+    finally:
+        node.destroy_node()
+        rclpy.try_shutdown(context=ctx)
+
+
+def count(scheme: str, calls: int, domain_id: int, workdir: str) -> int:
+    """Return the main thread's instructions in ``calls`` callbacks (after ``WARM``)."""
+    out = Path(tempfile.mkdtemp(dir=workdir))
+    cmd = [
+        'valgrind', '--tool=callgrind', '--trace-children=yes', '--separate-threads=yes',
+        '--toggle-collect=sys_call_tracing',
+        f'--callgrind-out-file={out}/callgrind.%p.out',
+        sys.executable, __file__, '--child', scheme, str(calls), str(domain_id),
+    ]
+    run = subprocess.run(cmd, capture_output=True, text=True, timeout=1800)
+    if run.returncode != 0:
+        raise SystemExit(f'{scheme}: the run under valgrind failed:\n{run.stderr[-2000:]}')
+    # the ROS wheels re-exec python (same pid): the main thread's file of the last image
+    main_threads = sorted(out.glob('callgrind.*.out-01'), key=lambda f: f.stat().st_mtime)
+    totals = TOTALS.findall(main_threads[-1].read_text()) if main_threads else []
+    if not totals:
+        raise SystemExit(f'{scheme}: callgrind wrote no count for the main thread')
+    return int(totals[-1])
+
+
+def main(argv=None):
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[1])
+    ap.add_argument('--schemes', nargs='*', help='schemes (default: all registered)')
+    ap.add_argument('--calls', type=int, default=2000, help='callbacks counted per scheme')
+    ap.add_argument('--child', nargs=3, help=argparse.SUPPRESS)
+    args = ap.parse_args(argv)
+    if args.child:
+        scheme, calls, domain_id = args.child
+        return child(scheme, int(calls), int(domain_id))
+    if shutil.which('valgrind') is None:
+        raise SystemExit('valgrind not found: apt-get install valgrind')
+    from flexbalance.schemes import scheme_names
+    from flexbalance.testing.ros_domain import lease_domain
+
+    print(f'instructions per controller IMU callback (callgrind, {args.calls} callbacks after '
+          f'{WARM}; the same count on every run of the same code)')
+    print(f'{"scheme":<22} {"instructions":>12}')
+    rows = {}
+    with lease_domain() as lease, tempfile.TemporaryDirectory() as workdir:
+        for name in args.schemes or scheme_names():
+            rows[name] = count(name, args.calls, lease.domain_id, workdir) / args.calls
+            print(f'{name:<22} {rows[name]:>12,.0f}', flush=True)
+    return rows
+
+
+if __name__ == '__main__':
+    main()
