@@ -73,6 +73,12 @@ def _wait_for(proc, text, timeout=60.0):
     pytest.fail(f'no line with {text!r} (exit {proc.poll()}):\n' + _output(proc)[-3000:])
 
 
+def _diagnosis(out):
+    """Return the end of ``out`` for a failure message, without faulthandler's module list."""
+    kept = [line for line in out.splitlines() if not line.startswith('Extension modules:')]
+    return '\n'.join(kept)[-3000:]
+
+
 def _finish(proc, timeout=HANG_S):
     """Wait for the process to exit; return its whole output."""
     proc.wait(timeout=timeout)
@@ -110,8 +116,8 @@ def test_node_process_stops_cleanly_on_a_signal(exe, sig, tmp_path):
         if proc.poll() is None:
             _end(proc)
     print(f'{exe} stopped {stopped:.3f} s after {sig.name}')
-    assert proc.returncode == 0, out[-3000:]
-    assert 'Traceback' not in out, out[-3000:]
+    assert proc.returncode == 0, _diagnosis(out)
+    assert 'Traceback' not in out, _diagnosis(out)
     if exe in ('plant', 'sim'):
         assert (tmp_path / 'stats.json').is_file()  # what it recorded is written at the stop
 
