@@ -474,22 +474,16 @@ class Scheme:
         return u
 
     @property
-    def _x(self):
-        """Return the controller state ``x = p + E u_prev``."""
-        n = self._n
-        return self._z[..., :n] + self._E * self._z[..., n + 5: n + 6]
-
-    @property
     def _last_v(self):
         return self._z[..., self._n: self._n + 5]
 
     @property
     def state(self) -> np.ndarray:
-        """Return the controller's internal state ``x`` (a new array)."""
+        """Return the controller's internal state ``x = p + E u_prev`` (a new array)."""
         n, z = self._n, self._z
         if z.ndim == 1:  # checked every sample by the safety layer: the fewest array operations
             return z[:n] + self._E * float(z[n + 5]) if n else np.zeros(0)
-        return self._x
+        return z[..., :n] + self._E * z[..., n + 5: n + 6]
 
     def linear_form(self):
         """
