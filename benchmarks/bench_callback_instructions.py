@@ -44,23 +44,11 @@ def child(scheme: str, calls: int, domain_id: int) -> None:
     import bench_controller_callback as bench
     from flexbalance.model.parameters import PlantParameters
     import flexbalance.nodes.controller_node as controller_node
-    import rclpy
-    from rclpy.context import Context
-    from rclpy.parameter import Parameter
 
     os.environ['ROS_DOMAIN_ID'] = str(domain_id)
     plant = PlantParameters()
     total = WARM + calls
-    ctx = Context()
-    rclpy.init(context=ctx)
-    node = controller_node.ControllerNode(
-        context=ctx,
-        parameter_overrides=[
-            Parameter('scheme', value=scheme),
-            Parameter('imu_frame_id', value='imu_link'),
-        ],
-    )
-    try:
+    with bench.controller_node(scheme) as node:
         stream = bench.ImuStream(bench.recorded_measurements(plant, total), node.mounting)
         clock = [time.time_ns()]
         controller_node.time_ns = lambda: clock[0]  # arrival = stamp (see the module docstring)
@@ -81,9 +69,6 @@ def child(scheme: str, calls: int, domain_id: int) -> None:
         answered = node.counts['samples']
         if answered != total:
             raise SystemExit(f'{scheme}: {answered} of {total} samples answered')
-    finally:
-        node.destroy_node()
-        rclpy.try_shutdown(context=ctx)
 
 
 def count(scheme: str, calls: int, domain_id: int, workdir: str) -> int:

@@ -25,6 +25,7 @@ Run:  PYTHONPATH=. .venv/bin/python benchmarks/bench_controller_callback.py [--s
 from __future__ import annotations
 
 import argparse
+from contextlib import contextmanager
 import gc
 import os
 import time
@@ -158,6 +159,25 @@ def _us(ns, q):
     return float(np.percentile(ns, q)) / 1e3
 
 
+@contextmanager
+def controller_node(scheme):
+    """Yield a ControllerNode on ``scheme`` in a private rclpy context; destroy it after."""
+    ctx = Context()
+    rclpy.init(context=ctx)
+    node = ControllerNode(
+        context=ctx,
+        parameter_overrides=[
+            Parameter('scheme', value=scheme),
+            Parameter('imu_frame_id', value='imu_link'),
+        ],
+    )
+    try:
+        yield node
+    finally:
+        node.destroy_node()
+        rclpy.try_shutdown(context=ctx)
+
+
 def run(args, domain_id):
     os.environ['ROS_DOMAIN_ID'] = str(domain_id)
     plant = PlantParameters()
@@ -165,27 +185,17 @@ def run(args, domain_id):
     warm = min(1000, args.samples // 10)
     rows = []
     for name in args.schemes or scheme_names():
-        ctx = Context()
-        rclpy.init(context=ctx)
-        node = ControllerNode(
-            context=ctx,
-            parameter_overrides=[
-                Parameter('scheme', value=name),
-                Parameter('imu_frame_id', value='imu_link'),
-            ],
-        )
-        try:
+        with controller_node(name) as node:
             stream = ImuStream(y, node.mounting)
             gc.collect()
             gc.freeze()  # as the runner does after start-up
-            ns, cpu_ns = (a[warm:] for a in time_callback(node, stream))
-            answered = node.counts['samples']
-            step_ns = time_step(name, plant, node_measurements(node, stream))[warm:]
-            stages = breakdown(node, stream, 5000) if args.breakdown == name else None
-        finally:
-            node.destroy_node()
-            rclpy.try_shutdown(context=ctx)
-            gc.unfreeze()
+            try:
+                ns, cpu_ns = (a[warm:] for a in time_callback(node, stream))
+                answered = node.counts['samples']
+                step_ns = time_step(name, plant, node_measurements(node, stream))[warm:]
+                stages = breakdown(node, stream, 5000) if args.breakdown == name else None
+            finally:
+                gc.unfreeze()
         rows.append((name, ns, cpu_ns, step_ns, answered, stages))
     return rows
 

@@ -61,6 +61,12 @@ def _output(proc):
     return ''.join(proc.lines)
 
 
+def _diagnosis(out):
+    """Return the end of ``out`` for a failure message, without faulthandler's module list."""
+    kept = [line for line in out.splitlines() if not line.startswith('Extension modules:')]
+    return '\n'.join(kept)[-3000:]
+
+
 def _wait_for(proc, text, timeout=60.0):
     """Return the output up to the first line containing ``text`` (fail if the process ends)."""
     deadline = time.monotonic() + timeout
@@ -70,13 +76,7 @@ def _wait_for(proc, text, timeout=60.0):
         if proc.poll() is not None and not proc.reader.is_alive():
             break
         time.sleep(0.05)
-    pytest.fail(f'no line with {text!r} (exit {proc.poll()}):\n' + _output(proc)[-3000:])
-
-
-def _diagnosis(out):
-    """Return the end of ``out`` for a failure message, without faulthandler's module list."""
-    kept = [line for line in out.splitlines() if not line.startswith('Extension modules:')]
-    return '\n'.join(kept)[-3000:]
+    pytest.fail(f'no line with {text!r} (exit {proc.poll()}):\n' + _diagnosis(_output(proc)))
 
 
 def _finish(proc, timeout=HANG_S):
@@ -195,7 +195,7 @@ def test_single_threaded_executor_by_parameter():
     finally:
         if proc.poll() is None:
             _end(proc)
-    assert proc.returncode == 0, out[-3000:]
+    assert proc.returncode == 0, _diagnosis(out)
 
 
 # ---- in process ---------------------------------------------------------------------------
