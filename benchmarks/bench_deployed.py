@@ -82,25 +82,17 @@ def log(text):
 
 
 # ---- a `ros2 topic hz` in this process ------------------------------------------------------
-class HzProbe:
-    """Subscribe ``imu`` in a thread; record arrival instants and stamps."""
+class _Probe:
+    """A node of this process on ``domain_id``, spun in a thread until :meth:`close`."""
 
-    def __init__(self, domain_id):
+    def __init__(self, domain_id, name):
         import rclpy
         from rclpy.context import Context
-        from rclpy.qos import qos_profile_sensor_data
-        from sensor_msgs.msg import Imu
 
         self.context = Context()
         rclpy.init(context=self.context, domain_id=domain_id)
-        self.node = rclpy.create_node('hz_probe', context=self.context)
-        self.arrivals, self.stamps = [], []
-        from flexbalance.nodes.messages import ImuReader
-
-        self._read = ImuReader().read  # raw subscription, as the controller takes it
-        self.node.create_subscription(
-            Imu, 'imu', self._on_imu, qos_profile_sensor_data, raw=True
-        )
+        self.node = rclpy.create_node(name, context=self.context)
+        self.subscribe()
         try:
             from rclpy.experimental import EventsExecutor
 
@@ -114,17 +106,12 @@ class HzProbe:
         self.thread = threading.Thread(target=self._spin, daemon=True)
         self.thread.start()
 
-    def _on_imu(self, data):
-        self.arrivals.append(time.monotonic_ns())
-        sec, nanosec = self._read(data)[:2]
-        self.stamps.append(sec * 1_000_000_000 + nanosec)
-
     def _spin(self):
         while not self._stop and self.context.ok():
             self.executor.spin_once(timeout_sec=0.1)
 
     def close(self) -> dict:
-        """Stop; return rate and period figures of what arrived (the first second dropped)."""
+        """Stop; return the figures of what arrived."""
         import rclpy
 
         self._stop = True
@@ -132,6 +119,33 @@ class HzProbe:
         self.executor.shutdown(timeout_sec=1.0)
         self.node.destroy_node()
         rclpy.try_shutdown(context=self.context)
+        return self.figures()
+
+
+class HzProbe(_Probe):
+    """Subscribe ``imu``; record arrival instants and stamps (as ``ros2 topic hz``)."""
+
+    def __init__(self, domain_id):
+        self.arrivals, self.stamps = [], []
+        super().__init__(domain_id, 'hz_probe')
+
+    def subscribe(self):
+        from flexbalance.nodes.messages import ImuReader
+        from rclpy.qos import qos_profile_sensor_data
+        from sensor_msgs.msg import Imu
+
+        self._read = ImuReader().read  # raw subscription, as the controller takes it
+        self.node.create_subscription(
+            Imu, 'imu', self._on_imu, qos_profile_sensor_data, raw=True
+        )
+
+    def _on_imu(self, data):
+        self.arrivals.append(time.monotonic_ns())
+        sec, nanosec = self._read(data)[:2]
+        self.stamps.append(sec * 1_000_000_000 + nanosec)
+
+    def figures(self) -> dict:
+        """Return rate and period figures of what arrived (the first second dropped)."""
         arr = np.array(self.arrivals, dtype=float)
         st = np.array(self.stamps, dtype=float)
         if len(arr) < 3:
@@ -146,6 +160,52 @@ class HzProbe:
             'arrival_period_p99_us': float(np.percentile(np.diff(arr), 99) / 1e3),
             'stamp_period_p99_us': float(np.percentile(np.diff(st), 99) / 1e3),
             'stamp_period_max_us': float(np.max(np.diff(st)) / 1e3),
+        }
+
+
+class CallbackCostProbe(_Probe):
+    """
+    Subscribe ``/diagnostics``; collect the controller's IMU-callback cost per report.
+
+    The deployed controller times its own callback (decode, checks, ``Scheme.step``, publish)
+    and reports median / p99 / max of each ``diagnostics_period`` (0.5 s): these are the
+    hot path's figures in the deployed shape, at its priority and affinity.
+    """
+
+    KEYS = ('compute_time_median_us', 'compute_time_p99_us', 'compute_time_max_us')
+
+    def __init__(self, domain_id):
+        self.reports = []
+        super().__init__(domain_id, 'callback_cost_probe')
+
+    def subscribe(self):
+        from diagnostic_msgs.msg import DiagnosticArray
+
+        self.node.create_subscription(DiagnosticArray, '/diagnostics', self._on_diagnostics, 10)
+
+    def _on_diagnostics(self, msg):
+        for status in msg.status:
+            if status.name != 'flexbalance/controller':
+                continue
+            values = {kv.key: kv.value for kv in status.values}
+            try:
+                row = [float(values[k]) for k in self.KEYS]
+            except (KeyError, ValueError):
+                continue
+            if all(math.isfinite(v) for v in row):
+                self.reports.append(row)
+
+    def figures(self) -> dict:
+        """Return median over reports of their median and p99, the worst p99 and the max (µs)."""
+        if len(self.reports) < 2:
+            return {'reports': len(self.reports)}
+        rows = np.array(self.reports[1:])  # the first report holds the start-up
+        return {
+            'reports': len(rows),
+            'median_us': float(np.median(rows[:, 0])),
+            'p99_us': float(np.median(rows[:, 1])),
+            'p99_worst_us': float(np.max(rows[:, 1])),
+            'max_us': float(np.max(rows[:, 2])),
         }
 
 
@@ -181,19 +241,23 @@ def within(measured, predicted, name) -> bool:
 
 
 # ---- one run ----------------------------------------------------------------------------------
-def one_run(install, shape, params, workdir, until, timeout, used_domains, probe=False):
-    """Run one configuration on a freshly leased domain (a probe subscribing first, if asked)."""
+def one_run(install, shape, params, workdir, until, timeout, used_domains, probe=None):
+    """
+    Run one configuration on a freshly leased domain.
+
+    ``probe``, a :class:`_Probe` class, subscribes first; its figures go to ``run.probe``.
+    """
     with lease_domain(avoid=used_domains) as lease:
         used_domains.add(lease.domain_id)
-        hz = HzProbe(lease.domain_id) if probe else None
+        listener = probe(lease.domain_id) if probe else None
         load0, cpu0 = os.getloadavg()[0], cpu_times()
         try:
             run = run_loop(install, shape, lease.domain_id, workdir, params, until, timeout)
         finally:
-            figures = hz.close() if hz is not None else None
+            figures = listener.close() if listener is not None else None
         run.load = (load0, os.getloadavg()[0])
         run.steal_pct = steal_pct(cpu0, cpu_times())
-        run.hz = figures
+        run.probe = figures
         return run
 
 
@@ -218,7 +282,7 @@ def rate_run(install, config, shape, args, workdir, used):
     }
     return one_run(
         install, shape, with_process_settings(params, args), workdir, 'plant', args.duration + 60,
-        used, probe=config == 'plant',
+        used, probe=HzProbe if config == 'plant' else CallbackCostProbe,
     )
 
 
@@ -253,30 +317,37 @@ def fmt(v, digits=1):
 
 def rate_rows(name, run):
     p = run.plant or {}
-    hz = run.hz or {}
+    probe = run.probe or {}
     cpu = ', '.join(f'{n} {fmt(c, 0)}' for n, c in run.cpu_pct.items())
     machine = getattr(run, 'machine', None) or {}
     wake = ' – '.join(fmt((machine.get(k) or {}).get('p99_us'), 0) for k in ('before', 'after'))
     wake += f'; steal {fmt(getattr(run, "steal_pct", None))} %'
     rate = fmt(p.get('publish_rate_hz'), 1)
-    if hz:
-        rate += f' (received {fmt(hz.get("rate_hz"), 1)})'
+    if 'rate_hz' in probe:
+        rate += f' (received {fmt(probe["rate_hz"], 1)})'
+    cost = '—'
+    if 'p99_us' in probe:
+        cost = (
+            f'{fmt(probe["median_us"], 0)} / {fmt(probe["p99_us"], 0)} '
+            f'({fmt(probe["p99_worst_us"], 0)})'
+        )
     answered = p.get('commands_answered', 0) > 0
     lost = f'{fmt(p.get("samples_lost"))} / {fmt(p.get("skipped"))}' if answered else '— / —'
     return (
         f'| {name} | {rate} | {fmt(p.get("period_p99_us"), 0)} | {lost} '
         f'| {fmt(p.get("deadline_misses")) if answered else "—"} '
         f'| {fmt(p.get("latency_median_us"), 0)} / {fmt(p.get("latency_p99_us"), 0)} '
-        f'| {fmt(p.get("jitter_p99_us"), 0)} | {cpu} | {run.load[0]:.1f}–{run.load[1]:.1f} '
-        f'| {wake} |'
+        f'| {fmt(p.get("jitter_p99_us"), 0)} | {cpu} | {cost} '
+        f'| {run.load[0]:.1f}–{run.load[1]:.1f} | {wake} |'
     )
 
 
 RATE_HEAD = (
     '| configuration | IMU publish rate Hz | publish period p99 µs | lost / skipped '
-    '| deadline misses | latency median / p99 µs | jitter p99 µs | CPU % of a core | load '
+    '| deadline misses | latency median / p99 µs | jitter p99 µs | CPU % of a core '
+    '| controller callback median / p99 µs (worst 0.5 s p99) | load '
     '| machine: wake-up p99 µs before – after; CPU steal during |\n'
-    '|---|---|---|---|---|---|---|---|---|---|'
+    '|---|---|---|---|---|---|---|---|---|---|---|'
 )
 
 
@@ -351,7 +422,7 @@ def measure_rate(install, config, shape, args, root, used, entry) -> str:
     run.machine = {'before': before, 'after': machine_wakeup(args.realtime)}
     entry['rate'] = {
         'plant': run.plant,
-        'probe': run.hz,
+        'probe': run.probe,
         'cpu_pct': run.cpu_pct,
         'stop_s': run.stop_s,
         'load': run.load,
@@ -435,7 +506,10 @@ def parse(argv):
     ap.add_argument('--install', help='use this install prefix (<install>/flexbalance) instead')
     ap.add_argument('--json', help='write every figure to this JSON file')
     ap.add_argument('--workdir', help='keep params, logs and records here (default: temporary)')
-    ap.add_argument('--tables-from', help='only print the tables of a --json file of a past run')
+    ap.add_argument(
+        '--tables-from', nargs='+', metavar='JSON',
+        help="only print the tables of past runs' --json files (their scheme runs merged)",
+    )
     args = ap.parse_args(argv)
     quick = (','.join(QUICK_SCHEMES), 1, 10.0)
     full = (','.join(scheme_names()), 10, 60.0)
@@ -445,28 +519,31 @@ def parse(argv):
     return args
 
 
-def tables_from(path, observe) -> int:
-    """Print the tables of a past run's JSON file."""
-    out = json.loads(Path(path).read_text())
-    rate_lines, scheme_lines = [], []
-    for config, entry in out['configs'].items():
-        say(f'{config}: {entry["description"]}')
-        rate = entry.get('rate', {})
-        if 'plant' in rate:
-            run = SimpleNamespace(
-                plant=rate['plant'], hz=rate['probe'], cpu_pct=rate['cpu_pct'], load=rate['load'],
-                machine=rate.get('machine'), steal_pct=rate.get('steal_pct'),
-            )
-            rate_lines.append(rate_rows(f'{config}: {entry["shape"]}', run))
-        results = {tuple(k.split('/')): v for k, v in entry.get('scenarios', {}).items()}
-        scheme_lines += scheme_rows(config, results, observe)
+def tables_from(paths, observe) -> int:
+    """Print the tables of past runs' JSON files (one rate row per file and configuration)."""
+    rate_lines, results = [], {}
+    for path in paths:
+        out = json.loads(Path(path).read_text())
+        for config, entry in out['configs'].items():
+            say(f'{path}: {config}: {entry["description"]}')
+            rate = entry.get('rate', {})
+            if 'plant' in rate:
+                run = SimpleNamespace(
+                    plant=rate['plant'], probe=rate['probe'], cpu_pct=rate['cpu_pct'],
+                    load=rate['load'], machine=rate.get('machine'),
+                    steal_pct=rate.get('steal_pct'),
+                )
+                rate_lines.append(rate_rows(f'{config}: {entry["shape"]}', run))
+            for key, runs in entry.get('scenarios', {}).items():
+                results.setdefault(config, {}).setdefault(tuple(key.split('/')), []).extend(runs)
     say(RATE_HEAD)
     for line in rate_lines:
         say(line)
     say()
     say(SCHEME_HEAD)
-    for line in scheme_lines:
-        say(line)
+    for config, config_results in results.items():
+        for line in scheme_rows(config, config_results, observe):
+            say(line)
     return 0
 
 
