@@ -38,20 +38,15 @@ TOTALS = re.compile(r'^(?:summary|totals): (\d+)', re.MULTILINE)
 
 def child(scheme: str, calls: int, domain_id: int) -> None:
     """Run ``WARM + calls`` callbacks of a controller node on ``scheme`` (under callgrind)."""
-    import time
-
     sys.path.insert(0, str(Path(__file__).resolve().parent))
     import bench_controller_callback as bench
     from flexbalance.model.parameters import PlantParameters
-    import flexbalance.nodes.controller_node as controller_node
 
     os.environ['ROS_DOMAIN_ID'] = str(domain_id)
     plant = PlantParameters()
     total = WARM + calls
-    with bench.controller_node(scheme) as node:
+    with bench.controller_node(scheme) as node, bench.arrival_at_stamp() as clock:
         stream = bench.ImuStream(bench.recorded_measurements(plant, total), node.mounting)
-        clock = [time.time_ns()]
-        controller_node.time_ns = lambda: clock[0]  # arrival = stamp (see the module docstring)
         messages = []
         for k in range(total):
             clock[0] += 1_000_000

@@ -10,12 +10,16 @@ on-time stream), paced at the sample rate by a busy wait (a faster stream is ref
 node as two interleaved streams; a sleep would measure the OS's wake-up instead).  Each call
 is timed with ``time.perf_counter_ns``; the command is really published (serialised and written to
 DDS, with no subscriber).  The garbage collector runs as in the executables (objects built at
-start-up frozen with ``gc.freeze()``).  Then the same decoded measurements are replayed
-through ``Scheme.step`` alone.
+start-up frozen with ``gc.freeze()``).  Then, on a fresh node, the same messages are handed
+over back to back, each arriving at its stamp 1 ms after the last (a replaced clock,
+:func:`arrival_at_stamp`): the cost of the code with warm caches, where the paced figure also
+holds what the machine does to a core between two samples (docs/BENCHMARKS.md).  Last, the same
+decoded measurements are replayed through ``Scheme.step`` alone.
 
-Printed per scheme, in µs: the callback's wall time (median / p99 / max), its CPU time
+Printed per scheme, in µs: the paced callback's wall time (median / p99 / max), its CPU time
 (median / p99: the thread's time on a core, without the time it was preempted — on a loaded
-machine the wall time's tail is other processes), and ``Scheme.step`` alone (median / p99).
+machine the wall time's tail is other processes), the back-to-back callback's wall time
+(median / p99), and ``Scheme.step`` alone (median / p99).
 ``--breakdown`` adds the cost of each stage of the callback for one scheme.
 Goal (issue 11): callback p99 < 60 µs.
 
@@ -32,8 +36,8 @@ import time
 
 from flexbalance.imu_frames import decode, encode, encode_vectors
 from flexbalance.model.parameters import PlantParameters
+from flexbalance.nodes import controller_node as controller_module
 from flexbalance.nodes.controller_node import ControllerNode
-
 from flexbalance.nodes.messages import fill_imu_message, ImuReader, SerializedImu
 from flexbalance.safety import check_quaternion
 from flexbalance.schemes import make_scheme, scheme_names
@@ -130,14 +134,21 @@ def time_step(name, plant, y):
 
 
 def breakdown(node, stream, n):
-    """Return ``{stage: per-call ns}`` of the callback's stages on the first ``n`` samples."""
+    """
+    Return ``{stage: per-call ns}`` of the callback's stages on the first ``n`` samples.
+
+    Back to back, each message arriving at its stamp, 1 ms after the last one (an on-time
+    stream: the node's checks take their normal path, not a refusal's).
+    """
     clock, safe, mount = time.perf_counter_ns, node.safe, node.mounting
     tol = node.bounds.quaternion_tolerance
     read = ImuReader().sample
+    period = int(round(node.plant.sample_period * 1e9))
+    stamp = time.time_ns()
     stages = {k: [] for k in ('read bytes', 'check_quaternion', 'decode', 'safe.process',
                               'publish')}
     for k in range(n):
-        stamp = time.time_ns()
+        stamp += period
         data = stream.message(k, stamp)
         t0 = clock()
         sec, nanosec, _, q, w, f, _, _ = read(data)
@@ -146,13 +157,54 @@ def breakdown(node, stream, n):
         t2 = clock()
         y = decode(q, w, f, mount)
         t3 = clock()
-        _, u = safe.process(stamp, time.time_ns(), y, node.reference.at)
+        _, u = safe.process(stamp, stamp, y, node.reference.at)
         t4 = clock()
         node._publish(u, sec, nanosec)
         t5 = clock()
         for key, a, b in zip(stages, (t0, t1, t2, t3, t4), (t1, t2, t3, t4, t5)):
             stages[key].append(b - a)
     return {k: np.array(v) for k, v in stages.items()}
+
+
+@contextmanager
+def arrival_at_stamp():
+    """
+    Replace the controller node's wall clock by a settable one; yield its one-element list.
+
+    With ``clock[0]`` set to each message's stamp, every message arrives exactly on time
+    whatever the real time between calls (back to back, or slowed down by valgrind).
+    """
+    clock = [time.time_ns()]
+    real = controller_module.time_ns
+    controller_module.time_ns = lambda: clock[0]
+    try:
+        yield clock
+    finally:
+        controller_module.time_ns = real
+
+
+def time_back_to_back(node, stream):
+    """
+    Return per-call wall ns of the node's IMU callback called back to back (warm caches).
+
+    The messages are stamped 1 ms apart and arrive at their stamps (:func:`arrival_at_stamp`),
+    so the node answers them as an on-time stream.
+    """
+    callback = imu_callback(node)
+    clock = time.perf_counter_ns
+    period = int(round(node.plant.sample_period * 1e9))
+    wall = np.empty(len(stream), dtype=np.int64)
+    with arrival_at_stamp() as now:
+        messages = []
+        for k in range(len(stream)):
+            now[0] += period
+            messages.append((now[0], stream.message(k, now[0])))
+        for k, (stamp, data) in enumerate(messages):
+            now[0] = stamp
+            t0 = clock()
+            callback(data)
+            wall[k] = clock() - t0
+    return wall
 
 
 def _us(ns, q):
@@ -196,7 +248,11 @@ def run(args, domain_id):
                 stages = breakdown(node, stream, 5000) if args.breakdown == name else None
             finally:
                 gc.unfreeze()
-        rows.append((name, ns, cpu_ns, step_ns, answered, stages))
+        with controller_node(name) as node:  # a fresh node: its stream starts anew
+            b2b_ns = time_back_to_back(node, ImuStream(y, node.mounting))[warm:]
+            if node.counts['samples'] != len(y):
+                raise SystemExit(f'{name}: back to back, {node.counts["samples"]} answered')
+        rows.append((name, ns, cpu_ns, b2b_ns, step_ns, answered, stages))
     return rows
 
 
@@ -218,16 +274,19 @@ def main(argv=None):
         f'goal p99 < {GOAL_P99_US:.0f} µs; load average {os.getloadavg()[0]:.2f}'
     )
     print(
+        f'{"":<31} {"paced at 1 kHz":-^46}  {"back to back":-^17}\n'
         f'{"scheme":<22} {"answered":>8} {"cb median":>10} {"cb p99":>8} {"cb max":>8} '
-        f'{"cpu median":>11} {"cpu p99":>8} {"step median":>12} {"step p99":>9}  goal (p99)'
+        f'{"cpu median":>11} {"cpu p99":>8}  {"median":>8} {"p99":>8} '
+        f'{"step median":>12} {"step p99":>9}  goal (p99): paced / back to back'
     )
-    for name, ns, cpu_ns, step_ns, answered, _ in rows:
-        p99, cpu99 = _us(ns, 99), _us(cpu_ns, 99)
+    for name, ns, cpu_ns, b2b_ns, step_ns, answered, _ in rows:
+        p99, cpu99, b2b99 = _us(ns, 99), _us(cpu_ns, 99), _us(b2b_ns, 99)
         verdict = 'ok' if p99 < GOAL_P99_US else ('cpu ok' if cpu99 < GOAL_P99_US else 'MISSED')
         print(
             f'{name:<22} {answered:>8d} {_us(ns, 50):>10.1f} {p99:>8.1f} {ns.max() / 1e3:>8.0f} '
-            f'{_us(cpu_ns, 50):>11.1f} {cpu99:>8.1f} '
-            f'{_us(step_ns, 50):>12.1f} {_us(step_ns, 99):>9.1f}  {verdict}'
+            f'{_us(cpu_ns, 50):>11.1f} {cpu99:>8.1f}  {_us(b2b_ns, 50):>8.1f} {b2b99:>8.1f} '
+            f'{_us(step_ns, 50):>12.1f} {_us(step_ns, 99):>9.1f}  '
+            f'{verdict} / {"ok" if b2b99 < GOAL_P99_US else "MISSED"}'
         )
     for name, *_, stages in rows:
         if stages:
