@@ -94,6 +94,53 @@ else:
 """
 
 
+FIRST_SOLVE = r"""
+import ctypes, sys
+import numpy as np
+from flexbalance.nodes.process_control import lock_memory, RealtimeError
+
+def locked_kb():
+    for line in open('/proc/self/status'):
+        if line.startswith('VmLck:'):
+            return int(line.split()[1])
+
+if sys.argv[1] == 'lock_memory':
+    try:
+        lock_memory()
+    except RealtimeError as exc:
+        print('refused', exc)
+        raise SystemExit
+elif ctypes.CDLL(None, use_errno=True).mlockall(3) != 0:  # MCL_CURRENT | MCL_FUTURE
+    print('refused mlockall')
+    raise SystemExit
+before = locked_kb()
+np.linalg.solve(np.eye(3), np.ones(3))  # a scheme's first linear solve, in the loop
+print('grew', locked_kb() - before)
+"""
+
+
+def _locked_growth_of_first_solve(mode):
+    out = subprocess.run(
+        [sys.executable, '-c', FIRST_SOLVE, mode], capture_output=True, text=True, timeout=120,
+        env=dict(os.environ, PYTHONPATH=os.pathsep.join(sys.path)),
+    )
+    assert out.returncode == 0, out.stderr[-2000:]
+    words = out.stdout.split()
+    if words[0] == 'refused':
+        pytest.skip(f'memory lock not allowed here: {out.stdout.strip()}')
+    return int(words[1])
+
+
+@linux_only
+def test_locked_memory_leaves_no_blas_buffer_to_fault_in_at_the_first_solve():
+    # with mlockall alone the first LAPACK call faults in (and locks) OpenBLAS's whole work
+    # buffer, in the loop's first sample; lock_memory() allocates it at start-up
+    plain = _locked_growth_of_first_solve('mlockall')
+    if plain < 1024:
+        pytest.skip(f'this numpy allocates no lazy BLAS buffer ({plain} kB at the first solve)')
+    assert _locked_growth_of_first_solve('lock_memory') < 256
+
+
 @linux_only
 def test_settings_apply_to_every_thread_or_are_refused_with_a_reason(tmp_path):
     out = subprocess.run(

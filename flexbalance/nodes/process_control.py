@@ -8,7 +8,10 @@ nodes are built (:func:`flexbalance.nodes.runner.run_nodes`).  All off by defaul
   executor's and the middleware's; threads started later inherit it); 0 = normal scheduling.
 * ``realtime.cpu_affinity`` — the CPUs every thread may run on; empty = any.
 * ``realtime.lock_memory`` — ``mlockall(MCL_CURRENT | MCL_FUTURE)``: no page fault (swap-in,
-  first touch) stalls the loop.
+  first touch) stalls the loop.  Under ``MCL_FUTURE`` every later allocation is faulted in and
+  locked at once, so a large buffer allocated lazily costs its whole size at first use: the
+  BLAS work buffer numpy's LAPACK allocates at its first call (tens of MB) is allocated here,
+  at start-up (:func:`prefault_numeric_buffers`), not in the loop's first sample.
 
 As ros2-realtime-demo and upkie do.  A setting the process has no right to (no CAP_SYS_NICE /
 RLIMIT_RTPRIO, RLIMIT_MEMLOCK too small, a CPU outside the process's set) is refused with a
@@ -27,6 +30,8 @@ import os
 import signal
 import sys
 from typing import List, Tuple
+
+import numpy as np
 
 from ..schemes.base import param
 
@@ -156,7 +161,21 @@ def lock_memory() -> str:
             f'realtime.lock_memory: mlockall failed ({os.strerror(code)}): {hint}; set '
             'realtime.lock_memory: false to run without'
         )
+    prefault_numeric_buffers()
     return 'memory locked (mlockall)'
+
+
+def prefault_numeric_buffers() -> None:
+    """
+    Make numpy's lazily allocated BLAS/LAPACK buffers exist now, in the calling thread.
+
+    OpenBLAS allocates its work buffer at a thread's first LAPACK call; with the memory locked
+    that call faults the whole buffer in.  Called from the thread that runs the callbacks, so a
+    scheme's first ``numpy.linalg`` call in the loop (e.g. at its reset) finds it there.
+    """
+    a = np.eye(2)
+    np.linalg.solve(a, np.ones(2))
+    a @ a
 
 
 def apply_realtime(settings: RealtimeSettings) -> List[str]:
