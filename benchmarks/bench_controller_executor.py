@@ -32,6 +32,7 @@ import tempfile
 import time
 
 from diagnostic_msgs.msg import DiagnosticArray
+from flexbalance.nodes.controller_node import DIAGNOSTIC_NAME
 from flexbalance.testing.ros_domain import lease_domain
 import numpy as np
 import rclpy
@@ -88,7 +89,7 @@ class DiagnosticsMonitor:
 
     def _on_diag(self, msg):
         for status in msg.status:
-            if status.name == 'flexbalance/controller':
+            if status.name == DIAGNOSTIC_NAME:
                 self.reports.append({kv.key: kv.value for kv in status.values})
 
     def spin_for(self, seconds):

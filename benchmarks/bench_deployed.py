@@ -41,6 +41,7 @@ from types import SimpleNamespace
 
 from flexbalance.analysis.recorded import measures
 from flexbalance.model.parameters import nominal_parameters
+from flexbalance.nodes.controller_node import COST_KEYS, DIAGNOSTIC_NAME
 from flexbalance.schemes import make_scheme
 from flexbalance.schemes.registry import scheme_names
 from flexbalance.simulation import impulse_scenario, simulate, step_scenario
@@ -172,8 +173,6 @@ class CallbackCostProbe(_Probe):
     hot path's figures in the deployed shape, at its priority and affinity.
     """
 
-    KEYS = ('compute_time_median_us', 'compute_time_p99_us', 'compute_time_max_us')
-
     def __init__(self, domain_id):
         self.reports = []
         super().__init__(domain_id, 'callback_cost_probe')
@@ -185,11 +184,11 @@ class CallbackCostProbe(_Probe):
 
     def _on_diagnostics(self, msg):
         for status in msg.status:
-            if status.name != 'flexbalance/controller':
+            if status.name != DIAGNOSTIC_NAME:
                 continue
             values = {kv.key: kv.value for kv in status.values}
             try:
-                row = [float(values[k]) for k in self.KEYS]
+                row = [float(values[k]) for k in COST_KEYS]
             except (KeyError, ValueError):
                 continue
             if all(math.isfinite(v) for v in row):

@@ -92,6 +92,8 @@ PROBLEM_COUNTERS = (
     'rejected_references',
     'ignored_samples',
 )
+DIAGNOSTIC_NAME = 'flexbalance/controller'  # the name of its DiagnosticStatus
+COST_KEYS = ('compute_time_median_us', 'compute_time_p99_us', 'compute_time_max_us')
 WARNING_PERIOD_S = 10.0  # a kind of warning is logged at most once per this period
 PUBLISHER_CHECK_PERIOD_S = 0.2
 
@@ -457,7 +459,7 @@ class ControllerNode(NamedReasons, Node):
         problems = [f'{delta[k]} {k.replace("_", " ")}' for k in PROBLEM_COUNTERS if delta[k] > 0]
         level, message = self._status(problems)
         status = DiagnosticStatus(
-            name='flexbalance/controller',
+            name=DIAGNOSTIC_NAME,
             hardware_id=self.settings.frame_id,
             level=level,
             message=message,
@@ -508,15 +510,10 @@ class ControllerNode(NamedReasons, Node):
 def _cost_values(costs) -> dict:
     """Diagnostics values of the IMU callback's cost: median, p99, max (µs) of sorted ``costs``."""
     if not costs:
-        return dict.fromkeys(
-            ('compute_time_median_us', 'compute_time_p99_us', 'compute_time_max_us'), 'nan'
-        )
+        return dict.fromkeys(COST_KEYS, 'nan')
     n = len(costs)
-    return {
-        'compute_time_median_us': f'{costs[n // 2] / 1e3:.1f}',
-        'compute_time_p99_us': f'{costs[min(n - 1, (99 * n) // 100)] / 1e3:.1f}',
-        'compute_time_max_us': f'{costs[-1] / 1e3:.1f}',
-    }
+    picked = (costs[n // 2], costs[min(n - 1, (99 * n) // 100)], costs[-1])
+    return {key: f'{ns / 1e3:.1f}' for key, ns in zip(COST_KEYS, picked)}
 
 
 def _scheme_values(scheme) -> dict:

@@ -167,15 +167,14 @@ def lock_memory() -> str:
 
 def prefault_numeric_buffers() -> None:
     """
-    Make numpy's lazily allocated BLAS/LAPACK buffers exist now, in the calling thread.
+    Make numpy's lazily allocated LAPACK work buffer exist now, in the calling thread.
 
-    OpenBLAS allocates its work buffer at a thread's first LAPACK call; with the memory locked
-    that call faults the whole buffer in.  Called from the thread that runs the callbacks, so a
-    scheme's first ``numpy.linalg`` call in the loop (e.g. at its reset) finds it there.
+    OpenBLAS allocates its work buffer at a thread's first LAPACK call (a matrix product
+    allocates none); with the memory locked that call faults the whole buffer in.  Called from
+    the thread that runs the callbacks, so a scheme's first ``numpy.linalg`` call in the loop
+    (e.g. at its reset) finds it there.
     """
-    a = np.eye(2)
-    np.linalg.solve(a, np.ones(2))
-    a @ a
+    np.linalg.solve(np.eye(2), np.ones(2))
 
 
 def apply_realtime(settings: RealtimeSettings) -> List[str]:
