@@ -17,9 +17,17 @@ holds what the machine does to a core between two samples (docs/BENCHMARKS.md). 
 decoded measurements are replayed through ``Scheme.step`` alone.
 
 Printed per scheme, in µs: the paced callback's wall time (median / p99 / max), its CPU time
-(median / p99: the thread's time on a core, without the time it was preempted — on a loaded
-machine the wall time's tail is other processes), the back-to-back callback's wall time
-(median / p99), and ``Scheme.step`` alone (median / p99).
+(median / p99: the thread's time on a core, without the time another thread of this machine
+took it — but with the time the host took the virtual CPU, which the guest cannot see), the
+back-to-back callback's wall time (median / p99), ``Scheme.step`` alone (median / p99), and
+*cut %*: the share of the paced calls that the host's interruptions are expected to cut.  Those
+are read before and after the schemes by a busy loop on the benchmark's thread
+(:func:`flexbalance.testing.deployed.host_interruptions`): at ``r`` interruptions per second, a
+call lasting ``D`` runs through one with probability ``r·D``, so once ``r·D`` passes 1 % the
+call's p99 is its length plus an interruption's, whatever its code.  A last row, *plumbing
+only*, times the least any Python IMU callback of this node does — read the bytes, a PD law on
+the raw angle, publish (:func:`reference_callback`) — paced and back to back like the schemes:
+what is left of the goal for the decoder, the safety checks and the scheme.
 ``--breakdown`` adds the cost of each stage of the callback for one scheme.
 Goal (issue 11): callback p99 < 60 µs.
 
@@ -31,6 +39,7 @@ from __future__ import annotations
 import argparse
 from contextlib import contextmanager
 import gc
+import math
 import os
 import time
 
@@ -42,6 +51,7 @@ from flexbalance.nodes.messages import fill_imu_message, ImuReader, SerializedIm
 from flexbalance.safety import check_quaternion
 from flexbalance.schemes import make_scheme, scheme_names
 from flexbalance.simulation.simulator import simulate
+from flexbalance.testing.deployed import host_interruptions
 from flexbalance.testing.ros_domain import lease_domain
 import numpy as np
 import rclpy
@@ -50,6 +60,8 @@ from rclpy.parameter import Parameter
 from sensor_msgs.msg import Imu
 
 GOAL_P99_US = 60.0
+REFERENCE = 'plumbing only'  # the row of reference_callback
+HOST_PROBE_S = 2.0  # s of busy loop reading what takes the core away, before and after
 
 
 def recorded_measurements(plant, n, seed=3):
@@ -88,14 +100,15 @@ class ImuStream:
         return self._encode(stamp_ns, *self.vectors[k])
 
 
-def time_callback(node, stream):
+def time_callback(node, stream, callback=None):
     """
     Return per-call wall and CPU ns of the node's IMU callback (each message stamped just before).
 
     The CPU time (``time.thread_time_ns``: this thread on a core) leaves out the time the thread
-    was preempted, which on a loaded machine dominates the wall time's tail.
+    was preempted by another thread, which on a loaded machine dominates the wall time's tail.
+    ``callback`` replaces the node's (:func:`reference_callback`).
     """
-    callback = imu_callback(node)
+    callback = callback or imu_callback(node)
     clock, cpu = time.perf_counter_ns, time.thread_time_ns
     wall = np.empty(len(stream), dtype=np.int64)
     busy = np.empty(len(stream), dtype=np.int64)
@@ -117,6 +130,25 @@ def time_callback(node, stream):
 def imu_callback(node):
     """Return the callback of the node's subscription to ``imu``."""
     return next(s.callback for s in node.subscriptions if s.topic_name.endswith('/imu'))
+
+
+def reference_callback(node):
+    """
+    Return the callback's plumbing alone: read the bytes, a PD law on the raw angle, publish.
+
+    The node's own reader, encoder and publisher, without the decoder, the safety checks and
+    the scheme: the least any Python IMU callback of this node does, so its time is the floor
+    this machine sets under the real one.
+    """
+    read, encode, publish = node._read_imu, node._encode, node.command_pub.publish
+    gains = node.plant.sample_period  # any finite numbers: the law's cost, not its result
+
+    def plumbing(data):
+        sec, nanosec, _, q, w, _, _, _ = read(data)
+        phi = 2.0 * math.atan2(q[0], q[3])
+        publish(encode(sec, nanosec, -gains * phi - gains * w[0]))
+
+    return plumbing
 
 
 def time_step(name, plant, y):
@@ -183,14 +215,14 @@ def arrival_at_stamp():
         controller_module.time_ns = real
 
 
-def time_back_to_back(node, stream):
+def time_back_to_back(node, stream, callback=None):
     """
     Return per-call wall ns of the node's IMU callback called back to back (warm caches).
 
     The messages are stamped 1 ms apart and arrive at their stamps (:func:`arrival_at_stamp`),
-    so the node answers them as an on-time stream.
+    so the node answers them as an on-time stream.  ``callback`` replaces the node's.
     """
-    callback = imu_callback(node)
+    callback = callback or imu_callback(node)
     clock = time.perf_counter_ns
     period = int(round(node.plant.sample_period * 1e9))
     wall = np.empty(len(stream), dtype=np.int64)
@@ -245,7 +277,8 @@ def run(args, domain_id):
                 ns, cpu_ns = (a[warm:] for a in time_callback(node, stream))
                 answered = node.counts['samples']
                 step_ns = time_step(name, plant, node_measurements(node, stream))[warm:]
-                stages = breakdown(node, stream, 5000) if args.breakdown == name else None
+                staged = args.breakdown == name
+                stages = breakdown(node, stream, min(5000, len(stream))) if staged else None
             finally:
                 gc.unfreeze()
         with controller_node(name) as node:  # a fresh node: its stream starts anew
@@ -253,6 +286,17 @@ def run(args, domain_id):
             if node.counts['samples'] != len(y):
                 raise SystemExit(f'{name}: back to back, {node.counts["samples"]} answered')
         rows.append((name, ns, cpu_ns, b2b_ns, step_ns, answered, stages))
+    with controller_node(scheme_names()[0]) as node:
+        stream = ImuStream(y, node.mounting)
+        plumbing = reference_callback(node)
+        gc.collect()
+        gc.freeze()
+        try:
+            ns, cpu_ns = (a[warm:] for a in time_callback(node, stream, plumbing))
+            b2b_ns = time_back_to_back(node, stream, plumbing)[warm:]
+        finally:
+            gc.unfreeze()
+        rows.append((REFERENCE, ns, cpu_ns, b2b_ns, None, len(y), None))
     return rows
 
 
@@ -268,7 +312,10 @@ def main(argv=None):
     ap.add_argument('--breakdown', default='kalman_lqr', help="scheme for the stage costs ('')")
     args = ap.parse_args(argv)
     with lease_domain() as lease:
+        host = [host_interruptions(HOST_PROBE_S)]
         rows = run(args, lease.domain_id)
+        host.append(host_interruptions(HOST_PROBE_S))
+    per_s = sum(h['per_s'] for h in host) / len(host)
     print(
         f'controller IMU callback over {args.samples} serialised Imu messages per scheme; '
         f'goal p99 < {GOAL_P99_US:.0f} µs; load average {os.getloadavg()[0]:.2f}'
@@ -277,17 +324,32 @@ def main(argv=None):
         f'{"":<31} {"paced at 1 kHz":-^46}  {"back to back":-^17}\n'
         f'{"scheme":<22} {"answered":>8} {"cb median":>10} {"cb p99":>8} {"cb max":>8} '
         f'{"cpu median":>11} {"cpu p99":>8}  {"median":>8} {"p99":>8} '
-        f'{"step median":>12} {"step p99":>9}  goal (p99): paced / back to back'
+        f'{"step median":>12} {"step p99":>9} {"cut %":>6}  goal (p99): paced / back to back'
     )
     for name, ns, cpu_ns, b2b_ns, step_ns, answered, _ in rows:
         p99, cpu99, b2b99 = _us(ns, 99), _us(cpu_ns, 99), _us(b2b_ns, 99)
         verdict = 'ok' if p99 < GOAL_P99_US else ('cpu ok' if cpu99 < GOAL_P99_US else 'MISSED')
+        step = (
+            f'{_us(step_ns, 50):>12.1f} {_us(step_ns, 99):>9.1f}'
+            if step_ns is not None else f'{"—":>12} {"—":>9}'
+        )
         print(
             f'{name:<22} {answered:>8d} {_us(ns, 50):>10.1f} {p99:>8.1f} {ns.max() / 1e3:>8.0f} '
             f'{_us(cpu_ns, 50):>11.1f} {cpu99:>8.1f}  {_us(b2b_ns, 50):>8.1f} {b2b99:>8.1f} '
-            f'{_us(step_ns, 50):>12.1f} {_us(step_ns, 99):>9.1f}  '
+            f'{step} {100 * per_s * _us(ns, 50) * 1e-6:>6.1f}  '
             f'{verdict} / {"ok" if b2b99 < GOAL_P99_US else "MISSED"}'
         )
+    for when, h in zip(('before', 'after'), host):
+        print(
+            f'host, {when} the schemes, on this thread: {h["per_s"]:.0f} interruptions/s longer '
+            f'than 5 µs (median {h["median_us"]:.0f} µs, p90 {h["p90_us"]:.0f} µs, '
+            f'{h["share_pct"]:.1f} % of the time): a call longer than {h["cut_above_us"]:.0f} µs '
+            'is cut more than once in 100, and its p99 is then its length plus an interruption'
+        )
+    print('cut %: the share of paced calls an interruption is expected to cut '
+          '(interruptions/s × paced median); above 1 % the p99 is set by the host')
+    print(f'{REFERENCE}: read the bytes, a PD law on the raw angle, publish (reference_callback): '
+          'the floor this machine sets under any Python IMU callback of the node')
     for name, *_, stages in rows:
         if stages:
             print(f'stages of the callback ({name}, µs):')

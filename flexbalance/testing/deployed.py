@@ -434,6 +434,52 @@ def steal_pct(start, end) -> float:
     return 100.0 * (end[0] - start[0]) / total if total > 0 else math.nan
 
 
+def host_interruptions(seconds=2.0, threshold_ns=5_000) -> dict:
+    """
+    Return how often and for how long this thread's core is taken away, read by a busy loop.
+
+    The loop reads the clock for ``seconds`` (normal priority: a SCHED_FIFO busy loop would
+    be throttled by the kernel's real-time limit); any two reads more than ``threshold_ns``
+    apart are an interruption: an interrupt handler, another thread, or — on a virtual machine,
+    even with no steal reported — the host running something else on the vCPU.
+    See :func:`interruption_figures` for the figures.
+    """
+    clock = time.perf_counter_ns
+    start = last = clock()
+    end = start + int(seconds * 1e9)
+    gaps = []
+    while last < end:
+        now = clock()
+        if now - last > threshold_ns:
+            gaps.append(now - last)
+        last = now
+    return interruption_figures(gaps, (last - start) / 1e9)
+
+
+def interruption_figures(gaps_ns, seconds) -> dict:
+    """
+    Return the figures of the interruptions ``gaps_ns`` (ns) seen in ``seconds`` of a busy loop.
+
+    ``per_s`` (interruptions per second), ``median_us`` and ``p90_us`` (their length),
+    ``share_pct`` (of the time), and ``cut_above_us``: a call lasting ``D`` µs starts or
+    runs through an interruption with probability ≈ ``per_s · D · 1e-6``, so every call
+    longer than ``cut_above_us`` = 1 / (100 ``per_s``) s is cut more often than one time in a
+    hundred — its p99 is its length plus an interruption's, whatever the code.
+    """
+    gaps = sorted(gaps_ns)
+    per_s = len(gaps) / seconds
+    if not gaps:
+        return {'per_s': 0.0, 'median_us': 0.0, 'p90_us': 0.0, 'share_pct': 0.0,
+                'cut_above_us': math.inf}
+    return {
+        'per_s': per_s,
+        'median_us': gaps[len(gaps) // 2] / 1e3,
+        'p90_us': gaps[min(len(gaps) - 1, (9 * len(gaps)) // 10)] / 1e3,
+        'share_pct': 100.0 * sum(gaps) / (seconds * 1e9),
+        'cut_above_us': 1e6 / (100.0 * per_s),
+    }
+
+
 def machine_wakeup(priority, seconds=3.0) -> dict:
     """Return the timer wake-up latency (µs) of a lone 1 kHz sleep loop on this machine."""
     out = subprocess.run(

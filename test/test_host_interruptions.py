@@ -1,0 +1,70 @@
+"""
+The busy-loop probe of what takes a core away (``testing.deployed.host_interruptions``).
+
+Checked against a known interferer: a SCHED_FIFO process on the probe's core that takes the
+core for a set time at a set rate must appear as that many interruptions of that length, and
+the figures' closed forms hold on gaps given by hand.
+"""
+
+import os
+import subprocess
+import sys
+import time
+
+from flexbalance.testing.deployed import host_interruptions, interruption_figures, realtime_allowed
+import pytest
+
+BUSY_US = 300  # the interferer's time on the core, per wake-up
+EVERY_MS = 10  # its period: 100 wake-ups per second
+
+INTERFERER = f"""
+import os, sys, time
+os.sched_setaffinity(0, {{int(sys.argv[1])}})
+os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(50))
+print('ready', flush=True)
+t = time.monotonic_ns()
+end = t + int(float(sys.argv[2]) * 1e9)
+while t < end:
+    t += {EVERY_MS} * 1_000_000
+    time.sleep(max(0.0, (t - time.monotonic_ns()) / 1e9))
+    busy_until = time.monotonic_ns() + {BUSY_US} * 1000
+    while time.monotonic_ns() < busy_until:
+        pass
+"""
+
+
+def test_figures_follow_from_the_gaps():
+    gaps = [10_000] * 50 + [40_000] * 50  # 100 gaps in 0.5 s: 200 per second
+    figures = interruption_figures(gaps, 0.5)
+    assert figures['per_s'] == 200.0
+    assert figures['median_us'] == 40.0  # the upper median of an even count
+    assert figures['p90_us'] == 40.0
+    assert figures['share_pct'] == pytest.approx(100 * (50 * 10e-6 + 50 * 40e-6) / 0.5)
+    # cut more often than 1 in 100: per_s · D > 0.01  ⇔  D > 1 / (100 · 200) s = 50 µs
+    assert figures['cut_above_us'] == pytest.approx(50.0)
+    assert interruption_figures([], 1.0)['per_s'] == 0.0
+
+
+@pytest.mark.skipif(not realtime_allowed(50), reason='needs SCHED_FIFO and two CPUs')
+def test_a_process_taking_the_core_is_seen_for_as_long_and_as_often_as_it_takes_it():
+    seconds = 2.0
+    cpu = sorted(os.sched_getaffinity(0))[-1]
+    before = os.sched_getaffinity(0)
+    interferer = subprocess.Popen(
+        [sys.executable, '-c', INTERFERER, str(cpu), str(seconds + 1.0)],
+        stdout=subprocess.PIPE, text=True, start_new_session=True,
+    )
+    try:
+        assert interferer.stdout.readline().strip() == 'ready'
+        os.sched_setaffinity(0, {cpu})
+        time.sleep(0.1)
+        figures = host_interruptions(seconds, threshold_ns=BUSY_US * 1000 // 2)
+    finally:
+        os.sched_setaffinity(0, before)
+        interferer.wait(timeout=10)
+    expected_per_s = 1000 / EVERY_MS
+    # the host's own interruptions longer than 150 µs are rare; a wake-up may be missed at
+    # either end of the window (the share of the time is left out: one long stall of the host
+    # would dominate it)
+    assert 0.9 * expected_per_s <= figures['per_s'] <= 1.3 * expected_per_s
+    assert BUSY_US <= figures['median_us'] <= 1.5 * BUSY_US
