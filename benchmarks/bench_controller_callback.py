@@ -27,7 +27,8 @@ call lasting ``D`` runs through one with probability ``r·D``, so once ``r·D`` 
 call's p99 is its length plus an interruption's, whatever its code.  A last row, *plumbing
 only*, times the least any Python IMU callback of this node does — read the bytes, a PD law on
 the raw angle, publish (:func:`reference_callback`) — paced and back to back like the schemes:
-what is left of the goal for the decoder, the safety checks and the scheme.
+what is left of the goal for the decoder, the safety checks and the scheme; *plumbing +
+decoder* adds the decoder.
 ``--breakdown`` adds the cost of each stage of the callback for one scheme.
 Goal (issue 11): callback p99 < 60 µs.
 
@@ -60,7 +61,8 @@ from rclpy.parameter import Parameter
 from sensor_msgs.msg import Imu
 
 GOAL_P99_US = 60.0
-REFERENCE = 'plumbing only'  # the row of reference_callback
+# the rows of reference_callback: name → with the decoder
+REFERENCES = {'plumbing only': False, 'plumbing + decoder': True}
 HOST_PROBE_S = 2.0  # s of busy loop reading what takes the core away, before and after
 
 
@@ -132,15 +134,17 @@ def imu_callback(node):
     return next(s.callback for s in node.subscriptions if s.topic_name.endswith('/imu'))
 
 
-def reference_callback(node):
+def reference_callback(node, decoded=False):
     """
-    Return the callback's plumbing alone: read the bytes, a PD law on the raw angle, publish.
+    Return the callback's plumbing alone: read the bytes, a PD law on the angle, publish.
 
-    The node's own reader, encoder and publisher, without the decoder, the safety checks and
-    the scheme: the least any Python IMU callback of this node does, so its time is the floor
-    this machine sets under the real one.
+    The node's own reader, encoder and publisher, without the safety checks and the scheme
+    and, unless ``decoded``, without the decoder (REP 145, mounting: the angle is then read
+    from the quaternion directly): the least any Python IMU callback of this node does, so
+    its time is the floor this machine sets under the real one.
     """
     read, encode, publish = node._read_imu, node._encode, node.command_pub.publish
+    decode = node.decoder.decode
     gains = node.plant.sample_period  # any finite numbers: the law's cost, not its result
 
     def plumbing(data):
@@ -148,7 +152,12 @@ def reference_callback(node):
         phi = 2.0 * math.atan2(q[0], q[3])
         publish(encode(sec, nanosec, -gains * phi - gains * w[0]))
 
-    return plumbing
+    def decoded_plumbing(data):
+        sec, nanosec, frame_id, q, w, f, cov_o, cov_w = read(data)
+        y = decode(q, w, f, cov_o, cov_w, frame_id)
+        publish(encode(sec, nanosec, -gains * y[0] - gains * y[1]))
+
+    return decoded_plumbing if decoded else plumbing
 
 
 def time_step(name, plant, y):
@@ -286,17 +295,18 @@ def run(args, domain_id):
             if node.counts['samples'] != len(y):
                 raise SystemExit(f'{name}: back to back, {node.counts["samples"]} answered')
         rows.append((name, ns, cpu_ns, b2b_ns, step_ns, answered, stages))
-    with controller_node(scheme_names()[0]) as node:
-        stream = ImuStream(y, node.mounting)
-        plumbing = reference_callback(node)
-        gc.collect()
-        gc.freeze()
-        try:
-            ns, cpu_ns = (a[warm:] for a in time_callback(node, stream, plumbing))
-            b2b_ns = time_back_to_back(node, stream, plumbing)[warm:]
-        finally:
-            gc.unfreeze()
-        rows.append((REFERENCE, ns, cpu_ns, b2b_ns, None, len(y), None))
+    for name, decoded in REFERENCES.items():
+        with controller_node(scheme_names()[0]) as node:
+            stream = ImuStream(y, node.mounting)
+            plumbing = reference_callback(node, decoded)
+            gc.collect()
+            gc.freeze()
+            try:
+                ns, cpu_ns = (a[warm:] for a in time_callback(node, stream, plumbing))
+                b2b_ns = time_back_to_back(node, stream, plumbing)[warm:]
+            finally:
+                gc.unfreeze()
+            rows.append((name, ns, cpu_ns, b2b_ns, None, len(y), None))
     return rows
 
 
@@ -348,8 +358,9 @@ def main(argv=None):
         )
     print('cut %: the share of paced calls an interruption is expected to cut '
           '(interruptions/s × paced median); above 1 % the p99 is set by the host')
-    print(f'{REFERENCE}: read the bytes, a PD law on the raw angle, publish (reference_callback): '
-          'the floor this machine sets under any Python IMU callback of the node')
+    print('plumbing only: read the bytes, a PD law on the raw angle, publish '
+          '(reference_callback): the floor this machine sets under any Python IMU callback of '
+          'the node; plumbing + decoder: the same on the decoded angle (imu_frames.ImuDecoder)')
     for name, *_, stages in rows:
         if stages:
             print(f'stages of the callback ({name}, µs):')
