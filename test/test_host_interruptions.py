@@ -45,6 +45,7 @@ def test_figures_follow_from_the_gaps():
     assert interruption_figures([], 1.0)['per_s'] == 0.0
 
 
+@pytest.mark.slow  # 3 s of busy loop and interferer
 @pytest.mark.skipif(not realtime_allowed(50), reason='needs SCHED_FIFO and two CPUs')
 def test_a_process_taking_the_core_is_seen_for_as_long_and_as_often_as_it_takes_it():
     seconds = 2.0
