@@ -114,7 +114,7 @@ def time_callback(node, stream, callback=None):
     clock, cpu = time.perf_counter_ns, time.thread_time_ns
     wall = np.empty(len(stream), dtype=np.int64)
     busy = np.empty(len(stream), dtype=np.int64)
-    period = int(round(node.plant.sample_period * 1e9))
+    period = node.safe.dt_ns  # ns
     due = clock()
     for k in range(len(stream)):
         due += period  # paced at the sample rate (busy wait): faster is refused as two streams
@@ -184,7 +184,7 @@ def breakdown(node, stream, n):
     clock, safe, mount = time.perf_counter_ns, node.safe, node.mounting
     tol = node.bounds.quaternion_tolerance
     read = ImuReader().sample
-    period = int(round(node.plant.sample_period * 1e9))
+    period = node.safe.dt_ns  # ns
     stamp = time.time_ns()
     stages = {k: [] for k in ('read bytes', 'check_quaternion', 'decode', 'safe.process',
                               'publish')}
@@ -233,7 +233,7 @@ def time_back_to_back(node, stream, callback=None):
     """
     callback = callback or imu_callback(node)
     clock = time.perf_counter_ns
-    period = int(round(node.plant.sample_period * 1e9))
+    period = node.safe.dt_ns  # ns
     wall = np.empty(len(stream), dtype=np.int64)
     with arrival_at_stamp() as now:
         messages = []
@@ -271,6 +271,17 @@ def controller_node(scheme):
         rclpy.try_shutdown(context=ctx)
 
 
+@contextmanager
+def start_up_frozen():
+    """Keep the objects built so far out of the collector's scans, as the runner does."""
+    gc.collect()
+    gc.freeze()
+    try:
+        yield
+    finally:
+        gc.unfreeze()
+
+
 def run(args, domain_id):
     os.environ['ROS_DOMAIN_ID'] = str(domain_id)
     plant = PlantParameters()
@@ -280,16 +291,12 @@ def run(args, domain_id):
     for name in args.schemes or scheme_names():
         with controller_node(name) as node:
             stream = ImuStream(y, node.mounting)
-            gc.collect()
-            gc.freeze()  # as the runner does after start-up
-            try:
+            with start_up_frozen():
                 ns, cpu_ns = (a[warm:] for a in time_callback(node, stream))
                 answered = node.counts['samples']
                 step_ns = time_step(name, plant, node_measurements(node, stream))[warm:]
                 staged = args.breakdown == name
                 stages = breakdown(node, stream, min(5000, len(stream))) if staged else None
-            finally:
-                gc.unfreeze()
         with controller_node(name) as node:  # a fresh node: its stream starts anew
             b2b_ns = time_back_to_back(node, ImuStream(y, node.mounting))[warm:]
             if node.counts['samples'] != len(y):
@@ -299,13 +306,9 @@ def run(args, domain_id):
         with controller_node(scheme_names()[0]) as node:
             stream = ImuStream(y, node.mounting)
             plumbing = reference_callback(node, decoded)
-            gc.collect()
-            gc.freeze()
-            try:
+            with start_up_frozen():
                 ns, cpu_ns = (a[warm:] for a in time_callback(node, stream, plumbing))
                 b2b_ns = time_back_to_back(node, stream, plumbing)[warm:]
-            finally:
-                gc.unfreeze()
             rows.append((name, ns, cpu_ns, b2b_ns, None, len(y), None))
     return rows
 
