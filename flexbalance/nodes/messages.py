@@ -19,6 +19,10 @@ from sensor_msgs.msg import Imu
 PLANE_TORQUE_AXIS = {'frontal': 'x', 'sagittal': 'y'}
 
 
+class UndecodableMessage(ValueError):
+    """Bytes from a raw subscription that are not a message of the expected type."""
+
+
 def stamp_to_ns(stamp) -> int:
     """Return a builtin_interfaces/Time as integer nanoseconds."""
     return int(stamp.sec) * 1_000_000_000 + int(stamp.nanosec)
@@ -202,7 +206,7 @@ class SerializedReader:
                     self._frame = (raw, raw.decode('utf-8', 'replace'))
                 return (sec, nanosec, self._frame[1], *layout.reader.unpack_from(data,
                                                                                  layout.start))
-        msg = deserialize_message(data, self.msg_type)
+        msg = deserialize(data, self.msg_type)
         return (msg.header.stamp.sec, msg.header.stamp.nanosec, msg.header.frame_id,
                 *self._from_message(msg))
 
@@ -397,6 +401,25 @@ class SerializedImu:
         return bytes(buffer)
 
 
+def deserialize(data: bytes, msg_type):
+    """
+    Return ``data`` deserialised by rclpy as a ``msg_type``.
+
+    Raises
+    ------
+    UndecodableMessage
+        If rclpy cannot deserialise the bytes (whatever its reason); the message names the
+        type and the payload's length.
+
+    """
+    try:
+        return deserialize_message(data, msg_type)
+    except Exception as exc:  # rclpy raises RMWError, and UnicodeDecodeError on bad strings
+        raise UndecodableMessage(
+            f'undecodable {msg_type.__name__} ({len(data)} bytes): {type(exc).__name__}'
+        ) from None
+
+
 def _unique_offset(raw: bytes, pattern: bytes, type_name: str) -> int:
     at = raw.find(pattern)
     if at < 0 or raw.find(pattern, at + 1) >= 0:
@@ -406,6 +429,7 @@ def _unique_offset(raw: bytes, pattern: bytes, type_name: str) -> int:
 
 __all__ = [
     'CommandReader',
+    'deserialize',
     'field_offsets',
     'fill_imu_message',
     'get_torque',
@@ -419,4 +443,5 @@ __all__ = [
     'SerializedReader',
     'set_torque',
     'stamp_to_ns',
+    'UndecodableMessage',
 ]
