@@ -3,8 +3,9 @@ Fault tolerance per scheme, OFFLINE: drop rate and latency at which each scheme 
 
 Runs :func:`flexbalance.simulation.faults.simulate_with_faults` — the nonlinear plant, the
 seeded fault model the plant node uses and the controller node's safety layer
-(:class:`flexbalance.safety.SafeController`, gap filling on, timeout 0.1 s) — so the figures
-describe the node loop (test_reliability_faults.py checks the lockstep nodes reproduce it to
+(:class:`flexbalance.safety.SafeController`, gap filling on, timeout 0.1 s) and the plant
+node's command deadman (``--command-timeout``, the plant's default) — so the figures describe
+the node loop (test_reliability_faults.py checks the lockstep nodes reproduce it to
 1e-6 N·m).  Scenario: SPEC §3 impulse (280 N·m, 50 ms at 1 s), noisy IMU.
 
 Criteria: *upright* = max |φ| below the static recovery limit asin(T_max / m g l) = 12.9°
@@ -14,7 +15,7 @@ and extra latency still upright / graceful (of the grid), and the fault-free pea
 peak under a bias step, a noise burst and a stuck sensor.
 
     PYTHONPATH=. .venv/bin/python benchmarks/bench_fault_tolerance.py \
-        [--observe 3] [--json out.json]
+        [--observe 3] [--command-timeout S] [--json out.json]
 """
 
 from __future__ import annotations
@@ -27,6 +28,7 @@ import sys
 import time
 
 from flexbalance.model.parameters import PlantParameters
+from flexbalance.safety_checks import COMMAND_TIMEOUT
 from flexbalance.schemes.registry import make_scheme, scheme_names
 from flexbalance.simulation.fault_injection import FaultConfig
 from flexbalance.simulation.faults import fall_angle, simulate_with_faults
@@ -48,6 +50,10 @@ def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__.split('\n')[0])
     ap.add_argument('--observe', type=float, default=3.0)
     ap.add_argument('--schemes', nargs='*', default=None)
+    ap.add_argument(
+        '--command-timeout', type=float, default=COMMAND_TIMEOUT,
+        help="s, the plant's command deadman (a large value: the command held for ever)",
+    )
     ap.add_argument('--json', default='')
     args = ap.parse_args(argv)
     plant = PlantParameters()
@@ -59,7 +65,8 @@ def main(argv=None):
 
         def run(cfg, seed=0):
             r = simulate_with_faults(
-                plant, make_scheme(name, plant), sc, cfg, seed=1, fault_seed=seed
+                plant, make_scheme(name, plant), sc, cfg, seed=1, fault_seed=seed,
+                command_timeout=args.command_timeout,
             )
             return r.upright, math.degrees(r.max_abs_phi)
 
@@ -99,6 +106,7 @@ def main(argv=None):
     print(
         f'(upright: max |phi| < {limit:.1f} deg; graceful: upright and ≤ 2× the fault-free peak; '
         f'grid drops {DROPS[1:]}, latencies {LATENCIES_MS[1:]} ms; '
+        f'plant command timeout {args.command_timeout:g} s; '
         f'{time.perf_counter() - t0:.0f} s, '
         f'load average {os.getloadavg()[0]:.2f})'
     )

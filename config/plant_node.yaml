@@ -13,13 +13,17 @@ plant:
     publish_ideal: true           # also publish noise-free signals on imu_ideal
     max_samples: 0                # stop after this many samples; 0 = run until shut down
     stats_file: ""                # loop statistics JSON written on stop; "" = none
+    command_timeout: 0.02         # s, deadman: a command older than this is no longer applied
+    command_timeout_action: zero  # zero | hold: the torque applied after command_timeout
+    max_command_publishers: 1     # more publishers on command → commands ignored (0 = unchecked)
+    diagnostics_period: 1.0       # s, the flexbalance/plant status on /diagnostics
     plane: frontal                # frontal | sagittal: axis of the command/disturbance torque
     imu:
       axis: ""                    # simulated mounting: "" = x frontal, y sagittal
       sign: 1
       up_axis: z
       remove_gravity: true        # (unused by the plant; declared for symmetry)
-    # --- fault injection (flexbalance/safety.py FaultModel, docs/RELIABILITY.md); off by default ---
+    # --- fault injection (flexbalance/simulation/fault_injection.py, docs/RELIABILITY.md); off by default ---
     faults:
       seed: 0                     # seed of random drops and noise bursts
       drop_probability: 0.0       # each IMU sample dropped with this probability

@@ -5,7 +5,8 @@ The safety layer's checks and configuration (pure): bounds, state bound, clamp, 
 the ``check_*`` functions return the reason to reject a value (or None); :func:`state_bound`
 is the ℓ1 bound on a scheme's state that :class:`flexbalance.safety.SafeController` uses to
 detect a diverged state (derivation in :mod:`flexbalance.safety`); :class:`TorqueClamp` is the
-final clamp of every command.
+final clamp of every command; :class:`CommandDeadman` is the actuator side's deadman (the torque
+a command may hold for at most ``command_timeout``).
 """
 
 from __future__ import annotations
@@ -282,6 +283,7 @@ COUNTERS = (
     'rejected_quaternion',
     'rejected_bounds',
     'rejected_frame',
+    'rejected_undecodable',
     'rejected_old',
     'rejected_future',
     'duplicates',
@@ -329,6 +331,106 @@ class TorqueClamp:
         return u
 
 
+COMMAND_TIMEOUT_ACTIONS = ('zero', 'hold')
+COMMAND_TIMEOUT = 0.02  # s: the actuator's default deadman, a few samples of a 1 kHz loop
+
+
+class CommandDeadman:
+    """
+    The actuator side's deadman: which torque to apply, given the latest command and its age.
+
+    ::
+
+        applied(t) = u_c          while t − t_c ≤ timeout   (u_c the latest command, at t_c)
+                   = 0 | u_c      after it ('zero' | 'hold'), until the next command comes
+                   = 0 | u_c      while a conflict is set (several command publishers)
+                   = 0            before the first command
+
+    Times are integers in ns on the actuator's own clock (steady time on a robot, simulated
+    time in a lockstep simulation).  A command that comes during a conflict is ignored: with
+    two publishers on the topic neither can be trusted.
+
+    Parameters
+    ----------
+    timeout : float
+        s, > 0: the longest a command is applied without a newer one.
+    action : {'zero', 'hold'}
+        What the actuator applies once the latest command is older than ``timeout``.
+
+    Attributes
+    ----------
+    command : float
+        N·m, the latest command accepted.
+    timeouts : int
+        How often the latest command aged beyond ``timeout``.
+    timed_out : bool
+        Whether it is older than ``timeout`` now (as of the last :meth:`applied`).
+    age_at_timeout : float
+        s, the latest command's age when the timeout action was last taken (nan before).
+    conflict : str
+        Why commands are not trusted now, or ''.
+    ignored : int
+        Commands that came during a conflict.
+
+    """
+
+    def __init__(self, timeout: float = COMMAND_TIMEOUT, action: str = 'zero'):
+        if isinstance(timeout, bool) or not (
+            isinstance(timeout, (int, float)) and math.isfinite(timeout) and timeout > 0
+        ):
+            raise SafetyError(f'command_timeout: expected a positive number of s, got {timeout!r}')
+        if action not in COMMAND_TIMEOUT_ACTIONS:
+            raise SafetyError(
+                f'command_timeout_action: expected one of {COMMAND_TIMEOUT_ACTIONS}, got '
+                f'{action!r}'
+            )
+        self.timeout = float(timeout)
+        self.action = action
+        self._timeout_ns = int(round(timeout * 1e9))
+        self.command = 0.0
+        self._at_ns = None
+        self.timeouts = 0
+        self.timed_out = False
+        self.age_at_timeout = math.nan
+        self.conflict = ''
+        self.ignored = 0
+
+    def receive(self, u: float, now_ns: int) -> bool:
+        """Take command ``u`` (N·m, finite) received at ``now_ns``; return whether it was."""
+        if self.conflict:
+            self.ignored += 1
+            return False
+        self.command = u
+        self._at_ns = now_ns
+        self.timed_out = False
+        return True
+
+    def applied(self, now_ns: int) -> float:
+        """Return the torque (N·m) to apply at ``now_ns``."""
+        if self._at_ns is None:
+            return 0.0  # nothing commanded yet
+        if self.conflict:
+            return self._timeout_torque()
+        if now_ns - self._at_ns <= self._timeout_ns:
+            return self.command
+        if not self.timed_out:
+            self.timed_out = True
+            self.timeouts += 1
+            self.age_at_timeout = (now_ns - self._at_ns) * 1e-9
+        return self._timeout_torque()
+
+    def _timeout_torque(self) -> float:
+        return 0.0 if self.action == 'zero' else self.command
+
+    def age(self, now_ns: int) -> float:
+        """Return the latest command's age at ``now_ns`` (s; inf before the first one)."""
+        return math.inf if self._at_ns is None else (now_ns - self._at_ns) * 1e-9
+
+    def set_conflict(self, why: str) -> None:
+        """Distrust every command (``why`` non-empty) or trust them again (``''``)."""
+        self.conflict = why
+
+
 __all__ = [
     'SafetyError',
     'PhysicalBounds',
@@ -337,6 +439,9 @@ __all__ = [
     'check_reference',
     'state_bound',
     'SafetyConfig',
+    'COMMAND_TIMEOUT',
+    'COMMAND_TIMEOUT_ACTIONS',
+    'CommandDeadman',
     'COUNTERS',
     'TorqueClamp',
 ]

@@ -60,6 +60,34 @@ def test_plant_node_fault_injection_reproduces_the_offline_fault_model():
     assert off.upright and np.max(np.abs(ros.x[:, 1])) < fall_angle(PLANT)
 
 
+def test_lockstep_plant_deadman_zeroes_the_torque_in_simulated_time_as_offline():
+    """
+    Lockstep: the plant's deadman acts on simulated time, as the offline loop's.
+
+    The plant waits for each sample's command, so its deadman acts only while faults withhold
+    samples — a drop burst longer than ``command_timeout`` of simulated time.  The applied
+    torque, sample by sample, and the count of timeouts equal the offline loop's.
+    """
+    sc = step_scenario(observe=0.5)
+    faults = {'burst_probability': 0.004, 'burst_length': 40}
+    pp = {f'faults.{k}': v for k, v in faults.items()}
+    pp.update({'faults.seed': 5, 'command_timeout': 0.02})
+    with InProcessLoop(
+        'pd_notch_daf', seed=2, n_samples=sc.n_samples, plant_parameters=pp
+    ) as loop:
+        loop.schedule(sc)
+        loop.run_until(None)
+        ros = loop.result()
+        timeouts = loop.plant.deadman.timeouts
+    off = simulate_with_faults(
+        PLANT, make_scheme('pd_notch_daf', PLANT), sc, FaultConfig(**faults), seed=2,
+        fault_seed=5, command_timeout=0.02,
+    )
+    assert timeouts == off.counts['command_timeouts'] > 0
+    np.testing.assert_allclose(ros.u, off.result.u, rtol=0, atol=1e-6)
+    assert np.count_nonzero(ros.u == 0.0) >= 19 * timeouts  # ≥ 40 − 21 samples per burst
+
+
 def _run_with(tamper, scheme='pd_notch_daf', at=1100, n_after=400, check=None):
     sc = step_scenario(observe=0.5)
     with InProcessLoop(scheme, seed=1, n_samples=sc.n_samples) as loop:

@@ -57,8 +57,14 @@ from .controller_settings import (
     safety_config_from_node,
 )
 from .imu_input import imu_input_from_node
-from .log_limiter import LogLimiter
-from .messages import ImuReader, PLANE_TORQUE_AXIS, SerializedCommand, stamp_to_ns
+from .log_limiter import cut_line, LogLimiter, quoted
+from .messages import (
+    ImuReader,
+    PLANE_TORQUE_AXIS,
+    SerializedCommand,
+    stamp_to_ns,
+    UndecodableMessage,
+)
 from .rclpy_compat import NamedReasons
 from .ros_params import (
     mounting_from_node,
@@ -85,6 +91,7 @@ SCHEDULE_QOS = QoSProfile(
 NODE_COUNTERS = ('timeouts', 'swaps', 'saturated', 'publisher_conflicts', 'ignored_samples')
 PROBLEM_COUNTERS = (
     'rejected_samples',
+    'rejected_undecodable',
     'late_samples',
     'state_faults',
     'clamped',
@@ -274,12 +281,16 @@ class ControllerNode(NamedReasons, Node):
         if self.imu_conflict:
             self.counts['ignored_samples'] += 1  # the safe state holds: the watchdog commands
             return
-        sec, nanosec, frame_id, q, w, f, cov_o, cov_w = self._read_imu(data)
-        stamp = sec * 1_000_000_000 + nanosec
         safe = self.safe
+        try:
+            sec, nanosec, frame_id, q, w, f, cov_o, cov_w = self._read_imu(data)
+        except UndecodableMessage as exc:  # no command: the watchdog acts as for silence
+            safe.reject('rejected_undecodable', str(exc))
+            return
+        stamp = sec * 1_000_000_000 + nanosec
         if self.expected_frame and frame_id != self.expected_frame:
-            expected = self.expected_frame
-            safe.reject('rejected_frame', f'frame_id {frame_id!r}, expected {expected!r}')
+            expected = quoted(self.expected_frame)
+            safe.reject('rejected_frame', f'frame_id {quoted(frame_id)}, expected {expected}')
             return
         now = self._clock.now().nanoseconds if self._sim_time else time_ns()
         try:  # REP 145 availability, NED, mounting rotation (imu_frames.ImuDecoder)
@@ -398,12 +409,12 @@ class ControllerNode(NamedReasons, Node):
         if count > limit and not self.imu_conflict:
             topic = self.imu_sub.topic_name
             names = sorted(
-                f'{i.node_namespace.rstrip("/")}/{i.node_name}'
+                quoted(f'{i.node_namespace.rstrip("/")}/{i.node_name}')
                 for i in self.get_publishers_info_by_topic(topic)
             )
-            self.imu_conflict = (
-                f'{count} publishers on {topic} ({", ".join(names)}; at most {limit} allowed): '
-                'IMU ignored, safe state'
+            self.imu_conflict = cut_line(
+                f'{count} publishers on {topic} ({", ".join(names[:4])}; at most {limit} '
+                'allowed): IMU ignored, safe state'
             )
             self.counts['publisher_conflicts'] += 1
             self.safe.restart()

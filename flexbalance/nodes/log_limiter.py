@@ -7,6 +7,10 @@ its numbers blanked — and each kind passes at most once per ``period`` seconds
 counted, and :meth:`LogLimiter.flush` reports each suppressed kind once its period is over,
 with its latest text and the count, in the order they last occurred (so the last line logged
 tells the current state).
+
+Text that came from the network (a frame id, a node name) is shown through :func:`quoted`:
+escaped and cut, so a hostile message can neither fill a log line nor forge one; every line a
+:class:`LogLimiter` passes is at most :data:`MAX_LINE` characters.
 """
 
 from __future__ import annotations
@@ -16,11 +20,33 @@ import time
 from typing import Callable, Dict, List, Optional
 
 _NUMBER = re.compile(r'[-+]?\d+(?:\.\d*)?(?:[eE][-+]?\d+)?')
+_QUOTED = re.compile(r"'(?:[^'\\]|\\.)*'")  # a text of quoted(): its escapes kept whole
+NETWORK_TEXT_LIMIT = 40  # characters of a network text shown in a log line or a diagnostic
+MAX_LINE = 150  # characters of a log message: with rcutils' prefix a line stays within 200
+
+
+def quoted(text, limit: int = NETWORK_TEXT_LIMIT) -> str:
+    r"""
+    Return ``text`` from the network quoted for a log line or a diagnostic value.
+
+    Control and non-ASCII characters and quotes are escaped (``\n``, ``\x00``, ``\xe9``,
+    ``\'``); at most ``limit`` characters of the escaped text are kept, and a cut text says
+    how long the original was.
+    """
+    text = str(text)
+    kept, size = [], 0
+    for char in text:  # whole escape sequences only: a cut never splits one
+        escaped = char.encode('unicode_escape').decode('ascii').replace("'", "\\'")
+        if size + len(escaped) > limit:
+            return f"'{''.join(kept)}'… ({len(text)} characters)"
+        kept.append(escaped)
+        size += len(escaped)
+    return f"'{''.join(kept)}'"
 
 
 def message_kind(text: str) -> str:
-    """Return ``text`` with every number replaced by ``#`` (its kind)."""
-    return _NUMBER.sub('#', text)
+    """Return ``text`` with every number and :func:`quoted` text blanked (its kind)."""
+    return _NUMBER.sub('#', _QUOTED.sub("'…'", text))
 
 
 class _Kind:
@@ -61,7 +87,7 @@ class LogLimiter:
         if kind is None or now - kind.passed_at >= self.period:
             note = self._note(kind) if kind is not None else ''
             self._kinds[key] = _Kind(now)
-            return text + note
+            return cut_line(text + note)
         kind.suppressed += 1
         kind.last_text, kind.last_at = text, now
         return None
@@ -83,8 +109,10 @@ class LogLimiter:
         for _, key, kind in sorted(due, key=lambda d: d[0]):
             n = kind.suppressed
             out.append(
-                f'{kind.last_text} (latest of {n} like it suppressed in the last '
-                f'{self.period:g} s)'
+                cut_line(
+                    f'{kind.last_text} (latest of {n} like it suppressed in the last '
+                    f'{self.period:g} s)'
+                )
             )
             self._kinds[key] = _Kind(now)
         return out
@@ -93,3 +121,8 @@ class LogLimiter:
     def suppressed(self) -> int:
         """Messages suppressed and not yet reported."""
         return sum(kind.suppressed for kind in self._kinds.values())
+
+
+def cut_line(line: str) -> str:
+    """Return ``line`` cut to :data:`MAX_LINE` characters (an ellipsis marks the cut)."""
+    return line if len(line) <= MAX_LINE else line[: MAX_LINE - 1] + '…'

@@ -35,7 +35,7 @@ import math
 from pathlib import Path
 import time
 
-from diagnostic_msgs.msg import DiagnosticArray
+from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 from geometry_msgs.msg import WrenchStamped
 from rcl_interfaces.msg import ParameterType
 from rclpy.node import Node
@@ -45,7 +45,8 @@ from sensor_msgs.msg import Imu, JointState
 from std_msgs.msg import String
 
 from .controller_node import load_plant
-from .messages import CommandReader, ImuReader
+from .log_limiter import LogLimiter
+from .messages import CommandReader, ImuReader, UndecodableMessage
 from .ros_params import (
     declare_mounting_parameters,
     descriptor,
@@ -92,6 +93,9 @@ SCENARIO_QOS = QoSProfile(
 # relative to the newest sample (discovery took longer than the event time)
 MIN_LEAD_S = 0.2
 FLUSH_PERIOD_S = 0.05  # recorders flushed (and the scenario's state looked at) this often
+DIAGNOSTICS_PERIOD_S = 1.0
+DIAGNOSTIC_NAME = 'flexbalance/metrics'  # the name of its DiagnosticStatus
+PLANT_DIAGNOSTIC_NAME = 'flexbalance/plant'  # the plant's status: its command deadman
 
 
 # ---- recorders: where every recorded message goes (one place, one interface) ----------------
@@ -202,6 +206,12 @@ class MetricsNode(Node):
 
         self.records = {k: [] for k in KINDS}
         self.counts = dict.fromkeys(KINDS, 0)
+        # raw topics' bytes that are no message of their type: counted, not recorded
+        self.undecodable = dict.fromkeys(('imu', 'imu_ideal', 'command'), 0)
+        self._diag_undecodable = 0
+        self.plant_command_timeouts = None  # the plant's count, from its /diagnostics
+        self._plant_timeouts_at_start = None
+        self.warnings = LogLimiter()
         self.recorders = open_recorders(self)
         self.bag = None
         self._use_sim_time = bool(g('use_sim_time'))
@@ -251,6 +261,9 @@ class MetricsNode(Node):
                     raw=True,
                 )
             self.create_timer(PIPE_PERIOD_S, self.bag.flush_if_due)
+        self.create_subscription(DiagnosticArray, '/diagnostics', self._on_diagnostics, 100)
+        self.diag_pub = self.create_publisher(DiagnosticArray, '/diagnostics', 10)
+        self.create_timer(DIAGNOSTICS_PERIOD_S, self._publish_diagnostics)
         self.create_timer(FLUSH_PERIOD_S, self._poll)
         self._end_seen_at = None
         self.get_logger().info(
@@ -301,8 +314,18 @@ class MetricsNode(Node):
         for recorder in self.recorders:
             recorder.write(kind, stamp_ns, values)
 
+    def _undecodable(self, kind, exc):
+        self.undecodable[kind] += 1
+        line = self.warnings(f'{kind}: {exc}; not recorded')
+        if line is not None:
+            self.get_logger().warn(line)
+
     def _on_imu(self, data, kind):
-        sec, nanosec, _, q, w, f, _, _ = self._read_imu(data)
+        try:
+            sec, nanosec, _, q, w, f, _, _ = self._read_imu(data)
+        except UndecodableMessage as exc:
+            self._undecodable(kind, exc)
+            return
         try:
             y = decode(q, w, f, self.mounting).tolist()
         except ImuFrameError:
@@ -327,8 +350,12 @@ class MetricsNode(Node):
         return stamp_ns if stamp_ns else self._last_imu_stamp + 1
 
     def _on_command(self, data):
+        try:
+            sec, nanosec, _, torque = self._read_command(data)
+        except UndecodableMessage as exc:
+            self._undecodable('command', exc)
+            return
         self._to_bag('command', data)
-        sec, nanosec, _, torque = self._read_command(data)
         self._record('command', sec * 1_000_000_000 + nanosec, torque)
 
     def _on_reference(self, msg):
@@ -344,6 +371,45 @@ class MetricsNode(Node):
             self._effective(stamp_to_ns(msg.header.stamp)),
             get_torque(msg, self.plane),
         )
+
+    def _on_diagnostics(self, msg):
+        for status in msg.status:
+            if status.name != PLANT_DIAGNOSTIC_NAME:
+                continue
+            value = next((kv.value for kv in status.values if kv.key == 'command_timeouts'), '')
+            if value.isdigit():
+                count = int(value)
+                if self.plant_command_timeouts is not None and count > self.plant_command_timeouts:
+                    self.get_logger().warn(
+                        f'the plant applied its command timeout action ({count} so far)'
+                    )
+                self.plant_command_timeouts = count
+                if self._plant_timeouts_at_start is None:
+                    self._plant_timeouts_at_start = count
+
+    def diagnostics(self) -> DiagnosticStatus:
+        """Return the recorder's status: messages recorded, undecodable ones."""
+        total = sum(self.undecodable.values())
+        new, self._diag_undecodable = total - self._diag_undecodable, total
+        level, message = (
+            (DiagnosticStatus.WARN, f'{new} undecodable messages since the last report')
+            if new
+            else (DiagnosticStatus.OK, f'recording ({self.scenario})')
+        )
+        values = {f'received_{k}': str(v) for k, v in self.counts.items()}
+        values['rejected_undecodable'] = str(total)
+        values.update({f'rejected_undecodable_{k}': str(v) for k, v in self.undecodable.items()})
+        status = DiagnosticStatus(name=DIAGNOSTIC_NAME, level=level, message=message)
+        status.values = [KeyValue(key=k, value=v) for k, v in values.items()]
+        return status
+
+    def _publish_diagnostics(self):
+        for line in self.warnings.flush():
+            self.get_logger().warn(line)
+        arr = DiagnosticArray()
+        arr.header.stamp = self.get_clock().now().to_msg()
+        arr.status = [self.diagnostics()]
+        self.diag_pub.publish(arr)
 
     # ---- the ROS graph -------------------------------------------------------------------------
     def _scenario_publisher(self):
@@ -497,6 +563,11 @@ class MetricsNode(Node):
                     impulse_width=self.get_parameter('impulse_width').value,
                     problems=problems,
                 )
+        result['rejected_undecodable'] = sum(self.undecodable.values())
+        if self.plant_command_timeouts is not None:  # seen by the plant during the recording
+            result['plant_command_timeouts'] = (
+                self.plant_command_timeouts - self._plant_timeouts_at_start
+            )
         self.result = result
         self._report(result)
         if not self.finished.done():

@@ -18,14 +18,24 @@ stamp arrived; stamps are simulated time ``k·T_s`` (also published on ``/clock`
 deterministic and as fast as the loop allows.
 
 Fault injection (``faults.*`` parameters, all off by default;
-:class:`flexbalance.safety.FaultModel`): dropped samples (random and bursts), extra latency
-(real time: the message of sample j goes out L samples later; lockstep: likewise, and the plant
-advances with the held command while nothing is due), a bias step, a noise burst and a stuck
-sensor — seeded, so the offline :func:`flexbalance.simulation.faults.simulate_with_faults`
-runs the same faults.  Node parameters: :mod:`flexbalance.nodes.plant_parameters`.
+:class:`flexbalance.simulation.fault_injection.FaultModel`): dropped samples (random and bursts),
+extra latency (real time: the message of sample j goes out L samples later; lockstep: likewise, and
+the plant advances with the latest command while nothing is due), a bias step, a noise burst and a
+stuck sensor — seeded, so the offline :func:`flexbalance.simulation.faults.simulate_with_faults`
+runs the same faults. Node parameters: :mod:`flexbalance.nodes.plant_parameters`.
 
-Topics: publishes ``imu``, ``imu_ideal`` (sensor_msgs/Imu), ``/clock`` (lockstep);
-subscribes ``command``, ``disturbance`` (geometry_msgs/WrenchStamped).  See docs/NODES.md.
+Actuator side (:class:`~flexbalance.safety_checks.CommandDeadman`): a command older than
+``command_timeout`` is no longer applied — the torque goes to zero (or the command is held,
+``command_timeout_action``) until a new one comes; with more than ``max_command_publishers``
+publishers on ``command`` every command is ignored and the timeout action applies.  Age is
+judged at each sample's instant: ``t_0 + k·T_s`` on the steady clock in real-time mode,
+simulated time in lockstep mode (there the plant waits for the command of each sample, so the
+deadman acts only while faults withhold samples).  Bytes on
+``command`` that are no WrenchStamped are counted (``rejected_undecodable``) and ignored.
+
+Topics: publishes ``imu``, ``imu_ideal`` (sensor_msgs/Imu), ``/clock`` (lockstep),
+``/diagnostics`` (status ``flexbalance/plant``); subscribes ``command``, ``disturbance``
+(geometry_msgs/WrenchStamped).  See docs/NODES.md.
 """
 
 from __future__ import annotations
@@ -34,6 +44,7 @@ from collections import deque
 import math
 import time
 
+from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 from geometry_msgs.msg import WrenchStamped
 import numpy as np
 from rclpy.clock import Clock, ClockType
@@ -44,7 +55,8 @@ from rclpy.task import Future
 from rosgraph_msgs.msg import Clock as ClockMsg
 from sensor_msgs.msg import Imu
 
-from .messages import CommandReader, SerializedImu
+from .log_limiter import cut_line, LogLimiter, quoted
+from .messages import CommandReader, SerializedImu, UndecodableMessage
 from .plant_parameters import declare_node_parameters, fault_config_from_node
 from .ros_params import (
     declare_mounting_parameters,
@@ -61,6 +73,7 @@ from .runner import run_nodes
 from ..imu_frames import encode, encode_vectors
 from ..model.plant import FlexiblePendulum
 from ..report.files import write_json_atomic
+from ..safety_checks import CommandDeadman
 from ..simulation.fault_injection import FaultModel
 
 RELIABLE = QoSProfile(
@@ -84,6 +97,8 @@ IN_FLIGHT_S = 0.2  # unanswered samples this recent when the statistics are take
 # subscriber in another process (docs/BENCHMARKS.md), and stale samples are no use to a
 # controller anyway.
 MAX_CATCH_UP = 2
+DIAGNOSTIC_NAME = 'flexbalance/plant'  # the name of its DiagnosticStatus
+PUBLISHER_CHECK_PERIOD_S = 0.2
 
 
 class _Ring:
@@ -191,7 +206,9 @@ class PlantNode(Node):
 
         self.k = -1  # index of the last published sample
         self.stamp_ns = None  # its stamp
-        self.command = 0.0  # held command (N·m)
+        self.deadman = CommandDeadman(g('command_timeout'), g('command_timeout_action'))
+        self.applied_torque = 0.0  # N·m, the torque applied over the current sample
+        self.warnings = LogLimiter()
         self.finished = Future()  # done when max_samples were run
         self.hold_at = None  # in-process tests: do not publish sample `hold_at` yet
         self.recorder = None  # in-process tests: a Recorder
@@ -210,6 +227,13 @@ class PlantNode(Node):
         else:
             period, callback = self.dt, self._tick
         self._timer = self.create_timer(period, callback, clock=self.steady)
+        self.diag_pub = self.create_publisher(DiagnosticArray, '/diagnostics', 10)
+        self._diag_stats = dict(self.stats)
+        self.create_timer(g('diagnostics_period'), self._publish_diagnostics, clock=self.steady)
+        if g('max_command_publishers'):
+            self.create_timer(
+                PUBLISHER_CHECK_PERIOD_S, self._check_command_publishers, clock=self.steady
+            )
         self.get_logger().info(
             f'plant: {"lockstep" if self.lockstep else "real-time"} at {1 / self.dt:.0f} Hz, '
             f'plane {self.plane}, IMU axis {self.mounting.axis} sign {self.mounting.sign:+d}, '
@@ -226,6 +250,9 @@ class PlantNode(Node):
             'unmatched_commands': 0,
             'resends': 0,
             'rejected_commands': 0,
+            'rejected_undecodable': 0,  # bytes on command that are no WrenchStamped
+            'ignored_commands': 0,  # commands that came while several publishers were on
+            'command_publisher_conflicts': 0,
             'not_published': 0,  # samples the fault model dropped (or still delays)
             'skipped': 0,  # real time: samples simulated but not published (MAX_CATCH_UP)
         }
@@ -304,11 +331,30 @@ class PlantNode(Node):
             self._first_publish_ns = now
         self._last_publish_ns = now
 
-    def _advance(self, u):
-        """Apply ``u`` over the current sample (k → k+1)."""
+    def _advance(self, now_ns):
+        """Apply the deadman's torque at ``now_ns`` over the current sample (k → k+1)."""
+        was_timed_out = self.deadman.timed_out
+        self.applied_torque = u = self.deadman.applied(now_ns)
+        if self.deadman.timed_out and not was_timed_out:
+            action = 'zero torque' if self.deadman.action == 'zero' else 'the last command'
+            self._warn(
+                f'command timeout: no command for {self.deadman.age(now_ns):.3f} s; '
+                f'applying {action}'
+            )
+            self._publish_diagnostics()
         if self.recorder is not None:
             self.recorder.command(self.k, u)
         self.plant.step(u, self._d)
+
+    def _deadman_now(self):
+        # the actuator's clock at the current sample: its simulated time in lockstep, its
+        # instant t_0 + k·T_s on the steady clock in real time (a late tick's catch-up judges
+        # each sample by its own instant)
+        if self.lockstep:
+            return self.k * self.dt_ns
+        if self._start_ns is None:
+            return time.monotonic_ns()
+        return self._start_ns + self.k * self.dt_ns
 
     def _done(self):
         if self.max_samples and self.k + 1 >= self.max_samples:
@@ -334,7 +380,7 @@ class PlantNode(Node):
             if not self._answered and self._first_answered is not None:
                 # counted from the first answered sample on (discovery may drop the first ones)
                 self.stats['deadline_misses'] += 1
-            self._advance(self.command)
+            self._advance(self._deadman_now())
             k = self.k + 1
             self._publish_sample(self._stamp0_ns + k * self.dt_ns, due - k < MAX_CATCH_UP)
 
@@ -378,12 +424,17 @@ class PlantNode(Node):
             self._last_progress = time.monotonic()
             if self._publish_sample((self.k + 1) * self.dt_ns):
                 return
-            # nothing due (dropped or still delayed): the plant goes on with the held command
-            self._advance(self.command)
+            # nothing due (dropped or still delayed): the plant goes on with the latest command
+            self._advance(self._deadman_now())
 
     # ---- subscriptions ----------------------------------------------------------------------
     def _on_command(self, data):
-        sec, nanosec, _, u = self._read_command(data)
+        try:
+            sec, nanosec, _, u = self._read_command(data)
+        except UndecodableMessage as exc:
+            self.stats['rejected_undecodable'] += 1
+            self._warn(f'command: {exc}; ignored')
+            return
         if not math.isfinite(u):
             self.stats['rejected_commands'] += 1
             return
@@ -394,8 +445,9 @@ class PlantNode(Node):
                 return
             self._answered = True
             self._note_answer(stamp)
-            self.command = u
-            self._advance(u)
+            now = self._deadman_now()
+            self._receive(u, now)
+            self._advance(now)
             self._lockstep_next()
             return
         sent = self._sent_at.get(stamp)
@@ -407,7 +459,11 @@ class PlantNode(Node):
             self._note_answer(stamp)
         elif sent is None:
             self.stats['unmatched_commands'] += 1  # e.g. the controller's timeout command
-        self.command = u
+        self._receive(u, time.monotonic_ns())
+
+    def _receive(self, u, now_ns):
+        if not self.deadman.receive(u, now_ns):
+            self.stats['ignored_commands'] += 1
 
     def _note_answer(self, stamp):
         sent = self._sent_at[stamp]
@@ -424,6 +480,81 @@ class PlantNode(Node):
             return
         self.disturbance.add(stamp_to_ns(msg.header.stamp), d)
 
+    # ---- actuator safety: second command publisher, diagnostics ------------------------------
+    def _warn(self, text):
+        line = self.warnings(text)
+        if line is not None:
+            self.get_logger().warn(line)
+
+    def _check_command_publishers(self):
+        """Apply the timeout action while more than ``max_command_publishers`` publish commands."""
+        limit = self.get_parameter('max_command_publishers').value
+        count = self.command_sub.get_publisher_count()
+        topic = self.command_sub.topic_name
+        if count > limit and not self.deadman.conflict:
+            names = sorted(
+                quoted(f'{i.node_namespace.rstrip("/")}/{i.node_name}')
+                for i in self.get_publishers_info_by_topic(topic)
+            )
+            self.deadman.set_conflict(
+                cut_line(
+                    f'{count} publishers on {topic} ({", ".join(names[:4])}; at most {limit} '
+                    f'allowed): commands ignored, {self.deadman.action} torque'
+                )
+            )
+            self.stats['command_publisher_conflicts'] += 1
+            self.get_logger().error(self.deadman.conflict)
+            self._publish_diagnostics()
+        elif count <= limit and self.deadman.conflict:
+            self.deadman.set_conflict('')
+            self.get_logger().warn(
+                f'{count} publisher(s) on {topic} again: commands applied from the next one'
+            )
+
+    def diagnostics(self) -> DiagnosticStatus:
+        """Return the actuator's status: deadman, command counts since the last call."""
+        deadman = self.deadman
+        delta = {k: v - self._diag_stats.get(k, 0) for k, v in self.stats.items()}
+        self._diag_stats = dict(self.stats)
+        rejected = delta['rejected_undecodable'] + delta['rejected_commands']
+        if deadman.conflict:
+            level, message = DiagnosticStatus.ERROR, deadman.conflict
+        elif deadman.timed_out:
+            level, message = DiagnosticStatus.ERROR, f'command timeout ({deadman.action})'
+        elif rejected:
+            level, message = DiagnosticStatus.WARN, f'{rejected} commands rejected'
+        else:
+            level, message = DiagnosticStatus.OK, 'applying commands'
+        values = {
+            'applied_torque_nm': f'{self.applied_torque:.4f}',
+            'last_command_nm': f'{deadman.command:.4f}',
+            'command_age_s': f'{deadman.age(self._deadman_now()):.4f}',
+            'command_timeouts': str(deadman.timeouts),
+            'command_timed_out': str(deadman.timed_out),
+            'command_age_at_timeout_s': f'{deadman.age_at_timeout:.5f}',
+            'command_timeout_s': f'{deadman.timeout:g}',
+            'command_timeout_action': deadman.action,
+            'command_publishers': str(self.command_sub.get_publisher_count()),
+            'samples': str(self.stats['samples']),
+            **{k: str(self.stats[k]) for k in (
+                'rejected_undecodable', 'rejected_commands', 'ignored_commands',
+                'command_publisher_conflicts', 'unmatched_commands', 'late_commands',
+            )},
+        }
+        status = DiagnosticStatus(
+            name=DIAGNOSTIC_NAME, hardware_id='flexbalance_plant', level=level, message=message
+        )
+        status.values = [KeyValue(key=k, value=v) for k, v in values.items()]
+        return status
+
+    def _publish_diagnostics(self):
+        for line in self.warnings.flush():
+            self.get_logger().warn(line)
+        arr = DiagnosticArray()
+        arr.header.stamp = self.get_clock().now().to_msg()
+        arr.status = [self.diagnostics()]
+        self.diag_pub.publish(arr)
+
     # ---- statistics -------------------------------------------------------------------------
     def stats_summary(self) -> dict:
         """
@@ -435,6 +566,7 @@ class PlantNode(Node):
         → matching command back).  ``publish_rate_hz``: IMU messages per second.
         """
         out = dict(self.stats)
+        out['command_timeouts'] = self.deadman.timeouts
         periods = np.diff(self._publish_ns.values().astype(float)) / 1e3
         out['published'] = self._published
         if self._published > 1:

@@ -8,6 +8,7 @@ physical parameters are :func:`flexbalance.nodes.ros_params.declare_plant_parame
 from rcl_interfaces.msg import ParameterType
 
 from .ros_params import descriptor
+from ..safety_checks import COMMAND_TIMEOUT
 from ..simulation.fault_injection import FaultConfig
 
 # Node-only parameters (read-only; ROS type from the default): name, default, description,
@@ -52,6 +53,40 @@ NODE_PARAMETERS = (
         None,
     ),
     ('max_samples', 0, 'stop after this many samples (0 = run until shut down)', '', 0, 2**62),
+    (
+        'command_timeout',
+        COMMAND_TIMEOUT,
+        'deadman: a command older than this is no longer applied (command_timeout_action);'
+        ' steady time, lockstep: simulated time',
+        's',
+        0.0005,
+        10.0,
+    ),
+    (
+        'command_timeout_action',
+        'zero',
+        'torque applied once the latest command is older than command_timeout: zero | hold',
+        '',
+        None,
+        None,
+    ),
+    (
+        'max_command_publishers',
+        1,
+        'more publishers than this on command: commands ignored, command_timeout_action'
+        ' (0 = not checked)',
+        '',
+        0,
+        1000,
+    ),
+    (
+        'diagnostics_period',
+        1.0,
+        'period of the flexbalance/plant status on /diagnostics',
+        's',
+        0.05,
+        60.0,
+    ),
     (
         'stats_file',
         '',

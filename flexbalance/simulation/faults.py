@@ -1,7 +1,8 @@
 """
 Offline closed loop with injected IMU faults and the controller node's safety layer (pure).
 
-Per sample ``k`` (the real-time plant node's order; the plant holds the latest command)::
+Per sample ``k`` (the real-time plant node's order; the plant applies the latest command for at
+most ``command_timeout``, :class:`~flexbalance.safety_checks.CommandDeadman`)::
 
     y_ideal[k], y[k] = IMU(x[k], d[k])
     s[k]             = FaultModel.apply(k, y[k])          corrupted, or nothing if dropped
@@ -9,7 +10,8 @@ Per sample ``k`` (the real-time plant node's order; the plant holds the latest c
     for each arrival j:  status, u_j = SafeController.process(stamp j, arrival k, s[j], r[j])
                          command ← u_j  if accepted
     no accepted sample for `timeout` s → command ← 0 (the node's timeout_action 'zero')
-    x[k+1]           = plant(x[k], command, d[k])
+    u[k]             = CommandDeadman.applied(k)           the command, or 0 once it is too old
+    x[k+1]           = plant(x[k], u[k], d[k])
 
 With no fault configured this is :func:`flexbalance.simulation.simulator.simulate` exactly
 (the safety layer passes valid samples through), which the tests check.  The same loop runs
@@ -30,6 +32,7 @@ from .simulator import SimulationResult, with_ideal_sensor
 from ..model.parameters import PlantParameters
 from ..model.plant import FlexiblePendulum
 from ..safety import SafeController, SafetyConfig
+from ..safety_checks import COMMAND_TIMEOUT, CommandDeadman
 from ..schemes.registry import make_scheme
 
 
@@ -66,6 +69,7 @@ def simulate_with_faults(
     make_fallback: Optional[Callable] = None,
     safety: SafetyConfig = SafetyConfig(),
     timeout: float = 0.1,
+    command_timeout: float = COMMAND_TIMEOUT,
     ideal_sensor=False,
 ) -> FaultRun:
     """
@@ -91,6 +95,8 @@ def simulate_with_faults(
         The supervisor's configuration.
     timeout : float
         s; the node's IMU timeout (zero torque).
+    command_timeout : float
+        s; the plant's command deadman (zero torque once the latest command is this old).
     ideal_sensor : bool
         Switch the IMU noise and quantisation off.
 
@@ -102,8 +108,14 @@ def simulate_with_faults(
     plant.reset()
     model = FaultModel(faults, plant.dt, seed=fault_seed)
     sc = SafeController(scheme, make_fallback, params.torque_max, plant.dt, safety)
-    result, timeouts = _run(plant, model, sc, scenario, timeout)
-    counts = dict(sc.counts, timeouts=timeouts, fallback_active=sc.fallback_active)
+    deadman = CommandDeadman(command_timeout)
+    result, timeouts = _run(plant, model, sc, scenario, timeout, deadman)
+    counts = dict(
+        sc.counts,
+        timeouts=timeouts,
+        fallback_active=sc.fallback_active,
+        command_timeouts=deadman.timeouts,
+    )
     phi = result.x[:, 1]
     finite = bool(np.all(np.isfinite(phi)))
     max_abs = float(np.max(np.abs(phi))) if finite else math.inf
@@ -118,7 +130,7 @@ def simulate_with_faults(
     )
 
 
-def _run(plant, model, sc: SafeController, scenario, timeout):
+def _run(plant, model, sc: SafeController, scenario, timeout, deadman: CommandDeadman):
     """Run the sample loop of :func:`simulate_with_faults`; return the result and timeouts."""
     names = [(0.0, getattr(sc.scheme, 'name', '?'))]  # the scheme at the start
     N = scenario.n_samples
@@ -130,7 +142,6 @@ def _run(plant, model, sc: SafeController, scenario, timeout):
     yi = np.empty((N, 3))
     ym = np.empty((N, 3))
     us = np.empty(N)
-    command = 0.0
     last_ok = None
     timeout_samples = int(round(timeout / dt))
     timed_out = False
@@ -139,10 +150,11 @@ def _run(plant, model, sc: SafeController, scenario, timeout):
         d = dist[k]
         y_ideal, y = plant.measure(d)
         sent = model.apply(k, y)
+        now_ns = k * dt_ns
         for j, sample in model.delayed(k, sent):
-            status, u = sc.process(j * dt_ns, k * dt_ns, sample, ref[j])
+            status, u = sc.process(j * dt_ns, now_ns, sample, ref[j])
             if status == 'ok':
-                command = u
+                deadman.receive(u, now_ns)
                 last_ok = k
                 timed_out = False
         if last_ok is not None and k - last_ok >= timeout_samples and not timed_out:
@@ -151,7 +163,8 @@ def _run(plant, model, sc: SafeController, scenario, timeout):
             sc.last_command = 0.0
             sc.restart()
         if timed_out:
-            command = 0.0
+            deadman.receive(0.0, now_ns)  # the controller's timeout commands
+        command = deadman.applied(now_ns)
         xs[k], yi[k], ym[k], us[k] = plant.x, y_ideal, y, command
         plant.step(command, d)
     t = np.arange(N) * dt

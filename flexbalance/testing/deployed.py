@@ -285,6 +285,7 @@ def run_loop(
     timeout: float = 60.0,
     start_timeout: float = 60.0,
     on_started=None,
+    may_exit=(),
 ) -> LoopRun:
     """
     Run one configuration of the deployed shape until it is done; return what it left.
@@ -311,6 +312,8 @@ def run_loop(
         s for each process to log its first line.
     on_started : callable, optional
         Called with the run once every process is up (e.g. to start a probe).
+    may_exit : collection of str
+        Processes that may end before the end condition (e.g. one the caller kills).
 
     Raises
     ------
@@ -338,7 +341,7 @@ def run_loop(
         _start(run, install, env, workdir, params, start_timeout)
         if on_started is not None:
             on_started(run)
-        _until_done(run, until, report, timeout)
+        _until_done(run, until, report, timeout, may_exit)
     finally:
         for p in reversed(list(run.processes.values())):
             p.stop()
@@ -370,16 +373,16 @@ def _start(run, install, env, workdir, params, start_timeout):
     run.loop_start = time.monotonic()
 
 
-def _until_done(run, until, report, timeout):
+def _until_done(run, until, report, timeout, may_exit=()):
     """Wait for the end condition; note the CPU each process used since the loop started."""
     procs = list(run.processes.values())
     last = run.processes[SHAPES[run.shape][-1]]
     if until == 'report':
         done = report.exists  # (the metrics or sim process exits after writing it)
-        may_exit = ()
+        may_exit = tuple(may_exit)
     else:
         done = lambda: not last.alive()  # noqa: E731
-        may_exit = (last.name,)
+        may_exit = (*may_exit, last.name)
     _wait(done, timeout, f'the end of the run ({until})', procs, may_exit)
     for p in procs:
         p.sample_cpu()
