@@ -31,7 +31,10 @@ setup(
     maintainer='flexbalance maintainers',
     maintainer_email='flexbalance@example.com',
     python_requires='>=3.10',
-    packages=find_packages(where=HERE, exclude=['test', 'test.*']),
+    # the product only: the tests, the benchmarks and the development tools stay in the checkout
+    packages=find_packages(
+        where=HERE, exclude=['test', 'test.*', 'tools', 'tools.*', 'benchmarks', 'benchmarks.*']
+    ),
     data_files=[
         ('share/ament_index/resource_index/packages', [f'resource/{PACKAGE_NAME}']),
         (f'share/{PACKAGE_NAME}', ['package.xml']),

@@ -98,7 +98,7 @@ def main(argv=None):
     if shutil.which('valgrind') is None:
         raise SystemExit('valgrind not found: apt-get install valgrind')
     from flexbalance.schemes import scheme_names
-    from flexbalance.testing.ros_domain import lease_domain
+    from tools.ros_domain import lease_domain
 
     print(f'instructions per controller IMU callback (callgrind, {args.calls} callbacks after '
           f'{WARM}; the same count on every run of the same code)')

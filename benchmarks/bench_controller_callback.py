@@ -22,7 +22,7 @@ took it — but with the time the host took the virtual CPU, which the guest can
 back-to-back callback's wall time (median / p99), ``Scheme.step`` alone (median / p99), and
 *cut %*: the share of the paced calls that the host's interruptions are expected to cut.  Those
 are read before and after the schemes by a busy loop on the benchmark's thread
-(:func:`flexbalance.testing.deployed.host_interruptions`): at ``r`` interruptions per second, a
+(:func:`tools.deployed.host_interruptions`): at ``r`` interruptions per second, a
 call lasting ``D`` runs through one with probability ``r·D``, so once ``r·D`` passes 1 % the
 call's p99 is its length plus an interruption's, whatever its code.  A last row, *plumbing
 only*, times the least any Python IMU callback of this node does — read the bytes, a PD law on
@@ -52,13 +52,13 @@ from flexbalance.nodes.messages import fill_imu_message, ImuReader, SerializedIm
 from flexbalance.safety import check_quaternion
 from flexbalance.schemes import make_scheme, scheme_names
 from flexbalance.simulation.simulator import simulate
-from flexbalance.testing.deployed import host_interruptions
-from flexbalance.testing.ros_domain import lease_domain
 import numpy as np
 import rclpy
 from rclpy.context import Context
 from rclpy.parameter import Parameter
 from sensor_msgs.msg import Imu
+from tools.deployed import host_interruptions
+from tools.ros_domain import lease_domain
 
 GOAL_P99_US = 60.0
 # the rows of reference_callback: name → with the decoder

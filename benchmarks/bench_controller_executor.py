@@ -33,11 +33,11 @@ import time
 
 from diagnostic_msgs.msg import DiagnosticArray
 from flexbalance.nodes.controller_node import DIAGNOSTIC_NAME
-from flexbalance.testing.ros_domain import lease_domain
 import numpy as np
 import rclpy
 from rclpy.context import Context
 from rclpy.executors import SingleThreadedExecutor
+from tools.ros_domain import lease_domain
 
 REPO = Path(__file__).resolve().parent.parent
 CLK_TCK = os.sysconf('SC_CLK_TCK')

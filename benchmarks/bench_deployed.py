@@ -45,7 +45,8 @@ from flexbalance.nodes.controller_node import COST_KEYS, DIAGNOSTIC_NAME
 from flexbalance.schemes import make_scheme
 from flexbalance.schemes.registry import scheme_names
 from flexbalance.simulation import impulse_scenario, simulate, step_scenario
-from flexbalance.testing.deployed import (
+import numpy as np
+from tools.deployed import (
     colcon_build,
     cpu_times,
     DeployedError,
@@ -55,8 +56,7 @@ from flexbalance.testing.deployed import (
     run_loop,
     steal_pct,
 )
-from flexbalance.testing.ros_domain import lease_domain
-import numpy as np
+from tools.ros_domain import lease_domain
 
 REPO = Path(__file__).resolve().parent.parent
 QUICK_SCHEMES = ('pd_plus', 'pd_notch_daf', 'kalman_lqr')

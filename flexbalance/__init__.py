@@ -1,12 +1,9 @@
 """
 flexbalance — vibration-aware balance control of a flexible inverted pendulum.
 
-Layers, lowest first (each imports only from its own and lower layers; docs/ARCHITECTURE.md):
-``errors``, ``model`` (plant), ``imu_frames``, ``design`` (linear algebra), ``estimation``
-(resonance tracker), ``schemes`` (controllers), ``safety`` (supervisor), ``simulation``
-(offline closed loop, fault injection), ``analysis`` (SPEC §4 measures, identification,
-robustness), ``report`` (tables and plots), ``nodes`` (the thin ROS 2 wrappers; the only part
-that imports rclpy), ``demo``, ``cli``.
+The package is a pure core in layers that only point down, with thin ROS 2 nodes on top (the
+only part that imports rclpy).  The layer order is stated once, in ``test/test_architecture.py``
+(which enforces it); docs/ARCHITECTURE.md describes the layers.
 """
 
 __version__ = '0.1.0'

@@ -24,7 +24,6 @@ LAYERS = [
     'nodes',
     'demo',
     'cli',
-    'testing',
 ]
 
 

@@ -21,16 +21,15 @@ import warnings
 
 from flexbalance.model import nominal_parameters
 from flexbalance.simulation.faults import fall_angle
-from flexbalance.testing.deployed import (
+import pytest
+from tools.deployed import (
     cpu_times,
-    Install,
     machine_wakeup,
     realtime_allowed,
     realtime_params,
     run_loop,
     steal_pct,
 )
-import pytest
 
 pytestmark = pytest.mark.slow  # colcon-installed executables as separate processes
 
@@ -53,8 +52,7 @@ NOISY_LOST_FRACTION = 0.01
 # benchmarks/bench_deployed.py with the machine's own wake-up latency and steal next to them).
 @pytest.mark.flaky(reruns=4, reruns_delay=20)
 def test_two_installed_processes_balance_and_answer_every_sample(colcon_install, tmp_path):
-    install = Install(prefix=colcon_install.prefix, env=colcon_install.env)
-    with_sim = install.executable('sim') is not None
+    with_sim = colcon_install.executable('sim') is not None
     # as a user of a 2-core machine runs the loop: config/realtime.yaml where it is allowed
     realtime = realtime_params() if realtime_allowed() else {}
     priority = 90 if realtime else 0
@@ -77,9 +75,8 @@ def test_two_installed_processes_balance_and_answer_every_sample(colcon_install,
         shape, until = 'plant+controller', 'plant'
         params['plant'].update(initial_tilt=TILT, max_samples=int(LOOP_S * 1000))
     before, cpu0 = machine_wakeup(priority, seconds=1.0), cpu_times()
-    run = run_loop(
-        install, shape, int(os.environ['ROS_DOMAIN_ID']), tmp_path, params, until, timeout=120.0
-    )
+    domain_id = int(os.environ['ROS_DOMAIN_ID'])
+    run = run_loop(colcon_install, shape, domain_id, tmp_path, params, until, timeout=120.0)
     steal, after = steal_pct(cpu0, cpu_times()), machine_wakeup(priority, seconds=1.0)
     quiet = (
         max(before['p99_us'], after['p99_us']) < QUIET_WAKEUP_P99_US and steal < QUIET_STEAL_PCT

@@ -6,7 +6,7 @@ from ament_flake8.main import main_with_errors
 import pytest
 
 REPO = Path(__file__).resolve().parent.parent
-CHECKED = ['flexbalance', 'test', 'benchmarks', 'setup.py']
+CHECKED = ['flexbalance', 'test', 'benchmarks', 'tools', 'setup.py']
 
 
 @pytest.mark.flake8

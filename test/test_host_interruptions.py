@@ -1,5 +1,5 @@
 """
-The busy-loop probe of what takes a core away (``testing.deployed.host_interruptions``).
+The busy-loop probe of what takes a core away (``tools.deployed.host_interruptions``).
 
 Checked against a known interferer: a SCHED_FIFO process on the probe's core that takes the
 core for a set time at a set rate must appear as that many interruptions of that length, and
@@ -11,8 +11,8 @@ import subprocess
 import sys
 import time
 
-from flexbalance.testing.deployed import host_interruptions, interruption_figures, realtime_allowed
 import pytest
+from tools.deployed import host_interruptions, interruption_figures, realtime_allowed
 
 BUSY_US = 300  # the interferer's time on the core, per wake-up
 EVERY_MS = 10  # its period: 100 wake-ups per second

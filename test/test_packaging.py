@@ -14,8 +14,9 @@ from pathlib import Path
 import subprocess
 import sys
 
-from conftest import colcon_command, colcon_environment, PACKAGE_NAME, REPO_ROOT
+from conftest import colcon_command, PACKAGE_NAME, REPO_ROOT
 import pytest
+from tools.deployed import colcon_environment
 
 EXECUTABLES = ('flexbalance', 'plant', 'controller', 'metrics', 'sim')
 # console script -> module (must agree with setup.py's entry_points)
@@ -114,6 +115,21 @@ def test_ament_index_resolves_installed_executables_like_ros2_run(colcon_install
     assert sorted(p.name for p in (share / 'config').glob('*.yaml')) == source_configs
     for name in source_configs:
         assert (share / 'config' / name).read_bytes() == (REPO_ROOT / 'config' / name).read_bytes()
+
+
+def test_install_holds_the_product_and_no_development_tools(colcon_install):
+    site = colcon_install.site_packages
+    egg_info = next(site.glob(f'{PACKAGE_NAME}-*.egg-info'))
+    assert (egg_info / 'top_level.txt').read_text().split() == [PACKAGE_NAME]
+    # the deployed-shape harness, the domain leases and the one-off studies live in tools/
+    assert (REPO_ROOT / 'tools' / 'deployed.py').is_file()
+    for path in ('tools', 'benchmarks', 'test'):
+        assert not (site / path).exists(), f'{path}/ was installed'
+    installed = {p.relative_to(site).as_posix() for p in (site / PACKAGE_NAME).rglob('*.py')}
+    assert f'{PACKAGE_NAME}/nodes/controller_node.py' in installed
+    unwanted = [p for p in installed if p.startswith(f'{PACKAGE_NAME}/testing/')
+                or p.endswith(('/deployed.py', '/ros_domain.py', '/imu_rates.py'))]
+    assert not unwanted, unwanted
 
 
 def test_installed_package_finds_its_config_without_sourcing(colcon_install, tmp_path):

@@ -8,11 +8,11 @@ import os
 import subprocess
 import sys
 
-from conftest import MODULE_DOMAINS
-from flexbalance.testing.ros_domain import lease_domain
+from conftest import MODULE_DOMAINS, REPO_ROOT
+from tools.ros_domain import lease_domain
 
 HOLD_CHECK = (
-    'import fcntl, os, sys; from flexbalance.testing.ros_domain import LOCK_DIR; '
+    'import fcntl, os, sys; from tools.ros_domain import LOCK_DIR; '
     "fd = os.open(LOCK_DIR / f'{sys.argv[1]}.lock', os.O_RDWR); "
     'fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)'
 )
@@ -32,6 +32,9 @@ def test_a_held_domain_is_refused_to_another_lease_and_another_process(ros_domai
     with lease_domain() as other:
         assert other.domain_id != ros_domain
     result = subprocess.run(
-        [sys.executable, '-c', HOLD_CHECK, str(ros_domain)], capture_output=True, text=True
+        [sys.executable, '-c', HOLD_CHECK, str(ros_domain)],
+        capture_output=True,
+        text=True,
+        cwd=REPO_ROOT,  # tools/ is importable from the source checkout only
     )
     assert result.returncode != 0 and 'BlockingIOError' in result.stderr

@@ -5,10 +5,10 @@ import math
 
 from flexbalance.analysis.performance import evaluate_scheme, EvaluationSettings
 from flexbalance.model.parameters import PlantParameters
-from flexbalance.report.imu_rates import plant_at, rate_row, render_markdown
 from flexbalance.schemes.registry import make_scheme, scheme_names
 import numpy as np
 import pytest
+from tools.imu_rates import plant_at, rate_row, render_markdown
 
 
 @pytest.mark.parametrize('name', scheme_names())

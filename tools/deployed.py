@@ -2,8 +2,8 @@
 The deployed shape: the colcon-installed executables as separate processes, as ``ros2 run``.
 
 Used by ``benchmarks/bench_deployed.py`` and ``test/test_deployed.py``.  :func:`colcon_build`
-builds the package into a temporary install tree (as the test suite's ``colcon_install``
-fixture does) and :class:`Install` resolves ``lib/flexbalance/<exe>`` through the ament index;
+builds the package into a temporary install tree (the test suite's ``colcon_install`` fixture
+uses it too) and :class:`Install` resolves ``lib/flexbalance/<exe>`` through the ament index;
 :func:`run_loop` starts one configuration — ``plant`` alone, ``sim`` + ``controller``,
 ``plant`` + ``controller``, or ``plant`` + ``controller`` + ``metrics`` — each process in its
 own session, parameters from a params file with one section per node, and ends every process
@@ -26,9 +26,8 @@ import sys
 import time
 from typing import Dict, List, Mapping, Optional
 
+from flexbalance.model.parameters import default_config_dir
 import yaml
-
-from ..model.parameters import default_config_dir
 
 PACKAGE = 'flexbalance'
 CLK_TCK = os.sysconf('SC_CLK_TCK')
@@ -56,13 +55,45 @@ class DeployedError(RuntimeError):
 # ---- the install tree -------------------------------------------------------------------------
 @dataclass(frozen=True)
 class Install:
-    """A colcon install tree: its environment and the package's executables."""
+    """
+    A colcon install tree of flexbalance (isolated layout) and how to run what it installed.
+
+    The one description of an install tree, for the test suite's ``colcon_install`` fixture
+    and the deployed-shape benchmark alike; :func:`install_from` builds it from a prefix.
+
+    Attributes
+    ----------
+    prefix : Path
+        The package's install prefix ``<install_base>/flexbalance`` (what
+        ``ament_index_python.get_package_prefix('flexbalance')`` returns).
+    env : dict
+        Environment for running installed executables: ``AMENT_PREFIX_PATH`` and
+        ``PYTHONPATH`` start with the install tree, and no ``PYTHONPATH`` entry that holds a
+        ``flexbalance`` package (a source checkout) is kept, so the *installed* code runs.
+
+    """
 
     prefix: Path
     env: dict
 
+    @property
+    def install_base(self) -> Path:
+        """Return the ``--install-base`` directory."""
+        return self.prefix.parent
+
+    @property
+    def site_packages(self) -> Path:
+        """Return the install tree's ``lib/pythonX.Y/site-packages``."""
+        py = f'python{sys.version_info.major}.{sys.version_info.minor}'
+        return self.prefix / 'lib' / py / 'site-packages'
+
     def executable(self, name: str) -> Optional[Path]:
-        """Return ``<prefix>/lib/flexbalance/<name>`` as ``ros2 run`` finds it, or None."""
+        """
+        Return executable ``name`` as ``ros2 run flexbalance <name>`` finds it, or None.
+
+        The first prefix of ``AMENT_PREFIX_PATH`` (of :attr:`env`) with the package's ament
+        index marker, then ``<prefix>/lib/flexbalance/<name>``, which must be executable.
+        """
         prefixes = self.env.get('AMENT_PREFIX_PATH', '').split(os.pathsep)
         for prefix in prefixes:
             marker = Path(prefix) / 'share/ament_index/resource_index/packages' / PACKAGE
@@ -71,18 +102,40 @@ class Install:
                 return path if path.is_file() and os.access(path, os.X_OK) else None
         return None
 
+    def resolve_executable(self, name: str) -> Path:
+        """
+        Return executable ``name`` like :meth:`executable`.
+
+        Raises
+        ------
+        FileNotFoundError
+            If the install tree has no such executable.
+
+        """
+        path = self.executable(name)
+        if path is None:
+            raise FileNotFoundError(f'no executable {name!r} in {self.prefix / "lib" / PACKAGE}')
+        return path
+
+
+def _holds_source_package(entry: str) -> bool:
+    return (Path(entry) / PACKAGE / '__init__.py').is_file()
+
 
 def install_from(prefix: Path, base_env: Optional[Mapping] = None) -> Install:
     """Return the :class:`Install` of a package prefix ``<install_base>/flexbalance``."""
     env = dict(os.environ if base_env is None else base_env)
-    py = f'python{sys.version_info.major}.{sys.version_info.minor}'
-    site = prefix / 'lib' / py / 'site-packages'
+    install = Install(prefix=prefix, env=env)
     env['AMENT_PREFIX_PATH'] = os.pathsep.join(
         [str(prefix)] + [p for p in env.get('AMENT_PREFIX_PATH', '').split(os.pathsep) if p]
     )
-    env['PYTHONPATH'] = os.pathsep.join([str(site)])  # the installed code only
-    env.pop('ROS_DOMAIN_ID', None)
-    return Install(prefix=prefix, env=env)
+    kept = [
+        p for p in env.get('PYTHONPATH', '').split(os.pathsep)
+        if p and not _holds_source_package(p)
+    ]
+    env['PYTHONPATH'] = os.pathsep.join([str(install.site_packages)] + kept)
+    env.pop('ROS_DOMAIN_ID', None)  # each run adds the domain it leased
+    return install
 
 
 def colcon_command() -> List[str]:

@@ -1,1 +1,0 @@
-"""Test support shared by the test suite and the benchmarks (no rclpy)."""
