@@ -159,10 +159,11 @@ class SafeController:
 
     def prepare(self, scheme):
         """
-        Compute ``scheme``'s state bound now (5–50 ms) and keep it on the object.
+        Compute ``scheme``'s state bound now and keep it on the object.
 
-        So that a later swap in the sample loop does not stall it (the node calls this where it
-        designs a candidate, in the parameter callback).
+        The computation takes milliseconds (docs/NODES.md), so a later swap in the sample loop
+        would stall it; the node calls this where it designs a candidate, in the parameter
+        callback.
         """
         core = getattr(scheme, 'core', None)
         cached = getattr(scheme, '_safety_bound', None)

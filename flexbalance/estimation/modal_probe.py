@@ -1,5 +1,5 @@
 """
-Closed-loop identification of the structural modes with a probe torque (issue 16).
+Closed-loop identification of the structural modes with a probe torque.
 
 The controller adds a small known periodic torque ``p`` (a multisine) to its command and
 estimates the *open-loop* frequency response ``G = u → a_m`` of the plant from its own signals,

@@ -426,10 +426,10 @@ class ResonanceTracker(StagedWork):
 
         Each ``next()`` (one :meth:`work` call, i.e. one sample) runs one bounded stage — FFT and
         average | floor, peak search and refinement | matching, ≤ MATCHING_LEAVES_PER_STAGE
-        complete matchings per stage, then adoption. Few, bounded stages: each costs 20–100 µs on
-        the reference machine whatever its size (numpy call overhead), so fewer stages keep the
-        share of loaded samples (and the p99) low while the worst sample stays far below the
-        period.
+        complete matchings per stage, then adoption. Few, bounded stages: a stage's cost is mostly
+        numpy's per-call overhead whatever its size, so fewer stages keep the share of loaded
+        samples (and the p99) low while the worst sample stays far below the period (stage costs:
+        docs/ADAPTIVE_NOTCH.md).
         """
         s = self.settings
         self._filter_block()
@@ -437,8 +437,8 @@ class ResonanceTracker(StagedWork):
             return  # window not full yet
         yield
         p = self._ring_pos
-        # one rfft of N points (≈ 20 µs with numpy's call overhead dominating at N = 256: not
-        # worth splitting, benchmarks/bench_estimator.py)
+        # one rfft of N points in one stage: at N = 256 numpy's call overhead dominates, so
+        # splitting it gains nothing (benchmarks/bench_estimator.py)
         spec = np.fft.rfft(self._ring[p: p + s.fft_size] * self._window)
         power = spec.real**2 + spec.imag**2
         band_power = float(power[self._band_slice].sum())

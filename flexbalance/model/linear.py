@@ -42,7 +42,7 @@ class LinearModel:
 
         ``dt=None`` gives the continuous model; pass a sample period to get the ZOH model.
         """
-        import control  # heavy (≈ 0.3–0.4 s) and needed only here: not on every import
+        import control  # slow to import and needed only here: not on every import
 
         if dt is None:
             A, B, C, D, timebase = self.A, self.B, self.C, self.D, 0

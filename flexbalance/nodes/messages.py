@@ -175,8 +175,9 @@ class SerializedReader:
     """
     Read fields of a serialised message (a raw subscription's bytes) without a message object.
 
-    Converting a ``sensor_msgs/Imu`` to a Python object costs ≈ 35 µs of the taking thread;
-    these fields are read from the bytes in about a microsecond.  The offsets depend on the
+    Converting a ``sensor_msgs/Imu`` to a Python object is the most expensive step a typed
+    subscription takes per message; these fields are read from the bytes directly (the cost of
+    both: docs/NODES.md, "The hot path").  The offsets depend on the
     length of ``header.frame_id`` only; for each length they are found once by serialising a
     probe with marker values (:func:`field_offsets`), as :class:`PatchedMessage` does.  Bytes
     in any other layout (big-endian, a length that does not match) are deserialised by rclpy

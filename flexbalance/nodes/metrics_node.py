@@ -101,8 +101,9 @@ class CsvRecorder:
 
     The recorder interface of the node: ``write(kind, stamp_ns, values)``, ``flush()``,
     ``close()``.  Block-buffered and flushed by the node every :data:`FLUSH_PERIOD_S` and at
-    the stop: a write per line would cost a system call per message (26 of the 32 µs an IMU
-    message took), and a killed process (SIGKILL) loses at most the last flush period.
+    the stop: a write per line would cost a system call per message, most of what recording a
+    message takes (docs/NODES.md), and a killed process (SIGKILL) loses at most the last flush
+    period.
     """
 
     def __init__(self, path):

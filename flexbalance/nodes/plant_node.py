@@ -18,11 +18,12 @@ stamp arrived; stamps are simulated time ``k·T_s`` (also published on ``/clock`
 deterministic and as fast as the loop allows.
 
 Fault injection (``faults.*`` parameters, all off by default;
-:class:`flexbalance.safety.FaultModel`): dropped samples (random and bursts), extra latency
-(real time: the message of sample j goes out L samples later; lockstep: likewise, and the plant
-advances with the held command while nothing is due), a bias step, a noise burst and a stuck
-sensor — seeded, so the offline :func:`flexbalance.simulation.faults.simulate_with_faults`
-runs the same faults.  Node parameters: :mod:`flexbalance.nodes.plant_parameters`.
+:class:`flexbalance.simulation.fault_injection.FaultModel`): dropped samples (random and
+bursts), extra latency (real time: the message of sample j goes out L samples later; lockstep:
+likewise, and the plant advances with the held command while nothing is due), a bias step, a
+noise burst and a stuck sensor — seeded, so the offline
+:func:`flexbalance.simulation.faults.simulate_with_faults` runs the same faults.  Node
+parameters: :mod:`flexbalance.nodes.plant_parameters`.
 
 Topics: publishes ``imu``, ``imu_ideal`` (sensor_msgs/Imu), ``/clock`` (lockstep);
 subscribes ``command``, ``disturbance`` (geometry_msgs/WrenchStamped).  See docs/NODES.md.

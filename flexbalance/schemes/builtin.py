@@ -20,7 +20,7 @@ BUILTIN_SCHEMES = (
     RooPd,
     KalmanPd,
     KalmanLqr,
-    # self-tuning notch schemes (issue 7, docs/ADAPTIVE_NOTCH.md)
+    # self-tuning notch schemes (docs/ADAPTIVE_NOTCH.md)
     PdAdaptiveNotch,
     PdAdaptiveNotchDaf,
 )
