@@ -30,7 +30,8 @@ the raw angle, publish (:func:`reference_callback`) — paced and back to back l
 what is left of the goal for the decoder, the safety checks and the scheme; *plumbing +
 decoder* adds the decoder.
 ``--breakdown`` adds the cost of each stage of the callback for one scheme.
-Goal (issue 11): callback p99 < 60 µs.
+The former goal, callback p99 < 60 µs, is retired (docs/BENCHMARKS.md: the loop's goals it served
+are met; bench_callback_instructions.py guards the hot path); it is printed as a reference line.
 
 Run:  PYTHONPATH=. .venv/bin/python benchmarks/bench_controller_callback.py [--samples N]
 """
@@ -60,7 +61,7 @@ from sensor_msgs.msg import Imu
 from tools.deployed import host_interruptions
 from tools.ros_domain import lease_domain
 
-GOAL_P99_US = 60.0
+REF_P99_US = 60.0  # the retired goal, kept as a reference line
 # the rows of reference_callback: name → with the decoder
 REFERENCES = {'plumbing only': False, 'plumbing + decoder': True}
 HOST_PROBE_S = 2.0  # s of busy loop reading what takes the core away, before and after
@@ -331,17 +332,18 @@ def main(argv=None):
     per_s = sum(h['per_s'] for h in host) / len(host)
     print(
         f'controller IMU callback over {args.samples} serialised Imu messages per scheme; '
-        f'goal p99 < {GOAL_P99_US:.0f} µs; load average {os.getloadavg()[0]:.2f}'
+        f'reference p99 < {REF_P99_US:.0f} µs (a retired goal); '
+        f'load average {os.getloadavg()[0]:.2f}'
     )
     print(
         f'{"":<31} {"paced at 1 kHz":-^46}  {"back to back":-^17}\n'
         f'{"scheme":<22} {"answered":>8} {"cb median":>10} {"cb p99":>8} {"cb max":>8} '
         f'{"cpu median":>11} {"cpu p99":>8}  {"median":>8} {"p99":>8} '
-        f'{"step median":>12} {"step p99":>9} {"cut %":>6}  goal (p99): paced / back to back'
+        f'{"step median":>12} {"step p99":>9} {"cut %":>6}  p99 < reference: paced / back to back'
     )
     for name, ns, cpu_ns, b2b_ns, step_ns, answered, _ in rows:
         p99, cpu99, b2b99 = _us(ns, 99), _us(cpu_ns, 99), _us(b2b_ns, 99)
-        verdict = 'ok' if p99 < GOAL_P99_US else ('cpu ok' if cpu99 < GOAL_P99_US else 'MISSED')
+        verdict = 'ok' if p99 < REF_P99_US else ('cpu ok' if cpu99 < REF_P99_US else 'MISSED')
         step = (
             f'{_us(step_ns, 50):>12.1f} {_us(step_ns, 99):>9.1f}'
             if step_ns is not None else f'{"—":>12} {"—":>9}'
@@ -350,7 +352,7 @@ def main(argv=None):
             f'{name:<22} {answered:>8d} {_us(ns, 50):>10.1f} {p99:>8.1f} {ns.max() / 1e3:>8.0f} '
             f'{_us(cpu_ns, 50):>11.1f} {cpu99:>8.1f}  {_us(b2b_ns, 50):>8.1f} {b2b99:>8.1f} '
             f'{step} {100 * per_s * _us(ns, 50) * 1e-6:>6.1f}  '
-            f'{verdict} / {"ok" if b2b99 < GOAL_P99_US else "MISSED"}'
+            f'{verdict} / {"ok" if b2b99 < REF_P99_US else "MISSED"}'
         )
     for when, h in zip(('before', 'after'), host):
         print(
