@@ -14,8 +14,8 @@ import os
 import signal
 import time
 
-from flexbalance.testing.deployed import Install, run_loop
 import pytest
+from tools.deployed import run_loop
 
 pytestmark = pytest.mark.slow  # colcon-installed executables as separate processes
 
@@ -77,7 +77,7 @@ class Listener:
 def test_sigkilled_controller_leaves_zero_torque_within_the_command_timeout(
     colcon_install, tmp_path
 ):
-    install = Install(prefix=colcon_install.prefix, env=colcon_install.env)
+    install = colcon_install
     params = {
         'plant': {
             'seed': 1,

@@ -18,11 +18,12 @@ stamp arrived; stamps are simulated time ``k·T_s`` (also published on ``/clock`
 deterministic and as fast as the loop allows.
 
 Fault injection (``faults.*`` parameters, all off by default;
-:class:`flexbalance.simulation.fault_injection.FaultModel`): dropped samples (random and bursts),
-extra latency (real time: the message of sample j goes out L samples later; lockstep: likewise, and
-the plant advances with the latest command while nothing is due), a bias step, a noise burst and a
-stuck sensor — seeded, so the offline :func:`flexbalance.simulation.faults.simulate_with_faults`
-runs the same faults. Node parameters: :mod:`flexbalance.nodes.plant_parameters`.
+:class:`flexbalance.simulation.fault_injection.FaultModel`): dropped samples (random and
+bursts), extra latency (real time: the message of sample j goes out L samples later; lockstep:
+likewise, and the plant advances with the latest command while nothing is due), a bias step, a
+noise burst and a stuck sensor — seeded, so the offline
+:func:`flexbalance.simulation.faults.simulate_with_faults` runs the same faults.  Node
+parameters: :mod:`flexbalance.nodes.plant_parameters`.
 
 Actuator side (:class:`~flexbalance.safety_checks.CommandDeadman`): a command older than
 ``command_timeout`` is no longer applied — the torque goes to zero (or the command is held,
