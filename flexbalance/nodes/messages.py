@@ -74,32 +74,36 @@ class PatchedMessage:
     A ROS message kept as its serialised (CDR) bytes, some fields patched in place per use.
 
     The bytes are made by rclpy's own serializer from ``template``; the fields' offsets are
-    found by serialising ``probe`` (``template`` with distinct marker values in those fields)
-    and checked by deserialising the patched bytes, which must equal ``probe``.  Publishing
-    the bytes (``Publisher.publish`` takes them as they are) skips the Python → C message
-    conversion per sample, the costliest step of a publish.
+    given (computed by the CDR rules, :func:`float64_at`) and checked once: ``probe``'s values
+    patched into the bytes must deserialise, by rclpy, to a message equal to ``probe``.
+    Publishing the bytes (``Publisher.publish`` takes them as they are) skips the Python → C
+    message conversion per sample, the costliest step of a publish.
 
     Parameters
     ----------
     template, probe : ROS message
-        Same type; ``probe`` holds ``fields``' values where ``template`` may hold anything.
+        Same type; ``probe`` is ``template`` with distinct values in ``fields`` (markers that
+        no other field holds, so that a wrong offset cannot pass the check).
     fields : mapping
-        Name → (``struct.Struct``, values in ``probe``): each name patched with one struct.
+        Name → (``struct.Struct``, byte offset, values in ``probe``): each name patched with one
+        struct at its offset.
 
     Raises
     ------
     ValueError
-        If a field cannot be located or the bytes do not round-trip (then publish objects).
+        If the bytes are not little-endian CDR or the patched bytes do not round-trip (then
+        publish message objects).
 
     """
 
     def __init__(self, template, probe, fields):
         self._buffer = bytearray(serialize_message(template))
-        if self._buffer[:2] != b'\x00\x01':  # CDR little-endian encapsulation
+        if self._buffer[:2] != _CDR_LE:
             raise ValueError(f'{type(template).__name__}: not serialised as little-endian CDR')
-        offsets = field_offsets(probe, fields)
-        self._fields = {name: (st, offsets[name]) for name, (st, _) in fields.items()}
-        for name, (_, values) in fields.items():
+        self._fields = {name: (st, at) for name, (st, at, _) in fields.items()}
+        for name, (st, at, values) in fields.items():
+            if at + st.size > len(self._buffer):
+                raise ValueError(f'{type(probe).__name__}: {name} lies past the end')
             self.patch(name, *values)
         if deserialize_message(bytes(self._buffer), type(probe)) != probe:
             raise ValueError(f'{type(probe).__name__}: patched bytes do not round-trip')
@@ -119,56 +123,92 @@ class PatchedMessage:
         return self._buffer
 
 
-def field_offsets(probe, fields) -> dict:
-    """
-    Return ``name → byte offset`` of ``fields`` in ``probe``'s serialised bytes.
+# The serialised layout (XCDR1, "plain CDR"; rmw_fastrtps and rclpy.serialization): a 4-byte
+# encapsulation header, then the message, each value aligned to its size counted from the end
+# of the encapsulation header.  std_msgs/Header: stamp (int32 sec, uint32 nanosec), frame_id
+# (uint32 length counting the NUL, the UTF-8 text, NUL); then only float64s, all contiguous
+# from the first one, which is aligned to 8.
+_CDR_LE = b'\x00\x01'  # encapsulation: plain CDR, little endian (rclpy ignores the options)
+_ENCAPSULATION = 4  # bytes: kind (2), options (2); the origin of the alignment
+_HEADER = struct.Struct('<iII')  # header.stamp.sec, header.stamp.nanosec, frame_id's length
+_STAMP = struct.Struct('<iI')
+_STRING_AT = _ENCAPSULATION + _HEADER.size  # header.frame_id's text
+_FLOAT64 = 8  # bytes, and their alignment
+_MARK_STAMP = (0x5EC0_1D, 0x0A_05EC)  # distinct byte patterns
+_TORQUE = struct.Struct('<d')
 
-    ``fields`` maps a name to ``(struct.Struct, values)``, the values ``probe`` holds there
-    (distinct markers: each packed pattern must occur exactly once).
+# The float64s after the header, in the message's order: (field, count).
+IMU_FLOAT64 = (
+    ('orientation', 4),  # x, y, z, w
+    ('orientation_covariance', 9),
+    ('angular_velocity', 3),
+    ('angular_velocity_covariance', 9),
+    ('linear_acceleration', 3),
+    ('linear_acceleration_covariance', 9),
+)
+WRENCH_STAMPED_FLOAT64 = (('force', 3), ('torque', 3))
+
+
+def float64_at(frame_id_length: int) -> int:
+    """
+    Return the byte offset of the first float64 after a header with this frame id's length.
+
+    Parameters
+    ----------
+    frame_id_length : int
+        ``header.frame_id``'s CDR length field (bytes of text and its NUL).
+
+    """
+    end = _STRING_AT + frame_id_length
+    return end + (_ENCAPSULATION - end) % _FLOAT64
+
+
+def _float64_index(layout, name: str) -> int:
+    """Return how many float64s precede field ``name`` in ``layout`` (``IMU_FLOAT64``, ...)."""
+    index = 0
+    for field, count in layout:
+        if field == name:
+            return index
+        index += count
+    raise KeyError(name)
+
+
+def _float64_reader(layout, read) -> tuple:
+    """
+    Return ``(struct.Struct, bytes)``: reads ``read``'s float64s from the first one on.
+
+    ``read`` maps a field of ``layout`` to how many of its leading float64s are read (in the
+    message's order); the bytes are all of ``layout``'s float64s, which a message must hold.
+    """
+    fmt, skip = '<', 0
+    for field, count in layout:
+        n = read.get(field, 0)
+        if n:
+            fmt += (f'{skip * _FLOAT64}x' if skip else '') + f'{n}d'
+            skip = 0
+        skip += count - n
+    return struct.Struct(fmt), _FLOAT64 * sum(count for _, count in layout)
+
+
+def frame_id_bytes(frame_id: str) -> bytes:
+    """
+    Return ``frame_id`` as the UTF-8 bytes rclpy serialises, refusing what it cannot keep.
 
     Raises
     ------
     ValueError
-        If a field's pattern is not found exactly once.
+        If ``frame_id`` is not a string, holds a NUL (rclpy would cut it there) or is not
+        encodable as UTF-8 (a lone surrogate).
 
     """
-    raw = serialize_message(probe)
-    return {
-        name: _unique_offset(raw, st.pack(*values), type(probe).__name__)
-        for name, (st, values) in fields.items()
-    }
-
-
-_STAMP = struct.Struct('<iI')
-_MARK_STAMP = (0x5EC0_1D, 0x0A_05EC)  # distinct byte patterns
-_CDR_LE = b'\x00\x01'  # encapsulation: plain CDR, little endian
-_STRING_LENGTH_AT = 12  # encapsulation (4) + header.stamp (8): header.frame_id's length (uint32)
-_STRING_LENGTH = struct.Struct('<I')
-_STRING_AT = _STRING_LENGTH_AT + _STRING_LENGTH.size  # header.frame_id's text
-_TORQUE = struct.Struct('<d')
-
-
-class _Layout:
-    """
-    Where a message's fields lie in its bytes, for one length of ``header.frame_id``.
-
-    One ``struct.Struct`` reads every field in one call (pad bytes between them), and the
-    message's serialised length is kept to recognise bytes in this layout.
-    """
-
-    def __init__(self, probe, fields):
-        offsets = field_offsets(probe, fields)
-        order = sorted(fields, key=offsets.get)
-        fmt, at = '<', offsets[order[0]]
-        self.start = at
-        for name in order:
-            fmt += f'{offsets[name] - at}x' if offsets[name] > at else ''
-            code = fields[name][0].format.lstrip('<')
-            fmt += code
-            at = offsets[name] + fields[name][0].size
-        self.reader = struct.Struct(fmt)
-        self.order = order
-        self.size = len(serialize_message(probe))
+    if not isinstance(frame_id, str):
+        raise ValueError(f'frame id must be a string, not {type(frame_id).__name__}')
+    if '\0' in frame_id:
+        raise ValueError(f'frame id {frame_id[:40]!r} holds a NUL: a ROS string ends there')
+    try:
+        return frame_id.encode('utf-8')
+    except UnicodeEncodeError:
+        raise ValueError(f'frame id {frame_id[:40]!r} is not encodable as UTF-8') from None
 
 
 class SerializedReader:
@@ -176,46 +216,58 @@ class SerializedReader:
     Read fields of a serialised message (a raw subscription's bytes) without a message object.
 
     Converting a ``sensor_msgs/Imu`` to a Python object costs ≈ 35 µs of the taking thread;
-    these fields are read from the bytes in about a microsecond.  The offsets depend on the
-    length of ``header.frame_id`` only; for each length they are found once by serialising a
-    probe with marker values (:func:`field_offsets`), as :class:`PatchedMessage` does.  Bytes
-    in any other layout (big-endian, a length that does not match) are deserialised by rclpy
-    and read from the message, so every valid message is read.
+    these fields are read from the bytes in about a microsecond, at offsets computed by the
+    CDR rules from the frame id's length (:func:`float64_at`).  The result is always what
+    ``rclpy.serialization.deserialize_message`` gives: the bytes are read directly only where
+    rclpy's result is certain — little-endian plain CDR, every float64 of the message present
+    (rclpy ignores trailing bytes, such as the DDS padding to a multiple of 4), a frame id
+    ended by its NUL with no NUL before it (its text decoded as rclpy does, invalid UTF-8
+    replaced by U+FFFD).  Anything else is deserialised by rclpy (:func:`deserialize`), which
+    raises :class:`UndecodableMessage` if it cannot.  Only the last frame id is kept (decoded
+    once per change).
 
-    Subclasses give ``msg_type``, ``_probe(frame_id)`` → ``(probe, fields)`` and
-    ``_from_message(msg)`` → the same tuple :meth:`read` returns.
+    Subclasses give ``msg_type``, ``_body`` (``struct.Struct`` reading the fields from the first
+    float64 on), ``_body_size`` (bytes of the message's float64s) and ``_from_message(msg)`` →
+    the fields :meth:`read` returns after the frame id.
     """
 
     msg_type = None
 
     def __init__(self):
-        self._layouts = {}
-        self._frame = (b'', '')  # the last frame id, bytes → str (decoded once per change)
+        self._frame = (b'\0', '')  # the last frame id: bytes (with the NUL) → str
 
     def read(self, data: bytes) -> tuple:
-        """Return ``(sec, nanosec, frame_id, *fields)`` of the serialised message ``data``."""
-        if len(data) >= _STRING_AT and data[:2] == _CDR_LE:
-            (length,) = _STRING_LENGTH.unpack_from(data, _STRING_LENGTH_AT)
-            layout = self._layouts.get(length)
-            if layout is None and 0 < length < 4096:
-                layout = self._layouts[length] = self._layout(length)
-            if layout is not None and len(data) == layout.size:
-                sec, nanosec = _STAMP.unpack_from(data, 4)
-                raw = data[_STRING_AT:_STRING_AT + length - 1]  # without the NUL
-                if raw != self._frame[0]:
-                    self._frame = (raw, raw.decode('utf-8', 'replace'))
-                return (sec, nanosec, self._frame[1], *layout.reader.unpack_from(data,
-                                                                                 layout.start))
+        """
+        Return ``(sec, nanosec, frame_id, *fields)`` of the serialised message ``data``.
+
+        Raises
+        ------
+        UndecodableMessage
+            If rclpy cannot deserialise ``data``.
+
+        """
+        if data[:2] == _CDR_LE and len(data) >= _STRING_AT:
+            sec, nanosec, length = _HEADER.unpack_from(data, _ENCAPSULATION)
+            end = _STRING_AT + length
+            start = end + ((_ENCAPSULATION - end) & 7)  # float64_at, inlined for the hot path
+            if len(data) >= start + self._body_size:
+                raw = data[_STRING_AT:end]
+                known, frame = self._frame
+                if raw != known:
+                    frame = self._new_frame(raw)
+                if frame is not None:
+                    return (sec, nanosec, frame, *self._body.unpack_from(data, start))
         msg = deserialize(data, self.msg_type)
         return (msg.header.stamp.sec, msg.header.stamp.nanosec, msg.header.frame_id,
                 *self._from_message(msg))
 
-    def _layout(self, length):
-        probe, fields = self._probe('f' * (length - 1))
-        layout = _Layout(probe, fields)
-        if layout.order != list(fields):
-            raise ValueError(f'{self.msg_type.__name__}: fields out of their declared order')
-        return layout
+    def _new_frame(self, raw: bytes):
+        """Return and keep ``raw`` (frame id and NUL) decoded; None where rclpy reads otherwise."""
+        if not raw or raw.find(b'\0') != len(raw) - 1:  # no NUL, or one before the end
+            return None
+        frame = raw[:-1].decode('utf-8', 'replace')  # as rclpy converts a string
+        self._frame = (raw, frame)
+        return frame
 
 
 class ImuReader(SerializedReader):
@@ -228,8 +280,10 @@ class ImuReader(SerializedReader):
     """
 
     msg_type = Imu
-    _FIELDS = (('orientation', 4), ('orientation_covariance', 1), ('angular_velocity', 3),
-               ('angular_velocity_covariance', 1), ('linear_acceleration', 3))
+    _body, _body_size = _float64_reader(IMU_FLOAT64, {
+        'orientation': 4, 'orientation_covariance': 1, 'angular_velocity': 3,
+        'angular_velocity_covariance': 1, 'linear_acceleration': 3,
+    })
 
     def sample(self, data: bytes) -> tuple:
         """
@@ -237,30 +291,21 @@ class ImuReader(SerializedReader):
 
         ``q`` is ``(w, x, y, z)`` (the order of :mod:`flexbalance.imu_frames`), ``ω`` (rad/s)
         and ``f`` (m/s²) 3-tuples; the covariances' first elements carry REP 145's "unknown".
+
+        Raises
+        ------
+        UndecodableMessage
+            If rclpy cannot deserialise ``data``.
+
         """
         sec, nanosec, frame, qx, qy, qz, qw, cov_o, wx, wy, wz, cov_w, fx, fy, fz = self.read(data)
         return sec, nanosec, frame, (qw, qx, qy, qz), (wx, wy, wz), (fx, fy, fz), cov_o, cov_w
 
-    def _probe(self, frame_id):
-        probe = Imu()
-        probe.header.frame_id = frame_id
-        probe.header.stamp = Time(sec=_MARK_STAMP[0], nanosec=_MARK_STAMP[1])
-        marks = iter([-1000.0 - 0.03125 * i for i in range(12)])  # exact and distinct
-        fields = {}
-        for name, n in self._FIELDS:
-            values = tuple(next(marks) for _ in range(n))
-            if name.endswith('covariance'):
-                getattr(probe, name)[0] = values[0]
-            else:
-                for axis, value in zip('xyzw', values):
-                    setattr(getattr(probe, name), axis, value)
-            fields[name] = (struct.Struct(f'<{n}d'), values)
-        return probe, fields
-
     def _from_message(self, msg):
         o, w, a = msg.orientation, msg.angular_velocity, msg.linear_acceleration
-        return (o.x, o.y, o.z, o.w, msg.orientation_covariance[0], w.x, w.y, w.z,
-                msg.angular_velocity_covariance[0], a.x, a.y, a.z)
+        # the covariances are numpy arrays: their elements as floats, as from the bytes
+        return (o.x, o.y, o.z, o.w, float(msg.orientation_covariance[0]), w.x, w.y, w.z,
+                float(msg.angular_velocity_covariance[0]), a.x, a.y, a.z)
 
 
 class CommandReader(SerializedReader):
@@ -276,22 +321,12 @@ class CommandReader(SerializedReader):
     def __init__(self, plane: str):
         super().__init__()
         self.axis = PLANE_TORQUE_AXIS[plane]
-
-    def _probe(self, frame_id):
-        return _command_probe(frame_id, self.axis)
+        skip = _float64_index(WRENCH_STAMPED_FLOAT64, 'torque') + 'xyz'.index(self.axis)
+        self._body = struct.Struct(f'<{skip * _FLOAT64}xd')
+        self._body_size = _FLOAT64 * sum(count for _, count in WRENCH_STAMPED_FLOAT64)
 
     def _from_message(self, msg):
         return (getattr(msg.wrench.torque, self.axis),)
-
-
-def _command_probe(frame_id: str, axis: str):
-    """Return a WrenchStamped with marker stamp and torque on ``axis``, and its torque field."""
-    probe = WrenchStamped()
-    probe.header.frame_id = frame_id
-    probe.header.stamp = Time(sec=_MARK_STAMP[0], nanosec=_MARK_STAMP[1])
-    torque = -1234.5678125  # exact in binary, not a value a header or another field holds
-    setattr(probe.wrench.torque, axis, torque)
-    return probe, {'torque': (_TORQUE, (torque,))}
 
 
 class SerializedCommand:
@@ -311,16 +346,28 @@ class SerializedCommand:
     Raises
     ------
     ValueError
-        If the layout cannot be found or does not round-trip (then publish message objects).
+        If ``frame_id`` cannot be serialised as it is (:func:`frame_id_bytes`), or the bytes do
+        not round-trip (then publish message objects).
 
     """
 
     def __init__(self, frame_id: str, plane: str):
         self.axis = PLANE_TORQUE_AXIS[plane]
+        text = frame_id_bytes(frame_id)
+        torque_at = float64_at(len(text) + 1) + _FLOAT64 * (
+            _float64_index(WRENCH_STAMPED_FLOAT64, 'torque') + 'xyz'.index(self.axis)
+        )
         template = WrenchStamped()
         template.header.frame_id = frame_id
-        probe, fields = _command_probe(frame_id, self.axis)
-        message = PatchedMessage(template, probe, {'stamp': (_STAMP, _MARK_STAMP), **fields})
+        probe = WrenchStamped()
+        probe.header.frame_id = frame_id
+        probe.header.stamp = Time(sec=_MARK_STAMP[0], nanosec=_MARK_STAMP[1])
+        torque = -1234.5678125  # exact in binary, not a value a header or another field holds
+        setattr(probe.wrench.torque, self.axis, torque)
+        message = PatchedMessage(template, probe, {
+            'stamp': (_STAMP, _ENCAPSULATION, _MARK_STAMP),
+            'torque': (_TORQUE, torque_at, (torque,)),
+        })
         packers = message.packers()
         self._buffer = message.buffer
         (self._pack_stamp, self._stamp_at), (self._pack_torque, self._torque_at) = (
@@ -346,7 +393,8 @@ class SerializedImu:
     Raises
     ------
     ValueError
-        If the layout cannot be found or does not round-trip (then publish message objects).
+        If the frame id cannot be serialised as it is (:func:`frame_id_bytes`), or the bytes do
+        not round-trip (then publish message objects).
 
     """
 
@@ -354,6 +402,11 @@ class SerializedImu:
     _VECTOR = struct.Struct('<3d')
 
     def __init__(self, template: Imu):
+        first = float64_at(len(frame_id_bytes(template.header.frame_id)) + 1)
+        at = {
+            name: first + _FLOAT64 * _float64_index(IMU_FLOAT64, name)
+            for name in ('orientation', 'angular_velocity', 'linear_acceleration')
+        }
         probe = Imu()
         probe.header.frame_id = template.header.frame_id
         probe.orientation_covariance = template.orientation_covariance
@@ -369,10 +422,10 @@ class SerializedImu:
             template,
             probe,
             {
-                'stamp': (_STAMP, _MARK_STAMP),
-                'orientation': (self._QUATERNION, marks[:4]),
-                'angular_velocity': (self._VECTOR, marks[4:7]),
-                'linear_acceleration': (self._VECTOR, marks[7:]),
+                'stamp': (_STAMP, _ENCAPSULATION, _MARK_STAMP),
+                'orientation': (self._QUATERNION, at['orientation'], marks[:4]),
+                'angular_velocity': (self._VECTOR, at['angular_velocity'], marks[4:7]),
+                'linear_acceleration': (self._VECTOR, at['linear_acceleration'], marks[7:]),
             },
         )
         self._buffer = message.buffer
@@ -414,25 +467,20 @@ def deserialize(data: bytes, msg_type):
     """
     try:
         return deserialize_message(data, msg_type)
-    except Exception as exc:  # rclpy raises RMWError, and UnicodeDecodeError on bad strings
+    except Exception as exc:  # rclpy raises RMWError; no exception from data may escape
         raise UndecodableMessage(
             f'undecodable {msg_type.__name__} ({len(data)} bytes): {type(exc).__name__}'
         ) from None
 
 
-def _unique_offset(raw: bytes, pattern: bytes, type_name: str) -> int:
-    at = raw.find(pattern)
-    if at < 0 or raw.find(pattern, at + 1) >= 0:
-        raise ValueError(f'{type_name}: cannot locate a field in the serialised message')
-    return at
-
-
 __all__ = [
     'CommandReader',
     'deserialize',
-    'field_offsets',
+    'float64_at',
+    'frame_id_bytes',
     'fill_imu_message',
     'get_torque',
+    'IMU_FLOAT64',
     'imu_message_vectors',
     'ImuReader',
     'ns_to_stamp',
@@ -444,4 +492,5 @@ __all__ = [
     'set_torque',
     'stamp_to_ns',
     'UndecodableMessage',
+    'WRENCH_STAMPED_FLOAT64',
 ]
