@@ -124,7 +124,7 @@ def test_imu_reader_reads_what_rclpy_deserialises(frame_id):
             msg.orientation_covariance[0], msg.angular_velocity_covariance[0],
         )
         assert reader.sample(data) == expected
-        # bytes in another layout (here: trailing padding) go through rclpy, same fields
+        # the zero padding DDS adds to a multiple of 4 bytes: rclpy ignores it, so does the reader
         assert reader.sample(data + bytes(4)) == expected
 
 
