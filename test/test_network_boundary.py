@@ -281,3 +281,12 @@ def test_a_hostile_frame_id_is_rejected_and_logged_escaped_on_short_lines(harnes
     assert max(len(line) for line in lines) <= 200
     assert not any(line.startswith('[FATAL]') for line in lines)
     assert ctrl.counts['samples'] == 0
+
+
+@pytest.mark.parametrize('name', ['frame_id', 'imu_frame_id'])
+def test_a_frame_id_parameter_with_a_nul_is_refused(name):
+    from flexbalance.model.parameters import ParameterError
+    from flexbalance.nodes.controller_settings import ControllerSettings
+
+    with pytest.raises(ParameterError, match=name):
+        ControllerSettings(**{name: 'base\0link'})

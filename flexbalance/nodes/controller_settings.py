@@ -92,6 +92,9 @@ class ControllerSettings:
             raise ParameterError(
                 f'timeout_action: expected one of {TIMEOUT_ACTIONS}, got {self.timeout_action!r}'
             )
+        for name in ('frame_id', 'imu_frame_id'):
+            if '\0' in getattr(self, name):  # a ROS string ends at a NUL: rclpy would cut it
+                raise ParameterError(f'{name}: must not hold a NUL character')
 
 
 def load_plant(path: str, plane: str):
