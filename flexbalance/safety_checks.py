@@ -361,6 +361,8 @@ class CommandDeadman:
     ----------
     command : float
         N·m, the latest command accepted.
+    applied_torque : float
+        N·m, what the last :meth:`applied` returned.
     timeouts : int
         How often the latest command aged beyond ``timeout``.
     timed_out : bool
@@ -388,6 +390,7 @@ class CommandDeadman:
         self.action = action
         self._timeout_ns = int(round(timeout * 1e9))
         self.command = 0.0
+        self.applied_torque = 0.0
         self._at_ns = None
         self.timeouts = 0
         self.timed_out = False
@@ -406,7 +409,11 @@ class CommandDeadman:
         return True
 
     def applied(self, now_ns: int) -> float:
-        """Return the torque (N·m) to apply at ``now_ns``."""
+        """Return the torque (N·m) to apply at ``now_ns`` (kept as :attr:`applied_torque`)."""
+        self.applied_torque = u = self._applied(now_ns)
+        return u
+
+    def _applied(self, now_ns):
         if self._at_ns is None:
             return 0.0  # nothing commanded yet
         if self.conflict:

@@ -21,6 +21,7 @@ LAYERS = [
     'report',
     'recording',
     'tuning',
+    'runtime',
     'nodes',
     'demo',
     'cli',

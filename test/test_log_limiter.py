@@ -1,6 +1,6 @@
 """The warning rate limiter (pure): each kind at most once per period, nothing silently lost."""
 
-from flexbalance.nodes.log_limiter import LogLimiter, message_kind
+from flexbalance.runtime.log_limiter import LogLimiter, message_kind
 
 
 class FakeClock:

@@ -9,8 +9,10 @@ ROS 2 nodes: thin shells around the pure core (the only package that imports rcl
 * :mod:`.runner` — the one ``main()`` of every executable: executor, signals, exit codes;
   :mod:`.process_control` — real-time settings and dying with the launcher (no rclpy).
 * :mod:`.ros_params` — ROS parameters ↔ dataclasses; :mod:`.messages` — message helpers;
-  :mod:`.schedule` — values scheduled by stamp; :mod:`.log_limiter` — rate-limited warnings;
+  :mod:`.qos` — every topic's QoS profile; :mod:`.schedule` — values scheduled by stamp;
   :mod:`.rclpy_compat` — the rclpy internals used, with the reasons.
+
+Their policy (timeouts, conflicts, statistics, status) is pure, in :mod:`flexbalance.runtime`.
 * :mod:`.inprocess` — all of them in one process (tests, demo).
 
 See docs/NODES.md for topics, message types, parameters and conventions.

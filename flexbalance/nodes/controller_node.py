@@ -57,7 +57,6 @@ from .controller_settings import (
     safety_config_from_node,
 )
 from .imu_input import imu_input_from_node
-from .log_limiter import cut_line, LogLimiter, quoted
 from .messages import (
     ImuReader,
     PLANE_TORQUE_AXIS,
@@ -75,6 +74,7 @@ from .runner import run_nodes
 from .schedule import Schedule
 from ..imu_frames import ImuDecoder, ImuFrameError
 from ..model.parameters import ParameterError, PlantParameters
+from ..runtime.log_limiter import cut_line, LogLimiter, quoted
 from ..safety import check_reference, SafeController, SafetyError
 from ..schemes.base import SchemeParameterError
 from ..schemes.registry import scheme_class, scheme_names

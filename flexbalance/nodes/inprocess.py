@@ -26,10 +26,12 @@ from rclpy.executors import SingleThreadedExecutor
 from rclpy.parameter import Parameter
 from sensor_msgs.msg import JointState
 
+from . import qos
 from .controller_node import ControllerNode
-from .plant_node import PlantNode, Recorder, SCHEDULE_QOS
+from .plant_node import PlantNode
 from .ros_params import ns_to_stamp, set_torque, to_ros_value
 from ..model.parameters import PlantParameters
+from ..runtime.plant_loop import Recorder
 from ..schemes.base import Scheme
 from ..simulation.scenarios import Scenario
 from ..simulation.simulator import SimulationResult, with_ideal_sensor
@@ -149,10 +151,10 @@ class InProcessLoop:
                 'flexbalance_driver', context=self.context, start_parameter_services=False
             )
             self.reference_pub = self.driver.create_publisher(
-                JointState, 'reference', SCHEDULE_QOS
+                JointState, 'reference', qos.SCHEDULE
             )
             self.disturbance_pub = self.driver.create_publisher(
-                WrenchStamped, 'disturbance', SCHEDULE_QOS
+                WrenchStamped, 'disturbance', qos.SCHEDULE
             )
             self.executor = executor_class(context=self.context)
             for node in (self.plant, self.controller, self.driver):

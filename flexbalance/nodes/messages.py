@@ -16,6 +16,8 @@ from geometry_msgs.msg import WrenchStamped
 from rclpy.serialization import deserialize_message, serialize_message
 from sensor_msgs.msg import Imu
 
+from ..imu_frames import encode, encode_vectors
+
 PLANE_TORQUE_AXIS = {'frontal': 'x', 'sagittal': 'y'}
 
 
@@ -474,6 +476,33 @@ def deserialize(data: bytes, msg_type):
         ) from None
 
 
+class ImuWriter:
+    """
+    One topic's ``sensor_msgs/Imu`` kept serialised and patched per sample (SerializedImu).
+
+    Frame id and covariances are constant and set once; per sample only the stamp and the ten
+    numbers change (:func:`~flexbalance.imu_frames.encode_vectors`), and the bytes are
+    published as they are.  ``values`` holds the last sample's ``(φ_m, φ̇_m, a_m)`` for the
+    plant's sample listeners (the measurement the message encodes, so they need not decode it).
+    """
+
+    def __init__(self, publisher, frame_id, mounting, noise_variance):
+        self.publisher = publisher
+        self.mounting = mounting
+        template = Imu()
+        template.header.frame_id = frame_id
+        fill_imu_message(template, encode((0.0, 0.0, 0.0), mounting, noise_variance))
+        self._encode = SerializedImu(template).encode
+        self.values = None
+
+    def publish(self, stamp_ns, y):
+        """Publish the sample ``y = (φ_m, φ̇_m, a_m)`` stamped ``stamp_ns``; return its bytes."""
+        self.values = phi, dphi, acc = y.tolist()
+        data = self._encode(stamp_ns, *encode_vectors(phi, dphi, acc, self.mounting))
+        self.publisher.publish(data)
+        return data
+
+
 __all__ = [
     'CommandReader',
     'deserialize',
@@ -484,6 +513,7 @@ __all__ = [
     'IMU_FLOAT64',
     'imu_message_vectors',
     'ImuReader',
+    'ImuWriter',
     'ns_to_stamp',
     'PatchedMessage',
     'PLANE_TORQUE_AXIS',

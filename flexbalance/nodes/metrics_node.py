@@ -45,7 +45,6 @@ from sensor_msgs.msg import Imu, JointState
 from std_msgs.msg import String
 
 from .controller_node import load_plant
-from .log_limiter import LogLimiter
 from .messages import CommandReader, ImuReader, UndecodableMessage
 from .ros_params import (
     declare_mounting_parameters,
@@ -70,6 +69,7 @@ from ..imu_frames import decode, ImuFrameError
 from ..recording.bag import RUN_TOPICS
 from ..recording.bag_process import BagWriterProcess, PIPE_PERIOD_S
 from ..report.files import write_json_atomic
+from ..runtime.log_limiter import LogLimiter
 
 RECORD_QOS = QoSProfile(
     depth=1000, reliability=ReliabilityPolicy.BEST_EFFORT, history=HistoryPolicy.KEEP_LAST

@@ -7,101 +7,10 @@ physical parameters are :func:`flexbalance.nodes.ros_params.declare_plant_parame
 
 from rcl_interfaces.msg import ParameterType
 
-from .ros_params import descriptor
-from ..safety_checks import COMMAND_TIMEOUT
+from .ros_params import declare_dataclass, descriptor
+from ..runtime.plant_loop import PlantNodeSettings
 from ..simulation.fault_injection import FaultConfig
 
-# Node-only parameters (read-only; ROS type from the default): name, default, description,
-# unit, minimum, maximum
-NODE_PARAMETERS = (
-    ('seed', 0, 'IMU noise seed', '', None, None),
-    (
-        'lockstep',
-        False,
-        'advance one sample only when the command for the previous one arrived;'
-        ' stamps are simulated time, published on /clock',
-        '',
-        None,
-        None,
-    ),
-    (
-        'wait_for_controller',
-        False,
-        'real time: start publishing only once a controller is '
-        'connected (imu subscribed, command published); lockstep always waits',
-        '',
-        None,
-        None,
-    ),
-    (
-        'lockstep_resend_timeout',
-        0.2,
-        'lockstep: republish the current sample if its command has '
-        'not come back after this long (wall time)',
-        's',
-        0.001,
-        60.0,
-    ),
-    ('initial_tilt', 0.0, 'initial rigid angle phi(0), at rest', 'rad', -0.5, 0.5),
-    ('frame_id', 'imu_link', 'header.frame_id of the Imu messages', '', None, None),
-    (
-        'publish_ideal',
-        True,
-        'also publish the noise-free IMU signals on imu_ideal (for measures)',
-        '',
-        None,
-        None,
-    ),
-    ('max_samples', 0, 'stop after this many samples (0 = run until shut down)', '', 0, 2**62),
-    (
-        'command_timeout',
-        COMMAND_TIMEOUT,
-        'deadman: a command older than this is no longer applied (command_timeout_action);'
-        ' steady time, lockstep: simulated time',
-        's',
-        0.0005,
-        10.0,
-    ),
-    (
-        'command_timeout_action',
-        'zero',
-        'torque applied once the latest command is older than command_timeout: zero | hold',
-        '',
-        None,
-        None,
-    ),
-    (
-        'max_command_publishers',
-        1,
-        'more publishers than this on command: commands ignored, command_timeout_action'
-        ' (0 = not checked)',
-        '',
-        0,
-        1000,
-    ),
-    (
-        'diagnostics_period',
-        1.0,
-        'period of the flexbalance/plant status on /diagnostics',
-        's',
-        0.05,
-        60.0,
-    ),
-    (
-        'stats_file',
-        '',
-        'write loop statistics (JSON) here when stopping; empty = no file',
-        '',
-        None,
-        None,
-    ),
-)
-_ROS_TYPES = {
-    bool: ParameterType.PARAMETER_BOOL,
-    int: ParameterType.PARAMETER_INTEGER,
-    float: ParameterType.PARAMETER_DOUBLE,
-    str: ParameterType.PARAMETER_STRING,
-}
 FAULT_FLOATS = (
     ('drop_probability', '', 'probability of dropping each IMU sample'),
     ('burst_probability', '', 'probability per sample that a drop burst starts'),
@@ -120,11 +29,7 @@ FAULT_TRIPLES = (
 
 def declare_node_parameters(node) -> None:
     """Declare the plant node's own and its ``faults.*`` parameters (read-only)."""
-    for name, default, text, unit, lo, hi in NODE_PARAMETERS:
-        type_ = _ROS_TYPES[type(default)]
-        node.declare_parameter(
-            name, default, descriptor(text, unit, lo, hi, read_only=True, type_=type_)
-        )
+    declare_dataclass(node, PlantNodeSettings)
     node.declare_parameter(
         'faults.seed',
         0,

@@ -1,0 +1,35 @@
+"""
+The QoS profiles of every topic the nodes publish or take, stated once.
+
+All keep-last.  The 1 kHz stream is best effort where a late sample is worthless (the
+controller's ``imu``) and reliable where every sample counts (commands, ``imu_ideal`` for the
+measures); schedules (references, disturbances) are deep and reliable, and the metrics node's
+scenario is also transient-local so a late-joining reader still gets it.
+"""
+
+from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
+
+
+def _profile(depth, reliability, **more):
+    return QoSProfile(
+        depth=depth, reliability=reliability, history=HistoryPolicy.KEEP_LAST, **more
+    )
+
+
+_BEST_EFFORT, _RELIABLE = ReliabilityPolicy.BEST_EFFORT, ReliabilityPolicy.RELIABLE
+# the controller's IMU subscription: a sample late is worth nothing
+SENSOR = _profile(10, _BEST_EFFORT)
+# commands, the plant's imu and /clock
+RELIABLE = _profile(10, _RELIABLE)
+# commands and imu_ideal taken by the plant and the metrics node: a reader stalled for up to
+# 0.1 s at 1 kHz loses none
+BUFFERED = _profile(100, _RELIABLE)
+# reference and disturbance schedules
+SCHEDULE = _profile(1000, _RELIABLE)
+# the metrics node's recording of imu and command: as received, never holding up the loop
+RECORD = _profile(1000, _BEST_EFFORT)
+# imu_ideal recorded for the measures (published only by the plant, reliably)
+IDEAL = _profile(1000, _RELIABLE)
+# the scenario's publishers: reliable and transient-local, which every reliable subscriber
+# accepts (volatile ones too), so a late-joining transient-local reader still gets it
+SCENARIO = _profile(100, _RELIABLE, durability=DurabilityPolicy.TRANSIENT_LOCAL)
