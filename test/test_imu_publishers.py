@@ -121,7 +121,10 @@ def test_second_imu_publisher_sends_the_controller_to_the_safe_state_and_back(ri
     # the stream goes on (a pause would be an IMU timeout): the next diagnostic is OK again
     deadline = time.monotonic() + 5.0
     while not (rig.diags and rig.diags[-1].level == DiagnosticStatus.OK):
-        assert time.monotonic() < deadline, 'no OK diagnostic after the conflict ended'
+        assert time.monotonic() < deadline, (
+            'no OK diagnostic after the conflict ended',
+            [(d.level, d.message) for d in rig.diags[-5:]],
+        )
         rig.send(10)
 
 

@@ -23,6 +23,8 @@ from .ros_params import (
     declare_mounting_parameters,
     declare_scheme_parameters,
     descriptor,
+    scheme_parameters_from_values,
+    scheme_values_from_node,
     unknown_parameter_names,
 )
 from .runner import declare_process_parameters
@@ -34,8 +36,8 @@ from ..model.parameters import (
     PlantParameters,
 )
 from ..safety import PhysicalBounds, SafetyConfig, StampPolicy
-from ..schemes.base import param
-from ..schemes.registry import scheme_names
+from ..schemes.base import param, SchemeParameterError
+from ..schemes.registry import scheme_class, scheme_names
 
 TIMEOUT_ACTIONS = ('zero', 'hold')
 # set at run time (ros2 param set); every other controller parameter is read-only
@@ -194,3 +196,43 @@ def safety_config_from_node(node) -> SafetyConfig:
         bounds=dataclass_from_node(node, PhysicalBounds, 'limits.'),
         stamps=dataclass_from_node(node, StampPolicy, 'stamps.'),
     )
+
+
+class SchemeBuilder:
+    """
+    Designs schemes from the node's ``<scheme>.<field>`` parameters (and proposed changes).
+
+    Parameters
+    ----------
+    node : rclpy.node.Node
+        Where the scheme parameters are declared.
+    plant : PlantParameters
+        The design plant (at the IMU's sample rate).
+    fallback_scheme, fallback_preset : str
+        The scheme run after a scheme fault, and its preset ('' = its default).
+
+    """
+
+    def __init__(self, node, plant: PlantParameters, fallback_scheme: str, fallback_preset: str):
+        self.node, self.plant = node, plant
+        self._fallback = (fallback_scheme, fallback_preset or None)
+
+    def fallback(self):
+        """Return a new fallback scheme."""
+        name, preset = self._fallback
+        cls = scheme_class(name)
+        return cls(self.plant, cls.preset_parameters(preset))
+
+    def build(self, name: str, proposed):
+        """Design scheme ``name`` from the node's values overlaid with ``proposed``."""
+        values = scheme_values_from_node(self.node, name)
+        values.update({k: v for k, v in proposed.items() if k.startswith(f'{name}.')})
+        cls = scheme_class(name)
+        params = scheme_parameters_from_values(name, values)
+        try:
+            return cls(self.plant, params)
+        except SchemeParameterError as exc:  # a failed design: name the ROS parameter
+            text = str(exc)
+            raise SchemeParameterError(
+                text if text.startswith(f'{name}.') else f'{name}.{text}'
+            ) from None
