@@ -8,6 +8,7 @@ Recorded runs as rosbag2 bags (MCAP or sqlite3), without a ROS installation.
 * :mod:`.messages` — the standard messages (``sensor_msgs/Imu`` per REP 145,
   ``geometry_msgs/WrenchStamped``, ``sensor_msgs/JointState``) built from and read into the
   core's signals; :func:`~.messages.export_simulation` writes an offline run as a bag.
+* :mod:`.csv_recorder` — the metrics node's CSV record of a run (``record_format: csv``).
 * :mod:`.events` — reference steps, disturbance pulses and sweeps found in a run.
 * :mod:`.analyze` — ``flexbalance analyze``: the SPEC §4 measures of every event, identified
   G_d / G_r, spectrum, rates and latency; :mod:`.figures` draws them.
