@@ -145,7 +145,7 @@ def reference_callback(node, decoded=False):
     its time is the floor this machine sets under the real one.
     """
     read, encode, publish = node._read_imu, node._encode, node.command_pub.publish
-    decode = node.decoder.decode
+    decode = node.runtime.decoder.decode
     gains = node.plant.sample_period  # any finite numbers: the law's cost, not its result
 
     def plumbing(data):
@@ -199,9 +199,9 @@ def breakdown(node, stream, n):
         t2 = clock()
         y = decode(q, w, f, mount)
         t3 = clock()
-        _, u = safe.process(stamp, stamp, y, node.reference.at)
+        _, u = safe.process(stamp, stamp, y, node.runtime.reference.at)
         t4 = clock()
-        node._publish(u, sec, nanosec)
+        node.command_pub.publish(node._encode(sec, nanosec, u))
         t5 = clock()
         for key, a, b in zip(stages, (t0, t1, t2, t3, t4), (t1, t2, t3, t4, t5)):
             stages[key].append(b - a)

@@ -133,7 +133,7 @@ def main(argv=None):
         (int(faults['faults.stuck_time'] * 1000), int((faults['faults.stuck_time'] + 0.3) * 1000)),
         (int(faults['faults.bias_time'] * 1000), int((faults['faults.bias_time'] + 0.3) * 1000)),
     ]
-    loop.plant.recorder = rec
+    loop.plant.loop.recorder = rec
     metrics = MetricsNode(
         context=loop.context,
         parameter_overrides=[
@@ -150,12 +150,12 @@ def main(argv=None):
     rss_start = None
     t_start = time.monotonic()
     try:
-        loop.plant.hold_at = None
-        loop.spin_until(lambda: loop.plant.k >= 0, 20.0, 'the first sample')
+        loop.plant.loop.hold_at = None
+        loop.spin_until(lambda: loop.plant.loop.k >= 0, 20.0, 'the first sample')
         next_swap, next_corrupt, i = args.swap_every, args.corrupt_every + args.swap_every / 2, 0
         next_rss, rss_series = 0.0, []
         while not loop.plant.finished.done():
-            t = loop.plant.k / 1000.0
+            t = loop.plant.loop.k / 1000.0
             if rss_start is None and t >= min(30.0, 0.2 * d):
                 rss_start = rss_mb()
             if t >= next_rss:
@@ -170,11 +170,11 @@ def main(argv=None):
             if t >= next_swap:
                 i += 1
                 name = names[i % len(names)]
-                k = loop.plant.k
+                k = loop.plant.loop.k
                 res = loop.set_parameters([Parameter('scheme', value=name)])
                 swaps_requested += 1
                 swaps_rejected += 0 if res[0].successful else 1
-                rec.swap_windows.append([k, loop.plant.k + 20])
+                rec.swap_windows.append([k, loop.plant.loop.k + 20])
                 next_swap += args.swap_every
             if t >= next_corrupt:
                 scheme = loop.controller.scheme

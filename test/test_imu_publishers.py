@@ -113,7 +113,7 @@ def test_second_imu_publisher_sends_the_controller_to_the_safe_state_and_back(ri
     assert not {s for s, _ in safe} & set(ignored_stamps)  # none of them answered
     # the second publisher goes away: the controller resumes from the next sample
     intruder.destroy_publisher(intruder_pub)
-    rig.spin_until(lambda: not rig.ctrl.imu_conflict, timeout=15.0)
+    rig.spin_until(lambda: not rig.ctrl.runtime.imu_conflict, timeout=15.0)
     rig.send(30)
     assert rig.ctrl.counts['samples'] == answered + 30
     u = np.array([c[1] for c in rig.commands[-30:]])
@@ -139,6 +139,6 @@ def test_the_check_can_be_switched_off():
         pubs = [r.node.create_publisher(Imu, 'imu', 10) for _ in range(2)]
         r.spin_until(lambda: ctrl.imu_sub.get_publisher_count() == len(pubs))
         r.spin_for(0.5)
-        assert not ctrl.imu_conflict and ctrl.counts['publisher_conflicts'] == 0
+        assert not ctrl.runtime.imu_conflict and ctrl.counts['publisher_conflicts'] == 0
     finally:
         r.close()

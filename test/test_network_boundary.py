@@ -135,7 +135,7 @@ def test_controller_counts_undecodable_imu_bytes_times_out_and_resumes(harness):
     harness.spin_until(lambda: time.monotonic() - t0 > 0.3)  # past the 0.2 s timeout
     assert ctrl.counts['rejected_undecodable'] == len(payloads)
     assert ctrl.counts['samples'] == answered  # nothing computed from them
-    assert ctrl.timed_out and ctrl.counts['timeouts'] == 1
+    assert ctrl.runtime.timed_out and ctrl.counts['timeouts'] == 1
     n = len(commands)
     harness.spin_until(lambda: len(commands) > n + 2)
     assert commands[-1] == 0.0  # the timeout action, as for silence
@@ -144,15 +144,16 @@ def test_controller_counts_undecodable_imu_bytes_times_out_and_resumes(harness):
     )
     good_samples(50)  # good data resumes the loop
     harness.spin_until(lambda: ctrl.counts['samples'] > answered + 20)
-    assert not ctrl.timed_out and commands[-1] != 0.0
+    assert not ctrl.runtime.timed_out and commands[-1] != 0.0
 
 
 def test_plant_counts_undecodable_commands_and_its_deadman_zeroes_the_torque(harness):
+    timeout = 0.1  # s: longer than this host's stalls of the test loop, under load
     plant = harness.add(
         PlantNode(
             context=harness.context,
             parameter_overrides=[
-                Parameter('command_timeout', value=0.02),
+                Parameter('command_timeout', value=timeout),
                 Parameter('diagnostics_period', value=0.05),
             ],
         )
@@ -163,17 +164,17 @@ def test_plant_counts_undecodable_commands_and_its_deadman_zeroes_the_torque(har
     for _ in range(30):
         pub.publish(command_message(0.5))
         harness.spin_for(0.002)
-    assert plant.applied_torque == 0.5
-    before = plant.deadman.timeouts  # (0 unless this host stalled the test for 20 ms)
+    harness.spin_until(lambda: plant.applied_torque == 0.5)
+    before = plant.deadman.timeouts
     payloads = undecodable_payloads(WrenchStamped, serialize_message(command_message(1.0)))
     for i, data in enumerate(payloads):
         pub.publish(data)
         harness.spin_until(lambda i=i: plant.stats['rejected_undecodable'] == i + 1, 5.0)
-    harness.spin_for(0.05)
+    harness.spin_until(lambda: plant.applied_torque == 0.0, 5.0)
     assert plant.stats['rejected_undecodable'] == len(payloads)
-    assert plant.applied_torque == 0.0 and plant.deadman.timeouts == before + 1
-    age = plant.deadman.age_at_timeout
-    assert 0.02 < age < 0.02 + 0.01  # the first sample after the timeout (loaded host: slack)
+    assert plant.deadman.timeouts == before + 1
+    # zero from the first sample whose command is older than the timeout (sample instants)
+    assert timeout < plant.deadman.age_at_timeout <= timeout + plant.dt + 1e-9
     harness.spin_until(lambda: any(_value(s, 'command_timed_out') == 'True' for s in diags))
     status = next(s for s in reversed(diags) if _value(s, 'command_timed_out') == 'True')
     assert status.level == DiagnosticStatus.ERROR and 'command timeout' in status.message
@@ -181,7 +182,8 @@ def test_plant_counts_undecodable_commands_and_its_deadman_zeroes_the_torque(har
     for _ in range(10):  # good commands resume
         pub.publish(command_message(-0.25))
         harness.spin_for(0.002)
-    assert plant.applied_torque == -0.25 and not plant.deadman.timed_out
+    harness.spin_until(lambda: plant.applied_torque == -0.25)
+    assert not plant.deadman.timed_out
 
 
 def test_plant_takes_the_timeout_action_while_a_second_node_publishes_commands(harness):

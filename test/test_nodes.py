@@ -211,10 +211,10 @@ def test_imu_timeout_engages_and_releases(harness):
 
     feed(150)
     assert commands[-1][1] < -10.0  # converging towards −K_P φ − m g l sin φ ≈ −17.9 N·m
-    assert not ctrl.timed_out
+    assert not ctrl.runtime.timed_out
     n_before, timeouts_before = len(commands), ctrl.counts['timeouts']
     harness.spin_for(0.6)  # no IMU data: timeout after 0.2 s
-    assert ctrl.timed_out and ctrl.counts['timeouts'] == timeouts_before + 1
+    assert ctrl.runtime.timed_out and ctrl.counts['timeouts'] == timeouts_before + 1
     silent = commands[n_before:]
     assert len(silent) >= 3 and all(u == 0.0 for _, u in silent)
     harness.spin_until(
@@ -223,7 +223,7 @@ def test_imu_timeout_engages_and_releases(harness):
     n_gap = len(commands)
     feed(150)
     resumed = [u for _, u in commands[n_gap:] if _ > 150 * DT_NS]
-    assert not ctrl.timed_out
+    assert not ctrl.runtime.timed_out
     assert resumed[0] == pytest.approx(0.0, abs=1e-9)  # restarts from the zero torque it sent
     assert np.max(np.abs(np.diff(resumed))) < 1.0  # no jump on resumption
     assert resumed[-1] < -10.0  # and the commands resume

@@ -313,11 +313,11 @@ def test_reference_out_of_range_or_nan_is_rejected_and_the_old_one_kept(rig):
     ok = JointState()
     ok.position, ok.velocity = [0.02], [0.0]
     rig.ref_pub.publish(ok)
-    rig.spin_until(lambda: len(rig.ctrl.reference) == 1)
+    rig.spin_until(lambda: len(rig.ctrl.runtime.reference) == 1)
     rig.good(2)
     assert rig.ctrl.safe.last_reference == (0.02, 0.0)
     back = JointState()
     back.position = [0.0]
     rig.ref_pub.publish(back)
-    rig.spin_until(lambda: len(rig.ctrl.reference) == 1)
+    rig.spin_until(lambda: len(rig.ctrl.runtime.reference) == 1)
     rig.good(2)

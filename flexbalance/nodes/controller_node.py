@@ -24,7 +24,6 @@ import dataclasses
 from time import perf_counter_ns, time_ns
 
 from builtin_interfaces.msg import Time
-from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 from geometry_msgs.msg import WrenchStamped
 from rcl_interfaces.msg import SetParametersResult
 from rclpy.node import Node
@@ -34,10 +33,10 @@ from sensor_msgs.msg import Imu, JointState
 from . import qos
 from .controller_settings import (
     declare_controller_parameters,
-    load_plant,
     safety_config_from_node,
     SchemeBuilder,
 )
+from .diagnostics import DiagnosticsPublisher, publisher_names, to_diagnostic
 from .imu_input import imu_input_from_node
 from .messages import (
     ImuReader,
@@ -57,13 +56,12 @@ from ..runtime.log_limiter import LogLimiter
 from ..runtime.status import publisher_conflict
 from ..safety import check_reference, SafeController, SafetyError
 from ..schemes.base import SchemeParameterError
-from ..schemes.registry import scheme_class, scheme_names
 
 DIAGNOSTIC_NAME = 'flexbalance/controller'  # the name of its DiagnosticStatus
 PUBLISHER_CHECK_PERIOD_S = 0.2
 RUNTIME_SETTINGS = ('timeout', 'timeout_action')
 
-__all__ = ['COST_KEYS', 'ControllerNode', 'DIAGNOSTIC_NAME', 'load_plant', 'main']
+__all__ = ['COST_KEYS', 'ControllerNode', 'DIAGNOSTIC_NAME', 'main']
 
 
 class ControllerNode(NamedReasons, Node):
@@ -134,7 +132,7 @@ class ControllerNode(NamedReasons, Node):
             self.get_logger().warn(f'{exc}; publishing message objects')
             self._encode = self._command_message
         self.command_pub = self.create_publisher(WrenchStamped, 'command', qos.RELIABLE)
-        self.diag_pub = self.create_publisher(DiagnosticArray, '/diagnostics', 10)
+        self.diag = DiagnosticsPublisher(self, self.warnings)
         # raw: the fields are read from the bytes (ImuReader), no message object per sample
         self._read_imu = ImuReader().sample
         self.imu_sub = self.create_subscription(Imu, 'imu', self._on_imu, qos.SENSOR, raw=True)
@@ -163,26 +161,6 @@ class ControllerNode(NamedReasons, Node):
         """Return the last accepted ``(φ_m, φ̇_m, a_m)``."""
         return self.safe.last_measurement
 
-    @property
-    def timed_out(self) -> bool:
-        """Whether the node is in the safe state after an IMU timeout."""
-        return self.runtime.timed_out
-
-    @property
-    def imu_conflict(self) -> str:
-        """Return why the IMU topic is not trusted (several publishers), or ''."""
-        return self.runtime.imu_conflict
-
-    @property
-    def reference(self):
-        """Return the reference schedule."""
-        return self.runtime.reference
-
-    @property
-    def decoder(self):
-        """Return the IMU decoder."""
-        return self.runtime.decoder
-
     # ---- parameters --------------------------------------------------------------------------
     def _validate_parameters(self, params):
         """Validate a set-parameters request; build (design) the candidate scheme. No swap here."""
@@ -190,16 +168,9 @@ class ControllerNode(NamedReasons, Node):
         try:
             changed = {k: v for k, v in proposed.items() if k in RUNTIME_SETTINGS}
             dataclasses.replace(self.settings, **changed)  # its checks name the parameter
-            current = self.get_parameter('scheme').value
-            name = proposed.get('scheme', current)
-            scheme_class(name)  # unknown name → the reason lists the valid ones
-            touched = {k.split('.', 1)[0] for k in proposed if '.' in k} & set(scheme_names())
-            candidate = None
-            for other in sorted(touched - {name}):
-                self.schemes.build(other, proposed)  # validate (trial-design) inactive ones too
-            if name != current or name in touched or self.safe.fallback_active:
-                # (after a fault, setting the scheme again restores it from the fallback)
-                candidate = self.schemes.build(name, proposed)
+            candidate = self.schemes.candidate(
+                proposed, self.get_parameter('scheme').value, self.safe.fallback_active
+            )
         except (SchemeParameterError, ParameterError, ValueError) as exc:
             self.get_logger().warn(f'rejected parameter change: {exc}')
             return SetParametersResult(successful=False, reason=str(exc))
@@ -240,10 +211,6 @@ class ControllerNode(NamedReasons, Node):
             self.command_pub.publish(self._encode(sec, nanosec, u))
             if runtime.answered:
                 runtime.costs.append(perf_counter_ns() - start)
-
-    def _publish(self, u, sec, nanosec):
-        """Publish command ``u`` (N·m, a float) stamped ``sec``/``nanosec``."""
-        self.command_pub.publish(self._encode(sec, nanosec, u))
 
     def _command_message(self, sec, nanosec, u):
         """Return the command as a new WrenchStamped (where SerializedCommand is unusable)."""
@@ -294,10 +261,7 @@ class ControllerNode(NamedReasons, Node):
         count = self.imu_sub.get_publisher_count()
         topic = self.imu_sub.topic_name
         if count > limit and not self.runtime.imu_conflict:
-            names = [
-                f'{i.node_namespace.rstrip("/")}/{i.node_name}'
-                for i in self.get_publishers_info_by_topic(topic)
-            ]
+            names = publisher_names(self, topic)
             why = publisher_conflict(topic, count, names, limit, 'IMU ignored, safe state')
             self.runtime.publishers_changed(why)
             self.get_logger().error(why)
@@ -310,31 +274,20 @@ class ControllerNode(NamedReasons, Node):
             )
 
     # ---- diagnostics (low rate) ----------------------------------------------------------------
-    def diagnostics(self) -> DiagnosticStatus:
-        """Return the status since the last call (rates, costs, counts, scheme values)."""
+    def diagnostics(self):
+        """Return the status since the last call (a DiagnosticStatus: rates, costs, counts)."""
         status = self.runtime.status(self._clock.now().nanoseconds)
-        values = dict(status.values)
-        values.update(
+        status.values.update(
             requested_scheme=self.get_parameter('scheme').value,
             imu_publishers=str(self.imu_sub.get_publisher_count()),
             warnings_suppressed=str(self.warnings.suppressed),
             sample_rate_hz=f'{1.0 / self.plant.sample_period:.1f}',
             orientation_source=self.imu_input.decoder.orientation_source,
         )
-        out = DiagnosticStatus(
-            name=DIAGNOSTIC_NAME, hardware_id=self.settings.frame_id,
-            level=bytes([status.level]), message=status.message,
-        )
-        out.values = [KeyValue(key=k, value=v) for k, v in values.items()]
-        return out
+        return to_diagnostic(status, DIAGNOSTIC_NAME, self.settings.frame_id)
 
     def _publish_diagnostics(self):
-        for line in self.warnings.flush():
-            self.get_logger().warn(line)
-        arr = DiagnosticArray()
-        arr.header.stamp = self._clock.now().to_msg()
-        arr.status = [self.diagnostics()]
-        self.diag_pub.publish(arr)
+        self.diag.publish(self.diagnostics())
 
 
 def main(args=None) -> int:

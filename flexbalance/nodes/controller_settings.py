@@ -236,3 +236,26 @@ class SchemeBuilder:
             raise SchemeParameterError(
                 text if text.startswith(f'{name}.') else f'{name}.{text}'
             ) from None
+
+    def candidate(self, proposed, current: str, fallback_active: bool):
+        """
+        Return the scheme a parameter change asks for (designed), or None if it needs none.
+
+        Every touched scheme is trial-designed, the inactive ones too, so a bad gain is refused
+        now; the running scheme is rebuilt when it is named, its gains change, or (after a
+        fault) to restore it from the fallback.
+
+        Raises
+        ------
+        SchemeParameterError, ParameterError, ValueError
+            Naming the parameter.
+
+        """
+        name = proposed.get('scheme', current)
+        scheme_class(name)  # unknown name → the reason lists the valid ones
+        touched = {k.split('.', 1)[0] for k in proposed if '.' in k} & set(scheme_names())
+        for other in sorted(touched - {name}):
+            self.build(other, proposed)
+        if name != current or name in touched or fallback_active:
+            return self.build(name, proposed)
+        return None

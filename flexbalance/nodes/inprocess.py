@@ -142,8 +142,8 @@ class InProcessLoop:
             self.plant = PlantNode(
                 context=self.context, parameter_overrides=p_over, start_parameter_services=False
             )
-            self.plant.recorder = Recorder(self.n_samples)
-            self.plant.hold_at = 0  # do not start before the scenario is delivered
+            self.plant.loop.recorder = Recorder(self.n_samples)
+            self.plant.loop.hold_at = 0  # do not start before the scenario is delivered
             self.controller = ControllerNode(
                 plant=plant, context=self.context, parameter_overrides=c_over
             )
@@ -202,7 +202,7 @@ class InProcessLoop:
             )
         self._wait_matched(self.reference_pub)
         self._wait_matched(self.disturbance_pub)
-        before_r, before_d = len(self.controller.reference), len(self.plant.disturbance)
+        before_r, before_d = len(self.controller.runtime.reference), len(self.plant.disturbance)
         for k, v in ref:
             msg = JointState()
             msg.header.stamp = ns_to_stamp(t0_ns + k * dt_ns) if (k or t0_ns) else ns_to_stamp(0)
@@ -217,7 +217,7 @@ class InProcessLoop:
         if self.lockstep:
             self.spin_until(
                 lambda: (
-                    len(self.controller.reference) - before_r >= len(ref)
+                    len(self.controller.runtime.reference) - before_r >= len(ref)
                     and len(self.plant.disturbance) - before_d >= len(dist)
                 ),
                 10.0,
@@ -235,12 +235,13 @@ class InProcessLoop:
             )
             return
         target = self.n_samples if sample is None else min(int(sample), self.n_samples)
-        self.plant.hold_at = None if sample is None else target
-        if self.plant.k >= 0:
-            self.plant.release()
+        self.plant.loop.hold_at = None if sample is None else target
+        if self.plant.loop.k >= 0:
+            self.plant.loop.release()
         self.spin_until(
             lambda: (
-                self.plant.finished.done() or (self.plant.k == target - 1 and self.plant.answered)
+                self.plant.finished.done()
+                or (self.plant.loop.k == target - 1 and self.plant.monitor.answered)
             ),
             timeout,
             f'sample {target}',
@@ -265,7 +266,7 @@ class InProcessLoop:
 
     # ---- results -------------------------------------------------------------------------------
     def result(self) -> SimulationResult:
-        rec = self.plant.recorder
+        rec = self.plant.loop.recorder
         n = rec.n
         ref = self.scenario.reference[:n] if self.scenario is not None else np.zeros((n, 2))
         wall = time.perf_counter() - self.start_wall if self.start_wall else 0.0
@@ -333,8 +334,8 @@ def run_closed_loop_inprocess(
             loop.schedule(scenario)
             loop.run_until(None)
         else:
-            loop.plant.hold_at = None
-            loop.spin_until(lambda: loop.plant.k >= 0, 10.0, 'the first sample')
-            loop.schedule(scenario, t0_ns=int(loop.plant.recorder.t_ns[0]))
+            loop.plant.loop.hold_at = None
+            loop.spin_until(lambda: loop.plant.loop.k >= 0, 10.0, 'the first sample')
+            loop.schedule(scenario, t0_ns=int(loop.plant.loop.recorder.t_ns[0]))
             loop.run_until(None, timeout=10.0 + 3.0 * scenario.n_samples * scenario.dt)
         return loop.result()

@@ -9,7 +9,7 @@ Per sample ``k`` (the offline simulator's order, :mod:`flexbalance.simulation.si
 
 Real-time mode: sample ``k`` is taken at ``t_0 + k·T_s`` (steady clock) and stamped with that
 instant on the ROS clock, as an IMU stamps with its own sample clock; a steady-clock timer
-publishes every sample that is due (the newest :data:`MAX_CATCH_UP` of them on ``imu``).
+publishes every sample that is due.
 Lockstep mode: sample ``k+1`` is computed only when the command stamped with sample ``k``'s
 stamp arrived; stamps are simulated time ``k·T_s`` (also on ``/clock``).  Fault injection
 (``faults.*``, :class:`~flexbalance.simulation.fault_injection.FaultModel`) runs the faults of
@@ -25,9 +25,7 @@ publishes and subscribes.  Topics, parameters, modes: docs/NODES.md.
 from __future__ import annotations
 
 import math
-import time
 
-from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 from geometry_msgs.msg import WrenchStamped
 from rclpy.clock import Clock, ClockType
 from rclpy.node import Node
@@ -37,6 +35,7 @@ from rosgraph_msgs.msg import Clock as ClockMsg
 from sensor_msgs.msg import Imu
 
 from . import qos
+from .diagnostics import DiagnosticsPublisher, publisher_names, to_diagnostic
 from .messages import CommandReader, ImuWriter, UndecodableMessage
 from .plant_parameters import declare_node_parameters, fault_config_from_node
 from .ros_params import (
@@ -65,12 +64,6 @@ from ..runtime.status import publisher_conflict
 from ..safety_checks import CommandDeadman
 from ..simulation.fault_injection import FaultModel
 
-# Real time: of the samples due at one wake-up, only the newest MAX_CATCH_UP go out on `imu`;
-# the older ones are counted as skipped (imu_ideal, reliable, carries every sample for the
-# measures).  Back-to-back bursts of 3 or more messages lose a large share at a best-effort
-# subscriber in another process (docs/BENCHMARKS.md), and stale samples are no use to a
-# controller anyway.
-MAX_CATCH_UP = 2
 DIAGNOSTIC_NAME = 'flexbalance/plant'  # the name of its DiagnosticStatus
 PUBLISHER_CHECK_PERIOD_S = 0.2
 
@@ -98,8 +91,6 @@ class PlantNode(Node):
         self.dt = self.params.sample_period
         self.dt_ns = int(round(self.dt * 1e9))
         self.lockstep = s.lockstep
-        self.wait_for_controller = self.lockstep or s.wait_for_controller
-        self.max_samples = s.max_samples
         self.fault_config = fault_config_from_node(self)
         self.faults = (
             FaultModel(self.fault_config, self.dt, seed=self.get_parameter('faults.seed').value)
@@ -112,24 +103,24 @@ class PlantNode(Node):
         self.deadman = CommandDeadman(s.command_timeout, s.command_timeout_action)
         self.monitor = LoopMonitor(self.dt_ns)
         self.stats = self.monitor.counts
-        self.loop = PlantLoop(self.plant, self.deadman, self.monitor, self.faults)
+        self.loop = PlantLoop(
+            self.plant, self.deadman, self.monitor, self, lockstep=s.lockstep,
+            wait_for_controller=s.wait_for_controller, max_samples=s.max_samples,
+            faults=self.faults,
+        )
         self.warnings = LogLimiter()
         self.finished = Future()  # done when max_samples were run
-        self.hold_at = None  # in-process tests: do not publish sample `hold_at` yet
-        # called (topic, stamp ns, serialised message, (φ_m, φ̇_m, a_m)) with every message sent
-        # on imu and imu_ideal: a node of the same process takes the samples without DDS
-        # (MetricsNode.take_samples_from)
+        # called (topic, stamp, bytes, (φ_m, φ̇_m, a_m)) with every message on imu and imu_ideal:
+        # a node of the same process takes the samples without DDS (take_samples_from)
         self.sample_listeners = []
-        self._start_ns = self._stamp0_ns = None  # real time: steady / ROS time of sample 0
         self._last_msg = None  # the last IMU message published, serialised (lockstep resend)
-        self._last_progress = time.monotonic()
         self._diag_counts = dict(self.stats)
         self._create_interfaces()
         self.get_logger().info(
             f'plant: {"lockstep" if self.lockstep else "real-time"} at {1 / self.dt:.0f} Hz, '
             f'plane {self.plane}, IMU axis {self.mounting.axis} sign {self.mounting.sign:+d}, '
             f'{"ideal" if self.params.imu.ideal else "noisy"} IMU'
-            + (', waiting for a controller' if self.wait_for_controller else '')
+            + (', waiting for a controller' if self.loop.wait_for_controller else '')
         )
 
     def _create_interfaces(self):
@@ -149,7 +140,7 @@ class PlantNode(Node):
         self.clock_pub = (
             self.create_publisher(ClockMsg, '/clock', qos.RELIABLE) if self.lockstep else None
         )
-        self.diag_pub = self.create_publisher(DiagnosticArray, '/diagnostics', 10)
+        self.diag = DiagnosticsPublisher(self, self.warnings)
         self._read_command = CommandReader(self.plane).read  # raw: no message object per sample
         self.command_sub = self.create_subscription(
             WrenchStamped, 'command', self._on_command, qos.BUFFERED, raw=True
@@ -159,7 +150,7 @@ class PlantNode(Node):
         if self.lockstep:
             period, callback = min(0.01, s.lockstep_resend_timeout), self._lockstep_watchdog
         else:
-            period, callback = self.dt, self._tick
+            period, callback = self.dt, self.loop.tick
         self._timer = self.create_timer(period, callback, clock=self.steady)
         self.create_timer(s.diagnostics_period, self._publish_diagnostics, clock=self.steady)
         if s.max_command_publishers:
@@ -168,143 +159,54 @@ class PlantNode(Node):
             )
 
     @property
-    def k(self) -> int:
-        """Return the index of the last sample measured (−1 before the first)."""
-        return self.loop.k
-
-    @property
-    def recorder(self):
-        """Return the in-memory record of the run (in-process tests), or None."""
-        return self.loop.recorder
-
-    @recorder.setter
-    def recorder(self, recorder):
-        self.loop.recorder = recorder
-
-    @property
-    def stamp_ns(self):
-        """Return the stamp of the last sample published on ``imu``."""
-        return self.monitor.stamp_ns
-
-    @property
     def applied_torque(self) -> float:
         """Return the torque applied over the current sample, N·m."""
         return self.deadman.applied_torque
 
-    @property
-    def answered(self) -> bool:
-        """Whether the command answering the last published sample has come back."""
-        return self.monitor.answered
+    # ---- the loop's outputs (PlantLoop calls these) ----------------------------------------
+    def disturbance_at(self, stamp_ns):
+        return self.disturbance.at(stamp_ns)
 
-    # ---- publishing -------------------------------------------------------------------------
-    def _publish_sample(self, stamp_ns, publish=True):
-        """
-        Measure sample k = self.k + 1 at ``stamp_ns`` and publish what goes out now.
-
-        (:meth:`~flexbalance.runtime.plant_loop.PlantLoop.measure`: with faults, what the fault
-        model lets out; with ``publish`` false, nothing on ``imu`` — ``imu_ideal`` still carries
-        the sample.)  Returns whether an ``imu`` message was published.
-        """
-        due = self.loop.measure(stamp_ns, float(self.disturbance.at(stamp_ns)), publish)
-        if self.clock_pub is not None:
-            self.clock_pub.publish(ClockMsg(clock=ns_to_stamp(stamp_ns)))
-        k = self.loop.k
-        for j, (out_ns, y_out) in due:
-            now = time.monotonic_ns()
-            delay = None if self._start_ns is None else now - self._start_ns - k * self.dt_ns
-            self.monitor.sent(out_ns, now, j, delay)
-            self._last_msg = self._imu_out.publish(out_ns, y_out)
-            for listener in self.sample_listeners:
-                listener('imu', out_ns, self._last_msg, self._imu_out.values)
-        if self._ideal_out is not None:  # every sample: the measures need them all
-            data = self._ideal_out.publish(stamp_ns, self.loop.y_ideal)
-            for listener in self.sample_listeners:
-                listener('imu_ideal', stamp_ns, data, self._ideal_out.values)
-        return bool(due)
-
-    def _advance(self, now_ns):
-        """Apply the deadman's torque at ``now_ns`` over the current sample (k → k+1)."""
-        if self.loop.advance(now_ns):
-            action = 'zero torque' if self.deadman.action == 'zero' else 'the last command'
-            self._warn(
-                f'command timeout: no command for {self.deadman.age(now_ns):.3f} s; '
-                f'applying {action}'
-            )
-            self._publish_diagnostics()
-
-    def _deadman_now(self):
-        # the actuator's clock at the current sample: its simulated time in lockstep, its
-        # instant t_0 + k·T_s on the steady clock in real time (a late tick's catch-up judges
-        # each sample by its own instant)
-        if self.lockstep:
-            return self.k * self.dt_ns
-        if self._start_ns is None:
-            return time.monotonic_ns()
-        return self._start_ns + self.k * self.dt_ns
-
-    def _done(self):
-        if self.max_samples and self.k + 1 >= self.max_samples:
-            if not self.finished.done():
-                self._timer.cancel()
-                self.write_stats()
-                self.finished.set_result(self.stats_summary())
-            return True
-        return False
-
-    # ---- real-time mode ---------------------------------------------------------------------
-    def _tick(self):
-        now = time.monotonic_ns()
-        if self.k < 0:
-            if self._done() or (self.wait_for_controller and not self._peers_ready()):
-                return
-            self._start_ns, self._stamp0_ns = now, self.get_clock().now().nanoseconds
-            self._publish_sample(self._stamp0_ns)
-            return
-        # the sample due now, from the steady clock (half a period of timer jitter tolerated)
-        due = (now - self._start_ns + self.dt_ns // 2) // self.dt_ns
-        while self.k < due and not self._done():
-            self.monitor.tick_missed()
-            self._advance(self._deadman_now())
-            k = self.k + 1
-            self._publish_sample(self._stamp0_ns + k * self.dt_ns, due - k < MAX_CATCH_UP)
-
-    # ---- lockstep mode ----------------------------------------------------------------------
-    def _peers_ready(self):
+    def peers_ready(self):
         return (
             self.imu_pub.get_subscription_count() > 0
             and self.command_sub.get_publisher_count() > 0
         )
 
+    def ros_now_ns(self):
+        return self.get_clock().now().nanoseconds
+
+    def publish_clock(self, stamp_ns):
+        self.clock_pub.publish(ClockMsg(clock=ns_to_stamp(stamp_ns)))
+
+    def publish_imu(self, stamp_ns, y):
+        self._last_msg = self._imu_out.publish(stamp_ns, y)
+        for listener in self.sample_listeners:
+            listener('imu', stamp_ns, self._last_msg, self._imu_out.values)
+
+    def publish_ideal(self, stamp_ns, y):
+        if self._ideal_out is not None:  # every sample: the measures need them all
+            data = self._ideal_out.publish(stamp_ns, y)
+            for listener in self.sample_listeners:
+                listener('imu_ideal', stamp_ns, data, self._ideal_out.values)
+
+    def command_timed_out(self, now_ns):
+        action = 'zero torque' if self.deadman.action == 'zero' else 'the last command'
+        self._warn(
+            f'command timeout: no command for {self.deadman.age(now_ns):.3f} s; '
+            f'applying {action}'
+        )
+        self._publish_diagnostics()
+
+    def loop_finished(self):
+        self._timer.cancel()
+        self.write_stats()
+        self.finished.set_result(self.stats_summary())
+
     def _lockstep_watchdog(self):
-        if self.finished.done():
-            return
-        if self.k < 0:
-            if self._peers_ready() and self.hold_at != 0:
-                self._lockstep_next()
-            return
-        timeout = self.settings.lockstep_resend_timeout
-        if not self.answered and time.monotonic() - self._last_progress > timeout:
-            # the sample or its answer was lost (e.g. before discovery completed): send again
-            self.stats['resends'] += 1
-            self._last_progress = time.monotonic()
+        timeout_ns = int(self.settings.lockstep_resend_timeout * 1e9)
+        if self.loop.resend_due(timeout_ns):
             self.imu_pub.publish(self._last_msg)
-
-    def release(self):
-        """In-process tests: continue a lockstep run held at ``hold_at``."""
-        if self.k >= 0 and self.answered and not self.finished.done():
-            self._lockstep_next()
-
-    def _lockstep_next(self):
-        while True:
-            if self._done():
-                return
-            if self.hold_at is not None and self.k + 1 >= self.hold_at:
-                return
-            self._last_progress = time.monotonic()
-            if self._publish_sample((self.k + 1) * self.dt_ns):
-                return
-            # nothing due (dropped or still delayed): the plant goes on with the latest command
-            self._advance(self._deadman_now())
 
     # ---- subscriptions ----------------------------------------------------------------------
     def _on_command(self, data):
@@ -317,21 +219,7 @@ class PlantNode(Node):
         if not math.isfinite(u):
             self.stats['rejected_commands'] += 1
             return
-        stamp = sec * 1_000_000_000 + nanosec
-        if self.lockstep:
-            if self.monitor.lockstep_answer(stamp, time.monotonic_ns(), self.k >= 0):
-                now = self._deadman_now()
-                self._receive(u, now)
-                self._advance(now)
-                self._lockstep_next()
-            return
-        now = time.monotonic_ns()
-        self.monitor.realtime_answer(stamp, now)
-        self._receive(u, now)
-
-    def _receive(self, u, now_ns):
-        if not self.deadman.receive(u, now_ns):
-            self.stats['ignored_commands'] += 1
+        self.loop.on_command(sec * 1_000_000_000 + nanosec, u)
 
     def _on_disturbance(self, msg):
         d = get_torque(msg, self.plane)
@@ -352,15 +240,9 @@ class PlantNode(Node):
         count = self.command_sub.get_publisher_count()
         topic = self.command_sub.topic_name
         if count > limit and not self.deadman.conflict:
-            names = [
-                f'{i.node_namespace.rstrip("/")}/{i.node_name}'
-                for i in self.get_publishers_info_by_topic(topic)
-            ]
-            self.deadman.set_conflict(
-                publisher_conflict(
-                    topic, count, names, limit, f'commands ignored, {self.deadman.action} torque'
-                )
-            )
+            names = publisher_names(self, topic)
+            consequence = f'commands ignored, {self.deadman.action} torque'
+            self.deadman.set_conflict(publisher_conflict(topic, count, names, limit, consequence))
             self.stats['command_publisher_conflicts'] += 1
             self.get_logger().error(self.deadman.conflict)
             self._publish_diagnostics()
@@ -370,27 +252,17 @@ class PlantNode(Node):
                 f'{count} publisher(s) on {topic} again: commands applied from the next one'
             )
 
-    def diagnostics(self) -> DiagnosticStatus:
-        """Return the actuator's status: deadman, command counts since the last call."""
+    def diagnostics(self):
+        """Return the actuator's status (a DiagnosticStatus): deadman, commands since the last."""
         status = actuator_status(
-            self.deadman, self.stats, self._diag_counts, self._deadman_now(),
+            self.deadman, self.stats, self._diag_counts, self.loop.now_ns(),
             self.command_sub.get_publisher_count(),
         )
         self._diag_counts = dict(self.stats)
-        out = DiagnosticStatus(
-            name=DIAGNOSTIC_NAME, hardware_id='flexbalance_plant', level=bytes([status.level]),
-            message=status.message,
-        )
-        out.values = [KeyValue(key=k, value=v) for k, v in status.values.items()]
-        return out
+        return to_diagnostic(status, DIAGNOSTIC_NAME, 'flexbalance_plant')
 
     def _publish_diagnostics(self):
-        for line in self.warnings.flush():
-            self.get_logger().warn(line)
-        arr = DiagnosticArray()
-        arr.header.stamp = self.get_clock().now().to_msg()
-        arr.status = [self.diagnostics()]
-        self.diag_pub.publish(arr)
+        self.diag.publish(self.diagnostics())
 
     # ---- statistics -------------------------------------------------------------------------
     def stats_summary(self) -> dict:
@@ -398,7 +270,8 @@ class PlantNode(Node):
         out = self.monitor.summary()
         out['command_timeouts'] = self.deadman.timeouts
         out['lockstep'] = self.lockstep
-        out['final_phi_deg'] = math.degrees(float(self.loop.y_ideal[0])) if self.k >= 0 else 0.0
+        y_ideal = self.loop.y_ideal
+        out['final_phi_deg'] = math.degrees(float(y_ideal[0])) if y_ideal is not None else 0.0
         return out
 
     def write_stats(self):

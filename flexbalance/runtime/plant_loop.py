@@ -295,9 +295,20 @@ def actuator_status(deadman, counts: dict, since: dict, now_ns: int, publishers:
     return Status(level, message, values)
 
 
+MAX_CATCH_UP = 2  # real time: of the samples due at one wake-up, the newest this many go out
+
+
 class PlantLoop:
     """
-    The simulated plant's sample loop: measure, faults, the deadman's torque, step (no ROS).
+    The simulated plant's sample loop, in real time or lockstep (no ROS).
+
+    Per sample: measure, let the fault model say what goes out, send it, and step with the
+    deadman's torque.  Real time (:meth:`tick`, on a steady-clock timer): sample ``k`` is taken
+    at ``t_0 + k·T_s`` and every sample due is simulated, the newest :data:`MAX_CATCH_UP` sent
+    on ``imu`` (older ones are ``skipped``: stale samples are no use to a controller, and
+    back-to-back bursts lose messages at a best-effort reader).  Lockstep (:meth:`on_command`):
+    sample ``k+1`` is computed only when the command stamped with sample ``k``'s stamp came;
+    stamps are simulated time ``k·T_s``.
 
     Parameters
     ----------
@@ -306,9 +317,21 @@ class PlantLoop:
     deadman : CommandDeadman
         The actuator's deadman: the torque applied per sample.
     monitor : LoopMonitor
-        The loop's bookkeeping (samples counted, nothing-due noted).
+        The loop's bookkeeping.
+    io : object
+        The node's side: ``disturbance_at(stamp)`` (N·m), ``peers_ready()``, ``ros_now_ns()``,
+        ``publish_clock(stamp)``, ``publish_imu(stamp, y)``, ``publish_ideal(stamp, y)``,
+        ``command_timed_out(now_ns)``, ``loop_finished()``.
+    lockstep : bool
+        Lockstep instead of real time.
+    wait_for_controller : bool
+        Real time: start only once ``io.peers_ready()`` (lockstep always waits).
+    max_samples : int
+        Stop after this many samples (0: never).
     faults : FaultModel, optional
         What the IMU stream loses, delays and corrupts.
+    clock : callable () -> int
+        The steady clock, ns.
 
     Attributes
     ----------
@@ -316,28 +339,53 @@ class PlantLoop:
         The index of the last measured sample (−1 before the first).
     recorder : Recorder or None
         Keeps every sample and the torque applied over it.
+    hold_at : int or None
+        Lockstep, in-process tests: do not measure sample ``hold_at`` yet (:meth:`release`).
 
     """
 
-    def __init__(self, plant, deadman, monitor: LoopMonitor, faults=None):
-        self.plant, self.deadman, self.monitor, self.faults = plant, deadman, monitor, faults
+    def __init__(
+        self, plant, deadman, monitor: LoopMonitor, io, *, lockstep=False,
+        wait_for_controller=False, max_samples=0, faults=None, clock=time.monotonic_ns,
+    ):
+        self.plant, self.deadman, self.monitor, self.io = plant, deadman, monitor, io
+        self.lockstep, self.max_samples, self.faults = lockstep, max_samples, faults
+        self.wait_for_controller = lockstep or wait_for_controller
+        self.clock = clock
+        self.dt_ns = monitor.dt_ns
         self.k = -1
         self.recorder = None
+        self.hold_at = None
+        self.finished = False
         self.d = 0.0  # disturbance over the current sample, N·m
         self.y = self.y_ideal = None
+        self.start_ns = self.stamp0_ns = None  # real time: steady / ROS time of sample 0
+        self.last_progress_ns = clock()
 
-    def measure(self, stamp_ns: int, d: float, publish: bool = True) -> tuple:
+    def now_ns(self) -> int:
+        """Return the actuator's time at the current sample (what the deadman judges by)."""
+        # simulated time in lockstep; real time: the sample's instant t_0 + k·T_s on the steady
+        # clock, so a late tick's catch-up judges each sample by its own instant
+        if self.lockstep:
+            return self.k * self.dt_ns
+        if self.start_ns is None:
+            return self.clock()
+        return self.start_ns + self.k * self.dt_ns
+
+    def sample(self, stamp_ns: int, publish: bool = True) -> bool:
         """
-        Measure sample ``k + 1`` under disturbance ``d``; return what goes out on ``imu``.
+        Measure sample ``k + 1`` at ``stamp_ns`` and send what goes out now.
 
-        ``((j, (stamp_j, y_j)), ...)``: the sample itself, or with faults what the fault model
-        lets out now (earlier samples, delayed; nothing, dropped); nothing when ``publish`` is
-        false (real time, too far behind: the sample is skipped).
+        With faults, what the fault model lets out (earlier samples, delayed; nothing,
+        dropped); with ``publish`` false nothing on ``imu`` (``imu_ideal`` still carries the
+        sample).  Returns whether an ``imu`` message went out.
         """
         k = self.k + 1
-        self.d = d
+        self.d = d = float(self.io.disturbance_at(stamp_ns))
         self.y_ideal, self.y = self.plant.measure(d)
         self.monitor.observe(float(self.y_ideal[0]))
+        if self.lockstep:
+            self.io.publish_clock(stamp_ns)
         self.k = k
         counts = self.monitor.counts
         if not publish:
@@ -350,21 +398,107 @@ class PlantLoop:
             due = self.faults.delayed(k, None if sent is None else (stamp_ns, sent))
             if not due:
                 counts['not_published'] += 1
+        for j, (out_ns, y_out) in due:
+            now = self.clock()
+            delay = None if self.start_ns is None else now - self.start_ns - k * self.dt_ns
+            self.monitor.sent(out_ns, now, j, delay)
+            self.io.publish_imu(out_ns, y_out)
         if not due:
             self.monitor.nothing_due()
+        self.io.publish_ideal(stamp_ns, self.y_ideal)
         if self.recorder is not None:
             self.recorder.sample(k, stamp_ns, self.plant.x, self.y_ideal, self.y, d)
         counts['samples'] = k + 1
-        return due
+        return bool(due)
 
-    def advance(self, now_ns: int) -> bool:
-        """Step over sample ``k`` with the deadman's torque; return whether it just timed out."""
+    def advance(self) -> None:
+        """Step over sample ``k`` with the deadman's torque at :meth:`now_ns`."""
+        now = self.now_ns()
         was_timed_out = self.deadman.timed_out
-        u = self.deadman.applied(now_ns)
+        u = self.deadman.applied(now)
         if self.recorder is not None:
             self.recorder.command(self.k, u)
         self.plant.step(u, self.d)
-        return self.deadman.timed_out and not was_timed_out
+        if self.deadman.timed_out and not was_timed_out:
+            self.io.command_timed_out(now)
+
+    def done(self) -> bool:
+        """Whether ``max_samples`` were run (the first time: ``io.loop_finished()``)."""
+        if self.max_samples and self.k + 1 >= self.max_samples:
+            if not self.finished:
+                self.finished = True
+                self.io.loop_finished()
+            return True
+        return False
+
+    # ---- real time ----------------------------------------------------------------------------
+    def tick(self) -> None:
+        """Real time: simulate (and send) every sample due by now."""
+        now = self.clock()
+        if self.k < 0:
+            if self.done() or (self.wait_for_controller and not self.io.peers_ready()):
+                return
+            self.start_ns, self.stamp0_ns = now, self.io.ros_now_ns()
+            self.sample(self.stamp0_ns)
+            return
+        # the sample due now, from the steady clock (half a period of timer jitter tolerated)
+        due = (now - self.start_ns + self.dt_ns // 2) // self.dt_ns
+        while self.k < due and not self.done():
+            self.monitor.tick_missed()
+            self.advance()
+            k = self.k + 1
+            self.sample(self.stamp0_ns + k * self.dt_ns, due - k < MAX_CATCH_UP)
+
+    # ---- lockstep ---------------------------------------------------------------------------
+    def resend_due(self, timeout_ns: int) -> bool:
+        """Lockstep watchdog: start once the peers are there; whether to send the sample again."""
+        if self.finished:
+            return False
+        if self.k < 0:
+            if self.io.peers_ready() and self.hold_at != 0:
+                self.next_lockstep()
+            return False
+        if not self.monitor.answered and self.clock() - self.last_progress_ns > timeout_ns:
+            # the sample or its answer was lost (e.g. before discovery completed)
+            self.monitor.counts['resends'] += 1
+            self.last_progress_ns = self.clock()
+            return True
+        return False
+
+    def release(self) -> None:
+        """In-process tests: continue a lockstep run held at ``hold_at``."""
+        if self.k >= 0 and self.monitor.answered and not self.finished:
+            self.next_lockstep()
+
+    def next_lockstep(self) -> None:
+        """Measure and send the next sample (samples nothing answers: stepped on at once)."""
+        while True:
+            if self.done():
+                return
+            if self.hold_at is not None and self.k + 1 >= self.hold_at:
+                return
+            self.last_progress_ns = self.clock()
+            if self.sample((self.k + 1) * self.dt_ns):
+                return
+            # nothing due (dropped or still delayed): the plant goes on with the latest command
+            self.advance()
+
+    # ---- commands -----------------------------------------------------------------------------
+    def on_command(self, stamp_ns: int, u: float) -> None:
+        """Take a (finite) command stamped ``stamp_ns``; in lockstep, step on if it answers."""
+        if self.lockstep:
+            if self.monitor.lockstep_answer(stamp_ns, self.clock(), self.k >= 0):
+                self._receive(u, self.now_ns())
+                self.advance()
+                self.next_lockstep()
+            return
+        now = self.clock()
+        self.monitor.realtime_answer(stamp_ns, now)
+        self._receive(u, now)
+
+    def _receive(self, u, now_ns):
+        if not self.deadman.receive(u, now_ns):
+            self.monitor.counts['ignored_commands'] += 1
 
 
 class Recorder:
