@@ -39,6 +39,8 @@ def _parse_value(text: str):
     except json.JSONDecodeError:
         return text
 
+IDENTIFY_TAIL_S = 0.5  # simulate --scenario identify: balance on after the excitation, s
+
 
 def parse_overrides(items) -> dict:
     """``["k_p=2000", "notch_omega=[60,86,98]"]`` → ``{"k_p": 2000, ...}``."""
@@ -181,6 +183,8 @@ def cmd_simulate(args):
     """Run one scheme through one scenario with the offline simulator."""
     plant = _plant(args)
     scheme = _scheme(args, plant)
+    if args.scenario == 'identify':
+        return _simulate_identify(args, plant, scheme)
     scenario = SCENARIOS[args.scenario](dt=plant.sample_period)
     res = simulate(
         plant,
@@ -229,6 +233,94 @@ def cmd_simulate(args):
         plot_time_series(res, args.plot, title=f'{scheme.name}: {args.scenario}')
         print(f'wrote {args.plot}')
     return 0
+
+
+def _simulate_identify(args, plant, scheme):
+    """Run the identification experiment offline: the scheme balances, the excitation added."""
+    from .simulation.excitation import Excitation, ExcitationSettings, ExcitedScheme
+
+    settings = ExcitationSettings(
+        enabled=True, signal=args.excitation_signal, rms_nm=args.excitation_rms_nm,
+        duration_s=args.excitation_duration_s, seed=args.seed,
+    )
+    excitation = Excitation(settings, plant.torque_max, plant.sample_period)
+    n = excitation.n_samples + int(round(IDENTIFY_TAIL_S / plant.sample_period))
+    excited = ExcitedScheme(scheme, excitation, plant.torque_max)
+    res = simulate(
+        plant, excited, n_samples=n, seed=args.seed, ideal_sensor=args.ideal_sensor,
+        progress=None if args.quiet else text_progress('simulating identify'),
+    )
+    torque = np.array([excitation.at(k) for k in range(n)])
+    print(f'{"scheme":22s} {scheme.name}')
+    print(f'{"excitation":22s} {settings.signal} {settings.f_min_hz:g}-{settings.f_max_hz:g} Hz, '
+          f'{settings.rms_nm:g} N·m RMS, {settings.duration_s:g} s')
+    print(f'{"max |phi_m| deg":22s} {math.degrees(np.max(np.abs(res.y_ideal[:, 0]))):.4g}')
+    print(f'{"max |u| N·m":22s} {np.max(np.abs(res.u)):.4g}')
+    if args.bag:
+        from .recording.messages import export_simulation
+
+        counts = export_simulation(res, args.bag, plant, storage=args.bag_storage,
+                                   excitation=torque)
+        print(f'wrote {args.bag} ({args.bag_storage}: {sum(counts.values())} messages)')
+    if args.json:
+        _write_json(args.json, {'series': res.as_dict(), 'excitation': torque.tolist()})
+        print(f'wrote {args.json}')
+    return 0
+
+
+# ---- identify -------------------------------------------------------------------------------
+def cmd_identify(args):
+    """Estimate the plant from a closed-loop recording (docs/IDENTIFY.md)."""
+    from .recording.identify import identify_bag, IdentifyOptions
+    from .recording.run import TopicNames
+
+    mounting = {'sign': args.imu_sign, 'up_axis': args.imu_up_axis,
+                'remove_gravity': not args.keep_gravity}
+    if args.imu_axis:
+        mounting['axis'] = args.imu_axis
+    topics = TopicNames(imu=args.imu, command=args.command, excitation=args.excitation,
+                        required=frozenset({'imu', 'command'}))
+    options = IdentifyOptions(topics=topics, plane=args.plane, mounting=mounting)
+    summary = identify_bag(args.bag, args.out, _plant(args), options,
+                           figures=not args.no_figures)
+    for name, entry in summary['parameters'].items():
+        print(f'{name:24s} {entry["value"]}  ± {entry["ci95"]}')
+    print(f'{"fixed (from the prior)":24s} {", ".join(summary["fixed"])}')
+    print(f'{"method":24s} {summary["fit"]["method"]}')
+    print(f'{"vaf_pct":24s} ' + ', '.join(
+        f'{k} {v:.1f}' for k, v in summary['fit']['vaf_pct'].items()))
+    for warning in summary['warnings']:
+        print(f'warning: {warning}')
+    print(f'{"wall_time_s":24s} {summary["wall_time_s"]:.1f}')
+    out = Path(args.out)
+    print(f'wrote {out / "plant.yaml"}, {out / "identify.json"}'
+          + ('' if args.no_figures else f', {out / "identify.png"}'))
+    return 0
+
+
+def _add_identify_parser(sub):
+    p = sub.add_parser(
+        'identify', help='estimate the plant (plant.yaml) from a closed-loop recording'
+    )
+    p.add_argument('bag', help='rosbag2 directory (metadata.yaml) or a .mcap / .db3 file')
+    p.add_argument('--out', required=True, metavar='DIR', help='output directory')
+    p.add_argument('--imu', default='imu', metavar='TOPIC', help='IMU topic (sensor_msgs/Imu)')
+    p.add_argument('--command', default='command', metavar='TOPIC',
+                   help='commanded torque (geometry_msgs/WrenchStamped, excitation included)')
+    p.add_argument('--excitation', default='excitation', metavar='TOPIC',
+                   help='excitation torque topic (used when in the bag)')
+    p.add_argument('--plane', choices=['frontal', 'sagittal'], default='frontal')
+    p.add_argument('--imu-axis', choices=['x', 'y', 'z'], default=None,
+                   help="IMU axis of the plane's rotation (default x frontal, y sagittal)")
+    p.add_argument('--imu-sign', type=int, choices=[1, -1], default=1,
+                   help='-1 if a positive model angle is a negative rotation about it')
+    p.add_argument('--imu-up-axis', choices=['x', 'y', 'z'], default='z',
+                   help='IMU axis along the torso')
+    p.add_argument('--keep-gravity', action='store_true',
+                   help='the IMU reports gravity-free acceleration (no gravity removal)')
+    _add_plant_argument(p)
+    p.add_argument('--no-figures', action='store_true', help='no identify.png')
+    p.set_defaults(func=cmd_identify)
 
 
 # ---- analyze (recorded runs) ----------------------------------------------------------------
@@ -373,10 +465,17 @@ def _add_simulate_parser(sub):
     p = sub.add_parser('simulate', help='closed-loop simulation of one scheme through a scenario')
     p.add_argument(
         '--scenario',
-        choices=['step', 'impulse'],
+        choices=['step', 'impulse', 'identify'],
         default='step',
-        help='step: φ_des +1° at 1 s; impulse: 280 N·m for 50 ms at 1 s (SPEC §3)',
+        help='step: φ_des +1° at 1 s; impulse: 280 N·m for 50 ms at 1 s (SPEC §3); '
+        'identify: the scheme balances while the excitation is added (docs/IDENTIFY.md)',
     )
+    p.add_argument('--excitation-signal', choices=['multisine', 'chirp'], default='multisine',
+                   help='identify: excitation signal')
+    p.add_argument('--excitation-rms-nm', type=float, default=3.0,
+                   help='identify: excitation RMS, N·m')
+    p.add_argument('--excitation-duration-s', type=float, default=60.0,
+                   help='identify: excitation length, s')
     _add_scheme_arguments(p)
     _add_plant_argument(p)
     p.add_argument('--seed', type=int, default=0, help='IMU noise seed')
@@ -452,6 +551,7 @@ def build_parser() -> argparse.ArgumentParser:
 
     _add_simulate_parser(sub)
     _add_analyze_parser(sub)
+    _add_identify_parser(sub)
 
     # --- report (analysis helper) ---
     p = sub.add_parser('report', help='compare all schemes: report.md, results.json and figures')

@@ -565,7 +565,10 @@ def identify_plant(y, u, dt, prior: PlantParameters, excitation=None,
         )
     band = tuple(settings.band_hz)
     if excitation_band_hz is not None:
-        band = (max(band[0], excitation_band_hz[0]), min(band[1], excitation_band_hz[1]))
+        # an LPM window reaching past the excited band has nothing to fit: stay inside it
+        inset = (settings.lpm_half_width + 1) / (len(u) * dt)
+        band = (max(band[0], excitation_band_hz[0] + inset),
+                min(band[1], excitation_band_hz[1] - inset))
     prior = prior.replace(sample_period=dt)
     responses = frequency_responses(y, u, dt, excitation, band, settings)
     coherent = (responses.input_coherence >= settings.coherence_min) & np.any(

@@ -56,6 +56,7 @@ RUN_TOPICS: Mapping[str, str] = {
     'reference': JOINT_STATE_TYPE,
     'disturbance': WRENCH_TYPE,
     '/diagnostics': DIAGNOSTICS_TYPE,
+    'excitation': WRENCH_TYPE,
 }
 STORAGES = {'mcap': StoragePlugin.MCAP, 'sqlite3': StoragePlugin.SQLITE3}
 DEFAULT_FLUSH_PERIOD_S = 0.5

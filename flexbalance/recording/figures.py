@@ -103,3 +103,48 @@ def plot_identification(identified, path):
     for a in axes:
         a.grid(True, which='both', alpha=0.3)
     save_figure(fig, path)
+
+
+def plot_plant_identification(result, dt, path, window_s=2.0):
+    """
+    Plot the identified plant: measured and model responses, coherence, a time-domain fit.
+
+    ``result`` is an :class:`~flexbalance.analysis.plant_identification.IdentificationResult`.
+    """
+    r = result.responses
+    labels = ('phi_m [rad/(N·m)]', 'dphi_m [rad/(s·N·m)]', 'a_m [m/(s²·N·m)]')
+    fig, axes = plt.subplots(3, 2, figsize=(12, 9))
+    for i, label in enumerate(labels):
+        ax = axes[i, 0]
+        ax.semilogx(r.frequency_hz, 20 * np.log10(np.abs(r.response[:, i])), lw=0.5,
+                    alpha=0.6, label='measured')
+        ax.semilogx(r.frequency_hz, 20 * np.log10(np.sqrt(r.variance[:, i])), lw=0.5,
+                    alpha=0.6, label='measured σ')
+        ax.semilogx(r.frequency_hz, 20 * np.log10(np.abs(result.model_response[:, i])),
+                    lw=1.2, label='identified model')
+        ax.set_ylabel(f'|G| {label} [dB]')
+        ax.grid(True, which='both', alpha=0.3)
+    axes[0, 0].legend(loc='best', fontsize=8)
+    axes[2, 0].set_xlabel('frequency [Hz]')
+    ax = axes[0, 1]
+    for i, name in enumerate(('phi_m', 'dphi_m', 'a_m')):
+        ax.semilogx(r.frequency_hz, r.coherence[:, i], lw=0.6, label=name)
+    ax.semilogx(r.frequency_hz, r.input_coherence, lw=0.6, label='u')
+    ax.set_ylabel('coherence γ²')
+    ax.set_ylim(0, 1.05)
+    ax.legend(loc='best', fontsize=8)
+    ax.grid(True, which='both', alpha=0.3)
+    meas, pred = result.time_fit['measured'], result.time_fit['predicted']
+    n = len(meas)
+    a = n // 2
+    b = min(n, a + int(round(window_s / dt)))
+    t = np.arange(a, b) * dt
+    vaf = result.fit['vaf_pct']
+    for ax, i, name in ((axes[1, 1], 0, 'phi_m'), (axes[2, 1], 2, 'a_m')):
+        ax.plot(t, meas[a:b, i], lw=0.6, label='measured (band-passed)')
+        ax.plot(t, pred[a:b, i], lw=1.0, label='model · u')
+        ax.set_ylabel(f'{name} (VAF {vaf[name]:.1f} %)')
+        ax.grid(True, alpha=0.3)
+    axes[1, 1].legend(loc='best', fontsize=8)
+    axes[2, 1].set_xlabel('time [s]')
+    save_figure(fig, path)

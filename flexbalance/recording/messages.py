@@ -114,6 +114,7 @@ def export_simulation(
     mounting: ImuMounting | None = None,
     storage: str = 'mcap',
     start_ns: int = 0,
+    excitation=None,
 ) -> dict:
     """
     Write an offline run as the bag the metrics node records of the same run.
@@ -139,6 +140,9 @@ def export_simulation(
         Storage of the bag.
     start_ns : int
         Stamp of the first sample.
+    excitation : array_like, optional
+        The identification excitation added to each command (N·m): written on ``excitation``
+        with the sample's stamp, as the controller node publishes it.
 
     Returns
     -------
@@ -155,6 +159,7 @@ def export_simulation(
     noise = (0.0, 0.0, 0.0) if plant.imu.ideal else tuple(plant.imu.noise_variance)
     stamps = start_ns + dt_ns * np.arange(len(result.t), dtype=np.int64)
     names = ('imu', 'imu_ideal', 'command', 'reference', 'disturbance')
+    names += ('excitation',) if excitation is not None else ()
     topics = {f'/{k}': RUN_TOPICS[k] for k in names}
     ref_changes = dict(_changes(result.reference))
     dist_changes = dict(_changes(result.disturbance))
@@ -171,4 +176,6 @@ def export_simulation(
             ideal = encode(result.y_ideal[k], mounting)
             bag.write_message('/imu_ideal', ns, imu_message(ns, ideal))
             bag.write_message('/command', ns, wrench_message(ns, plane, float(result.u[k])))
+            if excitation is not None:
+                bag.write_message('/excitation', ns, wrench_message(ns, plane, float(excitation[k])))
         return dict(bag.counts)

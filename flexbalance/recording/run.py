@@ -36,6 +36,7 @@ ROLE_TYPES = {
     'reference': JOINT_STATE_TYPE,
     'disturbance': WRENCH_TYPE,
     'diagnostics': DIAGNOSTICS_TYPE,
+    'excitation': WRENCH_TYPE,
 }
 GAP_FACTOR = 1.5  # a stamp step longer than this many sample periods is a gap
 
@@ -54,6 +55,7 @@ class TopicNames:
     reference: str = 'reference'
     disturbance: str = 'disturbance'
     diagnostics: str = '/diagnostics'
+    excitation: str = 'excitation'
     required: frozenset = frozenset({'imu'})
 
 
