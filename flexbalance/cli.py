@@ -30,6 +30,8 @@ from .report.report import build_report
 from .schemes import make_scheme, scheme_class, scheme_names, scheme_parameters_from_config
 from .simulation import SCENARIOS, simulate, text_progress
 
+IDENTIFY_TAIL_S = 0.5  # simulate --scenario identify: balance on after the excitation, s
+
 
 # ---- helpers ------------------------------------------------------------------------------
 def _parse_value(text: str):
@@ -38,8 +40,6 @@ def _parse_value(text: str):
         return json.loads(text)
     except json.JSONDecodeError:
         return text
-
-IDENTIFY_TAIL_S = 0.5  # simulate --scenario identify: balance on after the excitation, s
 
 
 def parse_overrides(items) -> dict:

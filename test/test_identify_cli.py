@@ -19,7 +19,7 @@ DT = NOMINAL.sample_period
 
 
 def _write_with_rosbags_alone(path, y, u, excitation, start_ns=1_700_000_000_000_000_000):
-    """A bag as any ROS 2 user's recorder writes it: rosbags' Writer and Jazzy types only."""
+    """Write a bag as any ROS 2 recorder does: rosbags' Writer and Jazzy types only."""
     store = get_typestore(Stores.ROS2_JAZZY)
     T = store.types
     mounting = ImuMounting.for_plane('frontal', length=NOMINAL.length, gravity=NOMINAL.gravity)
@@ -64,8 +64,8 @@ def _record(duration_s, rms_nm=3.0, seed=0):
     settings = ExcitationSettings(enabled=True, duration_s=duration_s, rms_nm=rms_nm)
     exc = Excitation(settings, NOMINAL.torque_max, DT)
     n = exc.n_samples + 200
-    res = simulate(NOMINAL, ExcitedScheme(make_scheme('pd_plus', NOMINAL), exc, NOMINAL.torque_max),
-                   n_samples=n, seed=seed)
+    scheme = ExcitedScheme(make_scheme('pd_plus', NOMINAL), exc, NOMINAL.torque_max)
+    res = simulate(NOMINAL, scheme, n_samples=n, seed=seed)
     return res.y, res.u, np.array([exc.at(k) for k in range(n)])
 
 

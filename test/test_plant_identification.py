@@ -12,8 +12,8 @@ import math
 
 from flexbalance.analysis.measures import spec_measures
 from flexbalance.analysis.plant_identification import (
-    identify_plant,
     IdentificationRefused,
+    identify_plant,
     model_response,
     ordered_modes,
 )
@@ -52,7 +52,7 @@ def _excitation(duration_s=60.0, rms_nm=3.0, torque_max=NOMINAL.torque_max, **kw
 
 
 def record_simulator(true, scheme_name='pd_plus', seed=1, **excitation):
-    """Closed loop of the project's simulator: (y, u, excitation per sample)."""
+    """Record the closed loop of the project's simulator: (y, u, excitation, settings)."""
     settings, exc = _excitation(torque_max=true.torque_max, **excitation)
     n = exc.n_samples + 500
     scheme = ExcitedScheme(make_scheme(scheme_name, NOMINAL), exc, true.torque_max)
@@ -104,7 +104,7 @@ def _independent_plant(p):
 
 
 def record_independent(true, scheme_name='kalman_lqr', seed=3, **excitation):
-    """The closed loop with the independent plant, noise and quantisation of this file."""
+    """Record the closed loop with the independent plant, noise and quantisation here."""
     settings, exc = _excitation(torque_max=true.torque_max, **excitation)
     Phi, Gam, C = _independent_plant(true)
     n = exc.n_samples + 500
@@ -229,6 +229,7 @@ def test_saturated_is_refused():
 
 def test_a_fall_is_refused():
     n = 25000
+
     class Limp:  # no balance torque: the unstable pendulum falls
         name, last_command = 'limp', 0.0
 
@@ -246,16 +247,16 @@ def test_a_fall_is_refused():
 
 # ---- more plants (slow) -----------------------------------------------------------------------
 MOVES = {
-    'frequencies up': dict(resonance_freqs_hz=(10.3, 14.2, 16.2),
-                           antiresonance_freqs_hz=(11.5, 15.0, 17.1)),
-    'frequencies down': dict(resonance_freqs_hz=(9.3, 13.2, 15.1),
-                             antiresonance_freqs_hz=(10.5, 14.0, 15.8)),
-    'dampings': dict(resonance_damping=(0.025, 0.008, 0.03),
-                     antiresonance_damping=(0.03, 0.01, 0.02)),
-    'lever arm': dict(length=0.82),
-    'mass': dict(mass=55.0),
-    'inertia': dict(inertia_cog=12.5),
-    'actuator lag': dict(actuator_time_constant=0.045),
+    'frequencies up': {'resonance_freqs_hz': (10.3, 14.2, 16.2),
+                       'antiresonance_freqs_hz': (11.5, 15.0, 17.1)},
+    'frequencies down': {'resonance_freqs_hz': (9.3, 13.2, 15.1),
+                         'antiresonance_freqs_hz': (10.5, 14.0, 15.8)},
+    'dampings': {'resonance_damping': (0.025, 0.008, 0.03),
+                 'antiresonance_damping': (0.03, 0.01, 0.02)},
+    'lever arm': {'length': 0.82},
+    'mass': {'mass': 55.0},
+    'inertia': {'inertia_cog': 12.5},
+    'actuator lag': {'actuator_time_constant': 0.045},
 }
 
 

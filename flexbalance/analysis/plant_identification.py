@@ -158,6 +158,7 @@ def check_recording(y, u, dt, torque_max, settings: IdentifySettings, what='the 
     torque_max : float
         Actuator limit, N·m.
     settings : IdentifySettings
+        The limits (duration, fall angle, saturated fraction).
     what : str
         Names the span checked in the messages.
 
@@ -255,7 +256,7 @@ def local_polynomial(x, outputs, dt, band_hz, half_width=6, degree=2):
 
 def frequency_responses(y, u, dt, excitation, band_hz, settings: IdentifySettings):
     """
-    The responses from ``u`` to ``y`` (indirect method with ``excitation``, else direct).
+    Estimate the responses from ``u`` to ``y`` (indirect with ``excitation``, else direct).
 
     Returns
     -------
@@ -396,6 +397,7 @@ def fit_plant(responses: FrequencyResponses, prior: PlantParameters, dt, fixed_n
     Parameters
     ----------
     responses : FrequencyResponses
+        The measured responses and their joint LPM covariance.
     prior : PlantParameters
         Values of the fixed parameters, and the scale of the free ones.
     dt : float
@@ -529,6 +531,7 @@ def identify_plant(y, u, dt, prior: PlantParameters, excitation=None,
         The excitation torque added to the command at each sample; the record is cut to its
         span.  Without it the direct method is used.
     settings : IdentifySettings
+        LPM window, band, refusal limits.
     excitation_band_hz : (float, float), optional
         The excited band, if known (narrows the fitted band).
 
@@ -594,9 +597,8 @@ def identify_plant(y, u, dt, prior: PlantParameters, excitation=None,
     fixed = []
     for _ in range(4):
         plant, ci, info = fit_plant(responses, prior, dt, fixed, start)
-        rel = {k: v for k, v in ci.items()}
-        worst = max(rel, key=rel.get)
-        if rel[worst] <= settings.relative_ci_max:
+        worst = max(ci, key=ci.get)
+        if ci[worst] <= settings.relative_ci_max:
             break
         fixed.append(worst)
         start = plant
@@ -637,8 +639,10 @@ def identify_plant(y, u, dt, prior: PlantParameters, excitation=None,
         'coherent_fraction': fraction,
         'vaf_pct': tf['vaf_pct'],
         'coherent_band': coherent_band,
-        'jacobian': {k: info[k] for k in ('jacobian_condition', 'jacobian_rank', 'n_free',
-                                           'residual_variance_ratio')},
+        'jacobian': {
+            k: info[k]
+            for k in ('jacobian_condition', 'jacobian_rank', 'n_free', 'residual_variance_ratio')
+        },
         'free': info['free'],
         'duration_s': len(u) * dt,
         'sample_period_s': dt,

@@ -56,6 +56,7 @@ from .controller_settings import (
     load_plant,
     safety_config_from_node,
 )
+from .excitation_output import ExcitationOutput
 from .imu_input import imu_input_from_node
 from .log_limiter import LogLimiter
 from .messages import ImuReader, PLANE_TORQUE_AXIS, SerializedCommand, stamp_to_ns
@@ -173,6 +174,8 @@ class ControllerNode(NamedReasons, Node):
             self.get_logger().warn(f'{exc}; publishing message objects')
             self._encode = self._command_message
         self.command_pub = self.create_publisher(WrenchStamped, 'command', RELIABLE)
+        # identification experiment (docs/IDENTIFY.md): off unless excitation.enabled
+        self.excitation = ExcitationOutput(self, self.plant, self._encode, RELIABLE)
         self.diag_pub = self.create_publisher(DiagnosticArray, '/diagnostics', 10)
         # raw: the fields are read from the bytes (ImuReader), no message object per sample
         self._read_imu = ImuReader().sample
@@ -305,6 +308,7 @@ class ControllerNode(NamedReasons, Node):
         self._last_valid_ns = now
         if self.timed_out:
             self._resume()
+        u = self.excitation.add(stamp, u, sec, nanosec)  # before the final clamp ±T_max
         if u >= self._saturation or u <= -self._saturation:
             self.counts['saturated'] += 1
         self._publish(u, sec, nanosec)

@@ -36,6 +36,7 @@ from ..model.parameters import (
 from ..safety import PhysicalBounds, SafetyConfig, StampPolicy
 from ..schemes.base import param
 from ..schemes.registry import scheme_names
+from ..simulation.excitation import ExcitationSettings
 
 TIMEOUT_ACTIONS = ('zero', 'hold')
 # set at run time (ros2 param set); every other controller parameter is read-only
@@ -164,6 +165,7 @@ def declare_controller_parameters(node, plant: PlantParameters | None = None):
     declare_dataclass(node, PhysicalBounds(), 'limits.')
     declare_dataclass(node, StampPolicy(), 'stamps.')
     declare_dataclass(node, SafetyConfig())  # its bounds and stamps: the two lines above
+    declare_dataclass(node, ExcitationSettings(), 'excitation.')
     declare_scheme_parameters(node)
     declare_process_parameters(node)
     unknown = unknown_parameter_names(node)

@@ -20,7 +20,11 @@ import yaml
 from .analyze import FALL_ANGLE_RAD
 from .bag import BagError
 from .run import _held, align, load_run, TopicNames
-from ..analysis.plant_identification import identify_plant, IdentificationRefused, IdentifySettings
+from ..analysis.plant_identification import (
+    IdentificationRefused,
+    identify_plant,
+    IdentifySettings,
+)
 from ..imu_frames import ImuMounting
 from ..report.files import write_atomic, write_json_atomic
 
@@ -125,7 +129,9 @@ def identify_bag(path, out_dir, prior, options: IdentifyOptions = IdentifyOption
     prior : PlantParameters
         The fit's start and the source of the fields the data do not determine.
     options : IdentifyOptions
+        Topics, plane, IMU mounting, identification settings.
     figures : bool
+        Also draw ``identify.png``.
 
     Returns
     -------

@@ -177,5 +177,6 @@ def export_simulation(
             bag.write_message('/imu_ideal', ns, imu_message(ns, ideal))
             bag.write_message('/command', ns, wrench_message(ns, plane, float(result.u[k])))
             if excitation is not None:
-                bag.write_message('/excitation', ns, wrench_message(ns, plane, float(excitation[k])))
+                torque = float(excitation[k])
+                bag.write_message('/excitation', ns, wrench_message(ns, plane, torque))
         return dict(bag.counts)

@@ -12,9 +12,7 @@ Signals
 ``multisine``
     Random-phase multisine over every frequency line ``k / duration_s`` in the band (each line
     excited, so a local-polynomial frequency response estimate sees excitation in every bin);
-    the phases come from ``seed``.  Its amplitude is flat up to :data:`RISE_FROM_HZ`, rises
-    in proportion to frequency up to :data:`RISE_TO_HZ` and is flat above: the pendulum's response falls with frequency (the
-    actuator lag, the inertia) while the IMU noise is white, and the low band needs little.
+    the phases come from ``seed``; its amplitude is flat.
 ``chirp``
     Logarithmic sweep from ``f_min_hz`` to ``f_max_hz`` over ``duration_s``.
 
@@ -37,8 +35,6 @@ RMS_MAX_FRACTION = 0.1  # excitation RMS at most this fraction of T_max
 PEAK_MAX_FRACTION = 0.4  # and its peak at most this fraction: the controller keeps the rest
 F_MAX_NYQUIST_FRACTION = 0.4  # highest excited frequency, as a fraction of the sample rate
 RAMP_S = 0.5  # raised-cosine fade in and out, s
-RISE_FROM_HZ = 2.0  # the multisine's amplitude rises ∝ f above this
-RISE_TO_HZ = 2.0  # and is flat again above this
 
 
 @dataclass(frozen=True)
@@ -64,7 +60,9 @@ class ExcitationSettings:
         for name in ('f_min_hz', 'f_max_hz', 'rms_nm', 'duration_s', 'start_s'):
             value = getattr(self, name)
             if not (isinstance(value, (int, float)) and math.isfinite(value) and value >= 0):
-                raise ParameterError(f'excitation.{name}: must be a finite number ≥ 0, got {value!r}')
+                raise ParameterError(
+                    f'excitation.{name}: must be a finite number ≥ 0, got {value!r}'
+                )
         if not 0 < self.f_min_hz < self.f_max_hz:
             raise ParameterError(
                 f'excitation: need 0 < f_min_hz < f_max_hz, got {self.f_min_hz} and '
@@ -83,6 +81,7 @@ def check_excitation(settings: ExcitationSettings, torque_max: float, sample_per
     Parameters
     ----------
     settings : ExcitationSettings
+        The excitation asked for.
     torque_max : float
         Actuator limit T_max, N·m.
     sample_period : float
@@ -131,6 +130,7 @@ def excitation_signal(settings: ExcitationSettings, sample_period: float) -> np.
     Parameters
     ----------
     settings : ExcitationSettings
+        Signal, band, RMS, duration, seed.
     sample_period : float
         Sample period, s.
 
@@ -147,8 +147,7 @@ def excitation_signal(settings: ExcitationSettings, sample_period: float) -> np.
         lines = (freqs >= settings.f_min_hz) & (freqs <= settings.f_max_hz)
         rng = np.random.default_rng(settings.seed)
         spectrum = np.zeros(len(freqs), dtype=complex)
-        amplitude = np.clip(freqs[lines], RISE_FROM_HZ, RISE_TO_HZ) / RISE_FROM_HZ
-        spectrum[lines] = amplitude * np.exp(2j * np.pi * rng.random(int(lines.sum())))
+        spectrum[lines] = np.exp(2j * np.pi * rng.random(int(lines.sum())))
         signal = np.fft.irfft(spectrum, n)
     else:
         signal = chirp(
@@ -194,7 +193,7 @@ class Excitation:
 
     @property
     def n_samples(self) -> int:
-        """Samples from the first one to the end of the excitation."""
+        """Return the number of samples from the first one to the end of the excitation."""
         return self.start + len(self.signal)
 
 
