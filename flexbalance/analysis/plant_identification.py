@@ -54,6 +54,7 @@ SCALAR_FIELDS = ('length', 'mass', 'inertia_cog', 'actuator_time_constant')
 ALWAYS_FIXED = ('gravity', 'torque_max', 'imu.quantisation')
 SIGNALS = ('phi_m', 'dphi_m', 'a_m')
 PICK_SMOOTH_HZ = 0.2  # moving average of the dB response before peak picking, Hz
+EXCITED_LEVEL = 0.01  # a bin is excited when its smoothed power reaches this share of the top
 
 
 class IdentificationRefused(ValueError):
@@ -100,7 +101,7 @@ class IdentifySettings:
     saturated_fraction_max: float = 0.002
     fall_angle_rad: float = 1.0
     noise_band_hz: tuple = (0.2, 0.45)
-    relative_ci_max: float = 0.5
+    relative_ci_max: float = 1.0
 
 
 @dataclass
@@ -115,6 +116,7 @@ class FrequencyResponses:
     method: str
     joint: np.ndarray  # (F, 4) complex: T_yr of the three signals and T_ur (1: direct)
     joint_covariance: np.ndarray  # (F, 4, 4) complex, E[dT dT^H]
+    lpm_half_width: int  # bins on each side of an estimate's window
 
 
 @dataclass
@@ -186,6 +188,21 @@ def check_recording(y, u, dt, torque_max, settings: IdentifySettings, what='the 
             f'{100 * settings.saturated_fraction_max:.2f} %); the plant is not linear there — '
             f'record with a smaller excitation.rms_nm or a gentler scheme'
         )
+
+
+def excited_band(excitation, dt):
+    """
+    Return the band (Hz) where the excitation's smoothed power spectrum is excited, or None.
+
+    Outside it the excitation is numerically zero: a response estimated there would be noise
+    divided by round-off.
+    """
+    power = np.abs(np.fft.rfft(excitation)) ** 2
+    f = np.fft.rfftfreq(len(excitation), dt)
+    smooth = uniform_filter1d(power, max(1, len(power) // 2000))
+    on = np.nonzero(smooth >= EXCITED_LEVEL * smooth[1:].max())[0]
+    on = on[on > 0]
+    return (float(f[on[0]]), float(f[on[-1]])) if len(on) else None
 
 
 # ---- nonparametric frequency responses --------------------------------------------------------
@@ -282,7 +299,7 @@ def frequency_responses(y, u, dt, excitation, band_hz, settings: IdentifySetting
     )
     G = T[:, :3] / T[:, 3:4]
     variance = _residual_variance(G, cov) / np.abs(T[:, 3:4]) ** 2
-    return FrequencyResponses(f, G, variance, coh[:, :3], input_coherence, method, T, cov)
+    return FrequencyResponses(f, G, variance, coh[:, :3], input_coherence, method, T, cov, n)
 
 
 def _residual_variance(G, cov):
@@ -444,8 +461,13 @@ def fit_plant(responses: FrequencyResponses, prior: PlantParameters, dt, fixed_n
     s2 = float(np.sum(sol.fun**2) / dof)
     sv = np.linalg.svd(J, compute_uv=False)
     rank = int(np.sum(sv > sv[0] * 1e-10)) if len(sv) else 0
+    # neighbouring LPM estimates share their window's data: the covariance counts only one bin
+    # per window (independent estimates), else the CI would claim the data several times over
+    window = 2 * responses.lpm_half_width + 1
+    own = np.broadcast_to((np.arange(len(f)) % window == 0)[:, None], use.shape)[use]
+    rows = np.concatenate([own, own])
     try:
-        cov = np.linalg.inv(J.T @ J) * s2
+        cov = np.linalg.inv(J[rows].T @ J[rows]) * s2
         rel = 1.96 * np.sqrt(np.clip(np.diag(cov), 0, None))
     except np.linalg.LinAlgError:
         rel = np.full(len(free), np.inf)
@@ -533,7 +555,7 @@ def identify_plant(y, u, dt, prior: PlantParameters, excitation=None,
     settings : IdentifySettings
         LPM window, band, refusal limits.
     excitation_band_hz : (float, float), optional
-        The excited band, if known (narrows the fitted band).
+        The excited band (narrows the fitted band); by default found from ``excitation``.
 
     Returns
     -------
@@ -567,6 +589,8 @@ def identify_plant(y, u, dt, prior: PlantParameters, excitation=None,
             'noise fed back through the controller dominates u — record the excitation topic'
         )
     band = tuple(settings.band_hz)
+    if excitation is not None and excitation_band_hz is None:
+        excitation_band_hz = excited_band(excitation, dt)
     if excitation_band_hz is not None:
         # an LPM window reaching past the excited band has nothing to fit: stay inside it
         inset = (settings.lpm_half_width + 1) / (len(u) * dt)
@@ -636,6 +660,7 @@ def identify_plant(y, u, dt, prior: PlantParameters, excitation=None,
     fit = {
         'method': responses.method,
         'band_hz': list(band),
+        'excitation_band_hz': None if excitation_band_hz is None else list(excitation_band_hz),
         'coherent_fraction': fraction,
         'vaf_pct': tf['vaf_pct'],
         'coherent_band': coherent_band,

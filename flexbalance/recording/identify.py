@@ -29,7 +29,6 @@ from ..imu_frames import ImuMounting
 from ..report.files import write_atomic, write_json_atomic
 
 MISSING_MAX_FRACTION = 0.005  # IMU samples missing (gaps) beyond this fraction: refused
-EXCITED_LEVEL = 0.01  # a bin is excited when its power reaches this fraction of the largest
 
 
 @dataclass(frozen=True)
@@ -52,17 +51,6 @@ class IdentifyOptions:
     plane: str = 'frontal'
     mounting: dict = field(default_factory=dict)
     settings: IdentifySettings = IdentifySettings(fall_angle_rad=FALL_ANGLE_RAD)
-
-
-def excited_band(excitation, dt):
-    """Return the band (Hz) in which the excitation's smoothed spectrum is excited."""
-    power = np.abs(np.fft.rfft(excitation)) ** 2
-    f = np.fft.rfftfreq(len(excitation), dt)
-    width = max(1, len(power) // 2000)
-    smooth = np.convolve(power, np.ones(width) / width, mode='same')
-    on = np.nonzero(smooth >= EXCITED_LEVEL * smooth[1:].max())[0]
-    on = on[on > 0]
-    return (float(f[on[0]]), float(f[on[-1]])) if len(on) else None
 
 
 def recorded_series(path, options: IdentifyOptions, prior):
@@ -146,8 +134,8 @@ def identify_bag(path, out_dir, prior, options: IdentifyOptions = IdentifyOption
     """
     started = time.perf_counter()
     y, u, excitation, dt, run = recorded_series(path, options, prior)
-    band = excited_band(excitation, dt) if excitation is not None else None
-    result = identify_plant(y, u, dt, prior, excitation, options.settings, band)
+    result = identify_plant(y, u, dt, prior, excitation, options.settings)
+    band = result.fit['excitation_band_hz']
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     header = (
