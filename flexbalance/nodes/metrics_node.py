@@ -45,6 +45,7 @@ from sensor_msgs.msg import Imu, JointState
 from std_msgs.msg import String
 
 from .controller_node import load_plant
+from .identify_scenario import IDENTIFY_PARAMETER, identify_result
 from .messages import CommandReader, ImuReader
 from .ros_params import (
     declare_mounting_parameters,
@@ -136,7 +137,7 @@ def open_recorders(node) -> list:
 # minimum, maximum
 NODE_PARAMETERS = (
     ('scenario', 'step', "'step' (reference step) or 'impulse' (disturbance pulse); 'none' = "
-        'record only', '', None, None),
+        "record only; 'identify' = record the controller's excitation run", '', None, None),
     ('drive', True, "publish the scenario's reference / disturbance (false: only record and "
         'measure)', '', None, None),
     ('step_deg', 1.0, 'reference step size', 'deg', -10.0, 10.0),
@@ -163,6 +164,7 @@ NODE_PARAMETERS = (
         "scenario's subscriber is not there this long after the start", 's', 0.1, 3600.0),
     ('data_timeout', 2.0, 'report an error if the IMU stream stops this long within the '
         'window', 's', 0.01, 3600.0),
+    IDENTIFY_PARAMETER,
 )
 _ROS_TYPES = {
     bool: ParameterType.PARAMETER_BOOL,
@@ -188,16 +190,21 @@ class MetricsNode(Node):
         self.plant, _ = load_plant(g('plant_config'), g('plane'))
         self.mounting, self.plane = mounting_from_node(self, self.plant.length, self.plant.gravity)
         self.scenario = g('scenario')
-        if self.scenario not in ('step', 'impulse', 'none'):
+        if self.scenario not in ('step', 'impulse', 'none', 'identify'):
             raise ValueError(
-                f"scenario: expected 'step', 'impulse' or 'none', got {self.scenario!r}"
+                f"scenario: expected 'step', 'impulse', 'none' or 'identify', got "
+                f'{self.scenario!r}'
             )
-        self.drive = g('drive') and self.scenario != 'none'
-        if self.scenario == 'step':
+        self.drive = g('drive') and self.scenario not in ('none', 'identify')
+        if self.scenario == 'identify':  # the controller excites; the window is all there is
+            self.event_time, self.amplitude = 0.0, 0.0
+            self.end_time = g('identify_window')
+        elif self.scenario == 'step':
             self.event_time, self.amplitude = g('step_time'), math.radians(g('step_deg'))
         else:
             self.event_time, self.amplitude = g('impulse_start'), g('impulse_torque')
-        self.end_time = self.event_time + g('observe')
+        if self.scenario != 'identify':
+            self.end_time = self.event_time + g('observe')
         self.dt_ns = int(round(self.plant.sample_period * 1e9))
 
         self.records = {k: [] for k in KINDS}
@@ -250,6 +257,10 @@ class MetricsNode(Node):
                     msg_type, name, lambda data, n=name: self._to_bag(n, data), SCHEDULE_QOS,
                     raw=True,
                 )
+            self.excitation_messages = 0
+            self.create_subscription(
+                WrenchStamped, 'excitation', self._on_excitation, RECORD_QOS, raw=True
+            )
             self.create_timer(PIPE_PERIOD_S, self.bag.flush_if_due)
         self.create_timer(FLUSH_PERIOD_S, self._poll)
         self._end_seen_at = None
@@ -330,6 +341,10 @@ class MetricsNode(Node):
         self._to_bag('command', data)
         sec, nanosec, _, torque = self._read_command(data)
         self._record('command', sec * 1_000_000_000 + nanosec, torque)
+
+    def _on_excitation(self, data):
+        self._to_bag('excitation', data)
+        self.excitation_messages += 1
 
     def _on_reference(self, msg):
         if len(msg.position):
@@ -474,6 +489,13 @@ class MetricsNode(Node):
         problems = list(problems)
         if self.scenario == 'none':
             result = {'status': 'ok', 'scenario': 'none', 'samples': int(self.counts['imu'])}
+        elif self.scenario == 'identify':
+            recs = {} if self.t0 is None else self._window(math.inf if end_ns is None else end_ns)
+            result = identify_result(
+                recs.get('imu', []), getattr(self, 'excitation_messages', 0),
+                None if self.bag is None else self.bag.path,
+                problems + [p for p in (self.imu_publisher_problem(),) if p],
+            )
         else:
             problems += [p for p in (self.imu_publisher_problem(),) if p and p not in problems]
             recs = {} if self.t0 is None else self._window(math.inf if end_ns is None else end_ns)
