@@ -298,6 +298,19 @@ def cmd_identify(args):
     return 0
 
 
+def cmd_reindex(args):
+    """Give an unindexed MCAP bag (a killed recorder's) its index; the original is kept."""
+    from .recording.reindex import reindex_bag
+
+    result = reindex_bag(args.bag)
+    if result['original'] is None:
+        print(f'{args.bag}: indexed already, nothing to do')
+    else:
+        print(f'reindexed {result["bag"]} ({sum(result["messages"].values())} messages); '
+              f'the unindexed original is {result["original"]}')
+    return 0
+
+
 def _add_identify_parser(sub):
     p = sub.add_parser(
         'identify', help='estimate the plant (plant.yaml) from a closed-loop recording'
@@ -552,6 +565,9 @@ def build_parser() -> argparse.ArgumentParser:
     _add_simulate_parser(sub)
     _add_analyze_parser(sub)
     _add_identify_parser(sub)
+    p = sub.add_parser('reindex', help="index an MCAP bag a killed recorder left unindexed")
+    p.add_argument('bag', help='rosbag2 directory with an .mcap file')
+    p.set_defaults(func=cmd_reindex)
 
     # --- report (analysis helper) ---
     p = sub.add_parser('report', help='compare all schemes: report.md, results.json and figures')

@@ -59,6 +59,7 @@ RUN_TOPICS: Mapping[str, str] = {
     'excitation': WRENCH_TYPE,
 }
 STORAGES = {'mcap': StoragePlugin.MCAP, 'sqlite3': StoragePlugin.SQLITE3}
+ROS_DISTRO = 'jazzy'  # metadata's ros_distro (``rosbags`` writes its own name there)
 DEFAULT_FLUSH_PERIOD_S = 0.5
 
 _MAGIC = b'\x89MCAP0\r\n'
@@ -122,6 +123,7 @@ class _CrashSafeMcapStorage(McapWriter):
             self._commit(trailer=True)
 
     def close(self, version: int, metadata: str) -> None:  # noqa: D102
+        metadata = _with_ros_distro(metadata)
         super().close(version, metadata)  # summary and footer into the staging buffer
         self._commit(trailer=False)
         os.ftruncate(self._file.fileno(), self._committed)
@@ -156,6 +158,25 @@ class _Writer(Writer):
             Writer.close(self)
         finally:
             self.storage = storage
+        _set_ros_distro(self.metapath)
+
+    def close(self) -> None:  # noqa: D102
+        super().close()
+        _set_ros_distro(self.metapath)
+
+
+def _with_ros_distro(text: str) -> str:
+    return re.sub(r'(?m)^(\s*ros_distro:) rosbags$', rf'\1 {ROS_DISTRO}', text)
+
+
+def _set_ros_distro(metapath: Path) -> None:
+    """Put :data:`ROS_DISTRO` in ``metadata.yaml`` (atomically, as ``rosbags`` writes it)."""
+    text = metapath.read_text('utf8')
+    fixed = _with_ros_distro(text)
+    if fixed != text:
+        tmp = metapath.with_suffix('.yaml.tmp')
+        tmp.write_text(fixed, 'utf8')
+        tmp.replace(metapath)
 
 
 def check_new_bag(path: Path, storage: str, flush_period_s: float) -> None:
@@ -282,6 +303,13 @@ def open_bag(path) -> Reader:
     path = Path(path)
     if not path.exists():
         raise BagError(f'{path}: no such bag (a rosbag2 directory or a .mcap / .db3 file)')
+    if path.is_dir() and not (path / 'metadata.yaml').exists():
+        files = sorted(f.name for f in [*path.glob('*.mcap'), *path.glob('*.db3')])
+        if files:
+            raise BagError(
+                f'{path}: no metadata.yaml in the directory; it holds {", ".join(files)}: give '
+                f'the file itself ({path / files[0]}), it is a bag on its own'
+            )
     try:
         reader = Reader(path)
         reader.open()
