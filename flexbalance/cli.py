@@ -565,7 +565,7 @@ def build_parser() -> argparse.ArgumentParser:
     _add_simulate_parser(sub)
     _add_analyze_parser(sub)
     _add_identify_parser(sub)
-    p = sub.add_parser('reindex', help="index an MCAP bag a killed recorder left unindexed")
+    p = sub.add_parser('reindex', help='index an MCAP bag that a killed recorder left unindexed')
     p.add_argument('bag', help='rosbag2 directory with an .mcap file')
     p.set_defaults(func=cmd_reindex)
 
