@@ -78,7 +78,9 @@ def test_each_scenario_plans_its_topic_and_events():
     assert pulse.topic == 'disturbance' and pulse.subscriber == 'the plant'
     assert pulse.events == ((2.0, -50.0), (2.0 + 0.1, 0.0))  # on, then off after the width
     assert not MetricsSettings(scenario='none').plan.measured
-    assert set(SCENARIOS) == {'step', 'impulse', 'none'}
+    identify = MetricsSettings(scenario='identify', identify_window=12.0).plan
+    assert not identify.measured and identify.keep_records and identify.window == 12.0
+    assert set(SCENARIOS) == {'step', 'impulse', 'none', 'identify'}
 
 
 # ---- sending the scenario -----------------------------------------------------------------------

@@ -37,6 +37,7 @@ from .controller_settings import (
     SchemeBuilder,
 )
 from .diagnostics import DiagnosticsPublisher, publisher_names, to_diagnostic
+from .excitation_output import ExcitationOutput
 from .imu_input import imu_input_from_node
 from .messages import (
     ImuReader,
@@ -133,6 +134,8 @@ class ControllerNode(NamedReasons, Node):
             self._encode = self._command_message
         self.command_pub = self.create_publisher(WrenchStamped, 'command', qos.RELIABLE)
         self.diag = DiagnosticsPublisher(self, self.warnings)
+        # identification experiment (docs/IDENTIFY.md): off unless excitation.enabled
+        self.excitation = ExcitationOutput(self, self.plant, self._encode, qos.RELIABLE)
         # raw: the fields are read from the bytes (ImuReader), no message object per sample
         self._read_imu = ImuReader().sample
         self.imu_sub = self.create_subscription(Imu, 'imu', self._on_imu, qos.SENSOR, raw=True)
@@ -208,6 +211,8 @@ class ControllerNode(NamedReasons, Node):
         now = self._clock.now().nanoseconds if self._sim_time else time_ns()
         u = runtime.on_sample(sec, nanosec, frame_id, q, w, f, cov_o, cov_w, now)
         if u is not None:
+            if runtime.answered:  # the excitation, before the final clamp ±T_max
+                u = self.excitation.add(sec * 1_000_000_000 + nanosec, u, sec, nanosec)
             self.command_pub.publish(self._encode(sec, nanosec, u))
             if runtime.answered:
                 runtime.costs.append(perf_counter_ns() - start)

@@ -14,7 +14,7 @@ import struct
 from builtin_interfaces.msg import Time
 from geometry_msgs.msg import WrenchStamped
 from rclpy.serialization import deserialize_message, serialize_message
-from sensor_msgs.msg import Imu
+from sensor_msgs.msg import Imu, JointState
 
 from ..imu_frames import encode, encode_vectors
 
@@ -503,6 +503,27 @@ class ImuWriter:
         return data
 
 
+
+def scenario_message(topic: str, stamp_ns: int, value: float, plane: str):
+    """
+    Return a scenario's message stamped ``stamp_ns``: a reference step or a disturbance.
+
+    ``'reference'``: a JointState ``balance`` at angle ``value`` (rad), at rest;
+    ``'disturbance'``: a WrenchStamped of ``value`` N·m about the plane's axis.
+    """
+    if topic == 'reference':
+        msg = JointState()
+        msg.header.stamp = ns_to_stamp(stamp_ns)
+        msg.name = ['balance']
+        msg.position = [float(value)]
+        msg.velocity = [0.0]
+        return msg
+    msg = WrenchStamped()
+    msg.header.stamp = ns_to_stamp(stamp_ns)
+    set_torque(msg, plane, value)
+    return msg
+
+
 __all__ = [
     'CommandReader',
     'deserialize',
@@ -519,6 +540,7 @@ __all__ = [
     'PLANE_TORQUE_AXIS',
     'SerializedCommand',
     'SerializedImu',
+    'scenario_message',
     'SerializedReader',
     'set_torque',
     'stamp_to_ns',

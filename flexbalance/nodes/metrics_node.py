@@ -16,9 +16,10 @@ subscribes, publishes, logs and writes.  Topics and parameters: docs/NODES.md.
 
 from __future__ import annotations
 
+import math
 import time
 
-from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
+from diagnostic_msgs.msg import DiagnosticArray
 from geometry_msgs.msg import WrenchStamped
 from rclpy.node import Node
 from rclpy.task import Future
@@ -27,9 +28,10 @@ from std_msgs.msg import String
 
 from . import qos
 from .controller_settings import load_plant
+from .diagnostics import DiagnosticsPublisher, to_diagnostic
+from .identify_scenario import identify_result
 from .messages import (
-    CommandReader, get_torque, ImuReader, ns_to_stamp, set_torque, stamp_to_ns,
-    UndecodableMessage,
+    CommandReader, get_torque, ImuReader, scenario_message, stamp_to_ns, UndecodableMessage,
 )
 from .ros_params import dataclass_from_node, declare_dataclass, declare_mounting_parameters
 from .ros_params import mounting_from_node
@@ -74,6 +76,7 @@ class MetricsNode(Node):
             self._open_bag(s.bag_path)
         self.result = None
         self.finished = Future()
+        self.excitation_messages = 0  # on `excitation` (the identify scenario)
 
         self.reference_pub = self.create_publisher(JointState, 'reference', qos.SCENARIO)
         self.disturbance_pub = self.create_publisher(WrenchStamped, 'disturbance', qos.SCENARIO)
@@ -108,9 +111,12 @@ class MetricsNode(Node):
             ):
                 bag_it = lambda data, n=name: self._to_bag(n, data)  # noqa: E731
                 self.create_subscription(msg_type, name, bag_it, qos.SCHEDULE, raw=True)
+            self.create_subscription(
+                WrenchStamped, 'excitation', self._on_excitation, qos.RECORD, raw=True
+            )
             self.create_timer(PIPE_PERIOD_S, self.bag.flush_if_due)
         self.create_subscription(DiagnosticArray, '/diagnostics', self._on_diagnostics, 100)
-        self.diag_pub = self.create_publisher(DiagnosticArray, '/diagnostics', 10)
+        self.diag = DiagnosticsPublisher(self, self.warnings)
         self.create_timer(DIAGNOSTICS_PERIOD_S, self._publish_diagnostics)
         self.create_timer(FLUSH_PERIOD_S, self._poll)
         plan = self.run.plan
@@ -214,36 +220,20 @@ class MetricsNode(Node):
                         f'({self.run.plant_command_timeouts} so far)'
                     )
 
-    def diagnostics(self) -> DiagnosticStatus:
-        """Return the recorder's status: messages recorded, undecodable ones."""
-        status = self.run.status()
-        out = DiagnosticStatus(
-            name=DIAGNOSTIC_NAME, level=bytes([status.level]), message=status.message
-        )
-        out.values = [KeyValue(key=k, value=v) for k, v in status.values.items()]
-        return out
+    def diagnostics(self):
+        """Return the recorder's status (a DiagnosticStatus): messages, undecodable ones."""
+        return to_diagnostic(self.run.status(), DIAGNOSTIC_NAME)
 
     def _publish_diagnostics(self):
-        for line in self.warnings.flush():
-            self.get_logger().warn(line)
-        arr = DiagnosticArray()
-        arr.header.stamp = self.get_clock().now().to_msg()
-        arr.status = [self.diagnostics()]
-        self.diag_pub.publish(arr)
+        self.diag.publish(self.diagnostics())
+
+    def _on_excitation(self, data):
+        self._to_bag('excitation', data)
+        self.excitation_messages += 1
 
     # ---- driving and finishing -----------------------------------------------------------------
     def _publish_event(self, topic, stamp_ns, value):
-        if topic == 'reference':
-            msg = JointState()
-            msg.header.stamp = ns_to_stamp(stamp_ns)
-            msg.name = ['balance']
-            msg.position = [value]
-            msg.velocity = [0.0]
-        else:
-            msg = WrenchStamped()
-            msg.header.stamp = ns_to_stamp(stamp_ns)
-            set_torque(msg, self.plane, value)
-        self._event_pubs[topic].publish(msg)
+        self._event_pubs[topic].publish(scenario_message(topic, stamp_ns, value, self.plane))
 
     def _poll(self):
         for recorder in self.recorders:
@@ -261,6 +251,12 @@ class MetricsNode(Node):
     def finish(self, end_ns=None, problems=()):
         """Compute, log, publish and write the report of the recorded window."""
         result = self.run.result(end_ns, problems, self.imu_publisher_problem)
+        if self.run.plan.name == 'identify':  # can `flexbalance identify` take the bag?
+            end = math.inf if end_ns is None else end_ns
+            rows = self.run.window(end)['imu'] if self.run.t0 is not None else []
+            problems = [*problems, *filter(None, [self.imu_publisher_problem()])]
+            bag = None if self.bag is None else self.bag.path
+            result.update(identify_result(rows, self.excitation_messages, bag, problems))
         self.result = result
         self._report(result)
         if not self.finished.done():

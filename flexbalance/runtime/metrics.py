@@ -53,6 +53,10 @@ class Plan:
         Step size (rad) or pulse torque (N·m), as :func:`evaluate` takes it.
     events : tuple of (float, float)
         ``(time after t0 in s, value)`` of each message sent on ``topic``.
+    window : float or None
+        s after ``t0`` the window ends (None: ``observe`` after the event).
+    keep_records : bool
+        Keep the records of a scenario that measures nothing (its verdict needs them).
 
     """
 
@@ -62,6 +66,8 @@ class Plan:
     event_time: float
     amplitude: float
     events: Tuple[Tuple[float, float], ...] = ()
+    window: Optional[float] = None
+    keep_records: bool = False
 
     @property
     def measured(self) -> bool:
@@ -90,11 +96,17 @@ def _record_only(s: 'MetricsSettings') -> Plan:
     return Plan('none', None, '', s.impulse_start, s.impulse_torque)
 
 
+def _identify(s: 'MetricsSettings') -> Plan:
+    # the controller excites (excitation.enabled); the recording is all there is to do
+    return Plan('identify', None, '', 0.0, 0.0, window=s.identify_window, keep_records=True)
+
+
 # scenario name → its plan from the settings: what is driven and measured
 SCENARIOS: Dict[str, Callable[['MetricsSettings'], Plan]] = {
     'step': _step,
     'impulse': _impulse,
     'none': _record_only,
+    'identify': _identify,
 }
 
 
@@ -104,7 +116,7 @@ class MetricsSettings:
 
     scenario: str = param(
         'step', '', "'step' (reference step) or 'impulse' (disturbance pulse); 'none' = "
-        'record only'
+        "record only; 'identify' = record the controller's excitation run"
     )
     drive: bool = param(
         True, '', "publish the scenario's reference / disturbance (false: only record and "
@@ -151,6 +163,10 @@ class MetricsSettings:
     data_timeout: float = param(
         2.0, 's', 'report an error if the IMU stream stops this long within the window',
         0.01, 3600.0
+    )
+    identify_window: float = param(
+        61.5, 's', "scenario 'identify': recording window from the first IMU sample "
+        '(excitation start + duration + a tail)', 1.0, 3600.0
     )
 
     def __post_init__(self):
@@ -240,7 +256,11 @@ class MetricsRun:
         self.settings, self.plant, self.started = settings, plant, started
         self.plan = settings.plan
         self.drive = settings.drive and self.plan.measured
-        self.end_time = self.plan.event_time + settings.observe
+        self.end_time = (
+            self.plan.window
+            if self.plan.window is not None
+            else self.plan.event_time + settings.observe
+        )
         self.dt_ns = int(round(plant.sample_period * 1e9))
         self.records = {k: [] for k in KINDS}
         self.counts = dict.fromkeys(KINDS, 0)
@@ -272,7 +292,7 @@ class MetricsRun:
     def record(self, kind: str, stamp_ns: int, values) -> None:
         """Count (and for a measured scenario keep) one message ``(stamp, *values)``."""
         self.counts[kind] += 1
-        if self.plan.measured:
+        if self.plan.measured or self.plan.keep_records:
             self.records[kind].append((stamp_ns, *values))
 
     def effective(self, stamp_ns: int) -> int:
