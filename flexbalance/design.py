@@ -12,10 +12,9 @@ by hand:
 * :func:`kalman_gains` — steady-state Kalman filter, update *and* predictor gains.
 * :func:`static_feedforward` — the steady state ``(M_x, M_u)`` that puts an output at 1.
 
-Closed-loop measures and the design search run simulations and live one layer up:
+Closed-loop measures and the design search run simulations and live higher up:
 :func:`flexbalance.analysis.closed_loop.closed_loop_eigenvalues`,
-:func:`flexbalance.analysis.measures.spec_measures`,
-:func:`flexbalance.analysis.tuning.grid_search`.
+:func:`flexbalance.analysis.measures.step_impulse_measures`, :mod:`flexbalance.tuning`.
 
 Conventions: the discrete system is ``x⁺ = A x + B u``, ``y = C x``; a state-feedback gain
 ``K`` acts as ``u = −K x``; the Kalman filter's process noise enters as ``x⁺ = A x + B u + w``

@@ -41,12 +41,13 @@ import math
 
 import numpy as np
 
+from .topics import PLANE_TORQUE_AXIS
+
 AXES = {
     'x': np.array([1.0, 0.0, 0.0]),
     'y': np.array([0.0, 1.0, 0.0]),
     'z': np.array([0.0, 0.0, 1.0]),
 }
-PLANE_AXES = {'frontal': 'x', 'sagittal': 'y'}
 
 
 class ImuFrameError(ValueError):
@@ -114,9 +115,9 @@ class ImuMounting:
     @classmethod
     def for_plane(cls, plane: str, **kwargs) -> 'ImuMounting':
         """Return the standard mounting for ``plane`` ('frontal' → axis x, 'sagittal' → axis y)."""
-        if plane not in PLANE_AXES:
+        if plane not in PLANE_TORQUE_AXIS:
             raise ImuFrameError(f"plane: expected 'frontal' or 'sagittal', got {plane!r}")
-        kwargs.setdefault('axis', PLANE_AXES[plane])
+        kwargs.setdefault('axis', PLANE_TORQUE_AXIS[plane])
         return cls(**kwargs)
 
     @property

@@ -9,6 +9,7 @@ ROOT = Path(__file__).resolve().parent.parent
 LAYERS = [
     'errors',
     'model',
+    'topics',
     'imu_frames',
     'design',
     'estimation',

@@ -22,7 +22,8 @@ pytestmark = pytest.mark.slow  # twelve driver streams closing the loop over DDS
 from flexbalance.model.parameters import PlantParameters  # noqa: E402, I100
 from flexbalance.model.plant import FlexiblePendulum  # noqa: E402
 from flexbalance.nodes.controller_node import ControllerNode  # noqa: E402
-from flexbalance.nodes.ros_params import ns_to_stamp, stamp_to_ns  # noqa: E402
+from flexbalance.nodes.messages import ns_to_stamp  # noqa: E402
+from flexbalance.topics import stamp_ns  # noqa: E402
 from geometry_msgs.msg import WrenchStamped  # noqa: E402
 from rclpy.parameter import Parameter  # noqa: E402
 from ros_harness import Harness  # noqa: E402  (test/ helper)
@@ -121,7 +122,7 @@ class DriverRig(Harness):
         self.node.create_subscription(
             WrenchStamped,
             'command',
-            lambda m: self.answers.setdefault(stamp_to_ns(m.header.stamp), []).append(
+            lambda m: self.answers.setdefault(stamp_ns(m.header.stamp), []).append(
                 m.wrench.torque.x
             ),
             1000,
@@ -135,7 +136,7 @@ class DriverRig(Harness):
 
     def exchange(self, msg, copies=1):
         """Set the clock to the stamp, publish ``msg`` ``copies`` times, wait for the answers."""
-        stamp = stamp_to_ns(msg.header.stamp)
+        stamp = stamp_ns(msg.header.stamp)
         self.clock_pub.publish(Clock(clock=msg.header.stamp))
         self.spin_until(lambda: self.ctrl.get_clock().now().nanoseconds >= stamp)
         have = len(self.answers.get(stamp, []))

@@ -18,7 +18,8 @@ from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus  # noqa: E402,
 from flexbalance.imu_frames import encode, ImuMounting  # noqa: E402
 from flexbalance.model.parameters import PlantParameters  # noqa: E402
 from flexbalance.nodes.controller_node import ControllerNode  # noqa: E402
-from flexbalance.nodes.messages import fill_imu_message, ns_to_stamp, stamp_to_ns  # noqa: E402
+from flexbalance.nodes.messages import fill_imu_message, ns_to_stamp  # noqa: E402
+from flexbalance.topics import stamp_ns  # noqa: E402
 from geometry_msgs.msg import WrenchStamped  # noqa: E402
 from rclpy.parameter import Parameter  # noqa: E402
 from ros_harness import Harness  # noqa: E402  (test/ helper)
@@ -49,7 +50,7 @@ class Rig(Harness):
         self.node.create_subscription(
             WrenchStamped,
             'command',
-            lambda m: self.commands.append((stamp_to_ns(m.header.stamp), m.wrench.torque.x)),
+            lambda m: self.commands.append((stamp_ns(m.header.stamp), m.wrench.torque.x)),
             1000,
         )
         self.node.create_subscription(

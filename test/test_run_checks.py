@@ -90,7 +90,9 @@ def test_the_unstable_fall_is_an_error_not_an_overshoot():
     assert check.reasons[0].startswith('fell: |phi| reached 130.0 deg, past the 12.9 deg')
     # and the report carries no measures, only the reason
     y = np.c_[phi, 0 * T, 0 * T]
-    series = {'t': T, 'y': y, 'y_ideal': y, 'u': np.full_like(T, PLANT.torque_max)}
+    every = np.ones(len(T), dtype=bool)  # both streams hold every sample
+    series = {'t': T, 'y': y, 'y_ideal': y, 'measured': every, 'ideal': every,
+              'u': np.full_like(T, PLANT.torque_max)}
     report = evaluate(series, 'step', EVENT, END, STEP, PLANT)
     assert report['status'] == 'error' and report['reason'].startswith('fell')
     assert report['settling_time_s'] is None and report['overshoot_pct'] is None
@@ -179,7 +181,8 @@ def test_evaluate_reports_the_measures_of_a_valid_run():
     phi, peak = second_order_step()
     zeros = np.zeros_like(T)
     y = np.c_[phi, zeros, zeros]
-    series = {'t': T, 'y': y, 'y_ideal': y, 'u': zeros}
+    every = np.ones(len(T), dtype=bool)
+    series = {'t': T, 'y': y, 'y_ideal': y, 'measured': every, 'ideal': every, 'u': zeros}
     report = evaluate(series, 'step', EVENT, END, STEP, PLANT, problems=())
     assert report['status'] == 'ok' and report['reason'] is None
     assert report['overshoot_pct'] == pytest.approx(100 * (peak / STEP - 1), rel=1e-3)

@@ -6,14 +6,10 @@ The SPEC §4 measures of one scheme: the one evaluator every caller uses.
   offline simulator, measured on the *ideal* IMU angle; a run in which the pendulum falls
   (``|φ_m|`` beyond :func:`~flexbalance.simulation.faults.fall_angle`, or not finite) gives
   ``inf`` for its angle measures, never a number.
-* :func:`spec_measures` — those plus the bandwidth and the ``G_d`` resonance peaks of the
-  analytic linear closed loop, the spectral radius, and the verdict against
-  :data:`~flexbalance.analysis.requirements.REQUIREMENTS` (``meets``, ``margin``).
 
 The report (:func:`flexbalance.analysis.performance.evaluate_scheme`) takes its time-domain
-measures from :func:`step_impulse_measures` and adds the identified frequency responses; the
-design search (:func:`flexbalance.analysis.tuning.grid_search`) ranks by
-:func:`spec_measures`.
+measures from :func:`step_impulse_measures` and adds the analytic and identified frequency
+responses and the verdict.
 """
 
 from __future__ import annotations
@@ -25,9 +21,6 @@ from typing import Callable, Optional
 
 import numpy as np
 
-from .closed_loop import closed_loop
-from .identification import analytic_bandwidth, analytic_peaks, resonance_bands
-from .requirements import requirement_margin, requirements_met
 from .time_domain import impulse_metrics, step_metrics
 from ..model.parameters import PlantParameters
 from ..simulation.faults import fall_angle
@@ -133,58 +126,3 @@ def step_impulse_measures(
     if _fell(phi, plant):
         measures.update(impulse_max_deg=math.inf, impulse_min_deg=-math.inf)
     return StepImpulse(measures, step, step_run, impulse, impulse_run)
-
-
-def spec_measures(
-    scheme, plant: Optional[PlantParameters] = None, resonances: bool = True
-) -> dict:
-    """
-    Return the SPEC §4 measures of ``scheme`` on ``plant`` and the verdict.
-
-    Time-domain measures from :func:`step_impulse_measures` with the ideal sensor; bandwidth
-    and resonance peaks from the analytic linear closed loop.  An unstable closed loop is not
-    simulated: its time-domain measures are ``inf`` (``−inf`` for ``φ_i,min``), bandwidth and
-    peaks ``NaN``.
-
-    Parameters
-    ----------
-    scheme : Scheme
-        Designed scheme (copied for each run).
-    plant : PlantParameters, optional
-        Default: the scheme's nominal plant (pass a variant for robustness).
-    resonances : bool
-        Also compute the ``G_d`` peaks (skip them in a design search).
-
-    Returns
-    -------
-    dict
-        ``stable``, ``spectral_radius``, ``settling_time_s``, ``overshoot_pct``,
-        ``impulse_min_deg``, ``impulse_max_deg``, ``bandwidth_hz``, the effort measures of
-        :class:`StepImpulse`, ``peaks_db`` (3 values, dB re 1 rad/(N·m); if ``resonances``),
-        ``meets`` (every requirement met and the loop stable) and ``margin``
-        (:func:`~flexbalance.analysis.requirements.requirement_margin`; ``inf`` if
-        unstable).
-
-    """
-    plant = plant or scheme.plant
-    loop = closed_loop(scheme, plant)
-    out = {'stable': loop.is_stable, 'spectral_radius': loop.spectral_radius}
-    if loop.is_stable:
-        out.update(step_impulse_measures(scheme, plant).measures)
-        out['bandwidth_hz'] = analytic_bandwidth(loop)
-        if resonances:
-            peaks = analytic_peaks(loop, resonance_bands(plant))
-            out['peaks_db'] = [p.magnitude_db for p in peaks]
-    else:
-        out.update(
-            settling_time_s=math.inf,
-            overshoot_pct=math.inf,
-            impulse_max_deg=math.inf,
-            impulse_min_deg=-math.inf,
-            bandwidth_hz=math.nan,
-        )
-        if resonances:
-            out['peaks_db'] = [math.nan] * len(plant.resonance_omegas)
-    out['meets'] = bool(loop.is_stable and requirements_met(out))
-    out['margin'] = requirement_margin(out) if loop.is_stable else math.inf
-    return out

@@ -18,6 +18,7 @@ import numpy as np
 
 from .run_checks import check_run
 from .time_domain import impulse_metrics, ImpulseMetrics, step_metrics, StepMetrics
+from ..topics import align, phi_signal
 
 KINDS = ('imu', 'imu_ideal', 'command', 'reference', 'disturbance')
 CSV_HEADER = ['kind', 'stamp_ns', 'v0', 'v1', 'v2']
@@ -31,76 +32,56 @@ def aligned_series(records: dict) -> dict:
     """
     Put the recorded topics on the IMU sample times (stamps of ``imu`` or ``imu_ideal``).
 
+    The records as :func:`flexbalance.topics.align` takes them (``grid='either'``: the
+    best-effort ``imu`` may lose a sample the reliable ``imu_ideal`` has).
+
     Parameters
     ----------
     records : dict
-        ``kind → list of (stamp_ns, values...)`` for the kinds of :data:`KINDS`.  Reference and
-        disturbance stamps are the times they take effect.
+        ``kind → list of (stamp_ns, values...)`` for the kinds of :data:`KINDS`, in arrival
+        order.  Reference and disturbance stamps are the times they take effect.
 
     Returns
     -------
     dict
         ``stamp_ns`` (N,) int, ``t`` (N,) s from the first sample, ``y`` (N, 3) measured and
-        ``y_ideal`` (N, 3) ideal ``(φ_m, φ̇_m, a_m)`` (NaN where not recorded), ``u`` (N,)
-        command answering each sample (the held one if none answered), ``reference`` (N, 2),
-        ``disturbance`` (N,).
+        ``y_ideal`` (N, 3) ideal ``(φ_m, φ̇_m, a_m)`` (NaN where not recorded), ``measured``
+        and ``ideal`` (N,) bool where each was recorded, ``u`` (N,) command answering each
+        sample (the held one if none answered), ``answered`` (N,) bool, ``reference``
+        (N, 2), ``disturbance`` (N,).
+
+    Raises
+    ------
+    ValueError
+        If no IMU sample was recorded.
 
     """
-    imu_stamps, imu_values = _unique_rows(records.get('imu', []))
-    ideal_stamps, ideal_values = _unique_rows(records.get('imu_ideal', []))
-    stamps = np.union1d(imu_stamps, ideal_stamps)
-    if not len(stamps):
-        raise ValueError('aligned_series: no IMU samples recorded')
-    n = len(stamps)
-    y = np.full((n, 3), np.nan)
-    y[np.searchsorted(stamps, imu_stamps)] = imu_values
-    ideal = np.full((n, 3), np.nan)
-    ideal[np.searchsorted(stamps, ideal_stamps)] = ideal_values
+    widths = {'imu': 3, 'imu_ideal': 3, 'command': 1, 'reference': 2, 'disturbance': 1}
 
-    def held(kind, width, initial):
-        rows = sorted(records.get(kind, []), key=lambda r: r[0])
-        out = np.tile(np.asarray(initial, dtype=float), (n, 1))
-        if rows:
-            rs = np.array([r[0] for r in rows], dtype=np.int64)
-            vals = np.array([r[1: 1 + width] for r in rows], dtype=float)
-            idx = np.searchsorted(rs, stamps, side='right') - 1  # last change with stamp ≤ t
-            ok = idx >= 0
-            out[ok] = vals[idx[ok]]
-        return out
+    def stream(kind):
+        rows = records.get(kind, [])
+        stamps = np.array([r[0] for r in rows], dtype=np.int64)
+        values = np.array([r[1: 1 + widths[kind]] for r in rows], dtype=float)
+        return stamps, values.reshape(len(rows), widths[kind])
 
-    return {
-        'stamp_ns': stamps,
-        't': (stamps - stamps[0]) * 1e-9,
-        'y': y,
-        'y_ideal': ideal,
-        'u': held('command', 1, [0.0])[:, 0],
-        'reference': held('reference', 2, [0.0, 0.0]),
-        'disturbance': held('disturbance', 1, [0.0])[:, 0],
-    }
-
-
-def _unique_rows(rows):
-    """Return the sorted unique stamps of IMU rows and their first values, (N,), (N, 3)."""
-    rows = sorted(rows, key=lambda r: r[0])
-    stamps, first = np.unique(np.array([r[0] for r in rows], dtype=np.int64), return_index=True)
-    return stamps, np.array([rows[i][1:4] for i in first], dtype=float).reshape(-1, 3)
+    a = align(
+        stream('imu'),
+        stream('imu_ideal'),
+        command=stream('command'),
+        reference=stream('reference'),
+        disturbance=stream('disturbance'),
+        grid='either',
+    )
+    keys = ('stamp_ns', 't', 'y', 'y_ideal', 'measured', 'ideal', 'u', 'answered', 'reference',
+            'disturbance')
+    return {k: getattr(a, k) for k in keys}
 
 
 def _phi(series: dict, signal: str):
-    """
-    Return the φ_m column the measures use, its name and the rows where it was recorded.
-
-    'auto' takes the ideal φ_m if ``imu_ideal`` was recorded at all; rows missing from the
-    chosen stream are left out (a missing sample is no measurement, not a fall).
-    """
-    if signal not in ('auto', 'ideal', 'measured'):
-        raise ValueError(f"signal: expected 'auto', 'ideal' or 'measured', got {signal!r}")
-    has_ideal = bool(np.any(np.isfinite(series['y_ideal'][:, 0])))
-    if signal == 'ideal' and not has_ideal:
-        raise ValueError("measures: signal 'ideal' requested but imu_ideal was not recorded")
-    use_ideal = signal == 'ideal' or (signal == 'auto' and has_ideal)
-    phi = (series['y_ideal'] if use_ideal else series['y'])[:, 0]
-    return phi, 'ideal' if use_ideal else 'measured', np.isfinite(phi)
+    """Return the φ_m column the measures use, its name and its samples (``phi_signal``)."""
+    return phi_signal(
+        series['y'], series['y_ideal'], series['ideal'], series['measured'], signal
+    )
 
 
 def measures(
@@ -129,7 +110,8 @@ def measures(
     torque_max : float
         N·m, for the saturation time.
     signal : {'auto', 'ideal', 'measured'}
-        Which φ_m: the ideal one (SPEC §4 time-domain measures) if recorded ('auto').
+        Which φ_m: the ideal one (SPEC §4 time-domain measures) if it holds every sample
+        ('auto', :func:`flexbalance.topics.phi_signal`).
 
     Returns
     -------

@@ -1,7 +1,10 @@
 """
-ROS message helpers shared by the nodes: stamps, the torque axis of a plane, Imu fields.
+ROS message helpers shared by the nodes: rclpy messages built and kept serialised.
 
-Plain attribute access on rclpy message objects; no node, no parameters.
+Reading a message's fields (stamps, the torque about the plane's axis, the Imu vectors) is the
+topic contract's, :mod:`flexbalance.topics`, for rclpy and ``rosbags`` messages alike;
+``stamp_to_ns``, ``get_torque`` and ``PLANE_TORQUE_AXIS`` here are its names for the modules
+that still import them from this one.  No node, no parameters.
 :class:`SerializedCommand` and :class:`SerializedImu` keep the controller's command and the
 plant's IMU message serialised, so the hot paths patch a few bytes instead of converting a
 message object per sample (:class:`PatchedMessage`).
@@ -16,16 +19,13 @@ from geometry_msgs.msg import WrenchStamped
 from rclpy.serialization import deserialize_message, serialize_message
 from sensor_msgs.msg import Imu
 
-PLANE_TORQUE_AXIS = {'frontal': 'x', 'sagittal': 'y'}
+from ..topics import PLANE_TORQUE_AXIS
+from ..topics import stamp_ns as stamp_to_ns
+from ..topics import torque_about as get_torque
 
 
 class UndecodableMessage(ValueError):
     """Bytes from a raw subscription that are not a message of the expected type."""
-
-
-def stamp_to_ns(stamp) -> int:
-    """Return a builtin_interfaces/Time as integer nanoseconds."""
-    return int(stamp.sec) * 1_000_000_000 + int(stamp.nanosec)
 
 
 def ns_to_stamp(ns: int) -> Time:
@@ -37,11 +37,6 @@ def ns_to_stamp(ns: int) -> Time:
 def set_torque(wrench_stamped, plane: str, value: float) -> None:
     """Put ``value`` (N·m) on the plane's axis of a WrenchStamped's torque."""
     setattr(wrench_stamped.wrench.torque, PLANE_TORQUE_AXIS[plane], float(value))
-
-
-def get_torque(wrench_stamped, plane: str) -> float:
-    """Return the torque (N·m) about the plane's axis of a WrenchStamped."""
-    return float(getattr(wrench_stamped.wrench.torque, PLANE_TORQUE_AXIS[plane]))
 
 
 def fill_imu_message(msg, imu_fields) -> None:
@@ -61,12 +56,6 @@ def fill_imu_message(msg, imu_fields) -> None:
     msg.linear_acceleration_covariance = [
         float(v) for v in imu_fields.linear_acceleration_covariance
     ]
-
-
-def imu_message_vectors(msg):
-    """Return ``(q (w, x, y, z), ω, f)`` as tuples of floats from a ``sensor_msgs/Imu``."""
-    o, w, a = msg.orientation, msg.angular_velocity, msg.linear_acceleration
-    return (o.w, o.x, o.y, o.z), (w.x, w.y, w.z), (a.x, a.y, a.z)
 
 
 class PatchedMessage:
@@ -482,7 +471,6 @@ __all__ = [
     'fill_imu_message',
     'get_torque',
     'IMU_FLOAT64',
-    'imu_message_vectors',
     'ImuReader',
     'ns_to_stamp',
     'PatchedMessage',

@@ -14,8 +14,9 @@ ROS parameters ↔ core parameter objects, shared by the nodes.
 Values coming from ROS (``array.array`` for arrays, None for an unset array) are converted to
 the core's types here; validation is the core's (the dataclass constructors).
 
-The message helpers and :class:`Schedule` moved to :mod:`.messages` and :mod:`.schedule`;
-they are re-exported here for the modules that still import them from this one.
+The message helpers and :class:`~flexbalance.topics.Schedule` moved to :mod:`.messages` and
+:mod:`flexbalance.topics`; they are re-exported here for the nodes that still import them from
+this one.
 """
 
 from __future__ import annotations
@@ -29,21 +30,13 @@ from rcl_interfaces.msg import FloatingPointRange, IntegerRange, ParameterDescri
 from rclpy.exceptions import ParameterUninitializedException
 from rclpy.parameter import Parameter
 
-from .messages import (
-    fill_imu_message,
-    get_torque,
-    imu_message_vectors,
-    ns_to_stamp,
-    PLANE_TORQUE_AXIS,
-    set_torque,
-    stamp_to_ns,
-)
+from .messages import fill_imu_message, get_torque, ns_to_stamp, set_torque, stamp_to_ns
 from .rclpy_compat import closest, declared_names, parameter_overrides
-from .schedule import Schedule
 from ..imu_frames import ImuFrameError, ImuMounting
 from ..model.parameters import ImuParameters, ParameterError, PlantParameters
 from ..schemes.base import SchemeParameterError
 from ..schemes.registry import scheme_class, scheme_names
+from ..topics import PLANE_TORQUE_AXIS, Schedule
 
 _PLANT_UNITS = {
     'gravity': ('m/s²', 'gravitational acceleration g'),
@@ -454,10 +447,9 @@ __all__ = [
     'scheme_values_from_node',
     'to_ros_value',
     'unknown_parameter_names',
-    # moved to .messages / .schedule; re-exported for the modules that import them from here
+    # moved to .messages / flexbalance.topics; re-exported for the nodes that import them here
     'fill_imu_message',
     'get_torque',
-    'imu_message_vectors',
     'ns_to_stamp',
     'PLANE_TORQUE_AXIS',
     'Schedule',

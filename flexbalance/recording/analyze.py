@@ -10,7 +10,8 @@ offline tools use (:func:`~flexbalance.analysis.time_domain.step_metrics`,
 * the baseline (initial value of a step, zero of an impulse's extremes) is φ_m at the first
   sample of the window — for a single event, φ_m[0], as ``flexbalance simulate`` and the metrics
   node take it, so a simulated run gives the simulator's numbers;
-* φ_m is the ideal one when the bag has ``imu_ideal`` (``signal='auto'``), else the measured.
+* φ_m is the ideal one when the bag's ``imu_ideal`` holds every sample (``signal='auto'``),
+  else the measured (:func:`flexbalance.topics.phi_signal`).
 
 A measure that could not be taken is never a number: a fall (|φ_m| beyond
 :data:`FALL_ANGLE_RAD` or not finite) or a step that has not settled by the end of its window
@@ -42,6 +43,7 @@ from ..analysis.identification import (
 from ..analysis.time_domain import impulse_metrics, step_metrics
 from ..imu_frames import ImuMounting
 from ..model import nominal_parameters
+from ..topics import phi_signal
 
 FALL_ANGLE_RAD = 1.0  # |φ_m| beyond this is a fall (as the design tools' screening takes it)
 MEASURES = (
@@ -96,17 +98,6 @@ class AnalysisOptions:
 
 def _plant(options):
     return options.plant if options.plant is not None else nominal_parameters()
-
-
-def _phi(samples: Samples, signal: str):
-    ideal_ok = bool(np.all(np.isfinite(samples.y_ideal[:, 0])))
-    if signal == 'ideal' and not ideal_ok:
-        raise ValueError("signal 'ideal': the bag has no complete imu_ideal stream")
-    if signal not in ('auto', 'ideal', 'measured'):
-        raise ValueError(f"signal: expected 'auto', 'ideal' or 'measured', got {signal!r}")
-    use_ideal = signal == 'ideal' or (signal == 'auto' and ideal_ok)
-    phi = (samples.y_ideal if use_ideal else samples.y)[:, 0]
-    return phi, 'ideal' if use_ideal else 'measured'
 
 
 def _windows(t, events):
@@ -312,7 +303,9 @@ def analyze_bag(path, options: AnalysisOptions = AnalysisOptions()):
     )
     run = load_run(path, options.topics, mounting, options.plane)
     samples = align(run)
-    phi, signal = _phi(samples, options.signal)
+    phi, signal, _ = phi_signal(
+        samples.y, samples.y_ideal, samples.ideal, samples.measured, options.signal
+    )
     has = {role: s is not None and len(s.stamp_ns) > 0 for role, s in run.streams.items()}
     found = find_events(
         samples.t,

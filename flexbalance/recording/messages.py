@@ -1,12 +1,13 @@
 """
-The standard messages of a run, built from the core's signals and read back (``rosbags`` types).
+The standard messages of a run, built from the core's signals (``rosbags`` types).
 
 The conventions are the nodes' (docs/NODES.md): ``sensor_msgs/Imu`` per REP 145 through
 :func:`flexbalance.imu_frames.encode`; command and disturbance as ``geometry_msgs/
 WrenchStamped`` with the torque about the plane's axis; the reference as ``sensor_msgs/
 JointState`` (``position[0]`` = φ_des, ``velocity[0]`` = φ̇_des) stamped with the time it
 takes effect.  :func:`export_simulation` writes an offline run as the bag the metrics node
-records of the same run.
+records of the same run.  They are read back with :mod:`flexbalance.topics` (fields, stamps
+and the plane's axis, for rclpy and ``rosbags`` messages alike).
 """
 
 from __future__ import annotations
@@ -14,15 +15,11 @@ from __future__ import annotations
 import numpy as np
 
 from .bag import BagWriter, IMU_TYPE, JOINT_STATE_TYPE, RUN_TOPICS, typestore, WRENCH_TYPE
-from ..imu_frames import encode, ImuMounting, PLANE_AXES
+from ..imu_frames import encode, ImuMounting
+from ..topics import PLANE_TORQUE_AXIS
 
 DEFAULT_IMU_FRAME = 'imu_link'
 DEFAULT_COMMAND_FRAME = 'base_link'
-
-
-def stamp_ns(header) -> int:
-    """Return ``header.stamp`` as integer nanoseconds."""
-    return int(header.stamp.sec) * 1_000_000_000 + int(header.stamp.nanosec)
 
 
 def _header(ns: int, frame_id: str):
@@ -62,7 +59,7 @@ def wrench_message(ns: int, plane: str, torque: float, frame_id: str = DEFAULT_C
     """Build a ``geometry_msgs/WrenchStamped`` with ``torque`` (N·m) about the plane's axis."""
     types = typestore().types
     t = [0.0, 0.0, 0.0]
-    t['xyz'.index(PLANE_AXES[plane])] = float(torque)
+    t['xyz'.index(PLANE_TORQUE_AXIS[plane])] = float(torque)
     return types[WRENCH_TYPE](
         header=_header(ns, frame_id),
         wrench=types['geometry_msgs/msg/Wrench'](force=_vector3((0, 0, 0)), torque=_vector3(t)),
@@ -78,24 +75,6 @@ def reference_message(ns: int, phi_des: float, dphi_des: float = 0.0):
         velocity=np.array([float(dphi_des)]),
         effort=np.array([], dtype=np.float64),
     )
-
-
-def imu_vectors(msg):
-    """Return ``(q (w, x, y, z), ω, f)`` as tuples, the arguments of ``imu_frames.decode``."""
-    o, w, a = msg.orientation, msg.angular_velocity, msg.linear_acceleration
-    return (o.w, o.x, o.y, o.z), (w.x, w.y, w.z), (a.x, a.y, a.z)
-
-
-def torque_about(msg, plane: str) -> float:
-    """Return the torque (N·m) about the plane's axis of a ``WrenchStamped``."""
-    return float(getattr(msg.wrench.torque, PLANE_AXES[plane]))
-
-
-def reference_values(msg):
-    """Return ``(φ_des, φ̇_des)`` of a JointState reference, or None without a position."""
-    if not len(msg.position):
-        return None
-    return float(msg.position[0]), float(msg.velocity[0]) if len(msg.velocity) else 0.0
 
 
 def _changes(values):

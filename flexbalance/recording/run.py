@@ -3,9 +3,10 @@ A recorded run read from a bag and put on the IMU sample times.
 
 :func:`load_run` reads the topics of a run (any subset but the IMU) and decodes the IMU with
 the controller's own decoder (:func:`flexbalance.imu_frames.decode`); :func:`align` puts
-everything on the IMU samples the way the nodes apply it: the command answering a sample
-carries that sample's stamp and is held until the next one; a reference or disturbance takes
-effect at its stamp (stamp 0: from the sample after the last one received before it).
+everything on the IMU samples the way the nodes apply it (:func:`flexbalance.topics.align`):
+the command answering a sample carries that sample's stamp and is held until the next one; a
+reference or disturbance takes effect at its stamp (stamp 0: from the sample after the last one
+logged before it, :func:`flexbalance.topics.effective_stamp`).
 """
 
 from __future__ import annotations
@@ -26,8 +27,16 @@ from .bag import (
     resolve_topic,
     WRENCH_TYPE,
 )
-from .messages import imu_vectors, reference_values, stamp_ns, torque_about
 from ..imu_frames import decode, ImuFrameError, ImuMounting
+from ..topics import (
+    align as align_samples,
+    effective_stamp,
+    imu_vectors,
+    NO_SAMPLE,
+    reference_values,
+    stamp_ns,
+    torque_about,
+)
 
 ROLE_TYPES = {
     'imu': IMU_TYPE,
@@ -116,7 +125,7 @@ def load_run(path, names: TopicNames, mounting: ImuMounting, plane: str) -> Run:
                 if isinstance(row, str):
                     bad.append(row)
                 else:
-                    rows.append((stamp_ns(msg.header), log_ns) + row)
+                    rows.append((stamp_ns(msg.header.stamp), log_ns) + row)
             width = {'imu': 3, 'imu_ideal': 3, 'reference': 2, 'diagnostics': 0}.get(role, 1)
             streams[role] = _stream(topic, rows, width)
             if bad:
@@ -135,10 +144,12 @@ def _row(role, msg, mounting, plane):
         try:
             return tuple(decode(*imu_vectors(msg), mounting))
         except ImuFrameError as exc:
-            return f'stamp {stamp_ns(msg.header)} ns: {exc}'
+            return f'stamp {stamp_ns(msg.header.stamp)} ns: {exc}'
     if role == 'reference':
         values = reference_values(msg)
-        return values if values is not None else f'stamp {stamp_ns(msg.header)} ns: no position'
+        if values is None:
+            return f'stamp {stamp_ns(msg.header.stamp)} ns: no position'
+        return values
     if role == 'diagnostics':
         return ()
     return (torque_about(msg, plane),)
@@ -153,7 +164,8 @@ class Samples:
     not recorded; ``u`` the command in force (held), ``answered`` whether a command carries the
     sample's stamp; ``reference`` (N, 2); ``disturbance`` (N,); ``dt`` the median sample
     period; ``gaps`` the stamp steps longer than ``GAP_FACTOR·dt``; ``duplicates`` repeated
-    IMU stamps (dropped, first kept).
+    IMU stamps (dropped, first kept); ``measured``, ``ideal`` where each stream has a sample
+    (:class:`flexbalance.topics.Aligned`).
     """
 
     stamp_ns: np.ndarray
@@ -168,63 +180,41 @@ class Samples:
     dt: float
     gaps: list
     duplicates: int
+    measured: np.ndarray
+    ideal: np.ndarray
 
 
 def _effective(stream: Stream, imu_stamps_by_log, imu_log):
-    """Return when scheduled values take effect (stamp 0: after the last IMU received)."""
-    eff = stream.stamp_ns.copy()
-    zero = eff == 0
-    if np.any(zero):
-        idx = np.searchsorted(imu_log, stream.log_ns[zero], side='right') - 1
-        last = np.where(idx >= 0, imu_stamps_by_log[np.maximum(idx, 0)], -1)
-        eff[zero] = last + 1
-    return eff
-
-
-def _held(stamps, change_stamps, values, initial):
-    out = np.tile(np.asarray(initial, dtype=float), (len(stamps), 1))
-    if len(change_stamps):
-        order = np.argsort(change_stamps, kind='stable')
-        cs, vals = change_stamps[order], values[order]
-        idx = np.searchsorted(cs, stamps, side='right') - 1  # last change with stamp ≤ sample
-        ok = idx >= 0
-        out[ok] = vals[idx[ok]]
-    return out
+    """Return when scheduled values take effect: stamp 0 after the last IMU sample logged."""
+    idx = np.searchsorted(imu_log, stream.log_ns, side='right') - 1
+    last = np.where(idx >= 0, imu_stamps_by_log[np.maximum(idx, 0)], NO_SAMPLE)
+    return effective_stamp(stream.stamp_ns, last)
 
 
 def align(run: Run) -> Samples:
     """Put the run's streams on its IMU samples (see the module docstring)."""
     imu = run.streams['imu']
-    stamps, first = np.unique(imu.stamp_ns, return_index=True)
-    duplicates = len(imu.stamp_ns) - len(stamps)
-    y = imu.values[first]
-    log_ns = imu.log_ns[first]
-    n = len(stamps)
-    dt = float(np.median(np.diff(stamps))) * 1e-9 if n > 1 else float('nan')
     by_log = np.argsort(imu.log_ns, kind='stable')
     imu_log = imu.log_ns[by_log]
     imu_stamps_by_log = np.maximum.accumulate(imu.stamp_ns[by_log])
 
-    ideal = np.full((n, 3), np.nan)
-    s_ideal = run.streams.get('imu_ideal')
-    if s_ideal is not None and len(s_ideal.stamp_ns):
-        i = np.searchsorted(stamps, s_ideal.stamp_ns)
-        ok = (i < n) & (stamps[np.minimum(i, n - 1)] == s_ideal.stamp_ns)
-        ideal[i[ok]] = s_ideal.values[ok]
-
-    u = np.zeros(n)
-    answered = np.zeros(n, dtype=bool)
-    cmd = run.streams.get('command')
-    if cmd is not None and len(cmd.stamp_ns):
-        u = _held(stamps, cmd.stamp_ns, cmd.values, [0.0])[:, 0]
-        answered = np.isin(stamps, cmd.stamp_ns)
-
-    def scheduled(role, width):
+    def stream(role, scheduled=False):
         s = run.streams.get(role)
         if s is None or not len(s.stamp_ns):
-            return np.zeros((n, width))
-        return _held(stamps, _effective(s, imu_stamps_by_log, imu_log), s.values, [0.0] * width)
+            return None
+        stamps = _effective(s, imu_stamps_by_log, imu_log) if scheduled else s.stamp_ns
+        return stamps, s.values
 
+    a = align_samples(
+        (imu.stamp_ns, imu.values),
+        stream('imu_ideal'),
+        stream('command'),
+        stream('reference', scheduled=True),
+        stream('disturbance', scheduled=True),
+    )
+    stamps = a.stamp_ns
+    n = len(stamps)
+    dt = float(np.median(np.diff(stamps))) * 1e-9 if n > 1 else float('nan')
     gaps = []
     if n > 1:
         steps = np.diff(stamps) * 1e-9
@@ -238,15 +228,17 @@ def align(run: Run) -> Samples:
             )
     return Samples(
         stamp_ns=stamps,
-        t=(stamps - stamps[0]) * 1e-9,
-        log_ns=log_ns,
-        y=y,
-        y_ideal=ideal,
-        u=u,
-        answered=answered,
-        reference=scheduled('reference', 2),
-        disturbance=scheduled('disturbance', 1)[:, 0],
+        t=a.t,
+        log_ns=imu.log_ns[a.first],
+        y=a.y,
+        y_ideal=a.y_ideal,
+        u=a.u,
+        answered=a.answered,
+        reference=a.reference,
+        disturbance=a.disturbance,
         dt=dt,
         gaps=gaps,
-        duplicates=int(duplicates),
+        duplicates=a.duplicates,
+        measured=a.measured,
+        ideal=a.ideal,
     )
