@@ -167,7 +167,7 @@ def test_align_refuses_a_record_without_samples():
 
 # ---- which φ_m ------------------------------------------------------------------------------
 def _series(n=400, ideal_nan_at=None, ideal_missing_at=None):
-    """Records of a resting run (φ = 0.1 mrad) at the plant's rate, the ideal stream as asked."""
+    """Return the records of a resting run (φ = 0.1 mrad), the ideal stream as asked."""
     stamps = np.arange(n) * int(round(PLANT.sample_period * 1e9))
     records = {k: [] for k in ('imu', 'imu_ideal', 'command', 'reference', 'disturbance')}
     for k, s in enumerate(stamps.tolist()):
