@@ -10,13 +10,16 @@ docs/IDENTIFY.md.
 
 import math
 
-from flexbalance.analysis.measures import spec_measures
+from flexbalance.analysis.closed_loop import closed_loop
+from flexbalance.analysis.identification import analytic_bandwidth, analytic_peaks, resonance_bands
+from flexbalance.analysis.measures import step_impulse_measures
 from flexbalance.analysis.plant_identification import (
     IdentificationRefused,
     identify_plant,
     model_response,
     ordered_modes,
 )
+from flexbalance.analysis.requirements import requirements_met
 from flexbalance.model import nominal_parameters
 from flexbalance.schemes import make_scheme
 from flexbalance.simulation import simulate
@@ -179,10 +182,22 @@ def test_the_independent_integration_matches_the_model_response():
     np.testing.assert_allclose(independent, model_response(MOVED, f, DT), rtol=1e-6)
 
 
+def _spec_verdict(scheme, plant):
+    """Stable on ``plant``, and SPEC §4 met there (ideal sensor; analytic loop)."""
+    loop = closed_loop(scheme, plant)
+    if not loop.is_stable:
+        return {'stable': False, 'meets': False}
+    measures = dict(step_impulse_measures(scheme, plant).measures)
+    measures['bandwidth_hz'] = analytic_bandwidth(loop)
+    peaks = analytic_peaks(loop, resonance_bands(plant))
+    measures['peaks_db'] = [p.magnitude_db for p in peaks]
+    return {'stable': True, 'meets': bool(requirements_met(measures))}
+
+
 def test_the_loop_closes_tuned_on_the_identified_plant(moved_result):
     """A model-based scheme designed on the identified plant, run on the true one."""
-    on_identified = spec_measures(make_scheme('kalman_lqr', moved_result.plant), MOVED)
-    on_true = spec_measures(make_scheme('kalman_lqr', MOVED), MOVED)
+    on_identified = _spec_verdict(make_scheme('kalman_lqr', moved_result.plant), MOVED)
+    on_true = _spec_verdict(make_scheme('kalman_lqr', MOVED), MOVED)
     assert on_identified['stable']
     if on_true['meets']:
         assert on_identified['meets']

@@ -47,7 +47,6 @@ def test_stamps_and_torque_read_the_same_from_rosbags_and_rclpy_messages():
     messages.set_torque(w, 'frontal', 7.25)
     assert stamp_ns(w.header.stamp) == ns and torque_about(w, 'frontal') == 7.25
     # the nodes' names are the contract's functions, not second definitions
-    assert messages.stamp_to_ns is stamp_ns and messages.get_torque is torque_about
     assert messages.PLANE_TORQUE_AXIS is PLANE_TORQUE_AXIS
 
 

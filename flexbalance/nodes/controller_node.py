@@ -39,17 +39,10 @@ from .controller_settings import (
 from .diagnostics import DiagnosticsPublisher, publisher_names, to_diagnostic
 from .excitation_output import ExcitationOutput
 from .imu_input import imu_input_from_node
-from .messages import (
-    ImuReader,
-    PLANE_TORQUE_AXIS,
-    SerializedCommand,
-    stamp_to_ns,
-    UndecodableMessage,
-)
+from .messages import ImuReader, SerializedCommand, UndecodableMessage
 from .rclpy_compat import NamedReasons
 from .ros_params import mounting_from_node
 from .runner import run_nodes
-from .schedule import Schedule
 from ..imu_frames import ImuDecoder
 from ..model.parameters import ParameterError, PlantParameters
 from ..runtime.controller import ControllerRuntime, COST_KEYS
@@ -57,6 +50,7 @@ from ..runtime.log_limiter import LogLimiter
 from ..runtime.status import publisher_conflict
 from ..safety import check_reference, SafeController, SafetyError
 from ..schemes.base import SchemeParameterError
+from ..topics import PLANE_TORQUE_AXIS, Schedule, stamp_ns
 
 DIAGNOSTIC_NAME = 'flexbalance/controller'  # the name of its DiagnosticStatus
 PUBLISHER_CHECK_PERIOD_S = 0.2
@@ -238,7 +232,7 @@ class ControllerNode(NamedReasons, Node):
             self.counts['rejected_references'] += 1
             self._warn(f'{why}; ignored (the reference in force is kept)')
             return
-        self.runtime.reference.add(stamp_to_ns(msg.header.stamp), (phi, dphi))
+        self.runtime.reference.add(stamp_ns(msg.header.stamp), (phi, dphi))
 
     # ---- safe state: IMU timeout, several IMU publishers ----------------------------------------
     def _warn(self, text):

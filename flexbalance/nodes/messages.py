@@ -2,9 +2,8 @@
 ROS message helpers shared by the nodes: rclpy messages built and kept serialised.
 
 Reading a message's fields (stamps, the torque about the plane's axis, the Imu vectors) is the
-topic contract's, :mod:`flexbalance.topics`, for rclpy and ``rosbags`` messages alike;
-``stamp_to_ns``, ``get_torque`` and ``PLANE_TORQUE_AXIS`` here are its names for the modules
-that still import them from this one.  No node, no parameters.
+topic contract's, :mod:`flexbalance.topics`, for rclpy and ``rosbags`` messages alike.  No node,
+no parameters.
 :class:`SerializedCommand` and :class:`SerializedImu` keep the controller's command and the
 plant's IMU message serialised, so the hot paths patch a few bytes instead of converting a
 message object per sample (:class:`PatchedMessage`).
@@ -20,10 +19,7 @@ from rclpy.serialization import deserialize_message, serialize_message
 from sensor_msgs.msg import Imu, JointState
 
 from ..imu_frames import encode, encode_vectors
-
 from ..topics import PLANE_TORQUE_AXIS
-from ..topics import stamp_ns as stamp_to_ns
-from ..topics import torque_about as get_torque
 
 
 class UndecodableMessage(ValueError):
@@ -492,7 +488,6 @@ class ImuWriter:
         return data
 
 
-
 def scenario_message(topic: str, stamp_ns: int, value: float, plane: str):
     """
     Return a scenario's message stamped ``stamp_ns``: a reference step or a disturbance.
@@ -519,19 +514,16 @@ __all__ = [
     'float64_at',
     'frame_id_bytes',
     'fill_imu_message',
-    'get_torque',
     'IMU_FLOAT64',
     'ImuReader',
     'ImuWriter',
     'ns_to_stamp',
     'PatchedMessage',
-    'PLANE_TORQUE_AXIS',
     'SerializedCommand',
     'SerializedImu',
     'scenario_message',
     'SerializedReader',
     'set_torque',
-    'stamp_to_ns',
     'UndecodableMessage',
     'WRENCH_STAMPED_FLOAT64',
 ]

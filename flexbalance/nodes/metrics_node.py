@@ -30,9 +30,7 @@ from . import qos
 from .controller_settings import load_plant
 from .diagnostics import DiagnosticsPublisher, to_diagnostic
 from .identify_scenario import identify_result
-from .messages import (
-    CommandReader, get_torque, ImuReader, scenario_message, stamp_to_ns, UndecodableMessage,
-)
+from .messages import CommandReader, ImuReader, scenario_message, UndecodableMessage
 from .ros_params import dataclass_from_node, declare_dataclass, declare_mounting_parameters
 from .ros_params import mounting_from_node
 from .runner import run_nodes
@@ -47,6 +45,7 @@ from ..report.files import write_json_atomic
 from ..runtime.log_limiter import LogLimiter
 from ..runtime.metrics import MetricsRun, MetricsSettings, result_text
 from ..runtime.status import ERROR
+from ..topics import stamp_ns, torque_about
 
 FLUSH_PERIOD_S = 0.05  # recorders flushed (and the scenario's state looked at) this often
 DIAGNOSTICS_PERIOD_S = 1.0
@@ -204,12 +203,12 @@ class MetricsNode(Node):
     def _on_reference(self, msg):
         if len(msg.position):
             dphi = msg.velocity[0] if len(msg.velocity) else 0.0
-            stamp = self.run.effective(stamp_to_ns(msg.header.stamp))
+            stamp = self.run.effective(stamp_ns(msg.header.stamp))
             self._record('reference', stamp, msg.position[0], dphi)
 
     def _on_disturbance(self, msg):
-        stamp = self.run.effective(stamp_to_ns(msg.header.stamp))
-        self._record('disturbance', stamp, get_torque(msg, self.plane))
+        stamp = self.run.effective(stamp_ns(msg.header.stamp))
+        self._record('disturbance', stamp, torque_about(msg, self.plane))
 
     def _on_diagnostics(self, msg):
         for status in msg.status:

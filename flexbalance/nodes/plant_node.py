@@ -42,12 +42,9 @@ from .ros_params import (
     dataclass_from_node,
     declare_mounting_parameters,
     declare_plant_parameters,
-    get_torque,
     mounting_from_node,
     ns_to_stamp,
     plant_parameters_from_node,
-    Schedule,
-    stamp_to_ns,
 )
 from .runner import run_nodes
 from ..model.plant import FlexiblePendulum
@@ -63,6 +60,7 @@ from ..runtime.plant_loop import (
 from ..runtime.status import publisher_conflict
 from ..safety_checks import CommandDeadman
 from ..simulation.fault_injection import FaultModel
+from ..topics import Schedule, stamp_ns, torque_about
 
 DIAGNOSTIC_NAME = 'flexbalance/plant'  # the name of its DiagnosticStatus
 PUBLISHER_CHECK_PERIOD_S = 0.2
@@ -222,11 +220,11 @@ class PlantNode(Node):
         self.loop.on_command(sec * 1_000_000_000 + nanosec, u)
 
     def _on_disturbance(self, msg):
-        d = get_torque(msg, self.plane)
+        d = torque_about(msg, self.plane)
         if not math.isfinite(d):
             self._warn('disturbance: ignoring a non-finite torque')
             return
-        self.disturbance.add(stamp_to_ns(msg.header.stamp), d)
+        self.disturbance.add(stamp_ns(msg.header.stamp), d)
 
     # ---- actuator safety: second command publisher, diagnostics ------------------------------
     def _warn(self, text):

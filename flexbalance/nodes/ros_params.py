@@ -14,9 +14,7 @@ ROS parameters ↔ core parameter objects, shared by the nodes.
 Values coming from ROS (``array.array`` for arrays, None for an unset array) are converted to
 the core's types here; validation is the core's (the dataclass constructors).
 
-The message helpers and :class:`~flexbalance.topics.Schedule` moved to :mod:`.messages` and
-:mod:`flexbalance.topics`; they are re-exported here for the nodes that still import them from
-this one.
+The message helpers (:mod:`.messages`) used by the nodes' tests are re-exported here.
 """
 
 from __future__ import annotations
@@ -30,13 +28,13 @@ from rcl_interfaces.msg import FloatingPointRange, IntegerRange, ParameterDescri
 from rclpy.exceptions import ParameterUninitializedException
 from rclpy.parameter import Parameter
 
-from .messages import fill_imu_message, get_torque, ns_to_stamp, set_torque, stamp_to_ns
+from .messages import fill_imu_message, ns_to_stamp, set_torque
 from .rclpy_compat import closest, declared_names, parameter_overrides
 from ..imu_frames import ImuFrameError, ImuMounting
 from ..model.parameters import ImuParameters, ParameterError, PlantParameters
 from ..schemes.base import SchemeParameterError
 from ..schemes.registry import scheme_class, scheme_names
-from ..topics import PLANE_TORQUE_AXIS, Schedule
+from ..topics import PLANE_TORQUE_AXIS
 
 _PLANT_UNITS = {
     'gravity': ('m/s²', 'gravitational acceleration g'),
@@ -449,10 +447,6 @@ __all__ = [
     'unknown_parameter_names',
     # moved to .messages / flexbalance.topics; re-exported for the nodes that import them here
     'fill_imu_message',
-    'get_torque',
     'ns_to_stamp',
-    'PLANE_TORQUE_AXIS',
-    'Schedule',
     'set_torque',
-    'stamp_to_ns',
 ]

@@ -19,7 +19,7 @@ import yaml
 
 from .analyze import FALL_ANGLE_RAD
 from .bag import BagError
-from .run import _held, align, load_run, TopicNames
+from .run import align, load_run, TopicNames
 from ..analysis.plant_identification import (
     IdentificationRefused,
     identify_plant,
@@ -27,6 +27,7 @@ from ..analysis.plant_identification import (
 )
 from ..imu_frames import ImuMounting
 from ..report.files import write_atomic, write_json_atomic
+from ..topics import held
 
 MISSING_MAX_FRACTION = 0.005  # IMU samples missing (gaps) beyond this fraction: refused
 
@@ -92,14 +93,14 @@ def recorded_series(path, options: IdentifyOptions, prior):
             int(round((samples.stamp_ns[-1] - samples.stamp_ns[0]) * 1e-9 / samples.dt)) + 1
         ) * int(round(samples.dt * 1e9))
         y = np.column_stack([np.interp(grid, samples.stamp_ns, y[:, i]) for i in range(3)])
-        u = _held(grid, samples.stamp_ns, u[:, None], [0.0])[:, 0]
+        u = held(grid, samples.stamp_ns, u[:, None], [0.0])[:, 0]
         stamps = grid
     else:
         stamps = samples.stamp_ns
     exc_stream = run.streams.get('excitation')
     excitation = None
     if exc_stream is not None and len(exc_stream.stamp_ns):
-        excitation = _held(stamps, exc_stream.stamp_ns, exc_stream.values, [0.0])[:, 0]
+        excitation = held(stamps, exc_stream.stamp_ns, exc_stream.values, [0.0])[:, 0]
     return y, u, excitation, samples.dt, run
 
 

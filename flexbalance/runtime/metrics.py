@@ -22,6 +22,7 @@ from .status import ERROR, OK, Status, WARN
 from ..analysis.recorded import aligned_series, error_result, evaluate, KINDS
 from ..errors import ParameterError
 from ..schemes.base import param
+from ..topics import effective_stamp, NO_SAMPLE
 
 # the scenario must be sent this long (stamp time) before its event, else it is scheduled
 # relative to the newest sample (discovery took longer than the event time)
@@ -269,7 +270,7 @@ class MetricsRun:
         self._plant_timeouts_at_start = None
         self._reported_undecodable = 0  # the total at the last status
         self.t0 = None
-        self.last_imu_stamp = 0
+        self.last_imu_stamp = NO_SAMPLE
         self._last_imu_wall = None
         self.driven = False
         self.reached = False  # sent matched, and its subscriber still matched at the event
@@ -297,7 +298,7 @@ class MetricsRun:
 
     def effective(self, stamp_ns: int) -> int:
         """Return when a schedule stamped ``stamp_ns`` takes effect (0: after the last sample)."""
-        return stamp_ns if stamp_ns else self.last_imu_stamp + 1
+        return effective_stamp(stamp_ns, self.last_imu_stamp)
 
     def reject(self, kind: str) -> None:
         """Count bytes on raw topic ``kind`` that are no message of its type."""
