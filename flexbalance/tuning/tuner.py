@@ -67,6 +67,7 @@ class TuneResult:
     corrections: Dict[str, float] = field(default_factory=dict)
     goal_source: str = ''
     plant: dict = field(default_factory=dict)
+    robust: dict = field(default_factory=dict)
 
     @staticmethod
     def robust_peaks(verification: Verification) -> List[float]:
@@ -119,6 +120,7 @@ class TuneResult:
             'goals_file': self.goal_source,
             'corrections': self.corrections,
             'history': self.history.as_dict(),
+            **self.robust,
         }
 
 
@@ -198,6 +200,7 @@ def tune(
     seed: int = 0,
     settings: Optional[SearchSettings] = None,
     progress: bool = True,
+    starts=(),
 ) -> TuneResult:
     """
     Tune scheme ``name`` (see the module docstring).
@@ -218,19 +221,21 @@ def tune(
         Default: the goals file's ``search`` section, then :data:`FAST_BUDGET` if ``fast``.
     progress : bool
         Show a progress bar (tqdm, on stderr).
+    starts : sequence of SchemeParameters
+        Further start points of the search (besides the default preset).
 
     """
     from threadpoolctl import threadpool_limits
 
     # the matrices are ≤ 40×40: BLAS threads only add overhead (and contend on a busy machine)
     with threadpool_limits(limits=1, user_api='blas'):
-        return _tune(name, goals, plants, fast, seed, settings, progress)
+        return _tune(name, goals, plants, fast, seed, settings, progress, starts)
 
 
-def _tune(name, goals, plants, fast, seed, settings, progress):
+def _tune(name, goals, plants, fast, seed, settings, progress, starts=()):
     t0 = time.perf_counter()
     cls = scheme_class(name)
-    baseline = cls.preset_parameters(cls.default_preset)
+    baseline = cls.preset_parameters(cls.hand_default())
     space = ParameterSpace(baseline, goals.parameters.get(name))
     if settings is None:
         settings = SearchSettings.from_dict({**(FAST_BUDGET if fast else {}), **goals.search})
@@ -242,8 +247,8 @@ def _tune(name, goals, plants, fast, seed, settings, progress):
     total = 1 + settings.global_evaluations + settings.local_evaluations
     bar, update = _progress_bar(total, f'tune {name}', progress)
     try:
-        found = search(objective, space.dimension, [space.unit_point(baseline)], settings,
-                       update)
+        points = [space.unit_point(baseline)] + [space.unit_point(p) for p in starts]
+        found = search(objective, space.dimension, points, settings, update)
         u = found.u
         params = space.parameters(u)
         linear = evaluator.measures(params)
@@ -272,7 +277,7 @@ def _tune(name, goals, plants, fast, seed, settings, progress):
     report = goal_report(goals, ver, linear)
     violated = [e['name'] for e in report if e['hard'] and not e['met']]
     return TuneResult(
-        name, cls.default_preset, params, baseline, space, report,
+        name, cls.hand_default(), params, baseline, space, report,
         goal_report(goals, base_ver, base_linear), not violated, violated, ver, base_ver,
         linear, found.history, evaluations, time.perf_counter() - t0, list(plants.names),
         fast, seed, dict(offsets), goals.source, plants.nominal.to_dict(),
@@ -321,7 +326,8 @@ def tune_to_directory(name, out_dir, *, goals_path=None, variants=None, plant=No
     goals_path : path, optional
         Goals file (default ``config/tune_goals.yaml``).
     variants : str, optional
-        Plant set (:func:`~flexbalance.tuning.variants.variant_set`; default ``spec``).
+        Plant set: ``robust`` (default; the box, :func:`~flexbalance.tuning.robust.robust_tune`)
+        or one of :func:`~flexbalance.tuning.variants.variant_set`.
     plant : PlantParameters, optional
         Nominal plant (default: nominal LOLA).
     fast, seed, progress
@@ -338,13 +344,13 @@ def tune_to_directory(name, out_dir, *, goals_path=None, variants=None, plant=No
     """
     from .goals import load_goals
     from .output import write_outputs
-    from .variants import variant_set
+    from .robust import attach_joint_robustness, robust_tune
+    from .variants import ROBUST_VARIANTS, variant_set
     from ..model.parameters import nominal_parameters
 
     stream = stream or sys.stdout
     goals = load_goals(goals_path)
     plant = plant or nominal_parameters()
-    plants = PlantSet.from_mapping(variant_set(variants, plant, seed))
     settings = None
     if evaluations is not None:
         if evaluations < 10:
@@ -353,8 +359,14 @@ def tune_to_directory(name, out_dir, *, goals_path=None, variants=None, plant=No
         ratio = base.local_evaluations / max(base.global_evaluations, 1)
         settings = base.replace(global_evaluations=int(evaluations),
                                 local_evaluations=max(10, int(ratio * evaluations)))
-    result = tune(name, goals, plants, fast=fast, seed=seed, settings=settings,
-                  progress=progress)
+    if variants in (None, '', ROBUST_VARIANTS):
+        result = robust_tune(name, goals, plant, fast=fast, seed=seed, settings=settings,
+                             progress=progress)
+    else:
+        plants = PlantSet.from_mapping(variant_set(variants, plant, seed))
+        result = tune(name, goals, plants, fast=fast, seed=seed, settings=settings,
+                      progress=progress)
+        attach_joint_robustness(result, plant, seed)
     paths = write_outputs(result, out_dir)
     summary(result, stream)
     for p in paths.values():

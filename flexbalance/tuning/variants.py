@@ -9,6 +9,11 @@ Every set starts with the nominal plant (the one the scheme is designed for).
   SPEC study (all structural frequencies, the first pair, all damping ratios, ``l``,
   ``I_CoG``) by independent uniform factors in ``[1 − V, 1 + V]`` (V = 0.2 by default),
   seeded;
+* ``joint:N`` or ``joint:N:V`` — nominal + N joint draws over the box of the seven groups of
+  :mod:`flexbalance.tuning.joint` (the five above, mass and actuator time constant), seeded;
+* ``robust`` — what ``flexbalance tune`` uses by default: the ten SPEC variants and joint
+  draws, grown by the worst plants the worst-case search finds (:mod:`flexbalance.tuning.robust`;
+  as a fixed set here: its first round);
 * a YAML file ``variants: [{name: ..., scale: {field: factor}, set: {field: value}}, ...]``
   with :class:`~flexbalance.model.parameters.PlantParameters` field names.
 """
@@ -22,6 +27,8 @@ import numpy as np
 
 from ..analysis.robustness import NOMINAL, plant_variants, VARIATION
 from ..model.parameters import ParameterError, PlantParameters
+
+ROBUST_VARIANTS = 'robust'
 
 
 def _scale_first(values, factor):
@@ -92,6 +99,22 @@ def variant_set(spec, nominal: PlantParameters, seed: int = 0) -> Dict[str, Plan
         return plant_variants(nominal)
     if spec == 'nominal':
         return {NOMINAL: nominal}
+    if spec == ROBUST_VARIANTS:
+        from .robust import robust_plants
+
+        return robust_plants(nominal, seed=seed)
+    if spec.startswith('joint:'):
+        from .joint import joint_variants
+
+        parts = spec.split(':')
+        try:
+            n = int(parts[1])
+            spread = float(parts[2]) if len(parts) > 2 else VARIATION
+        except (IndexError, ValueError):
+            raise ValueError(f'variants: expected joint:N or joint:N:SPREAD, got {spec!r}')
+        if n < 1:
+            raise ValueError(f'variants: joint:N needs N ≥ 1, got {n}')
+        return joint_variants(nominal, n, spread, seed)
     if spec.startswith('random:'):
         parts = spec.split(':')
         try:
@@ -102,8 +125,9 @@ def variant_set(spec, nominal: PlantParameters, seed: int = 0) -> Dict[str, Plan
         return random_variants(nominal, n, spread, seed)
     if Path(spec).is_file():
         return variants_from_file(nominal, spec)
-    raise ValueError(f'variants: expected spec, nominal, random:N[:SPREAD] or a YAML file, '
+    raise ValueError(f'variants: expected robust, spec, nominal, random:N[:SPREAD], '
+                     f'joint:N[:SPREAD] or a YAML file, '
                      f'got {spec!r}')
 
 
-__all__ = ['random_variants', 'variant_set', 'variants_from_file']
+__all__ = ['ROBUST_VARIANTS', 'random_variants', 'variant_set', 'variants_from_file']

@@ -1,0 +1,138 @@
+"""
+Tuning for the plant box, not its corners: tune → search → add the worst plant → re-tune.
+
+The ``robust`` plant set of ``flexbalance tune`` (its default) starts from SPEC §4's ten
+one-at-a-time corners and :data:`JOINT_DRAWS` joint draws over the ±20 % box of the seven groups
+(:mod:`flexbalance.tuning.joint`).  After each tuning round the winner's linear loop is checked
+on the box: a joint Monte Carlo of :data:`CHECK_DRAWS` draws and the worst-case search from its
+worst samples.  If a plant found there violates a hard goal over the plants (``stable``,
+``disk_margin``), that plant and the worst draw join the set and the scheme is tuned again from
+the last winner — at most :data:`ROUNDS` rounds.  The result carries the final check, the
+plants added and, in ``tune.json``, the joint robustness and the parametric margin of the tuned
+parameters and of the preset (:func:`~flexbalance.tuning.joint.robustness_summary`).
+"""
+
+from __future__ import annotations
+
+import math
+from typing import Dict
+
+import numpy as np
+
+from .fast import PlantSet
+from .joint import Box, joint_monte_carlo, joint_variants, robustness_summary, worst_case_search
+from ..analysis.robustness import plant_variants, VARIATION
+
+JOINT_DRAWS = 20  # joint draws in the first round's plant set
+CHECK_DRAWS = 300  # joint draws of the check after each round
+ROUNDS = 3  # tuning rounds at most
+BOX_MEASURES = ('spectral_radius', 'disk_margin')  # the hard goals the box check can judge
+
+
+def robust_plants(nominal, variation=VARIATION, seed=0, draws=JOINT_DRAWS):
+    """Nominal, the ten one-at-a-time corners and ``draws`` joint draws over the box."""
+    out = dict(plant_variants(nominal, variation))
+    for name, plant in joint_variants(nominal, draws, variation, seed).items():
+        out.setdefault(name, plant)
+    return out
+
+
+def box_violations(goals, measures) -> np.ndarray:
+    """Per plant: True where a hard goal over the plants on a box measure is missed."""
+    n = len(measures['spectral_radius'])
+    bad = np.zeros(n, dtype=bool)
+    for g in goals.hard:
+        if g.over != 'variants' or g.measure not in BOX_MEASURES:
+            continue
+        values = np.asarray(measures[g.measure], dtype=float)
+        bad |= np.array([not g.met(float(v)) if math.isfinite(v) else True for v in values])
+    return bad
+
+
+def check_box(cls, params, nominal, goals, variation=VARIATION, seed=0):
+    """
+    Check the tuned ``params`` on the box: ``(plants violating a hard goal, record)``.
+
+    The plants are the worst-case search's result and the draw of least merit, each only if
+    it violates a hard goal.
+    """
+    box = Box(cls(nominal, params), nominal, variation)
+    mc = joint_monte_carlo(box, CHECK_DRAWS, seed + 1)
+    worst = worst_case_search(box, 1.0, samples=mc, seed=seed + 1)
+    bad = box_violations(goals, mc.measures)
+    wc_bad = bool(box_violations(goals, {k: np.array([v]) for k, v in worst.measures.items()
+                                         if k in BOX_MEASURES})[0])
+    found: Dict[str, object] = {}
+    if wc_bad:
+        found['worst_case'] = box.plant(worst.unit)
+    if np.any(bad):
+        j = int(np.argmin(np.where(bad, mc.merit, np.inf)))
+        found['worst_draw'] = box.plant(mc.unit[j])
+    record = {
+        'draws': mc.n,
+        'draws_violating': int(np.sum(bad)),
+        'worst_case': worst.as_dict(),
+        'worst_case_violates': wc_bad,
+    }
+    return found, record
+
+
+def robust_tune(name, goals, nominal, *, fast=False, seed=0, settings=None, progress=True,
+                variation=VARIATION, rounds=ROUNDS, joint_draws=JOINT_DRAWS):
+    """
+    Tune ``name`` for the box (see the module docstring); return the last round's result.
+
+    Parameters are those of :func:`~flexbalance.tuning.tuner.tune`, plus ``variation`` (the
+    box half-width), ``rounds`` (at most) and ``joint_draws`` (the first set's joint draws).
+    """
+    from .tuner import tune
+    from ..schemes.registry import scheme_class
+
+    cls = scheme_class(name)
+    plants = robust_plants(nominal, variation, seed, joint_draws)
+    history, starts, result = [], (), None
+    for r in range(rounds):
+        result = tune(name, goals, PlantSet.from_mapping(plants), fast=fast, seed=seed,
+                      settings=settings, progress=progress, starts=starts)
+        found, record = check_box(cls, result.params, nominal, goals, variation, seed)
+        record.update(round=r + 1, plants=len(plants), added=[])
+        history.append(record)
+        if not found:
+            break
+        for label, plant in found.items():
+            key = f'{label}{r + 1}'
+            plants[key] = plant
+            record['added'].append(key)
+        starts = (result.params,)
+    result.robust = {
+        'robust_rounds': history,
+        'box_goals_met': not history[-1]['draws_violating'] and not history[-1][
+            'worst_case_violates'],
+    }
+    attach_joint_robustness(result, nominal, seed, variation)
+    return result
+
+
+def attach_joint_robustness(result, nominal, seed=0, variation=VARIATION):
+    """Add the joint robustness and parametric margin of the tuned and preset parameters."""
+    from ..schemes.registry import scheme_class
+
+    cls = scheme_class(result.scheme)
+    tuned = robustness_summary(cls(nominal, result.params), nominal, seed=seed,
+                               variation=variation)
+    try:
+        base = robustness_summary(cls(nominal, result.baseline_params), nominal, seed=seed,
+                                  variation=variation)
+    except ValueError:
+        base = None  # a preset the scheme cannot design for this plant
+    result.robust.update(
+        joint_robustness=tuned,
+        baseline_joint_robustness=base,
+        parametric_margin=tuned['parametric_margin']['scale'],
+        baseline_parametric_margin=None if base is None else base['parametric_margin']['scale'],
+    )
+    return result
+
+
+__all__ = ['attach_joint_robustness', 'box_violations', 'check_box', 'robust_plants',
+           'robust_tune']
