@@ -6,6 +6,7 @@
 # takes a few minutes, later calls are instant until setup.py, setup.cfg or the lock change).
 #   make lock       re-resolve the newest versions into constraints.txt (then run make test)
 #   make bench      every benchmarks/*.py in turn
+#   make presets    re-tune every scheme's shipped `robust` preset (docs/TUNING.md; ~1 h)
 #   make clean      generated files (keeps .venv);  make distclean  also removes .venv
 
 PYTHON ?= python3
@@ -20,7 +21,7 @@ REQUIREMENTS := -e '.[ros,test]' colcon-common-extensions
 BENCHMARKS := $(sort $(wildcard benchmarks/*.py))
 export PIP_DISABLE_PIP_VERSION_CHECK := 1
 
-.PHONY: run test test-quick lock bench install clean distclean
+.PHONY: run test test-quick lock bench presets install clean distclean
 
 run: $(STAMP)
 	$(VENV)/bin/flexbalance demo --out $(OUT)
@@ -49,6 +50,16 @@ bench: $(STAMP)
 	@if [ -z "$(BENCHMARKS)" ]; then echo "make bench: no benchmarks/*.py found" >&2; exit 1; fi
 	@set -e; for script in $(BENCHMARKS); do \
 		echo ">>> $(VENV_PYTHON) $$script"; $(VENV_PYTHON) $$script; done
+
+# Each scheme's `robust` preset: the tuner's verified result on the ±20 % box (seed 0, fast
+# budget), written where the package ships it. SCHEMES=... limits the run to some schemes.
+PRESETS_DIR := flexbalance/schemes/presets
+SCHEMES ?= $(shell $(VENV_PYTHON) -c 'from flexbalance.schemes import scheme_names; print(*scheme_names())')
+presets: $(STAMP)
+	@set -e; for scheme in $(SCHEMES); do \
+		echo ">>> flexbalance tune $$scheme --fast --seed 0 --out $(PRESETS_DIR)/$$scheme"; \
+		$(VENV)/bin/flexbalance tune $$scheme --fast --seed 0 --quiet \
+			--out $(PRESETS_DIR)/$$scheme || [ $$? -eq 3 ]; done
 
 install: $(STAMP)
 

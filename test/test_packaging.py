@@ -163,3 +163,38 @@ def test_installed_flexbalance_help_exits_zero(colcon_install, tmp_path):
     result = _run([exe, '--help'], env=colcon_install.env, cwd=tmp_path)
     assert result.returncode == 0, result.stderr[-3000:]
     assert 'usage' in result.stdout.lower()
+
+
+def _shipped_presets():
+    root = REPO_ROOT / 'flexbalance' / 'schemes' / 'presets'
+    return root, sorted(p.relative_to(root) for p in root.glob('*/*') if p.is_file())
+
+
+def test_colcon_install_ships_the_tuner_presets_the_schemes_load(colcon_install, tmp_path):
+    root, files = _shipped_presets()
+    assert any(f.suffix == '.yaml' for f in files)
+    installed = colcon_install.site_packages / PACKAGE_NAME / 'schemes' / 'presets'
+    for f in files:
+        assert (installed / f).read_bytes() == (root / f).read_bytes(), f
+    code = ('from flexbalance.schemes import scheme_class, scheme_names; '
+            'from flexbalance.schemes.shipped import PRESETS_DIR; print(PRESETS_DIR); '
+            "print(sum('robust' in scheme_class(n).presets for n in scheme_names()))")
+    result = _run([sys.executable, '-c', code], env=colcon_install.env, cwd=tmp_path)
+    assert result.returncode == 0, result.stderr[-3000:]
+    presets_dir, count = result.stdout.split()[-2:]
+    assert Path(presets_dir) == installed
+    assert int(count) == len({f.parts[0] for f in files if f.suffix == '.yaml'})
+
+
+def test_pip_wheel_ships_the_tuner_presets(tmp_path):
+    import zipfile
+
+    root, files = _shipped_presets()
+    result = _run([sys.executable, '-m', 'pip', 'wheel', '--no-deps', '--no-build-isolation',
+                   '-w', tmp_path / 'wheel', REPO_ROOT], env=dict(os.environ), cwd=tmp_path,
+                  timeout=300)
+    assert result.returncode == 0, result.stderr[-3000:]
+    (wheel,) = (tmp_path / 'wheel').glob('*.whl')
+    names = set(zipfile.ZipFile(wheel).namelist())
+    for f in files:
+        assert f'flexbalance/schemes/presets/{f.as_posix()}' in names, f

@@ -279,6 +279,9 @@ class Scheme:
     Parameters: ClassVar[type] = SchemeParameters
     presets: ClassVar[Mapping[str, Mapping[str, Any]]] = {}
     default_preset: ClassVar[str | None] = None
+    # The hand-tuned preset the tuner starts from and compares with (when the default is the
+    # tuner's own ``robust`` preset, its start must not be its previous result).
+    hand_preset: ClassVar[str | None] = None
     # Engine hooks for a scheme that adapts while running (off for the fixed schemes).  With
     # ``_hooked`` the work matrix has a third output column whose value times ``_aux_gain`` is
     # added to u (a gain changed at run time without a redesign), ``_excitation`` (N·m) is
@@ -301,6 +304,11 @@ class Scheme:
         self.last_command = 0.0
 
     # ---- parameters and design ----------------------------------------------------------
+    @classmethod
+    def hand_default(cls) -> str | None:
+        """Return the hand-tuned preset: :attr:`hand_preset`, else the default preset."""
+        return cls.hand_preset if cls.hand_preset is not None else cls.default_preset
+
     @classmethod
     def preset_parameters(cls, preset: str | None) -> SchemeParameters:
         if preset is None:

@@ -6,15 +6,30 @@ from typing import Dict, Mapping, Type
 
 from .base import Scheme, SchemeParameterError
 from .builtin import BUILTIN_SCHEMES
+from .shipped import shipped_preset_path, shipped_presets
 from ..model.parameters import default_config_dir, load_ros_parameters, PlantParameters
 
 _REGISTRY: Dict[str, Type[Scheme]] = {}
 
 
 def register(cls: Type[Scheme]) -> Type[Scheme]:
-    """Add a scheme class to the registry under ``cls.name``."""
+    """
+    Add a scheme class to the registry under ``cls.name``, with its shipped presets.
+
+    The tuner's preset of the scheme, if the package ships one (:mod:`.shipped`), joins
+    ``cls.presets`` as ``robust``; a default preset that is missing is an error here, at import,
+    not at the first use.
+    """
     if not cls.name:
         raise ValueError(f'{cls.__name__} has no name')
+    shipped = shipped_presets(cls.name)
+    if shipped:
+        cls.presets = {**cls.presets, **shipped}
+    for preset in (cls.default_preset, cls.hand_preset):
+        if preset is not None and preset not in cls.presets:
+            raise SchemeParameterError(
+                f'{cls.name}: preset {preset!r} is not defined (shipped file '
+                f'{shipped_preset_path(cls.name)} missing?); valid: {sorted(cls.presets)}')
     _REGISTRY[cls.name] = cls
     return cls
 
