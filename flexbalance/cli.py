@@ -158,11 +158,17 @@ def cmd_model(args):
 
 # ---- schemes ------------------------------------------------------------------------------
 def cmd_schemes(args):
-    """List schemes with parameters, defaults, units and presets."""
+    """List schemes with parameters, defaults, units, presets and their robustness."""
+    from .report.tuning import load_tuning_results
+    from .schemes.shipped import PRESETS_DIR
+
+    shipped = load_tuning_results(PRESETS_DIR)
     for name in scheme_names():
         cls = scheme_class(name)
+        margins = _preset_margins(name, cls, shipped.get(name), args.robustness)
         presets = ', '.join(
-            f'{p}{" (default)" if p == cls.default_preset else ""}' for p in cls.presets
+            f'{p}{" (default)" if p == cls.default_preset else ""}'
+            f'{f" [s = {margins[p]}]" if p in margins else ""}' for p in cls.presets
         )
         print(f'{name}: {cls.description}')
         if presets:
@@ -173,7 +179,29 @@ def cmd_schemes(args):
             if lo is not None or hi is not None:
                 rng = f' [{"" if lo is None else lo} .. {"" if hi is None else hi}]'
             print(f'  {pname:28s} = {defaults[pname]!s:32s} {unit:12s}{desc}{rng}')
+    if shipped or args.robustness:
+        print('s = parametric margin: the plant box ±s·20 % (7 groups, jointly) in which a '
+              'worst-case search finds no unstable plant (docs/TUNING.md)')
     return 0
+
+
+def _preset_margins(name, cls, tuned, compute):
+    """Preset → parametric margin text: computed, or from the shipped ``tune.json``."""
+    from .tuning.joint import preset_robustness
+
+    def text(pm):
+        return f"{pm['scale']:.2f}" if pm['bounded'] else f"≥ {pm['scale']:.2f}"
+
+    if compute:
+        return {p: text(preset_robustness(name, p)['parametric_margin']) for p in cls.presets}
+    out = {}
+    if tuned:
+        for preset, key in (('robust', 'joint_robustness'),
+                            (tuned.get('baseline_preset'), 'baseline_joint_robustness')):
+            pm = (tuned.get(key) or {}).get('parametric_margin')
+            if preset in cls.presets and pm:
+                out[preset] = text(pm)
+    return out
 
 
 # ---- simulate -----------------------------------------------------------------------------
@@ -314,6 +342,8 @@ def _add_analyze_parser(sub):
 # ---- report (analysis helper) ---------------------------------------------------------------
 def cmd_report(args):
     """Run every scheme through every scenario and write report.md, results.json, figures."""
+    from .tuning.joint import preset_robustness
+
     schemes = [s for s in args.schemes.split(',') if s.strip()] if args.schemes else None
     results = build_report(
         args.out,
@@ -323,6 +353,7 @@ def cmd_report(args):
         progress=not args.quiet,
         workers=args.workers,
         plant=_plant(args) if args.plant_config else None,
+        joint=preset_robustness,
     )
     rows = results['schemes']
     met = [k for k, r in rows.items() if r.get('requirements_met')]
@@ -410,10 +441,12 @@ def _add_tune_parser(sub):
     p.add_argument('--goals', metavar='YAML', help='goals file (default config/tune_goals.yaml)')
     p.add_argument(
         '--variants',
-        default='spec',
+        default='robust',
         metavar='SET',
-        help='plants: spec (nominal + the ten ±20 %% variants, default), nominal, '
-        'random:N[:SPREAD], or a YAML file of variants',
+        help='plants: robust (default: the ±20 %% box of 7 groups, joint draws grown by the '
+        'worst plants a worst-case search finds), spec (nominal + the ten one-at-a-time '
+        '±20 %% variants), nominal, random:N[:SPREAD], joint:N[:SPREAD] (joint draws over the '
+        '7 groups), or a YAML file of variants',
     )
     p.add_argument('--fast', action='store_true', help='small budget, no sweeps in verification')
     p.add_argument('--seed', type=int, default=0, help='search and IMU-noise seed')
@@ -448,6 +481,9 @@ def build_parser() -> argparse.ArgumentParser:
     p = sub.add_parser(
         'schemes', help='list the control schemes, their parameters, units and presets'
     )
+    p.add_argument('--robustness', action='store_true',
+                   help="compute every preset's parametric margin (about 10 s per preset; "
+                   'default: the shipped figures of the robust and hand-tuned presets)')
     p.set_defaults(func=cmd_schemes)
 
     _add_simulate_parser(sub)

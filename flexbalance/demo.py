@@ -25,6 +25,7 @@ from .report.files import write_json_atomic
 from .report.report import build_report
 from .schemes import make_scheme
 from .simulation import impulse_scenario, simulate, step_scenario
+from .tuning.joint import preset_robustness
 
 
 def _say(text=''):
@@ -167,7 +168,8 @@ def run_demo(out_dir='out', fast=False, seed=0, scheme=None, preset=None, skip_r
         f'[1/2] offline comparison report ({"fast, analytic" if fast else "full"}) '
         f'→ {out_dir / "report"}'
     )
-    results = build_report(out_dir / 'report', fast=fast, seed=seed, progress=True)
+    results = build_report(out_dir / 'report', fast=fast, seed=seed, progress=True,
+                           joint=preset_robustness)
     _say()
     _say(summary_table(results))
     _say()

@@ -306,6 +306,55 @@ def _robustness_section(good, fast):
             "the design each variant's copy has reached after a "
             f'{ADAPTATION_RUN_TEXT}; [frozen …] is the initial design (§6b).\n'
         )
+    lines += _joint_robustness_section(good)
+    return lines
+
+
+def _pct(d, key, fmt='{:.2f}'):
+    return '/'.join(_f((d or {}).get(k), fmt) for k in ('p50', 'p95', 'worst'))
+
+
+def _joint_robustness_section(good):
+    """Return the lines of section 5b: joint Monte Carlo, worst-case search, parametric margin."""
+    rows = [r for r in good if r.get('joint_robustness')]
+    if not rows:
+        return []
+    first = rows[0]['joint_robustness']['monte_carlo']
+    goals = rows[0]['joint_robustness']['goals']
+    lines = [
+        '### 5b. Joint variations: the ±20 % box of seven groups, worst case, parametric margin\n',
+        f"All structural frequencies, the first pair, the dampings, l, I_CoG, mass and the "
+        f"actuator time constant, each scaled by an independent uniform factor in ±"
+        f"{100 * first['variation']:.0f} % ({first['draws']} seeded draws, seed "
+        f"{first['seed']}), on the linear loop of the nominal design (adaptive schemes: their "
+        'initial, frozen design). Disk margin α at the plant input (balanced); p95 is taken '
+        'towards the worse side (5th percentile of α, 95th of the peaks). Worst case: a bounded '
+        'local search (Powell) from the worst draws and the box vertices, minimising α (or '
+        '1 − ρ once unstable). s: parametric margin, the largest scale of the box (±s·20 %) '
+        'in which that search finds no unstable plant (bisection; "≥" where none was found '
+        'up to the largest scale tried). Goals (docs/TUNING.md): 0 unstable, α ≥ '
+        f"{goals['disk_margin']:g} on every draw, no unstable plant found, s ≥ "
+        f"{goals['parametric_margin']:g}."
+        '\n',
+        '| scheme | unstable | α < goal | α p50/p95/worst | peak 1 p50/p95/worst [dB] '
+        '| peak 2 / 3 worst [dB] | worst case α (1 − ρ if unstable) | s |',
+        '|---|---|---|---|---|---|---|---|',
+    ]
+    for r in rows:
+        j = r['joint_robustness']
+        mc, wc, pm = j['monte_carlo'], j['worst_case'], j.get('parametric_margin') or {}
+        scale = pm.get('scale')
+        s_text = '—' if scale is None else (f'{scale:.2f}' if pm.get('bounded') else
+                                            f'≥ {scale:.2f}')
+        worst = f"{wc['merit']:.3f}" + (' **unstable**' if wc['unstable'] else '')
+        lines.append(
+            f"| {r['label']} | {mc['unstable']} ({100 * mc['unstable_fraction']:.1f} %) | "
+            f"{mc['below_margin_goal']} | {_pct(mc['disk_margin'], 'disk_margin', '{:.3f}')} | "
+            f"{_pct(mc['peak_1_db'], 'peak_1_db', '{:.1f}')} | "
+            f"{_f(mc['peak_2_db']['worst'], '{:.1f}')} / {_f(mc['peak_3_db']['worst'], '{:.1f}')}"
+            f' | {worst} | {s_text} |'
+        )
+    lines.append('')
     return lines
 
 

@@ -18,7 +18,7 @@ import dataclasses
 import os
 from pathlib import Path
 import time
-from typing import Iterable, List, Optional, Sequence, Tuple
+from typing import Callable, Iterable, List, Optional, Sequence, Tuple
 
 from .files import write_atomic, write_json_atomic
 from .markdown import render_markdown
@@ -98,6 +98,7 @@ def build_report(
     workers: int = 2,
     settings: Optional[EvaluationSettings] = None,
     plant=None,
+    joint: Optional[Callable] = None,
 ) -> dict:
     """
     Evaluate the schemes and write ``report.md``, ``results.json`` and the figures.
@@ -121,6 +122,11 @@ def build_report(
         Overrides the scenario and identification settings (``fast`` still applies).
     plant : PlantParameters, optional
         Nominal plant (default nominal LOLA).
+    joint : callable, optional
+        ``joint(name, preset, plant) -> dict``: the joint robustness of one row (joint Monte
+        Carlo, worst-case search, parametric margin over the ±20 % box; the command line
+        passes :func:`flexbalance.tuning.joint.preset_robustness`).  Run for every row in
+        ``workers`` processes; without it report §5 has no joint rows.
 
     Returns
     -------
@@ -143,6 +149,9 @@ def build_report(
         workers=workers,
         on_progress=lambda f, s: bar.update(0.92 * f, s),
     )
+    if joint is not None:
+        bar.update(0.92, 'joint robustness', force=True)
+        _add_joint_robustness(evaluated, rows, joint, plant, workers)
     t_eval = time.perf_counter() - t0
     _compare_with_baseline(evaluated)
     # the adaptive scheme against the fixed notch and the best fixed scheme on the frequency
@@ -166,6 +175,24 @@ def build_report(
     results['meta']['wall_time_s'] = time.perf_counter() - t0
     bar.close(f'wrote {out_dir} in {results["meta"]["wall_time_s"]:.1f} s')
     return results
+
+
+def _add_joint_robustness(evaluated, rows, joint, plant, workers):
+    """Add ``joint_robustness`` to every row that evaluated (each row in a worker process)."""
+    from concurrent.futures import ProcessPoolExecutor
+    import multiprocessing as mp
+
+    todo = [(i, name, preset) for i, (name, preset) in enumerate(rows)
+            if 'error' not in evaluated[i]]
+    if workers <= 1 or len(todo) <= 1:
+        found = [joint(name, preset, plant) for _, name, preset in todo]
+    else:
+        ctx = mp.get_context('fork' if 'fork' in mp.get_all_start_methods() else 'spawn')
+        with ProcessPoolExecutor(max_workers=workers, mp_context=ctx) as pool:
+            futures = [pool.submit(joint, name, preset, plant) for _, name, preset in todo]
+            found = [f.result() for f in futures]
+    for (i, _, _), value in zip(todo, found):
+        evaluated[i]['joint_robustness'] = value
 
 
 def _add_tuning_results(results, out_dir):

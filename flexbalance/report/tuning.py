@@ -2,8 +2,9 @@
 Report section: each scheme's hand-tuned preset next to the result of ``flexbalance tune``.
 
 The tuner's results are files (``<dir>/<scheme>/tune.json``, as ``flexbalance tune --out
-<dir>/<scheme>`` writes them; docs/report/tuning/ in the source tree holds the runs of
-docs/TUNING.md).  This module only reads and renders them: figures are the verified ones
+<dir>/<scheme>`` writes them); the package ships the runs of ``make presets`` (the schemes'
+``robust`` presets, :mod:`flexbalance.schemes.shipped`), so a checkout and an install read the
+same files.  This module only reads and renders them: figures are the verified ones
 (nonlinear simulator; peaks identified from sweeps unless the run was ``--fast``).
 """
 
@@ -21,14 +22,14 @@ def default_tuning_dir(out_dir=None) -> Optional[Path]:
     """
     Return the directory of the tuner results, or None.
 
-    ``<out_dir>/tuning`` if it exists, else ``docs/report/tuning`` of the source checkout.
+    ``<out_dir>/tuning`` if it exists, else the shipped presets' directory.
     """
+    from ..schemes.shipped import PRESETS_DIR
+
     candidates = []
     if out_dir is not None:
         candidates.append(Path(out_dir) / 'tuning')
-    repo = Path(__file__).resolve().parent.parent.parent
-    if (repo / 'package.xml').is_file():
-        candidates.append(repo / 'docs' / 'report' / 'tuning')
+    candidates.append(PRESETS_DIR)
     return next((c for c in candidates if c.is_dir()), None)
 
 
@@ -55,6 +56,10 @@ def _db(v):
     return '—' if v is None or not math.isfinite(v) else f'{v:.2f}'
 
 
+def _s(v):
+    return '—' if v is None else f'{v:.2f}'
+
+
 def _hard_missed(goals):
     return [g['name'] for g in goals if g['hard'] and not g['met']]
 
@@ -78,16 +83,19 @@ def tuning_section(results: Dict[str, dict], title: str = 'Tuner versus hand-tun
         return ''
     lines = [
         f'{level} {title}\n',
-        "Each row: the scheme's default (hand-tuned) preset and the result of `flexbalance "
-        'tune SCHEME` with the default goals (config/tune_goals.yaml: SPEC §4 on the nominal '
-        'plant, stability and a disk margin on every plant as hard goals; the worst '
-        '|G_d| peaks over nominal + ten ±20 % variants minimised), both verified on the '
-        'nonlinear, noisy, saturating simulator. Peaks: worst over the stable plants, dB; '
-        'Δ1 = tuned − preset (negative: less vibration). Method and reasons: docs/TUNING.md.\n',
+        "Each row: the scheme's hand-tuned preset and the result of `flexbalance tune SCHEME` "
+        '(the shipped `robust` preset; `make presets`) with the default goals '
+        '(config/tune_goals.yaml: SPEC §4 on the nominal plant, stability and a disk margin on '
+        'every plant as hard goals; the worst |G_d| peaks over the plants minimised) on the '
+        'robust plant set (the ten ±20 % corners, joint draws over the ±20 % box of seven '
+        'groups and the worst plants a worst-case search found), both verified on the '
+        'nonlinear, noisy, saturating simulator. Peaks: worst over the stable plants of the '
+        'set, dB; Δ1 = tuned − preset (negative: less vibration); s: parametric margin (the '
+        'box ±s·20 % holds no unstable plant the search finds). Method: docs/TUNING.md.\n',
         '| scheme | preset | preset misses | tuned misses | worst peak 1 preset → tuned | Δ1 '
-        '[dB] | peak 2 | peak 3 | unstable plants (preset / tuned) | evaluations | wall [s] '
-        '| details |',
-        '|---|---|---|---|---|---|---|---|---|---|---|---|',
+        '[dB] | peak 2 | peak 3 | unstable plants (preset / tuned) | s preset → tuned '
+        '| evaluations | wall [s] | details |',
+        '|---|---|---|---|---|---|---|---|---|---|---|---|---|',
     ]
     better = 0
     for name, d in results.items():
@@ -103,7 +111,8 @@ def tuning_section(results: Dict[str, dict], title: str = 'Tuner versus hand-tun
             f"| {name} | {d.get('baseline_preset')} | {miss_b} | {miss_t} | "
             f'{_db(before[0])} → {_db(after[0])} | {_db(delta) if delta is not None else "—"} | '
             f'{_db(before[1])} → {_db(after[1])} | {_db(before[2])} → {_db(after[2])} | '
-            f"{unstable} | {d['evaluations']} | {d['wall_time_s']:.0f} | "
+            f"{unstable} | {_s(d.get('baseline_parametric_margin'))} → "
+            f"{_s(d.get('parametric_margin'))} | {d['evaluations']} | {d['wall_time_s']:.0f} | "
             f"[tune.md]({base_path}/{d.get('_dir', name)}/tune.md) |"
         )
     lines += [
