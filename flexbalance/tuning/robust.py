@@ -7,7 +7,8 @@ one-at-a-time corners and :data:`JOINT_DRAWS` joint draws over the ±20 % box of
 on the box: a joint Monte Carlo of :data:`CHECK_DRAWS` draws and the worst-case search from its
 worst samples.  If a plant found there violates a hard goal over the plants (``stable``,
 ``disk_margin``), that plant and the worst draw join the set and the scheme is tuned again from
-the last winner — at most :data:`ROUNDS` rounds.  The result carries the final check, the
+the last winner — at most :data:`ROUNDS` rounds
+(:func:`flexbalance.tuning.tuner.robust_tune`).  The result carries the final check, the
 plants added and, in ``tune.json``, the joint robustness and the parametric margin of the tuned
 parameters and of the preset (:func:`~flexbalance.tuning.joint.robustness_summary`).
 """
@@ -19,7 +20,6 @@ from typing import Dict
 
 import numpy as np
 
-from .fast import PlantSet
 from .joint import Box, joint_monte_carlo, joint_variants, robustness_summary, worst_case_search
 from ..analysis.robustness import plant_variants, VARIATION
 
@@ -77,42 +77,6 @@ def check_box(cls, params, nominal, goals, variation=VARIATION, seed=0):
     return found, record
 
 
-def robust_tune(name, goals, nominal, *, fast=False, seed=0, settings=None, progress=True,
-                variation=VARIATION, rounds=ROUNDS, joint_draws=JOINT_DRAWS):
-    """
-    Tune ``name`` for the box (see the module docstring); return the last round's result.
-
-    Parameters are those of :func:`~flexbalance.tuning.tuner.tune`, plus ``variation`` (the
-    box half-width), ``rounds`` (at most) and ``joint_draws`` (the first set's joint draws).
-    """
-    from .tuner import tune
-    from ..schemes.registry import scheme_class
-
-    cls = scheme_class(name)
-    plants = robust_plants(nominal, variation, seed, joint_draws)
-    history, starts, result = [], (), None
-    for r in range(rounds):
-        result = tune(name, goals, PlantSet.from_mapping(plants), fast=fast, seed=seed,
-                      settings=settings, progress=progress, starts=starts)
-        found, record = check_box(cls, result.params, nominal, goals, variation, seed)
-        record.update(round=r + 1, plants=len(plants), added=[])
-        history.append(record)
-        if not found:
-            break
-        for label, plant in found.items():
-            key = f'{label}{r + 1}'
-            plants[key] = plant
-            record['added'].append(key)
-        starts = (result.params,)
-    result.robust = {
-        'robust_rounds': history,
-        'box_goals_met': not history[-1]['draws_violating'] and not history[-1][
-            'worst_case_violates'],
-    }
-    attach_joint_robustness(result, nominal, seed, variation)
-    return result
-
-
 def attach_joint_robustness(result, nominal, seed=0, variation=VARIATION):
     """Add the joint robustness and parametric margin of the tuned and preset parameters."""
     from ..schemes.registry import scheme_class
@@ -134,5 +98,4 @@ def attach_joint_robustness(result, nominal, seed=0, variation=VARIATION):
     return result
 
 
-__all__ = ['attach_joint_robustness', 'box_violations', 'check_box', 'robust_plants',
-           'robust_tune']
+__all__ = ['attach_joint_robustness', 'box_violations', 'check_box', 'robust_plants']

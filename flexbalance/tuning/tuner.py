@@ -27,8 +27,10 @@ from .evaluator import LinearEvaluator
 from .fast import FastSettings, MEASURES, PlantSet
 from .goals import Goal, GoalSet, INFEASIBLE_OFFSET
 from .parameters import ParameterSpace
+from .robust import attach_joint_robustness, check_box, JOINT_DRAWS, robust_plants, ROUNDS
 from .search import local_polish, search, SearchHistory, SearchSettings
 from .verify import Verification, verify
+from ..analysis.robustness import VARIATION
 from ..schemes.base import SchemeParameterError
 from ..schemes.registry import scheme_class
 
@@ -284,6 +286,39 @@ def _tune(name, goals, plants, fast, seed, settings, progress, starts=()):
     )
 
 
+def robust_tune(name, goals, nominal, *, fast=False, seed=0, settings=None, progress=True,
+                variation=VARIATION, rounds=ROUNDS, joint_draws=JOINT_DRAWS):
+    """
+    Tune ``name`` for the box (:mod:`.robust`); return the last round's result.
+
+    Parameters are those of :func:`tune`, plus ``variation`` (the
+    box half-width), ``rounds`` (at most) and ``joint_draws`` (the first set's joint draws).
+    """
+    cls = scheme_class(name)
+    plants = robust_plants(nominal, variation, seed, joint_draws)
+    history, starts, result = [], (), None
+    for r in range(rounds):
+        result = tune(name, goals, PlantSet.from_mapping(plants), fast=fast, seed=seed,
+                      settings=settings, progress=progress, starts=starts)
+        found, record = check_box(cls, result.params, nominal, goals, variation, seed)
+        record.update(round=r + 1, plants=len(plants), added=[])
+        history.append(record)
+        if not found:
+            break
+        for label, plant in found.items():
+            key = f'{label}{r + 1}'
+            plants[key] = plant
+            record['added'].append(key)
+        starts = (result.params,)
+    result.robust = {
+        'robust_rounds': history,
+        'box_goals_met': not history[-1]['draws_violating'] and not history[-1][
+            'worst_case_violates'],
+    }
+    attach_joint_robustness(result, nominal, seed, variation)
+    return result
+
+
 def _verify_baseline(cls, baseline, evaluator, plants, goals, fast, seed):
     """Measure the preset, linear and verified; all NaN if it cannot be designed here."""
     try:
@@ -344,7 +379,6 @@ def tune_to_directory(name, out_dir, *, goals_path=None, variants=None, plant=No
     """
     from .goals import load_goals
     from .output import write_outputs
-    from .robust import attach_joint_robustness, robust_tune
     from .variants import ROBUST_VARIANTS, variant_set
     from ..model.parameters import nominal_parameters
 
@@ -394,4 +428,5 @@ def summary(result: TuneResult, stream):
     print(f'  robust peaks [dB]: preset {before} → tuned {after}', file=stream)
 
 
-__all__ = ['Goal', 'TuneResult', 'goal_report', 'summary', 'tune', 'tune_to_directory']
+__all__ = ['Goal', 'TuneResult', 'goal_report', 'robust_tune', 'summary', 'tune',
+           'tune_to_directory']
