@@ -49,14 +49,9 @@ controller:
       model_frequency_scale: 1.0    # ω of resonance 1 in the design model / the plant's
       model_damping_scale: 1.0      # D of resonance 1 in the design model / the plant's
       bumpless_time_constant: 0.05  # s
-    kalman_pd:          # SPEC §2.7, preset "tuned" (Q_K differs from SPEC §2.8, see docs)
-      k_p: 5000.0                   # N·m/rad
-      k_d: 800.0                    # N·m·s/rad
-      # diag Q_K per sample, state order [tau, phi, dphi, xs1..xs6]
-      process_noise: [100.0, 1.0e-4, 1.0e-3, 1.0e-20, 1.0e-20, 1.0e-20, 1.0e-20, 1.0e-20, 1.0e-20]
-      # diag R_K for [phi_m, dphi_m, a_m] (> 0)
-      measurement_noise: [5.7245e-9, 1.3231e-6, 1.6849e-3]
-      bumpless_time_constant: 0.05  # s
+    # kalman_pd (SPEC §2.7): no section, so its default preset "robust" applies — the tuner's
+    # result on the ±20 % box, shipped in flexbalance/schemes/presets/kalman_pd/ (docs/TUNING.md);
+    # keys given here override it one by one
     kalman_lqr:         # SPEC §2.8, preset "tuned" (output weight 64 × the source's 1.8e7)
       output_weight: [1.152e+9, 0.0, 0.0]   # diag Q̃ on [phi_m, dphi_m, a_m]; Q = Cᵀ Q̃ C
       control_weight: 1.0                  # R on u

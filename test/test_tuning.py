@@ -232,8 +232,12 @@ def test_cli_tune_writes_the_four_files_with_the_issue_keys(tuned_run):
     assert written >= {'pd_notch.yaml', 'tune.json', 'tune.md', 'convergence.png'}
     data = json.loads((out / 'tune.json').read_text())
     for key in ('scheme', 'params', 'goals', 'robust_peaks_db_max',
-                'baseline_robust_peaks_db_max', 'evaluations', 'wall_time_s'):
+                'baseline_robust_peaks_db_max', 'evaluations', 'wall_time_s',
+                'parametric_margin', 'baseline_parametric_margin', 'joint_robustness'):
         assert key in data, key
+    margin = data['joint_robustness']['parametric_margin']
+    assert data['parametric_margin'] == margin['scale'] and 0.0 <= margin['scale'] <= 2.5
+    assert data['joint_robustness']['monte_carlo']['draws'] == 2000
     assert data['scheme'] == 'pd_notch' and data['plants'][0] == 'nominal'
     assert len(data['plants']) == 3
     for g in data['goals']:

@@ -61,7 +61,10 @@ class KalmanPd(Scheme):
         # best PD gains of the grid with the SPEC's Q_K: misses φ_i,max (1.68°)
         'spec_noise': {'k_p': 7000.0, 'k_d': 1000.0, 'process_noise': DEFAULT_PROCESS_NOISE},
     }
-    default_preset = 'tuned'
+    # the tuner's result on the ±20 % box (shipped file, docs/TUNING.md): the hand-tuned
+    # 'tuned' is unstable on part of the box
+    default_preset = 'robust'
+    hand_preset = 'tuned'
 
     def design(self, params: KalmanPdParameters) -> ControllerCore:
         kf = design_kalman_filter(self.plant, params)
