@@ -182,7 +182,10 @@ class PdNotch(Scheme):
             'notch_depth': 0.0,
         },
     }
-    default_preset = 'tuned'
+    # the tuner's result on the ±20 % box (shipped file, docs/TUNING.md): 'tuned' keeps no
+    # unstable plant in the box either, but its parametric margin is below the goal
+    default_preset = 'robust'
+    hand_preset = 'tuned'
 
     def design(self, params: PdNotchParameters) -> ControllerCore:
         return notch_core(params, 0.0, self.dt)
