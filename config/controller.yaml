@@ -48,12 +48,9 @@ controller:
     # kalman_pd (SPEC §2.7): no section, so its default preset "robust" applies — the tuner's
     # result on the ±20 % box, shipped in flexbalance/schemes/presets/kalman_pd/ (docs/TUNING.md);
     # keys given here override it one by one
-    kalman_lqr:         # SPEC §2.8, preset "tuned" (output weight 64 × the source's 1.8e7)
-      output_weight: [1.152e+9, 0.0, 0.0]   # diag Q̃ on [phi_m, dphi_m, a_m]; Q = Cᵀ Q̃ C
-      control_weight: 1.0                  # R on u
-      process_noise: [1.0e-12, 1.0e-4, 1.0e-3, 1.0e-12, 1.0e-12, 1.0e-12, 1.0e-12, 1.0e-12, 1.0e-12]
-      measurement_noise: [5.7245e-9, 1.3231e-6, 1.6849e-3]
-      bumpless_time_constant: 0.05  # s
+    # kalman_lqr (SPEC §2.8): no section, so its default preset "robust" applies — the tuner's
+    # result on the ±20 % box, shipped in flexbalance/schemes/presets/kalman_lqr/
+    # (docs/TUNING.md); keys given here override it one by one
     # --- self-tuning notch schemes (issue 7, docs/ADAPTIVE_NOTCH.md) ---
     pd_adaptive_notch:  # preset "tuned": notches and modal damping follow the probe estimates
       k_p: 4000.0                   # N·m/rad

@@ -107,7 +107,7 @@ def test_damping_path_damps_the_mode_it_is_phased_for(mode):
 
 
 def test_notch_only_loop_equals_fixed_pd_notch():
-    fixed = make_scheme('pd_notch', PLANT)  # tuned: 3000/600, D_N (0.1, 0.15, 0.15)
+    fixed = make_scheme('pd_notch', PLANT, 'tuned')  # 3000/600, D_N (0.1, 0.15, 0.15)
     adaptive = make_scheme('pd_adaptive_notch', PLANT, 'notch_only')
     f = np.linspace(0.1, 30, 300) * 2 * math.pi
     for inp in ('d', 'phi_des'):
@@ -211,7 +211,7 @@ def test_done_when_all_modes_tracked_and_peaks_below_the_fixed_schemes(seed):
     for v, st in res['states'].items():
         assert tracked_or_wide(st, VARIANTS[v].resonance_freqs_hz), (v, st)
     adapted = res['summary'].max_db
-    fixed = analytic_robustness(make_scheme('pd_notch', PLANT), variants).max_db
+    fixed = analytic_robustness(make_scheme('pd_notch', PLANT, 'tuned'), variants).max_db
     best_fixed = analytic_robustness(make_scheme('pd_notch_daf', PLANT), variants).max_db
     assert not res['summary'].unstable
     assert adapted[0] <= best_fixed[0] - 6.0

@@ -52,7 +52,10 @@ class KalmanLqr(Scheme):
         # output weight scanned in factors of 2 (docs/schemes_model_based.md); 64 × source
         'tuned': {'output_weight': (1.152e9, 0.0, 0.0), 'control_weight': 1.0},
     }
-    default_preset = 'tuned'
+    # the tuner's result on the ±20 % box (shipped file, docs/TUNING.md): the hand-tuned
+    # 'tuned' is unstable on part of the box
+    default_preset = 'robust'
+    hand_preset = 'tuned'
 
     def design(self, params: KalmanLqrParameters) -> ControllerCore:
         kf = design_kalman_filter(self.plant, params)
