@@ -27,15 +27,9 @@ controller:
     # pd_notch (SPEC §2.4): no section, so its default preset "robust" applies — the tuner's
     # result on the ±20 % box, shipped in flexbalance/schemes/presets/pd_notch/ (docs/TUNING.md);
     # keys given here override it one by one
-    pd_notch_daf:       # SPEC §2.5, preset "tuned" (the SPEC "source" gains miss §4 here)
-      k_p: 4000.0       # N·m/rad
-      k_d: 750.0        # N·m·s/rad
-      k_a: 5.0          # N·m·s²/m
-      acceleration_sign: -1.0
-      notch_omega: [61.58, 86.71, 98.65]      # rad/s
-      notch_damping: [0.1, 0.15, 0.15]
-      notch_depth: 0.0
-      bumpless_time_constant: 0.05  # s
+    # pd_notch_daf (SPEC §2.5): no section, so its default preset "robust" applies — the
+    # tuner's result on the ±20 % box, shipped in flexbalance/schemes/presets/pd_notch_daf/
+    # (docs/TUNING.md); keys given here override it one by one
     # --- model-based schemes (SPEC §2.6–2.8) ---
     roo_pd:             # SPEC §2.6, preset "tuned" (PD gains lost in the source; grid search)
       k_p: 8000.0                   # N·m/rad, on the estimated rigid angle

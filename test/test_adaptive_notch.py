@@ -212,7 +212,8 @@ def test_done_when_all_modes_tracked_and_peaks_below_the_fixed_schemes(seed):
         assert tracked_or_wide(st, VARIANTS[v].resonance_freqs_hz), (v, st)
     adapted = res['summary'].max_db
     fixed = analytic_robustness(make_scheme('pd_notch', PLANT, 'tuned'), variants).max_db
-    best_fixed = analytic_robustness(make_scheme('pd_notch_daf', PLANT), variants).max_db
+    best_fixed = analytic_robustness(make_scheme('pd_notch_daf', PLANT, 'tuned'),
+                                     variants).max_db
     assert not res['summary'].unstable
     assert adapted[0] <= best_fixed[0] - 6.0
     assert adapted[1] <= fixed[1] and adapted[2] <= fixed[2]

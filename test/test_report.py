@@ -156,7 +156,8 @@ def test_versus_baseline_directions():
 def test_scheme_rows_selection():
     rows = scheme_rows(['pd_plus/nominal'])
     assert rows == [('pd_plus', 'nominal'), ('pd_plus', 'aggressive')]  # baseline added
-    assert scheme_rows(['pd_plus']) == [('pd_plus', 'nominal'), ('pd_plus', 'aggressive')]
+    assert scheme_rows(['pd_plus']) == [('pd_plus', 'nominal'), ('pd_plus', 'aggressive'),
+                                        ('pd_plus', 'robust')]  # the shipped tuner preset
     everything = scheme_rows(None)
     assert ('pd_plus', 'aggressive') in everything and ('pd_plus', 'nominal') in everything
     assert len(set(everything)) == len(everything)

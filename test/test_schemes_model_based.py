@@ -57,7 +57,7 @@ def test_separation_principle(name):
 
 def test_kalman_core_is_the_update_form_filter():
     """Core A = A_d (I − L C) with L = P Cᵀ (C P Cᵀ + R)⁻¹ from the a-priori Riccati solution."""
-    s = make_scheme('kalman_pd', PLANT)
+    s = make_scheme('kalman_pd', PLANT, 'tuned')  # a Q_K the fixed-point iteration converges on
     A_d, _, C = discrete_model(PLANT)
     R = np.diag(s.params.measurement_noise)
     Q = np.diag(s.params.process_noise)

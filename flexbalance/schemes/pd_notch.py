@@ -216,7 +216,10 @@ class PdNotchDaf(Scheme):
             'notch_depth': 0.0,
         },
     }
-    default_preset = 'tuned'
+    # the tuner's result on the ±20 % box (shipped file, docs/TUNING.md): 'tuned' keeps no
+    # unstable plant in the box either, but its parametric margin is below the goal
+    default_preset = 'robust'
+    hand_preset = 'tuned'
 
     def design(self, params: PdNotchDafParameters) -> ControllerCore:
         return notch_core(params, params.acceleration_sign * params.k_a, self.dt)
