@@ -4,7 +4,8 @@ Cost of the joint robustness of one scheme: Monte Carlo, worst-case search, para
 Per scheme (default preset, nominal LOLA): the joint Monte Carlo of 2000 draws over the
 ±20 % box of seven groups, the worst-case search from its worst draws, and the parametric
 margin by bisection (:func:`flexbalance.tuning.joint.robustness_summary`, as report §5b and
-``tune.json`` run it), wall time of each part and in total.  Goal: ≤ 30 s per scheme.
+``tune.json`` run it), wall time of each part and in total, and the process CPU time (what the
+wall time is on an idle core).  Goal: ≤ 30 s per scheme.
 
 The machine is shared: the load average is printed with the figures.
 
@@ -34,13 +35,13 @@ def main(argv=None) -> int:
     plant = nominal_parameters()
     print(f'load average {os.getloadavg()[0]:.1f}; {args.draws} joint draws, 7 groups, ±20 %')
     print('| scheme | Monte Carlo [s] | worst case [s] | margin [s] | total [s] | unstable | '
-          'worst α | s | goal ≤ 30 s |')
-    print('|---|---|---|---|---|---|---|---|---|')
+          'worst α | s | CPU [s] | goal ≤ 30 s |')
+    print('|---|---|---|---|---|---|---|---|---|---|')
     worst_total = 0.0
     with threadpool_limits(limits=1, user_api='blas'):
         for name in names:
             cls = scheme_class(name)
-            t0 = time.perf_counter()
+            c0, t0 = time.process_time(), time.perf_counter()
             box = Box(cls(plant, cls.preset_parameters(cls.default_preset)), plant)
             mc = joint_monte_carlo(box, args.draws)
             t1 = time.perf_counter()
@@ -48,11 +49,11 @@ def main(argv=None) -> int:
             t2 = time.perf_counter()
             pm = parametric_margin(box)
             t3 = time.perf_counter()
-            total = t3 - t0
+            total, cpu = t3 - t0, time.process_time() - c0
             worst_total = max(worst_total, total)
             summary = mc.summary()
-            print(f"| {name} | {t1 - t0:.1f} | {t2 - t1:.1f} | {t3 - t2:.1f} | {total:.1f} | "
-                  f"{summary['unstable']} | {wc.merit:.3f} | {pm.scale:.2f} | "
+            print(f'| {name} | {t1 - t0:.1f} | {t2 - t1:.1f} | {t3 - t2:.1f} | {total:.1f} | '
+                  f"{summary['unstable']} | {wc.merit:.3f} | {pm.scale:.2f} | {cpu:.1f} | "
                   f"{'met' if total <= GOAL_S else 'MISSED'} |", flush=True)
     print(f'load average {os.getloadavg()[0]:.1f}; slowest {worst_total:.1f} s')
     return 0 if worst_total <= GOAL_S else 1

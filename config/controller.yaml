@@ -10,12 +10,9 @@ controller:
       bumpless_time_constant: 0.05  # s
     # --- filter-based schemes (SPEC §2.2–2.5) ---
     # acceleration_sign: +1 = a_m as the model defines it; −1 = flipped (docs/schemes_filters.md)
-    pd_daf:             # SPEC §2.2, preset "tuned" (the SPEC "source" gains miss §4 here)
-      k_p: 2800.0       # N·m/rad
-      k_d: 620.0        # N·m·s/rad
-      k_a: 9.0          # N·m·s²/m
-      acceleration_sign: -1.0
-      bumpless_time_constant: 0.05  # s
+    # pd_daf (SPEC §2.2): no section, so its default preset "robust" applies — the tuner's
+    # result on the ±20 % box, shipped in flexbalance/schemes/presets/pd_daf/ (docs/TUNING.md);
+    # keys given here override it one by one
     pd_resonant:        # SPEC §2.3, preset "tuned"; g_i lost in the source, designed here
       k_p: 2090.0       # N·m/rad
       k_d: 404.0        # N·m·s/rad

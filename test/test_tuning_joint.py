@@ -15,9 +15,6 @@ Joint robustness over the plant box (flexbalance.tuning.joint), against independ
 import math
 
 import control
-import numpy as np
-import pytest
-
 from flexbalance.analysis.closed_loop import closed_loop, discrete_plant
 from flexbalance.analysis.robustness import plant_variants
 from flexbalance.model.parameters import nominal_parameters
@@ -34,6 +31,8 @@ from flexbalance.tuning.joint import (
     scaled_plant,
     worst_case_search,
 )
+import numpy as np
+import pytest
 
 PLANT = nominal_parameters()
 # a PD+ gain set whose loop goes unstable when the structural frequencies drop (dense sweep

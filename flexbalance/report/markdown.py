@@ -323,8 +323,8 @@ def _joint_robustness_section(good):
     goals = rows[0]['joint_robustness']['goals']
     lines = [
         '### 5b. Joint variations: the ±20 % box of seven groups, worst case, parametric margin\n',
-        f"All structural frequencies, the first pair, the dampings, l, I_CoG, mass and the "
-        f"actuator time constant, each scaled by an independent uniform factor in ±"
+        'All structural frequencies, the first pair, the dampings, l, I_CoG, mass and the '
+        'actuator time constant, each scaled by an independent uniform factor in ±'
         f"{100 * first['variation']:.0f} % ({first['draws']} seeded draws, seed "
         f"{first['seed']}), on the linear loop of the nominal design (adaptive schemes: their "
         'initial, frozen design). Disk margin α at the plant input (balanced); p95 is taken '

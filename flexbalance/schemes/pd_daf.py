@@ -81,7 +81,10 @@ class PdDaf(Scheme):
         # (docs/schemes_filters.md); needs the flipped acceleration sign, see there
         'tuned': {'k_p': 2800.0, 'k_d': 620.0, 'k_a': 9.0, 'acceleration_sign': -1.0},
     }
-    default_preset = 'tuned'
+    # the tuner's result on the ±20 % box (shipped file, docs/TUNING.md): 'tuned' has an
+    # unstable plant in the box; the robust one pays with φ_i,max above the SPEC §4 limit
+    default_preset = 'robust'
+    hand_preset = 'tuned'
 
     def design(self, params: PdDafParameters) -> ControllerCore:
         return pd_daf_core(params.k_p, params.k_d, params.k_a, params.acceleration_sign)

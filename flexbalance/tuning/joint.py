@@ -552,8 +552,6 @@ def robustness_summary(scheme, nominal: Optional[PlantParameters] = None, draws:
     return out
 
 
-
-
 def preset_robustness(name: str, preset: Optional[str] = None,
                       plant: Optional[PlantParameters] = None, draws: int = 2000,
                       seed: int = 0) -> dict:
