@@ -28,14 +28,9 @@ controller:
     # tuner's result on the ±20 % box, shipped in flexbalance/schemes/presets/pd_notch_daf/
     # (docs/TUNING.md); keys given here override it one by one
     # --- model-based schemes (SPEC §2.6–2.8) ---
-    roo_pd:             # SPEC §2.6, preset "tuned" (PD gains lost in the source; grid search)
-      k_p: 8000.0                   # N·m/rad, on the estimated rigid angle
-      k_d: 1400.0                   # N·m·s/rad, on the estimated rigid rate
-      observer_pole_factor: 5.0     # observer poles = factor × min Re(PD+ regulator poles)
-      observer_pole_split: 0.05     # ± relative split (must be > 0: no repeated poles)
-      model_frequency_scale: 1.0    # ω of resonance 1 in the design model / the plant's
-      model_damping_scale: 1.0      # D of resonance 1 in the design model / the plant's
-      bumpless_time_constant: 0.05  # s
+    # roo_pd (SPEC §2.6): no section, so its default preset "robust" applies — the tuner's
+    # result on the ±20 % box, shipped in flexbalance/schemes/presets/roo_pd/ (docs/TUNING.md);
+    # keys given here override it one by one
     # kalman_pd (SPEC §2.7): no section, so its default preset "robust" applies — the tuner's
     # result on the ±20 % box, shipped in flexbalance/schemes/presets/kalman_pd/ (docs/TUNING.md);
     # keys given here override it one by one

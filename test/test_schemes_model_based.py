@@ -74,7 +74,7 @@ def test_kalman_core_is_the_update_form_filter():
 
 
 def test_roo_observer_poles_follow_spec_rule():
-    s = make_scheme('roo_pd', PLANT)
+    s = make_scheme('roo_pd', PLANT, 'tuned')  # observer poles by the SPEC rule (factor 5)
     I0 = PLANT.inertia_joint
     p_r = np.linalg.eigvals([[0, 1], [-s.params.k_p / I0, -s.params.k_d / I0]])
     p_o = 5 * np.min(p_r.real) * np.array([1.05, 0.95])
@@ -89,6 +89,7 @@ def test_roo_model_scales_act_as_a_detuned_design_model():
     detuned = make_scheme(
         'roo_pd',
         PLANT,
+        'tuned',  # a design model of SPEC §2.6 (scales 1), detuned here
         overrides={'model_frequency_scale': f_scale, 'model_damping_scale': d_scale},
     )
     damping = list(PLANT.resonance_damping)
@@ -98,11 +99,11 @@ def test_roo_model_scales_act_as_a_detuned_design_model():
     freqs[0] = omega * math.sqrt(1.0 - damping[0] ** 2) / (2.0 * math.pi)  # damped frequency
     other = PlantParameters(resonance_freqs_hz=tuple(freqs), resonance_damping=tuple(damping))
     assert math.isclose(other.resonance_omegas[0], omega, rel_tol=1e-12)
-    reference = make_scheme('roo_pd', other)
+    reference = make_scheme('roo_pd', other, 'tuned')
     for name in ('A', 'B', 'C', 'D', 'C_g', 'D_g', 'E'):
         assert np.allclose(getattr(detuned.core, name), getattr(reference.core, name),
                            rtol=1e-10, atol=1e-14), name
-    plain = make_scheme('roo_pd', PLANT)
+    plain = make_scheme('roo_pd', PLANT, 'tuned')
     assert not np.allclose(detuned.core.B, plain.core.B)
 
 
@@ -113,7 +114,7 @@ def test_roo_observer_reconstructs_rigid_state_on_its_design_model():
     The estimate error decays with the observer poles whatever the torque; at an equilibrium
     (φ₀ held by u = −m g l φ₀) the observer's fixed point is exactly (φ₀, 0).
     """
-    s = make_scheme('roo_pd', PLANT)
+    s = make_scheme('roo_pd', PLANT, 'tuned')  # the design model of SPEC §2.6 (scales 1)
     I0, mgl = PLANT.inertia_joint, PLANT.gravity_torque_gain
     w, D = PLANT.resonance_omegas[0], PLANT.resonance_damping[0]
     A4 = np.array(

@@ -121,7 +121,10 @@ class RooPd(Scheme):
             'observer_pole_split': 0.05,
         },
     }
-    default_preset = 'tuned'
+    # the tuner's result on the ±20 % box (shipped file, docs/TUNING.md): 'tuned' keeps a
+    # disk margin below the goal on part of the box
+    default_preset = 'robust'
+    hand_preset = 'tuned'
 
     def design(self, params: RooPdParameters) -> ControllerCore:
         p = self.plant
