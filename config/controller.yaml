@@ -13,14 +13,9 @@ controller:
     # pd_daf (SPEC §2.2): no section, so its default preset "robust" applies — the tuner's
     # result on the ±20 % box, shipped in flexbalance/schemes/presets/pd_daf/ (docs/TUNING.md);
     # keys given here override it one by one
-    pd_resonant:        # SPEC §2.3, preset "tuned"; g_i lost in the source, designed here
-      k_p: 2090.0       # N·m/rad
-      k_d: 404.0        # N·m·s/rad
-      resonant_omega: [61.58, 86.71, 98.65]   # rad/s
-      resonant_damping: [0.1, 0.2, 0.8]
-      resonant_gain: [0.01, 0.0, 1.51]         # N·m·s²/m
-      acceleration_sign: -1.0
-      bumpless_time_constant: 0.05  # s
+    # pd_resonant (SPEC §2.3): no section, so its default preset "robust" applies — the
+    # tuner's result on the ±20 % box, shipped in flexbalance/schemes/presets/pd_resonant/
+    # (docs/TUNING.md); keys given here override it one by one
     # pd_notch (SPEC §2.4): no section, so its default preset "robust" applies — the tuner's
     # result on the ±20 % box, shipped in flexbalance/schemes/presets/pd_notch/ (docs/TUNING.md);
     # keys given here override it one by one

@@ -381,6 +381,7 @@ def cmd_tune(args):
         seed=args.seed,
         evaluations=args.evaluations,
         progress=not args.quiet,
+        joint_draws=args.joint_draws,
     )
     return 0 if result.feasible else 3
 
@@ -432,6 +433,16 @@ def _add_simulate_parser(sub):
     p.set_defaults(func=cmd_simulate)
 
 
+def _positive_int(text):
+    try:
+        value = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f'expected a whole number, got {text!r}') from None
+    if value < 1:
+        raise argparse.ArgumentTypeError(f'expected at least 1, got {value}')
+    return value
+
+
 def _add_tune_parser(sub):
     """Add the ``tune`` subcommand (docs/TUNING.md) to the subparsers ``sub``."""
     p = sub.add_parser(
@@ -451,6 +462,8 @@ def _add_tune_parser(sub):
     p.add_argument('--fast', action='store_true', help='small budget, no sweeps in verification')
     p.add_argument('--seed', type=int, default=0, help='search and IMU-noise seed')
     p.add_argument('--evaluations', type=int, default=None, help='global search budget')
+    p.add_argument('--joint-draws', type=_positive_int, default=2000, metavar='N',
+                   help='joint draws of the box robustness in tune.json (default 2000)')
     p.add_argument('--out', required=True, metavar='DIR', help='output directory')
     _add_plant_argument(p)
     p.add_argument('--quiet', action='store_true', help='no progress bar')

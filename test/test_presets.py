@@ -30,16 +30,18 @@ import yaml
 PLANT = nominal_parameters()
 SHIPPED = sorted(p.parent.name for p in PRESETS_DIR.glob('*/*.yaml'))
 # schemes whose robust preset `make presets` has not generated yet (docs/TUNING.md)
-NOT_SHIPPED = {'pd_adaptive_notch_daf'}
+NOT_SHIPPED = {'pd_adaptive_notch', 'pd_adaptive_notch_daf'}
 # default → the box goal it misses, and why (docs/TUNING.md, "Which preset is the default")
 MISSES_BOX = {
     'pd_adaptive_notch': "initial design of 'tuned': unstable on 1.3 % of the box; no robust yet",
-    'pd_adaptive_notch_daf': "initial design of 'tuned': unstable on part of the box; no robust "
+    'pd_adaptive_notch_daf': "initial design of 'tuned': α < 0.3 on 2 % of the box; no robust "
                              'yet',
 }
+MISSES_WORST = MISSES_BOX  # on the 2000 draws and the worst case
 MISSES_SCALE = {
     'pd_plus': 'nominal keeps s = 1.07: every k_d ≥ 260 has an unstable plant at ±25 %',
     'kalman_lqr': 'the tuner asks α ≥ 0.3 at s = 1, not s ≥ 1.25; φ_i,max sits at its limit',
+    'pd_resonant': 'the tuner asks α ≥ 0.3 at s = 1, not s ≥ 1.25; φ_i,max sits at its limit',
 }
 
 
@@ -92,7 +94,7 @@ def test_default_is_stable_with_margin_on_a_fixed_joint_draw(name):
 
 
 @pytest.mark.slow
-@pytest.mark.parametrize('name', _cases(MISSES_BOX))
+@pytest.mark.parametrize('name', _cases(MISSES_WORST))
 def test_default_meets_the_box_goals_on_2000_draws_and_the_worst_case(name):
     box = Box(_default_scheme(name), PLANT)
     mc = joint_monte_carlo(box, 2000, seed=0)
@@ -102,6 +104,6 @@ def test_default_meets_the_box_goals_on_2000_draws_and_the_worst_case(name):
 
 
 @pytest.mark.slow
-@pytest.mark.parametrize('name', _cases({**MISSES_BOX, **MISSES_SCALE}))
+@pytest.mark.parametrize('name', _cases({**MISSES_WORST, **MISSES_SCALE}))
 def test_default_reaches_the_parametric_margin_goal(name):
     assert parametric_margin(Box(_default_scheme(name), PLANT)).scale >= SCALE_GOAL

@@ -221,7 +221,7 @@ def test_impossible_impulse_goal_is_reported_infeasible_naming_it(tmp_path):
 def tuned_run(tmp_path_factory):
     out = tmp_path_factory.mktemp('tune_results') / 'pd_notch'
     code = cli_main(['tune', 'pd_notch', '--fast', '--evaluations', '40', '--variants',
-                     'random:2', '--out', str(out), '--quiet'])
+                     'random:2', '--joint-draws', '20', '--out', str(out), '--quiet'])
     return code, out
 
 
@@ -237,7 +237,7 @@ def test_cli_tune_writes_the_four_files_with_the_issue_keys(tuned_run):
         assert key in data, key
     margin = data['joint_robustness']['parametric_margin']
     assert data['parametric_margin'] == margin['scale'] and 0.0 <= margin['scale'] <= 2.5
-    assert data['joint_robustness']['monte_carlo']['draws'] == 2000
+    assert data['joint_robustness']['monte_carlo']['draws'] == 20
     assert data['scheme'] == 'pd_notch' and data['plants'][0] == 'nominal'
     assert len(data['plants']) == 3
     for g in data['goals']:

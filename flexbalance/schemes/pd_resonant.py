@@ -112,7 +112,10 @@ class PdResonant(Scheme):
             'acceleration_sign': -1.0,
         },
     }
-    default_preset = 'tuned'
+    # the tuner's result on the ±20 % box (shipped file, docs/TUNING.md): 'tuned' has an
+    # unstable plant in the box
+    default_preset = 'robust'
+    hand_preset = 'tuned'
 
     def design(self, params: PdResonantParameters) -> ControllerCore:
         bank = resonant_bank(params, self.dt)

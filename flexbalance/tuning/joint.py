@@ -526,12 +526,14 @@ def parametric_margin(box: Box, tolerance: float = 0.02, scale_max: float = SCAL
 
 
 def robustness_summary(scheme, nominal: Optional[PlantParameters] = None, draws: int = 2000,
-                       seed: int = 0, variation: float = VARIATION, margin: bool = True) -> dict:
+                       seed: int = 0, variation: float = VARIATION, margin: bool = True,
+                       margin_draws: int = 200) -> dict:
     """
     Joint Monte Carlo, worst-case search and parametric margin of a designed scheme.
 
     The content of report §5's joint rows, of ``tune.json``'s ``joint_robustness`` and of
-    ``flexbalance schemes --robustness``.
+    ``flexbalance schemes --robustness``.  ``margin_draws``: the search's draws per box scale
+    in the parametric margin.
     """
     box = Box(scheme, nominal, variation)
     mc = joint_monte_carlo(box, draws, seed)
@@ -545,7 +547,7 @@ def robustness_summary(scheme, nominal: Optional[PlantParameters] = None, draws:
                               and not worst.unstable),
     }
     if margin:
-        pm = parametric_margin(box, seed=seed)
+        pm = parametric_margin(box, seed=seed, draws=margin_draws)
         out['parametric_margin'] = {**pm.as_dict(), 'variation': variation}
         out['scale_goal_met'] = pm.scale >= SCALE_GOAL
     out['evaluations'] = box.evaluations

@@ -77,16 +77,23 @@ def check_box(cls, params, nominal, goals, variation=VARIATION, seed=0):
     return found, record
 
 
-def attach_joint_robustness(result, nominal, seed=0, variation=VARIATION):
-    """Add the joint robustness and parametric margin of the tuned and preset parameters."""
+def attach_joint_robustness(result, nominal, seed=0, variation=VARIATION, draws=2000):
+    """
+    Add the joint robustness and parametric margin of the tuned and preset parameters.
+
+    ``draws``: joint draws of the Monte Carlo (the margin's search draws at most 200 per box).
+    """
     from ..schemes.registry import scheme_class
 
     cls = scheme_class(result.scheme)
-    tuned = robustness_summary(cls(nominal, result.params), nominal, seed=seed,
-                               variation=variation)
+
+    def summary(params):
+        return robustness_summary(cls(nominal, params), nominal, draws=draws, seed=seed,
+                                  variation=variation, margin_draws=min(draws, 200))
+
+    tuned = summary(result.params)
     try:
-        base = robustness_summary(cls(nominal, result.baseline_params), nominal, seed=seed,
-                                  variation=variation)
+        base = summary(result.baseline_params)
     except ValueError:
         base = None  # a preset the scheme cannot design for this plant
     result.robust.update(

@@ -287,12 +287,14 @@ def _tune(name, goals, plants, fast, seed, settings, progress, starts=()):
 
 
 def robust_tune(name, goals, nominal, *, fast=False, seed=0, settings=None, progress=True,
-                variation=VARIATION, rounds=ROUNDS, joint_draws=JOINT_DRAWS):
+                variation=VARIATION, rounds=ROUNDS, joint_draws=JOINT_DRAWS,
+                joint_draws_report=2000):
     """
     Tune ``name`` for the box (:mod:`.robust`); return the last round's result.
 
     Parameters are those of :func:`tune`, plus ``variation`` (the
-    box half-width), ``rounds`` (at most) and ``joint_draws`` (the first set's joint draws).
+    box half-width), ``rounds`` (at most), ``joint_draws`` (the first set's joint draws) and
+    ``joint_draws_report`` (those of the robustness in ``tune.json``).
     """
     cls = scheme_class(name)
     plants = robust_plants(nominal, variation, seed, joint_draws)
@@ -315,7 +317,7 @@ def robust_tune(name, goals, nominal, *, fast=False, seed=0, settings=None, prog
         'box_goals_met': not history[-1]['draws_violating'] and not history[-1][
             'worst_case_violates'],
     }
-    attach_joint_robustness(result, nominal, seed, variation)
+    attach_joint_robustness(result, nominal, seed, variation, joint_draws_report)
     return result
 
 
@@ -348,7 +350,8 @@ def _missed_in_verification(goals: GoalSet, linear, ver, offsets):
 
 
 def tune_to_directory(name, out_dir, *, goals_path=None, variants=None, plant=None,
-                      fast=False, seed=0, evaluations=None, progress=True, stream=None):
+                      fast=False, seed=0, evaluations=None, progress=True, stream=None,
+                      joint_draws=2000):
     """
     Tune ``name`` and write ``<out>/<name>.yaml``, ``tune.json``, ``tune.md`` and the plot.
 
@@ -371,6 +374,8 @@ def tune_to_directory(name, out_dir, *, goals_path=None, variants=None, plant=No
         Global search budget (the local one scales with it).
     stream : file, optional
         Where the summary is printed (default stdout).
+    joint_draws : int
+        Joint draws of the robustness written to ``tune.json`` (tuned and preset).
 
     Returns
     -------
@@ -395,12 +400,12 @@ def tune_to_directory(name, out_dir, *, goals_path=None, variants=None, plant=No
                                 local_evaluations=max(10, int(ratio * evaluations)))
     if variants in (None, '', ROBUST_VARIANTS):
         result = robust_tune(name, goals, plant, fast=fast, seed=seed, settings=settings,
-                             progress=progress)
+                             progress=progress, joint_draws_report=joint_draws)
     else:
         plants = PlantSet.from_mapping(variant_set(variants, plant, seed))
         result = tune(name, goals, plants, fast=fast, seed=seed, settings=settings,
                       progress=progress)
-        attach_joint_robustness(result, plant, seed)
+        attach_joint_robustness(result, plant, seed, draws=joint_draws)
     paths = write_outputs(result, out_dir)
     summary(result, stream)
     for p in paths.values():
