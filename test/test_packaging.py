@@ -186,15 +186,13 @@ def test_colcon_install_ships_the_tuner_presets_the_schemes_load(colcon_install,
     assert int(count) == len({f.parts[0] for f in files if f.suffix == '.yaml'})
 
 
-def test_pip_wheel_ships_the_tuner_presets(tmp_path):
-    import zipfile
-
+def test_setuptools_build_ships_the_tuner_presets(tmp_path):
+    # what `pip install .` puts into its wheel is setuptools' build_py tree
     root, files = _shipped_presets()
-    result = _run([sys.executable, '-m', 'pip', 'wheel', '--no-deps', '--no-build-isolation',
-                   '-w', tmp_path / 'wheel', REPO_ROOT], env=dict(os.environ), cwd=tmp_path,
-                  timeout=300)
+    result = _run([sys.executable, 'setup.py', '-q', 'build', '--build-base', tmp_path / 'build'],
+                  env=dict(os.environ), cwd=REPO_ROOT, timeout=300)
     assert result.returncode == 0, result.stderr[-3000:]
-    (wheel,) = (tmp_path / 'wheel').glob('*.whl')
-    names = set(zipfile.ZipFile(wheel).namelist())
+    (lib,) = (tmp_path / 'build').glob('lib*')
     for f in files:
-        assert f'flexbalance/schemes/presets/{f.as_posix()}' in names, f
+        assert (lib / 'flexbalance' / 'schemes' / 'presets' / f).read_bytes() == (
+            root / f).read_bytes(), f

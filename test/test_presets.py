@@ -30,10 +30,11 @@ import yaml
 PLANT = nominal_parameters()
 SHIPPED = sorted(p.parent.name for p in PRESETS_DIR.glob('*/*.yaml'))
 # schemes whose robust preset `make presets` has not generated yet (docs/TUNING.md)
-NOT_SHIPPED = {'pd_adaptive_notch', 'pd_adaptive_notch_daf'}
+NOT_SHIPPED = {'pd_adaptive_notch_daf'}
 # default → the box goal it misses, and why (docs/TUNING.md, "Which preset is the default")
 MISSES_BOX = {
-    'pd_adaptive_notch': "initial design of 'tuned': unstable on 1.3 % of the box; no robust yet",
+    'pd_adaptive_notch': "initial design of 'tuned': unstable on 1.3 % of the box; the tuner's "
+                         'is infeasible too',
     'pd_adaptive_notch_daf': "initial design of 'tuned': α < 0.3 on 2 % of the box; no robust "
                              'yet',
 }
