@@ -27,8 +27,10 @@ from .evaluator import LinearEvaluator
 from .fast import FastSettings, MEASURES, PlantSet
 from .goals import Goal, GoalSet, INFEASIBLE_OFFSET
 from .parameters import ParameterSpace
+from .robust import attach_joint_robustness, check_box, JOINT_DRAWS, robust_plants, ROUNDS
 from .search import local_polish, search, SearchHistory, SearchSettings
 from .verify import Verification, verify
+from ..analysis.robustness import VARIATION
 from ..schemes.base import SchemeParameterError
 from ..schemes.registry import scheme_class
 
@@ -67,6 +69,7 @@ class TuneResult:
     corrections: Dict[str, float] = field(default_factory=dict)
     goal_source: str = ''
     plant: dict = field(default_factory=dict)
+    robust: dict = field(default_factory=dict)
 
     @staticmethod
     def robust_peaks(verification: Verification) -> List[float]:
@@ -119,6 +122,7 @@ class TuneResult:
             'goals_file': self.goal_source,
             'corrections': self.corrections,
             'history': self.history.as_dict(),
+            **self.robust,
         }
 
 
@@ -198,6 +202,7 @@ def tune(
     seed: int = 0,
     settings: Optional[SearchSettings] = None,
     progress: bool = True,
+    starts=(),
 ) -> TuneResult:
     """
     Tune scheme ``name`` (see the module docstring).
@@ -218,19 +223,21 @@ def tune(
         Default: the goals file's ``search`` section, then :data:`FAST_BUDGET` if ``fast``.
     progress : bool
         Show a progress bar (tqdm, on stderr).
+    starts : sequence of SchemeParameters
+        Further start points of the search (besides the default preset).
 
     """
     from threadpoolctl import threadpool_limits
 
     # the matrices are ≤ 40×40: BLAS threads only add overhead (and contend on a busy machine)
     with threadpool_limits(limits=1, user_api='blas'):
-        return _tune(name, goals, plants, fast, seed, settings, progress)
+        return _tune(name, goals, plants, fast, seed, settings, progress, starts)
 
 
-def _tune(name, goals, plants, fast, seed, settings, progress):
+def _tune(name, goals, plants, fast, seed, settings, progress, starts=()):
     t0 = time.perf_counter()
     cls = scheme_class(name)
-    baseline = cls.preset_parameters(cls.default_preset)
+    baseline = cls.preset_parameters(cls.hand_default())
     space = ParameterSpace(baseline, goals.parameters.get(name))
     if settings is None:
         settings = SearchSettings.from_dict({**(FAST_BUDGET if fast else {}), **goals.search})
@@ -242,8 +249,8 @@ def _tune(name, goals, plants, fast, seed, settings, progress):
     total = 1 + settings.global_evaluations + settings.local_evaluations
     bar, update = _progress_bar(total, f'tune {name}', progress)
     try:
-        found = search(objective, space.dimension, [space.unit_point(baseline)], settings,
-                       update)
+        points = [space.unit_point(baseline)] + [space.unit_point(p) for p in starts]
+        found = search(objective, space.dimension, points, settings, update)
         u = found.u
         params = space.parameters(u)
         linear = evaluator.measures(params)
@@ -272,11 +279,46 @@ def _tune(name, goals, plants, fast, seed, settings, progress):
     report = goal_report(goals, ver, linear)
     violated = [e['name'] for e in report if e['hard'] and not e['met']]
     return TuneResult(
-        name, cls.default_preset, params, baseline, space, report,
+        name, cls.hand_default(), params, baseline, space, report,
         goal_report(goals, base_ver, base_linear), not violated, violated, ver, base_ver,
         linear, found.history, evaluations, time.perf_counter() - t0, list(plants.names),
         fast, seed, dict(offsets), goals.source, plants.nominal.to_dict(),
     )
+
+
+def robust_tune(name, goals, nominal, *, fast=False, seed=0, settings=None, progress=True,
+                variation=VARIATION, rounds=ROUNDS, joint_draws=JOINT_DRAWS,
+                joint_draws_report=2000):
+    """
+    Tune ``name`` for the box (:mod:`.robust`); return the last round's result.
+
+    Parameters are those of :func:`tune`, plus ``variation`` (the
+    box half-width), ``rounds`` (at most), ``joint_draws`` (the first set's joint draws) and
+    ``joint_draws_report`` (those of the robustness in ``tune.json``).
+    """
+    cls = scheme_class(name)
+    plants = robust_plants(nominal, variation, seed, joint_draws)
+    history, starts, result = [], (), None
+    for r in range(rounds):
+        result = tune(name, goals, PlantSet.from_mapping(plants), fast=fast, seed=seed,
+                      settings=settings, progress=progress, starts=starts)
+        found, record = check_box(cls, result.params, nominal, goals, variation, seed)
+        record.update(round=r + 1, plants=len(plants), added=[])
+        history.append(record)
+        if not found:
+            break
+        for label, plant in found.items():
+            key = f'{label}{r + 1}'
+            plants[key] = plant
+            record['added'].append(key)
+        starts = (result.params,)
+    result.robust = {
+        'robust_rounds': history,
+        'box_goals_met': not history[-1]['draws_violating'] and not history[-1][
+            'worst_case_violates'],
+    }
+    attach_joint_robustness(result, nominal, seed, variation, joint_draws_report)
+    return result
 
 
 def _verify_baseline(cls, baseline, evaluator, plants, goals, fast, seed):
@@ -308,7 +350,8 @@ def _missed_in_verification(goals: GoalSet, linear, ver, offsets):
 
 
 def tune_to_directory(name, out_dir, *, goals_path=None, variants=None, plant=None,
-                      fast=False, seed=0, evaluations=None, progress=True, stream=None):
+                      fast=False, seed=0, evaluations=None, progress=True, stream=None,
+                      joint_draws=2000):
     """
     Tune ``name`` and write ``<out>/<name>.yaml``, ``tune.json``, ``tune.md`` and the plot.
 
@@ -321,7 +364,8 @@ def tune_to_directory(name, out_dir, *, goals_path=None, variants=None, plant=No
     goals_path : path, optional
         Goals file (default ``config/tune_goals.yaml``).
     variants : str, optional
-        Plant set (:func:`~flexbalance.tuning.variants.variant_set`; default ``spec``).
+        Plant set: ``robust`` (default; the box, :func:`~flexbalance.tuning.robust.robust_tune`)
+        or one of :func:`~flexbalance.tuning.variants.variant_set`.
     plant : PlantParameters, optional
         Nominal plant (default: nominal LOLA).
     fast, seed, progress
@@ -330,6 +374,8 @@ def tune_to_directory(name, out_dir, *, goals_path=None, variants=None, plant=No
         Global search budget (the local one scales with it).
     stream : file, optional
         Where the summary is printed (default stdout).
+    joint_draws : int
+        Joint draws of the robustness written to ``tune.json`` (tuned and preset).
 
     Returns
     -------
@@ -338,13 +384,12 @@ def tune_to_directory(name, out_dir, *, goals_path=None, variants=None, plant=No
     """
     from .goals import load_goals
     from .output import write_outputs
-    from .variants import variant_set
+    from .variants import ROBUST_VARIANTS, variant_set
     from ..model.parameters import nominal_parameters
 
     stream = stream or sys.stdout
     goals = load_goals(goals_path)
     plant = plant or nominal_parameters()
-    plants = PlantSet.from_mapping(variant_set(variants, plant, seed))
     settings = None
     if evaluations is not None:
         if evaluations < 10:
@@ -353,8 +398,14 @@ def tune_to_directory(name, out_dir, *, goals_path=None, variants=None, plant=No
         ratio = base.local_evaluations / max(base.global_evaluations, 1)
         settings = base.replace(global_evaluations=int(evaluations),
                                 local_evaluations=max(10, int(ratio * evaluations)))
-    result = tune(name, goals, plants, fast=fast, seed=seed, settings=settings,
-                  progress=progress)
+    if variants in (None, '', ROBUST_VARIANTS):
+        result = robust_tune(name, goals, plant, fast=fast, seed=seed, settings=settings,
+                             progress=progress, joint_draws_report=joint_draws)
+    else:
+        plants = PlantSet.from_mapping(variant_set(variants, plant, seed))
+        result = tune(name, goals, plants, fast=fast, seed=seed, settings=settings,
+                      progress=progress)
+        attach_joint_robustness(result, plant, seed, draws=joint_draws)
     paths = write_outputs(result, out_dir)
     summary(result, stream)
     for p in paths.values():
@@ -382,4 +433,5 @@ def summary(result: TuneResult, stream):
     print(f'  robust peaks [dB]: preset {before} → tuned {after}', file=stream)
 
 
-__all__ = ['Goal', 'TuneResult', 'goal_report', 'summary', 'tune', 'tune_to_directory']
+__all__ = ['Goal', 'TuneResult', 'goal_report', 'robust_tune', 'summary', 'tune',
+           'tune_to_directory']
