@@ -45,12 +45,12 @@ import math
 import os
 import time
 
-from flexbalance.imu_frames import decode, encode, encode_vectors
+from flexbalance.imu.frames import decode, encode, encode_vectors
 from flexbalance.model.parameters import PlantParameters
 from flexbalance.nodes import controller_node as controller_module
 from flexbalance.nodes.controller_node import ControllerNode
 from flexbalance.nodes.messages import fill_imu_message, ImuReader, SerializedImu
-from flexbalance.safety import check_quaternion
+from flexbalance.safety.checks import check_quaternion
 from flexbalance.schemes import make_scheme, scheme_names
 from flexbalance.simulation.simulator import simulate
 import numpy as np
@@ -365,7 +365,7 @@ def main(argv=None):
           '(interruptions/s × paced median); above 1 % the p99 is set by the host')
     print('plumbing only: read the bytes, a PD law on the raw angle, publish '
           '(reference_callback): the floor this machine sets under any Python IMU callback of '
-          'the node; plumbing + decoder: the same on the decoded angle (imu_frames.ImuDecoder)')
+          'the node; plumbing + decoder: the same on the decoded angle (imu.decoder.ImuDecoder)')
     for name, *_, stages in rows:
         if stages:
             print(f'stages of the callback ({name}, µs):')

@@ -3,7 +3,8 @@ Fault tolerance per scheme, OFFLINE: drop rate and latency at which each scheme 
 
 Runs :func:`flexbalance.simulation.faults.simulate_with_faults` — the nonlinear plant, the
 seeded fault model the plant node uses and the controller node's safety layer
-(:class:`flexbalance.safety.SafeController`, gap filling on, timeout 0.1 s) and the plant
+(:class:`flexbalance.safety.supervisor.SafeController`, gap filling on, timeout 0.1 s) and the
+plant
 node's command deadman (``--command-timeout``, the plant's default) — so the figures describe
 the node loop (test_reliability_faults.py checks the lockstep nodes reproduce it to
 1e-6 N·m).  Scenario: SPEC §3 impulse (280 N·m, 50 ms at 1 s), noisy IMU.
@@ -28,7 +29,7 @@ import sys
 import time
 
 from flexbalance.model.parameters import PlantParameters
-from flexbalance.safety_checks import COMMAND_TIMEOUT
+from flexbalance.safety.checks import COMMAND_TIMEOUT
 from flexbalance.schemes.registry import make_scheme, scheme_names
 from flexbalance.simulation.fault_injection import FaultConfig
 from flexbalance.simulation.faults import fall_angle, simulate_with_faults

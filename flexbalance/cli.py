@@ -16,6 +16,7 @@ import numpy as np
 
 from .analysis import closed_loop, impulse_metrics, step_metrics
 from .demo import run_demo
+from .files import write_json_atomic
 from .model import (
     INPUT_NAMES,
     linear_model,
@@ -25,7 +26,6 @@ from .model import (
     STATE_NAMES,
 )
 from .model.parameters import load_ros_parameters
-from .report.files import write_json_atomic
 from .report.report import build_report
 from .schemes import make_scheme, scheme_class, scheme_names, scheme_parameters_from_config
 from .simulation import SCENARIOS, simulate, text_progress

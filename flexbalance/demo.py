@@ -20,8 +20,8 @@ import numpy as np
 
 from .analysis import impulse_metrics, step_metrics
 from .analysis.requirements import REQUIREMENTS
+from .files import write_json_atomic
 from .model.parameters import default_config_dir, load_ros_parameters, nominal_parameters
-from .report.files import write_json_atomic
 from .report.report import build_report
 from .schemes import make_scheme
 from .simulation import impulse_scenario, simulate, step_scenario

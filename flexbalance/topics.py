@@ -43,7 +43,7 @@ def torque_about(wrench_stamped, plane: str) -> float:
 
 
 def imu_vectors(msg):
-    """Return ``(q (w, x, y, z), ω, f)`` of a ``sensor_msgs/Imu`` (``imu_frames.decode``'s)."""
+    """Return ``(q (w, x, y, z), ω, f)`` of a ``sensor_msgs/Imu`` (``imu.frames.decode``'s)."""
     o, w, a = msg.orientation, msg.angular_velocity, msg.linear_acceleration
     return (o.w, o.x, o.y, o.z), (w.x, w.y, w.z), (a.x, a.y, a.z)
 

@@ -1,5 +1,5 @@
 """
-Test helper: rotation matrices and quaternions built independently of flexbalance.imu_frames.
+Test helper: rotation matrices and quaternions built independently of flexbalance.imu.frames.
 
 The expected IMU messages of the decoder tests are made from these, so the tests do not check
 the quaternion code against itself.

@@ -1,32 +1,33 @@
-"""The import graph of flexbalance: every import points down the layers, and none is a cycle."""
+"""
+The import graph of flexbalance: every import points down the tiers, no cycle, a short stack.
+
+A *unit* is a top-level module or subpackage of flexbalance.  The layer order is stated here
+and only here, as tiers, lowest first.  A unit imports only from lower tiers; units of one
+tier are independent of each other (no import between tier-mates), so a tier is a set of
+units that could be built in any order.  The longest chain of imports between units is
+bounded, so the stack stays as short as the design.
+"""
 
 import ast
+import functools
 import graphlib
 from pathlib import Path
 
 ROOT = Path(__file__).resolve().parent.parent
-# The layers, lowest first: a module imports only from its own layer and the layers below.
-LAYERS = [
-    'errors',
-    'model',
-    'topics',
-    'imu_frames',
-    'design',
-    'estimation',
-    'schemes',
-    'stamps',
-    'safety_checks',
-    'safety',
-    'simulation',
-    'analysis',
-    'report',
-    'recording',
-    'tuning',
-    'runtime',
-    'nodes',
-    'demo',
-    'cli',
+TIERS = [
+    ['errors', 'files', 'topics', 'estimation'],  # the bottom: no flexbalance imports
+    ['units', 'model', 'imu'],
+    ['safety', 'schemes'],
+    ['simulation'],
+    ['analysis'],
+    ['report', 'tuning'],
+    ['recording'],
+    ['runtime'],
+    ['nodes'],
+    ['demo'],
+    ['cli'],
 ]
+MAX_CHAIN = 10  # units in the longest import chain, both ends counted
 
 
 def import_graph():
@@ -50,17 +51,65 @@ def import_graph():
     return graph
 
 
-def layer(module):
+def unit(module):
+    """Return the top-level unit of a module (``flexbalance.safety.checks`` → ``safety``)."""
     return module.split('.')[1] if '.' in module else None
 
 
-def test_every_import_points_down_the_layers():
+def unit_graph():
+    """Return ``{unit: {units it imports}}`` (imports inside a unit left out)."""
+    units = {}
+    for module, deps in import_graph().items():
+        if module == 'flexbalance':
+            continue
+        units.setdefault(unit(module), set()).update({unit(d) for d in deps} - {unit(module)})
+    return units
+
+
+def longest_chain(units):
+    """Return the longest import chain of units, as a list from the importer down."""
+    @functools.lru_cache(maxsize=None)
+    def down(u):
+        return max(([u] + down(d) for d in units.get(u, ())), key=len, default=[u])
+    return max((down(u) for u in units), key=len)
+
+
+def test_every_unit_has_a_tier():
+    tiered = [u for tier in TIERS for u in tier]
+    assert len(tiered) == len(set(tiered)), 'a unit is in two tiers'
+    unknown = sorted(set(unit_graph()) - set(tiered))
+    assert unknown == [], f'units without a tier (add them to TIERS): {unknown}'
+
+
+def test_every_import_points_down_the_tiers():
+    tier = {u: i for i, t in enumerate(TIERS) for u in t}
     graph = import_graph()
-    assert [m for m in graph if m != 'flexbalance' and layer(m) not in LAYERS] == []
-    rank = {m: LAYERS.index(layer(m)) for m in graph if m != 'flexbalance'}
-    upward = [f'{m} -> {i}' for m in rank for i in sorted(graph[m]) if rank[i] > rank[m]]
-    assert upward == []
+    not_down = [
+        f'{m} -> {d}'
+        for m in sorted(graph) if m != 'flexbalance'
+        for d in sorted(graph[m])
+        if unit(d) != unit(m) and unit(m) in tier and unit(d) in tier  # others: test above
+        and tier[unit(d)] >= tier[unit(m)]
+    ]
+    assert not_down == [], 'imports up or sideways between units:\n' + '\n'.join(not_down)
 
 
 def test_no_import_cycles():
     graphlib.TopologicalSorter(import_graph()).prepare()  # CycleError names the cycle
+
+
+def test_the_stack_is_short():
+    chain = longest_chain(unit_graph())
+    assert len(chain) <= MAX_CHAIN, ' -> '.join(chain)
+
+
+MAX_NODE_LINES = 300  # a node subscribes, calls the runtime layer and publishes
+
+
+def test_every_node_module_is_short():
+    long = {
+        p.name: n
+        for p in sorted((ROOT / 'flexbalance' / 'nodes').glob('*_node.py'))
+        if (n := len(p.read_text().splitlines())) > MAX_NODE_LINES
+    }
+    assert long == {}, f'over {MAX_NODE_LINES} lines: move policy into flexbalance/runtime/'

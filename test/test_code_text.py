@@ -41,9 +41,7 @@ import pytest
 ROOT = Path(__file__).resolve().parent.parent
 PACKAGE = ROOT / 'flexbalance'
 # file (relative to the repository) → why it may still fail, until its owner's branch lands
-PENDING = {
-    'flexbalance/report/tuning.py': 'an issue number; the file is being rewritten on issue 25',
-}
+PENDING = {}
 
 _NUMBER = r'(?<![\w.])\d+(?:[.,]\d+)?(?:\s?[–-]\s?\d+(?:[.,]\d+)?)?'
 _DURATION = _NUMBER + r'\s?(?:ns|µs|us|ms|s)\b'

@@ -10,7 +10,7 @@ import math
 from flexbalance.errors import SafetyError
 from flexbalance.model.parameters import PlantParameters
 from flexbalance.runtime.log_limiter import LogLimiter, MAX_LINE, message_kind, quoted
-from flexbalance.safety_checks import COMMAND_TIMEOUT, CommandDeadman
+from flexbalance.safety.checks import COMMAND_TIMEOUT, CommandDeadman
 from flexbalance.schemes.registry import make_scheme
 from flexbalance.simulation.fault_injection import FaultConfig
 from flexbalance.simulation.faults import simulate_with_faults

@@ -1,11 +1,11 @@
-"""Design tools (flexbalance.design) against textbook cases and second methods."""
+"""Design tools (flexbalance.schemes.design) against textbook cases and second methods."""
 
 import control
-from flexbalance import design
-from flexbalance.design import DesignError
 from flexbalance.model.linear import linear_model, zoh
 from flexbalance.model.parameters import PlantParameters
+from flexbalance.schemes import design
 from flexbalance.schemes import SchemeParameterError
+from flexbalance.schemes.design import DesignError
 import numpy as np
 import pytest
 

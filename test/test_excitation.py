@@ -81,7 +81,7 @@ def test_excited_scheme_adds_the_excitation_before_the_final_clamp():
 # ---- in the controller node -------------------------------------------------------------------
 def test_controller_node_publishes_and_adds_the_excitation():
     rclpy = pytest.importorskip('rclpy')  # noqa: F841
-    from flexbalance.imu_frames import encode, ImuMounting
+    from flexbalance.imu.frames import encode, ImuMounting
     from flexbalance.nodes.controller_node import ControllerNode
     from flexbalance.nodes.ros_params import fill_imu_message, ns_to_stamp
     from geometry_msgs.msg import WrenchStamped

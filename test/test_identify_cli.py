@@ -4,7 +4,7 @@ import json
 import math
 
 from flexbalance.cli import main
-from flexbalance.imu_frames import encode_vectors, ImuMounting
+from flexbalance.imu.frames import encode_vectors, ImuMounting
 from flexbalance.model import nominal_parameters, PlantParameters
 from flexbalance.schemes import make_scheme
 from flexbalance.simulation import simulate

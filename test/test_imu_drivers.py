@@ -1,21 +1,14 @@
 """
-Decoding what real IMU drivers publish (flexbalance.imu_frames.ImuDecoder), against kinematics.
+Decoding what real IMU drivers publish (flexbalance.imu.decoder.ImuDecoder), against kinematics.
 
 The expected messages are built here from rotation matrices and the rigid-body acceleration of
-a point a distance l from the joint — independently of :func:`flexbalance.imu_frames.encode`.
+a point a distance l from the joint — independently of :func:`flexbalance.imu.frames.encode`.
 """
 
 import math
 
-from flexbalance.imu_frames import (
-    decode,
-    DecoderConfig,
-    encode,
-    ImuDecoder,
-    ImuFrameError,
-    ImuMounting,
-    ImuRefusal,
-)
+from flexbalance.imu.decoder import DecoderConfig, ImuDecoder, ImuRefusal
+from flexbalance.imu.frames import decode, encode, ImuFrameError, ImuMounting
 from kinematics import matrix_to_quaternion, rot  # test/ helper
 import numpy as np
 import pytest
@@ -63,7 +56,7 @@ def test_enu_with_orientation_is_the_plain_decode_bit_for_bit():
     'rpy', [(0.0, 0.0, 0.0), (0.0, 0.0, math.pi / 2), (math.pi, 0.0, 0.0), (0.1, -0.2, 2.5)]
 )
 def test_frames_and_mounting_rotations_decode_to_the_truth(ned, rpy):
-    from flexbalance.imu_frames import rpy_matrix
+    from flexbalance.imu.decoder import rpy_matrix
 
     mount = rot('z', rpy[2]) @ rot('y', rpy[1]) @ rot('x', rpy[0])  # URDF rpy, independent
     np.testing.assert_allclose(rpy_matrix(rpy), mount, atol=1e-15)

@@ -8,7 +8,7 @@ loop without a controller, two publishers on ``imu``.
 import json
 import math
 
-from flexbalance.imu_frames import encode, ImuMounting
+from flexbalance.imu.frames import encode, ImuMounting
 from flexbalance.model import nominal_parameters
 import numpy as np
 import pytest

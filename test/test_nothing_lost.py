@@ -19,7 +19,7 @@ import pytest
 
 rclpy = pytest.importorskip('rclpy')
 
-from flexbalance.imu_frames import encode, ImuMounting  # noqa: E402, I100
+from flexbalance.imu.frames import encode, ImuMounting  # noqa: E402, I100
 from flexbalance.nodes.ros_params import fill_imu_message, ns_to_stamp  # noqa: E402
 from rclpy.context import Context  # noqa: E402
 from rclpy.executors import SingleThreadedExecutor  # noqa: E402
@@ -133,7 +133,7 @@ def test_metrics_csv_is_complete_up_to_the_kill(tmp_path, sig):
 
 WRITER = r"""
 import sys
-from flexbalance.report.files import write_json_atomic
+from flexbalance.files import write_json_atomic
 path = sys.argv[1]
 big = {"values": list(range(100000))}
 i = 0
@@ -147,7 +147,7 @@ while True:
 def test_report_file_written_atomically_survives_kills_mid_write(tmp_path):
     path = tmp_path / 'report.json'
     env = dict(os.environ, PYTHONPATH=str(REPO))
-    from flexbalance.report.files import write_json_atomic
+    from flexbalance.files import write_json_atomic
 
     write_json_atomic(path, {'values': list(range(100000)), 'version': 0})
     versions = []

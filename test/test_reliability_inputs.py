@@ -14,7 +14,7 @@ import pytest
 rclpy = pytest.importorskip('rclpy')
 
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus  # noqa: E402, I100
-from flexbalance.imu_frames import encode, ImuMounting  # noqa: E402
+from flexbalance.imu.frames import encode, ImuMounting  # noqa: E402
 from flexbalance.model.parameters import PlantParameters  # noqa: E402
 from flexbalance.nodes.controller_node import ControllerNode  # noqa: E402
 from flexbalance.nodes.ros_params import fill_imu_message, ns_to_stamp  # noqa: E402

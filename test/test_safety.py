@@ -8,7 +8,8 @@ test_reliability_faults.py.
 import math
 
 from flexbalance.model.parameters import PlantParameters
-from flexbalance.safety import PhysicalBounds, SafeController, state_bound
+from flexbalance.safety.checks import PhysicalBounds, state_bound
+from flexbalance.safety.supervisor import SafeController
 from flexbalance.schemes.registry import make_scheme
 from flexbalance.simulation.fault_injection import FaultConfig, FaultModel
 from flexbalance.simulation.faults import fall_angle, simulate_with_faults

@@ -5,10 +5,10 @@ import math
 from flexbalance.analysis.closed_loop import closed_loop
 from flexbalance.analysis.requirements import REQUIREMENTS
 from flexbalance.analysis.time_domain import impulse_metrics, step_metrics
-from flexbalance.design import DesignError
 from flexbalance.model.linear import zoh
 from flexbalance.model.parameters import PlantParameters
 from flexbalance.schemes import make_scheme, SchemeParameterError
+from flexbalance.schemes.design import DesignError
 from flexbalance.schemes.kalman import discrete_model
 from flexbalance.simulation.scenarios import impulse_scenario, step_scenario
 from flexbalance.simulation.simulator import simulate

@@ -1,19 +1,20 @@
-"""IMU stamp checks (flexbalance.stamps) and their use in SafeController, offline."""
+"""IMU stamp checks (flexbalance.safety.stamps) and their use in SafeController, offline."""
 
 import math
 
-from flexbalance.estimation.tilt import TiltEstimator, TiltSettings
-from flexbalance.imu_frames import ImuSample
+from flexbalance.imu.decoder import ImuSample
+from flexbalance.imu.tilt import TiltEstimator, TiltSettings
 from flexbalance.model.parameters import PlantParameters
-from flexbalance.safety import SafeController, SafetyConfig
-from flexbalance.schemes.registry import make_scheme
-from flexbalance.stamps import (
+from flexbalance.safety.checks import SafetyConfig
+from flexbalance.safety.stamps import (
     InterleaveDetector,
     RateCheck,
     SampleClock,
     StampMonitor,
     StampPolicy,
 )
+from flexbalance.safety.supervisor import SafeController
+from flexbalance.schemes.registry import make_scheme
 import numpy as np
 import pytest
 

@@ -1,8 +1,8 @@
-"""The tilt estimator (flexbalance.estimation.tilt) against closed forms and kinematics."""
+"""The tilt estimator (flexbalance.imu.tilt) against closed forms and kinematics."""
 
 import math
 
-from flexbalance.estimation.tilt import TiltError, TiltEstimator, TiltSettings
+from flexbalance.imu.tilt import TiltError, TiltEstimator, TiltSettings
 import numpy as np
 import pytest
 

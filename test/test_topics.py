@@ -11,7 +11,7 @@ import math
 
 from flexbalance import topics
 from flexbalance.analysis.recorded import aligned_series, evaluate
-from flexbalance.imu_frames import ImuMounting
+from flexbalance.imu.frames import ImuMounting
 from flexbalance.model import nominal_parameters
 from flexbalance.recording.bag import typestore
 from flexbalance.recording.messages import wrench_message

@@ -15,7 +15,7 @@ from flexbalance.cli import main as cli_main
 from flexbalance.model import nominal_parameters
 from flexbalance.model.parameters import load_ros_parameters
 from flexbalance.schemes import scheme_class, scheme_parameters_from_config
-from flexbalance.schemes.base import param, SchemeParameters
+from flexbalance.schemes.base import SchemeParameters
 from flexbalance.tuning import (
     GoalError,
     load_goals,
@@ -27,6 +27,7 @@ from flexbalance.tuning import (
 )
 from flexbalance.tuning.goals import default_goals_path, goals_from_dict
 from flexbalance.tuning.output import write_outputs
+from flexbalance.units import param
 import numpy as np
 import pytest
 import yaml

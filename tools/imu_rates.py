@@ -9,7 +9,7 @@ its default preset is designed at that rate (filters pre-warped there, models di
 there), then measured by :func:`flexbalance.analysis.performance.evaluate_scheme` in fast mode
 (time-domain measures simulated, bandwidth and resonance peaks from the linearised closed
 loop).  The same scheme then runs the step and the impulse fed the tilt estimator's angle
-(:class:`flexbalance.estimation.tilt.TiltEstimatingScheme`) instead of the measured one — what
+(:class:`flexbalance.imu.tilt.TiltEstimatingScheme`) instead of the measured one — what
 the controller node does for an IMU without orientation.
 
 Run ``python -m tools.imu_rates [OUT_DIR]`` (default ``docs/report``): writes
@@ -28,9 +28,9 @@ from typing import Optional, Sequence
 from flexbalance.analysis.performance import evaluate_scheme, EvaluationSettings
 from flexbalance.analysis.requirements import REQUIREMENTS
 from flexbalance.analysis.time_domain import impulse_metrics, step_metrics
-from flexbalance.estimation.tilt import TiltEstimatingScheme, TiltEstimator, TiltSettings
+from flexbalance.files import write_atomic, write_json_atomic
+from flexbalance.imu.tilt import TiltEstimatingScheme, TiltEstimator, TiltSettings
 from flexbalance.model.parameters import nominal_parameters, PlantParameters
-from flexbalance.report.files import write_atomic, write_json_atomic
 from flexbalance.schemes import make_scheme, scheme_class, scheme_names
 from flexbalance.simulation import impulse_scenario, simulate, step_scenario
 import numpy as np

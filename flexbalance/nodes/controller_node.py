@@ -43,12 +43,13 @@ from .messages import ImuReader, SerializedCommand, UndecodableMessage
 from .rclpy_compat import NamedReasons
 from .ros_params import mounting_from_node
 from .runner import run_nodes
-from ..imu_frames import ImuDecoder
+from ..imu.decoder import ImuDecoder
 from ..model.parameters import ParameterError, PlantParameters
 from ..runtime.controller import ControllerRuntime, COST_KEYS
 from ..runtime.log_limiter import LogLimiter
 from ..runtime.status import publisher_conflict
-from ..safety import check_reference, SafeController, SafetyError
+from ..safety.checks import check_reference, SafetyError
+from ..safety.supervisor import SafeController
 from ..schemes.base import SchemeParameterError
 from ..topics import PLANE_TORQUE_AXIS, Schedule, stamp_ns
 

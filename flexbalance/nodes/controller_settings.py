@@ -2,10 +2,11 @@
 The controller node's parameters: declared from dataclasses, read back into them.
 
 Each setting is described once, in a dataclass made with
-:func:`~flexbalance.schemes.base.param` (unit, description, range): :class:`ControllerSettings`
-here, and the safety layer's :class:`~flexbalance.safety.PhysicalBounds` (``limits.*``),
-:class:`~flexbalance.safety.StampPolicy` (``stamps.*``) and
-:class:`~flexbalance.safety.SafetyConfig` (top level).  The ROS descriptors are generated from
+:func:`~flexbalance.units.param` (unit, description, range): :class:`ControllerSettings`
+here, and the safety layer's :class:`~flexbalance.safety.checks.PhysicalBounds` (``limits.*``),
+:class:`~flexbalance.safety.stamps.StampPolicy` (``stamps.*``) and
+:class:`~flexbalance.safety.checks.SafetyConfig` (top level).  The ROS descriptors are generated
+from
 them (:mod:`.ros_params`); the dataclasses validate the values.
 """
 
@@ -35,10 +36,12 @@ from ..model.parameters import (
     ParameterError,
     PlantParameters,
 )
-from ..safety import PhysicalBounds, SafetyConfig, StampPolicy
-from ..schemes.base import param, SchemeParameterError
+from ..safety.checks import PhysicalBounds, SafetyConfig
+from ..safety.stamps import StampPolicy
+from ..schemes.base import SchemeParameterError
 from ..schemes.registry import scheme_class, scheme_names
 from ..simulation.excitation import ExcitationSettings
+from ..units import param
 
 TIMEOUT_ACTIONS = ('zero', 'hold')
 # set at run time (ros2 param set); every other controller parameter is read-only

@@ -3,7 +3,7 @@ The controller's IMU-input parameters: sample rate, driver conventions, tilt est
 
 Declared from the core dataclasses' field metadata (description, unit, range) where there is
 one; :func:`imu_input_from_node` turns the values into the core objects the controller node
-passes on: the plant designed at ``sample_rate``, the :class:`~flexbalance.imu_frames.ImuDecoder`
+passes on: the plant designed at ``sample_rate``, the :class:`~flexbalance.imu.decoder.ImuDecoder`
 settings and the tilt estimator (the stamp policy is declared with the safety settings).
 docs/NODES.md ("Connecting a real IMU") has the table of driver conventions → parameters.
 """
@@ -16,8 +16,9 @@ from typing import Callable, Optional
 from rcl_interfaces.msg import ParameterType
 
 from .ros_params import descriptor
-from ..estimation.tilt import TiltEstimator, TiltSettings
-from ..imu_frames import DecoderConfig, FRAME_CONVENTIONS, ImuFrameError, ORIENTATION_SOURCES
+from ..imu.decoder import DecoderConfig, FRAME_CONVENTIONS, ORIENTATION_SOURCES
+from ..imu.frames import ImuFrameError
+from ..imu.tilt import TiltEstimator, TiltSettings
 from ..model.parameters import ParameterError, PlantParameters
 
 SAMPLE_RATE_RANGE = (100.0, 1000.0)  # Hz: the rates the schemes are designed and tested at

@@ -18,7 +18,7 @@ from geometry_msgs.msg import WrenchStamped
 from rclpy.serialization import deserialize_message, serialize_message
 from sensor_msgs.msg import Imu, JointState
 
-from ..imu_frames import encode, encode_vectors
+from ..imu.frames import encode, encode_vectors
 from ..topics import PLANE_TORQUE_AXIS
 
 
@@ -38,7 +38,7 @@ def set_torque(wrench_stamped, plane: str, value: float) -> None:
 
 
 def fill_imu_message(msg, imu_fields) -> None:
-    """Copy :class:`~flexbalance.imu_frames.ImuFields` into a ``sensor_msgs/Imu``."""
+    """Copy :class:`~flexbalance.imu.frames.ImuFields` into a ``sensor_msgs/Imu``."""
     q = imu_fields.orientation
     msg.orientation.w, msg.orientation.x, msg.orientation.y, msg.orientation.z = (
         float(v) for v in q
@@ -277,7 +277,7 @@ class ImuReader(SerializedReader):
         """
         Return ``(sec, nanosec, frame_id, q, ω, f, orientation_cov0, angular_velocity_cov0)``.
 
-        ``q`` is ``(w, x, y, z)`` (the order of :mod:`flexbalance.imu_frames`), ``ω`` (rad/s)
+        ``q`` is ``(w, x, y, z)`` (the order of :mod:`flexbalance.imu.frames`), ``ω`` (rad/s)
         and ``f`` (m/s²) 3-tuples; the covariances' first elements carry REP 145's "unknown".
 
         Raises
@@ -426,7 +426,7 @@ class SerializedImu:
         """
         Return the serialised message for one sample.
 
-        ``q`` is ``(w, x, y, z)`` (the order of :mod:`flexbalance.imu_frames`), ``omega`` rad/s
+        ``q`` is ``(w, x, y, z)`` (the order of :mod:`flexbalance.imu.frames`), ``omega`` rad/s
         and ``f`` m/s² are 3-tuples of floats.
         """
         buffer = self._buffer
@@ -466,7 +466,7 @@ class ImuWriter:
     One topic's ``sensor_msgs/Imu`` kept serialised and patched per sample (SerializedImu).
 
     Frame id and covariances are constant and set once; per sample only the stamp and the ten
-    numbers change (:func:`~flexbalance.imu_frames.encode_vectors`), and the bytes are
+    numbers change (:func:`~flexbalance.imu.frames.encode_vectors`), and the bytes are
     published as they are.  ``values`` holds the last sample's ``(φ_m, φ̇_m, a_m)`` for the
     plant's sample listeners (the measurement the message encodes, so they need not decode it).
     """

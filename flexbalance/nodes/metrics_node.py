@@ -37,11 +37,11 @@ from .runner import run_nodes
 from .scenario_graph import ScenarioGraph
 # the measures of a recorded run, plain functions: this module's API too
 from ..analysis.recorded import aligned_series, evaluate, measures, read_csv  # noqa: F401
-from ..imu_frames import decode, ImuFrameError
+from ..files import write_json_atomic
+from ..imu.frames import decode, ImuFrameError
 from ..recording.bag import RUN_TOPICS
 from ..recording.bag_process import BagWriterProcess, PIPE_PERIOD_S
 from ..recording.csv_recorder import open_recorders
-from ..report.files import write_json_atomic
 from ..runtime.log_limiter import LogLimiter
 from ..runtime.metrics import MetricsRun, MetricsSettings, result_text
 from ..runtime.status import ERROR

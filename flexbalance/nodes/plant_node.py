@@ -14,7 +14,7 @@ Lockstep mode: sample ``k+1`` is computed only when the command stamped with sam
 stamp arrived; stamps are simulated time ``k·T_s`` (also on ``/clock``).  Fault injection
 (``faults.*``, :class:`~flexbalance.simulation.fault_injection.FaultModel`) runs the faults of
 the offline :func:`~flexbalance.simulation.faults.simulate_with_faults`.  The actuator's
-deadman (:class:`~flexbalance.safety_checks.CommandDeadman`) applies a command for at most
+deadman (:class:`~flexbalance.safety.checks.CommandDeadman`) applies a command for at most
 ``command_timeout``, and not at all while more than ``max_command_publishers`` publish on
 ``command``; bytes on ``command`` that are no WrenchStamped are counted and ignored.
 
@@ -47,8 +47,8 @@ from .ros_params import (
     plant_parameters_from_node,
 )
 from .runner import run_nodes
+from ..files import write_json_atomic
 from ..model.plant import FlexiblePendulum
-from ..report.files import write_json_atomic
 from ..runtime.log_limiter import LogLimiter
 from ..runtime.plant_loop import (
     actuator_status,
@@ -58,7 +58,7 @@ from ..runtime.plant_loop import (
     Recorder,
 )
 from ..runtime.status import publisher_conflict
-from ..safety_checks import CommandDeadman
+from ..safety.checks import CommandDeadman
 from ..simulation.fault_injection import FaultModel
 from ..topics import Schedule, stamp_ns, torque_about
 

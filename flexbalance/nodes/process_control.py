@@ -33,7 +33,7 @@ from typing import List, Tuple
 
 import numpy as np
 
-from ..schemes.base import param
+from ..units import param
 
 PR_SET_PDEATHSIG = 1  # <linux/prctl.h>
 MCL_CURRENT, MCL_FUTURE = 1, 2  # <sys/mman.h> (Linux, every architecture we run on)

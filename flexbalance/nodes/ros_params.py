@@ -1,7 +1,7 @@
 """
 ROS parameters ↔ core parameter objects, shared by the nodes.
 
-* Any dataclass whose fields are made with :func:`flexbalance.schemes.base.param` (unit,
+* Any dataclass whose fields are made with :func:`flexbalance.units.param` (unit,
   description, range in the field metadata) is declared field by field
   (:func:`declare_dataclass`) and read back into an instance (:func:`dataclass_from_node`):
   the scheme gains, the controller's safety settings, the node and process settings.  A field
@@ -30,7 +30,7 @@ from rclpy.parameter import Parameter
 
 from .messages import fill_imu_message, ns_to_stamp, set_torque
 from .rclpy_compat import closest, declared_names, parameter_overrides
-from ..imu_frames import ImuFrameError, ImuMounting
+from ..imu.frames import ImuFrameError, ImuMounting
 from ..model.parameters import ImuParameters, ParameterError, PlantParameters
 from ..schemes.base import SchemeParameterError
 from ..schemes.registry import scheme_class, scheme_names
@@ -403,7 +403,7 @@ def declare_mounting_parameters(node) -> None:
 
 def mounting_from_node(node, length: float, gravity: float):
     """
-    Return the :class:`~flexbalance.imu_frames.ImuMounting` and plane name from the parameters.
+    Return the :class:`~flexbalance.imu.frames.ImuMounting` and plane name from the parameters.
 
     Raises
     ------

@@ -51,9 +51,9 @@ from .ros_params import (
     descriptor,
     unknown_parameter_names,
 )
-from ..imu_frames import ImuFrameError
+from ..imu.frames import ImuFrameError
 from ..model.parameters import ParameterError
-from ..safety import SafetyError
+from ..safety.checks import SafetyError
 from ..schemes.base import SchemeParameterError
 
 EXECUTORS = ('events', 'single_threaded')

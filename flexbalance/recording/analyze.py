@@ -41,7 +41,7 @@ from ..analysis.identification import (
     tfestimate,
 )
 from ..analysis.time_domain import impulse_metrics, step_metrics
-from ..imu_frames import ImuMounting
+from ..imu.frames import ImuMounting
 from ..model import nominal_parameters
 from ..topics import phi_signal
 

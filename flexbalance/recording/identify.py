@@ -25,8 +25,8 @@ from ..analysis.plant_identification import (
     identify_plant,
     IdentifySettings,
 )
-from ..imu_frames import ImuMounting
-from ..report.files import write_atomic, write_json_atomic
+from ..files import write_atomic, write_json_atomic
+from ..imu.frames import ImuMounting
 from ..topics import held
 
 MISSING_MAX_FRACTION = 0.005  # IMU samples missing (gaps) beyond this fraction: refused

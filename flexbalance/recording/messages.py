@@ -2,7 +2,7 @@
 The standard messages of a run, built from the core's signals (``rosbags`` types).
 
 The conventions are the nodes' (docs/NODES.md): ``sensor_msgs/Imu`` per REP 145 through
-:func:`flexbalance.imu_frames.encode`; command and disturbance as ``geometry_msgs/
+:func:`flexbalance.imu.frames.encode`; command and disturbance as ``geometry_msgs/
 WrenchStamped`` with the torque about the plane's axis; the reference as ``sensor_msgs/
 JointState`` (``position[0]`` = φ_des, ``velocity[0]`` = φ̇_des) stamped with the time it
 takes effect.  :func:`export_simulation` writes an offline run as the bag the metrics node
@@ -15,7 +15,7 @@ from __future__ import annotations
 import numpy as np
 
 from .bag import BagWriter, IMU_TYPE, JOINT_STATE_TYPE, RUN_TOPICS, typestore, WRENCH_TYPE
-from ..imu_frames import encode, ImuMounting
+from ..imu.frames import encode, ImuMounting
 from ..topics import PLANE_TORQUE_AXIS
 
 DEFAULT_IMU_FRAME = 'imu_link'
@@ -37,7 +37,7 @@ def _vector3(v):
 
 
 def imu_message(ns: int, fields, frame_id: str = DEFAULT_IMU_FRAME):
-    """Build a ``sensor_msgs/Imu`` from :class:`~flexbalance.imu_frames.ImuFields`."""
+    """Build a ``sensor_msgs/Imu`` from :class:`~flexbalance.imu.frames.ImuFields`."""
     types = typestore().types
     w, x, y, z = (float(c) for c in fields.orientation)
     return types[IMU_TYPE](

@@ -2,7 +2,7 @@
 A recorded run read from a bag and put on the IMU sample times.
 
 :func:`load_run` reads the topics of a run (any subset but the IMU) and decodes the IMU with
-the controller's own decoder (:func:`flexbalance.imu_frames.decode`); :func:`align` puts
+the controller's own decoder (:func:`flexbalance.imu.frames.decode`); :func:`align` puts
 everything on the IMU samples the way the nodes apply it (:func:`flexbalance.topics.align`):
 the command answering a sample carries that sample's stamp and is held until the next one; a
 reference or disturbance takes effect at its stamp (stamp 0: from the sample after the last one
@@ -27,7 +27,7 @@ from .bag import (
     resolve_topic,
     WRENCH_TYPE,
 )
-from ..imu_frames import decode, ImuFrameError, ImuMounting
+from ..imu.frames import decode, ImuFrameError, ImuMounting
 from ..topics import (
     align as align_samples,
     effective_stamp,

@@ -6,7 +6,7 @@ from pathlib import Path
 
 from .analyze import AnalysisOptions, analyze_bag, MEASURES
 from ..analysis.requirements import REQUIREMENTS
-from ..report.files import write_atomic, write_json_atomic
+from ..files import write_atomic, write_json_atomic
 
 _UNITS = {
     'settling_time_s': 's',

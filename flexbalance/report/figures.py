@@ -10,8 +10,8 @@ matplotlib.use('Agg')
 import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 
-from .files import write_atomic  # noqa: E402
 from ..analysis.requirements import REQUIREMENTS  # noqa: E402
+from ..files import write_atomic  # noqa: E402
 
 
 def save_figure(fig, path, dpi=110):

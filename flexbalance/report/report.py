@@ -20,7 +20,6 @@ from pathlib import Path
 import time
 from typing import Callable, Iterable, List, Optional, Sequence, Tuple
 
-from .files import write_atomic, write_json_atomic
 from .markdown import render_markdown
 from .parallel import run_rows, write_figures
 from .progress import ProgressBar
@@ -28,6 +27,7 @@ from .tuning import default_tuning_dir, load_tuning_results
 from ..analysis.adaptive_robustness import adaptive_comparison, robustness_figure
 from ..analysis.performance import BASELINE_LABEL, EvaluationSettings, versus_baseline
 from ..analysis.requirements import requirements_table
+from ..files import write_atomic, write_json_atomic
 from ..schemes import scheme_class, scheme_names
 
 FIGURES = {

@@ -15,7 +15,7 @@ import math
 from pathlib import Path
 from typing import Dict, Optional
 
-IMPROVEMENT_GOAL_DB = 2.0  # issue 14: the worst first peak ≥ 2 dB below the hand preset
+IMPROVEMENT_GOAL_DB = 2.0  # the tuner's goal: the worst first peak ≥ 2 dB below the hand preset
 
 
 def default_tuning_dir(out_dir=None) -> Optional[Path]:
@@ -128,7 +128,7 @@ def main(argv=None) -> int:
     """Write ``<dir>/README.md``: the section for the results under ``<dir>``."""
     import argparse
 
-    from .files import write_atomic
+    from ..files import write_atomic
 
     parser = argparse.ArgumentParser(description='render the tuner-versus-presets table')
     parser.add_argument('directory', help='directory with <scheme>/tune.json results')

@@ -2,7 +2,8 @@
 The controller node's policy, pure: one IMU sample in, the command to send (or none) out.
 
 :class:`ControllerRuntime` combines the supervised scheme
-(:class:`~flexbalance.safety.SafeController`), the IMU decoder, the reference schedule, the
+(:class:`~flexbalance.safety.supervisor.SafeController`), the IMU decoder, the reference schedule,
+the
 safe state (IMU timeout, several IMU publishers), the scheme swap at the loop boundary and the
 cost statistics.  Per sample (stamp ``t``, node time ``now``)::
 
@@ -22,7 +23,7 @@ from time import monotonic
 
 from .log_limiter import quoted
 from .status import ERROR, OK, Status, WARN
-from ..imu_frames import ImuFrameError
+from ..imu.frames import ImuFrameError
 
 NODE_COUNTERS = ('timeouts', 'swaps', 'saturated', 'publisher_conflicts', 'ignored_samples')
 PROBLEM_COUNTERS = (
@@ -115,7 +116,7 @@ class ControllerRuntime:
             expected = quoted(self.expected_frame)
             safe.reject('rejected_frame', f'frame_id {quoted(frame_id)}, expected {expected}')
             return NO_COMMAND
-        try:  # REP 145 availability, NED, mounting rotation (imu_frames.ImuDecoder)
+        try:  # REP 145 availability, NED, mounting rotation (imu.decoder.ImuDecoder)
             y = self.decoder.decode(q, w, f, cov_o, cov_w, frame_id)
         except ImuFrameError as exc:
             if exc.kind.startswith('refused'):  # the stream cannot be balanced on: zero torque

@@ -21,8 +21,8 @@ from typing import Callable, Dict, List, Optional, Protocol, Tuple
 from .status import ERROR, OK, Status, WARN
 from ..analysis.recorded import aligned_series, error_result, evaluate, KINDS
 from ..errors import ParameterError
-from ..schemes.base import param
 from ..topics import effective_stamp, NO_SAMPLE
+from ..units import param
 
 # the scenario must be sent this long (stamp time) before its event, else it is scheduled
 # relative to the newest sample (discovery took longer than the event time)

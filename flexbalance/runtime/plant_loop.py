@@ -9,7 +9,7 @@ goes out, the deadman's torque, the step — in the offline simulator's order
 matched to them (on time, late, unmatched), publish instants and latencies in fixed-size rings
 (constant memory however long the run) — and turns it into the statistics of the node's stats
 file (:meth:`LoopMonitor.summary`).  :func:`actuator_status` is the ``flexbalance/plant``
-status of the command deadman (:class:`~flexbalance.safety_checks.CommandDeadman`).
+status of the command deadman (:class:`~flexbalance.safety.checks.CommandDeadman`).
 :class:`Recorder` keeps a run in memory (in-process tests, demo).
 """
 
@@ -24,8 +24,8 @@ import numpy as np
 
 from .status import ERROR, OK, percentile_values, Status, WARN
 from ..errors import ParameterError
-from ..safety_checks import COMMAND_TIMEOUT, COMMAND_TIMEOUT_ACTIONS
-from ..schemes.base import param
+from ..safety.checks import COMMAND_TIMEOUT, COMMAND_TIMEOUT_ACTIONS
+from ..units import param
 
 STATS_WINDOW = 1 << 17  # samples kept for the period and latency percentiles
 ANSWER_WINDOW = 1000  # real time: a command this many samples late still counts as an answer

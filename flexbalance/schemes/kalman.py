@@ -23,10 +23,11 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .base import ControllerCore, N_INPUTS, param, SchemeParameters
-from ..design import DesignError, hautus_controllable, hautus_observable, kalman_gains
+from .base import ControllerCore, N_INPUTS, SchemeParameters
+from .design import DesignError, hautus_controllable, hautus_observable, kalman_gains
 from ..model.linear import linear_model, zoh
 from ..model.parameters import PlantParameters
+from ..units import param
 
 #: SPEC §2.8 defaults, state order [τ, φ, φ̇, x_s1..x_s6] and output order [φ_m, φ̇_m, a_m].
 DEFAULT_PROCESS_NOISE = (1e-12, 1e-4, 1e-3) + (1e-12,) * 6
@@ -64,7 +65,8 @@ class KalmanFilter:
     A designed steady-state Kalman filter on the ZOH 9-state model.
 
     ``A_d (9, 9)``, ``b_u (9,)``, ``C (3, 9)``: the model; ``L (9, 3)``: update gain;
-    ``design``: the full :class:`~flexbalance.design.KalmanDesign` (covariances, predictor gain).
+    ``design``: the full :class:`~flexbalance.schemes.design.KalmanDesign` (covariances, predictor
+    gain).
     """
 
     A_d: np.ndarray

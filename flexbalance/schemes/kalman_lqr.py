@@ -18,9 +18,10 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .base import ControllerCore, param, Scheme
+from .base import ControllerCore, Scheme
+from .design import DesignError, detectable, dlqr, static_feedforward
 from .kalman import design_kalman_filter, kalman_feedback_core, KalmanFilterParameters
-from ..design import DesignError, detectable, dlqr, static_feedforward
+from ..units import param
 
 
 @dataclass(frozen=True)

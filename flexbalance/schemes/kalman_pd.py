@@ -16,13 +16,14 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .base import ControllerCore, param, Scheme
+from .base import ControllerCore, Scheme
 from .kalman import (
     DEFAULT_PROCESS_NOISE,
     design_kalman_filter,
     kalman_feedback_core,
     KalmanFilterParameters,
 )
+from ..units import param
 
 PHI, DPHI = 1, 2  # indices of φ and φ̇ in the 9-state model
 

@@ -49,7 +49,7 @@ import math
 
 import numpy as np
 
-from .base import ControllerCore, N_INPUTS, param, SchemeParameterError
+from .base import ControllerCore, N_INPUTS, SchemeParameterError
 from .filters import cascade, check_filter_frequencies
 from .modal_filters import (
     mode_residue,
@@ -62,6 +62,7 @@ from .modal_filters import (
 from .pd_notch import NOTCH_OMEGA, PdNotch, PdNotchDafParameters
 from ..estimation.modal_probe import ModalProbeTracker
 from ..estimation.probe import ProbeSettings
+from ..units import param
 
 
 def _triple(default, unit, description, minimum=0.0, maximum=None, exclusive_minimum=False):

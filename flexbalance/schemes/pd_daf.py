@@ -16,7 +16,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .base import ControllerCore, param, Scheme, SchemeParameterError, SchemeParameters
+from .base import ControllerCore, Scheme, SchemeParameterError, SchemeParameters
+from ..units import param
 
 
 def acceleration_sign_param():

@@ -25,9 +25,10 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .base import ControllerCore, param, Scheme, SchemeParameterError, SchemeParameters
+from .base import ControllerCore, Scheme, SchemeParameterError, SchemeParameters
 from .filters import cascade, check_filter_frequencies, notch_section
 from .pd_daf import acceleration_sign_param, check_acceleration_sign
+from ..units import param
 
 NOTCH_OMEGA = (61.58, 86.71, 98.65)  # rad/s, SPEC §2.4 (= the structural resonances)
 NOTCH_DAMPING = (0.15, 0.8, 0.8)

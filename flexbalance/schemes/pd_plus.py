@@ -12,7 +12,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .base import ControllerCore, param, Scheme, SchemeParameters
+from .base import ControllerCore, Scheme, SchemeParameters
+from ..units import param
 
 
 @dataclass(frozen=True)

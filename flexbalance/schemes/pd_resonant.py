@@ -24,9 +24,10 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .base import ControllerCore, param, Scheme, SchemeParameters
+from .base import ControllerCore, Scheme, SchemeParameters
 from .filters import check_filter_frequencies, lowpass_section, parallel, scaled
 from .pd_daf import acceleration_sign_param, check_acceleration_sign
+from ..units import param
 
 RESONANCES = (61.58, 86.71, 98.65)  # rad/s, SPEC §2.3 (= the structural resonances)
 

@@ -35,10 +35,11 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .base import ControllerCore, param, Scheme, SchemeParameters
+from .base import ControllerCore, Scheme, SchemeParameters
+from .design import DesignError, hautus_observable, place_poles
 from .kalman import estimate_feedback_core
-from ..design import DesignError, hautus_observable, place_poles
 from ..model.linear import zoh
+from ..units import param
 
 
 @dataclass(frozen=True)

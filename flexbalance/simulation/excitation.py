@@ -28,7 +28,7 @@ import numpy as np
 from scipy.signal import chirp
 
 from ..errors import ParameterError
-from ..schemes.base import param
+from ..units import param
 
 SIGNALS = ('multisine', 'chirp')
 RMS_MAX_FRACTION = 0.1  # excitation RMS at most this fraction of T_max

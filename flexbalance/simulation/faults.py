@@ -2,7 +2,7 @@
 Offline closed loop with injected IMU faults and the controller node's safety layer (pure).
 
 Per sample ``k`` (the real-time plant node's order; the plant applies the latest command for at
-most ``command_timeout``, :class:`~flexbalance.safety_checks.CommandDeadman`)::
+most ``command_timeout``, :class:`~flexbalance.safety.checks.CommandDeadman`)::
 
     y_ideal[k], y[k] = IMU(x[k], d[k])
     s[k]             = FaultModel.apply(k, y[k])          corrupted, or nothing if dropped
@@ -31,8 +31,9 @@ from .scenarios import Scenario
 from .simulator import SimulationResult, with_ideal_sensor
 from ..model.parameters import PlantParameters
 from ..model.plant import FlexiblePendulum
-from ..safety import SafeController, SafetyConfig
-from ..safety_checks import COMMAND_TIMEOUT, CommandDeadman
+from ..safety.checks import COMMAND_TIMEOUT, CommandDeadman
+from ..safety.checks import SafetyConfig
+from ..safety.supervisor import SafeController
 from ..schemes.registry import make_scheme
 
 

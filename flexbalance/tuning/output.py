@@ -22,7 +22,7 @@ from pathlib import Path
 import numpy as np
 
 from .goals import INFEASIBLE_OFFSET
-from ..report.files import write_atomic, write_json_atomic
+from ..files import write_atomic, write_json_atomic
 
 CONTROLLER_NODE = 'controller'
 

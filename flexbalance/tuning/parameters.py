@@ -3,7 +3,7 @@ The search space of a tuning run: the tunable fields a scheme declares, as a uni
 
 Each scheme marks the fields that may be tuned in its parameter dataclass (``param(...,
 tunable=True, tune_bounds=(lo, hi), tune_scale='log'|'linear')``, see
-:func:`flexbalance.schemes.base.param`).  A tuple field contributes one coordinate per tuned
+:func:`flexbalance.units.param`).  A tuple field contributes one coordinate per tuned
 element (``tune_elements``).  The search works on ``u ∈ [0, 1]^d``::
 
     linear:  x = lo + (hi − lo) u          log:  x = lo (hi / lo)^u

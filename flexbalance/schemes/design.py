@@ -29,8 +29,8 @@ import numpy as np
 import scipy.linalg
 import scipy.signal
 
-from .errors import DesignError
-from .model.linear import linear_model, linear_statespace, LinearModel, zoh
+from ..errors import DesignError
+from ..model.linear import linear_model, linear_statespace, LinearModel, zoh
 
 __all__ = [
     'DesignError',

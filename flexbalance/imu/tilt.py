@@ -7,11 +7,11 @@ filter with gyro-bias estimation fuses, in the balance plane,
 
 * ``ω`` — the gyro rate about the plane's axis (``φ̇_m``), rad/s;
 * ``f_t`` — the specific force along the tangential axis of the IMU
-  (:mod:`flexbalance.imu_frames`), m/s², gravity included (``f_u``, along the torso, is
+  (:mod:`flexbalance.imu.frames`), m/s², gravity included (``f_u``, along the torso, is
   taken for the interface but not needed: the lever-arm model uses only ``f_t``).
 
 Model: the IMU sits a distance ``l`` from the joint and is turned by ``φ_m``, so (SPEC §1.5,
-:func:`flexbalance.imu_frames.encode`)
+:func:`flexbalance.imu.frames.encode`)
 
     f_t = l φ̈_m − g sin φ_m            f_u = g cos φ_m − l φ̇_m²
 

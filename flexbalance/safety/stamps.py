@@ -1,7 +1,8 @@
 """
 The IMU stamp checks of the controller (pure): order, clock offset, rate, bursts, a second stream.
 
-No ROS imports; :class:`flexbalance.safety.SafeController` runs these per received sample
+No ROS imports; :class:`flexbalance.safety.supervisor.SafeController` runs these per received
+sample
 (stamp ``t_k`` on the IMU's clock, arrival ``a_k`` on the node's clock; only differences of
 ``a − t`` are compared, so any pair of clocks works).
 
@@ -37,7 +38,7 @@ from dataclasses import dataclass
 import math
 from typing import Optional
 
-from .schemes.base import param
+from ..units import param
 
 
 class StampError(ValueError):

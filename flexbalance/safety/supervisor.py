@@ -9,11 +9,11 @@ Per received IMU sample (stamp ``t_k``, arrival time ``a_k`` on the node clock):
 
     reject   if a used field is NaN/Inf, |‖q‖ − 1| > tol, a decoded value is outside the
              physical bounds (|φ_m| ≤ φ_lim, |φ̇_m| ≤ ω_lim, |a_m| ≤ α_lim), or the stamp is older
-             than the last accepted one / from the future (:mod:`flexbalance.stamps`)
+             than the last accepted one / from the future (:mod:`flexbalance.safety.stamps`)
     refuse   (zero torque, :attr:`SafeController.refusal` says why) while the stream cannot be
              balanced on: no gyro or no usable angle (the decoder), a stamp rate that is not
              the design rate (checked at start), two interleaved stamp streams
-    gap      n_k periods from the stamps (:class:`~flexbalance.stamps.SampleClock`: n_k =
+    gap      n_k periods from the stamps (:class:`~flexbalance.safety.stamps.SampleClock`: n_k =
              round((t_k − t_last) / T_s) for a regular stream, 1 per message for a bursty one)
     angle    φ_m from the message, or the tilt estimate advanced n_k periods (no orientation)
     fill     for n_k − 1 missed samples (1 < n_k ≤ N_fill): x ← scheme step with the last
@@ -44,9 +44,7 @@ from typing import Callable, Dict, Optional, Tuple
 
 import numpy as np
 
-from .errors import NonFiniteInputError
-from .imu_frames import ImuSample, REFUSALS
-from .safety_checks import (  # noqa: F401  (re-exported: the safety layer's public names)
+from .checks import (
     check_measurement,
     check_quaternion,
     check_reference,
@@ -58,6 +56,8 @@ from .safety_checks import (  # noqa: F401  (re-exported: the safety layer's pub
     TorqueClamp,
 )
 from .stamps import InterleaveDetector, RateCheck, SampleClock, StampMonitor, StampPolicy
+from ..errors import NonFiniteInputError
+from ..imu.decoder import ImuSample, REFUSALS
 
 _HUGE = np.finfo(float).max
 
@@ -90,13 +90,13 @@ class SafeController:
         Receives one line per notable event (rate-limited by the caller).
     tilt : TiltEstimator, optional
         Estimates ``φ_m`` for samples without orientation
-        (:class:`flexbalance.estimation.tilt.TiltEstimator`, designed at ``sample_period``).
+        (:class:`flexbalance.imu.tilt.TiltEstimator`, designed at ``sample_period``).
 
     Notes
     -----
     :meth:`process` takes the *decoded* sample — ``(φ_m, φ̇_m, a_m)`` or an
-    :class:`~flexbalance.imu_frames.ImuSample` — ; the caller checks the message's frame and
-    fields first (:class:`~flexbalance.imu_frames.ImuDecoder`) and calls :meth:`reject` or
+    :class:`~flexbalance.imu.decoder.ImuSample` — ; the caller checks the message's frame and
+    fields first (:class:`~flexbalance.imu.decoder.ImuDecoder`) and calls :meth:`reject` or
     :meth:`refuse` for those.  A refused stream (no gyro, no usable angle, a stamp rate that
     is not ``sample_period``'s, two interleaved streams) is answered with zero torque and
     :attr:`refusal` says why, until the stream is right again (a rate refusal until

@@ -3,8 +3,10 @@ The safety layer's checks and configuration (pure): bounds, state bound, clamp, 
 
 :class:`PhysicalBounds` holds the limits of the decoded IMU signals and of the reference;
 the ``check_*`` functions return the reason to reject a value (or None); :func:`state_bound`
-is the ℓ1 bound on a scheme's state that :class:`flexbalance.safety.SafeController` uses to
-detect a diverged state (derivation in :mod:`flexbalance.safety`); :class:`TorqueClamp` is the
+is the ℓ1 bound on a scheme's state that :class:`flexbalance.safety.supervisor.SafeController` uses
+to
+detect a diverged state (derivation in :mod:`flexbalance.safety.supervisor`); :class:`TorqueClamp`
+is the
 final clamp of every command; :class:`CommandDeadman` is the actuator side's deadman (the torque
 a command may hold for at most ``command_timeout``).
 """
@@ -17,10 +19,10 @@ from typing import Optional
 
 import numpy as np
 
-from .errors import SafetyError
-from .imu_frames import REFUSALS
-from .schemes.base import param
 from .stamps import StampPolicy
+from ..errors import SafetyError
+from ..imu.decoder import REFUSALS
+from ..units import param
 
 
 # ---- bounds -----------------------------------------------------------------------------------

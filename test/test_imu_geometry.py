@@ -1,8 +1,8 @@
-"""IMU message encoding/decoding (flexbalance.imu_frames) against independent kinematics."""
+"""IMU message encoding/decoding (flexbalance.imu.frames) against independent kinematics."""
 
 import math
 
-from flexbalance.imu_frames import (
+from flexbalance.imu.frames import (
     axis_angle_quaternion,
     decode,
     encode,
