@@ -339,12 +339,16 @@ def cmd_reindex(args):
     return 0
 
 
+def _bag_and_out_arguments(p):
+    p.add_argument('bag', help='rosbag2 directory (metadata.yaml) or a .mcap / .db3 file')
+    p.add_argument('--out', required=True, metavar='DIR', help='output directory')
+
+
 def _add_identify_parser(sub):
     p = sub.add_parser(
         'identify', help='estimate the plant (plant.yaml) from a closed-loop recording'
     )
-    p.add_argument('bag', help='rosbag2 directory (metadata.yaml) or a .mcap / .db3 file')
-    p.add_argument('--out', required=True, metavar='DIR', help='output directory')
+    _bag_and_out_arguments(p)
     p.add_argument('--imu', default='imu', metavar='TOPIC', help='IMU topic (sensor_msgs/Imu)')
     p.add_argument('--command', default='command', metavar='TOPIC',
                    help='commanded torque (geometry_msgs/WrenchStamped, excitation included)')
@@ -413,8 +417,7 @@ def _add_analyze_parser(sub):
     p = sub.add_parser(
         'analyze', help='measure a recorded run (rosbag2: MCAP or sqlite3) from sim or robot'
     )
-    p.add_argument('bag', help='rosbag2 directory (metadata.yaml) or a .mcap / .db3 file')
-    p.add_argument('--out', required=True, metavar='DIR', help='output directory')
+    _bag_and_out_arguments(p)
     for role in _ANALYZE_TOPICS:
         p.add_argument(
             f'--{role.replace("_", "-")}',
