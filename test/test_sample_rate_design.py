@@ -38,8 +38,9 @@ def _response(scheme, omega, column):
 @pytest.mark.parametrize('rate', [1000.0, 400.0, 200.0])
 def test_notches_are_prewarped_at_the_rate(rate):
     # Tustin pre-warped at ω_N puts the discrete zero exactly at ω_N: no φ_m or φ̇_m reaches u
-    # there, at any rate (without pre-warping it would sit at (2/T) atan(ω_N T/2))
-    s = make_scheme('pd_notch', plant_at(rate))
+    # there, at any rate (without pre-warping it would sit at (2/T) atan(ω_N T/2)); a preset
+    # with full-depth notches (the robust default's are 6 % deep)
+    s = make_scheme('pd_notch', plant_at(rate), preset='tuned')
     for w in s.params.notch_omega:
         for column in (0, 1):
             assert abs(_response(s, w, column)) < 1e-6 * abs(_response(s, 0.5 * w, column))
