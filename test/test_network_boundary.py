@@ -125,7 +125,7 @@ def test_controller_counts_undecodable_imu_bytes_times_out_and_resumes(harness):
     good_samples(50)
     harness.spin_until(lambda: ctrl.counts['samples'] > 20)
     harness.spin_for(0.1)  # the last good samples taken
-    assert ctrl.last_command != 0.0
+    assert ctrl.safe.last_command != 0.0
     payloads = undecodable_payloads(Imu, serialize_message(imu_message(time.time_ns())))
     answered = ctrl.counts['samples']
     t0 = time.monotonic()

@@ -271,7 +271,7 @@ def test_real_imu_message_sagittal_rotated_mount_is_decoded(harness):
     msg.linear_acceleration.x, msg.linear_acceleration.y, msg.linear_acceleration.z = f_sensor
     imu_pub.publish(msg)
     harness.spin_until(lambda: len(commands) == 1)
-    np.testing.assert_allclose(ctrl.last_measurement, [phi, dphi, L * ddphi], atol=1e-12)
+    np.testing.assert_allclose(ctrl.safe.last_measurement, [phi, dphi, L * ddphi], atol=1e-12)
     assert commands[0].wrench.torque.x == 0.0 and math.isfinite(commands[0].wrench.torque.y)
     # a corrupted sample is rejected and counted, and produces no command
     bad = imu_msg([0.0, 0.0, 0.0], 2 * DT_NS)

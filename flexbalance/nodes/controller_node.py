@@ -76,6 +76,13 @@ class ControllerNode(NamedReasons, Node):
 
     def __init__(self, plant: PlantParameters | None = None, **kwargs):
         super().__init__('controller', **kwargs)
+        try:
+            self._start(plant)
+        except BaseException:  # a node that cannot start leaves no DDS entities behind
+            self.destroy_node()
+            raise
+
+    def _start(self, plant):
         self.settings, self.plant, plant_source = declare_controller_parameters(self, plant)
         s = self.settings
         self.mounting, self.plane = mounting_from_node(
@@ -148,16 +155,6 @@ class ControllerNode(NamedReasons, Node):
     def scheme(self):
         """Return the scheme running now (the fallback after a scheme fault)."""
         return self.safe.scheme
-
-    @property
-    def last_command(self) -> float:
-        """Return the last command sent, N·m."""
-        return self.safe.last_command
-
-    @property
-    def last_measurement(self):
-        """Return the last accepted ``(φ_m, φ̇_m, a_m)``."""
-        return self.safe.last_measurement
 
     # ---- parameters --------------------------------------------------------------------------
     def _validate_parameters(self, params):
