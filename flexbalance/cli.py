@@ -339,6 +339,19 @@ def cmd_reindex(args):
     return 0
 
 
+def _imu_mounting_arguments(p):
+    # the conventions a recorded IMU stream is read with (the controller's own parameters)
+    p.add_argument('--plane', choices=['frontal', 'sagittal'], default='frontal')
+    p.add_argument('--imu-axis', choices=['x', 'y', 'z'], default=None,
+                   help="IMU axis of the plane's rotation (default x frontal, y sagittal)")
+    p.add_argument('--imu-sign', type=int, choices=[1, -1], default=1,
+                   help='-1 if a positive model angle is a negative rotation about it')
+    p.add_argument('--imu-up-axis', choices=['x', 'y', 'z'], default='z',
+                   help='IMU axis along the torso')
+    p.add_argument('--keep-gravity', action='store_true',
+                   help='the IMU reports gravity-free acceleration (no gravity removal)')
+
+
 def _bag_and_out_arguments(p):
     p.add_argument('bag', help='rosbag2 directory (metadata.yaml) or a .mcap / .db3 file')
     p.add_argument('--out', required=True, metavar='DIR', help='output directory')
@@ -354,15 +367,7 @@ def _add_identify_parser(sub):
                    help='commanded torque (geometry_msgs/WrenchStamped, excitation included)')
     p.add_argument('--excitation', default='excitation', metavar='TOPIC',
                    help='excitation torque topic (used when in the bag)')
-    p.add_argument('--plane', choices=['frontal', 'sagittal'], default='frontal')
-    p.add_argument('--imu-axis', choices=['x', 'y', 'z'], default=None,
-                   help="IMU axis of the plane's rotation (default x frontal, y sagittal)")
-    p.add_argument('--imu-sign', type=int, choices=[1, -1], default=1,
-                   help='-1 if a positive model angle is a negative rotation about it')
-    p.add_argument('--imu-up-axis', choices=['x', 'y', 'z'], default='z',
-                   help='IMU axis along the torso')
-    p.add_argument('--keep-gravity', action='store_true',
-                   help='the IMU reports gravity-free acceleration (no gravity removal)')
+    _imu_mounting_arguments(p)
     _add_plant_argument(p)
     p.add_argument('--no-figures', action='store_true', help='no identify.png')
     p.set_defaults(func=cmd_identify)
@@ -426,15 +431,7 @@ def _add_analyze_parser(sub):
             default=None,
             help=f'topic of the {role} (default {role!r} or /{role}; given = required)',
         )
-    p.add_argument('--plane', choices=['frontal', 'sagittal'], default='frontal')
-    p.add_argument('--imu-axis', choices=['x', 'y', 'z'], default=None,
-                   help="IMU axis of the plane's rotation (default x frontal, y sagittal)")
-    p.add_argument('--imu-sign', type=int, choices=[1, -1], default=1,
-                   help='-1 if a positive model angle is a negative rotation about it')
-    p.add_argument('--imu-up-axis', choices=['x', 'y', 'z'], default='z',
-                   help='IMU axis along the torso')
-    p.add_argument('--keep-gravity', action='store_true',
-                   help='the IMU reports gravity-free acceleration (no gravity removal)')
+    _imu_mounting_arguments(p)
     p.add_argument('--signal', choices=['auto', 'ideal', 'measured'], default='auto',
                    help='φ_m for the measures: auto = imu_ideal if the bag has it')
     p.add_argument('--events', metavar='KIND@T,...', default=None,

@@ -25,14 +25,11 @@ from typing import Dict
 
 import numpy as np
 
+from .joint import joint_variants, scaled_plant
 from ..analysis.robustness import NOMINAL, plant_variants, VARIATION
 from ..model.parameters import ParameterError, PlantParameters
 
 ROBUST_VARIANTS = 'robust'
-
-
-def _scale_first(values, factor):
-    return (values[0] * factor,) + tuple(values[1:])
 
 
 def random_variants(nominal: PlantParameters, n: int, variation=VARIATION, seed=0):
@@ -43,18 +40,9 @@ def random_variants(nominal: PlantParameters, n: int, variation=VARIATION, seed=
         raise ValueError(f'variants: the spread must be in (0, 1), got {variation}')
     rng = np.random.default_rng(seed)
     out = {NOMINAL: nominal}
-    for i in range(n):
+    for i in range(n):  # the five groups of the SPEC study; mass and actuator lag nominal
         k = rng.uniform(1.0 - variation, 1.0 + variation, 5)
-        freqs = tuple(f * k[0] for f in nominal.resonance_freqs_hz)
-        anti = tuple(f * k[0] for f in nominal.antiresonance_freqs_hz)
-        out[f'random{i + 1}'] = nominal.replace(
-            resonance_freqs_hz=_scale_first(freqs, k[1]),
-            antiresonance_freqs_hz=_scale_first(anti, k[1]),
-            resonance_damping=tuple(d * k[2] for d in nominal.resonance_damping),
-            antiresonance_damping=tuple(d * k[2] for d in nominal.antiresonance_damping),
-            length=nominal.length * k[3],
-            inertia_cog=nominal.inertia_cog * k[4],
-        )
+        out[f'random{i + 1}'] = scaled_plant(nominal, k)
     return out
 
 
@@ -104,25 +92,12 @@ def variant_set(spec, nominal: PlantParameters, seed: int = 0) -> Dict[str, Plan
 
         return robust_plants(nominal, seed=seed)
     if spec.startswith('joint:'):
-        from .joint import joint_variants
-
-        parts = spec.split(':')
-        try:
-            n = int(parts[1])
-            spread = float(parts[2]) if len(parts) > 2 else VARIATION
-        except (IndexError, ValueError):
-            raise ValueError(f'variants: expected joint:N or joint:N:SPREAD, got {spec!r}')
+        n, spread = _count_and_spread(spec, 'joint')
         if n < 1:
             raise ValueError(f'variants: joint:N needs N ≥ 1, got {n}')
         return joint_variants(nominal, n, spread, seed)
     if spec.startswith('random:'):
-        parts = spec.split(':')
-        try:
-            n = int(parts[1])
-            spread = float(parts[2]) if len(parts) > 2 else VARIATION
-        except (IndexError, ValueError):
-            raise ValueError(f'variants: expected random:N or random:N:SPREAD, got {spec!r}')
-        return random_variants(nominal, n, spread, seed)
+        return random_variants(nominal, *_count_and_spread(spec, 'random'), seed)
     if Path(spec).is_file():
         return variants_from_file(nominal, spec)
     raise ValueError(f'variants: expected robust, spec, nominal, random:N[:SPREAD], '
@@ -131,3 +106,14 @@ def variant_set(spec, nominal: PlantParameters, seed: int = 0) -> Dict[str, Plan
 
 
 __all__ = ['ROBUST_VARIANTS', 'random_variants', 'variant_set', 'variants_from_file']
+
+
+def _count_and_spread(spec: str, kind: str):
+    """Return ``(N, SPREAD)`` of ``KIND:N`` or ``KIND:N:SPREAD`` (SPREAD default ±20 %)."""
+    parts = spec.split(':')
+    try:
+        return int(parts[1]), (float(parts[2]) if len(parts) > 2 else VARIATION)
+    except (IndexError, ValueError):
+        raise ValueError(
+            f'variants: expected {kind}:N or {kind}:N:SPREAD, got {spec!r}'
+        ) from None
