@@ -8,7 +8,7 @@ import time
 
 from flexbalance.recording.bag import BagError, open_bag, RUN_TOPICS, typestore
 from flexbalance.recording.bag_process import BagWriterProcess
-from flexbalance.recording.messages import reference_message
+from flexbalance.recording.messages import reference_message, wrench_message
 import pytest
 
 DT_NS = 1_000_000
@@ -40,6 +40,37 @@ def test_every_message_written_is_in_the_closed_bag_in_order(tmp_path):
                 bag.flush_if_due()
     assert bag.counts['reference'] == 3000
     assert _positions(tmp_path / 'bag') == [(k * DT_NS, float(k)) for k in range(3000)]
+
+
+def test_offered_qos_is_asked_once_per_topic_and_a_failed_ask_loses_no_message(tmp_path):
+    asked = []
+    infinite = {'sec': 9223372036, 'nsec': 854775807}
+    profile = {'history': 'keep_last', 'depth': 10, 'reliability': 'best_effort',
+               'durability': 'volatile', 'deadline': infinite, 'lifespan': infinite,
+               'liveliness': 'automatic', 'liveliness_lease_duration': infinite,
+               'avoid_ros_namespace_conventions': False}
+
+    def offered(topic):
+        asked.append(topic)
+        if topic == 'disturbance':
+            raise RuntimeError('the graph is gone')  # e.g. the node's context shut down
+        return [profile]
+
+    with BagWriterProcess(tmp_path / 'bag', RUN_TOPICS, offered_qos=offered) as bag:
+        for k in range(50):
+            bag.write('reference', k * DT_NS, _serialized(k))
+        bag.write('disturbance', 0, bytes(typestore().serialize_cdr(
+            wrench_message(0, 'frontal', 1.0), RUN_TOPICS['disturbance'])))
+    assert asked == ['reference', 'disturbance']
+    reader = open_bag(tmp_path / 'bag')
+    try:
+        qos = {c.topic: c.ext.offered_qos_profiles for c in reader.connections}
+        assert reader.topics['disturbance'].msgcount == 1
+        assert reader.topics['reference'].msgcount == 50
+    finally:
+        reader.close()
+    assert [q.reliability.name for q in qos['reference']] == ['BEST_EFFORT']
+    assert qos['disturbance'] == [] and qos['imu'] == []
 
 
 def test_bad_input_is_refused_in_the_parent(tmp_path):

@@ -290,7 +290,8 @@ def test_writer_loses_at_most_the_flush_period_at_any_kill_point(tmp_path, monke
             with Reader(snap) as r:
                 got = [STORES.deserialize_cdr(raw, c.msgtype).position[0]
                        for c, _, raw in r.messages()]
-                count = r.topics[topic].msgcount
+                # a topic enters the bag with its first message (and its offered QoS)
+                count = r.topics[topic].msgcount if topic in r.topics else 0
             assert got == [v for _, v in written[: len(got)]]  # a whole prefix, intact
             lost = [c for c, v in written[len(got):]]
             assert not lost or clock[0] - lost[0] <= 0.5 + 1e-9  # only the last flush period

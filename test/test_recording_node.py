@@ -80,6 +80,11 @@ def test_metrics_node_bag_analysed_equals_the_offline_simulator(tmp_path, kind):
         finally:
             loop.executor.remove_node(metrics)
             metrics.destroy_node()  # closes the bag
+    with Reader(bag) as reader:  # the library alone pairs metadata.yaml with the storage
+        offered = {c.topic: c.ext.offered_qos_profiles for c in reader.connections}
+        assert sum(1 for _ in reader.messages()) == reader.message_count > 3 * sc.n_samples
+    (command_qos,) = offered['/command']  # the controller's one publisher, as it offers it
+    assert (command_qos.reliability.name, command_qos.durability.name) == ('RELIABLE', 'VOLATILE')
     result, series = analyze_bag(bag)
     off = simulate(P, make_scheme('pd_plus', P), sc, seed=seed)
     samples = series['samples']
@@ -174,6 +179,10 @@ def test_metrics_node_bag_is_whole_after_a_kill(tmp_path, sig):
             for c, stamp, raw in reader.messages()
             if c.topic == '/reference'
         ]
+        (reference,) = [c for c in reader.connections if c.topic == '/reference']
+    # the offered profiles of both publishers: this driver's and the metrics node's own
+    assert sorted(q.durability.name for q in reference.ext.offered_qos_profiles) == [
+        'TRANSIENT_LOCAL', 'VOLATILE']
     ks = [round(m.position[0] * 1e3) for _, m in got]
     assert ks == sent[: len(ks)]  # a whole prefix of what was sent, in order
     assert len(ks) >= 400  # nothing received before the last flush is lost

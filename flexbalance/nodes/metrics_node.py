@@ -131,7 +131,8 @@ class MetricsNode(Node):
         path = path or time.strftime('flexbalance_%Y_%m_%d-%H_%M_%S')
         self._bag_topics = {name: self.resolve_topic_name(name) for name in RUN_TOPICS}
         self.bag = BagWriterProcess(
-            path, {self._bag_topics[n]: t for n, t in RUN_TOPICS.items()}, storage='mcap'
+            path, {self._bag_topics[n]: t for n, t in RUN_TOPICS.items()}, storage='mcap',
+            offered_qos=lambda topic: qos.offered_qos_profiles(self, topic),
         )
         self.get_logger().info(f'recording to the bag {path} (MCAP, by a child process)')
 

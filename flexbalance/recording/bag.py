@@ -29,7 +29,7 @@ from pathlib import Path
 import re
 import struct
 import time
-from typing import Dict, Mapping, Optional, Tuple
+from typing import Dict, List, Mapping, Optional, Sequence, Tuple
 
 from rosbags.rosbag2 import (
     CompressionFormat,
@@ -39,6 +39,7 @@ from rosbags.rosbag2 import (
     StoragePlugin,
     Writer,
 )
+from rosbags.rosbag2.metadata import dump_qos_v9, parse_qos
 from rosbags.rosbag2.storage_mcap import McapWriter
 from rosbags.rosbag2.storage_sqlite3 import Sqlite3Writer
 from rosbags.typesys import get_typestore, Stores
@@ -60,6 +61,10 @@ RUN_TOPICS: Mapping[str, str] = {
 }
 STORAGES = {'mcap': StoragePlugin.MCAP, 'sqlite3': StoragePlugin.SQLITE3}
 ROS_DISTRO = 'jazzy'  # metadata's ros_distro (``rosbags`` writes its own name there)
+#: One publisher's QoS profile as rosbag2 (metadata version 9) writes it in
+#: ``offered_qos_profiles``: history, depth, reliability, durability, deadline, lifespan,
+#: liveliness, liveliness_lease_duration ({sec, nsec}), avoid_ros_namespace_conventions.
+QosProfileDict = Mapping[str, object]
 DEFAULT_FLUSH_PERIOD_S = 0.5
 
 _MAGIC = b'\x89MCAP0\r\n'
@@ -179,6 +184,14 @@ def _set_ros_distro(metapath: Path) -> None:
         tmp.replace(metapath)
 
 
+def qos_profiles(topic: str, profiles: Sequence[QosProfileDict]) -> list:
+    """Return ``profiles`` as ``rosbags`` QoS objects; :class:`BagError` if one is not one."""
+    try:
+        return parse_qos([dict(p) for p in profiles])
+    except (KeyError, TypeError, ValueError) as exc:
+        raise BagError(f'{topic}: not a QoS profile in rosbag2 form ({exc!r})') from None
+
+
 def check_new_bag(path: Path, storage: str, flush_period_s: float) -> None:
     """Refuse, with the reason, a bag that :class:`BagWriter` could not create as asked."""
     if storage not in STORAGES:
@@ -225,16 +238,34 @@ class BagWriter:
             self._writer.set_compression(CompressionMode.STORAGE, CompressionFormat.ZSTD)
         self.path.parent.mkdir(parents=True, exist_ok=True)
         self._writer.open()
-        store = typestore()
-        self._connections = {
-            topic: self._writer.add_connection(topic, msgtype, typestore=store)
-            for topic, msgtype in topics.items()
-        }
+        # a topic's connection (its MCAP channel, its sqlite3 row) is made with its first
+        # message, so that it carries the QoS profiles set before (the storage keeps them, and
+        # readers match them with metadata.yaml's); a topic without messages at the close
+        self._connections = {}
+        self._offered: Dict[str, list] = {}
         self.types = dict(topics)
         self.counts: Dict[str, int] = dict.fromkeys(topics, 0)
         self._last_log_ns = 0
         self._closed = False
         self.flush()
+
+    def _check_topic(self, topic: str) -> None:
+        if self._closed:
+            raise BagError(f'{self.path}: the bag is closed')
+        if topic not in self.types:
+            raise BagError(f'{topic!r}: not a topic of this bag ({", ".join(self.types)})')
+
+    def _connection(self, topic: str):
+        connection = self._connections.get(topic)
+        if connection is None:
+            self._check_topic(topic)
+            connection = self._connections[topic] = self._writer.add_connection(
+                topic, self.types[topic], typestore=typestore(),
+                offered_qos_profiles=self._offered.pop(topic, ()),
+            )
+        elif self._closed:
+            self._check_topic(topic)
+        return connection
 
     def write(self, topic: str, log_time_ns: int, data: bytes) -> None:
         """
@@ -243,15 +274,33 @@ class BagWriter:
         ``log_time_ns`` is the receive time; it is raised to the previous one if it is earlier
         (a stepped clock), so the log stays in order.
         """
-        if self._closed:
-            raise BagError(f'{self.path}: the bag is closed')
-        connection = self._connections.get(topic)
-        if connection is None:
-            raise BagError(f'{topic!r}: not a topic of this bag ({", ".join(self._connections)})')
+        connection = self._connection(topic)
         self._last_log_ns = max(int(log_time_ns), self._last_log_ns)
         self._writer.write(connection, self._last_log_ns, bytes(data))
         self.counts[topic] += 1
         self.flush_if_due()
+
+    def set_offered_qos(self, topic: str, profiles: Sequence[QosProfileDict]) -> None:
+        """
+        Set the QoS profiles the publishers of ``topic`` offer, one per publisher.
+
+        They go to ``offered_qos_profiles`` of ``metadata.yaml`` and of the storage, as
+        ``ros2 bag record`` keeps the profiles of the publishers it discovered (``ros2 bag
+        play`` offers them again).  Set before the topic's first message; later they are
+        fixed, and a change is ignored.  ``profiles`` in :data:`QosProfileDict` form.
+        """
+        self._check_topic(topic)
+        parsed = qos_profiles(topic, profiles)
+        if topic not in self._connections:
+            self._offered[topic] = parsed
+
+    def offered_qos(self, topic: str) -> List[QosProfileDict]:
+        """Return the QoS profiles of ``topic`` (:data:`QosProfileDict` form)."""
+        self._check_topic(topic)
+        connection = self._connections.get(topic)
+        if connection is None:
+            return dump_qos_v9(self._offered.get(topic, []))
+        return dump_qos_v9(connection.ext.offered_qos_profiles)
 
     def write_message(self, topic: str, log_time_ns: int, message) -> None:
         """Serialise a ``rosbags`` message object (see :mod:`.messages`) and append it."""
@@ -277,6 +326,8 @@ class BagWriter:
     def close(self) -> None:
         """Write the index and the final ``metadata.yaml``; further writes are refused."""
         if not self._closed:
+            for topic in self.types:  # every topic is in the bag, with messages or without
+                self._connection(topic)
             self._closed = True
             self._writer.close()
 

@@ -15,9 +15,10 @@ to close the bag; if the parent is killed, the child reads the end of the pipe a
 bag too, so the bag is complete up to the last buffer handed over.  The child ignores SIGINT
 and SIGTERM (a Ctrl-C reaches the whole process group) and ends only at the end of its input.
 
-Frame on the pipe: ``<B topic index><q log time ns><I length>`` then the serialised message;
-the child answers on its stdout: ``ready`` once the bag is open (or ``error: <why>``) and
-``closed <json counts>`` at the end.
+Frame on the pipe: ``<B topic index><q log time ns><I length>`` then the serialised message,
+or, with index :data:`QOS_FRAME`, a JSON ``[topic, offered QoS profiles]``; the child answers
+on its stdout: ``ready`` once the bag is open (or ``error: <why>``) and ``closed <json
+counts>`` at the end.
 """
 
 from __future__ import annotations
@@ -32,11 +33,22 @@ import subprocess
 import sys
 import tempfile
 import time
-from typing import Dict, Mapping
+from typing import Callable, Dict, Mapping, Optional, Sequence
 
-from .bag import BagError, BagWriter, check_new_bag, DEFAULT_FLUSH_PERIOD_S, RUN_TOPICS
+from rosbags.rosbag2.metadata import dump_qos_v9
+
+from .bag import (
+    BagError,
+    BagWriter,
+    check_new_bag,
+    DEFAULT_FLUSH_PERIOD_S,
+    qos_profiles,
+    QosProfileDict,
+    RUN_TOPICS,
+)
 
 _FRAME = struct.Struct('<BqI')
+QOS_FRAME = 255  # the frame's index for a topic's offered QoS profiles (so at most 255 topics)
 PIPE_PERIOD_S = 0.02  # buffered messages go to the child at least this often
 START_TIMEOUT_S = 30.0  # the child imports rosbags and opens the bag within this
 CLOSE_TIMEOUT_S = 30.0  # the child writes the bag's summary within this
@@ -47,8 +59,10 @@ class BagWriterProcess:
     Record to a rosbag2 bag written by a child process (arguments as :class:`~.bag.BagWriter`).
 
     ``flush_if_due`` must be called regularly (a timer of the node): it hands the buffered
-    messages to the child.  Raises :class:`~.bag.BagError` if the bag cannot be created, with
-    the child's reason.
+    messages to the child.  ``offered_qos(topic)``, if given, returns the QoS profiles the
+    topic's publishers offer (:meth:`.BagWriter.set_offered_qos`); it is asked once per
+    topic, when its first message comes, as ``ros2 bag record`` asks when it subscribes.
+    Raises :class:`~.bag.BagError` if the bag cannot be created, with the child's reason.
     """
 
     def __init__(
@@ -57,11 +71,16 @@ class BagWriterProcess:
         topics: Mapping[str, str] = RUN_TOPICS,
         storage: str = 'mcap',
         flush_period_s: float = DEFAULT_FLUSH_PERIOD_S,
+        offered_qos: Optional[Callable[[str], Sequence[QosProfileDict]]] = None,
     ):
         self.path = Path(path)
         check_new_bag(self.path, storage, flush_period_s)  # refused here, not in the child
         self.types = dict(topics)
+        if len(self.types) >= QOS_FRAME:
+            raise BagError(f'{self.path}: {len(self.types)} topics; at most {QOS_FRAME - 1}')
         self._index = {topic: i for i, topic in enumerate(self.types)}
+        self._offered_qos = offered_qos
+        self._qos_sent = set()
         self.counts: Dict[str, int] = dict.fromkeys(self.types, 0)
         config = {
             'path': str(self.path.resolve()),
@@ -96,9 +115,22 @@ class BagWriterProcess:
         index = self._index.get(topic)
         if index is None:
             raise BagError(f'{topic!r}: not a topic of this bag ({", ".join(self._index)})')
+        if topic not in self._qos_sent and self._offered_qos is not None:
+            self._send_offered_qos(topic)
         self._buffer += _FRAME.pack(index, int(log_time_ns), len(data))
         self._buffer += data
         self.counts[topic] += 1
+
+    def _send_offered_qos(self, topic: str) -> None:
+        # before the topic's first message, so that the child makes its connection with them
+        self._qos_sent.add(topic)
+        try:
+            profiles = dump_qos_v9(qos_profiles(topic, self._offered_qos(topic)))
+        except (RuntimeError, BagError):  # the graph cannot be asked: the message still counts
+            return
+        data = json.dumps([topic, profiles]).encode()
+        self._buffer += _FRAME.pack(QOS_FRAME, 0, len(data))
+        self._buffer += data
 
     def flush_if_due(self) -> None:
         """Hand the buffered messages to the child if :data:`PIPE_PERIOD_S` has passed."""
@@ -198,7 +230,11 @@ def serve(config: dict, fd: int = 0, out=sys.stdout) -> None:
                 end = offset + _FRAME.size + size
                 if end > len(pending):
                     break
-                bag.write(topics[index], log_ns, pending[offset + _FRAME.size:end])
+                payload = pending[offset + _FRAME.size:end]
+                if index == QOS_FRAME:
+                    bag.set_offered_qos(*json.loads(bytes(payload)))
+                else:
+                    bag.write(topics[index], log_ns, payload)
                 offset = end
             del pending[:offset]
             bag.flush_if_due()

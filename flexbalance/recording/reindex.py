@@ -4,8 +4,9 @@
 A bag written by :class:`~.bag.BagWriter` and killed before its close is complete but has no
 summary section (chunk indexes, statistics): ``rosbags`` reads it by scanning, Foxglove's
 indexed reader refuses it ("File is not indexed").  Reindexing copies every message, as
-recorded (serialised bytes, log times), into a new bag that is closed properly, then puts it in
-the place of the old one; the old one is kept next to it, so nothing is lost.
+recorded (serialised bytes, log times, and each topic's offered QoS profiles), into a new bag
+that is closed properly, then puts it in the place of the old one; the old one is kept next
+to it, so nothing is lost.
 """
 
 from __future__ import annotations
@@ -14,6 +15,8 @@ import os
 from pathlib import Path
 import shutil
 import struct
+
+from rosbags.rosbag2.metadata import dump_qos_v9
 
 from .bag import BagError, BagWriter, open_bag
 
@@ -68,6 +71,8 @@ def reindex_bag(path) -> dict:
     try:
         topics = {c.topic: c.msgtype for c in reader.connections}
         with BagWriter(new, topics) as out:
+            for c in reader.connections:
+                out.set_offered_qos(c.topic, dump_qos_v9(c.ext.offered_qos_profiles))
             for connection, log_ns, raw in reader.messages():
                 out.write(connection.topic, log_ns, raw)
             counts = dict(out.counts)
