@@ -42,7 +42,7 @@ from .imu_input import imu_input_from_node
 from .messages import ImuReader, SerializedCommand, UndecodableMessage
 from .rclpy_compat import NamedReasons
 from .ros_params import mounting_from_node
-from .runner import run_nodes
+from .runner import destroyed_if_it_cannot_start, run_nodes
 from ..imu.decoder import ImuDecoder
 from ..model.parameters import ParameterError, PlantParameters
 from ..runtime.controller import ControllerRuntime, COST_KEYS
@@ -74,15 +74,9 @@ class ControllerNode(NamedReasons, Node):
 
     """
 
+    @destroyed_if_it_cannot_start
     def __init__(self, plant: PlantParameters | None = None, **kwargs):
         super().__init__('controller', **kwargs)
-        try:
-            self._start(plant)
-        except BaseException:  # a node that cannot start leaves no DDS entities behind
-            self.destroy_node()
-            raise
-
-    def _start(self, plant):
         self.settings, self.plant, plant_source = declare_controller_parameters(self, plant)
         s = self.settings
         self.mounting, self.plane = mounting_from_node(

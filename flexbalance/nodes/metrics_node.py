@@ -33,7 +33,7 @@ from .identify_scenario import identify_result
 from .messages import CommandReader, ImuReader, scenario_message, UndecodableMessage
 from .ros_params import dataclass_from_node, declare_dataclass, declare_mounting_parameters
 from .ros_params import mounting_from_node
-from .runner import run_nodes
+from .runner import destroyed_if_it_cannot_start, run_nodes
 from .scenario_graph import ScenarioGraph
 # the measures of a recorded run, plain functions: this module's API too
 from ..analysis.recorded import aligned_series, evaluate, measures, read_csv  # noqa: F401
@@ -60,6 +60,9 @@ class MetricsNode(Node):
     Keyword arguments go to :class:`rclpy.node.Node`.
     """
 
+    bag, recorders = None, ()  # until made: a node that cannot start is destroyed half-built
+
+    @destroyed_if_it_cannot_start
     def __init__(self, **kwargs):
         super().__init__('metrics', **kwargs)
         declare_dataclass(self, MetricsSettings)
@@ -69,7 +72,6 @@ class MetricsNode(Node):
         self.mounting, self.plane = mounting_from_node(self, self.plant.length, self.plant.gravity)
         self.warnings = LogLimiter()
         self.recorders = open_recorders(s.record_format, s.csv_file)
-        self.bag = None
         self._use_sim_time = bool(self.get_parameter('use_sim_time').value)
         if s.record_format == 'mcap':
             self._open_bag(s.bag_path)

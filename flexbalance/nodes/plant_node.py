@@ -46,7 +46,7 @@ from .ros_params import (
     ns_to_stamp,
     plant_parameters_from_node,
 )
-from .runner import run_nodes
+from .runner import destroyed_if_it_cannot_start, run_nodes
 from ..files import write_json_atomic
 from ..model.plant import FlexiblePendulum
 from ..runtime.log_limiter import LogLimiter
@@ -76,6 +76,9 @@ class PlantNode(Node):
     ``cli_args``...).
     """
 
+    finished = None  # until made: a node that cannot start is destroyed half-built
+
+    @destroyed_if_it_cannot_start
     def __init__(self, **kwargs):
         super().__init__('plant', **kwargs)
         declare_plant_parameters(self)
@@ -90,11 +93,8 @@ class PlantNode(Node):
         self.dt_ns = int(round(self.dt * 1e9))
         self.lockstep = s.lockstep
         self.fault_config = fault_config_from_node(self)
-        self.faults = (
-            FaultModel(self.fault_config, self.dt, seed=self.get_parameter('faults.seed').value)
-            if self.fault_config.active
-            else None
-        )
+        fault_seed, active = self.get_parameter('faults.seed').value, self.fault_config.active
+        self.faults = FaultModel(self.fault_config, self.dt, seed=fault_seed) if active else None
         self.plant = FlexiblePendulum(self.params, seed=s.seed)
         self.plant.reset(tilt=s.initial_tilt)
         self.disturbance = Schedule(0.0)
@@ -278,7 +278,7 @@ class PlantNode(Node):
             write_json_atomic(path, self.stats_summary())
 
     def destroy_node(self):
-        if not self.finished.done():
+        if self.finished is not None and not self.finished.done():
             try:
                 try:
                     self.write_stats()

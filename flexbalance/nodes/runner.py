@@ -32,6 +32,7 @@ objects of numpy, scipy and rclpy, so it cannot stall a sample.
 from __future__ import annotations
 
 from dataclasses import dataclass
+import functools
 import gc
 import signal
 import sys
@@ -221,6 +222,25 @@ def _start(nodes, executor_holder) -> ProcessSettings:
     for line in apply_realtime(settings.realtime):
         log.info(f'real time: {line}')
     return settings
+
+
+def destroyed_if_it_cannot_start(init):
+    """
+    Wrap a node's ``__init__``: a node that cannot start is destroyed, then the error raised.
+
+    So a refused parameter leaves nothing of the node (its graph entry, publishers, timers) in
+    the context of a caller that goes on, such as a test script or an in-process run.  The
+    node's ``destroy_node`` must allow for a half-built node.
+    """
+    @functools.wraps(init)
+    def start(self, *args, **kwargs):
+        try:
+            init(self, *args, **kwargs)
+        except BaseException:
+            if getattr(self, 'handle', None) is not None:  # rclpy's Node itself was made
+                self.destroy_node()
+            raise
+    return start
 
 
 def run_nodes(
