@@ -88,12 +88,16 @@ def test_damping_path_damps_the_mode_it_is_phased_for(mode):
 
     That is, by first order ``g |R_i|`` in the direction ``π + θ_offset`` (left, damping):
     direction within 30°, at least 30 % of the first-order size (the notched PD loop around
-    the mode changes the sensitivity a little), frequency within 1 %.
+    the mode changes the sensitivity a little), frequency within 1 %.  On the nominal design
+    (adaptation off: every mode narrow and damped, as when tracking at the true frequencies).
     """
-    s0 = make_scheme('pd_adaptive_notch', PLANT, overrides={'damping_gain': (0.0, 0.0, 0.0)})
+    nominal = {'adaptation_enabled': False}
+    s0 = make_scheme('pd_adaptive_notch', PLANT,
+                     overrides={**nominal, 'damping_gain': (0.0, 0.0, 0.0)})
     gains = [0.0, 0.0, 0.0]
     gains[mode] = 20.0
-    s1 = make_scheme('pd_adaptive_notch', PLANT, overrides={'damping_gain': tuple(gains)})
+    s1 = make_scheme('pd_adaptive_notch', PLANT,
+                     overrides={**nominal, 'damping_gain': tuple(gains)})
     f = PLANT.resonance_freqs_hz[mode]
     p0, p1 = _mode_pole(closed_loop(s0), f), _mode_pole(closed_loop(s1), f)
     offset = math.radians(s1.params.damping_phase_offset_deg[mode])
@@ -107,12 +111,21 @@ def test_damping_path_damps_the_mode_it_is_phased_for(mode):
 
 
 def test_notch_only_loop_equals_fixed_pd_notch():
+    """The nominal design without damping is pd_notch; so is the prior design at its widths."""
     fixed = make_scheme('pd_notch', PLANT, 'tuned')  # 3000/600, D_N (0.1, 0.15, 0.15)
-    adaptive = make_scheme('pd_adaptive_notch', PLANT, 'notch_only')
+    adaptive = make_scheme('pd_adaptive_notch', PLANT, 'notch_only',
+                           overrides={'adaptation_enabled': False})
+    prior = make_scheme('pd_adaptive_notch', PLANT, 'notch_only',
+                        overrides={'prior_notch_damping': (0.1, 0.15, 0.15)})
     f = np.linspace(0.1, 30, 300) * 2 * math.pi
     for inp in ('d', 'phi_des'):
         np.testing.assert_allclose(
             closed_loop(adaptive).frequency_response(f, inp),
+            closed_loop(fixed).frequency_response(f, inp),
+            rtol=1e-8,
+        )
+        np.testing.assert_allclose(
+            closed_loop(prior).frequency_response(f, inp),
             closed_loop(fixed).frequency_response(f, inp),
             rtol=1e-8,
         )

@@ -12,13 +12,21 @@ acceleration).  With the estimates ``ω̂_i = 2π f̂_i`` of
 
 Per mode i the supervision (:meth:`PdAdaptiveNotch._supervise`) decides:
 
-* *prior* (from the start until ``confirm_time``, while the mode is not yet confident): the
-  nominal design is trusted: narrow notch (``notch_damping``) at ``notch_omega``, damping on;
-* *tracking* (the estimator is confident, ``σ_f/f`` small): narrow notch and damping at the
-  estimate;
-* *unconfirmed* (no confident estimate after ``confirm_time``, or confidence lost): a wide notch
-  (``wide_notch_damping``) at the last confident estimate (or the nominal one) and no damping
-  for that mode — a wide notch rather than a wrong narrow one, and no mis-phased damping.
+* *prior* (from the start, until the mode's first confident estimate): nothing is known yet
+  but the plant box around the nominal model, so the design must not rely on the nominal
+  frequencies: a notch as wide as the box requires (``prior_notch_damping``, tuned for the
+  box) at ``notch_omega`` and no damping for that mode;
+* *tracking* (the estimator is confident, ``σ_f/f`` small): narrow notch (``notch_damping``) and
+  damping at the estimate;
+* *unconfirmed* (confidence lost, or no confident estimate after ``confirm_time``): no damping
+  for that mode and a wide notch — at the last confident estimate with ``wide_notch_damping``,
+  or, for a mode never confident, the prior's notch kept as it is — a wide notch rather than a
+  wrong narrow one, and no mis-phased damping.
+
+The design before any confident estimate (every mode *prior*: the box-robust frozen design) is
+what the scheme's :meth:`~PdAdaptiveNotch.linear_form` returns at construction; with
+``adaptation_enabled`` false the scheme runs the nominal design instead (every mode narrow and
+damped at ``notch_omega``).
 
 Damping path of mode i: ``F_i = B_θi(ω̂_i, D_f,i) · Π_{j≠i} notch'(ω̂_j) · HP(ω_hp)``: a
 high-pass (pendulum band and the a_m feedthrough of the disturbance out), notches at the other
@@ -65,6 +73,9 @@ from ..estimation.probe import ProbeSettings
 from ..units import param
 
 
+PRIOR_NOTCH_DAMPING = (0.15, 0.2, 0.2)  # D_N before a mode's first confident estimate
+
+
 def _triple(default, unit, description, minimum=0.0, maximum=None, exclusive_minimum=False):
     return param(default, unit, description, minimum, maximum, exclusive_minimum)
 
@@ -97,10 +108,16 @@ class PdAdaptiveNotchParameters(PdNotchDafParameters):
         -1.0, '1', 'sign s of a_m used by the scheme (s·a_m), as in pd_daf', -1.0, 1.0
     )
     notch_damping: tuple = _triple(
-        (0.1, 0.15, 0.15), '1', 'D_N of a notch at a prior or confident estimate', 0.0, 10.0, True
+        (0.1, 0.15, 0.15), '1',
+        'D_N of a notch at a confident estimate (and in the nominal design)', 0.0, 10.0, True,
     )
     wide_notch_damping: tuple = _triple(
-        (0.3, 0.4, 0.4), '1', 'D_N of the notch of an unconfirmed mode', 0.0, 10.0, True
+        (0.3, 0.4, 0.4), '1', 'D_N of the notch of a mode unconfirmed after a confident estimate',
+        0.0, 10.0, True,
+    )
+    prior_notch_damping: tuple = param(
+        PRIOR_NOTCH_DAMPING, '1', 'D_N of the notch of a mode never confident (at notch_omega)',
+        0.0, 10.0, True, tunable=True, tune_bounds=(0.05, 2.0), tune_scale='log',
     )
     adaptation_enabled: bool = param(
         True,
@@ -134,7 +151,7 @@ class PdAdaptiveNotchParameters(PdNotchDafParameters):
         0.005, '1', 'relative frequency change that triggers a retune', 1e-5, 0.1
     )
     confirm_time: float = param(
-        25.0, 's', 'a mode not confident by then (from the start) gets its wide notch', 0.0, 1e4
+        25.0, 's', 'a mode not confident by then (from the start) is unconfirmed', 0.0, 1e4
     )
     probe_rms: float = param(
         4.0, 'N·m', 'RMS of the identification probe torque (0: no probe, no estimates)', 0.0, 50.0
@@ -167,11 +184,12 @@ class PdAdaptiveNotchParameters(PdNotchDafParameters):
 
 
 # ---- design ----------------------------------------------------------------------------------
-def _design_stages(params, omegas, wide, damped, plant, dt):
+def _design_stages(params, omegas, wide, damped, plant, dt, prior=(False,) * 3):
     """
     Build the linear core for notch/damping frequencies ``omegas`` (rad/s), staged.
 
-    ``wide[i]``: mode i gets its wide notch; ``damped[i]``: its damping path is in the output
+    ``prior[i]``: mode i gets its prior notch (``prior_notch_damping``); else ``wide[i]``: its
+    wide notch, else its narrow one; ``damped[i]``: its damping path is in the output
     (for modes ≥ 2; the first mode's path is returned apart, per unit gain, for the ramp).
     A generator that yields between cascades and returns ``(core, c_d, d_d)``: ``core`` with
     the damping of modes ≥ 2, ``u_d = g c_d x + g d_d v`` the first mode's damping term.
@@ -181,8 +199,11 @@ def _design_stages(params, omegas, wide, damped, plant, dt):
     """
     check_filter_frequencies('notch_omega (estimate)', omegas, dt)
     widths = [
-        wd if w else nd
-        for w, nd, wd in zip(wide, params.notch_damping, params.wide_notch_damping)
+        pd if p else (wd if w else nd)
+        for p, w, nd, wd, pd in zip(
+            prior, wide, params.notch_damping, params.wide_notch_damping,
+            params.prior_notch_damping,
+        )
     ]
     N = cascade([svf_notch(w, d, params.notch_depth, dt) for w, d in zip(omegas, widths)])
     sign = params.acceleration_sign
@@ -231,9 +252,12 @@ def _design_stages(params, omegas, wide, damped, plant, dt):
     return ControllerCore(A, B, C, D, C_g, D_g, np.zeros(2 * n + m)), c_d, d_d
 
 
-def adaptive_parts(params, omegas, plant, dt, wide=(False,) * 3, damped=(True,) * 3):
+def adaptive_parts(params, omegas, plant, dt, wide=(False,) * 3, damped=(True,) * 3,
+                   prior=(False,) * 3):
     """Return ``(core, c_d, d_d)`` at ``omegas`` in one call (see :func:`_design_stages`)."""
-    gen = _design_stages(params, tuple(omegas), tuple(wide), tuple(damped), plant, dt)
+    gen = _design_stages(
+        params, tuple(omegas), tuple(wide), tuple(damped), plant, dt, tuple(prior)
+    )
     while True:
         try:
             next(gen)
@@ -284,7 +308,9 @@ class PdAdaptiveNotch(PdNotch):
         'notch_only': {'damping_gain': (0.0, 0.0, 0.0), 'k_p': 3000.0, 'k_d': 600.0},
     }
     default_preset = 'tuned'
-    adapts_online = True  # the analysis measures its robustness after convergence
+    # the report measures its robustness after convergence; the box checks (tuning.joint) its
+    # initial design, linear_form() at construction: every mode prior
+    adapts_online = True
 
     _hooked = True
     DAMPING_RAMP_TIME = 1.0  # s, first-mode damping 0 ↔ full gain
@@ -310,14 +336,17 @@ class PdAdaptiveNotch(PdNotch):
             m = len(initial_hz)
             self._omegas = np.asarray(params.notch_omega, dtype=float)
             self._ever = [False] * m  # a mode was confident once
-            self._wide, self._damped = (False,) * m, (True,) * m
-            self._want_modes = (self._wide, self._damped)  # set by the supervision
+            # before any estimate: every mode prior (adapting) or the nominal design (not)
+            adapting = bool(params.adaptation_enabled)
+            self._wide = (False,) * m
+            self._damped, self._prior = (not adapting,) * m, (adapting,) * m
+            self._want_modes = self._modes  # set by the supervision
             self._excitation = self._tracker.excitation
             self._samples = 0
             self._fits_seen = 0
-            self._gain_fraction = 1.0
+            self._gain_fraction = 0.0 if adapting else 1.0
         core, self._c_d, self._d_d = adaptive_parts(
-            params, self._omegas, self.plant, self.dt, self._wide, self._damped
+            params, self._omegas, self.plant, self.dt, *self._modes
         )
         return core
 
@@ -334,6 +363,11 @@ class PdAdaptiveNotch(PdNotch):
             last_v = np.array(c._last_v)
             c._install(params)
             c._reinitialise(last_v, c.last_command)
+
+    @property
+    def _modes(self):
+        """Return the mode states of the design in use: ``(wide, damped, prior)``."""
+        return self._wide, self._damped, self._prior
 
     @property
     def damping_gain_in_use(self) -> float:
@@ -414,16 +448,16 @@ class PdAdaptiveNotch(PdNotch):
         A change of a mode's state, like a moved estimate, is picked up by the retune check.
         """
         tr = self._tracker
-        wide, damped = list(self._wide), list(self._damped)
+        m = len(self._wide)
+        wide, damped, prior = [False] * m, [True] * m, [False] * m
         if self.params.adaptation_enabled:
             late = self._samples * self.dt >= self.params.confirm_time
             for i, ok in enumerate(tr.confident):
                 self._ever[i] = self._ever[i] or bool(ok)
-                unconfirmed = not ok and (self._ever[i] or late)
-                wide[i], damped[i] = unconfirmed, not unconfirmed
-        else:
-            wide, damped = [False] * len(wide), [True] * len(damped)
-        want = (tuple(wide), tuple(damped))
+                wide[i] = not ok and (self._ever[i] or late)
+                damped[i] = bool(ok)
+                prior[i] = not self._ever[i]
+        want = (tuple(wide), tuple(damped), tuple(prior))
         if want != self._want_modes:
             self._want_modes = want
             self._revision_seen = -1  # forces a retune check
@@ -439,13 +473,13 @@ class PdAdaptiveNotch(PdNotch):
     def _retune_check(self):
         self._retune_counter = self.RETUNE_PERIOD
         self._revision_seen = self._tracker.revision
-        omegas, (wide, damped) = self._wanted()
+        omegas, modes = self._wanted()
         tol = self.params.retune_tolerance
         moved = np.any(np.abs(omegas / self._omegas - 1.0) > tol)
-        if moved or (wide, damped) != (self._wide, self._damped):
-            self._job = self._retune_job(omegas, wide, damped)
+        if moved or modes != self._modes:
+            self._job = self._retune_job(omegas, *modes)
 
-    def _retune_job(self, omegas, wide, damped):
+    def _retune_job(self, omegas, wide, damped, prior=(False,) * 3):
         """
         Retune to ``omegas`` (rad/s) and the mode states, one cascade per sample.
 
@@ -454,7 +488,7 @@ class PdAdaptiveNotch(PdNotch):
         """
         params = self.params
         omegas = tuple(float(w) for w in omegas)
-        stages = _design_stages(params, omegas, wide, damped, self.plant, self.dt)
+        stages = _design_stages(params, omegas, wide, damped, self.plant, self.dt, prior)
         core, c_d, d_d = yield from stages
         yield
         M = work_matrix(core, c_d, d_d)
@@ -462,7 +496,7 @@ class PdAdaptiveNotch(PdNotch):
             return  # parameters changed meanwhile; drop this retune
         self._M, self.core, self._c_d, self._d_d = M, core, c_d, d_d
         self._omegas = np.array(omegas)
-        self._wide, self._damped = wide, damped
+        self._wide, self._damped, self._prior = tuple(wide), tuple(damped), tuple(prior)
         self._update_gain()
 
     # ---- interface for the node and the analysis -----------------------------------------
@@ -510,7 +544,8 @@ class PdAdaptiveNotch(PdNotch):
 
         Keys: ``adapting`` (bool, the parameter), ``estimates_hz`` (published estimates, 3),
         ``confidence`` (3), ``confident`` (3 bools), ``notch_hz`` (notches in use, 3),
-        ``wide`` (3 bools: unconfirmed modes), ``damping_gain`` (first mode's, in use,
+        ``wide`` (3 bools: unconfirmed modes), ``prior`` (3 bools: modes never confident, with
+        their prior notch), ``damping_gain`` (first mode's, in use,
         N·m·s²/m), ``measured_hz`` (last fitted poles), ``sigma_rel``, ``frames``.  For a batch:
         a list of such dicts, one per variant.
         """
@@ -524,6 +559,7 @@ class PdAdaptiveNotch(PdNotch):
             'confident': [bool(c) for c in tr.confident],
             'notch_hz': (self._omegas / (2 * math.pi)).tolist(),
             'wide': list(self._wide),
+            'prior': list(self._prior),
             'damping_gain': float(self.damping_gain_in_use),
             'measured_hz': tr.measured_hz.tolist(),
             'sigma_rel': tr.sigma_rel.tolist(),
@@ -553,6 +589,7 @@ class PdAdaptiveNotchDaf(PdAdaptiveNotch):
             'damping_gain': (40.0, 20.0, 30.0),
             'damping_width': (0.15, 0.1, 0.1),
             'damping_phase_offset_deg': (-15.0, 0.0, 0.0),
+            'prior_notch_damping': (0.1, 0.15, 0.15),
         },
         'notch_only': {'k_a': 5.0, 'damping_gain': (0.0, 0.0, 0.0)},
     }
