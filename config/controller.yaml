@@ -33,29 +33,12 @@ controller:
     # result on the ±20 % box, shipped in flexbalance/schemes/presets/kalman_lqr/
     # (docs/TUNING.md); keys given here override it one by one
     # --- self-tuning notch schemes (issue 7, docs/ADAPTIVE_NOTCH.md) ---
-    pd_adaptive_notch:  # preset "tuned": notches and modal damping follow the probe estimates
-      k_p: 4000.0                   # N·m/rad
-      k_d: 750.0                    # N·m·s/rad
-      k_a: 0.0                      # N·m·s²/m (> 0: the adaptive pd_notch_daf)
-      acceleration_sign: -1.0
-      notch_omega: [61.58, 86.71, 98.65]      # rad/s, initial (nominal) notches = estimator start
-      notch_damping: [0.1, 0.15, 0.15]        # at a prior or confident estimate
-      wide_notch_damping: [0.3, 0.4, 0.4]     # at an unconfirmed mode
-      notch_depth: 0.0
-      adaptation_enabled: true      # false: the nominal design; estimation continues
-      damping_gain: [70.0, 40.0, 60.0]        # N·m·s²/m per mode, 0 = no damping path
-      damping_width: [0.25, 0.1, 0.1]
-      damping_phase_offset_deg: [-30.0, 0.0, 0.0]
-      damping_highpass: 40.0        # rad/s
-      damping_notch_damping: 0.25
-      max_retune_rate: 0.3          # 1/s, relative slew limit of the estimates
-      retune_tolerance: 0.005
-      confirm_time: 25.0            # s: a mode not confident by then gets its wide notch
-      probe_rms: 4.0                # N·m, identification probe (0 = none: no estimates)
-      estimator_averaging: 0.1
-      estimator_sigma: 0.006        # largest relative 1-σ uncertainty of a confident mode
-      estimator_detection: 25.0
-      bumpless_time_constant: 0.05  # s
+    # pd_adaptive_notch: no section, so its default preset "robust" applies — the tuner's
+    # result on the ±20 % box for its initial design (notches and modal damping then follow the
+    # probe estimates), shipped in flexbalance/schemes/presets/pd_adaptive_notch/
+    # (docs/TUNING.md, docs/ADAPTIVE_NOTCH.md); keys given here override it one by one
+    # pd_adaptive_notch_daf: no section, so its default preset "tuned" applies
+    # (docs/ADAPTIVE_NOTCH.md)
     # --- controller node (flexbalance/nodes/controller_node.py, docs/NODES.md) ---
     plane: frontal          # 'frontal' (roll about x) | 'sagittal' (pitch about y); read-only
     imu:

@@ -30,19 +30,16 @@ import yaml
 PLANT = nominal_parameters()
 SHIPPED = sorted(p.parent.name for p in PRESETS_DIR.glob('*/*.yaml'))
 # schemes whose robust preset `make presets` has not generated yet (docs/TUNING.md)
-NOT_SHIPPED = {'pd_adaptive_notch_daf'}
+NOT_SHIPPED = set()
 # default → the box goal it misses, and why (docs/TUNING.md, "Which preset is the default")
-MISSES_BOX = {
-    'pd_adaptive_notch': "initial design of 'tuned': unstable on 1.3 % of the box; the tuner's "
-                         'is infeasible too',
-    'pd_adaptive_notch_daf': "initial design of 'tuned': α < 0.3 on 2 % of the box; no robust "
-                             'yet',
-}
+MISSES_BOX = {}
 MISSES_WORST = MISSES_BOX  # on the 2000 draws and the worst case
 MISSES_SCALE = {
     'pd_plus': 'nominal keeps s = 1.07: every k_d ≥ 260 has an unstable plant at ±25 %',
     'kalman_lqr': 'the tuner asks α ≥ 0.3 at s = 1, not s ≥ 1.25; φ_i,max sits at its limit',
     'pd_resonant': 'the tuner asks α ≥ 0.3 at s = 1, not s ≥ 1.25; φ_i,max sits at its limit',
+    'pd_adaptive_notch_daf': "initial design of 'tuned': s = 1.04; the tuner's (s = 1.21) misses "
+                             'φ_i,max',
 }
 
 

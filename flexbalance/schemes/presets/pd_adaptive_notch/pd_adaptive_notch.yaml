@@ -1,18 +1,19 @@
-# flexbalance tune pd_adaptive_notch: tuned parameters (seed 0, goals config/tune_goals.yaml (default), INFEASIBLE: stable, disk_margin).
+# flexbalance tune pd_adaptive_notch: tuned parameters (seed 0, goals config/tune_goals.yaml (default), feasible).
 # ros2 run flexbalance controller --ros-args --params-file pd_adaptive_notch.yaml
 controller:
   ros__parameters:
     scheme: pd_adaptive_notch
     pd_adaptive_notch:
       bumpless_time_constant: 0.05
-      k_p: 4484.640643119634
-      k_d: 657.0460488658522
+      k_p: 2374.2959834515786
+      k_d: 632.8701382152265
       notch_omega: [61.58, 86.71, 98.65]
       notch_damping: [0.1, 0.15, 0.15]
-      notch_depth: 1.9884452246764222e-05
+      notch_depth: 0.4036459272131467
       k_a: 0.0
       acceleration_sign: -1.0
       wide_notch_damping: [0.3, 0.4, 0.4]
+      prior_notch_damping: [0.419580788483467, 0.467329236112686, 0.6902377405358311]
       adaptation_enabled: true
       damping_gain: [70.0, 40.0, 60.0]
       damping_width: [0.25, 0.1, 0.1]
