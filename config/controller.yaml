@@ -33,12 +33,10 @@ controller:
     # result on the ±20 % box, shipped in flexbalance/schemes/presets/kalman_lqr/
     # (docs/TUNING.md); keys given here override it one by one
     # --- self-tuning notch schemes (issue 7, docs/ADAPTIVE_NOTCH.md) ---
-    # pd_adaptive_notch: no section, so its default preset "robust" applies — the tuner's
-    # result on the ±20 % box for its initial design (notches and modal damping then follow the
-    # probe estimates), shipped in flexbalance/schemes/presets/pd_adaptive_notch/
-    # (docs/TUNING.md, docs/ADAPTIVE_NOTCH.md); keys given here override it one by one
-    # pd_adaptive_notch_daf: no section, so its default preset "tuned" applies
-    # (docs/ADAPTIVE_NOTCH.md)
+    # pd_adaptive_notch, pd_adaptive_notch_daf: no section, so their default preset "tuned"
+    # applies (docs/ADAPTIVE_NOTCH.md: the initial design, then notches and modal damping follow
+    # the probe estimates); keys given here override it one by one. The tuner's "robust" presets
+    # are shipped in flexbalance/schemes/presets/ (docs/TUNING.md)
     # --- controller node (flexbalance/nodes/controller_node.py, docs/NODES.md) ---
     plane: frontal          # 'frontal' (roll about x) | 'sagittal' (pitch about y); read-only
     imu:

@@ -38,6 +38,8 @@ MISSES_SCALE = {
     'pd_plus': 'nominal keeps s = 1.07: every k_d ≥ 260 has an unstable plant at ±25 %',
     'kalman_lqr': 'the tuner asks α ≥ 0.3 at s = 1, not s ≥ 1.25; φ_i,max sits at its limit',
     'pd_resonant': 'the tuner asks α ≥ 0.3 at s = 1, not s ≥ 1.25; φ_i,max sits at its limit',
+    'pd_adaptive_notch': "initial design of 'tuned': s = 1.09; the tuner's (s = 1.35) misses ω_c "
+                         'once the modes are tracked',
     'pd_adaptive_notch_daf': "initial design of 'tuned': s = 1.04; the tuner's (s = 1.21) misses "
                              'φ_i,max',
 }

@@ -307,10 +307,9 @@ class PdAdaptiveNotch(PdNotch):
         'tuned': {},
         'notch_only': {'damping_gain': (0.0, 0.0, 0.0), 'k_p': 3000.0, 'k_d': 600.0},
     }
-    # the tuner's result on the ±20 % box (shipped file, docs/TUNING.md): its initial design
-    # meets the parametric margin goal too, that of 'tuned' does not
-    default_preset = 'robust'
-    hand_preset = 'tuned'
+    # the tuner's result on the ±20 % box (shipped as 'robust', docs/TUNING.md) tunes the initial
+    # design only: once the modes are tracked its bandwidth misses SPEC §4, which 'tuned' meets
+    default_preset = 'tuned'
     # the report measures its robustness after convergence; the box checks (tuning.joint) its
     # initial design, linear_form() at construction: every mode prior
     adapts_online = True
@@ -599,7 +598,6 @@ class PdAdaptiveNotchDaf(PdAdaptiveNotch):
     # the tuner's result (shipped as 'robust', docs/TUNING.md) misses φ_i,max of SPEC §4, which
     # 'tuned' meets; the initial design of 'tuned' meets the box goals, not the margin goal
     default_preset = 'tuned'
-    hand_preset = None
 
 
 __all__ = [
