@@ -11,7 +11,9 @@ goals:
   - {requirement: impulse_max_deg, margin: 0.01}
   - {requirement: bandwidth_hz, margin: 0.01}
   # --- robustness: every plant of the set (nominal + variants) ---
-  - {name: stable, measure: spectral_radius, over: variants, sense: '<', limit: 1.0}
+  # `stable` also over the plants of the box scaled to the parametric-margin goal that the
+  # robust tuner's box check adds (over: margin_box); the disk margin on the ±20 % box only.
+  - {name: stable, measure: spectral_radius, over: margin_box, sense: '<', limit: 1.0}
   - {name: disk_margin, measure: disk_margin, over: variants, sense: '>=', limit: 0.3}
   # --- vibration: worst |G_d| peak near each structural mode over the plants ---
   - {name: worst_peak_1, measure: resonance_peak_1_db, over: variants, minimize: true, weight: 1.0}

@@ -110,7 +110,7 @@ def test_default_goals_take_the_spec_limits_from_requirements_only():
             req = REQUIREMENTS[entry['requirement']]
             assert (goal.sense, goal.limit, goal.hard) == (req.sense, req.limit, True)
     assert {g.requirement for g in goals.goals if g.requirement} == set(REQUIREMENTS)
-    assert any(g.measure == 'spectral_radius' and g.over == 'variants' and g.hard
+    assert any(g.measure == 'spectral_radius' and g.over == 'margin_box' and g.hard
                for g in goals.goals)
     assert any(g.measure == 'resonance_peak_1_db' and not g.hard for g in goals.goals)
 

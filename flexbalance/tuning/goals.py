@@ -2,8 +2,10 @@
 Tuning goals: what a tuned scheme must do (hard goals) and what it should minimise (soft goals).
 
 A goal names a measure of :data:`flexbalance.tuning.fast.MEASURES`, where it is taken
-(``over: nominal`` — the nominal plant — or ``over: variants`` — the worst case over every
-plant of the set) and either a limit or a direction:
+(``over: nominal`` — the nominal plant —, ``over: variants`` — the worst case over the plants
+of the set inside the ±20 % box — or ``over: margin_box`` — also over the plants the robust
+tuner's box check found on the box scaled to the parametric-margin goal,
+:data:`flexbalance.tuning.joint.SCALE_GOAL`) and either a limit or a direction:
 
 * a **hard** goal is a constraint ``value <sense> limit``; the SPEC §4 requirements are
   referenced by name (``requirement: settling_time_s``) and take their sense and limit from
@@ -37,6 +39,7 @@ from ..analysis.requirements import Requirement, REQUIREMENTS
 INFEASIBLE_OFFSET = 1.0e6  # every infeasible score is above every feasible one
 VIOLATION_CAP = 1.0e3  # normalised violation of a NaN/inf value (a fall, no settling)
 SENSES = ('<=', '<', '>=', '>')
+OVER = ('nominal', 'variants', 'margin_box')
 
 
 class GoalError(ValueError):
@@ -54,7 +57,8 @@ class Goal:
     measure : str
     hard : bool
     over : str
-        ``'nominal'`` or ``'variants'`` (worst case over the plant set).
+        One of :data:`OVER`: ``'nominal'``, ``'variants'`` (worst case over the plant set
+        inside the box) or ``'margin_box'`` (also over the plants of the scaled box).
     sense, limit : str, float or None
         The constraint; both None for a pure objective.
     objective : str or None
@@ -106,11 +110,19 @@ class Goal:
             return REQUIREMENTS[self.requirement]
         return Requirement(self.name, self.sense, float(self.limit), self.unit, self.name)
 
-    def value(self, measures: Mapping[str, np.ndarray]) -> float:
-        """Return the goal's value: nominal, or the worst over the plants (NaN if any is NaN)."""
+    def value(self, measures: Mapping[str, np.ndarray], box_plants: Optional[int] = None
+              ) -> float:
+        """
+        Return the goal's value: nominal, or the worst over its plants (NaN if any is NaN).
+
+        ``box_plants``: the plants of the set inside the box are its first ``box_plants``; the
+        others (the scaled box's) count only for ``over: margin_box`` (None: all are inside).
+        """
         values = np.asarray(measures[self.measure], dtype=float)
         if self.over == 'nominal':
             return float(values[0])
+        if self.over == 'variants' and box_plants is not None:
+            values = values[:box_plants]
         if np.any(np.isnan(values)):
             return math.nan
         return float(np.max(values) if self.upper_bound else np.min(values))
@@ -149,7 +161,8 @@ class Goal:
         return self.weight * (value if self.objective == 'minimize' else -value)
 
     def describe(self) -> str:
-        where = 'worst over the plants' if self.over == 'variants' else 'nominal plant'
+        where = {'nominal': 'nominal plant', 'variants': 'worst over the plants',
+                 'margin_box': 'worst over the plants and the scaled box\'s'}[self.over]
         if self.is_constraint:
             return f'{self.measure} {self.sense} {self.limit:g} {self.unit} ({where})'
         return f'{self.objective} {self.measure} [{self.unit}] ({where}), weight {self.weight:g}'
@@ -178,6 +191,9 @@ class GoalSet:
     search : dict of search settings (keys of :class:`~flexbalance.tuning.search.SearchSettings`)
     source : str
         Where the goals came from.
+    box_plants : int or None
+        How many of the plant set's first plants lie inside the box (see :meth:`Goal.value`);
+        None: all of them.
 
     """
 
@@ -185,6 +201,7 @@ class GoalSet:
     parameters: Dict[str, Dict[str, Any]] = field(default_factory=dict)
     search: Dict[str, Any] = field(default_factory=dict)
     source: str = ''
+    box_plants: Optional[int] = None
 
     @property
     def hard(self) -> List[Goal]:
@@ -198,7 +215,11 @@ class GoalSet:
     def needs_time_on_variants(self) -> bool:
         from .fast import TIME_MEASURES
 
-        return any(g.over == 'variants' and g.measure in TIME_MEASURES for g in self.goals)
+        return any(g.over != 'nominal' and g.measure in TIME_MEASURES for g in self.goals)
+
+    def value(self, goal: Goal, measures) -> float:
+        """Return ``goal``'s value on ``measures`` of this set's plants."""
+        return goal.value(measures, self.box_plants)
 
     def score(self, measures, offsets: Optional[Mapping[str, float]] = None) -> Score:
         """
@@ -208,7 +229,7 @@ class GoalSet:
         ``offsets``), else :data:`INFEASIBLE_OFFSET` + the sum of the normalised violations.
         """
         offsets = offsets or {}
-        values = {g.name: g.value(measures) for g in self.goals}
+        values = {g.name: self.value(g, measures) for g in self.goals}
         violations = {
             g.name: g.violation(values[g.name], offsets.get(g.name, 0.0)) for g in self.hard
         }
@@ -220,6 +241,9 @@ class GoalSet:
 
     def with_goals(self, goals: List[Goal]) -> 'GoalSet':
         return replace(self, goals=goals)
+
+    def with_box_plants(self, box_plants: Optional[int]) -> 'GoalSet':
+        return replace(self, box_plants=box_plants)
 
 
 _GOAL_KEYS = {
@@ -274,8 +298,8 @@ def goal_from_dict(entry: Mapping[str, Any], index: int = 0) -> Goal:
     if hard and limit is None:
         raise GoalError(f'{where}: a hard goal needs a limit; minimize/maximize goals are soft')
     over = entry.get('over', 'nominal')
-    if over not in ('nominal', 'variants'):
-        raise GoalError(f"{where}: over must be 'nominal' or 'variants', got {over!r}")
+    if over not in OVER:
+        raise GoalError(f'{where}: over must be one of {OVER}, got {over!r}')
     weight = _number(where, 'weight', entry.get('weight', 1.0), minimum=0.0)
     margin = _number(where, 'margin', entry.get('margin', 0.0), minimum=0.0)
     scale = entry.get('scale')
@@ -349,6 +373,7 @@ __all__ = [
     'GoalError',
     'GoalSet',
     'INFEASIBLE_OFFSET',
+    'OVER',
     'Score',
     'default_goals_path',
     'goal_from_dict',

@@ -107,7 +107,7 @@ def markdown(data: dict, plot_name: str = 'convergence.png') -> str:
         '|---|---|---|---|---|---|',
     ]
     for g, b in zip(data['goals'], data['baseline_goals']):
-        where = 'worst plant' if g['over'] == 'variants' else 'nominal'
+        where = 'nominal' if g['over'] == 'nominal' else 'worst plant'
         kind = f"{'hard' if g['hard'] else 'soft'}, {where}"
         mark = ('✓' if g['met'] else '✗ missed') if g['hard'] else ''
         lines.append(

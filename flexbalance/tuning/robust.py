@@ -6,8 +6,11 @@ one-at-a-time corners and :data:`JOINT_DRAWS` joint draws over the ±20 % box of
 (:mod:`flexbalance.tuning.joint`).  After each tuning round the winner's linear loop is checked
 on the box: a joint Monte Carlo of :data:`CHECK_DRAWS` draws and the worst-case search from its
 worst samples.  If a plant found there violates a hard goal over the plants (``stable``,
-``disk_margin``), that plant and the worst draw join the set and the scheme is tuned again from
-the last winner — at most :data:`ROUNDS` rounds
+``disk_margin``), that plant and the worst draw join the set.  The search also runs on the box
+scaled to the parametric-margin goal :data:`~flexbalance.tuning.joint.SCALE_GOAL`: a plant of
+least merit found there that violates a hard goal ``over: margin_box`` (``stable``; not the disk
+margin, which is asked on the ±20 % box only) joins the set as a plant of the scaled box.  The
+scheme is then tuned again from the last winner — at most :data:`ROUNDS` rounds
 (:func:`flexbalance.tuning.tuner.robust_tune`).  The result carries the final check, the
 plants added and, in ``tune.json``, the joint robustness and the parametric margin of the tuned
 parameters and of the preset (:func:`~flexbalance.tuning.joint.robustness_summary`).
@@ -20,7 +23,14 @@ from typing import Dict
 
 import numpy as np
 
-from .joint import Box, joint_monte_carlo, joint_variants, robustness_summary, worst_case_search
+from .joint import (
+    Box,
+    joint_monte_carlo,
+    joint_variants,
+    robustness_summary,
+    SCALE_GOAL,
+    worst_case_search,
+)
 from ..analysis.robustness import plant_variants, VARIATION
 
 JOINT_DRAWS = 20  # joint draws in the first round's plant set
@@ -37,31 +47,42 @@ def robust_plants(nominal, variation=VARIATION, seed=0, draws=JOINT_DRAWS):
     return out
 
 
-def box_violations(goals, measures) -> np.ndarray:
-    """Per plant: True where a hard goal over the plants on a box measure is missed."""
+def box_violations(goals, measures, over=('variants', 'margin_box')) -> np.ndarray:
+    """
+    Per plant: True where a hard goal on a box measure is missed.
+
+    ``over``: the goals judged (by their ``over``); the plants of the scaled box answer only to
+    those ``over: margin_box``.
+    """
     n = len(measures['spectral_radius'])
     bad = np.zeros(n, dtype=bool)
     for g in goals.hard:
-        if g.over != 'variants' or g.measure not in BOX_MEASURES:
+        if g.over not in over or g.measure not in BOX_MEASURES:
             continue
         values = np.asarray(measures[g.measure], dtype=float)
         bad |= np.array([not g.met(float(v)) if math.isfinite(v) else True for v in values])
     return bad
 
 
+def _violates(goals, worst, over=('variants', 'margin_box')) -> bool:
+    measures = {k: np.array([v]) for k, v in worst.measures.items() if k in BOX_MEASURES}
+    return bool(box_violations(goals, measures, over)[0])
+
+
 def check_box(cls, params, nominal, goals, variation=VARIATION, seed=0):
     """
-    Check the tuned ``params`` on the box: ``(plants violating a hard goal, record)``.
+    Check the tuned ``params`` on the box: ``(box plants, scaled-box plants, record)``.
 
-    The plants are the worst-case search's result and the draw of least merit, each only if
-    it violates a hard goal.
+    The box plants are the worst-case search's result and the draw of least merit, each only if
+    it violates a hard goal; the scaled-box plant is the search's result on the box at
+    :data:`~flexbalance.tuning.joint.SCALE_GOAL`, if it violates a hard goal
+    ``over: margin_box`` (the search there runs only if the goals have one).
     """
     box = Box(cls(nominal, params), nominal, variation)
     mc = joint_monte_carlo(box, CHECK_DRAWS, seed + 1)
     worst = worst_case_search(box, 1.0, samples=mc, seed=seed + 1)
     bad = box_violations(goals, mc.measures)
-    wc_bad = bool(box_violations(goals, {k: np.array([v]) for k, v in worst.measures.items()
-                                         if k in BOX_MEASURES})[0])
+    wc_bad = _violates(goals, worst)
     found: Dict[str, object] = {}
     if wc_bad:
         found['worst_case'] = box.plant(worst.unit)
@@ -74,7 +95,14 @@ def check_box(cls, params, nominal, goals, variation=VARIATION, seed=0):
         'worst_case': worst.as_dict(),
         'worst_case_violates': wc_bad,
     }
-    return found, record
+    scaled: Dict[str, object] = {}
+    if any(g.over == 'margin_box' and g.measure in BOX_MEASURES for g in goals.hard):
+        edge = worst_case_search(box, SCALE_GOAL, seed=seed + 1)
+        edge_bad = _violates(goals, edge, over=('margin_box',))
+        if edge_bad:
+            scaled['margin_box'] = box.plant(edge.unit, SCALE_GOAL)
+        record.update(margin_box_worst_case=edge.as_dict(), margin_box_violates=edge_bad)
+    return found, scaled, record
 
 
 def attach_joint_robustness(result, nominal, seed=0, variation=VARIATION, draws=2000):

@@ -137,7 +137,7 @@ def goal_report(goals: GoalSet, ver: Verification, linear=None) -> List[dict]:
     """``[{name, value, limit, met, hard, ...}]`` of every goal on a verified run."""
     out = []
     for g in goals.goals:
-        value = g.value(ver.measures)
+        value = goals.value(g, ver.measures)
         entry = {
             'name': g.name,
             'value': value if math.isfinite(value) else None,
@@ -152,7 +152,7 @@ def goal_report(goals: GoalSet, ver: Verification, linear=None) -> List[dict]:
             'source': ver.sources.get(g.measure, 'linear'),
         }
         if linear is not None:
-            lv = g.value(linear)
+            lv = goals.value(g, linear)
             entry['linear_value'] = lv if math.isfinite(lv) else None
         out.append(entry)
     return out
@@ -298,24 +298,29 @@ def robust_tune(name, goals, nominal, *, fast=False, seed=0, settings=None, prog
     """
     cls = scheme_class(name)
     plants = robust_plants(nominal, variation, seed, joint_draws)
+    scaled = {}  # plants of the box at the margin goal's scale, after the box's plants
     history, starts, result = [], (), None
     for r in range(rounds):
-        result = tune(name, goals, PlantSet.from_mapping(plants), fast=fast, seed=seed,
+        result = tune(name, goals.with_box_plants(len(plants)),
+                      PlantSet.from_mapping({**plants, **scaled}), fast=fast, seed=seed,
                       settings=settings, progress=progress, starts=starts)
-        found, record = check_box(cls, result.params, nominal, goals, variation, seed)
-        record.update(round=r + 1, plants=len(plants), added=[])
+        found, found_scaled, record = check_box(cls, result.params, nominal, goals, variation,
+                                                seed)
+        record.update(round=r + 1, plants=len(plants) + len(scaled), added=[])
         history.append(record)
-        if not found:
+        if not found and not found_scaled:
             break
-        for label, plant in found.items():
-            key = f'{label}{r + 1}'
-            plants[key] = plant
-            record['added'].append(key)
+        for into, new in ((plants, found), (scaled, found_scaled)):
+            for label, plant in new.items():
+                key = f'{label}{r + 1}'
+                into[key] = plant
+                record['added'].append(key)
         starts = (result.params,)
+    last = history[-1]
     result.robust = {
         'robust_rounds': history,
-        'box_goals_met': not history[-1]['draws_violating'] and not history[-1][
-            'worst_case_violates'],
+        'box_goals_met': not last['draws_violating'] and not last['worst_case_violates'],
+        'margin_box_goals_met': not last.get('margin_box_violates', False),
     }
     attach_joint_robustness(result, nominal, seed, variation, joint_draws_report)
     return result
@@ -339,7 +344,7 @@ def _missed_in_verification(goals: GoalSet, linear, ver, offsets):
     """Hard goals met linearly but missed verified, with the gap (nonlinear − linear)."""
     out = []
     for g in goals.hard:
-        v_lin, v_ver = g.value(linear), g.value(ver.measures)
+        v_lin, v_ver = goals.value(g, linear), goals.value(g, ver.measures)
         if g.met(v_ver) or not math.isfinite(v_lin):
             continue
         if not math.isfinite(v_ver):
