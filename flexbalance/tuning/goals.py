@@ -21,7 +21,14 @@ of them (:meth:`GoalSet.score`).  Violations are normalised by the goal's ``scal
 scale, so that the winner keeps a margin for what the linear model leaves out (noise,
 quantisation, saturation); it never changes what "met" means.
 
-The file format is documented in docs/TUNING.md; ``config/tune_goals.yaml`` is the default.
+A hard goal may take its limit relative to a reference (``relative_to``, one of
+:data:`REFERENCES`): its ``limit`` is then an offset in the measure's unit, added to the
+reference the tuner computes for the scheme before the search (:meth:`Goal.resolved`), e.g.
+``relative_to: hand_preset_corners`` — the hand preset's worst value over the nominal plant and
+report §5's ten one-at-a-time variants.
+
+The file format is documented in docs/TUNING.md; ``config/tune_goals.yaml`` is the default.  A
+goals file may start from another (``extends: FILE``, relative to it) and add goals.
 """
 
 from __future__ import annotations
@@ -40,6 +47,7 @@ INFEASIBLE_OFFSET = 1.0e6  # every infeasible score is above every feasible one
 VIOLATION_CAP = 1.0e3  # normalised violation of a NaN/inf value (a fall, no settling)
 SENSES = ('<=', '<', '>=', '>')
 OVER = ('nominal', 'variants', 'margin_box')
+REFERENCES = ('hand_preset_corners',)
 
 
 class GoalError(ValueError):
@@ -68,6 +76,11 @@ class Goal:
         Normaliser of a violation (default ``|limit|``, or 1 for a zero limit).
     requirement : str or None
         The SPEC §4 requirement the sense and limit come from.
+    relative_to : str or None
+        One of :data:`REFERENCES`: ``limit`` is an offset from that reference until
+        :meth:`resolved`.
+    reference : float or None
+        The reference's value, once resolved (the limit is then reference + offset).
 
     """
 
@@ -82,6 +95,21 @@ class Goal:
     margin: float = 0.0
     scale: Optional[float] = None
     requirement: Optional[str] = None
+    relative_to: Optional[str] = None
+    reference: Optional[float] = None
+
+    @property
+    def needs_reference(self) -> bool:
+        return self.relative_to is not None and self.reference is None
+
+    def resolved(self, reference: float) -> 'Goal':
+        """Return the goal with its limit ``reference + offset`` (the file's ``limit``)."""
+        if not self.needs_reference:
+            raise GoalError(f'goal {self.name!r}: has no reference to resolve')
+        if reference is None or not math.isfinite(reference):
+            raise GoalError(f'goal {self.name!r}: reference {self.relative_to} is not finite '
+                            f'({reference}); the hand preset is unstable on every plant of it')
+        return replace(self, limit=float(reference) + self.limit, reference=float(reference))
 
     @property
     def unit(self) -> str:
@@ -131,6 +159,9 @@ class Goal:
         """Return True if a constraint is satisfied by ``value`` (objectives: if finite)."""
         if not self.is_constraint:
             return value is not None and math.isfinite(value)
+        if self.needs_reference:
+            raise GoalError(f'goal {self.name!r}: its limit is relative to {self.relative_to}; '
+                            'resolve it first')
         return self.as_requirement().met(value)
 
     def violation(self, value: float, offset: float = 0.0) -> float:
@@ -140,6 +171,9 @@ class Goal:
         The limit is tightened by the margin and by ``offset`` (in the measure's unit); NaN or
         inf count :data:`VIOLATION_CAP`.
         """
+        if self.needs_reference:
+            raise GoalError(f'goal {self.name!r}: its limit is relative to {self.relative_to}; '
+                            'resolve it first')
         if value is None or not math.isfinite(value):
             return VIOLATION_CAP
         tighten = self.margin * self.norm + offset
@@ -163,6 +197,9 @@ class Goal:
     def describe(self) -> str:
         where = {'nominal': 'nominal plant', 'variants': 'worst over the plants',
                  'margin_box': 'worst over the plants and the scaled box\'s'}[self.over]
+        if self.needs_reference:
+            return (f'{self.measure} {self.sense} {self.relative_to} {self.limit:+g} {self.unit}'
+                    f' ({where})')
         if self.is_constraint:
             return f'{self.measure} {self.sense} {self.limit:g} {self.unit} ({where})'
         return f'{self.objective} {self.measure} [{self.unit}] ({where}), weight {self.weight:g}'
@@ -248,7 +285,7 @@ class GoalSet:
 
 _GOAL_KEYS = {
     'name', 'measure', 'requirement', 'hard', 'over', 'sense', 'limit', 'minimize', 'maximize',
-    'weight', 'margin', 'scale',
+    'weight', 'margin', 'scale', 'relative_to',
 }
 
 
@@ -304,9 +341,17 @@ def goal_from_dict(entry: Mapping[str, Any], index: int = 0) -> Goal:
     margin = _number(where, 'margin', entry.get('margin', 0.0), minimum=0.0)
     scale = entry.get('scale')
     scale = None if scale is None else _number(where, 'scale', scale, minimum=0.0, strict=True)
+    relative_to = entry.get('relative_to')
+    if relative_to is not None:
+        if relative_to not in REFERENCES:
+            raise GoalError(f'{where}: relative_to must be one of {REFERENCES}, got '
+                            f'{relative_to!r}')
+        if not hard or req_name is not None:
+            raise GoalError(f'{where}: relative_to needs a hard goal with its own sense and '
+                            'limit (the offset), not a requirement')
     name = str(entry.get('name') or measure)
     return Goal(name, measure, hard, over, sense, limit, objective, weight, margin, scale,
-                req_name)
+                req_name, relative_to)
 
 
 def _number(where, key, value, minimum=None, strict=False):
@@ -327,7 +372,7 @@ def goals_from_dict(data: Mapping[str, Any], source: str = '') -> GoalSet:
     unknown = sorted(set(data) - {'goals', 'parameters', 'search'})
     if unknown:
         raise GoalError(f'{source}: unknown section(s) {unknown}; valid: goals, parameters, '
-                        'search')
+                        'search (and extends, in a file)')
     entries = data['goals']
     if not isinstance(entries, list) or not entries:
         raise GoalError(f'{source}: goals must be a non-empty list')
@@ -354,18 +399,34 @@ def default_goals_path() -> Path:
 
 
 def load_goals(path=None) -> GoalSet:
-    """Read a goals file (default :func:`default_goals_path`)."""
-    import yaml
-
+    """Read a goals file (default :func:`default_goals_path`), and the file it extends."""
     source = str(path) if path is not None else 'config/tune_goals.yaml (default)'
     path = Path(path) if path is not None else default_goals_path()
+    data = _read_goals(path)
+    base = data.get('extends') if isinstance(data, Mapping) else None
+    if base is None:
+        return goals_from_dict(data, source)
+    parent = _read_goals(path.parent / str(base))
+    if not isinstance(parent, Mapping) or 'extends' in parent:
+        raise GoalError(f'goals file {path}: extends {base}, which must be a goals file that '
+                        'extends none')
+    merged = {
+        'goals': list(parent.get('goals') or []) + list(data.get('goals') or []),
+        'parameters': {**(parent.get('parameters') or {}), **(data.get('parameters') or {})},
+        'search': {**(parent.get('search') or {}), **(data.get('search') or {})},
+    }
+    return goals_from_dict(merged, source)
+
+
+def _read_goals(path: Path):
+    import yaml
+
     try:
-        data = yaml.safe_load(path.read_text())
+        return yaml.safe_load(path.read_text())
     except OSError as exc:
         raise GoalError(f'goals file {path}: {exc.strerror or exc}') from None
     except yaml.YAMLError as exc:
         raise GoalError(f'goals file {path}: not valid YAML ({exc})') from None
-    return goals_from_dict(data, source)
 
 
 __all__ = [
@@ -374,6 +435,7 @@ __all__ = [
     'GoalSet',
     'INFEASIBLE_OFFSET',
     'OVER',
+    'REFERENCES',
     'Score',
     'default_goals_path',
     'goal_from_dict',

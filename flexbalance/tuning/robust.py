@@ -27,6 +27,7 @@ from .joint import (
     Box,
     joint_monte_carlo,
     joint_variants,
+    PEAK_MEASURES,
     robustness_summary,
     SCALE_GOAL,
     worst_case_search,
@@ -89,6 +90,16 @@ def check_box(cls, params, nominal, goals, variation=VARIATION, seed=0):
     if np.any(bad):
         j = int(np.argmin(np.where(bad, mc.merit, np.inf)))
         found['worst_draw'] = box.plant(mc.unit[j])
+    for g in goals.hard:
+        # a hard goal on a peak (e.g. relative to the hand preset): the draw of the worst peak
+        if g.over == 'nominal' or g.measure not in PEAK_MEASURES:
+            continue
+        values = np.asarray(mc.measures[g.measure], dtype=float)
+        missed = np.array([not (math.isfinite(v) and g.met(float(v))) for v in values])
+        if np.any(missed & np.isfinite(values)):
+            j = int(np.nanargmax(np.where(missed, values, -np.inf)))
+            found[f'{g.name}_draw'] = box.plant(mc.unit[j])
+        bad |= missed
     record = {
         'draws': mc.n,
         'draws_violating': int(np.sum(bad)),

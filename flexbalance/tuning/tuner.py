@@ -25,12 +25,12 @@ import numpy as np
 
 from .evaluator import LinearEvaluator
 from .fast import FastSettings, MEASURES, PlantSet
-from .goals import Goal, GoalSet, INFEASIBLE_OFFSET
+from .goals import Goal, GoalError, GoalSet, INFEASIBLE_OFFSET
 from .parameters import ParameterSpace
 from .robust import attach_joint_robustness, check_box, JOINT_DRAWS, robust_plants, ROUNDS
 from .search import local_polish, search, SearchHistory, SearchSettings
 from .verify import Verification, verify
-from ..analysis.robustness import VARIATION
+from ..analysis.robustness import plant_variants, VARIATION
 from ..schemes.base import SchemeParameterError
 from ..schemes.registry import scheme_class
 
@@ -151,6 +151,8 @@ def goal_report(goals: GoalSet, ver: Verification, linear=None) -> List[dict]:
             'unit': MEASURES[g.measure][0],
             'source': ver.sources.get(g.measure, 'linear'),
         }
+        if g.relative_to is not None:
+            entry.update(relative_to=g.relative_to, reference=g.reference)
         if linear is not None:
             lv = goals.value(g, linear)
             entry['linear_value'] = lv if math.isfinite(lv) else None
@@ -238,6 +240,7 @@ def _tune(name, goals, plants, fast, seed, settings, progress, starts=()):
     t0 = time.perf_counter()
     cls = scheme_class(name)
     baseline = cls.preset_parameters(cls.hand_default())
+    goals = resolve_references(goals, cls, plants.nominal)
     space = ParameterSpace(baseline, goals.parameters.get(name))
     if settings is None:
         settings = SearchSettings.from_dict({**(FAST_BUDGET if fast else {}), **goals.search})
@@ -297,6 +300,7 @@ def robust_tune(name, goals, nominal, *, fast=False, seed=0, settings=None, prog
     ``joint_draws_report`` (those of the robustness in ``tune.json``).
     """
     cls = scheme_class(name)
+    goals = resolve_references(goals, cls, nominal, variation)
     plants = robust_plants(nominal, variation, seed, joint_draws)
     scaled = {}  # plants of the box at the margin goal's scale, after the box's plants
     history, starts, result = [], (), None
@@ -324,6 +328,35 @@ def robust_tune(name, goals, nominal, *, fast=False, seed=0, settings=None, prog
     }
     attach_joint_robustness(result, nominal, seed, variation, joint_draws_report)
     return result
+
+
+def resolve_references(goals: GoalSet, cls, nominal, variation=VARIATION) -> GoalSet:
+    """
+    Resolve the goals whose limit is relative to a reference (:attr:`Goal.relative_to`).
+
+    ``hand_preset_corners``: the worst value of the goal's measure of the scheme's hand preset
+    over the nominal plant and report §5's ten one-at-a-time variants (the stable ones), from
+    the linear loops.
+    """
+    if not any(g.needs_reference for g in goals.goals):
+        return goals
+    hand = cls.preset_parameters(cls.hand_default())
+    corners = PlantSet.from_mapping(plant_variants(nominal, variation))
+    try:
+        measures = LinearEvaluator(cls, corners).measures(hand)
+    except (SchemeParameterError, np.linalg.LinAlgError) as exc:
+        raise GoalError(f'{cls.name}: the hand preset {cls.hand_default()!r} cannot be designed '
+                        f'for this plant, so a goal relative to it has no reference ({exc})'
+                        ) from None
+    out = []
+    for g in goals.goals:
+        if g.needs_reference:
+            values = np.asarray(measures[g.measure], dtype=float)
+            finite = values[np.isfinite(values)]
+            worst = (np.max if g.upper_bound else np.min)(finite) if finite.size else math.nan
+            g = g.resolved(float(worst))
+        out.append(g)
+    return goals.with_goals(out)
 
 
 def _verify_baseline(cls, baseline, evaluator, plants, goals, fast, seed):
@@ -438,5 +471,5 @@ def summary(result: TuneResult, stream):
     print(f'  robust peaks [dB]: preset {before} → tuned {after}', file=stream)
 
 
-__all__ = ['Goal', 'TuneResult', 'goal_report', 'robust_tune', 'summary', 'tune',
-           'tune_to_directory']
+__all__ = ['Goal', 'TuneResult', 'goal_report', 'resolve_references', 'robust_tune', 'summary',
+           'tune', 'tune_to_directory']
