@@ -40,9 +40,10 @@ MISSES_BOX = {
 }
 MISSES_WORST = MISSES_BOX  # on the 2000 draws and the worst case
 MISSES_SCALE = {
-    'pd_plus': 'nominal keeps s = 1.07: every k_d ≥ 260 has an unstable plant at ±25 %',
-    'kalman_lqr': 'the tuner asks α ≥ 0.3 at s = 1, not s ≥ 1.25; φ_i,max sits at its limit',
-    'pd_resonant': 'the tuner asks α ≥ 0.3 at s = 1, not s ≥ 1.25; φ_i,max sits at its limit',
+    'pd_plus': 'nominal keeps s = 1.07: on the (k_p, k_d) grid α ≥ 0.3 needs k_d ≥ 240, where '
+               's ≤ 1.09',
+    'kalman_lqr': 'φ_i,max binds: asked for stability at s = 1.25, the tuner is infeasible; '
+                  'without the φ_i,max goal it reaches s = 1.27 at φ_i,max = 1.73°',
 }
 
 

@@ -196,7 +196,7 @@ class Goal:
 
     def describe(self) -> str:
         where = {'nominal': 'nominal plant', 'variants': 'worst over the plants',
-                 'margin_box': 'worst over the plants and the scaled box\'s'}[self.over]
+                 'margin_box': 'worst over the plants and the scaled box plants'}[self.over]
         if self.needs_reference:
             return (f'{self.measure} {self.sense} {self.relative_to} {self.limit:+g} {self.unit}'
                     f' ({where})')
