@@ -2,8 +2,10 @@
 Tuning goals: what a tuned scheme must do (hard goals) and what it should minimise (soft goals).
 
 A goal names a measure of :data:`flexbalance.tuning.fast.MEASURES`, where it is taken
-(``over: nominal`` — the nominal plant — or ``over: variants`` — the worst case over every
-plant of the set) and either a limit or a direction:
+(``over: nominal`` — the nominal plant —, ``over: variants`` — the worst case over the plants
+of the set inside the ±20 % box — or ``over: margin_box`` — also over the plants the robust
+tuner's box check found on the box scaled to the parametric-margin goal,
+:data:`flexbalance.tuning.joint.SCALE_GOAL`) and either a limit or a direction:
 
 * a **hard** goal is a constraint ``value <sense> limit``; the SPEC §4 requirements are
   referenced by name (``requirement: settling_time_s``) and take their sense and limit from
@@ -19,7 +21,14 @@ of them (:meth:`GoalSet.score`).  Violations are normalised by the goal's ``scal
 scale, so that the winner keeps a margin for what the linear model leaves out (noise,
 quantisation, saturation); it never changes what "met" means.
 
-The file format is documented in docs/TUNING.md; ``config/tune_goals.yaml`` is the default.
+A hard goal may take its limit relative to a reference (``relative_to``, one of
+:data:`REFERENCES`): its ``limit`` is then an offset in the measure's unit, added to the
+reference the tuner computes for the scheme before the search (:meth:`Goal.resolved`), e.g.
+``relative_to: hand_preset_corners`` — the hand preset's worst value over the nominal plant and
+report §5's ten one-at-a-time variants.
+
+The file format is documented in docs/TUNING.md; ``config/tune_goals.yaml`` is the default.  A
+goals file may start from another (``extends: FILE``, relative to it) and add goals.
 """
 
 from __future__ import annotations
@@ -37,6 +46,8 @@ from ..analysis.requirements import Requirement, REQUIREMENTS
 INFEASIBLE_OFFSET = 1.0e6  # every infeasible score is above every feasible one
 VIOLATION_CAP = 1.0e3  # normalised violation of a NaN/inf value (a fall, no settling)
 SENSES = ('<=', '<', '>=', '>')
+OVER = ('nominal', 'variants', 'margin_box')
+REFERENCES = ('hand_preset_corners',)
 
 
 class GoalError(ValueError):
@@ -54,7 +65,8 @@ class Goal:
     measure : str
     hard : bool
     over : str
-        ``'nominal'`` or ``'variants'`` (worst case over the plant set).
+        One of :data:`OVER`: ``'nominal'``, ``'variants'`` (worst case over the plant set
+        inside the box) or ``'margin_box'`` (also over the plants of the scaled box).
     sense, limit : str, float or None
         The constraint; both None for a pure objective.
     objective : str or None
@@ -64,6 +76,11 @@ class Goal:
         Normaliser of a violation (default ``|limit|``, or 1 for a zero limit).
     requirement : str or None
         The SPEC §4 requirement the sense and limit come from.
+    relative_to : str or None
+        One of :data:`REFERENCES`: ``limit`` is an offset from that reference until
+        :meth:`resolved`.
+    reference : float or None
+        The reference's value, once resolved (the limit is then reference + offset).
 
     """
 
@@ -78,6 +95,21 @@ class Goal:
     margin: float = 0.0
     scale: Optional[float] = None
     requirement: Optional[str] = None
+    relative_to: Optional[str] = None
+    reference: Optional[float] = None
+
+    @property
+    def needs_reference(self) -> bool:
+        return self.relative_to is not None and self.reference is None
+
+    def resolved(self, reference: float) -> 'Goal':
+        """Return the goal with its limit ``reference + offset`` (the file's ``limit``)."""
+        if not self.needs_reference:
+            raise GoalError(f'goal {self.name!r}: has no reference to resolve')
+        if reference is None or not math.isfinite(reference):
+            raise GoalError(f'goal {self.name!r}: reference {self.relative_to} is not finite '
+                            f'({reference}); the hand preset is unstable on every plant of it')
+        return replace(self, limit=float(reference) + self.limit, reference=float(reference))
 
     @property
     def unit(self) -> str:
@@ -106,11 +138,19 @@ class Goal:
             return REQUIREMENTS[self.requirement]
         return Requirement(self.name, self.sense, float(self.limit), self.unit, self.name)
 
-    def value(self, measures: Mapping[str, np.ndarray]) -> float:
-        """Return the goal's value: nominal, or the worst over the plants (NaN if any is NaN)."""
+    def value(self, measures: Mapping[str, np.ndarray], box_plants: Optional[int] = None
+              ) -> float:
+        """
+        Return the goal's value: nominal, or the worst over its plants (NaN if any is NaN).
+
+        ``box_plants``: the plants of the set inside the box are its first ``box_plants``; the
+        others (the scaled box's) count only for ``over: margin_box`` (None: all are inside).
+        """
         values = np.asarray(measures[self.measure], dtype=float)
         if self.over == 'nominal':
             return float(values[0])
+        if self.over == 'variants' and box_plants is not None:
+            values = values[:box_plants]
         if np.any(np.isnan(values)):
             return math.nan
         return float(np.max(values) if self.upper_bound else np.min(values))
@@ -119,6 +159,9 @@ class Goal:
         """Return True if a constraint is satisfied by ``value`` (objectives: if finite)."""
         if not self.is_constraint:
             return value is not None and math.isfinite(value)
+        if self.needs_reference:
+            raise GoalError(f'goal {self.name!r}: its limit is relative to {self.relative_to}; '
+                            'resolve it first')
         return self.as_requirement().met(value)
 
     def violation(self, value: float, offset: float = 0.0) -> float:
@@ -128,6 +171,9 @@ class Goal:
         The limit is tightened by the margin and by ``offset`` (in the measure's unit); NaN or
         inf count :data:`VIOLATION_CAP`.
         """
+        if self.needs_reference:
+            raise GoalError(f'goal {self.name!r}: its limit is relative to {self.relative_to}; '
+                            'resolve it first')
         if value is None or not math.isfinite(value):
             return VIOLATION_CAP
         tighten = self.margin * self.norm + offset
@@ -149,7 +195,11 @@ class Goal:
         return self.weight * (value if self.objective == 'minimize' else -value)
 
     def describe(self) -> str:
-        where = 'worst over the plants' if self.over == 'variants' else 'nominal plant'
+        where = {'nominal': 'nominal plant', 'variants': 'worst over the plants',
+                 'margin_box': 'worst over the plants and the scaled box plants'}[self.over]
+        if self.needs_reference:
+            return (f'{self.measure} {self.sense} {self.relative_to} {self.limit:+g} {self.unit}'
+                    f' ({where})')
         if self.is_constraint:
             return f'{self.measure} {self.sense} {self.limit:g} {self.unit} ({where})'
         return f'{self.objective} {self.measure} [{self.unit}] ({where}), weight {self.weight:g}'
@@ -178,6 +228,9 @@ class GoalSet:
     search : dict of search settings (keys of :class:`~flexbalance.tuning.search.SearchSettings`)
     source : str
         Where the goals came from.
+    box_plants : int or None
+        How many of the plant set's first plants lie inside the box (see :meth:`Goal.value`);
+        None: all of them.
 
     """
 
@@ -185,6 +238,7 @@ class GoalSet:
     parameters: Dict[str, Dict[str, Any]] = field(default_factory=dict)
     search: Dict[str, Any] = field(default_factory=dict)
     source: str = ''
+    box_plants: Optional[int] = None
 
     @property
     def hard(self) -> List[Goal]:
@@ -198,7 +252,11 @@ class GoalSet:
     def needs_time_on_variants(self) -> bool:
         from .fast import TIME_MEASURES
 
-        return any(g.over == 'variants' and g.measure in TIME_MEASURES for g in self.goals)
+        return any(g.over != 'nominal' and g.measure in TIME_MEASURES for g in self.goals)
+
+    def value(self, goal: Goal, measures) -> float:
+        """Return ``goal``'s value on ``measures`` of this set's plants."""
+        return goal.value(measures, self.box_plants)
 
     def score(self, measures, offsets: Optional[Mapping[str, float]] = None) -> Score:
         """
@@ -208,7 +266,7 @@ class GoalSet:
         ``offsets``), else :data:`INFEASIBLE_OFFSET` + the sum of the normalised violations.
         """
         offsets = offsets or {}
-        values = {g.name: g.value(measures) for g in self.goals}
+        values = {g.name: self.value(g, measures) for g in self.goals}
         violations = {
             g.name: g.violation(values[g.name], offsets.get(g.name, 0.0)) for g in self.hard
         }
@@ -221,10 +279,13 @@ class GoalSet:
     def with_goals(self, goals: List[Goal]) -> 'GoalSet':
         return replace(self, goals=goals)
 
+    def with_box_plants(self, box_plants: Optional[int]) -> 'GoalSet':
+        return replace(self, box_plants=box_plants)
+
 
 _GOAL_KEYS = {
     'name', 'measure', 'requirement', 'hard', 'over', 'sense', 'limit', 'minimize', 'maximize',
-    'weight', 'margin', 'scale',
+    'weight', 'margin', 'scale', 'relative_to',
 }
 
 
@@ -274,15 +335,23 @@ def goal_from_dict(entry: Mapping[str, Any], index: int = 0) -> Goal:
     if hard and limit is None:
         raise GoalError(f'{where}: a hard goal needs a limit; minimize/maximize goals are soft')
     over = entry.get('over', 'nominal')
-    if over not in ('nominal', 'variants'):
-        raise GoalError(f"{where}: over must be 'nominal' or 'variants', got {over!r}")
+    if over not in OVER:
+        raise GoalError(f'{where}: over must be one of {OVER}, got {over!r}')
     weight = _number(where, 'weight', entry.get('weight', 1.0), minimum=0.0)
     margin = _number(where, 'margin', entry.get('margin', 0.0), minimum=0.0)
     scale = entry.get('scale')
     scale = None if scale is None else _number(where, 'scale', scale, minimum=0.0, strict=True)
+    relative_to = entry.get('relative_to')
+    if relative_to is not None:
+        if relative_to not in REFERENCES:
+            raise GoalError(f'{where}: relative_to must be one of {REFERENCES}, got '
+                            f'{relative_to!r}')
+        if not hard or req_name is not None:
+            raise GoalError(f'{where}: relative_to needs a hard goal with its own sense and '
+                            'limit (the offset), not a requirement')
     name = str(entry.get('name') or measure)
     return Goal(name, measure, hard, over, sense, limit, objective, weight, margin, scale,
-                req_name)
+                req_name, relative_to)
 
 
 def _number(where, key, value, minimum=None, strict=False):
@@ -303,7 +372,7 @@ def goals_from_dict(data: Mapping[str, Any], source: str = '') -> GoalSet:
     unknown = sorted(set(data) - {'goals', 'parameters', 'search'})
     if unknown:
         raise GoalError(f'{source}: unknown section(s) {unknown}; valid: goals, parameters, '
-                        'search')
+                        'search (and extends, in a file)')
     entries = data['goals']
     if not isinstance(entries, list) or not entries:
         raise GoalError(f'{source}: goals must be a non-empty list')
@@ -330,18 +399,34 @@ def default_goals_path() -> Path:
 
 
 def load_goals(path=None) -> GoalSet:
-    """Read a goals file (default :func:`default_goals_path`)."""
-    import yaml
-
+    """Read a goals file (default :func:`default_goals_path`), and the file it extends."""
     source = str(path) if path is not None else 'config/tune_goals.yaml (default)'
     path = Path(path) if path is not None else default_goals_path()
+    data = _read_goals(path)
+    base = data.get('extends') if isinstance(data, Mapping) else None
+    if base is None:
+        return goals_from_dict(data, source)
+    parent = _read_goals(path.parent / str(base))
+    if not isinstance(parent, Mapping) or 'extends' in parent:
+        raise GoalError(f'goals file {path}: extends {base}, which must be a goals file that '
+                        'extends none')
+    merged = {
+        'goals': list(parent.get('goals') or []) + list(data.get('goals') or []),
+        'parameters': {**(parent.get('parameters') or {}), **(data.get('parameters') or {})},
+        'search': {**(parent.get('search') or {}), **(data.get('search') or {})},
+    }
+    return goals_from_dict(merged, source)
+
+
+def _read_goals(path: Path):
+    import yaml
+
     try:
-        data = yaml.safe_load(path.read_text())
+        return yaml.safe_load(path.read_text())
     except OSError as exc:
         raise GoalError(f'goals file {path}: {exc.strerror or exc}') from None
     except yaml.YAMLError as exc:
         raise GoalError(f'goals file {path}: not valid YAML ({exc})') from None
-    return goals_from_dict(data, source)
 
 
 __all__ = [
@@ -349,6 +434,8 @@ __all__ = [
     'GoalError',
     'GoalSet',
     'INFEASIBLE_OFFSET',
+    'OVER',
+    'REFERENCES',
     'Score',
     'default_goals_path',
     'goal_from_dict',

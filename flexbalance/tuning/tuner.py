@@ -25,12 +25,12 @@ import numpy as np
 
 from .evaluator import LinearEvaluator
 from .fast import FastSettings, MEASURES, PlantSet
-from .goals import Goal, GoalSet, INFEASIBLE_OFFSET
+from .goals import Goal, GoalError, GoalSet, INFEASIBLE_OFFSET
 from .parameters import ParameterSpace
 from .robust import attach_joint_robustness, check_box, JOINT_DRAWS, robust_plants, ROUNDS
 from .search import local_polish, search, SearchHistory, SearchSettings
 from .verify import Verification, verify
-from ..analysis.robustness import VARIATION
+from ..analysis.robustness import plant_variants, VARIATION
 from ..schemes.base import SchemeParameterError
 from ..schemes.registry import scheme_class
 
@@ -137,7 +137,7 @@ def goal_report(goals: GoalSet, ver: Verification, linear=None) -> List[dict]:
     """``[{name, value, limit, met, hard, ...}]`` of every goal on a verified run."""
     out = []
     for g in goals.goals:
-        value = g.value(ver.measures)
+        value = goals.value(g, ver.measures)
         entry = {
             'name': g.name,
             'value': value if math.isfinite(value) else None,
@@ -151,8 +151,10 @@ def goal_report(goals: GoalSet, ver: Verification, linear=None) -> List[dict]:
             'unit': MEASURES[g.measure][0],
             'source': ver.sources.get(g.measure, 'linear'),
         }
+        if g.relative_to is not None:
+            entry.update(relative_to=g.relative_to, reference=g.reference)
         if linear is not None:
-            lv = g.value(linear)
+            lv = goals.value(g, linear)
             entry['linear_value'] = lv if math.isfinite(lv) else None
         out.append(entry)
     return out
@@ -238,6 +240,7 @@ def _tune(name, goals, plants, fast, seed, settings, progress, starts=()):
     t0 = time.perf_counter()
     cls = scheme_class(name)
     baseline = cls.preset_parameters(cls.hand_default())
+    goals = resolve_references(goals, cls, plants.nominal)
     space = ParameterSpace(baseline, goals.parameters.get(name))
     if settings is None:
         settings = SearchSettings.from_dict({**(FAST_BUDGET if fast else {}), **goals.search})
@@ -297,28 +300,63 @@ def robust_tune(name, goals, nominal, *, fast=False, seed=0, settings=None, prog
     ``joint_draws_report`` (those of the robustness in ``tune.json``).
     """
     cls = scheme_class(name)
+    goals = resolve_references(goals, cls, nominal, variation)
     plants = robust_plants(nominal, variation, seed, joint_draws)
+    scaled = {}  # plants of the box at the margin goal's scale, after the box's plants
     history, starts, result = [], (), None
     for r in range(rounds):
-        result = tune(name, goals, PlantSet.from_mapping(plants), fast=fast, seed=seed,
+        result = tune(name, goals.with_box_plants(len(plants)),
+                      PlantSet.from_mapping({**plants, **scaled}), fast=fast, seed=seed,
                       settings=settings, progress=progress, starts=starts)
-        found, record = check_box(cls, result.params, nominal, goals, variation, seed)
-        record.update(round=r + 1, plants=len(plants), added=[])
+        found, found_scaled, record = check_box(cls, result.params, nominal, goals, variation,
+                                                seed)
+        record.update(round=r + 1, plants=len(plants) + len(scaled), added=[])
         history.append(record)
-        if not found:
+        if not found and not found_scaled:
             break
-        for label, plant in found.items():
-            key = f'{label}{r + 1}'
-            plants[key] = plant
-            record['added'].append(key)
+        for into, new in ((plants, found), (scaled, found_scaled)):
+            for label, plant in new.items():
+                key = f'{label}{r + 1}'
+                into[key] = plant
+                record['added'].append(key)
         starts = (result.params,)
+    last = history[-1]
     result.robust = {
         'robust_rounds': history,
-        'box_goals_met': not history[-1]['draws_violating'] and not history[-1][
-            'worst_case_violates'],
+        'box_goals_met': not last['draws_violating'] and not last['worst_case_violates'],
+        'margin_box_goals_met': not last.get('margin_box_violates', False),
     }
     attach_joint_robustness(result, nominal, seed, variation, joint_draws_report)
     return result
+
+
+def resolve_references(goals: GoalSet, cls, nominal, variation=VARIATION) -> GoalSet:
+    """
+    Resolve the goals whose limit is relative to a reference (:attr:`Goal.relative_to`).
+
+    ``hand_preset_corners``: the worst value of the goal's measure of the scheme's hand preset
+    over the nominal plant and report §5's ten one-at-a-time variants (the stable ones), from
+    the linear loops.
+    """
+    if not any(g.needs_reference for g in goals.goals):
+        return goals
+    hand = cls.preset_parameters(cls.hand_default())
+    corners = PlantSet.from_mapping(plant_variants(nominal, variation))
+    try:
+        measures = LinearEvaluator(cls, corners).measures(hand)
+    except (SchemeParameterError, np.linalg.LinAlgError) as exc:
+        raise GoalError(f'{cls.name}: the hand preset {cls.hand_default()!r} cannot be designed '
+                        f'for this plant, so a goal relative to it has no reference ({exc})'
+                        ) from None
+    out = []
+    for g in goals.goals:
+        if g.needs_reference:
+            values = np.asarray(measures[g.measure], dtype=float)
+            finite = values[np.isfinite(values)]
+            worst = (np.max if g.upper_bound else np.min)(finite) if finite.size else math.nan
+            g = g.resolved(float(worst))
+        out.append(g)
+    return goals.with_goals(out)
 
 
 def _verify_baseline(cls, baseline, evaluator, plants, goals, fast, seed):
@@ -339,7 +377,7 @@ def _missed_in_verification(goals: GoalSet, linear, ver, offsets):
     """Hard goals met linearly but missed verified, with the gap (nonlinear − linear)."""
     out = []
     for g in goals.hard:
-        v_lin, v_ver = g.value(linear), g.value(ver.measures)
+        v_lin, v_ver = goals.value(g, linear), goals.value(g, ver.measures)
         if g.met(v_ver) or not math.isfinite(v_lin):
             continue
         if not math.isfinite(v_ver):
@@ -433,5 +471,5 @@ def summary(result: TuneResult, stream):
     print(f'  robust peaks [dB]: preset {before} → tuned {after}', file=stream)
 
 
-__all__ = ['Goal', 'TuneResult', 'goal_report', 'robust_tune', 'summary', 'tune',
-           'tune_to_directory']
+__all__ = ['Goal', 'TuneResult', 'goal_report', 'resolve_references', 'robust_tune', 'summary',
+           'tune', 'tune_to_directory']
