@@ -12,6 +12,7 @@ The goals the robust tuner asks of the box beyond ±20 %: the parametric margin 
 """
 
 import math
+from types import SimpleNamespace
 
 from flexbalance.analysis.closed_loop import closed_loop
 from flexbalance.analysis.robustness import plant_variants
@@ -26,6 +27,7 @@ from flexbalance.tuning.goals import (
 )
 from flexbalance.tuning.joint import box_measures, SCALE_GOAL
 from flexbalance.tuning.robust import check_box
+import flexbalance.tuning.tuner as tuner
 from flexbalance.tuning.tuner import resolve_references
 import numpy as np
 import pytest
@@ -107,3 +109,33 @@ def test_relative_goals_and_extends_refuse_bad_input(tmp_path):
     (tmp_path / 'c.yaml').write_text('extends: missing.yaml\ngoals: []\n')
     with pytest.raises(GoalError, match='missing.yaml'):
         load_goals(tmp_path / 'c.yaml')
+
+
+def test_the_margin_is_asked_only_where_the_other_goals_allow_it(monkeypatch):
+    """Policy: a result that misses a hard goal with the scaled plants is tuned again without."""
+    calls = []
+
+    def fake_tune(name, goals, plants, starts=(), **kwargs):
+        scaled = any(label.startswith('margin_box') for label in plants.names)
+        calls.append(scaled)
+        params = scheme_class(name).preset_parameters('nominal')
+        return SimpleNamespace(params=params, feasible=not scaled,
+                               violated=['stable'] if scaled else [], robust={})
+
+    def fake_check(cls, params, nominal, goals, variation, seed):
+        record = {'draws_violating': 0, 'worst_case_violates': False,
+                  'margin_box_violates': True}
+        return {}, {'margin_box': nominal}, record  # the scaled box always has one
+
+    monkeypatch.setattr(tuner, 'tune', fake_tune)
+    monkeypatch.setattr(tuner, 'check_box', fake_check)
+    monkeypatch.setattr(tuner, 'attach_joint_robustness', lambda result, *a, **k: result)
+    result = tuner.robust_tune('pd_plus', load_goals(), PLANT, rounds=2, joint_draws=2,
+                               progress=False)
+    # with the scaled plants: rounds 1 (none yet) and 2 (one added); then once without them
+    # (nothing else found on the box: one round)
+    assert calls == [False, True, False]
+    assert result.feasible
+    attempt = result.robust['margin_box_attempt']
+    assert attempt['violated_goals'] == ['stable'] and len(attempt['robust_rounds']) == 2
+    assert not result.robust['margin_box_goals_met']  # judged all the same, and said

@@ -298,19 +298,49 @@ def robust_tune(name, goals, nominal, *, fast=False, seed=0, settings=None, prog
     Parameters are those of :func:`tune`, plus ``variation`` (the
     box half-width), ``rounds`` (at most), ``joint_draws`` (the first set's joint draws) and
     ``joint_draws_report`` (those of the robustness in ``tune.json``).
+
+    The parametric margin is asked where the other goals allow it: if the result with the
+    scaled box's plants misses a hard goal, the scheme is tuned again without them, that result
+    is returned, and the first attempt is kept in ``robust['margin_box_attempt']`` (what it
+    missed: the evidence of what binds the margin).
     """
     cls = scheme_class(name)
     goals = resolve_references(goals, cls, nominal, variation)
+    kwargs = {'fast': fast, 'seed': seed, 'settings': settings, 'progress': progress}
+    result, history = _box_rounds(cls, goals, nominal, variation, rounds, joint_draws, kwargs,
+                                  scaled_plants=True)
+    attempt = None
+    if not result.feasible and any(r['scaled_added'] for r in history):
+        attempt = {'violated_goals': list(result.violated), 'robust_rounds': history,
+                   'params': result.params.to_dict()}
+        result, history = _box_rounds(cls, goals, nominal, variation, rounds, joint_draws,
+                                      kwargs, scaled_plants=False)
+    last = history[-1]
+    result.robust = {
+        'robust_rounds': history,
+        'box_goals_met': not last['draws_violating'] and not last['worst_case_violates'],
+        'margin_box_goals_met': not last.get('margin_box_violates', False),
+        'margin_box_attempt': attempt,
+    }
+    attach_joint_robustness(result, nominal, seed, variation, joint_draws_report)
+    return result
+
+
+def _box_rounds(cls, goals, nominal, variation, rounds, joint_draws, kwargs, scaled_plants):
+    """Tune → check the box → add the plants found → re-tune; ``(result, round records)``."""
+    seed = kwargs['seed']
     plants = robust_plants(nominal, variation, seed, joint_draws)
     scaled = {}  # plants of the box at the margin goal's scale, after the box's plants
     history, starts, result = [], (), None
     for r in range(rounds):
-        result = tune(name, goals.with_box_plants(len(plants)),
-                      PlantSet.from_mapping({**plants, **scaled}), fast=fast, seed=seed,
-                      settings=settings, progress=progress, starts=starts)
+        result = tune(cls.name, goals.with_box_plants(len(plants)),
+                      PlantSet.from_mapping({**plants, **scaled}), starts=starts, **kwargs)
         found, found_scaled, record = check_box(cls, result.params, nominal, goals, variation,
                                                 seed)
-        record.update(round=r + 1, plants=len(plants) + len(scaled), added=[])
+        if not scaled_plants:
+            found_scaled = {}  # the margin only judged (recorded), not asked
+        record.update(round=r + 1, plants=len(plants) + len(scaled), added=[],
+                      scaled_added=bool(found_scaled))
         history.append(record)
         if not found and not found_scaled:
             break
@@ -320,14 +350,7 @@ def robust_tune(name, goals, nominal, *, fast=False, seed=0, settings=None, prog
                 into[key] = plant
                 record['added'].append(key)
         starts = (result.params,)
-    last = history[-1]
-    result.robust = {
-        'robust_rounds': history,
-        'box_goals_met': not last['draws_violating'] and not last['worst_case_violates'],
-        'margin_box_goals_met': not last.get('margin_box_violates', False),
-    }
-    attach_joint_robustness(result, nominal, seed, variation, joint_draws_report)
-    return result
+    return result, history
 
 
 def resolve_references(goals: GoalSet, cls, nominal, variation=VARIATION) -> GoalSet:
