@@ -54,12 +54,16 @@ def _excitation(duration_s=60.0, rms_nm=3.0, torque_max=NOMINAL.torque_max, **kw
     return settings, Excitation(settings, torque_max, DT)
 
 
-def record_simulator(true, scheme_name='pd_plus', seed=1, **excitation):
-    """Record the closed loop of the project's simulator: (y, u, excitation, settings)."""
+def record_simulator(true, scheme_name='pd_plus', seed=1, ideal_sensor=False, **excitation):
+    """
+    Record the closed loop of the project's simulator: (y, u, excitation, settings).
+
+    ``ideal_sensor`` switches the IMU noise and quantisation off.
+    """
     settings, exc = _excitation(torque_max=true.torque_max, **excitation)
     n = exc.n_samples + 500
     scheme = ExcitedScheme(make_scheme(scheme_name, NOMINAL), exc, true.torque_max)
-    res = simulate(true, scheme, n_samples=n, seed=seed)
+    res = simulate(true, scheme, n_samples=n, seed=seed, ideal_sensor=ideal_sensor)
     return res.y, res.u, np.array([exc.at(k) for k in range(n)]), settings
 
 
@@ -106,15 +110,19 @@ def _independent_plant(p):
     return Phi, Gam, C
 
 
-def record_independent(true, scheme_name='kalman_lqr', seed=3, **excitation):
-    """Record the closed loop with the independent plant, noise and quantisation here."""
+def record_independent(true, scheme_name='kalman_lqr', seed=3, ideal_sensor=False, **excitation):
+    """
+    Record the closed loop with the independent plant, noise and quantisation here.
+
+    ``ideal_sensor`` draws neither noise nor quantisation.
+    """
     settings, exc = _excitation(torque_max=true.torque_max, **excitation)
     Phi, Gam, C = _independent_plant(true)
     n = exc.n_samples + 500
     scheme = ExcitedScheme(make_scheme(scheme_name, NOMINAL), exc, true.torque_max)
     rng = np.random.default_rng(seed)
-    sigma = np.sqrt(true.imu.noise_variance)
-    quant = np.asarray(true.imu.quantisation)
+    sigma = np.zeros(3) if ideal_sensor else np.sqrt(true.imu.noise_variance)
+    quant = np.full(3, 1e-15) if ideal_sensor else np.asarray(true.imu.quantisation)
     z = np.zeros(9)
     ys, us = np.empty((n, 3)), np.empty(n)
     scheme.reset(np.zeros(3), 0.0, np.zeros(2))
@@ -171,6 +179,21 @@ def test_moved_plant_through_the_simulator_meets_the_goals(moved_result):
 def test_moved_plant_through_an_independent_integration_meets_the_goals():
     result = _identify(record_independent(MOVED))
     assert_goals(result, MOVED)
+
+
+@pytest.mark.parametrize('record', [record_simulator, record_independent])
+def test_without_sensor_noise_the_moved_plant_comes_back_exactly(record):
+    """
+    Noise-free, both integrations: every parameter within 0.1 % of the true plant.
+
+    So the linearisation, the ZOH and sample-delay convention, the actuator lag, the
+    accelerometer's model and the LPM's window add no bias: the errors of the noisy
+    recordings (docs/IDENTIFY.md) are the estimator's response to the sensor noise.
+    """
+    result = _identify(record(MOVED, ideal_sensor=True))
+    got = {name: err for name, (err, _) in errors(result.plant, MOVED).items()}
+    got['inertia_cog'] = result.plant.inertia_cog / MOVED.inertia_cog - 1.0
+    assert {name: err for name, err in got.items() if abs(err) > 1e-3} == {}
 
 
 def test_the_independent_integration_matches_the_model_response():
