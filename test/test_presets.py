@@ -108,3 +108,13 @@ def test_default_meets_the_box_goals_on_2000_draws_and_the_worst_case(name):
 @pytest.mark.parametrize('name', _cases({**MISSES_WORST, **MISSES_SCALE}))
 def test_default_reaches_the_parametric_margin_goal(name):
     assert parametric_margin(Box(_default_scheme(name), PLANT)).scale >= SCALE_GOAL
+
+
+@pytest.mark.parametrize('name', sorted(n for n in MISSES_SCALE
+                                        if scheme_class(n).default_preset == ROBUST))
+def test_a_robust_default_short_of_the_margin_goal_carries_the_tuners_evidence(name):
+    record = json.loads((shipped_preset_path(name).parent / 'tune.json').read_text())
+    assert record['parametric_margin'] < SCALE_GOAL
+    # the tuner asked for the margin, missed a hard goal there, and kept the ±20 % result
+    assert record['margin_box_attempt']['violated_goals']
+    assert record['feasible'] and not record['violated_goals']
