@@ -5,15 +5,15 @@ controller:
     scheme: pd_adaptive_notch
     pd_adaptive_notch:
       bumpless_time_constant: 0.05
-      k_p: 2374.2959834515786
-      k_d: 632.8701382152265
+      k_p: 2417.1139791006913
+      k_d: 634.9078744896865
       notch_omega: [61.58, 86.71, 98.65]
       notch_damping: [0.1, 0.15, 0.15]
-      notch_depth: 0.4036459272131467
+      notch_depth: 0.28660222126908563
       k_a: 0.0
       acceleration_sign: -1.0
       wide_notch_damping: [0.3, 0.4, 0.4]
-      prior_notch_damping: [0.419580788483467, 0.467329236112686, 0.6902377405358311]
+      prior_notch_damping: [0.3879643592508416, 0.2453314585868991, 0.6158264665755419]
       adaptation_enabled: true
       damping_gain: [70.0, 40.0, 60.0]
       damping_width: [0.25, 0.1, 0.1]

@@ -3,5 +3,5 @@
 controller:
   ros__parameters:
     scheme: roo_pd
-    roo_pd: {bumpless_time_constant: 0.05, k_p: 3365.306260884381, k_d: 794.8211607269435, observer_pole_factor: 9.228957604134413,
-      observer_pole_split: 0.06535191302563317, model_frequency_scale: 1.2223047469693054, model_damping_scale: 1.1911698665882544}
+    roo_pd: {bumpless_time_constant: 0.05, k_p: 3715.594678724824, k_d: 844.5443396559444, observer_pole_factor: 7.86177230891244,
+      observer_pole_split: 0.07584885083576855, model_frequency_scale: 1.5999151230370359, model_damping_scale: 11.867986728967242}
