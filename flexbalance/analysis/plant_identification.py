@@ -22,6 +22,12 @@ model is estimated from closed-loop data:
    prior and named.
 3. **Noise variances** of the IMU from the high band of the measured spectra, where the loop
    no longer moves the signals; the prior's quantisation share ``Δ²/12`` is removed.
+4. **Time-domain maximum likelihood** (``estimator='time_domain'``; :func:`refine_time_domain`), started from
+   step 2: the output error ``y − G_θ u`` of the recorded command ``u``, whitened by each
+   signal's noise, on segments simulated from a zero state with their initial states
+   projected out.  The noise is white and the controller causal, so this is the closed-loop
+   maximum-likelihood estimate without a model of the controller.  Step 2's estimate is kept
+   when the refinement fails or does not lower the output error.
 
 Refusals (:class:`IdentificationRefused`) name what is wrong with the recording and what to
 record instead: too short, a fall, saturated, too little excitation.
@@ -53,8 +59,10 @@ SCALAR_FIELDS = ('length', 'mass', 'inertia_cog', 'actuator_time_constant')
 #: Fields of config/plant.yaml never taken from the data.
 ALWAYS_FIXED = ('gravity', 'torque_max', 'imu.quantisation')
 SIGNALS = ('phi_m', 'dphi_m', 'a_m')
+ESTIMATORS = ('time_domain', 'frequency_domain')
 PICK_SMOOTH_HZ = 0.2  # moving average of the dB response before peak picking, Hz
 EXCITED_LEVEL = 0.01  # a bin is excited when its smoothed power reaches this share of the top
+TD_DIFF_STEP = 1e-6  # relative step of the time-domain fit's finite-difference Jacobian
 
 
 class IdentificationRefused(ValueError):
@@ -89,6 +97,13 @@ class IdentifySettings:
     relative_ci_max : float
         A fitted parameter whose CI95 half-width exceeds this fraction of its value is not
         identifiable from the data: it is fixed at the prior and the rest refitted.
+    estimator : str
+        ``'time_domain'``: the frequency-domain fit refined by time-domain maximum likelihood
+        (:func:`refine_time_domain`); ``'frequency_domain'``: the frequency-domain fit alone.
+    segment_s : float
+        Segment length of the time-domain fit, s: long segments keep more of the slow
+        rigid-body information, short ones bound the unstable pole's growth (``e^(p T)``)
+        that the projection of the initial state has to cancel in floating point.
 
     """
 
@@ -102,6 +117,15 @@ class IdentifySettings:
     fall_angle_rad: float = 1.0
     noise_band_hz: tuple = (0.2, 0.45)
     relative_ci_max: float = 1.0
+    estimator: str = 'frequency_domain'
+    segment_s: float = 4.0
+
+    def __post_init__(self):
+        if self.estimator not in ESTIMATORS:
+            raise ValueError(f'unknown estimator {self.estimator!r}: one of '
+                             f'{", ".join(ESTIMATORS)}')
+        if not self.segment_s > 0:
+            raise ValueError(f'segment_s must be positive, got {self.segment_s!r}')
 
 
 @dataclass
@@ -132,6 +156,7 @@ class IdentificationResult:
     time_fit: dict
     warnings: list = field(default_factory=list)
     wall_time_s: float = 0.0
+    frequency_domain_plant: Optional[PlantParameters] = None  # the refinement's start
 
     def as_dict(self) -> dict:
         """Plain-Python content of ``identify.json``."""
@@ -533,6 +558,151 @@ def time_domain_fit(plant, y, u, dt, band_hz):
     return {'vaf_pct': dict(zip(SIGNALS, vaf.tolist())), 'measured': meas, 'predicted': pred}
 
 
+# ---- time-domain maximum likelihood ---------------------------------------------------------
+def segment_responses(plant: PlantParameters, dt, length):
+    """
+    Free and forced responses of the discrete model over a segment of ``length`` samples.
+
+    Returns
+    -------
+    free : ndarray, shape (length, 3, 9)
+        ``C A_d^k``: the outputs ``y[k]`` moved by the segment's initial state.
+    impulse : ndarray, shape (length, 3)
+        ``C A_d^(k−1) B_d`` (zero at ``k = 0``): the outputs moved by ``u[0]``.
+
+    """
+    lm = linear_model(plant)
+    Ad, Bd = zoh(lm.A, lm.B[:, :1], dt)
+    free = np.empty((length, 3, Ad.shape[0]))
+    power = lm.C.copy()
+    for k in range(length):
+        free[k] = power
+        power = power @ Ad
+    impulse = np.zeros((length, 3))
+    impulse[1:] = free[:-1] @ Bd[:, 0]
+    return free, impulse
+
+
+class SegmentedOutputError:
+    """
+    Whitened output error of the model on segments, their initial states projected out.
+
+    The record is cut into ``S`` segments of ``L`` samples; on each the model's response to the
+    recorded command is simulated from a zero state (one FFT convolution for all segments),
+    and the segment's initial state, which enters linearly through the free response ``O``
+    (the same for every segment), is solved by least squares: the residual is the part of the
+    whitened error orthogonal to the columns of ``O`` (variable projection).  Since the
+    open-loop plant is unstable, short segments keep the simulation bounded.
+
+    Parameters
+    ----------
+    y : ndarray, shape (N, 3)
+        Measured ``(φ_m, φ̇_m, a_m)``.
+    u : ndarray, shape (N,)
+        Commanded torque, N·m; ``u[k]`` first moves ``y[k+1]``.
+    dt : float
+        Sample period, s.
+    sigma : array_like, shape (3,)
+        Standard deviation of each signal's white measurement noise (quantisation included).
+    segment_samples : int
+        Samples per segment ``L``; the record's tail short of a whole segment is left out.
+
+    """
+
+    def __init__(self, y, u, dt, sigma, segment_samples):
+        """Cut the record into segments and transform their commands once."""
+        self.dt = dt
+        self.length = int(segment_samples)
+        self.segments = len(u) // self.length
+        if self.segments < 1:
+            raise ValueError(f'the record ({len(u)} samples) is shorter than one segment')
+        n = self.segments * self.length
+        self.weight = 1.0 / np.asarray(sigma, dtype=float)
+        self.y = np.asarray(y, dtype=float)[:n].reshape(self.segments, self.length, 3)
+        u = np.asarray(u, dtype=float)[:n].reshape(self.segments, self.length)
+        self.u_spectrum = np.fft.rfft(u, 2 * self.length, axis=1)
+
+    def __call__(self, plant: PlantParameters) -> np.ndarray:
+        """Return the projected whitened residuals, shape ``(S·L·3,)``."""
+        free, impulse = segment_responses(plant, self.dt, self.length)
+        h = np.fft.rfft(impulse, 2 * self.length, axis=0)
+        forced = np.fft.irfft(self.u_spectrum[:, :, None] * h[None], 2 * self.length, axis=1)
+        error = ((self.y - forced[:, :self.length]) * self.weight).reshape(self.segments, -1)
+        basis = (free * self.weight[None, :, None]).reshape(self.length * 3, -1)
+        left, sv, _ = np.linalg.svd(basis, full_matrices=False)
+        left = left[:, sv > sv[0] * 1e-12]
+        return (error - (error @ left) @ left.T).ravel()
+
+
+def refine_time_domain(y, u, dt, start: PlantParameters, free_names, sigma,
+                       segment_samples):
+    """
+    Maximum-likelihood refinement of the free parameters on the time-domain output error.
+
+    The IMU noise is white measurement noise and the controller causal (``u[k]`` does not
+    depend on the noise of ``y[k+1]``), so the likelihood of the outputs given the recorded
+    command does not involve the controller: the whitened output error of
+    :class:`SegmentedOutputError`, minimised from ``start`` over ``free_names``, is the
+    closed-loop maximum-likelihood estimate.
+
+    Parameters
+    ----------
+    y, u, dt, sigma, segment_samples
+        As :class:`SegmentedOutputError`.
+    start : PlantParameters
+        Starting point (the frequency-domain estimate).
+    free_names : list of str
+        Entries fitted (``'mass'``, ``'resonance_damping[1]'``); the rest stay at ``start``.
+
+    Returns
+    -------
+    plant : PlantParameters
+    ci95 : dict
+        Entry name → relative CI95 half-width.
+    info : dict
+        ``cost`` at start and end, ``residual_variance_ratio``, Jacobian condition and rank.
+
+    """
+    entries = [(name, i) for name in MODE_FIELDS for i in range(3)]
+    entries += [(name, None) for name in SCALAR_FIELDS]
+    free = [e for e, nm in zip(entries, _names(entries)) if nm in set(free_names)]
+    output_error = SegmentedOutputError(y, u, dt, sigma, segment_samples)
+    size = output_error.segments * output_error.length * 3
+
+    def residuals(x):
+        try:
+            plant = _plant_from(x, free, start)
+        except ParameterError:
+            return np.full(size, 1e6)
+        return output_error(plant)
+
+    initial = residuals(np.zeros(len(free)))
+    sol = least_squares(residuals, np.zeros(len(free)), method='lm', x_scale=1.0,
+                        diff_step=TD_DIFF_STEP)
+    plant = _plant_from(sol.x, free, start)
+    J = sol.jac
+    # the projection removes 9 states per segment from the degrees of freedom
+    dof = max(1, size - output_error.segments * 9 - len(free))
+    s2 = float(np.sum(sol.fun**2) / dof)
+    sv = np.linalg.svd(J, compute_uv=False)
+    try:
+        rel = 1.96 * np.sqrt(np.clip(np.diag(np.linalg.inv(J.T @ J)) * s2, 0, None))
+    except np.linalg.LinAlgError:
+        rel = np.full(len(free), np.inf)
+    info = {
+        'start_cost': float(np.sum(initial**2)),
+        'cost': float(np.sum(sol.fun**2)),
+        'dof': dof,
+        'residual_variance_ratio': s2,
+        'jacobian_condition': float(sv[0] / sv[-1]) if len(sv) and sv[-1] > 0 else math.inf,
+        'jacobian_rank': int(np.sum(sv > sv[0] * 1e-10)) if len(sv) else 0,
+        'n_free': len(free),
+        'free': _names(free),
+        'evaluations': int(sol.nfev),
+    }
+    return plant, dict(zip(_names(free), map(float, rel))), info
+
+
 # ---- the whole identification ---------------------------------------------------------------
 def identify_plant(y, u, dt, prior: PlantParameters, excitation=None,
                    settings: IdentifySettings = IdentifySettings(), excitation_band_hz=None):
@@ -629,6 +799,24 @@ def identify_plant(y, u, dt, prior: PlantParameters, excitation=None,
     else:
         warnings.append('several parameters are poorly determined: see fixed and the CI95s')
     noise = noise_variances(y, dt, prior, settings.noise_band_hz)
+    frequency_domain_plant = plant.replace(
+        imu=ImuParameters(tuple(noise), prior.imu.quantisation, prior.imu.ideal))
+    estimator, refinement = 'frequency_domain', None
+    if settings.estimator == 'time_domain':
+        quant = 0.0 if prior.imu.ideal else np.asarray(prior.imu.quantisation) ** 2 / 12.0
+        sigma = np.sqrt(np.clip(noise + quant, 1e-30, None))
+        try:
+            refined, refined_ci, refinement = refine_time_domain(
+                y, u, dt, plant, info['free'], sigma, int(round(settings.segment_s / dt)))
+        except (ValueError, np.linalg.LinAlgError) as exc:
+            warnings.append(f'time-domain refinement failed ({exc}): the frequency-domain '
+                            f'estimate is kept')
+        else:
+            if np.isfinite(refinement['cost']) and refinement['cost'] <= refinement['start_cost']:
+                plant, ci, estimator = refined, refined_ci, 'time_domain_ml'
+            else:
+                warnings.append('time-domain refinement did not lower the output error: the '
+                                'frequency-domain estimate is kept')
     plant = plant.replace(imu=ImuParameters(tuple(noise), prior.imu.quantisation,
                                             prior.imu.ideal))
     parameters = {}
@@ -659,6 +847,12 @@ def identify_plant(y, u, dt, prior: PlantParameters, excitation=None,
         }
     fit = {
         'method': responses.method,
+        'estimator': estimator,
+        'time_domain': None if refinement is None else {
+            k: refinement[k]
+            for k in ('start_cost', 'cost', 'residual_variance_ratio', 'jacobian_condition',
+                      'evaluations')
+        } | {'segment_s': settings.segment_s},
         'band_hz': list(band),
         'excitation_band_hz': None if excitation_band_hz is None else list(excitation_band_hz),
         'coherent_fraction': fraction,
@@ -682,4 +876,5 @@ def identify_plant(y, u, dt, prior: PlantParameters, excitation=None,
         time_fit=tf,
         warnings=warnings,
         wall_time_s=time.perf_counter() - started,
+        frequency_domain_plant=frequency_domain_plant,
     )
