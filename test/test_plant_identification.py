@@ -14,10 +14,12 @@ from flexbalance.analysis.closed_loop import closed_loop
 from flexbalance.analysis.identification import analytic_bandwidth, analytic_peaks, resonance_bands
 from flexbalance.analysis.measures import step_impulse_measures
 from flexbalance.analysis.plant_identification import (
+    forced_modal_response,
     IdentificationRefused,
     identify_plant,
     model_response,
     ordered_modes,
+    SegmentedOutputError,
 )
 from flexbalance.analysis.requirements import requirements_met
 from flexbalance.model import nominal_parameters
@@ -203,6 +205,43 @@ def test_the_independent_integration_matches_the_model_response():
     z = np.exp(2j * np.pi * f * DT)
     independent = np.array([C @ np.linalg.solve(zk * np.eye(9) - Phi, Gam) for zk in z])
     np.testing.assert_allclose(independent, model_response(MOVED, f, DT), rtol=1e-6)
+
+
+def test_the_output_error_vanishes_on_an_independent_noise_free_record():
+    """
+    The time-domain model, its unstable mode run backward, reproduces the RK4 integration.
+
+    Over the whole 60 s record (one segment: the rigid-body pole would grow by e^180 run
+    forward) the projected output error at the true plant is the RK4-versus-ZOH difference
+    alone, and a 1 % change of I_CoG raises it far above that.
+    """
+    y, u, e, _ = record_independent(MOVED, ideal_sensor=True)
+    span = slice(np.nonzero(e)[0][0], np.nonzero(e)[0][-1] + 1)
+    y, u = y[span], u[span]
+    for segment_samples in (None, 1000):
+        output_error = SegmentedOutputError(y, u, DT, y.std(axis=0), segment_samples)
+        at_true = np.linalg.norm(output_error(MOVED))
+        moved = np.linalg.norm(output_error(MOVED.replace(inertia_cog=1.01 * MOVED.inertia_cog)))
+        assert at_true <= 1e-5 * math.sqrt(output_error.size)
+        assert moved >= 100 * at_true
+
+
+def test_an_unstable_mode_run_backward_is_the_forward_recursion_ending_at_zero():
+    """Closed form: from ξ[0] = −Σ λ^(−1−j) β u[j] the forward recursion ends at ξ[L] = 0."""
+    rng = np.random.default_rng(4)
+    lam, beta, length = 1.003, 0.2 - 0.1j, 400
+    u = rng.standard_normal((2, length))
+    out = forced_modal_response(np.array([lam]), np.array([beta]), np.array([[1.0], [2.0], [0.0]]),
+                                u)
+    for s in range(2):
+        xi = -np.sum(lam ** (-1.0 - np.arange(length)) * beta * u[s])
+        forward = np.empty(length, dtype=complex)
+        for k in range(length):
+            forward[k] = xi
+            xi = lam * xi + beta * u[s, k]
+        assert abs(xi) <= 1e-12 * np.max(np.abs(forward))
+        np.testing.assert_allclose(out[s, :, 0], forward.real, atol=1e-12)
+        np.testing.assert_allclose(out[s, :, 1], 2 * forward.real, atol=1e-12)
 
 
 def _spec_verdict(scheme, plant):

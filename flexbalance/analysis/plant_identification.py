@@ -43,7 +43,7 @@ from typing import Optional
 import numpy as np
 from scipy.ndimage import uniform_filter1d
 from scipy.optimize import least_squares
-from scipy.signal import find_peaks, welch
+from scipy.signal import find_peaks, lfilter, welch
 
 from ..model.linear import linear_model, zoh
 from ..model.parameters import ImuParameters, ParameterError, PlantParameters
@@ -100,10 +100,10 @@ class IdentifySettings:
     estimator : str
         ``'time_domain'``: the frequency-domain fit refined by time-domain maximum likelihood
         (:func:`refine_time_domain`); ``'frequency_domain'``: the frequency-domain fit alone.
-    segment_s : float
-        Segment length of the time-domain fit, s: long segments keep more of the slow
-        rigid-body information, short ones bound the unstable pole's growth (``e^(p T)``)
-        that the projection of the initial state has to cancel in floating point.
+    segment_s : float or None
+        Segment length of the time-domain fit, s (each segment's boundary states are solved
+        anew); None: the whole record is one segment, which keeps all of the slow rigid-body
+        information.
 
     """
 
@@ -118,13 +118,13 @@ class IdentifySettings:
     noise_band_hz: tuple = (0.2, 0.45)
     relative_ci_max: float = 1.0
     estimator: str = 'frequency_domain'
-    segment_s: float = 4.0
+    segment_s: Optional[float] = None
 
     def __post_init__(self):
         if self.estimator not in ESTIMATORS:
             raise ValueError(f'unknown estimator {self.estimator!r}: one of '
                              f'{", ".join(ESTIMATORS)}')
-        if not self.segment_s > 0:
+        if self.segment_s is not None and not self.segment_s > 0:
             raise ValueError(f'segment_s must be positive, got {self.segment_s!r}')
 
 
@@ -559,40 +559,82 @@ def time_domain_fit(plant, y, u, dt, band_hz):
 
 
 # ---- time-domain maximum likelihood ---------------------------------------------------------
-def segment_responses(plant: PlantParameters, dt, length):
+def modal_responses(plant: PlantParameters, dt, length):
     """
-    Free and forced responses of the discrete model over a segment of ``length`` samples.
+    The discrete model's modes, each run in the direction in which it decays.
+
+    The open-loop plant is unstable: simulated forward, its rigid-body mode would grow over a
+    record by ``e^(p T)``.  In modal coordinates every stable mode runs forward from its value
+    at the segment's start, every unstable one backward from its value at the segment's end, so
+    every free response and every forced response stays bounded however long the segment.
+
+    Parameters
+    ----------
+    plant : PlantParameters
+        The model.
+    dt : float
+        Sample period, s.
+    length : int
+        Samples per segment.
 
     Returns
     -------
-    free : ndarray, shape (length, 3, 9)
-        ``C A_d^k``: the outputs ``y[k]`` moved by the segment's initial state.
-    impulse : ndarray, shape (length, 3)
-        ``C A_d^(k−1) B_d`` (zero at ``k = 0``): the outputs moved by ``u[0]``.
+    lam : ndarray, shape (n,) complex
+        Eigenvalues of ``A_d``.
+    gain : ndarray, shape (n,) complex
+        Input gain of each mode.
+    output : ndarray, shape (3, n) complex
+        Output map of the modes.
+    free : ndarray, shape (length, 3, n) complex
+        Outputs moved by each mode's boundary value (start when stable, end when unstable).
 
     """
     lm = linear_model(plant)
     Ad, Bd = zoh(lm.A, lm.B[:, :1], dt)
-    free = np.empty((length, 3, Ad.shape[0]))
-    power = lm.C.copy()
-    for k in range(length):
-        free[k] = power
-        power = power @ Ad
-    impulse = np.zeros((length, 3))
-    impulse[1:] = free[:-1] @ Bd[:, 0]
-    return free, impulse
+    lam, V = np.linalg.eig(Ad)
+    output = lm.C @ V
+    gain = np.linalg.solve(V, Bd[:, 0])
+    k = np.arange(length)[:, None]
+    unstable = np.abs(lam) > 1.0
+    # an unstable mode's value at sample k from its value at the segment's end (sample length)
+    exponent = np.where(unstable[None, :], k - length, k)
+    free = output[None, :, :] * np.exp(exponent * np.log(lam)[None, :])[:, None, :]
+    return lam, gain, output, free
+
+
+def forced_modal_response(lam, gain, output, u):
+    """
+    Outputs moved by the command ``u`` (S, L) from zero stable modes and zero unstable ends.
+
+    A stable mode obeys ``ξ[k+1] = λ ξ[k] + β u[k]`` from ``ξ[0] = 0``; an unstable one the
+    same recursion solved backward, ``ξ[k] = (ξ[k+1] − β u[k]) / λ`` from ``ξ[L] = 0``.
+
+    Returns
+    -------
+    ndarray, shape (S, L, 3)
+
+    """
+    out = np.zeros(u.shape + (3,))
+    for lam_i, beta, c in zip(lam, gain, output.T):
+        if abs(lam_i) > 1.0:
+            back = lfilter([-beta / lam_i], [1.0, -1.0 / lam_i], u[:, ::-1], axis=1)[:, ::-1]
+            mode = back
+        else:
+            mode = lfilter([0.0, beta], [1.0, -lam_i], u, axis=1)
+        out += np.real(mode[:, :, None] * c[None, None, :])
+    return out
 
 
 class SegmentedOutputError:
     """
-    Whitened output error of the model on segments, their initial states projected out.
+    Whitened output error of the model on segments, their boundary states projected out.
 
-    The record is cut into ``S`` segments of ``L`` samples; on each the model's response to the
-    recorded command is simulated from a zero state (one FFT convolution for all segments),
-    and the segment's initial state, which enters linearly through the free response ``O``
-    (the same for every segment), is solved by least squares: the residual is the part of the
-    whitened error orthogonal to the columns of ``O`` (variable projection).  Since the
-    open-loop plant is unstable, short segments keep the simulation bounded.
+    On each segment the model's response to the recorded command is simulated in modal
+    coordinates (:func:`modal_responses`: stable modes forward from the segment's start,
+    unstable ones backward from its end, so nothing grows), and the modes' boundary values,
+    which enter linearly through the free response ``O`` (the same for every segment), are
+    solved by linear least squares at each parameter value: the residual is the part of the
+    whitened error orthogonal to the columns of ``O`` (variable projection).
 
     Parameters
     ----------
@@ -604,34 +646,45 @@ class SegmentedOutputError:
         Sample period, s.
     sigma : array_like, shape (3,)
         Standard deviation of each signal's white measurement noise (quantisation included).
-    segment_samples : int
-        Samples per segment ``L``; the record's tail short of a whole segment is left out.
+    segment_samples : int or None
+        Samples per segment ``L`` (the record's tail short of a whole segment is left out);
+        None: the whole record is one segment.
 
     """
 
-    def __init__(self, y, u, dt, sigma, segment_samples):
-        """Cut the record into segments and transform their commands once."""
+    def __init__(self, y, u, dt, sigma, segment_samples=None):
+        """Cut the record into segments."""
         self.dt = dt
-        self.length = int(segment_samples)
+        self.length = len(u) if segment_samples is None else int(segment_samples)
         self.segments = len(u) // self.length
         if self.segments < 1:
             raise ValueError(f'the record ({len(u)} samples) is shorter than one segment')
         n = self.segments * self.length
         self.weight = 1.0 / np.asarray(sigma, dtype=float)
         self.y = np.asarray(y, dtype=float)[:n].reshape(self.segments, self.length, 3)
-        u = np.asarray(u, dtype=float)[:n].reshape(self.segments, self.length)
-        self.u_spectrum = np.fft.rfft(u, 2 * self.length, axis=1)
+        self.u = np.asarray(u, dtype=float)[:n].reshape(self.segments, self.length)
+
+    @property
+    def size(self) -> int:
+        """Length of the residual vector."""
+        return self.segments * self.length * 3
 
     def __call__(self, plant: PlantParameters) -> np.ndarray:
         """Return the projected whitened residuals, shape ``(S·L·3,)``."""
-        free, impulse = segment_responses(plant, self.dt, self.length)
-        h = np.fft.rfft(impulse, 2 * self.length, axis=0)
-        forced = np.fft.irfft(self.u_spectrum[:, :, None] * h[None], 2 * self.length, axis=1)
-        error = ((self.y - forced[:, :self.length]) * self.weight).reshape(self.segments, -1)
-        basis = (free * self.weight[None, :, None]).reshape(self.length * 3, -1)
-        left, sv, _ = np.linalg.svd(basis, full_matrices=False)
-        left = left[:, sv > sv[0] * 1e-12]
-        return (error - (error @ left) @ left.T).ravel()
+        lam, gain, output, free = modal_responses(plant, self.dt, self.length)
+        forced = forced_modal_response(lam, gain, output, self.u)
+        error = ((self.y - forced) * self.weight).reshape(self.segments, -1)
+        # real boundary values: a real mode's response, and the real and imaginary parts of
+        # one mode of each complex pair, span them
+        upper = lam.imag > 1e-12 * np.abs(lam)
+        real = np.abs(lam.imag) <= 1e-12 * np.abs(lam)
+        free = (free * self.weight[None, :, None]).reshape(self.length * 3, -1)
+        basis = np.concatenate([free[:, real | upper].real, free[:, upper].imag], axis=1)
+        basis /= np.linalg.norm(basis, axis=0)
+        # modes of distinct frequencies are nearly orthogonal over a segment: the Gram matrix
+        # of the normalised columns is well conditioned
+        coefficients = (error @ basis) @ np.linalg.pinv(basis.T @ basis, rcond=1e-12)
+        return (error - coefficients @ basis.T).ravel()
 
 
 def refine_time_domain(y, u, dt, start: PlantParameters, free_names, sigma,
@@ -667,7 +720,7 @@ def refine_time_domain(y, u, dt, start: PlantParameters, free_names, sigma,
     entries += [(name, None) for name in SCALAR_FIELDS]
     free = [e for e, nm in zip(entries, _names(entries)) if nm in set(free_names)]
     output_error = SegmentedOutputError(y, u, dt, sigma, segment_samples)
-    size = output_error.segments * output_error.length * 3
+    size = output_error.size
 
     def residuals(x):
         try:
@@ -807,7 +860,8 @@ def identify_plant(y, u, dt, prior: PlantParameters, excitation=None,
         sigma = np.sqrt(np.clip(noise + quant, 1e-30, None))
         try:
             refined, refined_ci, refinement = refine_time_domain(
-                y, u, dt, plant, info['free'], sigma, int(round(settings.segment_s / dt)))
+                y, u, dt, plant, info['free'], sigma,
+                None if settings.segment_s is None else int(round(settings.segment_s / dt)))
         except (ValueError, np.linalg.LinAlgError) as exc:
             warnings.append(f'time-domain refinement failed ({exc}): the frequency-domain '
                             f'estimate is kept')
