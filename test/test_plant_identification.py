@@ -172,6 +172,7 @@ def moved_result():
 def test_moved_plant_through_the_simulator_meets_the_goals(moved_result):
     assert_goals(moved_result, MOVED)
     assert moved_result.fit['method'] == 'indirect'
+    assert moved_result.fit['estimator'] == 'time_domain_ml'
     assert moved_result.wall_time_s <= 60.0
     # the noise variances come back (the quantisation share removed) within a third
     got = np.array(moved_result.plant.imu.noise_variance)
@@ -188,14 +189,17 @@ def test_without_sensor_noise_the_moved_plant_comes_back_exactly(record):
     """
     Noise-free, both integrations: every parameter within 0.1 % of the true plant.
 
-    So the linearisation, the ZOH and sample-delay convention, the actuator lag, the
+    Both the time-domain estimate and the frequency-domain one it starts from.  So the
+    linearisation, the ZOH and sample-delay convention, the actuator lag, the
     accelerometer's model and the LPM's window add no bias: the errors of the noisy
     recordings (docs/IDENTIFY.md) are the estimator's response to the sensor noise.
     """
     result = _identify(record(MOVED, ideal_sensor=True))
-    got = {name: err for name, (err, _) in errors(result.plant, MOVED).items()}
-    got['inertia_cog'] = result.plant.inertia_cog / MOVED.inertia_cog - 1.0
-    assert {name: err for name, err in got.items() if abs(err) > 1e-3} == {}
+    assert result.fit['estimator'] == 'time_domain_ml'
+    for plant in (result.plant, result.frequency_domain_plant):  # the refinement and its start
+        got = {name: err for name, (err, _) in errors(plant, MOVED).items()}
+        got['inertia_cog'] = plant.inertia_cog / MOVED.inertia_cog - 1.0
+        assert {name: err for name, err in got.items() if abs(err) > 1e-3} == {}
 
 
 def test_the_independent_integration_matches_the_model_response():

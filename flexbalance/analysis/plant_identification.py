@@ -22,12 +22,12 @@ model is estimated from closed-loop data:
    prior and named.
 3. **Noise variances** of the IMU from the high band of the measured spectra, where the loop
    no longer moves the signals; the prior's quantisation share ``Δ²/12`` is removed.
-4. **Time-domain maximum likelihood** (``estimator='time_domain'``; :func:`refine_time_domain`), started from
-   step 2: the output error ``y − G_θ u`` of the recorded command ``u``, whitened by each
-   signal's noise, on segments simulated from a zero state with their initial states
-   projected out.  The noise is white and the controller causal, so this is the closed-loop
-   maximum-likelihood estimate without a model of the controller.  Step 2's estimate is kept
-   when the refinement fails or does not lower the output error.
+4. **Time-domain maximum likelihood** (:func:`refine_time_domain`, the default), from step 2: the
+   output error ``y − G_θ u`` of the recorded command ``u``, whitened by each signal's noise,
+   the model run in modal coordinates (the unstable mode backward from its end value) and
+   the modes' boundary values projected out.  The noise is white and the controller causal,
+   so this is the closed-loop maximum-likelihood estimate without a model of the controller.
+   Step 2's estimate is kept when the refinement fails or does not lower the output error.
 
 Refusals (:class:`IdentificationRefused`) name what is wrong with the recording and what to
 record instead: too short, a fall, saturated, too little excitation.
@@ -117,7 +117,7 @@ class IdentifySettings:
     fall_angle_rad: float = 1.0
     noise_band_hz: tuple = (0.2, 0.45)
     relative_ci_max: float = 1.0
-    estimator: str = 'frequency_domain'
+    estimator: str = 'time_domain'
     segment_s: Optional[float] = None
 
     def __post_init__(self):
