@@ -17,6 +17,7 @@ from flexbalance.analysis.plant_identification import (
     forced_modal_response,
     IdentificationRefused,
     identify_plant,
+    IdentifySettings,
     model_response,
     ordered_modes,
     SegmentedOutputError,
@@ -306,6 +307,13 @@ def test_saturated_is_refused():
     y, u, e = res.y, res.u, np.array([exc.at(k) for k in range(n)])
     with pytest.raises(IdentificationRefused, match='saturated.*rms_nm'):
         identify_plant(y, u, DT, weak, excitation=e)
+
+
+def test_an_unknown_estimator_is_refused_with_the_choices():
+    with pytest.raises(ValueError, match='time_domain, frequency_domain'):
+        IdentifySettings(estimator='kalman')
+    with pytest.raises(ValueError, match='segment_s'):
+        IdentifySettings(segment_s=0.0)
 
 
 def test_a_fall_is_refused():
