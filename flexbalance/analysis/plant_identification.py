@@ -561,7 +561,7 @@ def time_domain_fit(plant, y, u, dt, band_hz):
 # ---- time-domain maximum likelihood ---------------------------------------------------------
 def modal_responses(plant: PlantParameters, dt, length):
     """
-    The discrete model's modes, each run in the direction in which it decays.
+    Return the discrete model's modes, each to be run in the direction in which it decays.
 
     The open-loop plant is unstable: simulated forward, its rigid-body mode would grow over a
     record by ``e^(p T)``.  In modal coordinates every stable mode runs forward from its value
@@ -604,7 +604,7 @@ def modal_responses(plant: PlantParameters, dt, length):
 
 def forced_modal_response(lam, gain, output, u):
     """
-    Outputs moved by the command ``u`` (S, L) from zero stable modes and zero unstable ends.
+    Return the outputs moved by ``u`` (S, L) from zero stable modes and zero unstable ends.
 
     A stable mode obeys ``ξ[k+1] = λ ξ[k] + β u[k]`` from ``ξ[0] = 0``; an unstable one the
     same recursion solved backward, ``ξ[k] = (ξ[k+1] − β u[k]) / λ`` from ``ξ[L] = 0``.
