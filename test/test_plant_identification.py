@@ -14,10 +14,13 @@ from flexbalance.analysis.closed_loop import closed_loop
 from flexbalance.analysis.identification import analytic_bandwidth, analytic_peaks, resonance_bands
 from flexbalance.analysis.measures import step_impulse_measures
 from flexbalance.analysis.plant_identification import (
+    forced_modal_response,
     IdentificationRefused,
     identify_plant,
+    IdentifySettings,
     model_response,
     ordered_modes,
+    SegmentedOutputError,
 )
 from flexbalance.analysis.requirements import requirements_met
 from flexbalance.model import nominal_parameters
@@ -170,6 +173,7 @@ def moved_result():
 def test_moved_plant_through_the_simulator_meets_the_goals(moved_result):
     assert_goals(moved_result, MOVED)
     assert moved_result.fit['method'] == 'indirect'
+    assert moved_result.fit['estimator'] == 'time_domain_ml'
     assert moved_result.wall_time_s <= 60.0
     # the noise variances come back (the quantisation share removed) within a third
     got = np.array(moved_result.plant.imu.noise_variance)
@@ -186,14 +190,17 @@ def test_without_sensor_noise_the_moved_plant_comes_back_exactly(record):
     """
     Noise-free, both integrations: every parameter within 0.1 % of the true plant.
 
-    So the linearisation, the ZOH and sample-delay convention, the actuator lag, the
+    Both the time-domain estimate and the frequency-domain one it starts from.  So the
+    linearisation, the ZOH and sample-delay convention, the actuator lag, the
     accelerometer's model and the LPM's window add no bias: the errors of the noisy
     recordings (docs/IDENTIFY.md) are the estimator's response to the sensor noise.
     """
     result = _identify(record(MOVED, ideal_sensor=True))
-    got = {name: err for name, (err, _) in errors(result.plant, MOVED).items()}
-    got['inertia_cog'] = result.plant.inertia_cog / MOVED.inertia_cog - 1.0
-    assert {name: err for name, err in got.items() if abs(err) > 1e-3} == {}
+    assert result.fit['estimator'] == 'time_domain_ml'
+    for plant in (result.plant, result.frequency_domain_plant):  # the refinement and its start
+        got = {name: err for name, (err, _) in errors(plant, MOVED).items()}
+        got['inertia_cog'] = plant.inertia_cog / MOVED.inertia_cog - 1.0
+        assert {name: err for name, err in got.items() if abs(err) > 1e-3} == {}
 
 
 def test_the_independent_integration_matches_the_model_response():
@@ -203,6 +210,43 @@ def test_the_independent_integration_matches_the_model_response():
     z = np.exp(2j * np.pi * f * DT)
     independent = np.array([C @ np.linalg.solve(zk * np.eye(9) - Phi, Gam) for zk in z])
     np.testing.assert_allclose(independent, model_response(MOVED, f, DT), rtol=1e-6)
+
+
+def test_the_output_error_vanishes_on_an_independent_noise_free_record():
+    """
+    The time-domain model, its unstable mode run backward, reproduces the RK4 integration.
+
+    Over the whole 60 s record (one segment: the rigid-body pole would grow by e^180 run
+    forward) the projected output error at the true plant is the RK4-versus-ZOH difference
+    alone, and a 1 % change of I_CoG raises it far above that.
+    """
+    y, u, e, _ = record_independent(MOVED, ideal_sensor=True)
+    span = slice(np.nonzero(e)[0][0], np.nonzero(e)[0][-1] + 1)
+    y, u = y[span], u[span]
+    for segment_samples in (None, 1000):
+        output_error = SegmentedOutputError(y, u, DT, y.std(axis=0), segment_samples)
+        at_true = np.linalg.norm(output_error(MOVED))
+        moved = np.linalg.norm(output_error(MOVED.replace(inertia_cog=1.01 * MOVED.inertia_cog)))
+        assert at_true <= 1e-5 * math.sqrt(output_error.size)
+        assert moved >= 100 * at_true
+
+
+def test_an_unstable_mode_run_backward_is_the_forward_recursion_ending_at_zero():
+    """Closed form: from ξ[0] = −Σ λ^(−1−j) β u[j] the forward recursion ends at ξ[L] = 0."""
+    rng = np.random.default_rng(4)
+    lam, beta, length = 1.003, 0.2 - 0.1j, 400
+    u = rng.standard_normal((2, length))
+    out = forced_modal_response(np.array([lam]), np.array([beta]), np.array([[1.0], [2.0], [0.0]]),
+                                u)
+    for s in range(2):
+        xi = -np.sum(lam ** (-1.0 - np.arange(length)) * beta * u[s])
+        forward = np.empty(length, dtype=complex)
+        for k in range(length):
+            forward[k] = xi
+            xi = lam * xi + beta * u[s, k]
+        assert abs(xi) <= 1e-12 * np.max(np.abs(forward))
+        np.testing.assert_allclose(out[s, :, 0], forward.real, atol=1e-12)
+        np.testing.assert_allclose(out[s, :, 1], 2 * forward.real, atol=1e-12)
 
 
 def _spec_verdict(scheme, plant):
@@ -263,6 +307,13 @@ def test_saturated_is_refused():
     y, u, e = res.y, res.u, np.array([exc.at(k) for k in range(n)])
     with pytest.raises(IdentificationRefused, match='saturated.*rms_nm'):
         identify_plant(y, u, DT, weak, excitation=e)
+
+
+def test_an_unknown_estimator_is_refused_with_the_choices():
+    with pytest.raises(ValueError, match='time_domain, frequency_domain'):
+        IdentifySettings(estimator='kalman')
+    with pytest.raises(ValueError, match='segment_s'):
+        IdentifySettings(segment_s=0.0)
 
 
 def test_a_fall_is_refused():
