@@ -20,6 +20,8 @@ excitation.
 Prints, for the moved test plant of docs/IDENTIFY.md balanced by PD+, at 3 N·m RMS, 60 s:
 the flat default, the best band-shaped profiles (a low band, the mode band, the rest) and the
 line-by-line optimal designs for given targets, which only the true plant can give.
+
+Run ``python -m tools.excitation_design [--scheme NAME] [--check]``.
 """
 
 from __future__ import annotations
@@ -27,12 +29,12 @@ from __future__ import annotations
 import argparse
 import math
 
+from flexbalance.simulation.excitation import ExcitationSettings, RAMP_S
 import numpy as np
 
 RMS_NM = 3.0  # the goal's excitation RMS, N·m
 DURATION_S = 60.0  # the goal's recording length, s
-START_S = 1.0  # excitation start after the first sample, s (as the controller node's default)
-RAMP_S = 0.5  # the excitation's raised-cosine fade (flexbalance.simulation.excitation)
+START_S = ExcitationSettings().start_s  # excitation start after the first sample, s
 NEEDED_SIGMA = 0.018  # I_CoG σ at which 48 of 48 recordings are likely within its 5 % goal
 #: relative goals of the identification (docs/IDENTIFY.md), in the order of :func:`entries`
 GOALS = (0.01, 0.03, 0.03, 0.25, 0.5, 0.5, 0.01, 0.03, 0.03, 0.25, 0.5, 0.5,
