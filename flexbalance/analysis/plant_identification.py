@@ -734,8 +734,9 @@ def refine_time_domain(y, u, dt, start: PlantParameters, free_names, sigma,
                         diff_step=TD_DIFF_STEP)
     plant = _plant_from(sol.x, free, start)
     J = sol.jac
-    # the projection removes 9 states per segment from the degrees of freedom
-    dof = max(1, size - output_error.segments * 9 - len(free))
+    # the projection removes the model's states per segment from the degrees of freedom
+    states = linear_model(plant).A.shape[0]
+    dof = max(1, size - output_error.segments * states - len(free))
     s2 = float(np.sum(sol.fun**2) / dof)
     sv = np.linalg.svd(J, compute_uv=False)
     try:
