@@ -48,6 +48,16 @@ def colcon_install(tmp_path_factory) -> Install:
     return install
 
 
+@pytest.fixture
+def harness():
+    """Give a test ROS nodes in a context of their own (:class:`ros_harness.Harness`)."""
+    from ros_harness import Harness  # imports rclpy: only where a test asks for it
+
+    h = Harness()
+    yield h
+    h.close()
+
+
 @pytest.fixture(scope='module', autouse=True)
 def ros_domain(request):
     """

@@ -19,18 +19,10 @@ from flexbalance.nodes.metrics_node import MetricsNode  # noqa: E402, I100 (afte
 from flexbalance.nodes.ros_params import fill_imu_message, ns_to_stamp, set_torque  # noqa: E402
 from geometry_msgs.msg import WrenchStamped  # noqa: E402
 from rclpy.parameter import Parameter  # noqa: E402
-from ros_harness import Harness  # noqa: E402  (test/ helper)
 from sensor_msgs.msg import Imu, JointState  # noqa: E402
 
 PLANT = nominal_parameters()
 DT_NS = 1_000_000
-
-
-@pytest.fixture
-def harness():
-    h = Harness()
-    yield h
-    h.close()
 
 
 def imu_msg(y, stamp_ns):

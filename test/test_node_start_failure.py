@@ -9,20 +9,12 @@ from flexbalance.nodes.metrics_node import MetricsNode  # noqa: E402
 from flexbalance.nodes.plant_node import PlantNode  # noqa: E402
 from rclpy.exceptions import ParameterException  # noqa: E402
 from rclpy.parameter import Parameter  # noqa: E402
-from ros_harness import Harness  # noqa: E402
 
 NODES = {  # node class, its name, a parameter it refuses at start
     'controller': (ControllerNode, Parameter('scheme', value='no_such_scheme')),
     'plant': (PlantNode, Parameter('command_timeout', value=-1.0)),
     'metrics': (MetricsNode, Parameter('scenario', value='no_such_scenario')),
 }
-
-
-@pytest.fixture
-def harness():
-    h = Harness()
-    yield h
-    h.close()
 
 
 def _names(harness):

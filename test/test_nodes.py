@@ -35,7 +35,6 @@ from flexbalance.simulation.scenarios import impulse_scenario, step_scenario  # 
 from flexbalance.simulation.simulator import simulate  # noqa: E402
 from geometry_msgs.msg import WrenchStamped  # noqa: E402
 from rclpy.parameter import Parameter  # noqa: E402
-from ros_harness import Harness  # noqa: E402  (test/ helper)
 from sensor_msgs.msg import Imu  # noqa: E402
 
 PLANT = PlantParameters()
@@ -44,13 +43,6 @@ DT_NS = 1_000_000
 
 
 # ---- helpers ------------------------------------------------------------------------------------
-@pytest.fixture
-def harness():
-    h = Harness()
-    yield h
-    h.close()
-
-
 def imu_msg(y, stamp_ns, mounting=None):
     msg = Imu()
     msg.header.stamp = ns_to_stamp(stamp_ns)
