@@ -132,8 +132,7 @@ def record(plant, excitation, scheme_name='pd_plus', seed=1, ideal_sensor=False)
 
 def noise_sigma(plant):
     """Return each IMU signal's white-noise σ, quantisation included."""
-    return np.sqrt(np.asarray(plant.imu.noise_variance)
-                   + np.asarray(plant.imu.quantisation) ** 2 / 12.0)
+    return np.sqrt(np.asarray(plant.imu.noise_variance) + plant.imu.quantisation_variance)
 
 
 def jacobian_sigma(plant, y, u, excitation, step=1e-6):

@@ -531,8 +531,7 @@ def noise_variances(y, dt, prior: PlantParameters, band=(0.2, 0.45)):
     f, pxx = welch(y, fs=1.0 / dt, nperseg=min(len(y), 1024), axis=0)
     inband = (f >= band[0] / dt) & (f <= band[1] / dt)
     total = np.median(pxx[inband], axis=0) / (2.0 * dt)
-    quant = 0.0 if prior.imu.ideal else np.asarray(prior.imu.quantisation) ** 2 / 12.0
-    return np.clip(total - quant, 0.0, None)
+    return np.clip(total - prior.imu.quantisation_variance, 0.0, None)
 
 
 def time_domain_fit(plant, y, u, dt, band_hz):
@@ -617,8 +616,7 @@ def forced_modal_response(lam, gain, output, u):
     out = np.zeros(u.shape + (3,))
     for lam_i, beta, c in zip(lam, gain, output.T):
         if abs(lam_i) > 1.0:
-            back = lfilter([-beta / lam_i], [1.0, -1.0 / lam_i], u[:, ::-1], axis=1)[:, ::-1]
-            mode = back
+            mode = lfilter([-beta / lam_i], [1.0, -1.0 / lam_i], u[:, ::-1], axis=1)[:, ::-1]
         else:
             mode = lfilter([0.0, beta], [1.0, -lam_i], u, axis=1)
         out += np.real(mode[:, :, None] * c[None, None, :])
@@ -853,12 +851,11 @@ def identify_plant(y, u, dt, prior: PlantParameters, excitation=None,
     else:
         warnings.append('several parameters are poorly determined: see fixed and the CI95s')
     noise = noise_variances(y, dt, prior, settings.noise_band_hz)
-    frequency_domain_plant = plant.replace(
-        imu=ImuParameters(tuple(noise), prior.imu.quantisation, prior.imu.ideal))
+    imu = ImuParameters(tuple(noise), prior.imu.quantisation, prior.imu.ideal)
+    frequency_domain_plant = plant.replace(imu=imu)
     estimator, refinement = 'frequency_domain', None
     if settings.estimator == 'time_domain':
-        quant = 0.0 if prior.imu.ideal else np.asarray(prior.imu.quantisation) ** 2 / 12.0
-        sigma = np.sqrt(np.clip(noise + quant, 1e-30, None))
+        sigma = np.sqrt(np.clip(noise + prior.imu.quantisation_variance, 1e-30, None))
         try:
             refined, refined_ci, refinement = refine_time_domain(
                 y, u, dt, plant, info['free'], sigma,
@@ -872,8 +869,7 @@ def identify_plant(y, u, dt, prior: PlantParameters, excitation=None,
             else:
                 warnings.append('time-domain refinement did not lower the output error: the '
                                 'frequency-domain estimate is kept')
-    plant = plant.replace(imu=ImuParameters(tuple(noise), prior.imu.quantisation,
-                                            prior.imu.ideal))
+    plant = plant.replace(imu=imu)
     parameters = {}
     for name in MODE_FIELDS:
         parameters[name] = {'value': list(getattr(plant, name)), 'ci95': []}

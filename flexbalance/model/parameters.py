@@ -110,6 +110,13 @@ class ImuParameters:
         object.__setattr__(self, 'quantisation', quant)
         object.__setattr__(self, 'ideal', bool(self.ideal))
 
+    @property
+    def quantisation_variance(self) -> np.ndarray:
+        """Return the quantisation's variance ``Δ²/12`` per signal (SI units²; 0 if ideal)."""
+        if self.ideal:
+            return np.zeros(3)
+        return np.asarray(self.quantisation) ** 2 / 12.0
+
 
 @dataclass(frozen=True)
 class PlantParameters:
