@@ -102,6 +102,11 @@ class Goal:
     def needs_reference(self) -> bool:
         return self.relative_to is not None and self.reference is None
 
+    def _check_resolved(self) -> None:
+        if self.needs_reference:
+            raise GoalError(f'goal {self.name!r}: its limit is relative to {self.relative_to}; '
+                            'resolve it first')
+
     def resolved(self, reference: float) -> 'Goal':
         """Return the goal with its limit ``reference + offset`` (the file's ``limit``)."""
         if not self.needs_reference:
@@ -159,9 +164,7 @@ class Goal:
         """Return True if a constraint is satisfied by ``value`` (objectives: if finite)."""
         if not self.is_constraint:
             return value is not None and math.isfinite(value)
-        if self.needs_reference:
-            raise GoalError(f'goal {self.name!r}: its limit is relative to {self.relative_to}; '
-                            'resolve it first')
+        self._check_resolved()
         return self.as_requirement().met(value)
 
     def violation(self, value: float, offset: float = 0.0) -> float:
@@ -171,9 +174,7 @@ class Goal:
         The limit is tightened by the margin and by ``offset`` (in the measure's unit); NaN or
         inf count :data:`VIOLATION_CAP`.
         """
-        if self.needs_reference:
-            raise GoalError(f'goal {self.name!r}: its limit is relative to {self.relative_to}; '
-                            'resolve it first')
+        self._check_resolved()
         if value is None or not math.isfinite(value):
             return VIOLATION_CAP
         tighten = self.margin * self.norm + offset

@@ -60,9 +60,14 @@ def box_violations(goals, measures, over=('variants', 'margin_box')) -> np.ndarr
     for g in goals.hard:
         if g.over not in over or g.measure not in BOX_MEASURES:
             continue
-        values = np.asarray(measures[g.measure], dtype=float)
-        bad |= np.array([not g.met(float(v)) if math.isfinite(v) else True for v in values])
+        bad |= _missed(g, measures[g.measure])
     return bad
+
+
+def _missed(goal, values) -> np.ndarray:
+    """Per plant: True where ``goal`` is missed (a NaN or inf value misses it)."""
+    values = np.asarray(values, dtype=float)
+    return np.array([not (math.isfinite(v) and goal.met(float(v))) for v in values], dtype=bool)
 
 
 def _violates(goals, worst, over=('variants', 'margin_box')) -> bool:
@@ -95,7 +100,7 @@ def check_box(cls, params, nominal, goals, variation=VARIATION, seed=0):
         if g.over == 'nominal' or g.measure not in PEAK_MEASURES:
             continue
         values = np.asarray(mc.measures[g.measure], dtype=float)
-        missed = np.array([not (math.isfinite(v) and g.met(float(v))) for v in values])
+        missed = _missed(g, values)
         if np.any(missed & np.isfinite(values)):
             j = int(np.nanargmax(np.where(missed, values, -np.inf)))
             found[f'{g.name}_draw'] = box.plant(mc.unit[j])
