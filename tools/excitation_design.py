@@ -29,6 +29,7 @@ from __future__ import annotations
 import argparse
 import math
 
+from flexbalance.analysis.plant_identification import ENTRIES
 from flexbalance.simulation.excitation import ExcitationSettings, RAMP_S
 import numpy as np
 
@@ -36,7 +37,7 @@ RMS_NM = 3.0  # the goal's excitation RMS, N·m
 DURATION_S = 60.0  # the goal's recording length, s
 START_S = ExcitationSettings().start_s  # excitation start after the first sample, s
 NEEDED_SIGMA = 0.018  # I_CoG σ at which 48 of 48 recordings are likely within its 5 % goal
-#: relative goals of the identification (docs/IDENTIFY.md), in the order of :func:`entries`
+#: relative goals of the identification (docs/IDENTIFY.md), in the order of ``ENTRIES``
 GOALS = (0.01, 0.03, 0.03, 0.25, 0.5, 0.5, 0.01, 0.03, 0.03, 0.25, 0.5, 0.5,
          0.03, 0.05, 0.05, 0.10)
 
@@ -52,13 +53,6 @@ def moved_plant():
         antiresonance_damping=(0.012, 0.02, 0.02),
         length=0.95, mass=64.0, inertia_cog=9.5, actuator_time_constant=0.03,
     )
-
-
-def entries():
-    """Return the 16 free entries of the identification, (field, index or None)."""
-    from flexbalance.analysis.plant_identification import MODE_FIELDS, SCALAR_FIELDS
-
-    return [(n, i) for n in MODE_FIELDS for i in range(3)] + [(n, None) for n in SCALAR_FIELDS]
 
 
 def scaled(plant, entry, factor):
@@ -148,7 +142,7 @@ def jacobian_sigma(plant, y, u, excitation, step=1e-6):
     span = slice(active[0], active[-1] + 1)
     output_error = SegmentedOutputError(y[span], u[span], plant.sample_period,
                                         noise_sigma(plant))
-    free = entries()
+    free = ENTRIES
     r0 = output_error(plant)
     J = np.empty((len(r0), len(free)))
     for j, entry in enumerate(free):
@@ -186,7 +180,7 @@ class FisherDesign:
         y, u, r = record(plant, np.zeros(self.n), scheme_name, seed=seed)
         noise_power = np.abs(np.fft.rfft(u[span])) ** 2
         noise_power[0] = 0.0
-        free = entries()
+        free = ENTRIES
         f = self.frequency_hz[1:]
         G0 = model_response(plant, f, dt)
         dG = np.empty(G0.shape + (len(free),), dtype=complex)
@@ -320,7 +314,7 @@ def main(argv=None) -> int:
     only[14] = 1e-3
     candidates['line-optimal for I_CoG alone'] = design.optimal(only, floor=5e-4,
                                                                 iterations=1500)
-    icog = [nm for nm, _ in entries()].index('inertia_cog')
+    icog = [nm for nm, _ in ENTRIES].index('inertia_cog')
     for name, power in candidates.items():
         print(_row(name, design.sigma(power)))
         rms, duration = design.needed(power, icog, NEEDED_SIGMA)

@@ -56,6 +56,9 @@ MODE_FIELDS = (
     'antiresonance_damping',
 )
 SCALAR_FIELDS = ('length', 'mass', 'inertia_cog', 'actuator_time_constant')
+#: Every entry a fit may free, in the fits' order: (field, mode index) or (field, None).
+ENTRIES = tuple((name, i) for name in MODE_FIELDS for i in range(3)) + tuple(
+    (name, None) for name in SCALAR_FIELDS)
 #: Fields of config/plant.yaml never taken from the data.
 ALWAYS_FIXED = ('gravity', 'torque_max', 'imu.quantisation')
 SIGNALS = ('phi_m', 'dphi_m', 'a_m')
@@ -459,9 +462,7 @@ def fit_plant(responses: FrequencyResponses, prior: PlantParameters, dt, fixed_n
 
     """
     start = start or prior
-    entries = [(name, i) for name in MODE_FIELDS for i in range(3)]
-    entries += [(name, None) for name in SCALAR_FIELDS]
-    free = [e for e, nm in zip(entries, _names(entries)) if nm not in set(fixed_names)]
+    free = [e for e, nm in zip(ENTRIES, _names(ENTRIES)) if nm not in set(fixed_names)]
     f = responses.frequency_hz
     Ty, Tu = responses.joint[:, :3], responses.joint[:, 3:4]
     cov = responses.joint_covariance
@@ -714,9 +715,7 @@ def refine_time_domain(y, u, dt, start: PlantParameters, free_names, sigma,
         ``cost`` at start and end, ``residual_variance_ratio``, Jacobian condition and rank.
 
     """
-    entries = [(name, i) for name in MODE_FIELDS for i in range(3)]
-    entries += [(name, None) for name in SCALAR_FIELDS]
-    free = [e for e, nm in zip(entries, _names(entries)) if nm in set(free_names)]
+    free = [e for e, nm in zip(ENTRIES, _names(ENTRIES)) if nm in set(free_names)]
     output_error = SegmentedOutputError(y, u, dt, sigma, segment_samples)
     size = output_error.size
 
