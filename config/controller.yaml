@@ -32,7 +32,7 @@ controller:
     # kalman_lqr (SPEC §2.8): no section, so its default preset "robust" applies — the tuner's
     # result on the ±20 % box, shipped in flexbalance/schemes/presets/kalman_lqr/
     # (docs/TUNING.md); keys given here override it one by one
-    # --- self-tuning notch schemes (issue 7, docs/ADAPTIVE_NOTCH.md) ---
+    # --- self-tuning notch schemes (SPEC §2.9–2.10, docs/ADAPTIVE_NOTCH.md) ---
     # pd_adaptive_notch, pd_adaptive_notch_daf: no section, so their default preset "tuned"
     # applies (docs/ADAPTIVE_NOTCH.md: the initial design, then notches and modal damping follow
     # the probe estimates); keys given here override it one by one. The tuner's "robust" presets
@@ -49,7 +49,7 @@ controller:
     # --- the IMU driver (docs/NODES.md "Connecting a real IMU"); read-only ---
     sample_rate: 1000.0     # Hz, the IMU's rate (100-1000): every scheme is designed at it
     orientation_source: auto  # message | estimate (tilt estimator) | auto (message if present)
-    tilt:                   # the tilt estimator (flexbalance/estimation/tilt.py)
+    tilt:                   # the tilt estimator (flexbalance/imu/tilt.py)
       time_constant: 1.0    # s, crossover: accelerometer below 1/tau, gyro above
       bias_time_constant: 10.0  # s, gyro-bias estimate; 0 = none
     timeout: 0.1            # s without a valid IMU sample → timeout_action
@@ -57,7 +57,7 @@ controller:
     frame_id: base_link     # header.frame_id of the command
     diagnostics_period: 0.5 # s, /diagnostics
     plant_config: ""        # plant file the schemes are designed for; "" = installed config/plant.yaml
-    # --- reliability (flexbalance/safety.py, docs/RELIABILITY.md); all read-only ---
+    # --- reliability (flexbalance/safety/, docs/RELIABILITY.md); all read-only ---
     imu_frame_id: imu_link        # expected IMU header.frame_id; "" = accept any
     limits:
       max_angle: 1.5707963        # rad, |phi_m| above → sample rejected (torso below horizontal)

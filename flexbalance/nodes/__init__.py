@@ -9,7 +9,8 @@ ROS 2 nodes: thin shells around the pure core (the only package that imports rcl
 * :mod:`.runner` — the one ``main()`` of every executable: executor, signals, exit codes;
   :mod:`.process_control` — real-time settings and dying with the launcher (no rclpy).
 * :mod:`.ros_params` — ROS parameters ↔ dataclasses; :mod:`.messages` — message helpers;
-  :mod:`.qos` — every topic's QoS profile; :mod:`.schedule` — values scheduled by stamp;
+  :mod:`.qos` — every topic's QoS profile; values scheduled by stamp are
+  :class:`flexbalance.topics.Schedule`;
   :mod:`.rclpy_compat` — the rclpy internals used, with the reasons.
 
 Their policy (timeouts, conflicts, statistics, status) is pure, in :mod:`flexbalance.runtime`.

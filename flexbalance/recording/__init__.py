@@ -2,7 +2,7 @@
 Recorded runs as rosbag2 bags (MCAP or sqlite3), without a ROS installation.
 
 * :mod:`.bag` — the crash-safe :class:`~.bag.BagWriter` the metrics node and the offline
-  exporter use, and :func:`~.bag.open_bag` / :func:`~.bag.read_run` that read any rosbag2 bag
+  exporter use, and :func:`~.bag.open_bag` / :func:`~.run.load_run` that read any rosbag2 bag
   (``ros2 bag record``'s too) into sample-aligned arrays, with clear errors for missing topics,
   wrong message types and gaps.
 * :mod:`.messages` — the standard messages (``sensor_msgs/Imu`` per REP 145,

@@ -425,7 +425,7 @@ def tune_to_directory(name, out_dir, *, goals_path=None, variants=None, plant=No
     goals_path : path, optional
         Goals file (default ``config/tune_goals.yaml``).
     variants : str, optional
-        Plant set: ``robust`` (default; the box, :func:`~flexbalance.tuning.robust.robust_tune`)
+        Plant set: ``robust`` (default; the box of SPEC §6, :func:`robust_tune`)
         or one of :func:`~flexbalance.tuning.variants.variant_set`.
     plant : PlantParameters, optional
         Nominal plant (default: nominal LOLA).
