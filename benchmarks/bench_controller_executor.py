@@ -13,8 +13,8 @@ own figures from its ``/diagnostics`` (IMU rate received, callback cost median /
 report; the medians over the reports are printed) and how long each process takes to stop
 after SIGTERM (the plant writes its statistics then).
 
-Goals (issue 11, quiet machine): 0 samples lost, latency p99 < 1 ms, callback p99 < 60 µs,
-CPU < 35 % of a core per process.
+Goals (docs/BENCHMARKS.md, quiet machine): 0 samples lost, latency p99 < 1 ms, callback p99
+< 60 µs, CPU < 35 % of a core per process.
 
 Run:  PYTHONPATH=. .venv/bin/python benchmarks/bench_controller_executor.py [--duration 60]
 """

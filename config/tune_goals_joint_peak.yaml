@@ -1,5 +1,5 @@
 # `flexbalance tune SCHEME --goals config/tune_goals_joint_peak.yaml`: the default goals and a
-# hard goal on the worst first |G_d| peak over the box's plants (issue 25): no worse than the
+# hard goal on the worst first |G_d| peak over the box's plants (SPEC §6): no worse than the
 # hand preset's worst first peak over report §5's one-at-a-time variants + 1 dB (the tuner
 # computes that reference per scheme; `limit` is the offset). docs/TUNING.md.
 extends: tune_goals.yaml

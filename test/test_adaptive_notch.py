@@ -1,5 +1,5 @@
 """
-Tests of the self-tuning notch schemes (flexbalance.schemes.pd_adaptive_notch, issue 16).
+Tests of the self-tuning notch schemes (flexbalance.schemes.pd_adaptive_notch, SPEC §2.9).
 
 Independent expectations: the canonical-form Tustin notch of ``filters`` (a second
 realisation), the exact response ``e^{jθ}`` the rotated band-pass is built to have, the residue
@@ -212,7 +212,7 @@ def tracked_or_wide(diag, true_hz):
 @pytest.mark.parametrize('seed', [0, 1, 2])
 def test_done_when_all_modes_tracked_and_peaks_below_the_fixed_schemes(seed):
     """
-    Meet issue 16's done-when on the ±20 % frequency and first-pair variants.
+    Track every mode and beat the fixed schemes on the ±20 % frequency and first-pair variants.
 
     One batch run of CONVERGENCE_TIME_S: every mode confident within 2 % or unconfirmed with a
     wide notch;

@@ -51,7 +51,11 @@ _COST = r'\b(?:cost|costs|costing|take|takes|taking|took|spend|spends|spending|s
 _QUALIFIER = r'about|around|roughly|only|just|up to|at most|less than|more than|[≈~<>≤≥]'
 _FILLER = rf'(?:\s*(?:{_QUALIFIER}))*\s*'
 RULES = {
-    'issue number': re.compile(r'\bissues?\s?#?\d+', re.IGNORECASE),
+    # "issue 12", "issues 7 and 16", a bare "#3" (not "ros2/rclpy#1473": another project's),
+    # a branch name such as "i26"
+    'issue number': re.compile(
+        r'\bissues?\s?#?\d+|(?<![\w/&])#\d+\b|(?-i:\bi\d{2,}[a-z]*\b)', re.IGNORECASE
+    ),
     'cost figure': re.compile(
         rf'{_COST}{_FILLER}{_DURATION}'  # "each costs 20–100 µs"
         rf'|{_DURATION}[^.;:()\[\]]{{0,25}}?{_COST}'  # "26 of the 32 µs an IMU message took"

@@ -34,9 +34,9 @@ from tools.deployed import (
 pytestmark = pytest.mark.slow  # colcon-installed executables as separate processes
 
 pytest.importorskip('rclpy')
-# the executables spin the EventsExecutor through the runner of issue 11; with the
+# the executables spin the EventsExecutor through the node runner; with the
 # SingleThreadedExecutor a 1 kHz loop over two Python processes loses samples (docs/NODES.md)
-pytest.importorskip('flexbalance.nodes.runner', reason='needs the node runner (issue 11)')
+pytest.importorskip('flexbalance.nodes.runner', reason='needs the node runner')
 
 PLANT = nominal_parameters()
 LOOP_S = 3.0

@@ -1,4 +1,4 @@
-"""Schemes designed at the IMU's sample rate (issue 12), and the rate report's measures."""
+"""Schemes designed at the IMU's sample rate, and the rate report's measures."""
 
 import cmath
 import math

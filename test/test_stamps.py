@@ -23,7 +23,7 @@ PLANT = PlantParameters()
 
 
 def test_delayed_first_sample_after_a_restart_does_not_make_the_stream_future():
-    # issue 11: after stamps.reset() a delayed first sample set the baseline, and the on-time
+    # a regression: after stamps.reset() a delayed first sample set the baseline, and the on-time
     # samples after it were rejected as "future" until the next timeout
     m = StampMonitor()
     for k in range(50):  # a settled stream, 0.2 ms latency
@@ -179,7 +179,7 @@ def controller(scheme='pd_plus', **kw):
 
 
 def test_low_rate_check_does_not_flap_on_its_threshold():
-    # issue 12: a 500 Hz stream at a 1 kHz design sits on min_rate_fraction = 0.5
+    # a 500 Hz stream at a 1 kHz design sits on min_rate_fraction = 0.5
     sc = controller(rate_tolerance=0.0)
     rng = np.random.default_rng(3)
     t = 0
