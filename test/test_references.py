@@ -19,8 +19,8 @@ flexbalance/, tools/, benchmarks/ and test/ (through :func:`test_code_text.texts
   flexbalance/, a
   ``:func:``, ``:class:``, ``:meth:``, ``:data:`` or ``:attr:`` names an object the package
   defines or imports — as Sphinx reads them: ``flexbalance.x.name`` exactly, ``.x.name`` as
-  the end of some object's full name (``:mod:`.schedule``` in nodes/ asks for a module called
-  ``schedule`` somewhere); unqualified names are not checked;
+  the end of some object's full name (a ``:mod:`` role naming ``.schedule`` asks for a module
+  called ``schedule`` somewhere); unqualified names are not checked;
 * **specification sections**: every ``SPEC §N`` or ``SPEC §N.M`` (with the sections listed
   after it: ``SPEC §1.4/§1.5``, ``SPEC §2.2–2.5``, ``SPEC §1.2, §1.5``) in every tracked text
   file has its section in docs/SPEC.md, as a heading ``§N.M`` with the anchor ``sec-N.M``;

@@ -1,5 +1,5 @@
 """
-Robustness of the self-tuning schemes after convergence (SPEC §4).
+Robustness of the self-tuning schemes after convergence (SPEC §4.3, §6.5).
 
 A scheme that re-designs itself while running (``adapts_online``: pd_adaptive_notch*) is not
 judged at its initial ("frozen") design: on every plant variant its noisy closed loop runs for

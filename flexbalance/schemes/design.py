@@ -1,5 +1,5 @@
 """
-Design tools for the model-based schemes (SPEC §2, "Design tools").
+Design tools for the model-based schemes (SPEC §2.11).
 
 Everything here is plain numpy/scipy on arrays, so a user can redo or check a scheme's design
 by hand:

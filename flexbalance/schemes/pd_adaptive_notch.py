@@ -1,8 +1,8 @@
 """
 Self-tuning notch schemes: PD+ with notches and modal damping that follow the structural modes.
 
-``pd_adaptive_notch`` (and ``pd_adaptive_notch_daf``, the same with ``− K_A s a_m`` on the raw
-acceleration).  With the estimates ``ω̂_i = 2π f̂_i`` of
+``pd_adaptive_notch`` (SPEC §2.9; and ``pd_adaptive_notch_daf``, SPEC §2.10, the same with
+``− K_A s a_m`` on the raw acceleration).  With the estimates ``ω̂_i = 2π f̂_i`` of
 :class:`~flexbalance.estimation.modal_probe.ModalProbeTracker` (the open-loop response
 ``u → s·a_m`` measured with a small probe torque ``p`` the scheme adds to its command)::
 

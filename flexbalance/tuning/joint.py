@@ -1,9 +1,9 @@
 """
-Joint robustness over the plant box: Monte Carlo, worst-case search, parametric margin.
+Joint robustness over the plant box (SPEC §6): Monte Carlo, worst-case search, parametric margin.
 
 The **box** scales seven groups of the physical parameters a real robot's model gets wrong,
 each by an independent factor in ``[1 − s·V, 1 + s·V]`` (``V`` the variation, 0.2 for ±20 %;
-``s`` the box scale, 1 for the SPEC box), jointly:
+``s`` the box scale, 1 for the ±20 % box), jointly:
 
 ==================  ==================================================================
 group               fields scaled (:class:`~flexbalance.model.parameters.PlantParameters`)

@@ -9,8 +9,9 @@ Every set starts with the nominal plant (the one the scheme is designed for).
   SPEC study (all structural frequencies, the first pair, all damping ratios, ``l``,
   ``I_CoG``) by independent uniform factors in ``[1 − V, 1 + V]`` (V = 0.2 by default),
   seeded;
-* ``joint:N`` or ``joint:N:V`` — nominal + N joint draws over the box of the seven groups of
-  :mod:`flexbalance.tuning.joint` (the five above, mass and actuator time constant), seeded;
+* ``joint:N`` or ``joint:N:V`` — nominal + N joint draws over the box of SPEC §6, its seven
+  groups (:mod:`flexbalance.tuning.joint`: the five above, mass and actuator time constant),
+  seeded;
 * ``robust`` — what ``flexbalance tune`` uses by default: the ten SPEC variants and joint
   draws, grown by the worst plants the worst-case search finds (:mod:`flexbalance.tuning.robust`;
   as a fixed set here: its first round);
