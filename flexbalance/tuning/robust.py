@@ -3,16 +3,16 @@ Tuning for the plant box, not its corners: tune → search → add the worst pla
 
 The ``robust`` plant set of ``flexbalance tune`` (its default) starts from SPEC §4's ten
 one-at-a-time corners and :data:`JOINT_DRAWS` joint draws over the ±20 % box of the seven groups
-(SPEC §6, :mod:`flexbalance.tuning.joint`).  After each tuning round the winner's linear loop
-is checked on the box: a joint Monte Carlo of :data:`CHECK_DRAWS` draws and the worst-case
-search from its worst samples.  If a plant found there violates a hard goal over the plants
-(``stable``, ``disk_margin``), that plant and the worst draw join the set.  The search also runs
-on the box scaled to the parametric-margin goal :data:`~flexbalance.tuning.joint.SCALE_GOAL`: a plant of
+(SPEC §6, :mod:`flexbalance.tuning.joint`). After each tuning round the winner's linear loop is
+checked on the box: a joint Monte Carlo of :data:`CHECK_DRAWS` draws and the worst-case search
+from its worst samples. If a plant found there violates a hard goal over the plants (``stable``,
+``disk_margin``), that plant and the worst draw join the set. The search also runs on the box
+scaled to the parametric-margin goal :data:`~flexbalance.tuning.joint.SCALE_GOAL`: a plant of
 least merit found there that violates a hard goal ``over: margin_box`` (``stable``; not the disk
-margin, which is asked on the ±20 % box only) joins the set as a plant of the scaled box.  The
+margin, which is asked on the ±20 % box only) joins the set as a plant of the scaled box. The
 scheme is then tuned again from the last winner — at most :data:`ROUNDS` rounds
-(:func:`flexbalance.tuning.tuner.robust_tune`).  The result carries the final check, the
-plants added and, in ``tune.json``, the joint robustness and the parametric margin of the tuned
+(:func:`flexbalance.tuning.tuner.robust_tune`). The result carries the final check, the plants
+added and, in ``tune.json``, the joint robustness and the parametric margin of the tuned
 parameters and of the preset (:func:`~flexbalance.tuning.joint.robustness_summary`).
 """
 
