@@ -85,19 +85,20 @@ def tracked_files():
     return result
 
 
+@functools.lru_cache(maxsize=None)
 def python_texts(name):
-    """Yield ``(line, text)``: the docstrings and comment blocks of the Python file ``name``."""
-    yield from texts((ROOT / name).read_text())
+    """Return ``[(line, text)]``: the docstrings and comment blocks of the Python file ``name``."""
+    return tuple(texts((ROOT / name).read_text()))
 
 
+@functools.lru_cache(maxsize=None)
 def prose(name):
-    """Yield ``(line, text)`` of a file whose references are read, or nothing."""
+    """Return ``[(line, text)]`` of a file whose references are read (empty for any other)."""
     if name.endswith('.py'):
-        if name.split('/')[0] in PYTHON_TREES:
-            yield from python_texts(name)
-    elif name.endswith('.md') or name.startswith('config/'):
-        for number, line in enumerate((ROOT / name).read_text().splitlines(), 1):
-            yield number, line
+        return python_texts(name) if name.split('/')[0] in PYTHON_TREES else ()
+    if name.endswith('.md') or name.startswith('config/'):
+        return tuple(enumerate((ROOT / name).read_text().splitlines(), 1))
+    return ()
 
 
 # ---- paths -----------------------------------------------------------------------------------
