@@ -1,7 +1,7 @@
 """
-The ``flexbalance`` command line: model, schemes, simulate, report, tune, demo.
+The ``flexbalance`` command line: nine subcommands, each a thin shell over the pure core.
 
-Every subcommand is a thin shell over the pure core; ``flexbalance <cmd> --help`` documents it.
+model, schemes, simulate, report, tune, analyze, identify, reindex, demo (``--help`` on each).
 """
 
 from __future__ import annotations
