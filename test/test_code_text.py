@@ -9,7 +9,8 @@ comments through :mod:`tokenize` (consecutive comment lines as one text), whites
 
 The rule, narrow on purpose so that legitimate text never trips it.  A text fails on
 
-* **an issue number**: ``issue 12``, ``issues 7 and 16``, ``issue #3``;
+* **an issue number**: ``issue 12``, ``issues 7 and 16``, ``issue #3``, a bare ``#3``, a branch
+  name such as ``i26`` (test/test_references.py applies this rule to every tracked file);
 * **a cost figure**: a duration (a number or a range such as ``20–100``, then ``ns``, ``µs``,
   ``us``, ``ms`` or ``s``) right after a cost word — *cost*, *take*/*took*, *spend*/*spent*
   in any form — with at most a qualifier between (*about*, *up to*, *less than*, ``≈``, ``<``
@@ -51,10 +52,10 @@ _COST = r'\b(?:cost|costs|costing|take|takes|taking|took|spend|spends|spending|s
 _QUALIFIER = r'about|around|roughly|only|just|up to|at most|less than|more than|[≈~<>≤≥]'
 _FILLER = rf'(?:\s*(?:{_QUALIFIER}))*\s*'
 RULES = {
-    # "issue 12", "issues 7 and 16", a bare "#3" (not "ros2/rclpy#1473": another project's),
-    # a branch name such as "i26"
+    # "issue 12", "issues 7 and 16", a bare "#3" (not "ros2/rclpy#1473": another project's; not
+    # the anchor "#3-identification"), a branch name such as "i26"
     'issue number': re.compile(
-        r'\bissues?\s?#?\d+|(?<![\w/&])#\d+\b|(?-i:\bi\d{2,}[a-z]*\b)', re.IGNORECASE
+        r'\bissues?\s?#?\d+|(?<![\w/&])#\d+(?![\w-])|(?-i:\bi\d{2,}[a-z]*\b)', re.IGNORECASE
     ),
     'cost figure': re.compile(
         rf'{_COST}{_FILLER}{_DURATION}'  # "each costs 20–100 µs"

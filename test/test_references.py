@@ -23,7 +23,8 @@ flexbalance/, tools/, benchmarks/ and test/ (through :func:`test_code_text.texts
   called ``schedule`` somewhere); unqualified names are not checked;
 * **specification sections**: every ``SPEC §N`` or ``SPEC §N.M`` (with the sections listed
   after it: ``SPEC §1.4/§1.5``, ``SPEC §2.2–2.5``, ``SPEC §1.2, §1.5``) in every tracked text
-  file has its section in docs/SPEC.md, as a heading ``§N.M`` with the anchor ``sec-N.M``;
+  file has its section in docs/SPEC.md, as a heading ``§N.M`` with the anchor ``sec-N.M``
+  (and so has every bare ``§N.M`` inside docs/SPEC.md);
 * **no issue number** in any tracked text file: the pattern of ``test_code_text.RULES``
   (``issue 12``, ``issues 7 and 16``, ``#3``, a branch name such as ``i26``) everywhere —
   Markdown, YAML, code and strings alike; an upstream project's issue is written with its
@@ -354,6 +355,13 @@ def test_the_citation_check_reads_lists_and_ranges(text, sections):
     assert cited_sections(text) == sections
 
 
+def test_the_specification_cites_its_own_sections():
+    # inside docs/SPEC.md a bare "§2.9" is one of its own sections
+    text = SPEC.read_text()
+    cited = set(re.findall(r'§(\d+(?:\.\d+)?)', text))
+    assert cited <= spec_sections(), sorted(cited - spec_sections())
+
+
 def test_every_section_of_the_specification_is_found():
     # the shared numbering is kept, so that no citation had to change
     expected = {'1', '2', '3', '4', '5', '6'} | {f'1.{i}' for i in range(1, 7)}
@@ -365,6 +373,7 @@ def test_every_section_of_the_specification_is_found():
     ('see issue 12', True), ('issues 7 and 16', True), ('fixed in #3', True),
     ('the branch i26 did it', True), ('on i34spec', True),
     ('upstream ros2/rclpy#1473', False), ('i0 = sent.index(x)', False), ('a #fff colour', False),
+    ('[the method](#3-identification)', False),
 ])
 def test_the_issue_rule_reads_every_form(text, caught):
     assert bool(RULES['issue number'].search(text)) is caught
