@@ -71,10 +71,20 @@ _CODE_SPAN = re.compile(r'``?[^`]+``?')
 _ANCHOR = re.compile(r'<a id="([^"]+)"></a>')
 
 
+# what a source tree without git holds that is not the repository's
+UNTRACKED = {'.git', '.venv', '.pytest_cache', 'out', 'build', 'install', 'log'}
+
+
 def tracked_files():
     """Return the repository's tracked files (relative paths), text files only."""
-    out = subprocess.run(['git', 'ls-files', '-z'], cwd=ROOT, capture_output=True, check=True)
-    names = [n for n in out.stdout.decode().split('\0') if n]
+    try:
+        out = subprocess.run(['git', 'ls-files', '-z'], cwd=ROOT, capture_output=True,
+                             check=True)
+        names = [n for n in out.stdout.decode().split('\0') if n]
+    except (OSError, subprocess.CalledProcessError):  # a source tree without git: all of it
+        names = [p.relative_to(ROOT).as_posix() for p in ROOT.rglob('*')
+                 if p.is_file() and not UNTRACKED & set(p.relative_to(ROOT).parts)
+                 and '__pycache__' not in p.parts]
     result = []
     for name in names:
         path = ROOT / name
