@@ -20,6 +20,7 @@ rclpy = pytest.importorskip('rclpy')
 from flexbalance.model.parameters import ParameterError, PlantParameters  # noqa: E402, I100
 from flexbalance.nodes.controller_node import ControllerNode  # noqa: E402
 from flexbalance.nodes.inprocess import InProcessLoop  # noqa: E402
+from flexbalance.schemes.base import SchemeParameterError  # noqa: E402
 from flexbalance.schemes.registry import make_scheme, scheme_names  # noqa: E402
 from flexbalance.simulation.scenarios import step_scenario  # noqa: E402
 from flexbalance.simulation.simulator import simulate  # noqa: E402
@@ -59,6 +60,13 @@ CASES = [
     ),
     ([Parameter('roo_pd.observer_pole_split', value=0.0)], ['roo_pd.observer_pole_split', 'pole']),
     ([Parameter('roo_pd.k_d', value=0.0)], ['roo_pd.k_d', 'not be stable']),
+    # gains that would make the robot fall: beyond the gain's bound, or within it but unstable
+    # on the design plant (the running scheme's or another one's), the figure in the reason
+    ([Parameter('pd_plus.k_p', value=1.0e12)], ['pd_plus.k_p']),
+    ([Parameter('pd_plus.k_p', value=1.0e6)], ['pd_plus.k_p']),
+    ([Parameter('pd_plus.k_p', value=3.0e4)], ['pd_plus', 'refused', 'spectral radius 1.00']),
+    ([Parameter('pd_plus.k_p', value=5000.0)], ['pd_plus', 'refused', 'disk margin α = 0.0']),
+    ([Parameter('pd_notch.k_p', value=9.0e4)], ['pd_notch', 'spectral radius 1.0']),
     # read-only safety limits, an undeclared (typo'd) name
     ([Parameter('limits.max_angle', value=3.0)], ['limits.max_angle', 'read-only']),
     ([Parameter('pd_plus.kp', value=1000.0)], ['pd_plus.kp']),
@@ -155,3 +163,20 @@ def test_controller_process_exits_with_the_reason_on_a_typo_file(tmp_path):
     )
     assert proc.returncode == 2, proc.stderr[-2000:]
     assert 'pd_plus.k_pp' in proc.stderr and 'did you mean pd_plus.k_p' in proc.stderr
+
+
+@pytest.mark.parametrize('override', [
+    Parameter('pd_plus.k_p', value=3.0e4),  # the scheme it would run
+    Parameter('pd_notch.k_p', value=9.0e4),  # one it could be swapped to
+])
+def test_gains_given_at_launch_that_would_make_it_fall_stop_the_start(override):
+    ctx = Context()
+    rclpy.init(context=ctx)
+    try:
+        with pytest.raises(SchemeParameterError) as err:
+            ControllerNode(context=ctx, parameter_overrides=[override])
+        text = str(err.value)
+        assert 'cannot start' in text and override.name.split('.')[0] in text
+        assert 'spectral radius' in text
+    finally:
+        rclpy.try_shutdown(context=ctx)

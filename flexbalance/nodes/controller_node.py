@@ -40,7 +40,7 @@ from .diagnostics import DiagnosticsPublisher, publisher_names, to_diagnostic
 from .excitation_output import ExcitationOutput
 from .imu_input import imu_input_from_node
 from .messages import ImuReader, SerializedCommand, UndecodableMessage
-from .rclpy_compat import NamedReasons
+from .rclpy_compat import NamedReasons, parameter_overrides
 from .ros_params import mounting_from_node
 from .runner import destroyed_if_it_cannot_start, run_nodes
 from ..imu.decoder import ImuDecoder
@@ -89,7 +89,8 @@ class ControllerNode(NamedReasons, Node):
         try:
             scheme = self.schemes.build(s.scheme, {})
             safety = safety_config_from_node(self)
-            self.schemes.fallback()  # check it can be built now, not at the first fault
+            # the fallback built now, not at the first fault; every launch-time gain checked
+            self.schemes.check_at_start(parameter_overrides(self))
         except (SchemeParameterError, SafetyError, ValueError) as exc:
             raise SchemeParameterError(f'controller: cannot start: {exc}') from None
         self.bounds = safety.bounds

@@ -41,6 +41,7 @@ from ..safety.stamps import StampPolicy
 from ..schemes.base import SchemeParameterError
 from ..schemes.registry import scheme_class, scheme_names
 from ..simulation.excitation import ExcitationSettings
+from ..tuning.stability import check_stable_with_margin
 from ..units import param
 
 TIMEOUT_ACTIONS = ('zero', 'hold')
@@ -207,6 +208,10 @@ class SchemeBuilder:
     """
     Designs schemes from the node's ``<scheme>.<field>`` parameters (and proposed changes).
 
+    Every scheme it builds is refused unless stable on the design plant with the stated
+    margin (:func:`~flexbalance.tuning.stability.check_stable_with_margin`): gains that would
+    make the robot fall never run, at start-up or at run time.
+
     Parameters
     ----------
     node : rclpy.node.Node
@@ -223,10 +228,27 @@ class SchemeBuilder:
         self._fallback = (fallback_scheme, fallback_preset or None)
 
     def fallback(self):
-        """Return a new fallback scheme."""
+        """Return a new fallback scheme (checked once, by :meth:`check_at_start`)."""
         name, preset = self._fallback
         cls = scheme_class(name)
         return cls(self.plant, cls.preset_parameters(preset))
+
+    def check_at_start(self, overrides) -> None:
+        """
+        Refuse a start whose fallback, or any scheme given gains at launch, would not balance.
+
+        ``overrides``: the names of the parameters given at launch (params files, ``-p``).
+
+        Raises
+        ------
+        SchemeParameterError
+            Naming the scheme and the figure.
+
+        """
+        check_stable_with_margin(self.fallback())
+        named = {k.split('.', 1)[0] for k in overrides if '.' in k} & set(scheme_names())
+        for name in sorted(named):
+            self.build(name, {})
 
     def build(self, name: str, proposed):
         """Design scheme ``name`` from the node's values overlaid with ``proposed``."""
@@ -235,12 +257,14 @@ class SchemeBuilder:
         cls = scheme_class(name)
         params = scheme_parameters_from_values(name, values)
         try:
-            return cls(self.plant, params)
+            scheme = cls(self.plant, params)
         except SchemeParameterError as exc:  # a failed design: name the ROS parameter
             text = str(exc)
             raise SchemeParameterError(
                 text if text.startswith(f'{name}.') else f'{name}.{text}'
             ) from None
+        check_stable_with_margin(scheme)
+        return scheme
 
     def candidate(self, proposed, current: str, fallback_active: bool):
         """

@@ -44,6 +44,7 @@ class KalmanFilterParameters(SchemeParameters):
         'diagonal of the Kalman process-noise covariance Q_K in the state order '
         '[tau (N·m)², phi rad², dphi (rad/s)², xs1..xs6]',
         minimum=0.0,
+        maximum=1e8,
         tunable=True,
         tune_bounds=(1e-12, 1e4),
         tune_scale='log',
@@ -55,6 +56,7 @@ class KalmanFilterParameters(SchemeParameters):
         'diagonal of the Kalman measurement-noise covariance R_K for '
         '[phi_m rad², dphi_m (rad/s)², a_m (m/s²)²]; must be > 0 (the DARE needs R_K > 0)',
         minimum=0.0,
+        maximum=1e8,
         exclusive_minimum=True,
     )
 

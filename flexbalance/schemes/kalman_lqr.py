@@ -31,13 +31,15 @@ class KalmanLqrParameters(KalmanFilterParameters):
         '1/rad², s²/rad², s⁴/m²',
         'diagonal of the LQR output weight Q̃ on [phi_m, dphi_m, a_m] (state cost Q = Cᵀ Q̃ C)',
         minimum=0.0,
+        maximum=1e15,
         tunable=True,
         tune_bounds=(1e1, 1e12),
         tune_scale='log',
         tune_elements=(0, 1),
     )
     control_weight: float = param(
-        1.0, '1/(N·m)²', 'LQR weight R on the torque request', minimum=0.0, exclusive_minimum=True
+        1.0, '1/(N·m)²', 'LQR weight R on the torque request', minimum=0.0, maximum=1e6,
+        exclusive_minimum=True,
     )
 
 

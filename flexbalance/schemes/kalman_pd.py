@@ -36,12 +36,12 @@ TUNED_PROCESS_NOISE = (100.0, 1e-4, 1e-3) + (1e-20,) * 6
 @dataclass(frozen=True)
 class KalmanPdParameters(KalmanFilterParameters):
     k_p: float = param(
-        5000.0, 'N·m/rad', 'proportional gain on the estimated rigid angle', minimum=0.0,
-        tunable=True, tune_bounds=(500.0, 30000.0), tune_scale='log',
+        5000.0, 'N·m/rad', 'proportional gain on the estimated rigid angle',
+        minimum=0.0, maximum=1.0e5, tunable=True, tune_bounds=(500.0, 30000.0), tune_scale='log',
     )
     k_d: float = param(
-        800.0, 'N·m·s/rad', 'derivative gain on the estimated rigid rate', minimum=0.0,
-        tunable=True, tune_bounds=(50.0, 5000.0), tune_scale='log',
+        800.0, 'N·m·s/rad', 'derivative gain on the estimated rigid rate',
+        minimum=0.0, maximum=1.0e4, tunable=True, tune_bounds=(50.0, 5000.0), tune_scale='log',
     )
 
 

@@ -19,12 +19,12 @@ from ..units import param
 @dataclass(frozen=True)
 class PdPlusParameters(SchemeParameters):
     k_p: float = param(
-        1250.0, 'N·m/rad', 'proportional gain on the IMU angle error', minimum=0.0,
-        tunable=True, tune_bounds=(500.0, 30000.0), tune_scale='log',
+        1250.0, 'N·m/rad', 'proportional gain on the IMU angle error',
+        minimum=0.0, maximum=1.0e5, tunable=True, tune_bounds=(500.0, 30000.0), tune_scale='log',
     )
     k_d: float = param(
-        260.0, 'N·m·s/rad', 'derivative gain on the IMU rate error', minimum=0.0,
-        tunable=True, tune_bounds=(50.0, 5000.0), tune_scale='log',
+        260.0, 'N·m·s/rad', 'derivative gain on the IMU rate error',
+        minimum=0.0, maximum=1.0e4, tunable=True, tune_bounds=(50.0, 5000.0), tune_scale='log',
     )
 
 

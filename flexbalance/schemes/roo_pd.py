@@ -45,18 +45,19 @@ from ..units import param
 @dataclass(frozen=True)
 class RooPdParameters(SchemeParameters):
     k_p: float = param(
-        8000.0, 'N·m/rad', 'proportional gain on the estimated rigid angle', minimum=0.0,
-        tunable=True, tune_bounds=(500.0, 30000.0), tune_scale='log',
+        8000.0, 'N·m/rad', 'proportional gain on the estimated rigid angle',
+        minimum=0.0, maximum=1.0e5, tunable=True, tune_bounds=(500.0, 30000.0), tune_scale='log',
     )
     k_d: float = param(
-        1400.0, 'N·m·s/rad', 'derivative gain on the estimated rigid rate', minimum=0.0,
-        tunable=True, tune_bounds=(50.0, 5000.0), tune_scale='log',
+        1400.0, 'N·m·s/rad', 'derivative gain on the estimated rigid rate',
+        minimum=0.0, maximum=1.0e4, tunable=True, tune_bounds=(50.0, 5000.0), tune_scale='log',
     )
     observer_pole_factor: float = param(
         5.0,
         '1',
         'observer poles = factor × the real part of the fastest PD+ regulator pole',
         minimum=0.0,
+        maximum=100.0,
         exclusive_minimum=True,
         tunable=True,
         tune_bounds=(1.5, 20.0),
@@ -79,6 +80,7 @@ class RooPdParameters(SchemeParameters):
         'natural frequency ω of resonance 1 in the observer design model, relative to the '
         "plant's",
         minimum=0.0,
+        maximum=10.0,
         exclusive_minimum=True,
         tunable=True,
         tune_bounds=(0.5, 4.0),
@@ -90,6 +92,7 @@ class RooPdParameters(SchemeParameters):
         'damping ratio D of resonance 1 in the observer design model, relative to the '
         "plant's",
         minimum=0.0,
+        maximum=100.0,
         exclusive_minimum=True,
         tunable=True,
         tune_bounds=(0.2, 30.0),
