@@ -29,6 +29,8 @@ import numpy as np
 PLANE_TORQUE_AXIS = {'frontal': 'x', 'sagittal': 'y'}
 NO_SAMPLE = -1  # the "last sample" stamp before any sample: stamp 0 then means from stamp 0 on
 SIGNALS = ('auto', 'ideal', 'measured')
+# pending changes a Schedule holds at most: a scenario's few, with room for a streamed reference
+SCHEDULE_CAPACITY = 1000
 
 
 # ---- fields of a message (rclpy and rosbags messages alike: plain attribute access) ---------
@@ -92,26 +94,44 @@ class Schedule:
     arrival order.  A scenario can so be sent ahead of time and is applied at exactly the
     sample it names, whatever the topic latency.
 
+    At most ``capacity`` changes are pending: when one more comes, the change stamped latest is
+    dropped (the new one if it is the latest), so a flood of changes stamped far ahead neither
+    grows the memory nor displaces the changes due soonest.
+
     Parameters
     ----------
     initial : object
         The value in force before any scheduled change.
+    capacity : int
+        Largest number of pending changes.
 
     """
 
-    def __init__(self, initial):
+    def __init__(self, initial, capacity: int = SCHEDULE_CAPACITY):
+        if capacity < 1:
+            raise ValueError(f'capacity: must be ≥ 1, got {capacity}')
         self.value = initial
+        self.capacity = capacity
         self._pending: List[Tuple[int, int, Any]] = []  # (stamp, arrival order, value), sorted
         self._count = 0
         self._next_stamp = None  # stamp of the first pending change (None: nothing pending)
         self._last_sample = NO_SAMPLE  # the stamp :meth:`at` was last asked for
 
-    def add(self, stamp_ns: int, value) -> None:
-        """Schedule ``value`` from ``stamp_ns`` on (0: from the next sample)."""
+    def add(self, stamp_ns: int, value) -> bool:
+        """
+        Schedule ``value`` from ``stamp_ns`` on (0: from the next sample).
+
+        Returns False when the schedule was full and a change was dropped (the latest-stamped
+        one: perhaps this one), True otherwise.
+        """
         self._count += 1
         entry = (effective_stamp(stamp_ns, self._last_sample), self._count, value)
         bisect.insort(self._pending, entry, key=_order)
+        kept = len(self._pending) <= self.capacity
+        if not kept:
+            self._pending.pop()
         self._next_stamp = self._pending[0][0]
+        return kept
 
     def at(self, stamp_ns: int):
         """Return the value in force at ``stamp_ns``: every pending change stamped ≤ it applied."""

@@ -77,6 +77,20 @@ def test_schedule_applies_a_stamp_zero_change_at_the_next_sample_and_keeps_arriv
     assert s.at(499) == 'c' and s.at(500) == 'e' and len(s) == 0
 
 
+def test_a_full_schedule_drops_the_latest_stamped_change_and_keeps_those_due_first():
+    s = Schedule(0.0, capacity=3)
+    assert all(s.add(stamp, float(stamp)) for stamp in (300, 100, 200))
+    assert not s.add(10**18, -1.0)  # far ahead, the schedule full: this one goes
+    assert not s.add(50, 50.0)  # due first: kept, the latest (300) goes instead
+    assert len(s) == 3
+    assert [s.at(t) for t in (50, 100, 200, 300)] == [50.0, 100.0, 200.0, 200.0]
+    flood = Schedule(0.0, capacity=100)
+    kept = sum(flood.add(10**15 + k, 1.0) for k in range(10_000))
+    assert kept == 100 and len(flood) == 100  # the memory held is the capacity's
+    flood.add(7, 2.0)
+    assert flood.at(7) == 2.0  # a change due soon still gets through
+
+
 def test_the_nodes_schedule_and_the_recordings_alignment_agree():
     """Per-sample Schedule (the nodes) == held(effective stamps) (the recording), random run."""
     rng = np.random.default_rng(3)

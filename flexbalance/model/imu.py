@@ -65,9 +65,14 @@ class ImuErrorModel:
             return np.array(y_ideal, dtype=float, copy=True)
         noisy = y_ideal + self.noise()
         if noisy.ndim == 1 and self._all_quantised:
-            # three scalars: plain Python rounding is several times faster than numpy here
-            q = self._quant_list
-            return np.array([round(v / qi) * qi for v, qi in zip(noisy.tolist(), q)])
+            # three scalars: plain Python rounding is several times faster than numpy here;
+            # a value with no finite multiple (inf, NaN, beyond float range / Δ) passes as it is,
+            # as np.round leaves it, rather than raising
+            out = []
+            for v, qi in zip(noisy.tolist(), self._quant_list):
+                x = v / qi
+                out.append(round(x) * qi if x - x == 0.0 else v)
+            return np.array(out)
         if self._all_quantised:
             return np.round(noisy * self._inv_quant) * self._quant
         return self.quantise(noisy)

@@ -26,6 +26,7 @@ from time import perf_counter_ns, time_ns
 from builtin_interfaces.msg import Time
 from geometry_msgs.msg import WrenchStamped
 from rcl_interfaces.msg import SetParametersResult
+from rclpy.clock import Clock, ClockType
 from rclpy.node import Node
 from rclpy.task import Future
 from sensor_msgs.msg import Imu, JointState
@@ -56,6 +57,10 @@ from ..topics import PLANE_TORQUE_AXIS, Schedule, stamp_ns
 DIAGNOSTIC_NAME = 'flexbalance/controller'  # the name of its DiagnosticStatus
 PUBLISHER_CHECK_PERIOD_S = 0.2
 RUNTIME_SETTINGS = ('timeout', 'timeout_action')
+USE_SIM_TIME_FIXED = (
+    'use_sim_time: fixed at start (the stamp checks and the IMU watchdog count on one clock '
+    'for the life of the node); restart the controller to change it'
+)
 
 __all__ = ['COST_KEYS', 'ControllerNode', 'DIAGNOSTIC_NAME', 'main']
 
@@ -112,8 +117,9 @@ class ControllerNode(NamedReasons, Node):
         )
         self.counts = self.runtime.counts  # one dict: safety-layer and node counters
         self._candidate = None  # built and validated in the parameter callback
-        self._sim_time = bool(self.get_parameter('use_sim_time').value)
+        self._sim_time = bool(self.get_parameter('use_sim_time').value)  # fixed at start
         self._clock = self.get_clock()
+        self._steady = Clock(clock_type=ClockType.STEADY_TIME)  # the timers: whatever /clock does
         self.finished = Future()  # never completes: the node runs until shut down
         self._create_interfaces()
         self.get_logger().info(
@@ -139,12 +145,15 @@ class ControllerNode(NamedReasons, Node):
         self.create_subscription(JointState, 'reference', self._on_reference, qos.SCHEDULE)
         self.add_on_set_parameters_callback(self._validate_parameters)
         self.add_post_set_parameters_callback(self._parameters_set)
+        steady = self._steady
         self._watchdog = self.create_timer(
-            min(0.01, self.settings.timeout / 4), self._check_timeout
+            min(0.01, self.settings.timeout / 4), self._check_timeout, clock=steady
         )
-        self.create_timer(self.settings.diagnostics_period, self._publish_diagnostics)
+        self.create_timer(
+            self.settings.diagnostics_period, self._publish_diagnostics, clock=steady
+        )
         if self.settings.max_imu_publishers:
-            self.create_timer(PUBLISHER_CHECK_PERIOD_S, self._check_publishers)
+            self.create_timer(PUBLISHER_CHECK_PERIOD_S, self._check_publishers, clock=steady)
 
     @property
     def scheme(self):
@@ -155,6 +164,10 @@ class ControllerNode(NamedReasons, Node):
     def _validate_parameters(self, params):
         """Validate a set-parameters request; build (design) the candidate scheme. No swap here."""
         proposed = {p.name: p.value for p in params}
+        if proposed.get('use_sim_time', self._sim_time) != self._sim_time:
+            reason = USE_SIM_TIME_FIXED
+            self.get_logger().warn(f'rejected parameter change: {reason}')
+            return SetParametersResult(successful=False, reason=reason)
         try:
             changed = {k: v for k, v in proposed.items() if k in RUNTIME_SETTINGS}
             dataclasses.replace(self.settings, **changed)  # its checks name the parameter
@@ -179,8 +192,6 @@ class ControllerNode(NamedReasons, Node):
             self.settings = dataclasses.replace(self.settings, **changed)
             self.runtime.timeout = self.settings.timeout
             self.runtime.timeout_action = self.settings.timeout_action
-        if 'use_sim_time' in {p.name for p in params}:
-            self._sim_time = bool(self.get_parameter('use_sim_time').value)
 
     # ---- the loop (hot path) -------------------------------------------------------------------
     def _on_imu(self, data):
@@ -225,7 +236,10 @@ class ControllerNode(NamedReasons, Node):
             self.counts['rejected_references'] += 1
             self._warn(f'{why}; ignored (the reference in force is kept)')
             return
-        self.runtime.reference.add(stamp_ns(msg.header.stamp), (phi, dphi))
+        reference = self.runtime.reference
+        if not reference.add(stamp_ns(msg.header.stamp), (phi, dphi)):
+            self.counts['rejected_references'] += 1  # the latest-stamped change dropped
+            self._warn(f'reference: {len(reference)} changes pending; the latest dropped')
 
     # ---- safe state: IMU timeout, several IMU publishers ----------------------------------------
     def _warn(self, text):

@@ -59,6 +59,7 @@ from ..runtime.plant_loop import (
 )
 from ..runtime.status import publisher_conflict
 from ..safety.checks import CommandDeadman
+from ..safety.inputs import check_disturbance
 from ..simulation.fault_injection import FaultModel
 from ..topics import Schedule, stamp_ns, torque_about
 
@@ -221,10 +222,14 @@ class PlantNode(Node):
 
     def _on_disturbance(self, msg):
         d = torque_about(msg, self.plane)
-        if not math.isfinite(d):
-            self._warn('disturbance: ignoring a non-finite torque')
+        why = check_disturbance(d, self.params.torque_max)
+        if why is not None:
+            self.stats['rejected_disturbances'] += 1
+            self._warn(f'{why}; ignored')
             return
-        self.disturbance.add(stamp_ns(msg.header.stamp), d)
+        if not self.disturbance.add(stamp_ns(msg.header.stamp), d):
+            self.stats['dropped_disturbances'] += 1
+            self._warn(f'disturbance: {len(self.disturbance)} changes pending; the latest dropped')
 
     # ---- actuator safety: second command publisher, diagnostics ------------------------------
     def _warn(self, text):

@@ -21,7 +21,7 @@ from typing import Callable, Dict, List, Optional, Protocol, Tuple
 from .status import ERROR, OK, Status, WARN
 from ..analysis.recorded import aligned_series, error_result, evaluate, KINDS
 from ..errors import ParameterError
-from ..topics import effective_stamp, NO_SAMPLE
+from ..topics import effective_stamp, NO_SAMPLE, SCHEDULE_CAPACITY
 from ..units import param
 
 # the scenario must be sent this long (stamp time) before its event, else it is scheduled
@@ -30,6 +30,9 @@ MIN_LEAD_S = 0.2
 # wall time the window's end waits for the ideal stream and the last commands to catch up
 CATCH_UP_S = 0.5
 RAW_KINDS = ('imu', 'imu_ideal', 'command')  # raw topics: bytes that are no message counted
+# scheduled inputs: a value out of bounds dropped (safety.inputs), and at most
+# SCHEDULE_CAPACITY records kept of each
+SCHEDULED_KINDS = ('reference', 'disturbance')
 RECORD_FORMATS = ('mcap', 'csv')
 PLANT_TIMEOUTS_KEY = 'command_timeouts'  # the plant status' count of its deadman's timeouts
 
@@ -245,6 +248,9 @@ class MetricsRun:
         Kind → messages recorded.
     undecodable : dict
         Raw kind (:data:`RAW_KINDS`) → bytes that were no message of its type.
+    dropped : dict
+        Scheduled kind (:data:`SCHEDULED_KINDS`) → messages dropped: a value out of bounds,
+        or beyond the :data:`~flexbalance.topics.SCHEDULE_CAPACITY` records kept.
     t0 : int or None
         The stamp the scenario's times count from: the first IMU sample, or the newest one
         when discovery took longer than the event's lead (:data:`MIN_LEAD_S`).
@@ -266,6 +272,8 @@ class MetricsRun:
         self.records = {k: [] for k in KINDS}
         self.counts = dict.fromkeys(KINDS, 0)
         self.undecodable = dict.fromkeys(RAW_KINDS, 0)
+        self.dropped = dict.fromkeys(SCHEDULED_KINDS, 0)
+        self._reported_dropped = 0
         self.plant_command_timeouts = None
         self._plant_timeouts_at_start = None
         self._reported_undecodable = 0  # the total at the last status
@@ -292,9 +300,16 @@ class MetricsRun:
 
     def record(self, kind: str, stamp_ns: int, values) -> None:
         """Count (and for a measured scenario keep) one message ``(stamp, *values)``."""
+        if kind in SCHEDULED_KINDS and len(self.records[kind]) >= SCHEDULE_CAPACITY:
+            self.dropped[kind] += 1
+            return
         self.counts[kind] += 1
         if self.plan.measured or self.plan.keep_records:
             self.records[kind].append((stamp_ns, *values))
+
+    def drop(self, kind: str) -> None:
+        """Count a message on scheduled topic ``kind`` whose value is out of bounds."""
+        self.dropped[kind] += 1
 
     def effective(self, stamp_ns: int) -> int:
         """Return when a schedule stamped ``stamp_ns`` takes effect (0: after the last sample)."""
@@ -442,13 +457,18 @@ class MetricsRun:
         """Return the recorder's status: messages recorded, undecodable ones since the last."""
         total = sum(self.undecodable.values())
         new, self._reported_undecodable = total - self._reported_undecodable, total
+        dropped = sum(self.dropped.values())
+        new_dropped, self._reported_dropped = dropped - self._reported_dropped, dropped
         if new:
             level, message = WARN, f'{new} undecodable messages since the last report'
+        elif new_dropped:
+            level, message = WARN, f'{new_dropped} out-of-bounds inputs since the last report'
         else:
             level, message = OK, f'recording ({self.plan.name})'
         values = {f'received_{k}': str(v) for k, v in self.counts.items()}
         values['rejected_undecodable'] = str(total)
         values.update({f'rejected_undecodable_{k}': str(v) for k, v in self.undecodable.items()})
+        values.update({f'dropped_{k}': str(v) for k, v in self.dropped.items()})
         return Status(level, message, values)
 
 

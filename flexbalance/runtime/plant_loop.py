@@ -43,6 +43,9 @@ COUNTERS = (
     'not_published',  # samples the fault model dropped (or still delays)
     'skipped',  # real time: samples simulated but not published (MAX_CATCH_UP)
 )
+# the disturbance topic: values not finite or beyond the bound, and changes the full schedule
+# dropped (safety.inputs)
+INPUT_COUNTERS = ('rejected_disturbances', 'dropped_disturbances')
 
 
 @dataclass(frozen=True)
@@ -141,7 +144,7 @@ class LoopMonitor:
 
     def __init__(self, dt_ns: int):
         self.dt_ns = dt_ns
-        self.counts = dict.fromkeys(COUNTERS, 0)
+        self.counts = dict.fromkeys(COUNTERS + INPUT_COUNTERS, 0)
         self.answered = True
         self._publish_ns = Ring(STATS_WINDOW)  # publish instants (for the period)
         self._delay_ns = Ring(STATS_WINDOW)  # real time: publish instant − sample instant
@@ -267,12 +270,15 @@ def actuator_status(deadman, counts: dict, since: dict, now_ns: int, publishers:
     rejected = sum(
         counts[k] - since.get(k, 0) for k in ('rejected_undecodable', 'rejected_commands')
     )
+    inputs_dropped = sum(counts[k] - since.get(k, 0) for k in INPUT_COUNTERS)
     if deadman.conflict:
         level, message = ERROR, deadman.conflict
     elif deadman.timed_out:
         level, message = ERROR, f'command timeout ({deadman.action})'
     elif rejected:
         level, message = WARN, f'{rejected} commands rejected'
+    elif inputs_dropped:
+        level, message = WARN, f'{inputs_dropped} disturbances dropped'
     else:
         level, message = OK, 'applying commands'
     values = {
@@ -290,6 +296,7 @@ def actuator_status(deadman, counts: dict, since: dict, now_ns: int, publishers:
     for key in (
         'rejected_undecodable', 'rejected_commands', 'ignored_commands',
         'command_publisher_conflicts', 'unmatched_commands', 'late_commands',
+        *INPUT_COUNTERS,
     ):
         values[key] = str(counts[key])
     return Status(level, message, values)
