@@ -57,9 +57,10 @@ def test_the_metrics_run_keeps_at_most_the_capacity_of_scheduled_records():
             run.record(kind, k, (0.0,) * (2 if kind == 'reference' else 1))
         assert len(run.records[kind]) == SCHEDULE_CAPACITY
         assert run.dropped[kind] == 25
-    run.drop('reference')
+    assert run.refused('reference', (math.nan, 0.0))
+    assert not run.refused('disturbance', (280.0,))
     status = run.status()
-    assert status.level == WARN and 'out-of-bounds' in status.message
+    assert status.level == WARN and 'dropped' in status.message and 'non-finite' in status.message
     assert status.values['dropped_reference'] == '26'
     assert run.status().level != WARN  # reported once
 

@@ -136,7 +136,7 @@ def test_non_finite_and_huge_values_on_every_input_are_dropped_and_counted(rig):
 def test_a_flood_of_changes_stamped_ahead_is_held_within_the_schedule_capacity(rig):
     far = time.time_ns() + 3600 * 10**9
     n = 3 * SCHEDULE_CAPACITY
-    before = rig.ctrl.counts['rejected_references'], rig.plant.stats['dropped_disturbances']
+    before = rig.ctrl.counts['rejected_references'], rig.plant.stats['rejected_disturbances']
     for k in range(n):
         rig.reference(0.01, 0.0, far + k)
         rig.disturbance(1.0, far + k)
@@ -144,7 +144,7 @@ def test_a_flood_of_changes_stamped_ahead_is_held_within_the_schedule_capacity(r
             rig.spin_for(0.01)  # let the readers keep up (a keep-last writer drops otherwise)
     rig.spin_until(lambda: (
         rig.ctrl.counts['rejected_references'] > before[0]
-        and rig.plant.stats['dropped_disturbances'] > before[1]
+        and rig.plant.stats['rejected_disturbances'] > before[1]
     ), 20.0)
     rig.spin_for(0.5)
     assert len(rig.ctrl.runtime.reference) == SCHEDULE_CAPACITY

@@ -36,6 +36,7 @@ from .controller_settings import (
     declare_controller_parameters,
     safety_config_from_node,
     SchemeBuilder,
+    USE_SIM_TIME_FIXED,
 )
 from .diagnostics import DiagnosticsPublisher, publisher_names, to_diagnostic
 from .excitation_output import ExcitationOutput
@@ -57,10 +58,6 @@ from ..topics import PLANE_TORQUE_AXIS, Schedule, stamp_ns
 DIAGNOSTIC_NAME = 'flexbalance/controller'  # the name of its DiagnosticStatus
 PUBLISHER_CHECK_PERIOD_S = 0.2
 RUNTIME_SETTINGS = ('timeout', 'timeout_action')
-USE_SIM_TIME_FIXED = (
-    'use_sim_time: fixed at start (the stamp checks and the IMU watchdog count on one clock '
-    'for the life of the node); restart the controller to change it'
-)
 
 __all__ = ['COST_KEYS', 'ControllerNode', 'DIAGNOSTIC_NAME', 'main']
 
@@ -145,13 +142,11 @@ class ControllerNode(NamedReasons, Node):
         self.create_subscription(JointState, 'reference', self._on_reference, qos.SCHEDULE)
         self.add_on_set_parameters_callback(self._validate_parameters)
         self.add_post_set_parameters_callback(self._parameters_set)
-        steady = self._steady
+        steady, period = self._steady, self.settings.diagnostics_period
         self._watchdog = self.create_timer(
             min(0.01, self.settings.timeout / 4), self._check_timeout, clock=steady
         )
-        self.create_timer(
-            self.settings.diagnostics_period, self._publish_diagnostics, clock=steady
-        )
+        self.create_timer(period, self._publish_diagnostics, clock=steady)
         if self.settings.max_imu_publishers:
             self.create_timer(PUBLISHER_CHECK_PERIOD_S, self._check_publishers, clock=steady)
 
@@ -164,11 +159,9 @@ class ControllerNode(NamedReasons, Node):
     def _validate_parameters(self, params):
         """Validate a set-parameters request; build (design) the candidate scheme. No swap here."""
         proposed = {p.name: p.value for p in params}
-        if proposed.get('use_sim_time', self._sim_time) != self._sim_time:
-            reason = USE_SIM_TIME_FIXED
-            self.get_logger().warn(f'rejected parameter change: {reason}')
-            return SetParametersResult(successful=False, reason=reason)
         try:
+            if proposed.get('use_sim_time', self._sim_time) != self._sim_time:
+                raise ParameterError(USE_SIM_TIME_FIXED)
             changed = {k: v for k, v in proposed.items() if k in RUNTIME_SETTINGS}
             dataclasses.replace(self.settings, **changed)  # its checks name the parameter
             candidate = self.schemes.candidate(
@@ -236,10 +229,9 @@ class ControllerNode(NamedReasons, Node):
             self.counts['rejected_references'] += 1
             self._warn(f'{why}; ignored (the reference in force is kept)')
             return
-        reference = self.runtime.reference
-        if not reference.add(stamp_ns(msg.header.stamp), (phi, dphi)):
-            self.counts['rejected_references'] += 1  # the latest-stamped change dropped
-            self._warn(f'reference: {len(reference)} changes pending; the latest dropped')
+        if not self.runtime.reference.add(stamp_ns(msg.header.stamp), (phi, dphi)):
+            self.counts['rejected_references'] += 1
+            self._warn('reference: the schedule is full; the latest-stamped change dropped')
 
     # ---- safe state: IMU timeout, several IMU publishers ----------------------------------------
     def _warn(self, text):

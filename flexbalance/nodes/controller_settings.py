@@ -47,6 +47,11 @@ from ..units import param
 TIMEOUT_ACTIONS = ('zero', 'hold')
 # set at run time (ros2 param set); every other controller parameter is read-only
 RUNTIME_PARAMETERS = ('scheme', 'timeout', 'timeout_action')
+# why use_sim_time cannot change at run time (docs/NODES.md)
+USE_SIM_TIME_FIXED = (
+    'use_sim_time: fixed at start (the stamp checks and the IMU watchdog count on one clock '
+    'for the life of the node); restart the controller to change it'
+)
 
 
 @dataclass(frozen=True)

@@ -45,8 +45,6 @@ from ..recording.csv_recorder import open_recorders
 from ..runtime.log_limiter import LogLimiter
 from ..runtime.metrics import MetricsRun, MetricsSettings, result_text
 from ..runtime.status import ERROR
-from ..safety.checks import PhysicalBounds
-from ..safety.inputs import check_disturbance, recorded_reference
 from ..topics import reference_values, stamp_ns, torque_about
 
 FLUSH_PERIOD_S = 0.05  # recorders flushed (and the scenario's state looked at) this often
@@ -73,7 +71,6 @@ class MetricsNode(Node):
         self.plant, _ = load_plant(s.plant_config, self.get_parameter('plane').value)
         self.mounting, self.plane = mounting_from_node(self, self.plant.length, self.plant.gravity)
         self.warnings = LogLimiter()
-        self.bounds = PhysicalBounds()  # what no torso can do: the references not recorded
         self.recorders = open_recorders(s.record_format, s.csv_file)
         self._use_sim_time = bool(self.get_parameter('use_sim_time').value)
         if s.record_format == 'mcap':
@@ -207,23 +204,14 @@ class MetricsNode(Node):
         self._record('command', sec * 1_000_000_000 + nanosec, torque)
 
     def _on_reference(self, msg):
-        values = reference_values(msg)
-        if values is not None:
-            self._scheduled('reference', msg, values, recorded_reference(*values, self.bounds))
+        self._scheduled('reference', msg, *(reference_values(msg) or ()))
 
     def _on_disturbance(self, msg):
-        d = torque_about(msg, self.plane)
-        self._scheduled('disturbance', msg, (d,), check_disturbance(d, self.plant.torque_max))
+        self._scheduled('disturbance', msg, torque_about(msg, self.plane))
 
-    def _scheduled(self, kind, msg, values, why):
-        """Record a scheduled input, or drop it (``why``: its value is out of bounds)."""
-        if why is not None:
-            self.run.drop(kind)
-            line = self.warnings(f'{why}; not recorded')
-            if line is not None:
-                self.get_logger().warn(line)
-            return
-        self._record(kind, self.run.effective(stamp_ns(msg.header.stamp)), *values)
+    def _scheduled(self, kind, msg, *values):
+        if values and not self.run.refused(kind, values):  # out of bounds: counted, reported
+            self._record(kind, self.run.effective(stamp_ns(msg.header.stamp)), *values)
 
     def _on_diagnostics(self, msg):
         for status in msg.status:

@@ -221,15 +221,12 @@ class PlantNode(Node):
         self.loop.on_command(sec * 1_000_000_000 + nanosec, u)
 
     def _on_disturbance(self, msg):
-        d = torque_about(msg, self.plane)
-        why = check_disturbance(d, self.params.torque_max)
+        why = check_disturbance(d := torque_about(msg, self.plane), self.params.torque_max)
+        if why is None and not self.disturbance.add(stamp_ns(msg.header.stamp), d):
+            why = 'disturbance: the schedule is full; the latest-stamped change dropped'
         if why is not None:
             self.stats['rejected_disturbances'] += 1
-            self._warn(f'{why}; ignored')
-            return
-        if not self.disturbance.add(stamp_ns(msg.header.stamp), d):
-            self.stats['dropped_disturbances'] += 1
-            self._warn(f'disturbance: {len(self.disturbance)} changes pending; the latest dropped')
+            self._warn(why)
 
     # ---- actuator safety: second command publisher, diagnostics ------------------------------
     def _warn(self, text):

@@ -21,6 +21,8 @@ from typing import Callable, Dict, List, Optional, Protocol, Tuple
 from .status import ERROR, OK, Status, WARN
 from ..analysis.recorded import aligned_series, error_result, evaluate, KINDS
 from ..errors import ParameterError
+from ..safety.checks import PhysicalBounds
+from ..safety.inputs import check_disturbance, recorded_reference
 from ..topics import effective_stamp, NO_SAMPLE, SCHEDULE_CAPACITY
 from ..units import param
 
@@ -33,6 +35,7 @@ RAW_KINDS = ('imu', 'imu_ideal', 'command')  # raw topics: bytes that are no mes
 # scheduled inputs: a value out of bounds dropped (safety.inputs), and at most
 # SCHEDULE_CAPACITY records kept of each
 SCHEDULED_KINDS = ('reference', 'disturbance')
+PHYSICAL_BOUNDS = PhysicalBounds()  # what no torso can do (limits.max_angle, limits.max_rate)
 RECORD_FORMATS = ('mcap', 'csv')
 PLANT_TIMEOUTS_KEY = 'command_timeouts'  # the plant status' count of its deadman's timeouts
 
@@ -274,6 +277,7 @@ class MetricsRun:
         self.undecodable = dict.fromkeys(RAW_KINDS, 0)
         self.dropped = dict.fromkeys(SCHEDULED_KINDS, 0)
         self._reported_dropped = 0
+        self.last_dropped = ''  # why the last scheduled input was dropped
         self.plant_command_timeouts = None
         self._plant_timeouts_at_start = None
         self._reported_undecodable = 0  # the total at the last status
@@ -302,14 +306,28 @@ class MetricsRun:
         """Count (and for a measured scenario keep) one message ``(stamp, *values)``."""
         if kind in SCHEDULED_KINDS and len(self.records[kind]) >= SCHEDULE_CAPACITY:
             self.dropped[kind] += 1
+            self.last_dropped = f'{kind}: {SCHEDULE_CAPACITY} records kept already'
             return
         self.counts[kind] += 1
         if self.plan.measured or self.plan.keep_records:
             self.records[kind].append((stamp_ns, *values))
 
-    def drop(self, kind: str) -> None:
-        """Count a message on scheduled topic ``kind`` whose value is out of bounds."""
-        self.dropped[kind] += 1
+    def refused(self, kind: str, values) -> bool:
+        """
+        Return whether a message on scheduled topic ``kind`` is dropped (counted) for its values.
+
+        A reference ``(φ_des, φ̇_des)`` is recorded if finite and physically possible (the IMU
+        plausibility bounds: the controller decides what it uses), a disturbance ``(d,)`` if the
+        plant would use it (:mod:`flexbalance.safety.inputs`).
+        """
+        if kind == 'reference':
+            why = recorded_reference(*values, PHYSICAL_BOUNDS)
+        else:
+            why = check_disturbance(values[0], self.plant.torque_max)
+        if why is not None:
+            self.dropped[kind] += 1
+            self.last_dropped = why
+        return why is not None
 
     def effective(self, stamp_ns: int) -> int:
         """Return when a schedule stamped ``stamp_ns`` takes effect (0: after the last sample)."""
@@ -462,7 +480,9 @@ class MetricsRun:
         if new:
             level, message = WARN, f'{new} undecodable messages since the last report'
         elif new_dropped:
-            level, message = WARN, f'{new_dropped} out-of-bounds inputs since the last report'
+            level, message = WARN, (
+                f'{new_dropped} inputs dropped since the last report (latest: {self.last_dropped})'
+            )
         else:
             level, message = OK, f'recording ({self.plan.name})'
         values = {f'received_{k}': str(v) for k, v in self.counts.items()}

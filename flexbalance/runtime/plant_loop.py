@@ -43,9 +43,9 @@ COUNTERS = (
     'not_published',  # samples the fault model dropped (or still delays)
     'skipped',  # real time: samples simulated but not published (MAX_CATCH_UP)
 )
-# the disturbance topic: values not finite or beyond the bound, and changes the full schedule
-# dropped (safety.inputs)
-INPUT_COUNTERS = ('rejected_disturbances', 'dropped_disturbances')
+# the disturbance topic: values not finite or beyond the bound (safety.inputs), and changes
+# the full schedule dropped
+INPUT_COUNTERS = ('rejected_disturbances',)
 
 
 @dataclass(frozen=True)
