@@ -4,7 +4,8 @@ Bounds of the scheduled inputs, pure (no DDS): the checks, the queues, the IMU m
 * a disturbance is used only if finite and within the stated multiple of T_max, a reference the
   metrics node records only if finite and within what any torso can do;
 * the metrics run keeps at most the schedule's capacity of records per scheduled kind, and says
-  so in its status;
+  so in its status; a plant status on ``/diagnostics`` (anyone can publish one) whose count is
+  no plain number is ignored, not parsed;
 * the IMU error model never raises on a value with no finite quantised multiple: it passes it
   as numpy's rounding does (the vectorised path is the independent judge), so a plant driven
   out of float range reports non-finite samples (which every reader rejects) instead of exiting.
@@ -14,7 +15,12 @@ import math
 
 from flexbalance.model.imu import ImuErrorModel
 from flexbalance.model.parameters import PlantParameters
-from flexbalance.runtime.metrics import MetricsRun, MetricsSettings, SCHEDULED_KINDS
+from flexbalance.runtime.metrics import (
+    MetricsRun,
+    MetricsSettings,
+    PLANT_TIMEOUTS_KEY,
+    SCHEDULED_KINDS,
+)
 from flexbalance.runtime.status import WARN
 from flexbalance.safety.checks import PhysicalBounds
 from flexbalance.safety.inputs import (
@@ -78,3 +84,12 @@ def test_the_imu_model_passes_values_with_no_finite_multiple_as_numpy_does():
         assert np.array_equal(np.isnan(got), np.isnan(y))
         # where numpy's rounding overflows, the value passes as it is
         np.testing.assert_array_equal(got[~finite & ~np.isnan(y)], y[~finite & ~np.isnan(y)])
+
+
+@pytest.mark.parametrize('text', ['²', '9' * 5000, '-3', ' 7', '', '٣'])
+def test_a_plant_status_count_that_is_no_plain_number_is_ignored(text):
+    run = MetricsRun(MetricsSettings(scenario='none'), PLANT, 0.0)
+    assert run.plant_status({PLANT_TIMEOUTS_KEY: text}) is False
+    assert run.plant_command_timeouts is None
+    assert run.plant_status({PLANT_TIMEOUTS_KEY: '3'}) is False  # the first count: a baseline
+    assert run.plant_status({PLANT_TIMEOUTS_KEY: '4'}) is True

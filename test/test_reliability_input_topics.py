@@ -6,7 +6,7 @@ while another node publishes on ``disturbance`` and ``reference``:
 
 * 1e300, NaN, ±inf in every field the nodes read, and bytes rclpy cannot deserialise: each
   value dropped and counted (in ``/diagnostics`` too), no node exits, the plant's IMU samples
-  stay finite;
+  stay finite; a forged plant status whose count is no number leaves the metrics node running;
 * a flood of changes stamped far ahead: every schedule holds at most its capacity (the memory
   of the 300 000-message case is a benchmark: docs/BENCHMARKS.md);
 * ``use_sim_time`` set on the controller: refused with the reason, diagnostics go on; a
@@ -21,11 +21,13 @@ import pytest
 
 rclpy = pytest.importorskip('rclpy')
 
-from diagnostic_msgs.msg import DiagnosticArray  # noqa: E402, I100
+from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue  # noqa: E402, I100
 from flexbalance.nodes.controller_node import ControllerNode  # noqa: E402
 from flexbalance.nodes.metrics_node import MetricsNode  # noqa: E402
+from flexbalance.nodes.plant_node import DIAGNOSTIC_NAME as PLANT_STATUS  # noqa: E402
 from flexbalance.nodes.plant_node import PlantNode  # noqa: E402
 from flexbalance.nodes.ros_params import ns_to_stamp  # noqa: E402
+from flexbalance.runtime.metrics import PLANT_TIMEOUTS_KEY  # noqa: E402
 from flexbalance.topics import SCHEDULE_CAPACITY  # noqa: E402
 from geometry_msgs.msg import WrenchStamped  # noqa: E402
 from rcl_interfaces.srv import SetParameters  # noqa: E402
@@ -101,6 +103,11 @@ def test_non_finite_and_huge_values_on_every_input_are_dropped_and_counted(rig):
                 deserialize_message(data, msg_type)
         rig.dist_pub.publish(data)
         rig.ref_pub.publish(data)
+    forged = rig.node.create_publisher(DiagnosticArray, '/diagnostics', 10)
+    for text in ('²', '9' * 5000):  # what int() refuses: the metrics node reads this count
+        forged.publish(DiagnosticArray(status=[DiagnosticStatus(
+            name=PLANT_STATUS, values=[KeyValue(key=PLANT_TIMEOUTS_KEY, value=text)]
+        )]))
     for value in BAD:
         rig.disturbance(value)
         rig.reference(value)  # the angle
@@ -135,25 +142,31 @@ def test_non_finite_and_huge_values_on_every_input_are_dropped_and_counted(rig):
 
 def test_a_flood_of_changes_stamped_ahead_is_held_within_the_schedule_capacity(rig):
     far = time.time_ns() + 3600 * 10**9
-    n = 3 * SCHEDULE_CAPACITY
+    n, chunk = 4 * SCHEDULE_CAPACITY, SCHEDULE_CAPACITY // 2
     before = rig.ctrl.counts['rejected_references'], rig.plant.stats['rejected_disturbances']
-    for k in range(n):
-        rig.reference(0.01, 0.0, far + k)
-        rig.disturbance(1.0, far + k)
-        if k % 200 == 0:
-            rig.spin_for(0.01)  # let the readers keep up (a keep-last writer drops otherwise)
-    rig.spin_until(lambda: (
-        rig.ctrl.counts['rejected_references'] > before[0]
-        and rig.plant.stats['rejected_disturbances'] > before[1]
-    ), 20.0)
-    rig.spin_for(0.5)
-    assert len(rig.ctrl.runtime.reference) == SCHEDULE_CAPACITY
-    assert len(rig.plant.disturbance) == SCHEDULE_CAPACITY
+
+    def received():  # pending or counted as dropped: every message that came accounted for
+        return (
+            len(rig.ctrl.runtime.reference) + rig.ctrl.counts['rejected_references'] - before[0],
+            len(rig.plant.disturbance) + rig.plant.stats['rejected_disturbances'] - before[1],
+        )
+
+    for sent in range(chunk, n + 1, chunk):  # a chunk within the writers' depth
+        for k in range(sent - chunk, sent):
+            rig.reference(0.01, 0.0, far + k)
+            rig.disturbance(1.0, far + k)
+        last, still = received(), time.monotonic()
+        while min(last) < sent and time.monotonic() - still < 1.0:  # until all came, or none
+            rig.spin_for(0.05)
+            if received() != last:
+                last, still = received(), time.monotonic()
+    came = received()
+    assert min(came) > SCHEDULE_CAPACITY and max(came) <= n  # DDS may lose some under load
+    assert len(rig.ctrl.runtime.reference) == len(rig.plant.disturbance) == SCHEDULE_CAPACITY
+    assert rig.ctrl.counts['rejected_references'] - before[0] == came[0] - SCHEDULE_CAPACITY
+    assert rig.plant.stats['rejected_disturbances'] - before[1] == came[1] - SCHEDULE_CAPACITY
     assert len(rig.metrics.run.records['reference']) <= SCHEDULE_CAPACITY
     assert len(rig.metrics.run.records['disturbance']) <= SCHEDULE_CAPACITY
-    # what was received is either pending or counted as dropped: nothing unaccounted for
-    received = len(rig.ctrl.runtime.reference) + rig.ctrl.counts['rejected_references'] - before[0]
-    assert SCHEDULE_CAPACITY < received <= n
 
 
 def _set(rig, name, value):

@@ -340,7 +340,8 @@ class MetricsRun:
     def plant_status(self, values: Dict[str, str]) -> bool:
         """Take the plant status' ``values``; return whether its deadman timed out again."""
         value = values.get(PLANT_TIMEOUTS_KEY, '')
-        if not value.isdigit():
+        # text from the network: int() refuses '²' (a digit to isdigit) and 4300+ digits
+        if not (value.isascii() and value.isdigit()) or len(value) > 18:
             return False
         count = int(value)
         again = self.plant_command_timeouts is not None and count > self.plant_command_timeouts
