@@ -203,6 +203,8 @@ def test_a_controller_started_on_sim_time_without_clock_still_reports(rig):
     # its timers run on the steady clock: diagnostics every 0.1 s though /clock never comes
     rig.spin_until(lambda: len(rig.diags.get('sim_time_check', [])) >= 10, 10.0)
     assert ctrl.get_clock().now().nanoseconds == 0  # the simulated clock indeed never started
+    assert rig.diags['sim_time_check'][-1]['clock'] == '/clock (use_sim_time)'  # and says so
+    assert rig.diags['flexbalance/controller'][-1]['clock'] in ('system', '/clock (use_sim_time)')
     rig.executor.remove_node(ctrl)
     rig.nodes.remove(ctrl)
     ctrl.destroy_node()

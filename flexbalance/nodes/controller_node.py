@@ -281,6 +281,7 @@ class ControllerNode(NamedReasons, Node):
             warnings_suppressed=str(self.warnings.suppressed),
             sample_rate_hz=f'{1.0 / self.plant.sample_period:.1f}',
             orientation_source=self.imu_input.decoder.orientation_source,
+            clock='/clock (use_sim_time)' if self._sim_time else 'system',
         )
         return to_diagnostic(status, DIAGNOSTIC_NAME, self.settings.frame_id)
 
