@@ -26,6 +26,7 @@ from time import perf_counter_ns, time_ns
 from builtin_interfaces.msg import Time
 from geometry_msgs.msg import WrenchStamped
 from rcl_interfaces.msg import SetParametersResult
+from rclpy.clock import Clock, ClockType
 from rclpy.node import Node
 from rclpy.task import Future
 from sensor_msgs.msg import Imu, JointState
@@ -35,12 +36,13 @@ from .controller_settings import (
     declare_controller_parameters,
     safety_config_from_node,
     SchemeBuilder,
+    USE_SIM_TIME_FIXED,
 )
 from .diagnostics import DiagnosticsPublisher, publisher_names, to_diagnostic
 from .excitation_output import ExcitationOutput
 from .imu_input import imu_input_from_node
 from .messages import ImuReader, SerializedCommand, UndecodableMessage
-from .rclpy_compat import NamedReasons
+from .rclpy_compat import NamedReasons, parameter_overrides
 from .ros_params import mounting_from_node
 from .runner import destroyed_if_it_cannot_start, run_nodes
 from ..imu.decoder import ImuDecoder
@@ -89,7 +91,8 @@ class ControllerNode(NamedReasons, Node):
         try:
             scheme = self.schemes.build(s.scheme, {})
             safety = safety_config_from_node(self)
-            self.schemes.fallback()  # check it can be built now, not at the first fault
+            # the fallback built now, not at the first fault; every launch-time gain checked
+            self.schemes.check_at_start(parameter_overrides(self))
         except (SchemeParameterError, SafetyError, ValueError) as exc:
             raise SchemeParameterError(f'controller: cannot start: {exc}') from None
         self.bounds = safety.bounds
@@ -111,8 +114,9 @@ class ControllerNode(NamedReasons, Node):
         )
         self.counts = self.runtime.counts  # one dict: safety-layer and node counters
         self._candidate = None  # built and validated in the parameter callback
-        self._sim_time = bool(self.get_parameter('use_sim_time').value)
+        self._sim_time = bool(self.get_parameter('use_sim_time').value)  # fixed at start
         self._clock = self.get_clock()
+        self._steady = Clock(clock_type=ClockType.STEADY_TIME)  # the timers: whatever /clock does
         self.finished = Future()  # never completes: the node runs until shut down
         self._create_interfaces()
         self.get_logger().info(
@@ -138,12 +142,13 @@ class ControllerNode(NamedReasons, Node):
         self.create_subscription(JointState, 'reference', self._on_reference, qos.SCHEDULE)
         self.add_on_set_parameters_callback(self._validate_parameters)
         self.add_post_set_parameters_callback(self._parameters_set)
+        steady, period = self._steady, self.settings.diagnostics_period
         self._watchdog = self.create_timer(
-            min(0.01, self.settings.timeout / 4), self._check_timeout
+            min(0.01, self.settings.timeout / 4), self._check_timeout, clock=steady
         )
-        self.create_timer(self.settings.diagnostics_period, self._publish_diagnostics)
+        self.create_timer(period, self._publish_diagnostics, clock=steady)
         if self.settings.max_imu_publishers:
-            self.create_timer(PUBLISHER_CHECK_PERIOD_S, self._check_publishers)
+            self.create_timer(PUBLISHER_CHECK_PERIOD_S, self._check_publishers, clock=steady)
 
     @property
     def scheme(self):
@@ -155,6 +160,8 @@ class ControllerNode(NamedReasons, Node):
         """Validate a set-parameters request; build (design) the candidate scheme. No swap here."""
         proposed = {p.name: p.value for p in params}
         try:
+            if proposed.get('use_sim_time', self._sim_time) != self._sim_time:
+                raise ParameterError(USE_SIM_TIME_FIXED)
             changed = {k: v for k, v in proposed.items() if k in RUNTIME_SETTINGS}
             dataclasses.replace(self.settings, **changed)  # its checks name the parameter
             candidate = self.schemes.candidate(
@@ -178,8 +185,6 @@ class ControllerNode(NamedReasons, Node):
             self.settings = dataclasses.replace(self.settings, **changed)
             self.runtime.timeout = self.settings.timeout
             self.runtime.timeout_action = self.settings.timeout_action
-        if 'use_sim_time' in {p.name for p in params}:
-            self._sim_time = bool(self.get_parameter('use_sim_time').value)
 
     # ---- the loop (hot path) -------------------------------------------------------------------
     def _on_imu(self, data):
@@ -224,7 +229,9 @@ class ControllerNode(NamedReasons, Node):
             self.counts['rejected_references'] += 1
             self._warn(f'{why}; ignored (the reference in force is kept)')
             return
-        self.runtime.reference.add(stamp_ns(msg.header.stamp), (phi, dphi))
+        if not self.runtime.reference.add(stamp_ns(msg.header.stamp), (phi, dphi)):
+            self.counts['rejected_references'] += 1
+            self._warn('reference: the schedule is full; the latest-stamped change dropped')
 
     # ---- safe state: IMU timeout, several IMU publishers ----------------------------------------
     def _warn(self, text):
@@ -274,6 +281,7 @@ class ControllerNode(NamedReasons, Node):
             warnings_suppressed=str(self.warnings.suppressed),
             sample_rate_hz=f'{1.0 / self.plant.sample_period:.1f}',
             orientation_source=self.imu_input.decoder.orientation_source,
+            clock='/clock (use_sim_time)' if self._sim_time else 'system',
         )
         return to_diagnostic(status, DIAGNOSTIC_NAME, self.settings.frame_id)
 

@@ -45,7 +45,7 @@ from ..recording.csv_recorder import open_recorders
 from ..runtime.log_limiter import LogLimiter
 from ..runtime.metrics import MetricsRun, MetricsSettings, result_text
 from ..runtime.status import ERROR
-from ..topics import stamp_ns, torque_about
+from ..topics import reference_values, stamp_ns, torque_about
 
 FLUSH_PERIOD_S = 0.05  # recorders flushed (and the scenario's state looked at) this often
 DIAGNOSTICS_PERIOD_S = 1.0
@@ -204,14 +204,14 @@ class MetricsNode(Node):
         self._record('command', sec * 1_000_000_000 + nanosec, torque)
 
     def _on_reference(self, msg):
-        if len(msg.position):
-            dphi = msg.velocity[0] if len(msg.velocity) else 0.0
-            stamp = self.run.effective(stamp_ns(msg.header.stamp))
-            self._record('reference', stamp, msg.position[0], dphi)
+        self._scheduled('reference', msg, *(reference_values(msg) or ()))
 
     def _on_disturbance(self, msg):
-        stamp = self.run.effective(stamp_ns(msg.header.stamp))
-        self._record('disturbance', stamp, torque_about(msg, self.plane))
+        self._scheduled('disturbance', msg, torque_about(msg, self.plane))
+
+    def _scheduled(self, kind, msg, *values):
+        if values and not self.run.refused(kind, values):  # out of bounds: counted, reported
+            self._record(kind, self.run.effective(stamp_ns(msg.header.stamp)), *values)
 
     def _on_diagnostics(self, msg):
         for status in msg.status:

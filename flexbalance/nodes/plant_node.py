@@ -59,6 +59,7 @@ from ..runtime.plant_loop import (
 )
 from ..runtime.status import publisher_conflict
 from ..safety.checks import CommandDeadman
+from ..safety.inputs import check_disturbance
 from ..simulation.fault_injection import FaultModel
 from ..topics import Schedule, stamp_ns, torque_about
 
@@ -220,11 +221,12 @@ class PlantNode(Node):
         self.loop.on_command(sec * 1_000_000_000 + nanosec, u)
 
     def _on_disturbance(self, msg):
-        d = torque_about(msg, self.plane)
-        if not math.isfinite(d):
-            self._warn('disturbance: ignoring a non-finite torque')
-            return
-        self.disturbance.add(stamp_ns(msg.header.stamp), d)
+        why = check_disturbance(d := torque_about(msg, self.plane), self.params.torque_max)
+        if why is None and not self.disturbance.add(stamp_ns(msg.header.stamp), d):
+            why = 'disturbance: the schedule is full; the latest-stamped change dropped'
+        if why is not None:
+            self.stats['rejected_disturbances'] += 1
+            self._warn(why)
 
     # ---- actuator safety: second command publisher, diagnostics ------------------------------
     def _warn(self, text):
