@@ -30,7 +30,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 import math
-from typing import Mapping
+from typing import Mapping, Optional
 
 import numpy as np
 from scipy.linalg import matrix_balance
@@ -122,6 +122,8 @@ class FastSettings:
     ----------
     step_observe_s, impulse_observe_s : float
         Observation after the step / impulse start, s (as the report's evaluation).
+    impulse_torque_nm : float or None
+        Torque of the impulse, N·m (None: SPEC §3's, the scenario's default).
     time_on_variants : bool
         Also compute the step and impulse measures on every plant (default: nominal only).
     block : int
@@ -137,6 +139,7 @@ class FastSettings:
 
     step_observe_s: float = EvaluationSettings.step_observe_s
     impulse_observe_s: float = EvaluationSettings.impulse_observe_s
+    impulse_torque_nm: Optional[float] = None
     time_on_variants: bool = False
     block: int = 64
     peak_grid: int = 40
@@ -531,7 +534,8 @@ class ScenarioRuns:
     @classmethod
     def spec(cls, dt, settings: FastSettings) -> 'ScenarioRuns':
         step = step_scenario(dt=dt, observe=settings.step_observe_s)
-        imp = impulse_scenario(dt=dt, observe=settings.impulse_observe_s)
+        imp = impulse_scenario(dt=dt, observe=settings.impulse_observe_s,
+                               **impulse_size(settings.impulse_torque_nm))
         k0 = int(round(imp.event_time / dt))
         return cls(
             step.amplitude,
@@ -551,7 +555,13 @@ class ScenarioRuns:
         return out
 
 
+def impulse_size(torque_nm: Optional[float]) -> dict:
+    """``impulse_scenario`` keywords of an impulse of ``torque_nm`` (None: SPEC §3's)."""
+    return {} if torque_nm is None else {'torque': float(torque_nm)}
+
+
 __all__ = [
+    'impulse_size',
     'MEASURES',
     'TIME_MEASURES',
     'FastSettings',

@@ -48,6 +48,7 @@ VIOLATION_CAP = 1.0e3  # normalised violation of a NaN/inf value (a fall, no set
 SENSES = ('<=', '<', '>=', '>')
 OVER = ('nominal', 'variants', 'margin_box')
 REFERENCES = ('hand_preset_corners',)
+SCENARIO_KEYS = ('impulse_torque_nm',)  # the scenario sizes a goals file may set
 
 
 class GoalError(ValueError):
@@ -227,6 +228,9 @@ class GoalSet:
     goals : list of Goal
     parameters : dict scheme → {field: box or False} (see :class:`ParameterSpace`)
     search : dict of search settings (keys of :class:`~flexbalance.tuning.search.SearchSettings`)
+    scenarios : dict
+        The scenarios' sizes where they are not SPEC §3's: ``impulse_torque_nm`` (N·m), as
+        :mod:`flexbalance.tuning.robot_goals` scales them for another robot.
     source : str
         Where the goals came from.
     box_plants : int or None
@@ -239,6 +243,7 @@ class GoalSet:
     parameters: Dict[str, Dict[str, Any]] = field(default_factory=dict)
     search: Dict[str, Any] = field(default_factory=dict)
     source: str = ''
+    scenarios: Dict[str, float] = field(default_factory=dict)
     box_plants: Optional[int] = None
 
     @property
@@ -370,10 +375,10 @@ def goals_from_dict(data: Mapping[str, Any], source: str = '') -> GoalSet:
     """Build a :class:`GoalSet` from the mapping of a goals file."""
     if not isinstance(data, Mapping) or 'goals' not in data:
         raise GoalError(f'{source or "goals"}: expected a mapping with a goals list')
-    unknown = sorted(set(data) - {'goals', 'parameters', 'search'})
+    unknown = sorted(set(data) - {'goals', 'parameters', 'search', 'scenarios'})
     if unknown:
         raise GoalError(f'{source}: unknown section(s) {unknown}; valid: goals, parameters, '
-                        'search (and extends, in a file)')
+                        'search, scenarios (and extends, in a file)')
     entries = data['goals']
     if not isinstance(entries, list) or not entries:
         raise GoalError(f'{source}: goals must be a non-empty list')
@@ -389,7 +394,16 @@ def goals_from_dict(data: Mapping[str, Any], source: str = '') -> GoalSet:
     if not isinstance(parameters, Mapping) or not isinstance(search, Mapping):
         raise GoalError(f'{source}: parameters and search must be mappings')
     return GoalSet(goals, {k: dict(v or {}) for k, v in parameters.items()}, dict(search),
-                   source)
+                   source, scenarios=_scenarios(data.get('scenarios'), source))
+
+
+def _scenarios(data, source):
+    """Return the ``scenarios`` section: ``{impulse_torque_nm: N·m}`` (positive numbers)."""
+    data = data or {}
+    if not isinstance(data, Mapping) or set(data) - set(SCENARIO_KEYS):
+        raise GoalError(f'{source}: scenarios must be a mapping of {SCENARIO_KEYS}')
+    return {k: _number(f'{source}: scenarios', k, v, minimum=0.0, strict=True)
+            for k, v in data.items()}
 
 
 def default_goals_path() -> Path:
@@ -415,6 +429,7 @@ def load_goals(path=None) -> GoalSet:
         'goals': list(parent.get('goals') or []) + list(data.get('goals') or []),
         'parameters': {**(parent.get('parameters') or {}), **(data.get('parameters') or {})},
         'search': {**(parent.get('search') or {}), **(data.get('search') or {})},
+        'scenarios': {**(parent.get('scenarios') or {}), **(data.get('scenarios') or {})},
     }
     return goals_from_dict(merged, source)
 

@@ -232,13 +232,29 @@ class Box:
         k[:, self._columns] = 1.0 + scale * self.variation * unit
         return k
 
+    factor_labels = GROUPS  # what the columns of :meth:`factors` are
+
     def plant(self, unit, scale: float = 1.0) -> PlantParameters:
         """Return the plant at one unit point of the box at ``scale``."""
         return scaled_plant(self.nominal, self.factors(unit, scale)[0])
 
+    def plants(self, unit, scale: float = 1.0):
+        """Return the plants at the unit points ``unit`` ``(n, groups)``."""
+        return [scaled_plant(self.nominal, k) for k in self.factors(unit, scale)]
+
+    def vertices(self) -> np.ndarray:
+        """Return the unit points of the vertices the worst-case search starts from."""
+        return corners(self.dimension)
+
+    def check_scale(self, scale_max: float) -> None:
+        """Raise ValueError if the box at ``scale_max`` leaves the physical range."""
+        if scale_max * self.variation >= 1.0:
+            raise ValueError(f'scale_max: factors 1 ± {scale_max * self.variation:g} leave '
+                             'the physical range')
+
     def measures(self, unit, scale: float = 1.0, peaks=True) -> Dict[str, np.ndarray]:
         """:func:`box_measures` of the plants at the unit points ``unit`` ``(n, groups)``."""
-        plants = [scaled_plant(self.nominal, k) for k in self.factors(unit, scale)]
+        plants = self.plants(unit, scale)
         self.evaluations += len(plants)
         return box_measures(self.controller, plants, self.settings, peaks)
 
@@ -304,7 +320,7 @@ class MonteCarlo:
         return {
             'draws': self.n,
             'groups': list(self.groups),
-            'variation': self.variation * self.scale,
+            'variation': self.variation and self.variation * self.scale,
             'seed': self.seed,
             'unstable': n_unstable,
             'unstable_fraction': n_unstable / self.n,
@@ -355,6 +371,7 @@ class WorstCase:
     measures: Dict[str, float]
     scale: float
     evaluations: int
+    labels: tuple = GROUPS  # what the factors are
 
     @property
     def unstable(self) -> bool:
@@ -363,7 +380,7 @@ class WorstCase:
     def as_dict(self) -> dict:
         return {
             'scale': self.scale,
-            'factors': dict(zip(GROUPS, (float(k) for k in self.factors))),
+            'factors': dict(zip(self.labels, (float(k) for k in self.factors))),
             'merit': self.merit,
             'unstable': self.unstable,
             'spectral_radius': self.measures['spectral_radius'],
@@ -410,7 +427,7 @@ def worst_case_search(box: Box, scale: float = 1.0, samples: Optional[MonteCarlo
     used = box.evaluations
     if samples is None:
         samples = joint_monte_carlo(box, draws, seed, scale, peaks=False)
-    vertices = corners(box.dimension)
+    vertices = box.vertices()
     unit = np.vstack([samples.unit, vertices])
     measures = {k: np.concatenate([samples.measures[k], v])
                 for k, v in box.measures(vertices, scale, peaks=False).items()}
@@ -446,7 +463,8 @@ def worst_case_search(box: Box, scale: float = 1.0, samples: Optional[MonteCarlo
                 break
     full = box.measures(best['unit'][None, :], scale)  # the worst plant's peaks, too
     return WorstCase(best['unit'], box.factors(best['unit'], scale)[0], best['merit'],
-                     {k: float(v[0]) for k, v in full.items()}, scale, box.evaluations - used)
+                     {k: float(v[0]) for k, v in full.items()}, scale, box.evaluations - used,
+                     tuple(box.factor_labels))
 
 
 @dataclass
@@ -497,9 +515,7 @@ def parametric_margin(box: Box, tolerance: float = 0.02, scale_max: float = SCAL
     stops at the first unstable plant.  The bracket ``[safe, unstable]`` starts at
     ``[0, scale_max]`` and is halved until it is narrower than ``tolerance``.
     """
-    if scale_max * box.variation >= 1.0:
-        raise ValueError(f'scale_max: factors 1 ± {scale_max * box.variation:g} leave the '
-                         'physical range')
+    box.check_scale(scale_max)
     used = box.evaluations
     history = []
 
@@ -527,15 +543,16 @@ def parametric_margin(box: Box, tolerance: float = 0.02, scale_max: float = SCAL
 
 def robustness_summary(scheme, nominal: Optional[PlantParameters] = None, draws: int = 2000,
                        seed: int = 0, variation: float = VARIATION, margin: bool = True,
-                       margin_draws: int = 200) -> dict:
+                       margin_draws: int = 200, plant_box=None) -> dict:
     """
     Joint Monte Carlo, worst-case search and parametric margin of a designed scheme.
 
     The content of report §5's joint rows, of ``tune.json``'s ``joint_robustness`` and of
     ``flexbalance schemes --robustness``.  ``margin_draws``: the search's draws per box scale
-    in the parametric margin.
+    in the parametric margin; ``plant_box``: a per-field box
+    (:class:`~flexbalance.tuning.plant_box.PlantBox`) instead of the ±``variation`` one.
     """
-    box = Box(scheme, nominal, variation)
+    box = Box(scheme, nominal, variation) if plant_box is None else plant_box.loop(scheme)
     mc = joint_monte_carlo(box, draws, seed)
     worst = worst_case_search(box, 1.0, samples=mc, seed=seed)
     summary = mc.summary()
@@ -548,7 +565,7 @@ def robustness_summary(scheme, nominal: Optional[PlantParameters] = None, draws:
     }
     if margin:
         pm = parametric_margin(box, seed=seed, draws=margin_draws)
-        out['parametric_margin'] = {**pm.as_dict(), 'variation': variation}
+        out['parametric_margin'] = {**pm.as_dict(), 'variation': box.variation}
         out['scale_goal_met'] = pm.scale >= SCALE_GOAL
     out['evaluations'] = box.evaluations
     return out
@@ -573,25 +590,7 @@ def preset_robustness(name: str, preset: Optional[str] = None,
         return robustness_summary(make_scheme(name, plant, preset), plant, draws, seed)
 
 
-__all__ = [
-    'Box',
-    'GROUPS',
-    'MARGIN_GOAL',
-    'Margin',
-    'MonteCarlo',
-    'SCALE_GOAL',
-    'SPEC_GROUPS',
-    'WorstCase',
-    'box_measures',
-    'corners',
-    'discrete_plants',
-    'joint_monte_carlo',
-    'joint_variants',
-    'merit',
-    'parametric_margin',
-    'preset_robustness',
-    'robustness_summary',
-    'scaled_plant',
-    'unit_draws',
-    'worst_case_search',
-]
+__all__ = ['Box', 'GROUPS', 'MARGIN_GOAL', 'Margin', 'MonteCarlo', 'SCALE_GOAL', 'SPEC_GROUPS',
+           'WorstCase', 'box_measures', 'corners', 'discrete_plants', 'joint_monte_carlo',
+           'joint_variants', 'merit', 'parametric_margin', 'preset_robustness',
+           'robustness_summary', 'scaled_plant', 'unit_draws', 'worst_case_search']

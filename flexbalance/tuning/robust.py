@@ -40,8 +40,15 @@ ROUNDS = 3  # tuning rounds at most
 BOX_MEASURES = ('spectral_radius', 'disk_margin')  # the hard goals the box check can judge
 
 
-def robust_plants(nominal, variation=VARIATION, seed=0, draws=JOINT_DRAWS):
-    """Nominal, the ten one-at-a-time corners and ``draws`` joint draws over the box."""
+def robust_plants(nominal, variation=VARIATION, seed=0, draws=JOINT_DRAWS, plant_box=None):
+    """
+    Nominal, the ten one-at-a-time corners and ``draws`` joint draws over the box.
+
+    ``plant_box``: a per-field box (:class:`~flexbalance.tuning.plant_box.PlantBox`) instead of
+    the ±``variation`` one: its own one-at-a-time corners and draws.
+    """
+    if plant_box is not None:
+        return plant_box.plant_set(draws, seed)
     out = dict(plant_variants(nominal, variation))
     for name, plant in joint_variants(nominal, draws, variation, seed).items():
         out.setdefault(name, plant)
@@ -75,16 +82,18 @@ def _violates(goals, worst, over=('variants', 'margin_box')) -> bool:
     return bool(box_violations(goals, measures, over)[0])
 
 
-def check_box(cls, params, nominal, goals, variation=VARIATION, seed=0):
+def check_box(cls, params, nominal, goals, variation=VARIATION, seed=0, plant_box=None):
     """
     Check the tuned ``params`` on the box: ``(box plants, scaled-box plants, record)``.
 
     The box plants are the worst-case search's result and the draw of least merit, each only if
     it violates a hard goal; the scaled-box plant is the search's result on the box at
     :data:`~flexbalance.tuning.joint.SCALE_GOAL`, if it violates a hard goal
-    ``over: margin_box`` (the search there runs only if the goals have one).
+    ``over: margin_box`` (the search there runs only if the goals have one).  ``plant_box``: as
+    :func:`robust_plants`.
     """
-    box = Box(cls(nominal, params), nominal, variation)
+    scheme = cls(nominal, params)
+    box = Box(scheme, nominal, variation) if plant_box is None else plant_box.loop(scheme)
     mc = joint_monte_carlo(box, CHECK_DRAWS, seed + 1)
     worst = worst_case_search(box, 1.0, samples=mc, seed=seed + 1)
     bad = box_violations(goals, mc.measures)
@@ -121,11 +130,13 @@ def check_box(cls, params, nominal, goals, variation=VARIATION, seed=0):
     return found, scaled, record
 
 
-def attach_joint_robustness(result, nominal, seed=0, variation=VARIATION, draws=2000):
+def attach_joint_robustness(result, nominal, seed=0, variation=VARIATION, draws=2000,
+                            plant_box=None):
     """
     Add the joint robustness and parametric margin of the tuned and preset parameters.
 
-    ``draws``: joint draws of the Monte Carlo (the margin's search draws at most 200 per box).
+    ``draws``: joint draws of the Monte Carlo (the margin's search draws at most 200 per box);
+    ``plant_box``: as :func:`robust_plants`.
     """
     from ..schemes.registry import scheme_class
 
@@ -133,7 +144,8 @@ def attach_joint_robustness(result, nominal, seed=0, variation=VARIATION, draws=
 
     def summary(params):
         return robustness_summary(cls(nominal, params), nominal, draws=draws, seed=seed,
-                                  variation=variation, margin_draws=min(draws, 200))
+                                  variation=variation, margin_draws=min(draws, 200),
+                                  plant_box=plant_box)
 
     tuned = summary(result.params)
     try:

@@ -246,7 +246,8 @@ def _tune(name, goals, plants, fast, seed, settings, progress, starts=()):
         settings = SearchSettings.from_dict({**(FAST_BUDGET if fast else {}), **goals.search})
     settings = settings.replace(seed=seed)
     evaluator = LinearEvaluator(cls, plants, FastSettings(
-        time_on_variants=goals.needs_time_on_variants))
+        time_on_variants=goals.needs_time_on_variants,
+        impulse_torque_nm=goals.scenarios.get('impulse_torque_nm')))
     offsets: Dict[str, float] = {}
     objective = _Objective(space, evaluator, goals, offsets)
     total = 1 + settings.global_evaluations + settings.local_evaluations
@@ -257,8 +258,7 @@ def _tune(name, goals, plants, fast, seed, settings, progress, starts=()):
         u = found.u
         params = space.parameters(u)
         linear = evaluator.measures(params)
-        ver = verify(cls, params, plants, linear, fast=fast, seed=seed,
-                     time_on_variants=goals.needs_time_on_variants)
+        ver = _verify(cls, params, plants, linear, goals, fast, seed)
         evaluations = found.evaluations
         for _ in range(CORRECTIONS):
             missed = _missed_in_verification(goals, linear, ver, offsets)
@@ -274,8 +274,7 @@ def _tune(name, goals, plants, fast, seed, settings, progress, starts=()):
             u = again.u
             params = space.parameters(u)
             linear = evaluator.measures(params)
-            ver = verify(cls, params, plants, linear, fast=fast, seed=seed,
-                         time_on_variants=goals.needs_time_on_variants)
+            ver = _verify(cls, params, plants, linear, goals, fast, seed)
     finally:
         bar.close()
     base_linear, base_ver = _verify_baseline(cls, baseline, evaluator, plants, goals, fast, seed)
@@ -291,13 +290,14 @@ def _tune(name, goals, plants, fast, seed, settings, progress, starts=()):
 
 def robust_tune(name, goals, nominal, *, fast=False, seed=0, settings=None, progress=True,
                 variation=VARIATION, rounds=ROUNDS, joint_draws=JOINT_DRAWS,
-                joint_draws_report=2000):
+                joint_draws_report=2000, plant_box=None, starts=()):
     """
     Tune ``name`` for the box (:mod:`.robust`); return the last round's result.
 
     Parameters are those of :func:`tune`, plus ``variation`` (the
-    box half-width), ``rounds`` (at most), ``joint_draws`` (the first set's joint draws) and
-    ``joint_draws_report`` (those of the robustness in ``tune.json``).
+    box half-width), ``rounds`` (at most), ``joint_draws`` (the first set's joint draws),
+    ``joint_draws_report`` (those of the robustness in ``tune.json``) and ``plant_box`` (a
+    per-field box, :class:`~flexbalance.tuning.plant_box.PlantBox`, instead of ±``variation``).
 
     The parametric margin is asked where the other goals allow it: if the result with the
     scaled box's plants misses a hard goal, the scheme is tuned again without them, that result
@@ -306,7 +306,8 @@ def robust_tune(name, goals, nominal, *, fast=False, seed=0, settings=None, prog
     """
     cls = scheme_class(name)
     goals = resolve_references(goals, cls, nominal, variation)
-    kwargs = {'fast': fast, 'seed': seed, 'settings': settings, 'progress': progress}
+    kwargs = {'fast': fast, 'seed': seed, 'settings': settings, 'progress': progress,
+              'plant_box': plant_box, 'starts': tuple(starts)}
     result, history = _box_rounds(cls, goals, nominal, variation, rounds, joint_draws, kwargs,
                                   scaled_plants=True)
     attempt = None
@@ -322,21 +323,22 @@ def robust_tune(name, goals, nominal, *, fast=False, seed=0, settings=None, prog
         'margin_box_goals_met': not last.get('margin_box_violates', False),
         'margin_box_attempt': attempt,
     }
-    attach_joint_robustness(result, nominal, seed, variation, joint_draws_report)
+    attach_joint_robustness(result, nominal, seed, variation, joint_draws_report, plant_box)
     return result
 
 
 def _box_rounds(cls, goals, nominal, variation, rounds, joint_draws, kwargs, scaled_plants):
     """Tune → check the box → add the plants found → re-tune; ``(result, round records)``."""
-    seed = kwargs['seed']
-    plants = robust_plants(nominal, variation, seed, joint_draws)
+    kwargs = dict(kwargs)
+    seed, plant_box, starts = kwargs['seed'], kwargs.pop('plant_box'), kwargs.pop('starts')
+    plants = robust_plants(nominal, variation, seed, joint_draws, plant_box)
     scaled = {}  # plants of the box at the margin goal's scale, after the box's plants
-    history, starts, result = [], (), None
+    history, result = [], None
     for r in range(rounds):
         result = tune(cls.name, goals.with_box_plants(len(plants)),
                       PlantSet.from_mapping({**plants, **scaled}), starts=starts, **kwargs)
         found, found_scaled, record = check_box(cls, result.params, nominal, goals, variation,
-                                                seed)
+                                                seed, plant_box)
         if not scaled_plants:
             found_scaled = {}  # the margin only judged (recorded), not asked
         record.update(round=r + 1, plants=len(plants) + len(scaled), added=[],
@@ -382,6 +384,13 @@ def resolve_references(goals: GoalSet, cls, nominal, variation=VARIATION) -> Goa
     return goals.with_goals(out)
 
 
+def _verify(cls, params, plants, linear, goals, fast, seed):
+    """:func:`verify` with the goals' needs: the step on the variants, the impulse's size."""
+    return verify(cls, params, plants, linear, fast=fast, seed=seed,
+                  time_on_variants=goals.needs_time_on_variants,
+                  impulse_torque_nm=goals.scenarios.get('impulse_torque_nm'))
+
+
 def _verify_baseline(cls, baseline, evaluator, plants, goals, fast, seed):
     """Measure the preset, linear and verified; all NaN if it cannot be designed here."""
     try:
@@ -391,8 +400,7 @@ def _verify_baseline(cls, baseline, evaluator, plants, goals, fast, seed):
         nan = {k: np.full(len(plants), math.nan) for k in MEASURES}
         sources = dict.fromkeys(MEASURES, f'preset not designable: {exc}')
         return nan, Verification(nan, sources, [False] * len(plants), fast, 0.0)
-    ver = verify(cls, baseline, plants, linear, fast=fast, seed=seed,
-                 time_on_variants=goals.needs_time_on_variants)
+    ver = _verify(cls, baseline, plants, linear, goals, fast, seed)
     return linear, ver
 
 

@@ -26,7 +26,7 @@ from typing import Dict, List
 
 import numpy as np
 
-from .fast import MEASURES, PlantSet, TIME_MEASURES
+from .fast import impulse_size, MEASURES, PlantSet, TIME_MEASURES
 from ..analysis.identification import (
     IdentificationSettings,
     identified_bandwidth,
@@ -83,7 +83,8 @@ def _settled(res, event_time):
 
 
 def verify(scheme_cls, params, plants: PlantSet, linear: Dict[str, np.ndarray], *,
-           fast: bool, seed: int = 0, time_on_variants: bool = False) -> Verification:
+           fast: bool, seed: int = 0, time_on_variants: bool = False,
+           impulse_torque_nm=None) -> Verification:
     """
     Measure ``params`` of ``scheme_cls`` on the nonlinear simulator (see module docstring).
 
@@ -104,6 +105,8 @@ def verify(scheme_cls, params, plants: PlantSet, linear: Dict[str, np.ndarray], 
         IMU-noise seed (see the module docstring for the offsets).
     time_on_variants : bool
         Also measure the step on every plant (needed by goals ``over: variants``).
+    impulse_torque_nm : float, optional
+        Torque of the impulse, N·m (default SPEC §3's).
 
     """
     t0 = time.perf_counter()
@@ -118,7 +121,8 @@ def verify(scheme_cls, params, plants: PlantSet, linear: Dict[str, np.ndarray], 
         out[k] = np.full(V, math.nan)
         sources[k] = 'nonlinear'
     step = step_scenario(dt=dt, observe=settings.step_observe_s)
-    imp = impulse_scenario(dt=dt, observe=settings.impulse_observe_s)
+    imp = impulse_scenario(dt=dt, observe=settings.impulse_observe_s,
+                           **impulse_size(impulse_torque_nm))
 
     res = simulate(nominal, scheme, step, seed=seed)
     sm = _step_figures(res, step)
