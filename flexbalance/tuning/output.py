@@ -6,12 +6,14 @@ What ``flexbalance tune`` writes: parameter file, ``tune.json``, ``tune.md``, pl
     controller:
       ros__parameters:
         scheme: <scheme>
+        plant_config: <absolute path>   # when tuned for a plant file: the robot, not LOLA
         <scheme>:
           <field>: <value>        # every field of the scheme; numbers as doubles
 
 so ``ros2 run flexbalance controller --ros-args --params-file <out>/<scheme>.yaml`` starts the
 tuned scheme, and ``flexbalance simulate --scheme <scheme> --params-file <out>/<scheme>.yaml``
-simulates it.
+simulates it.  Without ``plant_config`` the node designs for (and compensates the gravity of)
+the installed config/plant.yaml, LOLA: a file tuned for another robot names its plant file.
 """
 
 from __future__ import annotations
@@ -38,19 +40,35 @@ def ros_value(value):
     return value
 
 
-def params_yaml(scheme: str, params, header: str = '') -> str:
-    """Return the text of the ROS parameter file for ``params`` of ``scheme``."""
+def params_yaml(scheme: str, params, header: str = '', node_parameters=None) -> str:
+    """
+    Return the text of the ROS parameter file for ``params`` of ``scheme``.
+
+    ``node_parameters``: further controller parameters written before the scheme's section
+    (``plant_config``, ``plane``).
+    """
     import yaml
 
     section = {k: ros_value(v) for k, v in params.to_dict().items()}
-    doc = {CONTROLLER_NODE: {'ros__parameters': {'scheme': scheme, scheme: section}}}
+    node = {'scheme': scheme, **(node_parameters or {}), scheme: section}
+    doc = {CONTROLLER_NODE: {'ros__parameters': node}}
     text = yaml.safe_dump(doc, default_flow_style=None, sort_keys=False, width=99)
     lines = ''.join(f'# {line}\n' for line in header.splitlines())
     return lines + text
 
 
-def write_outputs(result, out_dir) -> dict:
-    """Write all four files for a :class:`~flexbalance.tuning.tuner.TuneResult`."""
+def plant_config_parameters(plant_config) -> dict:
+    """``{plant_config: absolute path}`` of a plant file (empty for None: LOLA's)."""
+    return {} if plant_config is None else {'plant_config': str(Path(plant_config).resolve())}
+
+
+def write_outputs(result, out_dir, plant_config=None) -> dict:
+    """
+    Write all four files for a :class:`~flexbalance.tuning.tuner.TuneResult`.
+
+    ``plant_config``: the plant file the scheme was tuned for; the parameter file names it by
+    absolute path, so that the node designs for that robot from any working directory.
+    """
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     data = result.as_dict()
@@ -66,7 +84,8 @@ def write_outputs(result, out_dir) -> dict:
         'markdown': out / 'tune.md',
         'plot': out / 'convergence.png',
     }
-    write_atomic(paths['params'], params_yaml(result.scheme, result.params, header))
+    write_atomic(paths['params'], params_yaml(result.scheme, result.params, header,
+                                              plant_config_parameters(plant_config)))
     write_json_atomic(paths['json'], data)
     convergence_plot(data, paths['plot'])
     write_atomic(paths['markdown'], markdown(data, paths['plot'].name))
@@ -192,4 +211,5 @@ def convergence_plot(data: dict, path):
     plt.close(fig)
 
 
-__all__ = ['convergence_plot', 'markdown', 'params_yaml', 'ros_value', 'write_outputs']
+__all__ = ['convergence_plot', 'markdown', 'params_yaml', 'plant_config_parameters', 'ros_value',
+           'write_outputs']

@@ -38,10 +38,10 @@ BOX_FIELDS = ('resonance_freqs_hz', 'antiresonance_freqs_hz', 'resonance_damping
               'antiresonance_damping', 'length', 'inertia_cog', 'mass', 'actuator_time_constant')
 DAMPING_FIELDS = ('resonance_damping', 'antiresonance_damping')
 # relative half-width every identified field keeps at least: the model error a fit's
-# interval does not see (dampings are the least certain part of a structural model)
+# interval does not see, as large as the identification's accuracy goals (docs/IDENTIFY.md)
 MODEL_ERROR_FLOOR = {'resonance_freqs_hz': 0.01, 'antiresonance_freqs_hz': 0.01,
-                     'resonance_damping': 0.3, 'antiresonance_damping': 0.3, 'length': 0.02,
-                     'inertia_cog': 0.03, 'mass': 0.02, 'actuator_time_constant': 0.03}
+                     'resonance_damping': 0.3, 'antiresonance_damping': 0.3, 'length': 0.03,
+                     'inertia_cog': 0.05, 'mass': 0.05, 'actuator_time_constant': 0.1}
 PRIOR_WIDTH = 0.4  # a field not identified: value · (1 ± PRIOR_WIDTH), twice the SPEC box
 PRIOR_DAMPING_RANGE = (0.002, 0.1)  # a damping ratio not identified: any structural damping
 ORDER_GAP = 1.0e-3  # a drawn anti-resonance stays this fraction above its resonance

@@ -420,7 +420,7 @@ def _missed_in_verification(goals: GoalSet, linear, ver, offsets):
 
 def tune_to_directory(name, out_dir, *, goals_path=None, variants=None, plant=None,
                       fast=False, seed=0, evaluations=None, progress=True, stream=None,
-                      joint_draws=2000):
+                      joint_draws=2000, plant_config=None):
     """
     Tune ``name`` and write ``<out>/<name>.yaml``, ``tune.json``, ``tune.md`` and the plot.
 
@@ -445,6 +445,8 @@ def tune_to_directory(name, out_dir, *, goals_path=None, variants=None, plant=No
         Where the summary is printed (default stdout).
     joint_draws : int
         Joint draws of the robustness written to ``tune.json`` (tuned and preset).
+    plant_config : path, optional
+        The file ``plant`` came from: the parameter file names it (``plant_config``).
 
     Returns
     -------
@@ -475,7 +477,7 @@ def tune_to_directory(name, out_dir, *, goals_path=None, variants=None, plant=No
         result = tune(name, goals, plants, fast=fast, seed=seed, settings=settings,
                       progress=progress)
         attach_joint_robustness(result, plant, seed, draws=joint_draws)
-    paths = write_outputs(result, out_dir)
+    paths = write_outputs(result, out_dir, plant_config)
     summary(result, stream)
     for p in paths.values():
         print(f'wrote {p}', file=stream)

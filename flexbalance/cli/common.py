@@ -1,0 +1,108 @@
+"""Helpers the subcommands share: overrides, the plant and scheme arguments, the bag options."""
+
+from __future__ import annotations
+
+import argparse
+import json
+
+from ..files import write_json_atomic
+from ..model import nominal_parameters, PlantParameters
+from ..model.parameters import load_ros_parameters
+from ..schemes import make_scheme, scheme_class, scheme_parameters_from_config
+
+
+def _parse_value(text: str):
+    """``1.5`` → float, ``[1,2,3]`` → list, ``true`` → bool, else the string."""
+    try:
+        return json.loads(text)
+    except json.JSONDecodeError:
+        return text
+
+
+def parse_overrides(items) -> dict:
+    """``["k_p=2000", "notch_omega=[60,86,98]"]`` → ``{"k_p": 2000, ...}``."""
+    out = {}
+    for item in items or []:
+        if '=' not in item:
+            raise SystemExit(f'--set expects key=value, got {item!r}')
+        key, value = item.split('=', 1)
+        out[key.strip()] = _parse_value(value.strip())
+    return out
+
+
+def _plant(args):
+    return (
+        PlantParameters.from_yaml(args.plant_config)
+        if getattr(args, 'plant_config', None)
+        else nominal_parameters()
+    )
+
+
+def _scheme(args, plant):
+    params_file = getattr(args, 'params_file', None)
+    if params_file:
+        if args.preset:
+            raise SystemExit('--preset and --params-file exclude each other')
+        section = load_ros_parameters(params_file, 'controller')
+        if args.scheme not in section:
+            raise SystemExit(
+                f'{params_file} has no {args.scheme} section (its scheme is '
+                f'{section.get("scheme")!r}); pass --scheme {section.get("scheme")}'
+            )
+        params = scheme_parameters_from_config(args.scheme, params_file)
+        params = params.replace(**parse_overrides(args.set))
+        return scheme_class(args.scheme)(plant, params)
+    return make_scheme(args.scheme, plant, args.preset, parse_overrides(args.set))
+
+
+def _write_json(path, data):
+    write_json_atomic(path, data)
+
+
+def _add_scheme_arguments(p):
+    p.add_argument('--scheme', default='pd_plus', help='scheme name (see `flexbalance schemes`)')
+    p.add_argument(
+        '--preset', default=None, help='named gain set of the scheme (default: its default preset)'
+    )
+    p.add_argument(
+        '--set',
+        action='append',
+        metavar='KEY=VALUE',
+        help='override one scheme parameter; repeatable (lists as JSON: k=[1,2,3])',
+    )
+
+
+def _add_plant_argument(p):
+    p.add_argument(
+        '--plant-config',
+        metavar='YAML',
+        help='plant parameter file (default: nominal LOLA, config/plant.yaml)',
+    )
+
+
+def _positive_int(text):
+    try:
+        value = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f'expected a whole number, got {text!r}') from None
+    if value < 1:
+        raise argparse.ArgumentTypeError(f'expected at least 1, got {value}')
+    return value
+
+
+def _imu_mounting_arguments(p):
+    # the conventions a recorded IMU stream is read with (the controller's own parameters)
+    p.add_argument('--plane', choices=['frontal', 'sagittal'], default='frontal')
+    p.add_argument('--imu-axis', choices=['x', 'y', 'z'], default=None,
+                   help="IMU axis of the plane's rotation (default x frontal, y sagittal)")
+    p.add_argument('--imu-sign', type=int, choices=[1, -1], default=1,
+                   help='-1 if a positive model angle is a negative rotation about it')
+    p.add_argument('--imu-up-axis', choices=['x', 'y', 'z'], default='z',
+                   help='IMU axis along the torso')
+    p.add_argument('--keep-gravity', action='store_true',
+                   help='the IMU reports gravity-free acceleration (no gravity removal)')
+
+
+def _bag_and_out_arguments(p):
+    p.add_argument('bag', help='rosbag2 directory (metadata.yaml) or a .mcap / .db3 file')
+    p.add_argument('--out', required=True, metavar='DIR', help='output directory')
