@@ -160,7 +160,8 @@ class PlantBox:
 
     def contains(self, plant: PlantParameters) -> Dict[str, bool]:
         """Per field: True if every entry of ``plant``'s field lies in its interval."""
-        return {name: all(lo <= v <= hi for v, lo, hi in zip(
+        tol = 1e-9  # relative: the map's ends are the interval's to rounding
+        return {name: all(lo * (1 - tol) <= v <= hi * (1 + tol) for v, lo, hi in zip(
             _entries(getattr(plant, name)), self.low[name], self.high[name]))
             for name in BOX_FIELDS}
 
@@ -232,6 +233,7 @@ class IntervalBox(Box):
         self.plant_box = plant_box
         self.groups = tuple(f'{n}[{i}]' if i is not None else n
                             for n, i in plant_box.coordinates)
+        self.factor_labels = self.groups  # its factors are the entries' values
         self.variation = None  # the box is per field, not one relative half-width
 
     @property
