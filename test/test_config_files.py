@@ -101,3 +101,44 @@ def test_realtime_yaml_gives_every_node_its_process_settings(section, tmp_path, 
         cpu_affinity=tuple(expected['cpu_affinity']),
         lock_memory=expected['lock_memory'],
     )
+
+
+def test_a_file_tuned_for_another_robot_deploys_with_that_robot_s_plant(tmp_path, monkeypatch):
+    # the YAML `flexbalance tune --plant-config` and `autotune` write, started from elsewhere
+    import yaml
+
+    from flexbalance.model import nominal_parameters
+    from flexbalance.nodes.controller_node import ControllerNode
+    from flexbalance.schemes.registry import scheme_class
+    from flexbalance.tuning.output import params_yaml, plant_config_parameters
+
+    robot = nominal_parameters().replace(mass=42.0, length=0.738, inertia_cog=5.5)
+    (tmp_path / 'robot').mkdir()
+    plant_file = tmp_path / 'robot' / 'plant.yaml'
+    plant_file.write_text(yaml.safe_dump({'plant': {'ros__parameters': robot.to_dict()}}))
+    cls = scheme_class('pd_notch')
+    params = cls.preset_parameters(cls.default_preset).replace(k_p=1500.0)
+    monkeypatch.chdir(tmp_path / 'robot')
+    text = params_yaml('pd_notch', params, '', plant_config_parameters('plant.yaml'))
+    (tmp_path / 'controller.yaml').write_text(text)
+    elsewhere = tmp_path / 'elsewhere'
+    elsewhere.mkdir()
+    monkeypatch.chdir(elsewhere)
+    ctx = Context()
+    rclpy.init(args=['--ros-args', '--params-file', str(tmp_path / 'controller.yaml')],
+               context=ctx)
+    try:
+        node = ControllerNode(context=ctx)
+        try:
+            assert node.plant.mass == robot.mass and node.plant.length == robot.length
+            scheme = node.safe.scheme
+            assert scheme.name == 'pd_notch' and scheme.params.k_p == 1500.0
+            # the gravity term is the robot's m g l, not LOLA's
+            assert scheme.plant.gravity_torque_gain == pytest.approx(
+                robot.mass * robot.gravity * robot.length)
+            assert scheme.plant.gravity_torque_gain < 0.6 * nominal_parameters(
+            ).gravity_torque_gain
+        finally:
+            node.destroy_node()
+    finally:
+        rclpy.try_shutdown(context=ctx)
