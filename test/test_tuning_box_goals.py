@@ -122,7 +122,7 @@ def test_the_margin_is_asked_only_where_the_other_goals_allow_it(monkeypatch):
         return SimpleNamespace(params=params, feasible=not scaled,
                                violated=['stable'] if scaled else [], robust={})
 
-    def fake_check(cls, params, nominal, goals, variation, seed):
+    def fake_check(cls, params, nominal, goals, variation, seed, plant_box=None):
         record = {'draws_violating': 0, 'worst_case_violates': False,
                   'margin_box_violates': True}
         return {}, {'margin_box': nominal}, record  # the scaled box always has one
