@@ -1,5 +1,5 @@
 """
-The pieces of autotune, pure: the box from the data, the search ranges, the robot's goals, the YAML.
+The pieces of autotune, pure: the box from the data, the search ranges, the robot's goals, YAML.
 
 Each is checked against an independent expectation: the interval arithmetic by hand, the box's
 ends against the ±V box of :func:`scaled_plant`, the ranges against every mode the box allows,
@@ -18,8 +18,8 @@ from flexbalance.tuning.joint import scaled_plant, worst_case_search
 from flexbalance.tuning.output import params_yaml, plant_config_parameters
 from flexbalance.tuning.parameters import ParameterSpace
 from flexbalance.tuning.plant_box import (
-    box_from_identification,
     BOX_FIELDS,
+    box_from_identification,
     MODEL_ERROR_FLOOR,
     PRIOR_DAMPING_RANGE,
     PRIOR_WIDTH,
@@ -85,8 +85,8 @@ def test_a_field_not_identified_is_prior_wide_whether_flagged_or_without_ci95():
                                                       v * (1 + PRIOR_WIDTH)))
     # the issue's case: a damping silently taken from LOLA (0.0013) while the truth is 0.025
     params['antiresonance_damping']['value'] = [0.017, 0.02, 0.0013]
-    box = box_from_identification(params, FAR.replace(antiresonance_damping=(0.017, 0.02,
-                                                                              0.0013)))
+    lola_damping = FAR.replace(antiresonance_damping=(0.017, 0.02, 0.0013))
+    box = box_from_identification(params, lola_damping)
     assert box.contains(FAR)['antiresonance_damping']
 
 
