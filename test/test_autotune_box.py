@@ -220,3 +220,19 @@ def test_the_parameter_file_names_the_plant_by_absolute_path(tmp_path, monkeypat
     assert scheme_parameters_from_config('pd_notch', path) == params
     assert plant_config_parameters(None) == {}
     assert math.isfinite(section['pd_notch']['k_p'])
+
+
+def test_a_sagittal_plant_file_gets_the_section_a_sagittal_controller_reads(tmp_path):
+    import yaml
+
+    from flexbalance.recording.autotune import write_plane_section
+
+    (tmp_path / 'plant.yaml').write_text('# identified\n' + yaml.safe_dump(
+        {'plant': {'ros__parameters': FAR.to_dict()}}))
+    write_plane_section(tmp_path, 'frontal')
+    with pytest.raises(ValueError):
+        load_ros_parameters(tmp_path / 'plant.yaml', 'plant_sagittal')
+    write_plane_section(tmp_path, 'sagittal')
+    assert load_ros_parameters(tmp_path / 'plant.yaml', 'plant_sagittal') == \
+        load_ros_parameters(tmp_path / 'plant.yaml', 'plant')
+    assert (tmp_path / 'plant.yaml').read_text().startswith('# identified\n')

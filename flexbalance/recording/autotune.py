@@ -217,7 +217,7 @@ def _finite(value):
     return value if math.isfinite(value) else None
 
 
-def _sagittal_section(out: Path, plane: str) -> None:
+def write_plane_section(out: Path, plane: str) -> None:
     """Give ``plant.yaml`` the section the controller reads for the plane (sagittal)."""
     if plane != 'sagittal':
         return
@@ -262,7 +262,7 @@ def autotune(bag, out_dir, options: AutotuneOptions = AutotuneOptions()) -> Auto
     goals = load_goals(options.goals_path)
     out = Path(out_dir)
     summary = identify_bag(bag, out, options.prior or nominal_parameters(), options.identify)
-    _sagittal_section(out, options.identify.plane)
+    write_plane_section(out, options.identify.plane)
     plant = PlantParameters.from_yaml(out / 'plant.yaml')
     box = box_from_identification(summary['parameters'], plant)
     goals = robot_goals(goals, plant)
@@ -283,4 +283,4 @@ def autotune(bag, out_dir, options: AutotuneOptions = AutotuneOptions()) -> Auto
 
 
 __all__ = ['AutotuneOptions', 'AutotuneResult', 'DEFAULT_SCHEMES', 'autotune', 'default_on_box',
-           'predicted']
+           'predicted', 'write_plane_section']
