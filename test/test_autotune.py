@@ -97,3 +97,13 @@ def test_the_controller_on_the_true_robot_is_stable_and_within_its_prediction(au
         designed = c(plant, c.preset_parameters(default['preset']))
         rho = box_measures(designed.linear_form(), [truth], peaks=False)['spectral_radius']
         assert rho[0] < 1.0, name
+
+
+def test_a_recording_that_cannot_be_identified_is_refused_before_any_tuning(tmp_path, capsys):
+    rec = robot.record(robot.ROBOT_F, excitation=robot.ExcitationSignal(duration_s=5.0),
+                       lead_s=0.5, tail_s=0.2)
+    bag = robot.write_bag(rec, tmp_path / 'short')
+    code = main(['autotune', str(bag), '--out', str(tmp_path / 'out'), '--quiet'])
+    assert code == 2
+    assert 'too short' in capsys.readouterr().err
+    assert not (tmp_path / 'out' / 'controller.yaml').exists()
