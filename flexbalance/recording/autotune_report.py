@@ -191,8 +191,9 @@ def markdown(data: dict, result) -> str:
         mark = ('✓' if g['met'] else '✗') if g['hard'] else 'soft'
         lines.append(f"| {g['name']} [{g['unit']}] | {limit} | {_fmt(g['value'])} | {mark} |")
     lines += ['', '## Why this scheme', '', '![schemes](schemes.png)', '',
-              '| scheme | default safe on the box | default worst peak 1 [dB] | tuned worst '
-              'peak 1 [dB] | tuned verified |', '|---|---|---|---|---|']
+              '| scheme | default safe on the box | default min disk margin | default worst '
+              'peak 1 [dB] | tuned worst peak 1 [dB] | tuned verified |',
+              '|---|---|---|---|---|---|']
     for name, d in sorted(data['defaults'].items()):
         t = data['schemes'].get(name)
         reason = '' if d.get('designable') else f" (not designable: {d['reason']})"
@@ -200,10 +201,11 @@ def markdown(data: dict, result) -> str:
             f" — unstable on {d['unstable_draws']} of {d['draws']} draws"
             + (', and the worst case' if d['worst_case_unstable'] else ''))
         lines.append(f"| {name} | {_fmt(d.get('safe'))}{reason}{unsafe} | "
-                     f"{_fmt(d.get('worst_peak_1_db'))} | "
+                     f"{_fmt(d.get('disk_margin_min'), 2)} | {_fmt(d.get('worst_peak_1_db'))} | "
                      f"{_fmt(t and t['predicted']['worst_peak_1_db'])} | "
                      f"{_fmt(t and t['verified'])} |")
-    lines += ['', 'A default marked unsafe is not recommended on this robot.', '',
+    lines += ['', 'A default marked unsafe is not recommended on this robot; a default below the '
+              'disk margin goal over the box misses a hard goal the tuned scheme meets.', '',
               '## The tuning box', '',
               "Per field the identification's ci95 with a floor for model error, prior-wide "
               'where a field is not identified (docs/TUNING.md).', '', '![box](box.png)', '',
