@@ -174,7 +174,7 @@ def test_installed_entry_point_modules_import(colcon_install, tmp_path):
 
 def test_installed_flexbalance_help_exits_zero(colcon_install, tmp_path):
     if not _source_module_exists('flexbalance.cli'):
-        pytest.skip('flexbalance/cli.py (module flexbalance.cli) does not exist yet')
+        pytest.skip('the module flexbalance.cli does not exist yet')
     exe = colcon_install.resolve_executable('flexbalance')
     result = _run([exe, '--help'], env=colcon_install.env, cwd=tmp_path)
     assert result.returncode == 0, result.stderr[-3000:]
