@@ -56,6 +56,7 @@ setup(
         'rosbags>=0.11.9',  # rosbag2 (MCAP, sqlite3) without ROS; recording/bag.py
         'tqdm>=4.60',  # progress bar of `flexbalance tune`
         'threadpoolctl>=3.5',  # one BLAS thread for the tuner's small matrices
+        'numba>=0.60',  # the offline simulator's compiled sample loop (simulation/kernel.py)
     ],
     extras_require={
         'ros': ['ros-jazzy-rclpy[fastrtps]>=7.1.6', 'ros-jazzy-common-interfaces>=5.3'],

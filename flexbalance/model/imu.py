@@ -55,6 +55,24 @@ class ImuErrorModel:
         self._pos += 1
         return n
 
+    def noise_samples(self, n: int) -> np.ndarray:
+        """Return the next ``n`` noise samples: the same as ``n`` calls of :meth:`noise`."""
+        out = np.empty((n,) + self._shape)
+        filled = 0
+        while filled < n:
+            if self._pos >= len(self._block):
+                self.noise()  # draws the next block as the per-sample path does
+                self._pos -= 1
+            take = min(n - filled, len(self._block) - self._pos)
+            out[filled: filled + take] = self._block[self._pos: self._pos + take]
+            self._pos += take
+            filled += take
+        return out
+
+    def loop_arrays(self) -> np.ndarray:
+        """Return ``[Δ, 1/Δ, quantised]`` per signal as rows of a (3, 3) array (compiled loop)."""
+        return np.array([self._quant, self._inv_quant, self._quant_on], dtype=float)
+
     def quantise(self, y: np.ndarray) -> np.ndarray:
         """Round each signal to the nearest multiple of its interval (Δ = 0: unchanged)."""
         return np.where(self._quant_on, np.round(y / self._quant) * self._quant, y)

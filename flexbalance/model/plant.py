@@ -139,6 +139,22 @@ class FlexiblePendulum:
         self._out = np.concatenate([x, cx], axis=-1)
         return self.x
 
+    def loop_arrays(self):
+        """
+        Return the per-variant arrays of a compiled sample loop (leading variant axis).
+
+        ``(out (V, 12), propagator (V, 11, 12), gains (V, 5))``: ``out = [x, C x]`` (a copy),
+        the augmented propagator of the module docstring, and the gains
+        ``[m g l, T_max, feedthrough of d into a_m, c of the mid-sample angle, h/2]``.
+        """
+        V = self.n_variants
+        gains = np.empty((V, 5))
+        gains[:, 0], gains[:, 1], gains[:, 2] = self._mgl, self._tmax, self._dd_a
+        gains[:, 3], gains[:, 4] = self._mid_c, 0.5 * self.dt
+        prop = self._prop.reshape((V,) + self._prop.shape[-2:])
+        out = self._out.reshape(V, -1)
+        return np.array(out), np.ascontiguousarray(prop), gains
+
     # ---- outputs --------------------------------------------------------------------------
     def ideal_outputs(self, d=0.0) -> np.ndarray:
         """

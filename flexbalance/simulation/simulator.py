@@ -8,7 +8,12 @@ Per sample ``k`` (controller output held over the sample, ZOH)::
     x[k+1]           = plant(x[k], u[k], d[k])
 
 Deterministic for a seed.  Give a sequence of parameter sets to run plant variants at once,
-vectorised; the scheme keeps its nominal design and runs batched.
+vectorised; the scheme keeps its nominal design and runs batched.  Give a sequence of schemes
+(parameter candidates) to run one per variant side by side.
+
+The loop runs compiled (:mod:`.compiled`) for every fixed scheme, and as the Python reference
+loop of :func:`_run` for the adaptive ones or when ``engine='reference'`` (or the environment's
+``FLEXBALANCE_SIMULATOR=reference``) selects it; both give the same trajectory for a seed.
 """
 
 from __future__ import annotations
@@ -20,6 +25,7 @@ from typing import Callable, Optional, Sequence
 
 import numpy as np
 
+from . import compiled
 from .scenarios import Scenario
 from ..model.parameters import ImuParameters, PlantParameters
 from ..model.plant import FlexiblePendulum, ParamsLike
@@ -99,6 +105,7 @@ def simulate(
     initial_tilt=0.0,
     switches: Sequence = (),
     progress: Optional[Callable[[float], None]] = None,
+    engine: Optional[str] = None,
 ) -> SimulationResult:
     """
     Run the closed loop.
@@ -107,9 +114,10 @@ def simulate(
     ----------
     params : PlantParameters or sequence of PlantParameters
         The plant, or plant variants run at once (results get a variant axis).
-    scheme : Scheme
+    scheme : Scheme or sequence of Scheme
         Any object with ``reset(measurement, last_command, reference)`` and
-        ``step(measurement, reference) -> torque``.
+        ``step(measurement, reference) -> torque``; or one scheme per plant variant (parameter
+        candidates; one ``params`` is then used for every candidate).
     scenario : Scenario, optional
         Reference and disturbance signals; alternatively give ``n_samples`` and optionally
         ``reference`` and ``disturbance``.
@@ -130,6 +138,8 @@ def simulate(
         measurement and the last command.
     progress : callable, optional
         Called with the completed fraction (0..1) about every 5 %.
+    engine : {'compiled', 'reference'}, optional
+        The sample loop: compiled where the schemes allow it (default), or the Python reference.
 
     """
     if scenario is not None:
@@ -138,6 +148,14 @@ def simulate(
         n_samples = scenario.n_samples if n_samples is None else n_samples
     if n_samples is None:
         raise ValueError('simulate: give a scenario or n_samples')
+    if isinstance(scheme, (list, tuple)):
+        scheme = SchemeSet(scheme)
+        if isinstance(params, PlantParameters):
+            params = [params] * len(scheme.members)
+        if len(params) != len(scheme.members):
+            raise ValueError(
+                f'scheme: {len(scheme.members)} schemes for {len(params)} plant variants'
+            )
     if ideal_sensor:
         params = (
             with_ideal_sensor(params)
@@ -148,7 +166,90 @@ def simulate(
     N = int(n_samples)
     ref, dist = _inputs(plant, N, reference, disturbance)
     plant.reset(tilt=initial_tilt)
-    return _run(plant, scheme, ref, dist, switches, progress)
+    pending = _applied_switches(switches, plant.dt, N)
+    if compiled.selected_engine(engine) == 'compiled' and all(
+        compiled.compiles(s) for s in [scheme] + [new for _, new in pending]
+    ):
+        return _run_compiled(plant, scheme, ref, dist, pending, progress)
+    return _run(plant, scheme, ref, dist, pending, progress)
+
+
+class SchemeSet:
+    """
+    Several schemes, one per plant variant, stepped side by side (parameter candidates).
+
+    Parameters
+    ----------
+    members : sequence of Scheme
+        One single-plant scheme per variant.
+
+    """
+
+    def __init__(self, members):
+        self.members = list(members)
+        if not self.members:
+            raise ValueError('scheme: need at least one scheme')
+        self.name = getattr(self.members[0], 'name', type(self.members[0]).__name__)
+
+    @property
+    def last_command(self):
+        return np.array([s.last_command for s in self.members])
+
+    def reset(self, measurement, last_command=0.0, reference=(0.0, 0.0)):
+        """Reset member ``i`` from row ``i`` of the measurement (V, 3) and of the command."""
+        V = len(self.members)
+        commands = np.broadcast_to(np.asarray(last_command, dtype=float), (V,))
+        for s, y, u in zip(self.members, measurement, commands):
+            s.reset(y, float(u), reference)
+        return self
+
+    def step(self, measurement, reference=(0.0, 0.0)):
+        """Return the commands (V,) of member ``i`` for row ``i`` of the measurement."""
+        return np.array([s.step(y, reference) for s, y in zip(self.members, measurement)])
+
+
+def _applied_switches(switches, dt, N):
+    """
+    Return the switches in the order the sample loop applies them, as ``(sample, scheme)``.
+
+    The loop looks only at the earliest pending switch: one before the start, a second one at
+    the same sample or one after the end holds back every later one.
+    """
+    pending = sorted(((int(round(t / dt)), s) for t, s in switches), key=lambda p: p[0])
+    applied, last = [], -1
+    for k, new in pending:
+        if not last < k < N:
+            break
+        applied.append((k, new))
+        last = k
+    return applied
+
+
+def _run_compiled(plant, scheme, ref, dist, pending, progress) -> SimulationResult:
+    """Run :func:`simulate`'s loop compiled: in segments between switches and progress marks."""
+    N = len(ref)
+    names = [(0.0, getattr(scheme, 'name', type(scheme).__name__))]
+    start = _time.perf_counter()
+    loop = compiled._Loop(plant, ref, dist)
+    scheme.reset(loop.measurement(0), 0.0, ref[0])
+    report_every = max(1, N // 20)
+    marks = set(range(report_every, N + 1, report_every)) if progress is not None else set()
+    switch_at = dict(pending)
+    bounds = sorted(marks | set(switch_at) | {0, N})
+    for k0, k1 in zip(bounds[:-1], bounds[1:]):
+        if k0 in switch_at:
+            new = switch_at[k0]
+            new.reset(loop.measurement(k0), scheme.last_command, ref[k0])
+            scheme = new
+            names.append((k0 * plant.dt, getattr(new, 'name', type(new).__name__)))
+        loop.run(k0, k1, scheme)
+        if k1 in marks:
+            progress(k1 / N)
+    wall = _time.perf_counter() - start
+    xs, yi, ym, us = loop.result_arrays()
+    return SimulationResult(
+        np.arange(N) * plant.dt, xs, yi, ym, us, ref, np.array(dist), names, wall, plant.dt
+    )
 
 
 def _inputs(plant, N, reference, disturbance):
@@ -166,14 +267,14 @@ def _inputs(plant, N, reference, disturbance):
     return ref, np.broadcast_to(dist, (N,) + vshape)
 
 
-def _run(plant, scheme, ref, dist, switches, progress) -> SimulationResult:
-    """Run the sample loop of :func:`simulate` from the reset ``plant``."""
+def _run(plant, scheme, ref, dist, pending, progress) -> SimulationResult:
+    """Run the sample loop of :func:`simulate` from the reset ``plant`` (the reference path)."""
     N = len(ref)
     vshape = dist.shape[1:]
     yi = np.empty((N,) + vshape + (3,))
     ym = np.empty((N,) + vshape + (3,))
     us = np.empty((N,) + vshape)
-    pending = sorted(((int(round(t / plant.dt)), s) for t, s in switches), key=lambda p: p[0])
+    pending = list(pending)
     names = [(0.0, getattr(scheme, 'name', type(scheme).__name__))]
 
     start = _time.perf_counter()
