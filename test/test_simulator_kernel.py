@@ -1,0 +1,162 @@
+"""
+The compiled sample loop against the Python reference loop: the same trajectory for a seed.
+
+Second method: the reference path (``engine='reference'``), the per-sample Python objects of the
+plant, the IMU model and the scheme engine, run on the same inputs and seed.
+"""
+
+from flexbalance.analysis.robustness import plant_variants
+from flexbalance.analysis.signals import (
+    disturbance_sweep_scenario,
+    reference_sweep_scenario,
+    walking_scenario,
+)
+from flexbalance.errors import NonFiniteInputError
+from flexbalance.model import nominal_parameters
+from flexbalance.schemes import make_scheme
+from flexbalance.schemes.registry import BUILTIN_SCHEMES
+from flexbalance.simulation import compiled, impulse_scenario, simulate, step_scenario
+import numpy as np
+import pytest
+
+P = nominal_parameters()
+SCHEMES = [cls.name for cls in BUILTIN_SCHEMES]
+WINDOW = 2500  # samples of a sweep or of the walking scenario compared (2.5 s)
+RELATIVE = 1e-9  # of each signal's largest magnitude
+
+
+def _window(scenario, start):
+    """Return the signals of ``WINDOW`` samples of ``scenario`` from ``start`` (s)."""
+    k = int(round(start / scenario.dt))
+    return dict(
+        n_samples=WINDOW,
+        reference=scenario.reference[k: k + WINDOW],
+        disturbance=scenario.disturbance[k: k + WINDOW],
+    )
+
+
+def _signals(kind):
+    """Return ``(plants, simulate keyword arguments)`` of one scenario kind."""
+    if kind == 'step':
+        return P, dict(scenario=step_scenario(observe=1.5))
+    if kind == 'impulse':
+        return P, dict(scenario=impulse_scenario(observe=1.5))
+    if kind == 'reference_sweep':
+        return P, _window(reference_sweep_scenario(), 20.0)
+    if kind == 'disturbance_sweep':  # the report's batch: the nominal plant and ten variants
+        return list(plant_variants(P).values()), _window(disturbance_sweep_scenario(), 20.0)
+    return P, _window(walking_scenario(seed=4), 3.0)
+
+
+def assert_same_trajectory(a, b):
+    """Every recorded signal of ``a`` within ``RELATIVE`` of ``b``'s largest magnitude."""
+    for name in ('x', 'y_ideal', 'y', 'u'):
+        got, want = getattr(a, name), getattr(b, name)
+        assert got.shape == want.shape, name
+        scale = np.max(np.abs(want), axis=0)
+        assert np.all(np.abs(got - want) <= RELATIVE * scale + 1e-300), name
+    assert a.scheme_names == b.scheme_names
+
+
+@pytest.mark.parametrize('kind', [
+    'step', 'impulse', 'reference_sweep', 'disturbance_sweep', 'walking'
+])
+@pytest.mark.parametrize('name', SCHEMES)
+def test_compiled_loop_gives_the_reference_trajectory(name, kind):
+    plants, signals = _signals(kind)
+    runs = [
+        simulate(plants, make_scheme(name, P), seed=7, engine=engine, **signals)
+        for engine in ('compiled', 'reference')
+    ]
+    assert np.all(np.isfinite(runs[1].x))
+    assert_same_trajectory(*runs)
+
+
+def test_every_fixed_scheme_compiles_and_the_adaptive_ones_fall_back():
+    for name in SCHEMES:
+        scheme = make_scheme(name, P)
+        assert compiled.compiles(scheme) == (not getattr(scheme, 'adapts_online', False)), name
+
+
+def test_ideal_sensor_and_an_initial_tilt_agree_with_the_reference():
+    sc = step_scenario(observe=1.0)
+    runs = [
+        simulate(P, make_scheme('kalman_lqr', P), sc, ideal_sensor=True, initial_tilt=0.02,
+                 engine=engine)
+        for engine in ('compiled', 'reference')
+    ]
+    assert_same_trajectory(*runs)
+
+
+def test_switches_and_progress_agree_with_the_reference():
+    sc = step_scenario(observe=1.5)
+    runs, seen = [], {}
+    for engine in ('compiled', 'reference'):
+        first = make_scheme('pd_plus', P, 'nominal')
+        switches = [(0.8, make_scheme('kalman_lqr', P)), (1.6, make_scheme('pd_notch', P))]
+        seen[engine] = []
+        runs.append(simulate(P, first, sc, seed=2, switches=switches, engine=engine,
+                             progress=seen[engine].append))
+    assert [n for _, n in runs[0].scheme_names] == ['pd_plus', 'kalman_lqr', 'pd_notch']
+    assert_same_trajectory(*runs)
+    assert seen['compiled'] == pytest.approx(seen['reference'])
+
+
+def test_the_scheme_objects_end_in_the_reference_state():
+    sc = step_scenario(observe=0.5)
+    variants = [P, P.replace(length=0.72)]
+    for plants in (P, variants):
+        schemes = [make_scheme('kalman_pd', P) for _ in range(2)]
+        for scheme, engine in zip(schemes, ('compiled', 'reference')):
+            simulate(plants, scheme, sc, seed=1, engine=engine)
+        a, b = schemes
+        np.testing.assert_allclose(a.state, b.state, rtol=RELATIVE, atol=1e-12)
+        np.testing.assert_allclose(a.last_command, b.last_command, rtol=RELATIVE)
+        np.testing.assert_allclose(a._offset, b._offset, rtol=RELATIVE, atol=1e-15)
+
+
+def test_parameter_candidates_side_by_side_equal_their_single_runs():
+    """Noise-free, the batch of candidates (different orders, padded) is each candidate alone."""
+    sc = impulse_scenario(observe=1.0)
+    candidates = [
+        ('pd_plus', 'nominal'), ('pd_plus', 'aggressive'), ('kalman_lqr', None), ('pd_notch', None)
+    ]
+
+    def schemes():
+        return [make_scheme(name, P, preset) for name, preset in candidates]
+
+    batch = simulate(P, schemes(), sc, ideal_sensor=True)
+    assert batch.u.shape == (sc.n_samples, len(candidates))
+    for i, scheme in enumerate(schemes()):
+        alone = simulate(P, scheme, sc, ideal_sensor=True, engine='reference')
+        scale = np.max(np.abs(alone.u))
+        assert np.max(np.abs(batch.u[:, i] - alone.u)) <= RELATIVE * scale
+    noisy = [simulate(P, schemes(), sc, seed=5, engine=e) for e in ('compiled', 'reference')]
+    assert_same_trajectory(*noisy)
+
+
+def test_candidates_must_match_the_plant_variants():
+    with pytest.raises(ValueError, match='2 schemes for 3 plant variants'):
+        simulate([P] * 3, [make_scheme('pd_plus', P)] * 2, n_samples=10)
+
+
+@pytest.mark.parametrize('engine', ['compiled', 'reference'])
+def test_a_non_finite_input_is_refused_on_both_paths(engine):
+    disturbance = np.zeros(200)
+    disturbance[120:] = np.nan  # the ideal sensor passes it on to the scheme
+    for plants in (P, [P, P]):
+        with pytest.raises(NonFiniteInputError, match='non-finite input'):
+            simulate(plants, make_scheme('pd_plus', P), n_samples=200, disturbance=disturbance,
+                     ideal_sensor=True, engine=engine)
+
+
+def test_the_environment_selects_the_reference_path(monkeypatch):
+    def refuse(*args, **kwargs):
+        raise AssertionError('the compiled loop ran')
+
+    monkeypatch.setattr(compiled, '_Loop', refuse)
+    monkeypatch.setenv(compiled.ENGINE_VARIABLE, 'reference')
+    simulate(P, make_scheme('pd_plus', P), n_samples=50)
+    monkeypatch.setenv(compiled.ENGINE_VARIABLE, 'fast')
+    with pytest.raises(ValueError, match='simulator engine'):
+        simulate(P, make_scheme('pd_plus', P), n_samples=50)
