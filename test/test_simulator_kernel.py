@@ -28,19 +28,19 @@ RELATIVE = 1e-9  # of each signal's largest magnitude
 def _window(scenario, start):
     """Return the signals of ``WINDOW`` samples of ``scenario`` from ``start`` (s)."""
     k = int(round(start / scenario.dt))
-    return dict(
-        n_samples=WINDOW,
-        reference=scenario.reference[k: k + WINDOW],
-        disturbance=scenario.disturbance[k: k + WINDOW],
-    )
+    return {
+        'n_samples': WINDOW,
+        'reference': scenario.reference[k: k + WINDOW],
+        'disturbance': scenario.disturbance[k: k + WINDOW],
+    }
 
 
 def _signals(kind):
     """Return ``(plants, simulate keyword arguments)`` of one scenario kind."""
     if kind == 'step':
-        return P, dict(scenario=step_scenario(observe=1.5))
+        return P, {'scenario': step_scenario(observe=1.5)}
     if kind == 'impulse':
-        return P, dict(scenario=impulse_scenario(observe=1.5))
+        return P, {'scenario': impulse_scenario(observe=1.5)}
     if kind == 'reference_sweep':
         return P, _window(reference_sweep_scenario(), 20.0)
     if kind == 'disturbance_sweep':  # the report's batch: the nominal plant and ten variants
