@@ -1,41 +1,77 @@
 #!/usr/bin/env python3
 """
-Benchmark: simulated seconds per wall second of the PD+ closed loop (issue: foundation).
+Benchmark: simulated seconds per wall second of the offline closed loop (the simulator).
 
 Compares, in one run on this machine:
-  * flexbalance's sampled simulator, one plant and 11 plant variants at once (vectorised);
+  * flexbalance's compiled sample loop and its Python reference loop (``engine='reference'``),
+    one plant through the 5 s step scenario, every scheme (the adaptive ones run the reference
+    loop on both engines: they adapt while running);
+  * the compiled loop on 100 plant variants at once against one plant alone (cost per variant),
+    and the reference loop on 11 variants;
+  * the first call in a fresh process: loading the on-disk cache, and compiling without one;
   * scipy.integrate.solve_ivp integrating the same nonlinear plant sample by sample (RK45,
     rtol 1e-8) with the same PD+ scheme object between samples;
   * python-control's input_output_response on the continuous nonlinear plant closed with a
     continuous PD+ (python-control cannot mix a discrete controller with a continuous plant;
     this is the same physical loop without the ZOH).
-Figures are ratios measured in this run (the machine is shared and noisy).
+Figures are ratios measured in this run (the machine is shared and noisy); the load is printed.
 
-Goals: ≥ 100× real time for one variant; per-variant cost ≥ 4× lower with 11 variants.
+Goals: one plant, any scheme, ≥ 1000× real time and ≥ 20× the reference loop; 100 variants at
+once ≥ 10× cheaper per variant than one plant; the first call in a fresh process ≤ 3 s.
 """
 
 from __future__ import annotations
 
 import argparse
+import os
+import subprocess
+import sys
+import tempfile
 import time
 
 import numpy as np
 
+FIRST_CALL = (
+    'import time; from flexbalance.model import nominal_parameters; '
+    'from flexbalance.schemes import make_scheme; '
+    'from flexbalance.simulation import simulate, step_scenario; '
+    'p = nominal_parameters(); s = make_scheme("pd_plus", p); sc = step_scenario(observe=0.1); '
+    't = time.perf_counter(); simulate(p, s, sc); print(time.perf_counter() - t)'
+)
 
-def ours(n_variants, duration):
+
+def ours(n_variants, observe, scheme='pd_plus', engine=None, repeats=3):
+    """Return the best simulated seconds per wall second of the loop (all variants together)."""
     from flexbalance.model import nominal_parameters
     from flexbalance.schemes import make_scheme
     from flexbalance.simulation import simulate, step_scenario
 
     p = nominal_parameters()
-    sc = step_scenario(observe=duration - 1.0)
+    sc = step_scenario(observe=observe)
     params = (
         p
         if n_variants == 1
-        else [p.replace(length=p.length * (0.8 + 0.4 * i / 10)) for i in range(n_variants)]
+        else [
+            p.replace(length=p.length * (0.8 + 0.4 * i / (n_variants - 1)))
+            for i in range(n_variants)
+        ]
     )
-    res = simulate(params, make_scheme('pd_plus', p), sc, seed=0)
-    return sc.n_samples * p.sample_period / res.wall_time
+    best = min(
+        simulate(params, make_scheme(scheme, p), sc, seed=0, engine=engine).wall_time
+        for _ in range(repeats)
+    )
+    return sc.n_samples * p.sample_period / best
+
+
+def first_call(cache_dir=None):
+    """Return the first simulate call's wall time (s) in a fresh process."""
+    env = dict(os.environ)
+    if cache_dir is not None:
+        env['NUMBA_CACHE_DIR'] = cache_dir
+    out = subprocess.run(
+        [sys.executable, '-c', FIRST_CALL], env=env, capture_output=True, text=True, check=True
+    )
+    return float(out.stdout.split()[-1])
 
 
 def solve_ivp_loop(duration):
@@ -104,36 +140,73 @@ def python_control_loop(duration):
     return duration / (time.perf_counter() - start)
 
 
+def load():
+    """Return the 1-minute load average (the machine is shared)."""
+    return os.getloadavg()[0]
+
+
+def scheme_rows(observe):
+    """Print every scheme's compiled and reference loop, one plant; return the worst ratios."""
+    from flexbalance.schemes.registry import BUILTIN_SCHEMES
+
+    print(f'{"one plant, 5 s step":28s} {"compiled x RT":>14s} {"reference x RT":>15s} '
+          f'{"ratio":>7s}  load')
+    worst_rt, worst_ratio = np.inf, np.inf
+    for cls in BUILTIN_SCHEMES:
+        fast = ours(1, observe, cls.name)
+        slow = ours(1, observe, cls.name, engine='reference')
+        adaptive = getattr(cls, 'adapts_online', False)
+        note = '  (adapts online: reference loop)' if adaptive else ''
+        print(f'{cls.name:28s} {fast:14.0f} {slow:15.1f} {fast / slow:6.1f}x  {load():.1f}{note}')
+        if not adaptive:
+            worst_rt, worst_ratio = min(worst_rt, fast), min(worst_ratio, fast / slow)
+    return worst_rt, worst_ratio
+
+
 def main(argv=None):
     ap = argparse.ArgumentParser(
         description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
     )
     ap.add_argument(
-        '--duration', type=float, default=6.0, help='simulated seconds for our simulator'
+        '--observe', type=float, default=4.0,
+        help='seconds observed after the step at 1 s (4: the 5 s scenario)',
     )
     ap.add_argument(
         '--peer-duration', type=float, default=0.5, help='simulated seconds for the peers'
     )
     args = ap.parse_args(argv)
-    single = ours(1, args.duration)
-    batch = ours(11, args.duration)
+    cached = first_call()  # the cache as this checkout has it (compiled by an earlier run)
+    with tempfile.TemporaryDirectory() as empty:
+        cold = first_call(empty)
+    print(f'load average {load():.1f}')
+    print(f'first call in a fresh process: {cached:.2f} s from the cache, {cold:.2f} s '
+          f'compiling (goal ≤ 3 s)')
+    print()
+    worst_rt, worst_ratio = scheme_rows(args.observe)
+    print()
+    single = ours(1, args.observe)
+    batch = ours(100, args.observe)
+    ref_single = ours(1, args.observe, engine='reference')
+    ref_batch = ours(11, args.observe, engine='reference', repeats=1)
     ivp = solve_ivp_loop(args.peer_duration)
     pc = python_control_loop(args.peer_duration)
     rows = [
-        ('flexbalance, 1 variant', single, single),
-        ('flexbalance, 11 variants (per variant)', batch * 11, batch * 11),
-        ('scipy solve_ivp per sample (RK45)', ivp, ivp),
-        ('python-control input_output_response', pc, pc),
+        ('compiled, 1 variant', single),
+        ('compiled, 100 variants (per variant)', batch * 100),
+        ('reference, 1 variant', ref_single),
+        ('reference, 11 variants (per variant)', ref_batch * 11),
+        ('scipy solve_ivp per sample (RK45)', ivp),
+        ('python-control input_output_response', pc),
     ]
-    print(f'{"closed loop (PD+ nominal, step)":42s} {"sim s / wall s":>15s} {"vs solve_ivp":>13s}')
-    for name, rt, _ in rows:
+    print(f'{"closed loop (PD+, step)":42s} {"sim s / wall s":>15s} {"vs solve_ivp":>13s}'
+          f'  load {load():.1f}')
+    for name, rt in rows:
         print(f'{name:42s} {rt:15.1f} {rt / ivp:12.1f}x')
     print()
-    print(
-        f'11 variants at once: {batch:.1f}x real time for all, per-variant cost '
-        f'{batch * 11 / single:.2f}x lower than one variant alone (goal ≥ 4x)'
-    )
-    print(f'one variant: {single:.1f}x real time (goal ≥ 100x)')
+    print(f'one plant, every fixed scheme: ≥ {worst_rt:.0f}x real time (goal ≥ 1000x), '
+          f'≥ {worst_ratio:.1f}x the reference loop (goal ≥ 20x)')
+    print(f'100 variants at once: per-variant cost {batch * 100 / single:.2f}x lower than one '
+          f'plant (goal ≥ 10x); reference, 11 variants: {ref_batch * 11 / ref_single:.2f}x')
 
 
 if __name__ == '__main__':
