@@ -72,6 +72,22 @@ def test_compiled_loop_gives_the_reference_trajectory(name, kind):
     assert_same_trajectory(*runs)
 
 
+def test_a_long_noisy_batch_stays_on_the_reference_trajectory():
+    """
+    The report's longest run: the 42.5 s disturbance sweep on eleven plants, quantised IMU.
+
+    A quantiser amplifies a last-bit difference to a whole interval; the compiled loop forms the
+    sums as the reference does, so even this run gives the same trajectory.
+    """
+    plants = list(plant_variants(P).values())
+    sweep = disturbance_sweep_scenario()
+    runs = [
+        simulate(plants, make_scheme('pd_plus', P), sweep, seed=3, engine=engine)
+        for engine in ('compiled', 'reference')
+    ]
+    assert_same_trajectory(*runs)
+
+
 def test_every_fixed_scheme_compiles_and_the_adaptive_ones_fall_back():
     for name in SCHEMES:
         scheme = make_scheme(name, P)
@@ -160,3 +176,22 @@ def test_the_environment_selects_the_reference_path(monkeypatch):
     monkeypatch.setenv(compiled.ENGINE_VARIABLE, 'fast')
     with pytest.raises(ValueError, match='simulator engine'):
         simulate(P, make_scheme('pd_plus', P), n_samples=50)
+
+
+def test_without_a_writable_cache_directory_the_loop_compiles_uncached(monkeypatch):
+    """numba refuses ``cache=True`` when neither the package nor the user cache is writable."""
+    kernel = compiled._kernel()
+    real, options = kernel.numba.njit, []
+
+    def njit(**given):
+        options.append(given)
+        if given.get('cache'):
+            raise RuntimeError('cannot cache function: no locator available')
+        return real(**given)
+
+    def add_one(x):
+        return x + 1
+
+    monkeypatch.setattr(kernel.numba, 'njit', njit)
+    assert kernel._compile(add_one)(1) == 2
+    assert [o.get('cache', False) for o in options] == [True, False]

@@ -13,16 +13,24 @@ reference path for every run.
 
 from __future__ import annotations
 
+import functools
+import importlib
+import importlib.util
 import os
 
 import numpy as np
 
-from . import kernel
 from ..errors import NonFiniteInputError
 from ..schemes.base import Scheme
 
 ENGINE_VARIABLE = 'FLEXBALANCE_SIMULATOR'
 ENGINES = ('compiled', 'reference')
+
+
+@functools.lru_cache(maxsize=None)
+def _kernel():
+    """Import the compiled loop on first use (numba and LLVM load only for a simulation)."""
+    return importlib.import_module(f'{__package__}.kernel')
 
 
 def selected_engine(engine=None) -> str:
@@ -36,7 +44,12 @@ def selected_engine(engine=None) -> str:
 def compiles(scheme) -> bool:
     """Return whether the compiled loop runs ``scheme`` (plain engine schemes only)."""
     members = getattr(scheme, 'members', [scheme])
-    return kernel.numba is not None and all(_plain(s) for s in members)
+    return _numba_installed() and all(_plain(s) for s in members)
+
+
+@functools.lru_cache(maxsize=None)
+def _numba_installed() -> bool:
+    return importlib.util.find_spec('numba') is not None
 
 
 def _plain(scheme) -> bool:
@@ -54,10 +67,11 @@ class _Loop:
 
     def __init__(self, plant, ref, dist):
         N, V = len(ref), plant.n_variants
+        kernel = _kernel()
         self.plant = plant
         self.out, prop, gains = plant.loop_arrays()
         self.ideal = plant.imu.ideal
-        noise = np.zeros((1, V, 3)) if self.ideal else plant.imu.noise_samples(N)
+        noise = np.zeros((0, V, 3)) if self.ideal else plant.imu.noise_samples(N)
         self.quant_mode = (
             kernel.QUANTISE_BY_INVERSE
             if plant.batched and plant.imu._all_quantised
@@ -74,17 +88,25 @@ class _Loop:
         """Return the measurement at sample ``k`` (also recorded), shaped as the plant's."""
         _, yi, y, _ = self.records
         _, dist, noise = self.signals
-        kernel.measure(self.out, dist[k], self.plant_arrays[3], self.plant_arrays[4],
-                       noise[0 if self.ideal else k], self.ideal, self.quant_mode, yi[k], y[k])
+        _kernel().measure(
+            k, self.out, dist, self.plant_arrays[3], self.plant_arrays[4], noise, self.ideal,
+            self.quant_mode, yi, y,
+        )
         return y[k].copy() if self.plant.batched else y[k, 0].copy()
 
     def run(self, k0, k1, scheme):
         """Run samples ``k0 … k1 − 1`` with ``scheme``; raise if a command is not finite."""
         members = getattr(scheme, 'members', None)
         packed = _pack(members or [scheme], members is None, self.out.shape[0])
+        kernel = _kernel()
+        products = (
+            kernel.PRODUCT_PADDED if members is not None
+            else kernel.PRODUCT_BATCH if self.plant.batched
+            else kernel.PRODUCT_PER_ROW
+        )
         stop = kernel.run_samples(
-            k0, k1, self.plant_arrays, packed, self.signals, self.records, self.ideal,
-            self.quant_mode,
+            k0, k1, self.plant_arrays, packed + (products,), self.signals, self.records,
+            self.ideal, self.quant_mode,
         )
         last_u = self.records[3][stop - 1] if stop > k0 else None
         _unpack(members or [scheme], members is None, packed, last_u)
