@@ -179,7 +179,7 @@ def test_the_environment_selects_the_reference_path(monkeypatch):
 
 
 def test_without_a_writable_cache_directory_the_loop_compiles_uncached(monkeypatch):
-    """numba refuses ``cache=True`` when neither the package nor the user cache is writable."""
+    """Numba refuses ``cache=True`` when neither the package nor the user cache is writable."""
     kernel = compiled._kernel()
     real, options = kernel.numba.njit, []
 

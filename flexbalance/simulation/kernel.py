@@ -164,8 +164,8 @@ def run_samples(k0, k1, plant, scheme, signals, records, ideal, quant_mode):
         see :func:`measure`; ``out`` is advanced in place.
     scheme : tuple
         ``(z (V, n + 6), M (S, n + 6, n + 2), scheme_of (V,), scheme_gains (S, 4),
-        offset (V,), n, products)``; the gains ``[gravity on, m g l (N·m), T_max (N·m), offset decay
-        per sample]``; ``z`` and ``offset`` (N·m) are advanced in place.
+        offset (V,), n, products)``; the gains ``[gravity on, m g l (N·m), T_max (N·m),
+        offset decay per sample]``; ``z`` and ``offset`` (N·m) are advanced in place.
     signals : tuple
         ``(reference (N, 2), disturbance (N, V), noise (N, V, 3))``.
     records : tuple
