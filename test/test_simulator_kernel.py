@@ -183,7 +183,9 @@ def test_without_a_writable_cache_directory_the_loop_compiles_uncached(monkeypat
     kernel = compiled._kernel()
     real, options = kernel.numba.njit, []
 
-    def njit(**given):
+    def njit(*function, **given):
+        if function:  # numba's own modules decorate directly
+            return real(*function, **given)
         options.append(given)
         if given.get('cache'):
             raise RuntimeError('cannot cache function: no locator available')
@@ -195,3 +197,17 @@ def test_without_a_writable_cache_directory_the_loop_compiles_uncached(monkeypat
     monkeypatch.setattr(kernel.numba, 'njit', njit)
     assert kernel._compile(add_one)(1) == 2
     assert [o.get('cache', False) for o in options] == [True, False]
+
+
+def test_the_noise_drawn_at_once_is_the_noise_drawn_sample_by_sample():
+    from flexbalance.model import ImuErrorModel
+
+    for variants in (None, 4):
+        by_sample = ImuErrorModel(P.imu, seed=9, n_variants=variants)
+        at_once = ImuErrorModel(P.imu, seed=9, n_variants=variants)
+        n = 2 * ImuErrorModel._BLOCK + 17  # across two block boundaries
+        head = at_once.noise_samples(100)  # a draw that leaves a block part-used
+        rest = at_once.noise_samples(n - 100)
+        expected = np.array([by_sample.noise() for _ in range(n)])
+        assert np.array_equal(np.concatenate([head, rest]), expected)
+        assert np.array_equal(at_once.noise(), by_sample.noise())  # the streams go on alike
