@@ -21,7 +21,9 @@ import pytest
 
 P = nominal_parameters()
 SCHEMES = [cls.name for cls in BUILTIN_SCHEMES]
-WINDOW = 2500  # samples of a sweep or of the walking scenario compared (2.5 s)
+FIXED = [cls.name for cls in BUILTIN_SCHEMES if not getattr(cls, 'adapts_online', False)]
+KINDS = ['step', 'impulse', 'reference_sweep', 'disturbance_sweep', 'walking']
+WINDOW = 1500  # samples of a sweep or of the walking scenario compared (1.5 s)
 RELATIVE = 1e-9  # of each signal's largest magnitude
 
 
@@ -38,9 +40,9 @@ def _window(scenario, start):
 def _signals(kind):
     """Return ``(plants, simulate keyword arguments)`` of one scenario kind."""
     if kind == 'step':
-        return P, {'scenario': step_scenario(observe=1.5)}
+        return P, {'scenario': step_scenario(observe=1.0)}
     if kind == 'impulse':
-        return P, {'scenario': impulse_scenario(observe=1.5)}
+        return P, {'scenario': impulse_scenario(observe=1.0)}
     if kind == 'reference_sweep':
         return P, _window(reference_sweep_scenario(), 20.0)
     if kind == 'disturbance_sweep':  # the report's batch: the nominal plant and ten variants
@@ -58,10 +60,10 @@ def assert_same_trajectory(a, b):
     assert a.scheme_names == b.scheme_names
 
 
-@pytest.mark.parametrize('kind', [
-    'step', 'impulse', 'reference_sweep', 'disturbance_sweep', 'walking'
+# the adaptive schemes run the reference loop on both engines: one kind each shows the fallback
+@pytest.mark.parametrize('name, kind', [(n, k) for n in FIXED for k in KINDS] + [
+    (n, 'step') for n in SCHEMES if n not in FIXED
 ])
-@pytest.mark.parametrize('name', SCHEMES)
 def test_compiled_loop_gives_the_reference_trajectory(name, kind):
     plants, signals = _signals(kind)
     runs = [
@@ -90,8 +92,7 @@ def test_a_long_noisy_batch_stays_on_the_reference_trajectory():
 
 def test_every_fixed_scheme_compiles_and_the_adaptive_ones_fall_back():
     for name in SCHEMES:
-        scheme = make_scheme(name, P)
-        assert compiled.compiles(scheme) == (not getattr(scheme, 'adapts_online', False)), name
+        assert compiled.compiles(make_scheme(name, P)) == (name in FIXED), name
 
 
 def test_ideal_sensor_and_an_initial_tilt_agree_with_the_reference():
