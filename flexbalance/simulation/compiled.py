@@ -72,13 +72,13 @@ class _Loop:
         self.out, prop, gains = plant.loop_arrays()
         self.ideal = plant.imu.ideal
         noise = np.zeros((0, V, 3)) if self.ideal else plant.imu.noise_samples(N)
-        self.quant_mode = (
+        imu = plant.imu.loop_arrays()
+        self.quant_mode = (  # the IMU model's choice: see ImuErrorModel.measure
             kernel.QUANTISE_BY_INVERSE
-            if plant.batched and plant.imu._all_quantised
+            if plant.batched and np.all(imu[2])
             else kernel.QUANTISE_BY_DIVISION
         )
-        self.plant_arrays = (self.out, np.zeros((V, prop.shape[1])), prop, gains,
-                             plant.imu.loop_arrays())
+        self.plant_arrays = (self.out, np.zeros((V, prop.shape[1])), prop, gains, imu)
         dist_v = np.ascontiguousarray(np.broadcast_to(dist.reshape(N, -1), (N, V)))
         self.signals = (np.ascontiguousarray(ref), dist_v, noise.reshape(len(noise), V, 3))
         self.records = (np.empty((N, V, 9)), np.empty((N, V, 3)), np.empty((N, V, 3)),
