@@ -152,6 +152,12 @@ def test_parameter_candidates_side_by_side_equal_their_single_runs():
     assert_same_trajectory(*noisy)
 
 
+@pytest.mark.parametrize('engine', ['compiled', 'reference'])
+def test_a_run_needs_a_sample(engine):
+    with pytest.raises(ValueError, match='at least one sample'):
+        simulate(P, make_scheme('pd_plus', P), n_samples=0, engine=engine)
+
+
 def test_candidates_must_match_the_plant_variants():
     with pytest.raises(ValueError, match='2 schemes for 3 plant variants'):
         simulate([P] * 3, [make_scheme('pd_plus', P)] * 2, n_samples=10)

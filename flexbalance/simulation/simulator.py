@@ -164,6 +164,8 @@ def simulate(
         )
     plant = FlexiblePendulum(params, seed=seed)
     N = int(n_samples)
+    if N < 1:
+        raise ValueError(f'n_samples: need at least one sample, got {N}')
     ref, dist = _inputs(plant, N, reference, disturbance)
     plant.reset(tilt=initial_tilt)
     pending = _applied_switches(switches, plant.dt, N)
