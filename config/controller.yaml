@@ -85,7 +85,8 @@ controller:
     fallback_scheme: pd_plus      # safe scheme after a scheme fault
     fallback_preset: nominal
     strict_parameters: true       # refuse to start on an unknown key (typo) in this file
-    max_imu_publishers: 1         # more publishers on the IMU topic → safe state; 0 = no check
+    imu_source: ""                # trusted IMU publisher: node name or writer GID; "" = first seen
+    max_imu_publishers: 1         # only without the per-sample source check: more → safe state
     rate_window: 20               # stamp intervals averaged for the IMU rate
     # --- process (flexbalance/nodes/runner.py, docs/NODES.md "Process settings"); read-only ---
     executor: events              # events | single_threaded (events falls back if unavailable)

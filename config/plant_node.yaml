@@ -15,7 +15,8 @@ plant:
     stats_file: ""                # loop statistics JSON written on stop; "" = none
     command_timeout: 0.02         # s, deadman: a command older than this is no longer applied
     command_timeout_action: zero  # zero | hold: the torque applied after command_timeout
-    max_command_publishers: 1     # more publishers on command → commands ignored (0 = unchecked)
+    command_source: ""            # trusted commander: node name or writer GID; "" = first seen
+    max_command_publishers: 1     # only without the per-sample source check: more → commands ignored
     diagnostics_period: 1.0       # s, the flexbalance/plant status on /diagnostics
     plane: frontal                # frontal | sagittal: axis of the command/disturbance torque
     imu:

@@ -1,10 +1,12 @@
 """
-A second publisher on the controller's IMU topic (a forgotten plant, a bag replay).
+A second publisher on the controller's IMU topic (a forgotten plant, a bag replay, an intruder).
 
-The controller must not balance on two interleaved streams: it goes to the safe state (zero
-torque), names the publishers in its diagnostics and log, ignores the IMU meanwhile, and
-resumes — the scheme restarted from the next sample — when the extra publisher is gone.
-Real nodes over DDS in a private context.
+The controller balances on one trusted writer (the first seen, or the one named by
+``imu_source``): another writer's samples are dropped before decoding, counted and named in
+``/diagnostics`` (WARN), and the loop goes on; a new writer is trusted only once the trusted one
+was silent for ``timeout``.  Where the per-sample writer is unavailable (forced here), the
+fallback: the safe state (zero torque) while more than ``max_imu_publishers`` publish, resuming
+when the extra publisher is gone.  Real nodes over DDS in a private context.
 """
 
 import time
@@ -31,18 +33,19 @@ DT_NS = 1_000_000
 
 
 class Rig(Harness):
-    def __init__(self):
+    def __init__(self, timeout=5.0, **overrides):
         super().__init__('imu_driver')
         self.ctrl = self.add(
             ControllerNode(
                 context=self.context,
                 parameter_overrides=[
                     Parameter('scheme', value='pd_plus'),
-                    Parameter('timeout', value=5.0),
+                    Parameter('timeout', value=timeout),
                     Parameter('diagnostics_period', value=0.05),
                     # wall-clock stamps have no fixed rate: no start rate check here
                     Parameter('stamps.rate_tolerance', value=0.0),
-                ],
+                ]
+                + [Parameter(k, value=v) for k, v in overrides.items()],
             )
         )
         self.imu_pub = self.node.create_publisher(Imu, 'imu', 100)
@@ -59,16 +62,16 @@ class Rig(Harness):
         self.spin_until(lambda: self.imu_pub.get_subscription_count() > 0)
         self.stamp = time.time_ns()
 
-    def send(self, n, answered=True):
-        """Publish n timely samples of a 0.02 rad tilt, wait for each answer; return the stamps."""
+    def send(self, n, answered=True, publisher=None, tilt=0.02):
+        """Publish n timely samples of a tilt, wait for each answer; return the stamps."""
         sent = []
         for _ in range(n):
             self.stamp = max(self.stamp + DT_NS, time.time_ns())
             msg = Imu()
             msg.header.stamp = ns_to_stamp(self.stamp)
             msg.header.frame_id = 'imu_link'
-            fill_imu_message(msg, encode([0.02, 0.0, 0.0], MOUNT))
-            self.imu_pub.publish(msg)
+            fill_imu_message(msg, encode([tilt, 0.0, 0.0], MOUNT))
+            (publisher or self.imu_pub).publish(msg)
             s = self.stamp
             sent.append(s)
             if answered:
@@ -85,7 +88,80 @@ def rig():
     r.close()
 
 
-def test_second_imu_publisher_sends_the_controller_to_the_safe_state_and_back(rig):
+def status_values(diag):
+    return {kv.key: kv.value for kv in diag.values}
+
+
+def test_a_silent_second_publisher_is_named_and_the_loop_goes_on(rig):
+    rig.send(30)
+    intruder = rig.add(rclpy.create_node('forgotten_plant', context=rig.context))
+    intruder.create_publisher(Imu, 'imu', 10)
+    n_diag = len(rig.diags)
+    rig.spin_until(
+        lambda: any('/forgotten_plant' in d.message for d in rig.diags[n_diag:]), timeout=15.0
+    )
+    named = next(d for d in rig.diags[n_diag:] if '/forgotten_plant' in d.message)
+    assert named.level == DiagnosticStatus.WARN
+    assert status_values(named)['other_imu_publishers'] == '/forgotten_plant'
+    assert status_values(named)['imu_source'].startswith('/imu_driver (')
+    answered = rig.ctrl.counts['samples']
+    rig.send(30)  # every one answered (send waits for each answer)
+    assert rig.ctrl.counts['samples'] == answered + 30
+    assert not rig.ctrl.runtime.imu_conflict and not rig.ctrl.runtime.timed_out
+    assert abs(rig.commands[-1][1]) > 1.0
+
+
+def test_a_second_writers_samples_are_dropped_counted_named_and_never_used(rig):
+    rig.send(30)
+    intruder = rig.add(rclpy.create_node('intruder', context=rig.context))
+    pub = intruder.create_publisher(Imu, 'imu', 100)
+    rig.spin_until(lambda: rig.ctrl.imu_sub.get_publisher_count() == 2)
+    n_diag, answered = len(rig.diags), rig.ctrl.counts['samples']
+    for _ in range(10):  # interleaved: 20 trusted, 20 foreign samples of a 5° tilt
+        rig.send(2)
+        rig.send(2, answered=False, publisher=pub, tilt=np.radians(5.0))
+    rig.spin_until(lambda: rig.ctrl.counts['foreign_samples'] == 20)
+    assert rig.ctrl.counts['samples'] == answered + 20  # only the trusted ones
+    rig.spin_until(lambda: any('/intruder' in d.message for d in rig.diags[n_diag:]))
+    named = next(d for d in rig.diags[n_diag:] if '/intruder' in d.message)
+    assert named.level == DiagnosticStatus.WARN
+    assert '/intruder (' in status_values(named)['foreign_sources']
+    assert rig.ctrl.counts['source_switches'] == 0
+
+
+def test_a_new_writer_is_trusted_once_the_trusted_one_was_silent_for_the_timeout():
+    r = Rig(timeout=0.3)
+    try:
+        r.send(30)
+        intruder = r.add(rclpy.create_node('new_driver', context=r.context))
+        pub = intruder.create_publisher(Imu, 'imu', 100)
+        r.spin_until(lambda: r.ctrl.imu_sub.get_publisher_count() == 2)
+        r.send(5, answered=False, publisher=pub)
+        r.spin_until(lambda: r.ctrl.counts['foreign_samples'] == 5)
+        r.spin_for(0.4)  # the trusted writer silent for longer than the timeout
+        answered = r.ctrl.counts['samples']
+        r.send(30, publisher=pub)
+        assert r.ctrl.counts['samples'] == answered + 30
+        assert r.ctrl.counts['source_switches'] == 1
+        assert r.ctrl.runtime.source.name == '/new_driver'
+    finally:
+        r.close()
+
+
+def test_without_the_per_sample_writer_a_second_publisher_means_the_safe_state(monkeypatch):
+    from flexbalance.nodes import source_take
+
+    monkeypatch.setattr(
+        source_take, 'source_checked_subscription', lambda *a: (None, 'forced off (test)')
+    )
+    rig = Rig()
+    try:
+        second_publisher_safe_state_and_back(rig)
+    finally:
+        rig.close()
+
+
+def second_publisher_safe_state_and_back(rig):
     rig.send(30)
     assert abs(rig.commands[-1][1]) > 1.0  # balancing a 0.02 rad tilt: a real torque
     intruder = rclpy.create_node('forgotten_plant', context=rig.context)
@@ -129,7 +205,12 @@ def test_second_imu_publisher_sends_the_controller_to_the_safe_state_and_back(ri
         rig.send(10)
 
 
-def test_the_check_can_be_switched_off():
+def test_the_fallback_check_can_be_switched_off(monkeypatch):
+    from flexbalance.nodes import source_take
+
+    monkeypatch.setattr(
+        source_take, 'source_checked_subscription', lambda *a: (None, 'forced off (test)')
+    )
     r = Harness('imu_driver_2')
     try:
         ctrl = r.add(

@@ -36,25 +36,27 @@ from .controller_settings import (
     safety_config_from_node,
     SchemeBuilder,
 )
-from .diagnostics import DiagnosticsPublisher, publisher_names, to_diagnostic
+from .diagnostics import (
+    DiagnosticsPublisher,
+    to_diagnostic,
+)
 from .excitation_output import ExcitationOutput
 from .imu_input import imu_input_from_node
 from .messages import ImuReader, SerializedCommand, UndecodableMessage
 from .rclpy_compat import NamedReasons
 from .ros_params import mounting_from_node
 from .runner import destroyed_if_it_cannot_start, run_nodes
+from .source_take import TrustedInput
 from ..imu.decoder import ImuDecoder
 from ..model.parameters import ParameterError, PlantParameters
 from ..runtime.controller import ControllerRuntime, COST_KEYS
 from ..runtime.log_limiter import LogLimiter
-from ..runtime.status import publisher_conflict
 from ..safety.checks import check_reference, SafetyError
 from ..safety.supervisor import SafeController
 from ..schemes.base import SchemeParameterError
 from ..topics import PLANE_TORQUE_AXIS, Schedule, stamp_ns
 
 DIAGNOSTIC_NAME = 'flexbalance/controller'  # the name of its DiagnosticStatus
-PUBLISHER_CHECK_PERIOD_S = 0.2
 RUNTIME_SETTINGS = ('timeout', 'timeout_action')
 
 __all__ = ['COST_KEYS', 'ControllerNode', 'DIAGNOSTIC_NAME', 'main']
@@ -134,7 +136,7 @@ class ControllerNode(NamedReasons, Node):
         self.excitation = ExcitationOutput(self, self.plant, self._encode, qos.RELIABLE)
         # raw: the fields are read from the bytes (ImuReader), no message object per sample
         self._read_imu = ImuReader().sample
-        self.imu_sub = self.create_subscription(Imu, 'imu', self._on_imu, qos.SENSOR, raw=True)
+        self._create_imu_input()
         self.create_subscription(JointState, 'reference', self._on_reference, qos.SCHEDULE)
         self.add_on_set_parameters_callback(self._validate_parameters)
         self.add_post_set_parameters_callback(self._parameters_set)
@@ -142,8 +144,21 @@ class ControllerNode(NamedReasons, Node):
             min(0.01, self.settings.timeout / 4), self._check_timeout
         )
         self.create_timer(self.settings.diagnostics_period, self._publish_diagnostics)
-        if self.settings.max_imu_publishers:
-            self.create_timer(PUBLISHER_CHECK_PERIOD_S, self._check_publishers)
+
+    def _create_imu_input(self):
+        """Subscribe to the IMU: each sample's writer checked before decoding (source_take)."""
+        s = self.settings
+        self.trusted_imu = TrustedInput(
+            self, Imu, 'imu', qos.SENSOR, self._on_imu, s.timeout, s.imu_source, self._warn,
+            self._publish_diagnostics, on_switch=self.runtime.source_switched, counts=self.counts,
+            fallback=(
+                s.max_imu_publishers, 'IMU ignored, safe state',
+                'resuming (scheme reset from the next sample)', self._publishers_conflict,
+            ),
+        )
+        self.imu_sub = self.trusted_imu.subscription
+        self.runtime.source = self.trusted_imu.trust
+        self.runtime.other_writers = self.trusted_imu.other_writers
 
     @property
     def scheme(self):
@@ -246,23 +261,11 @@ class ControllerNode(NamedReasons, Node):
         if u is not None:
             self._safe_command(u, now)
 
-    def _check_publishers(self):
-        """Safe state while more than ``max_imu_publishers`` publish on the IMU topic."""
-        limit = self.settings.max_imu_publishers
-        count = self.imu_sub.get_publisher_count()
-        topic = self.imu_sub.topic_name
-        if count > limit and not self.runtime.imu_conflict:
-            names = publisher_names(self, topic)
-            why = publisher_conflict(topic, count, names, limit, 'IMU ignored, safe state')
-            self.runtime.publishers_changed(why)
-            self.get_logger().error(why)
+    def _publishers_conflict(self, why):
+        """Enter (``why``) or leave ('') the safe state of several IMU publishers (fallback)."""
+        if self.runtime.publishers_changed(why) and why:
             self._safe_command(self.runtime.safe_command(), self._clock.now())
             self._publish_diagnostics()
-        elif count <= limit and self.runtime.publishers_changed(''):
-            self.get_logger().warn(
-                f'{count} publisher(s) on {topic} again: resuming (scheme reset from the next '
-                'sample)'
-            )
 
     # ---- diagnostics (low rate) ----------------------------------------------------------------
     def diagnostics(self):
@@ -279,6 +282,11 @@ class ControllerNode(NamedReasons, Node):
 
     def _publish_diagnostics(self):
         self.diag.publish(self.diagnostics())
+
+    def destroy_node(self):
+        if getattr(self, 'trusted_imu', None) is not None:
+            self.trusted_imu.destroy()
+        return super().destroy_node()
 
 
 def main(args=None) -> int:

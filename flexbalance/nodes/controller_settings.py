@@ -72,11 +72,15 @@ class ControllerSettings:
     imu_frame_id: str = param(
         '', '', 'expected header.frame_id of the IMU messages; others are rejected; empty = any'
     )
+    imu_source: str = param(
+        '', '', 'the trusted IMU publisher: its node (name or /ns/name) or writer GID (32 hex '
+        'digits); empty = the first one seen. Samples of any other are dropped and named'
+    )
     max_imu_publishers: int = param(
         1,
         '',
-        'more publishers than this on the IMU topic → safe state (timeout_action) until they '
-        'are gone; 0 = no check',
+        'only where the per-sample source check is unavailable: more publishers than this on '
+        'the IMU topic → safe state (timeout_action) until they are gone; 0 = no check',
         0,
         1000,
     )

@@ -7,6 +7,10 @@ A :class:`~flexbalance.runtime.status.Status` is published as a
 
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 
+from ..safety.sources import GID_BYTES
+
+PUBLISHER_CHECK_PERIOD_S = 0.05  # s, the graph polled: a silent publisher is named within 0.1 s
+
 
 def to_diagnostic(status, name: str, hardware_id: str = '') -> DiagnosticStatus:
     """Return ``status`` (level, message, values) as a DiagnosticStatus named ``name``."""
@@ -40,3 +44,16 @@ def publisher_names(node, topic: str) -> list:
         f'{i.node_namespace.rstrip("/")}/{i.node_name}'
         for i in node.get_publishers_info_by_topic(topic)
     ]
+
+
+def writers(node, topic: str) -> list:
+    """Return (GID bytes, ``namespace/name``) of every publisher on ``topic`` (the ROS graph)."""
+    return [
+        (bytes(i.endpoint_gid)[:GID_BYTES], f'{i.node_namespace.rstrip("/")}/{i.node_name}')
+        for i in node.get_publishers_info_by_topic(topic)
+    ]
+
+
+def writer_name(node, topic: str, gid: bytes) -> str:
+    """Return ``namespace/name`` of the node of writer ``gid`` on ``topic`` ('' if none)."""
+    return next((name for g, name in writers(node, topic) if g == gid), '')

@@ -35,7 +35,10 @@ from rosgraph_msgs.msg import Clock as ClockMsg
 from sensor_msgs.msg import Imu
 
 from . import qos
-from .diagnostics import DiagnosticsPublisher, publisher_names, to_diagnostic
+from .diagnostics import (
+    DiagnosticsPublisher,
+    to_diagnostic,
+)
 from .messages import CommandReader, ImuWriter, UndecodableMessage
 from .plant_parameters import declare_node_parameters, fault_config_from_node
 from .ros_params import (
@@ -47,6 +50,7 @@ from .ros_params import (
     plant_parameters_from_node,
 )
 from .runner import destroyed_if_it_cannot_start, run_nodes
+from .source_take import TrustedInput
 from ..files import write_json_atomic
 from ..model.plant import FlexiblePendulum
 from ..runtime.log_limiter import LogLimiter
@@ -57,13 +61,11 @@ from ..runtime.plant_loop import (
     PlantNodeSettings,
     Recorder,
 )
-from ..runtime.status import publisher_conflict
 from ..safety.checks import CommandDeadman
 from ..simulation.fault_injection import FaultModel
 from ..topics import Schedule, stamp_ns, torque_about
 
 DIAGNOSTIC_NAME = 'flexbalance/plant'  # the name of its DiagnosticStatus
-PUBLISHER_CHECK_PERIOD_S = 0.2
 
 __all__ = ['main', 'PlantNode', 'Recorder']
 
@@ -140,9 +142,17 @@ class PlantNode(Node):
         )
         self.diag = DiagnosticsPublisher(self, self.warnings)
         self._read_command = CommandReader(self.plane).read  # raw: no message object per sample
-        self.command_sub = self.create_subscription(
-            WrenchStamped, 'command', self._on_command, qos.BUFFERED, raw=True
+        # each command's writer checked before it is decoded (source_take)
+        self.commands = TrustedInput(
+            self, WrenchStamped, 'command', qos.BUFFERED, self._on_command, s.command_timeout,
+            s.command_source, self._warn, self._publish_diagnostics, counts=self.stats,
+            dropped_key='foreign_commands',
+            fallback=(
+                s.max_command_publishers, f'commands ignored, {s.command_timeout_action} torque',
+                'commands applied from the next one', self._publishers_conflict,
+            ),
         )
+        self.command_sub, self.trust = self.commands.subscription, self.commands.trust
         self.create_subscription(WrenchStamped, 'disturbance', self._on_disturbance, qos.SCHEDULE)
         self.steady = Clock(clock_type=ClockType.STEADY_TIME)
         if self.lockstep:
@@ -151,10 +161,6 @@ class PlantNode(Node):
             period, callback = self.dt, self.loop.tick
         self._timer = self.create_timer(period, callback, clock=self.steady)
         self.create_timer(s.diagnostics_period, self._publish_diagnostics, clock=self.steady)
-        if s.max_command_publishers:
-            self.create_timer(
-                PUBLISHER_CHECK_PERIOD_S, self._check_command_publishers, clock=self.steady
-            )
 
     @property
     def applied_torque(self) -> float:
@@ -232,30 +238,22 @@ class PlantNode(Node):
         if line is not None:
             self.get_logger().warn(line)
 
-    def _check_command_publishers(self):
-        """Apply the timeout action while more than ``max_command_publishers`` publish."""
-        limit = self.settings.max_command_publishers
-        count = self.command_sub.get_publisher_count()
-        topic = self.command_sub.topic_name
-        if count > limit and not self.deadman.conflict:
-            names = publisher_names(self, topic)
-            consequence = f'commands ignored, {self.deadman.action} torque'
-            self.deadman.set_conflict(publisher_conflict(topic, count, names, limit, consequence))
+    def _publishers_conflict(self, why):
+        """Apply the timeout action while several commanders publish (the fallback check)."""
+        self.deadman.set_conflict(why)
+        if why:
             self.stats['command_publisher_conflicts'] += 1
-            self.get_logger().error(self.deadman.conflict)
             self._publish_diagnostics()
-        elif count <= limit and self.deadman.conflict:
-            self.deadman.set_conflict('')
-            self.get_logger().warn(
-                f'{count} publisher(s) on {topic} again: commands applied from the next one'
-            )
 
     def diagnostics(self):
         """Return the actuator's status (a DiagnosticStatus): deadman, commands since the last."""
+        intruders = self.trust.recent_foreign(self.commands.other_writers) if self.trust else ()
         status = actuator_status(
             self.deadman, self.stats, self._diag_counts, self.loop.now_ns(),
-            self.command_sub.get_publisher_count(),
+            self.command_sub.get_publisher_count(), intruders,
         )
+        if self.trust is not None:
+            status.values['command_source'] = self.trust.trusted_text()
         self._diag_counts = dict(self.stats)
         return to_diagnostic(status, DIAGNOSTIC_NAME, 'flexbalance_plant')
 
@@ -278,6 +276,8 @@ class PlantNode(Node):
             write_json_atomic(path, self.stats_summary())
 
     def destroy_node(self):
+        if getattr(self, 'commands', None) is not None:
+            self.commands.destroy()
         if self.finished is not None and not self.finished.done():
             try:
                 try:

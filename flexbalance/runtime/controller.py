@@ -19,7 +19,7 @@ returns, and turns :meth:`ControllerRuntime.status` into a ``DiagnosticStatus``.
 from __future__ import annotations
 
 import threading
-from time import monotonic
+from time import monotonic, monotonic_ns
 
 from .log_limiter import quoted
 from .status import ERROR, OK, Status, WARN
@@ -35,6 +35,7 @@ PROBLEM_COUNTERS = (
     'gap_restarts',
     'rejected_references',
     'ignored_samples',
+    'foreign_samples',
 )
 COST_KEYS = ('compute_time_median_us', 'compute_time_p99_us', 'compute_time_max_us')
 NO_COMMAND = None  # on_sample: nothing to send for this sample
@@ -70,7 +71,12 @@ class ControllerRuntime:
     timed_out : bool
         In the safe state after an IMU timeout.
     imu_conflict : str
-        Why the IMU topic is not trusted (several publishers), or ''.
+        Why the IMU topic is not trusted (several publishers, where samples do not carry their
+        writer), or ''.
+    source : TrustedSource or None
+        Which IMU writer is trusted (the node drops the others' samples before decoding).
+    other_writers : list of str
+        The IMU topic's other publishers (named in the status, never a safe state).
     pending : Scheme or None
         A validated scheme, swapped in at the next sample (bumpless); set it under
         :attr:`lock` (the parameter service may run on another thread).
@@ -97,6 +103,8 @@ class ControllerRuntime:
         self.last_valid_ns = None  # node time of the last valid sample
         self.timed_out = False
         self.imu_conflict = ''
+        self.source = None  # the TrustedSource of the IMU topic, where samples carry their writer
+        self.other_writers = []  # names of the IMU topic's other publishers (the graph)
         self.counts = safe.counts
         self.counts.update(dict.fromkeys(NODE_COUNTERS, 0))
         self._saturation = safe.clamp.torque_max * (1 - 1e-9)
@@ -206,6 +214,11 @@ class ControllerRuntime:
             return True
         return False
 
+    def source_switched(self):
+        """Start afresh on a newly trusted IMU writer: its own stamps, a reset scheme."""
+        self.safe.restart()
+        self.last_valid_ns = None
+
     # ---- status (low rate) ---------------------------------------------------------------------
     def status(self, now_ns) -> Status:
         """Return the status since the last call: level, message, rates, costs, counts."""
@@ -216,7 +229,7 @@ class ControllerRuntime:
         delta = {k: self.counts[k] - self._status_counts.get(k, 0) for k in self.counts}
         self._status_counts = dict(self.counts)
         problems = [f'{delta[k]} {k.replace("_", " ")}' for k in PROBLEM_COUNTERS if delta[k] > 0]
-        level, message = self._level(problems)
+        level, message = self._level(problems, self._intruders())
         safe = self.safe
         age = (
             (now_ns - self.last_valid_ns) * 1e-9
@@ -240,12 +253,16 @@ class ControllerRuntime:
             'tilt_estimate_rad': f'{safe.tilt.angle:.5f}' if safe.tilt else 'off',
             'gyro_bias_estimate_rad_s': f'{safe.tilt.bias:.5f}' if safe.tilt else 'off',
         }
+        if self.source is not None:
+            values['imu_source'] = self.source.trusted_text()
+            values['foreign_sources'] = '; '.join(self.source.foreign_names(monotonic_ns()))
+        values['other_imu_publishers'] = ', '.join(self.other_writers)
         values.update(cost_values(costs))
         values.update({k: str(v) for k, v in self.counts.items()})
         values.update(scheme_values(safe.scheme))
         return Status(level, message, values)
 
-    def _level(self, problems):
+    def _level(self, problems, intruders):
         safe = self.safe
         if self.imu_conflict:
             return ERROR, self.imu_conflict
@@ -259,10 +276,15 @@ class ControllerRuntime:
             return ERROR, f'running fallback {safe.scheme.name}: {safe.fallback_reason}'
         if safe.low_rate:
             return WARN, f'IMU rate {safe.imu_rate_hz:.1f} Hz too low; running {safe.scheme.name}'
-        if problems:
-            since = ', '.join(problems)
-            return WARN, f'running {safe.scheme.name}; since the last report: {since}'
+        if problems or intruders:
+            since = '; since the last report: ' + ', '.join(problems) if problems else ''
+            return WARN, f'running {safe.scheme.name}{intruders}{since}'
         return OK, f'running {safe.scheme.name}'
+
+    def _intruders(self):
+        """Name the other publishers now in the graph and those whose samples were dropped."""
+        names = self.source.recent_foreign(self.other_writers) if self.source else []
+        return f'; other IMU publishers, not used: {", ".join(names)}' if names else ''
 
 
 def cost_values(costs) -> dict:

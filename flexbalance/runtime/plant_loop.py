@@ -40,6 +40,8 @@ COUNTERS = (
     'rejected_undecodable',  # bytes on command that are no WrenchStamped
     'ignored_commands',  # commands that came while several publishers were on
     'command_publisher_conflicts',
+    'foreign_commands',  # commands of a publisher other than the trusted commander: dropped
+    'source_switches',
     'not_published',  # samples the fault model dropped (or still delays)
     'skipped',  # real time: samples simulated but not published (MAX_CATCH_UP)
 )
@@ -78,9 +80,13 @@ class PlantNodeSettings:
         'zero', '', 'torque applied once the latest command is older than command_timeout: '
         'zero | hold'
     )
+    command_source: str = param(
+        '', '', 'the trusted commander: its node (name or /ns/name) or writer GID (32 hex '
+        'digits); empty = the first one seen. Commands of any other are dropped and named'
+    )
     max_command_publishers: int = param(
-        1, '', 'more publishers than this on command: commands ignored, '
-        'command_timeout_action (0 = not checked)', 0, 1000
+        1, '', 'only where the per-sample source check is unavailable: more publishers than '
+        'this on command: commands ignored, command_timeout_action (0 = not checked)', 0, 1000
     )
     diagnostics_period: float = param(
         1.0, 's', 'period of the flexbalance/plant status on /diagnostics', 0.05, 60.0
@@ -257,22 +263,27 @@ class LoopMonitor:
         return out
 
 
-def actuator_status(deadman, counts: dict, since: dict, now_ns: int, publishers: int) -> Status:
+def actuator_status(
+    deadman, counts: dict, since: dict, now_ns: int, publishers: int, intruders=()
+) -> Status:
     """
     Return the ``flexbalance/plant`` status: the command deadman, commands since ``since``.
 
-    ERROR while the deadman applies its timeout action (a timeout, several publishers), WARN
-    when commands were rejected since the last report, else OK.
+    ERROR while the deadman applies its timeout action (a timeout, several publishers without
+    the per-sample source check), WARN when commands were rejected since the last report or
+    other commanders (``intruders``, their names) are about, else OK.
     """
     rejected = sum(
-        counts[k] - since.get(k, 0) for k in ('rejected_undecodable', 'rejected_commands')
+        counts[k] - since.get(k, 0)
+        for k in ('rejected_undecodable', 'rejected_commands', 'foreign_commands')
     )
     if deadman.conflict:
         level, message = ERROR, deadman.conflict
     elif deadman.timed_out:
         level, message = ERROR, f'command timeout ({deadman.action})'
-    elif rejected:
-        level, message = WARN, f'{rejected} commands rejected'
+    elif rejected or intruders:
+        others = f'; other commanders, not applied: {", ".join(intruders)}' if intruders else ''
+        level, message = WARN, f'{rejected} commands rejected{others}'
     else:
         level, message = OK, 'applying commands'
     values = {
@@ -290,6 +301,7 @@ def actuator_status(deadman, counts: dict, since: dict, now_ns: int, publishers:
     for key in (
         'rejected_undecodable', 'rejected_commands', 'ignored_commands',
         'command_publisher_conflicts', 'unmatched_commands', 'late_commands',
+        'foreign_commands', 'source_switches',
     ):
         values[key] = str(counts[key])
     return Status(level, message, values)
