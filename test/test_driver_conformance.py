@@ -248,12 +248,12 @@ def test_stamps_at_another_rate_than_sample_rate_are_refused():
     assert diag.level == diag.ERROR and 'sample_rate' in diag.message and '500' in diag.message
 
 
-def test_a_second_publisher_with_its_own_stamps_is_refused_and_named():
-    # a forgotten second plant on the topic: its stamps run 5 s behind, interleaved.  The
-    # publisher-count check (test_imu_publishers.py) is off: the stamps alone must tell (two
-    # streams behind one bridge or relay show as one publisher)
+def test_a_second_stream_with_its_own_stamps_is_refused_and_named():
+    # a forgotten second plant behind one bridge or relay: its stamps run 5 s behind,
+    # interleaved, and its samples come from the same writer, so the per-sample writer check
+    # (test_imu_publishers.py) cannot tell: the stamps alone must
     rig = DriverRig(1000.0, {'max_imu_publishers': 0})
-    second = rig.node.create_publisher(Imu, 'imu', 100)
+    second = rig.imu_pub  # the bridge's one writer
     plant = FlexiblePendulum(NOMINAL, seed=2)
     try:
         answers = []

@@ -186,7 +186,7 @@ def test_plant_counts_undecodable_commands_and_its_deadman_zeroes_the_torque(har
     assert not plant.deadman.timed_out
 
 
-def test_plant_takes_the_timeout_action_while_a_second_node_publishes_commands(harness):
+def plant_with_a_commander(harness):
     plant = harness.add(
         PlantNode(
             context=harness.context,
@@ -201,10 +201,36 @@ def test_plant_takes_the_timeout_action_while_a_second_node_publishes_commands(h
     harness.spin_until(lambda: pub.get_subscription_count() > 0)
     pub.publish(command_message(0.5))
     harness.spin_until(lambda: plant.applied_torque == 0.5)
-    other = harness.add(
-        rclpy.create_node('second_controller', context=harness.context)
+    other = harness.add(rclpy.create_node('second_controller', context=harness.context))
+    return plant, pub, diags, other, other.create_publisher(WrenchStamped, 'command', 10)
+
+
+def test_plant_applies_only_its_trusted_commander_and_names_a_second_one(harness):
+    plant, pub, diags, other, other_pub = plant_with_a_commander(harness)
+    harness.spin_until(lambda: plant.command_sub.get_publisher_count() == 2)
+    for k in range(20):  # the second commander's +100 N·m, interleaved with the trusted one's
+        other_pub.publish(command_message(100.0))
+        pub.publish(command_message(0.7 + 0.01 * k))
+    harness.spin_until(lambda: plant.stats['foreign_commands'] == 20)
+    harness.spin_until(lambda: plant.applied_torque == pytest.approx(0.89))
+    assert plant.deadman.conflict == '' and not plant.deadman.timed_out
+    harness.spin_until(lambda: any('second_controller' in s.message for s in diags))
+    named = next(s for s in diags if 'second_controller' in s.message)
+    assert named.level == DiagnosticStatus.WARN
+    assert {kv.key: kv.value for kv in named.values}['command_source'].startswith(
+        '/boundary_driver ('
     )
-    other_pub = other.create_publisher(WrenchStamped, 'command', 10)
+
+
+def test_without_the_per_sample_writer_a_second_commander_means_the_timeout_action(
+    harness, monkeypatch
+):
+    from flexbalance.nodes import source_take
+
+    monkeypatch.setattr(
+        source_take, 'source_checked_subscription', lambda *a: (None, 'forced off (test)')
+    )
+    plant, pub, diags, other, other_pub = plant_with_a_commander(harness)
     harness.spin_until(lambda: plant.deadman.conflict != '', 5.0)
     harness.spin_until(lambda: plant.applied_torque == 0.0, 1.0)  # from the next sample on
     pub.publish(command_message(0.7))

@@ -9,6 +9,7 @@ from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 
 from ..safety.sources import GID_BYTES
 
+UNKNOWN_NODE = '_NODE_NAME_UNKNOWN_'  # rmw's node name of an endpoint whose node is not known
 PUBLISHER_CHECK_PERIOD_S = 0.05  # s, the graph polled: a silent publisher is named within 0.1 s
 
 
@@ -47,9 +48,16 @@ def publisher_names(node, topic: str) -> list:
 
 
 def writers(node, topic: str) -> list:
-    """Return (GID bytes, ``namespace/name``) of every publisher on ``topic`` (the ROS graph)."""
+    """
+    Return (GID bytes, ``namespace/name``) of every publisher on ``topic`` (the ROS graph).
+
+    The name is '' while the graph knows the endpoint but not yet its node.
+    """
     return [
-        (bytes(i.endpoint_gid)[:GID_BYTES], f'{i.node_namespace.rstrip("/")}/{i.node_name}')
+        (
+            bytes(i.endpoint_gid)[:GID_BYTES],
+            '' if i.node_name == UNKNOWN_NODE else f'{i.node_namespace.rstrip("/")}/{i.node_name}',
+        )
         for i in node.get_publishers_info_by_topic(topic)
     ]
 

@@ -144,9 +144,9 @@ class PlantNode(Node):
         self._read_command = CommandReader(self.plane).read  # raw: no message object per sample
         # each command's writer checked before it is decoded (source_take)
         self.commands = TrustedInput(
-            self, WrenchStamped, 'command', qos.BUFFERED, self._on_command, s.command_timeout,
-            s.command_source, self._warn, self._publish_diagnostics, counts=self.stats,
-            dropped_key='foreign_commands',
+            self, WrenchStamped, 'command', qos.TRUSTED_COMMANDS, self._on_command,
+            s.command_timeout, s.command_source, self._warn, self._publish_diagnostics,
+            counts=self.stats, dropped_key='foreign_commands',
             fallback=(
                 s.max_command_publishers, f'commands ignored, {s.command_timeout_action} torque',
                 'commands applied from the next one', self._publishers_conflict,

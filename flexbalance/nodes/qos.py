@@ -22,6 +22,11 @@ def _profile(depth, reliability, **more):
 _BEST_EFFORT, _RELIABLE = ReliabilityPolicy.BEST_EFFORT, ReliabilityPolicy.RELIABLE
 # the controller's IMU subscription: a sample late is worth nothing
 SENSOR = _profile(10, _BEST_EFFORT)
+# the inputs taken with their writer (source_take): every writer shares a keep-last history, so
+# it is deep enough that a flood by another writer (tens of kHz) does not push the trusted
+# writer's samples out while the node is descheduled for a few ms
+TRUSTED_SENSOR = _profile(1000, _BEST_EFFORT)
+TRUSTED_COMMANDS = _profile(1000, _RELIABLE)
 # commands, the plant's imu and /clock
 RELIABLE = _profile(10, _RELIABLE)
 # commands and imu_ideal taken by the plant and the metrics node: a reader stalled for up to

@@ -24,7 +24,7 @@ docs/RELIABILITY.md "Trust model".
 from __future__ import annotations
 
 import ctypes
-from time import monotonic_ns
+from time import time_ns
 
 from rclpy.waitable import NumberOfEntities, Waitable
 
@@ -131,7 +131,8 @@ class SourceCheckedSubscription:
     topic : str
     qos_profile : rclpy.qos.QoSProfile
     admit : callable (bytes, int) -> bool
-        The writer's 16-byte GID and the steady clock's ns; True to pass the sample on.
+        The writer's 16-byte GID and the sample's reception time (ns, the DDS layer's clock:
+        the system clock in Fast DDS); True to pass the sample on.
     callback : callable (bytes) -> None
         Called with an admitted sample's serialised bytes.
 
@@ -179,7 +180,8 @@ class SourceCheckedSubscription:
                 if rc != RCL_RET_SUBSCRIPTION_TAKE_FAILED:
                     self.take_errors += 1
                 return
-            if admit(string_at(gid_address, GID_BYTES), monotonic_ns()):
+            # arrival, not now: a stall of this process must not look like the writer's silence
+            if admit(string_at(gid_address, GID_BYTES), info.received_timestamp or time_ns()):
                 callback(string_at(message.buffer, message.buffer_length))
 
     def destroy(self):
@@ -272,8 +274,8 @@ class TrustedInput:
     def check_writers(self):
         """Name the publishers other than the trusted one (reported at once on a change)."""
         count = self.subscription.get_publisher_count()
-        if count == self._count:
-            return
+        if count == self._count and (count < 2 or self.trust is None):
+            return  # several writers: the graph asked every time (a node's name comes later)
         self._count = count
         topic = self.subscription.topic_name
         if self.trust is None:

@@ -19,7 +19,7 @@ returns, and turns :meth:`ControllerRuntime.status` into a ``DiagnosticStatus``.
 from __future__ import annotations
 
 import threading
-from time import monotonic, monotonic_ns
+from time import monotonic, time_ns
 
 from .log_limiter import quoted
 from .status import ERROR, OK, Status, WARN
@@ -229,7 +229,10 @@ class ControllerRuntime:
         delta = {k: self.counts[k] - self._status_counts.get(k, 0) for k in self.counts}
         self._status_counts = dict(self.counts)
         problems = [f'{delta[k]} {k.replace("_", " ")}' for k in PROBLEM_COUNTERS if delta[k] > 0]
-        level, message = self._level(problems, self._intruders())
+        level, message = self._level(problems)
+        intruders = self._intruders()
+        if intruders:  # named whatever else the status says
+            level, message = max(level, WARN), message + intruders
         safe = self.safe
         age = (
             (now_ns - self.last_valid_ns) * 1e-9
@@ -255,14 +258,14 @@ class ControllerRuntime:
         }
         if self.source is not None:
             values['imu_source'] = self.source.trusted_text()
-            values['foreign_sources'] = '; '.join(self.source.foreign_names(monotonic_ns()))
+            values['foreign_sources'] = '; '.join(self.source.foreign_names(time_ns()))
         values['other_imu_publishers'] = ', '.join(self.other_writers)
         values.update(cost_values(costs))
         values.update({k: str(v) for k, v in self.counts.items()})
         values.update(scheme_values(safe.scheme))
         return Status(level, message, values)
 
-    def _level(self, problems, intruders):
+    def _level(self, problems):
         safe = self.safe
         if self.imu_conflict:
             return ERROR, self.imu_conflict
@@ -276,9 +279,9 @@ class ControllerRuntime:
             return ERROR, f'running fallback {safe.scheme.name}: {safe.fallback_reason}'
         if safe.low_rate:
             return WARN, f'IMU rate {safe.imu_rate_hz:.1f} Hz too low; running {safe.scheme.name}'
-        if problems or intruders:
-            since = '; since the last report: ' + ', '.join(problems) if problems else ''
-            return WARN, f'running {safe.scheme.name}{intruders}{since}'
+        if problems:
+            since = ', '.join(problems)
+            return WARN, f'running {safe.scheme.name}; since the last report: {since}'
         return OK, f'running {safe.scheme.name}'
 
     def _intruders(self):

@@ -281,11 +281,13 @@ def actuator_status(
         level, message = ERROR, deadman.conflict
     elif deadman.timed_out:
         level, message = ERROR, f'command timeout ({deadman.action})'
-    elif rejected or intruders:
-        others = f'; other commanders, not applied: {", ".join(intruders)}' if intruders else ''
-        level, message = WARN, f'{rejected} commands rejected{others}'
+    elif rejected:
+        level, message = WARN, f'{rejected} commands rejected'
     else:
         level, message = OK, 'applying commands'
+    if intruders:  # named whatever else the status says
+        level = max(level, WARN)
+        message += f'; other commanders, not applied: {", ".join(intruders)}'
     values = {
         'applied_torque_nm': f'{deadman.applied_torque:.4f}',
         'last_command_nm': f'{deadman.command:.4f}',

@@ -117,7 +117,13 @@ class TrustedSource:
 
     # ---- per sample (hot path) -----------------------------------------------------------------
     def admit(self, gid: bytes, now_ns: int) -> bool:
-        """Return whether to use a sample of writer ``gid`` arriving at steady time ``now_ns``."""
+        """
+        Return whether to use a sample of writer ``gid`` that arrived at ``now_ns``.
+
+        ``now_ns``: the sample's reception time, ns, on one clock for every call (the nodes
+        pass the DDS layer's reception stamp, on the system clock): a stall of the taking
+        process does not make the trusted writer look silent.
+        """
         if gid == self.gid:
             self.last_ns = now_ns
             return True
