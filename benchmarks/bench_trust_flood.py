@@ -1,5 +1,5 @@
 """
-The real-time loop while another participant floods its input: does the trusted loop keep its rate?
+The real-time loop while another participant floods its input: the trusted loop's rate kept.
 
 Plant and controller run as processes (``python -m`` of the node modules, as ``ros2 run`` starts
 them, each on its default executor) in a leased ROS domain, at 1 kHz in real time for
@@ -38,7 +38,7 @@ def run(flood_topic, duration, flood_start, flood_seconds, scheme):
     with lease_domain() as lease, tempfile.TemporaryDirectory() as tmp:
         env = dict(os.environ, ROS_DOMAIN_ID=str(lease.domain_id), PYTHONPATH=str(REPO))
         stats = Path(tmp) / 'stats.json'
-        common = dict(env=env, cwd=REPO, start_new_session=True)
+        common = {'env': env, 'cwd': REPO, 'start_new_session': True}
         ctrl = subprocess.Popen(
             [sys.executable, '-m', 'flexbalance.nodes.controller_node', '--ros-args',
              '--log-level', 'error', '-p', f'scheme:={scheme}'], **common,

@@ -6,9 +6,8 @@ dropped, counted and named; another writer is trusted only after the trusted one
 for the timeout, and the switch is logged.
 """
 
-import pytest
-
 from flexbalance.safety.sources import node_matches, parse_gid, TrustedSource
+import pytest
 
 MS = 1_000_000
 A, B, C = bytes(range(16)), bytes(range(1, 17)), bytes(range(2, 18))

@@ -5,10 +5,17 @@ Judged on the truth: the plant's true state and ideal IMU (``imu_ideal``) agains
 simulator's run of the same scheme, seed and scenario — the undisturbed run (the lockstep loop
 reproduces it sample by sample: test_nodes.py).  An intruder's sample or command used even once
 would move the trajectory; the receiving node counts what it dropped, and names the intruder in
-``/diagnostics``.
+``/diagnostics``.  The flood comes from a process of its own (``tools/imu_flood.py``, tens of
+kHz); its rate and the real-time loop's under it are benchmarks (bench_trust_flood.py).
 """
 
+import json
 import math
+import os
+from pathlib import Path
+import signal
+import subprocess
+import sys
 
 import numpy as np
 import pytest
@@ -31,11 +38,12 @@ SCHEME, SEED = 'pd_plus', 5
 SCENARIO = step_scenario(step_time=0.3, observe=0.9)
 START = 200  # the intruder starts once the loop runs on its trusted writer
 MS = 1_000_000
+TOOLS = Path(__file__).resolve().parent.parent / 'tools'
 
 
 @pytest.fixture(scope='module')
 def undisturbed():
-    """The offline simulator's run: what the loop gives with nobody else on the domain."""
+    """Return the offline simulator's run: the loop's with nobody else on the domain."""
     return simulate(PLANT, make_scheme(SCHEME, PLANT), SCENARIO, seed=SEED)
 
 
@@ -120,3 +128,39 @@ def test_the_loop_balances_on_its_trusted_streams_whatever_another_participant_s
         assert len(sent) >= 12  # one burst at least
     named = [d for d in diags if '/intruder' in d.message]
     assert named and all(d.level == DiagnosticStatus.WARN for d in named)
+
+
+@pytest.mark.parametrize('topic', ['imu', 'command'])
+def test_a_flood_by_another_process_is_dropped_and_never_used(topic, undisturbed):
+    flood_seconds = 3.0
+    # held at START while the flood starts, the trusted writers are silent for longer than
+    # their timeouts: named, so that the flooder never qualifies (first seen, it would)
+    named = {
+        'controller_parameters': {'imu_source': 'plant'},
+        'plant_parameters': {'command_source': '/controller'},
+    }
+    with InProcessLoop(SCHEME, seed=SEED, n_samples=SCENARIO.n_samples, **named) as loop:
+        loop.schedule(SCENARIO)
+        loop.run_until(START)
+        flood = subprocess.Popen(
+            [sys.executable, str(TOOLS / 'imu_flood.py'), '--topic', topic,
+             '--seconds', str(flood_seconds)],
+            stdout=subprocess.PIPE, text=True, start_new_session=True,
+            env=dict(os.environ, PYTHONPATH=os.pathsep.join(sys.path)),
+        )
+        try:
+            counts = loop.controller.counts if topic == 'imu' else loop.plant.stats
+            key = 'foreign_samples' if topic == 'imu' else 'foreign_commands'
+            loop.spin_until(lambda: counts[key] > 1000, 30.0, 'the flood')
+            loop.run_until(None)
+            ros = loop.result()
+            flooded_during_the_run = counts[key]
+            out, _ = flood.communicate(timeout=30.0)
+        finally:
+            if flood.poll() is None:
+                os.killpg(flood.pid, signal.SIGKILL)
+                flood.wait()
+    sent = json.loads(out.strip().splitlines()[-1])['sent']
+    np.testing.assert_allclose(ros.x, undisturbed.x, rtol=0, atol=1e-9)
+    np.testing.assert_allclose(ros.y_ideal, undisturbed.y_ideal, rtol=0, atol=1e-9)
+    assert 1000 < flooded_during_the_run <= sent
