@@ -131,8 +131,8 @@ def time_callback(node, stream, callback=None):
 
 
 def imu_callback(node):
-    """Return the callback of the node's subscription to ``imu``."""
-    return next(s.callback for s in node.subscriptions if s.topic_name.endswith('/imu'))
+    """Return the node's IMU callback: what runs per sample once its writer is admitted."""
+    return node._on_imu
 
 
 def reference_callback(node, decoded=False):

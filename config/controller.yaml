@@ -86,6 +86,7 @@ controller:
     fallback_preset: nominal
     strict_parameters: true       # refuse to start on an unknown key (typo) in this file
     imu_source: ""                # trusted IMU publisher: node name or writer GID; "" = first seen
+    imu_source_timeout: 1.0       # s the trusted one must be silent before another is trusted
     max_imu_publishers: 1         # only without the per-sample source check: more → safe state
     rate_window: 20               # stamp intervals averaged for the IMU rate
     # --- process (flexbalance/nodes/runner.py, docs/NODES.md "Process settings"); read-only ---

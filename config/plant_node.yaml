@@ -16,6 +16,7 @@ plant:
     command_timeout: 0.02         # s, deadman: a command older than this is no longer applied
     command_timeout_action: zero  # zero | hold: the torque applied after command_timeout
     command_source: ""            # trusted commander: node name or writer GID; "" = first seen
+    command_source_timeout: 1.0   # s the trusted one must be silent before another is trusted
     max_command_publishers: 1     # only without the per-sample source check: more → commands ignored
     diagnostics_period: 1.0       # s, the flexbalance/plant status on /diagnostics
     plane: frontal                # frontal | sagittal: axis of the command/disturbance torque

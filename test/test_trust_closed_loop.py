@@ -123,7 +123,7 @@ def test_the_loop_balances_on_its_trusted_streams_whatever_another_participant_s
     np.testing.assert_allclose(ros.y_ideal, undisturbed.y_ideal, rtol=0, atol=1e-9)
     assert np.max(np.abs(ros.y_ideal[:, 0] - undisturbed.y_ideal[:, 0])) < math.radians(0.5)
     # every intruder sample reached the receiving node and was dropped there, none used
-    assert counts[key] == len(sent)
+    assert counts[key] == len(sent) and counts['source_switches'] == 0
     if case != 'silent IMU publisher':
         assert len(sent) >= 12  # one burst at least
     named = [d for d in diags if '/intruder' in d.message]

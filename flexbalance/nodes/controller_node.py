@@ -149,9 +149,9 @@ class ControllerNode(NamedReasons, Node):
         """Subscribe to the IMU: each sample's writer checked before decoding (source_take)."""
         s = self.settings
         self.trusted_imu = TrustedInput(
-            self, Imu, 'imu', qos.TRUSTED_SENSOR, self._on_imu, s.timeout, s.imu_source,
-            self._warn, self._publish_diagnostics, on_switch=self.runtime.source_switched,
-            counts=self.counts,
+            self, Imu, 'imu', qos.TRUSTED_SENSOR, self._on_imu, s.imu_source_timeout,
+            s.imu_source, self._warn, self._publish_diagnostics,
+            on_switch=self.runtime.source_switched, counts=self.counts,
             fallback=(
                 s.max_imu_publishers, 'IMU ignored, safe state',
                 'resuming (scheme reset from the next sample)', self._publishers_conflict,

@@ -37,6 +37,7 @@ from ..model.parameters import (
     PlantParameters,
 )
 from ..safety.checks import PhysicalBounds, SafetyConfig
+from ..safety.sources import SWITCH_TIMEOUT_RANGE_S, SWITCH_TIMEOUT_S
 from ..safety.stamps import StampPolicy
 from ..schemes.base import SchemeParameterError
 from ..schemes.registry import scheme_class, scheme_names
@@ -75,6 +76,10 @@ class ControllerSettings:
     imu_source: str = param(
         '', '', 'the trusted IMU publisher: its node (name or /ns/name) or writer GID (32 hex '
         'digits); empty = the first one seen. Samples of any other are dropped and named'
+    )
+    imu_source_timeout: float = param(
+        SWITCH_TIMEOUT_S, 's', 'another IMU publisher is trusted only once the trusted one has '
+        'sent nothing for this long', *SWITCH_TIMEOUT_RANGE_S
     )
     max_imu_publishers: int = param(
         1,

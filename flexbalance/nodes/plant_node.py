@@ -145,7 +145,7 @@ class PlantNode(Node):
         # each command's writer checked before it is decoded (source_take)
         self.commands = TrustedInput(
             self, WrenchStamped, 'command', qos.TRUSTED_COMMANDS, self._on_command,
-            s.command_timeout, s.command_source, self._warn, self._publish_diagnostics,
+            s.command_source_timeout, s.command_source, self._warn, self._publish_diagnostics,
             counts=self.stats, dropped_key='foreign_commands',
             fallback=(
                 s.max_command_publishers, f'commands ignored, {s.command_timeout_action} torque',

@@ -25,6 +25,7 @@ import numpy as np
 from .status import ERROR, OK, percentile_values, Status, WARN
 from ..errors import ParameterError
 from ..safety.checks import COMMAND_TIMEOUT, COMMAND_TIMEOUT_ACTIONS
+from ..safety.sources import SWITCH_TIMEOUT_RANGE_S, SWITCH_TIMEOUT_S
 from ..units import param
 
 STATS_WINDOW = 1 << 17  # samples kept for the period and latency percentiles
@@ -83,6 +84,10 @@ class PlantNodeSettings:
     command_source: str = param(
         '', '', 'the trusted commander: its node (name or /ns/name) or writer GID (32 hex '
         'digits); empty = the first one seen. Commands of any other are dropped and named'
+    )
+    command_source_timeout: float = param(
+        SWITCH_TIMEOUT_S, 's', 'another commander is trusted only once the trusted one has '
+        'sent nothing for this long', *SWITCH_TIMEOUT_RANGE_S
     )
     max_command_publishers: int = param(
         1, '', 'only where the per-sample source check is unavailable: more publishers than '

@@ -22,6 +22,10 @@ from __future__ import annotations
 from typing import Callable, Optional
 
 GID_BYTES = 16
+# s the trusted writer must be silent before another is trusted: longer than any pause of a live
+# writer (a loaded host's, a held lockstep loop's), short beside a restart (a new GID)
+SWITCH_TIMEOUT_S = 1.0
+SWITCH_TIMEOUT_RANGE_S = (0.01, 60.0)
 MAX_NAMED_SOURCES = 16  # foreign writers tracked by name; more are counted together
 LOOKUP_RETRY_NS = 50_000_000  # a writer the graph does not know yet is looked up again after
 
