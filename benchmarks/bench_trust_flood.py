@@ -8,7 +8,9 @@ publishes a plausible sample — a 5° tilt on ``imu``, +100 N·m on ``command``
 from ``--flood-start`` s on, for ``--flood`` s.  The ``none`` run is the same loop with nobody
 else, side by side.  From the plant's statistics: samples answered (goal ≥ 95 % of the trusted
 samples), lost, late, the largest true tilt (goal < 2°); the flood's rate (goal ≥ 20 kHz); CPU
-per process.  docs/RELIABILITY.md "Trust model", docs/BENCHMARKS.md.
+per process.  The sources are named, as a deployment should (``imu_source``, ``command_source``):
+first seen, a flood that starts before the loop's own writers would be the trusted one.
+docs/RELIABILITY.md "Trust model", docs/BENCHMARKS.md.
 
     PYTHONPATH=. .venv/bin/python benchmarks/bench_trust_flood.py --duration 8 --flood 5
 """
@@ -41,12 +43,14 @@ def run(flood_topic, duration, flood_start, flood_seconds, scheme):
         common = {'env': env, 'cwd': REPO, 'start_new_session': True}
         ctrl = subprocess.Popen(
             [sys.executable, '-m', 'flexbalance.nodes.controller_node', '--ros-args',
-             '--log-level', 'error', '-p', f'scheme:={scheme}'], **common,
+             '--log-level', 'error', '-p', f'scheme:={scheme}', '-p', 'imu_source:=plant'],
+            **common,
         )
         plant = subprocess.Popen(
             [sys.executable, '-m', 'flexbalance.nodes.plant_node', '--ros-args',
              '--log-level', 'error', '-p', f'stats_file:={stats}',
-             '-p', f'max_samples:={int(duration * 1000)}'], **common,
+             '-p', f'max_samples:={int(duration * 1000)}', '-p', 'command_source:=/controller'],
+            **common,
         )
         flood, cpu = None, {}
         try:
