@@ -90,10 +90,7 @@ def _loaded_librcl():
         ctypes.POINTER(_SerializedMessage), ctypes.c_size_t, ctypes.POINTER(_Allocator)
     ]
     lib.rcutils_uint8_array_fini.argtypes = [ctypes.POINTER(_SerializedMessage)]
-    lib.rcl_take_serialized_message.argtypes = [
-        ctypes.c_void_p, ctypes.POINTER(_SerializedMessage), ctypes.POINTER(_MessageInfo),
-        ctypes.c_void_p,
-    ]
+    lib.rcl_take_serialized_message.restype = ctypes.c_int  # rcl_ret_t; arguments made once
     return lib
 
 
@@ -155,10 +152,17 @@ class SourceCheckedSubscription:
         if lib.rcutils_uint8_array_init(ctypes.byref(self._message), 512, ctypes.byref(allocator)):
             raise RuntimeError('rcutils_uint8_array_init failed')
         self._info = _MessageInfo()
-        self._gid_address = ctypes.addressof(self._info) + _MessageInfo.publisher_gid.offset + (
-            _Gid.data.offset
-        )
         self.take_errors = 0
+        # per sample: no ctypes conversion (the take's arguments made once, its argtypes unset),
+        # the GID read through a view of the info, the bytes sliced from the take buffer
+        offset = _MessageInfo.publisher_gid.offset + _Gid.data.offset
+        self._gid_view = memoryview(self._info).cast('B')[offset:offset + GID_BYTES]
+        self._take = lib.rcl_take_serialized_message
+        self._take_args = (
+            ctypes.c_void_p(self.handle.pointer), ctypes.byref(self._message),
+            ctypes.byref(self._info), None,
+        )
+        self._buffer_at, self._buffer = None, None
         self._waitable = _Wakeup(node.default_callback_group, self.handle, self._drain)
         node.add_waitable(self._waitable)
         self._node = node
@@ -169,20 +173,25 @@ class SourceCheckedSubscription:
 
     def _drain(self):
         """Take every waiting sample (at most a batch; then wake again): check, pass on."""
-        lib, message, info = self._lib, self._message, self._info
-        take, pointer = lib.rcl_take_serialized_message, self.handle.pointer
-        message_ref, info_ref = ctypes.byref(message), ctypes.byref(info)
-        string_at, gid_address = ctypes.string_at, self._gid_address
-        admit, callback = self._admit, self._callback
+        message, info, take, args = self._message, self._info, self._take, self._take_args
+        gid, admit, callback = self._gid_view, self._admit, self._callback
         for _ in range(MAX_TAKES_PER_WAKE):
-            rc = take(pointer, message_ref, info_ref, None)
+            rc = take(*args)
             if rc != RCL_RET_OK:
                 if rc != RCL_RET_SUBSCRIPTION_TAKE_FAILED:
                     self.take_errors += 1
                 return
             # arrival, not now: a stall of this process must not look like the writer's silence
-            if admit(string_at(gid_address, GID_BYTES), info.received_timestamp or time_ns()):
-                callback(string_at(message.buffer, message.buffer_length))
+            if admit(gid.tobytes(), info.received_timestamp or time_ns()):
+                callback(self._bytes()[:message.buffer_length])
+
+    def _bytes(self):
+        """Return the take buffer as a ctypes char array (rebuilt when rmw reallocated it)."""
+        where = (self._message.buffer, self._message.buffer_capacity)
+        if where != self._buffer_at:
+            self._buffer_at = where
+            self._buffer = (ctypes.c_char * where[1]).from_address(where[0])
+        return self._buffer
 
     def destroy(self):
         """Remove the waitable and destroy the subscription (idempotent)."""
