@@ -17,7 +17,8 @@ not take from:
   copied out and passed on.  A foreign sample costs one take and one comparison.
 
 :func:`source_checked_subscription` returns None, with the reason, where this is unavailable
-(no ``librcl`` symbols, an unknown layout): the node then keeps the publisher-count check.
+(no ``librcl`` or its symbols, an error setting it up): the node then keeps the publisher-count
+check.  The structures are Jazzy's (``rmw/types.h``: ``RMW_GID_STORAGE_SIZE`` 16).
 docs/RELIABILITY.md "Trust model".
 """
 
