@@ -5,7 +5,8 @@ Judged on the truth: the plant's true state and ideal IMU (``imu_ideal``) agains
 simulator's run of the same scheme, seed and scenario — the undisturbed run (the lockstep loop
 reproduces it sample by sample: test_nodes.py).  An intruder's sample or command used even once
 would move the trajectory; the receiving node counts what it dropped, and names the intruder in
-``/diagnostics``.  The flood comes from a process of its own (``tools/imu_flood.py``, tens of
+``/diagnostics``.  On the SingleThreadedExecutor and, for one case per topic, the nodes'
+default EventsExecutor (the source-checked take is a waitable both wait on).  The flood comes from a process of its own (``tools/imu_flood.py``, tens of
 kHz); its rate and the real-time loop's under it are benchmarks (bench_trust_flood.py).
 """
 
@@ -30,6 +31,8 @@ from flexbalance.nodes.messages import fill_imu_message, ns_to_stamp, set_torque
 from flexbalance.schemes import make_scheme  # noqa: E402
 from flexbalance.simulation import simulate, step_scenario  # noqa: E402
 from geometry_msgs.msg import WrenchStamped  # noqa: E402
+from rclpy.executors import SingleThreadedExecutor  # noqa: E402
+from rclpy.experimental import EventsExecutor  # noqa: E402
 from sensor_msgs.msg import Imu  # noqa: E402
 
 PLANT = PlantParameters()
@@ -81,13 +84,20 @@ INTRUDERS = {
 }
 
 
-@pytest.mark.parametrize('case', list(INTRUDERS))
+@pytest.mark.parametrize(
+    'case, executor',
+    [(case, 'single_threaded') for case in INTRUDERS]
+    + [('constant 5° at 1 kHz', 'events'), ('+100 N·m commands', 'events')],
+)
 def test_the_loop_balances_on_its_trusted_streams_whatever_another_participant_sends(
-    case, undisturbed
+    case, executor, undisturbed
 ):
     topic, make = INTRUDERS[case]
     msg_type = Imu if topic == 'imu' else WrenchStamped
-    with InProcessLoop(SCHEME, seed=SEED, n_samples=SCENARIO.n_samples) as loop:
+    executor_class = SingleThreadedExecutor if executor == 'single_threaded' else EventsExecutor
+    with InProcessLoop(
+        SCHEME, seed=SEED, n_samples=SCENARIO.n_samples, executor_class=executor_class
+    ) as loop:
         diags = []
         loop.driver.create_subscription(
             DiagnosticArray, '/diagnostics', lambda m: diags.extend(m.status), 100
