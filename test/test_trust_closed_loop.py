@@ -6,8 +6,9 @@ simulator's run of the same scheme, seed and scenario — the undisturbed run (t
 reproduces it sample by sample: test_nodes.py).  An intruder's sample or command used even once
 would move the trajectory; the receiving node counts what it dropped, and names the intruder in
 ``/diagnostics``.  On the SingleThreadedExecutor and, for one case per topic, the nodes'
-default EventsExecutor (the source-checked take is a waitable both wait on).  The flood comes from a process of its own (``tools/imu_flood.py``, tens of
-kHz); its rate and the real-time loop's under it are benchmarks (bench_trust_flood.py).
+default EventsExecutor (the source-checked take is a waitable both wait on).  The flood comes
+from a process of its own (``tools/imu_flood.py``, tens of kHz); its rate and the real-time
+loop's under it are benchmarks (bench_trust_flood.py).
 """
 
 import json
