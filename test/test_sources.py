@@ -98,6 +98,19 @@ def test_foreign_writers_beyond_the_named_ones_are_counted_together():
     assert len(t.foreign) <= 17 and sum(e[1] for e in t.foreign.values()) == 100
 
 
+def test_the_report_at_a_new_writers_first_sample_names_it():
+    named = []
+    t = TrustedSource(
+        '/imu', 0.1, '', NAMES.get, print, print, report=lambda: named.append(t.recent_foreign())
+    )
+    t.admit(A, 0)
+    t.admit(B, MS)
+    assert named == [['/forgotten_plant']]
+    assert t.recent_foreign(['/silent']) == ['/silent']  # nothing dropped since: not named again
+    t.admit(B, 2 * MS)
+    assert t.recent_foreign() == ['/forgotten_plant']
+
+
 def test_gids_and_names_parse():
     assert parse_gid(A.hex()) == A
     assert parse_gid('.'.join(f'{b:02x}' for b in A)) == A

@@ -142,8 +142,9 @@ class TrustedSource:
         self.counts[self._dropped] += 1
         entry = self.foreign.get(gid)
         if entry is None:
-            entry = self._new_foreign(gid, now_ns)
-        entry[1] += 1
+            self._new_foreign(gid, now_ns)  # counted before it is reported
+        else:
+            entry[1] += 1
         return False
 
     # ---- the rare events -----------------------------------------------------------------------
@@ -185,14 +186,14 @@ class TrustedSource:
 
     def _new_foreign(self, gid, now_ns):
         if len(self.foreign) >= MAX_NAMED_SOURCES:
-            return self.foreign.setdefault(b'', ['(more writers)', 0])
-        entry = self.foreign[gid] = [self.name_of(gid, now_ns), 0]
+            self.foreign.setdefault(b'', ['(more writers)', 0])[1] += 1
+            return
+        entry = self.foreign[gid] = [self.name_of(gid, now_ns), 1]
         self.log(
             f'{self.topic}: samples of {entry[0] or "?"} ({gid_text(gid)}) dropped: trusting '
             f'{self.name or "?"} ({gid_text(self.gid)})'
         )
         self.report()
-        return entry
 
     # ---- status (low rate) ---------------------------------------------------------------------
     def foreign_names(self, now_ns: int) -> list:
