@@ -38,25 +38,24 @@ from .controller_settings import (
     SchemeBuilder,
     USE_SIM_TIME_FIXED,
 )
-from .diagnostics import DiagnosticsPublisher, publisher_names, to_diagnostic
+from .diagnostics import DiagnosticsPublisher, to_diagnostic
 from .excitation_output import ExcitationOutput
 from .imu_input import imu_input_from_node
 from .messages import ImuReader, SerializedCommand, UndecodableMessage
 from .rclpy_compat import NamedReasons, parameter_overrides
 from .ros_params import mounting_from_node
 from .runner import destroyed_if_it_cannot_start, run_nodes
+from .source_take import TrustedInput
 from ..imu.decoder import ImuDecoder
 from ..model.parameters import ParameterError, PlantParameters
 from ..runtime.controller import ControllerRuntime, COST_KEYS
 from ..runtime.log_limiter import LogLimiter
-from ..runtime.status import publisher_conflict
-from ..safety.checks import check_reference, SafetyError
+from ..safety.checks import SafetyError
 from ..safety.supervisor import SafeController
 from ..schemes.base import SchemeParameterError
 from ..topics import PLANE_TORQUE_AXIS, Schedule, stamp_ns
 
 DIAGNOSTIC_NAME = 'flexbalance/controller'  # the name of its DiagnosticStatus
-PUBLISHER_CHECK_PERIOD_S = 0.2
 RUNTIME_SETTINGS = ('timeout', 'timeout_action')
 
 __all__ = ['COST_KEYS', 'ControllerNode', 'DIAGNOSTIC_NAME', 'main']
@@ -138,7 +137,7 @@ class ControllerNode(NamedReasons, Node):
         self.excitation = ExcitationOutput(self, self.plant, self._encode, qos.RELIABLE)
         # raw: the fields are read from the bytes (ImuReader), no message object per sample
         self._read_imu = ImuReader().sample
-        self.imu_sub = self.create_subscription(Imu, 'imu', self._on_imu, qos.SENSOR, raw=True)
+        self._create_imu_input()
         self.create_subscription(JointState, 'reference', self._on_reference, qos.SCHEDULE)
         self.add_on_set_parameters_callback(self._validate_parameters)
         self.add_post_set_parameters_callback(self._parameters_set)
@@ -147,8 +146,22 @@ class ControllerNode(NamedReasons, Node):
             min(0.01, self.settings.timeout / 4), self._check_timeout, clock=steady
         )
         self.create_timer(period, self._publish_diagnostics, clock=steady)
-        if self.settings.max_imu_publishers:
-            self.create_timer(PUBLISHER_CHECK_PERIOD_S, self._check_publishers, clock=steady)
+
+    def _create_imu_input(self):
+        """Subscribe to the IMU: each sample's writer checked before decoding (source_take)."""
+        s = self.settings
+        self.trusted_imu = TrustedInput(
+            self, Imu, 'imu', qos.TRUSTED_SENSOR, self._on_imu, s.imu_source_timeout,
+            s.imu_source, self._warn, self._publish_diagnostics,
+            on_switch=self.runtime.source_switched, counts=self.counts,
+            fallback=(
+                s.max_imu_publishers, 'IMU ignored, safe state',
+                'resuming (scheme reset from the next sample)', self._publishers_conflict,
+            ),
+        )
+        self.imu_sub = self.trusted_imu.subscription
+        self.runtime.source = self.trusted_imu.trust
+        self.runtime.other_writers = self.trusted_imu.other_writers
 
     @property
     def scheme(self):
@@ -217,21 +230,11 @@ class ControllerNode(NamedReasons, Node):
         return cmd
 
     def _on_reference(self, msg):
-        try:
-            phi = float(msg.position[0])
-            dphi = float(msg.velocity[0]) if len(msg.velocity) else 0.0
-        except IndexError:
-            self.counts['rejected_references'] += 1
-            self._warn('reference: JointState without position[0]; ignored')
-            return
-        why = check_reference(phi, dphi, self.bounds)
+        why = self.runtime.on_reference(
+            stamp_ns(msg.header.stamp), msg.position, msg.velocity, self.bounds
+        )
         if why is not None:
-            self.counts['rejected_references'] += 1
-            self._warn(f'{why}; ignored (the reference in force is kept)')
-            return
-        if not self.runtime.reference.add(stamp_ns(msg.header.stamp), (phi, dphi)):
-            self.counts['rejected_references'] += 1
-            self._warn('reference: the schedule is full; the latest-stamped change dropped')
+            self._warn(why)
 
     # ---- safe state: IMU timeout, several IMU publishers ----------------------------------------
     def _warn(self, text):
@@ -253,23 +256,11 @@ class ControllerNode(NamedReasons, Node):
         if u is not None:
             self._safe_command(u, now)
 
-    def _check_publishers(self):
-        """Safe state while more than ``max_imu_publishers`` publish on the IMU topic."""
-        limit = self.settings.max_imu_publishers
-        count = self.imu_sub.get_publisher_count()
-        topic = self.imu_sub.topic_name
-        if count > limit and not self.runtime.imu_conflict:
-            names = publisher_names(self, topic)
-            why = publisher_conflict(topic, count, names, limit, 'IMU ignored, safe state')
-            self.runtime.publishers_changed(why)
-            self.get_logger().error(why)
+    def _publishers_conflict(self, why):
+        """Enter (``why``) or leave ('') the safe state of several IMU publishers (fallback)."""
+        if self.runtime.publishers_changed(why) and why:
             self._safe_command(self.runtime.safe_command(), self._clock.now())
             self._publish_diagnostics()
-        elif count <= limit and self.runtime.publishers_changed(''):
-            self.get_logger().warn(
-                f'{count} publisher(s) on {topic} again: resuming (scheme reset from the next '
-                'sample)'
-            )
 
     # ---- diagnostics (low rate) ----------------------------------------------------------------
     def diagnostics(self):
@@ -287,6 +278,11 @@ class ControllerNode(NamedReasons, Node):
 
     def _publish_diagnostics(self):
         self.diag.publish(self.diagnostics())
+
+    def destroy_node(self):
+        if getattr(self, 'trusted_imu', None) is not None:
+            self.trusted_imu.destroy()
+        return super().destroy_node()
 
 
 def main(args=None) -> int:

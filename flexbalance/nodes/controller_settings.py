@@ -37,6 +37,7 @@ from ..model.parameters import (
     PlantParameters,
 )
 from ..safety.checks import PhysicalBounds, SafetyConfig
+from ..safety.sources import SWITCH_TIMEOUT_RANGE_S, SWITCH_TIMEOUT_S
 from ..safety.stamps import StampPolicy
 from ..schemes.base import SchemeParameterError
 from ..schemes.registry import scheme_class, scheme_names
@@ -78,11 +79,19 @@ class ControllerSettings:
     imu_frame_id: str = param(
         '', '', 'expected header.frame_id of the IMU messages; others are rejected; empty = any'
     )
+    imu_source: str = param(
+        '', '', 'the trusted IMU publisher: its node (name or /ns/name) or writer GID (32 hex '
+        'digits); empty = the first one seen. Samples of any other are dropped and named'
+    )
+    imu_source_timeout: float = param(
+        SWITCH_TIMEOUT_S, 's', 'another IMU publisher is trusted only once the trusted one has '
+        'sent nothing for this long', *SWITCH_TIMEOUT_RANGE_S
+    )
     max_imu_publishers: int = param(
         1,
         '',
-        'more publishers than this on the IMU topic → safe state (timeout_action) until they '
-        'are gone; 0 = no check',
+        'only where the per-sample source check is unavailable: more publishers than this on '
+        'the IMU topic → safe state (timeout_action) until they are gone; 0 = no check',
         0,
         1000,
     )

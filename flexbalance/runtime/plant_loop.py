@@ -25,6 +25,7 @@ import numpy as np
 from .status import ERROR, OK, percentile_values, Status, WARN
 from ..errors import ParameterError
 from ..safety.checks import COMMAND_TIMEOUT, COMMAND_TIMEOUT_ACTIONS
+from ..safety.sources import SWITCH_TIMEOUT_RANGE_S, SWITCH_TIMEOUT_S
 from ..units import param
 
 STATS_WINDOW = 1 << 17  # samples kept for the period and latency percentiles
@@ -40,6 +41,8 @@ COUNTERS = (
     'rejected_undecodable',  # bytes on command that are no WrenchStamped
     'ignored_commands',  # commands that came while several publishers were on
     'command_publisher_conflicts',
+    'foreign_commands',  # commands of a publisher other than the trusted commander: dropped
+    'source_switches',
     'not_published',  # samples the fault model dropped (or still delays)
     'skipped',  # real time: samples simulated but not published (MAX_CATCH_UP)
 )
@@ -81,9 +84,17 @@ class PlantNodeSettings:
         'zero', '', 'torque applied once the latest command is older than command_timeout: '
         'zero | hold'
     )
+    command_source: str = param(
+        '', '', 'the trusted commander: its node (name or /ns/name) or writer GID (32 hex '
+        'digits); empty = the first one seen. Commands of any other are dropped and named'
+    )
+    command_source_timeout: float = param(
+        SWITCH_TIMEOUT_S, 's', 'another commander is trusted only once the trusted one has '
+        'sent nothing for this long', *SWITCH_TIMEOUT_RANGE_S
+    )
     max_command_publishers: int = param(
-        1, '', 'more publishers than this on command: commands ignored, '
-        'command_timeout_action (0 = not checked)', 0, 1000
+        1, '', 'only where the per-sample source check is unavailable: more publishers than '
+        'this on command: commands ignored, command_timeout_action (0 = not checked)', 0, 1000
     )
     diagnostics_period: float = param(
         1.0, 's', 'period of the flexbalance/plant status on /diagnostics', 0.05, 60.0
@@ -260,15 +271,19 @@ class LoopMonitor:
         return out
 
 
-def actuator_status(deadman, counts: dict, since: dict, now_ns: int, publishers: int) -> Status:
+def actuator_status(
+    deadman, counts: dict, since: dict, now_ns: int, publishers: int, intruders=()
+) -> Status:
     """
     Return the ``flexbalance/plant`` status: the command deadman, commands since ``since``.
 
-    ERROR while the deadman applies its timeout action (a timeout, several publishers), WARN
-    when commands were rejected since the last report, else OK.
+    ERROR while the deadman applies its timeout action (a timeout, several publishers without
+    the per-sample source check), WARN when commands were rejected since the last report or
+    other commanders (``intruders``, their names) are about, else OK.
     """
     rejected = sum(
-        counts[k] - since.get(k, 0) for k in ('rejected_undecodable', 'rejected_commands')
+        counts[k] - since.get(k, 0)
+        for k in ('rejected_undecodable', 'rejected_commands', 'foreign_commands')
     )
     inputs_dropped = sum(counts[k] - since.get(k, 0) for k in INPUT_COUNTERS)
     if deadman.conflict:
@@ -281,6 +296,9 @@ def actuator_status(deadman, counts: dict, since: dict, now_ns: int, publishers:
         level, message = WARN, f'{inputs_dropped} disturbances dropped'
     else:
         level, message = OK, 'applying commands'
+    if intruders:  # named whatever else the status says
+        level = max(level, WARN)
+        message += f'; other commanders, not applied: {", ".join(intruders)}'
     values = {
         'applied_torque_nm': f'{deadman.applied_torque:.4f}',
         'last_command_nm': f'{deadman.command:.4f}',
@@ -296,7 +314,7 @@ def actuator_status(deadman, counts: dict, since: dict, now_ns: int, publishers:
     for key in (
         'rejected_undecodable', 'rejected_commands', 'ignored_commands',
         'command_publisher_conflicts', 'unmatched_commands', 'late_commands',
-        *INPUT_COUNTERS,
+        'foreign_commands', 'source_switches', *INPUT_COUNTERS,
     ):
         values[key] = str(counts[key])
     return Status(level, message, values)
