@@ -76,14 +76,15 @@ class Robot:
         return PlantParameters(**self.fields(), imu=ImuParameters(ideal=ideal_imu))
 
 
-#: Robot X: every field moved, all inside LOLA's ±20 % box.
+#: Robot X: every field moved, all inside LOLA's ±20 % box (each anti-resonance as far from
+#: the next resonance as LOLA's, about 1 Hz).
 ROBOT_X = Robot(
     mass=66.0,
     length=0.94,
     inertia_cog=9.8,
-    resonance_freqs_hz=(10.3, 14.2, 15.1),
+    resonance_freqs_hz=(10.3, 13.4, 15.1),
     resonance_damping=(0.017, 0.013, 0.018),
-    antiresonance_freqs_hz=(11.5, 15.0, 16.2),
+    antiresonance_freqs_hz=(11.5, 14.3, 16.2),
     antiresonance_damping=(0.014, 0.017, 0.012),
     actuator_time_constant=0.038,
 )

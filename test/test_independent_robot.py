@@ -24,7 +24,7 @@ import numpy as np
 import pytest
 from scipy.optimize import brentq
 
-FREQS_HZ = np.array([0.3, 1.0, 3.0, 6.4, 9.8, 11.0, 14.2, 15.1, 16.2, 25.0])
+FREQS_HZ = np.array([0.3, 1.0, 3.0, 6.4, 9.8, 11.0, 13.4, 15.1, 16.2, 25.0])
 
 
 def _package_response(plant, freqs_hz):
