@@ -29,7 +29,7 @@ about x for the frontal plane), each stamped with the IMU sample it belongs to.
 
 from __future__ import annotations
 
-from dataclasses import asdict, dataclass, field
+from dataclasses import asdict, dataclass, field, replace
 import math
 from pathlib import Path
 
@@ -132,14 +132,19 @@ class Mismatch:
     actuator_limit_nm: float | None = None
 
 
-#: Every mismatch of :class:`Mismatch` at once, at the sizes the tests use.
-ALL_MISMATCHES = Mismatch(
+#: Every mismatch the package's model can absorb, at once, at the sizes the tests use: a fourth
+#: spine mode above the band, a one-sample IMU delay (it adds one sample period to the
+#: effective actuator lag: e^(−sτ)/(1 + sT) ≈ 1/(1 + s(T + τ)) at the loop's frequencies), a
+#: 1.5° mount tilt (an offset on the angle), an actuator limit below the command clamp.
+MODEL_MISMATCHES = Mismatch(
     fourth_mode=(38.0, 0.02, 42.0, 0.02),
     imu_delay_samples=1,
     mount_tilt_rad=math.radians(1.5),
-    coulomb_friction_nm=2.0,
     actuator_limit_nm=100.0,
 )
+#: All of :data:`MODEL_MISMATCHES` and joint friction, which the model has no term for: a
+#: regularised Coulomb law, viscous (F_c / rate) at the balancing's small rates.
+ALL_MISMATCHES = replace(MODEL_MISMATCHES, coulomb_friction_nm=0.5, friction_rate_rad_s=0.05)
 
 
 @dataclass(frozen=True)
@@ -403,6 +408,11 @@ def record(robot: Robot = ROBOT_X, mismatch: Mismatch = Mismatch(),
                      out_phi, out_force, saturated / n)
 
 
+def effective_actuator_time_constant(robot: Robot, mismatch: Mismatch) -> float:
+    """Return ``T_act`` plus the IMU delay: the lag a model without delay sees (s)."""
+    return robot.actuator_time_constant + mismatch.imu_delay_samples * robot.sample_period
+
+
 def write_bag(rec: Recording, path, with_excitation: bool = True, start_ns: int = 1_000_000_000,
               latency_ns: int = 200_000) -> Path:
     """
@@ -512,6 +522,7 @@ def frequency_response(robot: Robot, freqs_hz, mismatch: Mismatch = Mismatch()) 
 
 
 __all__ = [
-    'ALL_MISMATCHES', 'Balancing', 'ExcitationSignal', 'frequency_response', 'Mismatch',
-    'record', 'Recording', 'Robot', 'ROBOT_F', 'ROBOT_X', 'small_signal_model', 'write_bag',
+    'ALL_MISMATCHES', 'Balancing', 'effective_actuator_time_constant', 'ExcitationSignal',
+    'frequency_response', 'Mismatch', 'MODEL_MISMATCHES', 'record', 'Recording', 'Robot',
+    'ROBOT_F', 'ROBOT_X', 'small_signal_model', 'write_bag',
 ]

@@ -33,6 +33,8 @@ Refusals (:class:`IdentificationRefused`) name what is wrong with the recording 
 record instead: too short, a fall, saturated, too little excitation.
 """
 
+from __future__ import annotations
+
 from dataclasses import dataclass, field
 import math
 import time
@@ -40,6 +42,7 @@ from typing import Optional
 
 import numpy as np
 
+from .plant_degeneracy import check_degeneracy, describe
 from .plant_frequency import (  # noqa: F401  (public names of the identification)
     excited_band,
     frequency_responses,
@@ -47,6 +50,7 @@ from .plant_frequency import (  # noqa: F401  (public names of the identificatio
     local_polynomial,
     noise_variances,
 )
+from .plant_intervals import BLOCK_S, INTERVAL_METHODS, parameter_table, sandwich_ci95
 from .plant_model_fit import (  # noqa: F401
     _value,
     ENTRIES,
@@ -149,6 +153,8 @@ class IdentificationResult:
     warnings: list = field(default_factory=list)
     wall_time_s: float = 0.0
     frequency_domain_plant: Optional[PlantParameters] = None  # the refinement's start
+    interval_method: str = ''
+    degeneracy: dict = field(default_factory=dict)
 
     def as_dict(self) -> dict:
         """Plain-Python content of ``identify.json``."""
@@ -157,6 +163,8 @@ class IdentificationResult:
             'fixed': self.fixed,
             'fit': self.fit,
             'warnings': self.warnings,
+            'interval_method': self.interval_method,
+            'degeneracy': self.degeneracy,
             'wall_time_s': self.wall_time_s,
         }
 
@@ -207,7 +215,220 @@ def check_recording(y, u, dt, torque_max, settings: IdentifySettings, what='the 
         )
 
 
+# ---- recovery from degenerate fits ----------------------------------------------------------
+@dataclass
+class _Candidate:
+    """One frequency-domain fit from one start, with its degeneracy findings."""
+
+    label: str
+    plant: PlantParameters
+    ci: dict
+    info: dict
+    fixed: list
+    degeneracy: dict
+
+    @property
+    def rank_key(self):
+        """Order of preference: not degenerate first, then the lower cost."""
+        return (self.degeneracy['degenerate'], self.info['cost'])
+
+
+def _fit_from(label, responses, prior, dt, settings, start, band) -> _Candidate:
+    """Fit in the frequency domain from ``start``, holding entries of CI95 beyond the limit."""
+    fixed = []
+    for _ in range(4):
+        plant, ci, info = fit_plant(responses, prior, dt, fixed, start)
+        worst = max(ci, key=ci.get)
+        if ci[worst] <= settings.relative_ci_max:
+            break
+        fixed.append(worst)
+        start = plant
+    degeneracy = check_degeneracy(plant, info['jacobian_matrix'], info['free'], band)
+    return _Candidate(label, plant, ci, info, fixed, degeneracy)
+
+
+def _starts(responses, prior, dt, warnings):
+    """Return the starts of the frequency-domain fit: the measured peaks and dips, the prior."""
+    starts = []
+    picked = picked_modes(responses, prior, dt)
+    if picked is not None:
+        starts.append(('measured peaks', prior.replace(resonance_freqs_hz=tuple(picked[0]),
+                                                       antiresonance_freqs_hz=tuple(picked[1]))))
+    else:
+        warnings.append('resonances not found in the measured response: the fit starts at '
+                        "the prior's")
+    return starts + [('prior', prior)]
+
+
+def recovered_fit(y, u, dt, prior, excitation, responses, band, settings, warnings):
+    """
+    Return the best frequency-domain fit over several starts and the candidates tried.
+
+    Starts, in order until a fit is not degenerate: the measured peaks, the prior, and (the
+    excitation known) the direct estimate (``u`` measured) as a start for the indirect fit.
+    The best is the lowest cost among the fits that are not degenerate (else among all).
+    """
+    candidates = []
+    for label, start in _starts(responses, prior, dt, warnings):
+        candidates.append(_fit_from(label, responses, prior, dt, settings, start, band))
+        if not candidates[-1].degeneracy['degenerate']:
+            break
+    best = min(candidates, key=lambda c: c.rank_key)
+    if best.degeneracy['degenerate'] and excitation is not None:
+        direct = frequency_responses(y, u, dt, None, band, settings)
+        via = _fit_from('direct', direct, prior, dt, settings, best.plant, band)
+        candidates.append(_fit_from('indirect from the direct estimate', responses, prior, dt,
+                                    settings, via.plant, band))
+        best = min(candidates, key=lambda c: c.rank_key)
+    tried = [{'start': c.label, 'cost': c.info['cost'], 'degenerate': c.degeneracy['degenerate'],
+              'not_identified': c.degeneracy['not_identified']} for c in candidates]
+    return best, tried
+
+
+def _refined(y, u, dt, prior, best, noise, band, settings, warnings):
+    """Refine ``best`` in the time domain; None when it fails, is worse, or is degenerate."""
+    sigma = np.sqrt(np.clip(noise + prior.imu.quantisation_variance, 1e-30, None))
+    segment = None if settings.segment_s is None else int(round(settings.segment_s / dt))
+    try:
+        plant, ci, info = refine_time_domain(y, u, dt, best.plant, best.info['free'], sigma,
+                                             segment)
+    except (ValueError, np.linalg.LinAlgError) as exc:
+        warnings.append(f'time-domain refinement failed ({exc}): the frequency-domain '
+                        f'estimate is kept')
+        return None
+    if not (np.isfinite(info['cost']) and info['cost'] <= info['start_cost']):
+        warnings.append('time-domain refinement did not lower the output error: the '
+                        'frequency-domain estimate is kept')
+        return None
+    degeneracy = check_degeneracy(plant, info['jacobian_matrix'], info['free'], band)
+    if degeneracy['degenerate'] and not best.degeneracy['degenerate']:
+        warnings.append('time-domain refinement is degenerate (' + '; '.join(
+            describe(degeneracy)) + '): the frequency-domain estimate is kept')
+        return None
+    rows = int(round(BLOCK_S / dt)) * 3
+    sandwich = sandwich_ci95(info['jacobian_matrix'], info['residuals'], rows)
+    # the two estimators weight the data differently: their distance measures model error
+    relative = np.sqrt(sandwich ** 2 + np.asarray(info['x']) ** 2)
+    ci = dict(zip(info['free'], map(float, relative)))
+    return _Candidate('time domain', plant, ci, info, best.fixed, degeneracy)
+
+
 # ---- the whole identification ---------------------------------------------------------------
+#: Entries without which the model is no model of the robot: refused when not identified.
+ESSENTIAL = ('resonance_freqs_hz[0]', 'antiresonance_freqs_hz[0]', 'length', 'mass',
+             'actuator_time_constant')
+
+
+def _excited_span(y, u, dt, prior, excitation, settings, warnings):
+    """Cut the record to the excitation's span (refusing a zero one), or warn of its absence."""
+    if excitation is None:
+        warnings.append(
+            'no excitation topic: the direct method (u measured) is used; it is biased where '
+            'noise fed back through the controller dominates u — record the excitation topic'
+        )
+        return y, u, None
+    excitation = np.asarray(excitation, dtype=float)
+    active = np.nonzero(np.abs(excitation) > 0)[0]
+    if not len(active):
+        raise IdentificationRefused(
+            'too little excitation: the excitation topic is zero throughout; record with '
+            'excitation.enabled: true (excitation.rms_nm: 3)'
+        )
+    span = slice(active[0], active[-1] + 1)
+    check_recording(y[span], u[span], dt, prior.torque_max, settings, 'the excitation')
+    return y[span], u[span], excitation[span]
+
+
+def _fit_band(settings, excitation, excitation_band_hz, duration_s, dt):
+    """Return the fitted band and the excited band (found from the excitation if not given)."""
+    band = tuple(settings.band_hz)
+    if excitation is not None and excitation_band_hz is None:
+        excitation_band_hz = excited_band(excitation, dt)
+    if excitation_band_hz is not None:
+        # an LPM window reaching past the excited band has nothing to fit: stay inside it
+        inset = (settings.lpm_half_width + 1) / duration_s
+        band = (max(band[0], excitation_band_hz[0] + inset),
+                min(band[1], excitation_band_hz[1] - inset))
+    return band, excitation_band_hz
+
+
+def _coherent_fraction(responses, band, settings) -> float:
+    """Share of the band coherent for u and an IMU signal; refused below the limit."""
+    coherent = (responses.input_coherence >= settings.coherence_min) & np.any(
+        responses.coherence >= settings.coherence_min, axis=1
+    )
+    fraction = float(np.mean(coherent)) if len(coherent) else 0.0
+    if fraction < settings.coherent_fraction_min:
+        raise IdentificationRefused(
+            f'too little excitation: only {100 * fraction:.0f} % of the band '
+            f'{band[0]:g}–{band[1]:g} Hz is coherent (γ² ≥ {settings.coherence_min:g}; '
+            f'{100 * settings.coherent_fraction_min:.0f} % needed); record 60 s with the '
+            f'excitation on (excitation.enabled: true, rms_nm: 3, multisine '
+            f'{band[0]:g}–{band[1]:g} Hz)'
+        )
+    return fraction
+
+
+def _refuse_undetermined(not_identified, findings, band):
+    """Refuse a fit that leaves an entry of :data:`ESSENTIAL` not identified."""
+    essential = [e for e in ESSENTIAL if e in not_identified]
+    if essential:
+        reasons = '; '.join(describe(findings)) or 'their intervals exceed their values'
+        raise IdentificationRefused(
+            f'not identified: {", ".join(essential)} ({reasons}); record 60 s or more with '
+            f'the excitation topic and a multisine of 3 N·m RMS or more over a band reaching '
+            f'past the highest anti-resonance (fitted band {band[0]:g}–{band[1]:g} Hz)'
+        )
+
+
+def _not_identified_warnings(not_identified, fixed) -> list:
+    out = []
+    for name in not_identified:
+        why = ('its interval exceeded its value: held at an earlier fit' if name in fixed
+               else 'a degenerate fit')
+        out.append(f'{name}: not identified ({why}); identify.json gives no ci95, only a '
+                   f'prior_interval')
+    return out
+
+
+def _coherent_bands(responses, settings) -> dict:
+    out = {}
+    for i, name in enumerate(SIGNALS):
+        ok = responses.coherence[:, i] >= settings.coherence_min
+        fs = responses.frequency_hz[ok]
+        out[name] = {'band_hz': [float(fs.min()), float(fs.max())] if len(fs) else None,
+                     'coherent_fraction': float(np.mean(ok))}
+    return out
+
+
+def _fit_summary(final, estimator, responses, band, excitation_band_hz, fraction, tf,
+                 settings, duration_s, dt) -> dict:
+    info = final.info
+    refinement = info if estimator == 'time_domain_ml' else None
+    return {
+        'method': responses.method,
+        'estimator': estimator,
+        'start': final.label,
+        'time_domain': None if refinement is None else {
+            k: refinement[k]
+            for k in ('start_cost', 'cost', 'residual_variance_ratio', 'jacobian_condition',
+                      'evaluations')
+        } | {'segment_s': settings.segment_s},
+        'band_hz': list(band),
+        'excitation_band_hz': None if excitation_band_hz is None else list(excitation_band_hz),
+        'coherent_fraction': fraction,
+        'vaf_pct': tf['vaf_pct'],
+        'coherent_band': _coherent_bands(responses, settings),
+        'jacobian': {
+            k: info[k]
+            for k in ('jacobian_condition', 'jacobian_rank', 'n_free', 'residual_variance_ratio')
+        },
+        'free': info['free'],
+        'duration_s': duration_s,
+        'sample_period_s': dt,
+    }
+
+
 def identify_plant(y, u, dt, prior: PlantParameters, excitation=None,
                    settings: IdentifySettings = IdentifySettings(), excitation_band_hz=None):
     """
@@ -238,146 +459,40 @@ def identify_plant(y, u, dt, prior: PlantParameters, excitation=None,
     Raises
     ------
     IdentificationRefused
-        Too short, a fall, saturated, too little excitation.
+        Too short, a fall, saturated, too little excitation, an essential entry not identified.
 
     """
     started = time.perf_counter()
-    y = np.asarray(y, dtype=float)
-    u = np.asarray(u, dtype=float)
-    warnings = []
+    y, u, warnings = np.asarray(y, dtype=float), np.asarray(u, dtype=float), []
     check_recording(y, u, dt, prior.torque_max, settings)
-    if excitation is not None:
-        excitation = np.asarray(excitation, dtype=float)
-        active = np.nonzero(np.abs(excitation) > 0)[0]
-        if not len(active):
-            raise IdentificationRefused(
-                'too little excitation: the excitation topic is zero throughout; record with '
-                'excitation.enabled: true (excitation.rms_nm: 3)'
-            )
-        span = slice(active[0], active[-1] + 1)
-        y, u, excitation = y[span], u[span], excitation[span]
-        check_recording(y, u, dt, prior.torque_max, settings, 'the excitation')
-    else:
-        warnings.append(
-            'no excitation topic: the direct method (u measured) is used; it is biased where '
-            'noise fed back through the controller dominates u — record the excitation topic'
-        )
-    band = tuple(settings.band_hz)
-    if excitation is not None and excitation_band_hz is None:
-        excitation_band_hz = excited_band(excitation, dt)
-    if excitation_band_hz is not None:
-        # an LPM window reaching past the excited band has nothing to fit: stay inside it
-        inset = (settings.lpm_half_width + 1) / (len(u) * dt)
-        band = (max(band[0], excitation_band_hz[0] + inset),
-                min(band[1], excitation_band_hz[1] - inset))
+    y, u, excitation = _excited_span(y, u, dt, prior, excitation, settings, warnings)
+    band, excitation_band_hz = _fit_band(settings, excitation, excitation_band_hz, len(u) * dt, dt)
     prior = prior.replace(sample_period=dt)
     responses = frequency_responses(y, u, dt, excitation, band, settings)
-    coherent = (responses.input_coherence >= settings.coherence_min) & np.any(
-        responses.coherence >= settings.coherence_min, axis=1
-    )
-    fraction = float(np.mean(coherent)) if len(coherent) else 0.0
-    if fraction < settings.coherent_fraction_min:
-        raise IdentificationRefused(
-            f'too little excitation: only {100 * fraction:.0f} % of the band '
-            f'{band[0]:g}–{band[1]:g} Hz is coherent (γ² ≥ {settings.coherence_min:g}; '
-            f'{100 * settings.coherent_fraction_min:.0f} % needed); record 60 s with the '
-            f'excitation on (excitation.enabled: true, rms_nm: 3, multisine '
-            f'{band[0]:g}–{band[1]:g} Hz)'
-        )
-    start = prior
-    picked = picked_modes(responses, prior, dt)
-    if picked is not None:
-        start = prior.replace(resonance_freqs_hz=tuple(picked[0]),
-                              antiresonance_freqs_hz=tuple(picked[1]))
-    else:
-        warnings.append('resonances not found in the measured response: the fit starts at '
-                        "the prior's")
-    fixed = []
-    for _ in range(4):
-        plant, ci, info = fit_plant(responses, prior, dt, fixed, start)
-        worst = max(ci, key=ci.get)
-        if ci[worst] <= settings.relative_ci_max:
-            break
-        fixed.append(worst)
-        start = plant
-    else:
-        warnings.append('several parameters are poorly determined: see fixed and the CI95s')
+    fraction = _coherent_fraction(responses, band, settings)
+    best, tried = recovered_fit(y, u, dt, prior, excitation, responses, band, settings, warnings)
     noise = noise_variances(y, dt, prior, settings.noise_band_hz)
     imu = ImuParameters(tuple(noise), prior.imu.quantisation, prior.imu.ideal)
-    frequency_domain_plant = plant.replace(imu=imu)
-    estimator, refinement = 'frequency_domain', None
+    final, estimator = best, 'frequency_domain'
     if settings.estimator == 'time_domain':
-        sigma = np.sqrt(np.clip(noise + prior.imu.quantisation_variance, 1e-30, None))
-        try:
-            refined, refined_ci, refinement = refine_time_domain(
-                y, u, dt, plant, info['free'], sigma,
-                None if settings.segment_s is None else int(round(settings.segment_s / dt)))
-        except (ValueError, np.linalg.LinAlgError) as exc:
-            warnings.append(f'time-domain refinement failed ({exc}): the frequency-domain '
-                            f'estimate is kept')
-        else:
-            if np.isfinite(refinement['cost']) and refinement['cost'] <= refinement['start_cost']:
-                plant, ci, estimator = refined, refined_ci, 'time_domain_ml'
-            else:
-                warnings.append('time-domain refinement did not lower the output error: the '
-                                'frequency-domain estimate is kept')
-    plant = plant.replace(imu=imu)
-    parameters = {}
-    for name in MODE_FIELDS:
-        parameters[name] = {'value': list(getattr(plant, name)), 'ci95': []}
-    for name in SCALAR_FIELDS:
-        parameters[name] = {'value': getattr(plant, name), 'ci95': None}
-    for nm, r in ci.items():
-        v = _value(plant, nm)
-        if '[' in nm:
-            base = nm.split('[')[0]
-            parameters[base].setdefault('_ci', {})[nm] = r * v
-        else:
-            parameters[nm]['ci95'] = r * v
-    for name in MODE_FIELDS:
-        extra = parameters[name].pop('_ci', {})
-        parameters[name]['ci95'] = [extra.get(f'{name}[{i}]') for i in range(3)]
-    parameters['imu.noise_variance'] = {'value': noise.tolist(), 'ci95': None}
-    model = model_response(plant, responses.frequency_hz, dt)
+        refined = _refined(y, u, dt, prior, best, noise, band, settings, warnings)
+        if refined is not None:
+            final, estimator = refined, 'time_domain_ml'
+    plant = final.plant.replace(imu=imu)
+    not_identified = sorted(set(final.degeneracy['not_identified']) | set(final.fixed))
+    _refuse_undetermined(not_identified, final.degeneracy, band)
+    parameters = parameter_table(plant, final.ci, not_identified, prior)
+    parameters['imu.noise_variance'] = {'value': noise.tolist(), 'ci95': [None] * 3,
+                                        'identified': [True] * 3}
+    warnings += describe(final.degeneracy) + _not_identified_warnings(not_identified, final.fixed)
+    degeneracy = dict(final.degeneracy) | {'starts': tried}
     tf = time_domain_fit(plant, y, u, dt, band)
-    coherent_band = {}
-    for i, name in enumerate(SIGNALS):
-        ok = responses.coherence[:, i] >= settings.coherence_min
-        fs = responses.frequency_hz[ok]
-        coherent_band[name] = {
-            'band_hz': [float(fs.min()), float(fs.max())] if len(fs) else None,
-            'coherent_fraction': float(np.mean(ok)),
-        }
-    fit = {
-        'method': responses.method,
-        'estimator': estimator,
-        'time_domain': None if refinement is None else {
-            k: refinement[k]
-            for k in ('start_cost', 'cost', 'residual_variance_ratio', 'jacobian_condition',
-                      'evaluations')
-        } | {'segment_s': settings.segment_s},
-        'band_hz': list(band),
-        'excitation_band_hz': None if excitation_band_hz is None else list(excitation_band_hz),
-        'coherent_fraction': fraction,
-        'vaf_pct': tf['vaf_pct'],
-        'coherent_band': coherent_band,
-        'jacobian': {
-            k: info[k]
-            for k in ('jacobian_condition', 'jacobian_rank', 'n_free', 'residual_variance_ratio')
-        },
-        'free': info['free'],
-        'duration_s': len(u) * dt,
-        'sample_period_s': dt,
-    }
     return IdentificationResult(
-        plant=plant,
-        parameters=parameters,
-        fixed=list(ALWAYS_FIXED) + fixed,
-        fit=fit,
-        responses=responses,
-        model_response=model,
-        time_fit=tf,
-        warnings=warnings,
-        wall_time_s=time.perf_counter() - started,
-        frequency_domain_plant=frequency_domain_plant,
+        plant=plant, parameters=parameters, fixed=list(ALWAYS_FIXED) + final.fixed,
+        fit=_fit_summary(final, estimator, responses, band, excitation_band_hz, fraction, tf,
+                         settings, len(u) * dt, dt),
+        responses=responses, model_response=model_response(plant, responses.frequency_hz, dt),
+        time_fit=tf, warnings=warnings, wall_time_s=time.perf_counter() - started,
+        frequency_domain_plant=best.plant.replace(imu=imu),
+        interval_method=INTERVAL_METHODS[estimator], degeneracy=degeneracy,
     )

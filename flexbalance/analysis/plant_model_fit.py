@@ -207,6 +207,7 @@ def fit_plant(responses: FrequencyResponses, prior: PlantParameters, dt, fixed_n
         'n_free': len(free),
         'singular_values': sv.tolist(),
         'free': _names(free),
+        'jacobian_matrix': J,
     }
     return plant, ci, info
 

@@ -19,6 +19,7 @@ from ..model.linear import linear_model, zoh
 from ..model.parameters import ParameterError, PlantParameters
 
 TD_DIFF_STEP = 1e-6  # relative step of the time-domain fit's finite-difference Jacobian
+OFFSET_COLUMNS = 3  # a constant offset per IMU signal, projected out with the boundary values
 
 
 def modal_responses(plant: PlantParameters, dt, length):
@@ -140,7 +141,10 @@ class SegmentedOutputError:
         upper = lam.imag > 1e-12 * np.abs(lam)
         real = np.abs(lam.imag) <= 1e-12 * np.abs(lam)
         free = (free * self.weight[None, :, None]).reshape(self.length * 3, -1)
-        basis = np.concatenate([free[:, real | upper].real, free[:, upper].imag], axis=1)
+        # a constant offset per signal (a sensor bias, an IMU tilted on its mount) is no
+        # response of the plant: projected out with the boundary values
+        offsets = np.kron(np.ones((self.length, 1)), np.diag(self.weight))
+        basis = np.concatenate([free[:, real | upper].real, free[:, upper].imag, offsets], axis=1)
         basis /= np.linalg.norm(basis, axis=0)
         # modes of distinct frequencies are nearly orthogonal over a segment: the Gram matrix
         # of the normalised columns is well conditioned
@@ -194,7 +198,7 @@ def refine_time_domain(y, u, dt, start: PlantParameters, free_names, sigma,
     plant = _plant_from(sol.x, free, start)
     J = sol.jac
     # the projection removes the model's states per segment from the degrees of freedom
-    states = linear_model(plant).A.shape[0]
+    states = linear_model(plant).A.shape[0] + OFFSET_COLUMNS
     dof = max(1, size - output_error.segments * states - len(free))
     s2 = float(np.sum(sol.fun**2) / dof)
     sv = np.linalg.svd(J, compute_uv=False)
@@ -212,5 +216,8 @@ def refine_time_domain(y, u, dt, start: PlantParameters, free_names, sigma,
         'n_free': len(free),
         'free': _names(free),
         'evaluations': int(sol.nfev),
+        'x': sol.x,  # log-ratios to the start
+        'jacobian_matrix': J,
+        'residuals': sol.fun,
     }
     return plant, dict(zip(_names(free), map(float, rel))), info

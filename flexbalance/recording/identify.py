@@ -25,6 +25,7 @@ from ..analysis.plant_identification import (
     identify_plant,
     IdentifySettings,
 )
+from ..analysis.plant_intervals import not_identified_entries
 from ..files import write_atomic, write_json_atomic
 from ..imu.frames import ImuMounting
 from ..topics import held
@@ -139,9 +140,12 @@ def identify_bag(path, out_dir, prior, options: IdentifyOptions = IdentifyOption
     band = result.fit['excitation_band_hz']
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
+    missing = not_identified_entries(result.parameters)
     header = (
         f'# Identified by `flexbalance identify` from {path}.\n'
         f'# Fields taken from the prior, not the data: {", ".join(result.fixed)}.\n'
+        f'# Not identified (the data do not determine them; identify.json warns): '
+        f'{", ".join(missing) or "none"}.\n'
     )
     body = yaml.safe_dump({'plant': {'ros__parameters': result.plant.to_dict()}},
                           sort_keys=False, allow_unicode=True)
