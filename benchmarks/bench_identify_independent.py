@@ -49,10 +49,11 @@ def judge(result, robot, mismatch) -> dict:
     """
     Return the errors, misses, goal failures and not-identified entries of one result.
 
-    The actuator lag is judged against the effective one (IMU delay included).
+    The actuator lag is judged against the effective one (the IMU delay not found included).
     """
     rows, misses, failed, missing = {}, [], [], []
-    lag = robot_model.effective_actuator_time_constant(robot, mismatch)
+    lag = robot_model.effective_actuator_time_constant(robot, mismatch,
+                                                       result.fit['imu_delay_samples'])
     for name in FIELDS:
         row = result.parameters[name]
         per_mode = isinstance(row['value'], list)
@@ -118,6 +119,7 @@ def main(argv=None) -> int:
                     row = {'refused': str(exc)}
                 else:
                     row = judge(result, robot, mismatch)
+                    row['delay_found'] = result.fit['imu_delay_samples']
                 row.update(case=label, seed=seed, excitation_topic=topic,
                            wall_s=time.perf_counter() - started)
                 out.append(row)
@@ -125,7 +127,8 @@ def main(argv=None) -> int:
                       f"{row['wall_s']:5.1f} s  " + (
                           f"REFUSED {row['refused'][:60]}" if 'refused' in row else
                           f"misses {len(row['misses'])}/16 {row['misses']}  failed "
-                          f"{row['failed_goals']}  not identified {row['not_identified']}"),
+                          f"{row['failed_goals']}  not identified {row['not_identified']}  delay "
+                          f"{row['delay_found']}"),
                       flush=True)
     if args.json:
         args.json.write_text(json.dumps(out, indent=1))

@@ -133,9 +133,9 @@ class Mismatch:
 
 
 #: Every mismatch the package's model can absorb, at once, at the sizes the tests use: a fourth
-#: spine mode above the band, a one-sample IMU delay (it adds one sample period to the
-#: effective actuator lag: e^(−sτ)/(1 + sT) ≈ 1/(1 + s(T + τ)) at the loop's frequencies), a
-#: 1.5° mount tilt (an offset on the angle), an actuator limit below the command clamp.
+#: spine mode above the band, a one-sample IMU delay (a model without it sees it as lag:
+#: e^(−sτ)/(1 + sT) ≈ 1/(1 + s(T + τ)) at low frequency), a 1.5° mount tilt (an offset on
+#: the angle), an actuator limit below the command clamp.
 MODEL_MISMATCHES = Mismatch(
     fourth_mode=(38.0, 0.02, 42.0, 0.02),
     imu_delay_samples=1,
@@ -408,9 +408,11 @@ def record(robot: Robot = ROBOT_X, mismatch: Mismatch = Mismatch(),
                      out_phi, out_force, saturated / n)
 
 
-def effective_actuator_time_constant(robot: Robot, mismatch: Mismatch) -> float:
-    """Return ``T_act`` plus the IMU delay: the lag a model without delay sees (s)."""
-    return robot.actuator_time_constant + mismatch.imu_delay_samples * robot.sample_period
+def effective_actuator_time_constant(robot: Robot, mismatch: Mismatch,
+                                     delay_removed: int = 0) -> float:
+    """Return ``T_act`` plus the IMU delay not removed: the lag a model without it sees (s)."""
+    missing = mismatch.imu_delay_samples - delay_removed
+    return robot.actuator_time_constant + missing * robot.sample_period
 
 
 def write_bag(rec: Recording, path, with_excitation: bool = True, start_ns: int = 1_000_000_000,

@@ -164,3 +164,21 @@ def noise_variances(y, dt, prior, band=(0.2, 0.45)):
     inband = (f >= band[0] / dt) & (f <= band[1] / dt)
     total = np.median(pxx[inband], axis=0) / (2.0 * dt)
     return np.clip(total - prior.imu.quantisation_variance, 0.0, None)
+
+
+def advanced(responses: FrequencyResponses, samples: int, dt) -> FrequencyResponses:
+    """
+    Return the responses of the IMU signals advanced by ``samples`` sample periods.
+
+    An IMU that reports ``d`` samples late measures ``z^(−d)·G``: multiplying its responses by
+    ``z^d`` (and their covariances alike) gives the responses of the plant without the delay.
+    """
+    z = np.exp(2j * np.pi * responses.frequency_hz * dt * samples)
+    shift = np.ones((len(z), 4), dtype=complex)
+    shift[:, :3] = z[:, None]
+    joint = responses.joint * shift
+    cov = responses.joint_covariance * shift[:, :, None] * np.conj(shift)[:, None, :]
+    return FrequencyResponses(
+        responses.frequency_hz, responses.response * z[:, None], responses.variance,
+        responses.coherence, responses.input_coherence, responses.method, joint, cov,
+        responses.lpm_half_width)

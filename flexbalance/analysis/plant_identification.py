@@ -29,8 +29,14 @@ model is estimated from closed-loop data:
    so this is the closed-loop maximum-likelihood estimate without a model of the controller.
    Step 2's estimate is kept when the refinement fails or does not lower the output error.
 
+Every fit is checked for degeneracy (:mod:`.plant_degeneracy`) and the frequency-domain fit
+restarted until one is not degenerate (:func:`recovered_fit`); an IMU delay is estimated
+(:func:`sensor_delay`); entries the data do not determine are reported not identified; the
+intervals of the time-domain estimate allow for model error (:mod:`.plant_intervals`).
+
 Refusals (:class:`IdentificationRefused`) name what is wrong with the recording and what to
-record instead: too short, a fall, saturated, too little excitation.
+record instead: too short, a fall, saturated, too little excitation, an essential entry not
+identified.
 """
 
 from __future__ import annotations
@@ -44,6 +50,7 @@ import numpy as np
 
 from .plant_degeneracy import check_degeneracy, describe
 from .plant_frequency import (  # noqa: F401  (public names of the identification)
+    advanced,
     excited_band,
     frequency_responses,
     FrequencyResponses,
@@ -215,6 +222,10 @@ def check_recording(y, u, dt, torque_max, settings: IdentifySettings, what='the 
         )
 
 
+DELAY_MAX_SAMPLES = 2  # IMU delays tried, samples
+DELAY_COST_DROP = 2.0  # a delay is kept when the likelihood cost falls by more than this
+
+
 # ---- recovery from degenerate fits ----------------------------------------------------------
 @dataclass
 class _Candidate:
@@ -283,6 +294,34 @@ def recovered_fit(y, u, dt, prior, excitation, responses, band, settings, warnin
     tried = [{'start': c.label, 'cost': c.info['cost'], 'degenerate': c.degeneracy['degenerate'],
               'not_identified': c.degeneracy['not_identified']} for c in candidates]
     return best, tried
+
+
+def sensor_delay(y, u, dt, responses, prior, settings, best, band):
+    """
+    Return ``(samples, candidate)``: the IMU delay whose removal fits best, and that fit.
+
+    A delay is a phase ``ω d T_s`` the model cannot make (the actuator lag's phase saturates
+    below the resonances).  For each delay up to :data:`DELAY_MAX_SAMPLES` the frequency-domain
+    fit is restarted from ``best`` on the responses without it, and the delays are compared by
+    the time-domain likelihood of those fits (the whitened output error of the record shifted
+    by the delay: white residuals, so a drop of :data:`DELAY_COST_DROP` is a likelihood-ratio
+    margin); a degenerate fit is not kept.
+    """
+    noise = noise_variances(y, dt, prior, settings.noise_band_hz)
+    sigma = np.sqrt(np.clip(noise + prior.imu.quantisation_variance, 1e-30, None))
+
+    def likelihood_cost(samples, plant):
+        shifted = SegmentedOutputError(y[samples:], u[:len(u) - samples], dt, sigma)
+        return float(np.sum(shifted(plant) ** 2))
+
+    chosen, fit, cost = 0, best, likelihood_cost(0, best.plant)
+    for samples in range(1, DELAY_MAX_SAMPLES + 1):
+        trial = _fit_from(f'{best.label}, IMU delay {samples}', advanced(responses, samples, dt),
+                          prior, dt, settings, best.plant, band)
+        trial_cost = likelihood_cost(samples, trial.plant)
+        if not trial.degeneracy['degenerate'] and trial_cost < cost - DELAY_COST_DROP:
+            chosen, fit, cost = samples, trial, trial_cost
+    return chosen, fit
 
 
 def _refined(y, u, dt, prior, best, noise, band, settings, warnings):
@@ -471,6 +510,11 @@ def identify_plant(y, u, dt, prior: PlantParameters, excitation=None,
     responses = frequency_responses(y, u, dt, excitation, band, settings)
     fraction = _coherent_fraction(responses, band, settings)
     best, tried = recovered_fit(y, u, dt, prior, excitation, responses, band, settings, warnings)
+    delay, best = sensor_delay(y, u, dt, responses, prior, settings, best, band)
+    if delay:  # the time-domain fit and the figures see the plant without the delay
+        y, u, responses = y[delay:], u[:-delay], advanced(responses, delay, dt)
+        warnings.append(f'the IMU reports {delay} sample(s) late (a delay the plant file has '
+                        f'no field for); the parameters are of the plant without it')
     noise = noise_variances(y, dt, prior, settings.noise_band_hz)
     imu = ImuParameters(tuple(noise), prior.imu.quantisation, prior.imu.ideal)
     final, estimator = best, 'frequency_domain'
@@ -487,10 +531,10 @@ def identify_plant(y, u, dt, prior: PlantParameters, excitation=None,
     warnings += describe(final.degeneracy) + _not_identified_warnings(not_identified, final.fixed)
     degeneracy = dict(final.degeneracy) | {'starts': tried}
     tf = time_domain_fit(plant, y, u, dt, band)
+    fit = _fit_summary(final, estimator, responses, band, excitation_band_hz, fraction, tf,
+                       settings, len(u) * dt, dt) | {'imu_delay_samples': delay}
     return IdentificationResult(
-        plant=plant, parameters=parameters, fixed=list(ALWAYS_FIXED) + final.fixed,
-        fit=_fit_summary(final, estimator, responses, band, excitation_band_hz, fraction, tf,
-                         settings, len(u) * dt, dt),
+        plant=plant, parameters=parameters, fixed=list(ALWAYS_FIXED) + final.fixed, fit=fit,
         responses=responses, model_response=model_response(plant, responses.frequency_hz, dt),
         time_fit=tf, warnings=warnings, wall_time_s=time.perf_counter() - started,
         frequency_domain_plant=best.plant.replace(imu=imu),
