@@ -29,8 +29,14 @@ model is estimated from closed-loop data:
    so this is the closed-loop maximum-likelihood estimate without a model of the controller.
    Step 2's estimate is kept when the refinement fails or does not lower the output error.
 
+Every fit is checked for degeneracy (:mod:`.plant_degeneracy`) and the frequency-domain fit
+restarted until one is not degenerate (:func:`recovered_fit`); an IMU delay is estimated
+(:func:`sensor_delay`); entries the data do not determine are reported not identified; the
+intervals of the time-domain estimate allow for model error (:mod:`.plant_intervals`).
+
 Refusals (:class:`IdentificationRefused`) name what is wrong with the recording and what to
-record instead: too short, a fall, saturated, too little excitation.
+record instead: too short, a fall, saturated, too little excitation, an essential entry not
+identified.
 """
 
 from __future__ import annotations
@@ -41,31 +47,40 @@ import time
 from typing import Optional
 
 import numpy as np
-from scipy.ndimage import uniform_filter1d
-from scipy.optimize import least_squares
-from scipy.signal import find_peaks, lfilter, welch
 
-from ..model.linear import linear_model, zoh
-from ..model.parameters import ImuParameters, ParameterError, PlantParameters
-from ..model.structure import element_transfer_function
-
-MODE_FIELDS = (
-    'resonance_freqs_hz',
-    'resonance_damping',
-    'antiresonance_freqs_hz',
-    'antiresonance_damping',
+from .plant_degeneracy import check_degeneracy, describe
+from .plant_frequency import (  # noqa: F401  (public names of the identification)
+    advanced,
+    excited_band,
+    frequency_responses,
+    FrequencyResponses,
+    local_polynomial,
+    noise_variances,
 )
-SCALAR_FIELDS = ('length', 'mass', 'inertia_cog', 'actuator_time_constant')
-#: Every entry a fit may free, in the fits' order: (field, mode index) or (field, None).
-ENTRIES = tuple((name, i) for name in MODE_FIELDS for i in range(3)) + tuple(
-    (name, None) for name in SCALAR_FIELDS)
-#: Fields of config/plant.yaml never taken from the data.
+from .plant_intervals import BLOCK_S, INTERVAL_METHODS, parameter_table, sandwich_ci95
+from .plant_model_fit import (  # noqa: F401
+    _value,
+    ENTRIES,
+    fit_plant,
+    MODE_FIELDS,
+    model_response,
+    ordered_modes,
+    picked_modes,
+    SCALAR_FIELDS,
+    SIGNALS,
+    structure_response,
+    time_domain_fit,
+)
+from .plant_time_domain import (  # noqa: F401
+    forced_modal_response,
+    modal_responses,
+    refine_time_domain,
+    SegmentedOutputError,
+)
+from ..model.parameters import ImuParameters, PlantParameters
+
 ALWAYS_FIXED = ('gravity', 'torque_max', 'imu.quantisation')
-SIGNALS = ('phi_m', 'dphi_m', 'a_m')
 ESTIMATORS = ('time_domain', 'frequency_domain')
-PICK_SMOOTH_HZ = 0.2  # moving average of the dB response before peak picking, Hz
-EXCITED_LEVEL = 0.01  # a bin is excited when its smoothed power reaches this share of the top
-TD_DIFF_STEP = 1e-6  # relative step of the time-domain fit's finite-difference Jacobian
 
 
 class IdentificationRefused(ValueError):
@@ -132,21 +147,6 @@ class IdentifySettings:
 
 
 @dataclass
-class FrequencyResponses:
-    """LPM estimates from ``u`` to the three IMU signals on the fit band."""
-
-    frequency_hz: np.ndarray
-    response: np.ndarray  # (F, 3) complex
-    variance: np.ndarray  # (F, 3) of the complex estimate
-    coherence: np.ndarray  # (F, 3)
-    input_coherence: np.ndarray  # (F,) of u against r (ones for the direct method)
-    method: str
-    joint: np.ndarray  # (F, 4) complex: T_yr of the three signals and T_ur (1: direct)
-    joint_covariance: np.ndarray  # (F, 4, 4) complex, E[dT dT^H]
-    lpm_half_width: int  # bins on each side of an estimate's window
-
-
-@dataclass
 class IdentificationResult:
     """What :func:`identify_plant` found; see :meth:`as_dict` for ``identify.json``."""
 
@@ -160,6 +160,8 @@ class IdentificationResult:
     warnings: list = field(default_factory=list)
     wall_time_s: float = 0.0
     frequency_domain_plant: Optional[PlantParameters] = None  # the refinement's start
+    interval_method: str = ''
+    degeneracy: dict = field(default_factory=dict)
 
     def as_dict(self) -> dict:
         """Plain-Python content of ``identify.json``."""
@@ -168,6 +170,8 @@ class IdentificationResult:
             'fixed': self.fixed,
             'fit': self.fit,
             'warnings': self.warnings,
+            'interval_method': self.interval_method,
+            'degeneracy': self.degeneracy,
             'wall_time_s': self.wall_time_s,
         }
 
@@ -218,543 +222,252 @@ def check_recording(y, u, dt, torque_max, settings: IdentifySettings, what='the 
         )
 
 
-def excited_band(excitation, dt):
-    """
-    Return the band (Hz) where the excitation's smoothed power spectrum is excited, or None.
-
-    Outside it the excitation is numerically zero: a response estimated there would be noise
-    divided by round-off.
-    """
-    power = np.abs(np.fft.rfft(excitation)) ** 2
-    f = np.fft.rfftfreq(len(excitation), dt)
-    smooth = uniform_filter1d(power, max(1, len(power) // 2000))
-    on = np.nonzero(smooth >= EXCITED_LEVEL * smooth[1:].max())[0]
-    on = on[on > 0]
-    return (float(f[on[0]]), float(f[on[-1]])) if len(on) else None
+DELAY_MAX_SAMPLES = 2  # IMU delays tried, samples
+DELAY_COST_DROP = 2.0  # a delay is kept when the likelihood cost falls by more than this
 
 
-# ---- nonparametric frequency responses --------------------------------------------------------
-def local_polynomial(x, outputs, dt, band_hz, half_width=6, degree=2):
-    """
-    Local polynomial estimate of the responses from ``x`` to each of ``outputs``.
+# ---- recovery from degenerate fits ----------------------------------------------------------
+@dataclass
+class _Candidate:
+    """One frequency-domain fit from one start, with its degeneracy findings."""
 
-    Parameters
-    ----------
-    x : ndarray, shape (N,)
-        Input (excitation) samples.
-    outputs : ndarray, shape (N, m)
-        Output samples.
-    dt : float
-        Sample period, s.
-    band_hz : (float, float)
-        Bins estimated, Hz.
-    half_width, degree : int
-        LPM window ``2·half_width+1`` bins and polynomial degree.
-
-    Returns
-    -------
-    freqs : ndarray (F,)
-    response : ndarray (F, m) complex
-    covariance : ndarray (F, m, m) complex, of the estimate
-    coherence : ndarray (F, m)
-
-    """
-    x = np.asarray(x, dtype=float) - np.mean(x)
-    outputs = np.asarray(outputs, dtype=float)
-    outputs = outputs - outputs.mean(axis=0)
-    N = len(x)
-    X = np.fft.rfft(x)
-    Y = np.fft.rfft(outputs, axis=0)
-    freqs_all = np.fft.rfftfreq(N, dt)
-    n = int(half_width)
-    p = int(degree) + 1
-    dof = 2 * n + 1 - 2 * p
-    if dof < 1:
-        raise ValueError(f'local_polynomial: {2 * n + 1} bins cannot fit degree {degree}')
-    k_all = np.arange(len(freqs_all))
-    keep = (freqs_all >= band_hz[0]) & (freqs_all <= band_hz[1])
-    keep &= (k_all >= n + 1) & (k_all < len(freqs_all) - n)
-    ks = k_all[keep]
-    offsets = np.arange(-n, n + 1)
-    idx = ks[:, None] + offsets[None, :]  # (F, 2n+1)
-    powers = (offsets / n)[None, :, None] ** np.arange(p)[None, None, :]  # (1, 2n+1, p)
-    Xw = X[idx]
-    K = np.concatenate([Xw[:, :, None] * powers, np.broadcast_to(powers, Xw.shape + (p,))], 2)
-    scale = np.sqrt(np.mean(np.abs(Xw) ** 2, axis=1))  # keeps K^H K well scaled
-    K[:, :, :p] /= scale[:, None, None]
-    Yw = Y[idx]  # (F, 2n+1, m)
-    KH = np.conj(np.swapaxes(K, 1, 2))
-    gram_inv = np.linalg.inv(KH @ K)
-    theta = gram_inv @ (KH @ Yw)
-    resid = Yw - K @ theta
-    cv = np.conj(np.swapaxes(resid, 1, 2)) @ resid / dof  # (F, m, m): E[v v^H] conj layout
-    cv = np.swapaxes(cv, 1, 2)  # cv[f, i, j] = Σ e_i conj(e_j) / dof
-    s = gram_inv[:, 0, 0].real / scale**2
-    response = theta[:, 0, :] / scale[:, None]
-    covariance = s[:, None, None] * cv
-    px = np.mean(np.abs(Xw) ** 2, axis=1)
-    signal = np.abs(response) ** 2 * px[:, None]
-    noise = np.real(np.diagonal(cv, axis1=1, axis2=2))
-    coherence = signal / (signal + noise)
-    return freqs_all[ks], response, covariance, coherence
-
-
-def frequency_responses(y, u, dt, excitation, band_hz, settings: IdentifySettings):
-    """
-    Estimate the responses from ``u`` to ``y`` (indirect with ``excitation``, else direct).
-
-    Returns
-    -------
-    FrequencyResponses
-
-    """
-    n = settings.lpm_half_width
-    if excitation is not None:
-        f, T, cov, coh = local_polynomial(
-            excitation, np.column_stack([y, u]), dt, band_hz, n, settings.lpm_degree
-        )
-        method, input_coherence = 'indirect', coh[:, 3]
-    else:
-        f, Ty, cov_y, coh = local_polynomial(u, y, dt, band_hz, n, settings.lpm_degree)
-        T = np.column_stack([Ty, np.ones(len(f))])
-        cov = np.zeros((len(f), 4, 4), dtype=complex)
-        cov[:, :3, :3] = cov_y
-        method, input_coherence = 'direct', np.ones(len(f))
-    # the covariance estimate of one bin has few degrees of freedom: average it over the
-    # LPM window, so that the weights do not follow the noise of the estimates themselves
-    cov = uniform_filter1d(cov.real, 2 * n + 1, axis=0) + 1j * uniform_filter1d(
-        cov.imag, 2 * n + 1, axis=0
-    )
-    G = T[:, :3] / T[:, 3:4]
-    variance = _residual_variance(G, cov) / np.abs(T[:, 3:4]) ** 2
-    return FrequencyResponses(f, G, variance, coh[:, :3], input_coherence, method, T, cov, n)
-
-
-def _residual_variance(G, cov):
-    """Variance of ``T_y − G T_u`` per bin and signal, for responses ``G`` (F, 3)."""
-    return (
-        np.real(np.diagonal(cov[:, :3, :3], axis1=1, axis2=2))
-        + np.abs(G) ** 2 * cov[:, 3:4, 3].real
-        - 2.0 * np.real(np.conj(G) * cov[:, :3, 3])
-    )
-
-
-# ---- the parametric model ---------------------------------------------------------------------
-def model_response(params: PlantParameters, frequency_hz, dt) -> np.ndarray:
-    """
-    Discrete response from the commanded torque to ``(φ_m, φ̇_m, a_m)`` (ZOH, sample ``dt``).
-
-    ``y[k+1]`` is the first sample ``u[k]`` moves; as the offline loop and the nodes apply it.
-
-    Returns
-    -------
-    ndarray, shape (F, 3), complex
-
-    """
-    lm = linear_model(params)
-    Ad, Bd = zoh(lm.A, lm.B[:, :1], dt)
-    lam, V = np.linalg.eig(Ad)
-    cv = lm.C @ V
-    vb = np.linalg.solve(V, Bd[:, 0])
-    z = np.exp(2j * np.pi * np.asarray(frequency_hz) * dt)
-    return (cv[None, :, :] * (vb / (z[:, None] - lam[None, :]))[:, None, :]).sum(axis=2)
-
-
-def _names(free):
-    return [f'{name}[{i}]' if name in MODE_FIELDS else name for name, i in free]
-
-
-def _plant_from(x, free, base: PlantParameters) -> PlantParameters:
-    """Parameters with the free entries ``exp(x)`` times the base value; modes paired in order."""
-    values = {name: list(getattr(base, name)) for name in MODE_FIELDS}
-    scalars = {name: getattr(base, name) for name in SCALAR_FIELDS}
-    for xi, (name, i) in zip(x, free):
-        if name in MODE_FIELDS:
-            values[name][i] = getattr(base, name)[i] * math.exp(xi)
-        else:
-            scalars[name] = getattr(base, name) * math.exp(xi)
-    return base.replace(**ordered_modes(values), **scalars)
-
-
-def ordered_modes(values) -> dict:
-    """
-    Pair resonances with anti-resonances as PlantParameters' validation requires.
-
-    A product of sections does not say which zero pair belongs to which pole pair: sorting both
-    by frequency gives each resonance ``i`` the anti-resonance ``i`` above it whenever any
-    valid pairing exists.
-    """
-    p = np.argsort(values['resonance_freqs_hz'])
-    z = np.argsort(values['antiresonance_freqs_hz'])
-    return {
-        'resonance_freqs_hz': tuple(np.asarray(values['resonance_freqs_hz'])[p]),
-        'resonance_damping': tuple(np.asarray(values['resonance_damping'])[p]),
-        'antiresonance_freqs_hz': tuple(np.asarray(values['antiresonance_freqs_hz'])[z]),
-        'antiresonance_damping': tuple(np.asarray(values['antiresonance_damping'])[z]),
-    }
-
-
-def structure_response(params: PlantParameters, frequency_hz) -> np.ndarray:
-    """Continuous spine response ``G_s(jω)`` of ``params`` (the product of its sections)."""
-    s = 2j * np.pi * np.asarray(frequency_hz)
-    out = np.ones(len(s), dtype=complex)
-    for wp, dp, wz, dz in zip(params.resonance_omegas, params.resonance_damping,
-                              params.antiresonance_omegas, params.antiresonance_damping):
-        out *= element_transfer_function(s, wp, dp, wz, dz)
-    return out
-
-
-def picked_modes(responses: FrequencyResponses, prior: PlantParameters, dt):
-    """
-    Resonances and anti-resonances picked from the measured structure response, or None.
-
-    The measured ``a_m`` response (the signal of best signal-to-noise ratio in the structure's
-    band) divided by the prior's rigid part is the spine response; its three most prominent
-    peaks and dips (if they pair validly) start the fit.
-    """
-    f = responses.frequency_hz
-    rigid = model_response(prior, f, dt)[:, 2] / structure_response(prior, f)
-    mag = 20 * np.log10(np.abs(responses.response[:, 2] / rigid) + 1e-300)
-    lo, hi = 0.5 * min(prior.resonance_freqs_hz), 1.5 * max(prior.antiresonance_freqs_hz)
-    band = (f >= lo) & (f <= hi)
-    if band.sum() < 20:
-        return None
-    fb = f[band]
-    smooth = uniform_filter1d(mag[band], max(3, int(round(PICK_SMOOTH_HZ / (f[1] - f[0])))))
-    out = []
-    for sign in (1.0, -1.0):
-        idx, props = find_peaks(sign * smooth, prominence=1.0)
-        if len(idx) < 3:
-            return None
-        best = idx[np.argsort(props['prominences'])[-3:]]
-        out.append(np.sort(fb[best]))
-    peaks, dips = out
-    if not np.all(peaks < dips) or not np.all(dips[:-1] < peaks[1:]):
-        return None
-    return peaks, dips
-
-
-def fit_plant(responses: FrequencyResponses, prior: PlantParameters, dt, fixed_names=(),
-              start: Optional[PlantParameters] = None):
-    """
-    Weighted least squares of the physical parameters on the measured responses.
-
-    Parameters
-    ----------
-    responses : FrequencyResponses
-        The measured responses and their joint LPM covariance.
-    prior : PlantParameters
-        Values of the fixed parameters, and the scale of the free ones.
-    dt : float
-        Sample period, s.
-    fixed_names : iterable of str
-        Entries (``'mass'``, ``'resonance_damping[1]'``) kept at the prior.
-    start : PlantParameters, optional
-        Starting point (default: the prior).
-
-    Returns
-    -------
-    plant : PlantParameters
-    ci95 : dict
-        Entry name → CI95 half-width (same unit as the value).
-    info : dict
-        ``cost``, ``dof``, ``jacobian_condition``, ``jacobian_rank``, singular values.
-
-    """
-    start = start or prior
-    free = [e for e, nm in zip(ENTRIES, _names(ENTRIES)) if nm not in set(fixed_names)]
-    f = responses.frequency_hz
-    Ty, Tu = responses.joint[:, :3], responses.joint[:, 3:4]
-    cov = responses.joint_covariance
-    use = np.isfinite(responses.response) & (responses.variance > 0)
-
-    def residuals(x):
-        # sample maximum likelihood: the error T_y − G T_u weighted by its variance at the
-        # model's G (weights from the data's own G would favour bins whose noise deepens a dip)
-        try:
-            plant = _plant_from(x, free, start)
-        except ParameterError:
-            return np.full(2 * int(use.sum()), 1e6)
-        G = model_response(plant, f, dt)
-        var = _residual_variance(G, cov)
-        e = ((Ty - G * Tu) / np.sqrt(np.clip(var, 1e-300, None)))[use]
-        return np.concatenate([e.real, e.imag])
-
-    sol = least_squares(residuals, np.zeros(len(free)), method='lm', x_scale=1.0)
-    plant = _plant_from(sol.x, free, start)
-    J = sol.jac
-    dof = max(1, len(sol.fun) - len(free))
-    s2 = float(np.sum(sol.fun**2) / dof)
-    sv = np.linalg.svd(J, compute_uv=False)
-    rank = int(np.sum(sv > sv[0] * 1e-10)) if len(sv) else 0
-    # neighbouring LPM estimates share their window's data: the covariance counts only one bin
-    # per window (independent estimates), else the CI would claim the data several times over
-    window = 2 * responses.lpm_half_width + 1
-    own = np.broadcast_to((np.arange(len(f)) % window == 0)[:, None], use.shape)[use]
-    rows = np.concatenate([own, own])
-    try:
-        cov = np.linalg.inv(J[rows].T @ J[rows]) * s2
-        rel = 1.96 * np.sqrt(np.clip(np.diag(cov), 0, None))
-    except np.linalg.LinAlgError:
-        rel = np.full(len(free), np.inf)
-    # x is a log-ratio: the CI of value·exp(x) is value·1.96·σ_x to first order; the x of
-    # each entry is relative to its starting value, whichever slot it was sorted into
-    ci = {}
-    for nm, (name, i), r in zip(_names(free), free, rel):
-        ci[nm] = float(r)
-    info = {
-        'cost': float(np.sum(sol.fun**2)),
-        'dof': dof,
-        'residual_variance_ratio': s2,
-        'jacobian_condition': float(sv[0] / sv[-1]) if len(sv) and sv[-1] > 0 else math.inf,
-        'jacobian_rank': rank,
-        'n_free': len(free),
-        'singular_values': sv.tolist(),
-        'free': _names(free),
-    }
-    return plant, ci, info
-
-
-def _value(plant, name):
-    if '[' in name:
-        base, i = name[:-1].split('[')
-        return getattr(plant, base)[int(i)]
-    return getattr(plant, name)
-
-
-def noise_variances(y, dt, prior: PlantParameters, band=(0.2, 0.45)):
-    """
-    White-noise variances of the IMU signals from the median PSD in ``band`` (× sample rate).
-
-    The prior's quantisation share ``Δ²/12`` is removed (the plant file's ``noise_variance``
-    is the noise before quantisation).
-    """
-    f, pxx = welch(y, fs=1.0 / dt, nperseg=min(len(y), 1024), axis=0)
-    inband = (f >= band[0] / dt) & (f <= band[1] / dt)
-    total = np.median(pxx[inband], axis=0) / (2.0 * dt)
-    return np.clip(total - prior.imu.quantisation_variance, 0.0, None)
-
-
-def time_domain_fit(plant, y, u, dt, band_hz):
-    """
-    VAF of the model's ``G·u`` against each measured signal, both band-passed to ``band_hz``.
-
-    In closed loop ``y − G u`` is the sensor noise alone, whatever the controller, so the
-    comparison needs no simulation of the (unstable) open-loop plant.
-    """
-    n = len(u)
-    f = np.fft.rfftfreq(n, dt)
-    inband = (f >= band_hz[0]) & (f <= band_hz[1])
-    U = np.fft.rfft(u - np.mean(u))
-    Y = np.fft.rfft(y - y.mean(axis=0), axis=0)
-    G = np.zeros((len(f), 3), dtype=complex)
-    G[inband] = model_response(plant, f[inband], dt)
-    Yb = np.where(inband[:, None], Y, 0.0)
-    pred = np.fft.irfft(G * U[:, None], n, axis=0)
-    meas = np.fft.irfft(Yb, n, axis=0)
-    edge = min(n // 10, int(round(2.0 / dt)))  # the circular convolution's wrap at the ends
-    core = slice(edge, n - edge)
-    vaf = 100.0 * (1.0 - np.var(meas[core] - pred[core], axis=0) / np.var(meas[core], axis=0))
-    return {'vaf_pct': dict(zip(SIGNALS, vaf.tolist())), 'measured': meas, 'predicted': pred}
-
-
-# ---- time-domain maximum likelihood ---------------------------------------------------------
-def modal_responses(plant: PlantParameters, dt, length):
-    """
-    Return the discrete model's modes, each to be run in the direction in which it decays.
-
-    The open-loop plant is unstable: simulated forward, its rigid-body mode would grow over a
-    record by ``e^(p T)``.  In modal coordinates every stable mode runs forward from its value
-    at the segment's start, every unstable one backward from its value at the segment's end, so
-    every free response and every forced response stays bounded however long the segment.
-
-    Parameters
-    ----------
-    plant : PlantParameters
-        The model.
-    dt : float
-        Sample period, s.
-    length : int
-        Samples per segment.
-
-    Returns
-    -------
-    lam : ndarray, shape (n,) complex
-        Eigenvalues of ``A_d``.
-    gain : ndarray, shape (n,) complex
-        Input gain of each mode.
-    output : ndarray, shape (3, n) complex
-        Output map of the modes.
-    free : ndarray, shape (length, 3, n) complex
-        Outputs moved by each mode's boundary value (start when stable, end when unstable).
-
-    """
-    lm = linear_model(plant)
-    Ad, Bd = zoh(lm.A, lm.B[:, :1], dt)
-    lam, V = np.linalg.eig(Ad)
-    output = lm.C @ V
-    gain = np.linalg.solve(V, Bd[:, 0])
-    k = np.arange(length)[:, None]
-    unstable = np.abs(lam) > 1.0
-    # an unstable mode's value at sample k from its value at the segment's end (sample length)
-    exponent = np.where(unstable[None, :], k - length, k)
-    free = output[None, :, :] * np.exp(exponent * np.log(lam)[None, :])[:, None, :]
-    return lam, gain, output, free
-
-
-def forced_modal_response(lam, gain, output, u):
-    """
-    Return the outputs moved by ``u`` (S, L) from zero stable modes and zero unstable ends.
-
-    A stable mode obeys ``ξ[k+1] = λ ξ[k] + β u[k]`` from ``ξ[0] = 0``; an unstable one the
-    same recursion solved backward, ``ξ[k] = (ξ[k+1] − β u[k]) / λ`` from ``ξ[L] = 0``.
-
-    Returns
-    -------
-    ndarray, shape (S, L, 3)
-
-    """
-    out = np.zeros(u.shape + (3,))
-    for lam_i, beta, c in zip(lam, gain, output.T):
-        if abs(lam_i) > 1.0:
-            mode = lfilter([-beta / lam_i], [1.0, -1.0 / lam_i], u[:, ::-1], axis=1)[:, ::-1]
-        else:
-            mode = lfilter([0.0, beta], [1.0, -lam_i], u, axis=1)
-        out += np.real(mode[:, :, None] * c[None, None, :])
-    return out
-
-
-class SegmentedOutputError:
-    """
-    Whitened output error of the model on segments, their boundary states projected out.
-
-    On each segment the model's response to the recorded command is simulated in modal
-    coordinates (:func:`modal_responses`: stable modes forward from the segment's start,
-    unstable ones backward from its end, so nothing grows), and the modes' boundary values,
-    which enter linearly through the free response ``O`` (the same for every segment), are
-    solved by linear least squares at each parameter value: the residual is the part of the
-    whitened error orthogonal to the columns of ``O`` (variable projection).
-
-    Parameters
-    ----------
-    y : ndarray, shape (N, 3)
-        Measured ``(φ_m, φ̇_m, a_m)``.
-    u : ndarray, shape (N,)
-        Commanded torque, N·m; ``u[k]`` first moves ``y[k+1]``.
-    dt : float
-        Sample period, s.
-    sigma : array_like, shape (3,)
-        Standard deviation of each signal's white measurement noise (quantisation included).
-    segment_samples : int or None
-        Samples per segment ``L`` (the record's tail short of a whole segment is left out);
-        None: the whole record is one segment.
-
-    """
-
-    def __init__(self, y, u, dt, sigma, segment_samples=None):
-        """Cut the record into segments."""
-        self.dt = dt
-        self.length = len(u) if segment_samples is None else int(segment_samples)
-        self.segments = len(u) // self.length
-        if self.segments < 1:
-            raise ValueError(f'the record ({len(u)} samples) is shorter than one segment')
-        n = self.segments * self.length
-        self.weight = 1.0 / np.asarray(sigma, dtype=float)
-        self.y = np.asarray(y, dtype=float)[:n].reshape(self.segments, self.length, 3)
-        self.u = np.asarray(u, dtype=float)[:n].reshape(self.segments, self.length)
+    label: str
+    plant: PlantParameters
+    ci: dict
+    info: dict
+    fixed: list
+    degeneracy: dict
 
     @property
-    def size(self) -> int:
-        """Length of the residual vector."""
-        return self.segments * self.length * 3
-
-    def __call__(self, plant: PlantParameters) -> np.ndarray:
-        """Return the projected whitened residuals, shape ``(S·L·3,)``."""
-        lam, gain, output, free = modal_responses(plant, self.dt, self.length)
-        forced = forced_modal_response(lam, gain, output, self.u)
-        error = ((self.y - forced) * self.weight).reshape(self.segments, -1)
-        # real boundary values: a real mode's response, and the real and imaginary parts of
-        # one mode of each complex pair, span them
-        upper = lam.imag > 1e-12 * np.abs(lam)
-        real = np.abs(lam.imag) <= 1e-12 * np.abs(lam)
-        free = (free * self.weight[None, :, None]).reshape(self.length * 3, -1)
-        basis = np.concatenate([free[:, real | upper].real, free[:, upper].imag], axis=1)
-        basis /= np.linalg.norm(basis, axis=0)
-        # modes of distinct frequencies are nearly orthogonal over a segment: the Gram matrix
-        # of the normalised columns is well conditioned
-        coefficients = (error @ basis) @ np.linalg.pinv(basis.T @ basis, rcond=1e-12)
-        return (error - coefficients @ basis.T).ravel()
+    def rank_key(self):
+        """Order of preference: not degenerate first, then the lower cost."""
+        return (self.degeneracy['degenerate'], self.info['cost'])
 
 
-def refine_time_domain(y, u, dt, start: PlantParameters, free_names, sigma,
-                       segment_samples):
+def _fit_from(label, responses, prior, dt, settings, start, band) -> _Candidate:
+    """Fit in the frequency domain from ``start``, holding entries of CI95 beyond the limit."""
+    fixed = []
+    for _ in range(4):
+        plant, ci, info = fit_plant(responses, prior, dt, fixed, start)
+        worst = max(ci, key=ci.get)
+        if ci[worst] <= settings.relative_ci_max:
+            break
+        fixed.append(worst)
+        start = plant
+    degeneracy = check_degeneracy(plant, info['jacobian_matrix'], info['free'], band)
+    return _Candidate(label, plant, ci, info, fixed, degeneracy)
+
+
+def _starts(responses, prior, dt, warnings):
+    """Return the starts of the frequency-domain fit: the measured peaks and dips, the prior."""
+    starts = []
+    picked = picked_modes(responses, prior, dt)
+    if picked is not None:
+        starts.append(('measured peaks', prior.replace(resonance_freqs_hz=tuple(picked[0]),
+                                                       antiresonance_freqs_hz=tuple(picked[1]))))
+    else:
+        warnings.append('resonances not found in the measured response: the fit starts at '
+                        "the prior's")
+    return starts + [('prior', prior)]
+
+
+def recovered_fit(y, u, dt, prior, excitation, responses, band, settings, warnings):
     """
-    Maximum-likelihood refinement of the free parameters on the time-domain output error.
+    Return the best frequency-domain fit over several starts and the candidates tried.
 
-    The IMU noise is white measurement noise and the controller causal (``u[k]`` does not
-    depend on the noise of ``y[k+1]``), so the likelihood of the outputs given the recorded
-    command does not involve the controller: the whitened output error of
-    :class:`SegmentedOutputError`, minimised from ``start`` over ``free_names``, is the
-    closed-loop maximum-likelihood estimate.
-
-    Parameters
-    ----------
-    y, u, dt, sigma, segment_samples
-        As :class:`SegmentedOutputError`.
-    start : PlantParameters
-        Starting point (the frequency-domain estimate).
-    free_names : list of str
-        Entries fitted (``'mass'``, ``'resonance_damping[1]'``); the rest stay at ``start``.
-
-    Returns
-    -------
-    plant : PlantParameters
-    ci95 : dict
-        Entry name → relative CI95 half-width.
-    info : dict
-        ``cost`` at start and end, ``residual_variance_ratio``, Jacobian condition and rank.
-
+    Starts, in order until a fit is not degenerate: the measured peaks, the prior, and (the
+    excitation known) the direct estimate (``u`` measured) as a start for the indirect fit.
+    The best is the lowest cost among the fits that are not degenerate (else among all).
     """
-    free = [e for e, nm in zip(ENTRIES, _names(ENTRIES)) if nm in set(free_names)]
-    output_error = SegmentedOutputError(y, u, dt, sigma, segment_samples)
-    size = output_error.size
+    candidates = []
+    for label, start in _starts(responses, prior, dt, warnings):
+        candidates.append(_fit_from(label, responses, prior, dt, settings, start, band))
+        if not candidates[-1].degeneracy['degenerate']:
+            break
+    best = min(candidates, key=lambda c: c.rank_key)
+    if best.degeneracy['degenerate'] and excitation is not None:
+        direct = frequency_responses(y, u, dt, None, band, settings)
+        via = _fit_from('direct', direct, prior, dt, settings, best.plant, band)
+        candidates.append(_fit_from('indirect from the direct estimate', responses, prior, dt,
+                                    settings, via.plant, band))
+        best = min(candidates, key=lambda c: c.rank_key)
+    tried = [{'start': c.label, 'cost': c.info['cost'], 'degenerate': c.degeneracy['degenerate'],
+              'not_identified': c.degeneracy['not_identified']} for c in candidates]
+    return best, tried
 
-    def residuals(x):
-        try:
-            plant = _plant_from(x, free, start)
-        except ParameterError:
-            return np.full(size, 1e6)
-        return output_error(plant)
 
-    initial = residuals(np.zeros(len(free)))
-    sol = least_squares(residuals, np.zeros(len(free)), method='lm', x_scale=1.0,
-                        diff_step=TD_DIFF_STEP)
-    plant = _plant_from(sol.x, free, start)
-    J = sol.jac
-    # the projection removes the model's states per segment from the degrees of freedom
-    states = linear_model(plant).A.shape[0]
-    dof = max(1, size - output_error.segments * states - len(free))
-    s2 = float(np.sum(sol.fun**2) / dof)
-    sv = np.linalg.svd(J, compute_uv=False)
+def sensor_delay(y, u, dt, responses, prior, settings, best, band):
+    """
+    Return ``(samples, candidate)``: the IMU delay whose removal fits best, and that fit.
+
+    A delay is a phase ``ω d T_s`` the model cannot make (the actuator lag's phase saturates
+    below the resonances).  For each delay up to :data:`DELAY_MAX_SAMPLES` the frequency-domain
+    fit is restarted from ``best`` on the responses without it, and the delays are compared by
+    the time-domain likelihood of those fits (the whitened output error of the record shifted
+    by the delay: white residuals, so a drop of :data:`DELAY_COST_DROP` is a likelihood-ratio
+    margin); a degenerate fit is not kept.
+    """
+    noise = noise_variances(y, dt, prior, settings.noise_band_hz)
+    sigma = np.sqrt(np.clip(noise + prior.imu.quantisation_variance, 1e-30, None))
+
+    def likelihood_cost(samples, plant):
+        shifted = SegmentedOutputError(y[samples:], u[:len(u) - samples], dt, sigma)
+        return float(np.sum(shifted(plant) ** 2))
+
+    chosen, fit, cost = 0, best, likelihood_cost(0, best.plant)
+    for samples in range(1, DELAY_MAX_SAMPLES + 1):
+        trial = _fit_from(f'{best.label}, IMU delay {samples}', advanced(responses, samples, dt),
+                          prior, dt, settings, best.plant, band)
+        trial_cost = likelihood_cost(samples, trial.plant)
+        if not trial.degeneracy['degenerate'] and trial_cost < cost - DELAY_COST_DROP:
+            chosen, fit, cost = samples, trial, trial_cost
+    return chosen, fit
+
+
+def _refined(y, u, dt, prior, best, noise, band, settings, warnings):
+    """Refine ``best`` in the time domain; None when it fails, is worse, or is degenerate."""
+    sigma = np.sqrt(np.clip(noise + prior.imu.quantisation_variance, 1e-30, None))
+    segment = None if settings.segment_s is None else int(round(settings.segment_s / dt))
     try:
-        rel = 1.96 * np.sqrt(np.clip(np.diag(np.linalg.inv(J.T @ J)) * s2, 0, None))
-    except np.linalg.LinAlgError:
-        rel = np.full(len(free), np.inf)
-    info = {
-        'start_cost': float(np.sum(initial**2)),
-        'cost': float(np.sum(sol.fun**2)),
-        'dof': dof,
-        'residual_variance_ratio': s2,
-        'jacobian_condition': float(sv[0] / sv[-1]) if len(sv) and sv[-1] > 0 else math.inf,
-        'jacobian_rank': int(np.sum(sv > sv[0] * 1e-10)) if len(sv) else 0,
-        'n_free': len(free),
-        'free': _names(free),
-        'evaluations': int(sol.nfev),
-    }
-    return plant, dict(zip(_names(free), map(float, rel))), info
+        plant, ci, info = refine_time_domain(y, u, dt, best.plant, best.info['free'], sigma,
+                                             segment)
+    except (ValueError, np.linalg.LinAlgError) as exc:
+        warnings.append(f'time-domain refinement failed ({exc}): the frequency-domain '
+                        f'estimate is kept')
+        return None
+    if not (np.isfinite(info['cost']) and info['cost'] <= info['start_cost']):
+        warnings.append('time-domain refinement did not lower the output error: the '
+                        'frequency-domain estimate is kept')
+        return None
+    degeneracy = check_degeneracy(plant, info['jacobian_matrix'], info['free'], band)
+    if degeneracy['degenerate'] and not best.degeneracy['degenerate']:
+        warnings.append('time-domain refinement is degenerate (' + '; '.join(
+            describe(degeneracy)) + '): the frequency-domain estimate is kept')
+        return None
+    rows = int(round(BLOCK_S / dt)) * 3
+    sandwich = sandwich_ci95(info['jacobian_matrix'], info['residuals'], rows)
+    # the two estimators weight the data differently: their distance measures model error
+    relative = np.sqrt(sandwich ** 2 + np.asarray(info['x']) ** 2)
+    ci = dict(zip(info['free'], map(float, relative)))
+    return _Candidate('time domain', plant, ci, info, best.fixed, degeneracy)
 
 
 # ---- the whole identification ---------------------------------------------------------------
+#: Entries without which the model is no model of the robot: refused when not identified.
+ESSENTIAL = ('resonance_freqs_hz[0]', 'antiresonance_freqs_hz[0]', 'length', 'mass',
+             'actuator_time_constant')
+
+
+def _excited_span(y, u, dt, prior, excitation, settings, warnings):
+    """Cut the record to the excitation's span (refusing a zero one), or warn of its absence."""
+    if excitation is None:
+        warnings.append(
+            'no excitation topic: the direct method (u measured) is used; it is biased where '
+            'noise fed back through the controller dominates u — record the excitation topic'
+        )
+        return y, u, None
+    excitation = np.asarray(excitation, dtype=float)
+    active = np.nonzero(np.abs(excitation) > 0)[0]
+    if not len(active):
+        raise IdentificationRefused(
+            'too little excitation: the excitation topic is zero throughout; record with '
+            'excitation.enabled: true (excitation.rms_nm: 3)'
+        )
+    span = slice(active[0], active[-1] + 1)
+    check_recording(y[span], u[span], dt, prior.torque_max, settings, 'the excitation')
+    return y[span], u[span], excitation[span]
+
+
+def _fit_band(settings, excitation, excitation_band_hz, duration_s, dt):
+    """Return the fitted band and the excited band (found from the excitation if not given)."""
+    band = tuple(settings.band_hz)
+    if excitation is not None and excitation_band_hz is None:
+        excitation_band_hz = excited_band(excitation, dt)
+    if excitation_band_hz is not None:
+        # an LPM window reaching past the excited band has nothing to fit: stay inside it
+        inset = (settings.lpm_half_width + 1) / duration_s
+        band = (max(band[0], excitation_band_hz[0] + inset),
+                min(band[1], excitation_band_hz[1] - inset))
+    return band, excitation_band_hz
+
+
+def _coherent_fraction(responses, band, settings) -> float:
+    """Share of the band coherent for u and an IMU signal; refused below the limit."""
+    coherent = (responses.input_coherence >= settings.coherence_min) & np.any(
+        responses.coherence >= settings.coherence_min, axis=1
+    )
+    fraction = float(np.mean(coherent)) if len(coherent) else 0.0
+    if fraction < settings.coherent_fraction_min:
+        raise IdentificationRefused(
+            f'too little excitation: only {100 * fraction:.0f} % of the band '
+            f'{band[0]:g}–{band[1]:g} Hz is coherent (γ² ≥ {settings.coherence_min:g}; '
+            f'{100 * settings.coherent_fraction_min:.0f} % needed); record 60 s with the '
+            f'excitation on (excitation.enabled: true, rms_nm: 3, multisine '
+            f'{band[0]:g}–{band[1]:g} Hz)'
+        )
+    return fraction
+
+
+def _refuse_undetermined(not_identified, findings, band):
+    """Refuse a fit that leaves an entry of :data:`ESSENTIAL` not identified."""
+    essential = [e for e in ESSENTIAL if e in not_identified]
+    if essential:
+        reasons = '; '.join(describe(findings)) or 'their intervals exceed their values'
+        raise IdentificationRefused(
+            f'not identified: {", ".join(essential)} ({reasons}); record 60 s or more with '
+            f'the excitation topic and a multisine of 3 N·m RMS or more over a band reaching '
+            f'past the highest anti-resonance (fitted band {band[0]:g}–{band[1]:g} Hz)'
+        )
+
+
+def _not_identified_warnings(not_identified, fixed) -> list:
+    out = []
+    for name in not_identified:
+        why = ('its interval exceeded its value: held at an earlier fit' if name in fixed
+               else 'a degenerate fit')
+        out.append(f'{name}: not identified ({why}); identify.json gives no ci95, only a '
+                   f'prior_interval')
+    return out
+
+
+def _coherent_bands(responses, settings) -> dict:
+    out = {}
+    for i, name in enumerate(SIGNALS):
+        ok = responses.coherence[:, i] >= settings.coherence_min
+        fs = responses.frequency_hz[ok]
+        out[name] = {'band_hz': [float(fs.min()), float(fs.max())] if len(fs) else None,
+                     'coherent_fraction': float(np.mean(ok))}
+    return out
+
+
+def _fit_summary(final, estimator, responses, band, excitation_band_hz, fraction, tf,
+                 settings, duration_s, dt) -> dict:
+    info = final.info
+    refinement = info if estimator == 'time_domain_ml' else None
+    return {
+        'method': responses.method,
+        'estimator': estimator,
+        'start': final.label,
+        'time_domain': None if refinement is None else {
+            k: refinement[k]
+            for k in ('start_cost', 'cost', 'residual_variance_ratio', 'jacobian_condition',
+                      'evaluations')
+        } | {'segment_s': settings.segment_s},
+        'band_hz': list(band),
+        'excitation_band_hz': None if excitation_band_hz is None else list(excitation_band_hz),
+        'coherent_fraction': fraction,
+        'vaf_pct': tf['vaf_pct'],
+        'coherent_band': _coherent_bands(responses, settings),
+        'jacobian': {
+            k: info[k]
+            for k in ('jacobian_condition', 'jacobian_rank', 'n_free', 'residual_variance_ratio')
+        },
+        'free': info['free'],
+        'duration_s': duration_s,
+        'sample_period_s': dt,
+    }
+
+
 def identify_plant(y, u, dt, prior: PlantParameters, excitation=None,
                    settings: IdentifySettings = IdentifySettings(), excitation_band_hz=None):
     """
@@ -785,146 +498,45 @@ def identify_plant(y, u, dt, prior: PlantParameters, excitation=None,
     Raises
     ------
     IdentificationRefused
-        Too short, a fall, saturated, too little excitation.
+        Too short, a fall, saturated, too little excitation, an essential entry not identified.
 
     """
     started = time.perf_counter()
-    y = np.asarray(y, dtype=float)
-    u = np.asarray(u, dtype=float)
-    warnings = []
+    y, u, warnings = np.asarray(y, dtype=float), np.asarray(u, dtype=float), []
     check_recording(y, u, dt, prior.torque_max, settings)
-    if excitation is not None:
-        excitation = np.asarray(excitation, dtype=float)
-        active = np.nonzero(np.abs(excitation) > 0)[0]
-        if not len(active):
-            raise IdentificationRefused(
-                'too little excitation: the excitation topic is zero throughout; record with '
-                'excitation.enabled: true (excitation.rms_nm: 3)'
-            )
-        span = slice(active[0], active[-1] + 1)
-        y, u, excitation = y[span], u[span], excitation[span]
-        check_recording(y, u, dt, prior.torque_max, settings, 'the excitation')
-    else:
-        warnings.append(
-            'no excitation topic: the direct method (u measured) is used; it is biased where '
-            'noise fed back through the controller dominates u — record the excitation topic'
-        )
-    band = tuple(settings.band_hz)
-    if excitation is not None and excitation_band_hz is None:
-        excitation_band_hz = excited_band(excitation, dt)
-    if excitation_band_hz is not None:
-        # an LPM window reaching past the excited band has nothing to fit: stay inside it
-        inset = (settings.lpm_half_width + 1) / (len(u) * dt)
-        band = (max(band[0], excitation_band_hz[0] + inset),
-                min(band[1], excitation_band_hz[1] - inset))
+    y, u, excitation = _excited_span(y, u, dt, prior, excitation, settings, warnings)
+    band, excitation_band_hz = _fit_band(settings, excitation, excitation_band_hz, len(u) * dt, dt)
     prior = prior.replace(sample_period=dt)
     responses = frequency_responses(y, u, dt, excitation, band, settings)
-    coherent = (responses.input_coherence >= settings.coherence_min) & np.any(
-        responses.coherence >= settings.coherence_min, axis=1
-    )
-    fraction = float(np.mean(coherent)) if len(coherent) else 0.0
-    if fraction < settings.coherent_fraction_min:
-        raise IdentificationRefused(
-            f'too little excitation: only {100 * fraction:.0f} % of the band '
-            f'{band[0]:g}–{band[1]:g} Hz is coherent (γ² ≥ {settings.coherence_min:g}; '
-            f'{100 * settings.coherent_fraction_min:.0f} % needed); record 60 s with the '
-            f'excitation on (excitation.enabled: true, rms_nm: 3, multisine '
-            f'{band[0]:g}–{band[1]:g} Hz)'
-        )
-    start = prior
-    picked = picked_modes(responses, prior, dt)
-    if picked is not None:
-        start = prior.replace(resonance_freqs_hz=tuple(picked[0]),
-                              antiresonance_freqs_hz=tuple(picked[1]))
-    else:
-        warnings.append('resonances not found in the measured response: the fit starts at '
-                        "the prior's")
-    fixed = []
-    for _ in range(4):
-        plant, ci, info = fit_plant(responses, prior, dt, fixed, start)
-        worst = max(ci, key=ci.get)
-        if ci[worst] <= settings.relative_ci_max:
-            break
-        fixed.append(worst)
-        start = plant
-    else:
-        warnings.append('several parameters are poorly determined: see fixed and the CI95s')
+    fraction = _coherent_fraction(responses, band, settings)
+    best, tried = recovered_fit(y, u, dt, prior, excitation, responses, band, settings, warnings)
+    delay, best = sensor_delay(y, u, dt, responses, prior, settings, best, band)
+    if delay:  # the time-domain fit and the figures see the plant without the delay
+        y, u, responses = y[delay:], u[:-delay], advanced(responses, delay, dt)
+        warnings.append(f'the IMU reports {delay} sample(s) late (a delay the plant file has '
+                        f'no field for); the parameters are of the plant without it')
     noise = noise_variances(y, dt, prior, settings.noise_band_hz)
     imu = ImuParameters(tuple(noise), prior.imu.quantisation, prior.imu.ideal)
-    frequency_domain_plant = plant.replace(imu=imu)
-    estimator, refinement = 'frequency_domain', None
+    final, estimator = best, 'frequency_domain'
     if settings.estimator == 'time_domain':
-        sigma = np.sqrt(np.clip(noise + prior.imu.quantisation_variance, 1e-30, None))
-        try:
-            refined, refined_ci, refinement = refine_time_domain(
-                y, u, dt, plant, info['free'], sigma,
-                None if settings.segment_s is None else int(round(settings.segment_s / dt)))
-        except (ValueError, np.linalg.LinAlgError) as exc:
-            warnings.append(f'time-domain refinement failed ({exc}): the frequency-domain '
-                            f'estimate is kept')
-        else:
-            if np.isfinite(refinement['cost']) and refinement['cost'] <= refinement['start_cost']:
-                plant, ci, estimator = refined, refined_ci, 'time_domain_ml'
-            else:
-                warnings.append('time-domain refinement did not lower the output error: the '
-                                'frequency-domain estimate is kept')
-    plant = plant.replace(imu=imu)
-    parameters = {}
-    for name in MODE_FIELDS:
-        parameters[name] = {'value': list(getattr(plant, name)), 'ci95': []}
-    for name in SCALAR_FIELDS:
-        parameters[name] = {'value': getattr(plant, name), 'ci95': None}
-    for nm, r in ci.items():
-        v = _value(plant, nm)
-        if '[' in nm:
-            base = nm.split('[')[0]
-            parameters[base].setdefault('_ci', {})[nm] = r * v
-        else:
-            parameters[nm]['ci95'] = r * v
-    for name in MODE_FIELDS:
-        extra = parameters[name].pop('_ci', {})
-        parameters[name]['ci95'] = [extra.get(f'{name}[{i}]') for i in range(3)]
-    parameters['imu.noise_variance'] = {'value': noise.tolist(), 'ci95': None}
-    model = model_response(plant, responses.frequency_hz, dt)
+        refined = _refined(y, u, dt, prior, best, noise, band, settings, warnings)
+        if refined is not None:
+            final, estimator = refined, 'time_domain_ml'
+    plant = final.plant.replace(imu=imu)
+    not_identified = sorted(set(final.degeneracy['not_identified']) | set(final.fixed))
+    _refuse_undetermined(not_identified, final.degeneracy, band)
+    parameters = parameter_table(plant, final.ci, not_identified, prior)
+    parameters['imu.noise_variance'] = {'value': noise.tolist(), 'ci95': [None] * 3,
+                                        'identified': [True] * 3}
+    warnings += describe(final.degeneracy) + _not_identified_warnings(not_identified, final.fixed)
+    degeneracy = dict(final.degeneracy) | {'starts': tried}
     tf = time_domain_fit(plant, y, u, dt, band)
-    coherent_band = {}
-    for i, name in enumerate(SIGNALS):
-        ok = responses.coherence[:, i] >= settings.coherence_min
-        fs = responses.frequency_hz[ok]
-        coherent_band[name] = {
-            'band_hz': [float(fs.min()), float(fs.max())] if len(fs) else None,
-            'coherent_fraction': float(np.mean(ok)),
-        }
-    fit = {
-        'method': responses.method,
-        'estimator': estimator,
-        'time_domain': None if refinement is None else {
-            k: refinement[k]
-            for k in ('start_cost', 'cost', 'residual_variance_ratio', 'jacobian_condition',
-                      'evaluations')
-        } | {'segment_s': settings.segment_s},
-        'band_hz': list(band),
-        'excitation_band_hz': None if excitation_band_hz is None else list(excitation_band_hz),
-        'coherent_fraction': fraction,
-        'vaf_pct': tf['vaf_pct'],
-        'coherent_band': coherent_band,
-        'jacobian': {
-            k: info[k]
-            for k in ('jacobian_condition', 'jacobian_rank', 'n_free', 'residual_variance_ratio')
-        },
-        'free': info['free'],
-        'duration_s': len(u) * dt,
-        'sample_period_s': dt,
-    }
+    fit = _fit_summary(final, estimator, responses, band, excitation_band_hz, fraction, tf,
+                       settings, len(u) * dt, dt) | {'imu_delay_samples': delay}
     return IdentificationResult(
-        plant=plant,
-        parameters=parameters,
-        fixed=list(ALWAYS_FIXED) + fixed,
-        fit=fit,
-        responses=responses,
-        model_response=model,
-        time_fit=tf,
-        warnings=warnings,
-        wall_time_s=time.perf_counter() - started,
-        frequency_domain_plant=frequency_domain_plant,
+        plant=plant, parameters=parameters, fixed=list(ALWAYS_FIXED) + final.fixed, fit=fit,
+        responses=responses, model_response=model_response(plant, responses.frequency_hz, dt),
+        time_fit=tf, warnings=warnings, wall_time_s=time.perf_counter() - started,
+        frequency_domain_plant=best.plant.replace(imu=imu),
+        interval_method=INTERVAL_METHODS[estimator], degeneracy=degeneracy,
     )
