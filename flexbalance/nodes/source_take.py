@@ -275,7 +275,7 @@ class TrustedInput:
                 msg_type, name, callback, qos_profile, raw=True
             )
         self.other_writers = []
-        self._node, self._warn, self._report, self._count = node, warn, report, 0
+        self._node, self._warn, self._report, self._seen = node, warn, report, (0, None)
         self._fallback, self._conflict = fallback, ''
         if self.trust is not None or fallback[0]:  # steady: whatever use_sim_time says
             steady = Clock(clock_type=ClockType.STEADY_TIME)
@@ -284,9 +284,12 @@ class TrustedInput:
     def check_writers(self):
         """Name the publishers other than the trusted one (reported at once on a change)."""
         count = self.subscription.get_publisher_count()
-        if count == self._count and (count < 2 or self.trust is None):
-            return  # several writers: the graph asked every time (a node's name comes later)
-        self._count = count
+        # the graph is asked again when the count or the trusted writer changes, and every time
+        # while there are several writers (a node's name comes later)
+        seen = (count, self.trust.gid if self.trust is not None else None)
+        if seen == self._seen and (count < 2 or self.trust is None):
+            return
+        self._seen = seen
         topic = self.subscription.topic_name
         if self.trust is None:
             self._count_check(count, topic)
