@@ -97,13 +97,14 @@ def cmd_autotune(args):
         state = 'verified' if entry['verified'] else 'MISSED ' + ', '.join(
             entry['violated_goals'])
         print(f'{name:24s} {state}; worst peak 1 over the box '
-              f'{entry["predicted"]["worst_peak_1_db"]:.2f} dB')
+              f'{_figure(entry["predicted"]["worst_peak_1_db"], 2)} dB')
     unsafe = [n for n, d in data['defaults'].items() if not d['safe']]
     if unsafe:
         print(f'{"defaults not safe here":24s} {", ".join(unsafe)}')
     p = data['predicted']
-    print(f'{"recommended":24s} {data["scheme"]}: T5% {p["settling_time_s"]} s, '
-          f'overshoot {p["overshoot_pct"]} %, worst peak 1 {p["worst_peak_1_db"]:.2f} dB')
+    print(f'{"recommended":24s} {data["scheme"]}: T5% {_figure(p["settling_time_s"], 3)} s, '
+          f'overshoot {_figure(p["overshoot_pct"], 2)} %, '
+          f'worst peak 1 {_figure(p["worst_peak_1_db"], 2)} dB')
     print(f'{"wall_time_s":24s} {data["wall_time_s"]:.1f}')
     print('wrote ' + ', '.join(result.paths[k] for k in ('controller.yaml', 'autotune.json',
                                                          'autotune.md')))
@@ -194,3 +195,8 @@ def _add_analyze_parser(sub):
     _add_plant_argument(p)
     p.add_argument('--no-figures', action='store_true', help='JSON and Markdown only')
     p.set_defaults(func=cmd_analyze)
+
+
+def _figure(value, decimals):
+    """Return ``value`` with ``decimals`` decimals, or 'not measured' for None."""
+    return 'not measured' if value is None else f'{value:.{decimals}f}'
