@@ -26,7 +26,16 @@ from .status import ERROR, OK, Status, WARN
 from ..imu.frames import ImuFrameError
 from ..safety.checks import check_reference
 
-NODE_COUNTERS = ('timeouts', 'swaps', 'saturated', 'publisher_conflicts', 'ignored_samples')
+NODE_COUNTERS = (
+    'timeouts',
+    'swaps',
+    'saturated',
+    'publisher_conflicts',
+    'ignored_samples',
+    # the trusted source's (TrustedSource): 0 where none is set
+    'foreign_samples',
+    'source_switches',
+)
 PROBLEM_COUNTERS = (
     'rejected_samples',
     'rejected_undecodable',
