@@ -22,6 +22,9 @@ from flexbalance.runtime.metrics import (
     SCENARIOS,
 )
 from flexbalance.runtime.status import ERROR, OK, WARN
+from flexbalance.safety.checks import PhysicalBounds
+from flexbalance.safety.inputs import DISTURBANCE_LIMIT_FACTOR
+from flexbalance.topics import SCHEDULE_CAPACITY
 import pytest
 
 PLANT = nominal_parameters()
@@ -283,6 +286,32 @@ def test_the_status_warns_of_undecodable_bytes_since_the_last_one():
     again = run.status()
     assert (again.level, again.message) == (OK, 'recording (step)')
     assert again.values['rejected_undecodable'] == '3'
+
+
+def test_scheduled_inputs_beyond_what_a_torso_or_the_plant_can_do_are_dropped_and_named():
+    run = run_of(scenario='step')
+    bounds = PhysicalBounds()
+    limit = DISTURBANCE_LIMIT_FACTOR * PLANT.torque_max
+    # beyond the controller's reference limit but within a torso's: recorded as it was sent
+    assert not run.refused('reference', (2 * bounds.max_reference_angle, 0.0))
+    assert run.refused('reference', (1.01 * bounds.max_angle, 0.0))
+    assert run.refused('reference', (0.0, math.nan))
+    assert not run.refused('disturbance', (limit,))
+    assert run.refused('disturbance', (1.01 * limit,))
+    assert run.dropped == {'reference': 2, 'disturbance': 1}
+    status = run.status()
+    assert status.level == WARN and status.message.startswith('3 inputs dropped since the last')
+    assert 'disturbance' in run.last_dropped and status.values['dropped_reference'] == '2'
+    assert run.status().level == OK
+
+
+def test_a_scheduled_topic_keeps_at_most_a_schedules_capacity_of_records():
+    run = run_of(scenario='step')
+    for k in range(SCHEDULE_CAPACITY + 3):
+        run.record('reference', k * MS, (0.0, 0.0))
+    assert len(run.records['reference']) == SCHEDULE_CAPACITY
+    assert run.counts['reference'] == SCHEDULE_CAPACITY and run.dropped['reference'] == 3
+    assert run.last_dropped == f'reference: {SCHEDULE_CAPACITY} records kept already'
 
 
 # ---- the CSV recorder ---------------------------------------------------------------------------
