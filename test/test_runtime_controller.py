@@ -346,12 +346,17 @@ def test_a_scheme_with_online_estimation_has_its_diagnostics_in_the_status():
     values = runtime.status(T0 + 5 * DT_NS).values
     diagnostics = scheme.diagnostics()
     assert diagnostics
+
+    def same(text, value):  # floats to 4 significant digits, the rest as str()
+        if isinstance(value, float):
+            return float(text) == pytest.approx(value, rel=1e-3, nan_ok=True)
+        return text == str(value)
+
     for key, value in diagnostics.items():
         text = values[f'{scheme.name}.{key}']
-        if isinstance(value, float):
-            assert float(text) == pytest.approx(value, rel=1e-3)
-        elif isinstance(value, (list, tuple)):
-            assert len(text.split(', ')) == len(value) or not value
+        if isinstance(value, (list, tuple)):
+            parts = text.split(', ')
+            assert len(parts) == len(value) and all(map(same, parts, value)), key
         else:
-            assert text == str(value)
+            assert same(text, value), key
     assert not any(k.startswith('pd_notch.') for k in runtime_of()[0].status(T0).values)
