@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+from dataclasses import fields
 import math
 
 import numpy as np
@@ -10,7 +11,7 @@ from .common import _add_plant_argument, _add_scheme_arguments, _plant, _scheme,
 from ..analysis import closed_loop, impulse_metrics, step_metrics
 from ..model import INPUT_NAMES, linear_model, OUTPUT_NAMES, STATE_NAMES
 from ..schemes import scheme_class, scheme_names
-from ..simulation import SCENARIOS, simulate, text_progress
+from ..simulation import ImuMismatch, SCENARIOS, simulate_mismatched, text_progress
 
 IDENTIFY_TAIL_S = 0.5  # simulate --scenario identify: balance on after the excitation, s
 
@@ -123,10 +124,11 @@ def cmd_simulate(args):
     if args.scenario == 'identify':
         return _simulate_identify(args, plant, scheme)
     scenario = SCENARIOS[args.scenario](dt=plant.sample_period)
-    res = simulate(
+    res = simulate_mismatched(
         plant,
         scheme,
-        scenario,
+        _mismatch(args),
+        scenario=scenario,
         seed=args.seed,
         ideal_sensor=args.ideal_sensor,
         initial_tilt=math.radians(args.initial_tilt_deg),
@@ -183,8 +185,9 @@ def _simulate_identify(args, plant, scheme):
     excitation = Excitation(settings, plant.torque_max, plant.sample_period)
     n = excitation.n_samples + int(round(IDENTIFY_TAIL_S / plant.sample_period))
     excited = ExcitedScheme(scheme, excitation, plant.torque_max)
-    res = simulate(
-        plant, excited, n_samples=n, seed=args.seed, ideal_sensor=args.ideal_sensor,
+    res = simulate_mismatched(
+        plant, excited, _mismatch(args), n_samples=n, seed=args.seed,
+        ideal_sensor=args.ideal_sensor,
         progress=None if args.quiet else text_progress('simulating identify'),
     )
     torque = np.array([excitation.at(k) for k in range(n)])
@@ -203,6 +206,24 @@ def _simulate_identify(args, plant, scheme):
         _write_json(args.json, {'series': res.as_dict(), 'excitation': torque.tolist()})
         print(f'wrote {args.json}')
     return 0
+
+
+def _mismatch(args) -> ImuMismatch:
+    """Return the IMU mismatch of the ``--imu-*`` options (none by default)."""
+    return ImuMismatch(**{f.name: getattr(args, f'imu_{f.name}') for f in fields(ImuMismatch)})
+
+
+def _add_mismatch_arguments(p):
+    # one option per field of ImuMismatch, its unit and range from the field
+    for f in fields(ImuMismatch):
+        md = f.metadata
+        unit = f' {md["unit"]}' if md['unit'] else ''
+        p.add_argument(
+            f'--imu-{f.name.replace("_", "-")}', type=int if f.type == 'int' else float,
+            default=f.default, metavar=f.name.split('_')[-1].upper(),
+            help=f'rehearsal: {md["description"]}{unit}, {md["min"]}..{md["max"]} '
+            f'(default {f.default}; docs/IDENTIFY.md)',
+        )
 
 
 def _add_simulate_parser(sub):
@@ -226,6 +247,7 @@ def _add_simulate_parser(sub):
     p.add_argument('--seed', type=int, default=0, help='IMU noise seed')
     p.add_argument('--ideal-sensor', action='store_true', help='no IMU noise or quantisation')
     p.add_argument('--initial-tilt-deg', type=float, default=0.0, help='initial angle, degrees')
+    _add_mismatch_arguments(p)
     p.add_argument('--json', metavar='FILE', help='write figures and time series as JSON')
     p.add_argument('--plot', metavar='FILE.png', help='write a figure of the response')
     p.add_argument(
