@@ -7,6 +7,7 @@ with ``rosbags`` alone) and the robot's steady state on it against PD+'s static 
 mode's response against the second-order element of SPEC §1.3 evaluated at ``jω``.
 """
 
+import json
 import math
 
 from flexbalance.cli import main
@@ -155,3 +156,16 @@ def test_a_mismatch_out_of_its_bounds_is_refused_by_name(field, value):
 def test_a_mode_too_fast_for_the_sample_rate_is_refused(capsys):
     assert main(['simulate', '--quiet', '--imu-mode-hz', '390']) == 2
     assert 'mode_hz' in capsys.readouterr().err
+
+
+def test_identify_reports_the_delay_of_a_rehearsal_bag(tmp_path):
+    # one short recording: the shortest excitation identify accepts, the band up to 30 Hz
+    # where a sample's phase ω T_s is largest
+    bag, out = tmp_path / 'bag', tmp_path / 'out'
+    assert main(['simulate', '--scenario', 'identify', '--quiet', '--bag', str(bag),
+                 '--excitation-duration-s', '22', '--excitation-f-max-hz', '30',
+                 '--imu-delay-samples', '1']) == 0
+    assert main(['identify', str(bag), '--out', str(out), '--no-figures']) == 0
+    summary = json.loads((out / 'identify.json').read_text())
+    assert summary['fit']['imu_delay_samples'] == 1
+    assert any('1 sample(s) late' in w for w in summary['warnings'])

@@ -12,6 +12,7 @@ from ..analysis import closed_loop, impulse_metrics, step_metrics
 from ..model import INPUT_NAMES, linear_model, OUTPUT_NAMES, STATE_NAMES
 from ..schemes import scheme_class, scheme_names
 from ..simulation import ImuMismatch, SCENARIOS, simulate_mismatched, text_progress
+from ..simulation.excitation import ExcitationSettings
 
 IDENTIFY_TAIL_S = 0.5  # simulate --scenario identify: balance on after the excitation, s
 
@@ -176,11 +177,11 @@ def cmd_simulate(args):
 
 def _simulate_identify(args, plant, scheme):
     """Run the identification experiment offline: the scheme balances, the excitation added."""
-    from ..simulation.excitation import Excitation, ExcitationSettings, ExcitedScheme
+    from ..simulation.excitation import Excitation, ExcitedScheme
 
     settings = ExcitationSettings(
         enabled=True, signal=args.excitation_signal, rms_nm=args.excitation_rms_nm,
-        duration_s=args.excitation_duration_s, seed=args.seed,
+        duration_s=args.excitation_duration_s, f_max_hz=args.excitation_f_max_hz, seed=args.seed,
     )
     excitation = Excitation(settings, plant.torque_max, plant.sample_period)
     n = excitation.n_samples + int(round(IDENTIFY_TAIL_S / plant.sample_period))
@@ -242,6 +243,8 @@ def _add_simulate_parser(sub):
                    help='identify: excitation RMS, N·m')
     p.add_argument('--excitation-duration-s', type=float, default=60.0,
                    help='identify: excitation length, s')
+    p.add_argument('--excitation-f-max-hz', type=float, default=ExcitationSettings.f_max_hz,
+                   help='identify: highest excited frequency, Hz')
     _add_scheme_arguments(p)
     _add_plant_argument(p)
     p.add_argument('--seed', type=int, default=0, help='IMU noise seed')
