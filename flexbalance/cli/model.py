@@ -144,6 +144,7 @@ def cmd_simulate(args):
         'seed': args.seed,
         'ideal_sensor': args.ideal_sensor,
         'params': scheme.params.to_dict(),
+        'imu_mismatch': vars(_mismatch(args)),
     }
     if args.scenario == 'step':
         m = step_metrics(
@@ -157,7 +158,7 @@ def cmd_simulate(args):
     for k, v in figures.items():
         if isinstance(v, float):
             print(f'{k:22s} {v:.4g}')
-        elif k != 'params':
+        elif k not in ('params', 'imu_mismatch'):
             print(f'{k:22s} {v}')
     if args.json:
         _write_json(args.json, {'figures': figures, 'series': res.as_dict()})
@@ -186,8 +187,9 @@ def _simulate_identify(args, plant, scheme):
     excitation = Excitation(settings, plant.torque_max, plant.sample_period)
     n = excitation.n_samples + int(round(IDENTIFY_TAIL_S / plant.sample_period))
     excited = ExcitedScheme(scheme, excitation, plant.torque_max)
+    mismatch = _mismatch(args)
     res = simulate_mismatched(
-        plant, excited, _mismatch(args), n_samples=n, seed=args.seed,
+        plant, excited, mismatch, n_samples=n, seed=args.seed,
         ideal_sensor=args.ideal_sensor,
         progress=None if args.quiet else text_progress('simulating identify'),
     )
@@ -195,6 +197,9 @@ def _simulate_identify(args, plant, scheme):
     print(f'{"scheme":22s} {scheme.name}')
     print(f'{"excitation":22s} {settings.signal} {settings.f_min_hz:g}-{settings.f_max_hz:g} Hz, '
           f'{settings.rms_nm:g} N·m RMS, {settings.duration_s:g} s')
+    if mismatch.active:
+        values = ', '.join(f'{k} {v:g}' for k, v in vars(mismatch).items())
+        print(f'{"imu mismatch":22s} {values}')
     print(f'{"max |phi_m| deg":22s} {math.degrees(np.max(np.abs(res.y_ideal[:, 0]))):.4g}')
     print(f'{"max |u| N·m":22s} {np.max(np.abs(res.u)):.4g}')
     if args.bag:

@@ -12,7 +12,8 @@ signals ``(φ_m, φ̇_m, a_m)`` in the order they arise on a robot, then the sen
 2. a **mount tilt** ``θ``: the sensor turned by ``θ`` about the plane's axis reports the angle
    ``φ_m + θ`` and, on its turned tangential axis, ``a_m cos θ + l φ̇_m² sin θ`` gravity-free
    — its specific force there (the accelerometer's reading, :mod:`flexbalance.imu.frames`)
-   is that minus ``g sin(φ_m + θ)``: ``−g sin θ`` at rest;
+   is that minus ``g sin(φ_m + θ)``: ``−g sin θ`` at rest (a bag's up-axis component, encoded
+   from the three signals, is exact at rest and leaves out ``a_m sin θ`` in motion);
 3. the sensor's noise and quantisation (SPEC §1.5, the plant's IMU parameters and seed);
 4. an **IMU delay** of whole samples: sample ``k`` reports what was measured at ``k − N``
    (the first measurement before that).
