@@ -217,5 +217,6 @@ def simulate_mismatched(params: PlantParameters, scheme, mismatch: ImuMismatch, 
         raise ValueError('simulate_mismatched: no scheme switches')
     imu = MismatchedImu(mismatch, params, seed, ideal_sensor)
     wrapped = MismatchedScheme(scheme, imu)
-    res = simulate(params, wrapped, seed=seed, ideal_sensor=True, engine='reference', **options)
+    options['engine'] = 'reference'  # the compiled loop runs plain schemes only
+    res = simulate(params, wrapped, seed=seed, ideal_sensor=True, **options)
     return replace(res, y=np.array(wrapped.measured))
