@@ -52,9 +52,14 @@ def imu_vectors(msg):
 
 def reference_values(msg):
     """Return ``(φ_des, φ̇_des)`` (rad, rad/s) of a JointState reference, None without position."""
-    if not len(msg.position):
+    return reference_from(msg.position, msg.velocity)
+
+
+def reference_from(position, velocity):
+    """Return ``(φ_des, φ̇_des)`` of JointState ``position``, ``velocity``; None if empty."""
+    if not len(position):
         return None
-    return float(msg.position[0]), float(msg.velocity[0]) if len(msg.velocity) else 0.0
+    return float(position[0]), float(velocity[0]) if len(velocity) else 0.0
 
 
 # ---- the schedule rule ------------------------------------------------------------------------

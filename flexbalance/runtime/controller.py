@@ -25,6 +25,7 @@ from .log_limiter import quoted
 from .status import ERROR, OK, Status, WARN
 from ..imu.frames import ImuFrameError
 from ..safety.checks import check_reference
+from ..topics import reference_from
 
 NODE_COUNTERS = (
     'timeouts',
@@ -170,16 +171,14 @@ class ControllerRuntime:
 
         Return why it was refused (counted in ``rejected_references``), or None.
         """
-        try:
-            phi = float(position[0])
-            dphi = float(velocity[0]) if len(velocity) else 0.0
-        except IndexError:
+        values = reference_from(position, velocity)
+        if values is None:
             why = 'reference: JointState without position[0]; ignored'
         else:
-            why = check_reference(phi, dphi, bounds)
+            why = check_reference(*values, bounds)
             if why is not None:
                 why = f'{why}; ignored (the reference in force is kept)'
-            elif not self.reference.add(stamp_ns, (phi, dphi)):
+            elif not self.reference.add(stamp_ns, values):
                 why = 'reference: the schedule is full; the latest-stamped change dropped'
         if why is not None:
             self.counts['rejected_references'] += 1
