@@ -60,7 +60,7 @@ def assert_same_trajectory(a, b):
     assert a.scheme_names == b.scheme_names
 
 
-# the adaptive schemes run the reference loop on both engines: one kind each shows the fallback
+# the adaptive schemes' runs that reach their analysis and retuning: the tests below
 @pytest.mark.parametrize('name, kind', [(n, k) for n in FIXED for k in KINDS] + [
     (n, 'step') for n in SCHEMES if n not in FIXED
 ])
@@ -90,9 +90,50 @@ def test_a_long_noisy_batch_stays_on_the_reference_trajectory():
     assert_same_trajectory(*runs)
 
 
-def test_every_fixed_scheme_compiles_and_the_adaptive_ones_fall_back():
+def test_every_builtin_scheme_compiles():
     for name in SCHEMES:
-        assert compiled.compiles(make_scheme(name, P)) == (name in FIXED), name
+        assert compiled.compiles(make_scheme(name, P)), name
+
+
+def _adapting_runs(plants, n_samples, name='pd_adaptive_notch'):
+    """Both engines on white disturbance torque long enough to fit, adopt, retune and ramp."""
+    V = len(plants) if isinstance(plants, list) else None
+    rng = np.random.default_rng(5)
+    d = 2.0 * rng.standard_normal((n_samples,) + ((V,) if V else ()))
+    runs, schemes = [], []
+    for engine in ('compiled', 'reference'):
+        schemes.append(make_scheme(name, P))
+        runs.append(simulate(plants, schemes[-1], n_samples=n_samples, disturbance=d, seed=3,
+                             engine=engine))
+    return runs, schemes
+
+
+def test_an_adapting_scheme_follows_the_reference_through_its_retunes():
+    """
+    Run 24 s on a plant 10 % shorter than the design's.
+
+    The estimator's frames, its fits, the retunes to the estimates and the damping's ramp all
+    happen inside the run.
+    """
+    runs, schemes = _adapting_runs(P.replace(length=0.72), 24000)
+    assert_same_trajectory(*runs)
+    compiled_diagnostics, reference_diagnostics = (s.diagnostics() for s in schemes)
+    assert all(reference_diagnostics['confident'])  # the run reached the adapted design
+    assert reference_diagnostics['damping_gain'] > 0.0
+    np.testing.assert_equal(compiled_diagnostics, reference_diagnostics)
+    a, b = schemes
+    np.testing.assert_array_equal(a.state, b.state)
+    assert a.last_command == b.last_command
+    assert a.tracker.revision == b.tracker.revision
+    np.testing.assert_array_equal(a.notch_omegas, b.notch_omegas)
+
+
+def test_an_adapting_batch_runs_one_estimator_per_variant_as_the_reference():
+    variants = [P.replace(length=0.72), P, P.replace(length=0.86)]
+    runs, schemes = _adapting_runs(variants, 12000, 'pd_adaptive_notch_daf')
+    assert_same_trajectory(*runs)
+    np.testing.assert_equal(schemes[0].diagnostics(), schemes[1].diagnostics())
+    np.testing.assert_array_equal(schemes[0].last_command, schemes[1].last_command)
 
 
 def test_ideal_sensor_and_an_initial_tilt_agree_with_the_reference():
@@ -168,9 +209,36 @@ def test_a_non_finite_input_is_refused_on_both_paths(engine):
     disturbance = np.zeros(200)
     disturbance[120:] = np.nan  # the ideal sensor passes it on to the scheme
     for plants in (P, [P, P]):
-        with pytest.raises(NonFiniteInputError, match='non-finite input'):
-            simulate(plants, make_scheme('pd_plus', P), n_samples=200, disturbance=disturbance,
-                     ideal_sensor=True, engine=engine)
+        for name in ('pd_plus', 'pd_adaptive_notch'):
+            with pytest.raises(NonFiniteInputError, match='non-finite input'):
+                simulate(plants, make_scheme(name, P), n_samples=200,
+                         disturbance=disturbance, ideal_sensor=True, engine=engine)
+
+
+def test_a_refused_sample_leaves_the_adapting_scheme_as_the_reference_does():
+    disturbance = np.zeros(300)
+    disturbance[250:] = np.nan
+    schemes = []
+    for engine in ('compiled', 'reference'):
+        schemes.append(make_scheme('pd_adaptive_notch', P))
+        with pytest.raises(NonFiniteInputError):
+            simulate(P, schemes[-1], n_samples=300, disturbance=disturbance, ideal_sensor=True,
+                     engine=engine)
+    a, b = schemes
+    np.testing.assert_array_equal(a.compiled_form().z, b.compiled_form().z)
+    assert a.last_command == b.last_command
+    np.testing.assert_equal(a.diagnostics(), b.diagnostics())
+
+
+def test_a_switch_to_an_adapting_scheme_and_back_follows_the_reference():
+    sc = step_scenario(observe=1.5)
+    runs = []
+    for engine in ('compiled', 'reference'):
+        switches = [(0.7, make_scheme('pd_adaptive_notch', P)), (1.9, make_scheme('pd_notch', P))]
+        runs.append(simulate([P, P.replace(length=0.72)], make_scheme('pd_plus', P), sc,
+                             seed=4, switches=switches, engine=engine))
+    assert [n for _, n in runs[0].scheme_names] == ['pd_plus', 'pd_adaptive_notch', 'pd_notch']
+    assert_same_trajectory(*runs)
 
 
 def test_the_environment_selects_the_reference_path(monkeypatch):

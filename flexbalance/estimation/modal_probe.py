@@ -220,13 +220,58 @@ class ModalProbeTracker(StagedWork):
         self._count = 0
         self._n_dec += 1
         if self._n_dec % s.hop == 0 and self._n_dec - n >= self._settle:
-            # the window in time order, copied (the rings move on while the stages run); an
-            # unfinished analysis is dropped
-            q = self._pos
-            a, u = self._ring_a[q: q + n].copy(), self._ring_u[q: q + n].copy()
-            self._job = self._frame_job(a, u)
+            self._start_frame()
         if self._slewing:
             self._slew()
+
+    def _start_frame(self):
+        """Queue the analysis of the window that ends now (an unfinished one is dropped)."""
+        n, q = self.settings.fft_size, self._pos
+        # the window in time order, copied: the rings move on while the stages run
+        a, u = self._ring_a[q: q + n].copy(), self._ring_u[q: q + n].copy()
+        self._job = self._frame_job(a, u)
+
+    # ---- a compiled sample loop's view ---------------------------------------------------------
+    def loop_form(self):
+        """
+        Return what a compiled :meth:`push` needs that does not change while running.
+
+        ``(table, decimation, fft_size, hop, settle, max_step)``: the probe's samples (N·m),
+        R, N, H, the decimated samples of the probe's start-up and the slew limit per decimated
+        sample (relative).
+        """
+        s = self.settings
+        return self._table, s.decimation, s.fft_size, s.hop, self._settle, self._max_step
+
+    def loop_state(self):
+        """
+        Return the state :meth:`push` advances, for a compiled sample loop.
+
+        ``(floats, ints, ring_a, ring_u, frequencies_hz, target_hz)``: ``[Σa, Σu, excitation]``
+        of the decimation, ``[probe index, samples in the decimation, ring position, decimated
+        samples, slewing, revision, analysis pending]``, the doubled rings of the decimated
+        ``a`` and ``u``, the published and the target estimates (Hz).
+        """
+        floats = [self._acc_a, self._acc_u, float(self.excitation)]
+        ints = [self._k, self._count, self._pos, self._n_dec, int(self._slewing), self.revision,
+                int(self._job is not None)]
+        return floats, ints, self._ring_a, self._ring_u, self.frequencies_hz, self.target_hz
+
+    def set_loop_state(self, floats, ints, ring_a, ring_u, frequencies_hz, frame_due=False):
+        """
+        Take the state a compiled sample loop advanced (the layout of :meth:`loop_state`).
+
+        ``frame_due``: the loop's last sample completed a window, whose analysis is queued as
+        :meth:`push` queues it.
+        """
+        self._acc_a, self._acc_u, self.excitation = floats
+        self._k, self._count, self._pos, self._n_dec, slewing, self.revision = ints[:6]
+        self._slewing = bool(slewing)
+        self._ring_a[:] = ring_a
+        self._ring_u[:] = ring_u
+        self.frequencies_hz[:] = frequencies_hz
+        if frame_due:
+            self._start_frame()
 
     def process(self, a, u):
         """

@@ -29,7 +29,7 @@ from __future__ import annotations
 import dataclasses
 from dataclasses import dataclass, fields
 import math
-from typing import Any, ClassVar, Dict, Mapping
+from typing import Any, ClassVar, Dict, Mapping, NamedTuple
 
 import numpy as np
 
@@ -164,6 +164,32 @@ class ControllerCore:
         A_l = self.A + np.outer(self.E, C_l)
         B_l = self.B + np.outer(self.E, D_l)
         return A_l, B_l, C_l, D_l
+
+
+class CompiledForm(NamedTuple):
+    """
+    A scheme's engine as a compiled sample loop runs it (see :meth:`Scheme.compiled_form`).
+
+    Attributes
+    ----------
+    M : ndarray, shape (n + 6, n + 2), or (n + 6, n + 3) with the hooks
+        The work matrix: ``z · M = [p⁺, u_lin, g (, auxiliary output)]``.
+    z : ndarray, shape (n + 6,) or (V, n + 6)
+        The work vector(s) ``[p, v, u_prev]``.
+    n : int
+        The controller's order.
+    gains : tuple of float
+        ``(gravity compensation on (0/1), m g l (N·m), T_max (N·m), offset decay per sample)``.
+    offset : float or ndarray, shape (V,)
+        The bumpless-transfer offset, N·m.
+
+    """
+
+    M: np.ndarray
+    z: np.ndarray
+    n: int
+    gains: tuple
+    offset: Any
 
 
 class Scheme:
@@ -393,6 +419,36 @@ class Scheme:
         self._offset = self._offset * self._decay
         self.last_command = u
         return u
+
+    def compiled_form(self) -> 'CompiledForm':
+        """
+        Return the engine's arrays for a compiled sample loop (:class:`CompiledForm`).
+
+        The loop runs the equations of :meth:`step` on them and hands the advanced state back
+        with :meth:`set_compiled_state`; the work vector is the scheme's own (not a copy).
+        """
+        return CompiledForm(
+            self._M, self._z, self._n,
+            (float(self._gravity), self._mgl, self._tmax, self._decay), self._offset,
+        )
+
+    def set_compiled_state(self, z, offset, last_command):
+        """
+        Take the state a compiled loop advanced.
+
+        Parameters
+        ----------
+        z : ndarray, shape (n + 6,) or (V, n + 6)
+            The work vector(s) ``[p, v, u_prev]``.
+        offset : float or ndarray, shape (V,)
+            The bumpless-transfer offset, N·m.
+        last_command : float or ndarray, shape (V,)
+            The last command sent, N·m.
+
+        """
+        self._z = np.ascontiguousarray(z, dtype=float)
+        self._offset = offset
+        self.last_command = last_command
 
     @property
     def _last_v(self):

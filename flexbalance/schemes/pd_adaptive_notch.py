@@ -63,7 +63,7 @@ from .adaptive_notch_design import (
     with_damping,
     work_matrix,
 )
-from .base import ControllerCore, SchemeParameterError
+from .base import ControllerCore, Scheme, SchemeParameterError
 from .modal_filters import rigid_factor
 from .pd_notch import NOTCH_OMEGA, PdNotch, PdNotchDafParameters
 from ..estimation.modal_probe import ModalProbeTracker
@@ -394,6 +394,46 @@ class PdAdaptiveNotch(PdNotch):
         self._omegas = np.array(omegas)
         self._wide, self._damped, self._prior = tuple(wide), tuple(damped), tuple(prior)
         self._update_gain()
+
+    # ---- a compiled sample loop's view ---------------------------------------------------
+    @property
+    def compiles_hooks(self) -> bool:
+        """Return whether a compiled loop may run this object's hooks (they are these)."""
+        cls = type(self)
+        return (
+            cls.step is Scheme.step
+            and cls._after_step is PdAdaptiveNotch._after_step
+            and cls._adapt_pending is PdAdaptiveNotch._adapt_pending
+            and type(self._tracker) is ModalProbeTracker
+        )
+
+    def compiled_hooks(self):
+        """
+        Return the hooks' state for a compiled sample loop: ``(floats, ints, tracker)``.
+
+        ``floats``: ``[auxiliary gain (N·m·s²/m), excitation (N·m), gain fraction, its target,
+        its step per sample, g_1 (N·m·s²/m), acceleration sign]``; ``ints``: ``[samples run,
+        tracker revision seen, samples to the retune check, ramping, retune pending]``; the
+        tracker (:meth:`ModalProbeTracker.loop_state`).  Per sample the loop pushes the
+        tracker, counts down to the retune check and ramps the gain; the rest of
+        :meth:`_after_step` is :meth:`compiled_tail`'s.
+        """
+        floats = [self._aux_gain, float(self._excitation), self._gain_fraction,
+                  self._gain_target, self._gain_step, self.params.damping_gain[0], self._sign]
+        ints = [self._samples, self._revision_seen, self._retune_counter, int(self._ramping),
+                int(self._job is not None)]
+        return floats, ints, self._tracker
+
+    def set_compiled_hooks(self, floats, ints):
+        """Take the hooks' state a compiled loop advanced (layout: :meth:`compiled_hooks`)."""
+        self._aux_gain, self._excitation, self._gain_fraction = floats[:3]
+        self._samples, _, self._retune_counter, ramping = ints[:4]
+        self._ramping = bool(ramping)
+
+    def compiled_tail(self):
+        """Run the rest of :meth:`_after_step` for a sample a compiled loop ran to the push."""
+        self._adapt_pending()
+        self._excitation = self._tracker.excitation
 
     # ---- interface for the node and the analysis -----------------------------------------
     @property

@@ -42,9 +42,18 @@ def selected_engine(engine=None) -> str:
 
 
 def compiles(scheme) -> bool:
-    """Return whether the compiled loop runs ``scheme`` (plain engine schemes only)."""
-    members = getattr(scheme, 'members', [scheme])
-    return _numba_installed() and all(_plain(s) for s in members)
+    """Return whether the compiled loop runs ``scheme`` (plain or hooked engine schemes)."""
+    members = getattr(scheme, 'members', None)
+    if members is not None:
+        return _numba_installed() and all(_plain(s) for s in members)
+    return _numba_installed() and (_plain(scheme) or _hooked(scheme))
+
+
+def _hooked(scheme) -> bool:
+    """Return whether ``scheme`` adapts through the engine's hooks in a form the loop runs."""
+    return isinstance(scheme, Scheme) and scheme._hooked and getattr(
+        scheme, 'compiles_hooks', False
+    )
 
 
 @functools.lru_cache(maxsize=None)
@@ -96,6 +105,8 @@ class _Loop:
 
     def run(self, k0, k1, scheme):
         """Run samples ``k0 … k1 − 1`` with ``scheme``; raise if a command is not finite."""
+        if _hooked(scheme):
+            return self._run_hooked(k0, k1, scheme)
         members = getattr(scheme, 'members', None)
         packed = _pack(members or [scheme], members is None, self.out.shape[0])
         kernel = _kernel()
@@ -113,6 +124,36 @@ class _Loop:
         if stop < k1:
             _refuse(members or [scheme], self.plant.batched, self.records[2][stop],
                     self.signals[0][stop])
+
+    def _run_hooked(self, k0, k1, scheme):
+        """
+        Run a hooked scheme: the loop up to each sample whose Python part is due, then that.
+
+        A batch runs the scheme's per-variant copies, each with its own tracker.
+        """
+        kernel = _kernel()
+        members = scheme.clones if self.plant.batched else [scheme]
+        packed = _Hooked(members)
+        tail = np.zeros(len(members), dtype=np.int64)
+        k, why = k0, kernel.STOP_TAIL
+        while why == kernel.STOP_TAIL:
+            k, why = kernel.run_hooked(
+                k, k1, self.plant_arrays, packed.scheme, packed.hooks, self.signals,
+                self.records, self.ideal, self.quant_mode, tail,
+            )
+            if why == kernel.STOP_TAIL:
+                for v in np.flatnonzero(tail).tolist():
+                    packed.unload(v, frame_due=tail[v] == kernel.TAIL_FRAME)
+                    members[v].compiled_tail()
+                    packed.load(v)
+        for v in range(len(members)):
+            packed.unload(v)
+        if self.plant.batched:
+            scheme.last_command = np.array([m.last_command for m in members])
+        if why == kernel.STOP_NOT_FINITE:
+            y = self.records[2][k]
+            scheme.step(y if self.plant.batched else y[0], self.signals[0][k])  # raises
+            raise NonFiniteInputError(f'{scheme.name}: non-finite command; state kept')
 
     def result_arrays(self):
         """Return ``(x, y_ideal, y, u)`` without the variant axis for one plant."""
@@ -173,3 +214,75 @@ def _refuse(schemes, batched, y, reference):
         raise NonFiniteInputError(f'{schemes[0].name}: non-finite input in the batch; state kept')
     bad = np.concatenate([y[0], reference]).tolist()
     raise NonFiniteInputError(f'{schemes[0].name}: non-finite input {bad}; state kept')
+
+
+class _Hooked:
+    """The arrays of :func:`kernel.run_hooked` for hooked schemes, one object per variant."""
+
+    def __init__(self, members):
+        kernel = _kernel()
+        self.members = members
+        forms = [m.compiled_form() for m in members]
+        n = max(f.n for f in forms)
+        V = len(members)
+        self.z = np.zeros((V, n + 6))
+        self.M = np.zeros((V, (n + 6) * (n + 3)))
+        self.dims = np.array([f.n for f in forms], dtype=np.int64)
+        self.sg = np.zeros((V, 5))
+        trackers = [m.compiled_hooks()[2] for m in members]
+        forms = [t.loop_form() for t in trackers]
+        table_len = max(len(f[0]) for f in forms)
+        fft = max(f[2] for f in forms)
+        modes = max(len(t.frequencies_hz) for t in trackers)
+        self.hf = np.zeros((V, kernel.N_HF))
+        self.hi = np.zeros((V, kernel.N_HI), dtype=np.int64)
+        self.tables = np.zeros((V, table_len))
+        self.rings = np.zeros((V, 2, 2 * fft))
+        self.freqs = np.zeros((V, 2, modes))
+        for v, (table, decimation, fft_size, hop, settle, max_step) in enumerate(forms):
+            self.tables[v, :len(table)] = table
+            self.hi[v, kernel.HI_DECIMATION:] = (decimation, fft_size, hop, settle, len(table))
+            self.hf[v, kernel.HF_MAX_STEP] = max_step
+            self.load(v)
+        self.scheme = (self.z, self.M, self.dims, self.sg)
+        self.hooks = (self.hf, self.hi, self.tables, self.rings, self.freqs)
+
+    def load(self, v):
+        """Copy member ``v``'s state into row ``v`` (its work matrix may have been retuned)."""
+        kernel = _kernel()
+        form = self.members[v].compiled_form()
+        n = form.n
+        if n != self.dims[v]:
+            raise ValueError(f'{self.members[v].name}: the order changed while running')
+        self.z[v, :n + 6] = form.z
+        self.M[v, :form.M.size] = form.M.ravel()
+        self.sg[v] = form.gains + (form.offset,)
+        floats, ints, tracker = self.members[v].compiled_hooks()
+        t_floats, t_ints, ring_a, ring_u, freq, target = tracker.loop_state()
+        hf, hi = self.hf[v], self.hi[v]
+        hf[kernel.HF_AUX: kernel.HF_SIGN + 1] = floats
+        hf[kernel.HF_ACC_A], hf[kernel.HF_ACC_U], _ = t_floats
+        hi[kernel.HI_SAMPLES: kernel.HI_JOB + 1] = ints
+        hi[kernel.HI_K: kernel.HI_PENDING + 1] = t_ints
+        self.rings[v, 0, :len(ring_a)] = ring_a
+        self.rings[v, 1, :len(ring_u)] = ring_u
+        self.freqs[v, 0, :len(freq)] = freq
+        self.freqs[v, 1, :len(target)] = target
+
+    def unload(self, v, frame_due=False):
+        """Write row ``v`` back into member ``v`` (and queue its frame's analysis if due)."""
+        kernel = _kernel()
+        member = self.members[v]
+        n = int(self.dims[v])
+        z = self.z[v, :n + 6].copy()
+        member.set_compiled_state(z, float(self.sg[v, 4]), float(z[n + 5]))
+        floats, ints = self.hf[v].tolist(), self.hi[v].tolist()
+        member.set_compiled_hooks(floats[kernel.HF_AUX:], ints[kernel.HI_SAMPLES:])
+        tracker = member.compiled_hooks()[2]
+        fft = int(self.hi[v, kernel.HI_FFT])
+        modes = len(tracker.frequencies_hz)
+        tracker.set_loop_state(
+            [floats[kernel.HF_ACC_A], floats[kernel.HF_ACC_U], floats[kernel.HF_EXCITATION]],
+            ints[kernel.HI_K:], self.rings[v, 0, :2 * fft], self.rings[v, 1, :2 * fft],
+            self.freqs[v, 0, :modes], frame_due,
+        )

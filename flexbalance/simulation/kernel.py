@@ -203,9 +203,185 @@ def run_samples(k0, k1, plant, scheme, signals, records, ideal, quant_mode):
     return k1
 
 
+# the hooked scheme's per-variant values (compiled.py fills them from the scheme's and its
+# tracker's compiled forms): floats ``hf`` and integers ``hi``
+HF_AUX, HF_EXCITATION, HF_FRACTION, HF_TARGET, HF_GAIN_STEP, HF_GAIN = 0, 1, 2, 3, 4, 5
+HF_SIGN, HF_ACC_A, HF_ACC_U, HF_MAX_STEP = 6, 7, 8, 9
+N_HF = 10
+HI_SAMPLES, HI_SEEN, HI_COUNTER, HI_RAMPING, HI_JOB, HI_K, HI_COUNT = 0, 1, 2, 3, 4, 5, 6
+HI_POS, HI_N_DEC, HI_SLEWING, HI_REVISION, HI_PENDING, HI_DECIMATION = 7, 8, 9, 10, 11, 12
+HI_FFT, HI_HOP, HI_SETTLE, HI_TABLE = 13, 14, 15, 16
+N_HI = 17
+# what a variant's sample leaves to the scheme's Python (its analysis and retuning)
+TAIL_NONE, TAIL_RUN, TAIL_FRAME = 0, 1, 2
+# why run_hooked stopped
+STOP_END, STOP_TAIL, STOP_NOT_FINITE = 0, 1, 2
+
+
+def _hooked_commands(k, z, M, dims, sg, hf, y, reference, w, u):
+    """Fill the work vectors, ``w = z·M`` (each variant's own matrix), ``u``; False: not finite."""
+    finite = True
+    for v in range(z.shape[0]):
+        n = dims[v]
+        rows, cols = n + 6, n + 3
+        zv = z[v, :rows]
+        for j in range(3):
+            zv[n + j] = y[k, v, j]
+        zv[n + 3] = reference[k, 0]
+        zv[n + 4] = reference[k, 1]
+        wv = w[v, :cols]
+        np.dot(zv, M[v, :rows * cols].reshape((rows, cols)), wv)  # BLAS, as the engine's z @ M
+        command = wv[n]
+        if sg[v, 0] != 0.0:
+            command = command - sg[v, 1] * np.sin(wv[n + 1])
+        command = command + sg[v, 4]
+        command = command + (hf[v, HF_AUX] * wv[n + 2] + hf[v, HF_EXCITATION])
+        u[v] = command
+        if not np.isfinite(command):
+            finite = False
+    return finite
+
+
+def _slew(hi, freqs, v, max_step):
+    """Slew the published estimates towards their targets, one decimated sample (the tracker's)."""
+    same = True
+    for i in range(freqs.shape[2]):
+        if freqs[v, 0, i] != freqs[v, 1, i]:
+            same = False
+    if same:
+        hi[v, HI_SLEWING] = 0
+        return
+    for i in range(freqs.shape[2]):
+        fi, ti = freqs[v, 0, i], freqs[v, 1, i]
+        step = max_step * fi
+        freqs[v, 0, i] = fi + min(max(ti - fi, -step), step)
+    hi[v, HI_REVISION] += 1
+
+
+def _push(v, a, u, hf, hi, tables, rings, freqs):
+    """Push one raw sample as the tracker does; return True when a frame's analysis is due."""
+    if not (np.isfinite(a) and np.isfinite(u)):
+        a = u = 0.0
+    hf[v, HF_ACC_A] += a
+    hf[v, HF_ACC_U] += u
+    hi[v, HI_COUNT] += 1
+    k = hi[v, HI_K] + 1
+    if k == hi[v, HI_TABLE]:
+        k = 0
+    hi[v, HI_K] = k
+    hf[v, HF_EXCITATION] = tables[v, k]
+    if hi[v, HI_COUNT] != hi[v, HI_DECIMATION]:
+        return False
+    r, n, p = hi[v, HI_DECIMATION], hi[v, HI_FFT], hi[v, HI_POS]
+    va, vu = hf[v, HF_ACC_A] / r, hf[v, HF_ACC_U] / r
+    rings[v, 0, p] = va
+    rings[v, 0, p + n] = va
+    rings[v, 1, p] = vu
+    rings[v, 1, p + n] = vu
+    hi[v, HI_POS] = (p + 1) % n
+    hf[v, HF_ACC_A] = 0.0
+    hf[v, HF_ACC_U] = 0.0
+    hi[v, HI_COUNT] = 0
+    hi[v, HI_N_DEC] += 1
+    n_dec = hi[v, HI_N_DEC]
+    due = n_dec % hi[v, HI_HOP] == 0 and n_dec - n >= hi[v, HI_SETTLE]
+    if due:
+        hi[v, HI_PENDING] = 1
+    if hi[v, HI_SLEWING] != 0:
+        _slew(hi, freqs, v, hf[v, HF_MAX_STEP])
+    return due
+
+
+def _after_step(v, a, u, hf, hi, tables, rings, freqs):
+    """
+    Run the scheme's per-sample hook; return what is left to its Python (TAIL_*).
+
+    Its counter and its gain ramp run here; a frame's analysis, a staged retune and the retune
+    check are the scheme's own (Python), and a variant needing them stops the loop.
+    """
+    hi[v, HI_SAMPLES] += 1
+    due = _push(v, a, u, hf, hi, tables, rings, freqs)
+    moved = hi[v, HI_REVISION] != hi[v, HI_SEEN]
+    if hi[v, HI_PENDING] != 0 or hi[v, HI_JOB] != 0 or (moved and hi[v, HI_COUNTER] <= 1):
+        return TAIL_FRAME if due else TAIL_RUN
+    if moved:
+        hi[v, HI_COUNTER] -= 1
+    if hi[v, HI_RAMPING] != 0:
+        f, target, step = hf[v, HF_FRACTION], hf[v, HF_TARGET], hf[v, HF_GAIN_STEP]
+        f = min(f + step, target) if target > f else max(f - step, target)
+        hf[v, HF_FRACTION] = f
+        hf[v, HF_AUX] = f * hf[v, HF_GAIN]
+        hi[v, HI_RAMPING] = 1 if f != target else 0
+    return TAIL_NONE
+
+
+def run_hooked(k0, k1, plant, scheme, hooks, signals, records, ideal, quant_mode, tail):
+    """
+    Advance samples ``k0 …`` of a scheme with the engine's hooks (one scheme object per variant).
+
+    Returns ``(k, why)``: the first sample not run and STOP_END, STOP_TAIL (``tail[v]`` says
+    which variants' Python is due after sample ``k − 1``, every other part of that sample
+    done) or STOP_NOT_FINITE (sample ``k``'s command is not finite; nothing of it applied).
+
+    Parameters
+    ----------
+    k0, k1 : int
+        The samples to run.
+    plant, signals, records, ideal, quant_mode :
+        As :func:`run_samples`.
+    scheme : tuple
+        ``(z (V, L), M (V, L·C), dims (V,), sg (V, 5))``: each variant's work vector, its
+        work matrix flattened, its order ``n`` and ``[gravity on, m g l (N·m), T_max (N·m),
+        offset decay per sample, offset (N·m)]``; ``z`` and the offset advance in place.
+    hooks : tuple
+        ``(hf (V, N_HF), hi (V, N_HI), tables (V, T), rings (V, 2, 2 N), freqs (V, 2, m))``:
+        the hook's and its tracker's state (HF_*, HI_*), the probe tables, the decimated
+        rings of ``a`` and ``u``, the published and the target estimates (Hz).
+    tail : ndarray of int64, shape (V,)
+        Written: TAIL_* per variant.
+
+    """
+    out, work, prop, plant_gains, imu = plant
+    z, M, dims, sg = scheme
+    hf, hi, tables, rings, freqs = hooks
+    reference, disturbance, noise = signals
+    x_rec, yi_rec, y_rec, u_rec = records
+    V = out.shape[0]
+    w = np.empty((V, z.shape[1]))
+    u = np.empty(V)
+    for k in range(k0, k1):
+        measure(k, out, disturbance, plant_gains, imu, noise, ideal, quant_mode, yi_rec, y_rec)
+        if not _hooked_commands(k, z, M, dims, sg, hf, y_rec, reference, w, u):
+            return k, STOP_NOT_FINITE
+        stop = False
+        for v in range(V):
+            n = dims[v]
+            tmax = sg[v, 2]
+            u[v] = min(max(u[v], -tmax), tmax)
+            for i in range(n):
+                z[v, i] = w[v, i]
+            z[v, n + 5] = u[v]
+            sg[v, 4] *= sg[v, 3]
+            u_rec[k, v] = u[v]
+            for i in range(x_rec.shape[2]):
+                x_rec[k, v, i] = out[v, i]
+            tail[v] = _after_step(v, hf[v, HF_SIGN] * y_rec[k, v, 2], u[v], hf, hi, tables,
+                                  rings, freqs)
+            stop = stop or tail[v] != TAIL_NONE
+        _plant_step(k, out, work, prop, plant_gains, u, disturbance)
+        if stop:
+            return k + 1, STOP_TAIL
+    return k1, STOP_END
+
+
 if numba is not None:
     measure = _compile(measure)
     _scheme_products = _compile(_scheme_products)
     _scheme_commands = _compile(_scheme_commands)
     _plant_step = _compile(_plant_step)
     run_samples = _compile(run_samples)
+    _hooked_commands = _compile(_hooked_commands)
+    _slew = _compile(_slew)
+    _push = _compile(_push)
+    _after_step = _compile(_after_step)
+    run_hooked = _compile(run_hooked)
