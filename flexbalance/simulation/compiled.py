@@ -164,24 +164,25 @@ class _Loop:
 
 def _pack(schemes, shared, V):
     """Return the scheme tuple of :func:`kernel.run_samples`, padded to the largest order."""
-    n = max(s._n for s in schemes)
+    forms = [s.compiled_form() for s in schemes]
+    n = max(f.n for f in forms)
     M = np.zeros((len(schemes), n + 6, n + 2))
     gains = np.empty((len(schemes), 4))
     z = np.zeros((V, n + 6))
-    for i, s in enumerate(schemes):
-        m = s._n
-        M[i, :m, :m] = s._M[:m, :m]
-        M[i, :m, n:] = s._M[:m, m:]
-        M[i, n:, :m] = s._M[m:, :m]
-        M[i, n:, n:] = s._M[m:, m:]
-        gains[i] = (float(s._gravity), s._mgl, s._tmax, s._decay)
+    for i, f in enumerate(forms):
+        m = f.n
+        M[i, :m, :m] = f.M[:m, :m]
+        M[i, :m, n:] = f.M[:m, m:]
+        M[i, n:, :m] = f.M[m:, :m]
+        M[i, n:, n:] = f.M[m:, m:]
+        gains[i] = f.gains
         rows = slice(None) if shared else slice(i, i + 1)
-        state = s._z.reshape(-1, m + 6)
+        state = f.z.reshape(-1, m + 6)
         z[rows, :m] = state[:, :m]
         z[rows, n:] = state[:, m:]
     scheme_of = np.zeros(V, dtype=np.int64) if shared else np.arange(V, dtype=np.int64)
     offset = np.array(
-        np.broadcast_to(schemes[0]._offset, (V,)) if shared else [s._offset for s in schemes],
+        np.broadcast_to(forms[0].offset, (V,)) if shared else [f.offset for f in forms],
         dtype=float,
     )
     return z, M, scheme_of, gains, offset, n
@@ -191,25 +192,29 @@ def _unpack(schemes, shared, packed, last_u):
     """Write the advanced work vectors, offsets and last commands back into the schemes."""
     z, _, _, _, offset, n = packed
     for i, s in enumerate(schemes):
-        m = s._n
+        form = s.compiled_form()
+        m = form.n
         rows = z if shared else z[i: i + 1]
         state = np.concatenate([rows[:, :m], rows[:, n:]], axis=1)
-        batched = s._z.ndim == 2
-        s._z = np.ascontiguousarray(state if batched else state[0])
+        batched = form.z.ndim == 2
         if shared:
-            s._offset = np.array(offset) if batched else float(offset[0])
+            new_offset = np.array(offset) if batched else float(offset[0])
         else:
-            s._offset = float(offset[i])
-        if last_u is not None:
+            new_offset = float(offset[i])
+        if last_u is None:
+            command = s.last_command
+        else:
             u = last_u if shared else last_u[i: i + 1]
-            s.last_command = np.array(u) if batched else float(u[0])
+            command = np.array(u) if batched else float(u[0])
+        s.set_compiled_state(state if batched else state[0], new_offset, command)
 
 
 def _refuse(schemes, batched, y, reference):
     """Raise the engine's error for a non-finite command; clean the inputs as the engine does."""
     for s in schemes:
-        z = s._z
-        np.nan_to_num(z[..., s._n: s._n + 5], copy=False, nan=0.0, posinf=0.0, neginf=0.0)
+        form = s.compiled_form()
+        np.nan_to_num(form.z[..., form.n: form.n + 5], copy=False, nan=0.0, posinf=0.0,
+                      neginf=0.0)
     if batched:
         raise NonFiniteInputError(f'{schemes[0].name}: non-finite input in the batch; state kept')
     bad = np.concatenate([y[0], reference]).tolist()
