@@ -4,8 +4,10 @@ Benchmark: simulated seconds per wall second of the offline closed loop (the sim
 
 Compares, in one run on this machine:
   * flexbalance's compiled sample loop and its Python reference loop (``engine='reference'``),
-    one plant through the 5 s step scenario, every scheme (the adaptive ones run the reference
-    loop on both engines: they adapt while running);
+    one plant through the 5 s step scenario, every scheme;
+  * the adaptive schemes on a 30 s white disturbance, long enough for their estimator's frames,
+    fits and retunes (which stay Python on both engines; the 5 s scenario ends before the
+    first frame);
   * the compiled loop on 100 plant variants at once against one plant alone (cost per variant),
     and the reference loop on 11 variants;
   * the first call in a fresh process: loading the on-disk cache, and compiling without one;
@@ -155,12 +157,32 @@ def scheme_rows(observe):
     for cls in BUILTIN_SCHEMES:
         fast = ours(1, observe, cls.name)
         slow = ours(1, observe, cls.name, engine='reference')
-        adaptive = getattr(cls, 'adapts_online', False)
-        note = '  (adapts online: reference loop)' if adaptive else ''
-        print(f'{cls.name:28s} {fast:14.0f} {slow:15.1f} {fast / slow:6.1f}x  {load():.1f}{note}')
-        if not adaptive:
-            worst_rt, worst_ratio = min(worst_rt, fast), min(worst_ratio, fast / slow)
+        print(f'{cls.name:28s} {fast:14.0f} {slow:15.1f} {fast / slow:6.1f}x  {load():.1f}')
+        worst_rt, worst_ratio = min(worst_rt, fast), min(worst_ratio, fast / slow)
     return worst_rt, worst_ratio
+
+
+def adapting(name, duration, engine=None):
+    """Return simulated s per wall s of ``name`` adapting on white disturbance torque (2 N·m)."""
+    from flexbalance.model import nominal_parameters
+    from flexbalance.schemes import make_scheme
+    from flexbalance.simulation import simulate
+
+    p = nominal_parameters()
+    n = int(round(duration / p.sample_period))
+    d = 2.0 * np.random.default_rng(0).standard_normal(n)
+    res = simulate(p.replace(length=0.72), make_scheme(name, p), n_samples=n, disturbance=d,
+                   seed=0, engine=engine)
+    return duration / res.wall_time
+
+
+def adapting_rows(duration):
+    """Print the adaptive schemes through their analysis and retunes, both engines."""
+    print(f'{f"adapting, {duration:.0f} s, l = 0.72 m":28s} {"compiled x RT":>14s} '
+          f'{"reference x RT":>15s} {"ratio":>7s}  load')
+    for name in ('pd_adaptive_notch', 'pd_adaptive_notch_daf'):
+        fast, slow = adapting(name, duration), adapting(name, duration, 'reference')
+        print(f'{name:28s} {fast:14.0f} {slow:15.1f} {fast / slow:6.1f}x  {load():.1f}')
 
 
 def main(argv=None):
@@ -170,6 +192,10 @@ def main(argv=None):
     ap.add_argument(
         '--observe', type=float, default=4.0,
         help='seconds observed after the step at 1 s (4: the 5 s scenario)',
+    )
+    ap.add_argument(
+        '--adapting-duration', type=float, default=30.0,
+        help='simulated seconds of the adaptive schemes adapting',
     )
     ap.add_argument(
         '--peer-duration', type=float, default=0.5, help='simulated seconds for the peers'
@@ -183,6 +209,8 @@ def main(argv=None):
           f'compiling (goal ≤ 3 s)')
     print()
     worst_rt, worst_ratio = scheme_rows(args.observe)
+    print()
+    adapting_rows(args.adapting_duration)
     print()
     single = ours(1, args.observe)
     batch = ours(100, args.observe)
@@ -203,7 +231,7 @@ def main(argv=None):
     for name, rt in rows:
         print(f'{name:42s} {rt:15.1f} {rt / ivp:12.1f}x')
     print()
-    print(f'one plant, every fixed scheme: ≥ {worst_rt:.0f}x real time (goal ≥ 1000x), '
+    print(f'one plant, every scheme: ≥ {worst_rt:.0f}x real time (goal ≥ 1000x), '
           f'≥ {worst_ratio:.1f}x the reference loop (goal ≥ 20x)')
     print(f'100 variants at once: per-variant cost {batch * 100 / single:.2f}x lower than one '
           f'plant (goal ≥ 10x); reference, 11 variants: {ref_batch * 11 / ref_single:.2f}x')
