@@ -262,13 +262,14 @@ class ModalProbeTracker(StagedWork):
         Take the state a compiled sample loop advanced (the layout of :meth:`loop_state`).
 
         ``frame_due``: the loop's last sample completed a window, whose analysis is queued as
-        :meth:`push` queues it.
+        :meth:`push` queues it.  Rings given as None are left as they are.
         """
         self._acc_a, self._acc_u, self.excitation = floats
         self._k, self._count, self._pos, self._n_dec, slewing, self.revision = ints[:6]
         self._slewing = bool(slewing)
-        self._ring_a[:] = ring_a
-        self._ring_u[:] = ring_u
+        if ring_a is not None:
+            self._ring_a[:] = ring_a
+            self._ring_u[:] = ring_u
         self.frequencies_hz[:] = frequencies_hz
         if frame_due:
             self._start_frame()

@@ -145,9 +145,9 @@ class _Loop:
                 for v in np.flatnonzero(tail).tolist():
                     packed.unload(v, frame_due=tail[v] == kernel.TAIL_FRAME)
                     members[v].compiled_tail()
-                    packed.load(v)
+                    packed.load(v, rings=False)
         for v in range(len(members)):
-            packed.unload(v)
+            packed.unload(v, rings=True)
         if self.plant.batched:
             scheme.last_command = np.array([m.last_command for m in members])
         if why == kernel.STOP_NOT_FINITE:
@@ -244,6 +244,7 @@ class _Hooked:
         self.tables = np.zeros((V, table_len))
         self.rings = np.zeros((V, 2, 2 * fft))
         self.freqs = np.zeros((V, 2, modes))
+        self.matrices = [None] * V  # the work matrix each row holds
         for v, (table, decimation, fft_size, hop, settle, max_step) in enumerate(forms):
             self.tables[v, :len(table)] = table
             self.hi[v, kernel.HI_DECIMATION:] = (decimation, fft_size, hop, settle, len(table))
@@ -252,15 +253,21 @@ class _Hooked:
         self.scheme = (self.z, self.M, self.dims, self.sg)
         self.hooks = (self.hf, self.hi, self.tables, self.rings, self.freqs)
 
-    def load(self, v):
-        """Copy member ``v``'s state into row ``v`` (its work matrix may have been retuned)."""
+    def load(self, v, rings=True):
+        """
+        Copy member ``v``'s state into row ``v`` (its work matrix may have been retuned).
+
+        ``rings``: the tracker's rings too (its analysis and retuning never write them).
+        """
         kernel = _kernel()
         form = self.members[v].compiled_form()
         n = form.n
         if n != self.dims[v]:
             raise ValueError(f'{self.members[v].name}: the order changed while running')
         self.z[v, :n + 6] = form.z
-        self.M[v, :form.M.size] = form.M.ravel()
+        if form.M is not self.matrices[v]:  # a retune swaps the matrix whole
+            self.M[v, :form.M.size] = form.M.ravel()
+            self.matrices[v] = form.M
         self.sg[v] = form.gains + (form.offset,)
         floats, ints, tracker = self.members[v].compiled_hooks()
         t_floats, t_ints, ring_a, ring_u, freq, target = tracker.loop_state()
@@ -269,13 +276,18 @@ class _Hooked:
         hf[kernel.HF_ACC_A], hf[kernel.HF_ACC_U], _ = t_floats
         hi[kernel.HI_SAMPLES: kernel.HI_JOB + 1] = ints
         hi[kernel.HI_K: kernel.HI_PENDING + 1] = t_ints
-        self.rings[v, 0, :len(ring_a)] = ring_a
-        self.rings[v, 1, :len(ring_u)] = ring_u
+        if rings:
+            self.rings[v, 0, :len(ring_a)] = ring_a
+            self.rings[v, 1, :len(ring_u)] = ring_u
         self.freqs[v, 0, :len(freq)] = freq
         self.freqs[v, 1, :len(target)] = target
 
-    def unload(self, v, frame_due=False):
-        """Write row ``v`` back into member ``v`` (and queue its frame's analysis if due)."""
+    def unload(self, v, frame_due=False, rings=False):
+        """
+        Write row ``v`` back into member ``v`` (and queue its frame's analysis if due).
+
+        ``rings``: the tracker's rings too (a queued analysis reads them, and the run's end).
+        """
         kernel = _kernel()
         member = self.members[v]
         n = int(self.dims[v])
@@ -288,6 +300,9 @@ class _Hooked:
         modes = len(tracker.frequencies_hz)
         tracker.set_loop_state(
             [floats[kernel.HF_ACC_A], floats[kernel.HF_ACC_U], floats[kernel.HF_EXCITATION]],
-            ints[kernel.HI_K:], self.rings[v, 0, :2 * fft], self.rings[v, 1, :2 * fft],
+            ints[kernel.HI_K:], *(
+                (self.rings[v, 0, :2 * fft], self.rings[v, 1, :2 * fft])
+                if rings or frame_due else (None, None)
+            ),
             self.freqs[v, 0, :modes], frame_due,
         )
