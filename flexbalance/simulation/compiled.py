@@ -3,9 +3,11 @@ The simulator's dispatch to the compiled sample loop (:mod:`.kernel`), and the s
 
 :func:`~flexbalance.simulation.simulator.simulate` runs the compiled loop whenever every scheme of
 the run is a plain :class:`~flexbalance.schemes.base.Scheme` (a designed linear core, its clamps
-and the gravity term — every fixed scheme).  A scheme that adapts while running (the engine's
-hooks), or any other object with ``reset``/``step``, runs on the reference path: the Python
-loop over samples, kept as the definition the tests compare the compiled loop against.
+and the gravity term — every fixed scheme) or one that adapts through the engine's hooks in a
+form the loop knows (``compiles_hooks``: the adaptive notches; :func:`kernel.run_hooked` runs
+their per-sample hook and stops where their Python analysis or retuning is due).  Any other
+object with ``reset``/``step`` runs on the reference path: the Python loop over samples, kept
+as the definition the tests compare the compiled loop against.
 
 ``FLEXBALANCE_SIMULATOR=reference`` in the environment (or ``engine='reference'``) selects the
 reference path for every run.

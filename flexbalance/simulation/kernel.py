@@ -20,6 +20,10 @@ State layouts (see the plant's and the scheme engine's docstrings)::
 
 The loop stops at the first sample whose command is not finite and reports it; nothing of that
 sample is applied (the reference engine keeps the scheme's state then, too).
+
+:func:`run_hooked` is the same loop for a scheme with the engine's hooks (one scheme object per
+variant, each with its own work matrix): it runs the hook's per-sample arithmetic and stops
+after a sample whose remaining part is the scheme's Python.
 """
 
 from __future__ import annotations

@@ -11,9 +11,10 @@ Deterministic for a seed.  Give a sequence of parameter sets to run plant varian
 vectorised; the scheme keeps its nominal design and runs batched.  Give a sequence of schemes
 (parameter candidates) to run one per variant side by side.
 
-The loop runs compiled (:mod:`.compiled`) for every fixed scheme, and as the Python reference
-loop of :func:`_run` for the adaptive ones or when ``engine='reference'`` (or the environment's
-``FLEXBALANCE_SIMULATOR=reference``) selects it; both give the same trajectory for a seed.
+The loop runs compiled (:mod:`.compiled`) for every engine scheme, fixed or adapting, and as the
+Python reference loop of :func:`_run` for any other object or when ``engine='reference'`` (or
+the environment's ``FLEXBALANCE_SIMULATOR=reference``) selects it; both give the same
+trajectory for a seed.
 """
 
 from __future__ import annotations
