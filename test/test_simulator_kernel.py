@@ -215,6 +215,23 @@ def test_a_non_finite_input_is_refused_on_both_paths(engine):
                          disturbance=disturbance, ideal_sensor=True, engine=engine)
 
 
+def test_an_adapting_scheme_with_its_own_hook_runs_the_reference_loop():
+    """A subclass that changes the per-sample hook is not the hook the compiled loop knows."""
+    from flexbalance.schemes.pd_adaptive_notch import PdAdaptiveNotch
+
+    class Counting(PdAdaptiveNotch):
+        calls = 0
+
+        def _after_step(self, y, u):
+            type(self).calls += 1
+            super()._after_step(y, u)
+
+    scheme = Counting(P)
+    assert not compiled.compiles(scheme)
+    simulate(P, scheme, n_samples=50, seed=1)
+    assert Counting.calls == 50
+
+
 def test_a_refused_sample_leaves_the_adapting_scheme_as_the_reference_does():
     disturbance = np.zeros(300)
     disturbance[250:] = np.nan
