@@ -236,7 +236,7 @@ class _Hooked:
         self.M = np.zeros((V, (n + 6) * (n + 3)))
         self.dims = np.array([f.n for f in forms], dtype=np.int64)
         self.sg = np.zeros((V, 5))
-        trackers = [m.compiled_hooks()[2] for m in members]
+        self.trackers = trackers = [m.compiled_hooks()[2] for m in members]
         forms = [t.loop_form() for t in trackers]
         table_len = max(len(f[0]) for f in forms)
         fft = max(f[2] for f in forms)
@@ -297,7 +297,7 @@ class _Hooked:
         member.set_compiled_state(z, float(self.sg[v, 4]), float(z[n + 5]))
         floats, ints = self.hf[v].tolist(), self.hi[v].tolist()
         member.set_compiled_hooks(floats[kernel.HF_AUX:], ints[kernel.HI_SAMPLES:])
-        tracker = member.compiled_hooks()[2]
+        tracker = self.trackers[v]
         fft = int(self.hi[v, kernel.HI_FFT])
         modes = len(tracker.frequencies_hz)
         tracker.set_loop_state(
