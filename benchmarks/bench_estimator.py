@@ -23,7 +23,6 @@ import gc
 import time
 
 from flexbalance.analysis.robustness import plant_variants
-from flexbalance.estimation import ResonanceTracker
 from flexbalance.model.parameters import PlantParameters
 from flexbalance.schemes import make_scheme
 from flexbalance.simulation.simulator import simulate
@@ -108,20 +107,15 @@ def main(argv=None):
     variant = plant_variants(plant)['frequencies-20%']
     ys, us = recorded_inputs(plant, variant, args.steps)
     ref = np.zeros(2)
-    passive = ResonanceTracker(np.asarray(plant.resonance_freqs_hz), plant.sample_period)
     probe = make_scheme('pd_adaptive_notch', plant).tracker  # its own estimator, fed alone
     pairs = list(zip(ys, us))
-
-    def passive_call(yu):
-        if passive.push(-float(yu[0][2])):
-            passive.work()
 
     def probe_call(yu):
         if probe.push(-float(yu[0][2]), float(yu[1])):
             probe.work()
 
-    names = ['resonance tracker', 'probe tracker'] + list(SCHEMES)
-    calls = [passive_call, probe_call]
+    names = ['probe tracker'] + list(SCHEMES)
+    calls = [probe_call]
     schemes = {}
     for name in SCHEMES:
         s = make_scheme(name, plant)

@@ -43,10 +43,10 @@ assignment).  A confident estimate becomes the mode's target; the published esti
 it at ``max_rate``.
 
 Why a probe: in the closed-loop spectrum of a_m the weakest mode barely stands over the IMU
-noise with broadband disturbances of the size the tests use (:mod:`.resonance_tracker`,
-docs/ADAPTIVE_NOTCH.md), and closed-loop peaks are pulled by the loop; the ratio of two cross
-spectra with a known input is the open-loop response whatever the loop does, so the damping
-stays on while the modes are measured.
+noise with broadband disturbances of the size the tests use (docs/ADAPTIVE_NOTCH.md), and
+closed-loop peaks are pulled by the loop; the ratio of two cross spectra with a known input
+is the open-loop response whatever the loop does, so the damping stays on while the modes are
+measured.
 
 Per-sample cost: two additions, a counter and a table lookup; each frame's analysis runs in
 bounded stages (:meth:`ModalProbeTracker.work`, one per call): spectra | response and weights |
@@ -60,8 +60,7 @@ from typing import Callable, Optional
 
 import numpy as np
 
-from .probe import probe_lines, probe_table, ProbeSettings
-from .resonance_tracker import TrackerError
+from .probe import probe_lines, probe_table, ProbeSettings, TrackerError
 from .staged import StagedWork
 
 GRID_PARTS = 2  # the pursuit's profile over the search grid is computed in this many stages

@@ -14,7 +14,9 @@ import math
 
 import numpy as np
 
-from .resonance_tracker import TrackerError
+
+class TrackerError(ValueError):
+    """Invalid probe-tracker settings or input."""
 
 
 @dataclass(frozen=True)
