@@ -313,14 +313,26 @@ class Scheme:
 
     def _output(self):
         """Command (with offset, before clipping) for the work vector as it stands."""
-        w = self._z @ self._M
+        return self._law(_columns(self._z @ self._M), np.sin, 0.0)
+
+    def _law(self, w, sin, excitation):
+        """
+        Return the control law's command before the clamp (N·m) from the product ``w = z·M``.
+
+        ``u = w_u − m g l sin(w_g) + b + k_aux w_aux + e`` (the gravity term if enabled, the
+        last two only for a hooked scheme).  ``w`` is one sample's row, or a batch's columns
+        first (:func:`_columns`); ``sin`` is :func:`math.sin` for one sample (the sine the
+        compiled kernel calls) or :func:`numpy.sin`.  The bumpless reset passes no excitation
+        ``e``: its offset must not cancel a probe.
+        """
         n = self._n
-        u = w[..., n]
-        if self._hooked:
-            u = u + self._aux_gain * w[..., n + 2]
+        u = w[n]
         if self._gravity:
-            u = u - self._mgl * np.sin(w[..., n + 1])
-        return u + self._offset
+            u = u - self._mgl * sin(w[n + 1])
+        u = u + self._offset
+        if self._hooked:
+            u = u + (self._aux_gain * w[n + 2] + excitation)
+        return u
 
     def step(self, measurement, reference=(0.0, 0.0)):
         """
@@ -345,12 +357,7 @@ class Scheme:
         z[n: n + 3] = y
         z[n + 3: n + 5] = reference
         w = z @ self._M
-        u = float(w[n])
-        if self._gravity:
-            u -= self._mgl * math.sin(w[n + 1])
-        u += self._offset
-        if self._hooked:
-            u += self._aux_gain * float(w[n + 2]) + self._excitation
+        u = float(self._law(w, math.sin, self._excitation))
         if not math.isfinite(u):
             bad = z[n: n + 5].tolist()
             np.nan_to_num(z[n: n + 5], copy=False, nan=0.0, posinf=0.0, neginf=0.0)
@@ -380,10 +387,7 @@ class Scheme:
         z[..., n: n + 3] = y
         z[..., n + 3: n + 5] = reference
         w = z @ self._M
-        u = w[..., n]
-        if self._gravity:
-            u = u - self._mgl * np.sin(w[..., n + 1])
-        u = u + self._offset
+        u = self._law(_columns(w), np.sin, 0.0)
         if not math.isfinite(float(np.sum(u))):  # NaN/inf anywhere makes the sum non-finite
             np.nan_to_num(z[..., n: n + 5], copy=False, nan=0.0, posinf=0.0, neginf=0.0)
             raise NonFiniteInputError(f'{self.name}: non-finite input in the batch; state kept')
@@ -413,6 +417,13 @@ class Scheme:
         Inputs ``v = [φ_m, φ̇_m, a_m, φ_des, φ̇_des]``, output ``u``; ``sin`` linearised.
         """
         return self.core.linearised(self._mgl)
+
+
+def _columns(w):
+    """Return work rows with their columns first: ``w[k]`` is column k, one row or a batch."""
+    if w.ndim <= 2:
+        return w.T  # a view, where np.moveaxis costs microseconds per sample
+    return np.moveaxis(w, -1, 0)
 
 
 def _inputs(measurement, reference):
