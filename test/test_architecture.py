@@ -15,8 +15,8 @@ from pathlib import Path
 
 ROOT = Path(__file__).resolve().parent.parent
 TIERS = [
-    ['errors', 'files', 'topics', 'estimation'],  # the bottom: no flexbalance imports
-    ['units', 'model', 'imu'],
+    ['errors', 'files', 'topics', 'estimation', 'units'],  # the bottom: no flexbalance imports
+    ['model', 'imu'],
     ['safety', 'schemes'],
     ['simulation'],
     ['analysis'],

@@ -35,7 +35,7 @@ import numpy as np
 
 from ..errors import NonFiniteInputError, SchemeParameterError
 from ..model.parameters import PlantParameters
-from ..units import check_number, check_tuple, param
+from ..units import check_fields, param
 
 N_INPUTS = 5
 INPUT_NAMES = ['phi_m', 'dphi_m', 'a_m', 'phi_des', 'dphi_des']
@@ -59,18 +59,7 @@ class SchemeParameters:
     )
 
     def __post_init__(self):
-        for f in fields(self):
-            value = getattr(self, f.name)
-            default = f.default
-            if isinstance(default, tuple):
-                value = check_tuple(f, value, len(default))
-            elif isinstance(default, bool):
-                if not isinstance(value, (bool, np.bool_)):
-                    raise SchemeParameterError(f'{f.name}: expected true/false, got {value!r}')
-                value = bool(value)
-            elif isinstance(default, (int, float)):
-                value = check_number(f, value)
-            object.__setattr__(self, f.name, value)
+        check_fields(self, SchemeParameterError)
         self.check()
 
     def check(self):
