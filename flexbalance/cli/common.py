@@ -3,9 +3,11 @@
 from __future__ import annotations
 
 import argparse
+from dataclasses import fields
 import json
 
 from ..files import write_json_atomic
+from ..imu.mounting import MountingSettings, parameter_prefix
 from ..model import nominal_parameters, PlantParameters
 from ..model.parameters import load_ros_parameters
 from ..schemes import make_scheme, scheme_class, scheme_parameters_from_config
@@ -91,16 +93,19 @@ def _positive_int(text):
 
 
 def _imu_mounting_arguments(p):
-    # the conventions a recorded IMU stream is read with (the controller's own parameters)
-    p.add_argument('--plane', choices=['frontal', 'sagittal'], default='frontal')
-    p.add_argument('--imu-axis', choices=['x', 'y', 'z'], default=None,
-                   help="IMU axis of the plane's rotation (default x frontal, y sagittal)")
-    p.add_argument('--imu-sign', type=int, choices=[1, -1], default=1,
-                   help='-1 if a positive model angle is a negative rotation about it')
-    p.add_argument('--imu-up-axis', choices=['x', 'y', 'z'], default='z',
-                   help='IMU axis along the torso')
+    # the conventions a recorded IMU stream is read with: the controller's own parameters
+    # (MountingSettings), --plane for plane and --imu-<name> for imu.<name>
+    for f in fields(MountingSettings):
+        if isinstance(f.default, bool):
+            continue
+        flag = '--' + (parameter_prefix(f.name) + f.name).replace('.', '-').replace('_', '-')
+        choices = [c for c in f.metadata['choices'] if c != '']
+        p.add_argument(
+            flag, choices=choices, type=type(f.default),
+            default=f.default or None, help=f.metadata['description'].replace('%', '%%'),
+        )
     p.add_argument('--keep-gravity', action='store_true',
-                   help='the IMU reports gravity-free acceleration (no gravity removal)')
+                   help='the IMU reports gravity-free acceleration (imu.remove_gravity false)')
 
 
 def _bag_and_out_arguments(p):

@@ -19,6 +19,9 @@ import numpy as np
 import yaml
 
 from ..errors import ParameterError
+from ..units import check_fields, param
+
+_POSITIVE = {'exclusive_minimum': True}
 
 
 def natural_frequency(damped_frequency_hz, damping):
@@ -43,40 +46,6 @@ def natural_frequency(damped_frequency_hz, damping):
     return 2.0 * np.pi * f / np.sqrt(1.0 - d**2)
 
 
-def _finite(name: str, value: float) -> float:
-    try:
-        v = float(value)
-    except (TypeError, ValueError):
-        raise ParameterError(f'{name}: expected a number, got {value!r}') from None
-    if not math.isfinite(v):
-        raise ParameterError(f'{name}: must be finite, got {value!r}')
-    return v
-
-
-def _positive(name: str, value: float) -> float:
-    v = _finite(name, value)
-    if v <= 0.0:
-        raise ParameterError(f'{name}: must be > 0, got {v!r}')
-    return v
-
-
-def _triple(name: str, value) -> tuple:
-    try:
-        seq = tuple(float(x) for x in value)
-    except TypeError:
-        raise ParameterError(f'{name}: expected a list of 3 numbers, got {value!r}') from None
-    except ValueError:
-        raise ParameterError(f'{name}: expected numbers, got {value!r}') from None
-    if len(seq) != 3:
-        raise ParameterError(
-            f'{name}: expected 3 values (one per structural mode), got {len(seq)}'
-        )
-    for i, x in enumerate(seq):
-        if not math.isfinite(x):
-            raise ParameterError(f'{name}[{i}]: must be finite, got {x!r}')
-    return seq
-
-
 @dataclass(frozen=True)
 class ImuParameters:
     """
@@ -89,26 +58,22 @@ class ImuParameters:
     ``ideal=True`` switches both off.
     """
 
-    noise_variance: tuple = (5.7245e-9, 1.3231e-6, 1.6849e-3)
-    quantisation: tuple = (1.7453e-4, 1.0e-12, 1.0e-5)
-    ideal: bool = False
+    noise_variance: tuple = param(
+        (5.7245e-9, 1.3231e-6, 1.6849e-3),
+        'rad², (rad/s)², (m/s²)²',
+        'IMU noise variances of (φ_m, φ̇_m, a_m)',
+        0.0,
+    )
+    quantisation: tuple = param(
+        (1.7453e-4, 1.0e-12, 1.0e-5),
+        'rad, rad/s, m/s²',
+        'IMU quantisation intervals of (φ_m, φ̇_m, a_m); 0 = none',
+        0.0,
+    )
+    ideal: bool = param(False, '', 'true: no IMU noise and no quantisation')
 
     def __post_init__(self):
-        var = _triple('imu.noise_variance', self.noise_variance)
-        quant = _triple('imu.quantisation', self.quantisation)
-        for i, v in enumerate(var):
-            if v < 0.0:
-                raise ParameterError(f'imu.noise_variance[{i}]: must be ≥ 0, got {v!r}')
-        for i, q in enumerate(quant):
-            if q < 0.0:
-                raise ParameterError(
-                    f'imu.quantisation[{i}]: must be ≥ 0 (0 = no quantisation), got {q!r}'
-                )
-        if not isinstance(self.ideal, (bool, np.bool_)):
-            raise ParameterError(f'imu.ideal: expected true/false, got {self.ideal!r}')
-        object.__setattr__(self, 'noise_variance', var)
-        object.__setattr__(self, 'quantisation', quant)
-        object.__setattr__(self, 'ideal', bool(self.ideal))
+        check_fields(self, ParameterError, 'imu.')
 
     @property
     def quantisation_variance(self) -> np.ndarray:
@@ -123,70 +88,44 @@ class PlantParameters:
     """
     Physical parameters of the frontal flexible pendulum (nominal LOLA, SPEC §1.6).
 
-    Attributes
-    ----------
-    gravity : float
-        g in m/s².
-    mass : float
-        Upper-body mass m in kg.
-    length : float
-        Joint-to-CoG (and joint-to-IMU) length l in m.
-    inertia_cog : float
-        Inertia about the CoG, I_CoG, in kg·m².
-    resonance_freqs_hz, resonance_damping : tuple of 3 floats
-        Damped resonance frequencies f_d,p (Hz) and damping D_p of the structure.
-    antiresonance_freqs_hz, antiresonance_damping : tuple of 3 floats
-        Damped anti-resonance frequencies f_d,z (Hz) and damping D_z.
-    torque_max : float
-        Actuator saturation T_max in N·m.
-    actuator_time_constant : float
-        First-order actuator lag T_act in s.
-    sample_period : float
-        IMU and controller sample period in s.
-    imu : ImuParameters
-        Measurement-error model.
-
+    Each field states its unit, range and meaning once, in its :func:`~flexbalance.units.param`
+    declaration; the ROS parameters, ``config/plant.yaml`` and the table of docs/MODEL.md are
+    generated from them.  ``imu`` is the measurement-error model (:class:`ImuParameters`, or a
+    mapping of its fields).  Beyond each field's range, every resonance lies below its
+    anti-resonance and every anti-resonance below the Nyquist frequency.
     """
 
-    gravity: float = 9.81
-    mass: float = 60.885
-    length: float = 0.9
-    inertia_cog: float = 10.66
-    resonance_freqs_hz: tuple = (9.8, 13.8, 15.7)
-    resonance_damping: tuple = (0.015, 0.015, 0.015)
-    antiresonance_freqs_hz: tuple = (11.0, 14.6, 16.5)
-    antiresonance_damping: tuple = (0.015, 0.015, 0.015)
-    torque_max: float = 120.0
-    actuator_time_constant: float = 0.035
-    sample_period: float = 0.001
+    gravity: float = param(9.81, 'm/s²', 'gravitational acceleration g', 0.0, **_POSITIVE)
+    mass: float = param(60.885, 'kg', 'upper-body mass m', 0.0, **_POSITIVE)
+    length: float = param(0.9, 'm', 'joint to CoG (and IMU) length l', 0.0, **_POSITIVE)
+    inertia_cog: float = param(10.66, 'kg·m²', 'inertia about the CoG, I_CoG', 0.0, **_POSITIVE)
+    resonance_freqs_hz: tuple = param(
+        (9.8, 13.8, 15.7), 'Hz', 'damped resonance frequencies f_d,p of the spine (3)', 0.0,
+        **_POSITIVE,
+    )
+    resonance_damping: tuple = param(
+        (0.015, 0.015, 0.015), '1', 'resonance damping ratios D_p (3)', 0.0, 1.0,
+        exclusive_maximum=True,
+    )
+    antiresonance_freqs_hz: tuple = param(
+        (11.0, 14.6, 16.5), 'Hz', 'damped anti-resonance frequencies f_d,z of the spine (3)',
+        0.0, **_POSITIVE,
+    )
+    antiresonance_damping: tuple = param(
+        (0.015, 0.015, 0.015), '1', 'anti-resonance damping ratios D_z (3)', 0.0, 1.0,
+        exclusive_maximum=True,
+    )
+    torque_max: float = param(120.0, 'N·m', 'actuator saturation T_max', 0.0, **_POSITIVE)
+    actuator_time_constant: float = param(
+        0.035, 's', 'first-order actuator lag T_act', 0.0, **_POSITIVE
+    )
+    sample_period: float = param(
+        0.001, 's', 'IMU and controller sample period', 0.0, **_POSITIVE
+    )
     imu: ImuParameters = field(default_factory=ImuParameters)
 
     def __post_init__(self):
-        set_ = lambda k, v: object.__setattr__(self, k, v)  # noqa: E731 (frozen dataclass)
-        for name in (
-            'gravity',
-            'mass',
-            'length',
-            'inertia_cog',
-            'torque_max',
-            'actuator_time_constant',
-            'sample_period',
-        ):
-            set_(name, _positive(name, getattr(self, name)))
-        for name in ('resonance_freqs_hz', 'antiresonance_freqs_hz'):
-            seq = _triple(name, getattr(self, name))
-            for i, f in enumerate(seq):
-                if f <= 0.0:
-                    raise ParameterError(f'{name}[{i}]: must be > 0 Hz, got {f!r}')
-            set_(name, seq)
-        for name in ('resonance_damping', 'antiresonance_damping'):
-            seq = _triple(name, getattr(self, name))
-            for i, d in enumerate(seq):
-                if not 0.0 <= d < 1.0:
-                    raise ParameterError(
-                        f'{name}[{i}]: damping ratio must be in [0, 1), got {d!r}'
-                    )
-            set_(name, seq)
+        check_fields(self, ParameterError)
         nyquist = 0.5 / self.sample_period
         for i, (fp, fz) in enumerate(zip(self.resonance_freqs_hz, self.antiresonance_freqs_hz)):
             if fp >= fz:
@@ -200,7 +139,7 @@ class PlantParameters:
                     f'frequency {nyquist} Hz'
                 )
         if isinstance(self.imu, Mapping):
-            set_('imu', ImuParameters(**dict(self.imu)))
+            object.__setattr__(self, 'imu', ImuParameters(**dict(self.imu)))
         elif not isinstance(self.imu, ImuParameters):
             raise ParameterError(
                 f'imu: expected an ImuParameters or a mapping, got {type(self.imu).__name__}'

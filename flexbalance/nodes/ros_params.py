@@ -9,7 +9,8 @@ ROS parameters ↔ core parameter objects, shared by the nodes.
 * Scheme gains: every registered scheme's fields are declared as ``<scheme>.<field>``, with
   defaults from the scheme's default preset.
 * Plant: the fields of :class:`~flexbalance.model.parameters.PlantParameters` under the same
-  names as in ``config/plant.yaml`` (``mass``, ``imu.noise_variance``, ...).
+  names as in ``config/plant.yaml`` (``mass``, ``imu.noise_variance``, ...); the mounting:
+  :class:`~flexbalance.imu.mounting.MountingSettings` (``plane``, ``imu.axis``, ...).
 
 Values coming from ROS (``array.array`` for arrays, None for an unset array) are converted to
 the core's types here; validation is the core's (the dataclass constructors).
@@ -30,33 +31,12 @@ from rclpy.parameter import Parameter
 
 from .messages import fill_imu_message, ns_to_stamp, set_torque
 from .rclpy_compat import closest, declared_names, parameter_overrides
-from ..imu.frames import ImuFrameError, ImuMounting
+from ..imu.mounting import MountingSettings, parameter_prefix
 from ..model.parameters import ImuParameters, ParameterError, PlantParameters
 from ..schemes.base import SchemeParameterError
 from ..schemes.registry import scheme_class, scheme_names
-from ..topics import PLANE_TORQUE_AXIS
+from ..units import field_default, range_text
 
-_PLANT_UNITS = {
-    'gravity': ('m/s²', 'gravitational acceleration g'),
-    'mass': ('kg', 'upper-body mass m'),
-    'length': ('m', 'joint to CoG (and IMU) length l'),
-    'inertia_cog': ('kg·m²', 'inertia about the CoG, I_CoG'),
-    'resonance_freqs_hz': ('Hz', 'damped resonance frequencies f_d,p of the spine (3)'),
-    'resonance_damping': ('1', 'resonance damping ratios D_p (3)'),
-    'antiresonance_freqs_hz': ('Hz', 'damped anti-resonance frequencies f_d,z (3)'),
-    'antiresonance_damping': ('1', 'anti-resonance damping ratios D_z (3)'),
-    'torque_max': ('N·m', 'actuator saturation T_max'),
-    'actuator_time_constant': ('s', 'first-order actuator lag T_act'),
-    'sample_period': ('s', 'IMU and controller sample period'),
-}
-_IMU_UNITS = {
-    'noise_variance': ('rad², (rad/s)², (m/s²)²', 'IMU noise variances of (φ_m, φ̇_m, a_m)'),
-    'quantisation': (
-        'rad, rad/s, m/s²',
-        'IMU quantisation intervals of (φ_m, φ̇_m, a_m); 0 = none',
-    ),
-    'ideal': ('', 'true: no IMU noise and no quantisation'),
-}
 _INT64 = (-(2**63), 2**63 - 1)
 _UNSET_ARRAY = {
     ParameterType.PARAMETER_INTEGER_ARRAY: Parameter.Type.INTEGER_ARRAY,
@@ -144,14 +124,6 @@ def _field_type(f, value) -> int:
     return _ros_type(value)
 
 
-def _field_default(f):
-    if f.default is not MISSING:
-        return f.default
-    if f.default_factory is not MISSING:
-        return f.default_factory()
-    return MISSING
-
-
 def dataclass_declarations(
     obj, prefix: str = '', read_only: bool = True, writable: Iterable[str] = (), label: str = ''
 ) -> List[Tuple[str, Any, ParameterDescriptor]]:
@@ -168,7 +140,8 @@ def dataclass_declarations(
     read_only : bool
         Descriptor ``read_only`` of every field except those in ``writable``.
     writable : iterable of str
-        Field names declared writable (set at run time).
+        Field names declared writable (set at run time), besides the fields made with
+        ``param(..., writable=True)``.
     label : str
         Put before each description (``'pd_plus: '``).
 
@@ -176,7 +149,7 @@ def dataclass_declarations(
     writable = set(writable)
     out = []
     for f in fields(obj):
-        value = getattr(obj, f.name) if not isinstance(obj, type) else _field_default(f)
+        value = getattr(obj, f.name) if not isinstance(obj, type) else field_default(f)
         if value is MISSING or is_dataclass(value):
             continue
         try:
@@ -190,11 +163,13 @@ def dataclass_declarations(
             label + md.get('description', f.name.replace('_', ' ')),
             md.get('unit', ''),
             *((lo, hi) if scalar else (None, None)),
-            read_only=read_only and f.name not in writable,
+            read_only=read_only and f.name not in writable and not md.get('writable'),
             type_=type_,
         )
-        if type_ in _UNSET_ARRAY and (lo is not None or hi is not None):
-            d.additional_constraints = f'each element in [{lo}, {hi}]'
+        values = range_text(md)
+        if values:  # what the range cannot say: a strict bound, an array's elements, choices
+            array = type_ in _UNSET_ARRAY
+            d.additional_constraints = f'each element {values}' if array else values
         if isinstance(value, tuple):
             value = list(value) if value else _UNSET_ARRAY[type_]
         out.append((prefix + f.name, value, d))
@@ -211,7 +186,7 @@ def dataclass_values(node, cls, prefix: str = '') -> Dict[str, Any]:
     """Return the node's values of ``cls``'s (non-dataclass) fields, keyed by field name."""
     out = {}
     for f in fields(cls):
-        default = _field_default(f)
+        default = field_default(f)
         if default is MISSING or is_dataclass(default) or not node.has_parameter(prefix + f.name):
             continue
         try:
@@ -295,29 +270,22 @@ def scheme_values_from_node(node, name: str) -> Dict[str, Any]:
 
 
 # ---- plant --------------------------------------------------------------------------------
+def plant_declarations(
+    defaults: PlantParameters | None = None, read_only=True
+) -> List[Tuple[str, Any, ParameterDescriptor]]:
+    """Return ``[(ros_name, value, descriptor)]`` of the plant's physical parameters."""
+    p = defaults or PlantParameters()
+    return dataclass_declarations(p, read_only=read_only) + dataclass_declarations(
+        p.imu, 'imu.', read_only=read_only
+    )
+
+
 def declare_plant_parameters(
     node, defaults: PlantParameters | None = None, read_only=True
 ) -> None:
     """Declare the plant's physical parameters (names as in ``config/plant.yaml``)."""
-    p = defaults or PlantParameters()
-    for f in fields(PlantParameters):
-        if f.name == 'imu':
-            continue
-        unit, text = _PLANT_UNITS.get(f.name, ('', f.name))
-        value = getattr(p, f.name)
-        node.declare_parameter(
-            f.name,
-            to_ros_value(value),
-            descriptor(text, unit, read_only=read_only, type_=_ros_type(value)),
-        )
-    for f in fields(ImuParameters):
-        unit, text = _IMU_UNITS.get(f.name, ('', f.name))
-        value = getattr(p.imu, f.name)
-        node.declare_parameter(
-            f'imu.{f.name}',
-            to_ros_value(value),
-            descriptor(text, unit, read_only=read_only, type_=_ros_type(value)),
-        )
+    for name, value, d in plant_declarations(defaults, read_only):
+        node.declare_parameter(name, value, d)
 
 
 def plant_parameters_from_node(node) -> PlantParameters:
@@ -330,75 +298,24 @@ def plant_parameters_from_node(node) -> PlantParameters:
         Naming the parameter and the reason.
 
     """
-    data = {}
-    for f in fields(PlantParameters):
-        if f.name == 'imu':
-            continue
-        data[f.name] = from_ros_value(node.get_parameter(f.name).value, f.default)
-    imu = {
-        f.name: from_ros_value(node.get_parameter(f'imu.{f.name}').value, f.default)
-        for f in fields(ImuParameters)
-    }
-    data['imu'] = imu
+    data = dataclass_values(node, PlantParameters)
+    data['imu'] = dataclass_values(node, ImuParameters, 'imu.')
     return PlantParameters.from_dict(data)
 
 
 # ---- mounting and plane -------------------------------------------------------------------
+def mounting_declarations() -> List[Tuple[str, Any, ParameterDescriptor]]:
+    """Return ``[(ros_name, default, descriptor)]`` of ``plane`` and ``imu.axis``, ``.sign``..."""
+    return [
+        (parameter_prefix(name) + name, value, d)
+        for name, value, d in dataclass_declarations(MountingSettings)
+    ]
+
+
 def declare_mounting_parameters(node) -> None:
     """Declare ``plane`` and ``imu.axis``, ``.sign``, ``.up_axis``, ``.remove_gravity``."""
-    S, I, B = (
-        ParameterType.PARAMETER_STRING,
-        ParameterType.PARAMETER_INTEGER,
-        ParameterType.PARAMETER_BOOL,
-    )
-    node.declare_parameter(
-        'plane',
-        'frontal',
-        descriptor(
-            "balance plane: 'frontal' (roll about x) or 'sagittal' (pitch about y)",
-            read_only=True,
-            type_=S,
-        ),
-    )
-    node.declare_parameter(
-        'imu.axis',
-        '',
-        descriptor(
-            "IMU axis the plane's rotation is about: 'x', 'y', 'z'; empty = x for frontal, y for "
-            'sagittal',
-            read_only=True,
-            type_=S,
-        ),
-    )
-    node.declare_parameter(
-        'imu.sign',
-        1,
-        descriptor(
-            '+1 if a positive model angle is a positive rotation about imu.axis, -1 if negative '
-            '(e.g. IMU turned 180 deg about z)',
-            '',
-            -1,
-            1,
-            read_only=True,
-            type_=I,
-        ),
-    )
-    node.declare_parameter(
-        'imu.up_axis',
-        'z',
-        descriptor(
-            'IMU axis pointing along the torso away from the joint', read_only=True, type_=S
-        ),
-    )
-    node.declare_parameter(
-        'imu.remove_gravity',
-        True,
-        descriptor(
-            'decode a_m = f·t + g sin(phi_m) (the IMU reports specific force incl. gravity)',
-            read_only=True,
-            type_=B,
-        ),
-    )
+    for name, value, d in mounting_declarations():
+        node.declare_parameter(name, value, d)
 
 
 def mounting_from_node(node, length: float, gravity: float):
@@ -411,20 +328,13 @@ def mounting_from_node(node, length: float, gravity: float):
         Naming the parameter.
 
     """
-    plane = node.get_parameter('plane').value
-    if plane not in PLANE_TORQUE_AXIS:
-        raise ImuFrameError(f"plane: expected 'frontal' or 'sagittal', got {plane!r}")
-    kwargs = {
-        'sign': node.get_parameter('imu.sign').value,
-        'length': float(length),
-        'gravity': float(gravity),
-        'remove_gravity': node.get_parameter('imu.remove_gravity').value,
-        'up_axis': node.get_parameter('imu.up_axis').value,
-    }
-    axis = node.get_parameter('imu.axis').value
-    if axis:
-        kwargs['axis'] = axis
-    return ImuMounting.for_plane(plane, **kwargs), plane
+    settings = MountingSettings(
+        **{
+            f.name: node.get_parameter(parameter_prefix(f.name) + f.name).value
+            for f in fields(MountingSettings)
+        }
+    )
+    return settings.mounting(length, gravity), settings.plane
 
 
 __all__ = [
@@ -437,8 +347,10 @@ __all__ = [
     'declare_scheme_parameters',
     'descriptor',
     'from_ros_value',
+    'mounting_declarations',
     'mounting_from_node',
     'ParameterError',
+    'plant_declarations',
     'plant_parameters_from_node',
     'scheme_declarations',
     'scheme_parameters_from_values',

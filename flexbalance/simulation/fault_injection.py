@@ -12,14 +12,17 @@ from __future__ import annotations
 
 from collections import deque
 from dataclasses import dataclass
-import math
 from typing import Optional, Tuple
 
 import numpy as np
 
 from ..errors import SafetyError
+from ..units import check_fields, param
 
 __all__ = ['FaultConfig', 'FaultModel']
+
+
+_SIGNALS = 'rad, rad/s, m/s²'
 
 
 @dataclass(frozen=True)
@@ -27,58 +30,35 @@ class FaultConfig:
     """
     Faults the plant injects into its IMU stream (all off by default).
 
-    drop_probability : probability of dropping each sample (independent).
-    burst_probability : probability per sample that a drop burst starts.
-    burst_length : samples per burst.
-    latency : extra delay of every sample, s (rounded to whole samples).
-    bias_time, bias : from ``bias_time`` s on, ``bias`` (rad, rad/s, m/s²) is added.
-    noise_time, noise_duration, noise_std : Gaussian noise of std ``noise_std`` (rad, rad/s,
-        m/s²) added over ``[noise_time, noise_time + noise_duration)`` s.
-    stuck_time, stuck_duration : the measurement is frozen at its value at ``stuck_time`` over
-        ``[stuck_time, stuck_time + stuck_duration)`` s (stamps keep advancing).
-    Negative times mean "never".
+    Each field states its unit, range and meaning once, in its :func:`~flexbalance.units.param`
+    declaration (the plant node's ``faults.*`` parameters are generated from them); a negative
+    time means "never".  A stuck sensor keeps its value while the stamps keep advancing.
     """
 
-    drop_probability: float = 0.0
-    burst_probability: float = 0.0
-    burst_length: int = 0
-    latency: float = 0.0
-    bias_time: float = -1.0
-    bias: Tuple[float, float, float] = (0.0, 0.0, 0.0)
-    noise_time: float = -1.0
-    noise_duration: float = 0.0
-    noise_std: Tuple[float, float, float] = (0.0, 0.0, 0.0)
-    stuck_time: float = -1.0
-    stuck_duration: float = 0.0
+    drop_probability: float = param(
+        0.0, '', 'probability of dropping each IMU sample (independent)', 0.0, 1.0
+    )
+    burst_probability: float = param(
+        0.0, '', 'probability per sample that a drop burst starts', 0.0, 1.0
+    )
+    burst_length: int = param(0, 'samples', 'samples per drop burst', 0, 10**9)
+    latency: float = param(
+        0.0, 's', 'extra delay of every IMU message (rounded to whole samples)', 0.0
+    )
+    bias_time: float = param(-1.0, 's', 'time of a sensor bias step (< 0 = never)')
+    bias: Tuple[float, float, float] = param(
+        (0.0, 0.0, 0.0), _SIGNALS, 'bias step added to (phi_m, dphi_m, a_m) from bias_time'
+    )
+    noise_time: float = param(-1.0, 's', 'start of a noise burst (< 0 = never)')
+    noise_duration: float = param(0.0, 's', 'length of the noise burst', 0.0)
+    noise_std: Tuple[float, float, float] = param(
+        (0.0, 0.0, 0.0), _SIGNALS, 'std of the Gaussian noise burst on (phi_m, dphi_m, a_m)', 0.0
+    )
+    stuck_time: float = param(-1.0, 's', 'time the sensor freezes at its value (< 0 = never)')
+    stuck_duration: float = param(0.0, 's', 'how long it stays stuck', 0.0)
 
     def __post_init__(self):
-        for name in ('drop_probability', 'burst_probability'):
-            v = getattr(self, name)
-            if not (isinstance(v, (int, float)) and 0.0 <= v <= 1.0):
-                raise SafetyError(f'faults.{name}: expected a probability in [0, 1], got {v!r}')
-        if (
-            isinstance(self.burst_length, bool)
-            or not isinstance(self.burst_length, int)
-            or self.burst_length < 0
-        ):
-            raise SafetyError(
-                f'faults.burst_length: expected an integer ≥ 0, got {self.burst_length!r}'
-            )
-        for name in ('latency', 'noise_duration', 'stuck_duration'):
-            v = getattr(self, name)
-            if not (isinstance(v, (int, float)) and math.isfinite(v) and v >= 0):
-                raise SafetyError(f'faults.{name}: expected a finite number ≥ 0, got {v!r}')
-        for name in ('bias_time', 'noise_time', 'stuck_time'):
-            v = getattr(self, name)
-            if not (isinstance(v, (int, float)) and math.isfinite(v)):
-                raise SafetyError(f'faults.{name}: expected a finite number, got {v!r}')
-        for name in ('bias', 'noise_std'):
-            v = tuple(float(c) for c in getattr(self, name))
-            if len(v) != 3 or not all(math.isfinite(c) for c in v):
-                raise SafetyError(f'faults.{name}: expected 3 finite numbers, got {v!r}')
-            if name == 'noise_std' and any(c < 0 for c in v):
-                raise SafetyError(f'faults.noise_std: expected values ≥ 0, got {v!r}')
-            object.__setattr__(self, name, v)
+        check_fields(self, SafetyError, 'faults.')
 
     @property
     def active(self) -> bool:
