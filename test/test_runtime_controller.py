@@ -156,6 +156,22 @@ def test_a_rejected_sample_gives_no_command_and_is_counted(case, counter):
     assert status.level == WARN and status.message == 'waiting for IMU data'
 
 
+def test_a_message_whose_bytes_are_no_imu_message_gives_no_command_and_is_counted():
+    runtime, events = runtime_of()
+
+    def read(data):
+        if data == b'garbage':
+            raise ValueError('not a sensor_msgs/Imu')
+        return (0, 0, FRAME, *fields((0.01, 0.0, 0.0)), 0.0, 0.0)
+
+    assert runtime.on_message(read, b'garbage', T0) == (None, 0, 0) and not runtime.answered
+    assert runtime.counts['rejected_undecodable'] == 1 and runtime.counts['samples'] == 0
+    assert any('not a sensor_msgs/Imu' in line for line in events.warnings)
+    expected, _ = runtime_of()
+    u = send(expected, 0, (0.01, 0.0, 0.0))
+    assert runtime.on_message(read, b'imu', T0) == (u, 0, 0) and runtime.answered
+
+
 def test_a_rejected_sample_after_valid_ones_is_named_in_the_next_status_only():
     runtime, _ = runtime_of()
     for k in range(3):

@@ -33,6 +33,7 @@ from sensor_msgs.msg import Imu, JointState
 
 from . import qos
 from .controller_settings import (
+    ControllerSettings,
     declare_controller_parameters,
     safety_config_from_node,
     SchemeBuilder,
@@ -41,7 +42,7 @@ from .controller_settings import (
 from .diagnostics import DiagnosticsPublisher, to_diagnostic
 from .excitation_output import ExcitationOutput
 from .imu_input import imu_input_from_node
-from .messages import ImuReader, SerializedCommand, UndecodableMessage
+from .messages import ImuReader, SerializedCommand
 from .rclpy_compat import NamedReasons, parameter_overrides
 from .ros_params import mounting_from_node
 from .runner import destroyed_if_it_cannot_start, run_nodes
@@ -54,9 +55,11 @@ from ..safety.checks import SafetyError
 from ..safety.supervisor import SafeController
 from ..schemes.base import SchemeParameterError
 from ..topics import PLANE_TORQUE_AXIS, Schedule, stamp_ns
+from ..units import writable_names
 
 DIAGNOSTIC_NAME = 'flexbalance/controller'  # the name of its DiagnosticStatus
-RUNTIME_SETTINGS = ('timeout', 'timeout_action')
+# the writable settings besides the scheme (swapped by SchemeBuilder): copied into the runtime
+RUNTIME_SETTINGS = tuple(n for n in writable_names(ControllerSettings) if n != 'scheme')
 
 __all__ = ['COST_KEYS', 'ControllerNode', 'DIAGNOSTIC_NAME', 'main']
 
@@ -204,16 +207,8 @@ class ControllerNode(NamedReasons, Node):
         """Answer one IMU sample, ``data`` the serialised ``sensor_msgs/Imu`` (raw take)."""
         start = perf_counter_ns()
         runtime = self.runtime
-        if runtime.imu_conflict:
-            self.counts['ignored_samples'] += 1  # the safe state holds: the watchdog commands
-            return
-        try:
-            sec, nanosec, frame_id, q, w, f, cov_o, cov_w = self._read_imu(data)
-        except UndecodableMessage as exc:  # no command: the watchdog acts as for silence
-            self.safe.reject('rejected_undecodable', str(exc))
-            return
         now = self._clock.now().nanoseconds if self._sim_time else time_ns()
-        u = runtime.on_sample(sec, nanosec, frame_id, q, w, f, cov_o, cov_w, now)
+        u, sec, nanosec = runtime.on_message(self._read_imu, data, now)
         if u is not None:
             if runtime.answered:  # the excitation, before the final clamp ±T_max
                 u = self.excitation.add(sec * 1_000_000_000 + nanosec, u, sec, nanosec)

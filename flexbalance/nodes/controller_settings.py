@@ -13,7 +13,6 @@ them (:mod:`.ros_params`); the dataclasses validate the values.
 from __future__ import annotations
 
 from dataclasses import dataclass
-import math
 
 from rcl_interfaces.msg import ParameterType
 
@@ -36,18 +35,15 @@ from ..model.parameters import (
     ParameterError,
     PlantParameters,
 )
-from ..safety.checks import PhysicalBounds, SafetyConfig
+from ..safety.checks import COMMAND_TIMEOUT_ACTIONS, PhysicalBounds, SafetyConfig
 from ..safety.sources import SWITCH_TIMEOUT_RANGE_S, SWITCH_TIMEOUT_S
 from ..safety.stamps import StampPolicy
 from ..schemes.base import SchemeParameterError
 from ..schemes.registry import scheme_class, scheme_names
 from ..simulation.excitation import ExcitationSettings
 from ..tuning.stability import check_stable_with_margin
-from ..units import param
+from ..units import check_fields, param
 
-TIMEOUT_ACTIONS = ('zero', 'hold')
-# set at run time (ros2 param set); every other controller parameter is read-only
-RUNTIME_PARAMETERS = ('scheme', 'timeout', 'timeout_action')
 # why use_sim_time cannot change at run time (docs/NODES.md)
 USE_SIM_TIME_FIXED = (
     'use_sim_time: fixed at start (the stamp checks and the IMU watchdog count on one clock '
@@ -59,18 +55,22 @@ USE_SIM_TIME_FIXED = (
 class ControllerSettings:
     """The controller node's own parameters (scheme gains and safety limits aside)."""
 
+    # writable: set at run time (ros2 param set); every other setting here is read-only
     scheme: str = param(
-        'pd_plus', '', f'active balance scheme; one of {", ".join(scheme_names())}'
+        'pd_plus', '', f'active balance scheme; one of {", ".join(scheme_names())}',
+        writable=True,
     )
     plant_config: str = param(
         '', '', 'plant parameter file the schemes are designed for; empty = installed '
         'config/plant.yaml'
     )
     timeout: float = param(
-        0.1, 's', 'no valid IMU sample for this long → timeout_action', 0.001, 60.0
+        0.1, 's', 'no valid IMU sample for this long → timeout_action', 0.001, 60.0,
+        writable=True,
     )
     timeout_action: str = param(
-        'zero', '', "on IMU timeout: 'zero' torque or 'hold' the last command"
+        'zero', '', "on IMU timeout: 'zero' torque or 'hold' the last command",
+        choices=COMMAND_TIMEOUT_ACTIONS, writable=True,
     )
     frame_id: str = param('base_link', '', 'header.frame_id of the command')
     diagnostics_period: float = param(
@@ -104,15 +104,7 @@ class ControllerSettings:
     )
 
     def __post_init__(self):
-        t = self.timeout
-        if not (isinstance(t, (int, float)) and math.isfinite(t) and t > 0):
-            raise ParameterError(
-                f'timeout: must be a positive number of seconds, got {self.timeout}'
-            )
-        if self.timeout_action not in TIMEOUT_ACTIONS:
-            raise ParameterError(
-                f'timeout_action: expected one of {TIMEOUT_ACTIONS}, got {self.timeout_action!r}'
-            )
+        check_fields(self, ParameterError)
         for name in ('frame_id', 'imu_frame_id'):
             if '\0' in getattr(self, name):  # a ROS string ends at a NUL: rclpy would cut it
                 raise ParameterError(f'{name}: must not hold a NUL character')
@@ -175,7 +167,7 @@ def declare_controller_parameters(node, plant: PlantParameters | None = None):
         An override naming no parameter (with ``strict_parameters``), an invalid setting.
 
     """
-    declare_dataclass(node, ControllerSettings, writable=RUNTIME_PARAMETERS)
+    declare_dataclass(node, ControllerSettings)
     declare_mounting_parameters(node)
     if plant is None:
         plant, source = load_plant(

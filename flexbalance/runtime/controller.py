@@ -124,6 +124,22 @@ class ControllerRuntime:
         self._status_time = monotonic()
 
     # ---- the loop (hot path) -------------------------------------------------------------------
+    def on_message(self, read, data, now_ns):
+        """
+        Answer one serialised IMU message: return ``(command or None, sec, nanosec)``.
+
+        ``read(data)`` returns the fields :meth:`on_sample` takes (stamp first) or raises a
+        ``ValueError`` for bytes that are no IMU message: those are rejected and counted
+        (``rejected_undecodable``) and get no command — the watchdog acts as for silence.
+        """
+        try:
+            fields = read(data)
+        except ValueError as exc:
+            self.answered = False
+            self.safe.reject('rejected_undecodable', str(exc))
+            return NO_COMMAND, 0, 0
+        return self.on_sample(*fields, now_ns), fields[0], fields[1]
+
     def on_sample(self, sec, nanosec, frame_id, q, w, f, cov_o, cov_w, now_ns):
         """Answer one IMU sample: return the command to send (stamped as the sample) or None."""
         self.answered = False
