@@ -158,6 +158,8 @@ def check_tuple(f, value, n, error, prefix=''):
 
 
 def _number(name, md, value, error):
+    if isinstance(value, np.ndarray) and value.ndim == 0:  # a scalar numpy computed
+        value = value.item()
     if isinstance(value, (bool, np.bool_)) or not isinstance(
         value, (int, float, np.integer, np.floating)
     ):
