@@ -7,6 +7,8 @@
 #   make lock       re-resolve the newest versions into constraints.txt (then run make test)
 #   make bench      every benchmarks/*.py in turn (from the checkout: they import tools/)
 #   make presets    re-tune every scheme's shipped `robust` preset (docs/TUNING.md; ~1 h)
+#   make config     regenerate config/plant*.yaml and the docs' parameter tables from the
+#                   parameter declarations (test/test_parameter_files.py checks them)
 #   make clean      generated files (keeps .venv);  make distclean  also removes .venv
 
 PYTHON ?= python3
@@ -21,7 +23,7 @@ REQUIREMENTS := -e '.[ros,test]' colcon-common-extensions
 BENCHMARKS := $(sort $(wildcard benchmarks/*.py))
 export PIP_DISABLE_PIP_VERSION_CHECK := 1
 
-.PHONY: run test test-quick lock bench presets install clean distclean
+.PHONY: run test test-quick lock bench presets config install clean distclean
 
 run: $(STAMP)
 	$(VENV)/bin/flexbalance demo --out $(OUT)
@@ -50,6 +52,10 @@ bench: $(STAMP)
 	@if [ -z "$(BENCHMARKS)" ]; then echo "make bench: no benchmarks/*.py found" >&2; exit 1; fi
 	@set -e; for script in $(BENCHMARKS); do \
 		echo ">>> $(VENV_PYTHON) $$script"; PYTHONPATH=$(CURDIR) $(VENV_PYTHON) $$script; done
+
+# The parameter files and tables written from the declarations (tools/parameter_files.py).
+config: $(STAMP)
+	PYTHONPATH=$(CURDIR) $(VENV_PYTHON) tools/parameter_files.py
 
 # Each scheme's `robust` preset: the tuner's verified result on the ±20 % box (seed 0, fast
 # budget), written where the package ships it. SCHEMES=... limits the run to some schemes.

@@ -43,7 +43,7 @@ class PdPlus(Scheme):
     description = "PD with gravity compensation (LOLA's controller)"
     Parameters = PdPlusParameters
     presets = {
-        'nominal': {'k_p': 1250.0, 'k_d': 260.0},  # LOLA's previous tuning
+        'nominal': {},  # LOLA's previous tuning: the field defaults
         'aggressive': {'k_p': 2200.0, 'k_d': 390.0},  # defines the requirements of SPEC §4
     }
     default_preset = 'nominal'
