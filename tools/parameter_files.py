@@ -207,6 +207,8 @@ def render_table(declarations) -> str:
     rows = ['| parameter | default | meaning [unit] | values |', '|---|---|---|---|']
     for name, value, d in declarations:
         text, values = (t.replace('|', '\\|') for t in (d.description, d.additional_constraints))
+        if not d.read_only:
+            text += ' (writable at run time)'
         rows.append(f'| `{name}` | `{yaml_value(value)}` | {text} | {values} |')
     return '\n'.join(rows) + '\n'
 
@@ -231,9 +233,12 @@ def files(configs=None):
     tables = {
         (REPO / 'docs' / 'MODEL.md', 'plant parameters'): configs['plant.yaml'][2],
         (REPO / 'docs' / 'NODES.md', 'plant node parameters'): configs['plant_node.yaml'][2],
+        (REPO / 'docs' / 'NODES.md', 'controller parameters'): configs['controller.yaml'][2],
+        (REPO / 'docs' / 'NODES.md', 'metrics parameters'): configs['metrics.yaml'][2],
     }
     for (path, name), declarations in tables.items():
-        out[path] = with_table(path.read_text(), name, render_table(declarations), path)
+        text = out.get(path) or path.read_text()
+        out[path] = with_table(text, name, render_table(declarations), path)
     return out
 
 
