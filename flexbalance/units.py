@@ -154,21 +154,30 @@ def check_tuple(f, value, n, error, prefix=''):
         raise error(f'{name}: expected a list of {n} numbers, got {value!r}') from None
     if len(seq) != n:
         raise error(f'{name}: expected {n} values, got {len(seq)}')
-    return tuple(_number(f'{name}[{i}]', f.metadata, x, error) for i, x in enumerate(seq))
+    return tuple(_number(name, f.metadata, x, error, i) for i, x in enumerate(seq))
 
 
-def _number(name, md, value, error):
-    if isinstance(value, np.ndarray) and value.ndim == 0:  # a scalar numpy computed
-        value = value.item()
-    if isinstance(value, (bool, np.bool_)) or not isinstance(
-        value, (int, float, np.integer, np.floating)
-    ):
-        raise error(f'{name}: expected a number, got {value!r}')
-    v = float(value)
-    if not math.isfinite(v):
-        raise error(f'{name}: must be finite, got {value!r}')
-    check_range(name, md, v, error)
-    return v
+def _number(name, md, value, error, index=None):
+    # plant variants and designs build many parameter sets: the plain float's path is short,
+    # and the name is only formatted for an error
+    if type(value) is not float:
+        if isinstance(value, np.ndarray) and value.ndim == 0:  # a scalar numpy computed
+            value = value.item()
+        if isinstance(value, (bool, np.bool_)) or not isinstance(
+            value, (int, float, np.integer, np.floating)
+        ):
+            raise error(f'{_label(name, index)}: expected a number, got {value!r}')
+        value = float(value)
+    if not math.isfinite(value):
+        raise error(f'{_label(name, index)}: must be finite, got {value!r}')
+    lo, hi = md.get('min'), md.get('max')
+    if (lo is not None and value <= lo) or (hi is not None and value >= hi):
+        check_range(_label(name, index), md, value, error)
+    return value
+
+
+def _label(name, index):
+    return name if index is None else f'{name}[{index}]'
 
 
 def check_range(name, md, v, error):
