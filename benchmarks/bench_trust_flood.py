@@ -32,22 +32,25 @@ sys.path.insert(0, str(REPO / 'tools'))
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 
 from bench_ros_loop import cpu_seconds  # noqa: E402
+from flexbalance.nodes.source_take import TAKE_ENVIRONMENT  # noqa: E402, I100
 from ros_domain import lease_domain  # noqa: E402
 
 
-def run(flood_topic, duration, flood_start, flood_seconds, scheme):
+def run(flood_topic, duration, flood_start, flood_seconds, scheme, take, realtime):
     """Run plant + controller (+ the flood); return the plant's statistics and the flood's."""
     with lease_domain() as lease, tempfile.TemporaryDirectory() as tmp:
         env = dict(os.environ, ROS_DOMAIN_ID=str(lease.domain_id), PYTHONPATH=str(REPO))
+        env[TAKE_ENVIRONMENT] = take
+        shipped = ['--params-file', str(REPO / 'config' / 'realtime.yaml')] if realtime else []
         stats = Path(tmp) / 'stats.json'
         common = {'env': env, 'cwd': REPO, 'start_new_session': True}
         ctrl = subprocess.Popen(
-            [sys.executable, '-m', 'flexbalance.nodes.controller_node', '--ros-args',
+            [sys.executable, '-m', 'flexbalance.nodes.controller_node', '--ros-args', *shipped,
              '--log-level', 'error', '-p', f'scheme:={scheme}', '-p', 'imu_source:=plant'],
             **common,
         )
         plant = subprocess.Popen(
-            [sys.executable, '-m', 'flexbalance.nodes.plant_node', '--ros-args',
+            [sys.executable, '-m', 'flexbalance.nodes.plant_node', '--ros-args', *shipped,
              '--log-level', 'error', '-p', f'stats_file:={stats}',
              '-p', f'max_samples:={int(duration * 1000)}', '-p', 'command_source:=/controller'],
             **common,
@@ -97,21 +100,30 @@ def main(argv=None) -> int:
     ap.add_argument('--flood-start', type=float, default=3.0, help='s after the start')
     ap.add_argument('--runs', default='none,imu,command')
     ap.add_argument('--scheme', default='pd_plus')
+    ap.add_argument('--take', default='thread,executor',
+                    help='where the trusted inputs are taken: thread (the compiled fast path), '
+                    "executor (every sample on the executor's thread), side by side")
+    ap.add_argument('--realtime', action='store_true',
+                    help='plant and controller with config/realtime.yaml (SCHED_FIFO, a core '
+                    'each)')
     ap.add_argument('--json')
     args = ap.parse_args(argv)
     results = {}
-    for name in args.runs.split(','):
-        print(f'running {name} ...', file=sys.stderr, flush=True)
-        results[name] = run(
-            None if name == 'none' else name, args.duration, args.flood_start, args.flood,
-            args.scheme,
-        )
-    print(f'load (uptime): {os.getloadavg()[0]:.2f}')
+    for take in args.take.split(','):
+        for name in args.runs.split(','):
+            print(f'running {name} ({take}) ...', file=sys.stderr, flush=True)
+            results[f'{name} ({take})'] = run(
+                None if name == 'none' else name, args.duration, args.flood_start, args.flood,
+                args.scheme, take, args.realtime,
+            )
+    print(f'load (uptime): {os.getloadavg()[0]:.2f}; realtime.yaml: {args.realtime}')
     print('| flood | rate kHz | samples | answered % | lost | late | max |φ| ° | CPU plant % '
           '| CPU controller % |')
     print('|---|---|---|---|---|---|---|---|---|')
     for name, r in results.items():
-        answered = 100.0 * r.get('commands_answered', 0) / max(r.get('samples', 1), 1)
+        # of the samples from the first answered one on (the start-up is not the flood's)
+        since_first = r.get('samples', 0) - (r.get('first_answered_sample') or 0)
+        answered = 100.0 * r.get('commands_answered', 0) / max(since_first, 1)
         print(
             f"| {name} | {r.get('rate_hz', 0) / 1e3:.1f} | {r.get('samples')} | "
             f"{answered:.2f} | {r.get('samples_lost')} | {r.get('deadline_misses')} | "

@@ -29,6 +29,7 @@ from flexbalance.imu.frames import encode, ImuMounting  # noqa: E402
 from flexbalance.model.parameters import PlantParameters  # noqa: E402
 from flexbalance.nodes.inprocess import InProcessLoop  # noqa: E402
 from flexbalance.nodes.messages import fill_imu_message, ns_to_stamp, set_torque  # noqa: E402
+from flexbalance.nodes.source_take import TAKE_ENVIRONMENT  # noqa: E402
 from flexbalance.schemes import make_scheme  # noqa: E402
 from flexbalance.simulation import simulate, step_scenario  # noqa: E402
 from geometry_msgs.msg import WrenchStamped  # noqa: E402
@@ -141,8 +142,14 @@ def test_the_loop_balances_on_its_trusted_streams_whatever_another_participant_s
     assert named and all(d.level == DiagnosticStatus.WARN for d in named)
 
 
-@pytest.mark.parametrize('topic', ['imu', 'command'])
-def test_a_flood_by_another_process_is_dropped_and_never_used(topic, undisturbed):
+@pytest.mark.parametrize('topic, take', [
+    ('imu', 'thread'), ('command', 'thread'), ('imu', 'executor'),
+])
+def test_a_flood_by_another_process_is_dropped_and_never_used(
+    topic, take, undisturbed, monkeypatch
+):
+    # thread: the compiled fast path; executor: every sample on the executor's thread
+    monkeypatch.setenv(TAKE_ENVIRONMENT, take)
     flood_seconds = 3.0
     # held at START while the flood starts, the trusted writers are silent for longer than
     # their timeouts: named, so that the flooder never qualifies (first seen, it would)

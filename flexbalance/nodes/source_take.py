@@ -25,6 +25,7 @@ docs/RELIABILITY.md "Trust model".
 from __future__ import annotations
 
 import ctypes
+import os
 from time import time_ns
 
 from rclpy.waitable import NumberOfEntities, Waitable
@@ -36,6 +37,9 @@ from ..safety.sources import GID_BYTES, TrustedSource
 RCL_RET_OK = 0
 RCL_RET_SUBSCRIPTION_TAKE_FAILED = 401
 MAX_TAKES_PER_WAKE = 1024  # a bound on one wake; what is left is taken at the next
+# 'executor' takes on the executor's thread even where the reader thread is available (to
+# compare the two side by side: benchmarks/bench_trust_flood.py)
+TAKE_ENVIRONMENT = 'FLEXBALANCE_SOURCE_TAKE'
 
 
 class _Allocator(ctypes.Structure):
@@ -133,10 +137,20 @@ class SourceCheckedSubscription:
         the system clock in Fast DDS); True to pass the sample on.
     callback : callable (bytes) -> None
         Called with an admitted sample's serialised bytes.
+    policy : TrustedSource, optional
+        ``admit``'s policy: given, the samples are taken by a :class:`.source_pump.SourcePump`
+        thread where numba is installed (known foreign samples dropped in compiled code), else
+        on the executor's thread.
+
+    Attributes
+    ----------
+    pump : SourcePump or None
+        The reader thread, or None (taken on the executor's thread; ``pump_unavailable`` says
+        why).
 
     """
 
-    def __init__(self, node, msg_type, topic, qos_profile, admit, callback):
+    def __init__(self, node, msg_type, topic, qos_profile, admit, callback, policy=None):
         from rclpy.impl.implementation_singleton import rclpy_implementation as _rclpy
         from rclpy.type_support import check_is_valid_msg_type
 
@@ -164,9 +178,15 @@ class SourceCheckedSubscription:
             ctypes.byref(self._info), None,
         )
         self._buffer_at, self._buffer = None, None
-        self._waitable = _Wakeup(node.default_callback_group, self.handle, self._drain)
-        node.add_waitable(self._waitable)
-        self._node = node
+        self._node, self._waitable = node, None
+        self.pump, self.pump_unavailable = None, 'no policy given'
+        if policy is not None:
+            self.pump, self.pump_unavailable = _started_pump(
+                node, lib, self.handle, self._message, policy, callback
+            )
+        if self.pump is None:
+            self._waitable = _Wakeup(node.default_callback_group, self.handle, self._drain)
+            node.add_waitable(self._waitable)
 
     def get_publisher_count(self) -> int:
         """Return how many writers are matched."""
@@ -198,22 +218,54 @@ class SourceCheckedSubscription:
         """Remove the waitable and destroy the subscription (idempotent)."""
         if self._node is None:
             return
-        self._node.remove_waitable(self._waitable)
+        if self.pump is not None:
+            self.pump.stop()
+        else:
+            self._node.remove_waitable(self._waitable)
         self.handle.destroy_when_not_in_use()
         self._lib.rcutils_uint8_array_fini(ctypes.byref(self._message))
         self._node = None
 
 
-def source_checked_subscription(node, msg_type, topic, qos_profile, admit, callback):
+def _started_pump(node, lib, handle, message, policy, callback):
+    """Return a running :class:`.source_pump.SourcePump` and '', or None and why not."""
+    if os.environ.get(TAKE_ENVIRONMENT, 'thread') == 'executor':
+        return None, f'{TAKE_ENVIRONMENT}=executor'
+    try:
+        from .source_pump import SourcePump
+
+        offset = _MessageInfo.publisher_gid.offset + _Gid.data.offset
+        return SourcePump(
+            node, lib, handle, message, policy, callback, ctypes.sizeof(_MessageInfo), offset
+        ), ''
+    except (ImportError, OSError, AttributeError, RuntimeError, TypeError) as exc:
+        return None, f'the compiled fast path is unavailable ({type(exc).__name__}: {exc})'
+
+
+def source_checked_subscription(node, msg_type, topic, qos_profile, admit, callback, policy=None):
     """
     Return a :class:`SourceCheckedSubscription` and '' or, where unavailable, None and why.
 
     Unavailable: ``librcl`` or its symbols not found, or an error setting it up.
     """
     try:
-        return SourceCheckedSubscription(node, msg_type, topic, qos_profile, admit, callback), ''
+        subscription = SourceCheckedSubscription(
+            node, msg_type, topic, qos_profile, admit, callback, policy
+        )
+        return subscription, ''
     except (OSError, AttributeError, RuntimeError, ImportError) as exc:
         return None, f'per-sample writer GID unavailable ({exc})'
+
+
+def _on_executor(node, function):
+    """Return ``function`` called as a task of the node's executor (at once if it has none)."""
+    def call():
+        executor = node.executor
+        if executor is None:
+            function()
+        else:
+            executor.create_task(function)
+    return call
 
 
 class TrustedInput:
@@ -263,8 +315,12 @@ class TrustedInput:
             log=warn, info=node.get_logger().info, report=report, **policy,
         )
         self.subscription, self.unavailable = source_checked_subscription(
-            node, msg_type, name, qos_profile, self.trust.admit, callback
+            node, msg_type, name, qos_profile, self.trust.admit, callback, self.trust
         )
+        if getattr(self.subscription, 'pump', None) is not None:
+            # admit runs on the reader thread: what it triggers runs on the executor's, in order
+            self.trust.report = _on_executor(node, self.trust.report)
+            self.trust.on_switch = _on_executor(node, self.trust.on_switch)
         if self.subscription is None:
             self.trust = None
             node.get_logger().warn(

@@ -255,7 +255,7 @@ class LoopMonitor:
         out.update(percentile_values('latency', self._latency_ns.values(), 1e-3))
         out.update(percentile_values('publish_delay', self._delay_ns.values(), 1e-3))
         out['commands_answered'] = self._answered_count
-        first = self._first_answered
+        first = out['first_answered_sample'] = self._first_answered
         unpublished = self.counts['not_published'] + self.counts['skipped']
         since = now_ns - int(IN_FLIGHT_S * 1e9)
         in_flight = sum(1 for t, done, _ in self._sent_at.values() if not done and t > since)

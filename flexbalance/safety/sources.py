@@ -14,7 +14,8 @@ passes the writer's GID (16 bytes, from rcl) to :meth:`TrustedSource.admit`:
   only one the name allows); the switch is logged and ``on_switch`` called (the controller
   restarts its per-stream state: stamp checks, scheme).
 
-Pure: no ROS; the node takes, the policy decides.  docs/RELIABILITY.md "Trust model".
+Pure: no ROS; the node takes, the policy decides.  The status methods may be called from another
+thread than :meth:`admit` (they read snapshots of ``foreign``).  docs/RELIABILITY.md "Trust model".
 """
 
 from __future__ import annotations
@@ -147,6 +148,16 @@ class TrustedSource:
             entry[1] += 1
         return False
 
+    def absorb(self, gid: bytes, dropped: int) -> None:
+        """
+        Count ``dropped`` samples of the known foreign writer ``gid``, dropped by a fast path.
+
+        ``b''``: the writers beyond the named ones.  Only samples :meth:`admit` would have
+        dropped alike, counted before its next call.
+        """
+        self.counts[self._dropped] += dropped
+        self.foreign.setdefault(gid, ['(more writers)', 0])[1] += dropped
+
     # ---- the rare events -----------------------------------------------------------------------
     def _eligible(self, gid, now_ns):
         if not self.source:
@@ -199,7 +210,7 @@ class TrustedSource:
     def foreign_names(self, now_ns: int) -> list:
         """Return the foreign writers seen, as 'name (gid): n dropped' (names looked up again)."""
         out = []
-        for gid, entry in self.foreign.items():
+        for gid, entry in list(self.foreign.items()):
             if gid and not entry[0]:
                 entry[0] = self.name_of(gid, now_ns)
             out.append(f'{entry[0] or "?"} ({gid_text(gid) if gid else "…"}): {entry[1]} dropped')
@@ -207,11 +218,11 @@ class TrustedSource:
 
     def recent_foreign(self, also=()) -> list:
         """Return ``also`` and the names of the writers dropped from since the last call."""
-        names = list(also)
-        for gid, (name, dropped) in self.foreign.items():
+        names, foreign = list(also), list(self.foreign.items())
+        for gid, (name, dropped) in foreign:
             if dropped > self._reported.get(gid, 0) and (name or gid.hex()) not in names:
                 names.append(name or gid.hex())
-        self._reported = {gid: entry[1] for gid, entry in self.foreign.items()}
+        self._reported = {gid: entry[1] for gid, entry in foreign}
         return names
 
     def trusted_text(self) -> str:

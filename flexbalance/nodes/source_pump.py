@@ -1,0 +1,140 @@
+"""
+The source check's fast path: a reader thread that drops known foreign samples in compiled code.
+
+Under a flood the work per foreign sample decides whether the trusted loop keeps its rate.  On
+the executor's path every sample costs the executor's own Python plumbing (in the
+EventsExecutor, a Task per sample of a Waitable), before any check.  Here a thread of the node
+waits on the subscription and takes from it in a numba function that runs without the GIL
+(:func:`pump`): a sample of a writer the policy already drops — a known foreign GID, while the
+trusted writer is live — is counted there and never reaches Python; the trusted writer's
+samples and every undecided one (a new writer, the trusted one silent for the timeout) return
+to the thread, which asks the policy (:class:`~flexbalance.safety.sources.TrustedSource`) and
+hands an admitted sample to the node's executor (``create_task``), so that the node's callbacks
+stay on the executor's thread, in arrival order.  :func:`classify` is the decision; it drops
+exactly the samples the policy would drop and count (a test compares the two).
+
+Pointers, and the rcl functions' addresses, are passed to numba as 64-bit integers (the width
+of a pointer on every platform the wheels exist for), so the compiled code is cached on disk.
+docs/RELIABILITY.md "Trust model".
+"""
+
+from __future__ import annotations
+
+import ctypes
+import threading
+from time import time_ns
+
+import numpy as np
+
+from .source_filter import FastPath, GID_BYTES, pump_samples, RECEIVED_WORD, SAMPLE, STOP
+
+EXECUTOR_WAIT_S = 0.01  # polled until the node is added to an executor
+
+
+def _addresses(lib):
+    """Return the addresses of the rcl calls the pump makes (take, clear, add, wait)."""
+    names = ('rcl_take_serialized_message', 'rcl_wait_set_clear', 'rcl_wait_set_add_subscription',
+             'rcl_wait')
+    return [ctypes.cast(getattr(lib, name), ctypes.c_void_p).value for name in names]
+
+
+class SourcePump:
+    """
+    A node's reader thread for one source-checked subscription.
+
+    Parameters
+    ----------
+    node : rclpy.node.Node
+        Its executor runs the admitted samples' callback.
+    lib : ctypes.CDLL
+        The ``librcl`` rclpy loaded.
+    handle : rclpy subscription handle
+        Registered with no executor.
+    message : ctypes structure
+        The take's ``rcutils_uint8_array_t``.
+    trust : TrustedSource
+        The policy; only this thread calls ``admit`` and ``absorb``.
+    callback : callable (bytes) -> None
+        Called on the executor's thread with an admitted sample's bytes.
+    info_size, gid_offset : int
+        Bytes of ``rmw_message_info_t``, and where its GID bytes start.
+
+    Attributes
+    ----------
+    deliver : callable (bytes) -> None
+        What is done with an admitted sample (default: ``callback`` as a task of the node's
+        executor).
+    take_errors : int
+        rcl errors of the take or the wait.
+
+    """
+
+    def __init__(self, node, lib, handle, message, trust, callback, info_size, gid_offset):
+        from rclpy.impl.implementation_singleton import rclpy_implementation as _rclpy
+
+        self._pump = pump_samples
+        self._node, self._handle, self._message = node, handle, message
+        self._trust, self._callback, self._offset = trust, callback, gid_offset
+        self._wait_set = _rclpy.WaitSet(1, 0, 0, 0, 0, 0, node.context.handle)
+        self.fast = FastPath(info_size)
+        self._pointers = np.array([
+            handle.pointer, self._wait_set.pointer, ctypes.addressof(message),
+            self.fast.words.ctypes.data, *_addresses(lib),
+        ], dtype=np.uint64)
+        self.deliver = self._to_executor
+        self.take_errors = 0
+        self._buffer_at, self._buffer = None, None
+        self.thread = threading.Thread(
+            target=self._run, name=f'source {handle.get_topic_name()}', daemon=True
+        )
+        self.thread.start()
+
+    def _run(self):
+        while self._node.executor is None and not self.fast.state[STOP]:
+            threading.Event().wait(EXECUTOR_WAIT_S)
+        with self._handle, self._wait_set:  # neither is destroyed while the pump uses it
+            while not self.fast.state[STOP]:
+                if self.step() < 0:
+                    self.take_errors += 1
+                    threading.Event().wait(EXECUTOR_WAIT_S)
+
+    def step(self) -> int:
+        """Pump until a sample is for the policy (then decide on it) or there is none."""
+        fast = self.fast
+        result = self._pump(self._pointers, fast.info, fast.words, self._offset, fast.table,
+                            fast.state, fast.counts)
+        fast.fold(self._trust)
+        if result == SAMPLE:
+            received = int(fast.words[RECEIVED_WORD]) or time_ns()
+            gid = fast.info[self._offset:self._offset + GID_BYTES].tobytes()
+            if self._trust.admit(gid, received):
+                self.deliver(self._bytes()[:self._message.buffer_length])
+            fast.sync(self._trust)
+        return result
+
+    def drain(self) -> None:
+        """Take and decide on every waiting sample on this thread (the pump stopped first)."""
+        while self.step() == SAMPLE:
+            pass
+
+    def _to_executor(self, data):
+        executor = self._node.executor
+        if executor is not None:
+            executor.create_task(self._callback, data)
+
+    def _bytes(self):
+        """Return the take buffer as a ctypes char array (rebuilt when rmw reallocated it)."""
+        where = (self._message.buffer, self._message.buffer_capacity)
+        if where != self._buffer_at:
+            self._buffer_at = where
+            self._buffer = (ctypes.c_char * where[1]).from_address(where[0])
+        return self._buffer
+
+    def stop(self, timeout: float = 1.0) -> None:
+        """Stop the thread (it notices within a wait timeout)."""
+        self.fast.state[STOP] = 1
+        if self.thread.is_alive() and self.thread is not threading.current_thread():
+            self.thread.join(timeout)
+
+
+__all__ = ['SourcePump']
