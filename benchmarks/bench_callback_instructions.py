@@ -78,7 +78,9 @@ def take_and_answer(node, mode, batch, callback, clock):
     The node publishes the batch to itself; once it is queued (every reader's history holds
     it), ``plain`` takes it as rclpy does (``take_message`` of a raw subscription) and calls the
     callback; ``checked`` runs the node's source-checked drain (rcl take with the writer's GID,
-    the trust check, the callback).  The wall clock is set to each sample's stamp as before.
+    the trust check, the callback; where the reader thread takes, its path: the compiled pump,
+    the policy, the callback, on this thread, the handoff to the executor not counted, as
+    rclpy's dispatch is not in ``plain``).  The wall clock is set to each sample's stamp.
     """
     from flexbalance.nodes import qos
     from sensor_msgs.msg import Imu
@@ -104,8 +106,13 @@ def take_and_answer(node, mode, batch, callback, clock):
         sys.call_tracing(take_all, ())
     else:
         checked = node.trusted_imu.subscription
-        checked._callback = answer_at_stamp
-        sys.call_tracing(checked._drain, ())
+        if checked.pump is None:  # taken on the executor's thread
+            checked._callback = answer_at_stamp
+            sys.call_tracing(checked._drain, ())
+        else:  # the reader thread's path, here on the counted thread: pump, policy, callback
+            checked.pump.stop()
+            checked.pump.deliver = answer_at_stamp
+            sys.call_tracing(checked.pump.drain, ())
 
 
 def count(scheme: str, calls: int, domain_id: int, workdir: str, mode: str) -> int:

@@ -5,13 +5,15 @@ Under a flood the work per foreign sample decides whether the trusted loop keeps
 the executor's path every sample costs the executor's own Python plumbing (in the
 EventsExecutor, a Task per sample of a Waitable), before any check.  Here a thread of the node
 waits on the subscription and takes from it in a numba function that runs without the GIL
-(:func:`pump`): a sample of a writer the policy already drops — a known foreign GID, while the
-trusted writer is live — is counted there and never reaches Python; the trusted writer's
-samples and every undecided one (a new writer, the trusted one silent for the timeout) return
-to the thread, which asks the policy (:class:`~flexbalance.safety.sources.TrustedSource`) and
-hands an admitted sample to the node's executor (``create_task``), so that the node's callbacks
-stay on the executor's thread, in arrival order.  :func:`classify` is the decision; it drops
-exactly the samples the policy would drop and count (a test compares the two).
+(:func:`~.source_filter.pump_samples`): a sample of a writer the policy already drops — a
+known foreign GID, while the trusted writer is live — is counted there and never reaches
+Python; the trusted writer's samples and every undecided one (a new writer, the trusted one
+silent for the timeout) return to the thread, which asks the policy
+(:class:`~flexbalance.safety.sources.TrustedSource`) and hands an admitted sample to the
+node's executor (a queue, and a task of the executor that empties it), so that the node's
+callbacks stay on the executor's thread, in arrival order.
+:func:`~.source_filter.classify_sample` is the decision; it drops exactly the samples the
+policy would drop and count (``test/test_source_filter.py`` compares the two).
 
 Pointers, and the rcl functions' addresses, are passed to numba as 64-bit integers (the width
 of a pointer on every platform the wheels exist for), so the compiled code is cached on disk.
@@ -20,15 +22,18 @@ docs/RELIABILITY.md "Trust model".
 
 from __future__ import annotations
 
+from collections import deque
 import ctypes
 import threading
 from time import time_ns
 
+import numba
 import numpy as np
 
 from .source_filter import FastPath, GID_BYTES, pump_samples, RECEIVED_WORD, SAMPLE, STOP
 
 EXECUTOR_WAIT_S = 0.01  # polled until the node is added to an executor
+HANDOVER_CAPACITY = 1000  # admitted samples waiting for the executor: as deep as the history
 
 
 def _addresses(lib):
@@ -81,7 +86,15 @@ class SourcePump:
             handle.pointer, self._wait_set.pointer, ctypes.addressof(message),
             self.fast.words.ctypes.data, *_addresses(lib),
         ], dtype=np.uint64)
+        self._pump_arguments = (
+            self._pointers, self.fast.info, self.fast.words, np.int64(gid_offset),
+            self.fast.table, self.fast.state, self.fast.counts,
+        )
+        # loaded (or compiled) now, not at the first sample: a first sample answered seconds
+        # late would teach the stamp checks a false offset
+        pump_samples.compile(tuple(numba.typeof(a) for a in self._pump_arguments))
         self.deliver = self._to_executor
+        self._queue, self._posted = deque(maxlen=HANDOVER_CAPACITY), False
         self.take_errors = 0
         self._buffer_at, self._buffer = None, None
         self.thread = threading.Thread(
@@ -101,8 +114,7 @@ class SourcePump:
     def step(self) -> int:
         """Pump until a sample is for the policy (then decide on it) or there is none."""
         fast = self.fast
-        result = self._pump(self._pointers, fast.info, fast.words, self._offset, fast.table,
-                            fast.state, fast.counts)
+        result = self._pump(*self._pump_arguments)
         fast.fold(self._trust)
         if result == SAMPLE:
             received = int(fast.words[RECEIVED_WORD]) or time_ns()
@@ -118,9 +130,21 @@ class SourcePump:
             pass
 
     def _to_executor(self, data):
-        executor = self._node.executor
-        if executor is not None:
-            executor.create_task(self._callback, data)
+        # a queue of our own: an executor's tasks need not run in the order they were made
+        # (rclpy's SingleThreadedExecutor runs the waiting ones newest first)
+        self._queue.append(data)
+        if not self._posted:
+            executor = self._node.executor
+            if executor is not None:
+                self._posted = True
+                executor.create_task(self._hand_over)
+
+    def _hand_over(self):
+        """Run the callback on each queued sample, oldest first (on the executor's thread)."""
+        self._posted = False  # before the queue is read: a sample queued from now on is posted
+        queue, callback = self._queue, self._callback
+        while queue:
+            callback(queue.popleft())
 
     def _bytes(self):
         """Return the take buffer as a ctypes char array (rebuilt when rmw reallocated it)."""
