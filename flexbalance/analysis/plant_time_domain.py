@@ -19,7 +19,41 @@ from ..model.linear import linear_model, zoh
 from ..model.parameters import ParameterError, PlantParameters
 
 TD_DIFF_STEP = 1e-6  # relative step of the time-domain fit's finite-difference Jacobian
+#: Levenberg–Marquardt iterations of the refinement at most (from a fit that is near, a few do)
+TD_MAX_ITERATIONS = 25
 OFFSET_COLUMNS = 3  # a constant offset per IMU signal, projected out with the boundary values
+
+
+def discrete_modes(plant: PlantParameters, dt):
+    """
+    Return ``(lam, gain, output)``: eigenvalues, input gains and output map of ``A_d``.
+
+    Parameters
+    ----------
+    plant : PlantParameters
+        The model.
+    dt : float
+        Sample period, s.
+
+    """
+    lm = linear_model(plant)
+    Ad, Bd = zoh(lm.A, lm.B[:, :1], dt)
+    lam, V = np.linalg.eig(Ad)
+    return lam, np.linalg.solve(V, Bd[:, 0]), lm.C @ V
+
+
+POWER_BLOCK = 256  # samples whose powers λ^i are taken directly; the rest are products
+
+
+def _mode_powers(lam, length):
+    """``λ^k`` of a stable mode and ``λ^(k−L)`` of an unstable one, shape ``(L, n)``."""
+    # λ^(jB + i + offset) = λ^i · λ^(jB + offset): B + L/B complex exponentials instead of L
+    log_lam = np.log(lam)[None, :]
+    offset = np.where(np.abs(lam) > 1.0, -length, 0)[None, :]
+    within = np.exp(np.arange(POWER_BLOCK)[:, None] * log_lam)
+    starts = np.arange(0, length, POWER_BLOCK)[:, None]
+    blocks = np.exp((starts + offset) * log_lam)
+    return (blocks[:, None, :] * within[None, :, :]).reshape(-1, len(lam))[:length]
 
 
 def modal_responses(plant: PlantParameters, dt, length):
@@ -52,16 +86,8 @@ def modal_responses(plant: PlantParameters, dt, length):
         Outputs moved by each mode's boundary value (start when stable, end when unstable).
 
     """
-    lm = linear_model(plant)
-    Ad, Bd = zoh(lm.A, lm.B[:, :1], dt)
-    lam, V = np.linalg.eig(Ad)
-    output = lm.C @ V
-    gain = np.linalg.solve(V, Bd[:, 0])
-    k = np.arange(length)[:, None]
-    unstable = np.abs(lam) > 1.0
-    # an unstable mode's value at sample k from its value at the segment's end (sample length)
-    exponent = np.where(unstable[None, :], k - length, k)
-    free = output[None, :, :] * np.exp(exponent * np.log(lam)[None, :])[:, None, :]
+    lam, gain, output = discrete_modes(plant, dt)
+    free = output[None, :, :] * _mode_powers(lam, length)[:, None, :]
     return lam, gain, output, free
 
 
@@ -70,21 +96,25 @@ def forced_modal_response(lam, gain, output, u):
     Return the outputs moved by ``u`` (S, L) from zero stable modes and zero unstable ends.
 
     A stable mode obeys ``ξ[k+1] = λ ξ[k] + β u[k]`` from ``ξ[0] = 0``; an unstable one the
-    same recursion solved backward, ``ξ[k] = (ξ[k+1] − β u[k]) / λ`` from ``ξ[L] = 0``.
+    same recursion solved backward, ``ξ[k] = (ξ[k+1] − β u[k]) / λ`` from ``ξ[L] = 0``.  The
+    outputs add the real part of each mode given (a complex pair's two modes are its upper
+    one with its output doubled).
 
     Returns
     -------
     ndarray, shape (S, L, 3)
 
     """
-    out = np.zeros(u.shape + (3,))
-    for lam_i, beta, c in zip(lam, gain, output.T):
+    modes = np.empty(u.shape + (len(lam),), dtype=complex)
+    for i, (lam_i, beta) in enumerate(zip(lam, gain)):
+        if lam_i.imag == 0 and beta.imag == 0:  # a real mode: real arithmetic, half the work
+            lam_i, beta = lam_i.real, beta.real
         if abs(lam_i) > 1.0:
-            mode = lfilter([-beta / lam_i], [1.0, -1.0 / lam_i], u[:, ::-1], axis=1)[:, ::-1]
+            modes[:, :, i] = lfilter([-beta / lam_i], [1.0, -1.0 / lam_i], u[:, ::-1],
+                                     axis=1)[:, ::-1]
         else:
-            mode = lfilter([0.0, beta], [1.0, -lam_i], u, axis=1)
-        out += np.real(mode[:, :, None] * c[None, None, :])
-    return out
+            modes[:, :, i] = lfilter([0.0, beta], [1.0, -lam_i], u, axis=1)
+    return modes.real @ output.real.T - modes.imag @ output.imag.T
 
 
 class SegmentedOutputError:
@@ -133,27 +163,64 @@ class SegmentedOutputError:
 
     def __call__(self, plant: PlantParameters) -> np.ndarray:
         """Return the projected whitened residuals, shape ``(S·L·3,)``."""
-        lam, gain, output, free = modal_responses(plant, self.dt, self.length)
-        forced = forced_modal_response(lam, gain, output, self.u)
-        error = ((self.y - forced) * self.weight).reshape(self.segments, -1)
-        # real boundary values: a real mode's response, and the real and imaginary parts of
-        # one mode of each complex pair, span them
+        lam, gain, output = discrete_modes(plant, self.dt)
+        # the modes of a real model: the real ones, and the upper one of each complex pair,
+        # whose real and imaginary parts span the pair's real responses
         upper = lam.imag > 1e-12 * np.abs(lam)
-        real = np.abs(lam.imag) <= 1e-12 * np.abs(lam)
-        free = (free * self.weight[None, :, None]).reshape(self.length * 3, -1)
-        # a constant offset per signal (a sensor bias, an IMU tilted on its mount) is no
-        # response of the plant: projected out with the boundary values
-        offsets = np.kron(np.ones((self.length, 1)), np.diag(self.weight))
-        basis = np.concatenate([free[:, real | upper].real, free[:, upper].imag, offsets], axis=1)
-        basis /= np.linalg.norm(basis, axis=0)
-        # modes of distinct frequencies are nearly orthogonal over a segment: the Gram matrix
-        # of the normalised columns is well conditioned
-        coefficients = (error @ basis) @ np.linalg.pinv(basis.T @ basis, rcond=1e-12)
-        return (error - coefficients @ basis.T).ravel()
+        kept = upper | (np.abs(lam.imag) <= 1e-12 * np.abs(lam))
+        doubled = output[:, kept] * np.where(upper[kept], 2.0, 1.0)
+        forced = forced_modal_response(lam[kept], gain[kept], doubled, self.u)
+        error = (self.y - forced) * self.weight
+        powers, mode_of, shape = self._basis(lam[kept], output[:, kept], upper[kept])
+        gram = _real_gram(powers, mode_of, shape)
+        # normalised columns: modes of distinct frequencies are nearly orthogonal over a
+        # segment, so the Gram matrix of the normalised columns is well conditioned
+        scale = 1.0 / np.sqrt(np.diag(gram))
+        normalised = np.linalg.pinv(gram * np.outer(scale, scale), rcond=1e-12)
+        # each column's inner product with the error: Re Σ_s V_sc Σ_k e_ks P_k,μ(c)
+        transposed = error.transpose(0, 2, 1)
+        moments = (transposed @ powers.real + 1j * (transposed @ powers.imag))[:, :, mode_of]
+        products = np.real(np.einsum('stc,tc->sc', moments, shape))
+        coefficients = (products * scale) @ normalised * scale
+        # the fitted boundary response Re(P Z), Z gathering each power's columns
+        gathered = np.zeros((len(coefficients), powers.shape[1], 3), dtype=complex)
+        np.add.at(gathered, (slice(None), mode_of), coefficients[:, :, None] * shape.T[None])
+        fitted = powers.real @ gathered.real - powers.imag @ gathered.imag
+        return (error - fitted).ravel()
+
+    def _basis(self, lam, output, upper):
+        """
+        Return the projection's columns ``Re(P[:, μ(c)] ⊗ V[:, c])`` as ``(P, μ, V)``.
+
+        The whitened outputs moved by the modes' real boundary values — the real part of each
+        mode's response, the imaginary part of each complex pair's upper one — and a constant
+        offset per signal (a sensor bias, an IMU tilted on its mount, is no response of the
+        plant: projected out with the boundary values), the offsets on a power of ones.
+        """
+        modes = len(lam)
+        powers = np.concatenate([_mode_powers(lam, self.length),
+                                 np.ones((self.length, 1))], axis=1)
+        weighted = output * self.weight[:, None]
+        pairs = np.nonzero(upper)[0]
+        mode_of = np.concatenate([np.arange(modes), pairs, np.full(3, modes)])
+        shape = np.concatenate([weighted, -1j * weighted[:, pairs],
+                                np.diag(self.weight).astype(complex)], axis=1)
+        return powers, mode_of, shape
+
+
+def _real_gram(powers, mode_of, shape):
+    """
+    Gram matrix of the columns ``Re(P[:, μ(c)] ⊗ V[:, c])`` without forming them.
+
+    ``Re a Re b = ½ Re(a b + a b̄)``, summed over samples and signals.
+    """
+    plain = (powers.T @ powers)[np.ix_(mode_of, mode_of)]
+    conjugate = (powers.T @ powers.conj())[np.ix_(mode_of, mode_of)]
+    return 0.5 * np.real(plain * (shape.T @ shape) + conjugate * (shape.T @ shape.conj()))
 
 
 def refine_time_domain(y, u, dt, start: PlantParameters, free_names, sigma,
-                       segment_samples):
+                       segment_samples, max_iterations=TD_MAX_ITERATIONS):
     """
     Maximum-likelihood refinement of the free parameters on the time-domain output error.
 
@@ -171,6 +238,8 @@ def refine_time_domain(y, u, dt, start: PlantParameters, free_names, sigma,
         Starting point (the frequency-domain estimate).
     free_names : list of str
         Entries fitted (``'mass'``, ``'resonance_damping[1]'``); the rest stay at ``start``.
+    max_iterations : int
+        Levenberg–Marquardt iterations at most (``info['converged']`` says whether it did).
 
     Returns
     -------
@@ -193,8 +262,9 @@ def refine_time_domain(y, u, dt, start: PlantParameters, free_names, sigma,
         return output_error(plant)
 
     initial = residuals(np.zeros(len(free)))
+    # the Jacobian by differences: each iteration costs one evaluation per free entry
     sol = least_squares(residuals, np.zeros(len(free)), method='lm', x_scale=1.0,
-                        diff_step=TD_DIFF_STEP)
+                        diff_step=TD_DIFF_STEP, max_nfev=max_iterations * (len(free) + 1))
     plant = _plant_from(sol.x, free, start)
     J = sol.jac
     # the projection removes the model's states per segment from the degrees of freedom
@@ -216,6 +286,7 @@ def refine_time_domain(y, u, dt, start: PlantParameters, free_names, sigma,
         'n_free': len(free),
         'free': _names(free),
         'evaluations': int(sol.nfev),
+        'converged': bool(sol.status > 0),
         'x': sol.x,  # log-ratios to the start
         'jacobian_matrix': J,
         'residuals': sol.fun,
