@@ -57,7 +57,15 @@ from .plant_frequency import (  # noqa: F401  (public names of the identificatio
     local_polynomial,
     noise_variances,
 )
-from .plant_intervals import BLOCK_S, INTERVAL_METHODS, parameter_table, sandwich_ci95
+from .plant_intervals import (
+    BLOCK_S,
+    coloured_slow_band,
+    INTERVAL_METHODS,
+    parameter_table,
+    sandwich_ci95,
+    SLOW_BAND_HZ,
+    SLOW_FIELDS,
+)
 from .plant_model_fit import (  # noqa: F401
     _value,
     ENTRIES,
@@ -224,6 +232,7 @@ def check_recording(y, u, dt, torque_max, settings: IdentifySettings, what='the 
 
 DELAY_MAX_SAMPLES = 2  # IMU delays tried, samples
 DELAY_COST_DROP = 2.0  # a delay is kept when the likelihood cost falls by more than this
+DELAY_TRIAL_ITERATIONS = 8  # time-domain iterations of each delay's trial (from a near fit)
 
 
 # ---- recovery from degenerate fits ----------------------------------------------------------
@@ -302,23 +311,31 @@ def sensor_delay(y, u, dt, responses, prior, settings, best, band):
 
     A delay is a phase ``ω d T_s`` the model cannot make (the actuator lag's phase saturates
     below the resonances).  For each delay up to :data:`DELAY_MAX_SAMPLES` the frequency-domain
-    fit is restarted from ``best`` on the responses without it, and the delays are compared by
-    the time-domain likelihood of those fits (the whitened output error of the record shifted
-    by the delay: white residuals, so a drop of :data:`DELAY_COST_DROP` is a likelihood-ratio
-    margin); a degenerate fit is not kept.
+    fit is restarted from ``best`` on the responses without it, refined in the time domain on
+    the record shifted by the delay, and the delays compared by that maximum likelihood (the
+    whitened output error over every frequency the loop moves, not only the excited band: white
+    residuals, so a drop of :data:`DELAY_COST_DROP` is a likelihood-ratio margin); a degenerate
+    fit is not kept.
     """
     noise = noise_variances(y, dt, prior, settings.noise_band_hz)
     sigma = np.sqrt(np.clip(noise + prior.imu.quantisation_variance, 1e-30, None))
 
-    def likelihood_cost(samples, plant):
-        shifted = SegmentedOutputError(y[samples:], u[:len(u) - samples], dt, sigma)
-        return float(np.sum(shifted(plant) ** 2))
+    def likelihood_cost(samples, candidate):
+        # every delay on the same samples of y: costs of equally many residuals compare
+        shifted = (y[DELAY_MAX_SAMPLES:], u[DELAY_MAX_SAMPLES - samples:len(u) - samples], dt)
+        try:
+            info = refine_time_domain(*shifted, candidate.plant, candidate.info['free'], sigma,
+                                      None, DELAY_TRIAL_ITERATIONS)[2]
+        except (ValueError, np.linalg.LinAlgError):
+            info = {'cost': math.inf}
+        unrefined = float(np.sum(SegmentedOutputError(*shifted, sigma)(candidate.plant) ** 2))
+        return min(info['cost'], unrefined)
 
-    chosen, fit, cost = 0, best, likelihood_cost(0, best.plant)
+    chosen, fit, cost = 0, best, likelihood_cost(0, best)
     for samples in range(1, DELAY_MAX_SAMPLES + 1):
         trial = _fit_from(f'{best.label}, IMU delay {samples}', advanced(responses, samples, dt),
                           prior, dt, settings, best.plant, band)
-        trial_cost = likelihood_cost(samples, trial.plant)
+        trial_cost = likelihood_cost(samples, trial)
         if not trial.degeneracy['degenerate'] and trial_cost < cost - DELAY_COST_DROP:
             chosen, fit, cost = samples, trial, trial_cost
     return chosen, fit
@@ -339,11 +356,23 @@ def _refined(y, u, dt, prior, best, noise, band, settings, warnings):
         warnings.append('time-domain refinement did not lower the output error: the '
                         'frequency-domain estimate is kept')
         return None
+    if not info['converged']:
+        warnings.append(f"time-domain refinement stopped after {info['evaluations']} "
+                        f'evaluations before it converged: its start was far from the '
+                        f'optimum, the estimate may be too')
     degeneracy = check_degeneracy(plant, info['jacobian_matrix'], info['free'], band)
     if degeneracy['degenerate'] and not best.degeneracy['degenerate']:
         warnings.append('time-domain refinement is degenerate (' + '; '.join(
             describe(degeneracy)) + '): the frequency-domain estimate is kept')
         return None
+    coloured = coloured_slow_band(info['residuals'], dt, settings.noise_band_hz)
+    if coloured:
+        ratios = ', '.join(f'{name} {ratio:.1f}×' for name, ratio in coloured.items())
+        warnings.append(
+            f'the output error is not white in {SLOW_BAND_HZ[0]:g}–{SLOW_BAND_HZ[1]:g} Hz '
+            f'({ratios} its white level): the robot does something the model has no term for '
+            f'in its slow motion (joint friction, a nonlinearity); {", ".join(SLOW_FIELDS)} '
+            f'may be biased beyond their ci95')
     rows = int(round(BLOCK_S / dt)) * 3
     sandwich = sandwich_ci95(info['jacobian_matrix'], info['residuals'], rows)
     # the two estimators weight the data differently: their distance measures model error
@@ -451,7 +480,7 @@ def _fit_summary(final, estimator, responses, band, excitation_band_hz, fraction
         'time_domain': None if refinement is None else {
             k: refinement[k]
             for k in ('start_cost', 'cost', 'residual_variance_ratio', 'jacobian_condition',
-                      'evaluations')
+                      'evaluations', 'converged')
         } | {'segment_s': settings.segment_s},
         'band_hz': list(band),
         'excitation_band_hz': None if excitation_band_hz is None else list(excitation_band_hz),
@@ -501,6 +530,16 @@ def identify_plant(y, u, dt, prior: PlantParameters, excitation=None,
         Too short, a fall, saturated, too little excitation, an essential entry not identified.
 
     """
+    from threadpoolctl import threadpool_limits
+
+    # the model's matrices are ≤ 10×10 and called thousands of times: BLAS threads only add
+    # overhead there, and contend for the cores on a busy machine
+    with threadpool_limits(limits=1, user_api='blas'):
+        return _identify(y, u, dt, prior, excitation, settings, excitation_band_hz)
+
+
+def _identify(y, u, dt, prior, excitation, settings, excitation_band_hz):
+    """Run :func:`identify_plant` (its arguments)."""
     started = time.perf_counter()
     y, u, warnings = np.asarray(y, dtype=float), np.asarray(u, dtype=float), []
     check_recording(y, u, dt, prior.torque_max, settings)

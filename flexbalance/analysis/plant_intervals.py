@@ -15,8 +15,9 @@ from __future__ import annotations
 import math
 
 import numpy as np
+from scipy.signal import welch
 
-from .plant_model_fit import MODE_FIELDS, SCALAR_FIELDS
+from .plant_model_fit import MODE_FIELDS, SCALAR_FIELDS, SIGNALS
 
 Z95 = 1.96  # two-sided 95 % quantile of the normal distribution
 BLOCK_S = 1.0  # length of the blocks over which the residuals' scores are summed, s
@@ -33,6 +34,34 @@ INTERVAL_METHODS = {
 PRIOR_RATIO = {'resonance_freqs_hz': 1.2, 'antiresonance_freqs_hz': 1.2,
                'resonance_damping': 3.0, 'antiresonance_damping': 3.0}
 PRIOR_RATIO_OTHER = 1.5
+#: The rigid body's slow motion: where joint friction, which the model has no term for, acts
+SLOW_BAND_HZ = (0.1, 1.0)
+SLOW_SEGMENT_S = 8.192  # Welch segments of the residuals' spectrum, s (0.12 Hz resolution)
+#: The residuals' power in the slow band beyond this multiple of their white level is no noise
+COLOURED_RATIO_MAX = 1.6
+#: Fields the slow motion determines: what a force the model lacks there moves
+SLOW_FIELDS = ('length', 'mass', 'inertia_cog', 'actuator_time_constant')
+
+
+def coloured_slow_band(residuals, dt, noise_band) -> dict:
+    """
+    Return ``{signal: ratio}`` of the signals whose residuals are not white in the slow band.
+
+    The whitened output error of a right model is white noise of unit variance at every
+    frequency.  A force the model has no term for (Coulomb friction acts as a large viscous
+    damping at the balancing's small rates) leaves the slow band's residuals coloured: their
+    power there, as a ratio to their level in ``noise_band`` (fractions of the sample rate,
+    where the loop does not move the signals), beyond :data:`COLOURED_RATIO_MAX`.
+    """
+    r = np.asarray(residuals, dtype=float).reshape(-1, 3)
+    fs = 1.0 / dt
+    f, p = welch(r, fs=fs, nperseg=min(len(r), int(round(SLOW_SEGMENT_S * fs))), axis=0)
+    high = (f >= noise_band[0] * fs) & (f <= noise_band[1] * fs)
+    slow = (f >= SLOW_BAND_HZ[0]) & (f <= SLOW_BAND_HZ[1])
+    if not high.any() or not slow.any():
+        return {}
+    ratio = p[slow].mean(axis=0) / np.median(p[high], axis=0)
+    return {name: float(v) for name, v in zip(SIGNALS, ratio) if v > COLOURED_RATIO_MAX}
 
 
 def sandwich_ci95(jacobian, residuals, rows_per_block: int) -> np.ndarray:

@@ -8,6 +8,7 @@ is scaled alike); the fit is the sample maximum-likelihood estimate on the LPM r
 
 from __future__ import annotations
 
+import itertools
 import math
 from typing import Optional
 
@@ -34,6 +35,7 @@ ENTRIES = tuple((name, i) for name in MODE_FIELDS for i in range(3)) + tuple(
 #: Fields of config/plant.yaml never taken from the data.
 SIGNALS = ('phi_m', 'dphi_m', 'a_m')
 PICK_SMOOTH_HZ = 0.2  # moving average of the dB response before peak picking, Hz
+PICK_CANDIDATES = 6  # most prominent peaks (and dips) among which three pairs are chosen
 
 
 def model_response(params: PlantParameters, frequency_hz, dt) -> np.ndarray:
@@ -105,8 +107,11 @@ def picked_modes(responses: FrequencyResponses, prior: PlantParameters, dt):
     Resonances and anti-resonances picked from the measured structure response, or None.
 
     The measured ``a_m`` response (the signal of best signal-to-noise ratio in the structure's
-    band) divided by the prior's rigid part is the spine response; its three most prominent
-    peaks and dips (if they pair validly) start the fit.
+    band) divided by the prior's rigid part is the spine response.  Of its most prominent
+    peaks and dips, the three of each that interlace as a spine's do (each resonance below its
+    anti-resonance, below the next resonance) with the largest total prominence start the fit:
+    a peak the loop or the noise adds (the direct method's, where the controller's noise
+    dominates ``u``) is passed over when it cannot pair.
     """
     f = responses.frequency_hz
     rigid = model_response(prior, f, dt)[:, 2] / structure_response(prior, f)
@@ -117,17 +122,20 @@ def picked_modes(responses: FrequencyResponses, prior: PlantParameters, dt):
         return None
     fb = f[band]
     smooth = uniform_filter1d(mag[band], max(3, int(round(PICK_SMOOTH_HZ / (f[1] - f[0])))))
-    out = []
+    found = []
     for sign in (1.0, -1.0):
         idx, props = find_peaks(sign * smooth, prominence=1.0)
-        if len(idx) < 3:
-            return None
-        best = idx[np.argsort(props['prominences'])[-3:]]
-        out.append(np.sort(fb[best]))
-    peaks, dips = out
-    if not np.all(peaks < dips) or not np.all(dips[:-1] < peaks[1:]):
-        return None
-    return peaks, dips
+        strongest = np.argsort(props['prominences'])[::-1][:PICK_CANDIDATES]
+        found.append((fb[idx[strongest]], props['prominences'][strongest]))
+    (peaks, peak_weight), (dips, dip_weight) = found
+    best, best_weight = None, -math.inf
+    for p in itertools.combinations(range(len(peaks)), 3):
+        for z in itertools.combinations(range(len(dips)), 3):
+            pf, zf = np.sort(peaks[list(p)]), np.sort(dips[list(z)])
+            weight = peak_weight[list(p)].sum() + dip_weight[list(z)].sum()
+            if np.all(pf < zf) and np.all(zf[:-1] < pf[1:]) and weight > best_weight:
+                best, best_weight = (pf, zf), weight
+    return best
 
 
 def fit_plant(responses: FrequencyResponses, prior: PlantParameters, dt, fixed_names=(),
