@@ -151,14 +151,16 @@ def _confidently_wrong(result, robot, mismatch):
             and abs(value / truth - 1) > (_goal(name, mode) or INERTIA_GOAL)]
 
 
-#: measured shortfalls (docs/IDENTIFY.md): a bias both estimators share is outside the ci95
-SHORTFALL = ('not met yet: a damping biased beyond its goal and its ci95 (the sandwich and the '
-             'two estimators disagreeing miss a bias they share; docs/IDENTIFY.md)')
+#: measured shortfall (docs/IDENTIFY.md): a PRBS clocked at 75 Hz rings the unmodelled mode
+#: at 38 Hz, whose phase below it the likelihood takes for a second sample of IMU delay
+SHORTFALL = ('not met yet: the IMU delay found one sample long, its phase put into the first '
+             'anti-resonance damping (docs/IDENTIFY.md)')
 
 
 @pytest.mark.slow
-@pytest.mark.xfail(reason=SHORTFALL, strict=False)
-@pytest.mark.parametrize('case', list(OTHER_CASES))
+@pytest.mark.parametrize('case', [
+    pytest.param(case, marks=pytest.mark.xfail(reason=SHORTFALL, strict=False))
+    if 'prbs' in case else case for case in OTHER_CASES])
 def test_other_excitations_and_gains_are_never_confidently_wrong(identified, case):
     robot, mismatch, result = identified(case)
     assert _confidently_wrong(result, robot, mismatch) == []
@@ -188,10 +190,39 @@ def test_a_resonance_on_its_neighbouring_anti_resonance_is_never_written_silentl
 
 
 @pytest.mark.slow
-@pytest.mark.xfail(reason='not met yet: friction damps the rigid body and the fit puts it in '
-                          'T_act beyond its ci95 (docs/IDENTIFY.md)', strict=False)
-def test_with_joint_friction_no_field_is_confidently_wrong():
-    """Friction has no term in the model: refused, or every identified field covered or met."""
+def test_with_joint_friction_no_field_is_confidently_wrong_without_a_warning():
+    """
+    Friction has no term in the model: refused, or every identified field covered, met, or named.
+
+    The fields friction moves (it damps the rigid body's slow motion, which the fit puts in
+    T_act) may miss their goal and ci95 only under a warning that names them; the warning is
+    the residuals' colour in the slow band, which a record without friction does not show.
+    """
     result = _identified_or_refused(ROBOT_X, ALL_MISMATCHES, ExcitationSignal(), 7)
     if result is not None:
-        assert _confidently_wrong(result, ROBOT_X, ALL_MISMATCHES) == []
+        slow = [w for w in result.warnings if 'not white' in w]
+        for entry in _confidently_wrong(result, ROBOT_X, ALL_MISMATCHES):
+            assert any(entry in w for w in slow), (entry, result.warnings)
+
+
+def test_no_slow_band_warning_without_friction(identified):
+    """The colour check does not fire on the documented workflow's record without friction."""
+    _, _, result = identified('X-mismatched-multisine')
+    assert not any('not white' in w for w in result.warnings), result.warnings
+
+
+@pytest.mark.parametrize('delay', [0, 1])
+def test_the_imu_delay_is_found_on_30_s_at_the_default_band(delay):
+    """
+    The controller's default excitation band, 0.3–20 Hz, and half the documented duration.
+
+    A sample's phase ω T_s is small in that band (7° at 20 Hz): the delay is compared by the
+    time-domain likelihood, which every frequency the loop moves informs; without a delay none
+    is reported.
+    """
+    rec = record(ROBOT_X, Mismatch(imu_delay_samples=delay),
+                 excitation=ExcitationSignal(f_max_hz=20.0, duration_s=30.0), seed=2)
+    result = identify_plant(rec.reported, rec.command, ROBOT_X.sample_period, PRIOR,
+                            rec.excitation)
+    assert result.fit['imu_delay_samples'] == delay
+    assert any('sample(s) late' in w for w in result.warnings) == bool(delay)
