@@ -12,7 +12,8 @@ number of the 16 ci95 that miss it, the fields reported not identified, refusals
 
 Goals (issue's table): mode-1 frequencies within 1 %, the others 3 %; dampings 25 % (mode 1) /
 50 %; l 3 %, m 5 %, T_act 10 %, I_CoG 5 % (or its ci95 covers the truth and is ≤ 15 % wide);
-at most 1 of 16 ci95 misses the truth; identify ≤ 30 s per 60 s record.
+at most 1 of 16 ci95 misses the truth; identify ≤ 30 s per 60 s record (the identification is
+single-threaded: its CPU time is a quiet host's wall time).
 """
 
 from __future__ import annotations
@@ -111,7 +112,7 @@ def main(argv=None) -> int:
             rec = robot_model.record(robot, mismatch, seed=seed,
                                      excitation=robot_model.ExcitationSignal(seed=seed))
             for topic in (True, False):
-                started = time.perf_counter()
+                started, cpu = time.perf_counter(), time.process_time()
                 try:
                     result = identify_plant(rec.reported, rec.command, robot.sample_period,
                                             prior, rec.excitation if topic else None)
@@ -121,10 +122,11 @@ def main(argv=None) -> int:
                     row = judge(result, robot, mismatch)
                     row['delay_found'] = result.fit['imu_delay_samples']
                 row.update(case=label, seed=seed, excitation_topic=topic,
-                           wall_s=time.perf_counter() - started)
+                           wall_s=time.perf_counter() - started,
+                           cpu_s=time.process_time() - cpu)
                 out.append(row)
                 print(f"{label:18s} seed {seed} topic {'yes' if topic else 'no ':3s} "
-                      f"{row['wall_s']:5.1f} s  " + (
+                      f"{row['wall_s']:5.1f} s ({row['cpu_s']:5.1f} s CPU)  " + (
                           f"REFUSED {row['refused'][:60]}" if 'refused' in row else
                           f"misses {len(row['misses'])}/16 {row['misses']}  failed "
                           f"{row['failed_goals']}  not identified {row['not_identified']}  delay "

@@ -211,7 +211,7 @@ def test_no_slow_band_warning_without_friction(identified):
     assert not any('not white' in w for w in result.warnings), result.warnings
 
 
-@pytest.mark.parametrize('delay', [0, 1])
+@pytest.mark.parametrize('delay', [pytest.param(0, marks=pytest.mark.slow), 1])
 def test_the_imu_delay_is_found_on_30_s_at_the_default_band(delay):
     """
     The controller's default excitation band, 0.3–20 Hz, and half the documented duration.
