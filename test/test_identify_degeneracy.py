@@ -3,13 +3,16 @@ The degeneracy checks and the intervals of the identification, on constructed ca
 
 Expectations are closed forms: a Jacobian with two equal columns has rank one short; a pole and
 a zero at one frequency cancel; the block sandwich of white residuals is the classical
-``σ² (JᵀJ)⁻¹``.
+``σ² (JᵀJ)⁻¹``; white residuals are white in the slow band, and a sine there of known power is
+not.
 """
 
 import math
 
 from flexbalance.analysis.plant_degeneracy import check_degeneracy, describe
 from flexbalance.analysis.plant_intervals import (
+    coloured_slow_band,
+    COLOURED_RATIO_MAX,
     not_identified_entries,
     parameter_table,
     sandwich_ci95,
@@ -107,3 +110,23 @@ def test_a_field_not_identified_has_no_ci_and_a_prior_interval():
         'antiresonance_freqs_hz[0]', 'antiresonance_freqs_hz[1]', 'antiresonance_freqs_hz[2]',
         'antiresonance_damping[0]', 'antiresonance_damping[1]', 'antiresonance_damping[2]',
         'actuator_time_constant'}
+
+
+def test_white_residuals_pass_the_slow_band_check_and_a_slow_sine_of_known_power_fails():
+    """
+    White noise of unit variance has the same density everywhere: no signal is flagged.
+
+    A sine of amplitude A at 0.5 Hz adds A²/2 of power inside the 0.1–1 Hz band; over that
+    band's width the white density is 0.9 Hz × 2 σ² / f_s, so the mean density there rises
+    by the ratio ``1 + (A²/2) / (0.9 · 2 / f_s)`` — chosen at twice the limit on φ_m alone.
+    """
+    dt, n = 1e-3, 60_000
+    white = np.random.default_rng(3).standard_normal((n, 3))
+    assert coloured_slow_band(white.ravel(), dt, (0.2, 0.45)) == {}
+    excess = 2 * COLOURED_RATIO_MAX - 1.0
+    amplitude = math.sqrt(2 * excess * 0.9 * 2 * dt)
+    slow = white.copy()
+    slow[:, 0] += amplitude * np.sin(2 * np.pi * 0.5 * np.arange(n) * dt)
+    found = coloured_slow_band(slow.ravel(), dt, (0.2, 0.45))
+    assert set(found) == {'phi_m'}
+    assert found['phi_m'] == pytest.approx(2 * COLOURED_RATIO_MAX, rel=0.25)
