@@ -11,8 +11,8 @@ import math
 
 from flexbalance.analysis.plant_degeneracy import check_degeneracy, describe
 from flexbalance.analysis.plant_intervals import (
-    coloured_slow_band,
     COLOURED_RATIO_MAX,
+    coloured_slow_band,
     not_identified_entries,
     parameter_table,
     sandwich_ci95,
