@@ -17,13 +17,19 @@ import numpy as np
 from ..safety.sources import GID_BYTES, MAX_NAMED_SOURCES
 
 # state[] fields shared by the thread's Python and the pump
-TRUSTED_SET, KNOWN, TABLE_FULL, DEADLINE_NS, STOP, RESULT_RC = range(6)
+TRUSTED_SET, KNOWN, TABLE_FULL, DEADLINE_NS, STOP, RESULT_RC, DROPPED = range(7)
+STATE_WORDS = 7
 TO_POLICY = 0  # classify(): the policy decides; k ≥ 1: known foreign row k; BULK: table full
 BULK = MAX_NAMED_SOURCES + 1
 IDLE, SAMPLE, STOPPED = 0, 1, 2  # pump() results; a negative result is an rcl error
 RCL_RET_OK, RCL_RET_TIMEOUT, RCL_RET_SUBSCRIPTION_TAKE_FAILED = 0, 2, 401
 WAIT_TIMEOUT_NS = 50_000_000  # the thread looks at its stop flag and folds counts this often
 RECEIVED_WORD = 1  # rmw_message_info_t.received_timestamp, in int64 words
+INFO_WORDS = 9  # rmw_message_info_t in int64 words, with room (Jazzy's is 64 bytes)
+# pump_block's argument: pump_samples' pointers (the subscription, wait set, serialised message,
+# info, rcl's take, clear, add and wait), then the addresses of table, state, counts, then the
+# GID's offset in info
+BLOCK_WORDS = 12
 
 
 def _c_call(arity):
@@ -50,6 +56,26 @@ def _c_call(arity):
 
 
 _call1, _call2, _call3, _call4 = _c_call(1), _c_call(2), _c_call(3), _c_call(4)
+
+
+def _pointer_to(numba_type):
+    """Return an intrinsic turning an address (an integer) into a pointer to ``numba_type``."""
+    pointer = types.CPointer(numba_type)
+
+    @intrinsic
+    def cast(typingctx, address):
+        if not isinstance(address, types.Integer):
+            return None
+
+        def codegen(context, builder, signature, values):
+            return builder.inttoptr(values[0], context.get_value_type(pointer))
+
+        return pointer(address), codegen
+
+    return cast
+
+
+_bytes_at, _words_at = _pointer_to(types.uint8), _pointer_to(types.int64)
 
 
 @numba.njit(cache=True, nogil=True)
@@ -122,6 +148,7 @@ def pump_samples(pointers, info, words, offset, table, state, counts):
             if kind == TO_POLICY:
                 return SAMPLE
             counts[kind] += 1
+            state[DROPPED] += 1
             continue
         if rc != RCL_RET_SUBSCRIPTION_TAKE_FAILED:
             state[RESULT_RC] = rc
@@ -136,6 +163,23 @@ def pump_samples(pointers, info, words, offset, table, state, counts):
         if rc != RCL_RET_OK:
             state[RESULT_RC] = rc
             return -1
+
+
+@numba.cfunc(types.int64(types.CPointer(types.int64)), cache=True, nogil=True)
+def pump_block(block):
+    """
+    Run :func:`pump_samples` on the arrays whose addresses ``block`` holds (BLOCK_WORDS).
+
+    Called through ctypes (which releases the GIL for the call): one argument, no numba
+    dispatch.  :meth:`FastPath.block` makes the block.
+    """
+    words = numba.carray(block, BLOCK_WORDS)
+    info = numba.carray(_bytes_at(words[3]), 8 * INFO_WORDS)
+    info_words = numba.carray(_words_at(words[3]), INFO_WORDS)
+    table = numba.carray(_bytes_at(words[8]), (1 + MAX_NAMED_SOURCES, GID_BYTES))
+    state = numba.carray(_words_at(words[9]), STATE_WORDS)
+    counts = numba.carray(_words_at(words[10]), BULK + 1)
+    return pump_samples(words[:8], info, info_words, words[11], table, state, counts)
 
 
 class FastPath:
@@ -159,22 +203,32 @@ class FastPath:
 
     """
 
-    def __init__(self, info_size: int):
-        self.words = np.zeros(-(-info_size // 8), dtype=np.int64)
+    def __init__(self, info_size: int = 8 * INFO_WORDS):
+        if info_size > 8 * INFO_WORDS:
+            raise ValueError(f'rmw_message_info_t of {info_size} bytes: INFO_WORDS too small')
+        self.words = np.zeros(INFO_WORDS, dtype=np.int64)
         self.info = self.words.view(np.uint8)
         self.table = np.zeros((1 + MAX_NAMED_SOURCES, GID_BYTES), dtype=np.uint8)
-        self.state = np.zeros(6, dtype=np.int64)
+        self.state = np.zeros(STATE_WORDS, dtype=np.int64)
         self.counts = np.zeros(BULK + 1, dtype=np.int64)
+        self.state_view = memoryview(self.state)  # item access from Python, cheaply
         self._rows, self._synced = [], None
+
+    def block(self, subscription, wait_set, message, calls, offset) -> np.ndarray:
+        """Return :func:`pump_block`'s argument for these pointers and rcl ``calls``."""
+        return np.array([
+            subscription, wait_set, message, self.words.ctypes.data, *calls,
+            self.table.ctypes.data, self.state.ctypes.data, self.counts.ctypes.data, offset,
+        ], dtype=np.int64)
 
     def sync(self, trust) -> None:
         """Note what ``trust`` now drops: the trusted GID, its deadline, the known writers."""
-        state = self.state
-        state[DEADLINE_NS] = trust.last_ns + trust.timeout_ns
+        self.state_view[DEADLINE_NS] = trust.last_ns + trust.timeout_ns
         seen = (trust.gid, len(trust.foreign))
         if seen == self._synced:
             return
         self._synced = seen
+        state = self.state
         state[TRUSTED_SET] = trust.gid is not None
         if trust.gid is not None:
             self.table[0] = np.frombuffer(trust.gid, dtype=np.uint8)
@@ -191,6 +245,7 @@ class FastPath:
         Before each of ``trust``'s decisions: a dropped sample is counted as of its arrival.
         """
         counts = self.counts
+        self.state_view[DROPPED] = 0
         if not counts.any():
             return
         for row, gid in enumerate(self._rows, start=1):

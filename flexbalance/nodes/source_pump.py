@@ -27,10 +27,10 @@ import ctypes
 import threading
 from time import time_ns
 
-import numba
-import numpy as np
 
-from .source_filter import FastPath, GID_BYTES, pump_samples, RECEIVED_WORD, SAMPLE, STOP
+from .source_filter import (
+    DROPPED, FastPath, GID_BYTES, pump_block, RECEIVED_WORD, SAMPLE, STOP,
+)
 
 EXECUTOR_WAIT_S = 0.01  # polled until the node is added to an executor
 HANDOVER_CAPACITY = 1000  # admitted samples waiting for the executor: as deep as the history
@@ -77,22 +77,19 @@ class SourcePump:
     def __init__(self, node, lib, handle, message, trust, callback, info_size, gid_offset):
         from rclpy.impl.implementation_singleton import rclpy_implementation as _rclpy
 
-        self._pump = pump_samples
         self._node, self._handle, self._message = node, handle, message
-        self._trust, self._callback, self._offset = trust, callback, gid_offset
+        self._trust, self._callback = trust, callback
         self._wait_set = _rclpy.WaitSet(1, 0, 0, 0, 0, 0, node.context.handle)
-        self.fast = FastPath(info_size)
-        self._pointers = np.array([
-            handle.pointer, self._wait_set.pointer, ctypes.addressof(message),
-            self.fast.words.ctypes.data, *_addresses(lib),
-        ], dtype=np.uint64)
-        self._pump_arguments = (
-            self._pointers, self.fast.info, self.fast.words, np.int64(gid_offset),
-            self.fast.table, self.fast.state, self.fast.counts,
+        self.fast = fast = FastPath(info_size)
+        self._block = fast.block(
+            handle.pointer, self._wait_set.pointer, ctypes.addressof(message), _addresses(lib),
+            gid_offset,
         )
-        # loaded (or compiled) now, not at the first sample: a first sample answered seconds
-        # late would teach the stamp checks a false offset
-        pump_samples.compile(tuple(numba.typeof(a) for a in self._pump_arguments))
+        self._block_address = self._block.ctypes.data
+        self._pump = ctypes.CFUNCTYPE(ctypes.c_int64, ctypes.c_void_p)(pump_block.address)
+        words = memoryview(fast.words)
+        self._received = words[RECEIVED_WORD:RECEIVED_WORD + 1]
+        self._gid = memoryview(fast.info)[gid_offset:gid_offset + GID_BYTES]
         self.deliver = self._to_executor
         self._queue, self._posted = deque(maxlen=HANDOVER_CAPACITY), False
         self.take_errors = 0
@@ -113,13 +110,13 @@ class SourcePump:
 
     def step(self) -> int:
         """Pump until a sample is for the policy (then decide on it) or there is none."""
+        result = self._pump(self._block_address)  # the GIL released meanwhile (ctypes)
         fast = self.fast
-        result = self._pump(*self._pump_arguments)
-        fast.fold(self._trust)
+        if fast.state_view[DROPPED]:
+            fast.fold(self._trust)
         if result == SAMPLE:
-            received = int(fast.words[RECEIVED_WORD]) or time_ns()
-            gid = fast.info[self._offset:self._offset + GID_BYTES].tobytes()
-            if self._trust.admit(gid, received):
+            received = self._received[0] or time_ns()
+            if self._trust.admit(self._gid.tobytes(), received):
                 self.deliver(self._bytes()[:self._message.buffer_length])
             fast.sync(self._trust)
         return result
