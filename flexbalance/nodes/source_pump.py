@@ -104,7 +104,15 @@ class SourcePump:
             threading.Event().wait(EXECUTOR_WAIT_S)
         with self._handle, self._wait_set:  # neither is destroyed while the pump uses it
             while not self.fast.state[STOP]:
-                if self.step() < 0:
+                try:
+                    result = self.step()
+                except Exception as exc:  # the input must outlive any one sample
+                    result = -1
+                    self._node.get_logger().error(
+                        f'{self._handle.get_topic_name()}: reader thread: {exc!r}',
+                        throttle_duration_sec=1.0,
+                    )
+                if result < 0:
                     self.take_errors += 1
                     threading.Event().wait(EXECUTOR_WAIT_S)
 
@@ -132,7 +140,7 @@ class SourcePump:
         self._queue.append(data)
         if not self._posted:
             executor = self._node.executor
-            if executor is not None:
+            if executor is not None and executor.context.ok():
                 self._posted = True
                 executor.create_task(self._hand_over)
 
