@@ -17,13 +17,13 @@ from dataclasses import dataclass
 import numpy as np
 
 from .base import ControllerCore, Scheme
+from .gains import derivative_gain, proportional_gain
 from .kalman import (
     DEFAULT_PROCESS_NOISE,
     design_kalman_filter,
     kalman_feedback_core,
     KalmanFilterParameters,
 )
-from ..units import param
 
 PHI, DPHI = 1, 2  # indices of φ and φ̇ in the 9-state model
 
@@ -35,14 +35,8 @@ TUNED_PROCESS_NOISE = (100.0, 1e-4, 1e-3) + (1e-20,) * 6
 
 @dataclass(frozen=True)
 class KalmanPdParameters(KalmanFilterParameters):
-    k_p: float = param(
-        5000.0, 'N·m/rad', 'proportional gain on the estimated rigid angle',
-        minimum=0.0, maximum=1.0e5, tunable=True, tune_bounds=(500.0, 30000.0), tune_scale='log',
-    )
-    k_d: float = param(
-        800.0, 'N·m·s/rad', 'derivative gain on the estimated rigid rate',
-        minimum=0.0, maximum=1.0e4, tunable=True, tune_bounds=(50.0, 5000.0), tune_scale='log',
-    )
+    k_p: float = proportional_gain(5000.0, 'the estimated rigid angle')
+    k_d: float = derivative_gain(800.0, 'the estimated rigid rate')
 
 
 class KalmanPd(Scheme):

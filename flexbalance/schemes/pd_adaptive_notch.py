@@ -64,6 +64,7 @@ from .adaptive_notch_design import (
     work_matrix,
 )
 from .base import ControllerCore, Scheme, SchemeParameterError
+from .gains import derivative_gain, proportional_gain
 from .modal_filters import rigid_factor
 from .pd_notch import NOTCH_OMEGA, PdNotch, PdNotchDafParameters
 from ..estimation.modal_probe import ModalProbeTracker
@@ -82,14 +83,8 @@ def _triple(default, unit, description, minimum=0.0, maximum=None, exclusive_min
 class PdAdaptiveNotchParameters(PdNotchDafParameters):
     """Parameters of :class:`PdAdaptiveNotch` (per-mode values are triples, mode order)."""
 
-    k_p: float = param(
-        4000.0, 'N·m/rad', 'proportional gain on the filtered angle error', 0.0, 1.0e5,
-        tunable=True, tune_bounds=(500.0, 30000.0), tune_scale='log',
-    )
-    k_d: float = param(
-        750.0, 'N·m·s/rad', 'derivative gain on the filtered rate error', 0.0, 1.0e4,
-        tunable=True, tune_bounds=(50.0, 5000.0), tune_scale='log',
-    )
+    k_p: float = proportional_gain(4000.0, 'the filtered angle error')
+    k_d: float = derivative_gain(750.0, 'the filtered rate error')
     notch_omega: tuple = param(  # the tracker's start: the identified resonances, not tuned
         NOTCH_OMEGA, 'rad/s', 'notch frequencies ω_N (< π/T_s)', minimum=0.0,
         exclusive_minimum=True,

@@ -17,6 +17,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from .base import ControllerCore, Scheme, SchemeParameterError, SchemeParameters
+from .gains import acceleration_gain, derivative_gain, proportional_gain
 from ..units import param
 
 
@@ -39,23 +40,9 @@ def check_acceleration_sign(value: float):
 
 @dataclass(frozen=True)
 class PdDafParameters(SchemeParameters):
-    k_p: float = param(
-        2400.0, 'N·m/rad', 'proportional gain on the IMU angle error', minimum=0.0, maximum=1.0e5,
-        tunable=True, tune_bounds=(500.0, 30000.0), tune_scale='log',
-    )
-    k_d: float = param(
-        400.0, 'N·m·s/rad', 'derivative gain on the IMU rate error', minimum=0.0, maximum=1.0e4,
-        tunable=True, tune_bounds=(50.0, 5000.0), tune_scale='log',
-    )
-    k_a: float = param(
-        5.0,
-        'N·m·s²/m',
-        'gain of the negative feedback of the IMU acceleration a_m',
-        minimum=0.0,
-        maximum=1.0e3,
-        tunable=True,
-        tune_bounds=(0.0, 60.0),
-    )
+    k_p: float = proportional_gain(2400.0, 'the IMU angle error')
+    k_d: float = derivative_gain(400.0, 'the IMU rate error')
+    k_a: float = acceleration_gain(5.0, 'the IMU acceleration a_m')
     acceleration_sign: float = acceleration_sign_param()
 
     def check(self):

@@ -27,6 +27,7 @@ import numpy as np
 
 from .base import ControllerCore, Scheme, SchemeParameterError, SchemeParameters
 from .filters import cascade, check_filter_frequencies, notch_section
+from .gains import acceleration_gain, derivative_gain, proportional_gain
 from .pd_daf import acceleration_sign_param, check_acceleration_sign
 from ..units import param
 
@@ -36,26 +37,8 @@ NOTCH_DAMPING = (0.15, 0.8, 0.8)
 
 @dataclass(frozen=True)
 class PdNotchParameters(SchemeParameters):
-    k_p: float = param(
-        2500.0,
-        'N·m/rad',
-        'proportional gain on the filtered angle error',
-        minimum=0.0,
-        maximum=1.0e5,
-        tunable=True,
-        tune_bounds=(500.0, 30000.0),
-        tune_scale='log',
-    )
-    k_d: float = param(
-        550.0,
-        'N·m·s/rad',
-        'derivative gain on the filtered rate error',
-        minimum=0.0,
-        maximum=1.0e4,
-        tunable=True,
-        tune_bounds=(50.0, 5000.0),
-        tune_scale='log',
-    )
+    k_p: float = proportional_gain(2500.0, 'the filtered angle error')
+    k_d: float = derivative_gain(550.0, 'the filtered rate error')
     notch_omega: tuple = param(
         NOTCH_OMEGA,
         'rad/s',
@@ -95,35 +78,9 @@ class PdNotchParameters(SchemeParameters):
 
 @dataclass(frozen=True)
 class PdNotchDafParameters(PdNotchParameters):
-    k_p: float = param(
-        2800.0,
-        'N·m/rad',
-        'proportional gain on the filtered angle error',
-        minimum=0.0,
-        maximum=1.0e5,
-        tunable=True,
-        tune_bounds=(500.0, 30000.0),
-        tune_scale='log',
-    )
-    k_d: float = param(
-        600.0,
-        'N·m·s/rad',
-        'derivative gain on the filtered rate error',
-        minimum=0.0,
-        maximum=1.0e4,
-        tunable=True,
-        tune_bounds=(50.0, 5000.0),
-        tune_scale='log',
-    )
-    k_a: float = param(
-        20.0,
-        'N·m·s²/m',
-        'gain of the negative feedback of the unfiltered a_m',
-        minimum=0.0,
-        maximum=1.0e3,
-        tunable=True,
-        tune_bounds=(0.0, 60.0),
-    )
+    k_p: float = proportional_gain(2800.0, 'the filtered angle error')
+    k_d: float = derivative_gain(600.0, 'the filtered rate error')
+    k_a: float = acceleration_gain(20.0, 'the unfiltered a_m')
     acceleration_sign: float = acceleration_sign_param()
 
     def check(self):

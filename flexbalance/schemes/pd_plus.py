@@ -13,19 +13,13 @@ from dataclasses import dataclass
 import numpy as np
 
 from .base import ControllerCore, Scheme, SchemeParameters
-from ..units import param
+from .gains import derivative_gain, proportional_gain
 
 
 @dataclass(frozen=True)
 class PdPlusParameters(SchemeParameters):
-    k_p: float = param(
-        1250.0, 'N·m/rad', 'proportional gain on the IMU angle error',
-        minimum=0.0, maximum=1.0e5, tunable=True, tune_bounds=(500.0, 30000.0), tune_scale='log',
-    )
-    k_d: float = param(
-        260.0, 'N·m·s/rad', 'derivative gain on the IMU rate error',
-        minimum=0.0, maximum=1.0e4, tunable=True, tune_bounds=(50.0, 5000.0), tune_scale='log',
-    )
+    k_p: float = proportional_gain(1250.0, 'the IMU angle error')
+    k_d: float = derivative_gain(260.0, 'the IMU rate error')
 
 
 def pd_core(k_p: float, k_d: float) -> ControllerCore:

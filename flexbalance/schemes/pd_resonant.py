@@ -26,6 +26,7 @@ import numpy as np
 
 from .base import ControllerCore, Scheme, SchemeParameters
 from .filters import check_filter_frequencies, lowpass_section, parallel, scaled
+from .gains import derivative_gain, proportional_gain
 from .pd_daf import acceleration_sign_param, check_acceleration_sign
 from ..units import param
 
@@ -34,14 +35,8 @@ RESONANCES = (61.58, 86.71, 98.65)  # rad/s, SPEC §2.3 (= the structural resona
 
 @dataclass(frozen=True)
 class PdResonantParameters(SchemeParameters):
-    k_p: float = param(
-        2200.0, 'N·m/rad', 'proportional gain on the IMU angle error', minimum=0.0, maximum=1.0e5,
-        tunable=True, tune_bounds=(500.0, 30000.0), tune_scale='log',
-    )
-    k_d: float = param(
-        390.0, 'N·m·s/rad', 'derivative gain on the IMU rate error', minimum=0.0, maximum=1.0e4,
-        tunable=True, tune_bounds=(50.0, 5000.0), tune_scale='log',
-    )
+    k_p: float = proportional_gain(2200.0, 'the IMU angle error')
+    k_d: float = derivative_gain(390.0, 'the IMU rate error')
     resonant_omega: tuple = param(
         RESONANCES,
         'rad/s',

@@ -37,6 +37,7 @@ import numpy as np
 
 from .base import ControllerCore, Scheme, SchemeParameters
 from .design import DesignError, hautus_observable, place_poles
+from .gains import derivative_gain, proportional_gain
 from .kalman import estimate_feedback_core
 from ..model.linear import zoh
 from ..units import param
@@ -44,14 +45,8 @@ from ..units import param
 
 @dataclass(frozen=True)
 class RooPdParameters(SchemeParameters):
-    k_p: float = param(
-        8000.0, 'N·m/rad', 'proportional gain on the estimated rigid angle',
-        minimum=0.0, maximum=1.0e5, tunable=True, tune_bounds=(500.0, 30000.0), tune_scale='log',
-    )
-    k_d: float = param(
-        1400.0, 'N·m·s/rad', 'derivative gain on the estimated rigid rate',
-        minimum=0.0, maximum=1.0e4, tunable=True, tune_bounds=(50.0, 5000.0), tune_scale='log',
-    )
+    k_p: float = proportional_gain(8000.0, 'the estimated rigid angle')
+    k_d: float = derivative_gain(1400.0, 'the estimated rigid rate')
     observer_pole_factor: float = param(
         5.0,
         '1',
