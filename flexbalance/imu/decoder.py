@@ -13,7 +13,7 @@ import math
 
 import numpy as np
 
-from .frames import _dot, _finite3, ImuFrameError, ImuMounting
+from .frames import _dot, _finite3, _quaternion, _world_up, ImuFrameError, ImuMounting
 
 
 # ---- real drivers: field availability (REP 145), NED frames, mounting rotation ---------------
@@ -217,27 +217,14 @@ class ImuDecoder:
 
     def _up_seen(self, orientation, ned):
         """World "up" in the (forward-left-up) sensor frame (NED if ``ned``) from a quaternion."""
-        try:
-            w, x, y, z = orientation
-            w, x, y, z = float(w), float(x), float(y), float(z)
-        except (TypeError, ValueError):
-            raise ImuFrameError(
-                f'orientation: expected 4 numbers (w, x, y, z), got {orientation!r}'
-            ) from None
-        n2 = w * w + x * x + y * y + z * z
-        if not math.isfinite(n2):
-            raise ImuFrameError(f'orientation: non-finite quaternion {(w, x, y, z)!r}')
+        w, x, y, z, n2 = _quaternion(orientation)
         n = math.sqrt(n2)
         if abs(n - 1.0) > self.tolerance:
             raise ImuFrameError(
                 f'orientation: quaternion norm {n:.6g} is not 1 (tolerance {self.tolerance:g})',
                 kind='rejected_quaternion',
             )
-        r3 = (
-            2.0 * (x * z - w * y) / n2,
-            2.0 * (y * z + w * x) / n2,
-            1.0 - 2.0 * (x * x + y * y) / n2,
-        )
+        r3 = _world_up(w, x, y, z, n2)
         if ned:
             # third row of R = "down" in the forward-right-down frame → "up" forward-left-up
             return (-r3[0], r3[1], r3[2])

@@ -213,6 +213,29 @@ def _finite3(name, v):
     return x, y, z
 
 
+def _quaternion(orientation):
+    """Return ``(w, x, y, z, |q|²)`` of a quaternion of 4 finite numbers (else ImuFrameError)."""
+    try:
+        w, x, y, z = (float(c) for c in orientation)
+    except (TypeError, ValueError):
+        raise ImuFrameError(
+            f'orientation: expected 4 numbers (w, x, y, z), got {orientation!r}'
+        ) from None
+    n2 = w * w + x * x + y * y + z * z
+    if not math.isfinite(n2):
+        raise ImuFrameError(f'orientation: non-finite quaternion {(w, x, y, z)!r}')
+    return w, x, y, z, n2
+
+
+def _world_up(w, x, y, z, n2):
+    """World z in the sensor frame: the third row of R(q), q normalised (divided by ``n2``)."""
+    return (
+        2.0 * (x * z - w * y) / n2,
+        2.0 * (y * z + w * x) / n2,
+        1.0 - 2.0 * (x * x + y * y) / n2,
+    )
+
+
 def encode_vectors(phi: float, dphi: float, acc: float, mounting: ImuMounting):
     """
     Return the quaternion, angular velocity and specific force an IMU reports, as plain floats.
@@ -303,25 +326,12 @@ def decode(
         On non-finite numbers or a degenerate quaternion (the caller rejects the sample).
 
     """
-    try:
-        w, x, y, z = (float(c) for c in orientation)
-    except (TypeError, ValueError):
-        raise ImuFrameError(
-            f'orientation: expected 4 numbers (w, x, y, z), got {orientation!r}'
-        ) from None
-    n2 = w * w + x * x + y * y + z * z
-    if not math.isfinite(n2):
-        raise ImuFrameError(f'orientation: expected 4 finite numbers, got {(w, x, y, z)!r}')
+    w, x, y, z, n2 = _quaternion(orientation)
     if n2 < 1e-18:
         raise ImuFrameError('orientation: quaternion of zero norm (orientation unknown)')
     omega = _finite3('angular_velocity', angular_velocity)
     f = _finite3('linear_acceleration', linear_acceleration)
-    # world z in the sensor frame = third row of R(q) (q normalised: divide by |q|²)
-    up_seen = (
-        2.0 * (x * z - w * y) / n2,
-        2.0 * (y * z + w * x) / n2,
-        1.0 - 2.0 * (x * x + y * y) / n2,
-    )
+    up_seen = _world_up(w, x, y, z, n2)
     phi = math.atan2(_dot(up_seen, mounting._lateral), _dot(up_seen, mounting._up))
     dphi = _dot(omega, mounting._rotation_axis)
     acc = _dot(f, mounting._tangential)

@@ -46,16 +46,12 @@ import numpy as np
 
 from .checks import (
     check_measurement,
-    check_quaternion,
-    check_reference,
     COUNTERS,
-    PhysicalBounds,
     SafetyConfig,
-    SafetyError,
     state_bound,
     TorqueClamp,
 )
-from .stamps import InterleaveDetector, RateCheck, SampleClock, StampMonitor, StampPolicy
+from .stamps import InterleaveDetector, RateCheck, SampleClock, StampMonitor
 from ..errors import NonFiniteInputError
 from ..imu.decoder import ImuSample, REFUSALS
 
@@ -530,20 +526,4 @@ class SafeController:
         return 1e9 * len(self._intervals) / max(self._interval_sum, 1)
 
 
-__all__ = [
-    'SafetyError',
-    'PhysicalBounds',
-    'check_quaternion',
-    'check_measurement',
-    'check_reference',
-    'state_bound',
-    'StampPolicy',
-    'StampMonitor',
-    'SafetyConfig',
-    'SampleClock',
-    'RateCheck',
-    'InterleaveDetector',
-    'COUNTERS',
-    'TorqueClamp',
-    'SafeController',
-]
+__all__ = ['SafeController']
