@@ -31,6 +31,7 @@ import numba
 import numpy as np
 
 from .source_filter import FastPath, GID_BYTES, pump_samples, RECEIVED_WORD, SAMPLE, STOP
+from .source_take import MessageBytes
 
 EXECUTOR_WAIT_S = 0.01  # polled until the node is added to an executor
 HANDOVER_CAPACITY = 1000  # admitted samples waiting for the executor: as deep as the history
@@ -96,7 +97,7 @@ class SourcePump:
         self.deliver = self._to_executor
         self._queue, self._posted = deque(maxlen=HANDOVER_CAPACITY), False
         self.take_errors = 0
-        self._buffer_at, self._buffer = None, None
+        self._bytes = MessageBytes(message)
         self.thread = threading.Thread(
             target=self._run, name=f'source {handle.get_topic_name()}', daemon=True
         )
@@ -120,7 +121,7 @@ class SourcePump:
             received = int(fast.words[RECEIVED_WORD]) or time_ns()
             gid = fast.info[self._offset:self._offset + GID_BYTES].tobytes()
             if self._trust.admit(gid, received):
-                self.deliver(self._bytes()[:self._message.buffer_length])
+                self.deliver(self._bytes())
             fast.sync(self._trust)
         return result
 
@@ -145,14 +146,6 @@ class SourcePump:
         queue, callback = self._queue, self._callback
         while queue:
             callback(queue.popleft())
-
-    def _bytes(self):
-        """Return the take buffer as a ctypes char array (rebuilt when rmw reallocated it)."""
-        where = (self._message.buffer, self._message.buffer_capacity)
-        if where != self._buffer_at:
-            self._buffer_at = where
-            self._buffer = (ctypes.c_char * where[1]).from_address(where[0])
-        return self._buffer
 
     def stop(self, timeout: float = 1.0) -> None:
         """Stop the thread (it notices within a wait timeout)."""

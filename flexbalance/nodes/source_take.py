@@ -177,7 +177,7 @@ class SourceCheckedSubscription:
             ctypes.c_void_p(self.handle.pointer), ctypes.byref(self._message),
             ctypes.byref(self._info), None,
         )
-        self._buffer_at, self._buffer = None, None
+        self._bytes = MessageBytes(self._message)
         self._node, self._waitable = node, None
         self.pump, self.pump_unavailable = None, 'no policy given'
         if policy is not None:
@@ -194,7 +194,7 @@ class SourceCheckedSubscription:
 
     def _drain(self):
         """Take every waiting sample (at most a batch; then wake again): check, pass on."""
-        message, info, take, args = self._message, self._info, self._take, self._take_args
+        info, take, args = self._info, self._take, self._take_args
         gid, admit, callback = self._gid_view, self._admit, self._callback
         for _ in range(MAX_TAKES_PER_WAKE):
             rc = take(*args)
@@ -204,15 +204,7 @@ class SourceCheckedSubscription:
                 return
             # arrival, not now: a stall of this process must not look like the writer's silence
             if admit(gid.tobytes(), info.received_timestamp or time_ns()):
-                callback(self._bytes()[:message.buffer_length])
-
-    def _bytes(self):
-        """Return the take buffer as a ctypes char array (rebuilt when rmw reallocated it)."""
-        where = (self._message.buffer, self._message.buffer_capacity)
-        if where != self._buffer_at:
-            self._buffer_at = where
-            self._buffer = (ctypes.c_char * where[1]).from_address(where[0])
-        return self._buffer
+                callback(self._bytes())
 
     def destroy(self):
         """Remove the waitable and destroy the subscription (idempotent)."""
@@ -225,6 +217,23 @@ class SourceCheckedSubscription:
         self.handle.destroy_when_not_in_use()
         self._lib.rcutils_uint8_array_fini(ctypes.byref(self._message))
         self._node = None
+
+
+class MessageBytes:
+    """The bytes of a serialized message as rmw left them in its take buffer."""
+
+    def __init__(self, message):
+        self._message = message
+        self._buffer_at, self._buffer = None, None
+
+    def __call__(self) -> bytes:
+        """Return the message's bytes (a ctypes view of the buffer, rebuilt when rmw moved it)."""
+        message = self._message
+        where = (message.buffer, message.buffer_capacity)
+        if where != self._buffer_at:
+            self._buffer_at = where
+            self._buffer = (ctypes.c_char * where[1]).from_address(where[0])
+        return self._buffer[:message.buffer_length]
 
 
 def _started_pump(node, lib, handle, message, policy, callback):
