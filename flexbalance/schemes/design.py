@@ -73,6 +73,25 @@ def _square(name, A):
     return A
 
 
+def _dare_weights(what, Q, R, n, m, q_name, r_name):
+    """Return a DARE's weights ``Q`` (n×n, positive semi-definite), ``R`` (m×m, definite)."""
+    Q = _as_matrix('Q', Q, n, n)
+    R = _as_matrix('R', R, m, m)
+    if np.min(np.linalg.eigvalsh(0.5 * (R + R.T))) <= 0:
+        raise DesignError(f'{what}: {r_name} must be positive definite')
+    if np.min(np.linalg.eigvalsh(0.5 * (Q + Q.T))) < -1e-12 * max(1.0, np.abs(Q).max()):
+        raise DesignError(f'{what}: {q_name} must be positive semi-definite')
+    return Q, R
+
+
+def _solve_dare(what, A, B, Q, R):
+    """Return the stabilising solution P of the control DARE (DesignError if none)."""
+    try:
+        return scipy.linalg.solve_discrete_are(A, B, Q, R)
+    except (ValueError, np.linalg.LinAlgError) as exc:
+        raise DesignError(f'{what}: the Riccati solver returned no solution ({exc})') from None
+
+
 # ---- Hautus (PBH) tests ------------------------------------------------------------------------
 def _equilibrate(M, iterations=30):
     """
@@ -357,12 +376,7 @@ def dlqr(A, B, Q, R, what='lqr'):
     n = A.shape[0]
     B = _as_matrix('B', np.asarray(B, dtype=float).reshape(n, -1), rows=n)
     m = B.shape[1]
-    Q = _as_matrix('Q', Q, n, n)
-    R = _as_matrix('R', R, m, m)
-    if np.min(np.linalg.eigvalsh(0.5 * (R + R.T))) <= 0:
-        raise DesignError(f'{what}: R must be positive definite')
-    if np.min(np.linalg.eigvalsh(0.5 * (Q + Q.T))) < -1e-12 * max(1.0, np.abs(Q).max()):
-        raise DesignError(f'{what}: Q must be positive semi-definite')
+    Q, R = _dare_weights(what, Q, R, n, m, 'Q', 'R')
     # Existence of the stabilising DARE solution, decided from the model, not the solver:
     # (A, B) stabilisable and no mode on the unit circle unobservable in Q (ker Q = ker Q^½).
     ok, bad = stabilisable(A, B)
@@ -371,10 +385,7 @@ def dlqr(A, B, Q, R, what='lqr'):
     hidden = _modes_failing(A, 0.5 * (Q + Q.T), 'v', 'circle', 1e-12)
     if hidden.size:
         raise DesignError(f'{what}: Q hides the marginal mode(s) {hidden} on the unit circle')
-    try:
-        P = scipy.linalg.solve_discrete_are(A, B, Q, R)
-    except (ValueError, np.linalg.LinAlgError) as exc:
-        raise DesignError(f'{what}: the Riccati solver returned no solution ({exc})') from None
+    P = _solve_dare(what, A, B, Q, R)
     K = np.linalg.solve(R + B.T @ P @ B, B.T @ P @ A)
     eig = np.linalg.eigvals(A - B @ K)
     residual = dare_residual(A, B, Q, R, P)
@@ -443,12 +454,9 @@ def kalman_gains(A, C, Q, R, what='kalman'):
     n = A.shape[0]
     C = _as_matrix('C', np.asarray(C, dtype=float).reshape(-1, n), cols=n)
     p = C.shape[0]
-    Q = _as_matrix('Q', Q, n, n)
-    R = _as_matrix('R', R, p, p)
-    if np.min(np.linalg.eigvalsh(0.5 * (R + R.T))) <= 0:
-        raise DesignError(f'{what}: the measurement-noise covariance R must be positive definite')
-    if np.min(np.linalg.eigvalsh(0.5 * (Q + Q.T))) < -1e-12 * max(1.0, np.abs(Q).max()):
-        raise DesignError(f'{what}: the process-noise covariance Q must be positive semi-definite')
+    Q, R = _dare_weights(
+        what, Q, R, n, p, 'the process-noise covariance Q', 'the measurement-noise covariance R'
+    )
     # the dual of dlqr's conditions: (A, C) detectable, no marginal mode unexcited by Q
     ok, bad = detectable(A, C)
     if not ok:
@@ -456,11 +464,7 @@ def kalman_gains(A, C, Q, R, what='kalman'):
     unexcited = _modes_failing(A, 0.5 * (Q + Q.T), 'h', 'circle', 1e-12)
     if unexcited.size:
         raise DesignError(f'{what}: Q does not excite the marginal mode(s) {unexcited}')
-    try:
-        # the filter DARE is the control DARE of the dual system (Aᵀ, Cᵀ)
-        P = scipy.linalg.solve_discrete_are(A.T, C.T, Q, R)
-    except (ValueError, np.linalg.LinAlgError) as exc:
-        raise DesignError(f'{what}: the Riccati solver returned no solution ({exc})') from None
+    P = _solve_dare(what, A.T, C.T, Q, R)  # the control DARE of the dual system (Aᵀ, Cᵀ)
     P = 0.5 * (P + P.T)
     S = C @ P @ C.T + R
     L_update = np.linalg.solve(S, C @ P).T  # P Cᵀ S⁻¹ (S, P symmetric)
