@@ -14,10 +14,9 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
-import numpy as np
-
 from .base import ControllerCore, Scheme, SchemeParameterError, SchemeParameters
 from .gains import acceleration_gain, derivative_gain, proportional_gain
+from .pd_plus import pd_core
 from ..units import param
 
 
@@ -49,14 +48,6 @@ class PdDafParameters(SchemeParameters):
         check_acceleration_sign(self.acceleration_sign)
 
 
-def pd_daf_core(k_p: float, k_d: float, k_a: float, sign: float = 1.0) -> ControllerCore:
-    """Stateless PD+ − K_A s a_m on the raw measurement (gravity compensation on φ_m)."""
-    D = np.array([-k_p, -k_d, -sign * k_a, k_p, k_d])
-    D_g = np.array([1.0, 0.0, 0.0, 0.0, 0.0])
-    empty = np.zeros(0)
-    return ControllerCore(np.zeros((0, 0)), np.zeros((0, 5)), empty, D, empty, D_g, empty)
-
-
 class PdDaf(Scheme):
     """PD+ with direct (negative) feedback of the measured IMU acceleration."""
 
@@ -75,4 +66,5 @@ class PdDaf(Scheme):
     hand_preset = 'tuned'
 
     def design(self, params: PdDafParameters) -> ControllerCore:
-        return pd_daf_core(params.k_p, params.k_d, params.k_a, params.acceleration_sign)
+        # stateless PD+ − K_A s a_m on the raw measurement (gravity compensation on φ_m)
+        return pd_core(params.k_p, params.k_d, -params.acceleration_sign * params.k_a)

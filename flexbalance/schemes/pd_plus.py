@@ -22,9 +22,9 @@ class PdPlusParameters(SchemeParameters):
     k_d: float = derivative_gain(260.0, 'the IMU rate error')
 
 
-def pd_core(k_p: float, k_d: float) -> ControllerCore:
-    """Return the stateless PD+ core on the raw measurement (also the base of DAF)."""
-    D = np.array([-k_p, -k_d, 0.0, k_p, k_d])
+def pd_core(k_p: float, k_d: float, acceleration_feedback: float = 0.0) -> ControllerCore:
+    """Return the stateless PD+ core, raw measurement (DAF: ``acceleration_feedback`` = −s K_A)."""
+    D = np.array([-k_p, -k_d, acceleration_feedback, k_p, k_d])
     D_g = np.array([1.0, 0.0, 0.0, 0.0, 0.0])
     empty = np.zeros(0)
     return ControllerCore(np.zeros((0, 0)), np.zeros((0, 5)), empty, D, empty, D_g, empty)
