@@ -17,7 +17,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from .base import ControllerCore, Scheme
-from .gains import derivative_gain, proportional_gain
+from .fields import derivative_gain, proportional_gain
 from .kalman import (
     DEFAULT_PROCESS_NOISE,
     design_kalman_filter,

@@ -64,7 +64,7 @@ from .adaptive_notch_design import (
     work_matrix,
 )
 from .base import ControllerCore, Scheme, SchemeParameterError
-from .gains import derivative_gain, proportional_gain
+from .fields import damping_ratios, derivative_gain, filter_frequencies, proportional_gain
 from .modal_filters import rigid_factor
 from .pd_notch import NOTCH_OMEGA, PdNotch, PdNotchDafParameters
 from ..estimation.modal_probe import ModalProbeTracker
@@ -85,9 +85,8 @@ class PdAdaptiveNotchParameters(PdNotchDafParameters):
 
     k_p: float = proportional_gain(4000.0, 'the filtered angle error')
     k_d: float = derivative_gain(750.0, 'the filtered rate error')
-    notch_omega: tuple = param(  # the tracker's start: the identified resonances, not tuned
-        NOTCH_OMEGA, 'rad/s', 'notch frequencies ω_N (< π/T_s)', minimum=0.0,
-        exclusive_minimum=True,
+    notch_omega: tuple = filter_frequencies(  # the tracker's start: the identified resonances
+        NOTCH_OMEGA, 'notch frequencies ω_N (< π/T_s)'
     )
     k_a: float = param(
         0.0,
@@ -100,17 +99,15 @@ class PdAdaptiveNotchParameters(PdNotchDafParameters):
     acceleration_sign: float = param(
         -1.0, '1', 'sign s of a_m used by the scheme (s·a_m), as in pd_daf', -1.0, 1.0
     )
-    notch_damping: tuple = _triple(
-        (0.1, 0.15, 0.15), '1',
-        'D_N of a notch at a confident estimate (and in the nominal design)', 0.0, 10.0, True,
+    notch_damping: tuple = damping_ratios(
+        (0.1, 0.15, 0.15), 'D_N of a notch at a confident estimate (and in the nominal design)'
     )
-    wide_notch_damping: tuple = _triple(
-        (0.3, 0.4, 0.4), '1', 'D_N of the notch of a mode unconfirmed after a confident estimate',
-        0.0, 10.0, True,
+    wide_notch_damping: tuple = damping_ratios(
+        (0.3, 0.4, 0.4), 'D_N of the notch of a mode unconfirmed after a confident estimate'
     )
-    prior_notch_damping: tuple = param(
-        PRIOR_NOTCH_DAMPING, '1', 'D_N of the notch of a mode never confident (at notch_omega)',
-        0.0, 10.0, True, tunable=True, tune_bounds=(0.05, 2.0), tune_scale='log',
+    prior_notch_damping: tuple = damping_ratios(
+        PRIOR_NOTCH_DAMPING, 'D_N of the notch of a mode never confident (at notch_omega)',
+        (0.05, 2.0),
     )
     adaptation_enabled: bool = param(
         True,

@@ -15,7 +15,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 from .base import ControllerCore, Scheme, SchemeParameterError, SchemeParameters
-from .gains import acceleration_gain, derivative_gain, proportional_gain
+from .fields import acceleration_gain, derivative_gain, proportional_gain
 from .pd_plus import pd_core
 from ..units import param
 

@@ -26,8 +26,10 @@ from dataclasses import dataclass
 import numpy as np
 
 from .base import ControllerCore, Scheme, SchemeParameterError, SchemeParameters
+from .fields import (
+    acceleration_gain, damping_ratios, derivative_gain, filter_frequencies, proportional_gain,
+)
 from .filters import cascade, check_filter_frequencies, notch_section
-from .gains import acceleration_gain, derivative_gain, proportional_gain
 from .pd_daf import acceleration_sign_param, check_acceleration_sign
 from ..units import param
 
@@ -39,25 +41,11 @@ NOTCH_DAMPING = (0.15, 0.8, 0.8)
 class PdNotchParameters(SchemeParameters):
     k_p: float = proportional_gain(2500.0, 'the filtered angle error')
     k_d: float = derivative_gain(550.0, 'the filtered rate error')
-    notch_omega: tuple = param(
-        NOTCH_OMEGA,
-        'rad/s',
-        'notch frequencies ω_N (< π/T_s)',
-        minimum=0.0,
-        exclusive_minimum=True,
-        tunable=True,
-        tune_bounds=(40.0, 130.0),
+    notch_omega: tuple = filter_frequencies(
+        NOTCH_OMEGA, 'notch frequencies ω_N (< π/T_s)', (40.0, 130.0)
     )
-    notch_damping: tuple = param(
-        NOTCH_DAMPING,
-        '1',
-        'notch damping ratios D_N (width)',
-        minimum=0.0,
-        maximum=10.0,
-        exclusive_minimum=True,
-        tunable=True,
-        tune_bounds=(0.03, 1.0),
-        tune_scale='log',
+    notch_damping: tuple = damping_ratios(
+        NOTCH_DAMPING, 'notch damping ratios D_N (width)', (0.03, 1.0)
     )
     notch_depth: float = param(
         0.0,

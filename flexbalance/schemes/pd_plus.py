@@ -13,7 +13,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from .base import ControllerCore, Scheme, SchemeParameters
-from .gains import derivative_gain, proportional_gain
+from .fields import derivative_gain, proportional_gain
 
 
 @dataclass(frozen=True)

@@ -25,8 +25,8 @@ from dataclasses import dataclass
 import numpy as np
 
 from .base import ControllerCore, Scheme, SchemeParameters
+from .fields import damping_ratios, derivative_gain, filter_frequencies, proportional_gain
 from .filters import check_filter_frequencies, lowpass_section, parallel, scaled
-from .gains import derivative_gain, proportional_gain
 from .pd_daf import acceleration_sign_param, check_acceleration_sign
 from ..units import param
 
@@ -37,23 +37,11 @@ RESONANCES = (61.58, 86.71, 98.65)  # rad/s, SPEC §2.3 (= the structural resona
 class PdResonantParameters(SchemeParameters):
     k_p: float = proportional_gain(2200.0, 'the IMU angle error')
     k_d: float = derivative_gain(390.0, 'the IMU rate error')
-    resonant_omega: tuple = param(
-        RESONANCES,
-        'rad/s',
-        'natural frequencies ω_f of the resonant filters (< π/T_s)',
-        minimum=0.0,
-        exclusive_minimum=True,
+    resonant_omega: tuple = filter_frequencies(
+        RESONANCES, 'natural frequencies ω_f of the resonant filters (< π/T_s)'
     )
-    resonant_damping: tuple = param(
-        (0.1, 0.2, 0.8),
-        '1',
-        'damping ratios D_f of the resonant filters',
-        minimum=0.0,
-        maximum=10.0,
-        exclusive_minimum=True,
-        tunable=True,
-        tune_bounds=(0.02, 2.0),
-        tune_scale='log',
+    resonant_damping: tuple = damping_ratios(
+        (0.1, 0.2, 0.8), 'damping ratios D_f of the resonant filters', (0.02, 2.0)
     )
     resonant_gain: tuple = param(
         (0.0, 0.0, 0.0),

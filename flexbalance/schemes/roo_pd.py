@@ -37,7 +37,7 @@ import numpy as np
 
 from .base import ControllerCore, Scheme, SchemeParameters
 from .design import DesignError, hautus_observable, place_poles
-from .gains import derivative_gain, proportional_gain
+from .fields import derivative_gain, proportional_gain
 from .kalman import estimate_feedback_core
 from ..model.linear import zoh
 from ..units import param

@@ -1,8 +1,8 @@
 """
-The gain fields the schemes share: one declaration of each unit, range and tuning box.
+The parameter fields the schemes share: one declaration of each unit, range and tuning box.
 
-A scheme passes its default and what the gain acts on (``'the IMU angle error'``); the unit,
-the bounds and the box ``flexbalance tune`` searches are the same for every scheme.
+A scheme passes its default and what the field means for it (``'the IMU angle error'``); the
+unit, the bounds and the box ``flexbalance tune`` searches are the same for every scheme.
 """
 
 from __future__ import annotations
@@ -40,3 +40,31 @@ def acceleration_gain(default: float, acceleration: str):
     """Return a ``k_a`` field (N·m·s²/m) with ``default``, the feedback of ``acceleration``."""
     description = f'gain of the negative feedback of {acceleration}'
     return _gain(default, 'N·m·s²/m', description, 1.0e3, (0.0, 60.0), 'linear')
+
+
+def filter_frequencies(default: tuple, description: str, tune_bounds=None):
+    """Return a field of filter frequencies (rad/s, > 0), tuned in ``tune_bounds`` if given."""
+    return param(
+        default,
+        'rad/s',
+        description,
+        minimum=0.0,
+        exclusive_minimum=True,
+        tunable=tune_bounds is not None,
+        tune_bounds=tune_bounds,
+    )
+
+
+def damping_ratios(default: tuple, description: str, tune_bounds=None):
+    """Return a field of filter damping ratios (0 < D ≤ 10), tuned (log) in ``tune_bounds``."""
+    return param(
+        default,
+        '1',
+        description,
+        minimum=0.0,
+        maximum=10.0,
+        exclusive_minimum=True,
+        tunable=tune_bounds is not None,
+        tune_bounds=tune_bounds,
+        tune_scale='linear' if tune_bounds is None else 'log',
+    )
