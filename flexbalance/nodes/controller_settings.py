@@ -36,7 +36,7 @@ from ..model.parameters import (
     PlantParameters,
 )
 from ..safety.checks import COMMAND_TIMEOUT_ACTIONS, PhysicalBounds, SafetyConfig
-from ..safety.sources import SWITCH_TIMEOUT_RANGE_S, SWITCH_TIMEOUT_S
+from ..safety.sources import source_switch_param, trusted_source_param
 from ..safety.stamps import StampPolicy
 from ..schemes.base import SchemeParameterError
 from ..schemes.registry import scheme_class, scheme_names
@@ -79,14 +79,8 @@ class ControllerSettings:
     imu_frame_id: str = param(
         '', '', 'expected header.frame_id of the IMU messages; others are rejected; empty = any'
     )
-    imu_source: str = param(
-        '', '', 'the trusted IMU publisher: its node (name or /ns/name) or writer GID (32 hex '
-        'digits); empty = the first one seen. Samples of any other are dropped and named'
-    )
-    imu_source_timeout: float = param(
-        SWITCH_TIMEOUT_S, 's', 'another IMU publisher is trusted only once the trusted one has '
-        'sent nothing for this long', *SWITCH_TIMEOUT_RANGE_S
-    )
+    imu_source: str = trusted_source_param('IMU publisher', 'Samples')
+    imu_source_timeout: float = source_switch_param('IMU publisher')
     max_imu_publishers: int = param(
         1,
         '',

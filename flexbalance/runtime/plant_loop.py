@@ -25,7 +25,7 @@ import numpy as np
 from .status import ERROR, OK, percentile_values, Status, WARN
 from ..errors import ParameterError
 from ..safety.checks import COMMAND_TIMEOUT, COMMAND_TIMEOUT_ACTIONS
-from ..safety.sources import SWITCH_TIMEOUT_RANGE_S, SWITCH_TIMEOUT_S
+from ..safety.sources import source_switch_param, trusted_source_param
 from ..units import param
 
 STATS_WINDOW = 1 << 17  # samples kept for the period and latency percentiles
@@ -84,14 +84,8 @@ class PlantNodeSettings:
         'zero', '', 'torque applied once the latest command is older than command_timeout: '
         'zero | hold'
     )
-    command_source: str = param(
-        '', '', 'the trusted commander: its node (name or /ns/name) or writer GID (32 hex '
-        'digits); empty = the first one seen. Commands of any other are dropped and named'
-    )
-    command_source_timeout: float = param(
-        SWITCH_TIMEOUT_S, 's', 'another commander is trusted only once the trusted one has '
-        'sent nothing for this long', *SWITCH_TIMEOUT_RANGE_S
-    )
+    command_source: str = trusted_source_param('commander', 'Commands')
+    command_source_timeout: float = source_switch_param('commander')
     max_command_publishers: int = param(
         1, '', 'only where the per-sample source check is unavailable: more publishers than '
         'this on command: commands ignored, command_timeout_action (0 = not checked)', 0, 1000

@@ -22,6 +22,8 @@ from __future__ import annotations
 
 from typing import Callable, Optional
 
+from ..units import param
+
 GID_BYTES = 16
 # s the trusted writer must be silent before another is trusted: longer than any pause of a live
 # writer (a loaded host's, a held lockstep loop's), short beside a restart (a new GID)
@@ -29,6 +31,22 @@ SWITCH_TIMEOUT_S = 1.0
 SWITCH_TIMEOUT_RANGE_S = (0.01, 60.0)
 MAX_NAMED_SOURCES = 16  # foreign writers tracked by name; more are counted together
 LOOKUP_RETRY_NS = 50_000_000  # a writer the graph does not know yet is looked up again after
+
+
+def trusted_source_param(publisher: str, messages: str):
+    """Return the setting that names the trusted ``publisher`` (``messages`` of others dropped)."""
+    return param(
+        '', '', f'the trusted {publisher}: its node (name or /ns/name) or writer GID (32 hex '
+        f'digits); empty = the first one seen. {messages} of any other are dropped and named'
+    )
+
+
+def source_switch_param(publisher: str):
+    """Return the setting of how long the trusted ``publisher`` is silent before a switch, s."""
+    return param(
+        SWITCH_TIMEOUT_S, 's', f'another {publisher} is trusted only once the trusted one has '
+        'sent nothing for this long', *SWITCH_TIMEOUT_RANGE_S
+    )
 
 
 def parse_gid(text: str) -> Optional[bytes]:
