@@ -36,6 +36,18 @@ from scipy.signal import butter, sosfilt
 from ..simulation.scenarios import Scenario
 
 
+def _check_signs(settings, positive, non_negative):
+    """Raise ValueError on the first field of ``positive`` not > 0 or ``non_negative`` not ≥ 0."""
+    for name in positive:
+        v = getattr(settings, name)
+        if not (math.isfinite(v) and v > 0):
+            raise ValueError(f'{name}: must be a positive number, got {v!r}')
+    for name in non_negative:
+        v = getattr(settings, name)
+        if not (math.isfinite(v) and v >= 0):
+            raise ValueError(f'{name}: must be ≥ 0, got {v!r}')
+
+
 @dataclass(frozen=True)
 class SweepSettings:
     """
@@ -77,14 +89,13 @@ class SweepSettings:
     fade_s: float = 0.2
 
     def __post_init__(self):
-        for name in ('f_start_hz', 'f_stop_hz', 'duration_s', 'corner_hz', 'gain_min', 'gain_max'):
-            v = getattr(self, name)
-            if not (math.isfinite(v) and v > 0):
-                raise ValueError(f'{name}: must be a positive number, got {v!r}')
-        for name in ('lead_s', 'tail_s', 'fade_s'):
-            v = getattr(self, name)
-            if not (math.isfinite(v) and v >= 0):
-                raise ValueError(f'{name}: must be ≥ 0, got {v!r}')
+        _check_signs(
+            self,
+            positive=(
+                'f_start_hz', 'f_stop_hz', 'duration_s', 'corner_hz', 'gain_min', 'gain_max'
+            ),
+            non_negative=('lead_s', 'tail_s', 'fade_s'),
+        )
         if not math.isfinite(self.exponent):
             raise ValueError(f'exponent: must be finite, got {self.exponent!r}')
         if not math.isfinite(self.amplitude):
@@ -247,14 +258,13 @@ class WalkingSettings:
     settle_s: float = 2.0
 
     def __post_init__(self):
-        for name in ('step_frequency_hz', 'strike_width_s', 'noise_cutoff_hz', 'duration_s'):
-            v = getattr(self, name)
-            if not (math.isfinite(v) and v > 0):
-                raise ValueError(f'{name}: must be a positive number, got {v!r}')
-        for name in ('sway_torque_nm', 'strike_torque_nm', 'noise_rms_nm', 'start_s', 'settle_s'):
-            v = getattr(self, name)
-            if not (math.isfinite(v) and v >= 0):
-                raise ValueError(f'{name}: must be ≥ 0, got {v!r}')
+        _check_signs(
+            self,
+            positive=('step_frequency_hz', 'strike_width_s', 'noise_cutoff_hz', 'duration_s'),
+            non_negative=(
+                'sway_torque_nm', 'strike_torque_nm', 'noise_rms_nm', 'start_s', 'settle_s'
+            ),
+        )
         if self.settle_s >= self.duration_s:
             raise ValueError(f'settle_s: must be shorter than duration_s = {self.duration_s}')
 
