@@ -35,6 +35,12 @@ from ..units import param
 
 NOTCH_OMEGA = (61.58, 86.71, 98.65)  # rad/s, SPEC §2.4 (= the structural resonances)
 NOTCH_DAMPING = (0.15, 0.8, 0.8)
+TUNED_NOTCH_DAMPING = (0.1, 0.15, 0.15)  # narrower: less phase lag below the resonances
+
+
+def notch_preset(damping: tuple) -> dict:
+    """Return the notch part of a preset: notches of ``damping`` at the resonances, full depth."""
+    return {'notch_omega': NOTCH_OMEGA, 'notch_damping': damping, 'notch_depth': 0.0}
 
 
 @dataclass(frozen=True)
@@ -114,18 +120,14 @@ class PdNotch(Scheme):
         'source': {
             'k_p': 2500.0,
             'k_d': 550.0,
-            'notch_omega': NOTCH_OMEGA,
-            'notch_damping': NOTCH_DAMPING,
-            'notch_depth': 0.0,
+            **notch_preset(NOTCH_DAMPING),
         },
         # narrower notches (less phase lag below the resonances) and stiffer PD: meets SPEC §4
         # in our model (docs/schemes_filters.md, "tuned notch presets")
         'tuned': {
             'k_p': 3000.0,
             'k_d': 600.0,
-            'notch_omega': NOTCH_OMEGA,
-            'notch_damping': (0.1, 0.15, 0.15),
-            'notch_depth': 0.0,
+            **notch_preset(TUNED_NOTCH_DAMPING),
         },
     }
     # the tuner's result on the ±20 % box (shipped file, docs/TUNING.md): 'tuned' keeps no
@@ -148,18 +150,14 @@ class PdNotchDaf(Scheme):
             'k_p': 2800.0,
             'k_d': 600.0,
             'k_a': 20.0,
-            'notch_omega': NOTCH_OMEGA,
-            'notch_damping': NOTCH_DAMPING,
-            'notch_depth': 0.0,
+            **notch_preset(NOTCH_DAMPING),
         },
         'tuned': {
             'k_p': 4000.0,
             'k_d': 750.0,
             'k_a': 5.0,
             'acceleration_sign': -1.0,
-            'notch_omega': NOTCH_OMEGA,
-            'notch_damping': (0.1, 0.15, 0.15),
-            'notch_depth': 0.0,
+            **notch_preset(TUNED_NOTCH_DAMPING),
         },
     }
     # the tuner's result on the ±20 % box (shipped file, docs/TUNING.md): 'tuned' keeps no

@@ -31,6 +31,13 @@ from .pd_daf import acceleration_sign_param, check_acceleration_sign
 from ..units import param
 
 RESONANCES = (61.58, 86.71, 98.65)  # rad/s, SPEC §2.3 (= the structural resonances)
+# the bank of both presets: g_i lost in the source, designed here (docs/schemes_filters.md)
+DESIGNED_BANK = {
+    'resonant_omega': RESONANCES,
+    'resonant_damping': (0.1, 0.2, 0.8),
+    'resonant_gain': (0.01, 0.0, 1.51),
+    'acceleration_sign': -1.0,
+}
 
 
 @dataclass(frozen=True)
@@ -78,22 +85,15 @@ class PdResonant(Scheme):
     description = 'PD+ with resonant controllers on the acceleration'
     Parameters = PdResonantParameters
     presets = {
-        # g_i lost in the source: designed here (docs/schemes_filters.md)
         'source': {
             'k_p': 2200.0,
             'k_d': 390.0,
-            'resonant_omega': RESONANCES,
-            'resonant_damping': (0.1, 0.2, 0.8),
-            'resonant_gain': (0.01, 0.0, 1.51),
-            'acceleration_sign': -1.0,
+            **DESIGNED_BANK,
         },
         'tuned': {
             'k_p': 2090.0,
             'k_d': 404.0,
-            'resonant_omega': RESONANCES,
-            'resonant_damping': (0.1, 0.2, 0.8),
-            'resonant_gain': (0.01, 0.0, 1.51),
-            'acceleration_sign': -1.0,
+            **DESIGNED_BANK,
         },
     }
     # the tuner's result on the ±20 % box (shipped file, docs/TUNING.md): 'tuned' has an
