@@ -52,11 +52,13 @@ period; over a gap the caller holds the last sample for each missed period, as t
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 import math
 from typing import Optional
 
 import numpy as np
+
+from ..units import param
 
 
 class TiltError(ValueError):
@@ -78,23 +80,11 @@ class TiltSettings:
 
     """
 
-    time_constant: float = field(
-        default=1.0,
-        metadata={
-            'unit': 's',
-            'description': 'crossover time constant: accelerometer below 1/tau, gyro above',
-            'min': 0.01,
-            'max': 100.0,
-        },
+    time_constant: float = param(
+        1.0, 's', 'crossover time constant: accelerometer below 1/tau, gyro above', 0.01, 100.0
     )
-    bias_time_constant: float = field(
-        default=10.0,
-        metadata={
-            'unit': 's',
-            'description': 'time constant of the gyro-bias estimate; 0 = no bias estimation',
-            'min': 0.0,
-            'max': 1.0e4,
-        },
+    bias_time_constant: float = param(
+        10.0, 's', 'time constant of the gyro-bias estimate; 0 = no bias estimation', 0.0, 1.0e4
     )
 
     def __post_init__(self):
