@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from ..report.figures import plt, save_figure
+from ..report.figures import finish_time_series, plt, save_figure
 
 MAX_EVENT_PANELS = 6
 MAX_POINTS = 20000  # overview lines are decimated to about this many points
@@ -29,13 +29,7 @@ def plot_overview(samples, phi, signal, path, title=''):
     axes[1].plot(t, samples.u[s], lw=0.8, label='command u')
     if np.any(samples.disturbance):
         axes[1].plot(t, samples.disturbance[s], lw=0.8, color='k', ls=':', label='disturbance d')
-    axes[1].set_ylabel('torque [N·m]')
-    axes[1].set_xlabel('time [s]')
-    axes[1].legend(loc='best', fontsize=8)
-    for a in axes:
-        a.grid(True, alpha=0.3)
-    fig.suptitle(title)
-    save_figure(fig, path)
+    finish_time_series(fig, axes, 'torque [N·m]', title, path)
 
 
 def plot_events(records, samples, phi, path):

@@ -22,6 +22,17 @@ def save_figure(fig, path, dpi=110):
     write_atomic(path, buf.getvalue())
 
 
+def finish_time_series(fig, axes, last_ylabel, title, path):
+    """Label the last (time) panel of stacked time series, grid all, add the title, save."""
+    axes[-1].set_ylabel(last_ylabel)
+    axes[-1].set_xlabel('time [s]')
+    axes[-1].legend(loc='best', fontsize=8)
+    for a in axes:
+        a.grid(True, alpha=0.3)
+    fig.suptitle(title)
+    save_figure(fig, path)
+
+
 def plot_time_series(result, path, title=''):
     """Angle (ideal and measured IMU, rigid), rate, acceleration and torque of one run."""
     t = result.t
@@ -45,13 +56,7 @@ def plot_time_series(result, path, title=''):
     axes[3].plot(t, result.tau, lw=1.0, label='τ delivered')
     if np.any(result.disturbance):
         axes[3].plot(t, result.disturbance, lw=1.0, color='k', ls=':', label='d')
-    axes[3].set_ylabel('torque [N·m]')
-    axes[3].set_xlabel('time [s]')
-    axes[3].legend(loc='best', fontsize=8)
-    for a in axes:
-        a.grid(True, alpha=0.3)
-    fig.suptitle(title)
-    save_figure(fig, path)
+    finish_time_series(fig, axes, 'torque [N·m]', title, path)
 
 
 # ---- comparison-report figures (analysis helper) ---------------------------------------------
