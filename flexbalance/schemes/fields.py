@@ -10,15 +10,14 @@ from __future__ import annotations
 from ..units import param
 
 
-def _gain(default: float, unit: str, description: str, maximum: float, tune_bounds, tune_scale):
-    """Return a non-negative tunable gain field."""
+def _field(default, unit: str, description: str, tune_bounds, tune_scale: str, **bounds):
+    """Return a field, offered to the tuner in ``tune_bounds`` (``None``: not tuned)."""
     return param(
         default,
         unit,
         description,
-        minimum=0.0,
-        maximum=maximum,
-        tunable=True,
+        **bounds,
+        tunable=tune_bounds is not None,
         tune_bounds=tune_bounds,
         tune_scale=tune_scale,
     )
@@ -27,44 +26,32 @@ def _gain(default: float, unit: str, description: str, maximum: float, tune_boun
 def proportional_gain(default: float, error: str):
     """Return a ``k_p`` field (N·m/rad) with ``default``, the gain on ``error``."""
     description = f'proportional gain on {error}'
-    return _gain(default, 'N·m/rad', description, 1.0e5, (500.0, 30000.0), 'log')
+    return _field(default, 'N·m/rad', description, (500.0, 30000.0), 'log', minimum=0.0,
+                  maximum=1.0e5)
 
 
 def derivative_gain(default: float, error: str):
     """Return a ``k_d`` field (N·m·s/rad) with ``default``, the gain on ``error``."""
     description = f'derivative gain on {error}'
-    return _gain(default, 'N·m·s/rad', description, 1.0e4, (50.0, 5000.0), 'log')
+    return _field(default, 'N·m·s/rad', description, (50.0, 5000.0), 'log', minimum=0.0,
+                  maximum=1.0e4)
 
 
 def acceleration_gain(default: float, acceleration: str):
     """Return a ``k_a`` field (N·m·s²/m) with ``default``, the feedback of ``acceleration``."""
     description = f'gain of the negative feedback of {acceleration}'
-    return _gain(default, 'N·m·s²/m', description, 1.0e3, (0.0, 60.0), 'linear')
+    return _field(default, 'N·m·s²/m', description, (0.0, 60.0), 'linear', minimum=0.0,
+                  maximum=1.0e3)
 
 
 def filter_frequencies(default: tuple, description: str, tune_bounds=None):
     """Return a field of filter frequencies (rad/s, > 0), tuned in ``tune_bounds`` if given."""
-    return param(
-        default,
-        'rad/s',
-        description,
-        minimum=0.0,
-        exclusive_minimum=True,
-        tunable=tune_bounds is not None,
-        tune_bounds=tune_bounds,
-    )
+    return _field(default, 'rad/s', description, tune_bounds, 'linear', minimum=0.0,
+                  exclusive_minimum=True)
 
 
 def damping_ratios(default: tuple, description: str, tune_bounds=None):
     """Return a field of filter damping ratios (0 < D ≤ 10), tuned (log) in ``tune_bounds``."""
-    return param(
-        default,
-        '1',
-        description,
-        minimum=0.0,
-        maximum=10.0,
-        exclusive_minimum=True,
-        tunable=tune_bounds is not None,
-        tune_bounds=tune_bounds,
-        tune_scale='linear' if tune_bounds is None else 'log',
-    )
+    scale = 'linear' if tune_bounds is None else 'log'
+    return _field(default, '1', description, tune_bounds, scale, minimum=0.0, maximum=10.0,
+                  exclusive_minimum=True)
