@@ -211,6 +211,22 @@ def _pad_by_segment(x, y, nperseg, noverlap):
 
 
 # ---- measures on sampled responses ------------------------------------------------------------
+def _first_below(f, magnitude, level, refine):
+    """
+    Return the first frequency of the grid ``f`` where ``magnitude`` falls below ``level``.
+
+    NaN if it does not, ``f[0]`` if it starts below, else ``refine(k)``: the crossing between
+    ``f[k − 1]`` and ``f[k]``.
+    """
+    below = np.nonzero(magnitude < level)[0]
+    if len(below) == 0:
+        return math.nan
+    k = below[0]
+    if k == 0:
+        return float(f[0])
+    return refine(k)
+
+
 def first_crossing_below(f_hz, magnitude, level):
     """
     First frequency where ``magnitude`` falls below ``level``.
@@ -234,17 +250,15 @@ def first_crossing_below(f_hz, magnitude, level):
         raise ValueError(
             f'f_hz and magnitude: expected equal 1-D shapes, got {f.shape}, {m.shape}'
         )
-    below = np.nonzero(m < level)[0]
-    if len(below) == 0:
-        return math.nan
-    k = below[0]
-    if k == 0:
-        return float(f[0])
-    f0, f1 = math.log(f[k - 1]), math.log(f[k])
-    d0 = 20 * math.log10(m[k - 1]) - 20 * math.log10(level)
-    d1 = 20 * math.log10(max(m[k], 1e-300)) - 20 * math.log10(level)
-    frac = d0 / (d0 - d1) if d0 != d1 else 0.0
-    return float(math.exp(f0 + frac * (f1 - f0)))
+
+    def interpolated(k):  # linear in dB over log f
+        f0, f1 = math.log(f[k - 1]), math.log(f[k])
+        d0 = 20 * math.log10(m[k - 1]) - 20 * math.log10(level)
+        d1 = 20 * math.log10(max(m[k], 1e-300)) - 20 * math.log10(level)
+        frac = d0 / (d0 - d1) if d0 != d1 else 0.0
+        return float(math.exp(f0 + frac * (f1 - f0)))
+
+    return _first_below(f, m, level, interpolated)
 
 
 def identified_static_gain(estimate: FrequencyResponseEstimate, f_max_hz=0.3) -> float:
@@ -446,14 +460,12 @@ def analytic_bandwidth(cl, f_max_hz=50.0, n_grid=4000) -> float:
     level = THREE_DB * static
     f = np.geomspace(1e-3, f_max_hz, n_grid)
     mag = np.abs(closed_loop_response(cl, f, 'phi_des'))
-    below = np.nonzero(mag < level)[0]
-    if len(below) == 0:
-        return math.nan
-    k = below[0]
-    if k == 0:
-        return float(f[0])
-    g = lambda x: abs(closed_loop_response(cl, [x], 'phi_des')[0]) - level  # noqa: E731
-    return float(brentq(g, f[k - 1], f[k], xtol=1e-9, rtol=1e-10))
+
+    def root(k):
+        g = lambda x: abs(closed_loop_response(cl, [x], 'phi_des')[0]) - level  # noqa: E731
+        return float(brentq(g, f[k - 1], f[k], xtol=1e-9, rtol=1e-10))
+
+    return _first_below(f, mag, level, root)
 
 
 def analytic_peaks(cl, bands, n_grid=250, refinements=3):
