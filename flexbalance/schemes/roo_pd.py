@@ -43,6 +43,21 @@ from ..model.linear import zoh
 from ..units import param
 
 
+def _model_scale(quantity: str, maximum: float, tune_bounds):
+    """Return a field scaling resonance 1's ``quantity`` in the design model (1 = the plant's)."""
+    return param(
+        1.0,
+        '1',
+        f"{quantity} of resonance 1 in the observer design model, relative to the plant's",
+        minimum=0.0,
+        maximum=maximum,
+        exclusive_minimum=True,
+        tunable=True,
+        tune_bounds=tune_bounds,
+        tune_scale='log',
+    )
+
+
 @dataclass(frozen=True)
 class RooPdParameters(SchemeParameters):
     k_p: float = proportional_gain(8000.0, 'the estimated rigid angle')
@@ -69,30 +84,8 @@ class RooPdParameters(SchemeParameters):
         tune_bounds=(0.02, 0.5),
     )
     # The design model may be detuned from the plant, a knob for the tuner (1 = SPEC).
-    model_frequency_scale: float = param(
-        1.0,
-        '1',
-        'natural frequency ω of resonance 1 in the observer design model, relative to the '
-        "plant's",
-        minimum=0.0,
-        maximum=10.0,
-        exclusive_minimum=True,
-        tunable=True,
-        tune_bounds=(0.5, 4.0),
-        tune_scale='log',
-    )
-    model_damping_scale: float = param(
-        1.0,
-        '1',
-        'damping ratio D of resonance 1 in the observer design model, relative to the '
-        "plant's",
-        minimum=0.0,
-        maximum=100.0,
-        exclusive_minimum=True,
-        tunable=True,
-        tune_bounds=(0.2, 30.0),
-        tune_scale='log',
-    )
+    model_frequency_scale: float = _model_scale('natural frequency ω', 10.0, (0.5, 4.0))
+    model_damping_scale: float = _model_scale('damping ratio D', 100.0, (0.2, 30.0))
 
 
 def observer_poles(k_p, k_d, inertia, factor, split):
