@@ -18,9 +18,10 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .base import ControllerCore, Scheme
+from .base import ControllerCore
 from .design import DesignError, detectable, dlqr, static_feedforward
 from .kalman import design_kalman_filter, kalman_feedback_core, KalmanFilterParameters
+from .shipped import ShippedTunedScheme
 from ..units import param
 
 
@@ -43,22 +44,20 @@ class KalmanLqrParameters(KalmanFilterParameters):
     )
 
 
-class KalmanLqr(Scheme):
+class KalmanLqr(ShippedTunedScheme):
     """Steady-state Kalman filter with LQR state feedback and static reference feedforward."""
 
     name = 'kalman_lqr'
     description = 'steady-state Kalman filter (9-state model) + discrete LQR, static feedforward'
     Parameters = KalmanLqrParameters
+    # on the tuner's ±20 % box (its result is the default, docs/TUNING.md): the hand-tuned
+    # 'tuned' is unstable on part of the box
     presets = {
         # SPEC §2.8 as given: misses ω_c and φ_i,max in our model (kept, see the docs)
         'source': {'output_weight': (1.8e7, 0.0, 0.0), 'control_weight': 1.0},
         # output weight scanned in factors of 2 (docs/schemes_model_based.md); 64 × source
         'tuned': {'output_weight': (1.152e9, 0.0, 0.0), 'control_weight': 1.0},
     }
-    # the tuner's result on the ±20 % box (shipped file, docs/TUNING.md): the hand-tuned
-    # 'tuned' is unstable on part of the box
-    default_preset = 'robust'
-    hand_preset = 'tuned'
 
     def design(self, params: KalmanLqrParameters) -> ControllerCore:
         kf = design_kalman_filter(self.plant, params)

@@ -16,7 +16,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .base import ControllerCore, Scheme
+from .base import ControllerCore
 from .fields import derivative_gain, proportional_gain
 from .kalman import (
     DEFAULT_PROCESS_NOISE,
@@ -24,6 +24,7 @@ from .kalman import (
     kalman_feedback_core,
     KalmanFilterParameters,
 )
+from .shipped import ShippedTunedScheme
 
 PHI, DPHI = 1, 2  # indices of φ and φ̇ in the 9-state model
 
@@ -39,7 +40,7 @@ class KalmanPdParameters(KalmanFilterParameters):
     k_d: float = derivative_gain(800.0, 'the estimated rigid rate')
 
 
-class KalmanPd(Scheme):
+class KalmanPd(ShippedTunedScheme):
     """Steady-state Kalman filter (update form) with PD+ on the estimated rigid angle and rate."""
 
     name = 'kalman_pd'
@@ -47,6 +48,8 @@ class KalmanPd(Scheme):
         'steady-state Kalman filter (9-state model) + PD+ on the estimated angle and rate'
     )
     Parameters = KalmanPdParameters
+    # on the tuner's ±20 % box (its result is the default, docs/TUNING.md): the hand-tuned
+    # 'tuned' is unstable on part of the box
     presets = {
         # PD gains lost in the source: found by the grid search documented in
         # docs/schemes_model_based.md (minimise the worst normalised SPEC §4 measure)
@@ -56,10 +59,6 @@ class KalmanPd(Scheme):
         # best PD gains of the grid with the SPEC's Q_K: misses φ_i,max (1.68°)
         'spec_noise': {'k_p': 7000.0, 'k_d': 1000.0, 'process_noise': DEFAULT_PROCESS_NOISE},
     }
-    # the tuner's result on the ±20 % box (shipped file, docs/TUNING.md): the hand-tuned
-    # 'tuned' is unstable on part of the box
-    default_preset = 'robust'
-    hand_preset = 'tuned'
 
     def design(self, params: KalmanPdParameters) -> ControllerCore:
         kf = design_kalman_filter(self.plant, params)

@@ -14,9 +14,10 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
-from .base import ControllerCore, Scheme, SchemeParameterError, SchemeParameters
+from .base import ControllerCore, SchemeParameterError, SchemeParameters
 from .fields import acceleration_gain, derivative_gain, proportional_gain
 from .pd_plus import pd_core
+from .shipped import ShippedTunedScheme
 from ..units import param
 
 
@@ -48,22 +49,20 @@ class PdDafParameters(SchemeParameters):
         check_acceleration_sign(self.acceleration_sign)
 
 
-class PdDaf(Scheme):
+class PdDaf(ShippedTunedScheme):
     """PD+ with direct (negative) feedback of the measured IMU acceleration."""
 
     name = 'pd_daf'
     description = 'PD+ with direct acceleration feedback (− K_A a_m)'
     Parameters = PdDafParameters
+    # on the tuner's ±20 % box (its result is the default, docs/TUNING.md): 'tuned' has an
+    # unstable plant in the box; the robust one pays with φ_i,max above the SPEC §4 limit
     presets = {
         'source': {'k_p': 2400.0, 'k_d': 400.0, 'k_a': 5.0},  # SPEC §2.2 (misses §4 here)
         # Nelder–Mead on the mean |G_d| peak with the §4 requirements as penalties
         # (docs/schemes_filters.md); needs the flipped acceleration sign, see there
         'tuned': {'k_p': 2800.0, 'k_d': 620.0, 'k_a': 9.0, 'acceleration_sign': -1.0},
     }
-    # the tuner's result on the ±20 % box (shipped file, docs/TUNING.md): 'tuned' has an
-    # unstable plant in the box; the robust one pays with φ_i,max above the SPEC §4 limit
-    default_preset = 'robust'
-    hand_preset = 'tuned'
 
     def design(self, params: PdDafParameters) -> ControllerCore:
         # stateless PD+ − K_A s a_m on the raw measurement (gravity compensation on φ_m)

@@ -25,12 +25,13 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .base import ControllerCore, Scheme, SchemeParameterError, SchemeParameters
+from .base import ControllerCore, SchemeParameterError, SchemeParameters
 from .fields import (
     acceleration_gain, damping_ratios, derivative_gain, filter_frequencies, proportional_gain,
 )
 from .filters import cascade, check_filter_frequencies, notch_section
 from .pd_daf import acceleration_sign_param, check_acceleration_sign
+from .shipped import ShippedTunedScheme
 from ..units import param
 
 NOTCH_OMEGA = (61.58, 86.71, 98.65)  # rad/s, SPEC §2.4 (= the structural resonances)
@@ -110,12 +111,14 @@ def notch_core(params: PdNotchParameters, k_a: float, dt: float) -> ControllerCo
     return ControllerCore(A, B, C, D, C_g, D_g, np.zeros(2 * n))
 
 
-class PdNotch(Scheme):
+class PdNotch(ShippedTunedScheme):
     """PD+ on the notch-filtered IMU angle and rate."""
 
     name = 'pd_notch'
     description = 'PD+ with notch filters on angle and rate'
     Parameters = PdNotchParameters
+    # on the tuner's ±20 % box (its result is the default, docs/TUNING.md): 'tuned' keeps no
+    # unstable plant in the box either, but its parametric margin is below the goal
     presets = {
         'source': {
             'k_p': 2500.0,
@@ -130,21 +133,19 @@ class PdNotch(Scheme):
             **notch_preset(TUNED_NOTCH_DAMPING),
         },
     }
-    # the tuner's result on the ±20 % box (shipped file, docs/TUNING.md): 'tuned' keeps no
-    # unstable plant in the box either, but its parametric margin is below the goal
-    default_preset = 'robust'
-    hand_preset = 'tuned'
 
     def design(self, params: PdNotchParameters) -> ControllerCore:
         return notch_core(params, 0.0, self.dt)
 
 
-class PdNotchDaf(Scheme):
+class PdNotchDaf(ShippedTunedScheme):
     """PD+ on the notch-filtered IMU angle and rate, minus K_A times the unfiltered a_m."""
 
     name = 'pd_notch_daf'
     description = 'PD+ with notch filters and direct acceleration feedback'
     Parameters = PdNotchDafParameters
+    # on the tuner's ±20 % box (its result is the default, docs/TUNING.md): 'tuned' keeps no
+    # unstable plant in the box either, but its parametric margin is below the goal
     presets = {
         'source': {
             'k_p': 2800.0,
@@ -160,10 +161,6 @@ class PdNotchDaf(Scheme):
             **notch_preset(TUNED_NOTCH_DAMPING),
         },
     }
-    # the tuner's result on the ±20 % box (shipped file, docs/TUNING.md): 'tuned' keeps no
-    # unstable plant in the box either, but its parametric margin is below the goal
-    default_preset = 'robust'
-    hand_preset = 'tuned'
 
     def design(self, params: PdNotchDafParameters) -> ControllerCore:
         return notch_core(params, params.acceleration_sign * params.k_a, self.dt)

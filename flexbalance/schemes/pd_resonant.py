@@ -24,10 +24,11 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .base import ControllerCore, Scheme, SchemeParameters
+from .base import ControllerCore, SchemeParameters
 from .fields import damping_ratios, derivative_gain, filter_frequencies, proportional_gain
 from .filters import check_filter_frequencies, lowpass_section, parallel, scaled
 from .pd_daf import acceleration_sign_param, check_acceleration_sign
+from .shipped import ShippedTunedScheme
 from ..units import param
 
 RESONANCES = (61.58, 86.71, 98.65)  # rad/s, SPEC §2.3 (= the structural resonances)
@@ -78,12 +79,14 @@ def resonant_bank(params: PdResonantParameters, dt: float):
     )
 
 
-class PdResonant(Scheme):
+class PdResonant(ShippedTunedScheme):
     """PD+ plus a parallel bank of resonant (2nd-order low-pass) filters on ``a_m``."""
 
     name = 'pd_resonant'
     description = 'PD+ with resonant controllers on the acceleration'
     Parameters = PdResonantParameters
+    # on the tuner's ±20 % box (its result is the default, docs/TUNING.md): 'tuned' has an
+    # unstable plant in the box
     presets = {
         'source': {
             'k_p': 2200.0,
@@ -96,10 +99,6 @@ class PdResonant(Scheme):
             **DESIGNED_BANK,
         },
     }
-    # the tuner's result on the ±20 % box (shipped file, docs/TUNING.md): 'tuned' has an
-    # unstable plant in the box
-    default_preset = 'robust'
-    hand_preset = 'tuned'
 
     def design(self, params: PdResonantParameters) -> ControllerCore:
         bank = resonant_bank(params, self.dt)

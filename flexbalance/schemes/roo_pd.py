@@ -35,10 +35,11 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .base import ControllerCore, Scheme, SchemeParameters
+from .base import ControllerCore, SchemeParameters
 from .design import DesignError, hautus_observable, place_poles
 from .fields import derivative_gain, proportional_gain
 from .kalman import estimate_feedback_core
+from .shipped import ShippedTunedScheme
 from ..model.linear import zoh
 from ..units import param
 
@@ -95,7 +96,7 @@ def observer_poles(k_p, k_d, inertia, factor, split):
     return factor * fastest * np.array([1.0 + split, 1.0 - split]), p_r
 
 
-class RooPd(Scheme):
+class RooPd(ShippedTunedScheme):
     """Reduced-order Luenberger observer of (φ, φ̇) on a 4-state model, PD+ on the estimates."""
 
     name = 'roo_pd'
@@ -103,6 +104,8 @@ class RooPd(Scheme):
         'reduced-order observer (rigid pendulum + first resonance) + PD+ on the estimates'
     )
     Parameters = RooPdParameters
+    # on the tuner's ±20 % box (its result is the default, docs/TUNING.md): 'tuned' keeps a
+    # disk margin below the goal on part of the box
     presets = {
         # PD gains lost in the source: found by the grid search documented in
         # docs/schemes_model_based.md (minimise the worst normalised SPEC §4 measure)
@@ -113,10 +116,6 @@ class RooPd(Scheme):
             'observer_pole_split': 0.05,
         },
     }
-    # the tuner's result on the ±20 % box (shipped file, docs/TUNING.md): 'tuned' keeps a
-    # disk margin below the goal on part of the box
-    default_preset = 'robust'
-    hand_preset = 'tuned'
 
     def design(self, params: RooPdParameters) -> ControllerCore:
         p = self.plant

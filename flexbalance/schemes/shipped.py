@@ -12,10 +12,23 @@ from __future__ import annotations
 from pathlib import Path
 from typing import Any, Dict
 
+from .base import Scheme
 from ..errors import SchemeParameterError
 
 ROBUST = 'robust'
 PRESETS_DIR = Path(__file__).resolve().parent / 'presets'
+
+
+class ShippedTunedScheme(Scheme):
+    """
+    A scheme whose default is the tuner's result, shipped as the preset :data:`ROBUST`.
+
+    Its hand-tuned preset ``'tuned'`` is where the tuner starts and what it is compared with
+    (docs/TUNING.md).
+    """
+
+    default_preset = ROBUST
+    hand_preset = 'tuned'
 
 
 def shipped_preset_path(name: str) -> Path:
