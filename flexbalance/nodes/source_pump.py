@@ -30,8 +30,8 @@ from time import time_ns
 import numba
 import numpy as np
 
+from .message_bytes import MessageBytes
 from .source_filter import FastPath, GID_BYTES, pump_samples, RECEIVED_WORD, SAMPLE, STOP
-from .source_take import MessageBytes
 
 EXECUTOR_WAIT_S = 0.01  # polled until the node is added to an executor
 HANDOVER_CAPACITY = 1000  # admitted samples waiting for the executor: as deep as the history

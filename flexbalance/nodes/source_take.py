@@ -31,6 +31,7 @@ from time import time_ns
 from rclpy.waitable import NumberOfEntities, Waitable
 
 from .diagnostics import PUBLISHER_CHECK_PERIOD_S, publisher_names, writer_name, writers
+from .message_bytes import MessageBytes
 from ..runtime.status import publisher_conflict
 from ..safety.sources import GID_BYTES, TrustedSource
 
@@ -217,23 +218,6 @@ class SourceCheckedSubscription:
         self.handle.destroy_when_not_in_use()
         self._lib.rcutils_uint8_array_fini(ctypes.byref(self._message))
         self._node = None
-
-
-class MessageBytes:
-    """The bytes of a serialized message as rmw left them in its take buffer."""
-
-    def __init__(self, message):
-        self._message = message
-        self._buffer_at, self._buffer = None, None
-
-    def __call__(self) -> bytes:
-        """Return the message's bytes (a ctypes view of the buffer, rebuilt when rmw moved it)."""
-        message = self._message
-        where = (message.buffer, message.buffer_capacity)
-        if where != self._buffer_at:
-            self._buffer_at = where
-            self._buffer = (ctypes.c_char * where[1]).from_address(where[0])
-        return self._buffer[:message.buffer_length]
 
 
 def _started_pump(node, lib, handle, message, policy, callback):
