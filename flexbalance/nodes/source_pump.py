@@ -28,6 +28,7 @@ import threading
 from time import time_ns
 
 
+from .message_bytes import MessageBytes
 from .source_filter import (
     DROPPED, FastPath, GID_BYTES, pump_block, RECEIVED_WORD, SAMPLE, STOP,
 )
@@ -93,7 +94,7 @@ class SourcePump:
         self.deliver = self._to_executor
         self._queue, self._posted = deque(maxlen=HANDOVER_CAPACITY), False
         self.take_errors = 0
-        self._buffer_at, self._buffer = None, None
+        self._bytes = MessageBytes(message)
         self.thread = threading.Thread(
             target=self._run, name=f'source {handle.get_topic_name()}', daemon=True
         )
@@ -125,7 +126,7 @@ class SourcePump:
         if result == SAMPLE:
             received = self._received[0] or time_ns()
             if self._trust.admit(self._gid.tobytes(), received):
-                self.deliver(self._bytes()[:self._message.buffer_length])
+                self.deliver(self._bytes())
             fast.sync(self._trust)
         return result
 
@@ -150,14 +151,6 @@ class SourcePump:
         queue, callback = self._queue, self._callback
         while queue:
             callback(queue.popleft())
-
-    def _bytes(self):
-        """Return the take buffer as a ctypes char array (rebuilt when rmw reallocated it)."""
-        where = (self._message.buffer, self._message.buffer_capacity)
-        if where != self._buffer_at:
-            self._buffer_at = where
-            self._buffer = (ctypes.c_char * where[1]).from_address(where[0])
-        return self._buffer
 
     def stop(self, timeout: float = 1.0) -> None:
         """Stop the thread (it notices within a wait timeout)."""

@@ -14,9 +14,10 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
-import numpy as np
-
-from .base import ControllerCore, Scheme, SchemeParameterError, SchemeParameters
+from .base import ControllerCore, SchemeParameterError, SchemeParameters
+from .fields import acceleration_gain, derivative_gain, proportional_gain
+from .pd_plus import pd_core
+from .shipped import ShippedTunedScheme
 from ..units import param
 
 
@@ -39,53 +40,30 @@ def check_acceleration_sign(value: float):
 
 @dataclass(frozen=True)
 class PdDafParameters(SchemeParameters):
-    k_p: float = param(
-        2400.0, 'N·m/rad', 'proportional gain on the IMU angle error', minimum=0.0, maximum=1.0e5,
-        tunable=True, tune_bounds=(500.0, 30000.0), tune_scale='log',
-    )
-    k_d: float = param(
-        400.0, 'N·m·s/rad', 'derivative gain on the IMU rate error', minimum=0.0, maximum=1.0e4,
-        tunable=True, tune_bounds=(50.0, 5000.0), tune_scale='log',
-    )
-    k_a: float = param(
-        5.0,
-        'N·m·s²/m',
-        'gain of the negative feedback of the IMU acceleration a_m',
-        minimum=0.0,
-        maximum=1.0e3,
-        tunable=True,
-        tune_bounds=(0.0, 60.0),
-    )
+    k_p: float = proportional_gain(2400.0, 'the IMU angle error')
+    k_d: float = derivative_gain(400.0, 'the IMU rate error')
+    k_a: float = acceleration_gain(5.0, 'the IMU acceleration a_m')
     acceleration_sign: float = acceleration_sign_param()
 
     def check(self):
         check_acceleration_sign(self.acceleration_sign)
 
 
-def pd_daf_core(k_p: float, k_d: float, k_a: float, sign: float = 1.0) -> ControllerCore:
-    """Stateless PD+ − K_A s a_m on the raw measurement (gravity compensation on φ_m)."""
-    D = np.array([-k_p, -k_d, -sign * k_a, k_p, k_d])
-    D_g = np.array([1.0, 0.0, 0.0, 0.0, 0.0])
-    empty = np.zeros(0)
-    return ControllerCore(np.zeros((0, 0)), np.zeros((0, 5)), empty, D, empty, D_g, empty)
-
-
-class PdDaf(Scheme):
+class PdDaf(ShippedTunedScheme):
     """PD+ with direct (negative) feedback of the measured IMU acceleration."""
 
     name = 'pd_daf'
     description = 'PD+ with direct acceleration feedback (− K_A a_m)'
     Parameters = PdDafParameters
+    # on the tuner's ±20 % box (its result is the default, docs/TUNING.md): 'tuned' has an
+    # unstable plant in the box; the robust one pays with φ_i,max above the SPEC §4 limit
     presets = {
         'source': {'k_p': 2400.0, 'k_d': 400.0, 'k_a': 5.0},  # SPEC §2.2 (misses §4 here)
         # Nelder–Mead on the mean |G_d| peak with the §4 requirements as penalties
         # (docs/schemes_filters.md); needs the flipped acceleration sign, see there
         'tuned': {'k_p': 2800.0, 'k_d': 620.0, 'k_a': 9.0, 'acceleration_sign': -1.0},
     }
-    # the tuner's result on the ±20 % box (shipped file, docs/TUNING.md): 'tuned' has an
-    # unstable plant in the box; the robust one pays with φ_i,max above the SPEC §4 limit
-    default_preset = 'robust'
-    hand_preset = 'tuned'
 
     def design(self, params: PdDafParameters) -> ControllerCore:
-        return pd_daf_core(params.k_p, params.k_d, params.k_a, params.acceleration_sign)
+        # stateless PD+ − K_A s a_m on the raw measurement (gravity compensation on φ_m)
+        return pd_core(params.k_p, params.k_d, -params.acceleration_sign * params.k_a)

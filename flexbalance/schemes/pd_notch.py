@@ -25,56 +25,34 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .base import ControllerCore, Scheme, SchemeParameterError, SchemeParameters
+from .base import ControllerCore, SchemeParameterError, SchemeParameters
+from .fields import (
+    acceleration_gain, damping_ratios, derivative_gain, filter_frequencies, proportional_gain,
+)
 from .filters import cascade, check_filter_frequencies, notch_section
 from .pd_daf import acceleration_sign_param, check_acceleration_sign
+from .shipped import ShippedTunedScheme
 from ..units import param
 
 NOTCH_OMEGA = (61.58, 86.71, 98.65)  # rad/s, SPEC §2.4 (= the structural resonances)
 NOTCH_DAMPING = (0.15, 0.8, 0.8)
+TUNED_NOTCH_DAMPING = (0.1, 0.15, 0.15)  # narrower: less phase lag below the resonances
+
+
+def notch_preset(damping: tuple) -> dict:
+    """Return the notch part of a preset: notches of ``damping`` at the resonances, full depth."""
+    return {'notch_omega': NOTCH_OMEGA, 'notch_damping': damping, 'notch_depth': 0.0}
 
 
 @dataclass(frozen=True)
 class PdNotchParameters(SchemeParameters):
-    k_p: float = param(
-        2500.0,
-        'N·m/rad',
-        'proportional gain on the filtered angle error',
-        minimum=0.0,
-        maximum=1.0e5,
-        tunable=True,
-        tune_bounds=(500.0, 30000.0),
-        tune_scale='log',
+    k_p: float = proportional_gain(2500.0, 'the filtered angle error')
+    k_d: float = derivative_gain(550.0, 'the filtered rate error')
+    notch_omega: tuple = filter_frequencies(
+        NOTCH_OMEGA, 'notch frequencies ω_N (< π/T_s)', (40.0, 130.0)
     )
-    k_d: float = param(
-        550.0,
-        'N·m·s/rad',
-        'derivative gain on the filtered rate error',
-        minimum=0.0,
-        maximum=1.0e4,
-        tunable=True,
-        tune_bounds=(50.0, 5000.0),
-        tune_scale='log',
-    )
-    notch_omega: tuple = param(
-        NOTCH_OMEGA,
-        'rad/s',
-        'notch frequencies ω_N (< π/T_s)',
-        minimum=0.0,
-        exclusive_minimum=True,
-        tunable=True,
-        tune_bounds=(40.0, 130.0),
-    )
-    notch_damping: tuple = param(
-        NOTCH_DAMPING,
-        '1',
-        'notch damping ratios D_N (width)',
-        minimum=0.0,
-        maximum=10.0,
-        exclusive_minimum=True,
-        tunable=True,
-        tune_bounds=(0.03, 1.0),
-        tune_scale='log',
+    notch_damping: tuple = damping_ratios(
+        NOTCH_DAMPING, 'notch damping ratios D_N (width)', (0.03, 1.0)
     )
     notch_depth: float = param(
         0.0,
@@ -95,35 +73,9 @@ class PdNotchParameters(SchemeParameters):
 
 @dataclass(frozen=True)
 class PdNotchDafParameters(PdNotchParameters):
-    k_p: float = param(
-        2800.0,
-        'N·m/rad',
-        'proportional gain on the filtered angle error',
-        minimum=0.0,
-        maximum=1.0e5,
-        tunable=True,
-        tune_bounds=(500.0, 30000.0),
-        tune_scale='log',
-    )
-    k_d: float = param(
-        600.0,
-        'N·m·s/rad',
-        'derivative gain on the filtered rate error',
-        minimum=0.0,
-        maximum=1.0e4,
-        tunable=True,
-        tune_bounds=(50.0, 5000.0),
-        tune_scale='log',
-    )
-    k_a: float = param(
-        20.0,
-        'N·m·s²/m',
-        'gain of the negative feedback of the unfiltered a_m',
-        minimum=0.0,
-        maximum=1.0e3,
-        tunable=True,
-        tune_bounds=(0.0, 60.0),
-    )
+    k_p: float = proportional_gain(2800.0, 'the filtered angle error')
+    k_d: float = derivative_gain(600.0, 'the filtered rate error')
+    k_a: float = acceleration_gain(20.0, 'the unfiltered a_m')
     acceleration_sign: float = acceleration_sign_param()
 
     def check(self):
@@ -159,68 +111,56 @@ def notch_core(params: PdNotchParameters, k_a: float, dt: float) -> ControllerCo
     return ControllerCore(A, B, C, D, C_g, D_g, np.zeros(2 * n))
 
 
-class PdNotch(Scheme):
+class PdNotch(ShippedTunedScheme):
     """PD+ on the notch-filtered IMU angle and rate."""
 
     name = 'pd_notch'
     description = 'PD+ with notch filters on angle and rate'
     Parameters = PdNotchParameters
+    # on the tuner's ±20 % box (its result is the default, docs/TUNING.md): 'tuned' keeps no
+    # unstable plant in the box either, but its parametric margin is below the goal
     presets = {
         'source': {
             'k_p': 2500.0,
             'k_d': 550.0,
-            'notch_omega': NOTCH_OMEGA,
-            'notch_damping': NOTCH_DAMPING,
-            'notch_depth': 0.0,
+            **notch_preset(NOTCH_DAMPING),
         },
         # narrower notches (less phase lag below the resonances) and stiffer PD: meets SPEC §4
         # in our model (docs/schemes_filters.md, "tuned notch presets")
         'tuned': {
             'k_p': 3000.0,
             'k_d': 600.0,
-            'notch_omega': NOTCH_OMEGA,
-            'notch_damping': (0.1, 0.15, 0.15),
-            'notch_depth': 0.0,
+            **notch_preset(TUNED_NOTCH_DAMPING),
         },
     }
-    # the tuner's result on the ±20 % box (shipped file, docs/TUNING.md): 'tuned' keeps no
-    # unstable plant in the box either, but its parametric margin is below the goal
-    default_preset = 'robust'
-    hand_preset = 'tuned'
 
     def design(self, params: PdNotchParameters) -> ControllerCore:
         return notch_core(params, 0.0, self.dt)
 
 
-class PdNotchDaf(Scheme):
+class PdNotchDaf(ShippedTunedScheme):
     """PD+ on the notch-filtered IMU angle and rate, minus K_A times the unfiltered a_m."""
 
     name = 'pd_notch_daf'
     description = 'PD+ with notch filters and direct acceleration feedback'
     Parameters = PdNotchDafParameters
+    # on the tuner's ±20 % box (its result is the default, docs/TUNING.md): 'tuned' keeps no
+    # unstable plant in the box either, but its parametric margin is below the goal
     presets = {
         'source': {
             'k_p': 2800.0,
             'k_d': 600.0,
             'k_a': 20.0,
-            'notch_omega': NOTCH_OMEGA,
-            'notch_damping': NOTCH_DAMPING,
-            'notch_depth': 0.0,
+            **notch_preset(NOTCH_DAMPING),
         },
         'tuned': {
             'k_p': 4000.0,
             'k_d': 750.0,
             'k_a': 5.0,
             'acceleration_sign': -1.0,
-            'notch_omega': NOTCH_OMEGA,
-            'notch_damping': (0.1, 0.15, 0.15),
-            'notch_depth': 0.0,
+            **notch_preset(TUNED_NOTCH_DAMPING),
         },
     }
-    # the tuner's result on the ±20 % box (shipped file, docs/TUNING.md): 'tuned' keeps no
-    # unstable plant in the box either, but its parametric margin is below the goal
-    default_preset = 'robust'
-    hand_preset = 'tuned'
 
     def design(self, params: PdNotchDafParameters) -> ControllerCore:
         return notch_core(params, params.acceleration_sign * params.k_a, self.dt)

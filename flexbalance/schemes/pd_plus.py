@@ -13,24 +13,18 @@ from dataclasses import dataclass
 import numpy as np
 
 from .base import ControllerCore, Scheme, SchemeParameters
-from ..units import param
+from .fields import derivative_gain, proportional_gain
 
 
 @dataclass(frozen=True)
 class PdPlusParameters(SchemeParameters):
-    k_p: float = param(
-        1250.0, 'N·m/rad', 'proportional gain on the IMU angle error',
-        minimum=0.0, maximum=1.0e5, tunable=True, tune_bounds=(500.0, 30000.0), tune_scale='log',
-    )
-    k_d: float = param(
-        260.0, 'N·m·s/rad', 'derivative gain on the IMU rate error',
-        minimum=0.0, maximum=1.0e4, tunable=True, tune_bounds=(50.0, 5000.0), tune_scale='log',
-    )
+    k_p: float = proportional_gain(1250.0, 'the IMU angle error')
+    k_d: float = derivative_gain(260.0, 'the IMU rate error')
 
 
-def pd_core(k_p: float, k_d: float) -> ControllerCore:
-    """Return the stateless PD+ core on the raw measurement (also the base of DAF)."""
-    D = np.array([-k_p, -k_d, 0.0, k_p, k_d])
+def pd_core(k_p: float, k_d: float, acceleration_feedback: float = 0.0) -> ControllerCore:
+    """Return the stateless PD+ core, raw measurement (DAF: ``acceleration_feedback`` = −s K_A)."""
+    D = np.array([-k_p, -k_d, acceleration_feedback, k_p, k_d])
     D_g = np.array([1.0, 0.0, 0.0, 0.0, 0.0])
     empty = np.zeros(0)
     return ControllerCore(np.zeros((0, 0)), np.zeros((0, 5)), empty, D, empty, D_g, empty)

@@ -24,41 +24,32 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .base import ControllerCore, Scheme, SchemeParameters
+from .base import ControllerCore, SchemeParameters
+from .fields import damping_ratios, derivative_gain, filter_frequencies, proportional_gain
 from .filters import check_filter_frequencies, lowpass_section, parallel, scaled
 from .pd_daf import acceleration_sign_param, check_acceleration_sign
+from .shipped import ShippedTunedScheme
 from ..units import param
 
 RESONANCES = (61.58, 86.71, 98.65)  # rad/s, SPEC §2.3 (= the structural resonances)
+# the bank of both presets: g_i lost in the source, designed here (docs/schemes_filters.md)
+DESIGNED_BANK = {
+    'resonant_omega': RESONANCES,
+    'resonant_damping': (0.1, 0.2, 0.8),
+    'resonant_gain': (0.01, 0.0, 1.51),
+    'acceleration_sign': -1.0,
+}
 
 
 @dataclass(frozen=True)
 class PdResonantParameters(SchemeParameters):
-    k_p: float = param(
-        2200.0, 'N·m/rad', 'proportional gain on the IMU angle error', minimum=0.0, maximum=1.0e5,
-        tunable=True, tune_bounds=(500.0, 30000.0), tune_scale='log',
+    k_p: float = proportional_gain(2200.0, 'the IMU angle error')
+    k_d: float = derivative_gain(390.0, 'the IMU rate error')
+    resonant_omega: tuple = filter_frequencies(
+        RESONANCES, 'natural frequencies ω_f of the resonant filters (< π/T_s)'
     )
-    k_d: float = param(
-        390.0, 'N·m·s/rad', 'derivative gain on the IMU rate error', minimum=0.0, maximum=1.0e4,
-        tunable=True, tune_bounds=(50.0, 5000.0), tune_scale='log',
-    )
-    resonant_omega: tuple = param(
-        RESONANCES,
-        'rad/s',
-        'natural frequencies ω_f of the resonant filters (< π/T_s)',
-        minimum=0.0,
-        exclusive_minimum=True,
-    )
-    resonant_damping: tuple = param(
-        (0.1, 0.2, 0.8),
-        '1',
-        'damping ratios D_f of the resonant filters',
-        minimum=0.0,
-        maximum=10.0,
-        exclusive_minimum=True,
-        tunable=True,
-        tune_bounds=(0.02, 2.0),
-        tune_scale='log',
+    resonant_damping: tuple = damping_ratios(
+        (0.1, 0.2, 0.8), 'damping ratios D_f of the resonant filters', (0.02, 2.0)
     )
     resonant_gain: tuple = param(
         (0.0, 0.0, 0.0),
@@ -88,35 +79,26 @@ def resonant_bank(params: PdResonantParameters, dt: float):
     )
 
 
-class PdResonant(Scheme):
+class PdResonant(ShippedTunedScheme):
     """PD+ plus a parallel bank of resonant (2nd-order low-pass) filters on ``a_m``."""
 
     name = 'pd_resonant'
     description = 'PD+ with resonant controllers on the acceleration'
     Parameters = PdResonantParameters
+    # on the tuner's ±20 % box (its result is the default, docs/TUNING.md): 'tuned' has an
+    # unstable plant in the box
     presets = {
-        # g_i lost in the source: designed here (docs/schemes_filters.md)
         'source': {
             'k_p': 2200.0,
             'k_d': 390.0,
-            'resonant_omega': RESONANCES,
-            'resonant_damping': (0.1, 0.2, 0.8),
-            'resonant_gain': (0.01, 0.0, 1.51),
-            'acceleration_sign': -1.0,
+            **DESIGNED_BANK,
         },
         'tuned': {
             'k_p': 2090.0,
             'k_d': 404.0,
-            'resonant_omega': RESONANCES,
-            'resonant_damping': (0.1, 0.2, 0.8),
-            'resonant_gain': (0.01, 0.0, 1.51),
-            'acceleration_sign': -1.0,
+            **DESIGNED_BANK,
         },
     }
-    # the tuner's result on the ±20 % box (shipped file, docs/TUNING.md): 'tuned' has an
-    # unstable plant in the box
-    default_preset = 'robust'
-    hand_preset = 'tuned'
 
     def design(self, params: PdResonantParameters) -> ControllerCore:
         bank = resonant_bank(params, self.dt)

@@ -35,23 +35,34 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .base import ControllerCore, Scheme, SchemeParameters
+from .base import ControllerCore, SchemeParameters
 from .design import DesignError, hautus_observable, place_poles
+from .fields import derivative_gain, proportional_gain
 from .kalman import estimate_feedback_core
+from .shipped import ShippedTunedScheme
 from ..model.linear import zoh
 from ..units import param
 
 
+def _model_scale(quantity: str, maximum: float, tune_bounds):
+    """Return a field scaling resonance 1's ``quantity`` in the design model (1 = the plant's)."""
+    return param(
+        1.0,
+        '1',
+        f"{quantity} of resonance 1 in the observer design model, relative to the plant's",
+        minimum=0.0,
+        maximum=maximum,
+        exclusive_minimum=True,
+        tunable=True,
+        tune_bounds=tune_bounds,
+        tune_scale='log',
+    )
+
+
 @dataclass(frozen=True)
 class RooPdParameters(SchemeParameters):
-    k_p: float = param(
-        8000.0, 'N·m/rad', 'proportional gain on the estimated rigid angle',
-        minimum=0.0, maximum=1.0e5, tunable=True, tune_bounds=(500.0, 30000.0), tune_scale='log',
-    )
-    k_d: float = param(
-        1400.0, 'N·m·s/rad', 'derivative gain on the estimated rigid rate',
-        minimum=0.0, maximum=1.0e4, tunable=True, tune_bounds=(50.0, 5000.0), tune_scale='log',
-    )
+    k_p: float = proportional_gain(8000.0, 'the estimated rigid angle')
+    k_d: float = derivative_gain(1400.0, 'the estimated rigid rate')
     observer_pole_factor: float = param(
         5.0,
         '1',
@@ -74,30 +85,8 @@ class RooPdParameters(SchemeParameters):
         tune_bounds=(0.02, 0.5),
     )
     # The design model may be detuned from the plant, a knob for the tuner (1 = SPEC).
-    model_frequency_scale: float = param(
-        1.0,
-        '1',
-        'natural frequency ω of resonance 1 in the observer design model, relative to the '
-        "plant's",
-        minimum=0.0,
-        maximum=10.0,
-        exclusive_minimum=True,
-        tunable=True,
-        tune_bounds=(0.5, 4.0),
-        tune_scale='log',
-    )
-    model_damping_scale: float = param(
-        1.0,
-        '1',
-        'damping ratio D of resonance 1 in the observer design model, relative to the '
-        "plant's",
-        minimum=0.0,
-        maximum=100.0,
-        exclusive_minimum=True,
-        tunable=True,
-        tune_bounds=(0.2, 30.0),
-        tune_scale='log',
-    )
+    model_frequency_scale: float = _model_scale('natural frequency ω', 10.0, (0.5, 4.0))
+    model_damping_scale: float = _model_scale('damping ratio D', 100.0, (0.2, 30.0))
 
 
 def observer_poles(k_p, k_d, inertia, factor, split):
@@ -107,7 +96,7 @@ def observer_poles(k_p, k_d, inertia, factor, split):
     return factor * fastest * np.array([1.0 + split, 1.0 - split]), p_r
 
 
-class RooPd(Scheme):
+class RooPd(ShippedTunedScheme):
     """Reduced-order Luenberger observer of (φ, φ̇) on a 4-state model, PD+ on the estimates."""
 
     name = 'roo_pd'
@@ -115,6 +104,8 @@ class RooPd(Scheme):
         'reduced-order observer (rigid pendulum + first resonance) + PD+ on the estimates'
     )
     Parameters = RooPdParameters
+    # on the tuner's ±20 % box (its result is the default, docs/TUNING.md): 'tuned' keeps a
+    # disk margin below the goal on part of the box
     presets = {
         # PD gains lost in the source: found by the grid search documented in
         # docs/schemes_model_based.md (minimise the worst normalised SPEC §4 measure)
@@ -125,10 +116,6 @@ class RooPd(Scheme):
             'observer_pole_split': 0.05,
         },
     }
-    # the tuner's result on the ±20 % box (shipped file, docs/TUNING.md): 'tuned' keeps a
-    # disk margin below the goal on part of the box
-    default_preset = 'robust'
-    hand_preset = 'tuned'
 
     def design(self, params: RooPdParameters) -> ControllerCore:
         p = self.plant
