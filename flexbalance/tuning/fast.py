@@ -35,6 +35,7 @@ from typing import Mapping, Optional
 import numpy as np
 from scipy.linalg import matrix_balance
 
+from .fast_compiled import clipped_steps, ENDED, modal_sum, OVER_BUDGET
 from ..analysis.closed_loop import discrete_plant
 from ..analysis.identification import resonance_bands, THREE_DB
 from ..analysis.performance import EvaluationSettings
@@ -213,10 +214,7 @@ class Modal:
         V = self.lam.shape[0]
         f = np.broadcast_to(f, (V, f.shape[-1]))
         z = np.exp(2j * math.pi * f * self.dt)
-        r = self.residues[name]
-        with np.errstate(all='ignore'):
-            out = np.einsum('vn,vfn->vf', r, 1.0 / (z[:, :, None] - self.lam[:, None, :]))
-        out += self.feedthrough[name][:, None]
+        out = modal_sum(self.residues[name], self.lam, z, self.feedthrough[name])
         for v in np.nonzero(self._direct)[0]:
             out[v] = self._direct_response(name, v, z[v])
         return out
@@ -415,42 +413,29 @@ def saturated_run(sat, closed, w_steps, n, torque_max, block=64, quiet=10, max_s
     rides the torque limit for a second or longer) is not measured: ``None`` is returned and
     the candidate's time-domain measures are NaN (a failure, never a number).
     """
-    A0, b_s, K, B0, D_u = sat
     A, B, C, D = closed
-    N = A.shape[0]
-    M = np.vstack([A0, K, C[0]])  # one product per sample: [A_0 z, K z, c_φ z]
-    changes = dict(w_steps)
-    last_change = max(changes)
+    changes = sorted(w_steps)
+    w = np.asarray(changes[-1][1], dtype=float)  # held once stepping has stopped
     phi = np.empty(n)
     u_out = np.empty(n)
-    z = np.zeros(N)
-    k, calm, stepped = 0, 0, 0
-    w = np.zeros(3)
+    z = np.zeros(A.shape[0])
+    k, stepped = 0, 0
     while k < n:
-        stepped += 1
-        if stepped > max_stepped:
+        k, steps, outcome = clipped_steps(sat, (C[0], D[0]), changes, z, k, n, torque_max,
+                                          quiet, max_stepped - stepped, phi, u_out)
+        stepped += steps
+        if outcome == OVER_BUDGET:
             return None
-        if k in changes:
-            w = np.asarray(changes[k], dtype=float)
-            bw, dw, yw = B0 @ w, float(D_u @ w), float(D[0] @ w)
-        out = M @ z
-        u = float(out[N]) + dw
-        u_clip = min(max(u, -torque_max), torque_max)
-        calm = calm + 1 if u_clip == u else 0
-        phi[k] = out[N + 1] + yw
-        u_out[k] = u_clip
-        z = out[:N] + b_s * u_clip + bw
-        k += 1
-        if k > last_change and calm >= quiet and k < n:
-            rest = free_response(A, B, C, D, z, w, n - k, block)
-            over = np.nonzero(np.abs(rest[:, 1]) >= torque_max)[0]
-            stop = n - k if len(over) == 0 else int(over[0])
-            phi[k: k + stop], u_out[k: k + stop] = rest[:stop, 0], rest[:stop, 1]
-            if stop == n - k:
-                break
-            z = _advance(A, B @ w, z, stop)
-            k += stop
-            calm = 0
+        if outcome == ENDED:
+            break
+        rest = free_response(A, B, C, D, z, w, n - k, block)
+        over = np.nonzero(np.abs(rest[:, 1]) >= torque_max)[0]
+        stop = n - k if len(over) == 0 else int(over[0])
+        phi[k: k + stop], u_out[k: k + stop] = rest[:stop, 0], rest[:stop, 1]
+        if stop == n - k:
+            break
+        z = _advance(A, B @ w, z, stop)
+        k += stop
     return phi, u_out
 
 
