@@ -26,9 +26,12 @@ export PIP_DISABLE_PIP_VERSION_CHECK := 1
 run: $(STAMP)
 	$(VENV)/bin/flexbalance demo --out $(OUT)
 
-# pytest exit code 5 (no tests collected) fails like any other failure.
+# The whole suite, its modules spread over TEST_WORKERS processes (pytest-xdist; a module's
+# tests stay together, each module leases its own ROS domain). pytest exit code 5 (no tests
+# collected) fails like any other failure.
+TEST_WORKERS ?= 2
 test: $(STAMP)
-	@$(VENV_PYTHON) -m pytest -q; status=$$?; \
+	@$(VENV_PYTHON) -m pytest -q -n $(TEST_WORKERS) --dist loadfile; status=$$?; \
 	if [ $$status -eq 5 ]; then echo "make test: pytest collected no tests" >&2; fi; \
 	exit $$status
 

@@ -12,6 +12,7 @@ running the installed executables, e.g. the ROS node tests::
 
 from __future__ import annotations
 
+import fcntl
 import importlib.util
 import os
 from pathlib import Path
@@ -35,13 +36,27 @@ def colcon_command() -> list:
 
 @pytest.fixture(scope='session')
 def colcon_install(tmp_path_factory) -> Install:
-    """Build flexbalance with ``colcon build`` once per session into a temporary tree."""
+    """
+    Build flexbalance with ``colcon build`` once per session into a temporary tree.
+
+    Under pytest-xdist the workers share one build: the first to get here builds it in the
+    session's common temporary folder, under a lock the others wait on, and they reuse it.
+    """
     colcon_command()  # skips the session's colcon tests if colcon is missing
-    root = tmp_path_factory.mktemp('colcon')
-    try:
-        install = deployed.colcon_build(REPO_ROOT, root, COLCON_BUILD_TIMEOUT_S)
-    except deployed.DeployedError as exc:
-        pytest.fail(str(exc))
+    if 'PYTEST_XDIST_WORKER' not in os.environ:  # not distributed
+        root = tmp_path_factory.mktemp('colcon')
+        install = _colcon_build(root)
+    else:
+        root = tmp_path_factory.getbasetemp().parent / 'colcon'
+        root.mkdir(exist_ok=True)
+        with open(root / 'build.lock', 'w') as lock:
+            fcntl.flock(lock, fcntl.LOCK_EX)  # released when the file closes
+            built = root / 'built'
+            if built.exists():
+                install = deployed.install_from(Path(built.read_text()))
+            else:
+                install = _colcon_build(root)
+                built.write_text(str(install.prefix))
     if not (install.site_packages / PACKAGE_NAME / '__init__.py').is_file():
         missing = install.site_packages / PACKAGE_NAME
         pytest.fail(f'colcon build succeeded but {missing} is missing')
@@ -75,6 +90,13 @@ def ros_domain(request):
         os.environ.pop('ROS_DOMAIN_ID', None)
     else:
         os.environ['ROS_DOMAIN_ID'] = previous
+
+
+def _colcon_build(root: Path) -> Install:
+    try:
+        return deployed.colcon_build(REPO_ROOT, root, COLCON_BUILD_TIMEOUT_S)
+    except deployed.DeployedError as exc:
+        pytest.fail(str(exc))
 
 
 # Module name → the domain id it was leased, for every module this session ran.
