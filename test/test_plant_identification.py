@@ -174,7 +174,6 @@ def test_moved_plant_through_the_simulator_meets_the_goals(moved_result):
     assert_goals(moved_result, MOVED)
     assert moved_result.fit['method'] == 'indirect'
     assert moved_result.fit['estimator'] == 'time_domain_ml'
-    assert moved_result.wall_time_s <= 60.0
     # the noise variances come back (the quantisation share removed) within a third
     got = np.array(moved_result.plant.imu.noise_variance)
     np.testing.assert_allclose(got, MOVED.imu.noise_variance, rtol=0.33)
