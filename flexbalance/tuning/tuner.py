@@ -453,6 +453,8 @@ def tune_to_directory(name, out_dir, *, goals_path=None, variants=None, plant=No
     (TuneResult, dict of written paths)
 
     """
+    from threadpoolctl import threadpool_limits
+
     from .goals import load_goals
     from .output import write_outputs
     from .variants import ROBUST_VARIANTS, variant_set
@@ -469,14 +471,16 @@ def tune_to_directory(name, out_dir, *, goals_path=None, variants=None, plant=No
         ratio = base.local_evaluations / max(base.global_evaluations, 1)
         settings = base.replace(global_evaluations=int(evaluations),
                                 local_evaluations=max(10, int(ratio * evaluations)))
-    if variants in (None, '', ROBUST_VARIANTS):
-        result = robust_tune(name, goals, plant, fast=fast, seed=seed, settings=settings,
-                             progress=progress, joint_draws_report=joint_draws)
-    else:
-        plants = PlantSet.from_mapping(variant_set(variants, plant, seed))
-        result = tune(name, goals, plants, fast=fast, seed=seed, settings=settings,
-                      progress=progress)
-        attach_joint_robustness(result, plant, seed, draws=joint_draws)
+    # one BLAS thread for the box checks and the joint robustness too, as in tune()
+    with threadpool_limits(limits=1, user_api='blas'):
+        if variants in (None, '', ROBUST_VARIANTS):
+            result = robust_tune(name, goals, plant, fast=fast, seed=seed, settings=settings,
+                                 progress=progress, joint_draws_report=joint_draws)
+        else:
+            plants = PlantSet.from_mapping(variant_set(variants, plant, seed))
+            result = tune(name, goals, plants, fast=fast, seed=seed, settings=settings,
+                          progress=progress)
+            attach_joint_robustness(result, plant, seed, draws=joint_draws)
     paths = write_outputs(result, out_dir, plant_config)
     summary(result, stream)
     for p in paths.values():
