@@ -29,6 +29,7 @@ Every measure is an array over the plants (NaN where a plant's loop is unstable)
 from __future__ import annotations
 
 from dataclasses import dataclass
+import functools
 import math
 from typing import Mapping, Optional
 
@@ -234,9 +235,17 @@ class Modal:
             return np.abs(np.log(self.lam.astype(complex)).imag) / (2 * math.pi * self.dt)
 
 
+@functools.lru_cache(maxsize=64)
+def _grid(kind, start, stop, n):
+    """``np.linspace`` (``'lin'``) or ``np.geomspace`` (``'log'``), made once (read-only)."""
+    out = (np.linspace if kind == 'lin' else np.geomspace)(start, stop, n)
+    out.flags.writeable = False
+    return out
+
+
 def _refine(modal, name, f_best, h, lo, hi, rounds, pick):
     """Refine the extremum ``pick`` (np.argmax/argmin) of ``|name|`` around ``f_best`` (V, B)."""
-    offsets = np.linspace(-1.0, 1.0, 21)
+    offsets = _grid('lin', -1.0, 1.0, 21)
     V, nb = f_best.shape
     value = None
     for _ in range(rounds):
@@ -253,7 +262,7 @@ def resonance_peaks(modal: Modal, bands_hz, grid=80, refinements=2):
     """Peak ``|G_d|`` (dB) and its frequency (Hz) per plant and band: ``(V, 3)`` each."""
     lo, hi = bands_hz[..., 0], bands_hz[..., 1]
     V, nb = lo.shape
-    u = np.linspace(0.0, 1.0, grid)
+    u = _grid('lin', 0.0, 1.0, grid)
     f = lo[..., None] + (hi - lo)[..., None] * u
     # candidates where a sharp peak may hide: the two least damped poles in each band
     poles = modal.pole_frequencies_hz()[:, None, :]  # (V, 1, N)
@@ -280,7 +289,7 @@ def bandwidth(modal: Modal, grid=160, f_max_hz=50.0, rounds=2) -> np.ndarray:
     """First frequency (Hz) where ``|G_r|`` is 3 dB below ``|G_r(0)|``; NaN if none."""
     V = modal.lam.shape[0]
     level = THREE_DB * np.abs(modal.response('G_r', [0.0])[:, 0])
-    f = np.geomspace(0.01, f_max_hz, grid)
+    f = _grid('log', 0.01, f_max_hz, grid)
     lo = np.full(V, math.nan)
     hi = np.full(V, math.nan)
     mag = np.abs(modal.response('G_r', f))
@@ -291,7 +300,7 @@ def bandwidth(modal: Modal, grid=160, f_max_hz=50.0, rounds=2) -> np.ndarray:
     hi[has] = f[k[has]]
     first = has & (k == 0)
     for _ in range(rounds):
-        fs = np.exp(np.linspace(0.0, 1.0, 17)[None, :] * np.log(hi / lo)[:, None]) * lo[:, None]
+        fs = np.exp(_grid('lin', 0.0, 1.0, 17)[None, :] * np.log(hi / lo)[:, None]) * lo[:, None]
         fs = np.where(has[:, None], fs, 1.0)
         m = np.abs(modal.response('G_r', fs))
         b = m < level[:, None]
@@ -321,9 +330,9 @@ def disk_margins(modal: Modal, bands_hz, grid=200, rounds=2):
     """
     V = modal.lam.shape[0]
     nyquist = 0.5 / modal.dt
-    f = np.geomspace(0.01, 0.98 * nyquist, grid)
-    band_f = bands_hz[..., 0:1] + (bands_hz[..., 1:2] - bands_hz[..., 0:1]) * np.linspace(
-        0, 1, 15
+    f = _grid('log', 0.01, 0.98 * nyquist, grid)
+    band_f = bands_hz[..., 0:1] + (bands_hz[..., 1:2] - bands_hz[..., 0:1]) * _grid(
+        'lin', 0.0, 1.0, 15
     )
     f = np.concatenate([np.broadcast_to(f, (V, grid)), band_f.reshape(V, -1)], axis=1)
     dist = np.abs(modal.response('S', f) - 0.5)
@@ -332,7 +341,7 @@ def disk_margins(modal: Modal, bands_hz, grid=200, rounds=2):
     worst = dist[np.arange(V), k]
     h = f_best * 0.06
     for _ in range(rounds):
-        fs = np.clip(f_best + h * np.linspace(-1, 1, 21)[None, :], 1e-3, 0.999 * nyquist)
+        fs = np.clip(f_best + h * _grid('lin', -1.0, 1.0, 21)[None, :], 1e-3, 0.999 * nyquist)
         d = np.abs(modal.response('S', fs) - 0.5)
         j = np.argmax(d, axis=1)
         better = d[np.arange(V), j] > worst
