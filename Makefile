@@ -36,7 +36,7 @@ test: $(STAMP)
 	exit $$status
 
 test-quick: $(STAMP)
-	$(VENV_PYTHON) -m pytest -q -m 'not slow'
+	$(VENV_PYTHON) -m pytest -q -n $(TEST_WORKERS) --dist loadfile -m 'not slow'
 
 # A fresh resolve of the newest versions in a throw-away venv, frozen into the lock.
 lock:
