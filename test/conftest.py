@@ -63,6 +63,21 @@ def colcon_install(tmp_path_factory) -> Install:
     return install
 
 
+@pytest.fixture(scope='session', autouse=True)
+def one_blas_thread():
+    """
+    Run the session on one BLAS thread, as the package's own long runs do.
+
+    The package's matrices are at most ~45×45: OpenBLAS threads only spin on them, and on a
+    busy machine that spinning made the box and robustness tests several times slower.  The
+    nodes the tests start run in processes of their own, unaffected.
+    """
+    from threadpoolctl import threadpool_limits
+
+    with threadpool_limits(limits=1, user_api='blas'):
+        yield
+
+
 @pytest.fixture
 def harness():
     """Give a test ROS nodes in a context of their own (:class:`ros_harness.Harness`)."""
