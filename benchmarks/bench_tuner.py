@@ -34,6 +34,7 @@ SCHEMES = [
 ]
 GOAL_CANDIDATE_MS = 20.0
 GOAL_RUN_S = 120.0
+GOAL_ISSUE_RUN_S = 45.0  # the offline core's goal for a full run
 GOAL_FAST_RUN_S = 20.0
 
 
@@ -83,21 +84,23 @@ def main(argv=None):
     if not args.runs:
         return 0
     base = args.out or tempfile.mkdtemp(prefix='bench_tuner_')
-    print(f'\nwhole runs (goals: --fast ≤ {GOAL_FAST_RUN_S:g} s, full ≤ {GOAL_RUN_S:g} s), '
+    print(f'\nwhole runs (goals: --fast ≤ {GOAL_FAST_RUN_S:g} s, full ≤ {GOAL_RUN_S:g} s and '
+          f'≤ {GOAL_ISSUE_RUN_S:g} s; CPU time beside the wall time, for a shared machine), '
           f'outputs in {base}')
     for name in names:
         for fast in (True,) if args.fast_only else (True, False):
-            t0 = time.perf_counter()
+            t0, c0 = time.perf_counter(), time.process_time()
             result, _ = tune_to_directory(
                 name, os.path.join(base, name + ('_fast' if fast else '')), fast=fast,
                 progress=False, stream=open(os.devnull, 'w'),
             )
-            wall = time.perf_counter() - t0
+            wall, cpu = time.perf_counter() - t0, time.process_time() - c0
             data = result.as_dict()
-            goal = GOAL_FAST_RUN_S if fast else GOAL_RUN_S
+            goals = (GOAL_FAST_RUN_S,) if fast else (GOAL_RUN_S, GOAL_ISSUE_RUN_S)
+            verdict = '/'.join('met' if wall <= g else 'NOT met' for g in goals)
             print(
-                f'{name:22s} {"--fast" if fast else "full  "} {wall:6.1f} s '
-                f'({"met" if wall <= goal else "NOT met"}) feasible {result.feasible} '
+                f'{name:22s} {"--fast" if fast else "full  "} {wall:6.1f} s, CPU {cpu:6.1f} s '
+                f'({verdict}) feasible {result.feasible} '
                 f'peak 1 {data["baseline_robust_peaks_db_max"][0]:.2f} → '
                 f'{data["robust_peaks_db_max"][0]:.2f} dB  load {load()}',
                 flush=True,
