@@ -29,12 +29,14 @@ Every measure is an array over the plants (NaN where a plant's loop is unstable)
 from __future__ import annotations
 
 from dataclasses import dataclass
+import functools
 import math
 from typing import Mapping, Optional
 
 import numpy as np
 from scipy.linalg import matrix_balance
 
+from .fast_compiled import clipped_steps, ENDED, modal_sum, OVER_BUDGET
 from ..analysis.closed_loop import discrete_plant
 from ..analysis.identification import resonance_bands, THREE_DB
 from ..analysis.performance import EvaluationSettings
@@ -213,10 +215,7 @@ class Modal:
         V = self.lam.shape[0]
         f = np.broadcast_to(f, (V, f.shape[-1]))
         z = np.exp(2j * math.pi * f * self.dt)
-        r = self.residues[name]
-        with np.errstate(all='ignore'):
-            out = np.einsum('vn,vfn->vf', r, 1.0 / (z[:, :, None] - self.lam[:, None, :]))
-        out += self.feedthrough[name][:, None]
+        out = modal_sum(self.residues[name], self.lam, z, self.feedthrough[name])
         for v in np.nonzero(self._direct)[0]:
             out[v] = self._direct_response(name, v, z[v])
         return out
@@ -236,9 +235,17 @@ class Modal:
             return np.abs(np.log(self.lam.astype(complex)).imag) / (2 * math.pi * self.dt)
 
 
+@functools.lru_cache(maxsize=64)
+def _grid(kind, start, stop, n):
+    """``np.linspace`` (``'lin'``) or ``np.geomspace`` (``'log'``), made once (read-only)."""
+    out = (np.linspace if kind == 'lin' else np.geomspace)(start, stop, n)
+    out.flags.writeable = False
+    return out
+
+
 def _refine(modal, name, f_best, h, lo, hi, rounds, pick):
     """Refine the extremum ``pick`` (np.argmax/argmin) of ``|name|`` around ``f_best`` (V, B)."""
-    offsets = np.linspace(-1.0, 1.0, 21)
+    offsets = _grid('lin', -1.0, 1.0, 21)
     V, nb = f_best.shape
     value = None
     for _ in range(rounds):
@@ -255,7 +262,7 @@ def resonance_peaks(modal: Modal, bands_hz, grid=80, refinements=2):
     """Peak ``|G_d|`` (dB) and its frequency (Hz) per plant and band: ``(V, 3)`` each."""
     lo, hi = bands_hz[..., 0], bands_hz[..., 1]
     V, nb = lo.shape
-    u = np.linspace(0.0, 1.0, grid)
+    u = _grid('lin', 0.0, 1.0, grid)
     f = lo[..., None] + (hi - lo)[..., None] * u
     # candidates where a sharp peak may hide: the two least damped poles in each band
     poles = modal.pole_frequencies_hz()[:, None, :]  # (V, 1, N)
@@ -282,7 +289,7 @@ def bandwidth(modal: Modal, grid=160, f_max_hz=50.0, rounds=2) -> np.ndarray:
     """First frequency (Hz) where ``|G_r|`` is 3 dB below ``|G_r(0)|``; NaN if none."""
     V = modal.lam.shape[0]
     level = THREE_DB * np.abs(modal.response('G_r', [0.0])[:, 0])
-    f = np.geomspace(0.01, f_max_hz, grid)
+    f = _grid('log', 0.01, f_max_hz, grid)
     lo = np.full(V, math.nan)
     hi = np.full(V, math.nan)
     mag = np.abs(modal.response('G_r', f))
@@ -293,7 +300,7 @@ def bandwidth(modal: Modal, grid=160, f_max_hz=50.0, rounds=2) -> np.ndarray:
     hi[has] = f[k[has]]
     first = has & (k == 0)
     for _ in range(rounds):
-        fs = np.exp(np.linspace(0.0, 1.0, 17)[None, :] * np.log(hi / lo)[:, None]) * lo[:, None]
+        fs = np.exp(_grid('lin', 0.0, 1.0, 17)[None, :] * np.log(hi / lo)[:, None]) * lo[:, None]
         fs = np.where(has[:, None], fs, 1.0)
         m = np.abs(modal.response('G_r', fs))
         b = m < level[:, None]
@@ -323,9 +330,9 @@ def disk_margins(modal: Modal, bands_hz, grid=200, rounds=2):
     """
     V = modal.lam.shape[0]
     nyquist = 0.5 / modal.dt
-    f = np.geomspace(0.01, 0.98 * nyquist, grid)
-    band_f = bands_hz[..., 0:1] + (bands_hz[..., 1:2] - bands_hz[..., 0:1]) * np.linspace(
-        0, 1, 15
+    f = _grid('log', 0.01, 0.98 * nyquist, grid)
+    band_f = bands_hz[..., 0:1] + (bands_hz[..., 1:2] - bands_hz[..., 0:1]) * _grid(
+        'lin', 0.0, 1.0, 15
     )
     f = np.concatenate([np.broadcast_to(f, (V, grid)), band_f.reshape(V, -1)], axis=1)
     dist = np.abs(modal.response('S', f) - 0.5)
@@ -334,7 +341,7 @@ def disk_margins(modal: Modal, bands_hz, grid=200, rounds=2):
     worst = dist[np.arange(V), k]
     h = f_best * 0.06
     for _ in range(rounds):
-        fs = np.clip(f_best + h * np.linspace(-1, 1, 21)[None, :], 1e-3, 0.999 * nyquist)
+        fs = np.clip(f_best + h * _grid('lin', -1.0, 1.0, 21)[None, :], 1e-3, 0.999 * nyquist)
         d = np.abs(modal.response('S', fs) - 0.5)
         j = np.argmax(d, axis=1)
         better = d[np.arange(V), j] > worst
@@ -415,42 +422,29 @@ def saturated_run(sat, closed, w_steps, n, torque_max, block=64, quiet=10, max_s
     rides the torque limit for a second or longer) is not measured: ``None`` is returned and
     the candidate's time-domain measures are NaN (a failure, never a number).
     """
-    A0, b_s, K, B0, D_u = sat
     A, B, C, D = closed
-    N = A.shape[0]
-    M = np.vstack([A0, K, C[0]])  # one product per sample: [A_0 z, K z, c_φ z]
-    changes = dict(w_steps)
-    last_change = max(changes)
+    changes = sorted(w_steps)
+    w = np.asarray(changes[-1][1], dtype=float)  # held once stepping has stopped
     phi = np.empty(n)
     u_out = np.empty(n)
-    z = np.zeros(N)
-    k, calm, stepped = 0, 0, 0
-    w = np.zeros(3)
+    z = np.zeros(A.shape[0])
+    k, stepped = 0, 0
     while k < n:
-        stepped += 1
-        if stepped > max_stepped:
+        k, steps, outcome = clipped_steps(sat, (C[0], D[0]), changes, z, k, n, torque_max,
+                                          quiet, max_stepped - stepped, phi, u_out)
+        stepped += steps
+        if outcome == OVER_BUDGET:
             return None
-        if k in changes:
-            w = np.asarray(changes[k], dtype=float)
-            bw, dw, yw = B0 @ w, float(D_u @ w), float(D[0] @ w)
-        out = M @ z
-        u = float(out[N]) + dw
-        u_clip = min(max(u, -torque_max), torque_max)
-        calm = calm + 1 if u_clip == u else 0
-        phi[k] = out[N + 1] + yw
-        u_out[k] = u_clip
-        z = out[:N] + b_s * u_clip + bw
-        k += 1
-        if k > last_change and calm >= quiet and k < n:
-            rest = free_response(A, B, C, D, z, w, n - k, block)
-            over = np.nonzero(np.abs(rest[:, 1]) >= torque_max)[0]
-            stop = n - k if len(over) == 0 else int(over[0])
-            phi[k: k + stop], u_out[k: k + stop] = rest[:stop, 0], rest[:stop, 1]
-            if stop == n - k:
-                break
-            z = _advance(A, B @ w, z, stop)
-            k += stop
-            calm = 0
+        if outcome == ENDED:
+            break
+        rest = free_response(A, B, C, D, z, w, n - k, block)
+        over = np.nonzero(np.abs(rest[:, 1]) >= torque_max)[0]
+        stop = n - k if len(over) == 0 else int(over[0])
+        phi[k: k + stop], u_out[k: k + stop] = rest[:stop, 0], rest[:stop, 1]
+        if stop == n - k:
+            break
+        z = _advance(A, B @ w, z, stop)
+        k += stop
     return phi, u_out
 
 
