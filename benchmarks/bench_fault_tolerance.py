@@ -1,7 +1,7 @@
 """
 Fault tolerance per scheme, OFFLINE: drop rate and latency at which each scheme fails.
 
-Runs :func:`flexbalance.simulation.faults.simulate_with_faults` — the nonlinear plant, the
+Runs :func:`flexbalance.simulation.fault_runs.simulate_with_faults` — the nonlinear plant, the
 seeded fault model the plant node uses and the controller node's safety layer
 (:class:`flexbalance.safety.supervisor.SafeController`, gap filling on, timeout 0.1 s) and the
 plant
@@ -32,7 +32,7 @@ from flexbalance.model.parameters import PlantParameters
 from flexbalance.safety.checks import COMMAND_TIMEOUT
 from flexbalance.schemes.registry import make_scheme, scheme_names
 from flexbalance.simulation.fault_injection import FaultConfig
-from flexbalance.simulation.faults import fall_angle, simulate_with_faults
+from flexbalance.simulation.fault_runs import fall_angle, simulate_with_faults
 from flexbalance.simulation.scenarios import impulse_scenario
 
 DROPS = [0.0, 0.1, 0.2, 0.3, 0.5, 0.7, 0.8, 0.9, 0.95, 0.98, 0.99, 0.995]

@@ -24,7 +24,7 @@ import sys
 import time
 
 from diagnostic_msgs.msg import DiagnosticArray
-from flexbalance.nodes.ros_params import ns_to_stamp
+from flexbalance.nodes.messages import ns_to_stamp
 from geometry_msgs.msg import WrenchStamped
 import rclpy
 from sensor_msgs.msg import JointState

@@ -28,7 +28,7 @@ import numpy as np
 
 PLANE_TORQUE_AXIS = {'frontal': 'x', 'sagittal': 'y'}
 NO_SAMPLE = -1  # the "last sample" stamp before any sample: stamp 0 then means from stamp 0 on
-SIGNALS = ('auto', 'ideal', 'measured')
+ANGLE_STREAMS = ('auto', 'ideal', 'measured')
 # pending changes a Schedule holds at most: a scenario's few, with room for a streamed reference
 SCHEDULE_CAPACITY = 1000
 
@@ -349,7 +349,7 @@ def phi_signal(y, y_ideal, ideal, measured, signal: str = 'auto', rows=None):
         An unknown ``signal``, or 'ideal' when the ideal stream misses samples of the window.
 
     """
-    if signal not in SIGNALS:
+    if signal not in ANGLE_STREAMS:
         raise ValueError(f"signal: expected 'auto', 'ideal' or 'measured', got {signal!r}")
     ideal = np.asarray(ideal, dtype=bool)
     window = np.ones(len(ideal), dtype=bool) if rows is None else np.asarray(rows, dtype=bool)
@@ -375,7 +375,7 @@ __all__ = [
     'PLANE_TORQUE_AXIS',
     'reference_values',
     'Schedule',
-    'SIGNALS',
+    'ANGLE_STREAMS',
     'stamp_ns',
     'torque_about',
 ]

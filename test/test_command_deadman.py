@@ -13,7 +13,7 @@ from flexbalance.runtime.log_limiter import LogLimiter, MAX_LINE, message_kind, 
 from flexbalance.safety.checks import COMMAND_TIMEOUT, CommandDeadman
 from flexbalance.schemes.registry import make_scheme
 from flexbalance.simulation.fault_injection import FaultConfig
-from flexbalance.simulation.faults import simulate_with_faults
+from flexbalance.simulation.fault_runs import simulate_with_faults
 from flexbalance.simulation.scenarios import step_scenario
 import numpy as np
 import pytest

@@ -20,7 +20,7 @@ import os
 import warnings
 
 from flexbalance.model import nominal_parameters
-from flexbalance.simulation.faults import fall_angle
+from flexbalance.simulation.fault_runs import fall_angle
 import pytest
 from tools.deployed import (
     cpu_times,

@@ -83,7 +83,7 @@ def test_controller_node_publishes_and_adds_the_excitation():
     rclpy = pytest.importorskip('rclpy')  # noqa: F841
     from flexbalance.imu.frames import encode, ImuMounting
     from flexbalance.nodes.controller_node import ControllerNode
-    from flexbalance.nodes.ros_params import fill_imu_message, ns_to_stamp
+    from flexbalance.nodes.messages import fill_imu_message, ns_to_stamp
     from geometry_msgs.msg import WrenchStamped
     from rclpy.parameter import Parameter
     from ros_harness import Harness

@@ -15,8 +15,8 @@ import pytest
 
 rclpy = pytest.importorskip('rclpy')
 
-from flexbalance.nodes.metrics_node import MetricsNode  # noqa: E402, I100 (after the skip)
-from flexbalance.nodes.ros_params import fill_imu_message, ns_to_stamp, set_torque  # noqa: E402
+from flexbalance.nodes.messages import fill_imu_message, ns_to_stamp, set_torque  # noqa: E402,I100
+from flexbalance.nodes.metrics_node import MetricsNode  # noqa: E402
 from geometry_msgs.msg import WrenchStamped  # noqa: E402
 from rclpy.parameter import Parameter  # noqa: E402
 from sensor_msgs.msg import Imu, JointState  # noqa: E402

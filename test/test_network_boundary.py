@@ -19,9 +19,9 @@ from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus  # noqa: E402,
 from flexbalance.imu.frames import encode, ImuMounting  # noqa: E402
 from flexbalance.model.parameters import PlantParameters  # noqa: E402
 from flexbalance.nodes.controller_node import ControllerNode  # noqa: E402
+from flexbalance.nodes.messages import fill_imu_message, ns_to_stamp  # noqa: E402
 from flexbalance.nodes.metrics_node import MetricsNode  # noqa: E402
 from flexbalance.nodes.plant_node import PlantNode  # noqa: E402
-from flexbalance.nodes.ros_params import fill_imu_message, ns_to_stamp  # noqa: E402
 from geometry_msgs.msg import WrenchStamped  # noqa: E402
 from rclpy.parameter import Parameter  # noqa: E402
 from rclpy.serialization import deserialize_message, serialize_message  # noqa: E402

@@ -23,13 +23,13 @@ from flexbalance.imu.frames import encode, ImuMounting  # noqa: E402
 from flexbalance.model.parameters import PlantParameters  # noqa: E402
 from flexbalance.nodes.controller_node import ControllerNode  # noqa: E402
 from flexbalance.nodes.inprocess import InProcessLoop  # noqa: E402
+from flexbalance.nodes.messages import fill_imu_message, ns_to_stamp, set_torque  # noqa: E402
 from flexbalance.nodes.metrics_node import (  # noqa: E402
     aligned_series,
     measures,
     MetricsNode,
     read_csv,
 )
-from flexbalance.nodes.ros_params import fill_imu_message, ns_to_stamp, set_torque  # noqa: E402
 from flexbalance.schemes.registry import make_scheme, scheme_names  # noqa: E402
 from flexbalance.simulation.scenarios import impulse_scenario, step_scenario  # noqa: E402
 from flexbalance.simulation.simulator import simulate  # noqa: E402

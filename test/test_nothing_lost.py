@@ -20,7 +20,7 @@ import pytest
 rclpy = pytest.importorskip('rclpy')
 
 from flexbalance.imu.frames import encode, ImuMounting  # noqa: E402, I100
-from flexbalance.nodes.ros_params import fill_imu_message, ns_to_stamp  # noqa: E402
+from flexbalance.nodes.messages import fill_imu_message, ns_to_stamp  # noqa: E402
 from rclpy.context import Context  # noqa: E402
 from rclpy.executors import SingleThreadedExecutor  # noqa: E402
 from sensor_msgs.msg import Imu  # noqa: E402

@@ -11,7 +11,9 @@ docs/IDENTIFY.md.
 import math
 
 from flexbalance.analysis.closed_loop import closed_loop
-from flexbalance.analysis.identification import analytic_bandwidth, analytic_peaks, resonance_bands
+from flexbalance.analysis.frequency_response import (
+    analytic_bandwidth, analytic_peaks, resonance_bands,
+)
 from flexbalance.analysis.measures import step_impulse_measures
 from flexbalance.analysis.plant_identification import (
     forced_modal_response,

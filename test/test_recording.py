@@ -11,7 +11,7 @@ import math
 import shutil
 
 from flexbalance.analysis.closed_loop import closed_loop
-from flexbalance.analysis.identification import closed_loop_response
+from flexbalance.analysis.frequency_response import closed_loop_response
 from flexbalance.analysis.signals import DISTURBANCE_SWEEP, disturbance_sweep_scenario
 from flexbalance.cli import main
 from flexbalance.model import nominal_parameters

@@ -26,8 +26,8 @@ pytestmark = pytest.mark.slow  # lockstep runs over DDS and killed recorder proc
 from flexbalance.analysis import impulse_metrics, step_metrics  # noqa: E402, I100
 from flexbalance.model import nominal_parameters  # noqa: E402
 from flexbalance.nodes.inprocess import InProcessLoop  # noqa: E402
+from flexbalance.nodes.messages import ns_to_stamp  # noqa: E402
 from flexbalance.nodes.metrics_node import MetricsNode  # noqa: E402
-from flexbalance.nodes.ros_params import ns_to_stamp  # noqa: E402
 from flexbalance.recording.analyze import analyze_bag  # noqa: E402
 from flexbalance.recording.bag import typestore  # noqa: E402
 from flexbalance.schemes import make_scheme  # noqa: E402

@@ -16,7 +16,7 @@ from flexbalance.model.parameters import PlantParameters  # noqa: E402, I100
 from flexbalance.nodes.inprocess import InProcessLoop  # noqa: E402
 from flexbalance.schemes.registry import make_scheme  # noqa: E402
 from flexbalance.simulation.fault_injection import FaultConfig  # noqa: E402
-from flexbalance.simulation.faults import fall_angle, simulate_with_faults  # noqa: E402
+from flexbalance.simulation.fault_runs import fall_angle, simulate_with_faults  # noqa: E402
 from flexbalance.simulation.scenarios import impulse_scenario, step_scenario  # noqa: E402
 from rclpy.parameter import Parameter  # noqa: E402
 

@@ -23,10 +23,10 @@ rclpy = pytest.importorskip('rclpy')
 
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue  # noqa: E402, I100
 from flexbalance.nodes.controller_node import ControllerNode  # noqa: E402
+from flexbalance.nodes.messages import ns_to_stamp  # noqa: E402
 from flexbalance.nodes.metrics_node import MetricsNode  # noqa: E402
 from flexbalance.nodes.plant_node import DIAGNOSTIC_NAME as PLANT_STATUS  # noqa: E402
 from flexbalance.nodes.plant_node import PlantNode  # noqa: E402
-from flexbalance.nodes.ros_params import ns_to_stamp  # noqa: E402
 from flexbalance.runtime.metrics import PLANT_TIMEOUTS_KEY  # noqa: E402
 from flexbalance.topics import SCHEDULE_CAPACITY  # noqa: E402
 from geometry_msgs.msg import WrenchStamped  # noqa: E402

@@ -4,7 +4,7 @@ import dataclasses
 import math
 
 from flexbalance.analysis import closed_loop
-from flexbalance.analysis.identification import analytic_peaks, resonance_bands
+from flexbalance.analysis.frequency_response import analytic_peaks, resonance_bands
 from flexbalance.analysis.performance import evaluate_scheme, EvaluationSettings
 from flexbalance.analysis.robustness import (
     analytic_robustness,

@@ -19,7 +19,7 @@ from flexbalance.analysis.run_checks import (
     STEP_REACH_FRACTION,
 )
 from flexbalance.model import nominal_parameters
-from flexbalance.simulation.faults import fall_angle
+from flexbalance.simulation.fault_runs import fall_angle
 import numpy as np
 import pytest
 

@@ -12,7 +12,7 @@ from flexbalance.safety.checks import PhysicalBounds, state_bound
 from flexbalance.safety.supervisor import SafeController
 from flexbalance.schemes.registry import make_scheme
 from flexbalance.simulation.fault_injection import FaultConfig, FaultModel
-from flexbalance.simulation.faults import fall_angle, simulate_with_faults
+from flexbalance.simulation.fault_runs import fall_angle, simulate_with_faults
 from flexbalance.simulation.scenarios import impulse_scenario
 from flexbalance.simulation.simulator import simulate
 import numpy as np

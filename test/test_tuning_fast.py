@@ -15,7 +15,7 @@ import math
 
 import control
 from flexbalance.analysis.closed_loop import closed_loop, discrete_plant
-from flexbalance.analysis.identification import (
+from flexbalance.analysis.frequency_response import (
     analytic_bandwidth,
     analytic_peaks,
     closed_loop_response,

@@ -27,7 +27,7 @@ from typing import Dict, List, Optional
 import numpy as np
 
 from .closed_loop import closed_loop
-from .identification import analytic_peaks, resonance_bands
+from .frequency_response import analytic_peaks, resonance_bands
 from .robustness import summarise
 from ..simulation.simulator import simulate
 

@@ -4,7 +4,7 @@ The SPEC §4 measures of one scheme: the one evaluator every caller uses.
 * :func:`step_impulse_measures` — ``T_5%``, ``Δh`` from the +1° step and ``φ_i,max``,
   ``φ_i,min`` and the control effort from the 280 N·m impulse, on the nonlinear plant with the
   offline simulator, measured on the *ideal* IMU angle; a run in which the pendulum falls
-  (``|φ_m|`` beyond :func:`~flexbalance.simulation.faults.fall_angle`, or not finite) gives
+  (``|φ_m|`` beyond :func:`~flexbalance.simulation.fault_runs.fall_angle`, or not finite) gives
   ``inf`` for its angle measures, never a number.
 
 The report (:func:`flexbalance.analysis.performance.evaluate_scheme`) takes its time-domain
@@ -23,7 +23,7 @@ import numpy as np
 
 from .time_domain import impulse_metrics, step_metrics
 from ..model.parameters import PlantParameters
-from ..simulation.faults import fall_angle
+from ..simulation.fault_runs import fall_angle
 from ..simulation.scenarios import impulse_scenario, Scenario, step_scenario
 from ..simulation.simulator import simulate, SimulationResult
 

@@ -30,7 +30,7 @@ import numpy as np
 
 from .adaptive_robustness import apply_adapted_robustness
 from .closed_loop import closed_loop
-from .identification import (
+from .frequency_response import (
     analytic_bandwidth,
     analytic_peaks,
     closed_loop_response,

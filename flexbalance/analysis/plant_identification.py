@@ -70,12 +70,12 @@ from .plant_model_fit import (  # noqa: F401
     _value,
     ENTRIES,
     fit_plant,
+    MEASURED_CHANNELS,
     MODE_FIELDS,
     model_response,
     ordered_modes,
     picked_modes,
     SCALAR_FIELDS,
-    SIGNALS,
     structure_response,
     time_domain_fit,
 )
@@ -461,7 +461,7 @@ def _not_identified_warnings(not_identified, fixed) -> list:
 
 def _coherent_bands(responses, settings) -> dict:
     out = {}
-    for i, name in enumerate(SIGNALS):
+    for i, name in enumerate(MEASURED_CHANNELS):
         ok = responses.coherence[:, i] >= settings.coherence_min
         fs = responses.frequency_hz[ok]
         out[name] = {'band_hz': [float(fs.min()), float(fs.max())] if len(fs) else None,

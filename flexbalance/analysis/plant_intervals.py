@@ -17,7 +17,7 @@ import math
 import numpy as np
 from scipy.signal import welch
 
-from .plant_model_fit import MODE_FIELDS, SCALAR_FIELDS, SIGNALS
+from .plant_model_fit import MEASURED_CHANNELS, MODE_FIELDS, SCALAR_FIELDS
 
 Z95 = 1.96  # two-sided 95 % quantile of the normal distribution
 BLOCK_S = 1.0  # length of the blocks over which the residuals' scores are summed, s
@@ -61,7 +61,7 @@ def coloured_slow_band(residuals, dt, noise_band) -> dict:
     if not high.any() or not slow.any():
         return {}
     ratio = p[slow].mean(axis=0) / np.median(p[high], axis=0)
-    return {name: float(v) for name, v in zip(SIGNALS, ratio) if v > COLOURED_RATIO_MAX}
+    return {name: float(v) for name, v in zip(MEASURED_CHANNELS, ratio) if v > COLOURED_RATIO_MAX}
 
 
 def sandwich_ci95(jacobian, residuals, rows_per_block: int) -> np.ndarray:

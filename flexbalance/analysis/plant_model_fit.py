@@ -33,7 +33,7 @@ SCALAR_FIELDS = ('length', 'mass', 'inertia_cog', 'actuator_time_constant')
 ENTRIES = tuple((name, i) for name in MODE_FIELDS for i in range(3)) + tuple(
     (name, None) for name in SCALAR_FIELDS)
 #: Fields of config/plant.yaml never taken from the data.
-SIGNALS = ('phi_m', 'dphi_m', 'a_m')
+MEASURED_CHANNELS = ('phi_m', 'dphi_m', 'a_m')
 PICK_SMOOTH_HZ = 0.2  # moving average of the dB response before peak picking, Hz
 PICK_CANDIDATES = 6  # most prominent peaks (and dips) among which three pairs are chosen
 
@@ -247,4 +247,5 @@ def time_domain_fit(plant, y, u, dt, band_hz):
     edge = min(n // 10, int(round(2.0 / dt)))  # the circular convolution's wrap at the ends
     core = slice(edge, n - edge)
     vaf = 100.0 * (1.0 - np.var(meas[core] - pred[core], axis=0) / np.var(meas[core], axis=0))
-    return {'vaf_pct': dict(zip(SIGNALS, vaf.tolist())), 'measured': meas, 'predicted': pred}
+    vaf_pct = dict(zip(MEASURED_CHANNELS, vaf.tolist()))
+    return {'vaf_pct': vaf_pct, 'measured': meas, 'predicted': pred}

@@ -12,8 +12,8 @@ Conventions, stated once:
   (:func:`flexbalance.analysis.measures.step_impulse_measures`); ``NaN`` — not measured.
 * Bandwidth: where ``|G_r|`` never falls 3 dB below its static value in the searched band
   ("no crossing"), the bandwidth is ``NaN`` (not measured), never ``inf``
-  (:func:`flexbalance.analysis.identification.analytic_bandwidth`,
-  :func:`~flexbalance.analysis.identification.identified_bandwidth`); ``results.json`` writes
+  (:func:`flexbalance.analysis.frequency_response.analytic_bandwidth`,
+  :func:`~flexbalance.analysis.frequency_response.identified_bandwidth`); ``results.json`` writes
   it as ``null``.
 """
 

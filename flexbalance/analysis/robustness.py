@@ -29,7 +29,7 @@ from typing import Dict, List
 import numpy as np
 
 from .closed_loop import closed_loop
-from .identification import analytic_peaks, resonance_bands
+from .frequency_response import analytic_peaks, resonance_bands
 from ..model.parameters import PlantParameters
 
 NOMINAL = 'nominal'

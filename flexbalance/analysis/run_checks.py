@@ -9,7 +9,7 @@ like :mod:`flexbalance.analysis.time_domain`.
 
 The thresholds, stated once here:
 
-* fall: ``|φ|`` beyond :func:`flexbalance.simulation.faults.fall_angle` (the static recovery
+* fall: ``|φ|`` beyond :func:`flexbalance.simulation.fault_runs.fall_angle` (the static recovery
   limit ``asin(T_max / (m g l))``, 12.9° for the nominal plant), or a non-finite ``φ``;
 * too few samples: fewer than :data:`MIN_SAMPLE_FRACTION` of the window's ``T_end / T_s``
   samples, or none after the event;
@@ -32,7 +32,7 @@ from typing import Optional, Tuple
 import numpy as np
 
 from ..model.parameters import PlantParameters
-from ..simulation.faults import fall_angle
+from ..simulation.fault_runs import fall_angle
 
 MIN_SAMPLE_FRACTION = 0.95
 STEP_REACH_FRACTION = 0.5

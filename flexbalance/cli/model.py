@@ -9,7 +9,7 @@ import numpy as np
 
 from .common import _add_plant_argument, _add_scheme_arguments, _plant, _scheme, _write_json
 from ..analysis import closed_loop, impulse_metrics, step_metrics
-from ..model import INPUT_NAMES, linear_model, OUTPUT_NAMES, STATE_NAMES
+from ..model import linear_model, OUTPUT_NAMES, PLANT_INPUT_NAMES, STATE_NAMES
 from ..schemes import scheme_class, scheme_names
 from ..simulation import ImuMismatch, SCENARIOS, simulate_mismatched, text_progress
 from ..simulation.excitation import ExcitationSettings
@@ -23,10 +23,12 @@ def cmd_model(args):
     lm = linear_model(plant)
     ss = lm.to_statespace()
     poles = np.linalg.eigvals(lm.A)
-    zeros = {f'{i}->{o}': ss[o, i].zeros().tolist() for i in INPUT_NAMES for o in OUTPUT_NAMES}
+    zeros = {
+        f'{i}->{o}': ss[o, i].zeros().tolist() for i in PLANT_INPUT_NAMES for o in OUTPUT_NAMES
+    }
     data = {
         'states': STATE_NAMES,
-        'inputs': INPUT_NAMES,
+        'inputs': PLANT_INPUT_NAMES,
         'outputs': OUTPUT_NAMES,
         'A': lm.A.tolist(),
         'B': lm.B.tolist(),
@@ -38,7 +40,7 @@ def cmd_model(args):
     np.set_printoptions(precision=5, linewidth=150, suppress=False)
     print('flexible pendulum, linearised about upright (SPEC §1.4)')
     print('states :', ', '.join(STATE_NAMES))
-    print('inputs :', ', '.join(INPUT_NAMES), '   outputs:', ', '.join(OUTPUT_NAMES))
+    print('inputs :', ', '.join(PLANT_INPUT_NAMES), '   outputs:', ', '.join(OUTPUT_NAMES))
     for name in 'ABCD':
         print(f'{name} =\n{getattr(lm, name)}')
     print('open-loop poles (rad/s):')

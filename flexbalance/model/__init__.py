@@ -2,11 +2,11 @@
 
 from .imu import ImuErrorModel
 from .linear import (
-    INPUT_NAMES,
     linear_model,
     linear_statespace,
     LinearModel,
     OUTPUT_NAMES,
+    PLANT_INPUT_NAMES,
     STATE_NAMES,
     zoh,
 )
@@ -31,7 +31,7 @@ __all__ = [
     'LinearModel',
     'ParameterError',
     'PlantParameters',
-    'INPUT_NAMES',
+    'PLANT_INPUT_NAMES',
     'OUTPUT_NAMES',
     'STATE_NAMES',
     'default_config_dir',

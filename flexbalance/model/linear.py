@@ -18,7 +18,7 @@ from .parameters import PlantParameters
 from .structure import structure
 
 STATE_NAMES = ['tau', 'phi', 'dphi', 'xs1', 'xs2', 'xs3', 'xs4', 'xs5', 'xs6']
-INPUT_NAMES = ['u', 'd']
+PLANT_INPUT_NAMES = ['u', 'd']
 OUTPUT_NAMES = ['phi_m', 'dphi_m', 'a_m']
 N_STATES = 9
 
@@ -56,7 +56,7 @@ class LinearModel:
             D,
             timebase,
             states=STATE_NAMES,
-            inputs=INPUT_NAMES,
+            inputs=PLANT_INPUT_NAMES,
             outputs=OUTPUT_NAMES,
             name='flexible_pendulum',
         )

@@ -28,8 +28,9 @@ from sensor_msgs.msg import JointState
 
 from . import qos
 from .controller_node import ControllerNode
+from .messages import ns_to_stamp, set_torque
 from .plant_node import PlantNode
-from .ros_params import ns_to_stamp, set_torque, to_ros_value
+from .ros_params import to_ros_value
 from ..model.parameters import PlantParameters
 from ..runtime.plant_loop import Recorder
 from ..schemes.base import Scheme

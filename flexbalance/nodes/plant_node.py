@@ -13,7 +13,7 @@ publishes every sample that is due.
 Lockstep mode: sample ``k+1`` is computed only when the command stamped with sample ``k``'s
 stamp arrived; stamps are simulated time ``k·T_s`` (also on ``/clock``).  Fault injection
 (``faults.*``, :class:`~flexbalance.simulation.fault_injection.FaultModel`) runs the faults of
-the offline :func:`~flexbalance.simulation.faults.simulate_with_faults`.  The actuator's
+the offline :func:`~flexbalance.simulation.fault_runs.simulate_with_faults`.  The actuator's
 deadman (:class:`~flexbalance.safety.checks.CommandDeadman`) applies a command for at most
 ``command_timeout``, and not at all while more than ``max_command_publishers`` publish on
 ``command``; bytes on ``command`` that are no WrenchStamped are counted and ignored.
@@ -39,14 +39,13 @@ from .diagnostics import (
     DiagnosticsPublisher,
     to_diagnostic,
 )
-from .messages import CommandReader, ImuWriter, UndecodableMessage
+from .messages import CommandReader, ImuWriter, ns_to_stamp, UndecodableMessage
 from .plant_parameters import declare_node_parameters, fault_config_from_node
 from .ros_params import (
     dataclass_from_node,
     declare_mounting_parameters,
     declare_plant_parameters,
     mounting_from_node,
-    ns_to_stamp,
     plant_parameters_from_node,
 )
 from .runner import destroyed_if_it_cannot_start, run_nodes

@@ -15,7 +15,6 @@ ROS parameters ↔ core parameter objects, shared by the nodes.
 Values coming from ROS (``array.array`` for arrays, None for an unset array) are converted to
 the core's types here; validation is the core's (the dataclass constructors).
 
-The message helpers (:mod:`.messages`) used by the nodes' tests are re-exported here.
 """
 
 from __future__ import annotations
@@ -29,7 +28,6 @@ from rcl_interfaces.msg import FloatingPointRange, IntegerRange, ParameterDescri
 from rclpy.exceptions import ParameterUninitializedException
 from rclpy.parameter import Parameter
 
-from .messages import fill_imu_message, ns_to_stamp, set_torque
 from .rclpy_compat import closest, declared_names, parameter_overrides
 from ..imu.mounting import MountingSettings, parameter_prefix
 from ..model.parameters import ImuParameters, ParameterError, PlantParameters
@@ -357,8 +355,4 @@ __all__ = [
     'scheme_values_from_node',
     'to_ros_value',
     'unknown_parameter_names',
-    # moved to .messages / flexbalance.topics; re-exported for the nodes that import them here
-    'fill_imu_message',
-    'ns_to_stamp',
-    'set_torque',
 ]

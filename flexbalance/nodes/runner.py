@@ -150,7 +150,7 @@ def exit_futures(nodes) -> List:
 class StopSignals:
     """Note SIGINT and SIGTERM (rclpy's handlers chain to these after shutting rclpy down)."""
 
-    SIGNALS = (signal.SIGINT, signal.SIGTERM)
+    STOP_SIGNALS = (signal.SIGINT, signal.SIGTERM)
 
     def __init__(self):
         self.received = None
@@ -159,7 +159,7 @@ class StopSignals:
     def install(self) -> 'StopSignals':
         """Install the handlers (main thread only; elsewhere nothing changes)."""
         if threading.current_thread() is threading.main_thread():
-            for sig in self.SIGNALS:
+            for sig in self.STOP_SIGNALS:
                 self._previous[sig] = signal.signal(sig, self._note)
         return self
 

@@ -17,7 +17,7 @@ A measure that could not be taken is never a number: a fall (|φ_m| beyond
 :data:`FALL_ANGLE_RAD` or not finite) or a step that has not settled by the end of its window
 is a *failure* (``failures``), a measure without its data (no command topic, ...) is *not
 measured* (``not_measured``); both say why.  A sweep gives the identified G_d or G_r with
-coherence (:mod:`flexbalance.analysis.identification`).  Every bag also gets what it holds
+coherence (:mod:`flexbalance.analysis.frequency_response`).  Every bag also gets what it holds
 without events: message rates, gaps, the latency of the command after the IMU sample it
 answers (both receive times), and the spectrum of a_m.
 """
@@ -32,7 +32,7 @@ import numpy as np
 
 from .events import Event, EventSettings, find_events
 from .run import align, load_run, Samples, TopicNames
-from ..analysis.identification import (
+from ..analysis.frequency_response import (
     IdentificationSettings,
     identified_bandwidth,
     identified_peak,

@@ -2,7 +2,7 @@
 Safety layer between the IMU and any balance scheme (pure).
 
 No ROS imports: the controller node calls :class:`SafeController` per IMU message, and the
-offline fault study (:mod:`flexbalance.simulation.faults`) runs the very same object, so the
+offline fault study (:mod:`flexbalance.simulation.fault_runs`) runs the very same object, so the
 tolerance figures of docs/RELIABILITY.md describe the node's behaviour.
 
 Per received IMU sample (stamp ``t_k``, arrival time ``a_k`` on the node clock)::

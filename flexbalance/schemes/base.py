@@ -38,7 +38,7 @@ from ..model.parameters import PlantParameters
 from ..units import check_fields, param
 
 N_INPUTS = 5
-INPUT_NAMES = ['phi_m', 'dphi_m', 'a_m', 'phi_des', 'dphi_des']
+SCHEME_INPUT_NAMES = ['phi_m', 'dphi_m', 'a_m', 'phi_des', 'dphi_des']
 
 
 @dataclass(frozen=True)

@@ -30,7 +30,7 @@ from scipy.signal import chirp
 from ..errors import ParameterError
 from ..units import param
 
-SIGNALS = ('multisine', 'chirp')
+WAVEFORMS = ('multisine', 'chirp')
 RMS_MAX_FRACTION = 0.1  # excitation RMS at most this fraction of T_max
 PEAK_MAX_FRACTION = 0.4  # and its peak at most this fraction: the controller keeps the rest
 F_MAX_NYQUIST_FRACTION = 0.4  # highest excited frequency, as a fraction of the sample rate
@@ -42,7 +42,7 @@ class ExcitationSettings:
     """The identification excitation (parameters ``excitation.*`` of the controller node)."""
 
     enabled: bool = param(False, '', 'add the excitation torque to the command')
-    signal: str = param('multisine', '', f'excitation signal; one of {", ".join(SIGNALS)}')
+    signal: str = param('multisine', '', f'excitation signal; one of {", ".join(WAVEFORMS)}')
     f_min_hz: float = param(0.3, 'Hz', 'lowest excited frequency', 0.01, 500.0)
     f_max_hz: float = param(20.0, 'Hz', 'highest excited frequency', 0.01, 500.0)
     rms_nm: float = param(3.0, 'N·m', 'RMS of the excitation torque', 0.0, 1000.0)
@@ -53,9 +53,9 @@ class ExcitationSettings:
     seed: int = param(0, '', 'seed of the multisine phases', 0, 2**31 - 1)
 
     def __post_init__(self):
-        if self.signal not in SIGNALS:
+        if self.signal not in WAVEFORMS:
             raise ParameterError(
-                f'excitation.signal: expected one of {SIGNALS}, got {self.signal!r}'
+                f'excitation.signal: expected one of {WAVEFORMS}, got {self.signal!r}'
             )
         for name in ('f_min_hz', 'f_max_hz', 'rms_nm', 'duration_s', 'start_s'):
             value = getattr(self, name)

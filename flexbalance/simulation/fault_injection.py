@@ -5,7 +5,7 @@ Random drop with probability ``p`` and drop bursts (start probability per sample
 length), extra latency of ``L`` samples, a bias step ``b`` from ``t_b``, a noise burst ``σ``
 over ``[t_n, t_n + T_n)``, a sensor stuck at its value over ``[t_s, t_s + T_s)`` —
 :class:`FaultModel` applies a :class:`FaultConfig`.  The plant node and the offline fault
-study (:mod:`flexbalance.simulation.faults`) run the same object.
+study (:mod:`flexbalance.simulation.fault_runs`) run the same object.
 """
 
 from __future__ import annotations
@@ -22,7 +22,7 @@ from ..units import check_fields, param
 __all__ = ['FaultConfig', 'FaultModel']
 
 
-_SIGNALS = 'rad, rad/s, m/s²'
+_UNITS = 'rad, rad/s, m/s²'
 
 
 @dataclass(frozen=True)
@@ -47,12 +47,12 @@ class FaultConfig:
     )
     bias_time: float = param(-1.0, 's', 'time of a sensor bias step (< 0 = never)')
     bias: Tuple[float, float, float] = param(
-        (0.0, 0.0, 0.0), _SIGNALS, 'bias step added to (phi_m, dphi_m, a_m) from bias_time'
+        (0.0, 0.0, 0.0), _UNITS, 'bias step added to (phi_m, dphi_m, a_m) from bias_time'
     )
     noise_time: float = param(-1.0, 's', 'start of a noise burst (< 0 = never)')
     noise_duration: float = param(0.0, 's', 'length of the noise burst', 0.0)
     noise_std: Tuple[float, float, float] = param(
-        (0.0, 0.0, 0.0), _SIGNALS, 'std of the Gaussian noise burst on (phi_m, dphi_m, a_m)', 0.0
+        (0.0, 0.0, 0.0), _UNITS, 'std of the Gaussian noise burst on (phi_m, dphi_m, a_m)', 0.0
     )
     stuck_time: float = param(-1.0, 's', 'time the sensor freezes at its value (< 0 = never)')
     stuck_duration: float = param(0.0, 's', 'how long it stays stuck', 0.0)

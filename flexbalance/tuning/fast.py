@@ -11,7 +11,7 @@ with a variant axis).  Then, per plant:
   sensitivity ``S`` (a signal added at the plant input → plant input).  Each response is then
   a sum over the poles at any frequency, vectorised over plants and frequencies.  A plant
   whose eigenvector matrix is too ill-conditioned for that uses direct solves instead;
-* **peaks** of ``|G_d|`` in each resonance band (:func:`~flexbalance.analysis.identification.
+* **peaks** of ``|G_d|`` in each resonance band (:func:`~flexbalance.analysis.frequency_response.
   resonance_bands`): a grid plus the frequencies of the closed-loop poles in the band, then
   two local refinements (each 10× finer);
 * **bandwidth** ``ω_c`` of ``G_r``: first 3 dB crossing on a log grid, refined twice;
@@ -36,7 +36,7 @@ import numpy as np
 from scipy.linalg import matrix_balance
 
 from ..analysis.closed_loop import discrete_plant
-from ..analysis.identification import resonance_bands, THREE_DB
+from ..analysis.frequency_response import resonance_bands, THREE_DB
 from ..analysis.performance import EvaluationSettings
 from ..model.parameters import PlantParameters
 from ..simulation.scenarios import impulse_scenario, step_scenario

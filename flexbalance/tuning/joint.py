@@ -43,7 +43,7 @@ from scipy.linalg import expm
 
 from .fast import disk_margins, FastSettings, Modal, resonance_peaks
 from ..analysis.closed_loop import assemble
-from ..analysis.identification import resonance_bands
+from ..analysis.frequency_response import resonance_bands
 from ..analysis.robustness import NOMINAL, VARIATION
 from ..model.linear import linear_model
 from ..model.parameters import PlantParameters

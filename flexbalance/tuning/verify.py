@@ -27,7 +27,7 @@ from typing import Dict, List
 import numpy as np
 
 from .fast import impulse_size, MEASURES, PlantSet, TIME_MEASURES
-from ..analysis.identification import (
+from ..analysis.frequency_response import (
     IdentificationSettings,
     identified_bandwidth,
     identified_peak,

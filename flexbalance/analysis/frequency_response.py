@@ -1,5 +1,5 @@
 """
-Transfer-function identification and frequency-domain measures (SPEC §4).
+Frequency-response estimates (H1) and frequency-domain measures (SPEC §4).
 
 H1 estimator, as MATLAB's ``tfestimate``: with Welch-averaged spectra (Hann window, 75 %
 overlap and zero padding by default, see :class:`IdentificationSettings`)

@@ -3,7 +3,7 @@
 import math
 
 from flexbalance.analysis import closed_loop, step_metrics
-from flexbalance.analysis.identification import (
+from flexbalance.analysis.frequency_response import (
     analytic_bandwidth,
     analytic_peaks,
     closed_loop_response,
@@ -163,7 +163,7 @@ def test_noise_lowers_coherence_and_marks_bins():
 def test_static_gain_extrapolation_removes_peaking_bias():
     f = np.linspace(0, 2, 41)
     h = 1.0 / (1 - (f / 1.0) ** 2 + 2j * 0.4 * f / 1.0)  # peaking second-order, |H(0)| = 1
-    from flexbalance.analysis.identification import FrequencyResponseEstimate
+    from flexbalance.analysis.frequency_response import FrequencyResponseEstimate
 
     est = FrequencyResponseEstimate(f, h, np.ones_like(f), f >= 0.1)
     assert identified_static_gain(est, 0.3) == pytest.approx(1.0, abs=2e-3)
