@@ -28,17 +28,19 @@ export PIP_DISABLE_PIP_VERSION_CHECK := 1
 run: $(STAMP)
 	$(VENV)/bin/flexbalance demo --out $(OUT)
 
-# The whole suite, its modules spread over TEST_WORKERS processes (pytest-xdist; a module's
-# tests stay together, each module leases its own ROS domain). pytest exit code 5 (no tests
-# collected) fails like any other failure.
-TEST_WORKERS ?= 2
+# The whole suite in one process; TEST_WORKERS=2 spreads its modules over two (pytest-xdist; a
+# module's tests stay together, each module leases its own ROS domain), but then the real-time
+# tests share the cores with the other worker's numerics (docs/TESTING.md). pytest exit code 5
+# (no tests collected) fails like any other failure.
+TEST_WORKERS ?= 1
+PYTEST_WORKERS := $(if $(filter-out 1,$(TEST_WORKERS)),-n $(TEST_WORKERS) --dist loadfile)
 test: $(STAMP)
-	@$(VENV_PYTHON) -m pytest -q -n $(TEST_WORKERS) --dist loadfile; status=$$?; \
+	@$(VENV_PYTHON) -m pytest -q $(PYTEST_WORKERS); status=$$?; \
 	if [ $$status -eq 5 ]; then echo "make test: pytest collected no tests" >&2; fi; \
 	exit $$status
 
 test-quick: $(STAMP)
-	$(VENV_PYTHON) -m pytest -q -n $(TEST_WORKERS) --dist loadfile -m 'not slow'
+	$(VENV_PYTHON) -m pytest -q $(PYTEST_WORKERS) -m 'not slow'
 
 # A fresh resolve of the newest versions in a throw-away venv, frozen into the lock.
 lock:
