@@ -17,8 +17,8 @@ import math
 
 from flexbalance.analysis.time_domain import step_metrics
 from flexbalance.model.linear import zoh
-from flexbalance.tuning.fast import bandwidth, Modal, step_responses
 from flexbalance.tuning.goals import goals_from_dict, INFEASIBLE_OFFSET
+from flexbalance.tuning.linear_evaluation import bandwidth, Modal, step_responses
 from flexbalance.tuning.parameters import Coordinate
 from flexbalance.tuning.search import search, SearchSettings
 import numpy as np

@@ -22,7 +22,7 @@ import numpy as np
 from ..files import write_atomic, write_json_atomic
 from ..schemes.registry import scheme_class
 from ..simulation import impulse_scenario, simulate, step_scenario
-from ..tuning.fast import impulse_size
+from ..tuning.linear_evaluation import impulse_size
 from ..tuning.output import params_yaml, plant_config_parameters
 from ..tuning.plant_box import BOX_FIELDS
 

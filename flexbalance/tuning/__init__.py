@@ -8,8 +8,8 @@ Robust fixed-structure tuning of any scheme against declarative goals (docs/TUNI
     result = tune('pd_notch', load_goals(), plants)
 """
 
-from .fast import MEASURES, PlantSet
 from .goals import Goal, GoalError, GoalSet, load_goals
+from .linear_evaluation import MEASURES, PlantSet
 from .parameters import ParameterSpace
 from .search import SearchSettings
 from .tuner import tune, tune_to_directory, TuneResult

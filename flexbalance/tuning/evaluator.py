@@ -3,7 +3,8 @@ Measures of one scheme parameter set on a set of plants, from the linear closed 
 
 :class:`LinearEvaluator` is the tuner's inner loop: design the scheme for the nominal plant,
 close its linear form around every plant at once, and compute every measure of
-:data:`~flexbalance.tuning.fast.MEASURES` (see :mod:`flexbalance.tuning.fast` for how).
+:data:`~flexbalance.tuning.linear_evaluation.MEASURES` (see
+:mod:`flexbalance.tuning.linear_evaluation` for how).
 """
 
 from __future__ import annotations
@@ -13,7 +14,7 @@ from typing import Dict
 
 import numpy as np
 
-from .fast import (
+from .linear_evaluation import (
     bandwidth,
     disk_margins,
     FastSettings,

@@ -1,7 +1,7 @@
 """
 Tuning goals: what a tuned scheme must do (hard goals) and what it should minimise (soft goals).
 
-A goal names a measure of :data:`flexbalance.tuning.fast.MEASURES`, where it is taken
+A goal names a measure of :data:`flexbalance.tuning.linear_evaluation.MEASURES`, where it is taken
 (``over: nominal`` — the nominal plant —, ``over: variants`` — the worst case over the plants
 of the set inside the ±20 % box — or ``over: margin_box`` — also over the plants the robust
 tuner's box check found on the box scaled to the parametric-margin goal,
@@ -40,7 +40,7 @@ from typing import Any, Dict, List, Mapping, Optional
 
 import numpy as np
 
-from .fast import MEASURES
+from .linear_evaluation import MEASURES
 from ..analysis.requirements import Requirement, REQUIREMENTS
 
 INFEASIBLE_OFFSET = 1.0e6  # every infeasible score is above every feasible one
@@ -256,7 +256,7 @@ class GoalSet:
 
     @property
     def needs_time_on_variants(self) -> bool:
-        from .fast import TIME_MEASURES
+        from .linear_evaluation import TIME_MEASURES
 
         return any(g.over != 'nominal' and g.measure in TIME_MEASURES for g in self.goals)
 

@@ -41,7 +41,7 @@ import numpy as np
 
 from scipy.linalg import expm
 
-from .fast import disk_margins, FastSettings, Modal, resonance_peaks
+from .linear_evaluation import disk_margins, FastSettings, Modal, resonance_peaks
 from ..analysis.closed_loop import assemble
 from ..analysis.frequency_response import resonance_bands
 from ..analysis.robustness import NOMINAL, VARIATION

@@ -5,7 +5,7 @@ A balancing robot falls at zero torque, and it falls as surely under gains that 
 the loop; so a scheme (a new gain set, a preset, a swap) is run only if its linear closed
 loop on the plant it was designed for (:func:`~flexbalance.analysis.closed_loop.assemble`,
 at the IMU's sample period) passes both checks the tuner already computes
-(:mod:`flexbalance.tuning.fast`):
+(:mod:`flexbalance.tuning.linear_evaluation`):
 
 * **spectral radius** ``ρ < 1``: every closed-loop mode decays;
 * **disk margin** ``α ≥`` :data:`MIN_DISK_MARGIN` at the plant input (balanced, skew 0): the
@@ -26,7 +26,7 @@ from typing import Optional
 
 import numpy as np
 
-from .fast import disk_margins, FastSettings, Modal, PlantSet
+from .linear_evaluation import disk_margins, FastSettings, Modal, PlantSet
 from ..analysis.closed_loop import assemble
 from ..errors import SchemeParameterError
 

@@ -24,8 +24,8 @@ from typing import Dict, List, Optional
 import numpy as np
 
 from .evaluator import LinearEvaluator
-from .fast import FastSettings, MEASURES, PlantSet
 from .goals import Goal, GoalError, GoalSet, INFEASIBLE_OFFSET
+from .linear_evaluation import FastSettings, MEASURES, PlantSet
 from .parameters import ParameterSpace
 from .robust import attach_joint_robustness, check_box, JOINT_DRAWS, robust_plants, ROUNDS
 from .search import local_polish, search, SearchHistory, SearchSettings

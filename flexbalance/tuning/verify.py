@@ -26,7 +26,7 @@ from typing import Dict, List
 
 import numpy as np
 
-from .fast import impulse_size, MEASURES, PlantSet, TIME_MEASURES
+from .linear_evaluation import impulse_size, MEASURES, PlantSet, TIME_MEASURES
 from ..analysis.frequency_response import (
     IdentificationSettings,
     identified_bandwidth,

@@ -27,7 +27,7 @@ from flexbalance.model import nominal_parameters
 from flexbalance.schemes import make_scheme, scheme_names
 from flexbalance.simulation import impulse_scenario, simulate
 from flexbalance.tuning.evaluator import LinearEvaluator
-from flexbalance.tuning.fast import (
+from flexbalance.tuning.linear_evaluation import (
     FastSettings,
     Modal,
     PlantSet,

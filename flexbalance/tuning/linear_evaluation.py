@@ -36,7 +36,7 @@ from typing import Mapping, Optional
 import numpy as np
 from scipy.linalg import matrix_balance
 
-from .fast_compiled import clipped_steps, ENDED, modal_sum, OVER_BUDGET
+from .linear_evaluation_compiled import clipped_steps, ENDED, modal_sum, OVER_BUDGET
 from ..analysis.closed_loop import discrete_plant
 from ..analysis.frequency_response import resonance_bands, THREE_DB
 from ..analysis.performance import EvaluationSettings

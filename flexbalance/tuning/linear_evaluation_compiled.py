@@ -2,10 +2,12 @@
 The fast evaluation's two inner loops, compiled (numba, cached on disk).
 
 * :func:`modal_sum`: ``G(z) = Σ_i r_i / (z − λ_i) + d`` for every plant and frequency, the
-  sum behind every frequency response of :class:`~flexbalance.tuning.fast.Modal`, without the
-  (plants × frequencies × poles) temporaries of the array form;
+  sum behind every frequency response of
+  :class:`~flexbalance.tuning.linear_evaluation.Modal`, without the (plants × frequencies ×
+  poles) temporaries of the array form;
 * :func:`clipped_steps`: the sample-by-sample part of
-  :func:`~flexbalance.tuning.fast.saturated_run` (the loop while the command is clipped).
+  :func:`~flexbalance.tuning.linear_evaluation.saturated_run` (the loop while the command is
+  clipped).
 
 Both fall back to the same arithmetic in numpy/Python where numba is not installed. numba
 loads on the first call, not at import (a command that never evaluates a candidate does not
@@ -145,7 +147,8 @@ def clipped_steps(sat, phi_row, changes, z, k, n, torque_max, quiet, budget, phi
     Parameters
     ----------
     sat : tuple
-        :func:`~flexbalance.tuning.fast.saturating_loop`'s ``(A_0, b_s, K, B_0, D_u)``.
+        :func:`~flexbalance.tuning.linear_evaluation.saturating_loop`'s
+        ``(A_0, b_s, K, B_0, D_u)``.
     phi_row : (array (N,), array (3,))
         The closed loop's φ_m row: ``C[0]`` on the state and ``D[0]`` on ``w``.
     changes : list of (k, w)
