@@ -78,7 +78,7 @@ class SourcePump:
     def __init__(self, node, lib, handle, message, trust, callback, info_size, gid_offset):
         from rclpy.impl.implementation_singleton import rclpy_implementation as _rclpy
 
-        self._node, self._handle, self._message = node, handle, message
+        self._node, self._handle = node, handle
         self._trust, self._callback = trust, callback
         self._wait_set = _rclpy.WaitSet(1, 0, 0, 0, 0, 0, node.context.handle)
         self.fast = fast = FastPath(info_size)
@@ -101,10 +101,10 @@ class SourcePump:
         self.thread.start()
 
     def _run(self):
-        while self._node.executor is None and not self.fast.state[STOP]:
+        while self._node.executor is None and not self.fast.state_view[STOP]:
             threading.Event().wait(EXECUTOR_WAIT_S)
         with self._handle, self._wait_set:  # neither is destroyed while the pump uses it
-            while not self.fast.state[STOP]:
+            while not self.fast.state_view[STOP]:  # read once per sample: a memoryview
                 try:
                     result = self.step()
                 except Exception as exc:  # the input must outlive any one sample
@@ -154,7 +154,7 @@ class SourcePump:
 
     def stop(self, timeout: float = 1.0) -> None:
         """Stop the thread (it notices within a wait timeout)."""
-        self.fast.state[STOP] = 1
+        self.fast.state_view[STOP] = 1
         if self.thread.is_alive() and self.thread is not threading.current_thread():
             self.thread.join(timeout)
 
