@@ -36,7 +36,7 @@ from flexbalance.nodes.source_take import TAKE_ENVIRONMENT  # noqa: E402, I100
 from ros_domain import lease_domain  # noqa: E402
 
 
-def run(flood_topic, duration, flood_start, flood_seconds, scheme, take, realtime):
+def run(flood_topic, duration, flood_start, flood_seconds, scheme, take, realtime, rate=0.0):
     """Run plant + controller (+ the flood); return the plant's statistics and the flood's."""
     with lease_domain() as lease, tempfile.TemporaryDirectory() as tmp:
         env = dict(os.environ, ROS_DOMAIN_ID=str(lease.domain_id), PYTHONPATH=str(REPO))
@@ -62,7 +62,7 @@ def run(flood_topic, duration, flood_start, flood_seconds, scheme, take, realtim
                 if flood_topic and flood is None and time.monotonic() > start + flood_start:
                     flood = subprocess.Popen(
                         [sys.executable, str(REPO / 'tools' / 'imu_flood.py'), '--topic',
-                         flood_topic, '--seconds', str(flood_seconds)],
+                         flood_topic, '--seconds', str(flood_seconds), '--rate', str(rate)],
                         stdout=subprocess.PIPE, text=True, **common,
                     )
                     cpu0 = {n: cpu_seconds(p.pid) for n, p in (('plant', plant), ('ctrl', ctrl))}
@@ -106,16 +106,21 @@ def main(argv=None) -> int:
     ap.add_argument('--realtime', action='store_true',
                     help='plant and controller with config/realtime.yaml (SCHED_FIFO, a core '
                     'each)')
+    ap.add_argument('--rate', default='0',
+                    help="the flood's rates in Hz, side by side, e.g. 20000,0; 0 = as fast as "
+                    'the flooder can')
     ap.add_argument('--json')
     args = ap.parse_args(argv)
     results = {}
     for take in args.take.split(','):
         for name in args.runs.split(','):
-            print(f'running {name} ({take}) ...', file=sys.stderr, flush=True)
-            results[f'{name} ({take})'] = run(
-                None if name == 'none' else name, args.duration, args.flood_start, args.flood,
-                args.scheme, take, args.realtime,
-            )
+            for rate in [0.0] if name == 'none' else map(float, args.rate.split(',')):
+                label = f'{name} ({take})' + (f' at {rate / 1e3:g} kHz' if rate else '')
+                print(f'running {label} ...', file=sys.stderr, flush=True)
+                results[label] = run(
+                    None if name == 'none' else name, args.duration, args.flood_start,
+                    args.flood, args.scheme, take, args.realtime, rate,
+                )
     print(f'load (uptime): {os.getloadavg()[0]:.2f}; realtime.yaml: {args.realtime}')
     print('| flood | rate kHz | samples | answered % | lost | late | max |φ| ° | CPU plant % '
           '| CPU controller % |')

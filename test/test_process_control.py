@@ -82,7 +82,7 @@ from flexbalance.nodes.process_control import apply_realtime, RealtimeError, Rea
 worker = threading.Thread(target=time.sleep, args=(5,), daemon=True)
 worker.start()  # a thread that exists before the call, as the middleware's do
 try:
-    done = apply_realtime(RealtimeSettings(priority=1, cpu_affinity=(0,), lock_memory=True))
+    done = apply_realtime(RealtimeSettings(priority=2, cpu_affinity=(0,), lock_memory=True))
 except RealtimeError as exc:
     print('refused', exc)
 else:
@@ -90,6 +90,9 @@ else:
     print('applied', len(done), len(tids),
           all(os.sched_getscheduler(t) == os.SCHED_FIFO for t in tids),
           all(os.sched_getaffinity(t) == {0} for t in tids),
+          os.sched_getparam(threading.get_native_id()).sched_priority,
+          sorted({os.sched_getparam(t).sched_priority for t in tids
+                  if t != threading.get_native_id()}) == [1],
           'VmLck:\t       0 kB' not in open('/proc/self/status').read())
 """
 
@@ -143,6 +146,7 @@ def test_locked_memory_leaves_no_blas_buffer_to_fault_in_at_the_first_solve():
 
 @linux_only
 def test_settings_apply_to_every_thread_or_are_refused_with_a_reason(tmp_path):
+    # the calling thread (the executor's) at the priority, every other one below it
     out = subprocess.run(
         [sys.executable, '-c', CHILD], capture_output=True, text=True, timeout=120,
         env=dict(os.environ, PYTHONPATH=os.pathsep.join(sys.path)),
@@ -152,4 +156,5 @@ def test_settings_apply_to_every_thread_or_are_refused_with_a_reason(tmp_path):
     if words[0] == 'refused':  # a machine without the rights: the reason names the parameter
         assert 'realtime.' in out.stdout
     else:
-        assert words[1:] == ['3', words[2], 'True', 'True', 'True'] and int(words[2]) >= 2
+        assert words[1:] == ['3', words[2], 'True', 'True', '2', 'True', 'True']
+        assert int(words[2]) >= 2

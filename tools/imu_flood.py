@@ -4,7 +4,7 @@ Another participant flooding a topic: serialised messages as fast as one process
 For the trust tests and benchmarks (docs/RELIABILITY.md "Trust model"): a node of its own
 process (the domain from ``ROS_DOMAIN_ID``) publishes one plausible sample — a 5° tilt on
 ``imu``, or +100 N·m on ``command`` — as pre-serialised bytes (no message object per publish),
-for ``--seconds``, then prints ``{"sent": n, "rate_hz": r}`` as JSON.  It waits for a subscriber
+for ``--seconds``, as fast as it can or at ``--rate`` Hz, then prints ``{"sent": n, "rate_hz": r}`` as JSON.  It waits for a subscriber
 first (``--wait``), so the flood hits a running loop.
 
     python tools/imu_flood.py --topic imu --seconds 5
@@ -23,6 +23,7 @@ def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split('\n\n')[0])
     ap.add_argument('--topic', choices=('imu', 'command'), default='imu')
     ap.add_argument('--seconds', type=float, default=5.0)
+    ap.add_argument('--rate', type=float, default=0.0, help='Hz; 0 = as fast as it can')
     ap.add_argument('--wait', type=float, default=20.0, help='s to wait for a subscriber')
     args = ap.parse_args(argv)
 
@@ -61,8 +62,11 @@ def main(argv=None) -> int:
         for _ in range(100):
             publish(data)
         sent += 100
-        if time.monotonic() >= end:
+        now = time.monotonic()
+        if now >= end:
             break
+        if args.rate > 0:  # paced in bursts of 100: the next burst when it is due
+            time.sleep(max(0.0, start + sent / args.rate - now))
     elapsed = time.monotonic() - start
     print(json.dumps({'sent': sent, 'rate_hz': sent / elapsed}), flush=True)
     node.destroy_node()

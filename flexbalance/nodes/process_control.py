@@ -4,8 +4,10 @@ Process-level settings of a node executable: real-time scheduling, CPU affinity,
 Pure Python (``os`` and ``ctypes``, no rclpy), Linux only; the runner applies them after the
 nodes are built (:func:`flexbalance.nodes.runner.run_nodes`).  All off by default:
 
-* ``realtime.priority`` — SCHED_FIFO priority 1–99 for every thread of the process (the
-  executor's and the middleware's; threads started later inherit it); 0 = normal scheduling.
+* ``realtime.priority`` — SCHED_FIFO priority 1–99 of the executor's thread (the one that
+  applies the settings); every other thread of the process (the middleware's reception, the
+  trusted inputs' reader threads) runs one below, so that receiving a flood never preempts the
+  loop; threads started later inherit their creator's; 0 = normal scheduling.
 * ``realtime.cpu_affinity`` — the CPUs every thread may run on; empty = any.
 * ``realtime.lock_memory`` — ``mlockall(MCL_CURRENT | MCL_FUTURE)``: no page fault (swap-in,
   first touch) stalls the loop.  Under ``MCL_FUTURE`` every later allocation is faulted in and
@@ -29,6 +31,7 @@ import errno
 import os
 import signal
 import sys
+import threading
 from typing import List, Tuple
 
 import numpy as np
@@ -50,7 +53,8 @@ class RealtimeSettings:
     priority: int = param(
         0,
         '',
-        'SCHED_FIFO priority of every thread of the process, 1-99; 0 = off (normal scheduling)',
+        'SCHED_FIFO priority of the executor thread, 1-99 (the other threads one below); '
+        '0 = off (normal scheduling)',
         minimum=0,
         maximum=99,
     )
@@ -93,7 +97,7 @@ def _threads() -> List[int]:
     try:
         return sorted(int(t) for t in os.listdir('/proc/self/task'))
     except OSError:
-        return [0]  # 0 = the calling thread
+        return [threading.get_native_id()]
 
 
 def _each_thread(call) -> None:
@@ -125,13 +129,24 @@ def set_cpu_affinity(cpus) -> str:
 
 
 def set_fifo_priority(priority: int) -> str:
-    """Put every thread on SCHED_FIFO at ``priority``; return what was done."""
+    """
+    Put the calling thread on SCHED_FIFO at ``priority``, every other one below; say so.
+
+    The calling thread runs the executor.  The others, one below it, are the middleware's
+    (reception of every sample on the topic, a flood's too) and the trusted inputs' reader
+    threads: at one priority a thread receiving a flood never blocks, and SCHED_FIFO would not
+    let the loop's thread in.
+    """
     top = os.sched_get_priority_max(os.SCHED_FIFO)
     if priority > top:
         raise RealtimeError(f'realtime.priority: {priority} above the maximum {top}')
+    below = max(priority - 1, os.sched_get_priority_min(os.SCHED_FIFO))
+    me = threading.get_native_id()
     try:
         _each_thread(
-            lambda tid: os.sched_setscheduler(tid, os.SCHED_FIFO, os.sched_param(priority))
+            lambda tid: os.sched_setscheduler(
+                tid, os.SCHED_FIFO, os.sched_param(priority if tid == me else below)
+            )
         )
     except OSError as exc:
         hint = (
@@ -145,7 +160,7 @@ def set_fifo_priority(priority: int) -> str:
             f'realtime.priority: SCHED_FIFO priority {priority} refused '
             f'({exc.strerror or exc}): {hint}; set realtime.priority: 0 to run without'
         ) from None
-    return f'SCHED_FIFO priority {priority}'
+    return f'SCHED_FIFO priority {priority} (executor thread), {below} (the others)'
 
 
 def lock_memory() -> str:
