@@ -67,7 +67,7 @@ controller:
       seed: 0  # seed of the multisine phases
     executor: events  # executor of the process: events | single_threaded (events falls back to single_threaded where it cannot be built)
     realtime:
-      priority: 0  # SCHED_FIFO priority of every thread of the process, 1-99; 0 = off (normal scheduling)
+      priority: 0  # SCHED_FIFO priority of the executor thread, 1-99 (the other threads one below); 0 = off (normal scheduling)
       cpu_affinity: []  # CPUs the threads of the process may run on, e.g. [1]; empty = off (any CPU)
       lock_memory: false  # lock all memory of the process in RAM (mlockall) so no page fault stalls it
     # <scheme>.<field>: every scheme's gains (flexbalance schemes lists them); none is

@@ -1,5 +1,6 @@
 # Real-time process settings for the 1 kHz loop (docs/NODES.md, "Process settings"): SCHED_FIFO
-# for every thread, the controller on a core of its own, memory locked. Off in the other files.
+# (the executor's thread one above the others), the controller on a core of its own, memory
+# locked. Off in the other files.
 # Add this file to each process of the loop:
 #   ros2 run flexbalance sim --ros-args --params-file config/realtime.yaml [other files]
 #   ros2 run flexbalance controller --ros-args --params-file config/realtime.yaml
