@@ -4,15 +4,16 @@ The real-time loop while another participant floods its input: the trusted loop'
 Plant and controller run as processes (``python -m`` of the node modules, as ``ros2 run`` starts
 them, each on its default executor) in a leased ROS domain, at 1 kHz in real time for
 ``--duration`` s.  In the ``imu`` and ``command`` runs a third process (``tools/imu_flood.py``)
-publishes a plausible sample — a 5° tilt on ``imu``, +100 N·m on ``command`` — as fast as it can
-from ``--flood-start`` s on, for ``--flood`` s.  The ``none`` run is the same loop with nobody
-else, side by side.  From the plant's statistics: samples answered (goal ≥ 95 % of the trusted
-samples), lost, late, the largest true tilt (goal < 2°); the flood's rate (goal ≥ 20 kHz); CPU
-per process.  The sources are named, as a deployment should (``imu_source``, ``command_source``):
-first seen, a flood that starts before the loop's own writers would be the trusted one.
-docs/RELIABILITY.md "Trust model", docs/BENCHMARKS.md.
+publishes a plausible sample — a 5° tilt on ``imu``, +100 N·m on ``command`` — as fast as it
+can or at each of the ``--rate`` s, from ``--flood-start`` s on, for ``--flood`` s.  The
+``none`` run is the same loop with nobody else, side by side.  From the plant's statistics:
+samples answered (goal ≥ 95 % of the trusted samples), lost, late, the largest true tilt
+(goal < 2°); the flood's rate (goal ≥ 20 kHz); CPU per process.  The sources are named, as a
+deployment should (``imu_source``, ``command_source``): first seen, a flood that starts
+before the loop's own writers would be the trusted one.  docs/RELIABILITY.md "Trust model",
+docs/BENCHMARKS.md.
 
-    PYTHONPATH=. .venv/bin/python benchmarks/bench_trust_flood.py --duration 8 --flood 5
+    PYTHONPATH=. .venv/bin/python benchmarks/bench_trust_flood.py --rate 20000,0 [--realtime]
 """
 
 from __future__ import annotations
@@ -95,7 +96,7 @@ def run(flood_topic, duration, flood_start, flood_seconds, scheme, take, realtim
 def main(argv=None) -> int:
     """Run the configurations; print a table (and JSON with ``--json``)."""
     ap = argparse.ArgumentParser(description=__doc__.split('\n\n')[0])
-    ap.add_argument('--duration', type=float, default=8.0, help='s of loop per run')
+    ap.add_argument('--duration', type=float, default=10.0, help='s of loop per run')
     ap.add_argument('--flood', type=float, default=5.0, help='s of flood')
     ap.add_argument('--flood-start', type=float, default=3.0, help='s after the start')
     ap.add_argument('--runs', default='none,imu,command')

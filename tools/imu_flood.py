@@ -4,8 +4,9 @@ Another participant flooding a topic: serialised messages as fast as one process
 For the trust tests and benchmarks (docs/RELIABILITY.md "Trust model"): a node of its own
 process (the domain from ``ROS_DOMAIN_ID``) publishes one plausible sample — a 5° tilt on
 ``imu``, or +100 N·m on ``command`` — as pre-serialised bytes (no message object per publish),
-for ``--seconds``, as fast as it can or at ``--rate`` Hz, then prints ``{"sent": n, "rate_hz": r}`` as JSON.  It waits for a subscriber
-first (``--wait``), so the flood hits a running loop.
+for ``--seconds``, as fast as it can or at ``--rate`` Hz, then prints
+``{"sent": n, "rate_hz": r}`` as JSON.  It waits for a subscriber first (``--wait``), so the
+flood hits a running loop.
 
     python tools/imu_flood.py --topic imu --seconds 5
 """
