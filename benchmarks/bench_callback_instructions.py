@@ -110,7 +110,7 @@ def take_and_answer(node, mode, batch, callback, clock):
             checked._callback = answer_at_stamp
             sys.call_tracing(checked._drain, ())
         else:  # the reader thread's path, here on the counted thread: pump, policy, callback
-            checked.pump.stop()
+            checked.pump.stop(release=False)  # the take buffer stays for the drain
             checked.pump.deliver = answer_at_stamp
             sys.call_tracing(checked.pump.drain, ())
 

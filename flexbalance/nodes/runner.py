@@ -18,11 +18,13 @@ The process parameters, declared on every node by :func:`declare_process_paramet
 
 Every process also asks the kernel for SIGTERM when its launcher dies (``PR_SET_PDEATHSIG``),
 so killing a ``ros2 run`` process stops the node instead of orphaning it.  SIGINT and SIGTERM
-are rclpy's: its handlers shut the context down and wake the executor, then call the Python
-handlers the runner installed before ``rclpy.init``, which only note the signal.  So no
-``KeyboardInterrupt`` is raised inside a callback (the EventsExecutor turns that into a
-``RuntimeError`` from pybind11), and an error raised while the stop is under way is a clean
-stop, not a crash.
+are the runner's own (``rclpy.init`` installs no handlers): they only note the signal, and the
+spin loop, which looks every ``SPIN_TIMEOUT_S``, stops, destroys the nodes and shuts rclpy
+down on the main thread.  rclpy's handlers would shut the context down from a thread of
+their own while the executor spins, and the EventsExecutor of these wheels sometimes crashed
+then (a segmentation fault in its ``spin_once``).  So no ``KeyboardInterrupt`` is raised
+inside a callback (the EventsExecutor turns that into a ``RuntimeError`` from pybind11), and
+an error raised while the stop is under way is a clean stop, not a crash.
 
 After start-up the objects built so far are frozen out of the garbage collector
 (``gc.freeze()``): a full collection then scans only what the loop allocates, not the ~10⁵
@@ -43,6 +45,7 @@ from rcl_interfaces.msg import ParameterType
 import rclpy
 from rclpy.exceptions import InvalidParameterTypeException, InvalidParameterValueException
 from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
+from rclpy.signals import SignalHandlerOptions
 
 from .process_control import apply_realtime, die_with_parent, RealtimeError, RealtimeSettings
 from .rclpy_compat import declared_names, events_executor
@@ -148,7 +151,7 @@ def exit_futures(nodes) -> List:
 
 
 class StopSignals:
-    """Note SIGINT and SIGTERM (rclpy's handlers chain to these after shutting rclpy down)."""
+    """Note SIGINT and SIGTERM; the spin loop stops on them (rclpy installs no handlers)."""
 
     STOP_SIGNALS = (signal.SIGINT, signal.SIGTERM)
 
@@ -177,7 +180,7 @@ def spin(executor, context, futures: Sequence = (), stop: StopSignals | None = N
     """
     Spin ``executor`` in bounded steps until ``context`` shuts down or a future completes.
 
-    Also until ``stop`` noted a signal (rclpy shuts the context down a moment later).
+    Also until ``stop`` noted a signal (the caller then shuts rclpy down).
     """
     spin_once = executor.spin_once
     stop = stop or StopSignals()
@@ -272,7 +275,7 @@ def run_nodes(
     """
     die_with_parent()
     stop = StopSignals().install()
-    rclpy.init(args=args)
+    rclpy.init(args=args, signal_handler_options=SignalHandlerOptions.NO)
     nodes, holder, code = [], [], 0
     try:
         for factory in node_factories:

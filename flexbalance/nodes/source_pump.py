@@ -35,6 +35,7 @@ from .source_filter import (
 
 EXECUTOR_WAIT_S = 0.01  # polled until the node is added to an executor
 HANDOVER_CAPACITY = 1000  # admitted samples waiting for the executor: as deep as the history
+STOP_TIMEOUT_S = 5.0  # a stop waits this long for the thread (it looks every wait timeout)
 
 
 def _addresses(lib):
@@ -64,6 +65,9 @@ class SourcePump:
         Called on the executor's thread with an admitted sample's bytes.
     info_size, gid_offset : int
         Bytes of ``rmw_message_info_t``, and where its GID bytes start.
+    release : callable () -> None, optional
+        Frees ``message``; called by the thread when it ends, so that the buffer it takes into
+        is never freed under it (a stop that outlasts its join leaks it rather than crash).
 
     Attributes
     ----------
@@ -75,7 +79,9 @@ class SourcePump:
 
     """
 
-    def __init__(self, node, lib, handle, message, trust, callback, info_size, gid_offset):
+    def __init__(
+        self, node, lib, handle, message, trust, callback, info_size, gid_offset, release=None
+    ):
         from rclpy.impl.implementation_singleton import rclpy_implementation as _rclpy
 
         self._node, self._handle = node, handle
@@ -95,12 +101,20 @@ class SourcePump:
         self._queue, self._posted = deque(maxlen=HANDOVER_CAPACITY), False
         self.take_errors = 0
         self._bytes = MessageBytes(message)
+        self._release = release
         self.thread = threading.Thread(
             target=self._run, name=f'source {handle.get_topic_name()}', daemon=True
         )
         self.thread.start()
 
     def _run(self):
+        try:
+            self._pump_until_stopped()
+        finally:
+            if self._release is not None:
+                self._release()
+
+    def _pump_until_stopped(self):
         while self._node.executor is None and not self.fast.state_view[STOP]:
             threading.Event().wait(EXECUTOR_WAIT_S)
         with self._handle, self._wait_set:  # neither is destroyed while the pump uses it
@@ -131,7 +145,7 @@ class SourcePump:
         return result
 
     def drain(self) -> None:
-        """Take and decide on every waiting sample on this thread (the pump stopped first)."""
+        """Take and decide on every waiting sample here (after ``stop(release=False)``)."""
         while self.step() == SAMPLE:
             pass
 
@@ -152,11 +166,18 @@ class SourcePump:
         while queue:
             callback(queue.popleft())
 
-    def stop(self, timeout: float = 1.0) -> None:
-        """Stop the thread (it notices within a wait timeout)."""
+    def stop(self, timeout: float = STOP_TIMEOUT_S, release: bool = True) -> bool:
+        """
+        Stop the thread (it notices within a wait timeout); return whether it ended.
+
+        With ``release`` False the thread leaves the take buffer to the caller (:meth:`drain`).
+        """
+        if not release:
+            self._release = None
         self.fast.state_view[STOP] = 1
         if self.thread.is_alive() and self.thread is not threading.current_thread():
             self.thread.join(timeout)
+        return not self.thread.is_alive()
 
 
 __all__ = ['SourcePump']

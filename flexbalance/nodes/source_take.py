@@ -212,12 +212,16 @@ class SourceCheckedSubscription:
         if self._node is None:
             return
         if self.pump is not None:
-            self.pump.stop()
+            if not self.pump.stop():  # it frees the take buffer when it ends, not now
+                self._node.get_logger().warn(f'{self.topic_name}: reader thread still running')
         else:
             self._node.remove_waitable(self._waitable)
+            self._release_message()
         self.handle.destroy_when_not_in_use()
-        self._lib.rcutils_uint8_array_fini(ctypes.byref(self._message))
         self._node = None
+
+    def _release_message(self):
+        self._lib.rcutils_uint8_array_fini(ctypes.byref(self._message))
 
 
 def _started_pump(node, lib, handle, message, policy, callback):
@@ -229,7 +233,8 @@ def _started_pump(node, lib, handle, message, policy, callback):
 
         offset = _MessageInfo.publisher_gid.offset + _Gid.data.offset
         return SourcePump(
-            node, lib, handle, message, policy, callback, ctypes.sizeof(_MessageInfo), offset
+            node, lib, handle, message, policy, callback, ctypes.sizeof(_MessageInfo), offset,
+            release=lambda: lib.rcutils_uint8_array_fini(ctypes.byref(message)),
         ), ''
     except (ImportError, OSError, AttributeError, RuntimeError, TypeError) as exc:
         return None, f'the compiled fast path is unavailable ({type(exc).__name__}: {exc})'
