@@ -5,7 +5,7 @@ A *unit* is a top-level module or subpackage of flexbalance.  The layer order is
 and only here, as tiers, lowest first.  A unit imports only from lower tiers; units of one
 tier are independent of each other (no import between tier-mates), so a tier is a set of
 units that could be built in any order.  The longest chain of imports between units is
-bounded, so the stack stays as short as the design.
+bounded, so the stack stays as short as the design, and so is the number of tiers.
 """
 
 import ast
@@ -27,6 +27,7 @@ TIERS = [
     ['demo'],
     ['cli'],
 ]
+MAX_TIERS = 11  # floors of the house: a new unit joins a floor before it adds one
 MAX_CHAIN = 10  # units in the longest import chain, both ends counted
 
 
@@ -79,6 +80,10 @@ def test_every_unit_has_a_tier():
     assert len(tiered) == len(set(tiered)), 'a unit is in two tiers'
     unknown = sorted(set(unit_graph()) - set(tiered))
     assert unknown == [], f'units without a tier (add them to TIERS): {unknown}'
+
+
+def test_the_house_has_few_floors():
+    assert len(TIERS) <= MAX_TIERS, f'{len(TIERS)} tiers: merge floors rather than add one'
 
 
 def test_every_import_points_down_the_tiers():
