@@ -63,6 +63,7 @@ setup(
         # the linters a ROS 2 Python package runs as tests (ament_flake8, ament_pep257) and the
         # flake8 plugins of the ROS 2 developer tools
         'test': [
+            'coverage>=7.0',  # test/test_runtime_coverage.py
             'pytest>=7.0',
             'pytest-rerunfailures>=12.0',
             'pytest-xdist>=3.5',
