@@ -25,12 +25,12 @@ controller:
       sign: 1  # +1 if a positive model angle is a positive rotation about imu.axis, -1 if negative (e.g. IMU turned 180 deg about z)
       up_axis: z  # IMU axis pointing along the torso away from the joint
       remove_gravity: true  # decode a_m = f·t + g sin(phi_m) (the IMU reports specific force incl. gravity)
-      frame_convention: auto  # auto, enu, ned: ned = orientation w.r.t. north-east-down, vectors forward-right-down; auto = ned when header.frame_id ends in _ned
+      frame_convention: auto  # ned = orientation w.r.t. north-east-down, vectors forward-right-down; enu = REP 103; auto = ned when header.frame_id ends in _ned
       mounting_rpy: [0.0, 0.0, 0.0]  # rotation of the IMU frame in the torso frame (roll, pitch, yaw as in URDF) [rad]
     sample_rate: 1000.0  # IMU rate the schemes are designed at; checked against the stamps' rate at start [Hz]
-    orientation_source: auto  # where phi_m comes from: auto, message, estimate (message: refuse IMUs without orientation; estimate: the tilt estimator; auto: orientation if present)
+    orientation_source: auto  # where phi_m comes from: message (refuse IMUs without orientation), estimate (the tilt estimator), auto (the orientation if the message has one, else the estimate)
     tilt:
-      time_constant: 1.0  # tilt estimator: crossover time constant: accelerometer below 1/tau, gyro above [s]
+      time_constant: 1.0  # tilt estimator: crossover time constant tau: the accelerometer below 1/tau rad/s, the integrated gyro above [s]
       bias_time_constant: 10.0  # tilt estimator: time constant of the gyro-bias estimate; 0 = no bias estimation [s]
     limits:
       max_angle: 1.5707963267948966  # |phi_m| above this is physically impossible: sample rejected [rad]
@@ -65,9 +65,9 @@ controller:
       duration_s: 60.0  # length of the excitation [s]
       start_s: 1.0  # delay from the first IMU sample to the start of the excitation [s]
       seed: 0  # seed of the multisine phases
-    executor: events  # executor of the process: events | single_threaded (events falls back to single_threaded where it cannot be built)
+    executor: events  # executor of the process (events falls back to single_threaded where it cannot be built)
     realtime:
-      priority: 0  # SCHED_FIFO priority of every thread of the process, 1-99; 0 = off (normal scheduling)
+      priority: 0  # SCHED_FIFO priority of the executor thread, 1-99 (the other threads one below); 0 = off (normal scheduling)
       cpu_affinity: []  # CPUs the threads of the process may run on, e.g. [1]; empty = off (any CPU)
       lock_memory: false  # lock all memory of the process in RAM (mlockall) so no page fault stalls it
     # <scheme>.<field>: every scheme's gains (flexbalance schemes lists them); none is

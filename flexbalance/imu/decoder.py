@@ -8,12 +8,13 @@ mounting rotation; the geometry (:func:`~flexbalance.imu.frames.decode`) is in
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, fields
 import math
 
 import numpy as np
 
 from .frames import _dot, _finite3, _quaternion, _world_up, ImuFrameError, ImuMounting
+from ..units import check_value, param
 
 
 # ---- real drivers: field availability (REP 145), NED frames, mounting rotation ---------------
@@ -48,48 +49,37 @@ def rpy_matrix(rpy) -> np.ndarray:
 
 @dataclass(frozen=True)
 class DecoderConfig:
-    """
-    The driver conventions the controller decodes (docs/NODES.md, "Connecting a real IMU").
+    """The driver conventions the controller decodes (docs/NODES.md, "Connecting a real IMU")."""
 
-    Attributes
-    ----------
-    orientation_source : {'auto', 'message', 'estimate'}
-        Where ``φ_m`` comes from: the message's orientation (``message``: refuse samples without
-        one), the package's tilt estimator (``estimate``, :mod:`flexbalance.imu.tilt`),
-        or the orientation when the message has one and the estimate otherwise (``auto``).
-    frame_convention : {'auto', 'enu', 'ned'}
-        ``ned``: orientation relative to north-east-down, vectors in a forward-right-down
-        sensor frame; ``auto``: NED when ``header.frame_id`` ends in ``_ned`` (REP 103/145).
-    mounting_rpy : (3,) rad
-        Rotation of the IMU's (forward-left-up) frame in the torso frame whose axes
-        ``imu.axis``/``imu.up_axis`` name: roll, pitch, yaw as in URDF.
-
-    """
-
-    orientation_source: str = 'auto'
-    frame_convention: str = 'auto'
-    mounting_rpy: tuple = (0.0, 0.0, 0.0)
+    orientation_source: str = param(
+        'auto',
+        '',
+        'where phi_m comes from: message (refuse IMUs without orientation), estimate (the tilt '
+        'estimator), auto (the orientation if the message has one, else the estimate)',
+        choices=ORIENTATION_SOURCES,
+    )
+    frame_convention: str = param(
+        'auto',
+        '',
+        'ned = orientation w.r.t. north-east-down, vectors forward-right-down; enu = REP 103; '
+        'auto = ned when header.frame_id ends in _ned',
+        choices=FRAME_CONVENTIONS,
+    )
+    mounting_rpy: tuple = param(
+        (0.0, 0.0, 0.0),
+        'rad',
+        'rotation of the IMU frame in the torso frame (roll, pitch, yaw as in URDF)',
+    )
 
     def __post_init__(self):
-        if self.orientation_source not in ORIENTATION_SOURCES:
-            raise ImuFrameError(
-                f'orientation_source: expected one of {", ".join(ORIENTATION_SOURCES)}, got '
-                f'{self.orientation_source!r}'
-            )
-        if self.frame_convention not in FRAME_CONVENTIONS:
-            raise ImuFrameError(
-                f'imu.frame_convention: expected one of {", ".join(FRAME_CONVENTIONS)}, got '
-                f'{self.frame_convention!r}'
-            )
-        try:
-            rpy = tuple(float(v) for v in self.mounting_rpy)
-        except (TypeError, ValueError):
-            raise ImuFrameError(
-                f'imu.mounting_rpy: expected 3 angles (rad), got {self.mounting_rpy!r}'
-            ) from None
-        if len(rpy) != 3 or not all(math.isfinite(v) for v in rpy):
-            raise ImuFrameError(f'imu.mounting_rpy: expected 3 finite angles (rad), got {rpy!r}')
-        object.__setattr__(self, 'mounting_rpy', rpy)
+        for f in fields(self):
+            value = check_value(f, getattr(self, f.name), ImuFrameError, decoder_prefix(f.name))
+            object.__setattr__(self, f.name, value)
+
+
+def decoder_prefix(name: str) -> str:
+    """Return the ROS prefix of the decoder setting ``name``: '' for the source, else 'imu.'."""
+    return '' if name == 'orientation_source' else 'imu.'
 
 
 class ImuSample(tuple):

@@ -58,7 +58,7 @@ from typing import Optional
 
 import numpy as np
 
-from ..units import param
+from ..units import check_fields, param
 
 
 class TiltError(ValueError):
@@ -67,34 +67,18 @@ class TiltError(ValueError):
 
 @dataclass(frozen=True)
 class TiltSettings:
-    """
-    Time constants of the tilt estimator.
-
-    Attributes
-    ----------
-    time_constant : float
-        ``τ`` (s): below ``1/τ`` rad/s the accelerometer's gravity direction dominates, above it
-        the integrated gyro.
-    bias_time_constant : float
-        ``τ_b`` (s) of the gyro-bias estimate; 0 switches bias estimation off.
-
-    """
+    """Time constants of the tilt estimator (ROS parameters ``tilt.*``)."""
 
     time_constant: float = param(
-        1.0, 's', 'crossover time constant: accelerometer below 1/tau, gyro above', 0.01, 100.0
+        1.0, 's', 'crossover time constant tau: the accelerometer below 1/tau rad/s, the '
+        'integrated gyro above', 0.01, 100.0
     )
     bias_time_constant: float = param(
         10.0, 's', 'time constant of the gyro-bias estimate; 0 = no bias estimation', 0.0, 1.0e4
     )
 
     def __post_init__(self):
-        for name, lo in (('time_constant', 0.0), ('bias_time_constant', -1.0)):
-            v = getattr(self, name)
-            if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v):
-                raise TiltError(f'tilt.{name}: expected a finite number, got {v!r}')
-            if not v > lo or (name == 'bias_time_constant' and v < 0):
-                raise TiltError(f'tilt.{name}: must be {"> 0" if lo == 0 else "≥ 0"}, got {v!r}')
-            object.__setattr__(self, name, float(v))
+        check_fields(self, TiltError, 'tilt.')
         if 0 < self.bias_time_constant <= self.time_constant:
             raise TiltError(
                 f'tilt.bias_time_constant: must exceed tilt.time_constant = '

@@ -14,15 +14,12 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
-from rcl_interfaces.msg import ParameterType
-
 from .imu_input import declare_imu_input_parameters
 from .ros_params import (
     dataclass_from_node,
     declare_dataclass,
     declare_mounting_parameters,
     declare_scheme_parameters,
-    descriptor,
     scheme_parameters_from_values,
     scheme_values_from_node,
     unknown_parameter_names,
@@ -122,23 +119,6 @@ def load_plant(path: str, plane: str):
         return nominal_parameters(), f"nominal constants (no '{section}' section in {path})"
 
 
-def _declare_decoding(node, plant: PlantParameters) -> None:
-    """``gravity`` and ``imu.length``: defaults from the design plant (read-only)."""
-    D = ParameterType.PARAMETER_DOUBLE
-    node.declare_parameter(
-        'gravity',
-        plant.gravity,
-        descriptor('g used to remove gravity from the specific force', 'm/s²', 0.0, 100.0,
-                   read_only=True, type_=D),
-    )
-    node.declare_parameter(
-        'imu.length',
-        plant.length,
-        descriptor('distance joint → IMU (centripetal term; only used when encoding)', 'm', 0.0,
-                   10.0, read_only=True, type_=D),
-    )
-
-
 def declare_controller_parameters(node, plant: PlantParameters | None = None):
     """
     Declare every controller parameter on ``node`` and check the overrides for typos.
@@ -169,7 +149,6 @@ def declare_controller_parameters(node, plant: PlantParameters | None = None):
         )
     else:
         source = 'the caller'
-    _declare_decoding(node, plant)
     declare_imu_input_parameters(node, plant)
     declare_dataclass(node, PhysicalBounds(), 'limits.')
     declare_dataclass(node, StampPolicy(), 'stamps.')

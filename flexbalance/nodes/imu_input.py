@@ -1,8 +1,10 @@
 """
 The controller's IMU-input parameters: sample rate, driver conventions, tilt estimator.
 
-Declared from the core dataclasses' field metadata (description, unit, range) where there is
-one; :func:`imu_input_from_node` turns the values into the core objects the controller node
+Declared from the ``param()`` fields of :class:`DesignInput` (the design rate, and ``g`` and
+``l`` with the design plant's values as defaults), the decoder's
+:class:`~flexbalance.imu.decoder.DecoderConfig` and the estimator's
+:class:`~flexbalance.imu.tilt.TiltSettings`; :func:`imu_input_from_node` turns the values into the core objects the controller node
 passes on: the plant designed at ``sample_rate``, the :class:`~flexbalance.imu.decoder.ImuDecoder`
 settings and the tilt estimator (the stamp policy is declared with the safety settings).
 docs/NODES.md ("Connecting a real IMU") has the table of driver conventions → parameters.
@@ -13,15 +15,50 @@ from __future__ import annotations
 from dataclasses import dataclass, fields
 from typing import Callable, Optional
 
-from rcl_interfaces.msg import ParameterType
-
-from .ros_params import descriptor
-from ..imu.decoder import DecoderConfig, FRAME_CONVENTIONS, ORIENTATION_SOURCES
+from .ros_params import dataclass_declarations, dataclass_from_node
+from ..imu.decoder import DecoderConfig, decoder_prefix
 from ..imu.frames import ImuFrameError
 from ..imu.tilt import TiltEstimator, TiltSettings
 from ..model.parameters import ParameterError, PlantParameters
+from ..units import check_value, param
 
-SAMPLE_RATE_RANGE = (100.0, 1000.0)  # Hz: the rates the schemes are designed and tested at
+
+@dataclass(frozen=True)
+class DesignInput:
+    """The rate the schemes are designed at; the plant's ``g`` and ``l`` the decoder uses."""
+
+    sample_rate: float = param(
+        1.0 / PlantParameters.sample_period,
+        'Hz',
+        "IMU rate the schemes are designed at; checked against the stamps' rate at start",
+        100.0,
+        1000.0,
+    )
+    gravity: float = param(
+        PlantParameters.gravity, 'm/s²', 'g used to remove gravity from the specific force', 0.0, 100.0
+    )
+    length: float = param(
+        PlantParameters.length,
+        'm',
+        'distance joint → IMU (centripetal term; only used when encoding)',
+        0.0,
+        10.0,
+    )
+
+    def __post_init__(self):
+        for f in fields(self):
+            value = check_value(f, getattr(self, f.name), ParameterError, design_prefix(f.name))
+            object.__setattr__(self, f.name, value)
+
+    @classmethod
+    def of(cls, plant: PlantParameters) -> 'DesignInput':
+        """Return the values of the design plant ``plant``: the node's defaults."""
+        return cls(1.0 / plant.sample_period, plant.gravity, plant.length)
+
+
+def design_prefix(name: str) -> str:
+    """Return the ROS prefix of the :class:`DesignInput` field ``name``: 'imu.' for the length."""
+    return 'imu.' if name == 'length' else ''
 
 
 @dataclass(frozen=True)
@@ -45,65 +82,19 @@ class ImuInput:
     make_tilt: Optional[Callable[[], TiltEstimator]]
 
 
+def imu_input_declarations(plant: PlantParameters):
+    """Return ``[(ros_name, value, descriptor)]`` of the IMU input, read-only, in their order."""
+    return (
+        dataclass_declarations(DesignInput.of(plant), design_prefix)
+        + dataclass_declarations(DecoderConfig, decoder_prefix)
+        + dataclass_declarations(TiltSettings, 'tilt.', label='tilt estimator: ')
+    )
+
+
 def declare_imu_input_parameters(node, plant: PlantParameters) -> None:
-    """Declare ``sample_rate``, ``orientation_source``, ``imu.*``, ``tilt.*`` (read-only)."""
-    D, S, DA = (
-        ParameterType.PARAMETER_DOUBLE,
-        ParameterType.PARAMETER_STRING,
-        ParameterType.PARAMETER_DOUBLE_ARRAY,
-    )
-    ro = {'read_only': True}
-    node.declare_parameter(
-        'sample_rate',
-        1.0 / plant.sample_period,
-        descriptor(
-            "IMU rate the schemes are designed at; checked against the stamps' rate at start",
-            'Hz',
-            *SAMPLE_RATE_RANGE,
-            type_=D,
-            **ro,
-        ),
-    )
-    node.declare_parameter(
-        'orientation_source',
-        DecoderConfig.orientation_source,
-        descriptor(
-            f'where phi_m comes from: {", ".join(ORIENTATION_SOURCES)} (message: refuse IMUs '
-            'without orientation; estimate: the tilt estimator; auto: orientation if present)',
-            type_=S,
-            **ro,
-        ),
-    )
-    node.declare_parameter(
-        'imu.frame_convention',
-        DecoderConfig.frame_convention,
-        descriptor(
-            f'{", ".join(FRAME_CONVENTIONS)}: ned = orientation w.r.t. north-east-down, '
-            'vectors forward-right-down; auto = ned when header.frame_id ends in _ned',
-            type_=S,
-            **ro,
-        ),
-    )
-    node.declare_parameter(
-        'imu.mounting_rpy',
-        list(DecoderConfig.mounting_rpy),
-        descriptor(
-            'rotation of the IMU frame in the torso frame (roll, pitch, yaw as in URDF)',
-            'rad',
-            type_=DA,
-            **ro,
-        ),
-    )
-    for f in fields(TiltSettings):
-        md = f.metadata
-        node.declare_parameter(
-            f'tilt.{f.name}',
-            float(f.default),
-            descriptor(
-                f'tilt estimator: {md["description"]}', md['unit'], md['min'], md['max'],
-                type_=D, **ro,
-            ),
-        )
+    """Declare ``sample_rate``, ``gravity``, ``orientation_source``, ``imu.*``, ``tilt.*``."""
+    for name, value, d in imu_input_declarations(plant):
+        node.declare_parameter(name, value, d)
 
 
 def imu_input_from_node(node, plant: PlantParameters, mounting) -> ImuInput:
@@ -117,17 +108,11 @@ def imu_input_from_node(node, plant: PlantParameters, mounting) -> ImuInput:
         convention, an estimator setting out of range).
 
     """
-    g = lambda key: node.get_parameter(key).value  # noqa: E731
-    rate = float(g('sample_rate'))
-    lo, hi = SAMPLE_RATE_RANGE
-    if not lo <= rate <= hi:
-        raise ParameterError(f'sample_rate: must be in [{lo:g}, {hi:g}] Hz, got {rate:g}')
     try:
+        rate = dataclass_from_node(node, DesignInput, design_prefix).sample_rate
         design_plant = plant.replace(sample_period=1.0 / rate)
-        decoder = DecoderConfig(
-            g('orientation_source'), g('imu.frame_convention'), tuple(g('imu.mounting_rpy'))
-        )
-        settings = TiltSettings(**{f.name: g(f'tilt.{f.name}') for f in fields(TiltSettings)})
+        decoder = dataclass_from_node(node, DecoderConfig, decoder_prefix)
+        settings = dataclass_from_node(node, TiltSettings, 'tilt.')
     except (ImuFrameError, ValueError) as exc:
         raise ParameterError(str(exc)) from None
     if decoder.orientation_source == 'estimate' and not mounting.remove_gravity:
@@ -148,4 +133,10 @@ def imu_input_from_node(node, plant: PlantParameters, mounting) -> ImuInput:
     )
 
 
-__all__ = ['ImuInput', 'SAMPLE_RATE_RANGE', 'declare_imu_input_parameters', 'imu_input_from_node']
+__all__ = [
+    'DesignInput',
+    'declare_imu_input_parameters',
+    'imu_input_declarations',
+    'imu_input_from_node',
+    'ImuInput',
+]

@@ -2,33 +2,31 @@
 Parameters of the ``plant`` node besides the physical ones: the node's own and ``faults.*``.
 
 Declared read-only (set at start) from their dataclasses (:class:`PlantNodeSettings`,
-:class:`~flexbalance.simulation.fault_injection.FaultConfig`), which state each one's unit,
+:class:`~flexbalance.simulation.fault_injection.FaultConfig`, :class:`FaultSeed`), which state each one's unit,
 range and description.  The physical parameters are
 :func:`flexbalance.nodes.ros_params.declare_plant_parameters`.
 """
 
-from rcl_interfaces.msg import ParameterType
+from dataclasses import dataclass
 
-from .ros_params import dataclass_declarations, dataclass_from_node, declare_dataclass, descriptor
+from .ros_params import dataclass_declarations, dataclass_from_node, declare_dataclass
 from ..runtime.plant_loop import PlantNodeSettings
 from ..simulation.fault_injection import FaultConfig
+from ..units import param
 
 FAULTS = 'faults.'
-# the fault model's seed is FaultModel's argument, not a FaultConfig field
-FAULT_SEED = (
-    f'{FAULTS}seed',
-    0,
-    descriptor(
-        'seed of the random drops and noise bursts',
-        read_only=True,
-        type_=ParameterType.PARAMETER_INTEGER,
-    ),
-)
+
+
+@dataclass(frozen=True)
+class FaultSeed:
+    """The fault model's seed (``faults.seed``): FaultModel's argument, not a FaultConfig field."""
+
+    seed: int = param(0, '', 'seed of the random drops and noise bursts', 0)
 
 
 def fault_declarations():
     """Return ``[(ros_name, default, descriptor)]`` of the ``faults.*`` parameters."""
-    return [FAULT_SEED] + dataclass_declarations(FaultConfig, FAULTS)
+    return dataclass_declarations(FaultSeed, FAULTS) + dataclass_declarations(FaultConfig, FAULTS)
 
 
 def declare_node_parameters(node) -> None:

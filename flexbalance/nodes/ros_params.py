@@ -123,7 +123,7 @@ def _field_type(f, value) -> int:
 
 
 def dataclass_declarations(
-    obj, prefix: str = '', read_only: bool = True, writable: Iterable[str] = (), label: str = ''
+    obj, prefix='', read_only: bool = True, writable: Iterable[str] = (), label: str = ''
 ) -> List[Tuple[str, Any, ParameterDescriptor]]:
     """
     Return ``[(ros_name, value, descriptor)]`` for the fields of the dataclass ``obj``.
@@ -133,8 +133,9 @@ def dataclass_declarations(
     obj : dataclass instance or class
         Values from the instance (or the field defaults of a class).  Fields holding another
         dataclass are skipped (declare them under their own prefix).
-    prefix : str
-        Put before each field name (``'limits.'``).
+    prefix : str or callable
+        Put before each field name (``'limits.'``); a callable returns the prefix of a field
+        name (the mounting's ``plane`` at the top level, the others under ``imu.``).
     read_only : bool
         Descriptor ``read_only`` of every field except those in ``writable``.
     writable : iterable of str
@@ -170,32 +171,36 @@ def dataclass_declarations(
             d.additional_constraints = f'each element {values}' if array else values
         if isinstance(value, tuple):
             value = list(value) if value else _UNSET_ARRAY[type_]
-        out.append((prefix + f.name, value, d))
+        out.append((_prefixed(prefix, f.name), value, d))
     return out
 
 
-def declare_dataclass(node, obj, prefix: str = '', read_only: bool = True, writable=()) -> None:
+def _prefixed(prefix, name: str) -> str:
+    return (prefix(name) if callable(prefix) else prefix) + name
+
+
+def declare_dataclass(node, obj, prefix='', read_only: bool = True, writable=()) -> None:
     """Declare every field of the dataclass ``obj`` (see :func:`dataclass_declarations`)."""
     for name, value, d in dataclass_declarations(obj, prefix, read_only, writable):
         node.declare_parameter(name, value, d)
 
 
-def dataclass_values(node, cls, prefix: str = '') -> Dict[str, Any]:
+def dataclass_values(node, cls, prefix='') -> Dict[str, Any]:
     """Return the node's values of ``cls``'s (non-dataclass) fields, keyed by field name."""
     out = {}
     for f in fields(cls):
-        default = field_default(f)
-        if default is MISSING or is_dataclass(default) or not node.has_parameter(prefix + f.name):
+        default, name = field_default(f), _prefixed(prefix, f.name)
+        if default is MISSING or is_dataclass(default) or not node.has_parameter(name):
             continue
         try:
-            value = node.get_parameter(prefix + f.name).value
+            value = node.get_parameter(name).value
         except ParameterUninitializedException:  # an array declared without a value: unset
             value = None
         out[f.name] = from_ros_value(value, default)
     return out
 
 
-def dataclass_from_node(node, cls, prefix: str = '', **given):
+def dataclass_from_node(node, cls, prefix='', **given):
     """Build ``cls`` from the node's parameters; ``given`` supplies the other fields."""
     return cls(**dataclass_values(node, cls, prefix), **given)
 
@@ -304,10 +309,7 @@ def plant_parameters_from_node(node) -> PlantParameters:
 # ---- mounting and plane -------------------------------------------------------------------
 def mounting_declarations() -> List[Tuple[str, Any, ParameterDescriptor]]:
     """Return ``[(ros_name, default, descriptor)]`` of ``plane`` and ``imu.axis``, ``.sign``..."""
-    return [
-        (parameter_prefix(name) + name, value, d)
-        for name, value, d in dataclass_declarations(MountingSettings)
-    ]
+    return dataclass_declarations(MountingSettings, parameter_prefix)
 
 
 def declare_mounting_parameters(node) -> None:
@@ -326,12 +328,7 @@ def mounting_from_node(node, length: float, gravity: float):
         Naming the parameter.
 
     """
-    settings = MountingSettings(
-        **{
-            f.name: node.get_parameter(parameter_prefix(f.name) + f.name).value
-            for f in fields(MountingSettings)
-        }
-    )
+    settings = dataclass_from_node(node, MountingSettings, parameter_prefix)
     return settings.mounting(length, gravity), settings.plane
 
 

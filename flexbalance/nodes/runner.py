@@ -39,23 +39,18 @@ import sys
 import threading
 from typing import Callable, Iterable, List, Sequence
 
-from rcl_interfaces.msg import ParameterType
 import rclpy
 from rclpy.exceptions import InvalidParameterTypeException, InvalidParameterValueException
 from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
 
 from .process_control import apply_realtime, die_with_parent, RealtimeError, RealtimeSettings
 from .rclpy_compat import declared_names, events_executor
-from .ros_params import (
-    dataclass_declarations,
-    dataclass_from_node,
-    descriptor,
-    unknown_parameter_names,
-)
+from .ros_params import dataclass_declarations, dataclass_from_node, unknown_parameter_names
 from ..imu.frames import ImuFrameError
 from ..model.parameters import ParameterError
 from ..safety.checks import SafetyError
 from ..schemes.base import SchemeParameterError
+from ..units import check_fields, param
 
 EXECUTORS = ('events', 'single_threaded')
 SPIN_TIMEOUT_S = 0.1  # bound of one spin_once: how often the loop looks at its stop conditions
@@ -72,26 +67,27 @@ CONFIGURATION_ERRORS = (
 
 @dataclass(frozen=True)
 class ProcessSettings:
-    """How the runner spins the process: executor and real-time settings."""
+    """How the runner spins the process: executor and real-time settings (``realtime.*``)."""
 
-    executor: str
     realtime: RealtimeSettings
+    executor: str = param(
+        'events',
+        '',
+        'executor of the process (events falls back to single_threaded where it cannot be '
+        'built)',
+        choices=EXECUTORS,
+    )
+
+    def __post_init__(self):
+        check_fields(self, ParameterError)
 
 
 def declare_process_parameters(node) -> None:
     """Declare ``executor`` and ``realtime.*`` on ``node`` (already declared ones are kept)."""
-    if not node.has_parameter('executor'):
-        node.declare_parameter(
-            'executor',
-            'events',
-            descriptor(
-                f'executor of the process: {" | ".join(EXECUTORS)} (events falls back to '
-                'single_threaded where it cannot be built)',
-                read_only=True,
-                type_=ParameterType.PARAMETER_STRING,
-            ),
-        )
-    for name, value, d in dataclass_declarations(RealtimeSettings, prefix='realtime.'):
+    declarations = dataclass_declarations(ProcessSettings) + dataclass_declarations(
+        RealtimeSettings, prefix='realtime.'
+    )
+    for name, value, d in declarations:
         if not node.has_parameter(name):
             node.declare_parameter(name, value, d)
 
@@ -108,10 +104,8 @@ def process_settings(node) -> ProcessSettings:
         Invalid real-time values.
 
     """
-    kind = node.get_parameter('executor').value
-    if kind not in EXECUTORS:
-        raise ParameterError(f'executor: expected one of {", ".join(EXECUTORS)}, got {kind!r}')
-    return ProcessSettings(kind, dataclass_from_node(node, RealtimeSettings, 'realtime.'))
+    realtime = dataclass_from_node(node, RealtimeSettings, 'realtime.')
+    return dataclass_from_node(node, ProcessSettings, realtime=realtime)
 
 
 def make_executor(kind: str, context=None, log: Callable[[str], None] = print):
