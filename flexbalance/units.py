@@ -103,11 +103,14 @@ def check_fields(obj, error, prefix=''):
 
     Numbers become ``float`` (integers of an integer field stay ``int``), tuples tuples of
     floats, booleans ``bool``.  A bad value raises ``error`` with a message that starts with the
-    field's name after ``prefix`` (``'imu.'``, ``'faults.'``) and says why.
+    field's name after ``prefix`` (``'imu.'``, ``'faults.'``, or a function of the field's name
+    that returns its prefix) and says why.
     """
     for f in fields(obj):
         if 'unit' in f.metadata:
-            object.__setattr__(obj, f.name, check_value(f, getattr(obj, f.name), error, prefix))
+            name_prefix = prefix(f.name) if callable(prefix) else prefix
+            value = check_value(f, getattr(obj, f.name), error, name_prefix)
+            object.__setattr__(obj, f.name, value)
 
 
 def check_value(f, value, error, prefix=''):

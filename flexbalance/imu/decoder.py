@@ -8,13 +8,13 @@ mounting rotation; the geometry (:func:`~flexbalance.imu.frames.decode`) is in
 
 from __future__ import annotations
 
-from dataclasses import dataclass, fields
+from dataclasses import dataclass
 import math
 
 import numpy as np
 
 from .frames import _dot, _finite3, _quaternion, _world_up, ImuFrameError, ImuMounting
-from ..units import check_value, param
+from ..units import check_fields, param
 
 
 # ---- real drivers: field availability (REP 145), NED frames, mounting rotation ---------------
@@ -72,9 +72,7 @@ class DecoderConfig:
     )
 
     def __post_init__(self):
-        for f in fields(self):
-            value = check_value(f, getattr(self, f.name), ImuFrameError, decoder_prefix(f.name))
-            object.__setattr__(self, f.name, value)
+        check_fields(self, ImuFrameError, decoder_prefix)
 
 
 def decoder_prefix(name: str) -> str:

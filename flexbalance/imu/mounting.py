@@ -11,11 +11,11 @@ the nodes' ROS parameters (``plane`` and ``imu.*``), the command line's ``--plan
 
 from __future__ import annotations
 
-from dataclasses import dataclass, fields
+from dataclasses import dataclass
 
 from .frames import AXES, ImuFrameError, ImuMounting
 from ..topics import PLANE_TORQUE_AXIS
-from ..units import check_value, param
+from ..units import check_fields, param
 
 # the one setting of the plane outside the ``imu.`` group of ROS parameters
 TOP_LEVEL = ('plane',)
@@ -57,9 +57,7 @@ class MountingSettings:
     )
 
     def __post_init__(self):
-        for f in fields(self):
-            value = check_value(f, getattr(self, f.name), ImuFrameError, parameter_prefix(f.name))
-            object.__setattr__(self, f.name, value)
+        check_fields(self, ImuFrameError, parameter_prefix)
 
     def mounting(self, length: float, gravity: float) -> ImuMounting:
         """

@@ -12,7 +12,7 @@ docs/NODES.md ("Connecting a real IMU") has the table of driver conventions → 
 
 from __future__ import annotations
 
-from dataclasses import dataclass, fields
+from dataclasses import dataclass
 from typing import Callable, Optional
 
 from .ros_params import dataclass_declarations, dataclass_from_node
@@ -20,7 +20,7 @@ from ..imu.decoder import DecoderConfig, decoder_prefix
 from ..imu.frames import ImuFrameError
 from ..imu.tilt import TiltEstimator, TiltSettings
 from ..model.parameters import ParameterError, PlantParameters
-from ..units import check_value, param
+from ..units import check_fields, param
 
 
 @dataclass(frozen=True)
@@ -46,9 +46,7 @@ class DesignInput:
     )
 
     def __post_init__(self):
-        for f in fields(self):
-            value = check_value(f, getattr(self, f.name), ParameterError, design_prefix(f.name))
-            object.__setattr__(self, f.name, value)
+        check_fields(self, ParameterError, design_prefix)
 
     @classmethod
     def of(cls, plant: PlantParameters) -> 'DesignInput':
