@@ -37,46 +37,36 @@ from scipy.optimize import brentq
 from scipy.signal import csd, welch
 
 from .closed_loop import CL_OUTPUTS
+from ..units import check_fields, param
 
 THREE_DB = 10.0 ** (-3.0 / 20.0)  # |G| ratio of "3 dB below"
 
 
 @dataclass(frozen=True)
 class IdentificationSettings:
-    """
-    Welch settings of the H1 estimator.
+    """Welch settings of the H1 estimator."""
 
-    Attributes
-    ----------
-    segment_s : float
-        Welch segment length, s (frequency resolution ``1/segment_s`` Hz).  Must resolve the
-        lightly damped resonances: their half-power width is ``≈ 2 D f ≈ 0.3 Hz``.
-    overlap : float
-        Fraction of overlap between segments.  75 % with the Hann window makes the sum of
-        ``w(t) w(t+τ)`` over segments independent of ``t``; with 50 % (MATLAB's default) a
-        chirp frequency whose response rings out on a window's slope is biased (−2 dB at the
-        second resonance in our tests).
-    coherence_min : float
-        Bins with ``γ² < coherence_min`` are marked invalid.
-    pad : bool
-        Zero-pad the record by a segment at each end (see :func:`tfestimate`).
-
-    """
-
-    segment_s: float = 20.48
-    overlap: float = 0.75
-    coherence_min: float = 0.8
-    pad: bool = True
+    segment_s: float = param(
+        20.48,
+        's',
+        'Welch segment length (resolution 1/segment_s Hz); it must resolve the lightly damped '
+        'resonances, whose half-power width is about 2 D f',
+        0.0,
+        exclusive_minimum=True,
+    )
+    # 75 % with the Hann window makes the sum of w(t) w(t+τ) over segments independent of t;
+    # with 50 % (MATLAB's default) a chirp frequency whose response rings out on a window's
+    # slope is biased
+    overlap: float = param(
+        0.75, '1', 'fraction of overlap between segments', 0.0, 1.0, exclusive_maximum=True
+    )
+    coherence_min: float = param(
+        0.8, '1', 'bins with coherence γ² below this are marked invalid', 0.0, 1.0
+    )
+    pad: bool = param(True, '', 'zero-pad the record by a segment at each end (tfestimate)')
 
     def __post_init__(self):
-        if not (self.segment_s > 0 and math.isfinite(self.segment_s)):
-            raise ValueError(
-                f'segment_s: must be a positive number of seconds, got {self.segment_s!r}'
-            )
-        if not 0.0 <= self.overlap < 1.0:
-            raise ValueError(f'overlap: must be in [0, 1), got {self.overlap!r}')
-        if not 0.0 <= self.coherence_min <= 1.0:
-            raise ValueError(f'coherence_min: must be in [0, 1], got {self.coherence_min!r}')
+        check_fields(self, ValueError)
 
 
 @dataclass(frozen=True)

@@ -34,72 +34,41 @@ import numpy as np
 from scipy.signal import butter, sosfilt
 
 from ..simulation.scenarios import Scenario
-
-
-def _check_signs(settings, positive, non_negative):
-    """Raise ValueError on the first field of ``positive`` not > 0 or ``non_negative`` not ≥ 0."""
-    for name in positive:
-        v = getattr(settings, name)
-        if not (math.isfinite(v) and v > 0):
-            raise ValueError(f'{name}: must be a positive number, got {v!r}')
-    for name in non_negative:
-        v = getattr(settings, name)
-        if not (math.isfinite(v) and v >= 0):
-            raise ValueError(f'{name}: must be ≥ 0, got {v!r}')
+from ..units import check_fields, param
 
 
 @dataclass(frozen=True)
 class SweepSettings:
-    """
-    Settings of one logarithmic chirp experiment.
+    """Settings of one logarithmic chirp experiment (SPEC §3: 0.1 → 30 Hz)."""
 
-    Attributes
-    ----------
-    f_start_hz, f_stop_hz : float
-        Band of the chirp, Hz (SPEC §3: 0.1 → 30 Hz).
-    duration_s : float
-        Duration of the chirp itself, s.
-    amplitude : float
-        Amplitude ``A_0`` at ``corner_hz`` (rad for the reference, N·m for the disturbance).
-    corner_hz : float
-        Corner of the amplitude profile, Hz.
-    exponent : float
-        Slope of the profile, ``A ∝ f^exponent`` between the limits (+2 compensates the 1/ω²
-        of a torque-to-angle path; −2 keeps the inertial torque of a followed reference flat).
-    gain_min, gain_max : float
-        Limits of the profile, ``gain_min·A_0 ≤ A(f) ≤ gain_max·A_0``.
-    lead_s, tail_s : float
-        Quiet time before the chirp starts and after it ends, s (the tail records the
-        response ringing out, so the last frequencies are identified too).
-    fade_s : float
-        Raised-cosine fade at the end of the chirp, s.
-
-    """
-
-    f_start_hz: float = 0.1
-    f_stop_hz: float = 30.0
-    duration_s: float = 40.0
-    amplitude: float = 1.0
-    corner_hz: float = 2.0
-    exponent: float = 2.0
-    gain_min: float = 1.0
-    gain_max: float = 1.0
-    lead_s: float = 0.5
-    tail_s: float = 2.0
-    fade_s: float = 0.2
+    f_start_hz: float = param(0.1, 'Hz', 'start of the chirp band', 0.0, exclusive_minimum=True)
+    f_stop_hz: float = param(30.0, 'Hz', 'end of the chirp band', 0.0, exclusive_minimum=True)
+    duration_s: float = param(
+        40.0, 's', 'duration of the chirp itself', 0.0, exclusive_minimum=True
+    )
+    amplitude: float = param(
+        1.0, 'rad or N·m', 'amplitude A_0 at corner_hz (rad for the reference, N·m for the '
+        'disturbance)'
+    )
+    corner_hz: float = param(
+        2.0, 'Hz', 'corner of the amplitude profile', 0.0, exclusive_minimum=True
+    )
+    # +2 compensates the 1/ω² of a torque-to-angle path; −2 keeps the inertial torque of a
+    # followed reference flat
+    exponent: float = param(2.0, '1', 'slope of the profile, A ∝ f^exponent between the limits')
+    gain_min: float = param(
+        1.0, '1', 'lower limit of the profile, A(f) ≥ gain_min·A_0', 0.0, exclusive_minimum=True
+    )
+    gain_max: float = param(
+        1.0, '1', 'upper limit of the profile, A(f) ≤ gain_max·A_0', 0.0, exclusive_minimum=True
+    )
+    lead_s: float = param(0.5, 's', 'quiet time before the chirp starts', 0.0)
+    # the tail records the response ringing out, so the last frequencies are identified too
+    tail_s: float = param(2.0, 's', 'quiet time after the chirp ends', 0.0)
+    fade_s: float = param(0.2, 's', 'raised-cosine fade at the end of the chirp', 0.0)
 
     def __post_init__(self):
-        _check_signs(
-            self,
-            positive=(
-                'f_start_hz', 'f_stop_hz', 'duration_s', 'corner_hz', 'gain_min', 'gain_max'
-            ),
-            non_negative=('lead_s', 'tail_s', 'fade_s'),
-        )
-        if not math.isfinite(self.exponent):
-            raise ValueError(f'exponent: must be finite, got {self.exponent!r}')
-        if not math.isfinite(self.amplitude):
-            raise ValueError(f'amplitude: must be finite, got {self.amplitude!r}')
+        check_fields(self, ValueError)
         if self.f_stop_hz <= self.f_start_hz:
             raise ValueError(
                 f'f_stop_hz: must exceed f_start_hz = {self.f_start_hz}, got {self.f_stop_hz}'
@@ -230,41 +199,31 @@ class WalkingSettings:
     then ``φ_des = reference_sway_deg · sin(π f_step t)`` (a deliberate lean with the stride;
     ``φ̇_des`` stays 0 as in every scenario: setpoint only).
 
-    Attributes
-    ----------
-    step_frequency_hz : float
-        Steps per second (LOLA: about 1.25 Hz, 0.8 s per step).
-    sway_torque_nm, strike_torque_nm, strike_width_s : float
-        Amplitudes (N·m) and heel-strike pulse width (s).
-    noise_rms_nm, noise_cutoff_hz : float
-        RMS (N·m) and bandwidth (Hz) of the broadband part.
-    reference_sway_deg : float
-    start_s, duration_s : float
-        Quiet time before walking starts and duration of the walking, s.
-    settle_s : float
-        Time after the start excluded from the RMSE (the initial transient), s.
-
     """
 
-    step_frequency_hz: float = 1.25
-    sway_torque_nm: float = 20.0
-    strike_torque_nm: float = 40.0
-    strike_width_s: float = 0.04
-    noise_rms_nm: float = 5.0
-    noise_cutoff_hz: float = 30.0
-    reference_sway_deg: float = 0.0
-    start_s: float = 0.5
-    duration_s: float = 12.0
-    settle_s: float = 2.0
+    step_frequency_hz: float = param(
+        1.25, 'Hz', 'steps per second (LOLA: about 0.8 s per step)', 0.0, exclusive_minimum=True
+    )
+    sway_torque_nm: float = param(20.0, 'N·m', 'amplitude of the weight shift A_sway', 0.0)
+    strike_torque_nm: float = param(40.0, 'N·m', 'heel-strike pulse torque A_strike', 0.0)
+    strike_width_s: float = param(
+        0.04, 's', 'heel-strike pulse width w_strike', 0.0, exclusive_minimum=True
+    )
+    noise_rms_nm: float = param(5.0, 'N·m', 'RMS of the broadband part n(t)', 0.0)
+    noise_cutoff_hz: float = param(
+        30.0, 'Hz', 'bandwidth f_noise of n(t)', 0.0, exclusive_minimum=True
+    )
+    reference_sway_deg: float = param(
+        0.0, 'deg', 'lean of phi_des with the stride, reference_sway_deg · sin(π f_step t)'
+    )
+    start_s: float = param(0.5, 's', 'quiet time before walking starts', 0.0)
+    duration_s: float = param(12.0, 's', 'duration of the walking', 0.0, exclusive_minimum=True)
+    settle_s: float = param(
+        2.0, 's', 'time after the start excluded from the RMSE (the initial transient)', 0.0
+    )
 
     def __post_init__(self):
-        _check_signs(
-            self,
-            positive=('step_frequency_hz', 'strike_width_s', 'noise_cutoff_hz', 'duration_s'),
-            non_negative=(
-                'sway_torque_nm', 'strike_torque_nm', 'noise_rms_nm', 'start_s', 'settle_s'
-            ),
-        )
+        check_fields(self, ValueError)
         if self.settle_s >= self.duration_s:
             raise ValueError(f'settle_s: must be shorter than duration_s = {self.duration_s}')
 

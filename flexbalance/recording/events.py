@@ -20,29 +20,27 @@ from typing import List, Optional, Sequence
 
 import numpy as np
 
+from ..units import check_fields, param
+
 
 @dataclass(frozen=True)
 class EventSettings:
-    """
-    Thresholds of the event finder.
+    """Thresholds of the event finder."""
 
-    Attributes
-    ----------
-    min_hold_s : float
-        A step must hold this long (s); changes closer than this belong to one run.
-    max_pulse_s : float
-        Longest disturbance pulse (s) measured as an impulse.
-    max_pulse_changes : int
-        Value changes allowed inside a pulse (a shaped pulse has a few).
-    sweep_min_changes : int
-        Changes that make a run a sweep.
+    min_hold_s: float = param(
+        0.5, 's', 'a step holds this long; changes closer than this belong to one run', 0.0,
+        exclusive_minimum=True,
+    )
+    max_pulse_s: float = param(
+        0.5, 's', 'longest disturbance pulse measured as an impulse', 0.0, exclusive_minimum=True
+    )
+    max_pulse_changes: int = param(
+        3, '', 'value changes allowed inside a pulse (a shaped pulse has a few)', 0
+    )
+    sweep_min_changes: int = param(50, '', 'changes that make a run a sweep', 1)
 
-    """
-
-    min_hold_s: float = 0.5
-    max_pulse_s: float = 0.5
-    max_pulse_changes: int = 3
-    sweep_min_changes: int = 50
+    def __post_init__(self):
+        check_fields(self, ValueError)
 
 
 @dataclass(frozen=True)
