@@ -73,6 +73,20 @@ def _square(name, A):
     return A
 
 
+def _input_pair(A, B):
+    """Return ``(A, B)`` as float matrices: ``A`` square (n, n), ``B`` with n rows."""
+    A = _square('A', A)
+    n = A.shape[0]
+    return A, _as_matrix('B', np.asarray(B, dtype=float).reshape(n, -1), rows=n)
+
+
+def _output_pair(A, C):
+    """Return ``(A, C)`` as float matrices: ``A`` square (n, n), ``C`` with n columns."""
+    A = _square('A', A)
+    n = A.shape[0]
+    return A, _as_matrix('C', np.asarray(C, dtype=float).reshape(-1, n), cols=n)
+
+
 def _dare_weights(what, Q, R, n, m, q_name, r_name):
     """Return a DARE's weights ``Q`` (n×n, positive semi-definite), ``R`` (m×m, definite)."""
     Q = _as_matrix('Q', Q, n, n)
@@ -139,6 +153,20 @@ def _pbh(A, M, stack, rtol):
     return failing.size == 0, failing.copy()
 
 
+def _pbh_test(A, M, stack, rtol, region=None):
+    """
+    Return ``(passes, failing eigenvalues)`` of the PBH test of a pair.
+
+    ``(A, B)`` stacked side by side (``stack='h'``) or ``(A, C)`` one above the other
+    (``'v'``); at every eigenvalue of ``A``, or in ``region`` only (see :func:`_modes_failing`).
+    """
+    A, M = _input_pair(A, M) if stack == 'h' else _output_pair(A, M)
+    if region is None:
+        return _pbh(A, M, stack, rtol)
+    failing = _modes_failing(A, M, stack, region, rtol)
+    return failing.size == 0, failing
+
+
 def _pbh_failing_at(A, M, stack, rtol, eigenvalues):
     """Return those of ``eigenvalues`` (of ``A``) at which the PBH rank test fails."""
     n = A.shape[0]
@@ -158,10 +186,8 @@ def hautus_controllable(A, B, rtol=1e-12):
 
     Parameters
     ----------
-    A : (n, n) array
-        State matrix.
-    B : (n, m) array
-        Input matrix.
+    A, B : (n, n), (n, m) arrays
+        The system's state and input matrices (the module's conventions).
     rtol : float
         The rank is deficient when, after row/column equilibration of ``[λI − A, B]``, its
         n-th singular value is ≤ ``rtol`` × the largest.  An exactly uncontrollable mode gives
@@ -179,9 +205,7 @@ def hautus_controllable(A, B, rtol=1e-12):
     The test is the same for continuous and discrete systems (it concerns the modes of ``A``).
 
     """
-    A = _square('A', A)
-    B = _as_matrix('B', np.asarray(B, dtype=float).reshape(A.shape[0], -1), rows=A.shape[0])
-    return _pbh(A, B, 'h', rtol)
+    return _pbh_test(A, B, 'h', rtol)
 
 
 def hautus_observable(A, C, rtol=1e-12):
@@ -190,9 +214,7 @@ def hautus_observable(A, C, rtol=1e-12):
 
     Returns ``(observable, failing_eigenvalues)`` as :func:`hautus_controllable`.
     """
-    A = _square('A', A)
-    C = _as_matrix('C', np.asarray(C, dtype=float).reshape(-1, A.shape[0]), cols=A.shape[0])
-    return _pbh(A, C, 'v', rtol)
+    return _pbh_test(A, C, 'v', rtol)
 
 
 # Stated validity bounds of a Riccati design: a candidate whose relative DARE residual is above
@@ -227,10 +249,7 @@ def stabilisable(A, B, rtol=1e-12):
 
     Returns ``(stabilisable, failing_eigenvalues)``; ``rtol`` as :func:`hautus_controllable`.
     """
-    A = _square('A', A)
-    B = _as_matrix('B', np.asarray(B, dtype=float).reshape(A.shape[0], -1), rows=A.shape[0])
-    bad = _modes_failing(A, B, 'h', 'unstable', rtol)
-    return bad.size == 0, bad
+    return _pbh_test(A, B, 'h', rtol, 'unstable')
 
 
 def detectable(A, C, rtol=1e-12):
@@ -239,10 +258,39 @@ def detectable(A, C, rtol=1e-12):
 
     Returns ``(detectable, failing_eigenvalues)``; ``rtol`` as :func:`hautus_observable`.
     """
-    A = _square('A', A)
-    C = _as_matrix('C', np.asarray(C, dtype=float).reshape(-1, A.shape[0]), cols=A.shape[0])
-    bad = _modes_failing(A, C, 'v', 'unstable', rtol)
-    return bad.size == 0, bad
+    return _pbh_test(A, C, 'v', rtol, 'unstable')
+
+
+# what a DARE without a stabilising solution lacks: the pair's test, then Q's, per stack
+_DARE_FAILURES = {
+    'h': (
+        '(A, B) is not stabilisable: unstable mode(s) {}',
+        'Q hides the marginal mode(s) {} on the unit circle',
+    ),
+    'v': (
+        '(A, C) is not detectable: unstable mode(s) {} unmeasured',
+        'Q does not excite the marginal mode(s) {}',
+    ),
+}
+
+
+def _check_dare_solvable(what, A, M, Q, stack):
+    """
+    Raise :class:`DesignError` unless the DARE has a stabilising solution.
+
+    Decided from the model, not the solver.  Control (``stack='h'``, ``M = B``): ``(A, B)``
+    stabilisable and no mode on the unit circle unobservable in Q (ker Q = ker Q^½); the
+    filter, its dual (``'v'``, ``M = C``): ``(A, C)`` detectable and no marginal mode that Q
+    does not excite.
+    """
+    pair_failure, weight_failure = _DARE_FAILURES[stack]
+    ok, bad = _pbh_test(A, M, stack, 1e-12, 'unstable')
+    if not ok:
+        raise DesignError(f'{what}: ' + pair_failure.format(bad))
+    dual = 'v' if stack == 'h' else 'h'
+    hidden = _modes_failing(A, 0.5 * (Q + Q.T), dual, 'circle', 1e-12)
+    if hidden.size:
+        raise DesignError(f'{what}: ' + weight_failure.format(hidden))
 
 
 def _check_riccati_design(what, residual, gains, eigenvalues, loop):
@@ -269,10 +317,8 @@ def place_poles(A, B, poles, what='poles', min_separation=1e-6):
 
     Parameters
     ----------
-    A : (n, n) array
-        State matrix.
-    B : (n, m) array
-        Input matrix.
+    A, B : (n, n), (n, m) arrays
+        The system's state and input matrices (the module's conventions).
     poles : sequence of n complex
         Desired eigenvalues (complex ones in conjugate pairs).
     what : str
@@ -292,9 +338,8 @@ def place_poles(A, B, poles, what='poles', min_separation=1e-6):
         the requested ones.
 
     """
-    A = _square('A', A)
+    A, B = _input_pair(A, B)
     n = A.shape[0]
-    B = _as_matrix('B', np.asarray(B, dtype=float).reshape(n, -1), rows=n)
     poles = np.asarray(poles, dtype=complex).ravel()
     if poles.size != n:
         raise DesignError(f'{what}: need {n} poles, got {poles.size}')
@@ -354,10 +399,8 @@ def dlqr(A, B, Q, R, what='lqr'):
 
     Parameters
     ----------
-    A : (n, n) array
-        State matrix.
-    B : (n, m) array
-        Input matrix.
+    A, B : (n, n), (n, m) arrays
+        The system's state and input matrices (the module's conventions).
     Q : (n, n) array
         State weight, symmetric ≥ 0.
     R : (m, m) array
@@ -372,19 +415,11 @@ def dlqr(A, B, Q, R, what='lqr'):
         solution (e.g. an unstable mode that is uncontrollable or unobservable in Q).
 
     """
-    A = _square('A', A)
+    A, B = _input_pair(A, B)
     n = A.shape[0]
-    B = _as_matrix('B', np.asarray(B, dtype=float).reshape(n, -1), rows=n)
     m = B.shape[1]
     Q, R = _dare_weights(what, Q, R, n, m, 'Q', 'R')
-    # Existence of the stabilising DARE solution, decided from the model, not the solver:
-    # (A, B) stabilisable and no mode on the unit circle unobservable in Q (ker Q = ker Q^½).
-    ok, bad = stabilisable(A, B)
-    if not ok:
-        raise DesignError(f'{what}: (A, B) is not stabilisable: unstable mode(s) {bad}')
-    hidden = _modes_failing(A, 0.5 * (Q + Q.T), 'v', 'circle', 1e-12)
-    if hidden.size:
-        raise DesignError(f'{what}: Q hides the marginal mode(s) {hidden} on the unit circle')
+    _check_dare_solvable(what, A, B, Q, 'h')
     P = _solve_dare(what, A, B, Q, R)
     K = np.linalg.solve(R + B.T @ P @ B, B.T @ P @ A)
     eig = np.linalg.eigvals(A - B @ K)
@@ -432,10 +467,8 @@ def kalman_gains(A, C, Q, R, what='kalman'):
 
     Parameters
     ----------
-    A : (n, n) array
-        Discrete state matrix.
-    C : (p, n) array
-        Output matrix.
+    A, C : (n, n), (p, n) arrays
+        The discrete system's state and output matrices (the module's conventions).
     Q : (n, n) array
         Process-noise covariance per sample, symmetric ≥ 0.
     R : (p, p) array
@@ -450,20 +483,13 @@ def kalman_gains(A, C, Q, R, what='kalman'):
         is unobservable from ``C`` or not excited by ``Q``), or an unstable estimator.
 
     """
-    A = _square('A', A)
+    A, C = _output_pair(A, C)
     n = A.shape[0]
-    C = _as_matrix('C', np.asarray(C, dtype=float).reshape(-1, n), cols=n)
     p = C.shape[0]
     Q, R = _dare_weights(
         what, Q, R, n, p, 'the process-noise covariance Q', 'the measurement-noise covariance R'
     )
-    # the dual of dlqr's conditions: (A, C) detectable, no marginal mode unexcited by Q
-    ok, bad = detectable(A, C)
-    if not ok:
-        raise DesignError(f'{what}: (A, C) is not detectable: unstable mode(s) {bad} unmeasured')
-    unexcited = _modes_failing(A, 0.5 * (Q + Q.T), 'h', 'circle', 1e-12)
-    if unexcited.size:
-        raise DesignError(f'{what}: Q does not excite the marginal mode(s) {unexcited}')
+    _check_dare_solvable(what, A, C, Q, 'v')
     P = _solve_dare(what, A.T, C.T, Q, R)  # the control DARE of the dual system (Aᵀ, Cᵀ)
     P = 0.5 * (P + P.T)
     S = C @ P @ C.T + R
