@@ -356,6 +356,23 @@ def identified_peak(estimate: FrequencyResponseEstimate, band_hz) -> Peak:
     return Peak(f_peak, m_peak, float(estimate.coherence[k]), bool(estimate.valid[k]))
 
 
+def identified_peaks(estimate: FrequencyResponseEstimate, params, skip_unresolved=False):
+    """
+    Return ``[(band_hz, Peak)]``: :func:`identified_peak` in each of :func:`resonance_bands`.
+
+    A band without a frequency bin (a record too short to resolve it) raises ValueError, or is
+    left out with ``skip_unresolved``.
+    """
+    peaks = []
+    for band in resonance_bands(params):
+        try:
+            peaks.append((band, identified_peak(estimate, band)))
+        except ValueError:
+            if not skip_unresolved:
+                raise
+    return peaks
+
+
 # ---- analytic responses of the linearised closed loop ----------------------------------------
 def closed_loop_response(cl, f_hz, input='d', output='phi_m', reference_rate=False):  # noqa: A002
     """

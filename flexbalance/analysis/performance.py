@@ -36,7 +36,7 @@ from .frequency_response import (
     closed_loop_response,
     IdentificationSettings,
     identified_bandwidth,
-    identified_peak,
+    identified_peaks,
     low_coherence_bands,
     resonance_bands,
     tfestimate,
@@ -421,7 +421,7 @@ class _Evaluation:
             if vname in unstable:
                 peaks_by_variant[vname] = [math.nan] * 3
                 continue
-            pk = [identified_peak(est_all.variant(i), b) for b in resonance_bands(variants[vname])]
+            pk = [peak for _, peak in identified_peaks(est_all.variant(i), variants[vname])]
             peak_objs[vname] = pk
             peaks_by_variant[vname] = [p.magnitude_db for p in pk]
         out = self.out

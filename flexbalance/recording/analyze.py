@@ -35,9 +35,8 @@ from .run import align, load_run, Samples, TopicNames
 from ..analysis.frequency_response import (
     IdentificationSettings,
     identified_bandwidth,
-    identified_peak,
+    identified_peaks,
     low_coherence_bands,
-    resonance_bands,
     tfestimate,
 )
 from ..analysis.time_domain import impulse_metrics, step_metrics
@@ -217,17 +216,12 @@ def _identify(sweep, samples: Samples, phi, plant, next_event_s):
         bw = identified_bandwidth(est)
         out['bandwidth_hz'] = bw if math.isfinite(bw) else None
     else:
-        peaks = []
-        for band in resonance_bands(plant):
-            try:
-                pk = identified_peak(est, band)
-            except ValueError:  # the window is too short to resolve the band
-                continue
-            peaks.append(
-                {'band_hz': list(band), 'frequency_hz': pk.frequency_hz,
-                 'magnitude_db': pk.magnitude_db, 'coherence': pk.coherence, 'valid': pk.valid}
-            )
-        out['resonance_peaks'] = peaks
+        # a band the window is too short to resolve is left out
+        out['resonance_peaks'] = [
+            {'band_hz': list(band), 'frequency_hz': pk.frequency_hz,
+             'magnitude_db': pk.magnitude_db, 'coherence': pk.coherence, 'valid': pk.valid}
+            for band, pk in identified_peaks(est, plant, skip_unresolved=True)
+        ]
     return out
 
 
