@@ -15,8 +15,8 @@ from pathlib import Path
 
 ROOT = Path(__file__).resolve().parent.parent
 TIERS = [
-    ['errors', 'files', 'topics', 'estimation', 'units'],  # the bottom: no flexbalance imports
-    ['model', 'imu'],
+    ['errors', 'files', 'topics', 'units'],  # the bottom: no flexbalance imports
+    ['model', 'imu', 'estimation'],
     ['safety', 'schemes'],
     ['simulation'],
     ['analysis'],

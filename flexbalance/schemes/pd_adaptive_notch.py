@@ -68,7 +68,7 @@ from .fields import damping_ratios, derivative_gain, filter_frequencies, proport
 from .modal_filters import rigid_factor
 from .pd_notch import NOTCH_OMEGA, PdNotch, PdNotchDafParameters
 from ..estimation.modal_probe import ModalProbeTracker
-from ..estimation.probe import ProbeSettings
+from ..estimation.probe import probe_param, ProbeSettings
 from ..units import param
 
 
@@ -134,27 +134,17 @@ class PdAdaptiveNotchParameters(PdNotchDafParameters):
     damping_notch_damping: float = param(
         0.25, '1', 'D of the notches at the other modes in a damping path', 0.01, 2.0
     )
-    max_retune_rate: float = param(
-        0.3, '1/s', 'largest relative change of the estimates per second', 0.01, 5.0
-    )
+    max_retune_rate: float = probe_param('max_rate', 0.01, 5.0)
     retune_tolerance: float = param(
         0.005, '1', 'relative frequency change that triggers a retune', 1e-5, 0.1
     )
     confirm_time: float = param(
         25.0, 's', 'a mode not confident by then (from the start) is unconfirmed', 0.0, 1e4
     )
-    probe_rms: float = param(
-        4.0, 'N·m', 'RMS of the identification probe torque (0: no probe, no estimates)', 0.0, 50.0
-    )
-    estimator_averaging: float = param(
-        0.1, '1', 'weight of a new frame in the averaged response', 0.001, 1.0
-    )
-    estimator_sigma: float = param(
-        0.006, '1', 'largest relative 1-σ uncertainty of a confident estimate', 1e-4, 0.1
-    )
-    estimator_detection: float = param(
-        25.0, '1', 'χ² a confident mode must explain in the fit', 1.0, 1e4
-    )
+    probe_rms: float = probe_param('probe_rms', 0.0, 50.0)
+    estimator_averaging: float = probe_param('averaging', 0.001, 1.0)
+    estimator_sigma: float = probe_param('sigma_confident', 1e-4, 0.1)
+    estimator_detection: float = probe_param('detection', 1.0, 1e4)
 
     def check(self):
         super().check()
