@@ -5,7 +5,8 @@ A *unit* is a top-level module or subpackage of flexbalance.  The layer order is
 and only here, as tiers, lowest first.  A unit imports only from lower tiers; units of one
 tier are independent of each other (no import between tier-mates), so a tier is a set of
 units that could be built in any order.  The longest chain of imports between units is
-bounded, so the stack stays as short as the design, and so is the number of tiers.
+bounded, so the stack stays as short as the design, and so is the number of tiers; modules,
+functions and node files are short enough to read whole.
 """
 
 import ast
@@ -118,3 +119,33 @@ def test_every_node_module_is_short():
         if (n := len(p.read_text().splitlines())) > MAX_NODE_LINES
     }
     assert long == {}, f'over {MAX_NODE_LINES} lines: move policy into flexbalance/runtime/'
+
+
+MAX_FILE_LINES = 600  # a module one reads whole
+MAX_FUNCTION_LINES = 80  # a function's code, from its first statement after the docstring
+
+
+def _code_lines(function):
+    body = function.body
+    first = body[0]
+    documented = (
+        isinstance(first, ast.Expr) and isinstance(first.value, ast.Constant)
+        and isinstance(first.value.value, str)
+    )
+    start = (body[1].lineno if len(body) > 1 else first.end_lineno) if documented else first.lineno
+    return function.end_lineno - start + 1
+
+
+def test_every_module_and_function_is_short():
+    long = []
+    for path in sorted((ROOT / 'flexbalance').rglob('*.py')):
+        text = path.read_text()
+        name = path.relative_to(ROOT)
+        if len(text.splitlines()) > MAX_FILE_LINES:
+            long.append(f'{name}: {len(text.splitlines())} lines')
+        for node in ast.walk(ast.parse(text)):
+            if isinstance(node, (ast.FunctionDef, ast.AsyncFunctionDef)):
+                if (n := _code_lines(node)) > MAX_FUNCTION_LINES:
+                    long.append(f'{name}: {node.name}, {n} lines of code')
+    limits = f'{MAX_FILE_LINES} lines a module, {MAX_FUNCTION_LINES} a function'
+    assert long == [], f'over {limits}:\n' + '\n'.join(long)
