@@ -62,7 +62,7 @@ class ProbeSettings:
         'become confident', **_COUNT
     )
     damping: float = param(
-        0.015, '1', 'modal damping ratio of the pole grid (the structure\'s, nominal)', 0.0, 0.5,
+        0.015, '1', "modal damping ratio of the pole grid (the structure's, nominal)", 0.0, 0.5,
         exclusive_minimum=True, exclusive_maximum=True,
     )
     max_deviation: float = param(
@@ -85,7 +85,7 @@ class ProbeSettings:
     refine_step: float = param(
         0.002, '1', 'relative step of the refinement grid', 0.0, exclusive_minimum=True
     )
-    detection: float = param(25.0, '1', 'ΔJ (χ²) a confident mode\'s pole explains', 0.0)
+    detection: float = param(25.0, '1', "ΔJ (χ²) a confident mode's pole explains", 0.0)
     sigma_confident: float = param(
         0.006, '1', 'largest relative 1-σ frequency uncertainty of a confident mode', 0.0,
         exclusive_minimum=True,

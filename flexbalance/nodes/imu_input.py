@@ -4,9 +4,10 @@ The controller's IMU-input parameters: sample rate, driver conventions, tilt est
 Declared from the ``param()`` fields of :class:`DesignInput` (the design rate, and ``g`` and
 ``l`` with the design plant's values as defaults), the decoder's
 :class:`~flexbalance.imu.decoder.DecoderConfig` and the estimator's
-:class:`~flexbalance.imu.tilt.TiltSettings`; :func:`imu_input_from_node` turns the values into the core objects the controller node
-passes on: the plant designed at ``sample_rate``, the :class:`~flexbalance.imu.decoder.ImuDecoder`
-settings and the tilt estimator (the stamp policy is declared with the safety settings).
+:class:`~flexbalance.imu.tilt.TiltSettings`; :func:`imu_input_from_node` turns the values into
+the core objects the controller node passes on: the plant designed at ``sample_rate``, the
+:class:`~flexbalance.imu.decoder.ImuDecoder` settings and the tilt estimator (the stamp policy
+is declared with the safety settings).
 docs/NODES.md ("Connecting a real IMU") has the table of driver conventions → parameters.
 """
 
@@ -16,7 +17,7 @@ from dataclasses import dataclass
 from typing import Callable, Optional
 
 from .ros_params import dataclass_declarations, dataclass_from_node
-from ..imu.decoder import DecoderConfig, decoder_prefix
+from ..imu.decoder import decoder_prefix, DecoderConfig
 from ..imu.frames import ImuFrameError
 from ..imu.tilt import TiltEstimator, TiltSettings
 from ..model.parameters import ParameterError, PlantParameters
@@ -35,7 +36,11 @@ class DesignInput:
         1000.0,
     )
     gravity: float = param(
-        PlantParameters.gravity, 'm/s²', 'g used to remove gravity from the specific force', 0.0, 100.0
+        PlantParameters.gravity,
+        'm/s²',
+        'g used to remove gravity from the specific force',
+        0.0,
+        100.0,
     )
     length: float = param(
         PlantParameters.length,

@@ -2,8 +2,8 @@
 Parameters of the ``plant`` node besides the physical ones: the node's own and ``faults.*``.
 
 Declared read-only (set at start) from their dataclasses (:class:`PlantNodeSettings`,
-:class:`~flexbalance.simulation.fault_injection.FaultConfig`, :class:`FaultSeed`), which state each one's unit,
-range and description.  The physical parameters are
+:class:`~flexbalance.simulation.fault_injection.FaultConfig`, :class:`FaultSeed`), which
+state each one's unit, range and description.  The physical parameters are
 :func:`flexbalance.nodes.ros_params.declare_plant_parameters`.
 """
 
