@@ -9,20 +9,27 @@ Joint robustness over the plant box (flexbalance.tuning.joint), against independ
 * the worst-case search finds an unstable plant for a PD gain set that a dense 1-D sweep of one
   parameter (``closed_loop``) shows to have one inside the box, and the plant it returns is
   unstable by ``closed_loop``;
-* the parametric margin of a one-parameter box agrees with a dense scan of that parameter.
+* the parametric margin of a one-parameter box agrees with a dense scan of that parameter;
+* the box's models built from the group factors equal, to the bit, those of the validated
+  parameter sets (``linear_model``, ``resonance_bands``), and so do the measures.
 """
 
 import math
 
 import control
 from flexbalance.analysis.closed_loop import closed_loop, discrete_plant
+from flexbalance.analysis.frequency_response import resonance_bands
 from flexbalance.analysis.robustness import plant_variants
+from flexbalance.model.linear import linear_model
 from flexbalance.model.parameters import nominal_parameters
 from flexbalance.schemes import make_scheme
+from flexbalance.tuning.box_models import box_models
 from flexbalance.tuning.joint import (
     Box,
+    box_measures,
     corners,
     discrete_plants,
+    factor_measures,
     GROUPS,
     joint_monte_carlo,
     joint_variants,
@@ -179,3 +186,26 @@ def test_batched_discretisation_equals_the_per_plant_one():
     for v, plant in enumerate(plants):
         for got, expected in zip(batch, discrete_plant(plant)):
             np.testing.assert_allclose(got[v], expected, rtol=1e-10, atol=1e-14)
+
+
+def test_box_models_from_factors_equal_the_validated_plants_models_to_the_bit():
+    # the box's fast path against the reference one: each scaled, validated parameter set
+    # through linear_model and resonance_bands, over draws reaching factors 1 ± 0.5
+    factors = 1.0 + 0.5 * np.random.default_rng(7).uniform(-1.0, 1.0, (300, len(GROUPS)))
+    A, B, C, D, bands = box_models(PLANT, factors)
+    for v, k in enumerate(factors):
+        plant = scaled_plant(PLANT, k)
+        model = linear_model(plant)
+        for got, expected in ((A, model.A), (B, model.B), (C, model.C), (D, model.D),
+                              (bands, np.array(resonance_bands(plant)))):
+            np.testing.assert_array_equal(got[v], expected)
+
+
+def test_box_measures_from_factors_equal_those_from_the_plants():
+    scheme = make_scheme('pd_notch', PLANT)
+    factors = 1.0 + 0.2 * corners(len(GROUPS))[::9]
+    plants = [scaled_plant(PLANT, k) for k in factors]
+    fast = factor_measures(scheme.linear_form(), PLANT, factors)
+    reference = box_measures(scheme.linear_form(), plants)
+    for key, values in reference.items():
+        np.testing.assert_array_equal(fast[key], values, err_msg=key)

@@ -39,13 +39,9 @@ from typing import Dict, List, Optional
 
 import numpy as np
 
-from scipy.linalg import expm
-
-from .linear_evaluation import disk_margins, FastSettings, Modal, resonance_peaks
-from ..analysis.closed_loop import assemble
-from ..analysis.frequency_response import resonance_bands
+from .box_models import box_measures, discrete_plants, factor_measures, PEAK_MEASURES
+from .linear_evaluation import FastSettings
 from ..analysis.robustness import NOMINAL, VARIATION
-from ..model.linear import linear_model
 from ..model.parameters import PlantParameters
 
 GROUPS = ('frequencies', 'first_pair', 'damping', 'length', 'inertia', 'mass', 'actuator')
@@ -53,8 +49,6 @@ SPEC_GROUPS = GROUPS[:5]  # the five groups of report §5's one-at-a-time varian
 MARGIN_GOAL = 0.3  # disk margin α every plant of the box keeps (the goal of tune_goals.yaml)
 SCALE_GOAL = 1.25  # parametric margin a default should reach (docs/TUNING.md)
 SCALE_MAX = 2.5  # largest box scale the margin bisection tries (factors 1 ± 0.5 at V = 0.2)
-PEAK_MEASURES = ('resonance_peak_1_db', 'resonance_peak_2_db', 'resonance_peak_3_db')
-_BATCH = 256  # plants per vectorised evaluation (bounds the memory of the (V, F, N) arrays)
 
 
 def _scale_first(values, factor):
@@ -109,77 +103,6 @@ def joint_variants(nominal: PlantParameters, n: int, variation: float = VARIATIO
         k[columns] = 1.0 + variation * x
         out[f'joint{i + 1}'] = scaled_plant(nominal, k)
     return out
-
-
-def discrete_plants(plants):
-    """
-    ZOH models of many plants at once: ``(A_d, b_u, b_d, C, d_y)`` with a leading plant axis.
-
-    As :func:`~flexbalance.analysis.closed_loop.discrete_plant` per plant, with one stacked
-    matrix exponential (Van Loan) for all of them.
-    """
-    dts = {p.sample_period for p in plants}
-    if len(dts) != 1:
-        raise ValueError(f'plants: all need the same sample period, got {sorted(dts)}')
-    dt = dts.pop()
-    models = [linear_model(p) for p in plants]
-    A = np.stack([m.A for m in models])
-    B = np.stack([m.B for m in models])
-    n, k = A.shape[-1], B.shape[-1]
-    M = np.zeros((len(models), n + k, n + k))
-    M[:, :n, :n] = A * dt
-    M[:, :n, n:] = B * dt
-    E = expm(M)
-    return (E[:, :n, :n], E[:, :n, n], E[:, :n, n + 1], np.stack([m.C for m in models]),
-            np.stack([m.D[:, 1] for m in models]))
-
-
-def box_measures(controller, plants, settings: FastSettings = FastSettings(), peaks=True):
-    """
-    Spectral radius, disk margin and ``|G_d|`` peaks of one linear controller on many plants.
-
-    Parameters
-    ----------
-    controller : tuple
-        :meth:`Scheme.linear_form` of the scheme (designed for the nominal plant).
-    plants : sequence of PlantParameters
-        The plants, all with the same sample period.
-    settings : FastSettings
-        Grid resolution of the peaks and of the disk margin.
-    peaks : bool
-        Also the peaks (else NaN: the search's merit needs only ρ and α).
-
-    Returns
-    -------
-    dict measure → ndarray (len(plants),); NaN (peaks, margin) where the loop is unstable.
-
-    """
-    names = ('spectral_radius', 'disk_margin') + PEAK_MEASURES
-    parts = []
-    for start in range(0, len(plants), _BATCH):
-        chunk = list(plants[start:start + _BATCH])
-        matrices = discrete_plants(chunk)
-        bands = np.array([resonance_bands(p) for p in chunk])
-        A, B, C, D = assemble(matrices, controller)
-        b_w = np.zeros(A.shape[:2])
-        b_w[:, :9] = matrices[1]  # added to u at the plant input
-        dt = chunk[0].sample_period
-        modal = Modal(A, B, C, D, dt, b_w, bands[:, 0].mean(axis=1))
-        V = len(chunk)
-        out = {k: np.full(V, math.nan) for k in names}
-        out['spectral_radius'] = modal.spectral_radius
-        stable = modal.stable
-        if np.any(stable):
-            # the modal sums of the unstable loops are finite but meaningless: masked below
-            alpha, _, _ = disk_margins(modal, bands, settings.margin_grid)
-            out['disk_margin'] = np.where(stable, alpha, math.nan)
-            if peaks:
-                peaks_db, _ = resonance_peaks(modal, bands, settings.peak_grid,
-                                              settings.peak_refinements)
-                for i, key in enumerate(PEAK_MEASURES):
-                    out[key] = np.where(stable, peaks_db[:, i], math.nan)
-        parts.append(out)
-    return {k: np.concatenate([p[k] for p in parts]) for k in names}
 
 
 def merit(measures) -> np.ndarray:
@@ -254,9 +177,9 @@ class Box:
 
     def measures(self, unit, scale: float = 1.0, peaks=True) -> Dict[str, np.ndarray]:
         """:func:`box_measures` of the plants at the unit points ``unit`` ``(n, groups)``."""
-        plants = self.plants(unit, scale)
-        self.evaluations += len(plants)
-        return box_measures(self.controller, plants, self.settings, peaks)
+        factors = self.factors(unit, scale)
+        self.evaluations += len(factors)
+        return factor_measures(self.controller, self.nominal, factors, self.settings, peaks)
 
     def merit(self, unit, scale: float = 1.0) -> np.ndarray:
         """Return the robustness merit of the plants at the unit points ``unit``."""
@@ -591,6 +514,7 @@ def preset_robustness(name: str, preset: Optional[str] = None,
 
 
 __all__ = ['Box', 'GROUPS', 'MARGIN_GOAL', 'Margin', 'MonteCarlo', 'SCALE_GOAL', 'SPEC_GROUPS',
-           'WorstCase', 'box_measures', 'corners', 'discrete_plants', 'joint_monte_carlo',
-           'joint_variants', 'merit', 'parametric_margin', 'preset_robustness',
-           'robustness_summary', 'scaled_plant', 'unit_draws', 'worst_case_search']
+           'WorstCase', 'box_measures', 'corners', 'discrete_plants', 'factor_measures',
+           'joint_monte_carlo', 'joint_variants', 'merit', 'parametric_margin',
+           'preset_robustness', 'robustness_summary', 'scaled_plant', 'unit_draws',
+           'worst_case_search']

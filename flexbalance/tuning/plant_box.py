@@ -30,7 +30,7 @@ from typing import Dict, List, Mapping, Optional, Tuple
 
 import numpy as np
 
-from .joint import Box, corners, unit_draws
+from .joint import Box, box_measures, corners, unit_draws
 from ..analysis.robustness import NOMINAL
 from ..model.parameters import PlantParameters
 
@@ -252,6 +252,12 @@ class IntervalBox(Box):
 
     def vertices(self) -> np.ndarray:
         return self.plant_box.vertices()
+
+    def measures(self, unit, scale: float = 1.0, peaks=True) -> Dict[str, np.ndarray]:
+        """:func:`box_measures` of the plants at the unit points (not group factors here)."""
+        plants = self.plants(unit, scale)
+        self.evaluations += len(plants)
+        return box_measures(self.controller, plants, self.settings, peaks)
 
     def check_scale(self, scale_max: float) -> None:
         """Every scale is physical here (the geometric map keeps each entry positive)."""
