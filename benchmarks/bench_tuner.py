@@ -7,11 +7,16 @@ Cost of the tuner: one candidate on the 11 plants (fast linear evaluation), and 
    Goal: ≤ 20 ms.
 2. With ``--runs``: ``flexbalance tune SCHEME --fast`` and the full run for each scheme, wall
    time (goals ≤ 20 s and ≤ 120 s) and the result (worst first peak, preset → tuned).
+3. With ``--box``: one plant of the joint box (the worst-case search's call) and a batch of 256
+   (the Monte Carlo's), measured through validated parameter sets (``box_measures``) and from
+   the group factors (``factor_measures``, what the box uses), side by side in one run (CPU
+   per plant, the two results compared); then the joint robustness of each scheme's default
+   (``preset_robustness``, CPU).
 
 The machine is shared: the load average is printed with the figures.
 
 Run:  PYTHONPATH=. .venv/bin/python benchmarks/bench_tuner.py [--candidates N] [--runs]
-      [--fast-only] [--schemes a,b] [--out DIR]
+      [--fast-only] [--box] [--schemes a,b] [--out DIR]
 """
 
 from __future__ import annotations
@@ -22,9 +27,11 @@ import tempfile
 import time
 
 from flexbalance.model import nominal_parameters
-from flexbalance.schemes import scheme_class
+from flexbalance.schemes import make_scheme, scheme_class
 from flexbalance.tuning import ParameterSpace, PlantSet, tune_to_directory, variant_set
 from flexbalance.tuning.evaluator import LinearEvaluator
+from flexbalance.tuning.joint import (Box, box_measures, factor_measures, preset_robustness,
+                                      unit_draws)
 import numpy as np
 from threadpoolctl import threadpool_limits
 
@@ -61,15 +68,54 @@ def time_candidates(name, plants, n, seed=0):
     return np.array(out)
 
 
+def time_box(name, repeats=(200, 3)):
+    """CPU ms per plant, parameter sets → factors, for one plant and 256; equal results."""
+    plant = nominal_parameters()
+    box = Box(make_scheme(name, plant), plant)
+    out = []
+    for n, reps in zip((1, 256), repeats):
+        unit = unit_draws(n, box.dimension, 1)
+        factors = box.factors(unit)
+        times = np.zeros(2)
+        for r in range(reps + 1):  # the first round warms the caches, untimed
+            c0 = time.process_time()
+            slow = box_measures(box.controller, box.plants(unit), box.settings, False)
+            c1 = time.process_time()
+            fast = factor_measures(box.controller, plant, factors, box.settings, False)
+            if r:
+                times += (c1 - c0, time.process_time() - c1)
+        equal = all(np.array_equal(slow[k], fast[k], equal_nan=True) for k in slow)
+        out.append((n, 1e3 * times / (reps * n), equal))
+    return out
+
+
+def box_report(names):
+    """Print :func:`time_box` and the joint robustness CPU time of each scheme."""
+    print(f'\nthe joint box, CPU ms per plant: parameter sets → factors; load average {load()}')
+    for name in names:
+        for n, (slow, fast), equal in time_box(name):
+            print(f'{name:22s} {n:4d} plant(s) {slow:7.3f} → {fast:7.3f} ms ({slow / fast:.2f}×)'
+                  f'{"" if equal else "  RESULTS DIFFER"}', flush=True)
+        c0 = time.process_time()
+        preset_robustness(name)
+        print(f'{name:22s} joint robustness {time.process_time() - c0:6.2f} s CPU', flush=True)
+    print(f'load average {load()}')
+
+
 def main(argv=None):
     parser = argparse.ArgumentParser(description=__doc__.split('\n\n')[0])
     parser.add_argument('--candidates', type=int, default=200)
     parser.add_argument('--runs', action='store_true', help='also time whole tune runs')
     parser.add_argument('--fast-only', action='store_true', help='with --runs: only --fast')
+    parser.add_argument('--box', action='store_true', help='only the joint box (item 3)')
     parser.add_argument('--schemes', default=','.join(SCHEMES))
     parser.add_argument('--out', default=None, help='keep the run outputs here')
     args = parser.parse_args(argv)
     names = [s for s in args.schemes.split(',') if s]
+    if args.box:
+        with threadpool_limits(limits=1, user_api='blas'):
+            box_report(names)
+        return 0
     plants = PlantSet.from_mapping(variant_set('spec', nominal_parameters()))
     print(f'one candidate on {len(plants)} plants (goal ≤ {GOAL_CANDIDATE_MS:g} ms); '
           f'load average {load()}')
