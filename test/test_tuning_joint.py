@@ -20,6 +20,7 @@ import control
 from flexbalance.analysis.closed_loop import closed_loop, discrete_plant
 from flexbalance.analysis.frequency_response import resonance_bands
 from flexbalance.analysis.robustness import plant_variants
+from flexbalance.errors import ParameterError
 from flexbalance.model.linear import linear_model
 from flexbalance.model.parameters import nominal_parameters
 from flexbalance.schemes import make_scheme
@@ -209,3 +210,14 @@ def test_box_measures_from_factors_equal_those_from_the_plants():
     reference = box_measures(scheme.linear_form(), plants)
     for key, values in reference.items():
         np.testing.assert_array_equal(fast[key], values, err_msg=key)
+
+
+def test_a_box_plant_outside_the_physical_range_raises_the_parameter_error():
+    # dampings of 0.8 scaled by 1.4 leave [0, 1): the parameter set's own error, not NaN
+    damped = PLANT.replace(resonance_damping=(0.8,) * 3, antiresonance_damping=(0.8,) * 3)
+    box = Box(make_scheme('pd_plus', damped), damped)
+    unit = np.zeros((2, len(GROUPS)))
+    unit[1, GROUPS.index('damping')] = 1.0
+    with pytest.raises(ParameterError, match='damping'):
+        box.measures(unit, scale=2.0)
+    assert np.all(box.measures(unit[:1], scale=2.0)['spectral_radius'] > 0.0)

@@ -45,16 +45,51 @@ def _scaled_groups(nominal: PlantParameters, k):
     anti[:, 0] = anti[:, 0] * k[:, 1]
     damping = np.asarray(nominal.resonance_damping, dtype=float)[None, :] * k[:, 2:3]
     anti_damping = np.asarray(nominal.antiresonance_damping, dtype=float)[None, :] * k[:, 2:3]
+    fields = {
+        'resonance_freqs_hz': freqs,
+        'antiresonance_freqs_hz': anti,
+        'resonance_damping': damping,
+        'antiresonance_damping': anti_damping,
+        'length': nominal.length * k[:, 3],
+        'inertia_cog': nominal.inertia_cog * k[:, 4],
+        'mass': nominal.mass * k[:, 5],
+        'actuator_time_constant': nominal.actuator_time_constant * k[:, 6],
+    }
+    _check_physical(nominal, fields)
     return {
         'omega_p': natural_frequency(freqs, damping),
         'omega_z': natural_frequency(anti, anti_damping),
         'damping_p': damping,
         'damping_z': anti_damping,
-        'length': nominal.length * k[:, 3],
-        'inertia_cog': nominal.inertia_cog * k[:, 4],
-        'mass': nominal.mass * k[:, 5],
-        'actuator': nominal.actuator_time_constant * k[:, 6],
+        'length': fields['length'],
+        'inertia_cog': fields['inertia_cog'],
+        'mass': fields['mass'],
+        'actuator': fields['actuator_time_constant'],
     }
+
+
+def _check_physical(nominal: PlantParameters, fields):
+    """
+    Raise the parameter set's own error for the first plant outside the physical range.
+
+    A cheap test over all plants (positive values, dampings below 1, each resonance below its
+    anti-resonance below the Nyquist frequency) flags the candidates; the validated parameter
+    set of a flagged plant raises :class:`~flexbalance.errors.ParameterError` as the reference
+    path would.
+    """
+    def all_of(condition):
+        return np.all(condition.reshape(len(condition), -1), axis=1)
+
+    ok = np.ones(len(fields['length']), dtype=bool)
+    for value in fields.values():
+        ok &= all_of(np.isfinite(value) & (value > 0.0))
+    for key in ('resonance_damping', 'antiresonance_damping'):
+        ok &= all_of(fields[key] < 1.0)
+    anti = fields['antiresonance_freqs_hz']
+    ok &= all_of(fields['resonance_freqs_hz'] < anti) & all_of(anti < 0.5 / nominal.sample_period)
+    for v in np.nonzero(~ok)[0]:
+        nominal.replace(**{key: tuple(value[v].tolist()) if value.ndim > 1 else float(value[v])
+                           for key, value in fields.items()})
 
 
 def _structures(g):
