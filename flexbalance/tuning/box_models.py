@@ -8,8 +8,9 @@ validated parameter sets: the same arithmetic, operation by operation, on arrays
 plant axis (so the same numbers, to the bit).  The few vector products of the structure stay
 per plant, as the reference computes them (a stacked product may sum in another order).
 
-The box's factors keep every plant physical (the box checks its scale), so the validation the
-parameter sets would repeat per plant is the nominal plant's.  The reference squares scalars
+A plant the factors take outside the physical range (the box checks its scale, but a nominal
+plant near a limit can still leave it) raises the parameter set's own error, as the reference
+path does (:func:`_check_physical`).  The reference squares scalars
 with ``**`` (the C library's ``pow``, which is not always the correctly rounded ``x·x`` of an
 array's ``**``), so :func:`_squared` does too.
 """
@@ -195,7 +196,7 @@ def discrete_models(A, B, C, D, dt):
     M[:, :n, :n] = A * dt
     M[:, :n, n:] = B * dt
     E = expm(M)
-    return E[:, :n, :n], E[:, :n, n], E[:, :n, n + 1], C, D[:, :, 1]
+    return E[:, :n, :n], E[:, :n, n], E[:, :n, n + 1], C, np.ascontiguousarray(D[:, :, 1])
 
 
 def discrete_plants(plants):
