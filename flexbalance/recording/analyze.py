@@ -275,6 +275,15 @@ def _rates_and_latency(run, samples: Samples):
     return rates, latency
 
 
+def _mounting_record(mounting) -> dict:
+    """Return the mounting the bag was decoded with, as ``analysis.json`` records it."""
+    return {
+        'axis': mounting.axis, 'sign': mounting.sign, 'up_axis': mounting.up_axis,
+        'remove_gravity': mounting.remove_gravity, 'length_m': mounting.length,
+        'gravity_m_s2': mounting.gravity,
+    }
+
+
 def analyze_bag(path, options: AnalysisOptions = AnalysisOptions()):
     """
     Analyse the run in the bag at ``path``.
@@ -312,14 +321,13 @@ def analyze_bag(path, options: AnalysisOptions = AnalysisOptions()):
         events = _given_events(
             options.events, samples, options, has['reference'], has['disturbance']
         )
-    records = []
-    for ev, (a, b) in zip(events, _windows(samples.t, events)):
-        records.append(
-            measure_event(
-                ev, samples.t[a:b], phi[a:b], samples.u[a:b], plant.torque_max,
-                has['command'], samples.gaps,
-            )
+    records = [
+        measure_event(
+            ev, samples.t[a:b], phi[a:b], samples.u[a:b], plant.torque_max, has['command'],
+            samples.gaps,
         )
+        for ev, (a, b) in zip(events, _windows(samples.t, events))
+    ]
     identification = []
     for sw in found.sweeps:
         nxt = min((e.time_s for e in events if e.time_s > sw.end_s), default=math.inf)
@@ -331,9 +339,7 @@ def analyze_bag(path, options: AnalysisOptions = AnalysisOptions()):
         'topics': {n: {'type': t, 'messages': c} for n, (t, c) in sorted(run.topics.items())},
         'used_topics': run.used,
         'plane': options.plane,
-        'mounting': {'axis': mounting.axis, 'sign': mounting.sign, 'up_axis': mounting.up_axis,
-                     'remove_gravity': mounting.remove_gravity, 'length_m': mounting.length,
-                     'gravity_m_s2': mounting.gravity},
+        'mounting': _mounting_record(mounting),
         'signal': signal,
         'samples': int(len(samples.t)),
         'duration_s': float(samples.t[-1]) if len(samples.t) else 0.0,

@@ -89,6 +89,20 @@ def scheme_rows(schemes: Optional[Iterable[str]] = None) -> List[Tuple[str, Opti
 
 
 # ---- the report -------------------------------------------------------------------------------
+def _draw_figures(evaluated, adaptive, out_dir, bar, workers) -> list:
+    """Draw the report's figures (the adaptive comparison's too); return what was written."""
+    if adaptive is not None:
+        robustness_figure(adaptive, out_dir / ADAPTIVE_FIGURE)
+    bar.update(0.93, 'figures', force=True)
+    return write_figures(
+        evaluated,
+        out_dir,
+        FIGURES,
+        lambda k, n: bar.update(0.93 + 0.06 * k / n, f'figures {k}/{n}', force=True),
+        workers=workers,
+    )
+
+
 def build_report(
     out_dir,
     schemes: Optional[Sequence[str]] = None,
@@ -157,16 +171,7 @@ def build_report(
     # the adaptive scheme against the fixed notch and the best fixed scheme on the frequency
     # variants, from the rows above (the same adapted figures as the main table)
     adaptive = adaptive_comparison({r['label']: r for r in evaluated if 'error' not in r})
-    if adaptive is not None:
-        robustness_figure(adaptive, out_dir / ADAPTIVE_FIGURE)
-    bar.update(0.93, 'figures', force=True)
-    written = write_figures(
-        evaluated,
-        out_dir,
-        FIGURES,
-        lambda k, n: bar.update(0.93 + 0.06 * k / n, f'figures {k}/{n}', force=True),
-        workers=workers,
-    )
+    written = _draw_figures(evaluated, adaptive, out_dir, bar, workers)
     results = _results(evaluated, settings, seed, t_eval, written, adaptive)
     _add_tuning_results(results, out_dir)
     results['meta']['wall_time_s'] = time.perf_counter() - t0

@@ -93,6 +93,20 @@ def with_ideal_sensor(params: PlantParameters) -> PlantParameters:
     return params.replace(imu=ImuParameters(imu.noise_variance, imu.quantisation, ideal=True))
 
 
+def _candidates(params, scheme):
+    """Return ``(params, scheme)`` with one scheme per variant made one :class:`SchemeSet`."""
+    if not isinstance(scheme, (list, tuple)):
+        return params, scheme
+    scheme = SchemeSet(scheme)
+    if isinstance(params, PlantParameters):
+        params = [params] * len(scheme.members)
+    if len(params) != len(scheme.members):
+        raise ValueError(
+            f'scheme: {len(scheme.members)} schemes for {len(params)} plant variants'
+        )
+    return params, scheme
+
+
 def simulate(
     params: ParamsLike,
     scheme,
@@ -149,14 +163,7 @@ def simulate(
         n_samples = scenario.n_samples if n_samples is None else n_samples
     if n_samples is None:
         raise ValueError('simulate: give a scenario or n_samples')
-    if isinstance(scheme, (list, tuple)):
-        scheme = SchemeSet(scheme)
-        if isinstance(params, PlantParameters):
-            params = [params] * len(scheme.members)
-        if len(params) != len(scheme.members):
-            raise ValueError(
-                f'scheme: {len(scheme.members)} schemes for {len(params)} plant variants'
-            )
+    params, scheme = _candidates(params, scheme)
     if ideal_sensor:
         params = (
             with_ideal_sensor(params)
