@@ -122,18 +122,11 @@ def test_every_node_module_is_short():
 
 
 MAX_FILE_LINES = 600  # a module one reads whole
-MAX_FUNCTION_LINES = 80  # a function's code, from its first statement after the docstring
+MAX_FUNCTION_LINES = 80  # a function from its ``def`` line to its end, docstring included
 
 
-def _code_lines(function):
-    body = function.body
-    first = body[0]
-    documented = (
-        isinstance(first, ast.Expr) and isinstance(first.value, ast.Constant)
-        and isinstance(first.value.value, str)
-    )
-    start = (body[1].lineno if len(body) > 1 else first.end_lineno) if documented else first.lineno
-    return function.end_lineno - start + 1
+def _lines(function):
+    return function.end_lineno - function.lineno + 1
 
 
 def test_every_module_and_function_is_short():
@@ -145,7 +138,7 @@ def test_every_module_and_function_is_short():
             long.append(f'{name}: {len(text.splitlines())} lines')
         for node in ast.walk(ast.parse(text)):
             if isinstance(node, (ast.FunctionDef, ast.AsyncFunctionDef)):
-                if (n := _code_lines(node)) > MAX_FUNCTION_LINES:
-                    long.append(f'{name}: {node.name}, {n} lines of code')
+                if (n := _lines(node)) > MAX_FUNCTION_LINES:
+                    long.append(f'{name}: {node.name}, {n} lines')
     limits = f'{MAX_FILE_LINES} lines a module, {MAX_FUNCTION_LINES} a function'
     assert long == [], f'over {limits}:\n' + '\n'.join(long)
