@@ -10,6 +10,17 @@ padding), some by rclpy's own serializer, then mutated: truncated, bit-flipped, 
 frame id's length changed, a NUL put in or taken out, garbage or the DDS zero padding appended.
 The serialisers (:class:`SerializedCommand`, :class:`SerializedImu`) are checked the same way:
 their bytes deserialise to the message they stand for, or their construction refuses it.
+
+The fuzz's size is set by what it must cover, not by a count: what a reader does depends on the
+encapsulation, the frame id's length field against the bytes there are, where its NUL is, the
+padding before the float64 (the length modulo 8), where the payload ends and whether the frame
+id is the one the reader kept from the last message.  So every frame-id length 0..300 is built
+from each kind of text, here and by rclpy, and each such message is put through every kind of
+mutation (the mutations keep its frame id, the next message brings a new one); a message of
+each padding (lengths 0..15) is cut at every byte, which ends it inside or at the boundary of
+every field; then random messages and mutations for the combinations.  The million-message
+run of the same generator is a benchmark (``benchmarks/bench_message_fuzz.py``,
+docs/BENCHMARKS.md).
 """
 
 import gc
@@ -34,8 +45,10 @@ from geometry_msgs.msg import WrenchStamped  # noqa: E402
 from rclpy.serialization import deserialize_message, serialize_message  # noqa: E402
 from sensor_msgs.msg import Imu  # noqa: E402
 
-QUICK_CASES = 50_000  # per reader: ≥ 100 000 in all in the quick run
-SLOW_CASES = 500_000  # per reader: ≥ 1 000 000 in all
+RANDOM_CASES = 10_000  # per reader, after the systematic cases: for the combinations
+FRAME_ID_LENGTHS = range(301)  # every one is built, from each text kind, and mutated each way
+PADDINGS = range(16)  # frame-id lengths of every padding before the float64, twice
+MUTATIONS = range(10)  # the kinds of mutate()
 IMU_DOUBLES = 4 + 9 + 3 + 9 + 3 + 9  # sensor_msgs/Imu after its header
 WRENCH_DOUBLES = 6
 
@@ -70,10 +83,15 @@ class Pools:
         self.utf8 = ''.join(rng.choice(chars) for _ in range(12_000)).encode()
         self.binary = bytes(rng.choice(range(1, 256)) for _ in range(12_000))  # no NUL
 
-    def text(self, rng) -> bytes:
-        """Return the text of a frame id, no NUL: mostly 0..300 bytes, some up to 10 kB."""
-        n = rng.randrange(301) if rng.random() < 0.98 else rng.randrange(301, 10_001)
-        pool = rng.choice((self.ascii, self.ascii, self.utf8, self.binary))
+    def text(self, rng, n=None, pool=None) -> bytes:
+        """
+        Return the text of a frame id, no NUL, of ``n`` bytes from ``pool`` (random if None).
+
+        Random lengths are mostly 0..300 bytes, some up to 10 kB.
+        """
+        if n is None:
+            n = rng.randrange(301) if rng.random() < 0.98 else rng.randrange(301, 10_001)
+        pool = pool or rng.choice((self.ascii, self.ascii, self.utf8, self.binary))
         at = rng.randrange(len(pool) - n)
         return pool[at:at + n]
 
@@ -86,12 +104,19 @@ def random_doubles(rng, n) -> bytearray:
     return body
 
 
-def valid_message(rng, pools, n_doubles, msg_type) -> bytes:
-    """Return a well-formed serialised message with random fields (built here or by rclpy)."""
-    text = pools.text(rng)
+def valid_message(rng, pools, n_doubles, msg_type, text=None, by_rclpy=None) -> bytes:
+    """
+    Return a well-formed serialised message with random fields (built here or by rclpy).
+
+    ``text`` is the frame id's (random if None); ``by_rclpy`` says who serialises it (if None,
+    rclpy does for one in twenty whose text it can take).
+    """
+    text = pools.text(rng) if text is None else text
     sec, nanosec = rng.getrandbits(32) - 2**31, rng.getrandbits(32)
     body = random_doubles(rng, n_doubles)
-    if rng.random() < 0.05 and b'\xff' not in text and len(text) < 2000:
+    if by_rclpy is None:
+        by_rclpy = rng.random() < 0.05 and b'\xff' not in text and len(text) < 2000
+    if by_rclpy:
         msg = msg_type()  # rclpy's own serialisation: its padding bytes are its own
         msg.header.stamp = Time(sec=sec, nanosec=nanosec % 1_000_000_000)
         msg.header.frame_id = text.decode('utf-8', 'replace').replace('\ufffd', '?')
@@ -122,10 +147,10 @@ def valid_message(rng, pools, n_doubles, msg_type) -> bytes:
     return data
 
 
-def mutate(rng, data: bytes) -> bytes:
+def mutate(rng, data: bytes, kind=None) -> bytes:
     """Return ``data`` changed in one of the ways a hostile or broken publisher would."""
     data = bytearray(data)
-    kind = rng.randrange(10)
+    kind = rng.randrange(len(MUTATIONS)) if kind is None else kind
     if kind == 0 and data:  # truncated
         del data[rng.randrange(len(data)):]
     elif kind == 1 and data:  # bits flipped, mostly in the header
@@ -247,21 +272,58 @@ class Fuzz:
         assert min(self.undecodable, fast, self.cases - self.undecodable) > self.cases // 20
 
 
-def run_imu(seed, cases, monkeypatch):
+def systematic_messages(rng, pools, n_doubles, msg_type):
+    """
+    Yield the cases the fuzz must cover (the module's docstring): every frame-id length.
+
+    Each length from each kind of text (ASCII by rclpy and built here, other UTF-8, invalid
+    UTF-8), unchanged and through every mutation; a message of each padding cut at every byte.
+    """
+    kinds = ((pools.ascii, True), (pools.ascii, False), (pools.utf8, False),
+             (pools.binary, False))
+    for length in FRAME_ID_LENGTHS:
+        for pool, by_rclpy in kinds:
+            text = pools.text(rng, length, pool)
+            data = valid_message(rng, pools, n_doubles, msg_type, text, by_rclpy)
+            yield data
+            for kind in MUTATIONS:
+                yield mutate(rng, data, kind)
+    for length in PADDINGS:
+        data = valid_message(rng, pools, n_doubles, msg_type, pools.text(rng, length))
+        for end in range(len(data)):
+            yield data[:end]
+
+
+def random_messages(rng, pools, n_doubles, msg_type, cases):
+    """Yield at least ``cases`` random messages, each followed by 0..3 mutations of it."""
+    produced = 0
+    while produced < cases:
+        data = valid_message(rng, pools, n_doubles, msg_type)
+        yield data
+        produced += 1
+        for _ in range(rng.randint(0, 3)):  # drawn after the caller's draws for ``data``
+            yield mutate(rng, data)
+            produced += 1
+
+
+def run_imu(seed, random_cases, monkeypatch, systematic=True):
+    """Fuzz ImuReader: the systematic cases (if asked), then ``random_cases`` random ones."""
     rng = random.Random(seed)
     pools = Pools(rng)
     fuzz = Fuzz(monkeypatch)
     reader = ImuReader()
     readers = [(reader.sample, imu_expected, imu_same)]
-    while fuzz.cases < cases:
-        data = valid_message(rng, pools, IMU_DOUBLES, Imu)
+    if systematic:
+        for data in systematic_messages(rng, pools, IMU_DOUBLES, Imu):
+            fuzz.check(data, Imu, readers)
+    for data in random_messages(rng, pools, IMU_DOUBLES, Imu, random_cases):
         fuzz.check(data, Imu, readers)
-        for _ in range(rng.randint(0, 3)):
-            fuzz.check(mutate(rng, data), Imu, readers)
     fuzz.report(f'ImuReader, seed {seed}')
+    return fuzz
 
 
-def run_command(seed, cases, monkeypatch):
+def run_command(seed, random_cases, monkeypatch, systematic=True):
+    """Fuzz CommandReader of both planes: systematic cases on both, random ones on either."""
     rng = random.Random(seed)
     pools = Pools(rng)
     fuzz = Fuzz(monkeypatch)
@@ -269,26 +331,21 @@ def run_command(seed, cases, monkeypatch):
     for plane, axis in (('frontal', 'x'), ('sagittal', 'y')):
         readers.append((CommandReader(plane).read,
                         lambda msg, axis=axis: command_expected(msg, axis), command_same))
-    while fuzz.cases < cases:
-        data = valid_message(rng, pools, WRENCH_DOUBLES, WrenchStamped)
+    if systematic:
+        for data in systematic_messages(rng, pools, WRENCH_DOUBLES, WrenchStamped):
+            fuzz.check(data, WrenchStamped, readers)
+    for data in random_messages(rng, pools, WRENCH_DOUBLES, WrenchStamped, random_cases):
         fuzz.check(data, WrenchStamped, [rng.choice(readers)])
-        for _ in range(rng.randint(0, 3)):
-            fuzz.check(mutate(rng, data), WrenchStamped, [rng.choice(readers)])
     fuzz.report(f'CommandReader (either plane), seed {seed}')
+    return fuzz
 
 
 def test_imu_reader_equals_rclpy_on_fuzzed_bytes(monkeypatch):
-    run_imu(24, QUICK_CASES, monkeypatch)
+    run_imu(24, RANDOM_CASES, monkeypatch)
 
 
 def test_command_reader_equals_rclpy_on_fuzzed_bytes(monkeypatch):
-    run_command(24, QUICK_CASES, monkeypatch)
-
-
-@pytest.mark.slow
-def test_readers_equal_rclpy_on_a_million_fuzzed_messages(monkeypatch):
-    run_imu(2024, SLOW_CASES, monkeypatch)
-    run_command(2024, SLOW_CASES, monkeypatch)
+    run_command(24, RANDOM_CASES, monkeypatch)
 
 
 def test_known_hostile_payloads_read_as_rclpy_reads_them():
