@@ -28,12 +28,13 @@ export PIP_DISABLE_PIP_VERSION_CHECK := 1
 run: $(STAMP)
 	$(VENV)/bin/flexbalance demo --out $(OUT)
 
-# The whole suite in one process; TEST_WORKERS=2 spreads its modules over two (pytest-xdist; a
-# module's tests stay together, each module leases its own ROS domain), but then the real-time
-# tests share the cores with the other worker's numerics (docs/TESTING.md). pytest exit code 5
-# (no tests collected) fails like any other failure.
-TEST_WORKERS ?= 1
-PYTEST_WORKERS := $(if $(filter-out 1,$(TEST_WORKERS)),-n $(TEST_WORKERS) --dist loadfile)
+# The whole suite, spread over TEST_WORKERS processes (pytest-xdist, --dist loadgroup): a
+# module's tests stay together (each module leases its own ROS domain), the real-time modules
+# form one group that runs in one worker, the long groups start first (test/conftest.py,
+# docs/TESTING.md); TEST_WORKERS=1 runs it in one process. pytest exit code 5 (no tests
+# collected) fails like any other failure.
+TEST_WORKERS ?= 2
+PYTEST_WORKERS := $(if $(filter-out 1,$(TEST_WORKERS)),-n $(TEST_WORKERS) --dist loadgroup --no-loadscope-reorder)
 test: $(STAMP)
 	@$(VENV_PYTHON) -m pytest -q $(PYTEST_WORKERS); status=$$?; \
 	if [ $$status -eq 5 ]; then echo "make test: pytest collected no tests" >&2; fi; \

@@ -107,6 +107,46 @@ def ros_domain(request):
         os.environ['ROS_DOMAIN_ID'] = previous
 
 
+def pytest_collection_modifyitems(items):
+    """
+    Put the long groups (:data:`LONG_GROUPS`) first, so the last ones to start are short.
+
+    Under xdist the workers then end together; in one process only the order changes.  Within
+    a group the modules, and within a module the tests, keep their order.
+    """
+    first = {group: rank for rank, group in enumerate(LONG_GROUPS)}
+    order = {id(item): k for k, item in enumerate(items)}
+    items.sort(key=lambda item: (first.get(group_of(item.path.stem), len(first)),
+                                 order[id(item)]))
+
+
+def pytest_xdist_make_scheduler(config, log):
+    """
+    Give ``--dist loadgroup`` the suite's groups (:func:`group_of`); other modes: xdist's own.
+
+    Each module is a group of its own (its module-scoped fixtures are made once, its ROS domain
+    leased once, as with ``--dist loadfile``), except :data:`REAL_TIME_MODULES`, which form one
+    group: they run one after another in one worker, never beside each other.  The groups are
+    handed out in the collection's order (with ``--no-loadscope-reorder``: long ones first).
+    The groups are told by the scheduler, not by ``xdist_group`` marks: pytest-xdist 3.8 names
+    a marked test through an attribute pytest 9 no longer reads, so the marks group nothing.
+    """
+    if config.getvalue('dist') != 'loadgroup':
+        return None
+    from xdist.scheduler import LoadScopeScheduling
+
+    class SuiteGroups(LoadScopeScheduling):
+        def _split_scope(self, nodeid: str) -> str:
+            return group_of(Path(nodeid.split('::', 1)[0]).stem)
+
+    return SuiteGroups(config, log)
+
+
+def group_of(module: str) -> str:
+    """Return the group of the test module ``module`` (its file name without .py)."""
+    return REAL_TIME_GROUP if module in REAL_TIME_MODULES else module
+
+
 def _colcon_build(root: Path) -> Install:
     try:
         return deployed.colcon_build(REPO_ROOT, root, COLCON_BUILD_TIMEOUT_S)
@@ -116,3 +156,33 @@ def _colcon_build(root: Path) -> Install:
 
 # Module name → the domain id it was leased, for every module this session ran.
 MODULE_DOMAINS = {}
+
+# The modules whose assertions hold only if they get the cores when they ask: nodes running in
+# real time against the wall clock (watchdogs, deadman, late samples, stop times), processes
+# killed mid-write and watched, the busy-loop probe.  Under xdist they share one worker
+# (pytest_xdist_make_scheduler) and so never run beside each other; beside them runs one
+# worker of numerics and lockstep DDS tests, which do not depend on the timing.
+REAL_TIME_GROUP = 'real_time'
+REAL_TIME_MODULES = frozenset({
+    'test_deployed',
+    'test_deployed_deadman',
+    'test_host_interruptions',
+    'test_imu_publishers',
+    'test_nothing_lost',
+    'test_reliability_input_topics',
+    'test_reliability_inputs',
+    'test_runner',
+})
+# The groups that take longest, longest first (the suite's --durations, docs/TESTING.md).
+LONG_GROUPS = (
+    'test_identify_independent',
+    'test_plant_identification',
+    REAL_TIME_GROUP,
+    'test_driver_conformance',
+    'test_autotune',
+    'test_recording_node',
+    'test_identify_cli',
+    'test_trust_closed_loop',
+    'test_identify_scenario',
+    'test_flake8',
+)
