@@ -146,13 +146,15 @@ class DriverRig(Harness):
         return self.answers[stamp][-1]
 
 
-def run_stream(stream, duration=2.5, seed=4, hold=1.0):
+def run_stream(stream, duration=1.5, seed=4, hold=1.0):
     """
     Run the loop and return its record.
 
     ``hold`` s with the plant held at 2° (the robot supported while the
     controller starts, as docs/NODES.md asks: its commands are not applied, the tilt estimate
-    settles), then released for ``duration`` s.
+    settles), then released for ``duration`` s: long enough for the last 0.5 s to be settled
+    (the scheme's recovery from 2° is over within the first second at every stream rate),
+    short because every sample is a round trip over DDS.
     """
     rate = stream.get('rate', 1000.0)
     plant_p = NOMINAL.replace(sample_period=1.0 / rate)
