@@ -79,6 +79,11 @@ from .plant_model_fit import (  # noqa: F401
     structure_response,
     time_domain_fit,
 )
+from .plant_record import (  # noqa: F401  (IdentificationRefused: public here)
+    check_recording,
+    IdentificationRefused,
+    start_transient,
+)
 from .plant_time_domain import (  # noqa: F401
     forced_modal_response,
     modal_responses,
@@ -89,10 +94,6 @@ from ..model.parameters import ImuParameters, PlantParameters
 
 ALWAYS_FIXED = ('gravity', 'torque_max', 'imu.quantisation')
 ESTIMATORS = ('time_domain', 'frequency_domain')
-
-
-class IdentificationRefused(ValueError):
-    """The recording cannot give a trustworthy model; the message says why and what to record."""
 
 
 @dataclass(frozen=True)
@@ -130,6 +131,15 @@ class IdentifySettings:
         Segment length of the time-domain fit, s (each segment's boundary states are solved
         anew); None: the whole record is one segment, which keeps all of the slow rigid-body
         information.
+    transient_block_s : float
+        Block over which the command's RMS is taken to find the record's loud start, s.
+    transient_level_ratio : float
+        A block is part of the loud start when the RMS of the command or of an IMU signal
+        exceeds this many times that signal's median block's.
+    transient_quiet_s : float
+        A span this long without a loud block ends the start transient, s.
+    transient_max_fraction : float
+        At most this fraction of the record is left out as its start transient.
 
     """
 
@@ -145,6 +155,10 @@ class IdentifySettings:
     relative_ci_max: float = 1.0
     estimator: str = 'time_domain'
     segment_s: Optional[float] = None
+    transient_block_s: float = 0.1
+    transient_level_ratio: float = 4.0
+    transient_quiet_s: float = 1.0
+    transient_max_fraction: float = 0.25
 
     def __post_init__(self):
         if self.estimator not in ESTIMATORS:
@@ -182,52 +196,6 @@ class IdentificationResult:
             'degeneracy': self.degeneracy,
             'wall_time_s': self.wall_time_s,
         }
-
-
-# ---- checks ---------------------------------------------------------------------------------
-def check_recording(y, u, dt, torque_max, settings: IdentifySettings, what='the recording'):
-    """
-    Refuse a recording that cannot identify the plant (:class:`IdentificationRefused`).
-
-    Parameters
-    ----------
-    y : ndarray, shape (N, 3)
-        Measured ``(φ_m, φ̇_m, a_m)``.
-    u : ndarray, shape (N,)
-        Commanded torque, N·m.
-    dt : float
-        Sample period, s.
-    torque_max : float
-        Actuator limit, N·m.
-    settings : IdentifySettings
-        The limits (duration, fall angle, saturated fraction).
-    what : str
-        Names the span checked in the messages.
-
-    """
-    n = len(u)
-    duration = n * dt
-    if duration < settings.min_duration_s:
-        raise IdentificationRefused(
-            f'too short: {what} lasts {duration:.1f} s, at least {settings.min_duration_s:g} s '
-            f'are needed; record 60 s of excitation (excitation.duration_s: 60)'
-        )
-    bad = ~np.all(np.isfinite(y), axis=1) | (np.abs(y[:, 0]) > settings.fall_angle_rad)
-    if np.any(bad):
-        k = int(np.argmax(bad))
-        raise IdentificationRefused(
-            f'a fall: |φ_m| passed {math.degrees(settings.fall_angle_rad):.0f}° (or the IMU '
-            f'is not finite) at t = {k * dt:.3f} s of {what}; record a run the controller '
-            f'balances throughout (lower excitation.rms_nm, or a more robust scheme)'
-        )
-    saturated = float(np.mean(np.abs(u) >= torque_max * (1.0 - 1e-9)))
-    if saturated > settings.saturated_fraction_max:
-        raise IdentificationRefused(
-            f'saturated: the command is at ±T_max = {torque_max:g} N·m in '
-            f'{100 * saturated:.2f} % of {what} (at most '
-            f'{100 * settings.saturated_fraction_max:.2f} %); the plant is not linear there — '
-            f'record with a smaller excitation.rms_nm or a gentler scheme'
-        )
 
 
 DELAY_MAX_SAMPLES = 2  # IMU delays tried, samples
@@ -407,6 +375,19 @@ def _excited_span(y, u, dt, prior, excitation, settings, warnings):
     return y[span], u[span], excitation[span]
 
 
+def _without_start_transient(y, u, excitation, dt, prior, settings):
+    """Leave out the record's loud start (:func:`start_transient`), checking what remains."""
+    found = start_transient(np.column_stack([u, y]), dt, settings.transient_block_s,
+                            settings.transient_level_ratio, settings.transient_quiet_s,
+                            settings.transient_max_fraction)
+    if found.samples:
+        y, u = y[found.samples:], u[found.samples:]
+        excitation = None if excitation is None else excitation[found.samples:]
+        check_recording(y, u, dt, prior.torque_max, settings,
+                        'the record after its start transient')
+    return y, u, excitation, found
+
+
 def _fit_band(settings, excitation, excitation_band_hz, duration_s, dt):
     """Return the fitted band and the excited band (found from the excitation if not given)."""
     band = tuple(settings.band_hz)
@@ -544,6 +525,7 @@ def _identify(y, u, dt, prior, excitation, settings, excitation_band_hz):
     y, u, warnings = np.asarray(y, dtype=float), np.asarray(u, dtype=float), []
     check_recording(y, u, dt, prior.torque_max, settings)
     y, u, excitation = _excited_span(y, u, dt, prior, excitation, settings, warnings)
+    y, u, excitation, transient = _without_start_transient(y, u, excitation, dt, prior, settings)
     band, excitation_band_hz = _fit_band(settings, excitation, excitation_band_hz, len(u) * dt, dt)
     prior = prior.replace(sample_period=dt)
     responses = frequency_responses(y, u, dt, excitation, band, settings)
@@ -571,7 +553,8 @@ def _identify(y, u, dt, prior, excitation, settings, excitation_band_hz):
     degeneracy = dict(final.degeneracy) | {'starts': tried}
     tf = time_domain_fit(plant, y, u, dt, band)
     fit = _fit_summary(final, estimator, responses, band, excitation_band_hz, fraction, tf,
-                       settings, len(u) * dt, dt) | {'imu_delay_samples': delay}
+                       settings, len(u) * dt, dt)
+    fit |= {'imu_delay_samples': delay, 'start_transient': transient.as_dict(dt)}
     return IdentificationResult(
         plant=plant, parameters=parameters, fixed=list(ALWAYS_FIXED) + final.fixed, fit=fit,
         responses=responses, model_response=model_response(plant, responses.frequency_hz, dt),
