@@ -9,11 +9,13 @@ excitations and balancing gains.  Expectations are the robots' true parameters a
 docs/IDENTIFY.md; a fit is never written confidently wrong: a field either meets its goal or
 its ci95 covers the truth, or it is reported not identified with a warning.
 
-Each identification of a 60 s record takes tens of seconds: the recordings and their results
-are made once per session, the two of the documented workflow run by default, the others are
-slow, and the wide sweep lives in benchmarks/bench_identify_independent.py.
+Each identification of a 60 s record takes tens of seconds: each recording is made once per
+session and shared by the cases that identify it (with and without the excitation topic), each
+case identified once and shared by its tests; the documented workflow's run by default, the
+others are slow, and the wide sweep lives in benchmarks/bench_identify_independent.py.
 """
 
+import functools
 import math
 
 from flexbalance.analysis.plant_identification import IdentificationRefused, identify_plant
@@ -40,14 +42,19 @@ DAMPING_GOAL = (0.25, 0.5)
 SCALAR_GOALS = {'length': 0.03, 'mass': 0.05, 'actuator_time_constant': 0.10}
 INERTIA_GOAL, INERTIA_CI_MAX = 0.05, 0.15
 MISSES_MAX = 1  # of the 16 ci95
-#: the documented workflow (multisine, excitation topic): judged on every goal
+#: the documented workflow (multisine, with the excitation topic) and the same recordings
+#: identified without it: judged on every goal
 GOAL_CASES = {
     'X-mismatched-multisine': (ROBOT_X, MODEL_MISMATCHES, Balancing(),
                                ExcitationSignal(seed=1), True),
     'F-mismatched-multisine': (ROBOT_F, MODEL_MISMATCHES, Balancing(),
                                ExcitationSignal(seed=1), True),
+    'X-mismatched-multisine-no-excitation-topic': (ROBOT_X, MODEL_MISMATCHES, Balancing(),
+                                                   ExcitationSignal(seed=1), False),
+    'F-mismatched-multisine-no-excitation-topic': (ROBOT_F, MODEL_MISMATCHES, Balancing(),
+                                                   ExcitationSignal(seed=1), False),
 }
-#: other excitations, gains, no excitation topic: never confidently wrong
+#: other excitations, gains: never confidently wrong
 OTHER_CASES = {
     'X-mismatched-prbs-aggressive-no-excitation-topic': (
         ROBOT_X, MODEL_MISMATCHES, Balancing(k_p=2200.0, k_d=390.0),
@@ -58,6 +65,12 @@ OTHER_CASES = {
 CASES = {**GOAL_CASES, **OTHER_CASES}
 
 
+@functools.lru_cache(maxsize=None)
+def _recorded(robot, mismatch, balancing, excitation):
+    """Return one recording per robot, mismatch, gains and excitation, shared by its cases."""
+    return record(robot, mismatch, balancing, excitation, seed=1)
+
+
 @pytest.fixture(scope='session')
 def identified():
     """Return a function giving (robot, mismatch, result) of a case, identified once."""
@@ -66,7 +79,7 @@ def identified():
     def get(name):
         if name not in cache:
             robot, mismatch, balancing, excitation, with_topic = CASES[name]
-            rec = record(robot, mismatch, balancing, excitation, seed=1)
+            rec = _recorded(robot, mismatch, balancing, excitation)
             result = identify_plant(rec.reported, rec.command, robot.sample_period, PRIOR,
                                     rec.excitation if with_topic else None)
             cache[name] = (robot, mismatch, result)
@@ -138,6 +151,8 @@ def test_identify_json_names_its_interval_method_and_degeneracy_checks(identifie
     for row in summary['parameters'].values():
         assert {'value', 'ci95', 'identified'} <= set(row)
     assert summary['fit']['imu_delay_samples'] in (0, 1, 2)
+    if 'no-excitation-topic' in case:  # the catch of the tilted start is left out, and said
+        assert summary['fit']['start_transient']['left_out_s'] > 0
     missing = not_identified_entries(summary['parameters'])
     for entry in missing:
         assert any(entry in w for w in summary['warnings'])
@@ -151,16 +166,8 @@ def _confidently_wrong(result, robot, mismatch):
             and abs(value / truth - 1) > (_goal(name, mode) or INERTIA_GOAL)]
 
 
-#: measured shortfall (docs/IDENTIFY.md): a PRBS clocked at 75 Hz rings the unmodelled mode
-#: at 38 Hz, whose phase below it the likelihood takes for a second sample of IMU delay
-SHORTFALL = ('not met yet: the IMU delay found one sample long, its phase put into the first '
-             'anti-resonance damping (docs/IDENTIFY.md)')
-
-
 @pytest.mark.slow
-@pytest.mark.parametrize('case', [
-    pytest.param(case, marks=pytest.mark.xfail(reason=SHORTFALL, strict=False))
-    if 'prbs' in case else case for case in OTHER_CASES])
+@pytest.mark.parametrize('case', list(OTHER_CASES))
 def test_other_excitations_and_gains_are_never_confidently_wrong(identified, case):
     robot, mismatch, result = identified(case)
     assert _confidently_wrong(result, robot, mismatch) == []

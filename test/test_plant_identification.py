@@ -8,6 +8,7 @@ quantisation drawn here).  Expectations are the true plants and the goals of
 docs/IDENTIFY.md.
 """
 
+import functools
 import math
 
 from flexbalance.analysis.closed_loop import closed_loop
@@ -172,6 +173,17 @@ def moved_result():
     return _identify(record_simulator(MOVED, seed=2))
 
 
+@functools.lru_cache(maxsize=None)
+def _noise_free(record):
+    """
+    Return the moved plant's noise-free recording by ``record``, made once and shared.
+
+    40 s of excitation: without noise the length buys no accuracy, and the LPM's window, the
+    one term that shrinks with the record's resolution, stays within the 0.1 % asserted.
+    """
+    return record(MOVED, ideal_sensor=True, duration_s=40.0)
+
+
 def test_moved_plant_through_the_simulator_meets_the_goals(moved_result):
     assert_goals(moved_result, MOVED)
     assert moved_result.fit['method'] == 'indirect'
@@ -196,7 +208,7 @@ def test_without_sensor_noise_the_moved_plant_comes_back_exactly(record):
     accelerometer's model and the LPM's window add no bias: the errors of the noisy
     recordings (docs/IDENTIFY.md) are the estimator's response to the sensor noise.
     """
-    result = _identify(record(MOVED, ideal_sensor=True))
+    result = _identify(_noise_free(record))
     assert result.fit['estimator'] == 'time_domain_ml'
     for plant in (result.plant, result.frequency_domain_plant):  # the refinement and its start
         got = {name: err for name, (err, _) in errors(plant, MOVED).items()}
@@ -217,11 +229,11 @@ def test_the_output_error_vanishes_on_an_independent_noise_free_record():
     """
     The time-domain model, its unstable mode run backward, reproduces the RK4 integration.
 
-    Over the whole 60 s record (one segment: the rigid-body pole would grow by e^180 run
+    Over the whole 40 s record (one segment: the rigid-body pole would grow by e^120 run
     forward) the projected output error at the true plant is the RK4-versus-ZOH difference
     alone, and a 1 % change of I_CoG raises it far above that.
     """
-    y, u, e, _ = record_independent(MOVED, ideal_sensor=True)
+    y, u, e, _ = _noise_free(record_independent)
     span = slice(np.nonzero(e)[0][0], np.nonzero(e)[0][-1] + 1)
     y, u = y[span], u[span]
     for segment_samples in (None, 1000):

@@ -67,6 +67,8 @@ from .plant_intervals import (
     SLOW_FIELDS,
 )
 from .plant_model_fit import (  # noqa: F401
+    _names,
+    _plant_from,
     _value,
     ENTRIES,
     fit_plant,
@@ -221,6 +223,14 @@ class _Candidate:
         return (self.degeneracy['degenerate'], self.info['cost'])
 
 
+def _at_prior(plant, prior, names):
+    """Return ``plant`` with the entries ``names`` at the prior's values (modes kept paired)."""
+    entries = [e for e, name in zip(ENTRIES, _names(ENTRIES)) if name in set(names)]
+    ratios = [math.log(_value(prior, name) / _value(plant, name))
+              for name in _names(entries)]
+    return _plant_from(ratios, entries, plant)
+
+
 def _fit_from(label, responses, prior, dt, settings, start, band) -> _Candidate:
     """Fit in the frequency domain from ``start``, holding entries of CI95 beyond the limit."""
     fixed = []
@@ -230,7 +240,7 @@ def _fit_from(label, responses, prior, dt, settings, start, band) -> _Candidate:
         if ci[worst] <= settings.relative_ci_max:
             break
         fixed.append(worst)
-        start = plant
+        start = _at_prior(plant, prior, fixed)
     degeneracy = check_degeneracy(plant, info['jacobian_matrix'], info['free'], band)
     return _Candidate(label, plant, ci, info, fixed, degeneracy)
 
@@ -282,8 +292,10 @@ def sensor_delay(y, u, dt, responses, prior, settings, best, band):
     fit is restarted from ``best`` on the responses without it, refined in the time domain on
     the record shifted by the delay, and the delays compared by that maximum likelihood (the
     whitened output error over every frequency the loop moves, not only the excited band: white
-    residuals, so a drop of :data:`DELAY_COST_DROP` is a likelihood-ratio margin); a degenerate
-    fit is not kept.
+    residuals, so a drop of :data:`DELAY_COST_DROP` is a likelihood-ratio margin).  Every
+    delay's likelihood is a bar the next must beat, but a degenerate fit is taken only over
+    another degenerate one: a delay whose fit is degenerate is never passed over for a longer
+    one that fits no better (an unmodelled mode's phase would otherwise read as delay).
     """
     noise = noise_variances(y, dt, prior, settings.noise_band_hz)
     sigma = np.sqrt(np.clip(noise + prior.imu.quantisation_variance, 1e-30, None))
@@ -304,8 +316,11 @@ def sensor_delay(y, u, dt, responses, prior, settings, best, band):
         trial = _fit_from(f'{best.label}, IMU delay {samples}', advanced(responses, samples, dt),
                           prior, dt, settings, best.plant, band)
         trial_cost = likelihood_cost(samples, trial)
-        if not trial.degeneracy['degenerate'] and trial_cost < cost - DELAY_COST_DROP:
-            chosen, fit, cost = samples, trial, trial_cost
+        if trial_cost < cost - DELAY_COST_DROP:
+            # a degenerate fit's likelihood still bars a longer delay that does no better
+            if not trial.degeneracy['degenerate'] or fit.degeneracy['degenerate']:
+                chosen, fit = samples, trial
+            cost = trial_cost
     return chosen, fit
 
 
@@ -433,7 +448,7 @@ def _refuse_undetermined(not_identified, findings, band):
 def _not_identified_warnings(not_identified, fixed) -> list:
     out = []
     for name in not_identified:
-        why = ('its interval exceeded its value: held at an earlier fit' if name in fixed
+        why = ("its interval exceeded its value: held at the prior's" if name in fixed
                else 'a degenerate fit')
         out.append(f'{name}: not identified ({why}); identify.json gives no ci95, only a '
                    f'prior_interval')
@@ -536,6 +551,11 @@ def _identify(y, u, dt, prior, excitation, settings, excitation_band_hz):
         y, u, responses = y[delay:], u[:-delay], advanced(responses, delay, dt)
         warnings.append(f'the IMU reports {delay} sample(s) late (a delay the plant file has '
                         f'no field for); the parameters are of the plant without it')
+        if best.degeneracy['degenerate']:  # the starts again, on the responses without it
+            again, tried_again = recovered_fit(y, u, dt, prior, excitation, responses, band,
+                                               settings, [])
+            tried += [row | {'imu_delay_samples': delay} for row in tried_again]
+            best = min((best, again), key=lambda c: c.rank_key)
     noise = noise_variances(y, dt, prior, settings.noise_band_hz)
     imu = ImuParameters(tuple(noise), prior.imu.quantisation, prior.imu.ideal)
     final, estimator = best, 'frequency_domain'
