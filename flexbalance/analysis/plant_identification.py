@@ -48,7 +48,7 @@ from typing import Optional
 
 import numpy as np
 
-from .plant_degeneracy import check_degeneracy, describe
+from .plant_degeneracy import check_degeneracy, DAMPING_RANGE, describe
 from .plant_frequency import (  # noqa: F401  (public names of the identification)
     advanced,
     excited_band,
@@ -92,7 +92,7 @@ from .plant_time_domain import (  # noqa: F401
     refine_time_domain,
     SegmentedOutputError,
 )
-from ..model.parameters import ImuParameters, PlantParameters
+from ..model.parameters import ImuParameters, ParameterError, PlantParameters
 
 ALWAYS_FIXED = ('gravity', 'torque_max', 'imu.quantisation')
 ESTIMATORS = ('time_domain', 'frequency_domain')
@@ -223,12 +223,23 @@ class _Candidate:
         return (self.degeneracy['degenerate'], self.info['cost'])
 
 
-def _at_prior(plant, prior, names):
-    """Return ``plant`` with the entries ``names`` at the prior's values (modes kept paired)."""
-    entries = [e for e, name in zip(ENTRIES, _names(ENTRIES)) if name in set(names)]
-    ratios = [math.log(_value(prior, name) / _value(plant, name))
-              for name in _names(entries)]
-    return _plant_from(ratios, entries, plant)
+def _held(plant, prior, names):
+    """
+    Return ``plant`` with the entries ``names`` held for the refit.
+
+    Each stays where the fit put it, unless the fit ran it out of what a spine can have (a
+    damping outside :data:`DAMPING_RANGE`, which would leave every later fit degenerate):
+    then it is held at the prior's value, where that keeps the modes paired.
+    """
+    for entry, name in zip(ENTRIES, _names(ENTRIES)):
+        value = _value(plant, name)
+        if name in set(names) and 'damping[' in name and not (
+                DAMPING_RANGE[0] <= value <= DAMPING_RANGE[1]):
+            try:
+                plant = _plant_from([math.log(_value(prior, name) / value)], [entry], plant)
+            except ParameterError:
+                pass
+    return plant
 
 
 def _fit_from(label, responses, prior, dt, settings, start, band) -> _Candidate:
@@ -240,7 +251,7 @@ def _fit_from(label, responses, prior, dt, settings, start, band) -> _Candidate:
         if ci[worst] <= settings.relative_ci_max:
             break
         fixed.append(worst)
-        start = _at_prior(plant, prior, fixed)
+        start = _held(plant, prior, fixed)
     degeneracy = check_degeneracy(plant, info['jacobian_matrix'], info['free'], band)
     return _Candidate(label, plant, ci, info, fixed, degeneracy)
 
@@ -448,7 +459,7 @@ def _refuse_undetermined(not_identified, findings, band):
 def _not_identified_warnings(not_identified, fixed) -> list:
     out = []
     for name in not_identified:
-        why = ("its interval exceeded its value: held at the prior's" if name in fixed
+        why = ('its interval exceeded its value: held at an earlier fit' if name in fixed
                else 'a degenerate fit')
         out.append(f'{name}: not identified ({why}); identify.json gives no ci95, only a '
                    f'prior_interval')
