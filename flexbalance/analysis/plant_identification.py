@@ -48,7 +48,7 @@ from typing import Optional
 
 import numpy as np
 
-from .plant_degeneracy import check_degeneracy, describe
+from .plant_degeneracy import check_degeneracy, DAMPING_RANGE, describe
 from .plant_frequency import (  # noqa: F401  (public names of the identification)
     advanced,
     excited_band,
@@ -67,6 +67,8 @@ from .plant_intervals import (
     SLOW_FIELDS,
 )
 from .plant_model_fit import (  # noqa: F401
+    _names,
+    _plant_from,
     _value,
     ENTRIES,
     fit_plant,
@@ -79,20 +81,21 @@ from .plant_model_fit import (  # noqa: F401
     structure_response,
     time_domain_fit,
 )
+from .plant_record import (  # noqa: F401  (IdentificationRefused: public here)
+    check_recording,
+    IdentificationRefused,
+    start_transient,
+)
 from .plant_time_domain import (  # noqa: F401
     forced_modal_response,
     modal_responses,
     refine_time_domain,
     SegmentedOutputError,
 )
-from ..model.parameters import ImuParameters, PlantParameters
+from ..model.parameters import ImuParameters, ParameterError, PlantParameters
 
 ALWAYS_FIXED = ('gravity', 'torque_max', 'imu.quantisation')
 ESTIMATORS = ('time_domain', 'frequency_domain')
-
-
-class IdentificationRefused(ValueError):
-    """The recording cannot give a trustworthy model; the message says why and what to record."""
 
 
 @dataclass(frozen=True)
@@ -130,6 +133,15 @@ class IdentifySettings:
         Segment length of the time-domain fit, s (each segment's boundary states are solved
         anew); None: the whole record is one segment, which keeps all of the slow rigid-body
         information.
+    transient_block_s : float
+        Block over which the command's RMS is taken to find the record's loud start, s.
+    transient_level_ratio : float
+        A block is part of the loud start when the RMS of the command or of an IMU signal
+        exceeds this many times that signal's median block's.
+    transient_quiet_s : float
+        A span this long without a loud block ends the start transient, s.
+    transient_max_fraction : float
+        At most this fraction of the record is left out as its start transient.
 
     """
 
@@ -145,6 +157,10 @@ class IdentifySettings:
     relative_ci_max: float = 1.0
     estimator: str = 'time_domain'
     segment_s: Optional[float] = None
+    transient_block_s: float = 0.1
+    transient_level_ratio: float = 4.0
+    transient_quiet_s: float = 1.0
+    transient_max_fraction: float = 0.25
 
     def __post_init__(self):
         if self.estimator not in ESTIMATORS:
@@ -184,52 +200,6 @@ class IdentificationResult:
         }
 
 
-# ---- checks ---------------------------------------------------------------------------------
-def check_recording(y, u, dt, torque_max, settings: IdentifySettings, what='the recording'):
-    """
-    Refuse a recording that cannot identify the plant (:class:`IdentificationRefused`).
-
-    Parameters
-    ----------
-    y : ndarray, shape (N, 3)
-        Measured ``(φ_m, φ̇_m, a_m)``.
-    u : ndarray, shape (N,)
-        Commanded torque, N·m.
-    dt : float
-        Sample period, s.
-    torque_max : float
-        Actuator limit, N·m.
-    settings : IdentifySettings
-        The limits (duration, fall angle, saturated fraction).
-    what : str
-        Names the span checked in the messages.
-
-    """
-    n = len(u)
-    duration = n * dt
-    if duration < settings.min_duration_s:
-        raise IdentificationRefused(
-            f'too short: {what} lasts {duration:.1f} s, at least {settings.min_duration_s:g} s '
-            f'are needed; record 60 s of excitation (excitation.duration_s: 60)'
-        )
-    bad = ~np.all(np.isfinite(y), axis=1) | (np.abs(y[:, 0]) > settings.fall_angle_rad)
-    if np.any(bad):
-        k = int(np.argmax(bad))
-        raise IdentificationRefused(
-            f'a fall: |φ_m| passed {math.degrees(settings.fall_angle_rad):.0f}° (or the IMU '
-            f'is not finite) at t = {k * dt:.3f} s of {what}; record a run the controller '
-            f'balances throughout (lower excitation.rms_nm, or a more robust scheme)'
-        )
-    saturated = float(np.mean(np.abs(u) >= torque_max * (1.0 - 1e-9)))
-    if saturated > settings.saturated_fraction_max:
-        raise IdentificationRefused(
-            f'saturated: the command is at ±T_max = {torque_max:g} N·m in '
-            f'{100 * saturated:.2f} % of {what} (at most '
-            f'{100 * settings.saturated_fraction_max:.2f} %); the plant is not linear there — '
-            f'record with a smaller excitation.rms_nm or a gentler scheme'
-        )
-
-
 DELAY_MAX_SAMPLES = 2  # IMU delays tried, samples
 DELAY_COST_DROP = 2.0  # a delay is kept when the likelihood cost falls by more than this
 DELAY_TRIAL_ITERATIONS = 8  # time-domain iterations of each delay's trial (from a near fit)
@@ -253,6 +223,25 @@ class _Candidate:
         return (self.degeneracy['degenerate'], self.info['cost'])
 
 
+def _held(plant, prior, names):
+    """
+    Return ``plant`` with the entries ``names`` held for the refit.
+
+    Each stays where the fit put it, unless the fit ran it out of what a spine can have (a
+    damping outside :data:`DAMPING_RANGE`, which would leave every later fit degenerate):
+    then it is held at the prior's value, where that keeps the modes paired.
+    """
+    for entry, name in zip(ENTRIES, _names(ENTRIES)):
+        value = _value(plant, name)
+        if name in set(names) and 'damping[' in name and not (
+                DAMPING_RANGE[0] <= value <= DAMPING_RANGE[1]):
+            try:
+                plant = _plant_from([math.log(_value(prior, name) / value)], [entry], plant)
+            except ParameterError:
+                pass
+    return plant
+
+
 def _fit_from(label, responses, prior, dt, settings, start, band) -> _Candidate:
     """Fit in the frequency domain from ``start``, holding entries of CI95 beyond the limit."""
     fixed = []
@@ -262,7 +251,7 @@ def _fit_from(label, responses, prior, dt, settings, start, band) -> _Candidate:
         if ci[worst] <= settings.relative_ci_max:
             break
         fixed.append(worst)
-        start = plant
+        start = _held(plant, prior, fixed)
     degeneracy = check_degeneracy(plant, info['jacobian_matrix'], info['free'], band)
     return _Candidate(label, plant, ci, info, fixed, degeneracy)
 
@@ -314,8 +303,10 @@ def sensor_delay(y, u, dt, responses, prior, settings, best, band):
     fit is restarted from ``best`` on the responses without it, refined in the time domain on
     the record shifted by the delay, and the delays compared by that maximum likelihood (the
     whitened output error over every frequency the loop moves, not only the excited band: white
-    residuals, so a drop of :data:`DELAY_COST_DROP` is a likelihood-ratio margin); a degenerate
-    fit is not kept.
+    residuals, so a drop of :data:`DELAY_COST_DROP` is a likelihood-ratio margin).  Every
+    delay's likelihood is a bar the next must beat, but a degenerate fit is taken only over
+    another degenerate one: a delay whose fit is degenerate is never passed over for a longer
+    one that fits no better (an unmodelled mode's phase would otherwise read as delay).
     """
     noise = noise_variances(y, dt, prior, settings.noise_band_hz)
     sigma = np.sqrt(np.clip(noise + prior.imu.quantisation_variance, 1e-30, None))
@@ -336,8 +327,11 @@ def sensor_delay(y, u, dt, responses, prior, settings, best, band):
         trial = _fit_from(f'{best.label}, IMU delay {samples}', advanced(responses, samples, dt),
                           prior, dt, settings, best.plant, band)
         trial_cost = likelihood_cost(samples, trial)
-        if not trial.degeneracy['degenerate'] and trial_cost < cost - DELAY_COST_DROP:
-            chosen, fit, cost = samples, trial, trial_cost
+        if trial_cost < cost - DELAY_COST_DROP:
+            # a degenerate fit's likelihood still bars a longer delay that does no better
+            if not trial.degeneracy['degenerate'] or fit.degeneracy['degenerate']:
+                chosen, fit = samples, trial
+            cost = trial_cost
     return chosen, fit
 
 
@@ -405,6 +399,19 @@ def _excited_span(y, u, dt, prior, excitation, settings, warnings):
     span = slice(active[0], active[-1] + 1)
     check_recording(y[span], u[span], dt, prior.torque_max, settings, 'the excitation')
     return y[span], u[span], excitation[span]
+
+
+def _without_start_transient(y, u, excitation, dt, prior, settings):
+    """Leave out the record's loud start (:func:`start_transient`), checking what remains."""
+    found = start_transient(np.column_stack([u, y]), dt, settings.transient_block_s,
+                            settings.transient_level_ratio, settings.transient_quiet_s,
+                            settings.transient_max_fraction)
+    if found.samples:
+        y, u = y[found.samples:], u[found.samples:]
+        excitation = None if excitation is None else excitation[found.samples:]
+        check_recording(y, u, dt, prior.torque_max, settings,
+                        'the record after its start transient')
+    return y, u, excitation, found
 
 
 def _fit_band(settings, excitation, excitation_band_hz, duration_s, dt):
@@ -544,6 +551,7 @@ def _identify(y, u, dt, prior, excitation, settings, excitation_band_hz):
     y, u, warnings = np.asarray(y, dtype=float), np.asarray(u, dtype=float), []
     check_recording(y, u, dt, prior.torque_max, settings)
     y, u, excitation = _excited_span(y, u, dt, prior, excitation, settings, warnings)
+    y, u, excitation, transient = _without_start_transient(y, u, excitation, dt, prior, settings)
     band, excitation_band_hz = _fit_band(settings, excitation, excitation_band_hz, len(u) * dt, dt)
     prior = prior.replace(sample_period=dt)
     responses = frequency_responses(y, u, dt, excitation, band, settings)
@@ -554,6 +562,11 @@ def _identify(y, u, dt, prior, excitation, settings, excitation_band_hz):
         y, u, responses = y[delay:], u[:-delay], advanced(responses, delay, dt)
         warnings.append(f'the IMU reports {delay} sample(s) late (a delay the plant file has '
                         f'no field for); the parameters are of the plant without it')
+        if best.degeneracy['degenerate']:  # the starts again, on the responses without it
+            again, tried_again = recovered_fit(y, u, dt, prior, excitation, responses, band,
+                                               settings, [])
+            tried += [row | {'imu_delay_samples': delay} for row in tried_again]
+            best = min((best, again), key=lambda c: c.rank_key)
     noise = noise_variances(y, dt, prior, settings.noise_band_hz)
     imu = ImuParameters(tuple(noise), prior.imu.quantisation, prior.imu.ideal)
     final, estimator = best, 'frequency_domain'
@@ -571,7 +584,8 @@ def _identify(y, u, dt, prior, excitation, settings, excitation_band_hz):
     degeneracy = dict(final.degeneracy) | {'starts': tried}
     tf = time_domain_fit(plant, y, u, dt, band)
     fit = _fit_summary(final, estimator, responses, band, excitation_band_hz, fraction, tf,
-                       settings, len(u) * dt, dt) | {'imu_delay_samples': delay}
+                       settings, len(u) * dt, dt)
+    fit |= {'imu_delay_samples': delay, 'start_transient': transient.as_dict(dt)}
     return IdentificationResult(
         plant=plant, parameters=parameters, fixed=list(ALWAYS_FIXED) + final.fixed, fit=fit,
         responses=responses, model_response=model_response(plant, responses.frequency_hz, dt),
