@@ -18,7 +18,8 @@ The process parameters, declared on every node by :func:`declare_process_paramet
 
 Every process also asks the kernel for SIGTERM when its launcher dies (``PR_SET_PDEATHSIG``),
 so killing a ``ros2 run`` process stops the node instead of orphaning it.  SIGINT and SIGTERM
-are the runner's own (``rclpy.init`` installs no handlers): they only note the signal, and the
+are the runner's own on the main thread (``rclpy.init`` then installs none; elsewhere, where
+Python cannot install one, rclpy's): they only note the signal, and the
 spin loop, which looks every ``SPIN_TIMEOUT_S``, stops, destroys the nodes and shuts rclpy
 down on the main thread.  rclpy's handlers would shut the context down from a thread of
 their own while the executor spins, and the EventsExecutor of these wheels sometimes crashed
@@ -160,6 +161,11 @@ class StopSignals:
                 self._previous[sig] = signal.signal(sig, self._note)
         return self
 
+    @property
+    def installed(self) -> bool:
+        """Tell whether the handlers are in place: only the main thread can put them there."""
+        return bool(self._previous)
+
     def _note(self, sig, frame):
         self.received = sig
 
@@ -269,7 +275,9 @@ def run_nodes(
     """
     die_with_parent()
     stop = StopSignals().install()
-    rclpy.init(args=args, signal_handler_options=SignalHandlerOptions.NO)
+    # off the main thread no Python handler can be installed: rclpy's stop the loop there
+    handlers = SignalHandlerOptions.NO if stop.installed else SignalHandlerOptions.ALL
+    rclpy.init(args=args, signal_handler_options=handlers)
     nodes, holder, code = [], [], 0
     try:
         for factory in node_factories:
