@@ -155,6 +155,17 @@ def _plant_step(k, out, work, prop, plant_gains, u, d):
         np.dot(work[v], prop[v], out[v])  # BLAS, as the plant model: the same bits
 
 
+def _apply_command(k, v, n, tmax, z, w, u, u_rec, x_rec, out):
+    """Clamp variant ``v``'s command to ±``tmax``, advance its work vector, record sample k."""
+    u[v] = min(max(u[v], -tmax), tmax)
+    for i in range(n):
+        z[v, i] = w[v, i]
+    z[v, n + 5] = u[v]
+    u_rec[k, v] = u[v]
+    for i in range(x_rec.shape[2]):
+        x_rec[k, v, i] = out[v, i]
+
+
 def run_samples(k0, k1, plant, scheme, signals, records, ideal, quant_mode):
     """
     Advance samples ``k0 … k1 − 1``; return the first one not run (a non-finite one, or k1).
@@ -194,15 +205,8 @@ def run_samples(k0, k1, plant, scheme, signals, records, ideal, quant_mode):
             return k
         for v in range(V):
             s = scheme_of[v]
-            tmax = scheme_gains[s, 2]
-            u[v] = min(max(u[v], -tmax), tmax)
-            for i in range(n):
-                z[v, i] = w[v, i]
-            z[v, n + 5] = u[v]
+            _apply_command(k, v, n, scheme_gains[s, 2], z, w, u, u_rec, x_rec, out)
             offset[v] *= scheme_gains[s, 3]
-            u_rec[k, v] = u[v]
-            for i in range(x_rec.shape[2]):
-                x_rec[k, v, i] = out[v, i]
         _plant_step(k, out, work, prop, plant_gains, u, disturbance)
     return k1
 
@@ -359,16 +363,8 @@ def run_hooked(k0, k1, plant, scheme, hooks, signals, records, ideal, quant_mode
             return k, STOP_NOT_FINITE
         stop = False
         for v in range(V):
-            n = dims[v]
-            tmax = sg[v, 2]
-            u[v] = min(max(u[v], -tmax), tmax)
-            for i in range(n):
-                z[v, i] = w[v, i]
-            z[v, n + 5] = u[v]
+            _apply_command(k, v, dims[v], sg[v, 2], z, w, u, u_rec, x_rec, out)
             sg[v, 4] *= sg[v, 3]
-            u_rec[k, v] = u[v]
-            for i in range(x_rec.shape[2]):
-                x_rec[k, v, i] = out[v, i]
             tail[v] = _after_step(v, hf[v, HF_SIGN] * y_rec[k, v, 2], u[v], hf, hi, tables,
                                   rings, freqs)
             stop = stop or tail[v] != TAIL_NONE
@@ -383,6 +379,7 @@ if numba is not None:
     _scheme_products = _compile(_scheme_products)
     _scheme_commands = _compile(_scheme_commands)
     _plant_step = _compile(_plant_step)
+    _apply_command = _compile(_apply_command)
     run_samples = _compile(run_samples)
     _hooked_commands = _compile(_hooked_commands)
     _slew = _compile(_slew)
