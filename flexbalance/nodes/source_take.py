@@ -183,7 +183,7 @@ class SourceCheckedSubscription:
         self.pump, self.pump_unavailable = None, 'no policy given'
         if policy is not None:
             self.pump, self.pump_unavailable = _started_pump(
-                node, lib, self.handle, self._message, policy, callback
+                node, lib, self.handle, self._message, policy, callback, self._release_message
             )
         if self.pump is None:
             self._waitable = _Wakeup(node.default_callback_group, self.handle, self._drain)
@@ -221,10 +221,11 @@ class SourceCheckedSubscription:
         self._node = None
 
     def _release_message(self):
+        """Free the take buffer (the reader thread calls it when it ends, where there is one)."""
         self._lib.rcutils_uint8_array_fini(ctypes.byref(self._message))
 
 
-def _started_pump(node, lib, handle, message, policy, callback):
+def _started_pump(node, lib, handle, message, policy, callback, release):
     """Return a running :class:`.source_pump.SourcePump` and '', or None and why not."""
     if os.environ.get(TAKE_ENVIRONMENT, 'thread') == 'executor':
         return None, f'{TAKE_ENVIRONMENT}=executor'
@@ -234,7 +235,7 @@ def _started_pump(node, lib, handle, message, policy, callback):
         offset = _MessageInfo.publisher_gid.offset + _Gid.data.offset
         return SourcePump(
             node, lib, handle, message, policy, callback, ctypes.sizeof(_MessageInfo), offset,
-            release=lambda: lib.rcutils_uint8_array_fini(ctypes.byref(message)),
+            release=release,
         ), ''
     except (ImportError, OSError, AttributeError, RuntimeError, TypeError) as exc:
         return None, f'the compiled fast path is unavailable ({type(exc).__name__}: {exc})'
