@@ -22,7 +22,7 @@ import numpy as np
 from rcl_interfaces.srv import SetParameters
 import rclpy
 from rclpy.context import Context
-from rclpy.executors import SingleThreadedExecutor
+from rclpy.experimental import EventsExecutor
 from rclpy.parameter import Parameter
 from sensor_msgs.msg import JointState
 
@@ -91,7 +91,8 @@ class InProcessLoop:
     controller_parameters, plant_parameters : mapping, optional
         Extra ROS parameter overrides (name → value).
     executor_class : type
-        rclpy executor class (SingleThreadedExecutor or rclpy.experimental.EventsExecutor).
+        rclpy executor class: the EventsExecutor (default; its wait costs no rebuilt wait set,
+        so the lockstep loop runs several times faster) or the SingleThreadedExecutor.
 
     """
 
@@ -106,7 +107,7 @@ class InProcessLoop:
         initial_tilt=0.0,
         controller_parameters: Mapping | None = None,
         plant_parameters: Mapping | None = None,
-        executor_class=SingleThreadedExecutor,
+        executor_class=EventsExecutor,
     ):
         plant = plant or PlantParameters()
         if ideal_sensor:
