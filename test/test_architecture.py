@@ -17,7 +17,7 @@ from pathlib import Path
 ROOT = Path(__file__).resolve().parent.parent
 TIERS = [
     ['errors', 'files', 'topics', 'units'],  # the bottom: no flexbalance imports
-    ['model', 'imu', 'estimation'],
+    ['model', 'imu', 'estimation', 'cache'],
     ['safety', 'schemes'],
     ['simulation'],
     ['analysis'],

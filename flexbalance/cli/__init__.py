@@ -14,7 +14,7 @@ from __future__ import annotations
 import argparse
 import sys
 
-from .common import _add_plant_argument, parse_overrides
+from .common import _add_no_cache_argument, _add_plant_argument, parse_overrides
 from .model import _add_simulate_parser, cmd_model, cmd_schemes
 from .recorded import _add_analyze_parser, _add_autotune_parser, _add_identify_parser, cmd_reindex
 from .tuning import _add_tune_parser, cmd_demo, cmd_report
@@ -78,6 +78,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument('--workers', type=int, default=2, help='worker processes (default 2)')
     _add_plant_argument(p)
     p.add_argument('--quiet', action='store_true', help='no progress bar')
+    _add_no_cache_argument(p)
     p.set_defaults(func=cmd_report)
     _add_tune_parser(sub)
 
@@ -94,6 +95,7 @@ def build_parser() -> argparse.ArgumentParser:
     )
     p.add_argument('--preset', default=None, help='preset of --scheme')
     p.add_argument('--skip-ros', action='store_true', help='offline report only (no rclpy needed)')
+    _add_no_cache_argument(p)
     p.set_defaults(func=cmd_demo)
     return parser
 

@@ -3,9 +3,11 @@
 from __future__ import annotations
 
 import argparse
+import contextlib
 from dataclasses import fields
 import json
 
+from .. import cache
 from ..files import write_json_atomic
 from ..imu.mounting import MountingSettings, parameter_prefix
 from ..model import nominal_parameters, PlantParameters
@@ -80,6 +82,20 @@ def _add_plant_argument(p):
         metavar='YAML',
         help='plant parameter file (default: nominal LOLA, config/plant.yaml)',
     )
+
+
+def _add_no_cache_argument(p):
+    p.add_argument(
+        '--no-cache', action='store_true',
+        help='compute the joint robustness of every row again instead of taking it from the '
+        'result cache ($FLEXBALANCE_CACHE_DIR or ~/.cache/flexbalance; FLEXBALANCE_CACHE=off '
+        'turns it off too)',
+    )
+
+
+def _cache_setting(args):
+    """Return the context a command runs in: the result cache off with ``--no-cache``."""
+    return cache.disabled() if getattr(args, 'no_cache', False) else contextlib.nullcontext()
 
 
 def _positive_int(text):

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 from pathlib import Path
 
-from .common import _add_plant_argument, _plant, _positive_int
+from .common import _add_plant_argument, _cache_setting, _plant, _positive_int
 from ..demo import run_demo
 from ..report.report import build_report
 
@@ -14,16 +14,17 @@ def cmd_report(args):
     from ..tuning.joint import preset_robustness
 
     schemes = [s for s in args.schemes.split(',') if s.strip()] if args.schemes else None
-    results = build_report(
-        args.out,
-        schemes=schemes,
-        fast=args.fast,
-        seed=args.seed,
-        progress=not args.quiet,
-        workers=args.workers,
-        plant=_plant(args) if args.plant_config else None,
-        joint=preset_robustness,
-    )
+    with _cache_setting(args):
+        results = build_report(
+            args.out,
+            schemes=schemes,
+            fast=args.fast,
+            seed=args.seed,
+            progress=not args.quiet,
+            workers=args.workers,
+            plant=_plant(args) if args.plant_config else None,
+            joint=preset_robustness,
+        )
     rows = results['schemes']
     met = [k for k, r in rows.items() if r.get('requirements_met')]
     print(
@@ -84,11 +85,12 @@ def _add_tune_parser(sub):
 
 def cmd_demo(args):
     """Run the main job: the comparison report, then the default scheme over ROS 2 vs offline."""
-    return run_demo(
-        args.out,
-        fast=args.fast,
-        seed=args.seed,
-        scheme=args.scheme,
-        preset=args.preset,
-        skip_ros=args.skip_ros,
-    )
+    with _cache_setting(args):
+        return run_demo(
+            args.out,
+            fast=args.fast,
+            seed=args.seed,
+            scheme=args.scheme,
+            preset=args.preset,
+            skip_ros=args.skip_ros,
+        )

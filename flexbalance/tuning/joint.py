@@ -42,6 +42,7 @@ import numpy as np
 from .box_models import box_measures, discrete_plants, factor_measures, PEAK_MEASURES
 from .linear_evaluation import FastSettings
 from ..analysis.robustness import NOMINAL, VARIATION
+from ..cache import cached
 from ..model.parameters import PlantParameters
 
 GROUPS = ('frequencies', 'first_pair', 'damping', 'length', 'inertia', 'mass', 'actuator')
@@ -474,8 +475,34 @@ def robustness_summary(scheme, nominal: Optional[PlantParameters] = None, draws:
     ``flexbalance schemes --robustness``.  ``margin_draws``: the search's draws per box scale
     in the parametric margin; ``plant_box``: a per-field box
     (:class:`~flexbalance.tuning.plant_box.PlantBox`) instead of the ±``variation`` one.
+    The result comes from the user's cache (:mod:`flexbalance.cache`) when the same loop,
+    box and settings were computed by the same code before.
     """
     box = Box(scheme, nominal, variation) if plant_box is None else plant_box.loop(scheme)
+    inputs = {
+        'controller': list(box.controller),
+        'nominal': box.nominal.to_dict(),
+        'variation': variation,
+        'plant_box': None if plant_box is None else {
+            'nominal': plant_box.nominal.to_dict(), 'intervals': plant_box.as_dict(),
+            'coordinates': [list(c) for c in plant_box.coordinates]},
+        'draws': draws, 'seed': seed, 'margin': margin, 'margin_draws': margin_draws,
+        'blas_threads': _blas_threads(),
+    }
+    return cached('joint_robustness', inputs,
+                  lambda: _summary(box, draws, seed, margin, margin_draws))
+
+
+def _blas_threads() -> list:
+    """Return the BLAS libraries' thread counts (the sums' order, so the bits, may follow them)."""
+    from threadpoolctl import threadpool_info
+
+    return sorted([lib.get('internal_api', ''), lib.get('num_threads', 0)]
+                  for lib in threadpool_info() if lib.get('user_api') == 'blas')
+
+
+def _summary(box: Box, draws, seed, margin, margin_draws) -> dict:
+    """:func:`robustness_summary` computed on ``box``."""
     mc = joint_monte_carlo(box, draws, seed)
     worst = worst_case_search(box, 1.0, samples=mc, seed=seed)
     summary = mc.summary()
