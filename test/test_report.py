@@ -2,6 +2,7 @@
 
 import json
 
+from flexbalance import cache
 from flexbalance.analysis.performance import EvaluationSettings, versus_baseline
 from flexbalance.analysis.requirements import REQUIREMENTS
 from flexbalance.analysis.signals import DISTURBANCE_SWEEP, REFERENCE_SWEEP, WalkingSettings
@@ -22,6 +23,12 @@ REQUIRED_KEYS = [
     'requirements_met',
 ]
 PNG_MAGIC = b'\x89PNG\r\n\x1a\n'
+
+
+@pytest.fixture(autouse=True)
+def own_cache_dir(tmp_path, monkeypatch):
+    """Keep the joint robustness of the command line's reports out of the user's cache."""
+    monkeypatch.setenv(cache.DIRECTORY_VARIABLE, str(tmp_path / 'cache'))
 
 
 def _strict_load(path):
@@ -165,3 +172,37 @@ def test_scheme_rows_selection():
         scheme_rows(['pd_plus/nonexistent'])
     with pytest.raises(ValueError):
         scheme_rows(['no_such_scheme'])
+
+
+JOINT_SUMMARY = {}  # a small real joint robustness, which the forked workers inherit
+
+
+def joint_of_row(name, preset, plant):
+    """Return a stand-in for the joint robustness: a small real one, marked with its row."""
+    return {**JOINT_SUMMARY, 'row': f'{name}/{preset}',
+            'plant': None if plant is None else plant.length}
+
+
+def test_joint_robustness_and_figures_in_two_workers_equal_one(tmp_path):
+    """The pool's figures are the serial ones to the byte, the rows keep their joint entries."""
+    from flexbalance.model.parameters import nominal_parameters
+    from flexbalance.schemes import make_scheme
+    from flexbalance.tuning.joint import robustness_summary
+
+    plant = nominal_parameters()
+    JOINT_SUMMARY.update(robustness_summary(make_scheme('pd_notch', plant), plant, draws=40,
+                                            margin=False))
+    written = {}
+    for workers in (1, 2):
+        out = tmp_path / f'workers{workers}'
+        build_report(out, schemes=['pd_notch/robust'], fast=True, progress=False,
+                     workers=workers, joint=joint_of_row)
+        results = _strict_load(out / 'results.json')
+        for label, entry in results['schemes'].items():
+            assert entry['joint_robustness'] == {**JOINT_SUMMARY, 'row': label, 'plant': None}
+        for key in ('wall_time_s', 'evaluation_wall_time_s'):
+            results['meta'].pop(key)
+        written[workers] = (results, (out / 'report.md').read_text().splitlines()[3:],
+                            {name: (out / name).read_bytes()
+                             for name in results['meta']['figures'].values()})
+    assert written[1] == written[2]

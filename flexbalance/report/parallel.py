@@ -1,5 +1,5 @@
 """
-The report's process pools: one evaluates the scheme rows, one draws the figures.
+The report's process pools: one evaluates the rows, one their joint robustness and the figures.
 
 Both use two worker processes by default (the machine has two cores), each with OpenBLAS on
 one thread (:mod:`.blas`).  Workers report progress through a queue; a row whose evaluation
@@ -10,24 +10,30 @@ from __future__ import annotations
 
 from concurrent.futures import as_completed, FIRST_COMPLETED, ProcessPoolExecutor, wait
 import multiprocessing as mp
+from pathlib import Path
 import queue as queue_mod
 from typing import Callable, Optional
 
 from .blas import one_blas_thread_for_good, single_threaded_blas
+from ..analysis.adaptive_robustness import robustness_figure
 from ..analysis.performance import evaluate_scheme, EvaluationSettings
+from ..schemes import scheme_class
 
 # The figure functions of report.figures, the slowest first, and their files.
 FIGURE_JOBS = (
-    ('plot_bode', 'bode'),
-    ('plot_step_impulse', 'step_impulse'),
     ('plot_bode_grid', 'bode_grid'),
+    ('plot_bode', 'bode'),
     ('plot_robustness', 'robustness'),
-    ('plot_pole_map', 'poles'),
+    ('plot_step_impulse', 'step_impulse'),
     ('plot_impulse_effort', 'impulse_effort'),
+    ('plot_pole_map', 'poles'),
 )
+
+ADAPTIVE_JOB = 'adaptive_robustness'  # the adaptive notch's comparison (analysis' figure)
 
 _QUEUE = None  # a worker's progress queue
 _FIGURE_ROWS: list = []  # the rows the figure workers inherit when forked
+_ADAPTIVE = (None, None)  # the adaptive comparison they inherit, and its file name
 
 
 def row_label(name, preset):
@@ -71,6 +77,12 @@ def _run_row(index, name, preset, settings, seed, plant):
     return index, evaluate_safely(name, preset, settings, seed, plant, progress)
 
 
+def _slowest_first(item):
+    """Order rows for the pool: the schemes that adapt online (the slowest rows) first."""
+    index, (name, _) = item
+    return not getattr(scheme_class(name), 'adapts_online', False), index
+
+
 def run_rows(
     rows,
     settings: EvaluationSettings,
@@ -82,7 +94,8 @@ def run_rows(
     """
     Evaluate every (scheme, preset) of ``rows``; ``workers`` > 1 uses that many processes.
 
-    Returns the results in the order of ``rows``.
+    Returns the results in the order of ``rows``; in the pool the slowest rows start first,
+    so that the short ones fill its tail.
     """
     n = len(rows)
     fractions = [0.0] * n
@@ -108,7 +121,7 @@ def run_rows(
     ) as pool:
         pending = {
             pool.submit(_run_row, i, name, preset, settings, seed, plant)
-            for i, (name, preset) in enumerate(rows)
+            for i, (name, preset) in sorted(enumerate(rows), key=_slowest_first)
         }
         while pending:
             done, pending = wait(pending, timeout=0.1, return_when=FIRST_COMPLETED)
@@ -126,26 +139,60 @@ def run_rows(
 
 
 def _draw_figure(fn_name, path):
+    if fn_name == ADAPTIVE_JOB:
+        robustness_figure(_ADAPTIVE[0], path)
+        return fn_name
     from . import figures  # matplotlib: imported by the processes that draw
 
     getattr(figures, fn_name)(_FIGURE_ROWS, path)
     return fn_name
 
 
-def write_figures(rows, out_dir, files, tick, workers=2):
-    """
-    Draw the figures of ``rows`` into ``out_dir``; return ``{key: file name}`` of those drawn.
-
-    ``files`` maps each figure key of :data:`FIGURE_JOBS` to its file name; ``tick(k, n)``
-    is called after each figure.  With ``workers`` > 1 (and ``fork``) they are drawn in
-    that many forked processes, which inherit the rows instead of receiving a pickled copy.
-    """
-    global _FIGURE_ROWS
-    _FIGURE_ROWS = [r for r in rows if 'error' not in r]
-    jobs = [(fn, files[key]) for fn, key in FIGURE_JOBS]
-    if not any(r.get('identified') for r in _FIGURE_ROWS):
+def _figure_jobs(rows, out_dir, files, adaptive_file):
+    """Return the ``(function, path)`` of every figure of ``rows``, the slowest first."""
+    jobs = [(fn, out_dir / files[key]) for fn, key in FIGURE_JOBS]
+    if not any(r.get('identified') for r in rows):
         # nothing identified (fast mode): the per-scheme comparison would only repeat bode.png
         jobs = [j for j in jobs if j[0] != 'plot_bode_grid']
+    if adaptive_file is not None:
+        jobs.append((ADAPTIVE_JOB, out_dir / adaptive_file))
+    return jobs
+
+
+def joint_and_figures(rows, joint_jobs, out_dir, files, tick, workers=2, adaptive=None):
+    """
+    Run the joint robustness jobs and draw the figures of ``rows``, side by side.
+
+    Parameters
+    ----------
+    rows : list of dict
+        The evaluated rows (those with an ``error`` are not drawn).
+    joint_jobs : list of tuple
+        ``(function, *arguments)`` of each joint robustness to compute.
+    out_dir : Path
+        Where the figures go.
+    files : dict
+        Each figure key of :data:`FIGURE_JOBS` → its file name.
+    tick : callable
+        ``tick(k, n)`` after each of the ``n`` jobs, joint and figures.
+    workers : int
+        With more than one (and ``fork``), the jobs run in that many forked processes, which
+        inherit the rows instead of receiving a pickled copy: the slowest figure first, then
+        the joint jobs, then the other figures, so that the short ones fill the pool's tail.
+    adaptive : tuple, optional
+        ``(comparison, file name)``: the adaptive notch's comparison figure, drawn too.
+
+    Returns
+    -------
+    tuple
+        The joint jobs' results in their order, and ``{key: file name}`` of the figures drawn.
+
+    """
+    global _FIGURE_ROWS, _ADAPTIVE
+    _FIGURE_ROWS = [r for r in rows if 'error' not in r]
+    _ADAPTIVE = adaptive or (None, None)
+    figures = _figure_jobs(_FIGURE_ROWS, Path(out_dir), files, _ADAPTIVE[1])
+    n = len(joint_jobs) + len(figures)
     try:
         if workers > 1 and 'fork' in mp.get_all_start_methods():
             with ProcessPoolExecutor(
@@ -153,15 +200,22 @@ def write_figures(rows, out_dir, files, tick, workers=2):
                 mp_context=mp.get_context('fork'),
                 initializer=one_blas_thread_for_good,
             ) as pool:
-                futures = [pool.submit(_draw_figure, fn, out_dir / name) for fn, name in jobs]
+                futures = [pool.submit(_draw_figure, *job) for job in figures[:1]]
+                joint = [pool.submit(*job) for job in joint_jobs]
+                futures += joint + [pool.submit(_draw_figure, *job) for job in figures[1:]]
                 for k, fut in enumerate(as_completed(futures)):
                     fut.result()
-                    tick(k + 1, len(jobs))
+                    tick(k + 1, n)
+                found = [f.result() for f in joint]
         else:
-            for k, (fn, name) in enumerate(jobs):
-                _draw_figure(fn, out_dir / name)
-                tick(k + 1, len(jobs))
+            found = []
+            for k, job in enumerate(joint_jobs):
+                found.append(job[0](*job[1:]))
+                tick(k + 1, n)
+            for k, job in enumerate(figures):
+                _draw_figure(*job)
+                tick(len(joint_jobs) + k + 1, n)
     finally:
-        _FIGURE_ROWS = []
-    names = {name for _, name in jobs}
-    return {k: v for k, v in files.items() if v in names}
+        _FIGURE_ROWS, _ADAPTIVE = [], (None, None)
+    names = {path.name for _, path in figures}
+    return found, {k: v for k, v in files.items() if v in names}

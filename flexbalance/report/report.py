@@ -21,10 +21,10 @@ import time
 from typing import Callable, Iterable, List, Optional, Sequence, Tuple
 
 from .markdown import render_markdown
-from .parallel import run_rows, write_figures
+from .parallel import joint_and_figures, run_rows
 from .progress import ProgressBar
 from .tuning import default_tuning_dir, load_tuning_results
-from ..analysis.adaptive_robustness import adaptive_comparison, robustness_figure
+from ..analysis.adaptive_robustness import adaptive_comparison
 from ..analysis.performance import BASELINE_LABEL, EvaluationSettings, versus_baseline
 from ..analysis.requirements import requirements_table
 from ..files import write_atomic, write_json_atomic
@@ -89,18 +89,27 @@ def scheme_rows(schemes: Optional[Iterable[str]] = None) -> List[Tuple[str, Opti
 
 
 # ---- the report -------------------------------------------------------------------------------
-def _draw_figures(evaluated, adaptive, out_dir, bar, workers) -> list:
-    """Draw the report's figures (the adaptive comparison's too); return what was written."""
-    if adaptive is not None:
-        robustness_figure(adaptive, out_dir / ADAPTIVE_FIGURE)
-    bar.update(0.93, 'figures', force=True)
-    return write_figures(
+def _joint_and_figures(evaluated, rows, joint, plant, adaptive, out_dir, bar, workers):
+    """
+    Add ``joint_robustness`` to every row that evaluated and draw the figures, in one pool.
+
+    Return the figures written.  Without ``joint`` only the figures are drawn.
+    """
+    todo = [i for i, row in enumerate(evaluated) if 'error' not in row] if joint else []
+    bar.update(0.92, 'joint robustness and figures' if todo else 'figures', force=True)
+    found, written = joint_and_figures(
         evaluated,
+        [(joint, rows[i][0], rows[i][1], plant) for i in todo],
         out_dir,
         FIGURES,
-        lambda k, n: bar.update(0.93 + 0.06 * k / n, f'figures {k}/{n}', force=True),
+        lambda k, n: bar.update(0.92 + 0.07 * k / n, f'joint robustness, figures {k}/{n}',
+                                force=True),
         workers=workers,
+        adaptive=None if adaptive is None else (adaptive, ADAPTIVE_FIGURE),
     )
+    for i, value in zip(todo, found):
+        evaluated[i]['joint_robustness'] = value
+    return written
 
 
 def build_report(
@@ -163,15 +172,12 @@ def build_report(
         workers=workers,
         on_progress=lambda f, s: bar.update(0.92 * f, s),
     )
-    if joint is not None:
-        bar.update(0.92, 'joint robustness', force=True)
-        _add_joint_robustness(evaluated, rows, joint, plant, workers)
-    t_eval = time.perf_counter() - t0
-    _compare_with_baseline(evaluated)
     # the adaptive scheme against the fixed notch and the best fixed scheme on the frequency
     # variants, from the rows above (the same adapted figures as the main table)
     adaptive = adaptive_comparison({r['label']: r for r in evaluated if 'error' not in r})
-    written = _draw_figures(evaluated, adaptive, out_dir, bar, workers)
+    written = _joint_and_figures(evaluated, rows, joint, plant, adaptive, out_dir, bar, workers)
+    t_eval = time.perf_counter() - t0
+    _compare_with_baseline(evaluated)
     results = _results(evaluated, settings, seed, t_eval, written, adaptive)
     _add_tuning_results(results, out_dir)
     results['meta']['wall_time_s'] = time.perf_counter() - t0
@@ -180,24 +186,6 @@ def build_report(
     results['meta']['wall_time_s'] = time.perf_counter() - t0
     bar.close(f'wrote {out_dir} in {results["meta"]["wall_time_s"]:.1f} s')
     return results
-
-
-def _add_joint_robustness(evaluated, rows, joint, plant, workers):
-    """Add ``joint_robustness`` to every row that evaluated (each row in a worker process)."""
-    from concurrent.futures import ProcessPoolExecutor
-    import multiprocessing as mp
-
-    todo = [(i, name, preset) for i, (name, preset) in enumerate(rows)
-            if 'error' not in evaluated[i]]
-    if workers <= 1 or len(todo) <= 1:
-        found = [joint(name, preset, plant) for _, name, preset in todo]
-    else:
-        ctx = mp.get_context('fork' if 'fork' in mp.get_all_start_methods() else 'spawn')
-        with ProcessPoolExecutor(max_workers=workers, mp_context=ctx) as pool:
-            futures = [pool.submit(joint, name, preset, plant) for _, name, preset in todo]
-            found = [f.result() for f in futures]
-    for (i, _, _), value in zip(todo, found):
-        evaluated[i]['joint_robustness'] = value
 
 
 def _add_tuning_results(results, out_dir):
