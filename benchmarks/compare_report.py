@@ -1,6 +1,9 @@
 """
 Compare a fresh comparison report (or a given results.json) with a reference results.json.
 
+The fresh report is the command line's (every row's joint robustness included), computed
+without the result cache unless ``--cache``.
+
 Every number of the two files is compared by relative difference ``|a − b| / max(|a|, |b|)``
 (0 where both are 0); strings, booleans, None and the structure must be equal.  Wall times
 (``meta.evaluation_wall_time_s``, ``meta.wall_time_s``) are skipped.  Prints the largest
@@ -17,13 +20,16 @@ Usage::
 from __future__ import annotations
 
 import argparse
+import contextlib
 import json
 import math
 from pathlib import Path
 import sys
 import tempfile
 
+from flexbalance import cache
 from flexbalance.report.report import build_report
+from flexbalance.tuning.joint import preset_robustness
 
 SKIPPED = {('meta', 'evaluation_wall_time_s'), ('meta', 'wall_time_s')}
 DEFAULT_REFERENCE = Path(__file__).resolve().parent.parent / 'docs' / 'report' / 'results.json'
@@ -70,13 +76,18 @@ def main(argv=None):
     ap.add_argument('--fast', action='store_true', help='run the fast report')
     ap.add_argument('--workers', type=int, default=2)
     ap.add_argument('--rtol', type=float, default=1e-9)
+    ap.add_argument('--cache', action='store_true',
+                    help="take the joint robustness from the user's result cache (default: "
+                    'compute every number)')
     args = ap.parse_args(argv)
     ref = json.loads(args.reference.read_text())
     if args.results is not None:
         new = json.loads(args.results.read_text())
     else:
-        with tempfile.TemporaryDirectory(prefix='compare_report_') as out:
-            build_report(out, fast=args.fast, workers=args.workers, progress=False)
+        context = contextlib.nullcontext() if args.cache else cache.disabled()
+        with tempfile.TemporaryDirectory(prefix='compare_report_') as out, context:
+            build_report(out, fast=args.fast, workers=args.workers, progress=False,
+                         joint=preset_robustness)
             new = json.loads((Path(out) / 'results.json').read_text())
     worst, where, bad = compare(new, ref)
     print(f'max relative difference {worst:.3g} at {"/".join(map(str, where))}')

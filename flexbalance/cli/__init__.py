@@ -45,8 +45,9 @@ def build_parser() -> argparse.ArgumentParser:
         'schemes', help='list the control schemes, their parameters, units and presets'
     )
     p.add_argument('--robustness', action='store_true',
-                   help="compute every preset's parametric margin (about 10 s per preset; "
-                   'default: the shipped figures of the robust and hand-tuned presets)')
+                   help="compute every preset's parametric margin (about 10 s per preset, "
+                   'or from the result cache when computed before; default: the shipped '
+                   'figures of the robust and hand-tuned presets)')
     p.set_defaults(func=cmd_schemes)
 
     _add_simulate_parser(sub)
