@@ -136,7 +136,7 @@ def _read(path: Path, kind: str, entry_key: str):
     """Return ``(True, value)`` of a valid entry at ``path``, else ``(False, None)``."""
     try:
         entry = json.loads(path.read_text(encoding='utf-8'))
-    except (OSError, ValueError):  # missing, unreadable, not UTF-8, not JSON
+    except (OSError, ValueError, RecursionError):  # missing, unreadable, not UTF-8, not JSON
         return False, None
     if (not isinstance(entry, dict) or entry.get('format') != FORMAT
             or entry.get('kind') != kind or entry.get('key') != entry_key

@@ -78,7 +78,7 @@ def test_another_input_misses_and_the_same_hits(own_cache_dir, quick_summary, ch
 
 
 @pytest.mark.parametrize('content', [b'', b'{"format": 1, "kind": "joint_rob', b'\xff\xfe\x00',
-                                     b'[1, 2]', b'{"format": 1}'])
+                                     b'[1, 2]', b'{"format": 1}', b'[' * 100_000])
 def test_a_corrupt_entry_is_recomputed_and_rewritten(own_cache_dir, quick_summary, content):
     with cache.disabled():
         expected = _summary()
@@ -181,3 +181,22 @@ def test_keys_tell_apart_what_json_would_mix_up():
 def test_report_and_demo_take_no_cache(command):
     assert build_parser().parse_args(command + ['--no-cache']).no_cache
     assert not build_parser().parse_args(command).no_cache
+
+
+@pytest.mark.parametrize('command', ['report', 'demo'])
+def test_no_cache_turns_the_cache_off_for_the_command_only(monkeypatch, tmp_path, command):
+    from flexbalance.cli import main, tuning
+
+    seen = []
+
+    def record(*args, **kwargs):
+        seen.append(cache.enabled())
+        if command == 'demo':
+            return 0  # run_demo's exit code
+        return {'schemes': {}, 'meta': {'figures': {}, 'wall_time_s': 0.0}}
+
+    monkeypatch.setattr(tuning, 'build_report' if command == 'report' else 'run_demo', record)
+    for flags in (['--no-cache'], []):
+        assert main([command, '--out', str(tmp_path), *flags]) == 0
+    assert seen == [False, True]
+    assert cache.enabled()
