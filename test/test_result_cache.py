@@ -3,7 +3,8 @@ The result cache (flexbalance.cache) and the joint robustness through it.
 
 * a cached joint robustness equals the one computed with the cache off, and a hit computes
   nothing;
-* another seed, draw count, preset or plant misses (a new entry), the same inputs hit;
+* another seed, draw count, preset, plant, variation or per-field box misses (a new entry), the
+  same inputs hit;
 * a corrupt, truncated or foreign entry is recomputed and rewritten, never an error;
 * an unwritable directory and ``FLEXBALANCE_CACHE=off`` compute without caching;
 * a value whose JSON would not read back equal (NaN, a tuple) is returned but not stored;
@@ -200,3 +201,31 @@ def test_no_cache_turns_the_cache_off_for_the_command_only(monkeypatch, tmp_path
         assert main([command, '--out', str(tmp_path), *flags]) == 0
     assert seen == [False, True]
     assert cache.enabled()
+
+
+def _identified_box(plant, relative_ci):
+    """A per-field box around ``plant`` as `identify` gives it: ci95 = relative_ci × value."""
+    from flexbalance.tuning.plant_box import BOX_FIELDS, box_from_identification
+
+    parameters = {}
+    for name in BOX_FIELDS:
+        v = getattr(plant, name)
+        ci = [relative_ci * x for x in v] if isinstance(v, tuple) else relative_ci * v
+        parameters[name] = {'value': list(v) if isinstance(v, tuple) else v, 'ci95': ci}
+    return box_from_identification(parameters, plant)
+
+
+def test_a_per_field_box_is_cached_and_another_box_misses(own_cache_dir, monkeypatch):
+    computed = []
+    compute = joint._summary
+    monkeypatch.setattr(joint, '_summary', lambda *a: computed.append(1) or compute(*a))
+    scheme = make_scheme('pd_notch', PLANT)
+
+    def summary(relative_ci):
+        return joint.robustness_summary(scheme, PLANT, draws=40, margin=False,
+                                        plant_box=_identified_box(PLANT, relative_ci))
+
+    first = summary(0.05)
+    assert summary(0.05) == first and len(computed) == 1
+    summary(0.08)
+    assert len(computed) == 2 and len(_entries(own_cache_dir)) == 2
