@@ -204,7 +204,7 @@ def test_no_cache_turns_the_cache_off_for_the_command_only(monkeypatch, tmp_path
 
 
 def _identified_box(plant, relative_ci):
-    """A per-field box around ``plant`` as `identify` gives it: ci95 = relative_ci × value."""
+    """Return a per-field box around ``plant`` as `identify` gives it (ci95 = relative_ci × v)."""
     from flexbalance.tuning.plant_box import BOX_FIELDS, box_from_identification
 
     parameters = {}
