@@ -63,13 +63,13 @@ def main(argv=None):
     ap.add_argument('--skip-full', action='store_true', help='time --fast only')
     args = ap.parse_args(argv)
     schemes = args.schemes.split(',') if args.schemes else None
-    sys.path.insert(0, str(Path(__file__).resolve().parent))
-    from compare_report import compare
-
     t_import = time.perf_counter()
     import flexbalance.report.report  # noqa: F401  (imports are part of a CLI run)
 
     t_import = time.perf_counter() - t_import
+    sys.path.insert(0, str(Path(__file__).resolve().parent))
+    from compare_report import compare
+
     os.environ.pop('FLEXBALANCE_CACHE', None)
     with tempfile.TemporaryDirectory(prefix='bench_report_cache_') as cache_dir:
         os.environ['FLEXBALANCE_CACHE_DIR'] = cache_dir  # the fast rows' joint entries apart
