@@ -14,7 +14,7 @@ from __future__ import annotations
 import argparse
 import sys
 
-from .common import _add_plant_argument, parse_overrides
+from .common import _add_no_cache_argument, _add_plant_argument, parse_overrides
 from .model import _add_simulate_parser, cmd_model, cmd_schemes
 from .recorded import _add_analyze_parser, _add_autotune_parser, _add_identify_parser, cmd_reindex
 from .tuning import _add_tune_parser, cmd_demo, cmd_report
@@ -45,8 +45,9 @@ def build_parser() -> argparse.ArgumentParser:
         'schemes', help='list the control schemes, their parameters, units and presets'
     )
     p.add_argument('--robustness', action='store_true',
-                   help="compute every preset's parametric margin (about 10 s per preset; "
-                   'default: the shipped figures of the robust and hand-tuned presets)')
+                   help="compute every preset's parametric margin (about 10 s per preset, "
+                   'or from the result cache when computed before; default: the shipped '
+                   'figures of the robust and hand-tuned presets)')
     p.set_defaults(func=cmd_schemes)
 
     _add_simulate_parser(sub)
@@ -78,6 +79,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument('--workers', type=int, default=2, help='worker processes (default 2)')
     _add_plant_argument(p)
     p.add_argument('--quiet', action='store_true', help='no progress bar')
+    _add_no_cache_argument(p)
     p.set_defaults(func=cmd_report)
     _add_tune_parser(sub)
 
@@ -94,6 +96,7 @@ def build_parser() -> argparse.ArgumentParser:
     )
     p.add_argument('--preset', default=None, help='preset of --scheme')
     p.add_argument('--skip-ros', action='store_true', help='offline report only (no rclpy needed)')
+    _add_no_cache_argument(p)
     p.set_defaults(func=cmd_demo)
     return parser
 
