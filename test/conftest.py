@@ -78,6 +78,23 @@ def one_blas_thread():
         yield
 
 
+@pytest.fixture(scope='session', autouse=True)
+def own_result_cache(tmp_path_factory):
+    """
+    Keep the suite out of the user's result cache (``flexbalance.cache``).
+
+    Each worker, and every process a test starts, reads and writes a cache of its own, so no
+    test reads an entry left by an earlier run or by the user's own reports.
+    """
+    previous = os.environ.get('FLEXBALANCE_CACHE_DIR')
+    os.environ['FLEXBALANCE_CACHE_DIR'] = str(tmp_path_factory.mktemp('result_cache'))
+    yield
+    if previous is None:
+        os.environ.pop('FLEXBALANCE_CACHE_DIR', None)
+    else:
+        os.environ['FLEXBALANCE_CACHE_DIR'] = previous
+
+
 @pytest.fixture
 def harness():
     """Give a test ROS nodes in a context of their own (:class:`ros_harness.Harness`)."""
