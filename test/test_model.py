@@ -179,3 +179,33 @@ def test_typo_in_parameter_file_is_rejected(tmp_path):
 
 def test_round_trip_through_dict():
     assert PlantParameters.from_dict(P.to_dict()) == P
+
+
+def _row_order_sums(x, m):
+    """``x @ m`` with each sum accumulated from zero in row order, in Python floats."""
+    columns = []
+    for j in range(len(m[0])):
+        total = 0.0
+        for i, xi in enumerate(x):
+            total += xi * m[i][j]
+        columns.append(total)
+    return columns
+
+
+def test_products_with_a_row_order_matrix_are_summed_in_row_order():
+    """
+    The compiled sample loop forms its sums so; BLAS's order differs in the last bit.
+
+    The vectors span twelve decades, so most sums round differently in another order.  (A
+    matrix-matrix product numpy hands to BLAS whatever the layout: the plant makes none.)
+    """
+    from flexbalance.model.linear import row_order_matrix
+
+    rng = np.random.default_rng(8)
+    m = rng.standard_normal((2, 11, 12)) * 10.0 ** rng.uniform(-6, 6, (2, 11, 12))
+    x = rng.standard_normal((2, 11)) * 10.0 ** rng.uniform(-6, 6, (2, 11))
+    laid_out = row_order_matrix(m)
+    np.testing.assert_array_equal(laid_out, m)
+    want = np.array([_row_order_sums(x[v].tolist(), m[v].tolist()) for v in range(2)])
+    assert np.array_equal(x[0] @ laid_out[0], want[0])  # one plant
+    assert np.array_equal(np.matmul(x[:, None, :], laid_out)[:, 0], want)  # a batch

@@ -67,6 +67,35 @@ class LinearModel:
         return LinearModel(Ad, Bd, self.C.copy(), self.D.copy())
 
 
+def row_order_matrix(matrix) -> np.ndarray:
+    """
+    Return ``matrix``'s values laid out so that numpy forms the products ``x @ m`` in row order.
+
+    numpy hands a product to BLAS only when the matrix's last axis is contiguous; on this
+    layout (every second element of a buffer twice as wide) it runs its own loop, each sum
+    ``Σ_i x_i m_ij`` accumulated from zero, ``i = 0`` upwards.  The compiled sample loop
+    (:mod:`flexbalance.simulation.kernel`) forms its sums so, and BLAS's order is its own (and
+    the CPU's): with a quantised IMU a last-bit difference moves a sample across a rounding
+    boundary, and the trajectories part.
+
+    Parameters
+    ----------
+    matrix : array_like, shape (..., R, C)
+        The matrix, or a stack of them.
+
+    Returns
+    -------
+    ndarray, shape (..., R, C)
+        A view with the same values (its own buffer).
+
+    """
+    values = np.asarray(matrix, dtype=float)
+    buffer = np.zeros(values.shape[:-1] + (2 * values.shape[-1],))
+    view = buffer[..., ::2]
+    view[...] = values
+    return view
+
+
 def zoh(A: np.ndarray, B: np.ndarray, dt: float):
     """
     Discretise exactly with a zero-order hold: ``(e^{A dt}, ∫₀^dt e^{A s} ds B)``.

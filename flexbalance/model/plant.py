@@ -24,7 +24,7 @@ from typing import Sequence, Union
 import numpy as np
 
 from .imu import ImuErrorModel
-from .linear import linear_model, N_STATES, zoh
+from .linear import linear_model, N_STATES, row_order_matrix, zoh
 from .parameters import PlantParameters
 
 ParamsLike = Union[PlantParameters, Sequence[PlantParameters]]
@@ -94,7 +94,7 @@ class FlexiblePendulum:
             self._mgl, self._I0 = float(self._mgl[0]), float(self._I0[0])
             self._tmax, self._dd_a = float(self._tmax[0]), float(self._dd_a[0])
         self.Ad, self.Bu, self.Bd, self.C, self.Dd = Ad, Bu, Bd, C, Dd
-        self._prop = np.ascontiguousarray(prop)
+        self._prop = row_order_matrix(prop)  # the compiled loop's order of the sums
         # mid-sample angle φ_mid = φ + h/2 φ̇ + c (τ + d + m g l sin φ), c = h²/(8 I_0)
         self._mid_c = 0.125 * self.dt**2 / self._I0
         self.imu = ImuErrorModel(

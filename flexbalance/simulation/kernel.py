@@ -152,7 +152,12 @@ def _plant_step(k, out, work, prop, plant_gains, u, d):
             work[v, i] = out[v, i]
         work[v, n_x] = u_sat
         work[v, n_x + 1] = d[k, v] + mgl * (np.sin(phi_mid) - phi_mid)
-        np.dot(work[v], prop[v], out[v])  # BLAS, as the plant model: the same bits
+        for c in range(out.shape[1]):
+            out[v, c] = 0.0
+        for i in range(n_x + 2):  # each sum from i = 0 upwards, as numpy's loop does
+            wi = work[v, i]
+            for c in range(out.shape[1]):
+                out[v, c] += wi * prop[v, i, c]
 
 
 def _apply_command(k, v, n, tmax, z, w, u, u_rec, x_rec, out):
