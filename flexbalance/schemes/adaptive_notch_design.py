@@ -14,6 +14,7 @@ import math
 
 import numpy as np
 
+from ..model.linear import row_order_matrix
 from .base import ControllerCore, N_INPUTS
 from .filters import cascade, check_filter_frequencies
 from .modal_filters import (
@@ -125,7 +126,7 @@ def work_matrix(core: ControllerCore, c_d, d_d) -> np.ndarray:
     rows_p = np.hstack([core.A.T, core.C[:, None], core.C_g[:, None], c_d[:, None]])
     rows_v = np.hstack([core.B.T, core.D[:, None], core.D_g[:, None], d_d[:, None]])
     row_u = np.zeros((1, rows_p.shape[1]))
-    return np.ascontiguousarray(np.vstack([rows_p, rows_v, row_u]))
+    return row_order_matrix(np.vstack([rows_p, rows_v, row_u]))  # as the base engine's
 
 
 __all__ = ['adaptive_core', 'adaptive_parts', 'design_stages', 'with_damping', 'work_matrix']

@@ -34,6 +34,7 @@ from typing import Any, ClassVar, Dict, Mapping, NamedTuple
 import numpy as np
 
 from ..errors import NonFiniteInputError, SchemeParameterError
+from ..model.linear import row_order_matrix
 from ..model.parameters import PlantParameters
 from ..units import check_fields, param
 
@@ -274,7 +275,8 @@ class Scheme:
         row_u = np.concatenate([core.A @ core.E, [core.C @ core.E, core.C_g @ core.E]])[None, :]
         self.params = params
         self.core = core
-        self._M = np.ascontiguousarray(np.vstack([rows_p, rows_v, row_u]))
+        # numpy's own loop forms z·M's sums in row order, as the compiled sample loop does
+        self._M = row_order_matrix(np.vstack([rows_p, rows_v, row_u]))
         self._E = core.E
         self._n = n
         self._gravity = core.gravity_compensation
@@ -401,7 +403,7 @@ class Scheme:
             )
         z[..., n: n + 3] = y
         z[..., n + 3: n + 5] = reference
-        w = z @ self._M
+        w = np.matmul(z[..., None, :], self._M)[..., 0, :]  # one z·M per row, in row order
         u = self._law(_columns(w), np.sin, 0.0)
         if not math.isfinite(float(np.sum(u))):  # NaN/inf anywhere makes the sum non-finite
             np.nan_to_num(z[..., n: n + 5], copy=False, nan=0.0, posinf=0.0, neginf=0.0)

@@ -111,15 +111,9 @@ class _Loop:
             return self._run_hooked(k0, k1, scheme)
         members = getattr(scheme, 'members', None)
         packed = _pack(members or [scheme], members is None, self.out.shape[0])
-        kernel = _kernel()
-        products = (
-            kernel.PRODUCT_PADDED if members is not None
-            else kernel.PRODUCT_BATCH if self.plant.batched
-            else kernel.PRODUCT_PER_ROW
-        )
-        stop = kernel.run_samples(
-            k0, k1, self.plant_arrays, packed + (products,), self.signals, self.records,
-            self.ideal, self.quant_mode,
+        stop = _kernel().run_samples(
+            k0, k1, self.plant_arrays, packed, self.signals, self.records, self.ideal,
+            self.quant_mode,
         )
         last_u = self.records[3][stop - 1] if stop > k0 else None
         _unpack(members or [scheme], members is None, packed, last_u)

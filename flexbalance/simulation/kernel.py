@@ -38,12 +38,6 @@ except ImportError:  # pragma: no cover - numba is an install requirement
 # quantisation as the IMU model computes it: y/Δ for one plant, y·(1/Δ) for a batch
 QUANTISE_BY_DIVISION = 0
 QUANTISE_BY_INVERSE = 1
-# how the scheme's product z·M is formed, as the engine forms it: one BLAS matrix-vector
-# product per variant (one plant), one matrix-matrix product for a batch under one scheme, or
-# a plain loop over padded candidates
-PRODUCT_PER_ROW = 0
-PRODUCT_BATCH = 1
-PRODUCT_PADDED = 2
 
 
 def _compile(function):
@@ -99,24 +93,19 @@ def measure(k, out, d, plant_gains, imu, noise, ideal, quant_mode, y_ideal, y):
             y[k, v, j] = s
 
 
-def _scheme_products(z, M, w, products):
-    """``w = z·M`` per variant; BLAS where the engine uses it, so the sums are the same bits."""
-    if products == PRODUCT_BATCH:
-        np.dot(z, M[0], w)
-    elif products == PRODUCT_PER_ROW:
-        for v in range(z.shape[0]):
-            np.dot(z[v], M[0], w[v])
-    else:
-        for v in range(z.shape[0]):
+def _scheme_products(z, M, scheme_of, w):
+    """``w = z·M`` per variant, each sum from row 0 upwards as the engine's product forms it."""
+    for v in range(z.shape[0]):
+        m = M[scheme_of[v]]
+        for c in range(w.shape[1]):
+            w[v, c] = 0.0
+        for r in range(z.shape[1]):
+            zr = z[v, r]
             for c in range(w.shape[1]):
-                w[v, c] = 0.0
-            for r in range(z.shape[1]):
-                zr = z[v, r]
-                for c in range(w.shape[1]):
-                    w[v, c] += zr * M[v, r, c]
+                w[v, c] += zr * m[r, c]
 
 
-def _scheme_commands(k, z, M, scheme_of, scheme_gains, offset, n, y, reference, w, u, products):
+def _scheme_commands(k, z, M, scheme_of, scheme_gains, offset, n, y, reference, w, u):
     """Fill the work vectors with sample ``k``'s inputs; ``w = z·M``, ``u``; False: not finite."""
     finite = True
     for v in range(z.shape[0]):
@@ -124,7 +113,7 @@ def _scheme_commands(k, z, M, scheme_of, scheme_gains, offset, n, y, reference, 
             z[v, n + j] = y[k, v, j]
         z[v, n + 3] = reference[k, 0]
         z[v, n + 4] = reference[k, 1]
-    _scheme_products(z, M, w, products)
+    _scheme_products(z, M, scheme_of, w)
     for v in range(z.shape[0]):
         s = scheme_of[v]
         command = w[v, n]
@@ -184,7 +173,7 @@ def run_samples(k0, k1, plant, scheme, signals, records, ideal, quant_mode):
         see :func:`measure`; ``out`` is advanced in place.
     scheme : tuple
         ``(z (V, n + 6), M (S, n + 6, n + 2), scheme_of (V,), scheme_gains (S, 4),
-        offset (V,), n, products)``; the gains ``[gravity on, m g l (N·m), T_max (N·m),
+        offset (V,), n)``; the gains ``[gravity on, m g l (N·m), T_max (N·m),
         offset decay per sample]``; ``z`` and ``offset`` (N·m) are advanced in place.
     signals : tuple
         ``(reference (N, 2), disturbance (N, V), noise (N, V, 3))``.
@@ -197,7 +186,7 @@ def run_samples(k0, k1, plant, scheme, signals, records, ideal, quant_mode):
 
     """
     out, work, prop, plant_gains, imu = plant
-    z, M, scheme_of, scheme_gains, offset, n, products = scheme
+    z, M, scheme_of, scheme_gains, offset, n = scheme
     reference, disturbance, noise = signals
     x_rec, yi_rec, y_rec, u_rec = records
     V = out.shape[0]
@@ -206,7 +195,7 @@ def run_samples(k0, k1, plant, scheme, signals, records, ideal, quant_mode):
     for k in range(k0, k1):
         measure(k, out, disturbance, plant_gains, imu, noise, ideal, quant_mode, yi_rec, y_rec)
         if not _scheme_commands(k, z, M, scheme_of, scheme_gains, offset, n, y_rec, reference,
-                                w, u, products):
+                                w, u):
             return k
         for v in range(V):
             s = scheme_of[v]
@@ -243,7 +232,13 @@ def _hooked_commands(k, z, M, dims, sg, hf, y, reference, w, u):
         zv[n + 3] = reference[k, 0]
         zv[n + 4] = reference[k, 1]
         wv = w[v, :cols]
-        np.dot(zv, M[v, :rows * cols].reshape((rows, cols)), wv)  # BLAS, as the engine's z @ M
+        m = M[v, :rows * cols].reshape((rows, cols))
+        for c in range(cols):
+            wv[c] = 0.0
+        for r in range(rows):  # each sum in row order, as the engine's z @ M
+            zr = zv[r]
+            for c in range(cols):
+                wv[c] += zr * m[r, c]
         command = wv[n]
         if sg[v, 0] != 0.0:
             command = command - sg[v, 1] * np.sin(wv[n + 1])
