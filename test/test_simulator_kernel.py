@@ -298,8 +298,9 @@ def test_the_noise_drawn_at_once_is_the_noise_drawn_sample_by_sample():
         by_sample = ImuErrorModel(P.imu, seed=9, n_variants=variants)
         at_once = ImuErrorModel(P.imu, seed=9, n_variants=variants)
         n = 2 * ImuErrorModel._BLOCK + 17  # across two block boundaries
-        head = at_once.noise_samples(100)  # a draw that leaves a block part-used
-        rest = at_once.noise_samples(n - 100)
+        first = at_once.noise()  # a block drawn, part-used
+        head = at_once.noise_samples(100)  # within that block
+        rest = at_once.noise_samples(n - 101)  # its rest, then beyond it
         expected = np.array([by_sample.noise() for _ in range(n)])
-        assert np.array_equal(np.concatenate([head, rest]), expected)
+        assert np.array_equal(np.concatenate([first[None], head, rest]), expected)
         assert np.array_equal(at_once.noise(), by_sample.noise())  # the streams go on alike

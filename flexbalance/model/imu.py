@@ -56,17 +56,20 @@ class ImuErrorModel:
         return n
 
     def noise_samples(self, n: int) -> np.ndarray:
-        """Return the next ``n`` noise samples: the same as ``n`` calls of :meth:`noise`."""
+        """
+        Return the next ``n`` noise samples: the same as ``n`` calls of :meth:`noise`.
+
+        The rest of the block :meth:`noise` drew first, then exactly the samples still needed:
+        the generator's stream goes on where a block ends, so no block is drawn beyond them.
+        """
         out = np.empty((n,) + self._shape)
-        filled = 0
-        while filled < n:
-            if self._pos >= len(self._block):
-                self.noise()  # draws the next block as the per-sample path does
-                self._pos -= 1
-            take = min(n - filled, len(self._block) - self._pos)
-            out[filled: filled + take] = self._block[self._pos: self._pos + take]
-            self._pos += take
-            filled += take
+        held = min(n, len(self._block) - self._pos)
+        out[:held] = self._block[self._pos: self._pos + held]
+        self._pos += held
+        if held < n:
+            rest = out[held:]
+            self._rng.standard_normal(out=rest)
+            rest *= self._sigma
         return out
 
     def loop_arrays(self) -> np.ndarray:
