@@ -10,6 +10,7 @@ the direction of positive φ; it has a feedthrough ``l d_s / I_0`` from the dist
 from __future__ import annotations
 
 from dataclasses import dataclass
+import functools
 
 import numpy as np
 import scipy.linalg
@@ -65,6 +66,24 @@ class LinearModel:
         """Zero-order-hold discretisation at sample period ``dt`` (s)."""
         Ad, Bd = zoh(self.A, self.B, dt)
         return LinearModel(Ad, Bd, self.C.copy(), self.D.copy())
+
+
+@functools.lru_cache(maxsize=None)
+def _blas_pools():
+    """The process's BLAS thread pools (found once: scanning the loaded libraries costs ms)."""
+    from threadpoolctl import ThreadpoolController
+
+    return ThreadpoolController()
+
+
+def one_blas_thread():
+    """
+    Return a context manager running BLAS on one thread, the thread counts restored on exit.
+
+    For a model's small matrices (≤ 11 × 11): OpenBLAS's threads only add their wake-ups, and
+    on a loaded host they wait for a core for milliseconds per call.
+    """
+    return _blas_pools().limit(limits=1, user_api='blas')
 
 
 def row_order_matrix(matrix) -> np.ndarray:

@@ -24,10 +24,41 @@ from typing import Sequence, Union
 import numpy as np
 
 from .imu import ImuErrorModel
-from .linear import linear_model, N_STATES, row_order_matrix, zoh
+from .linear import linear_model, N_STATES, one_blas_thread, row_order_matrix, zoh
 from .parameters import PlantParameters
 
 ParamsLike = Union[PlantParameters, Sequence[PlantParameters]]
+
+
+def _sampled_models(plist, dt):
+    """
+    Return the variants' sampled models, a leading variant axis on each.
+
+    ``(A_d, b_u, b_d, C, D_d, static, propagator)``: the ZOH matrices, the outputs, the
+    structure states at rest per rad of φ (``−A_s⁻¹ b_s``) and the augmented propagator
+    (V, 11, 12) of the module docstring.
+    """
+    V = len(plist)
+    Ad = np.empty((V, N_STATES, N_STATES))
+    Bu = np.empty((V, N_STATES))
+    Bd = np.empty((V, N_STATES))
+    C = np.empty((V, 3, N_STATES))
+    Dd = np.empty((V, 3))
+    static = np.empty((V, N_STATES - 3))
+    for i, p in enumerate(plist):
+        lm = linear_model(p)
+        A_d, B_d = zoh(lm.A, lm.B, dt)
+        Ad[i], Bu[i], Bd[i] = A_d, B_d[:, 0], B_d[:, 1]
+        C[i], Dd[i] = lm.C, lm.D[:, 1]
+        static[i] = -np.linalg.solve(lm.A[3:, 3:], lm.A[3:, 1])
+    prop = np.zeros((V, N_STATES + 2, N_STATES + 3))
+    prop[:, :N_STATES, :N_STATES] = np.swapaxes(Ad, 1, 2)
+    prop[:, :N_STATES, N_STATES:] = np.swapaxes(C @ Ad, 1, 2)
+    prop[:, N_STATES, :N_STATES] = Bu
+    prop[:, N_STATES, N_STATES:] = np.einsum('vij,vj->vi', C, Bu)
+    prop[:, N_STATES + 1, :N_STATES] = Bd
+    prop[:, N_STATES + 1, N_STATES:] = np.einsum('vij,vj->vi', C, Bd)
+    return Ad, Bu, Bd, C, Dd, static, prop
 
 
 class FlexiblePendulum:
@@ -65,24 +96,8 @@ class FlexiblePendulum:
         V = len(plist)
         self.n_variants = V
 
-        Ad = np.empty((V, N_STATES, N_STATES))
-        Bu = np.empty((V, N_STATES))
-        Bd = np.empty((V, N_STATES))
-        C = np.empty((V, 3, N_STATES))
-        Dd = np.empty((V, 3))
-        for i, p in enumerate(plist):
-            lm = linear_model(p)
-            A_d, B_d = zoh(lm.A, lm.B, self.dt)
-            Ad[i], Bu[i], Bd[i] = A_d, B_d[:, 0], B_d[:, 1]
-            C[i], Dd[i] = lm.C, lm.D[:, 1]
-        # augmented propagator (V, 11, 12), see the module docstring
-        prop = np.zeros((V, N_STATES + 2, N_STATES + 3))
-        prop[:, :N_STATES, :N_STATES] = np.swapaxes(Ad, 1, 2)
-        prop[:, :N_STATES, N_STATES:] = np.swapaxes(C @ Ad, 1, 2)
-        prop[:, N_STATES, :N_STATES] = Bu
-        prop[:, N_STATES, N_STATES:] = np.einsum('vij,vj->vi', C, Bu)
-        prop[:, N_STATES + 1, :N_STATES] = Bd
-        prop[:, N_STATES + 1, N_STATES:] = np.einsum('vij,vj->vi', C, Bd)
+        with one_blas_thread():
+            Ad, Bu, Bd, C, Dd, self._static, prop = _sampled_models(plist, self.dt)
         self._mgl = np.array([p.gravity_torque_gain for p in plist])
         self._I0 = np.array([p.inertia_joint for p in plist])
         self._tmax = np.array([p.torque_max for p in plist])
@@ -128,13 +143,7 @@ class FlexiblePendulum:
             x[..., 1] = tilt
             x[..., 2] = rate
             tilts = np.broadcast_to(np.asarray(tilt, dtype=float), (self.n_variants,))
-            for i, p in enumerate(self.params_list):
-                lm = linear_model(p)
-                xs = -np.linalg.solve(lm.A[3:, 3:], lm.A[3:, 1]) * tilts[i]
-                if self.batched:
-                    x[i, 3:] = xs
-                else:
-                    x[3:] = xs
+            x[..., 3:] = (self._static * tilts[:, None]).reshape(x[..., 3:].shape)
         cx = np.einsum('...ij,...j->...i', self.C, x)
         self._out = np.concatenate([x, cx], axis=-1)
         return self.x
