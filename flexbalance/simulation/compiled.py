@@ -101,7 +101,7 @@ class _Loop:
         _, dist, noise = self.signals
         _kernel().measure(
             k, self.out, dist, self.plant_arrays[3], self.plant_arrays[4], noise, self.ideal,
-            self.quant_mode, yi, y,
+            self.quant_mode, yi, y, np.empty(len(self.out)),
         )
         return y[k].copy() if self.plant.batched else y[k, 0].copy()
 

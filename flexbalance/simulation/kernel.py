@@ -48,7 +48,7 @@ def _compile(function):
         return numba.njit(nogil=True)(function)
 
 
-def measure(k, out, d, plant_gains, imu, noise, ideal, quant_mode, y_ideal, y):
+def measure(k, out, d, plant_gains, imu, noise, ideal, quant_mode, y_ideal, y, sin_phi):
     """
     Write the ideal and measured IMU outputs of every variant at sample ``k``.
 
@@ -73,14 +73,17 @@ def measure(k, out, d, plant_gains, imu, noise, ideal, quant_mode, y_ideal, y):
         QUANTISE_BY_DIVISION or QUANTISE_BY_INVERSE.
     y_ideal, y : ndarray, shape (N, V, 3)
         The ideal and the measured outputs; row ``k`` is written.
+    sin_phi : ndarray, shape (V,)
+        Written: ``sin φ`` of the state, which the plant's step at sample ``k`` reuses.
 
     """
     for v in range(out.shape[0]):
         phi = out[v, 1]
+        sin_phi[v] = np.sin(phi)
         mgl = plant_gains[v, 0]
         y_ideal[k, v, 0] = out[v, 9]
         y_ideal[k, v, 1] = out[v, 10]
-        y_ideal[k, v, 2] = out[v, 11] + plant_gains[v, 2] * (d[k, v] + mgl * (np.sin(phi) - phi))
+        y_ideal[k, v, 2] = out[v, 11] + plant_gains[v, 2] * (d[k, v] + mgl * (sin_phi[v] - phi))
         for j in range(3):
             s = y_ideal[k, v, j]
             if not ideal:
@@ -98,11 +101,10 @@ def _scheme_products(z, M, scheme_of, w):
     for v in range(z.shape[0]):
         m = M[scheme_of[v]]
         for c in range(w.shape[1]):
-            w[v, c] = 0.0
-        for r in range(z.shape[1]):
-            zr = z[v, r]
-            for c in range(w.shape[1]):
-                w[v, c] += zr * m[r, c]
+            total = 0.0
+            for r in range(z.shape[1]):
+                total += z[v, r] * m[r, c]
+            w[v, c] = total
 
 
 def _scheme_commands(k, z, M, scheme_of, scheme_gains, offset, n, y, reference, w, u):
@@ -126,7 +128,7 @@ def _scheme_commands(k, z, M, scheme_of, scheme_gains, offset, n, y, reference, 
     return finite
 
 
-def _plant_step(k, out, work, prop, plant_gains, u, d):
+def _plant_step(k, out, work, prop, plant_gains, u, d, sin_phi):
     """Advance every variant one sample (ZOH; the plant module's mid-sample quadrature)."""
     n_x = work.shape[1] - 2
     for v in range(out.shape[0]):
@@ -135,18 +137,17 @@ def _plant_step(k, out, work, prop, plant_gains, u, d):
         u_sat = min(max(u[v], -tmax), tmax)
         tau, phi, dphi = out[v, 0], out[v, 1], out[v, 2]
         phi_mid = phi + plant_gains[v, 4] * dphi + plant_gains[v, 3] * (
-            tau + d[k, v] + mgl * np.sin(phi)
+            tau + d[k, v] + mgl * sin_phi[v]
         )
         for i in range(n_x):
             work[v, i] = out[v, i]
         work[v, n_x] = u_sat
         work[v, n_x + 1] = d[k, v] + mgl * (np.sin(phi_mid) - phi_mid)
         for c in range(out.shape[1]):
-            out[v, c] = 0.0
-        for i in range(n_x + 2):  # each sum from i = 0 upwards, as numpy's loop does
-            wi = work[v, i]
-            for c in range(out.shape[1]):
-                out[v, c] += wi * prop[v, i, c]
+            total = 0.0
+            for i in range(n_x + 2):  # each sum from i = 0 upwards, as numpy's loop does
+                total += work[v, i] * prop[v, i, c]
+            out[v, c] = total
 
 
 def _apply_command(k, v, n, tmax, z, w, u, u_rec, x_rec, out):
@@ -192,8 +193,10 @@ def run_samples(k0, k1, plant, scheme, signals, records, ideal, quant_mode):
     V = out.shape[0]
     w = np.empty((V, M.shape[2]))
     u = np.empty(V)
+    sin_phi = np.empty(V)
     for k in range(k0, k1):
-        measure(k, out, disturbance, plant_gains, imu, noise, ideal, quant_mode, yi_rec, y_rec)
+        measure(k, out, disturbance, plant_gains, imu, noise, ideal, quant_mode, yi_rec, y_rec,
+                sin_phi)
         if not _scheme_commands(k, z, M, scheme_of, scheme_gains, offset, n, y_rec, reference,
                                 w, u):
             return k
@@ -201,7 +204,7 @@ def run_samples(k0, k1, plant, scheme, signals, records, ideal, quant_mode):
             s = scheme_of[v]
             _apply_command(k, v, n, scheme_gains[s, 2], z, w, u, u_rec, x_rec, out)
             offset[v] *= scheme_gains[s, 3]
-        _plant_step(k, out, work, prop, plant_gains, u, disturbance)
+        _plant_step(k, out, work, prop, plant_gains, u, disturbance, sin_phi)
     return k1
 
 
@@ -234,11 +237,10 @@ def _hooked_commands(k, z, M, dims, sg, hf, y, reference, w, u):
         wv = w[v, :cols]
         m = M[v, :rows * cols].reshape((rows, cols))
         for c in range(cols):
-            wv[c] = 0.0
-        for r in range(rows):  # each sum in row order, as the engine's z @ M
-            zr = zv[r]
-            for c in range(cols):
-                wv[c] += zr * m[r, c]
+            total = 0.0
+            for r in range(rows):  # each sum in row order, as the engine's z @ M
+                total += zv[r] * m[r, c]
+            wv[c] = total
         command = wv[n]
         if sg[v, 0] != 0.0:
             command = command - sg[v, 1] * np.sin(wv[n + 1])
@@ -357,8 +359,10 @@ def run_hooked(k0, k1, plant, scheme, hooks, signals, records, ideal, quant_mode
     V = out.shape[0]
     w = np.empty((V, z.shape[1]))
     u = np.empty(V)
+    sin_phi = np.empty(V)
     for k in range(k0, k1):
-        measure(k, out, disturbance, plant_gains, imu, noise, ideal, quant_mode, yi_rec, y_rec)
+        measure(k, out, disturbance, plant_gains, imu, noise, ideal, quant_mode, yi_rec, y_rec,
+                sin_phi)
         if not _hooked_commands(k, z, M, dims, sg, hf, y_rec, reference, w, u):
             return k, STOP_NOT_FINITE
         stop = False
@@ -368,7 +372,7 @@ def run_hooked(k0, k1, plant, scheme, hooks, signals, records, ideal, quant_mode
             tail[v] = _after_step(v, hf[v, HF_SIGN] * y_rec[k, v, 2], u[v], hf, hi, tables,
                                   rings, freqs)
             stop = stop or tail[v] != TAIL_NONE
-        _plant_step(k, out, work, prop, plant_gains, u, disturbance)
+        _plant_step(k, out, work, prop, plant_gains, u, disturbance, sin_phi)
         if stop:
             return k + 1, STOP_TAIL
     return k1, STOP_END
