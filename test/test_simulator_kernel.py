@@ -5,6 +5,9 @@ Second method: the reference path (``engine='reference'``), the per-sample Pytho
 plant, the IMU model and the scheme engine, run on the same inputs and seed.
 """
 
+import copy
+import pickle
+
 from flexbalance.analysis.robustness import plant_variants
 from flexbalance.analysis.signals import (
     disturbance_sweep_scenario,
@@ -88,6 +91,21 @@ def test_a_long_noisy_batch_stays_on_the_reference_trajectory():
         for engine in ('compiled', 'reference')
     ]
     assert_same_trajectory(*runs)
+
+
+@pytest.mark.parametrize('copy_scheme', [
+    copy.deepcopy, lambda scheme: pickle.loads(pickle.dumps(scheme))
+], ids=['deepcopy', 'pickle'])
+def test_a_copied_scheme_runs_the_compiled_loop_s_sums(copy_scheme):
+    """The report runs copies (and pickles them to its workers); they sum as the original."""
+    plants = list(plant_variants(P).values())[:3]
+    for plant in (P, plants):
+        runs = [
+            simulate(plant, copy_scheme(make_scheme('pd_resonant', P)), n_samples=300, seed=1,
+                     disturbance=np.full(300, 5.0), engine=engine)
+            for engine in ('compiled', 'reference')
+        ]
+        np.testing.assert_array_equal(runs[0].u, runs[1].u)
 
 
 def test_every_builtin_scheme_compiles():

@@ -232,6 +232,11 @@ class Scheme:
         self._offset = 0.0
         self.last_command = 0.0
 
+    def __setstate__(self, state):
+        """Restore a copy (``copy.deepcopy``, pickle), its work matrix in the row-order layout."""
+        self.__dict__.update(state)
+        self._M = row_order_matrix(self._M)  # a copy of the view is contiguous: BLAS's order
+
     # ---- parameters and design ----------------------------------------------------------
     @classmethod
     def hand_default(cls) -> str | None:

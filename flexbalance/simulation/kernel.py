@@ -4,8 +4,11 @@ The compiled sample loop of the offline simulator (numba, cached on disk).
 The same arithmetic as the reference path — :class:`~flexbalance.model.plant.FlexiblePendulum`,
 :class:`~flexbalance.model.imu.ImuErrorModel` and the engine of
 :class:`~flexbalance.schemes.base.Scheme` — in one compiled loop over samples and variants.
-The noise is drawn beforehand by the IMU model's own generator calls and passed in, so a seed
-gives the same trajectory on both paths (to rounding).
+The noise is drawn beforehand by the IMU model's own generator calls and passed in, and the
+products ``x·P`` and ``z·M`` form each sum from the first row upwards in plain loops, as numpy's
+own loop does on the reference's matrices (laid out by
+:func:`~flexbalance.model.linear.row_order_matrix`, so numpy does not hand them to BLAS): a seed
+gives the same trajectory on both paths to the bit, which a quantised IMU needs.
 
 Every variant ``v`` runs its own plant and its own scheme row: the scheme arrays carry a leading
 scheme axis ``S`` and ``scheme_of[v]`` picks the row, so one call runs plant variants under one
