@@ -42,6 +42,14 @@ FIRST_CALL = (
 )
 
 
+def sc_duration(observe):
+    """Return the simulated seconds of the step scenario observed ``observe`` s after the step."""
+    from flexbalance.model import nominal_parameters
+    from flexbalance.simulation import step_scenario
+
+    return step_scenario(observe=observe).n_samples * nominal_parameters().sample_period
+
+
 def ours(n_variants, observe, scheme='pd_plus', engine=None, repeats=3):
     """Return the best simulated seconds per wall second of the loop (all variants together)."""
     from flexbalance.model import nominal_parameters
@@ -142,6 +150,21 @@ def python_control_loop(duration):
     return duration / (time.perf_counter() - start)
 
 
+def noise_draws(n_variants, observe, repeats=3):
+    """Return the best wall time (s) of the IMU noise a run of ``n_variants`` plants draws."""
+    from flexbalance.model import ImuErrorModel, nominal_parameters
+    from flexbalance.simulation import step_scenario
+
+    p, n = nominal_parameters(), step_scenario(observe=observe).n_samples
+    best = np.inf
+    for _ in range(repeats):
+        imu = ImuErrorModel(p.imu, seed=0, n_variants=None if n_variants == 1 else n_variants)
+        start = time.perf_counter()
+        imu.noise_samples(n)
+        best = min(best, time.perf_counter() - start)
+    return best
+
+
 def load():
     """Return the 1-minute load average (the machine is shared)."""
     return os.getloadavg()[0]
@@ -235,6 +258,11 @@ def main(argv=None):
           f'≥ {worst_ratio:.1f}x the reference loop (goal ≥ 20x)')
     print(f'100 variants at once: per-variant cost {batch * 100 / single:.2f}x lower than one '
           f'plant (goal ≥ 10x); reference, 11 variants: {ref_batch * 11 / ref_single:.2f}x')
+    duration = sc_duration(args.observe)
+    noise_1, noise_100 = noise_draws(1, args.observe), noise_draws(100, args.observe)
+    print(f"of which the IMU noise (the reference's generator calls, the same stream): one plant "
+          f'{1e3 * noise_1:.2f} ms of {1e3 * duration / single:.2f} ms, 100 variants '
+          f'{1e3 * noise_100:.1f} ms of {1e3 * duration / batch:.1f} ms  load {load():.1f}')
 
 
 if __name__ == '__main__':

@@ -70,7 +70,7 @@ class LinearModel:
 
 @functools.lru_cache(maxsize=None)
 def _blas_pools():
-    """The process's BLAS thread pools (found once: scanning the loaded libraries costs ms)."""
+    """Return the process's BLAS thread pools (found once: the libraries' scan costs ms)."""
     from threadpoolctl import ThreadpoolController
 
     return ThreadpoolController()

@@ -14,7 +14,6 @@ import math
 
 import numpy as np
 
-from ..model.linear import row_order_matrix
 from .base import ControllerCore, N_INPUTS
 from .filters import cascade, check_filter_frequencies
 from .modal_filters import (
@@ -24,6 +23,7 @@ from .modal_filters import (
     svf_notch,
     svf_rotated_bandpass,
 )
+from ..model.linear import row_order_matrix
 
 
 def design_stages(params, omegas, wide, damped, plant, dt, prior=(False,) * 3):

@@ -104,10 +104,11 @@ def _scheme_products(z, M, scheme_of, w):
     for v in range(z.shape[0]):
         m = M[scheme_of[v]]
         for c in range(w.shape[1]):
-            total = 0.0
-            for r in range(z.shape[1]):
-                total += z[v, r] * m[r, c]
-            w[v, c] = total
+            w[v, c] = 0.0
+        for r in range(z.shape[1]):  # row outer: the columns' sums advance side by side
+            zr = z[v, r]
+            for c in range(w.shape[1]):
+                w[v, c] += zr * m[r, c]
 
 
 def _scheme_commands(k, z, M, scheme_of, scheme_gains, offset, n, y, reference, w, u):
@@ -240,10 +241,11 @@ def _hooked_commands(k, z, M, dims, sg, hf, y, reference, w, u):
         wv = w[v, :cols]
         m = M[v, :rows * cols].reshape((rows, cols))
         for c in range(cols):
-            total = 0.0
-            for r in range(rows):  # each sum in row order, as the engine's z @ M
-                total += zv[r] * m[r, c]
-            wv[c] = total
+            wv[c] = 0.0
+        for r in range(rows):  # each sum in row order, as the engine's z @ M
+            zr = zv[r]
+            for c in range(cols):
+                wv[c] += zr * m[r, c]
         command = wv[n]
         if sg[v, 0] != 0.0:
             command = command - sg[v, 1] * np.sin(wv[n + 1])
