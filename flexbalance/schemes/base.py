@@ -235,7 +235,8 @@ class Scheme:
     def __setstate__(self, state):
         """Restore a copy (``copy.deepcopy``, pickle), its work matrix in the row-order layout."""
         self.__dict__.update(state)
-        self._M = row_order_matrix(self._M)  # a copy of the view is contiguous: BLAS's order
+        if '_M' in state:
+            self._M = row_order_matrix(self._M)  # a copy of the view is contiguous: BLAS's order
 
     # ---- parameters and design ----------------------------------------------------------
     @classmethod
