@@ -10,6 +10,7 @@ the direction of positive φ; it has a feedthrough ``l d_s / I_0`` from the dist
 from __future__ import annotations
 
 from dataclasses import dataclass
+import functools
 
 import numpy as np
 import scipy.linalg
@@ -65,6 +66,53 @@ class LinearModel:
         """Zero-order-hold discretisation at sample period ``dt`` (s)."""
         Ad, Bd = zoh(self.A, self.B, dt)
         return LinearModel(Ad, Bd, self.C.copy(), self.D.copy())
+
+
+@functools.lru_cache(maxsize=None)
+def _blas_pools():
+    """Return the process's BLAS thread pools (found once: the libraries' scan costs ms)."""
+    from threadpoolctl import ThreadpoolController
+
+    return ThreadpoolController()
+
+
+def one_blas_thread():
+    """
+    Return a context manager running BLAS on one thread, the thread counts restored on exit.
+
+    For a model's small matrices (≤ 11 × 11): OpenBLAS's threads only add their wake-ups, and
+    on a loaded host they wait for a core for milliseconds per call.
+    """
+    return _blas_pools().limit(limits=1, user_api='blas')
+
+
+def row_order_matrix(matrix) -> np.ndarray:
+    """
+    Return ``matrix``'s values laid out so that numpy forms the products ``x @ m`` in row order.
+
+    numpy hands a product to BLAS only when the matrix's last axis is contiguous; on this
+    layout (every second element of a buffer twice as wide) it runs its own loop, each sum
+    ``Σ_i x_i m_ij`` accumulated from zero, ``i = 0`` upwards.  The compiled sample loop
+    (:mod:`flexbalance.simulation.kernel`) forms its sums so, and BLAS's order is its own (and
+    the CPU's): with a quantised IMU a last-bit difference moves a sample across a rounding
+    boundary, and the trajectories part.
+
+    Parameters
+    ----------
+    matrix : array_like, shape (..., R, C)
+        The matrix, or a stack of them.
+
+    Returns
+    -------
+    ndarray, shape (..., R, C)
+        A view with the same values (its own buffer).
+
+    """
+    values = np.asarray(matrix, dtype=float)
+    buffer = np.zeros(values.shape[:-1] + (2 * values.shape[-1],))
+    view = buffer[..., ::2]
+    view[...] = values
+    return view
 
 
 def zoh(A: np.ndarray, B: np.ndarray, dt: float):

@@ -4,8 +4,11 @@ The compiled sample loop of the offline simulator (numba, cached on disk).
 The same arithmetic as the reference path — :class:`~flexbalance.model.plant.FlexiblePendulum`,
 :class:`~flexbalance.model.imu.ImuErrorModel` and the engine of
 :class:`~flexbalance.schemes.base.Scheme` — in one compiled loop over samples and variants.
-The noise is drawn beforehand by the IMU model's own generator calls and passed in, so a seed
-gives the same trajectory on both paths (to rounding).
+The noise is drawn beforehand by the IMU model's own generator calls and passed in, and the
+products ``x·P`` and ``z·M`` form each sum from the first row upwards in plain loops, as numpy's
+own loop does on the reference's matrices (laid out by
+:func:`~flexbalance.model.linear.row_order_matrix`, so numpy does not hand them to BLAS): a seed
+gives the same trajectory on both paths to the bit, which a quantised IMU needs.
 
 Every variant ``v`` runs its own plant and its own scheme row: the scheme arrays carry a leading
 scheme axis ``S`` and ``scheme_of[v]`` picks the row, so one call runs plant variants under one
@@ -38,12 +41,6 @@ except ImportError:  # pragma: no cover - numba is an install requirement
 # quantisation as the IMU model computes it: y/Δ for one plant, y·(1/Δ) for a batch
 QUANTISE_BY_DIVISION = 0
 QUANTISE_BY_INVERSE = 1
-# how the scheme's product z·M is formed, as the engine forms it: one BLAS matrix-vector
-# product per variant (one plant), one matrix-matrix product for a batch under one scheme, or
-# a plain loop over padded candidates
-PRODUCT_PER_ROW = 0
-PRODUCT_BATCH = 1
-PRODUCT_PADDED = 2
 
 
 def _compile(function):
@@ -54,7 +51,7 @@ def _compile(function):
         return numba.njit(nogil=True)(function)
 
 
-def measure(k, out, d, plant_gains, imu, noise, ideal, quant_mode, y_ideal, y):
+def measure(k, out, d, plant_gains, imu, noise, ideal, quant_mode, y_ideal, y, sin_phi):
     """
     Write the ideal and measured IMU outputs of every variant at sample ``k``.
 
@@ -79,14 +76,17 @@ def measure(k, out, d, plant_gains, imu, noise, ideal, quant_mode, y_ideal, y):
         QUANTISE_BY_DIVISION or QUANTISE_BY_INVERSE.
     y_ideal, y : ndarray, shape (N, V, 3)
         The ideal and the measured outputs; row ``k`` is written.
+    sin_phi : ndarray, shape (V,)
+        Written: ``sin φ`` of the state, which the plant's step at sample ``k`` reuses.
 
     """
     for v in range(out.shape[0]):
         phi = out[v, 1]
+        sin_phi[v] = np.sin(phi)
         mgl = plant_gains[v, 0]
         y_ideal[k, v, 0] = out[v, 9]
         y_ideal[k, v, 1] = out[v, 10]
-        y_ideal[k, v, 2] = out[v, 11] + plant_gains[v, 2] * (d[k, v] + mgl * (np.sin(phi) - phi))
+        y_ideal[k, v, 2] = out[v, 11] + plant_gains[v, 2] * (d[k, v] + mgl * (sin_phi[v] - phi))
         for j in range(3):
             s = y_ideal[k, v, j]
             if not ideal:
@@ -99,24 +99,19 @@ def measure(k, out, d, plant_gains, imu, noise, ideal, quant_mode, y_ideal, y):
             y[k, v, j] = s
 
 
-def _scheme_products(z, M, w, products):
-    """``w = z·M`` per variant; BLAS where the engine uses it, so the sums are the same bits."""
-    if products == PRODUCT_BATCH:
-        np.dot(z, M[0], w)
-    elif products == PRODUCT_PER_ROW:
-        for v in range(z.shape[0]):
-            np.dot(z[v], M[0], w[v])
-    else:
-        for v in range(z.shape[0]):
+def _scheme_products(z, M, scheme_of, w):
+    """``w = z·M`` per variant, each sum from row 0 upwards as the engine's product forms it."""
+    for v in range(z.shape[0]):
+        m = M[scheme_of[v]]
+        for c in range(w.shape[1]):
+            w[v, c] = 0.0
+        for r in range(z.shape[1]):  # row outer: the columns' sums advance side by side
+            zr = z[v, r]
             for c in range(w.shape[1]):
-                w[v, c] = 0.0
-            for r in range(z.shape[1]):
-                zr = z[v, r]
-                for c in range(w.shape[1]):
-                    w[v, c] += zr * M[v, r, c]
+                w[v, c] += zr * m[r, c]
 
 
-def _scheme_commands(k, z, M, scheme_of, scheme_gains, offset, n, y, reference, w, u, products):
+def _scheme_commands(k, z, M, scheme_of, scheme_gains, offset, n, y, reference, w, u):
     """Fill the work vectors with sample ``k``'s inputs; ``w = z·M``, ``u``; False: not finite."""
     finite = True
     for v in range(z.shape[0]):
@@ -124,7 +119,7 @@ def _scheme_commands(k, z, M, scheme_of, scheme_gains, offset, n, y, reference, 
             z[v, n + j] = y[k, v, j]
         z[v, n + 3] = reference[k, 0]
         z[v, n + 4] = reference[k, 1]
-    _scheme_products(z, M, w, products)
+    _scheme_products(z, M, scheme_of, w)
     for v in range(z.shape[0]):
         s = scheme_of[v]
         command = w[v, n]
@@ -137,7 +132,7 @@ def _scheme_commands(k, z, M, scheme_of, scheme_gains, offset, n, y, reference, 
     return finite
 
 
-def _plant_step(k, out, work, prop, plant_gains, u, d):
+def _plant_step(k, out, work, prop, plant_gains, u, d, sin_phi):
     """Advance every variant one sample (ZOH; the plant module's mid-sample quadrature)."""
     n_x = work.shape[1] - 2
     for v in range(out.shape[0]):
@@ -146,13 +141,17 @@ def _plant_step(k, out, work, prop, plant_gains, u, d):
         u_sat = min(max(u[v], -tmax), tmax)
         tau, phi, dphi = out[v, 0], out[v, 1], out[v, 2]
         phi_mid = phi + plant_gains[v, 4] * dphi + plant_gains[v, 3] * (
-            tau + d[k, v] + mgl * np.sin(phi)
+            tau + d[k, v] + mgl * sin_phi[v]
         )
         for i in range(n_x):
             work[v, i] = out[v, i]
         work[v, n_x] = u_sat
         work[v, n_x + 1] = d[k, v] + mgl * (np.sin(phi_mid) - phi_mid)
-        np.dot(work[v], prop[v], out[v])  # BLAS, as the plant model: the same bits
+        for c in range(out.shape[1]):
+            total = 0.0
+            for i in range(n_x + 2):  # each sum from i = 0 upwards, as numpy's loop does
+                total += work[v, i] * prop[v, i, c]
+            out[v, c] = total
 
 
 def _apply_command(k, v, n, tmax, z, w, u, u_rec, x_rec, out):
@@ -179,7 +178,7 @@ def run_samples(k0, k1, plant, scheme, signals, records, ideal, quant_mode):
         see :func:`measure`; ``out`` is advanced in place.
     scheme : tuple
         ``(z (V, n + 6), M (S, n + 6, n + 2), scheme_of (V,), scheme_gains (S, 4),
-        offset (V,), n, products)``; the gains ``[gravity on, m g l (N·m), T_max (N·m),
+        offset (V,), n)``; the gains ``[gravity on, m g l (N·m), T_max (N·m),
         offset decay per sample]``; ``z`` and ``offset`` (N·m) are advanced in place.
     signals : tuple
         ``(reference (N, 2), disturbance (N, V), noise (N, V, 3))``.
@@ -192,22 +191,24 @@ def run_samples(k0, k1, plant, scheme, signals, records, ideal, quant_mode):
 
     """
     out, work, prop, plant_gains, imu = plant
-    z, M, scheme_of, scheme_gains, offset, n, products = scheme
+    z, M, scheme_of, scheme_gains, offset, n = scheme
     reference, disturbance, noise = signals
     x_rec, yi_rec, y_rec, u_rec = records
     V = out.shape[0]
     w = np.empty((V, M.shape[2]))
     u = np.empty(V)
+    sin_phi = np.empty(V)
     for k in range(k0, k1):
-        measure(k, out, disturbance, plant_gains, imu, noise, ideal, quant_mode, yi_rec, y_rec)
+        measure(k, out, disturbance, plant_gains, imu, noise, ideal, quant_mode, yi_rec, y_rec,
+                sin_phi)
         if not _scheme_commands(k, z, M, scheme_of, scheme_gains, offset, n, y_rec, reference,
-                                w, u, products):
+                                w, u):
             return k
         for v in range(V):
             s = scheme_of[v]
             _apply_command(k, v, n, scheme_gains[s, 2], z, w, u, u_rec, x_rec, out)
             offset[v] *= scheme_gains[s, 3]
-        _plant_step(k, out, work, prop, plant_gains, u, disturbance)
+        _plant_step(k, out, work, prop, plant_gains, u, disturbance, sin_phi)
     return k1
 
 
@@ -238,7 +239,13 @@ def _hooked_commands(k, z, M, dims, sg, hf, y, reference, w, u):
         zv[n + 3] = reference[k, 0]
         zv[n + 4] = reference[k, 1]
         wv = w[v, :cols]
-        np.dot(zv, M[v, :rows * cols].reshape((rows, cols)), wv)  # BLAS, as the engine's z @ M
+        m = M[v, :rows * cols].reshape((rows, cols))
+        for c in range(cols):
+            wv[c] = 0.0
+        for r in range(rows):  # each sum in row order, as the engine's z @ M
+            zr = zv[r]
+            for c in range(cols):
+                wv[c] += zr * m[r, c]
         command = wv[n]
         if sg[v, 0] != 0.0:
             command = command - sg[v, 1] * np.sin(wv[n + 1])
@@ -357,8 +364,10 @@ def run_hooked(k0, k1, plant, scheme, hooks, signals, records, ideal, quant_mode
     V = out.shape[0]
     w = np.empty((V, z.shape[1]))
     u = np.empty(V)
+    sin_phi = np.empty(V)
     for k in range(k0, k1):
-        measure(k, out, disturbance, plant_gains, imu, noise, ideal, quant_mode, yi_rec, y_rec)
+        measure(k, out, disturbance, plant_gains, imu, noise, ideal, quant_mode, yi_rec, y_rec,
+                sin_phi)
         if not _hooked_commands(k, z, M, dims, sg, hf, y_rec, reference, w, u):
             return k, STOP_NOT_FINITE
         stop = False
@@ -368,7 +377,7 @@ def run_hooked(k0, k1, plant, scheme, hooks, signals, records, ideal, quant_mode
             tail[v] = _after_step(v, hf[v, HF_SIGN] * y_rec[k, v, 2], u[v], hf, hi, tables,
                                   rings, freqs)
             stop = stop or tail[v] != TAIL_NONE
-        _plant_step(k, out, work, prop, plant_gains, u, disturbance)
+        _plant_step(k, out, work, prop, plant_gains, u, disturbance, sin_phi)
         if stop:
             return k + 1, STOP_TAIL
     return k1, STOP_END
