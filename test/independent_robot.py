@@ -11,7 +11,8 @@ so that identification and tuning can be judged on recordings the package did no
   IMU sees come from the chain's derivatives, so ``a_m = l ÿ_s`` exactly;
 * the actuator saturates, then lags (first order);
 * the whole state is advanced by classical RK4 with sub-steps, the command held over each
-  sample (ZOH);
+  sample (ZOH), in a loop numba compiles (its plain-Python run is equal to the bit:
+  test/test_independent_robot.py);
 * the IMU adds SPEC's white noise, then quantises, and reports as a real IMU would
   (orientation quaternion, angular velocity, specific force with gravity, REP 145);
 * a PD+ controller balances on what the IMU reports; an excitation (periodic multisine,
@@ -30,9 +31,11 @@ about x for the frontal plane), each stamped with the IMU sample it belongs to.
 from __future__ import annotations
 
 from dataclasses import asdict, dataclass, field, replace
+import functools
 import math
 from pathlib import Path
 
+import numba
 import numpy as np
 
 #: SPEC §1.5: noise variances and quantisation intervals of (φ_m, φ̇_m, a_m)
@@ -199,13 +202,7 @@ class ExcitationSignal:
         if self.kind == 'none':
             return np.zeros(n)
         if self.kind == 'multisine':
-            period = self.period_s or self.duration_s
-            lines = np.arange(1, int(self.f_max_hz * period) + 1) / period
-            lines = lines[lines >= self.f_min_hz]
-            phases = np.random.default_rng(self.seed).uniform(0, 2 * np.pi, len(lines))
-            x = np.zeros(n)
-            for f, ph in zip(lines, phases):
-                x += np.cos(2 * np.pi * f * t + ph)
+            x = _multisine(self, dt)
         elif self.kind == 'chirp':
             rate = math.log(self.f_max_hz / self.f_min_hz) / self.duration_s
             x = np.sin(2 * np.pi * self.f_min_hz * (np.exp(rate * t) - 1.0) / rate)
@@ -214,6 +211,22 @@ class ExcitationSignal:
         else:
             raise ValueError(f'excitation kind: {self.kind!r}')
         return self.rms_nm * x / np.sqrt(np.mean(x ** 2))
+
+
+@functools.lru_cache(maxsize=None)
+def _multisine(signal: ExcitationSignal, dt: float) -> np.ndarray:
+    """Return the unscaled multisine over the duration, made once per signal and period."""
+    n = int(round(signal.duration_s / dt))
+    t = np.arange(n) * dt
+    period = signal.period_s or signal.duration_s
+    lines = np.arange(1, int(signal.f_max_hz * period) + 1) / period
+    lines = lines[lines >= signal.f_min_hz]
+    phases = np.random.default_rng(signal.seed).uniform(0, 2 * np.pi, len(lines))
+    x = np.zeros(n)
+    for f, ph in zip(lines, phases):
+        x += np.cos(2 * np.pi * f * t + ph)
+    x.flags.writeable = False  # shared by every recording of the signal
+    return x
 
 
 def _prbs(n: int, hold: int, seed: int) -> np.ndarray:
@@ -240,53 +253,83 @@ def _sections(robot: Robot, mismatch: Mismatch):
     ]
 
 
+def _compiled(function):
+    """Compile ``function`` with numba, cached on disk where a cache directory is writable."""
+    try:
+        return numba.njit(cache=True)(function)
+    except RuntimeError:  # no writable cache location (numba raises when it finds none)
+        return numba.njit(function)
+
+
 class _Dynamics:
-    """Right-hand side of the robot and what its IMU sees, in plain floats (RK4 runs it)."""
+    """
+    The robot's constants as the compiled right-hand side takes them.
+
+    ``constants`` holds ``(I_0, m g l, T_act, F_c, friction rate)``; ``sections`` one row
+    ``(ω_p, D_p, ω_z, D_z)`` per spine section.
+    """
 
     def __init__(self, robot: Robot, mismatch: Mismatch):
-        self.inertia = robot.inertia_joint
-        self.mgl = robot.mass * robot.gravity * robot.length
-        self.length = robot.length
-        self.t_act = robot.actuator_time_constant
-        self.sections = _sections(robot, mismatch)
-        self.friction = mismatch.coulomb_friction_nm
-        self.friction_rate = mismatch.friction_rate_rad_s
+        self.constants = np.array([robot.inertia_joint, robot.mass * robot.gravity * robot.length,
+                                   robot.actuator_time_constant, mismatch.coulomb_friction_nm,
+                                   mismatch.friction_rate_rad_s])
+        self.mgl = self.constants[1]
+        self.sections = np.array(_sections(robot, mismatch)).reshape(-1, 4)
         self.n_states = 3 + 2 * len(self.sections)  # τ, φ, φ̇, then (q, q̇) per section
 
     def derivative(self, x, u_applied, disturbance=0.0):
-        """Return ``ẋ`` at state ``x`` (list) with the saturated request ``u_applied``."""
-        tau, phi, dphi = x[0], x[1], x[2]
-        friction = self.friction * math.tanh(dphi / self.friction_rate) if self.friction else 0.0
-        ddphi = (self.mgl * math.sin(phi) + tau + disturbance - friction) / self.inertia
-        out = [(u_applied - tau) / self.t_act, dphi, ddphi]
-        v = phi
-        for i, (wp, dp, wz, dz) in enumerate(self.sections):
-            q, dq = x[3 + 2 * i], x[4 + 2 * i]
-            ddq = wp * wp * (v - q) - 2 * dp * wp * dq
-            out += [dq, ddq]
-            v = ddq / (wz * wz) + 2 * dz * dq / wz + q
-        return out
+        """Return ``ẋ`` at state ``x`` with the saturated request ``u_applied``."""
+        return _derivative(np.asarray(x, dtype=float), u_applied, disturbance, self.constants,
+                           self.sections)
 
     def imu_view(self, x, u_applied, disturbance=0.0):
         """Return ``(y_s, ẏ_s, ÿ_s)``, the angle the IMU sees and its derivatives."""
-        v, dv, ddv = x[1], x[2], self.derivative(x, u_applied, disturbance)[2]
-        for i, (wp, dp, wz, dz) in enumerate(self.sections):
-            q, dq = x[3 + 2 * i], x[4 + 2 * i]
-            ddq = wp * wp * (v - q) - 2 * dp * wp * dq
-            d3q = wp * wp * (dv - dq) - 2 * dp * wp * ddq
-            d4q = wp * wp * (ddv - ddq) - 2 * dp * wp * d3q
-            v, dv, ddv = (ddq / wz ** 2 + 2 * dz * dq / wz + q,
-                          d3q / wz ** 2 + 2 * dz * ddq / wz + dq,
-                          d4q / wz ** 2 + 2 * dz * d3q / wz + ddq)
-        return v, dv, ddv
+        return _imu_view(np.asarray(x, dtype=float), u_applied, disturbance, self.constants,
+                         self.sections)
 
 
-def _rk4(dyn: _Dynamics, x, u_applied, h):
-    k1 = dyn.derivative(x, u_applied)
-    k2 = dyn.derivative([a + 0.5 * h * b for a, b in zip(x, k1)], u_applied)
-    k3 = dyn.derivative([a + 0.5 * h * b for a, b in zip(x, k2)], u_applied)
-    k4 = dyn.derivative([a + h * b for a, b in zip(x, k3)], u_applied)
-    return [a + h / 6.0 * (b + 2 * c + 2 * d + e) for a, b, c, d, e in zip(x, k1, k2, k3, k4)]
+@_compiled
+def _derivative(x, u_applied, disturbance, constants, sections):
+    """Return ``ẋ`` at state ``x`` with the saturated request ``u_applied``."""
+    inertia, mgl, t_act, friction_nm, friction_rate = constants
+    tau, phi, dphi = x[0], x[1], x[2]
+    friction = friction_nm * math.tanh(dphi / friction_rate) if friction_nm else 0.0
+    ddphi = (mgl * math.sin(phi) + tau + disturbance - friction) / inertia
+    out = np.empty(len(x))
+    out[0], out[1], out[2] = (u_applied - tau) / t_act, dphi, ddphi
+    v = phi
+    for i in range(len(sections)):
+        wp, dp, wz, dz = sections[i]
+        q, dq = x[3 + 2 * i], x[4 + 2 * i]
+        ddq = wp * wp * (v - q) - 2 * dp * wp * dq
+        out[3 + 2 * i], out[4 + 2 * i] = dq, ddq
+        v = ddq / (wz * wz) + 2 * dz * dq / wz + q
+    return out
+
+
+@_compiled
+def _imu_view(x, u_applied, disturbance, constants, sections):
+    """Return ``(y_s, ẏ_s, ÿ_s)``, the angle the IMU sees and its derivatives."""
+    v, dv, ddv = x[1], x[2], _derivative(x, u_applied, disturbance, constants, sections)[2]
+    for i in range(len(sections)):
+        wp, dp, wz, dz = sections[i]
+        q, dq = x[3 + 2 * i], x[4 + 2 * i]
+        ddq = wp * wp * (v - q) - 2 * dp * wp * dq
+        d3q = wp * wp * (dv - dq) - 2 * dp * wp * ddq
+        d4q = wp * wp * (ddv - ddq) - 2 * dp * wp * d3q
+        v, dv, ddv = (ddq / wz ** 2 + 2 * dz * dq / wz + q,
+                      d3q / wz ** 2 + 2 * dz * ddq / wz + dq,
+                      d4q / wz ** 2 + 2 * dz * d3q / wz + ddq)
+    return v, dv, ddv
+
+
+@_compiled
+def _rk4(x, u_applied, h, constants, sections):
+    k1 = _derivative(x, u_applied, 0.0, constants, sections)
+    k2 = _derivative(x + 0.5 * h * k1, u_applied, 0.0, constants, sections)
+    k3 = _derivative(x + 0.5 * h * k2, u_applied, 0.0, constants, sections)
+    k4 = _derivative(x + h * k3, u_applied, 0.0, constants, sections)
+    return x + h / 6.0 * (k1 + 2 * k2 + 2 * k3 + k4)
 
 
 @dataclass
@@ -325,6 +368,7 @@ class Recording:
     info: dict = field(default_factory=dict)
 
 
+@_compiled
 def _quantise(value, step):
     return round(value / step) * step if step > 0 else value
 
@@ -364,19 +408,37 @@ def record(robot: Robot = ROBOT_X, mismatch: Mismatch = Mismatch(),
              else dyn.mgl)
     limit = robot.torque_max
     actuator_limit = mismatch.actuator_limit_nm or limit
-    tilt, g, length = mismatch.mount_tilt_rad, robot.gravity, robot.length
-    x = [0.0] * dyn.n_states
+    # the robot's sensor and controller: (tilt, g, l, K_P, K_D, (m g l)_c, T_max, limit, h)
+    loop = np.array([mismatch.mount_tilt_rad, robot.gravity, robot.length, balancing.k_p,
+                     balancing.k_d, mgl_c, limit, actuator_limit, dt / substeps])
+    reported, ideal, force, u, phi = (np.zeros((n, 3)), np.zeros((n, 3)), np.zeros((n, 2)),
+                                      np.zeros(n), np.zeros(n))
+    saturated, fall = _run(r, noise, np.array(sigma), np.array(quant), loop,
+                           mismatch.imu_delay_samples, substeps, dyn.constants, dyn.sections,
+                           reported, ideal, force, u, phi)
+    if fall >= 0:
+        raise RuntimeError(f'the robot fell at t = {fall * dt:.3f} s')
+    return Recording(robot, mismatch, np.arange(n) * dt, reported, ideal, u, r, phi, force,
+                     saturated / n)
+
+
+@_compiled
+def _run(r, noise, sigma, quant, loop, delay, substeps, constants, sections,
+         out_reported, out_ideal, out_force, out_u, out_phi):
+    """
+    Run the closed loop sample by sample into the ``out_`` arrays (:func:`record`).
+
+    Return ``(saturated samples, the sample of the fall or −1)``.
+    """
+    tilt, g, length, k_p, k_d, mgl_c, limit, actuator_limit, h = loop
+    n = len(r)
+    x = np.zeros(3 + 2 * len(sections))
     u_held = 0.0
-    out_reported = np.zeros((n, 3))
-    out_ideal = np.zeros((n, 3))
-    out_force = np.zeros((n, 2))
-    out_u = np.zeros(n)
-    out_phi = np.zeros(n)
-    history = []
+    history = np.empty((n, 5))
     saturated = 0
     for k in range(n):
         u_applied = max(-actuator_limit, min(actuator_limit, u_held))
-        ys, dys, ddys = dyn.imu_view(x, u_applied)
+        ys, dys, ddys = _imu_view(x, u_applied, 0.0, constants, sections)
         a_t, a_c = length * ddys, -length * dys * dys  # tangential, centripetal at the IMU
         theta = ys + tilt  # the sensor's orientation from upright
         # specific force (gravity included) along the sensor's tangential and up axes
@@ -386,26 +448,25 @@ def record(robot: Robot = ROBOT_X, mismatch: Mismatch = Mismatch(),
         rate = _quantise(dys + sigma[1] * noise[k, 1], quant[1])
         acc = _quantise(f_t + g * math.sin(theta) + sigma[2] * noise[k, 2], quant[2])
         # the message's tangential force decodes (gravity removed at ``angle``) to ``acc``
-        history.append((angle, rate, acc, acc - g * math.sin(angle), f_u))
-        delayed = history[max(0, k - mismatch.imu_delay_samples)]
+        history[k, 0], history[k, 1], history[k, 2] = angle, rate, acc
+        history[k, 3], history[k, 4] = acc - g * math.sin(angle), f_u
+        delayed = history[max(0, k - delay)]
         out_reported[k] = delayed[:3]
         out_force[k] = delayed[3:]
-        out_ideal[k] = (ys, dys, length * ddys)
+        out_ideal[k, 0], out_ideal[k, 1], out_ideal[k, 2] = ys, dys, length * ddys
         out_phi[k] = x[1]
         phi_m, dphi_m = delayed[0], delayed[1]
-        u = -balancing.k_p * phi_m - balancing.k_d * dphi_m - mgl_c * math.sin(phi_m) + r[k]
+        u = -k_p * phi_m - k_d * dphi_m - mgl_c * math.sin(phi_m) + r[k]
         if abs(u) >= actuator_limit:
             saturated += 1
         u_held = max(-limit, min(limit, u))
         out_u[k] = u_held
         u_applied = max(-actuator_limit, min(actuator_limit, u_held))
-        h = dt / substeps
         for _ in range(substeps):
-            x = _rk4(dyn, x, u_applied, h)
-        if not all(math.isfinite(v) for v in x) or abs(x[1]) > 1.0:
-            raise RuntimeError(f'the robot fell at t = {k * dt:.3f} s')
-    return Recording(robot, mismatch, np.arange(n) * dt, out_reported, out_ideal, out_u, r,
-                     out_phi, out_force, saturated / n)
+            x = _rk4(x, u_applied, h, constants, sections)
+        if not np.all(np.isfinite(x)) or abs(x[1]) > 1.0:
+            return saturated, k
+    return saturated, -1
 
 
 def effective_actuator_time_constant(robot: Robot, mismatch: Mismatch,

@@ -98,3 +98,21 @@ def test_the_excitation_has_its_rms_and_band(kind):
     in_band = spectrum[(f >= 0.3) & (f <= 30.0)].sum() / spectrum.sum()
     # a PRBS clocked at 2.5 f_max keeps about 2/3 of its power below f_max (sinc² spectrum)
     assert in_band > {'multisine': 0.99, 'chirp': 0.9, 'prbs': 0.6}[kind]
+
+
+def test_the_compiled_loop_is_its_python_source_to_the_bit(monkeypatch):
+    """The robot runs compiled; run as plain Python (every mismatch, friction too) it is equal."""
+    import independent_robot
+
+    def recorded():
+        rec = record(ROBOT_F, ALL_MISMATCHES, excitation=ExcitationSignal(kind='prbs',
+                                                                          duration_s=1.0),
+                     lead_s=0.2, tail_s=0.1)
+        return rec.reported, rec.ideal, rec.command, rec.phi, rec.specific_force
+
+    compiled = recorded()
+    for name in ('_derivative', '_imu_view', '_rk4', '_quantise', '_run'):
+        monkeypatch.setattr(independent_robot, name,
+                            getattr(independent_robot, name).py_func)
+    for ours, python in zip(compiled, recorded()):
+        np.testing.assert_array_equal(ours, python)
