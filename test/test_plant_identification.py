@@ -348,16 +348,18 @@ def test_a_fall_is_refused():
 
 
 # ---- more plants (slow) -----------------------------------------------------------------------
+#: each parameter moved from the prior (both directions of the spine's frequencies), two
+#: unrelated ones per plant: the spine's with a rigid body's or the actuator's
 MOVES = {
-    'frequencies up': {'resonance_freqs_hz': (10.3, 14.2, 16.2),
-                       'antiresonance_freqs_hz': (11.5, 15.0, 17.1)},
-    'frequencies down': {'resonance_freqs_hz': (9.3, 13.2, 15.1),
-                         'antiresonance_freqs_hz': (10.5, 14.0, 15.8)},
-    'dampings': {'resonance_damping': (0.025, 0.008, 0.03),
-                 'antiresonance_damping': (0.03, 0.01, 0.02)},
-    'lever arm': {'length': 0.82},
-    'mass': {'mass': 55.0},
-    'inertia': {'inertia_cog': 12.5},
+    'frequencies up, lever arm': {'resonance_freqs_hz': (10.3, 14.2, 16.2),
+                                  'antiresonance_freqs_hz': (11.5, 15.0, 17.1),
+                                  'length': 0.82},
+    'frequencies down, mass': {'resonance_freqs_hz': (9.3, 13.2, 15.1),
+                               'antiresonance_freqs_hz': (10.5, 14.0, 15.8),
+                               'mass': 55.0},
+    'dampings, inertia': {'resonance_damping': (0.025, 0.008, 0.03),
+                          'antiresonance_damping': (0.03, 0.01, 0.02),
+                          'inertia_cog': 12.5},
     'actuator lag': {'actuator_time_constant': 0.045},
 }
 
