@@ -98,7 +98,9 @@ def test_a_bag_without_excitation_is_refused_with_what_to_record(tmp_path, capsy
 @pytest.mark.slow
 def test_simulate_identify_bag_then_identify_round_trip(tmp_path):
     bag, out = tmp_path / 'bag', tmp_path / 'out'
-    assert main(['simulate', '--scenario', 'identify', '--bag', str(bag), '--quiet']) == 0
+    # a little over the shortest excitation identify accepts: the 3 % below needs no more
+    assert main(['simulate', '--scenario', 'identify', '--bag', str(bag), '--quiet',
+                 '--excitation-duration-s', '22']) == 0
     assert main(['identify', str(bag), '--out', str(out)]) == 0
     assert (out / 'identify.png').stat().st_size > 0
     summary = json.loads((out / 'identify.json').read_text())
