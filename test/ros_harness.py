@@ -1,15 +1,17 @@
 """
 Shared test helper.
 
-A private rclpy context with one SingleThreadedExecutor, a driver node and the nodes under test,
-spun in bounded loops (the pattern of rclpy's own tests).
+A private rclpy context with one EventsExecutor (the executor the nodes run on by default, several
+times cheaper per callback than the SingleThreadedExecutor), a driver node and the nodes under
+test, spun in bounded loops of ``spin_once`` with a timeout (the pattern of rclpy's own tests;
+this EventsExecutor runs no callback in a ``spin`` without one).
 """
 
 import time
 
 import rclpy
 from rclpy.context import Context
-from rclpy.executors import SingleThreadedExecutor
+from rclpy.experimental import EventsExecutor
 
 
 class Harness:
@@ -18,7 +20,7 @@ class Harness:
     def __init__(self, driver_name='test_driver'):
         self.context = Context()
         rclpy.init(context=self.context)
-        self.executor = SingleThreadedExecutor(context=self.context)
+        self.executor = EventsExecutor(context=self.context)
         self.node = rclpy.create_node(
             driver_name, context=self.context, start_parameter_services=False
         )

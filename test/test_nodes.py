@@ -1,8 +1,8 @@
 """
 The ROS nodes over real DDS: real rclpy nodes and message types, private contexts, no mocks.
 
-Each in-process test builds its nodes in a private rclpy Context and spins a
-SingleThreadedExecutor in bounded loops.  ROS_DOMAIN_ID is leased per test module (conftest's
+Each in-process test builds its nodes in a private rclpy Context and spins an executor in
+bounded loops (test/ros_harness.py).  ROS_DOMAIN_ID is leased per test module (conftest's
 ``ros_domain``) so suites running in parallel on this machine do not hear each other.
 """
 
