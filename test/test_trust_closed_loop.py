@@ -5,8 +5,8 @@ Judged on the truth: the plant's true state and ideal IMU (``imu_ideal``) agains
 simulator's run of the same scheme, seed and scenario — the undisturbed run (the lockstep loop
 reproduces it sample by sample: test_nodes.py).  An intruder's sample or command used even once
 would move the trajectory; the receiving node counts what it dropped, and names the intruder in
-``/diagnostics``.  On the SingleThreadedExecutor and, for one case per topic, the nodes'
-default EventsExecutor (the source-checked take is a waitable both wait on).  The flood comes
+``/diagnostics``.  On the nodes' default EventsExecutor and, for one case per topic, the
+SingleThreadedExecutor (the source-checked take is a waitable both wait on).  The flood comes
 from a process of its own (``tools/imu_flood.py``, tens of kHz); its rate and the real-time
 loop's under it are benchmarks (bench_trust_flood.py).
 """
@@ -88,8 +88,8 @@ INTRUDERS = {
 
 @pytest.mark.parametrize(
     'case, executor',
-    [(case, 'single_threaded') for case in INTRUDERS]
-    + [('constant 5° at 1 kHz', 'events'), ('+100 N·m commands', 'events')],
+    [(case, 'events') for case in INTRUDERS]
+    + [('constant 5° at 1 kHz', 'single_threaded'), ('+100 N·m commands', 'single_threaded')],
 )
 def test_the_loop_balances_on_its_trusted_streams_whatever_another_participant_sends(
     case, executor, undisturbed
