@@ -175,14 +175,14 @@ REAL_TIME_MODULES = frozenset({
 })
 # The groups that take longest, longest first (the suite's --durations, docs/TESTING.md).
 LONG_GROUPS = (
-    'test_identify_independent',
     'test_plant_identification',
+    'test_identify_independent',
     REAL_TIME_GROUP,
-    'test_driver_conformance',
     'test_autotune',
-    'test_recording_node',
-    'test_identify_cli',
     'test_trust_closed_loop',
+    'test_identify_cli',
+    'test_recording_node',
     'test_identify_scenario',
+    'test_driver_conformance',
     'test_flake8',
 )
