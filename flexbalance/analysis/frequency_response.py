@@ -29,12 +29,13 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 import math
+import warnings
 
 import numpy as np
 from scipy.linalg import matrix_balance, schur
 from scipy.ndimage import minimum_filter1d
 from scipy.optimize import brentq
-from scipy.signal import csd, welch
+from scipy.signal import get_window, ShortTimeFFT
 
 from .closed_loop import CL_OUTPUTS
 from ..units import check_fields, param
@@ -153,17 +154,7 @@ def tfestimate(
     noverlap = min(nperseg - 1, int(round(settings.overlap * nperseg)))
     if settings.pad:
         x, y = _pad_by_segment(x, y, nperseg, noverlap)
-    kw = {
-        'fs': fs,
-        'window': 'hann',
-        'nperseg': nperseg,
-        'noverlap': noverlap,
-        'detrend': 'constant',
-    }
-    xb = x if y.ndim == 1 else x[:, None]
-    f, pxx = welch(x, axis=0, **kw)
-    _, pyy = welch(y, axis=0, **kw)
-    _, pxy = csd(xb, y, axis=0, **kw)
+    f, pxx, pyy, pxy = welch_spectra(x, y, fs, nperseg, noverlap)
     if y.ndim == 2:
         pxx = pxx[:, None]
     with np.errstate(divide='ignore', invalid='ignore'):
@@ -180,6 +171,75 @@ def tfestimate(
         inband = (f >= lo) & (f <= hi)
         valid &= inband if y.ndim == 1 else inband[:, None]
     return FrequencyResponseEstimate(f, h, coh, valid)
+
+
+def welch_spectra(x, y, fs, nperseg, noverlap):
+    """
+    Welch spectra ``(f, S_xx, S_yy, S_xy)``, each signal's short-time transform taken once.
+
+    The same numbers, to the bit, as ``welch(x)``, ``welch(y)`` and ``csd(x, y)`` of scipy
+    (``axis=0``, periodic Hann window, ``detrend='constant'``, density scaling; ``x`` is
+    broadcast over the columns of ``y``): the operations of scipy's ``csd`` in its order —
+    the short-time transform of :class:`scipy.signal.ShortTimeFFT` with csd's slice range and
+    offset, the squared magnitude (``welch``) or ``Y conj(X)`` per segment, the one-sided
+    doubling, the mean over segments — but ``x``'s and ``y``'s transforms are not repeated
+    (tested against scipy).
+
+    Parameters
+    ----------
+    x : ndarray, shape (N,)
+        Input samples.
+    y : ndarray, shape (N,) or (N, V)
+        Output samples.
+    fs : float
+        Sampling frequency, Hz.
+    nperseg, noverlap : int
+        Segment length and overlap, samples.
+
+    Returns
+    -------
+    f : ndarray, shape (F,)
+        Frequencies, Hz.
+    pxx : ndarray, shape (F,)
+        ``S_xx``, (unit of x)²/Hz.
+    pyy : ndarray, shape (F,) or (F, V)
+        ``S_yy``, (unit of y)²/Hz.
+    pxy : ndarray, shape of ``pyy``, complex
+        ``S_xy = E[conj(X) Y]``, (unit of x)(unit of y)/Hz.
+
+    """
+    n = len(x)
+    if n == 0:
+        raise ValueError('x: the record is empty')
+    if n < nperseg:  # as scipy's csd does
+        warnings.warn(f'nperseg = {nperseg} is greater than the record ({n} samples), using '
+                      f'nperseg = {n}', stacklevel=3)
+        nperseg = n
+    if noverlap >= nperseg:
+        raise ValueError(f'noverlap = {noverlap} must be less than nperseg = {nperseg}')
+    sft = ShortTimeFFT(get_window('hann', nperseg), nperseg - noverlap, fs, mfft=nperseg,
+                       scale_to='psd', phase_shift=None)
+    slices = {'p0': 0, 'p1': (n - noverlap) // sft.hop, 'k_offset': nperseg // 2, 'axis': 0}
+    sx = sft.stft_detrend(x, 'constant', **slices)  # (F, segments)
+    sy = sft.stft_detrend(y, 'constant', **slices)  # (F, segments) or (F, V, segments)
+    pxx = _segment_mean(sx.real**2 + sx.imag**2, nperseg).real
+    pyy = _segment_mean(sy.real**2 + sy.imag**2, nperseg).real
+    pxy = _segment_mean(sy * (sx if y.ndim == 1 else sx[:, None, :]).conj(), nperseg)
+    return sft.f, pxx, pyy, pxy
+
+
+def _segment_mean(per_segment, nfft):
+    """
+    Mean over the last axis (segments) of one-sided per-segment spectra, as scipy's csd.
+
+    Every bin but 0 and (even ``nfft``) the Nyquist bin doubled first; complex result.
+    """
+    per_segment = np.moveaxis(per_segment, 0, -1)
+    per_segment[..., 1:-1 if nfft % 2 == 0 else None] *= 2
+    per_segment = np.moveaxis(per_segment, -1, 0)
+    if per_segment.shape[-1] > 1:
+        return per_segment.mean(axis=-1).astype(complex)
+    return np.reshape(per_segment, per_segment.shape[:-1]).astype(complex)
 
 
 def _pad_by_segment(x, y, nperseg, noverlap):
