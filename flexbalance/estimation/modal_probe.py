@@ -319,15 +319,17 @@ class ModalProbeTracker(StagedWork):
             return
         yield
         h, w = self._response()
+        hw = h * w
         yield
+        grid_w = [cols * w[:, None] for cols in self._grid_cols]  # weighted once per frame
         found, gains = [], []
         for _ in range(s.candidates):
+            basis = self._basis(hw, w, found)
             parts = []
-            for cols in self._grid_cols:  # the grid in parts: one profile part per stage
-                J0, J = self._profile(h, w, found, cols)
-                parts.append(J)
+            for cols in grid_w:  # the grid in parts: one profile part per stage
+                parts.append(self._profile(basis, cols))
                 yield
-            J = np.concatenate(parts)
+            J0, J = basis[3], np.concatenate(parts)
             for f in found:
                 J[np.abs(np.log(self._grid / f)) < s.min_separation] = np.inf
             k = int(np.argmin(J))
@@ -342,7 +344,7 @@ class ModalProbeTracker(StagedWork):
         sig, dJ = [math.inf] * len(fr), [0.0] * len(fr)
         for _cycle in range(2):
             for i in range(len(fr)):
-                fr[i], sig[i], dJ[i] = self._refine(h, w, fr, i)
+                fr[i], sig[i], dJ[i] = self._refine(hw, w, fr, i)
                 yield
         self._adopt(np.array(fr), np.array(sig), np.array(dJ))
 
@@ -421,18 +423,28 @@ class ModalProbeTracker(StagedWork):
         p = (-d + 1j * math.sqrt(1 - d * d)) * wn
         return 1.0 / (self._x[:, None] - p[None, :])
 
-    def _profile(self, h, w, fixed_hz, cand):
-        """``(J without a candidate, J with each candidate column)`` given fixed poles."""
+    def _basis(self, hw, w, fixed_hz):
+        """
+        Return ``(q, qᴴ, r₀, J₀)`` of the weighted fit with the poles ``fixed_hz`` only.
+
+        ``q``: an orthonormal basis of the weighted pole and background columns; ``r₀``: the
+        residual of the weighted response ``hw`` off it; ``J₀ = |r₀|²``.  Shared by every
+        candidate column profiled against the same fixed poles.
+        """
         cols = [self._pole_columns(fixed_hz)] if fixed_hz else []
         B = np.hstack(cols + [self._poly]) * w[:, None]
         q, _ = np.linalg.qr(B)
-        hw = h * w
-        r0 = hw - q @ (q.conj().T @ hw)
-        c = cand * w[:, None]
-        c -= q @ (q.conj().T @ c)
-        j0 = float(np.vdot(r0, r0).real)
+        qh = q.conj().T
+        r0 = hw - q @ (qh @ hw)
+        return q, qh, r0, float(np.vdot(r0, r0).real)
+
+    @staticmethod
+    def _profile(basis, cand_w):
+        """Return J with each weighted candidate column ``cand_w`` added to ``basis``'s fit."""
+        q, qh, r0, j0 = basis
+        c = cand_w - q @ (qh @ cand_w)
         gain = np.abs(c.conj().T @ r0) ** 2 / np.maximum(np.sum(np.abs(c) ** 2, 0), 1e-300)
-        return j0, j0 - gain
+        return j0 - gain
 
     def _assign(self, found, gains):
         """Order-keeping choice of one candidate per mode within its range, largest Σ ΔJ."""
@@ -455,7 +467,7 @@ class ModalProbeTracker(StagedWork):
         search(0, 0, [], 0.0)
         return best
 
-    def _refine(self, h, w, fr, i):
+    def _refine(self, hw, w, fr, i):
         """Mode ``i``'s pole on the fine grid between its neighbours: ``(f, σ_f/f, ΔJ)``."""
         s = self.settings
         sep = 1.0 + s.min_separation
@@ -468,7 +480,8 @@ class ModalProbeTracker(StagedWork):
         if len(loc) < 3:
             return fr[i], math.inf, 0.0
         others = [f for j, f in enumerate(fr) if j != i]
-        j0, J = self._profile(h, w, others, self._pole_columns(loc))
+        basis = self._basis(hw, w, others)
+        j0, J = basis[3], self._profile(basis, self._pole_columns(loc) * w[:, None])
         k = int(np.argmin(J))
         if not 0 < k < len(loc) - 1:
             return float(loc[k]), math.inf, j0 - float(J[k])
