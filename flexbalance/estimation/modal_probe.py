@@ -59,11 +59,32 @@ import math
 from typing import Callable, Optional
 
 import numpy as np
+# numpy's private QR steps, for orthonormal_columns (tested against numpy.linalg.qr)
+from numpy.linalg import _umath_linalg
+from numpy.linalg._linalg import _raise_linalgerror_qr
 
 from .probe import probe_lines, probe_table, ProbeSettings, TrackerError
 from .staged import StagedWork
 
 GRID_PARTS = 2  # the pursuit's profile over the search grid is computed in this many stages
+
+
+def orthonormal_columns(matrix):
+    """
+    Return ``Q`` of the reduced QR factorisation of a complex ``matrix``, as numpy.linalg.qr.
+
+    numpy.linalg.qr's own steps (LAPACK ``zgeqrf``, then ``zungqr``, through numpy's private
+    gufuncs, with its error handling) without its checks and conversions and without the
+    ``R`` it builds (not used here): the same numbers, at a third of the cost for the small
+    fits of a frame; non-finite entries give what numpy.linalg.qr gives.
+    """
+    a = np.array(matrix, dtype=complex)  # a copy: LAPACK overwrites it with the reflectors
+    with np.errstate(
+        call=_raise_linalgerror_qr, invalid='call', over='ignore', divide='ignore',
+        under='ignore'
+    ):
+        tau = _umath_linalg.qr_r_raw(a, signature='D->D')
+        return _umath_linalg.qr_reduced(a, tau, signature='DD->D')
 
 
 class ModalProbeTracker(StagedWork):
@@ -433,7 +454,7 @@ class ModalProbeTracker(StagedWork):
         """
         cols = [self._pole_columns(fixed_hz)] if fixed_hz else []
         B = np.hstack(cols + [self._poly]) * w[:, None]
-        q, _ = np.linalg.qr(B)
+        q = orthonormal_columns(B)
         qh = q.conj().T
         r0 = hw - q @ (qh @ hw)
         return q, qh, r0, float(np.vdot(r0, r0).real)
