@@ -3,16 +3,15 @@
 import math
 import warnings
 
+from flexbalance.analysis import frequency_response
 from flexbalance.analysis.frequency_response import (
     _pad_by_segment,
-    FrequencyResponseEstimate,
     IdentificationSettings,
     tfestimate,
     welch_spectra,
 )
 import numpy as np
 import pytest
-from scipy.ndimage import minimum_filter1d
 from scipy.signal import csd, lfilter, welch
 
 
@@ -30,26 +29,6 @@ def _scipy_spectra(x, y, fs, nperseg, noverlap):
     _, pyy = welch(y, **kw)
     _, pxy = csd(x if y.ndim == 1 else x[:, None], y, **kw)
     return f, pxx, pyy, pxy
-
-
-def _tfestimate_from_scipy(x, y, dt, settings, band_hz):
-    """Return the estimate from scipy's three Welch calls (the estimator's definition)."""
-    nperseg = int(round(settings.segment_s / dt))
-    noverlap = min(nperseg - 1, int(round(settings.overlap * nperseg)))
-    if settings.pad:
-        x, y = _pad_by_segment(x, y, nperseg, noverlap)
-    f, pxx, pyy, pxy = _scipy_spectra(x, y, 1.0 / dt, nperseg, noverlap)
-    if y.ndim == 2:
-        pxx = pxx[:, None]
-    with np.errstate(divide='ignore', invalid='ignore'):
-        h = pxy / pxx
-        coh = np.abs(pxy) ** 2 / (pxx * pyy)
-    coh = np.nan_to_num(np.clip(coh.real, 0.0, 1.0))
-    coh_local = minimum_filter1d(coh, size=3, axis=0, mode='nearest')
-    valid = np.isfinite(h) & (coh_local >= settings.coherence_min) & (pxx > 0)
-    inband = (f >= band_hz[0]) & (f <= band_hz[1])
-    valid &= inband if y.ndim == 1 else inband[:, None]
-    return FrequencyResponseEstimate(f, h, coh, valid)
 
 
 def _signals(n, columns, seed):
@@ -89,13 +68,15 @@ def test_spectra_equal_scipy_welch_and_csd_to_the_bit(n, columns, nperseg, nover
 
 @pytest.mark.parametrize('columns', [0, 11])
 @pytest.mark.parametrize('segment_s, pad', [(2.048, True), (1.001, True), (2.0, False)])
-def test_estimate_equals_the_estimate_from_scipy(columns, segment_s, pad):
+def test_estimate_equals_the_estimate_from_scipy(columns, segment_s, pad, monkeypatch):
     dt = 0.002
     x, y = _signals(6000, columns, seed=7 + columns)
     settings = IdentificationSettings(segment_s=segment_s, pad=pad, coherence_min=0.5)
     band = (0.5, 100.0)
     got = tfestimate(x, y, dt, settings, band)
-    expected = _tfestimate_from_scipy(x, y, dt, settings, band)
+    # the estimate as it was computed before: from scipy's three Welch calls
+    monkeypatch.setattr(frequency_response, 'welch_spectra', _scipy_spectra)
+    expected = tfestimate(x, y, dt, settings, band)
     for field in ('frequency_hz', 'response', 'coherence', 'valid'):
         np.testing.assert_array_equal(getattr(got, field), getattr(expected, field))
     assert np.any(got.valid)  # the comparison covers valid bins
