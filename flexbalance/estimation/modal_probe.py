@@ -148,6 +148,11 @@ class ModalProbeTracker(StagedWork):
         self._grid = np.exp(
             np.arange(math.log(self._lo.min()), math.log(self._hi.max()), s.grid_step)
         )
+        d, centre_hz = s.damping, math.sqrt(f0[0] * f0[-1])
+        # a pole at f Hz: (−D + j√(1−D²)) f / √(1−D²), normalised like the lines' s
+        self._pole_scale = (math.sqrt(1 - d * d), centre_hz, -d + 1j * math.sqrt(1 - d * d))
+        half = int(round(s.refine_span / s.refine_step))
+        self._refine_ratios = np.exp(s.refine_step * np.arange(-half, half + 1))
         cols = self._pole_columns(self._grid)
         self._grid_cols = [
             np.ascontiguousarray(c) for c in np.array_split(cols, GRID_PARTS, axis=1)
@@ -437,11 +442,9 @@ class ModalProbeTracker(StagedWork):
         return h, 1.0 / (np.maximum(sigma_g / np.abs(self._factor), 0.01 * np.abs(h)) + 1e-300)
 
     def _pole_columns(self, f_hz):
-        d = self.settings.damping
-        wn = np.asarray(f_hz, dtype=float) / math.sqrt(1 - d * d) / math.sqrt(
-            self.initial_hz[0] * self.initial_hz[-1]
-        )
-        p = (-d + 1j * math.sqrt(1 - d * d)) * wn
+        damped, centre_hz, direction = self._pole_scale
+        wn = np.asarray(f_hz, dtype=float) / damped / centre_hz
+        p = direction * wn
         return 1.0 / (self._x[:, None] - p[None, :])
 
     def _basis(self, hw, w, fixed_hz):
@@ -495,8 +498,7 @@ class ModalProbeTracker(StagedWork):
         lo = max(self._lo[i], fr[i - 1] * sep if i > 0 else 0.0)
         hi = min(self._hi[i], fr[i + 1] / sep if i + 1 < len(fr) else math.inf)
         step = s.refine_step
-        half = int(round(s.refine_span / step))
-        loc = fr[i] * np.exp(step * np.arange(-half, half + 1))
+        loc = fr[i] * self._refine_ratios
         loc = loc[(loc >= lo) & (loc <= hi)]
         if len(loc) < 3:
             return fr[i], math.inf, 0.0
