@@ -104,3 +104,12 @@ def test_white_input_spectrum_is_its_variance_over_half_the_rate():
     assert np.mean(pxx[inner]) == pytest.approx(2.0 / fs, rel=0.01)
     assert np.array_equal(pxx, pyy)
     assert np.max(np.abs(pxy.imag)) <= 1e-12 * np.max(pxx) and math.isfinite(pxy[1].real)
+
+
+def test_an_older_scipy_gets_its_own_welch_and_csd(monkeypatch):
+    """Without scipy's ShortTimeFFT (scipy < 1.12) the spectra are scipy's three calls."""
+    x, y = _signals(3000, 11, seed=3)
+    fast = welch_spectra(x, y, 500.0, 256, 128)
+    monkeypatch.setattr(frequency_response, 'ShortTimeFFT', None)
+    for name, e, g in zip(('f', 'Pxx', 'Pyy', 'Pxy'), fast, welch_spectra(x, y, 500.0, 256, 128)):
+        assert np.array_equal(g, e), name

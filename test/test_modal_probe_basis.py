@@ -1,5 +1,6 @@
 """The modal probe's QR basis against numpy.linalg.qr (it calls numpy's private QR steps)."""
 
+from flexbalance.estimation import modal_probe
 from flexbalance.estimation.modal_probe import orthonormal_columns
 import numpy as np
 import pytest
@@ -32,3 +33,12 @@ def test_orthonormal_columns_of_non_finite_matrices_equal_numpy_qr():
         matrix = np.ones((5, 2), dtype=complex)
         matrix[2, 1] = bad
         np.testing.assert_array_equal(orthonormal_columns(matrix), np.linalg.qr(matrix)[0])
+
+
+def test_another_numpy_gets_its_public_qr(monkeypatch):
+    """Without numpy 2's private QR steps the basis is numpy.linalg.qr's own Q."""
+    rng = np.random.default_rng(4)
+    matrix = rng.standard_normal((30, 5)) + 1j * rng.standard_normal((30, 5))
+    fast = orthonormal_columns(matrix)
+    monkeypatch.setattr(modal_probe, '_umath_linalg', None)
+    assert np.array_equal(orthonormal_columns(matrix), fast)

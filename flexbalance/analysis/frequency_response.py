@@ -35,7 +35,11 @@ import numpy as np
 from scipy.linalg import matrix_balance, schur
 from scipy.ndimage import minimum_filter1d
 from scipy.optimize import brentq
-from scipy.signal import get_window, ShortTimeFFT
+from scipy.signal import csd, get_window, welch
+try:  # scipy ≥ 1.12; where csd is built on it, welch_spectra reproduces csd's bits
+    from scipy.signal import ShortTimeFFT
+except ImportError:  # an older scipy (Ubuntu's): its welch and csd
+    ShortTimeFFT = None
 
 from .closed_loop import CL_OUTPUTS
 from ..units import check_fields, param
@@ -182,8 +186,7 @@ def welch_spectra(x, y, fs, nperseg, noverlap):
     broadcast over the columns of ``y``): the operations of scipy's ``csd`` in its order —
     the short-time transform of :class:`scipy.signal.ShortTimeFFT` with csd's slice range and
     offset, the squared magnitude (``welch``) or ``Y conj(X)`` per segment, the one-sided
-    doubling, the mean over segments — but ``x``'s and ``y``'s transforms are not repeated
-    (tested against scipy).
+    doubling, the mean over segments — but ``x``'s and ``y``'s transforms are not repeated.
 
     Parameters
     ----------
@@ -217,6 +220,8 @@ def welch_spectra(x, y, fs, nperseg, noverlap):
         nperseg = n
     if noverlap >= nperseg:
         raise ValueError(f'noverlap = {noverlap} must be less than nperseg = {nperseg}')
+    if ShortTimeFFT is None:  # an older scipy
+        return _scipy_spectra(x, y, fs, nperseg, noverlap)
     sft = ShortTimeFFT(get_window('hann', nperseg), nperseg - noverlap, fs, mfft=nperseg,
                        scale_to='psd', phase_shift=None)
     slices = {'p0': 0, 'p1': (n - noverlap) // sft.hop, 'k_offset': nperseg // 2, 'axis': 0}
@@ -226,6 +231,15 @@ def welch_spectra(x, y, fs, nperseg, noverlap):
     pyy = _segment_mean(sy.real**2 + sy.imag**2, nperseg).real
     pxy = _segment_mean(sy * (sx if y.ndim == 1 else sx[:, None, :]).conj(), nperseg)
     return sft.f, pxx, pyy, pxy
+
+
+def _scipy_spectra(x, y, fs, nperseg, noverlap):
+    """Return :func:`welch_spectra`'s spectra from scipy's ``welch`` and ``csd`` themselves."""
+    kw = {'fs': fs, 'window': 'hann', 'nperseg': nperseg, 'noverlap': noverlap, 'axis': 0}
+    f, pxx = welch(x, **kw)
+    _, pyy = welch(y, **kw)
+    _, pxy = csd(x if y.ndim == 1 else x[:, None], y, **kw)
+    return f, pxx, pyy, pxy
 
 
 def _segment_mean(per_segment, nfft):

@@ -59,9 +59,12 @@ import math
 from typing import Callable, Optional
 
 import numpy as np
-# numpy's private QR steps, for orthonormal_columns (tested against numpy.linalg.qr)
-from numpy.linalg import _umath_linalg
-from numpy.linalg._linalg import _raise_linalgerror_qr
+
+try:  # numpy's private QR steps (numpy 2), for orthonormal_columns; tested against its qr
+    from numpy.linalg import _umath_linalg
+    from numpy.linalg._linalg import _raise_linalgerror_qr
+except ImportError:  # another numpy (Ubuntu's 1.26): its public qr
+    _umath_linalg = None
 
 from .probe import probe_lines, probe_table, ProbeSettings, TrackerError
 from .staged import StagedWork
@@ -78,6 +81,8 @@ def orthonormal_columns(matrix):
     ``R`` it builds (not used here): the same numbers, at a third of the cost for the small
     fits of a frame; non-finite entries give what numpy.linalg.qr gives.
     """
+    if _umath_linalg is None:  # another numpy
+        return np.linalg.qr(np.asarray(matrix, dtype=complex))[0]
     a = np.array(matrix, dtype=complex)  # a copy: LAPACK overwrites it with the reflectors
     with np.errstate(
         call=_raise_linalgerror_qr, invalid='call', over='ignore', divide='ignore',
