@@ -60,10 +60,36 @@ from typing import Callable, Optional
 
 import numpy as np
 
+try:  # numpy's private QR steps (numpy 2), for orthonormal_columns; tested against its qr
+    from numpy.linalg import _umath_linalg
+    from numpy.linalg._linalg import _raise_linalgerror_qr
+except ImportError:  # another numpy (Ubuntu's 1.26): its public qr
+    _umath_linalg = None
+
 from .probe import probe_lines, probe_table, ProbeSettings, TrackerError
 from .staged import StagedWork
 
 GRID_PARTS = 2  # the pursuit's profile over the search grid is computed in this many stages
+
+
+def orthonormal_columns(matrix):
+    """
+    Return ``Q`` of the reduced QR factorisation of a complex ``matrix``, as numpy.linalg.qr.
+
+    numpy.linalg.qr's own steps (LAPACK ``zgeqrf``, then ``zungqr``, through numpy's private
+    gufuncs, with its error handling) without its checks and conversions and without the
+    ``R`` it builds (not used here): the same numbers, at a third of the cost for the small
+    fits of a frame; non-finite entries give what numpy.linalg.qr gives.
+    """
+    if _umath_linalg is None:  # another numpy
+        return np.linalg.qr(np.asarray(matrix, dtype=complex))[0]
+    a = np.array(matrix, dtype=complex)  # a copy: LAPACK overwrites it with the reflectors
+    with np.errstate(
+        call=_raise_linalgerror_qr, invalid='call', over='ignore', divide='ignore',
+        under='ignore'
+    ):
+        tau = _umath_linalg.qr_r_raw(a, signature='D->D')
+        return _umath_linalg.qr_reduced(a, tau, signature='DD->D')
 
 
 class ModalProbeTracker(StagedWork):
@@ -127,6 +153,11 @@ class ModalProbeTracker(StagedWork):
         self._grid = np.exp(
             np.arange(math.log(self._lo.min()), math.log(self._hi.max()), s.grid_step)
         )
+        d, centre_hz = s.damping, math.sqrt(f0[0] * f0[-1])
+        # a pole at f Hz: (−D + j√(1−D²)) f / √(1−D²), normalised like the lines' s
+        self._pole_scale = (math.sqrt(1 - d * d), centre_hz, -d + 1j * math.sqrt(1 - d * d))
+        half = int(round(s.refine_span / s.refine_step))
+        self._refine_ratios = np.exp(s.refine_step * np.arange(-half, half + 1))
         cols = self._pole_columns(self._grid)
         self._grid_cols = [
             np.ascontiguousarray(c) for c in np.array_split(cols, GRID_PARTS, axis=1)
@@ -319,15 +350,17 @@ class ModalProbeTracker(StagedWork):
             return
         yield
         h, w = self._response()
+        hw = h * w
         yield
+        grid_w = [cols * w[:, None] for cols in self._grid_cols]  # weighted once per frame
         found, gains = [], []
         for _ in range(s.candidates):
+            basis = self._basis(hw, w, found)
             parts = []
-            for cols in self._grid_cols:  # the grid in parts: one profile part per stage
-                J0, J = self._profile(h, w, found, cols)
-                parts.append(J)
+            for cols in grid_w:  # the grid in parts: one profile part per stage
+                parts.append(self._profile(basis, cols))
                 yield
-            J = np.concatenate(parts)
+            J0, J = basis[3], np.concatenate(parts)
             for f in found:
                 J[np.abs(np.log(self._grid / f)) < s.min_separation] = np.inf
             k = int(np.argmin(J))
@@ -342,7 +375,7 @@ class ModalProbeTracker(StagedWork):
         sig, dJ = [math.inf] * len(fr), [0.0] * len(fr)
         for _cycle in range(2):
             for i in range(len(fr)):
-                fr[i], sig[i], dJ[i] = self._refine(h, w, fr, i)
+                fr[i], sig[i], dJ[i] = self._refine(hw, w, fr, i)
                 yield
         self._adopt(np.array(fr), np.array(sig), np.array(dJ))
 
@@ -414,25 +447,33 @@ class ModalProbeTracker(StagedWork):
         return h, 1.0 / (np.maximum(sigma_g / np.abs(self._factor), 0.01 * np.abs(h)) + 1e-300)
 
     def _pole_columns(self, f_hz):
-        d = self.settings.damping
-        wn = np.asarray(f_hz, dtype=float) / math.sqrt(1 - d * d) / math.sqrt(
-            self.initial_hz[0] * self.initial_hz[-1]
-        )
-        p = (-d + 1j * math.sqrt(1 - d * d)) * wn
+        damped, centre_hz, direction = self._pole_scale
+        wn = np.asarray(f_hz, dtype=float) / damped / centre_hz
+        p = direction * wn
         return 1.0 / (self._x[:, None] - p[None, :])
 
-    def _profile(self, h, w, fixed_hz, cand):
-        """``(J without a candidate, J with each candidate column)`` given fixed poles."""
+    def _basis(self, hw, w, fixed_hz):
+        """
+        Return ``(q, qᴴ, r₀, J₀)`` of the weighted fit with the poles ``fixed_hz`` only.
+
+        ``q``: an orthonormal basis of the weighted pole and background columns; ``r₀``: the
+        residual of the weighted response ``hw`` off it; ``J₀ = |r₀|²``.  Shared by every
+        candidate column profiled against the same fixed poles.
+        """
         cols = [self._pole_columns(fixed_hz)] if fixed_hz else []
         B = np.hstack(cols + [self._poly]) * w[:, None]
-        q, _ = np.linalg.qr(B)
-        hw = h * w
-        r0 = hw - q @ (q.conj().T @ hw)
-        c = cand * w[:, None]
-        c -= q @ (q.conj().T @ c)
-        j0 = float(np.vdot(r0, r0).real)
+        q = orthonormal_columns(B)
+        qh = q.conj().T
+        r0 = hw - q @ (qh @ hw)
+        return q, qh, r0, float(np.vdot(r0, r0).real)
+
+    @staticmethod
+    def _profile(basis, cand_w):
+        """Return J with each weighted candidate column ``cand_w`` added to ``basis``'s fit."""
+        q, qh, r0, j0 = basis
+        c = cand_w - q @ (qh @ cand_w)
         gain = np.abs(c.conj().T @ r0) ** 2 / np.maximum(np.sum(np.abs(c) ** 2, 0), 1e-300)
-        return j0, j0 - gain
+        return j0 - gain
 
     def _assign(self, found, gains):
         """Order-keeping choice of one candidate per mode within its range, largest Σ ΔJ."""
@@ -455,20 +496,20 @@ class ModalProbeTracker(StagedWork):
         search(0, 0, [], 0.0)
         return best
 
-    def _refine(self, h, w, fr, i):
+    def _refine(self, hw, w, fr, i):
         """Mode ``i``'s pole on the fine grid between its neighbours: ``(f, σ_f/f, ΔJ)``."""
         s = self.settings
         sep = 1.0 + s.min_separation
         lo = max(self._lo[i], fr[i - 1] * sep if i > 0 else 0.0)
         hi = min(self._hi[i], fr[i + 1] / sep if i + 1 < len(fr) else math.inf)
         step = s.refine_step
-        half = int(round(s.refine_span / step))
-        loc = fr[i] * np.exp(step * np.arange(-half, half + 1))
+        loc = fr[i] * self._refine_ratios
         loc = loc[(loc >= lo) & (loc <= hi)]
         if len(loc) < 3:
             return fr[i], math.inf, 0.0
         others = [f for j, f in enumerate(fr) if j != i]
-        j0, J = self._profile(h, w, others, self._pole_columns(loc))
+        basis = self._basis(hw, w, others)
+        j0, J = basis[3], self._profile(basis, self._pole_columns(loc) * w[:, None])
         k = int(np.argmin(J))
         if not 0 < k < len(loc) - 1:
             return float(loc[k]), math.inf, j0 - float(J[k])
