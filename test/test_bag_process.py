@@ -126,3 +126,16 @@ def test_a_killed_parent_leaves_a_complete_bag(tmp_path):
         if parent.poll() is None:
             parent.kill()
     assert got == [(k * DT_NS, float(k)) for k in range(500)]
+
+
+def test_the_writer_runs_below_the_loop_but_is_never_idle(tmp_path):
+    """The child: out of any real-time class, at nice WRITER_NICE once its bag is open."""
+    from flexbalance.recording.bag_process import WRITER_NICE
+
+    with BagWriterProcess(tmp_path / 'bag', RUN_TOPICS) as bag:
+        pid = bag._child.pid
+        deadline = time.monotonic() + 30
+        while os.getpriority(os.PRIO_PROCESS, pid) != WRITER_NICE and time.monotonic() < deadline:
+            time.sleep(0.01)  # it renices itself right after answering 'ready'
+        assert os.getpriority(os.PRIO_PROCESS, pid) == WRITER_NICE
+        assert os.sched_getscheduler(pid) == os.SCHED_OTHER

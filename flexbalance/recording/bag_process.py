@@ -6,9 +6,11 @@ chunk and rewrites ``metadata.yaml`` (pure-Python YAML), which takes millisecond
 messages themselves cost tens of µs each in ``rosbags``.  :class:`BagWriterProcess` has the
 writer's interface (``write``, ``flush_if_due``, ``close``, ``counts``, ``path``) but only
 appends a frame per message to a buffer and hands the buffer to a child process through a
-pipe (one non-blocking ``write`` every :data:`PIPE_PERIOD_S`); the child runs the
-:class:`~.bag.BagWriter` at the lowest scheduling class (``SCHED_IDLE``), on CPU time the
-loop's processes leave over.
+pipe (one non-blocking ``write`` every :data:`PIPE_PERIOD_S`); the child leaves any real-time
+class it inherits, opens the bag at the parent's niceness, then runs the
+:class:`~.bag.BagWriter` at nice :data:`WRITER_NICE`: below the loop (a real-time loop it
+never preempts; one at nice 0 outweighs it ≈ 10 : 1), yet never starved — at ``SCHED_IDLE``
+it did not even open its bag within :data:`START_TIMEOUT_S` while other work filled every core.
 
 Nothing is lost when the recorder stops: a clean close sends the rest and waits for the child
 to close the bag; if the parent is killed, the child reads the end of the pipe and closes the
@@ -51,6 +53,7 @@ _FRAME = struct.Struct('<BqI')
 QOS_FRAME = 255  # the frame's index for a topic's offered QoS profiles (so at most 255 topics)
 PIPE_PERIOD_S = 0.02  # buffered messages go to the child at least this often
 START_TIMEOUT_S = 30.0  # the child imports rosbags and opens the bag within this
+WRITER_NICE = 10  # the child's niceness once its bag is open (weight 110 against nice 0's 1024)
 CLOSE_TIMEOUT_S = 30.0  # the child writes the bag's summary within this
 
 
@@ -212,6 +215,7 @@ def serve(config: dict, fd: int = 0, out=sys.stdout) -> None:
         print(f'error: {exc}', file=out, flush=True)
         return
     print('ready', file=out, flush=True)
+    below_the_loop()
     topics = list(config['topics'])
     pending = bytearray()
     try:
@@ -243,12 +247,19 @@ def serve(config: dict, fd: int = 0, out=sys.stdout) -> None:
     print(f'closed {json.dumps(bag.counts)}', file=out, flush=True)
 
 
-def lowest_priority() -> None:
-    """Run on CPU time nobody else wants (SCHED_IDLE; else nice 19): never before the loop."""
+def out_of_real_time() -> None:
+    """Leave a real-time class inherited from the loop's thread (SCHED_OTHER, its niceness)."""
     try:
-        os.sched_setscheduler(0, os.SCHED_IDLE, os.sched_param(0))
-    except (AttributeError, OSError):
-        os.nice(19)
+        os.sched_setscheduler(0, os.SCHED_OTHER, os.sched_param(0))
+    except (AttributeError, OSError):  # no such call here, or not allowed: nothing to leave
+        pass
+
+
+def below_the_loop() -> None:
+    """Run at nice :data:`WRITER_NICE` (or lower): behind the loop, never starved."""
+    increment = WRITER_NICE - os.nice(0)
+    if increment > 0:
+        os.nice(increment)
 
 
 def main(argv=None) -> int:
@@ -256,7 +267,7 @@ def main(argv=None) -> int:
     argv = sys.argv[1:] if argv is None else argv
     for sig in (signal.SIGINT, signal.SIGTERM):
         signal.signal(sig, signal.SIG_IGN)  # the parent's stop is the end of the pipe
-    lowest_priority()
+    out_of_real_time()
     serve(json.loads(argv[0]))
     return 0
 
