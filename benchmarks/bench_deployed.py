@@ -221,7 +221,9 @@ def offline(scheme, scenario, seed, observe):
         kwargs = {'step_time': EVENT_S} if scenario == 'step' else {'start': EVENT_S}
         sc = make(dt=plant.sample_period, observe=observe, **kwargs)
         r = simulate(plant, make_scheme(scheme, plant), sc, seed=seed)
-        series = {'t': r.t, 'y': r.y, 'y_ideal': r.y_ideal, 'u': r.u}
+        every = np.ones(len(r.t), dtype=bool)  # the simulator has each stream's every sample
+        series = {'t': r.t, 'y': r.y, 'y_ideal': r.y_ideal, 'u': r.u, 'ideal': every,
+                  'measured': every}
         _OFFLINE[key] = measures(
             series, scenario, sc.event_time, sc.amplitude, plant.torque_max, 'ideal'
         )
