@@ -92,6 +92,7 @@ from .plant_time_domain import (  # noqa: F401
     refine_time_domain,
     SegmentedOutputError,
 )
+from ..model.linear import one_blas_thread
 from ..model.parameters import ImuParameters, ParameterError, PlantParameters
 
 ALWAYS_FIXED = ('gravity', 'torque_max', 'imu.quantisation')
@@ -537,11 +538,9 @@ def identify_plant(y, u, dt, prior: PlantParameters, excitation=None,
         Too short, a fall, saturated, too little excitation, an essential entry not identified.
 
     """
-    from threadpoolctl import threadpool_limits
-
     # the model's matrices are ≤ 10×10 and called thousands of times: BLAS threads only add
     # overhead there, and contend for the cores on a busy machine
-    with threadpool_limits(limits=1, user_api='blas'):
+    with one_blas_thread():
         return _identify(y, u, dt, prior, excitation, settings, excitation_band_hz)
 
 

@@ -80,8 +80,10 @@ def one_blas_thread():
     """
     Return a context manager running BLAS on one thread, the thread counts restored on exit.
 
-    For a model's small matrices (≤ 11 × 11): OpenBLAS's threads only add their wake-ups, and
-    on a loaded host they wait for a core for milliseconds per call.
+    For the package's small matrices (a model's 11 × 11, a closed loop's ≤ 45 × 45): OpenBLAS's
+    threads only add their wake-ups, and on a loaded host they wait for a core for milliseconds
+    per call.  The plant's set-up, the tuner, the joint robustness, autotune and the
+    identification run under it.
     """
     return _blas_pools().limit(limits=1, user_api='blas')
 

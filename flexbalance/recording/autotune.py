@@ -36,6 +36,7 @@ import yaml
 
 from .identify import identify_bag, IdentifyOptions
 from ..files import write_atomic
+from ..model.linear import one_blas_thread
 from ..model.parameters import nominal_parameters, PlantParameters
 from ..schemes.base import SchemeParameterError
 from ..schemes.registry import scheme_class, scheme_names
@@ -252,8 +253,6 @@ def autotune(bag, out_dir, options: AutotuneOptions = AutotuneOptions()) -> Auto
         An unknown scheme or a bad goals file.
 
     """
-    from threadpoolctl import threadpool_limits
-
     from .autotune_report import write_autotune
 
     started = time.perf_counter()
@@ -267,7 +266,7 @@ def autotune(bag, out_dir, options: AutotuneOptions = AutotuneOptions()) -> Auto
     box = box_from_identification(summary['parameters'], plant)
     goals = robot_goals(goals, plant)
     tuned = {}
-    with threadpool_limits(limits=1, user_api='blas'):
+    with one_blas_thread():
         defaults = {n: default_on_box(n, plant, box, options.seed) for n in scheme_names()}
         for name in options.schemes:
             cls = scheme_class(name)

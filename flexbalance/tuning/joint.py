@@ -43,6 +43,7 @@ from .box_models import box_measures, discrete_plants, factor_measures, PEAK_MEA
 from .linear_evaluation import FastSettings
 from ..analysis.robustness import NOMINAL, VARIATION
 from ..cache import cached
+from ..model.linear import one_blas_thread
 from ..model.parameters import PlantParameters
 
 GROUPS = ('frequencies', 'first_pair', 'damping', 'length', 'inertia', 'mass', 'actuator')
@@ -530,13 +531,11 @@ def preset_robustness(name: str, preset: Optional[str] = None,
     A module-level function of plain arguments, so that the report's worker processes can run
     it (the report takes it as a parameter: the report layer does not import the tuner's).
     """
-    from threadpoolctl import threadpool_limits
-
     from ..model.parameters import nominal_parameters
     from ..schemes import make_scheme
 
     plant = plant or nominal_parameters()
-    with threadpool_limits(limits=1, user_api='blas'):
+    with one_blas_thread():
         return robustness_summary(make_scheme(name, plant, preset), plant, draws, seed)
 
 

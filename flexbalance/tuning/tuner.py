@@ -31,6 +31,7 @@ from .robust import attach_joint_robustness, check_box, JOINT_DRAWS, robust_plan
 from .search import local_polish, search, SearchHistory, SearchSettings
 from .verify import Verification, verify
 from ..analysis.robustness import plant_variants, VARIATION
+from ..model.linear import one_blas_thread
 from ..schemes.base import SchemeParameterError
 from ..schemes.registry import scheme_class
 
@@ -229,10 +230,8 @@ def tune(
         Further start points of the search (besides the default preset).
 
     """
-    from threadpoolctl import threadpool_limits
-
     # the matrices are ≤ 40×40: BLAS threads only add overhead (and contend on a busy machine)
-    with threadpool_limits(limits=1, user_api='blas'):
+    with one_blas_thread():
         return _tune(name, goals, plants, fast, seed, settings, progress, starts)
 
 
@@ -453,8 +452,6 @@ def tune_to_directory(name, out_dir, *, goals_path=None, variants=None, plant=No
     (TuneResult, dict of written paths)
 
     """
-    from threadpoolctl import threadpool_limits
-
     from .goals import load_goals
     from .output import write_outputs
     from .variants import ROBUST_VARIANTS, variant_set
@@ -472,7 +469,7 @@ def tune_to_directory(name, out_dir, *, goals_path=None, variants=None, plant=No
         settings = base.replace(global_evaluations=int(evaluations),
                                 local_evaluations=max(10, int(ratio * evaluations)))
     # one BLAS thread for the box checks and the joint robustness too, as in tune()
-    with threadpool_limits(limits=1, user_api='blas'):
+    with one_blas_thread():
         if variants in (None, '', ROBUST_VARIANTS):
             result = robust_tune(name, goals, plant, fast=fast, seed=seed, settings=settings,
                                  progress=progress, joint_draws_report=joint_draws)
